@@ -1,0 +1,18 @@
+add_library(cider_renderer
+  src/lafortune.cpp
+  src/material.cpp
+  src/scene.cpp
+  src/camera.cpp
+  src/rig.cpp
+  src/sensor.cpp
+  src/integrator.cpp
+  src/image_io.cpp
+  src/capture.cpp
+  src/bench_render.cpp
+)
+target_include_directories(cider_renderer PUBLIC include)
+target_link_libraries(cider_renderer
+  PUBLIC embree glm::glm nlohmann_json::nlohmann_json TBB::tbb
+  PRIVATE PkgConfig::OIIO)
+# Debian ships tinygltf as a shared library; link it privately (only scene.cpp sees it).
+target_link_libraries(cider_renderer PRIVATE TinyGLTF::TinyGLTF)

@@ -1,0 +1,28 @@
+#pragma once
+// `cider bench render`: the renderer's ray rate against raw Embree casts of the very same
+// rays in the same order (recorded, then replayed with no shading), measured in one run.
+#include <ostream>
+#include <string>
+#include <vector>
+
+#include "cider/rig.h"
+
+namespace cider {
+
+struct RenderBenchResult {
+  int views = 0, images = 0;
+  uint64_t rays = 0, camera_rays_saved = 0;
+  double render_s = 0, replay_s = 0, unshared_s = 0;
+  int unshared_images = 0;
+  double renderer_mrays() const { return rays / render_s * 1e-6; }
+  double raw_mrays() const { return rays / replay_s * 1e-6; }
+};
+
+// Renders `views` (indices) of the rig with the scene, `repeats` times each, keeping the best
+// time of each phase (the machine is shared). Also renders `unshared_lamps` lamps of the first view
+// one image at a time, as a renderer that does not share primary hits would.
+RenderBenchResult bench_render(const std::string& scene_path, const Rig& rig, const std::vector<int>& views,
+                               int repeats, int unshared_lamps);
+void print_render_bench(std::ostream& os, const RenderBenchResult& r, const Rig& rig, int threads);
+
+}  // namespace cider

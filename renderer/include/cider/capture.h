@@ -1,0 +1,38 @@
+#pragma once
+// Renders every capture of a rig into a capture folder (docs/capture-format.md): the
+// contract with every later stage. Work is committed view by view (each image is written
+// atomically), so an interrupted run resumes where it stopped and loses no finished view.
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cider/rig.h"
+#include "cider/scene.h"
+
+namespace cider {
+
+struct CaptureOptions {
+  std::string out_dir;
+  bool resume = false;  // continue a capture made with the same scene and rig
+  bool force = false;   // overwrite a capture made with other settings
+  bool progress = true; // progress line on stderr when it is a terminal
+  std::vector<int> only_views;  // render only these view indices (empty = all)
+};
+
+struct CaptureSummary {
+  int views_rendered = 0, views_skipped = 0, images_written = 0;
+  double seconds_load = 0, seconds_render = 0, seconds_write = 0, seconds_total = 0;
+  RayCounts rays;
+  std::string manifest_path;
+};
+
+// Image file of a capture, relative to the capture folder.
+std::string capture_image_name(const CaptureId& c);
+std::string view_truth_name(int view);
+
+CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt);
+
+// Reads and checks a manifest (format, version); throws cider::Error naming the file.
+nlohmann::json load_manifest(const std::string& capture_dir);
+
+}  // namespace cider

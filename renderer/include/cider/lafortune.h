@@ -1,0 +1,65 @@
+#pragma once
+// Lambert + K Lafortune lobes (Lafortune et al. 1997), the glazed-ceramic family and
+// exactly the fitter's model:
+//
+//   f_r(wi, wo) = rho_d / pi + sum_k max(0, Cx_k wi.x wo.x + Cy_k wi.y wo.y + Cz_k wi.z wo.z)^n_k
+//
+// Directions are unit vectors in the local shading frame (z = normal), both pointing
+// away from the surface. rho_d is the diffuse albedo per RGB channel (so the diffuse term
+// is rho_d / pi); the lobes are grey (shared by the channels). A lobe whose base is <= 0
+// contributes exactly 0 (pbrt-v1's clamp): otherwise non-integer n gives NaN and even n a
+// false mirrored lobe. Powers are taken in log space so n up to 1e4 neither overflows nor
+// collapses; the whole model is evaluated in double precision.
+#include <array>
+#include <optional>
+#include <string>
+
+#include "cider/frame.h"
+
+namespace cider {
+
+struct LafortuneLobe {
+  double cx = 0, cy = 0, cz = 0, n = 1;
+};
+
+struct BrdfSample {
+  Vec3 wi;       // sampled incident direction (local frame, wi.z > 0)
+  Vec3 f;        // BRDF value f_r(wi, wo) per channel
+  double pdf;    // solid-angle density of the sampling strategy at wi (> 0)
+};
+
+class Lafortune {
+ public:
+  static constexpr int kMaxLobes = 3;
+
+  Vec3 rho_d{0.0};
+  int lobe_count = 0;
+  std::array<LafortuneLobe, kMaxLobes> lobes{};
+
+  // One lobe's value max(0, base)^n, in log space.
+  static double lobe_value(const LafortuneLobe& l, const Vec3& wi, const Vec3& wo);
+  // f_r per channel; 0 when either direction is below the horizon.
+  Vec3 eval(const Vec3& wi, const Vec3& wo) const;
+  // Sum of the lobe terms only (grey).
+  double specular(const Vec3& wi, const Vec3& wo) const;
+
+  // Importance sampling: a mixture of cosine-weighted hemisphere sampling (chosen with
+  // probability proportional to the mean diffuse albedo) and, per lobe, a cos^n lobe
+  // around the lobe's peak direction s = (Cx wo.x, Cy wo.y, Cz wo.z)/|.| (chosen in
+  // proportion to an albedo estimate |s|^n 2 pi / (n + 2)). The density is defined on the
+  // whole sphere; a draw that lands below the horizon returns nullopt, so the density
+  // integrates over the upper hemisphere to 1 minus the probability of such a miss.
+  std::optional<BrdfSample> sample(const Vec3& wo, double u_select, double u1, double u2) const;
+  double pdf(const Vec3& wo, const Vec3& wi) const;
+
+  // Throws cider::Error(source, ...) if a parameter is out of its physical/numeric range
+  // (negative or >1 albedo, n outside [0.5, 1e5], a lobe whose maximum overflows double).
+  void validate(const std::string& source) const;
+
+ private:
+  // Selection probabilities: [0] diffuse, [1 + k] lobe k; and each lobe's unit peak axis.
+  void strategy(const Vec3& wo, std::array<double, kMaxLobes + 1>& prob,
+                std::array<Vec3, kMaxLobes>& axis) const;
+};
+
+}  // namespace cider

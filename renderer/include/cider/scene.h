@@ -1,0 +1,81 @@
+#pragma once
+// The object: triangle meshes and their materials from a glTF 2.0 file, and the Embree
+// scene built over them. Geometry lives in the world (= turntable) frame, +Y up, metres.
+#include <embree3/rtcore.h>
+#include <glm/glm.hpp>
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "cider/frame.h"
+#include "cider/lafortune.h"
+#include "cider/material.h"
+
+namespace cider {
+
+struct Mesh {
+  std::string name;
+  std::vector<glm::vec3> positions;  // world frame
+  std::vector<glm::vec3> normals;    // per vertex, unit; empty = flat shading
+  std::vector<glm::vec2> uvs;        // TEXCOORD_0; empty = none (uv reads as 0)
+  std::vector<glm::vec4> tangents;   // xyz + handedness w; empty = derived
+  std::vector<uint32_t> indices;     // 3 per triangle
+  int material = 0;
+  size_t triangle_count() const { return indices.size() / 3; }
+};
+
+// Everything the integrator needs about a hit.
+struct SurfacePoint {
+  Vec3 p;          // world position (barycentric interpolation of the triangle)
+  Vec3 ng;         // unit geometric normal, flipped to the side the ray came from
+  Frame shading;   // shading frame (interpolated normal, tangent), same side as ng
+  Vec2 uv{0, 0};
+  int surface_id = -1;  // index into Scene::meshes
+  int prim_id = -1;     // triangle within the mesh
+  const MaterialField* material = nullptr;
+};
+
+class Scene {
+ public:
+  // Loads a .gltf/.glb file. Throws cider::Error naming the file and the problem.
+  static std::unique_ptr<Scene> load_gltf(const std::string& path);
+  // Builds a scene from meshes already in memory (tests, procedural scenes).
+  static std::unique_ptr<Scene> from_meshes(std::vector<Mesh> meshes,
+                                            std::vector<MaterialField> materials,
+                                            const std::string& source = "<memory>");
+  ~Scene();
+  Scene(const Scene&) = delete;
+  Scene& operator=(const Scene&) = delete;
+
+  const std::vector<Mesh>& meshes() const { return meshes_; }
+  const std::vector<MaterialField>& materials() const { return materials_; }
+  const std::string& source() const { return source_; }
+  RTCScene embree() const { return scene_; }
+  size_t triangle_count() const;
+  glm::dvec3 bounds_min() const { return bmin_; }
+  glm::dvec3 bounds_max() const { return bmax_; }
+
+  // Surface attributes at an Embree hit. `ray_dir` is the ray's direction (world).
+  SurfacePoint surface_point(unsigned geom_id, unsigned prim_id, float bu, float bv,
+                             const Vec3& ray_dir) const;
+
+  // Robust ray-origin offset for a point on a surface of this scene, in metres: rays leave
+  // from p + offset * n on the side they travel to, so they cannot re-hit their own triangle.
+  double ray_epsilon() const { return eps_; }
+
+ private:
+  Scene() = default;
+  void build(const std::string& source);
+
+  std::string source_;
+  std::vector<Mesh> meshes_;
+  std::vector<MaterialField> materials_;
+  std::vector<std::vector<Vec3>> face_tangents_;  // per mesh per triangle, when no TANGENT
+  RTCDevice device_ = nullptr;
+  RTCScene scene_ = nullptr;
+  glm::dvec3 bmin_{0.0}, bmax_{0.0};
+  double eps_ = 1e-6;
+};
+
+}  // namespace cider

@@ -1,0 +1,82 @@
+#include "cider/bench_render.h"
+
+#include <chrono>
+#include <cstdio>
+
+#include "cider/integrator.h"
+
+namespace cider {
+namespace {
+template <class F>
+double best_time(int repeats, F&& f) {
+  double best = 1e300;
+  for (int r = 0; r < repeats; ++r) {
+    auto t0 = std::chrono::steady_clock::now();
+    f();
+    best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  return best;
+}
+}  // namespace
+
+RenderBenchResult bench_render(const std::string& scene_path, const Rig& rig, const std::vector<int>& views,
+                               int repeats, int unshared_lamps) {
+  auto scene = Scene::load_gltf(scene_path);
+  Integrator integ(*scene, rig.render);
+  int n_cams = int(rig.camera_elevations.size());
+  RenderBenchResult out;
+  for (int v : views) {
+    int t = v / n_cams, c = v % n_cams;
+    PinholeCamera cam = rig.camera(t, c);
+    std::vector<Lamp> lamps = rig.lamps(t);
+    RayLog log;
+    ViewResult logged = integ.render_view(cam, lamps, uint64_t(v), &log);
+    out.render_s += best_time(repeats, [&] { integ.render_view(cam, lamps, uint64_t(v)); });
+    out.replay_s += best_time(repeats, [&] { replay_rays(*scene, log); });
+    out.rays += log.size();
+    out.camera_rays_saved += logged.rays.camera_saved;
+    out.images += int(lamps.size());
+    ++out.views;
+    if (v == views.front() && unshared_lamps > 0) {
+      int n = std::min<int>(unshared_lamps, int(lamps.size()));
+      out.unshared_s = best_time(repeats, [&] {
+        for (int l = 0; l < n; ++l) integ.render_view(cam, std::span<const Lamp>(&lamps[l], 1), uint64_t(v));
+      });
+      out.unshared_images = n;
+    }
+  }
+  return out;
+}
+
+void print_render_bench(std::ostream& os, const RenderBenchResult& r, const Rig& rig, int threads) {
+  char buf[512];
+  double shared_img_s = r.images / r.render_s;
+  os << "# cider bench render: " << r.views << " views x " << rig.lamps_per_view() << " lamps, "
+     << rig.intrinsics.width << "x" << rig.intrinsics.height << ", spp " << rig.render.spp << ", max_depth "
+     << rig.render.max_depth << ", threads " << threads << "\n";
+  os << "| measure | value |\n|---|---|\n";
+  std::snprintf(buf, sizeof buf,
+                "| rays cast (camera + shadow + bounce + truth) | %llu |\n"
+                "| renderer: time, Mrays/s | %.3f s, %.2f |\n"
+                "| raw Embree replay of the same rays, same order: time, Mrays/s | %.3f s, %.2f |\n"
+                "| **ratio renderer / raw** | **%.3f** |\n"
+                "| images per second (primary hits shared across lamps) | %.1f |\n",
+                (unsigned long long)r.rays, r.render_s, r.renderer_mrays(), r.replay_s, r.raw_mrays(),
+                r.renderer_mrays() / r.raw_mrays(), shared_img_s);
+  os << buf;
+  if (r.unshared_images > 0) {
+    double unshared_img_s = r.unshared_images / r.unshared_s;
+    std::snprintf(buf, sizeof buf,
+                  "| images per second, one image at a time (no sharing; %d lamps of the first view) | %.1f |\n"
+                  "| speed-up from sharing primary hits | %.2fx |\n",
+                  r.unshared_images, unshared_img_s, shared_img_s / unshared_img_s);
+    os << buf;
+  }
+  std::snprintf(buf, sizeof buf,
+                "| camera rays saved by sharing (would be re-cast per lamp) | %llu |\n"
+                "| whole rig (%d images) at this rate | %.1f s |\n",
+                (unsigned long long)r.camera_rays_saved, rig.capture_count(), rig.capture_count() / shared_img_s);
+  os << buf;
+}
+
+}  // namespace cider

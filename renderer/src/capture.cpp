@@ -1,0 +1,325 @@
+#include "cider/capture.h"
+
+#include <unistd.h>
+
+#include <chrono>
+#include <cstring>
+#include <numbers>
+#include <cstdio>
+#include <ctime>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "cider/error.h"
+#include "cider/image_io.h"
+#include "cider/rng.h"
+
+namespace cider {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+constexpr int kFormatVersion = 1;
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+std::string read_file(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw Error(path, "cannot read file");
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+uint64_t hash_bytes(const std::string& s, uint64_t h = 0) {
+  for (size_t i = 0; i < s.size(); i += 8) {
+    uint64_t w = 0;
+    std::memcpy(&w, s.data() + i, std::min<size_t>(8, s.size() - i));
+    h = splitmix64(h ^ w);
+  }
+  return splitmix64(h ^ s.size());
+}
+
+void write_json_atomic(const std::string& path, const json& j) {
+  std::string tmp = path + ".partial";
+  {
+    std::ofstream f(tmp);
+    if (!f) throw Error(path, "cannot write");
+    f << j.dump(2) << "\n";
+    if (!f) throw Error(path, "write failed (disk full?)");
+  }
+  fs::rename(tmp, path);
+}
+
+// Copies the glTF and the files it references (buffers, images) into dir; returns the
+// copied glTF's file name. The copy makes the capture self-contained ground truth.
+std::string copy_scene(const std::string& scene_path, const fs::path& dir) {
+  fs::create_directories(dir);
+  fs::path src(scene_path);
+  fs::copy_file(src, dir / src.filename(), fs::copy_options::overwrite_existing);
+  if (src.extension() == ".gltf") {
+    json g = json::parse(read_file(scene_path), nullptr, false);
+    for (const char* key : {"buffers", "images"}) {
+      if (!g.is_object() || !g.contains(key)) continue;
+      for (const json& b : g[key]) {
+        if (!b.contains("uri") || !b["uri"].is_string()) continue;
+        std::string uri = b["uri"].get<std::string>();
+        if (uri.rfind("data:", 0) == 0) continue;
+        fs::path from = src.parent_path() / uri;
+        fs::create_directories((dir / uri).parent_path());
+        fs::copy_file(from, dir / uri, fs::copy_options::overwrite_existing);
+      }
+    }
+  }
+  return src.filename().string();
+}
+
+json mat3_json(const glm::dmat3& R) {
+  json rows = json::array();
+  for (int r = 0; r < 3; ++r) rows.push_back({R[0][r], R[1][r], R[2][r]});
+  return rows;
+}
+json vec3_json(const Vec3& v) { return {v.x, v.y, v.z}; }
+
+json conventions() {
+  return {
+      {"units", "lengths in metres, angles in degrees in this file (radians in code), radiance in W m^-2 sr^-1, "
+                "lamp radiant intensity in W sr^-1"},
+      {"world_frame", "turntable frame: turns with the object; +Y up (glTF), turntable axis = Y through the origin; "
+                      "lab poses are rotated by R_y(-turntable_angle); R_y is right-handed about +Y"},
+      {"camera_pose", "OpenCV: camera x right, y down, z forward; x_cam = R_world_to_camera * x_world + "
+                      "t_world_to_camera; camera_center_world = -R^T t"},
+      {"camera_to_opengl", "an OpenGL/glTF camera (x right, y up, looking down -z) has rotation diag(1,-1,-1) * R"},
+      {"pixel_center", "OpenCV: the centre of pixel (i, j) is at continuous coordinates (i, j); pixel (i, j) "
+                       "covers [i-0.5, i+0.5) x [j-0.5, j+0.5); i = column (x), j = row (y), row 0 at the top; "
+                       "u = fx*x/z + cx, v = fy*y/z + cy"},
+      {"image_values", "linear radiance (no tone mapping, no gamma), averaged over the pixel footprint (box "
+                       "filter), one lamp lit per capture"},
+      {"depth", "layer Z = camera-space z (OpenCV depth along the optical axis); layer distance = Euclidean "
+                "distance from the camera centre along the ray; both 0 on the background"},
+      {"normals", "layer N = unit shading normal in the world frame, flipped to face the camera"},
+      {"ground_truth_sampling", "ground-truth layers come from one ray through each pixel centre (not "
+                                "averaged over the footprint)"},
+      {"surface_id", "index of the mesh primitive in load order (see scene.surfaces); -1 on background"},
+      {"brdf", "f_r = rho_d/pi + sum_k max(0, Cx wi.x wo.x + Cy wi.y wo.y + Cz wi.z wo.z)^n in the shading "
+               "frame (x = tangent, y = bitangent, z = normal); see docs/scene-format.md"},
+  };
+}
+
+}  // namespace
+
+std::string capture_image_name(const CaptureId& c) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "images/t%02d_c%02d_a%02d_l%02d.exr", c.turntable, c.camera, c.arm, c.lamp);
+  return buf;
+}
+
+std::string view_truth_name(int view) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "truth/view_%03d.exr", view);
+  return buf;
+}
+
+nlohmann::json load_manifest(const std::string& capture_dir) {
+  std::string path = (fs::path(capture_dir) / "manifest.json").string();
+  if (!fs::exists(path)) throw Error(path, "no manifest: not a capture folder");
+  json m;
+  try {
+    m = json::parse(read_file(path));
+  } catch (const json::parse_error& e) {
+    throw Error(path, std::string("malformed JSON: ") + e.what());
+  }
+  if (!m.is_object() || m.value("format", "") != "cider-capture")
+    throw Error(path, "field \"format\" is not \"cider-capture\"");
+  if (m.value("format_version", 0) != kFormatVersion)
+    throw Error(path, "unsupported format_version (expected " + std::to_string(kFormatVersion) + ")");
+  return m;
+}
+
+CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt) {
+  auto t_start = std::chrono::steady_clock::now();
+  CaptureSummary sum;
+  fs::path out(opt.out_dir);
+  fs::path manifest_path = out / "manifest.json";
+  sum.manifest_path = manifest_path.string();
+
+  std::unique_ptr<Scene> scene = Scene::load_gltf(scene_path);
+  sum.seconds_load = seconds_since(t_start);
+
+  // The capture's identity: the scene bytes and the rig as used.
+  json rig_json = rig.to_json();
+  uint64_t h = hash_bytes(read_file(scene_path));
+  h = hash_bytes(rig_json.dump(), h);
+  char hash_hex[17];
+  std::snprintf(hash_hex, sizeof hash_hex, "%016llx", static_cast<unsigned long long>(h));
+
+  if (fs::exists(manifest_path)) {
+    json old = load_manifest(out.string());
+    bool same = old.value("config_hash", "") == std::string(hash_hex);
+    if (!opt.force && !opt.resume)
+      throw Error(manifest_path.string(), "already holds a capture; pass --resume to continue it or --force to replace it");
+    if (!opt.force && !same)
+      throw Error(manifest_path.string(), "holds a capture of a different scene or rig (config_hash " +
+                                              old.value("config_hash", "?") + " vs " + hash_hex + "); use --force to replace it");
+    if (opt.force && !same) fs::remove_all(out);
+  }
+  fs::create_directories(out / "images");
+  fs::create_directories(out / "truth");
+  std::string scene_file = copy_scene(scene_path, out / "scene");
+
+  // Static manifest parts.
+  json manifest;
+  manifest["format"] = "cider-capture";
+  manifest["format_version"] = kFormatVersion;
+  manifest["software"] = {{"name", "cider"}, {"version", CIDER_VERSION}};
+  manifest["config_hash"] = hash_hex;
+  manifest["status"] = "incomplete";
+  manifest["conventions"] = conventions();
+  json surfaces = json::array();
+  for (size_t i = 0; i < scene->meshes().size(); ++i) {
+    const Mesh& m = scene->meshes()[i];
+    surfaces.push_back({{"id", i}, {"name", m.name}, {"material", scene->materials()[m.material].name},
+                        {"triangles", m.triangle_count()}, {"has_uv", !m.uvs.empty()}, {"has_tangents", !m.tangents.empty()}});
+  }
+  json materials = json::array();
+  for (const MaterialField& f : scene->materials()) materials.push_back({{"name", f.name}, {"CIDER_lafortune", f.to_json()}});
+  manifest["scene"] = {{"file", "scene/" + scene_file}, {"source", scene_path}, {"triangles", scene->triangle_count()},
+                       {"bounds_min_m", vec3_json(scene->bounds_min())}, {"bounds_max_m", vec3_json(scene->bounds_max())},
+                       {"surfaces", surfaces}, {"materials", materials},
+                       {"ground_truth_brdf", "evaluate the scene's CIDER_lafortune material of surface_id at the uv of a "
+                                             "point (truth layers or resampled texels): cider::MaterialField::at(uv)"}};
+  manifest["rig"] = rig_json;
+  manifest["image_format"] = {{"container", "OpenEXR, zip compression"}, {"pixel_type", rig.half_float ? "half" : "float"},
+                              {"channels", {"R", "G", "B"}}, {"values", "linear radiance W m^-2 sr^-1"},
+                              {"noise", rig.sensor.enabled ? "Poisson-Gaussian, see rig.sensor" : "none (Monte Carlo only)"}};
+  manifest["truth_format"] = {{"container", "OpenEXR float, zip"},
+                              {"channels", {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"}}};
+
+  json views = json::array(), captures = json::array(), lamps_json = json::array();
+  int n_views = rig.view_count(), per_view = rig.lamps_per_view();
+  int n_cams = int(rig.camera_elevations.size());
+  for (int t = 0; t < int(rig.turntable_angles.size()); ++t)
+    for (int a = 0; a < int(rig.arm_angles.size()); ++a)
+      for (int l = 0; l < int(rig.lamp_elevations.size()); ++l) {
+        Lamp lp = rig.lamp(t, a, l);
+        lamps_json.push_back({{"turntable", t}, {"arm", a}, {"lamp", l}, {"position_world_m", vec3_json(lp.position)},
+                              {"intensity_W_per_sr", lp.intensity}, {"radius_m", lp.radius}});
+      }
+  for (int v = 0; v < n_views; ++v) {
+    int t = v / n_cams, c = v % n_cams;
+    PinholeCamera cam = rig.camera(t, c);
+    const Intrinsics& K = cam.K;
+    views.push_back({{"view", v}, {"turntable", t}, {"camera", c},
+                     {"turntable_angle_deg", rig.turntable_angles[t] * 180.0 / std::numbers::pi},
+                     {"intrinsics", {{"width", K.width}, {"height", K.height}, {"fx", K.fx}, {"fy", K.fy}, {"cx", K.cx}, {"cy", K.cy}}},
+                     {"R_world_to_camera", mat3_json(cam.R)}, {"t_world_to_camera", vec3_json(cam.t)},
+                     {"camera_center_world_m", vec3_json(cam.center())}, {"truth", view_truth_name(v)}});
+    for (int a = 0; a < int(rig.arm_angles.size()); ++a)
+      for (int l = 0; l < int(rig.lamp_elevations.size()); ++l) {
+        CaptureId id{t, c, a, l};
+        Lamp lp = rig.lamp(t, a, l);
+        captures.push_back({{"index", captures.size()}, {"view", v}, {"turntable", t}, {"camera", c}, {"arm", a}, {"lamp", l},
+                            {"image", capture_image_name(id)}, {"held_out", rig.is_held_out(id)},
+                            {"lamp_position_world_m", vec3_json(lp.position)}, {"lamp_intensity_W_per_sr", lp.intensity}});
+      }
+  }
+  manifest["views"] = views;
+  manifest["lamps"] = lamps_json;
+  manifest["captures"] = captures;
+  write_json_atomic(manifest_path.string(), manifest);
+
+  std::vector<int> todo;
+  if (opt.only_views.empty()) {
+    for (int v = 0; v < n_views; ++v) todo.push_back(v);
+  } else {
+    for (int v : opt.only_views) {
+      if (v < 0 || v >= n_views) throw Error("--views", "view " + std::to_string(v) + " does not exist (0.." + std::to_string(n_views - 1) + ")");
+      todo.push_back(v);
+    }
+  }
+
+  Integrator integrator(*scene, rig.render);
+  bool show = opt.progress && isatty(fileno(stderr));
+  json per_view_times = json::array();
+  int images_total = int(todo.size()) * per_view, images_done = 0;
+  for (size_t vi = 0; vi < todo.size(); ++vi) {
+    int v = todo[vi], t = v / n_cams, c = v % n_cams;
+    bool complete = fs::exists(out / view_truth_name(v));
+    for (int k = 0; k < per_view && complete; ++k)
+      complete = fs::exists(out / capture_image_name({t, c, k / int(rig.lamp_elevations.size()), k % int(rig.lamp_elevations.size())}));
+    if (complete) {
+      ++sum.views_skipped;
+      images_done += per_view;
+      continue;
+    }
+    auto t0 = std::chrono::steady_clock::now();
+    std::vector<Lamp> lamps = rig.lamps(t);
+    double elapsed_before = seconds_since(t_start);
+    auto progress = [&](int done, int total) {
+      if (!show) return;
+      double el = seconds_since(t_start);
+      double frac = (images_done + double(done) / total * per_view) / images_total;
+      double eta = frac > 0 ? (el - elapsed_before) / std::max(1e-9, frac - double(images_done) / images_total) * (1 - frac) : 0;
+      std::fprintf(stderr, "\r[render] view %d/%zu  %5.1f%%  %.0f s elapsed, ~%.0f s left   ", int(vi) + 1, todo.size(),
+                   100.0 * frac, el, eta);
+      std::fflush(stderr);
+    };
+    ViewResult res = integrator.render_view(rig.camera(t, c), lamps, uint64_t(v), nullptr, progress);
+    double render_s = seconds_since(t0);
+    auto t1 = std::chrono::steady_clock::now();
+    // Truth first, images after: a view counts as done only when its last image exists.
+    const GroundTruth& g = res.truth;
+    size_t np = size_t(g.width) * g.height;
+    std::vector<float> layers(np * 13);
+    for (size_t p = 0; p < np; ++p) {
+      float* o = &layers[13 * p];
+      o[0] = g.z[p]; o[1] = g.distance[p];
+      o[2] = g.position[3 * p]; o[3] = g.position[3 * p + 1]; o[4] = g.position[3 * p + 2];
+      o[5] = g.normal[3 * p]; o[6] = g.normal[3 * p + 1]; o[7] = g.normal[3 * p + 2];
+      o[8] = g.mask[p]; o[9] = g.surface_id[p]; o[10] = g.prim_id[p]; o[11] = g.uv[2 * p]; o[12] = g.uv[2 * p + 1];
+    }
+    write_exr((out / view_truth_name(v)).string(), g.width, g.height,
+              {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"},
+              layers, false);
+    for (int k = 0; k < per_view; ++k) {
+      CaptureId id{t, c, k / int(rig.lamp_elevations.size()), k % int(rig.lamp_elevations.size())};
+      Image& img = res.images[k];
+      rig.sensor.apply(img.rgb, uint64_t(v) * per_view + k);
+      write_exr((out / capture_image_name(id)).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, rig.half_float);
+    }
+    double write_s = seconds_since(t1);
+    sum.seconds_render += render_s;
+    sum.seconds_write += write_s;
+    sum.rays += res.rays;
+    ++sum.views_rendered;
+    sum.images_written += per_view;
+    images_done += per_view;
+    per_view_times.push_back({{"view", v}, {"render_s", render_s}, {"write_s", write_s}});
+  }
+  if (show) std::fprintf(stderr, "\n");
+
+  bool all_done = true;
+  for (int v = 0; v < n_views && all_done; ++v)
+    for (int k = 0; k < per_view && all_done; ++k)
+      all_done = fs::exists(out / capture_image_name({v / n_cams, v % n_cams, k / int(rig.lamp_elevations.size()),
+                                                      k % int(rig.lamp_elevations.size())}));
+  sum.seconds_total = seconds_since(t_start);
+  manifest["status"] = all_done ? "complete" : "incomplete";
+  std::time_t now = std::time(nullptr);
+  char date[32];
+  std::strftime(date, sizeof date, "%Y-%m-%dT%H:%M:%SZ", std::gmtime(&now));
+  manifest["timings_s"] = {{"finished_utc", date},        {"load", sum.seconds_load},
+                           {"render", sum.seconds_render}, {"write", sum.seconds_write},
+                           {"total", sum.seconds_total},  {"views_rendered", sum.views_rendered},
+                           {"views_skipped_as_done", sum.views_skipped}, {"per_view", per_view_times}};
+  manifest["rays"] = {{"camera", sum.rays.camera}, {"shadow", sum.rays.shadow}, {"bounce", sum.rays.bounce},
+                      {"ground_truth", sum.rays.ground_truth}, {"camera_saved_by_sharing", sum.rays.camera_saved}};
+  write_json_atomic(manifest_path.string(), manifest);
+  return sum;
+}
+
+}  // namespace cider

@@ -1,0 +1,362 @@
+#include "cider/integrator.h"
+
+#include <pmmintrin.h>
+#include <tbb/parallel_for.h>
+#include <xmmintrin.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <mutex>
+#include <numbers>
+
+#include "cider/rng.h"
+
+namespace cider {
+namespace {
+
+constexpr double kPi = std::numbers::pi;
+constexpr float kInf = std::numeric_limits<float>::infinity();
+
+// Denormals make Embree's traversal and our lobe tails slow; flush them in every worker.
+void set_flush_to_zero() {
+  _MM_SET_FLUSH_ZERO_MODE(_MM_FLUSH_ZERO_ON);
+  _MM_SET_DENORMALS_ZERO_MODE(_MM_DENORMALS_ZERO_ON);
+}
+
+double power_heuristic(double a, double b) {
+  double a2 = a * a, b2 = b * b;
+  return a2 + b2 > 0 ? a2 / (a2 + b2) : 0.0;
+}
+
+double max_component(const Vec3& v) { return std::max({v.x, v.y, v.z}); }
+
+// Ray caster that counts (and optionally records) every ray it casts.
+class Tracer {
+ public:
+  Tracer(const Scene& s, std::vector<RecordedRay>* log) : scene_(s), log_(log) { rtcInitIntersectContext(&ctx_); }
+
+  // Closest hit; returns false on a miss. `t_hit` receives the hit distance.
+  bool intersect(const Vec3& org, const Vec3& dir, RTCRayHit& rh) {
+    init(rh.ray, org, dir, kInf);
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    if (log_) log_->push_back(record(rh.ray, false));
+    rtcIntersect1(scene_.embree(), &ctx_, &rh);
+    return rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+  }
+  bool occluded(const Vec3& org, const Vec3& dir, float tfar) {
+    RTCRay r;
+    init(r, org, dir, tfar);
+    if (log_) log_->push_back(record(r, true));
+    rtcOccluded1(scene_.embree(), &ctx_, &r);
+    return r.tfar < 0;
+  }
+
+ private:
+  static void init(RTCRay& r, const Vec3& o, const Vec3& d, float tfar) {
+    r.org_x = float(o.x); r.org_y = float(o.y); r.org_z = float(o.z);
+    r.dir_x = float(d.x); r.dir_y = float(d.y); r.dir_z = float(d.z);
+    r.tnear = 0.0f; r.tfar = tfar; r.time = 0.0f; r.mask = 0xFFFFFFFFu; r.id = 0; r.flags = 0;
+  }
+  static RecordedRay record(const RTCRay& r, bool occ) {
+    return {{r.org_x, r.org_y, r.org_z}, {r.dir_x, r.dir_y, r.dir_z}, r.tnear, r.tfar, occ};
+  }
+  const Scene& scene_;
+  std::vector<RecordedRay>* log_;
+  RTCIntersectContext ctx_;
+};
+
+struct Vertex {
+  SurfacePoint sp;
+  Lafortune brdf;
+  Vec3 wo_world;  // towards the previous vertex
+};
+
+// Lamp sphere seen from p: cone half-angle and the solid-angle pdf of uniform cone sampling.
+struct LampCone {
+  bool valid = false;
+  Vec3 axis;
+  double dist = 0, cos_max = 1, one_minus_cos = 0, pdf = 0;
+};
+LampCone lamp_cone(const Lamp& lamp, const Vec3& p) {
+  LampCone c;
+  Vec3 d = lamp.position - p;
+  double dist2 = glm::dot(d, d);
+  double r2 = lamp.radius * lamp.radius;
+  if (!(dist2 > r2)) return c;  // inside the lamp: no defined direction
+  c.dist = std::sqrt(dist2);
+  c.axis = d / c.dist;
+  double sin2 = r2 / dist2;
+  c.cos_max = std::sqrt(1.0 - sin2);
+  c.one_minus_cos = sin2 / (1.0 + c.cos_max);  // 1 - cos without cancellation
+  c.pdf = 1.0 / (2.0 * kPi * c.one_minus_cos);
+  c.valid = true;
+  return c;
+}
+
+// Distance from p (outside) along unit dir to the lamp sphere, or +inf.
+double hit_lamp(const Lamp& lamp, const Vec3& p, const Vec3& dir) {
+  Vec3 oc = lamp.position - p;
+  double tc = glm::dot(oc, dir);
+  double d2 = glm::dot(oc, oc) - tc * tc;
+  double r2 = lamp.radius * lamp.radius;
+  if (tc <= 0 || d2 > r2) return std::numeric_limits<double>::infinity();
+  return tc - std::sqrt(r2 - d2);
+}
+
+class PathShader {
+ public:
+  PathShader(const Scene& s, const RenderSettings& rs, Tracer& tr, RayCounts& rc)
+      : scene_(s), rs_(rs), tracer_(tr), rays_(rc) {}
+
+  Vec3 origin_toward(const SurfacePoint& sp, const Vec3& dir) const {
+    double side = glm::dot(sp.ng, dir) >= 0 ? 1.0 : -1.0;
+    return sp.p + sp.ng * (side * scene_.ray_epsilon());
+  }
+
+  // Next-event estimate of the lamp's direct contribution at v (MIS-weighted when the lamp
+  // has area, so that the BRDF-sampled hits of the lamp add the complementary weight).
+  Vec3 direct(const Vertex& v, const Lamp& lamp, Rng& rng) {
+    const SurfacePoint& sp = v.sp;
+    Vec3 wo = sp.shading.to_local(v.wo_world);
+    Vec3 wi_world;
+    double emitted_over_pdf, dist_limit, mis = 1.0;
+    double u1 = rng.uniform(), u2 = rng.uniform();
+    if (lamp.radius <= 0) {
+      Vec3 d = lamp.position - sp.p;
+      double dist2 = glm::dot(d, d);
+      if (!(dist2 > 0)) return Vec3(0.0);
+      double dist = std::sqrt(dist2);
+      wi_world = d / dist;
+      emitted_over_pdf = lamp.intensity / dist2;
+      dist_limit = dist;
+    } else {
+      LampCone c = lamp_cone(lamp, sp.p);
+      if (!c.valid) return Vec3(0.0);
+      double cos_t = 1.0 - u1 * c.one_minus_cos;
+      double sin_t = std::sqrt(std::max(0.0, u1 * c.one_minus_cos * (1.0 + cos_t)));
+      double phi = 2.0 * kPi * u2;
+      wi_world = Frame::from_normal(c.axis).to_world({sin_t * std::cos(phi), sin_t * std::sin(phi), cos_t});
+      dist_limit = hit_lamp(lamp, sp.p, wi_world);
+      if (!std::isfinite(dist_limit)) return Vec3(0.0);
+      double radiance = lamp.intensity / (kPi * lamp.radius * lamp.radius);
+      emitted_over_pdf = radiance / c.pdf;
+      Vec3 wi_l = sp.shading.to_local(wi_world);
+      mis = power_heuristic(c.pdf, v.brdf.pdf(wo, wi_l));
+    }
+    if (glm::dot(wi_world, sp.ng) <= 0) return Vec3(0.0);
+    Vec3 wi = sp.shading.to_local(wi_world);
+    if (!(wi.z > 0)) return Vec3(0.0);
+    Vec3 f = v.brdf.eval(wi, wo);
+    if (max_component(f) <= 0) return Vec3(0.0);
+    Vec3 org = origin_toward(sp, wi_world);
+    ++rays_.shadow;
+    float tfar = float((dist_limit - scene_.ray_epsilon()) * (1.0 - 1e-6));
+    if (tracer_.occluded(org, wi_world, tfar)) return Vec3(0.0);
+    return f * (wi.z * emitted_over_pdf * mis);
+  }
+
+  Vec3 radiance(Vertex v, const Lamp& lamp, Rng& rng) {
+    Vec3 L(0.0), beta(1.0);
+    for (int depth = 1;; ++depth) {
+      L += beta * direct(v, lamp, rng);
+      bool last = depth >= rs_.max_depth;
+      if (last && lamp.radius <= 0) break;  // no emission for a BRDF-sampled ray to find
+      Vec3 wo = v.sp.shading.to_local(v.wo_world);
+      double us = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
+      auto bs = v.brdf.sample(wo, us, u1, u2);
+      if (!bs) break;
+      Vec3 wi_world = v.sp.shading.to_world(bs->wi);
+      if (glm::dot(wi_world, v.sp.ng) <= 0) break;
+      Vec3 beta_next = beta * bs->f * (bs->wi.z / bs->pdf);
+      Vec3 org = origin_toward(v.sp, wi_world);
+      RTCRayHit rh;
+      ++rays_.bounce;
+      bool hit = tracer_.intersect(org, wi_world, rh);
+      if (lamp.radius > 0) {
+        double t_lamp = hit_lamp(lamp, org, wi_world);
+        if (std::isfinite(t_lamp) && (!hit || t_lamp < rh.ray.tfar)) {
+          LampCone c = lamp_cone(lamp, v.sp.p);
+          double w = c.valid ? power_heuristic(bs->pdf, c.pdf) : 1.0;
+          L += beta_next * (lamp.intensity / (kPi * lamp.radius * lamp.radius) * w);
+          break;
+        }
+      }
+      if (last || !hit) break;
+      if (depth >= rs_.rr_start_depth) {
+        double q = std::min(1.0, max_component(beta_next));
+        if (rng.uniform() >= q) break;
+        beta_next /= q;
+      }
+      beta = beta_next;
+      v.sp = scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, wi_world);
+      v.brdf = v.sp.material->at(v.sp.uv);
+      v.wo_world = -wi_world;
+    }
+    return L;
+  }
+
+ private:
+  const Scene& scene_;
+  const RenderSettings& rs_;
+  Tracer& tracer_;
+  RayCounts& rays_;
+};
+
+}  // namespace
+
+RayCounts& RayCounts::operator+=(const RayCounts& o) {
+  camera += o.camera;
+  shadow += o.shadow;
+  bounce += o.bounce;
+  ground_truth += o.ground_truth;
+  camera_saved += o.camera_saved;
+  return *this;
+}
+
+Integrator::Integrator(const Scene& scene, RenderSettings settings) : scene_(scene), settings_(settings) {
+  if (settings_.spp < 1) settings_.spp = 1;
+  if (settings_.max_depth < 1) settings_.max_depth = 1;
+  if (settings_.tile_size < 1) settings_.tile_size = 16;
+}
+
+ViewResult Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lamps, uint64_t view_key,
+                                   RayLog* log, const std::function<void(int, int)>& progress) const {
+  const int W = cam.K.width, H = cam.K.height, T = settings_.tile_size;
+  const int tiles_x = (W + T - 1) / T, tiles_y = (H + T - 1) / T, n_tiles = tiles_x * tiles_y;
+  const int spp = settings_.spp;
+  const int strata = static_cast<int>(std::lround(std::sqrt(double(spp))));
+  const bool stratified = strata * strata == spp;
+
+  ViewResult out;
+  for (size_t l = 0; l < lamps.size(); ++l) out.images.emplace_back(W, H);
+  GroundTruth& gt = out.truth;
+  gt.width = W;
+  gt.height = H;
+  size_t np = size_t(W) * H;
+  gt.z.assign(np, 0.f); gt.distance.assign(np, 0.f); gt.mask.assign(np, 0.f);
+  gt.position.assign(3 * np, 0.f); gt.normal.assign(3 * np, 0.f); gt.uv.assign(2 * np, 0.f);
+  gt.surface_id.assign(np, -1.f); gt.prim_id.assign(np, -1.f);
+  if (log) log->tiles.assign(n_tiles, {});
+
+  std::vector<RayCounts> tile_rays(n_tiles);
+  std::mutex progress_mutex;
+  int tiles_done = 0;
+  const Vec3 eye = cam.center();
+
+  tbb::parallel_for(0, n_tiles, [&](int tile) {
+    set_flush_to_zero();
+    Tracer tracer(scene_, log ? &log->tiles[tile] : nullptr);
+    RayCounts& rays = tile_rays[tile];
+    PathShader shader(scene_, settings_, tracer, rays);
+    const int x0 = (tile % tiles_x) * T, y0 = (tile / tiles_x) * T;
+    const int x1 = std::min(W, x0 + T), y1 = std::min(H, y0 + T);
+
+    // 1. Camera rays and primary hits, once for all lamps.
+    std::vector<Vertex> hits;
+    std::vector<int> hit_pixel, hit_sample;
+    for (int y = y0; y < y1; ++y)
+      for (int x = x0; x < x1; ++x) {
+        uint64_t pixel = uint64_t(y) * W + x;
+        for (int s = 0; s < spp; ++s) {
+          Rng rng(hash_ids({settings_.seed, view_key, pixel, uint64_t(s), 0}));
+          double jx = rng.uniform(), jy = rng.uniform();
+          if (stratified) {
+            jx = ((s % strata) + jx) / strata;
+            jy = ((s / strata) + jy) / strata;
+          }
+          Vec3 dir = cam.ray_direction(x - 0.5 + jx, y - 0.5 + jy);
+          RTCRayHit rh;
+          ++rays.camera;
+          if (!tracer.intersect(eye, dir, rh)) continue;
+          Vertex v;
+          v.sp = scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
+          v.brdf = v.sp.material->at(v.sp.uv);
+          v.wo_world = -dir;
+          hits.push_back(v);
+          hit_pixel.push_back(int(pixel));
+          hit_sample.push_back(s);
+        }
+        // Ground-truth layers from the pixel-centre ray.
+        Vec3 dir = cam.ray_direction(x, y);
+        RTCRayHit rh;
+        ++rays.ground_truth;
+        if (tracer.intersect(eye, dir, rh)) {
+          SurfacePoint sp = scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
+          gt.z[pixel] = float(cam.depth_z(sp.p));
+          gt.distance[pixel] = float(glm::length(sp.p - eye));
+          gt.mask[pixel] = 1.f;
+          for (int c = 0; c < 3; ++c) {
+            gt.position[3 * pixel + c] = float(sp.p[c]);
+            gt.normal[3 * pixel + c] = float(sp.shading.n[c]);
+          }
+          gt.surface_id[pixel] = float(sp.surface_id);
+          gt.prim_id[pixel] = float(sp.prim_id);
+          gt.uv[2 * pixel] = float(sp.uv.x);
+          gt.uv[2 * pixel + 1] = float(sp.uv.y);
+        }
+      }
+    rays.camera_saved += rays.camera * (lamps.size() > 0 ? lamps.size() - 1 : 0);
+
+    // 2. Shade every primary hit under every lamp.
+    std::vector<Vec3> accum((x1 - x0) * (y1 - y0));
+    for (size_t l = 0; l < lamps.size(); ++l) {
+      std::fill(accum.begin(), accum.end(), Vec3(0.0));
+      for (size_t h = 0; h < hits.size(); ++h) {
+        Rng rng(hash_ids({settings_.seed, view_key, uint64_t(hit_pixel[h]), uint64_t(hit_sample[h]), l + 1}));
+        Vec3 L = shader.radiance(hits[h], lamps[l], rng);
+        int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
+        accum[(py - y0) * (x1 - x0) + (px - x0)] += L;
+      }
+      Image& img = out.images[l];
+      for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) {
+          Vec3 v = accum[(y - y0) * (x1 - x0) + (x - x0)] / double(spp);
+          size_t i = 3 * (size_t(y) * W + x);
+          img.rgb[i] = float(v.x);
+          img.rgb[i + 1] = float(v.y);
+          img.rgb[i + 2] = float(v.z);
+        }
+    }
+    if (progress) {
+      std::lock_guard<std::mutex> lock(progress_mutex);
+      progress(++tiles_done, n_tiles);
+    }
+  });
+  for (const RayCounts& r : tile_rays) out.rays += r;
+  return out;
+}
+
+uint64_t replay_rays(const Scene& scene, const RayLog& log) {
+  // Returns the number of rays that hit (or were occluded); the caller knows the total.
+  std::vector<uint64_t> counts(log.tiles.size(), 0);
+  tbb::parallel_for(size_t(0), log.tiles.size(), [&](size_t t) {
+    set_flush_to_zero();
+    RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    uint64_t hits = 0;
+    for (const RecordedRay& r : log.tiles[t]) {
+      RTCRayHit rh;
+      rh.ray.org_x = r.org[0]; rh.ray.org_y = r.org[1]; rh.ray.org_z = r.org[2];
+      rh.ray.dir_x = r.dir[0]; rh.ray.dir_y = r.dir[1]; rh.ray.dir_z = r.dir[2];
+      rh.ray.tnear = r.tnear; rh.ray.tfar = r.tfar; rh.ray.time = 0; rh.ray.mask = 0xFFFFFFFFu;
+      rh.ray.id = 0; rh.ray.flags = 0;
+      if (r.occlusion) {
+        rtcOccluded1(scene.embree(), &ctx, &rh.ray);
+        hits += rh.ray.tfar < 0;
+      } else {
+        rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+        rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+        rtcIntersect1(scene.embree(), &ctx, &rh);
+        hits += rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+      }
+    }
+    counts[t] = hits;
+  });
+  uint64_t n = 0;
+  for (uint64_t c : counts) n += c;
+  return n;
+}
+
+}  // namespace cider

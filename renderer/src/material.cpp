@@ -1,0 +1,183 @@
+#include "cider/material.h"
+
+#include <algorithm>
+#include <cmath>
+#include <nlohmann/json.hpp>
+#include <numbers>
+#include <set>
+
+#include "cider/error.h"
+
+namespace cider {
+namespace {
+using nlohmann::json;
+
+double smoothstep(double e0, double e1, double x) {
+  double t = std::clamp((x - e0) / (e1 - e0), 0.0, 1.0);
+  return t * t * (3.0 - 2.0 * t);
+}
+
+void check_keys(const json& j, const std::set<std::string>& allowed, const std::string& where) {
+  if (!j.is_object()) throw Error(where, "expected a JSON object");
+  for (auto it = j.begin(); it != j.end(); ++it)
+    if (!allowed.count(it.key())) throw Error(where, "unknown field \"" + it.key() + "\"");
+}
+
+double number(const json& j, const std::string& key, const std::string& where) {
+  if (!j.contains(key)) throw Error(where, "missing field \"" + key + "\"");
+  if (!j[key].is_number()) throw Error(where, "field \"" + key + "\" must be a number");
+  double v = j[key].get<double>();
+  if (!std::isfinite(v)) throw Error(where, "field \"" + key + "\" is not finite");
+  return v;
+}
+
+template <int N>
+glm::vec<N, double> vec(const json& j, const std::string& key, const std::string& where) {
+  if (!j.contains(key)) throw Error(where, "missing field \"" + key + "\"");
+  const json& a = j[key];
+  if (!a.is_array() || a.size() != N)
+    throw Error(where, "field \"" + key + "\" must be an array of " + std::to_string(N) + " numbers");
+  glm::vec<N, double> v;
+  for (int i = 0; i < N; ++i) {
+    if (!a[i].is_number()) throw Error(where, "field \"" + key + "\" must hold numbers");
+    v[i] = a[i].get<double>();
+  }
+  return v;
+}
+
+Lafortune parse_brdf(const json& j, const std::string& where, const std::set<std::string>& extra) {
+  std::set<std::string> keys = {"rho_d", "lobes"};
+  keys.insert(extra.begin(), extra.end());
+  check_keys(j, keys, where);
+  Lafortune b;
+  b.rho_d = vec<3>(j, "rho_d", where);
+  if (j.contains("lobes")) {
+    const json& lobes = j["lobes"];
+    if (!lobes.is_array()) throw Error(where, "field \"lobes\" must be an array");
+    if (lobes.size() > Lafortune::kMaxLobes)
+      throw Error(where, "field \"lobes\" has " + std::to_string(lobes.size()) +
+                             " lobes; at most " + std::to_string(Lafortune::kMaxLobes));
+    b.lobe_count = static_cast<int>(lobes.size());
+    for (int k = 0; k < b.lobe_count; ++k) {
+      std::string lw = where + " lobes[" + std::to_string(k) + "]";
+      check_keys(lobes[k], {"C", "n"}, lw);
+      Vec3 c = vec<3>(lobes[k], "C", lw);
+      b.lobes[k] = {c.x, c.y, c.z, number(lobes[k], "n", lw)};
+    }
+  }
+  b.validate(where);
+  return b;
+}
+
+json brdf_json(const Lafortune& b) {
+  json j;
+  j["rho_d"] = {b.rho_d.x, b.rho_d.y, b.rho_d.z};
+  j["lobes"] = json::array();
+  for (int k = 0; k < b.lobe_count; ++k)
+    j["lobes"].push_back({{"C", {b.lobes[k].cx, b.lobes[k].cy, b.lobes[k].cz}}, {"n", b.lobes[k].n}});
+  return j;
+}
+}  // namespace
+
+double MaterialField::weight(const Vec2& uv) const {
+  switch (type) {
+    case FieldType::Constant:
+      return 0.0;
+    case FieldType::UvWaves: {
+      constexpr double kTwoPi = 2.0 * std::numbers::pi;
+      double s = std::sin(kTwoPi * (frequency.x * uv.x + phase.x)) *
+                 std::sin(kTwoPi * (frequency.y * uv.y + phase.y));
+      return smoothstep(-sharpness, sharpness, s);
+    }
+    case FieldType::Checker: {
+      if (uv.x < margin || uv.x >= 1 - margin || uv.y < margin || uv.y >= 1 - margin) return 0.0;
+      double span = 1.0 - 2.0 * margin;
+      int i = std::min(cols - 1, static_cast<int>(std::floor((uv.x - margin) / span * cols)));
+      int j = std::min(rows - 1, static_cast<int>(std::floor((uv.y - margin) / span * rows)));
+      return ((i + j) % 2 == 0) ? 1.0 : 0.0;
+    }
+  }
+  return 0.0;
+}
+
+Lafortune MaterialField::at(const Vec2& uv) const {
+  if (type == FieldType::Constant) return base;
+  double w = weight(uv);
+  if (w <= 0.0) return base;
+  if (w >= 1.0) return alt;
+  Lafortune b = base;
+  b.rho_d = (1.0 - w) * base.rho_d + w * alt.rho_d;
+  for (int k = 0; k < b.lobe_count; ++k) {
+    const LafortuneLobe &p = base.lobes[k], &q = alt.lobes[k];
+    b.lobes[k] = {(1 - w) * p.cx + w * q.cx, (1 - w) * p.cy + w * q.cy, (1 - w) * p.cz + w * q.cz,
+                  std::exp((1 - w) * std::log(p.n) + w * std::log(q.n))};
+  }
+  return b;
+}
+
+MaterialField MaterialField::lambert(const Vec3& albedo, const std::string& name) {
+  MaterialField m;
+  m.name = name;
+  m.base.rho_d = albedo;
+  m.alt = m.base;
+  return m;
+}
+
+MaterialField MaterialField::from_json(const json& ext, const std::string& source) {
+  MaterialField m;
+  m.base = parse_brdf(ext, source, {"field"});
+  m.alt = m.base;
+  if (!ext.contains("field")) return m;
+  const json& f = ext["field"];
+  std::string fw = source + " field";
+  if (!f.is_object() || !f.contains("type") || !f["type"].is_string())
+    throw Error(fw, "\"field\" must be an object with a string \"type\"");
+  std::string type = f["type"].get<std::string>();
+  if (!f.contains("alt")) throw Error(fw, "missing field \"alt\"");
+  m.alt = parse_brdf(f["alt"], fw + " alt", {});
+  if (m.alt.lobe_count != m.base.lobe_count)
+    throw Error(fw + " alt", "has " + std::to_string(m.alt.lobe_count) + " lobes but the base has " +
+                                 std::to_string(m.base.lobe_count));
+  if (type == "uv_waves") {
+    check_keys(f, {"type", "alt", "frequency", "phase", "sharpness"}, fw);
+    m.type = FieldType::UvWaves;
+    m.frequency = vec<2>(f, "frequency", fw);
+    if (f.contains("phase")) m.phase = vec<2>(f, "phase", fw);
+    if (f.contains("sharpness")) m.sharpness = number(f, "sharpness", fw);
+    if (!(m.sharpness > 0 && m.sharpness <= 1)) throw Error(fw, "\"sharpness\" must be in (0, 1]");
+  } else if (type == "checker") {
+    check_keys(f, {"type", "alt", "squares", "margin"}, fw);
+    m.type = FieldType::Checker;
+    Vec2 sq = vec<2>(f, "squares", fw);
+    m.cols = static_cast<int>(sq.x);
+    m.rows = static_cast<int>(sq.y);
+    if (m.cols < 1 || m.rows < 1 || m.cols != sq.x || m.rows != sq.y)
+      throw Error(fw, "\"squares\" must be two positive integers");
+    if (f.contains("margin")) m.margin = number(f, "margin", fw);
+    if (!(m.margin >= 0 && m.margin < 0.5)) throw Error(fw, "\"margin\" must be in [0, 0.5)");
+  } else {
+    throw Error(fw, "unknown field type \"" + type + "\" (expected uv_waves or checker)");
+  }
+  return m;
+}
+
+json MaterialField::to_json() const {
+  json j = brdf_json(base);
+  if (type == FieldType::Constant) return j;
+  json f;
+  f["alt"] = brdf_json(alt);
+  if (type == FieldType::UvWaves) {
+    f["type"] = "uv_waves";
+    f["frequency"] = {frequency.x, frequency.y};
+    f["phase"] = {phase.x, phase.y};
+    f["sharpness"] = sharpness;
+  } else {
+    f["type"] = "checker";
+    f["squares"] = {cols, rows};
+    f["margin"] = margin;
+  }
+  j["field"] = f;
+  return j;
+}
+
+}  // namespace cider

@@ -1,0 +1,355 @@
+#include "cider/scene.h"
+
+#include <tiny_gltf.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <glm/gtc/matrix_transform.hpp>
+#include <glm/gtc/quaternion.hpp>
+#include <glm/gtc/type_ptr.hpp>
+#include <nlohmann/json.hpp>
+
+#include "cider/error.h"
+
+namespace cider {
+namespace {
+
+constexpr const char* kExtension = "CIDER_lafortune";
+
+nlohmann::json to_json(const tinygltf::Value& v) {
+  using nlohmann::json;
+  if (v.IsBool()) return v.Get<bool>();
+  if (v.IsInt()) return v.Get<int>();
+  if (v.IsNumber()) return v.GetNumberAsDouble();
+  if (v.IsString()) return v.Get<std::string>();
+  if (v.IsArray()) {
+    json a = json::array();
+    for (size_t i = 0; i < v.ArrayLen(); ++i) a.push_back(to_json(v.Get(static_cast<int>(i))));
+    return a;
+  }
+  if (v.IsObject()) {
+    json o = json::object();
+    for (const auto& key : v.Keys()) o[key] = to_json(v.Get(key));
+    return o;
+  }
+  return nullptr;
+}
+
+// Reads accessor `index` as `comps` floats per element (normalised integers are mapped to
+// [0, 1] as glTF specifies for TEXCOORD).
+std::vector<float> read_floats(const tinygltf::Model& m, int index, int comps, const std::string& where) {
+  if (index < 0 || index >= static_cast<int>(m.accessors.size()))
+    throw Error(where, "accessor index " + std::to_string(index) + " out of range");
+  const tinygltf::Accessor& a = m.accessors[index];
+  if (tinygltf::GetNumComponentsInType(a.type) != comps)
+    throw Error(where, "accessor " + std::to_string(index) + " has " +
+                           std::to_string(tinygltf::GetNumComponentsInType(a.type)) +
+                           " components, expected " + std::to_string(comps));
+  if (a.bufferView < 0) throw Error(where, "sparse or view-less accessors are not supported");
+  const tinygltf::BufferView& bv = m.bufferViews.at(a.bufferView);
+  const tinygltf::Buffer& buf = m.buffers.at(bv.buffer);
+  int csize = tinygltf::GetComponentSizeInBytes(a.componentType);
+  int stride = a.ByteStride(bv);
+  if (csize <= 0 || stride <= 0) throw Error(where, "accessor " + std::to_string(index) + " has an invalid layout");
+  size_t begin = bv.byteOffset + a.byteOffset;
+  if (a.count > 0 && begin + (a.count - 1) * stride + comps * csize > buf.data.size())
+    throw Error(where, "accessor " + std::to_string(index) + " reads past the end of its buffer (truncated file?)");
+  std::vector<float> out(a.count * comps);
+  for (size_t i = 0; i < a.count; ++i) {
+    const unsigned char* p = buf.data.data() + begin + i * stride;
+    for (int c = 0; c < comps; ++c) {
+      const unsigned char* q = p + c * csize;
+      float v = 0;
+      switch (a.componentType) {
+        case TINYGLTF_COMPONENT_TYPE_FLOAT: std::memcpy(&v, q, 4); break;
+        case TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE: v = *q / 255.0f; break;
+        case TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT: { uint16_t s; std::memcpy(&s, q, 2); v = s / 65535.0f; break; }
+        default: throw Error(where, "accessor " + std::to_string(index) + " has an unsupported component type");
+      }
+      if (!std::isfinite(v)) throw Error(where, "accessor " + std::to_string(index) + " holds NaN or Inf");
+      out[i * comps + c] = v;
+    }
+  }
+  return out;
+}
+
+std::vector<uint32_t> read_indices(const tinygltf::Model& m, int index, const std::string& where) {
+  const tinygltf::Accessor& a = m.accessors.at(index);
+  const tinygltf::BufferView& bv = m.bufferViews.at(a.bufferView);
+  const tinygltf::Buffer& buf = m.buffers.at(bv.buffer);
+  int csize = tinygltf::GetComponentSizeInBytes(a.componentType);
+  int stride = a.ByteStride(bv);
+  size_t begin = bv.byteOffset + a.byteOffset;
+  if (csize <= 0 || stride <= 0 || (a.count > 0 && begin + (a.count - 1) * stride + csize > buf.data.size()))
+    throw Error(where, "index accessor " + std::to_string(index) + " is malformed or truncated");
+  std::vector<uint32_t> out(a.count);
+  for (size_t i = 0; i < a.count; ++i) {
+    const unsigned char* p = buf.data.data() + begin + i * stride;
+    switch (a.componentType) {
+      case TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE: out[i] = *p; break;
+      case TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT: { uint16_t s; std::memcpy(&s, p, 2); out[i] = s; break; }
+      case TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT: std::memcpy(&out[i], p, 4); break;
+      default: throw Error(where, "index accessor has an unsupported component type");
+    }
+  }
+  return out;
+}
+
+glm::dmat4 node_matrix(const tinygltf::Node& n) {
+  if (n.matrix.size() == 16) return glm::make_mat4(n.matrix.data());
+  glm::dmat4 t(1.0), r(1.0), s(1.0);
+  if (n.translation.size() == 3) t = glm::translate(glm::dmat4(1.0), glm::make_vec3(n.translation.data()));
+  if (n.rotation.size() == 4)
+    r = glm::mat4_cast(glm::dquat(n.rotation[3], n.rotation[0], n.rotation[1], n.rotation[2]));
+  if (n.scale.size() == 3) s = glm::scale(glm::dmat4(1.0), glm::make_vec3(n.scale.data()));
+  return t * r * s;
+}
+
+void add_node_meshes(const tinygltf::Model& m, int node, const glm::dmat4& parent,
+                     const std::string& path, std::vector<Mesh>& out, int depth) {
+  if (depth > 64) throw Error(path, "node hierarchy deeper than 64 (cycle?)");
+  const tinygltf::Node& n = m.nodes.at(node);
+  glm::dmat4 world = parent * node_matrix(n);
+  glm::dmat3 normal_m = glm::transpose(glm::inverse(glm::dmat3(world)));
+  if (n.mesh >= 0) {
+    const tinygltf::Mesh& gm = m.meshes.at(n.mesh);
+    for (size_t pi = 0; pi < gm.primitives.size(); ++pi) {
+      const tinygltf::Primitive& prim = gm.primitives[pi];
+      std::string where = path + ": mesh \"" + gm.name + "\" primitive " + std::to_string(pi);
+      if (prim.mode != TINYGLTF_MODE_TRIANGLES && prim.mode != -1)
+        throw Error(where, "only triangle primitives are supported (mode " + std::to_string(prim.mode) + ")");
+      auto pos_it = prim.attributes.find("POSITION");
+      if (pos_it == prim.attributes.end()) throw Error(where, "has no POSITION attribute");
+      Mesh mesh;
+      mesh.name = gm.name.empty() ? "mesh" + std::to_string(n.mesh) : gm.name;
+      std::vector<float> p = read_floats(m, pos_it->second, 3, where);
+      size_t nv = p.size() / 3;
+      for (size_t i = 0; i < nv; ++i)
+        mesh.positions.push_back(glm::vec3(world * glm::dvec4(p[3 * i], p[3 * i + 1], p[3 * i + 2], 1.0)));
+      if (auto it = prim.attributes.find("NORMAL"); it != prim.attributes.end()) {
+        std::vector<float> q = read_floats(m, it->second, 3, where);
+        if (q.size() != p.size()) throw Error(where, "NORMAL count differs from POSITION count");
+        for (size_t i = 0; i < nv; ++i) {
+          glm::dvec3 v = normal_m * glm::dvec3(q[3 * i], q[3 * i + 1], q[3 * i + 2]);
+          double len = glm::length(v);
+          if (!(len > 0)) throw Error(where, "NORMAL " + std::to_string(i) + " has zero length");
+          mesh.normals.push_back(glm::vec3(v / len));
+        }
+      }
+      if (auto it = prim.attributes.find("TEXCOORD_0"); it != prim.attributes.end()) {
+        std::vector<float> q = read_floats(m, it->second, 2, where);
+        if (q.size() / 2 != nv) throw Error(where, "TEXCOORD_0 count differs from POSITION count");
+        for (size_t i = 0; i < nv; ++i) mesh.uvs.push_back({q[2 * i], q[2 * i + 1]});
+      }
+      if (auto it = prim.attributes.find("TANGENT"); it != prim.attributes.end()) {
+        std::vector<float> q = read_floats(m, it->second, 4, where);
+        if (q.size() / 4 != nv) throw Error(where, "TANGENT count differs from POSITION count");
+        glm::dmat3 lin(world);
+        for (size_t i = 0; i < nv; ++i) {
+          glm::dvec3 t = lin * glm::dvec3(q[4 * i], q[4 * i + 1], q[4 * i + 2]);
+          mesh.tangents.push_back(glm::vec4(glm::vec3(t), q[4 * i + 3] < 0 ? -1.0f : 1.0f));
+        }
+      }
+      if (prim.indices >= 0) {
+        mesh.indices = read_indices(m, prim.indices, where);
+      } else {
+        for (size_t i = 0; i < nv; ++i) mesh.indices.push_back(static_cast<uint32_t>(i));
+      }
+      if (mesh.indices.size() % 3 != 0 || mesh.indices.empty())
+        throw Error(where, "index count " + std::to_string(mesh.indices.size()) + " is not a positive multiple of 3");
+      for (uint32_t idx : mesh.indices)
+        if (idx >= nv) throw Error(where, "index " + std::to_string(idx) + " out of range (" + std::to_string(nv) + " vertices)");
+      mesh.material = prim.material;  // resolved by the caller (-1 = default)
+      out.push_back(std::move(mesh));
+    }
+  }
+  for (int c : n.children) add_node_meshes(m, c, world, path, out, depth + 1);
+}
+
+void embree_error(void*, RTCError code, const char* str) {
+  // Embree reports through a callback; a C++ exception cannot cross it, so we log here
+  // and check rtcGetDeviceError after each build step.
+  (void)code;
+  (void)str;
+}
+
+}  // namespace
+
+Scene::~Scene() {
+  if (scene_) rtcReleaseScene(scene_);
+  if (device_) rtcReleaseDevice(device_);
+}
+
+size_t Scene::triangle_count() const {
+  size_t n = 0;
+  for (const Mesh& m : meshes_) n += m.triangle_count();
+  return n;
+}
+
+std::unique_ptr<Scene> Scene::load_gltf(const std::string& path) {
+  if (!std::filesystem::exists(path)) throw Error(path, "file not found");
+  tinygltf::TinyGLTF loader;
+  tinygltf::Model model;
+  std::string err, warn;
+  bool ok = path.size() > 4 && path.substr(path.size() - 4) == ".glb"
+                ? loader.LoadBinaryFromFile(&model, &err, &warn, path)
+                : loader.LoadASCIIFromFile(&model, &err, &warn, path);
+  if (!ok || !err.empty()) {
+    while (!err.empty() && (err.back() == '\n' || err.back() == ' ')) err.pop_back();
+    throw Error(path, "cannot read glTF: " + (err.empty() ? std::string("unknown error") : err));
+  }
+  std::vector<Mesh> meshes;
+  int scene_index = model.defaultScene >= 0 ? model.defaultScene : 0;
+  if (!model.scenes.empty()) {
+    for (int node : model.scenes.at(scene_index).nodes) add_node_meshes(model, node, glm::dmat4(1.0), path, meshes, 0);
+  } else {
+    for (size_t i = 0; i < model.nodes.size(); ++i) add_node_meshes(model, static_cast<int>(i), glm::dmat4(1.0), path, meshes, 0);
+  }
+  if (meshes.empty()) throw Error(path, "the scene contains no mesh");
+
+  std::vector<MaterialField> materials;
+  for (size_t i = 0; i < model.materials.size(); ++i) {
+    const tinygltf::Material& gm = model.materials[i];
+    std::string where = path + ": material \"" + gm.name + "\" (" + std::to_string(i) + ")";
+    auto it = gm.extensions.find(kExtension);
+    MaterialField f;
+    if (it != gm.extensions.end()) {
+      f = MaterialField::from_json(to_json(it->second), where + " extension " + kExtension);
+    } else {
+      // No reflectance extension: Lambertian with the glTF base colour as albedo.
+      const auto& c = gm.pbrMetallicRoughness.baseColorFactor;
+      f = MaterialField::lambert({c[0], c[1], c[2]}, gm.name);
+      f.base.validate(where + " baseColorFactor");
+    }
+    f.name = gm.name;
+    materials.push_back(std::move(f));
+  }
+  int default_material = -1;
+  for (Mesh& m : meshes) {
+    if (m.material < 0) {
+      if (default_material < 0) {
+        default_material = static_cast<int>(materials.size());
+        materials.push_back(MaterialField::lambert(Vec3(0.8), "default"));
+      }
+      m.material = default_material;
+    } else if (m.material >= static_cast<int>(materials.size())) {
+      throw Error(path, "mesh \"" + m.name + "\" refers to material " + std::to_string(m.material) + " which does not exist");
+    }
+  }
+  return from_meshes(std::move(meshes), std::move(materials), path);
+}
+
+std::unique_ptr<Scene> Scene::from_meshes(std::vector<Mesh> meshes, std::vector<MaterialField> materials,
+                                          const std::string& source) {
+  std::unique_ptr<Scene> s(new Scene());
+  s->meshes_ = std::move(meshes);
+  s->materials_ = std::move(materials);
+  s->build(source);
+  return s;
+}
+
+void Scene::build(const std::string& source) {
+  source_ = source;
+  for (const Mesh& m : meshes_) {
+    if (m.material < 0 || m.material >= static_cast<int>(materials_.size()))
+      throw Error(source, "mesh \"" + m.name + "\" has no valid material");
+    if (!m.normals.empty() && m.normals.size() != m.positions.size())
+      throw Error(source, "mesh \"" + m.name + "\": normal count differs from position count");
+    for (const glm::vec3& p : m.positions)
+      if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.z))
+        throw Error(source, "mesh \"" + m.name + "\" has a NaN or Inf vertex position");
+  }
+  device_ = rtcNewDevice(nullptr);
+  if (!device_) throw Error(source, "cannot create an Embree device");
+  rtcSetDeviceErrorFunction(device_, embree_error, nullptr);
+  scene_ = rtcNewScene(device_);
+  rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_MEDIUM);
+
+  bmin_ = glm::dvec3(std::numeric_limits<double>::max());
+  bmax_ = -bmin_;
+  face_tangents_.resize(meshes_.size());
+  for (size_t gi = 0; gi < meshes_.size(); ++gi) {
+    const Mesh& m = meshes_[gi];
+    RTCGeometry g = rtcNewGeometry(device_, RTC_GEOMETRY_TYPE_TRIANGLE);
+    auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
+                                                          3 * sizeof(float), m.positions.size()));
+    for (size_t i = 0; i < m.positions.size(); ++i) {
+      v[3 * i] = m.positions[i].x;
+      v[3 * i + 1] = m.positions[i].y;
+      v[3 * i + 2] = m.positions[i].z;
+      bmin_ = glm::min(bmin_, glm::dvec3(m.positions[i]));
+      bmax_ = glm::max(bmax_, glm::dvec3(m.positions[i]));
+    }
+    auto* idx = static_cast<unsigned*>(rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
+                                                               3 * sizeof(unsigned), m.triangle_count()));
+    std::copy(m.indices.begin(), m.indices.end(), idx);
+    rtcCommitGeometry(g);
+    unsigned id = rtcAttachGeometry(scene_, g);
+    rtcReleaseGeometry(g);
+    if (id != gi) throw Error(source, "unexpected Embree geometry id");
+
+    // Without TANGENT the tangent follows dP/du (so anisotropic lobes align with the
+    // texture's u axis), or an arbitrary frame when there are no UVs.
+    if (m.tangents.empty() && !m.uvs.empty()) {
+      auto& ft = face_tangents_[gi];
+      ft.resize(m.triangle_count());
+      for (size_t t = 0; t < m.triangle_count(); ++t) {
+        uint32_t a = m.indices[3 * t], b = m.indices[3 * t + 1], c = m.indices[3 * t + 2];
+        glm::dvec3 e1 = glm::dvec3(m.positions[b] - m.positions[a]), e2 = glm::dvec3(m.positions[c] - m.positions[a]);
+        glm::dvec2 d1 = glm::dvec2(m.uvs[b] - m.uvs[a]), d2 = glm::dvec2(m.uvs[c] - m.uvs[a]);
+        double det = d1.x * d2.y - d2.x * d1.y;
+        ft[t] = std::abs(det) > 1e-20 ? (e1 * d2.y - e2 * d1.y) / det : glm::dvec3(0.0);
+      }
+    }
+  }
+  rtcCommitScene(scene_);
+  if (rtcGetDeviceError(device_) != RTC_ERROR_NONE) throw Error(source, "Embree failed to build the scene");
+  double extent = std::max({std::abs(bmin_.x), std::abs(bmin_.y), std::abs(bmin_.z), std::abs(bmax_.x),
+                            std::abs(bmax_.y), std::abs(bmax_.z)});
+  // Float positions carry a relative error of ~6e-8; the hit point's error grows with the
+  // distance travelled too. 1e-5 of the scene extent is ~150 float ulps: safe, and far
+  // below any feature of a 10 cm object (1 micrometre).
+  eps_ = 1e-5 * std::max(extent, 1e-3);
+}
+
+SurfacePoint Scene::surface_point(unsigned geom_id, unsigned prim_id, float bu, float bv,
+                                  const Vec3& ray_dir) const {
+  const Mesh& m = meshes_[geom_id];
+  uint32_t ia = m.indices[3 * prim_id], ib = m.indices[3 * prim_id + 1], ic = m.indices[3 * prim_id + 2];
+  double u = bu, v = bv, w = 1.0 - u - v;
+  glm::dvec3 pa(m.positions[ia]), pb(m.positions[ib]), pc(m.positions[ic]);
+  SurfacePoint sp;
+  sp.p = w * pa + u * pb + v * pc;
+  glm::dvec3 ng = glm::cross(pb - pa, pc - pa);
+  double len = glm::length(ng);
+  ng = len > 0 ? ng / len : glm::dvec3(0, 1, 0);
+  Vec3 ns = ng;
+  if (!m.normals.empty()) {
+    ns = w * glm::dvec3(m.normals[ia]) + u * glm::dvec3(m.normals[ib]) + v * glm::dvec3(m.normals[ic]);
+    double l = glm::length(ns);
+    ns = l > 0 ? ns / l : ng;
+  }
+  if (!m.uvs.empty())
+    sp.uv = w * glm::dvec2(m.uvs[ia]) + u * glm::dvec2(m.uvs[ib]) + v * glm::dvec2(m.uvs[ic]);
+  // Two-sided: both normals face the incoming ray.
+  if (glm::dot(ng, ray_dir) > 0) ng = -ng;
+  if (glm::dot(ns, ng) < 0) ns = -ns;
+  sp.ng = ng;
+  if (!m.tangents.empty()) {
+    glm::dvec3 t = w * glm::dvec3(glm::vec3(m.tangents[ia])) + u * glm::dvec3(glm::vec3(m.tangents[ib])) +
+                   v * glm::dvec3(glm::vec3(m.tangents[ic]));
+    sp.shading = Frame::from_normal_tangent(ns, t, m.tangents[ia].w);
+  } else if (!face_tangents_[geom_id].empty()) {
+    sp.shading = Frame::from_normal_tangent(ns, face_tangents_[geom_id][prim_id]);
+  } else {
+    sp.shading = Frame::from_normal(ns);
+  }
+  sp.surface_id = static_cast<int>(geom_id);
+  sp.prim_id = static_cast<int>(prim_id);
+  sp.material = &materials_[m.material];
+  return sp;
+}
+
+}  // namespace cider

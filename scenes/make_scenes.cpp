@@ -1,0 +1,207 @@
+// Generates the bundled scenes (figurine.gltf, calibration_cube.gltf and their .bin files)
+// deterministically. The checked-in files are this program's output; the test
+// `scenes_up_to_date` regenerates them and compares bytes.
+//
+//   cider_make_scenes OUT_DIR
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <numbers>
+#include <string>
+#include <vector>
+
+namespace {
+using nlohmann::json;
+constexpr double kPi = std::numbers::pi;
+
+struct V3 { double x, y, z; };
+V3 operator-(V3 a, V3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+V3 cross(V3 a, V3 b) { return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x}; }
+double dot(V3 a, V3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+V3 normalize(V3 a) { double l = std::sqrt(dot(a, a)); return {a.x / l, a.y / l, a.z / l}; }
+
+struct MeshData {
+  std::vector<float> pos, nrm, uv, tan;
+  std::vector<uint32_t> idx;
+  void vertex(V3 p, V3 n, double u, double v, V3 t) {
+    pos.insert(pos.end(), {float(p.x), float(p.y), float(p.z)});
+    nrm.insert(nrm.end(), {float(n.x), float(n.y), float(n.z)});
+    uv.insert(uv.end(), {float(u), float(v)});
+    tan.insert(tan.end(), {float(t.x), float(t.y), float(t.z), 1.0f});
+  }
+  uint32_t count() const { return uint32_t(pos.size() / 3); }
+};
+
+// Lafortune's Phong-like forward lobe (-Cx = -Cy = Cz = C) with directional albedo about
+// `albedo` at normal incidence: C = (albedo (n + 2) / (2 pi))^(1/n).
+json phong_like_lobe(double albedo, double n) {
+  double c = std::pow(albedo * (n + 2.0) / (2.0 * kPi), 1.0 / n);
+  return {{"C", {-c, -c, c}}, {"n", n}};
+}
+
+// The figurine: a twisted, grooved gourd 10 cm tall standing on the turntable (y = 0).
+// Neck and grooves give concavities and self-shadowing; (u, v) is its UV atlas.
+V3 figurine_point(double u, double v) {
+  const double H = 0.10;
+  double r0 = 0.034 * std::exp(-std::pow((v - 0.32) / 0.25, 2)) + 0.020 * std::exp(-std::pow((v - 0.78) / 0.13, 2)) + 0.008;
+  double close = std::sqrt(std::max(0.0, 1.0 - std::pow(2.0 * v - 1.0, 12)));
+  double groove = 1.0 + 0.14 * std::pow(std::sin(kPi * v), 2) * std::cos(2.0 * kPi * (7.0 * u + 0.8 * v));
+  double r = r0 * close * groove;
+  return {r * std::sin(2.0 * kPi * u), H * v, r * std::cos(2.0 * kPi * u)};
+}
+
+MeshData make_figurine(int nu, int nv) {
+  MeshData m;
+  const double h = 1e-5;
+  auto normal_tangent = [&](double u, double v, V3& n, V3& t) {
+    V3 pu = figurine_point(u + h, v) - figurine_point(u - h, v);
+    V3 pv = figurine_point(u, v + h) - figurine_point(u, v - h);
+    n = normalize(cross(pu, pv));
+    t = normalize(pu);
+  };
+  // Rings j = 1..nv-1 with a duplicated seam column; one pole vertex per u-segment.
+  for (int j = 1; j < nv; ++j)
+    for (int i = 0; i <= nu; ++i) {
+      double u = double(i) / nu, v = double(j) / nv;
+      V3 n, t;
+      normal_tangent(u, v, n, t);
+      m.vertex(figurine_point(u, v), n, u, v, t);
+    }
+  auto ring = [&](int j, int i) { return uint32_t((j - 1) * (nu + 1) + i); };
+  uint32_t bottom = m.count();
+  for (int i = 0; i < nu; ++i) m.vertex(figurine_point(0, 0), {0, -1, 0}, (i + 0.5) / nu, 0.0, {1, 0, 0});
+  uint32_t top = m.count();
+  for (int i = 0; i < nu; ++i) m.vertex(figurine_point(0, 1), {0, 1, 0}, (i + 0.5) / nu, 1.0, {1, 0, 0});
+  for (int i = 0; i < nu; ++i) m.idx.insert(m.idx.end(), {bottom + i, ring(1, i + 1), ring(1, i)});
+  for (int j = 1; j < nv - 1; ++j)
+    for (int i = 0; i < nu; ++i) {
+      uint32_t a = ring(j, i), b = ring(j, i + 1), c = ring(j + 1, i + 1), d = ring(j + 1, i);
+      m.idx.insert(m.idx.end(), {a, b, c, a, c, d});
+    }
+  for (int i = 0; i < nu; ++i) m.idx.insert(m.idx.end(), {ring(nv - 1, i), ring(nv - 1, i + 1), top + i});
+  return m;
+}
+
+// The calibration cube: 8 cm, resting on the turntable, one primitive (and material) per face.
+std::vector<MeshData> make_cube(double side) {
+  std::vector<MeshData> faces;
+  const V3 normals[6] = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}, {0, 0, 1}, {0, 0, -1}};
+  const V3 tangents[6] = {{0, 0, -1}, {0, 0, 1}, {1, 0, 0}, {1, 0, 0}, {1, 0, 0}, {-1, 0, 0}};
+  const V3 c{0, side / 2, 0};
+  for (int f = 0; f < 6; ++f) {
+    MeshData m;
+    V3 n = normals[f], t = tangents[f], b = cross(n, t);
+    for (int k = 0; k < 4; ++k) {
+      double u = (k == 1 || k == 2) ? 1 : 0, v = (k >= 2) ? 1 : 0;
+      double s = side / 2, a = 2 * u - 1, bb = 2 * v - 1;
+      V3 p{c.x + s * (n.x + a * t.x + bb * b.x), c.y + s * (n.y + a * t.y + bb * b.y), c.z + s * (n.z + a * t.z + bb * b.z)};
+      m.vertex(p, n, u, v, t);
+    }
+    m.idx = {0, 1, 2, 0, 2, 3};
+    faces.push_back(m);
+  }
+  return faces;
+}
+
+// Writes meshes (one glTF mesh with one primitive each, one node each) and materials.
+void write_gltf(const std::filesystem::path& path, const std::vector<MeshData>& meshes,
+                const std::vector<std::string>& names, const std::vector<int>& material_of, const json& materials,
+                const std::string& description) {
+  std::string bin_name = path.stem().string() + ".bin";
+  std::vector<unsigned char> bin;
+  json views = json::array(), accessors = json::array(), gmeshes = json::array(), nodes = json::array();
+  auto add_view = [&](const void* data, size_t bytes, int target) {
+    while (bin.size() % 4) bin.push_back(0);
+    size_t off = bin.size();
+    bin.insert(bin.end(), static_cast<const unsigned char*>(data), static_cast<const unsigned char*>(data) + bytes);
+    views.push_back({{"buffer", 0}, {"byteOffset", off}, {"byteLength", bytes}, {"target", target}});
+    return int(views.size() - 1);
+  };
+  for (size_t mi = 0; mi < meshes.size(); ++mi) {
+    const MeshData& m = meshes[mi];
+    std::vector<float> lo(3, 1e30f), hi(3, -1e30f);
+    for (size_t i = 0; i < m.pos.size(); ++i) {
+      lo[i % 3] = std::min(lo[i % 3], m.pos[i]);
+      hi[i % 3] = std::max(hi[i % 3], m.pos[i]);
+    }
+    auto accessor = [&](int view, int comp, size_t count, const char* type, json extra = json::object()) {
+      json a = {{"bufferView", view}, {"componentType", comp}, {"count", count}, {"type", type}};
+      a.update(extra);
+      accessors.push_back(a);
+      return int(accessors.size() - 1);
+    };
+    int vp = add_view(m.pos.data(), m.pos.size() * 4, 34962);
+    int ap = accessor(vp, 5126, m.count(), "VEC3", {{"min", lo}, {"max", hi}});
+    int an = accessor(add_view(m.nrm.data(), m.nrm.size() * 4, 34962), 5126, m.count(), "VEC3");
+    int au = accessor(add_view(m.uv.data(), m.uv.size() * 4, 34962), 5126, m.count(), "VEC2");
+    int at = accessor(add_view(m.tan.data(), m.tan.size() * 4, 34962), 5126, m.count(), "VEC4");
+    int ai = accessor(add_view(m.idx.data(), m.idx.size() * 4, 34963), 5125, m.idx.size(), "SCALAR");
+    gmeshes.push_back({{"name", names[mi]},
+                       {"primitives", {{{"attributes", {{"POSITION", ap}, {"NORMAL", an}, {"TEXCOORD_0", au}, {"TANGENT", at}}},
+                                        {"indices", ai}, {"material", material_of[mi]}, {"mode", 4}}}}});
+    nodes.push_back({{"name", names[mi]}, {"mesh", mi}});
+  }
+  json node_ids = json::array();
+  for (size_t i = 0; i < nodes.size(); ++i) node_ids.push_back(i);
+  json g = {{"asset", {{"version", "2.0"}, {"generator", "cider_make_scenes"}, {"extras", {{"description", description}}}}},
+            {"extensionsUsed", {"CIDER_lafortune"}},
+            {"scene", 0},
+            {"scenes", {{{"nodes", node_ids}}}},
+            {"nodes", nodes},
+            {"meshes", gmeshes},
+            {"materials", materials},
+            {"buffers", {{{"uri", bin_name}, {"byteLength", bin.size()}}}},
+            {"bufferViews", views},
+            {"accessors", accessors}};
+  std::ofstream(path) << g.dump(1) << "\n";
+  std::ofstream(path.parent_path() / bin_name, std::ios::binary).write(reinterpret_cast<const char*>(bin.data()), bin.size());
+}
+
+json material(const std::string& name, const json& lafortune, const std::vector<double>& base_color) {
+  return {{"name", name},
+          {"pbrMetallicRoughness", {{"baseColorFactor", {base_color[0], base_color[1], base_color[2], 1.0}},
+                                    {"metallicFactor", 0.0}, {"roughnessFactor", 0.3}}},
+          {"extensions", {{"CIDER_lafortune", lafortune}}}};
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc != 2) {
+    std::fprintf(stderr, "usage: %s OUT_DIR\n", argv[0]);
+    return 2;
+  }
+  std::filesystem::path out(argv[1]);
+  std::filesystem::create_directories(out);
+
+  // Glazed ceramic: a celadon glaze and an iron-brown glaze blended by a uv wave field;
+  // each has a broad lobe and a sharp highlight lobe (paper, section 1).
+  json celadon = {{"rho_d", {0.42, 0.55, 0.45}}, {"lobes", {phong_like_lobe(0.10, 12.0), phong_like_lobe(0.25, 300.0)}}};
+  json iron = {{"rho_d", {0.35, 0.20, 0.10}}, {"lobes", {phong_like_lobe(0.08, 8.0), phong_like_lobe(0.20, 150.0)}}};
+  json glaze = celadon;
+  glaze["field"] = {{"type", "uv_waves"}, {"alt", iron}, {"frequency", {3.0, 2.0}}, {"phase", {0.0, 0.1}}, {"sharpness", 0.35}};
+  write_gltf(out / "figurine.gltf", {make_figurine(128, 96)}, {"figurine"}, {0},
+             json::array({material("glaze", glaze, {0.42, 0.55, 0.45})}),
+             "Glazed-ceramic figurine: twisted grooved gourd, 10 cm, Lambert + 2 Lafortune lobes varying over uv");
+
+  // Calibration cube: matte paper with a black checker inset on each face; each face has
+  // its own board size so that faces (and their orientation) can be told apart.
+  const int squares[6][2] = {{7, 6}, {8, 6}, {9, 6}, {7, 5}, {8, 5}, {9, 5}};
+  const char* face_names[6] = {"face_px", "face_nx", "face_py", "face_ny", "face_pz", "face_nz"};
+  json mats = json::array();
+  std::vector<std::string> names;
+  std::vector<int> mat_of;
+  for (int f = 0; f < 6; ++f) {
+    json m = {{"rho_d", {0.80, 0.80, 0.80}},
+              {"field", {{"type", "checker"}, {"alt", {{"rho_d", {0.04, 0.04, 0.04}}}},
+                         {"squares", {squares[f][0], squares[f][1]}}, {"margin", 0.08}}}};
+    mats.push_back(material(std::string("checker_") + face_names[f], m, {0.8, 0.8, 0.8}));
+    names.push_back(face_names[f]);
+    mat_of.push_back(f);
+  }
+  write_gltf(out / "calibration_cube.gltf", make_cube(0.08), names, mat_of, mats,
+             "Calibration cube: 8 cm, diffuse, checker board inset on each face (sizes differ per face)");
+  return 0;
+}

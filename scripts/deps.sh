@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Installs the Debian packages the project needs, only those that are missing.
+# Sourced by scripts/test and scripts/demo; safe to run repeatedly.
+set -euo pipefail
+
+CIDER_PACKAGES=(
+  build-essential cmake ninja-build pkg-config
+  libembree-dev          # ray tracing kernels (Embree 3.13)
+  libopenimageio-dev     # EXR/PNG image I/O
+  libopenexr-dev
+  libglm-dev
+  libtinygltf-dev        # glTF 2.0 loader
+  libeigen3-dev
+  libgtest-dev
+  libtbb-dev             # oneTBB parallelism
+  nlohmann-json3-dev
+  libcli11-dev
+  libbenchmark-dev
+)
+
+cider_install_deps() {
+  local missing=()
+  for p in "${CIDER_PACKAGES[@]}"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  done
+  if [ ${#missing[@]} -gt 0 ]; then
+    echo "[deps] installing: ${missing[*]}" >&2
+    local sudo=""
+    [ "$(id -u)" -ne 0 ] && sudo="sudo"
+    $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -qq
+    $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}"
+  fi
+}
+
+cider_build() {
+  local root
+  root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+  cmake -S "$root" -B "$root/build" -G Ninja -DCMAKE_BUILD_TYPE=Release >/dev/null
+  cmake --build "$root/build" -j "$(nproc)"
+}
