@@ -1,0 +1,265 @@
+// The Lambert + Lafortune BRDF: values against the formula, reciprocity, clamping, the
+// sampling density (integral, chi-square against the histogram, albedo consistency) and
+// numerical stability of very sharp lobes.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "cider/error.h"
+#include "cider/lafortune.h"
+#include "test_util.h"
+
+using namespace cider;
+using cider::test::kPi;
+
+namespace {
+
+Lafortune glaze() {  // the figurine's celadon glaze: broad lobe + sharp highlight
+  Lafortune b;
+  b.rho_d = {0.42, 0.55, 0.45};
+  b.lobe_count = 2;
+  double c1 = std::pow(0.10 * 14 / (2 * kPi), 1.0 / 12), c2 = std::pow(0.25 * 302 / (2 * kPi), 1.0 / 300);
+  b.lobes[0] = {-c1, -c1, c1, 12};
+  b.lobes[1] = {-c2, -c2, c2, 300};
+  return b;
+}
+
+Lafortune sharp_lobe_only(double n) {
+  Lafortune b;
+  b.rho_d = Vec3(0.0);
+  b.lobe_count = 1;
+  double c = std::pow((n + 2) / (2 * kPi), 1.0 / n);
+  b.lobes[0] = {-c, -c, c, n};
+  return b;
+}
+
+Vec3 dir(double theta, double phi) {
+  return {std::sin(theta) * std::cos(phi), std::sin(theta) * std::sin(phi), std::cos(theta)};
+}
+
+// Integrates g over the sphere in a frame around `axis`, with polar steps that crowd near
+// the axis (theta = pi t^2) so sharp lobes around it are resolved.
+template <class G>
+double sphere_integral(const Vec3& axis, G&& g, int n_theta = 3000, int n_phi = 360) {
+  Frame f = Frame::from_normal(axis);
+  double sum = 0;
+  for (int i = 0; i < n_theta; ++i) {
+    double t0 = double(i) / n_theta, t1 = double(i + 1) / n_theta, tm = 0.5 * (t0 + t1);
+    double theta = kPi * tm * tm, dtheta = kPi * (t1 * t1 - t0 * t0);
+    double ring = 0;
+    for (int j = 0; j < n_phi; ++j) ring += g(f.to_world(dir(theta, 2 * kPi * (j + 0.5) / n_phi)));
+    sum += ring * std::sin(theta) * dtheta * (2 * kPi / n_phi);
+  }
+  return sum;
+}
+
+Vec3 lobe_axis(const LafortuneLobe& l, const Vec3& wo) {
+  return glm::normalize(Vec3{l.cx * wo.x, l.cy * wo.y, l.cz * wo.z});
+}
+
+}  // namespace
+
+TEST(Lafortune, EvaluatesTheFormula) {
+  Lafortune b;
+  b.rho_d = {0.3, 0.5, 0.7};
+  b.lobe_count = 2;
+  b.lobes[0] = {-0.9, -0.8, 0.95, 10};
+  b.lobes[1] = {0.5, 0.5, 0.6, 3.5};
+  Vec3 wi = glm::normalize(Vec3{0.3, -0.2, 0.9}), wo = glm::normalize(Vec3{-0.4, 0.1, 0.8});
+  double base0 = -0.9 * wi.x * wo.x - 0.8 * wi.y * wo.y + 0.95 * wi.z * wo.z;
+  double base1 = 0.5 * wi.x * wo.x + 0.5 * wi.y * wo.y + 0.6 * wi.z * wo.z;
+  ASSERT_GT(base0, 0);
+  ASSERT_GT(base1, 0);
+  double spec = std::pow(base0, 10) + std::pow(base1, 3.5);
+  Vec3 f = b.eval(wi, wo);
+  for (int c = 0; c < 3; ++c) EXPECT_NEAR(f[c], b.rho_d[c] / kPi + spec, 1e-13 * f[c]);
+  // Below either horizon the BRDF is zero.
+  EXPECT_EQ(b.eval({wi.x, wi.y, -wi.z}, wo), Vec3(0.0));
+  EXPECT_EQ(b.eval(wi, {wo.x, wo.y, -wo.z}), Vec3(0.0));
+}
+
+TEST(Lafortune, NegativeBaseIsClampedToZero) {
+  Lafortune b;
+  b.lobe_count = 1;
+  Vec3 wi = glm::normalize(Vec3{0.6, 0.0, 0.8}), wo = glm::normalize(Vec3{0.6, 0.0, 0.8});
+  // Forward lobe (Cx < 0) at retro-reflection has a negative base: exactly 0 for any n,
+  // no NaN for non-integer n and no mirrored lobe for even n.
+  for (double n : {2.0, 2.5, 7.3, 1e4}) {
+    b.lobes[0] = {-1.0, -1.0, 0.2, n};
+    double v = Lafortune::lobe_value(b.lobes[0], wi, wo);
+    EXPECT_EQ(v, 0.0) << "n = " << n;
+    EXPECT_FALSE(std::isnan(b.eval(wi, wo).x));
+  }
+}
+
+TEST(Lafortune, IsReciprocal) {
+  Lafortune b = glaze();
+  std::mt19937_64 g(3);
+  for (int k = 0; k < 10000; ++k) {
+    Vec3 wi = test::random_hemisphere(g), wo = test::random_hemisphere(g);
+    Vec3 a = b.eval(wi, wo), c = b.eval(wo, wi);
+    for (int ch = 0; ch < 3; ++ch) ASSERT_NEAR(a[ch], c[ch], 1e-12 * std::max(1.0, a[ch]));
+  }
+}
+
+TEST(Lafortune, PdfIntegratesToOneOverTheSphere) {
+  for (double wo_theta : {0.2, 0.9, 1.45}) {  // 1.45 rad: grazing view
+    Vec3 wo = dir(wo_theta, 0.7);
+    for (const Lafortune& b : {glaze(), sharp_lobe_only(1e4)}) {
+      Vec3 axis = lobe_axis(b.lobes[b.lobe_count - 1], wo);
+      double total = sphere_integral(axis, [&](const Vec3& w) { return b.pdf(wo, w); });
+      EXPECT_NEAR(total, 1.0, 2e-3) << "wo theta " << wo_theta << " lobes " << b.lobe_count;
+    }
+  }
+}
+
+// Chi-square test of the sampled directions against the density (as pbrt and Mitsuba do):
+// bins in a frame around the sharp lobe's axis, expected counts by quadrature of pdf over
+// each bin; draws that fall below the horizon are counted in one extra bin.
+TEST(Lafortune, SamplesMatchThePdfChiSquare) {
+  for (double wo_theta : {0.3, 1.3}) {
+    Lafortune b = glaze();
+    Vec3 wo = dir(wo_theta, 0.4);
+    Frame f = Frame::from_normal(lobe_axis(b.lobes[1], wo));
+    const int NT = 24, NP = 32, N = 1'000'000;
+    auto theta_of = [](double t) { return kPi * t * t; };
+    std::vector<double> expected(NT * NP + 1, 0.0), observed(NT * NP + 1, 0.0);
+    double upper_mass = 0;
+    for (int i = 0; i < NT; ++i)
+      for (int j = 0; j < NP; ++j) {
+        const int S = 12;
+        double sum = 0;
+        for (int a = 0; a < S; ++a)
+          for (int c = 0; c < S; ++c) {
+            double t0 = (i + double(a) / S) / NT, t1 = (i + double(a + 1) / S) / NT, tm = 0.5 * (t0 + t1);
+            double th = theta_of(tm), dth = theta_of(t1) - theta_of(t0);
+            double ph = 2 * kPi * (j + (c + 0.5) / S) / NP, dph = 2 * kPi / (NP * S);
+            Vec3 w = f.to_world(dir(th, ph));
+            if (w.z > 0) sum += b.pdf(wo, w) * std::sin(th) * dth * dph;
+          }
+        expected[i * NP + j] = sum * N;
+        upper_mass += sum;
+      }
+    expected[NT * NP] = (1.0 - upper_mass) * N;
+    std::mt19937_64 g(11);
+    std::uniform_real_distribution<double> U(0, 1);
+    for (int k = 0; k < N; ++k) {
+      auto s = b.sample(wo, U(g), U(g), U(g));
+      if (!s) {
+        observed[NT * NP] += 1;
+        continue;
+      }
+      Vec3 l = f.to_local(s->wi);
+      double th = std::acos(std::clamp(l.z, -1.0, 1.0));
+      double ph = std::atan2(l.y, l.x);
+      if (ph < 0) ph += 2 * kPi;
+      int i = std::min(NT - 1, int(std::sqrt(th / kPi) * NT)), j = std::min(NP - 1, int(ph / (2 * kPi) * NP));
+      observed[i * NP + j] += 1;
+    }
+    // Pool bins with small expectations, then compare with the chi-square quantile.
+    double chi2 = 0, pool_e = 0, pool_o = 0;
+    int dof = -1;
+    for (size_t k = 0; k < expected.size(); ++k) {
+      if (expected[k] < 5) {
+        pool_e += expected[k];
+        pool_o += observed[k];
+        continue;
+      }
+      chi2 += (observed[k] - expected[k]) * (observed[k] - expected[k]) / expected[k];
+      ++dof;
+    }
+    if (pool_e >= 5) {
+      chi2 += (pool_o - pool_e) * (pool_o - pool_e) / pool_e;
+      ++dof;
+    } else {
+      EXPECT_LT(pool_o, 20) << "samples where the density says there are none";
+    }
+    // Wilson-Hilferty quantile at significance 1e-4 (z = 3.719).
+    double k = dof, z = 3.719;
+    double crit = k * std::pow(1 - 2 / (9 * k) + z * std::sqrt(2 / (9 * k)), 3);
+    EXPECT_LT(chi2, crit) << "wo theta " << wo_theta << " dof " << dof;
+  }
+}
+
+// E[f cos / pdf] under the sampler equals the albedo integral computed by quadrature.
+TEST(Lafortune, SampleWeightsEstimateTheAlbedo) {
+  Lafortune b = glaze();
+  for (double wo_theta : {0.2, 1.2}) {
+    Vec3 wo = dir(wo_theta, 1.1);
+    double truth = sphere_integral(lobe_axis(b.lobes[1], wo), [&](const Vec3& w) { return w.z > 0 ? b.eval(w, wo).y * w.z : 0.0; });
+    std::mt19937_64 g(5);
+    std::uniform_real_distribution<double> U(0, 1);
+    const int N = 400000;
+    double sum = 0, sum2 = 0;
+    for (int k = 0; k < N; ++k) {
+      auto s = b.sample(wo, U(g), U(g), U(g));
+      double w = s ? s->f.y * s->wi.z / s->pdf : 0.0;
+      ASSERT_TRUE(std::isfinite(w));
+      sum += w;
+      sum2 += w * w;
+    }
+    double mean = sum / N, sigma = std::sqrt((sum2 / N - mean * mean) / N);
+    EXPECT_NEAR(mean, truth, 4 * sigma + 1e-3 * truth) << "wo theta " << wo_theta;
+  }
+}
+
+TEST(Lafortune, SharpLobeIsStableAtN1e4) {
+  const double n = 1e4;
+  Lafortune b = sharp_lobe_only(n);
+  Vec3 wo = dir(0.6, 0.3);
+  Vec3 mirror{-wo.x, -wo.y, wo.z};
+  // Peak value C^n = (n + 2) / (2 pi) without overflow.
+  EXPECT_NEAR(b.eval(mirror, wo).x, (n + 2) / (2 * kPi), 1e-6 * (n + 2) / (2 * kPi));
+  // Far from the peak the lobe underflows to exactly 0: no NaN, no Inf.
+  std::mt19937_64 g(9);
+  for (int k = 0; k < 100000; ++k) {
+    Vec3 wi = test::random_hemisphere(g);
+    double v = b.eval(wi, wo).x, p = b.pdf(wo, wi);
+    ASSERT_TRUE(std::isfinite(v) && v >= 0);
+    ASSERT_TRUE(std::isfinite(p) && p >= 0);
+  }
+  // Samples keep the lobe's spread: for a cos^n lobe E[1 - cos a] = 1 / (n + 2); they do
+  // not collapse onto the axis, and their weights are finite.
+  Vec3 axis = lobe_axis(b.lobes[0], wo);
+  std::uniform_real_distribution<double> U(0, 1);
+  const int N = 200000;
+  double sum = 0, sum2 = 0;
+  int on_axis = 0, valid = 0;
+  for (int k = 0; k < N; ++k) {
+    auto s = b.sample(wo, U(g), U(g), U(g));
+    if (!s) continue;
+    ++valid;
+    double w = s->f.x * s->wi.z / s->pdf;
+    ASSERT_TRUE(std::isfinite(w));
+    double d = 1.0 - glm::dot(s->wi, axis);
+    if (d == 0.0) ++on_axis;
+    sum += d;
+    sum2 += d * d;
+  }
+  ASSERT_EQ(valid, N);  // the lobe is far from the horizon
+  double mean = sum / N, sigma = std::sqrt((sum2 / N - mean * mean) / N);
+  EXPECT_NEAR(mean, 1.0 / (n + 2), 4 * sigma);
+  EXPECT_LT(on_axis, N / 1000);
+}
+
+TEST(Lafortune, ValidateRejectsImpossibleParameters) {
+  Lafortune b = glaze();
+  EXPECT_NO_THROW(b.validate("x"));
+  Lafortune bad = b;
+  bad.rho_d.y = 1.5;
+  EXPECT_THROW(bad.validate("x"), Error);
+  bad = b;
+  bad.lobes[0].n = -1;
+  EXPECT_THROW(bad.validate("x"), Error);
+  bad = b;
+  bad.lobes[1].cz = 2.0;
+  bad.lobes[1].n = 5000;  // 2^5000 overflows
+  try {
+    bad.validate("scene.gltf");
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("scene.gltf"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("overflows"), std::string::npos);
+  }
+}

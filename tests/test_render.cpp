@@ -1,0 +1,286 @@
+// The renderer against closed-form radiometry, the camera convention against known
+// projections, and determinism across thread counts.
+#include <gtest/gtest.h>
+#include <tbb/task_arena.h>
+
+#include <cmath>
+#include <cstring>
+
+#include "cider/integrator.h"
+#include "cider/rig.h"
+#include "test_util.h"
+
+using namespace cider;
+using cider::test::kPi;
+
+namespace {
+
+Intrinsics small_intrinsics(int w, int h, double f) {
+  return {w, h, f, f, (w - 1) / 2.0, (h - 1) / 2.0};
+}
+
+// Renders one image of a scene under one lamp.
+ViewResult render(const Scene& s, const PinholeCamera& cam, const Lamp& lamp, RenderSettings rs) {
+  Integrator integ(s, rs);
+  return integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 0);
+}
+
+// The pixel value is the box-filtered average over the pixel's footprint
+// [x-0.5, x+0.5) x [y-0.5, y+0.5): evaluate the closed form on an 8x8 sub-pixel grid.
+// `f(px, py, value)` returns false when the point is not usable (the pixel is skipped).
+template <class F>
+bool box_average(double x, double y, F&& f, double& mean) {
+  const int S = 8;
+  double sum = 0;
+  for (int i = 0; i < S; ++i)
+    for (int j = 0; j < S; ++j) {
+      double v;
+      if (!f(x - 0.5 + (i + 0.5) / S, y - 0.5 + (j + 0.5) / S, v)) return false;
+      sum += v;
+    }
+  mean = sum / (S * S);
+  return true;
+}
+
+}  // namespace
+
+// A Lambertian plane of albedo rho under a point lamp of intensity I has radiance
+// rho/pi * I cos(theta) / d^2 everywhere (no other light path exists).
+TEST(Radiometry, LambertPlaneUnderPointLamp) {
+  const double rho = 0.5;
+  auto scene = test::single_mesh_scene(test::plane_mesh(2.0), MaterialField::lambert(Vec3(rho), "lambert"));
+  // f = 200 px: a pixel covers ~3 mm of the plane, small against the ~0.3 m scale on
+  // which the irradiance varies, so 16 stratified samples converge the box filter.
+  PinholeCamera cam = PinholeCamera::look_at(small_intrinsics(64, 48, 200), {0, 0.6, 0.3}, {0, 0, 0});
+  Lamp lamp{{0.1, 0.4, -0.05}, 2.0, 0.0};
+  ViewResult r = render(*scene, cam, lamp, {.spp = 16, .max_depth = 4, .seed = 3});
+  double max_rel = 0, sum_rel = 0;
+  int n = 0;
+  // Independent truth: intersect the ray through (px, py) with y = 0 ourselves.
+  auto radiance = [&](double px, double py, double& v) {
+    Vec3 eye = cam.center(), d = cam.ray_direction(px, py);
+    Vec3 p = eye + (-eye.y / d.y) * d;
+    if (std::abs(p.x) > 0.95 || std::abs(p.z) > 0.95) return false;
+    Vec3 to_lamp = lamp.position - p;
+    double d2 = glm::dot(to_lamp, to_lamp);
+    v = rho / kPi * lamp.intensity * (to_lamp.y / std::sqrt(d2)) / d2;
+    return true;
+  };
+  for (int y = 0; y < 48; ++y)
+    for (int x = 0; x < 64; ++x) {
+      double expected;
+      if (!box_average(x, y, radiance, expected)) continue;
+      for (int c = 0; c < 3; ++c) {
+        double rel = std::abs(r.images[0].rgb[3 * (y * 64 + x) + c] - expected) / expected;
+        max_rel = std::max(max_rel, rel);
+        sum_rel += rel;
+        ++n;
+      }
+    }
+  ASSERT_GT(n, 6000);
+  EXPECT_LT(max_rel, 5e-3);
+  EXPECT_LT(sum_rel / n, 5e-4);
+}
+
+// A lamp with a radius is a sphere of uniform radiance I/(pi r^2). A uniform sphere fully
+// above a receiver's horizon gives exactly the irradiance of a point of intensity I at its
+// centre, so the closed form above still holds: this checks light sampling and MIS.
+TEST(Radiometry, SphericalLampMatchesPointIrradiance) {
+  const double rho = 0.7;
+  auto scene = test::single_mesh_scene(test::plane_mesh(2.0), MaterialField::lambert(Vec3(rho), "lambert"));
+  PinholeCamera cam = PinholeCamera::look_at(small_intrinsics(48, 36, 40), {0, 0.6, 0.3}, {0, 0, 0});
+  Lamp lamp{{0.05, 0.3, 0.0}, 1.5, 0.06};
+  ViewResult r = render(*scene, cam, lamp, {.spp = 64, .max_depth = 1, .seed = 5});
+  double sum_rel = 0, max_rel = 0;
+  int n = 0;
+  auto radiance = [&](double px, double py, double& v) {
+    Vec3 eye = cam.center(), d = cam.ray_direction(px, py);
+    Vec3 p = eye + (-eye.y / d.y) * d;
+    if (std::abs(p.x) > 0.95 || std::abs(p.z) > 0.95) return false;
+    Vec3 l = lamp.position - p;
+    double d2 = glm::dot(l, l);
+    v = rho / kPi * lamp.intensity * (l.y / std::sqrt(d2)) / d2;
+    return true;
+  };
+  for (int y = 0; y < 36; ++y)
+    for (int x = 0; x < 48; ++x) {
+      double expected;
+      if (!box_average(x, y, radiance, expected)) continue;
+      double rel = (r.images[0].rgb[3 * (y * 48 + x) + 1] - expected) / expected;
+      sum_rel += rel;
+      max_rel = std::max(max_rel, std::abs(rel));
+      ++n;
+    }
+  ASSERT_GT(n, 1000);
+  EXPECT_LT(std::abs(sum_rel / n), 2e-3);  // unbiased on average
+  EXPECT_LT(max_rel, 6e-2);                // per-pixel Monte Carlo noise at 64 spp (~1.2% rms)
+}
+
+// A Lambertian sphere under a point lamp: rho/pi I cos/d^2 with the sphere's true normal,
+// zero on the far side. Pixels near the silhouette and the terminator are skipped.
+TEST(Radiometry, LambertSphereUnderPointLamp) {
+  const double rho = 0.6, R = 0.05;
+  auto scene = test::single_mesh_scene(test::sphere_mesh(Vec3(0.0), R, 256, 512), MaterialField::lambert(Vec3(rho), "l"));
+  PinholeCamera cam = PinholeCamera::look_at(small_intrinsics(64, 64, 350), {0, 0.1, 0.5}, {0, 0, 0});
+  Lamp lamp{{0.4, 0.3, 0.3}, 1.0, 0.0};
+  ViewResult r = render(*scene, cam, lamp, {.spp = 64, .max_depth = 1, .seed = 1});
+  double max_rel = 0;
+  int n = 0, dark = 0;
+  // Analytic ray-sphere intersection; a point is usable away from the silhouette and the
+  // terminator, and a pixel only if its whole footprint is usable and on one side of it.
+  int side = 0;
+  auto radiance = [&](double px, double py, double& v) {
+    Vec3 o = cam.center(), d = cam.ray_direction(px, py);
+    double b = glm::dot(o, d), c = glm::dot(o, o) - R * R, disc = b * b - c;
+    if (disc < 0) return false;
+    Vec3 p = o + (-b - std::sqrt(disc)) * d;
+    Vec3 nrm = p / R, l = lamp.position - p;
+    double d2 = glm::dot(l, l), cos_t = glm::dot(nrm, l) / std::sqrt(d2);
+    if (glm::dot(nrm, -d) < 0.3 || std::abs(cos_t) < 0.15) return false;
+    int s = cos_t > 0 ? 1 : -1;
+    if (side != 0 && s != side) return false;
+    side = s;
+    v = cos_t > 0 ? rho / kPi * lamp.intensity * cos_t / d2 : 0.0;
+    return true;
+  };
+  for (int y = 0; y < 64; ++y)
+    for (int x = 0; x < 64; ++x) {
+      double expected;
+      side = 0;
+      if (!box_average(x, y, radiance, expected)) continue;
+      double value = r.images[0].rgb[3 * (y * 64 + x)];
+      if (side < 0) {
+        EXPECT_EQ(value, 0.0f);
+        ++dark;
+        continue;
+      }
+      max_rel = std::max(max_rel, std::abs(value - expected) / expected);
+      ++n;
+    }
+  ASSERT_GT(n, 500);
+  ASSERT_GT(dark, 50);
+  EXPECT_LT(max_rel, 5e-3);
+}
+
+// Inside a closed Lambertian sphere with a point lamp at its centre the radiosity is
+// uniform: L = rho/pi * I/R^2 * (1 + rho + ... + rho^(d-1)) with d bounces, and
+// rho/pi * I/R^2 / (1 - rho) without a bound (Russian roulette must stay unbiased).
+TEST(Radiometry, InterreflectionInsideASphere) {
+  const double rho = 0.5, R = 1.0;
+  auto scene = test::single_mesh_scene(test::sphere_mesh(Vec3(0.0), R, 128, 256), MaterialField::lambert(Vec3(rho), "l"));
+  PinholeCamera cam = PinholeCamera::look_at(small_intrinsics(48, 48, 30), {0, 0, -0.3}, {0, 0.1, 1});
+  Lamp lamp{{0, 0, 0}, 1.0, 0.0};
+  const double direct = rho / kPi * lamp.intensity / (R * R);
+  for (int depth : {1, 2, 3, 200}) {
+    ViewResult r = render(*scene, cam, lamp, {.spp = 32, .max_depth = depth, .rr_start_depth = 3, .seed = 7});
+    double expected = depth == 200 ? direct / (1 - rho) : direct * (1 - std::pow(rho, depth)) / (1 - rho);
+    double sum = 0;
+    for (float v : r.images[0].rgb) sum += v;
+    double mean = sum / r.images[0].rgb.size();
+    EXPECT_NEAR(mean / expected, 1.0, depth == 1 ? 2e-3 : 1e-2) << "max_depth " << depth;
+  }
+}
+
+// Every rig camera looks at the rig centre, which therefore projects onto the principal
+// point; ray_direction inverts project.
+TEST(Projection, RigCamerasProjectKnownPoints) {
+  Rig rig = Rig::load("scenes/rig_default.json");
+  for (int t = 0; t < int(rig.turntable_angles.size()); ++t)
+    for (int c = 0; c < int(rig.camera_elevations.size()); ++c) {
+      PinholeCamera cam = rig.camera(t, c);
+      auto uv = cam.project({0, rig.center_height, 0});
+      ASSERT_TRUE(uv);
+      EXPECT_NEAR(uv->x, rig.intrinsics.cx, 1e-9);
+      EXPECT_NEAR(uv->y, rig.intrinsics.cy, 1e-9);
+      // Distance from the centre is the arc radius; the camera stays upright (world +Y
+      // projects upwards in the image, i.e. to smaller v).
+      EXPECT_NEAR(glm::length(cam.center() - Vec3(0, rig.center_height, 0)), rig.camera_radius, 1e-12);
+      auto up = cam.project({0, rig.center_height + 0.01, 0});
+      EXPECT_LT(up->y, uv->y);
+      for (Vec2 px : {Vec2{0, 0}, Vec2{319, 239}, Vec2{100.25, 30.75}}) {
+        Vec3 X = cam.center() + 0.37 * cam.ray_direction(px.x, px.y);
+        auto back = cam.project(X);
+        EXPECT_NEAR(back->x, px.x, 1e-9);
+        EXPECT_NEAR(back->y, px.y, 1e-9);
+      }
+    }
+  // Turning the turntable by +90 degrees moves the camera, seen from the object, by -90
+  // degrees about +Y: from +Z (azimuth 0) to -X.
+  PinholeCamera c0 = rig.camera(0, 0), c1 = rig.camera(1, 0);
+  EXPECT_GT(c0.center().z, 0.4);
+  EXPECT_LT(c1.center().x, -0.4);
+}
+
+// A rendered ball's mask centroid sits on the projection of its centre: a 0.5 px slip in
+// the pixel-centre convention would show here.
+TEST(Projection, RenderedBallCentroidMatchesProjection) {
+  const double r_ball = 0.015;
+  Vec3 centre{0.03, 0.07, -0.02};
+  auto scene = test::single_mesh_scene(test::sphere_mesh(centre, r_ball, 128, 256), MaterialField::lambert(Vec3(0.5), "l"));
+  Rig rig = Rig::load("scenes/rig_default.json");
+  for (int c : {0, 3, 5}) {
+    PinholeCamera cam = rig.camera(1, c);
+    ViewResult r = render(*scene, cam, {{0, 1, 0}, 1, 0}, {.spp = 1});
+    double sx = 0, sy = 0, n = 0;
+    for (int y = 0; y < cam.K.height; ++y)
+      for (int x = 0; x < cam.K.width; ++x)
+        if (r.truth.mask[y * cam.K.width + x] > 0) {
+          sx += x;
+          sy += y;
+          n += 1;
+        }
+    ASSERT_GT(n, 100);
+    // Expected: area centroid of the ball's outline, i.e. of its limb circle (the tangent
+    // points seen from the camera) projected with the pinhole formula.
+    Vec3 e = centre - cam.center();
+    double D = glm::length(e);
+    e /= D;
+    Frame f = Frame::from_normal(e);
+    Vec3 limb_c = centre - (r_ball * r_ball / D) * e;
+    double limb_r = r_ball * std::sqrt(1 - r_ball * r_ball / (D * D));
+    double A = 0, cx = 0, cy = 0;
+    const int K = 2000;
+    for (int k = 0; k < K; ++k) {
+      double a0 = 2 * kPi * k / K, a1 = 2 * kPi * (k + 1) / K;
+      Vec2 p0 = *cam.project(limb_c + limb_r * (std::cos(a0) * f.t + std::sin(a0) * f.b));
+      Vec2 p1 = *cam.project(limb_c + limb_r * (std::cos(a1) * f.t + std::sin(a1) * f.b));
+      double cr = p0.x * p1.y - p1.x * p0.y;
+      A += cr;
+      cx += (p0.x + p1.x) * cr;
+      cy += (p0.y + p1.y) * cr;
+    }
+    Vec2 p{cx / (3 * A), cy / (3 * A)};
+    EXPECT_NEAR(sx / n, p.x, 0.05) << "camera " << c;
+    EXPECT_NEAR(sy / n, p.y, 0.05) << "camera " << c;
+  }
+}
+
+// Same seed, different thread counts: bit-identical images (all estimator paths on).
+TEST(Determinism, ImagesIdenticalForOneAndTwoThreads) {
+  auto scene = Scene::load_gltf("scenes/figurine.gltf");
+  Rig rig = Rig::load("scenes/rig_default.json");
+  PinholeCamera cam = rig.camera(0, 2);
+  cam.K = {80, 60, 212.5, 212.5, 39.5, 29.5};
+  std::vector<Lamp> lamps = rig.lamps(0);
+  lamps.resize(3);
+  for (Lamp& l : lamps) l.radius = 0.01;
+  RenderSettings rs{.spp = 4, .max_depth = 4, .rr_start_depth = 2, .seed = 42, .tile_size = 8};
+  Integrator integ(*scene, rs);
+  ViewResult a, b;
+  tbb::task_arena(1).execute([&] { a = integ.render_view(cam, lamps, 5); });
+  tbb::task_arena(2).execute([&] { b = integ.render_view(cam, lamps, 5); });
+  ASSERT_EQ(a.images.size(), 3u);
+  double energy = 0;
+  for (size_t l = 0; l < 3; ++l) {
+    ASSERT_EQ(a.images[l].rgb.size(), b.images[l].rgb.size());
+    EXPECT_EQ(0, std::memcmp(a.images[l].rgb.data(), b.images[l].rgb.data(), a.images[l].rgb.size() * sizeof(float)));
+    for (float v : a.images[l].rgb) energy += v;
+  }
+  EXPECT_GT(energy, 0.0);  // the images are not trivially black
+  EXPECT_EQ(a.rays.total(), b.rays.total());
+  // A different seed changes the noise.
+  RenderSettings rs2 = rs;
+  rs2.seed = 43;
+  ViewResult c = Integrator(*scene, rs2).render_view(cam, lamps, 5);
+  EXPECT_NE(0, std::memcmp(a.images[0].rgb.data(), c.images[0].rgb.data(), a.images[0].rgb.size() * sizeof(float)));
+}
