@@ -110,7 +110,7 @@ void Lafortune::validate(const std::string& source) const {
   for (int c = 0; c < 3; ++c)
     if (!(rho_d[c] >= 0.0 && rho_d[c] <= 1.0))
       throw Error(source, "diffuse albedo rho_d[" + std::to_string(c) + "] = " +
-                              std::to_string(rho_d[c]) + " is outside [0, 1]");
+                              fmt(rho_d[c]) + " is outside [0, 1]");
   if (lobe_count < 0 || lobe_count > kMaxLobes)
     throw Error(source, "lobe count " + std::to_string(lobe_count) + " is outside [0, " +
                             std::to_string(kMaxLobes) + "]");
@@ -120,10 +120,10 @@ void Lafortune::validate(const std::string& source) const {
     if (!std::isfinite(l.cx) || !std::isfinite(l.cy) || !std::isfinite(l.cz))
       throw Error(source, where + "C is not finite");
     if (!(l.n >= 0.5 && l.n <= 1e5))
-      throw Error(source, where + "exponent n = " + std::to_string(l.n) + " is outside [0.5, 1e5]");
+      throw Error(source, where + "exponent n = " + fmt(l.n) + " is outside [0.5, 1e5]");
     double cmax = std::max({std::abs(l.cx), std::abs(l.cy), std::abs(l.cz)});
     if (cmax > 0 && l.n * std::log(cmax) > 600.0)
-      throw Error(source, where + "max|C|^n = exp(" + std::to_string(l.n * std::log(cmax)) +
+      throw Error(source, where + "max|C|^n = exp(" + fmt(l.n * std::log(cmax)) +
                               ") overflows; reduce |C| or n");
   }
 }

@@ -33,8 +33,8 @@ struct Reader {
     if (!v.is_number()) throw Error(source, "field \"" + join(path, key) + "\" must be a number");
     double x = v.get<double>();
     if (!(x >= lo && x <= hi))
-      throw Error(source, "field \"" + join(path, key) + "\" = " + std::to_string(x) + " is outside [" +
-                              std::to_string(lo) + ", " + std::to_string(hi) + "]");
+      throw Error(source, "field \"" + join(path, key) + "\" = " + fmt(x) + " is outside [" +
+                              fmt(lo) + ", " + fmt(hi) + "]");
     return x;
   }
   double num_or(const json& j, const std::string& path, const std::string& key, double lo, double hi, double def) const {
@@ -55,8 +55,8 @@ struct Reader {
       if (!v[i].is_number()) throw Error(source, "field \"" + join(path, key) + "\" must hold numbers");
       double x = v[i].get<double>();
       if (!(x >= lo && x <= hi))
-        throw Error(source, "field \"" + join(path, key) + "[" + std::to_string(i) + "]\" = " + std::to_string(x) +
-                                " is outside [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+        throw Error(source, "field \"" + join(path, key) + "[" + std::to_string(i) + "]\" = " + fmt(x) +
+                                " is outside [" + fmt(lo) + ", " + fmt(hi) + "]");
       out.push_back(x);
     }
     return out;

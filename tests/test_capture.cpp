@@ -1,0 +1,163 @@
+// The capture folder: manifest contents and conventions, images that read back to the
+// rendered radiance, resuming after an interruption, refusing to mix settings, noise.
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "cider/capture.h"
+#include "cider/error.h"
+#include "cider/image_io.h"
+#include "test_util.h"
+
+using namespace cider;
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+namespace {
+
+Rig tiny_rig() {
+  std::ifstream f("scenes/rig_default.json");
+  json j = json::parse(f);
+  j["turntable"]["angles_deg"] = {0, 90};
+  j["cameras"]["elevations_deg"] = {20, 50};
+  j["cameras"]["intrinsics"] = {{"width", 40}, {"height", 30}, {"fx", 106.25}, {"fy", 106.25}, {"cx", 19.5}, {"cy", 14.5}};
+  j["lamps"]["arm_angles_deg"] = {45};
+  j["lamps"]["elevations_deg"] = {10, 40, 70};
+  j["held_out"] = {{{"turntable", 1}, {"camera", 1}}};
+  j["render"]["spp"] = 1;
+  return Rig::from_json(j, "tiny_rig");
+}
+
+CaptureOptions options(const fs::path& dir) {
+  CaptureOptions o;
+  o.out_dir = dir.string();
+  o.progress = false;
+  return o;
+}
+
+}  // namespace
+
+TEST(Capture, ManifestDescribesEveryCaptureAndConvention) {
+  fs::path dir = test::temp_dir("capture");
+  Rig rig = tiny_rig();
+  CaptureSummary s = render_capture("scenes/figurine.gltf", rig, options(dir));
+  EXPECT_EQ(s.views_rendered, 4);
+  EXPECT_EQ(s.images_written, 12);
+  json m = load_manifest(dir.string());
+  EXPECT_EQ(m["status"], "complete");
+  ASSERT_EQ(m["captures"].size(), 12u);
+  ASSERT_EQ(m["views"].size(), 4u);
+  int held = 0;
+  for (const json& c : m["captures"]) {
+    EXPECT_TRUE(fs::exists(dir / c["image"].get<std::string>()));
+    held += c["held_out"].get<bool>();
+    for (const char* k : {"turntable", "camera", "arm", "lamp", "lamp_position_world_m", "lamp_intensity_W_per_sr"})
+      EXPECT_TRUE(c.contains(k)) << k;
+  }
+  EXPECT_EQ(held, 3);  // view (turntable 1, camera 1) under its 3 lamps
+  for (const char* k : {"pixel_center", "depth", "normals", "camera_pose", "units", "world_frame"})
+    EXPECT_TRUE(m["conventions"].contains(k)) << k;
+  for (const char* k : {"load", "render", "write", "total"}) EXPECT_TRUE(m["timings_s"].contains(k)) << k;
+  EXPECT_TRUE(fs::exists(dir / m["scene"]["file"].get<std::string>()));
+  EXPECT_TRUE(fs::exists(dir / "scene" / "figurine.bin"));
+  // The pose in the manifest is the rig's camera, and lamps are where the rig puts them.
+  const json& v3 = m["views"][3];
+  PinholeCamera cam = rig.camera(1, 1);
+  for (int r = 0; r < 3; ++r) {
+    EXPECT_NEAR(v3["t_world_to_camera"][r].get<double>(), cam.t[r], 1e-12);
+    for (int c = 0; c < 3; ++c) EXPECT_NEAR(v3["R_world_to_camera"][r][c].get<double>(), cam.R[c][r], 1e-12);
+  }
+  // The images hold exactly what the integrator renders.
+  auto scene = Scene::load_gltf("scenes/figurine.gltf");
+  std::vector<Lamp> lamps = rig.lamps(1);
+  ViewResult ref = Integrator(*scene, rig.render).render_view(cam, lamps, 3);
+  for (int l = 0; l < 3; ++l) {
+    ExrImage img = read_exr((dir / capture_image_name({1, 1, 0, l})).string());
+    ASSERT_EQ(img.channels, (std::vector<std::string>{"R", "G", "B"}));
+    EXPECT_EQ(img.pixels, ref.images[l].rgb);
+  }
+  ExrImage truth = read_exr((dir / view_truth_name(3)).string());
+  int mask = truth.channel("mask"), z = truth.channel("Z"), px = truth.channel("P.X");
+  ASSERT_GE(mask, 0);
+  ASSERT_GE(z, 0);
+  int object_pixels = 0;
+  for (int p = 0; p < truth.width * truth.height; ++p) {
+    const float* q = &truth.pixels[p * truth.channels.size()];
+    if (q[mask] == 0) continue;
+    ++object_pixels;
+    // Depth z is the camera-space z of the position layer.
+    EXPECT_NEAR(q[z], cam.depth_z({q[px], q[px + 1], q[px + 2]}), 1e-5);
+  }
+  EXPECT_GT(object_pixels, 100);
+}
+
+TEST(Capture, ResumesAfterInterruptionAndRefusesOtherSettings) {
+  fs::path dir = test::temp_dir("resume");
+  Rig rig = tiny_rig();
+  render_capture("scenes/figurine.gltf", rig, options(dir));
+  auto when = fs::last_write_time(dir / capture_image_name({0, 0, 0, 0}));
+  // Simulate an interruption: the last image of view 2 never got written.
+  fs::remove(dir / capture_image_name({1, 0, 0, 2}));
+  CaptureOptions o = options(dir);
+  EXPECT_THROW(render_capture("scenes/figurine.gltf", rig, o), Error);  // neither --resume nor --force
+  o.resume = true;
+  CaptureSummary s = render_capture("scenes/figurine.gltf", rig, o);
+  EXPECT_EQ(s.views_rendered, 1);
+  EXPECT_EQ(s.views_skipped, 3);
+  EXPECT_TRUE(fs::exists(dir / capture_image_name({1, 0, 0, 2})));
+  EXPECT_EQ(fs::last_write_time(dir / capture_image_name({0, 0, 0, 0})), when);  // finished work kept
+  EXPECT_EQ(load_manifest(dir.string())["status"], "complete");
+  // A different rig cannot be mixed into this capture.
+  Rig other = rig;
+  other.render.seed = 99;
+  try {
+    render_capture("scenes/figurine.gltf", other, o);
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("different scene or rig"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Capture, SensorNoiseIsPoissonGaussianAroundTheCleanImage) {
+  fs::path clean = test::temp_dir("clean"), noisy = test::temp_dir("noisy");
+  Rig rig = tiny_rig();
+  rig.render.spp = 4;
+  render_capture("scenes/figurine.gltf", rig, options(clean));
+  rig.sensor.enabled = true;
+  rig.sensor.gain_e_per_unit = 2000;
+  rig.sensor.read_noise_e = 3;
+  render_capture("scenes/figurine.gltf", rig, options(noisy));
+  double sum_d = 0, sum_var_pred = 0, sum_sq = 0;
+  int n = 0;
+  for (int l = 0; l < 3; ++l) {
+    ExrImage a = read_exr((clean / capture_image_name({0, 0, 0, l})).string());
+    ExrImage b = read_exr((noisy / capture_image_name({0, 0, 0, l})).string());
+    for (size_t i = 0; i < a.pixels.size(); ++i) {
+      if (a.pixels[i] < 0.02) continue;  // well above the read noise (and the clip at 0)
+      double d = b.pixels[i] - a.pixels[i];
+      sum_d += d;
+      sum_sq += d * d;
+      sum_var_pred += (a.pixels[i] * 2000 + 9) / (2000.0 * 2000.0);
+      ++n;
+    }
+  }
+  ASSERT_GT(n, 200);
+  EXPECT_NEAR(sum_d / n, 0.0, 4 * std::sqrt(sum_var_pred) / n);  // unbiased
+  EXPECT_NEAR(sum_sq / sum_var_pred, 1.0, 0.15);                  // variance g L + sigma^2 (in electrons)
+}
+
+TEST(Capture, TruncatedImageGivesAClearError) {
+  fs::path dir = test::temp_dir("trunc");
+  write_exr((dir / "a.exr").string(), 8, 8, {"R", "G", "B"}, std::vector<float>(192, 0.5f));
+  EXPECT_EQ(read_exr((dir / "a.exr").string()).pixels[5], 0.5f);
+  fs::resize_file(dir / "a.exr", fs::file_size(dir / "a.exr") / 2);
+  try {
+    read_exr((dir / "a.exr").string());
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("a.exr"), std::string::npos);
+  }
+  EXPECT_THROW(read_exr((dir / "missing.exr").string()), Error);
+  EXPECT_THROW(load_manifest(dir.string()), Error);  // no manifest: not a capture
+}
