@@ -4,6 +4,8 @@
 #include <tbb/task_arena.h>
 
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 
 #include "cider/integrator.h"
@@ -253,6 +255,45 @@ TEST(Projection, RenderedBallCentroidMatchesProjection) {
     EXPECT_NEAR(sx / n, p.x, 0.05) << "camera " << c;
     EXPECT_NEAR(sy / n, p.y, 0.05) << "camera " << c;
   }
+}
+
+// The default capture's path (point lamps, direct lighting: the vectorised kernel) is
+// also bit-identical across thread counts, and equals the general path shader within
+// the kernel's rounding (libmvec exp/log, <= 4 ulp).
+TEST(Determinism, DirectLightingKernelIsThreadIndependentAndMatchesTheGeneralPath) {
+  auto scene = Scene::load_gltf("scenes/figurine.gltf");
+  Rig rig = Rig::load("scenes/rig_default.json");
+  PinholeCamera cam = rig.camera(0, 1);
+  cam.K = {80, 60, 212.5, 212.5, 39.5, 29.5};
+  std::vector<Lamp> lamps = rig.lamps(0);
+  RenderSettings rs{.spp = 4, .max_depth = 1, .seed = 8, .tile_size = 8};
+  Integrator integ(*scene, rs);
+  ViewResult a, b;
+  tbb::task_arena(1).execute([&] { a = integ.render_view(cam, lamps, 2); });
+  tbb::task_arena(2).execute([&] { b = integ.render_view(cam, lamps, 2); });
+  // The general path: a lamp of radius 1e-9 m is a point for all practical purposes but
+  // takes the sphere-sampling code path.
+  std::vector<Lamp> tiny = lamps;
+  for (Lamp& l : tiny) l.radius = 1e-9;
+  ViewResult c = integ.render_view(cam, tiny, 2);
+  double energy = 0;
+  int compared = 0, differ = 0;
+  for (size_t l = 0; l < lamps.size(); ++l) {
+    ASSERT_EQ(0, std::memcmp(a.images[l].rgb.data(), b.images[l].rgb.data(), a.images[l].rgb.size() * sizeof(float)));
+    for (size_t i = 0; i < a.images[l].rgb.size(); ++i) {
+      double x = a.images[l].rgb[i], y = c.images[l].rgb[i];
+      energy += x;
+      if (std::max(x, y) <= 1e-4) continue;
+      ++compared;
+      if (std::abs(x - y) > 1e-5 * std::max(x, y)) {
+        ++differ;
+        if (std::getenv("CIDER_VERBOSE")) std::printf("lamp %zu value %zu: %g vs %g\n", l, i, x, y);
+      }
+    }
+  }
+  EXPECT_GT(energy, 0.0);
+  EXPECT_GT(compared, 10000);
+  EXPECT_LE(differ, compared / 1000);
 }
 
 // Same seed, different thread counts: bit-identical images (all estimator paths on).

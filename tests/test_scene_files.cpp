@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdlib>
+#include <array>
 #include <fstream>
 #include <nlohmann/json.hpp>
 
@@ -120,8 +121,9 @@ TEST(SceneFiles, MeshesWithAndWithoutUvAndTangentsLoad) {
   fs::path dir = test::temp_dir("attrs");
   for (int variant = 0; variant < 3; ++variant) {
     bool uv = variant >= 1, tan = variant == 2;
-    triangle_gltf(dir, "t" + std::to_string(variant), uv, tan, good_ext());
-    auto s = Scene::load_gltf((dir / ("t" + std::to_string(variant) + ".gltf")).string());
+    const std::string name = std::array<const char*, 3>{"bare", "uv", "uv_tangent"}[variant];
+    triangle_gltf(dir, name, uv, tan, good_ext());
+    auto s = Scene::load_gltf((dir / (name + ".gltf")).string());
     ASSERT_EQ(s->meshes().size(), 1u);
     EXPECT_EQ(s->meshes()[0].uvs.empty(), !uv);
     EXPECT_EQ(s->meshes()[0].tangents.empty(), !tan);

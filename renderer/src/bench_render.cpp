@@ -31,7 +31,8 @@ RenderBenchResult bench_render(const std::string& scene_path, const Rig& rig, co
     std::vector<Lamp> lamps = rig.lamps(t);
     RayLog log;
     ViewResult logged = integ.render_view(cam, lamps, uint64_t(v), &log);
-    out.render_s += best_time(repeats, [&] { integ.render_view(cam, lamps, uint64_t(v)); });
+    ViewResult reused;  // buffers reused across repeats, as in a capture
+    out.render_s += best_time(repeats, [&] { integ.render_view(cam, lamps, uint64_t(v), reused); });
     out.replay_s += best_time(repeats, [&] { replay_rays(*scene, log); });
     out.rays += log.size();
     out.camera_rays_saved += logged.rays.camera_saved;
@@ -39,8 +40,13 @@ RenderBenchResult bench_render(const std::string& scene_path, const Rig& rig, co
     ++out.views;
     if (v == views.front() && unshared_lamps > 0) {
       int n = std::min<int>(unshared_lamps, int(lamps.size()));
+      // A renderer without sharing re-casts the camera rays per image; the truth layers
+      // would still be made once per view, so they are left out of this timing.
+      RenderSettings per_image = rig.render;
+      per_image.ground_truth = false;
+      Integrator single(*scene, per_image);
       out.unshared_s = best_time(repeats, [&] {
-        for (int l = 0; l < n; ++l) integ.render_view(cam, std::span<const Lamp>(&lamps[l], 1), uint64_t(v));
+        for (int l = 0; l < n; ++l) single.render_view(cam, std::span<const Lamp>(&lamps[l], 1), uint64_t(v), reused);
       });
       out.unshared_images = n;
     }

@@ -246,6 +246,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   bool show = opt.progress && isatty(fileno(stderr));
   json per_view_times = json::array();
   int images_total = int(todo.size()) * per_view, images_done = 0;
+  ViewResult res;  // reused across views
   for (size_t vi = 0; vi < todo.size(); ++vi) {
     int v = todo[vi], t = v / n_cams, c = v % n_cams;
     bool complete = fs::exists(out / view_truth_name(v));
@@ -268,7 +269,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
                    100.0 * frac, el, eta);
       std::fflush(stderr);
     };
-    ViewResult res = integrator.render_view(rig.camera(t, c), lamps, uint64_t(v), nullptr, progress);
+    integrator.render_view(rig.camera(t, c), lamps, uint64_t(v), res, nullptr, progress);
     double render_s = seconds_since(t0);
     auto t1 = std::chrono::steady_clock::now();
     // Truth first, images after: a view counts as done only when its last image exists.

@@ -1,6 +1,7 @@
 #include "cider/integrator.h"
 
 #include <pmmintrin.h>
+#include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 #include <xmmintrin.h>
 
@@ -11,6 +12,7 @@
 #include <numbers>
 
 #include "cider/rng.h"
+#include "shading_kernels.h"
 
 namespace cider {
 namespace {
@@ -67,10 +69,24 @@ class Tracer {
   RTCIntersectContext ctx_;
 };
 
+// A path vertex with everything that does not depend on the lamp precomputed, so that
+// shading one primary hit under many lamps repeats only the lamp-dependent work.
 struct Vertex {
   SurfacePoint sp;
   Lafortune brdf;
   Vec3 wo_world;  // towards the previous vertex
+  Vec3 wo;        // the same in the shading frame
+  Lafortune::LobeAxes axes;
+
+  static Vertex at(const Scene& scene, const RTCRayHit& rh, const Vec3& dir) {
+    Vertex v;
+    v.sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
+    v.brdf = v.sp.material->at(v.sp.uv);
+    v.wo_world = -dir;
+    v.wo = v.sp.shading.to_local(v.wo_world);
+    v.axes = v.brdf.axes(v.wo);
+    return v;
+  }
 };
 
 // Lamp sphere seen from p: cone half-angle and the solid-angle pdf of uniform cone sampling.
@@ -95,11 +111,14 @@ LampCone lamp_cone(const Lamp& lamp, const Vec3& p) {
   return c;
 }
 
-// Distance from p (outside) along unit dir to the lamp sphere, or +inf.
+// Distance from p (outside) along unit dir to the lamp sphere, or +inf. The distance of
+// the centre from the ray is taken as |oc - tc dir| rather than |oc|^2 - tc^2, which cancels
+// catastrophically for a lamp much smaller than its distance.
 double hit_lamp(const Lamp& lamp, const Vec3& p, const Vec3& dir) {
   Vec3 oc = lamp.position - p;
   double tc = glm::dot(oc, dir);
-  double d2 = glm::dot(oc, oc) - tc * tc;
+  Vec3 perp = oc - tc * dir;
+  double d2 = glm::dot(perp, perp);
   double r2 = lamp.radius * lamp.radius;
   if (tc <= 0 || d2 > r2) return std::numeric_limits<double>::infinity();
   return tc - std::sqrt(r2 - d2);
@@ -117,12 +136,12 @@ class PathShader {
 
   // Next-event estimate of the lamp's direct contribution at v (MIS-weighted when the lamp
   // has area, so that the BRDF-sampled hits of the lamp add the complementary weight).
-  Vec3 direct(const Vertex& v, const Lamp& lamp, Rng& rng) {
+  // `rng` may be null for a point lamp (nothing is random then).
+  Vec3 direct(const Vertex& v, const Lamp& lamp, Rng* rng) {
     const SurfacePoint& sp = v.sp;
-    Vec3 wo = sp.shading.to_local(v.wo_world);
+    const Vec3& wo = v.wo;
     Vec3 wi_world;
     double emitted_over_pdf, dist_limit, mis = 1.0;
-    double u1 = rng.uniform(), u2 = rng.uniform();
     if (lamp.radius <= 0) {
       Vec3 d = lamp.position - sp.p;
       double dist2 = glm::dot(d, d);
@@ -132,14 +151,16 @@ class PathShader {
       emitted_over_pdf = lamp.intensity / dist2;
       dist_limit = dist;
     } else {
+      double u1 = rng->uniform(), u2 = rng->uniform();
       LampCone c = lamp_cone(lamp, sp.p);
       if (!c.valid) return Vec3(0.0);
       double cos_t = 1.0 - u1 * c.one_minus_cos;
       double sin_t = std::sqrt(std::max(0.0, u1 * c.one_minus_cos * (1.0 + cos_t)));
       double phi = 2.0 * kPi * u2;
       wi_world = Frame::from_normal(c.axis).to_world({sin_t * std::cos(phi), sin_t * std::sin(phi), cos_t});
-      dist_limit = hit_lamp(lamp, sp.p, wi_world);
-      if (!std::isfinite(dist_limit)) return Vec3(0.0);
+      // Distance to the sphere along the sampled direction, from the sampled angle itself
+      // (a direction inside the cone hits by construction; no ray-sphere test can miss it).
+      dist_limit = c.dist * cos_t - std::sqrt(std::max(0.0, lamp.radius * lamp.radius - c.dist * c.dist * sin_t * sin_t));
       double radiance = lamp.intensity / (kPi * lamp.radius * lamp.radius);
       emitted_over_pdf = radiance / c.pdf;
       Vec3 wi_l = sp.shading.to_local(wi_world);
@@ -148,7 +169,7 @@ class PathShader {
     if (glm::dot(wi_world, sp.ng) <= 0) return Vec3(0.0);
     Vec3 wi = sp.shading.to_local(wi_world);
     if (!(wi.z > 0)) return Vec3(0.0);
-    Vec3 f = v.brdf.eval(wi, wo);
+    Vec3 f = v.brdf.eval(wi, wo, v.axes);
     if (max_component(f) <= 0) return Vec3(0.0);
     Vec3 org = origin_toward(sp, wi_world);
     ++rays_.shadow;
@@ -157,27 +178,34 @@ class PathShader {
     return f * (wi.z * emitted_over_pdf * mis);
   }
 
-  Vec3 radiance(Vertex v, const Lamp& lamp, Rng& rng) {
+  // Radiance towards the camera from the primary hit `first` under `lamp`. The random
+  // stream is created only when the path needs one: a point lamp with direct lighting only
+  // is a deterministic evaluation.
+  template <class Key>
+  Vec3 radiance(const Vertex& first, const Lamp& lamp, Key&& rng_key) {
+    if (lamp.radius <= 0 && rs_.max_depth <= 1) return direct(first, lamp, nullptr);
+    Rng rng(rng_key());
+    Vertex v_storage;
+    const Vertex* v = &first;
     Vec3 L(0.0), beta(1.0);
     for (int depth = 1;; ++depth) {
-      L += beta * direct(v, lamp, rng);
+      L += beta * direct(*v, lamp, &rng);
       bool last = depth >= rs_.max_depth;
       if (last && lamp.radius <= 0) break;  // no emission for a BRDF-sampled ray to find
-      Vec3 wo = v.sp.shading.to_local(v.wo_world);
       double us = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
-      auto bs = v.brdf.sample(wo, us, u1, u2);
+      auto bs = v->brdf.sample(v->wo, us, u1, u2);
       if (!bs) break;
-      Vec3 wi_world = v.sp.shading.to_world(bs->wi);
-      if (glm::dot(wi_world, v.sp.ng) <= 0) break;
+      Vec3 wi_world = v->sp.shading.to_world(bs->wi);
+      if (glm::dot(wi_world, v->sp.ng) <= 0) break;
       Vec3 beta_next = beta * bs->f * (bs->wi.z / bs->pdf);
-      Vec3 org = origin_toward(v.sp, wi_world);
+      Vec3 org = origin_toward(v->sp, wi_world);
       RTCRayHit rh;
       ++rays_.bounce;
       bool hit = tracer_.intersect(org, wi_world, rh);
       if (lamp.radius > 0) {
         double t_lamp = hit_lamp(lamp, org, wi_world);
         if (std::isfinite(t_lamp) && (!hit || t_lamp < rh.ray.tfar)) {
-          LampCone c = lamp_cone(lamp, v.sp.p);
+          LampCone c = lamp_cone(lamp, v->sp.p);
           double w = c.valid ? power_heuristic(bs->pdf, c.pdf) : 1.0;
           L += beta_next * (lamp.intensity / (kPi * lamp.radius * lamp.radius) * w);
           break;
@@ -190,9 +218,8 @@ class PathShader {
         beta_next /= q;
       }
       beta = beta_next;
-      v.sp = scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, wi_world);
-      v.brdf = v.sp.material->at(v.sp.uv);
-      v.wo_world = -wi_world;
+      v_storage = Vertex::at(scene_, rh, wi_world);
+      v = &v_storage;
     }
     return L;
   }
@@ -204,7 +231,70 @@ class PathShader {
   RayCounts& rays_;
 };
 
+// Lays the hits out as a kernels::HitBatch (columns of `storage`).
+kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double>& storage) {
+  constexpr int K = kernels::kMaxLobes;
+  constexpr int kColumns = 18 + 5 * K;
+  const size_t n = hits.size();
+  storage.resize(kColumns * n);  // every column is written below
+  auto col = [&](int c) { return storage.data() + c * n; };
+  kernels::HitBatch b;
+  b.count = n;
+  double* c[kColumns];
+  for (int i = 0; i < kColumns; ++i) c[i] = col(i);
+  for (size_t i = 0; i < n; ++i) {
+    const Vertex& v = hits[i];
+    const Frame& f = v.sp.shading;
+    // The BRDF is zero when the viewer is below the shading horizon (shading and geometric
+    // normals disagree at silhouettes); a zero geometric normal makes the kernel skip the hit.
+    const Vec3 ng = v.wo.z > 0 ? v.sp.ng : Vec3(0.0);
+    const Vec3 vals[6] = {v.sp.p, ng, f.t, f.b, f.n, v.brdf.rho_d / std::numbers::pi};
+    for (int a = 0; a < 6; ++a)
+      for (int d = 0; d < 3; ++d) c[3 * a + d][i] = vals[a][d];
+    b.lobes = std::max(b.lobes, v.brdf.lobe_count);
+    for (int k = 0; k < v.brdf.lobe_count; ++k) {
+      c[18 + 5 * k][i] = v.axes.s[k].x;
+      c[19 + 5 * k][i] = v.axes.s[k].y;
+      c[20 + 5 * k][i] = v.axes.s[k].z;
+      c[21 + 5 * k][i] = v.brdf.lobes[k].n;
+      c[22 + 5 * k][i] = v.axes.min_base[k];
+    }
+    for (int k = v.brdf.lobe_count; k < K; ++k) {
+      c[18 + 5 * k][i] = c[19 + 5 * k][i] = c[20 + 5 * k][i] = 0.0;  // s = 0: base 0 never exceeds min_base
+      c[21 + 5 * k][i] = 1.0;
+      c[22 + 5 * k][i] = 1.0;
+    }
+  }
+  b.px = c[0]; b.py = c[1]; b.pz = c[2];
+  b.ngx = c[3]; b.ngy = c[4]; b.ngz = c[5];
+  b.tx = c[6]; b.ty = c[7]; b.tz = c[8];
+  b.bx = c[9]; b.by = c[10]; b.bz = c[11];
+  b.nx = c[12]; b.ny = c[13]; b.nz = c[14];
+  b.rho_r = c[15]; b.rho_g = c[16]; b.rho_b = c[17];
+  for (int k = 0; k < K; ++k) {
+    b.sx[k] = c[18 + 5 * k]; b.sy[k] = c[19 + 5 * k]; b.sz[k] = c[20 + 5 * k];
+    b.n[k] = c[21 + 5 * k]; b.min_base[k] = c[22 + 5 * k];
+  }
+  return b;
+}
+
+// Per-thread scratch reused across tiles and views: a tile's primary hits (~0.4 MB) would
+// otherwise be a fresh mmap and a round of page faults per tile.
+struct TileScratch {
+  std::vector<Vertex> hits;
+  std::vector<int> hit_pixel, hit_sample;
+  std::vector<Vec3> accum;
+  std::vector<double> soa, lit;  // the hits as a kernels::HitBatch, and a kernel's output
+  std::vector<uint32_t> lit_index;
+};
+
 }  // namespace
+
+struct Integrator::Scratch {
+  tbb::enumerable_thread_specific<TileScratch> pool;
+};
+
+Integrator::~Integrator() = default;
 
 RayCounts& RayCounts::operator+=(const RayCounts& o) {
   camera += o.camera;
@@ -215,7 +305,8 @@ RayCounts& RayCounts::operator+=(const RayCounts& o) {
   return *this;
 }
 
-Integrator::Integrator(const Scene& scene, RenderSettings settings) : scene_(scene), settings_(settings) {
+Integrator::Integrator(const Scene& scene, RenderSettings settings)
+    : scene_(scene), settings_(settings), scratch_(std::make_unique<Scratch>()) {
   if (settings_.spp < 1) settings_.spp = 1;
   if (settings_.max_depth < 1) settings_.max_depth = 1;
   if (settings_.tile_size < 1) settings_.tile_size = 16;
@@ -223,14 +314,27 @@ Integrator::Integrator(const Scene& scene, RenderSettings settings) : scene_(sce
 
 ViewResult Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lamps, uint64_t view_key,
                                    RayLog* log, const std::function<void(int, int)>& progress) const {
+  ViewResult out;
+  render_view(cam, lamps, view_key, out, log, progress);
+  return out;
+}
+
+void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lamps, uint64_t view_key,
+                             ViewResult& out, RayLog* log, const std::function<void(int, int)>& progress) const {
   const int W = cam.K.width, H = cam.K.height, T = settings_.tile_size;
   const int tiles_x = (W + T - 1) / T, tiles_y = (H + T - 1) / T, n_tiles = tiles_x * tiles_y;
   const int spp = settings_.spp;
   const int strata = static_cast<int>(std::lround(std::sqrt(double(spp))));
   const bool stratified = strata * strata == spp;
 
-  ViewResult out;
-  for (size_t l = 0; l < lamps.size(); ++l) out.images.emplace_back(W, H);
+  // Every pixel of every image is written below, so reused images need no clearing.
+  out.images.resize(lamps.size());
+  for (Image& img : out.images) {
+    img.width = W;
+    img.height = H;
+    img.rgb.resize(size_t(W) * H * 3);
+  }
+  out.rays = RayCounts{};
   GroundTruth& gt = out.truth;
   gt.width = W;
   gt.height = H;
@@ -245,6 +349,7 @@ ViewResult Integrator::render_view(const PinholeCamera& cam, std::span<const Lam
   int tiles_done = 0;
   const Vec3 eye = cam.center();
 
+  auto& scratch_pool = scratch_->pool;
   tbb::parallel_for(0, n_tiles, [&](int tile) {
     set_flush_to_zero();
     Tracer tracer(scene_, log ? &log->tiles[tile] : nullptr);
@@ -254,8 +359,13 @@ ViewResult Integrator::render_view(const PinholeCamera& cam, std::span<const Lam
     const int x1 = std::min(W, x0 + T), y1 = std::min(H, y0 + T);
 
     // 1. Camera rays and primary hits, once for all lamps.
-    std::vector<Vertex> hits;
-    std::vector<int> hit_pixel, hit_sample;
+    TileScratch& scratch = scratch_pool.local();
+    std::vector<Vertex>& hits = scratch.hits;
+    std::vector<int>& hit_pixel = scratch.hit_pixel;
+    std::vector<int>& hit_sample = scratch.hit_sample;
+    hits.clear();
+    hit_pixel.clear();
+    hit_sample.clear();
     for (int y = y0; y < y1; ++y)
       for (int x = x0; x < x1; ++x) {
         uint64_t pixel = uint64_t(y) * W + x;
@@ -270,15 +380,12 @@ ViewResult Integrator::render_view(const PinholeCamera& cam, std::span<const Lam
           RTCRayHit rh;
           ++rays.camera;
           if (!tracer.intersect(eye, dir, rh)) continue;
-          Vertex v;
-          v.sp = scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
-          v.brdf = v.sp.material->at(v.sp.uv);
-          v.wo_world = -dir;
-          hits.push_back(v);
+          hits.push_back(Vertex::at(scene_, rh, dir));
           hit_pixel.push_back(int(pixel));
           hit_sample.push_back(s);
         }
         // Ground-truth layers from the pixel-centre ray.
+        if (!settings_.ground_truth) continue;
         Vec3 dir = cam.ray_direction(x, y);
         RTCRayHit rh;
         ++rays.ground_truth;
@@ -299,15 +406,46 @@ ViewResult Integrator::render_view(const PinholeCamera& cam, std::span<const Lam
       }
     rays.camera_saved += rays.camera * (lamps.size() > 0 ? lamps.size() - 1 : 0);
 
-    // 2. Shade every primary hit under every lamp.
-    std::vector<Vec3> accum((x1 - x0) * (y1 - y0));
+    // 2. Shade every primary hit under every lamp. Direct light from a point lamp (the
+    //    default rig) goes through the vectorised kernel, then one shadow ray per lit hit;
+    //    everything else (area lamps, indirect bounces) through the general path shader.
+    const bool fast_direct = settings_.max_depth <= 1;
+    kernels::HitBatch batch;
+    if (fast_direct) batch = make_batch(hits, scratch.soa);
+    std::vector<Vec3>& accum = scratch.accum;
+    accum.resize((x1 - x0) * (y1 - y0));
     for (size_t l = 0; l < lamps.size(); ++l) {
       std::fill(accum.begin(), accum.end(), Vec3(0.0));
-      for (size_t h = 0; h < hits.size(); ++h) {
-        Rng rng(hash_ids({settings_.seed, view_key, uint64_t(hit_pixel[h]), uint64_t(hit_sample[h]), l + 1}));
-        Vec3 L = shader.radiance(hits[h], lamps[l], rng);
-        int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
-        accum[(py - y0) * (x1 - x0) + (px - x0)] += L;
+      const Lamp& lamp = lamps[l];
+      if (fast_direct && lamp.radius <= 0) {
+        const size_t n = hits.size();
+        scratch.lit.resize(13 * n);
+        scratch.lit_index.resize(2 * n);
+        double* o = scratch.lit.data();
+        uint32_t* ix = scratch.lit_index.data();
+        kernels::PointLampOut lit{o,         o + n,      o + 2 * n,  o + 3 * n,  o + 4 * n,  o + 5 * n, o + 6 * n,
+                                  o + 7 * n, ix,         o + 8 * n,  o + 9 * n,  o + 10 * n, o + 11 * n, o + 12 * n,
+                                  ix + n};
+        size_t m = kernels::direct_point_lamp(batch, lamp.position.x, lamp.position.y, lamp.position.z,
+                                              lamp.intensity, lit);
+        for (size_t j = 0; j < m; ++j) {
+          const uint32_t h = lit.lit[j];
+          const SurfacePoint& sp = hits[h].sp;
+          Vec3 dir{lit.dx[h], lit.dy[h], lit.dz[h]};
+          ++rays.shadow;
+          float tfar = float((lit.dist[h] - scene_.ray_epsilon()) * (1.0 - 1e-6));
+          if (tracer.occluded(sp.p + sp.ng * scene_.ray_epsilon(), dir, tfar)) continue;
+          int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
+          accum[(py - y0) * (x1 - x0) + (px - x0)] += Vec3{lit.r[j], lit.g[j], lit.b[j]};
+        }
+      } else {
+        for (size_t h = 0; h < hits.size(); ++h) {
+          Vec3 L = shader.radiance(hits[h], lamp, [&] {
+            return hash_ids({settings_.seed, view_key, uint64_t(hit_pixel[h]), uint64_t(hit_sample[h]), l + 1});
+          });
+          int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
+          accum[(py - y0) * (x1 - x0) + (px - x0)] += L;
+        }
       }
       Image& img = out.images[l];
       for (int y = y0; y < y1; ++y)
@@ -325,7 +463,6 @@ ViewResult Integrator::render_view(const PinholeCamera& cam, std::span<const Lam
     }
   });
   for (const RayCounts& r : tile_rays) out.rays += r;
-  return out;
 }
 
 uint64_t replay_rays(const Scene& scene, const RayLog& log) {

@@ -31,6 +31,26 @@ double Lafortune::specular(const Vec3& wi, const Vec3& wo) const {
   return s;
 }
 
+Lafortune::LobeAxes Lafortune::axes(const Vec3& wo) const {
+  LobeAxes a;
+  for (int k = 0; k < lobe_count; ++k) {
+    a.s[k] = {lobes[k].cx * wo.x, lobes[k].cy * wo.y, lobes[k].cz * wo.z};
+    // 1 - x <= exp(-x): skipping below 1 - 50/n is conservative and needs no exp.
+    a.min_base[k] = std::max(0.0, 1.0 - kNegligibleLog / lobes[k].n);
+  }
+  return a;
+}
+
+Vec3 Lafortune::eval(const Vec3& wi, const Vec3& wo, const LobeAxes& a) const {
+  if (!(wi.z > 0) || !(wo.z > 0)) return Vec3(0.0);
+  double spec = 0;
+  for (int k = 0; k < lobe_count; ++k) {
+    double base = glm::dot(a.s[k], wi);
+    if (base > a.min_base[k]) spec += std::pow(base, lobes[k].n);
+  }
+  return rho_d * kInvPi + Vec3(spec);
+}
+
 Vec3 Lafortune::eval(const Vec3& wi, const Vec3& wo) const {
   if (!(wi.z > 0) || !(wo.z > 0)) return Vec3(0.0);
   return rho_d * kInvPi + Vec3(specular(wi, wo));

@@ -13,6 +13,7 @@
 #include <atomic>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <span>
 #include <vector>
 
@@ -27,6 +28,7 @@ struct RenderSettings {
   int rr_start_depth = 3;   // Russian roulette from this depth on
   uint64_t seed = 1;
   int tile_size = 16;
+  bool ground_truth = true;  // also trace the pixel-centre rays of the truth layers
 };
 
 struct Lamp {
@@ -86,6 +88,7 @@ struct ViewResult {
 class Integrator {
  public:
   Integrator(const Scene& scene, RenderSettings settings);
+  ~Integrator();
 
   // `view_key` separates the random streams of different views (e.g. the view index).
   // `progress` (optional) is called with the number of finished tiles.
@@ -93,11 +96,19 @@ class Integrator {
                          RayLog* log = nullptr,
                          const std::function<void(int done, int total)>& progress = {}) const;
 
+  // The same, writing into `out` and reusing its buffers (no per-view allocation when the
+  // caller renders many views of one size).
+  void render_view(const PinholeCamera& camera, std::span<const Lamp> lamps, uint64_t view_key, ViewResult& out,
+                   RayLog* log = nullptr, const std::function<void(int done, int total)>& progress = {}) const;
+
   const RenderSettings& settings() const { return settings_; }
 
  private:
   const Scene& scene_;
   RenderSettings settings_;
+  // Per-thread tile buffers kept across views (no allocation or page faults per tile).
+  struct Scratch;
+  std::unique_ptr<Scratch> scratch_;
 };
 
 // Replays a RayLog through Embree with no shading, tile-parallel like the renderer.

@@ -36,6 +36,20 @@ class Lafortune {
   int lobe_count = 0;
   std::array<LafortuneLobe, kMaxLobes> lobes{};
 
+  // For a fixed outgoing direction every lobe's base is a dot product with wi:
+  // base_k = s_k . wi, s_k = (Cx wo.x, Cy wo.y, Cz wo.z). A renderer that evaluates one
+  // vertex under many lamps computes the s_k once (axes) and then evaluates cheaply.
+  // Bases below min_base = max(0, 1 - 50/n) contribute less than exp(-kNegligibleLog) ~ 2e-22
+  // and are skipped
+  // without a log/exp (most lamp directions are far outside a sharp lobe).
+  static constexpr double kNegligibleLog = 50.0;
+  struct LobeAxes {
+    std::array<Vec3, kMaxLobes> s{};
+    std::array<double, kMaxLobes> min_base{};
+  };
+  LobeAxes axes(const Vec3& wo) const;
+  Vec3 eval(const Vec3& wi, const Vec3& wo, const LobeAxes& axes) const;
+
   // One lobe's value max(0, base)^n, in log space.
   static double lobe_value(const LafortuneLobe& l, const Vec3& wi, const Vec3& wo);
   // f_r per channel; 0 when either direction is below the horizon.
