@@ -17,6 +17,9 @@ set_source_files_properties(src/shading_kernels.cpp PROPERTIES COMPILE_OPTIONS "
 target_include_directories(cider_renderer PUBLIC include)
 target_link_libraries(cider_renderer
   PUBLIC embree glm::glm nlohmann_json::nlohmann_json TBB::tbb
-  PRIVATE PkgConfig::OIIO)
+  PRIVATE PkgConfig::OIIO PkgConfig::OPENEXR)
 # Debian ships tinygltf as a shared library; link it privately (only scene.cpp sees it).
 target_link_libraries(cider_renderer PRIVATE TinyGLTF::TinyGLTF)
+
+add_executable(bench_exr bench/bench_exr.cpp)
+target_link_libraries(bench_exr PRIVATE cider_renderer benchmark::benchmark)

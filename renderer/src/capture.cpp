@@ -1,5 +1,6 @@
 #include "cider/capture.h"
 
+#include <tbb/parallel_for.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -193,10 +194,11 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
                        {"ground_truth_brdf", "evaluate the scene's CIDER_lafortune material of surface_id at the uv of a "
                                              "point (truth layers or resampled texels): cider::MaterialField::at(uv)"}};
   manifest["rig"] = rig_json;
-  manifest["image_format"] = {{"container", "OpenEXR, zip compression"}, {"pixel_type", rig.half_float ? "half" : "float"},
+  manifest["image_format"] = {{"container", std::string("OpenEXR, ") + to_string(rig.exr_compression) + " compression"},
+                              {"pixel_type", rig.half_float ? "half" : "float"},
                               {"channels", {"R", "G", "B"}}, {"values", "linear radiance W m^-2 sr^-1"},
                               {"noise", rig.sensor.enabled ? "Poisson-Gaussian, see rig.sensor" : "none (Monte Carlo only)"}};
-  manifest["truth_format"] = {{"container", "OpenEXR float, zip"},
+  manifest["truth_format"] = {{"container", std::string("OpenEXR float, ") + to_string(rig.exr_compression) + " compression"},
                               {"channels", {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"}}};
 
   json views = json::array(), captures = json::array(), lamps_json = json::array();
@@ -285,13 +287,14 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     }
     write_exr((out / view_truth_name(v)).string(), g.width, g.height,
               {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"},
-              layers, false);
-    for (int k = 0; k < per_view; ++k) {
+              layers, false, rig.exr_compression);
+    // Noise and EXR compression are per image and independent: run them in parallel.
+    tbb::parallel_for(0, per_view, [&](int k) {
       CaptureId id{t, c, k / int(rig.lamp_elevations.size()), k % int(rig.lamp_elevations.size())};
       Image& img = res.images[k];
       rig.sensor.apply(img.rgb, uint64_t(v) * per_view + k);
-      write_exr((out / capture_image_name(id)).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, rig.half_float);
-    }
+      write_exr((out / capture_image_name(id)).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, rig.half_float, rig.exr_compression);
+    });
     double write_s = seconds_since(t1);
     sum.seconds_render += render_s;
     sum.seconds_write += write_s;

@@ -1,6 +1,11 @@
 #include "cider/image_io.h"
 
+#include <OpenEXR/ImfChannelList.h>
+#include <OpenEXR/ImfFrameBuffer.h>
+#include <OpenEXR/ImfHeader.h>
+#include <OpenEXR/ImfOutputFile.h>
 #include <OpenImageIO/imageio.h>
+#include <half.h>
 
 #include <filesystem>
 
@@ -14,13 +19,73 @@ int ExrImage::channel(const std::string& name) const {
   return -1;
 }
 
+namespace {
+std::filesystem::path partial_path(const std::filesystem::path& p) {
+  return p.parent_path() / (p.stem().string() + ".partial.exr");
+}
+void move_into_place(const std::filesystem::path& tmp, const std::string& path) {
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) throw Error(path, "cannot move the finished image into place: " + ec.message());
+}
+}  // namespace
+
+ExrCompression parse_exr_compression(const std::string& name, const std::string& source) {
+  if (name == "none") return ExrCompression::None;
+  if (name == "rle") return ExrCompression::Rle;
+  if (name == "zip") return ExrCompression::Zip;
+  if (name == "piz") return ExrCompression::Piz;
+  throw Error(source, "unknown EXR compression \"" + name + "\" (expected none, rle, zip or piz)");
+}
+
+const char* to_string(ExrCompression c) {
+  switch (c) {
+    case ExrCompression::None: return "none";
+    case ExrCompression::Rle: return "rle";
+    case ExrCompression::Zip: return "zip";
+    case ExrCompression::Piz: return "piz";
+  }
+  return "?";
+}
+
 void write_exr(const std::string& path, int width, int height, const std::vector<std::string>& channels,
-               const std::vector<float>& pixels, bool half) {
+               const std::vector<float>& pixels, bool half, ExrCompression compression) {
+  const size_t nc = channels.size();
+  if (pixels.size() != size_t(width) * height * nc) throw Error(path, "pixel buffer size does not match the image size");
+  std::filesystem::path tmp = partial_path(path);
+  try {
+    Imf::Header header(width, height);
+    header.compression() = compression == ExrCompression::None  ? Imf::NO_COMPRESSION
+                           : compression == ExrCompression::Rle ? Imf::RLE_COMPRESSION
+                           : compression == ExrCompression::Zip ? Imf::ZIP_COMPRESSION
+                                                                : Imf::PIZ_COMPRESSION;
+    Imf::PixelType type = half ? Imf::HALF : Imf::FLOAT;
+    for (const std::string& c : channels) header.channels().insert(c, Imf::Channel(type));
+    std::vector<::half> halves;
+    if (half) halves.assign(pixels.begin(), pixels.end());
+    Imf::OutputFile file(tmp.string().c_str(), header);
+    Imf::FrameBuffer fb;
+    for (size_t c = 0; c < nc; ++c) {
+      char* base = half ? reinterpret_cast<char*>(halves.data() + c) : reinterpret_cast<char*>(const_cast<float*>(pixels.data() + c));
+      size_t elem = half ? sizeof(::half) : sizeof(float);
+      fb.insert(channels[c], Imf::Slice(type, base, elem * nc, elem * nc * width));
+    }
+    file.setFrameBuffer(fb);
+    file.writePixels(height);
+  } catch (const std::exception& e) {
+    throw Error(path, std::string("cannot write EXR: ") + e.what());
+  }
+  move_into_place(tmp, path);
+}
+
+void write_exr_oiio(const std::string& path, int width, int height, const std::vector<std::string>& channels,
+                    const std::vector<float>& pixels) {
   if (pixels.size() != size_t(width) * height * channels.size())
     throw Error(path, "pixel buffer size does not match the image size");
+  bool half = false;
   namespace fs = std::filesystem;
   fs::path final_path(path);
-  fs::path tmp = final_path.parent_path() / (final_path.stem().string() + ".partial.exr");
+  fs::path tmp = partial_path(final_path);
   auto out = OIIO::ImageOutput::create(tmp.string());
   if (!out) throw Error(path, "cannot create an EXR writer: " + OIIO::geterror());
   OIIO::ImageSpec spec(width, height, static_cast<int>(channels.size()),
@@ -31,9 +96,7 @@ void write_exr(const std::string& path, int width, int height, const std::vector
   if (!out->write_image(OIIO::TypeDesc::FLOAT, pixels.data()))
     throw Error(path, "write failed: " + out->geterror());
   if (!out->close()) throw Error(path, "close failed: " + out->geterror());
-  std::error_code ec;
-  fs::rename(tmp, final_path, ec);
-  if (ec) throw Error(path, "cannot move the finished image into place: " + ec.message());
+  move_into_place(tmp, path);
 }
 
 ExrImage read_exr(const std::string& path) {

@@ -194,7 +194,7 @@ Rig Rig::from_json(const json& j, const std::string& source) {
   }
   if (j.contains("render")) {
     const json& rs = j["render"];
-    r.keys(rs, "render", {"spp", "max_depth", "rr_start_depth", "seed", "tile_size", "half_float"});
+    r.keys(rs, "render", {"spp", "max_depth", "rr_start_depth", "seed", "tile_size", "half_float", "exr_compression"});
     RenderSettings& s = rig.render;
     if (rs.contains("spp")) s.spp = r.integer(rs, "render", "spp", 1, 1 << 16);
     if (rs.contains("max_depth")) s.max_depth = r.integer(rs, "render", "max_depth", 1, 1024);
@@ -204,6 +204,11 @@ Rig Rig::from_json(const json& j, const std::string& source) {
     if (rs.contains("half_float")) {
       if (!rs["half_float"].is_boolean()) throw Error(source, "field \"render.half_float\" must be true or false");
       rig.half_float = rs["half_float"].get<bool>();
+    }
+    if (rs.contains("exr_compression")) {
+      if (!rs["exr_compression"].is_string())
+        throw Error(source, "field \"render.exr_compression\" must be one of none, rle, zip, piz");
+      rig.exr_compression = parse_exr_compression(rs["exr_compression"].get<std::string>(), source + ": render.exr_compression");
     }
   }
   if (j.contains("sensor")) {
@@ -246,7 +251,8 @@ json Rig::to_json() const {
       {"held_out", held},
       {"render",
        {{"spp", render.spp}, {"max_depth", render.max_depth}, {"rr_start_depth", render.rr_start_depth},
-        {"seed", render.seed}, {"tile_size", render.tile_size}, {"half_float", half_float}}},
+        {"seed", render.seed}, {"tile_size", render.tile_size}, {"half_float", half_float},
+        {"exr_compression", to_string(exr_compression)}}},
       {"sensor", sensor.to_json()},
   };
   if (!calibration_scene.empty())

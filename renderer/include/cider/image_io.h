@@ -14,9 +14,20 @@ struct ExrImage {
   int channel(const std::string& name) const;  // index or -1
 };
 
+// EXR compression; RLE is the default for captures: lossless, ~2.7x faster to write than ZIP
+// and ~7% larger on renders with a black background (bench_exr, docs/performance.md).
+enum class ExrCompression { None, Rle, Zip, Piz };
+ExrCompression parse_exr_compression(const std::string& name, const std::string& source);
+const char* to_string(ExrCompression c);
+
 // `half` stores 16-bit floats (smaller files, ~1e-3 relative precision), else 32-bit.
+// Written with OpenEXR directly, one thread per image; the capture writer compresses the
+// images of a view in parallel (bench_exr compares OpenImageIO's writer).
 void write_exr(const std::string& path, int width, int height, const std::vector<std::string>& channels,
-               const std::vector<float>& pixels, bool half = false);
+               const std::vector<float>& pixels, bool half = false, ExrCompression compression = ExrCompression::Rle);
+// The same through OpenImageIO, kept for the I/O benchmark.
+void write_exr_oiio(const std::string& path, int width, int height, const std::vector<std::string>& channels,
+                    const std::vector<float>& pixels);
 // Throws cider::Error naming the file when it is missing, unreadable or truncated.
 ExrImage read_exr(const std::string& path);
 

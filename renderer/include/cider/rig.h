@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "cider/camera.h"
+#include "cider/image_io.h"
 #include "cider/integrator.h"
 #include "cider/sensor.h"
 
@@ -51,6 +52,7 @@ struct Rig {
   RenderSettings render;
   SensorNoise sensor;
   bool half_float = false;             // EXR pixel type for captures
+  ExrCompression exr_compression = ExrCompression::Rle;
 
   int view_count() const { return int(turntable_angles.size() * camera_elevations.size()); }
   int lamps_per_view() const { return int(arm_angles.size() * lamp_elevations.size()); }
