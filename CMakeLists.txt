@@ -33,7 +33,9 @@ find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 
 add_compile_definitions(CIDER_VERSION="${PROJECT_VERSION}")
 
+add_subdirectory(common)
 add_subdirectory(renderer)
+add_subdirectory(fitter)
 add_subdirectory(scenes)
 add_subdirectory(cli)
 

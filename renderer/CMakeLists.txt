@@ -16,7 +16,7 @@ add_library(cider_renderer
 set_source_files_properties(src/shading_kernels.cpp PROPERTIES COMPILE_OPTIONS "-ffast-math;-fopenmp-simd")
 target_include_directories(cider_renderer PUBLIC include)
 target_link_libraries(cider_renderer
-  PUBLIC embree glm::glm nlohmann_json::nlohmann_json TBB::tbb
+  PUBLIC cider_common embree glm::glm nlohmann_json::nlohmann_json TBB::tbb
   PRIVATE PkgConfig::OIIO PkgConfig::OPENEXR)
 # Debian ships tinygltf as a shared library; link it privately (only scene.cpp sees it).
 target_link_libraries(cider_renderer PRIVATE TinyGLTF::TinyGLTF)

@@ -1,0 +1,16 @@
+add_library(cider_fitter
+  src/run.cpp
+  src/jde.cpp
+  src/case_base.cpp
+  src/lm.cpp
+  src/texel.cpp
+  src/model.cpp
+  src/objective_kernels.cpp
+  src/synthetic.cpp
+)
+target_include_directories(cider_fitter PUBLIC include)
+target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)
+# The objective kernels alone use -ffast-math so exp/log vectorise (libmvec); see the header.
+set_source_files_properties(src/objective_kernels.cpp PROPERTIES COMPILE_OPTIONS "-ffast-math;-fopenmp-simd")
+# Eigen 3.4's AVX-512 reductions trip GCC 12's -Wmaybe-uninitialized (a false positive inside Eigen).
+set_source_files_properties(src/lm.cpp PROPERTIES COMPILE_OPTIONS "-Wno-maybe-uninitialized")

@@ -1,0 +1,99 @@
+#pragma once
+// The fitter's reflectance model and objective (paper, sections 2.1 and 4.2):
+//
+//   f_r(wi, wo) = rho_d / pi + sum_k max(0, Cx_k wi.x wo.x + Cy_k wi.y wo.y + Cz_k wi.z wo.z)^n_k
+//   E(x) = sum_j sum_c (I_c(j) - f_c(wi_j, wo_j))^2                          (paper eq. 7)
+//
+// exactly the renderer's cider::Lafortune family (rho_d per channel, grey lobes).
+// The search vector x (box-bounded, see Bounds) holds, in order:
+//   rho_d r, g, b                  (omitted when the diffuse term is projected out)
+//   per lobe: Cx, Cy, Cz, ln n     (n searched on a log scale)
+//   normal offset a, b             (with normals: n' = normalize(a t + b b + n), |a|,|b| <= tan theta_max)
+// Numerics: powers as exp(n ln base); base <= 0 gives exactly 0; n ln base is capped at
+// kLogCap (a peak of e^30 ~ 1e13, far above any physical BRDF) so no point inside the
+// bounds overflows; no NaN for any finite x.
+#include <array>
+#include <string>
+#include <vector>
+
+#include "cider/fit/texel.h"
+
+namespace cider::fit {
+
+constexpr int kMaxLobes = 3;
+constexpr double kLogCap = 30.0;
+
+struct ModelSpec {
+  int lobes = 2;                 // K = 1 or 2 (up to kMaxLobes)
+  bool normals = false;          // co-estimate the normal (2 extra parameters)
+  bool project_diffuse = false;  // solve rho_d in closed form given the lobes (variable projection)
+
+  int dim() const { return (project_diffuse ? 0 : 3) + 4 * lobes + (normals ? 2 : 0); }
+  int lobe_offset(int k) const { return (project_diffuse ? 0 : 3) + 4 * k; }
+  int normal_offset() const { return (project_diffuse ? 0 : 3) + 4 * lobes; }
+  std::string describe() const;
+};
+
+struct Bounds {
+  double rho_lo = 0.0, rho_hi = 1.0;
+  double c_lo = -1.5, c_hi = 1.5;
+  double n_lo = 1.0, n_hi = 1e4;       // searched as ln n
+  double normal_max_deg = 20.0;        // |a|, |b| <= tan(normal_max_deg)
+  void lower_upper(const ModelSpec& m, std::vector<double>& lo, std::vector<double>& hi) const;
+  void validate(const std::string& source) const;
+};
+
+// Physical parameters of one texel.
+struct LobeParams {
+  double cx = 0, cy = 0, cz = 0, n = 1;
+};
+struct Params {
+  std::array<double, 3> rho{0, 0, 0};
+  int lobes = 0;
+  std::array<LobeParams, kMaxLobes> lobe{};
+  double normal_a = 0, normal_b = 0;  // tangent-plane offset of the normal (0 = given normal)
+  double normal_theta() const;        // polar angle of the fitted normal from the given one, rad
+  double normal_phi() const;          // its azimuth in the tangent frame, rad
+};
+
+// Unpacks x (for a projected model rho is left 0: call Objective::value to fill it).
+Params unpack(const ModelSpec& m, const double* x);
+void pack(const ModelSpec& m, const Params& p, double* x);
+
+// f_r for one direction pair (tangent frame of the given normal), the fitter's model.
+std::array<double, 3> eval_brdf(const Params& p, const double wi[3], const double wo[3]);
+
+// The objective over one texel's samples. Evaluation is vectorised (objective_kernels.cpp).
+class Objective {
+ public:
+  Objective(const TexelData& t, ModelSpec m);
+  const ModelSpec& spec() const { return spec_; }
+  size_t samples() const { return n_; }
+
+  // E(x). For a projected model, `rho_out` (if given) receives the closed-form rho_d.
+  double value(const double* x, double* rho_out = nullptr) const;
+  // Residuals r_{3j+c} = I_c(j) - f_c(j) (size 3 N) and, if jac != nullptr, the Jacobian
+  // d r / d x, row-major (3N x dim). Normal columns use central differences (documented).
+  void residuals(const double* x, double* r, double* jac = nullptr) const;
+  uint64_t evaluations() const { return evals_; }
+
+ private:
+  ModelSpec spec_;
+  size_t n_;
+  const TexelData& t_;
+  std::vector<double> px_, py_, pz_;  // wi * wo per axis, precomputed for the given normal
+  mutable std::vector<double> spec_buf_, valid_buf_;
+  mutable uint64_t evals_ = 0;
+};
+
+// BRDF-space error between two parameter sets: RMS over a fixed set of direction pairs of
+// f_a - f_b (all channels), and the same relative to the RMS of f_b. Robust to parameter
+// ambiguities (e.g. lobe order, or C and n trading off where there are no samples).
+struct BrdfError {
+  double rms = 0, relative = 0;
+};
+BrdfError brdf_error(const Params& fitted, const Params& truth);
+// The direction pairs used: a fixed stratified set over the upper hemisphere x hemisphere.
+const std::vector<std::array<double, 6>>& brdf_error_directions();
+
+}  // namespace cider::fit

@@ -1,0 +1,29 @@
+#pragma once
+// One texel's observations, structure of arrays: the fitter's unit of work.
+// Directions are unit vectors in the texel's tangent frame (x = tangent, y = bitangent,
+// z = normal), both pointing away from the surface; reflectance is the observed BRDF value
+// per RGB channel (radiance divided by the lamp's irradiance I cos(theta_i) / d^2).
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace cider::fit {
+
+struct TexelData {
+  uint64_t id = 0;
+  std::vector<double> wix, wiy, wiz, wox, woy, woz;  // directions
+  std::vector<double> r, g, b;                        // observed reflectance, 1/sr
+  size_t size() const { return wix.size(); }
+  void reserve(size_t n);
+  void add(const double wi[3], const double wo[3], const double rgb[3]);
+
+  // Mean observed reflectance per channel: the CIDER case descriptor (paper 4.2: similarity
+  // is Euclidean distance in RGB space).
+  void mean_rgb(double out[3]) const;
+
+  // Throws cider::Error(source, ...) naming the texel and sample on NaN/Inf or a direction
+  // that is not a unit vector. (Negative reflectance is legal: sensor noise makes it.)
+  void validate(const std::string& source) const;
+};
+
+}  // namespace cider::fit

@@ -1,0 +1,100 @@
+#include "cider/opt/jde.h"
+
+#include <algorithm>
+#include <chrono>
+
+#include "cider/rng.h"
+
+namespace cider::opt {
+
+RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s, uint64_t seed,
+              const std::vector<std::vector<double>>& injected) {
+  bounds.validate("jde");
+  s.validate("jde");
+  auto t0 = std::chrono::steady_clock::now();
+  const int D = bounds.dim(), NP = s.population;
+  Rng rng(hash_ids({seed, 0x6a4445ull}));
+  auto uniform = [&] { return rng.uniform(); };
+  auto below = [&](int n) { return std::min(n - 1, int(rng.uniform() * n)); };  // integer in [0, n)
+
+  std::vector<double> pop(size_t(NP) * D), trial_pop(size_t(NP) * D), fit(NP), trial_fit(NP);
+  std::vector<double> F(NP, s.f_init), CR(NP, s.cr_init), trial_F(NP), trial_CR(NP);
+  for (int i = 0; i < NP; ++i)
+    for (int j = 0; j < D; ++j) pop[size_t(i) * D + j] = bounds.lo[j] + uniform() * (bounds.hi[j] - bounds.lo[j]);
+  for (size_t k = 0; k < injected.size() && int(k) < NP; ++k)
+    for (int j = 0; j < D; ++j)
+      pop[k * D + j] = std::clamp(j < int(injected[k].size()) ? injected[k][j] : pop[k * D + j], bounds.lo[j], bounds.hi[j]);
+
+  RunRecord rec;
+  int best_i = 0;
+  for (int i = 0; i < NP; ++i) {
+    fit[i] = f(&pop[size_t(i) * D]);
+    ++rec.evaluations;
+    if (fit[i] < fit[best_i]) best_i = i;
+  }
+  double best = fit[best_i];
+  if (s.record_history) rec.history.push_back({rec.evaluations, best});
+  int stall = 0, g = 0;
+  rec.stop_reason = "max_generations";
+  for (g = 0; g < s.max_generations; ++g) {
+    if (best <= s.target) {
+      rec.stop_reason = "target_reached";
+      break;
+    }
+    if (s.stall_generations > 0 && stall >= s.stall_generations) {
+      rec.stop_reason = "stalled";
+      break;
+    }
+    // Build and evaluate all trials from the current population (generational).
+    for (int i = 0; i < NP; ++i) {
+      double Fi = uniform() < s.tau1 ? s.f_lower + uniform() * s.f_upper : F[i];
+      double CRi = uniform() < s.tau2 ? uniform() : CR[i];
+      int r1, r2, r3;
+      do r1 = below(NP); while (r1 == i);
+      do r2 = below(NP); while (r2 == i || r2 == r1);
+      do r3 = below(NP); while (r3 == i || r3 == r1 || r3 == r2);
+      const double *x1 = &pop[size_t(r1) * D], *x2 = &pop[size_t(r2) * D], *x3 = &pop[size_t(r3) * D];
+      const double* xi = &pop[size_t(i) * D];
+      double* u = &trial_pop[size_t(i) * D];
+      int jrand = below(D);
+      for (int j = 0; j < D; ++j) {
+        if (uniform() <= CRi || j == jrand) {
+          double v = x1[j] + Fi * (x2[j] - x3[j]);
+          if (v < bounds.lo[j]) v = bounds.lo[j] + uniform() * (xi[j] - bounds.lo[j]);
+          else if (v > bounds.hi[j]) v = bounds.hi[j] - uniform() * (bounds.hi[j] - xi[j]);
+          u[j] = v;
+        } else {
+          u[j] = xi[j];
+        }
+      }
+      trial_F[i] = Fi;
+      trial_CR[i] = CRi;
+      trial_fit[i] = f(u);
+      ++rec.evaluations;
+    }
+    bool improved = false;
+    for (int i = 0; i < NP; ++i) {
+      if (trial_fit[i] <= fit[i]) {
+        std::copy_n(&trial_pop[size_t(i) * D], D, &pop[size_t(i) * D]);
+        fit[i] = trial_fit[i];
+        F[i] = trial_F[i];
+        CR[i] = trial_CR[i];
+        if (fit[i] < best) {
+          best = fit[i];
+          best_i = i;
+          improved = true;
+        }
+      }
+    }
+    stall = improved ? 0 : stall + 1;
+    if (improved && s.record_history) rec.history.push_back({rec.evaluations, best});
+  }
+  if (g == s.max_generations && best <= s.target) rec.stop_reason = "target_reached";
+  rec.iterations = g;
+  rec.best = best;
+  rec.x.assign(&pop[size_t(best_i) * D], &pop[size_t(best_i) * D] + D);
+  rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return rec;
+}
+
+}  // namespace cider::opt

@@ -1,0 +1,298 @@
+#include "cider/fit/model.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+#include <random>
+
+#include "cider/error.h"
+#include "objective_kernels.h"
+
+namespace cider::fit {
+namespace {
+constexpr double kPi = std::numbers::pi;
+constexpr double kInvPi = 1.0 / std::numbers::pi;
+
+// Frame (rows t', b', n') of the normal n' = normalize(a, b, 1) in the texel's tangent frame.
+void rotated_frame(double a, double b, double f[9]) {
+  double inv = 1.0 / std::sqrt(a * a + b * b + 1.0);
+  double nx = a * inv, ny = b * inv, nz = inv;
+  // t' = normalize(x - (x . n') n')
+  double tx = 1 - nx * nx, ty = -nx * ny, tz = -nx * nz;
+  double tl = 1.0 / std::sqrt(tx * tx + ty * ty + tz * tz);
+  tx *= tl; ty *= tl; tz *= tl;
+  double bx = ny * tz - nz * ty, by = nz * tx - nx * tz, bz = nx * ty - ny * tx;
+  const double v[9] = {tx, ty, tz, bx, by, bz, nx, ny, nz};
+  std::copy(v, v + 9, f);
+}
+
+kernels::Lobes kernel_lobes(const Params& p) {
+  kernels::Lobes l;
+  l.count = p.lobes;
+  for (int k = 0; k < p.lobes; ++k) {
+    l.cx[k] = p.lobe[k].cx;
+    l.cy[k] = p.lobe[k].cy;
+    l.cz[k] = p.lobe[k].cz;
+    l.n[k] = p.lobe[k].n;
+  }
+  return l;
+}
+
+double lobe_scalar(double base, double n) {
+  if (!(base > 0)) return 0.0;
+  return std::exp(std::min(n * std::log(base), kLogCap));
+}
+}  // namespace
+
+std::string ModelSpec::describe() const {
+  return std::to_string(lobes) + (lobes == 1 ? " lobe" : " lobes") + (normals ? " + normal" : "") +
+         (project_diffuse ? ", rho_d projected" : "");
+}
+
+void Bounds::lower_upper(const ModelSpec& m, std::vector<double>& lo, std::vector<double>& hi) const {
+  lo.clear();
+  hi.clear();
+  if (!m.project_diffuse)
+    for (int c = 0; c < 3; ++c) {
+      lo.push_back(rho_lo);
+      hi.push_back(rho_hi);
+    }
+  for (int k = 0; k < m.lobes; ++k) {
+    for (int c = 0; c < 3; ++c) {
+      lo.push_back(c_lo);
+      hi.push_back(c_hi);
+    }
+    lo.push_back(std::log(n_lo));
+    hi.push_back(std::log(n_hi));
+  }
+  if (m.normals) {
+    double t = std::tan(normal_max_deg * kPi / 180.0);
+    for (int c = 0; c < 2; ++c) {
+      lo.push_back(-t);
+      hi.push_back(t);
+    }
+  }
+}
+
+void Bounds::validate(const std::string& source) const {
+  if (!(rho_lo >= 0 && rho_lo <= rho_hi && rho_hi <= 1)) throw Error(source, "rho_d bounds must satisfy 0 <= lo <= hi <= 1");
+  if (!(c_lo <= c_hi) || !std::isfinite(c_lo) || !std::isfinite(c_hi)) throw Error(source, "C bounds must be finite with lo <= hi");
+  if (!(n_lo >= 0.5 && n_lo <= n_hi && n_hi <= 1e5)) throw Error(source, "n bounds must satisfy 0.5 <= lo <= hi <= 1e5");
+  if (!(normal_max_deg >= 0 && normal_max_deg < 80)) throw Error(source, "normal_max_deg must be in [0, 80)");
+}
+
+double Params::normal_theta() const { return std::atan(std::sqrt(normal_a * normal_a + normal_b * normal_b)); }
+double Params::normal_phi() const { return std::atan2(normal_b, normal_a); }
+
+Params unpack(const ModelSpec& m, const double* x) {
+  Params p;
+  p.lobes = m.lobes;
+  if (!m.project_diffuse)
+    for (int c = 0; c < 3; ++c) p.rho[c] = x[c];
+  for (int k = 0; k < m.lobes; ++k) {
+    const double* l = x + m.lobe_offset(k);
+    p.lobe[k] = {l[0], l[1], l[2], std::exp(l[3])};
+  }
+  if (m.normals) {
+    p.normal_a = x[m.normal_offset()];
+    p.normal_b = x[m.normal_offset() + 1];
+  }
+  return p;
+}
+
+void pack(const ModelSpec& m, const Params& p, double* x) {
+  if (!m.project_diffuse)
+    for (int c = 0; c < 3; ++c) x[c] = p.rho[c];
+  for (int k = 0; k < m.lobes; ++k) {
+    double* l = x + m.lobe_offset(k);
+    const LobeParams& q = k < p.lobes ? p.lobe[k] : LobeParams{};
+    l[0] = q.cx;
+    l[1] = q.cy;
+    l[2] = q.cz;
+    l[3] = std::log(q.n);
+  }
+  if (m.normals) {
+    x[m.normal_offset()] = p.normal_a;
+    x[m.normal_offset() + 1] = p.normal_b;
+  }
+}
+
+std::array<double, 3> eval_brdf(const Params& p, const double wi_in[3], const double wo_in[3]) {
+  double wi[3] = {wi_in[0], wi_in[1], wi_in[2]}, wo[3] = {wo_in[0], wo_in[1], wo_in[2]};
+  if (p.normal_a != 0 || p.normal_b != 0) {
+    double f[9];
+    rotated_frame(p.normal_a, p.normal_b, f);
+    for (int r = 0; r < 3; ++r) {
+      wi[r] = f[3 * r] * wi_in[0] + f[3 * r + 1] * wi_in[1] + f[3 * r + 2] * wi_in[2];
+      wo[r] = f[3 * r] * wo_in[0] + f[3 * r + 1] * wo_in[1] + f[3 * r + 2] * wo_in[2];
+    }
+  }
+  if (!(wi[2] > 0) || !(wo[2] > 0)) return {0, 0, 0};
+  double s = 0;
+  for (int k = 0; k < p.lobes; ++k) {
+    const LobeParams& l = p.lobe[k];
+    s += lobe_scalar(l.cx * wi[0] * wo[0] + l.cy * wi[1] * wo[1] + l.cz * wi[2] * wo[2], l.n);
+  }
+  return {p.rho[0] * kInvPi + s, p.rho[1] * kInvPi + s, p.rho[2] * kInvPi + s};
+}
+
+Objective::Objective(const TexelData& t, ModelSpec m) : spec_(m), n_(t.size()), t_(t) {
+  px_.resize(n_);
+  py_.resize(n_);
+  pz_.resize(n_);
+  for (size_t j = 0; j < n_; ++j) {
+    px_[j] = t.wix[j] * t.wox[j];
+    py_[j] = t.wiy[j] * t.woy[j];
+    pz_[j] = t.wiz[j] * t.woz[j];
+  }
+  spec_buf_.resize(n_);
+  valid_buf_.resize(n_);
+}
+
+double Objective::value(const double* x, double* rho_out) const {
+  ++evals_;
+  Params p = unpack(spec_, x);
+  kernels::Lobes l = kernel_lobes(p);
+  const double* valid = nullptr;
+  if (spec_.normals) {
+    double f[9];
+    rotated_frame(p.normal_a, p.normal_b, f);
+    kernels::lobe_sum_rotated(n_, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
+                              t_.woz.data(), f, l, kLogCap, spec_buf_.data(), valid_buf_.data());
+    valid = valid_buf_.data();
+  } else {
+    kernels::lobe_sum(n_, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec_buf_.data());
+  }
+  double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
+  if (spec_.project_diffuse) {
+    kernels::diffuse_projection(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), valid, rho_pi);
+    for (int c = 0; c < 3; ++c) rho_pi[c] = std::clamp(rho_pi[c], 0.0, kInvPi);  // rho_d in [0, 1]
+    if (rho_out)
+      for (int c = 0; c < 3; ++c) rho_out[c] = rho_pi[c] * kPi;
+  }
+  return kernels::squared_error(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), valid, rho_pi);
+}
+
+void Objective::residuals(const double* x, double* r, double* jac) const {
+  ++evals_;
+  const int D = spec_.dim();
+  Params p = unpack(spec_, x);
+  if (spec_.project_diffuse) {  // residuals at the closed-form rho_d (not counted twice)
+    value(x, p.rho.data());
+    --evals_;
+  }
+  double f[9];
+  rotated_frame(p.normal_a, p.normal_b, f);
+  for (size_t j = 0; j < n_; ++j) {
+    double px = px_[j], py = py_[j], pz = pz_[j], v = 1.0;
+    if (spec_.normals) {
+      double wi[3], wo[3];
+      for (int a = 0; a < 3; ++a) {
+        wi[a] = f[3 * a] * t_.wix[j] + f[3 * a + 1] * t_.wiy[j] + f[3 * a + 2] * t_.wiz[j];
+        wo[a] = f[3 * a] * t_.wox[j] + f[3 * a + 1] * t_.woy[j] + f[3 * a + 2] * t_.woz[j];
+      }
+      px = wi[0] * wo[0];
+      py = wi[1] * wo[1];
+      pz = wi[2] * wo[2];
+      v = (wi[2] > 0 && wo[2] > 0) ? 1.0 : 0.0;
+    }
+    double spec = 0;
+    double lobe[kMaxLobes], base[kMaxLobes];
+    for (int k = 0; k < p.lobes; ++k) {
+      const LobeParams& l = p.lobe[k];
+      base[k] = l.cx * px + l.cy * py + l.cz * pz;
+      lobe[k] = lobe_scalar(base[k], l.n);
+      spec += lobe[k];
+    }
+    const double I[3] = {t_.r[j], t_.g[j], t_.b[j]};
+    for (int c = 0; c < 3; ++c) r[3 * j + c] = I[c] - v * (p.rho[c] * kInvPi + spec);
+    if (!jac) continue;
+    for (int c = 0; c < 3; ++c) {
+      double* row = jac + (3 * j + c) * D;
+      std::fill(row, row + D, 0.0);
+      if (!spec_.project_diffuse) row[c] = -v * kInvPi;
+      for (int k = 0; k < p.lobes; ++k) {
+        double* col = row + spec_.lobe_offset(k);
+        const LobeParams& l = p.lobe[k];
+        // d/dC = n base^(n-1) p = lobe n p / base; d/d(ln n) = lobe n ln base. Zero where the
+        // base is clamped (<= 0) or the cap is active.
+        if (!(base[k] > 0) || l.n * std::log(base[k]) >= kLogCap) continue;
+        double g = -v * lobe[k] * l.n;
+        col[0] = g * px / base[k];
+        col[1] = g * py / base[k];
+        col[2] = g * pz / base[k];
+        col[3] = g * std::log(base[k]);
+      }
+    }
+  }
+  if (jac && spec_.normals) {
+    // Normal columns by central differences (step 1e-6 in the tangent-plane offsets).
+    std::vector<double> xp(x, x + D), rp(3 * n_), rm(3 * n_);
+    for (int q = 0; q < 2; ++q) {
+      int col = spec_.normal_offset() + q;
+      const double h = 1e-6;
+      xp[col] = x[col] + h;
+      residuals(xp.data(), rp.data(), nullptr);
+      xp[col] = x[col] - h;
+      residuals(xp.data(), rm.data(), nullptr);
+      xp[col] = x[col];
+      evals_ -= 2;
+      for (size_t i = 0; i < 3 * n_; ++i) jac[i * D + col] = (rp[i] - rm[i]) / (2 * h);
+    }
+  }
+}
+
+const std::vector<std::array<double, 6>>& brdf_error_directions() {
+  static const std::vector<std::array<double, 6>> dirs = [] {
+    // Deterministic on every platform: raw mt19937_64 bits, not std distributions.
+    std::mt19937_64 g(20150122);
+    auto u = [&] { return double(g() >> 11) * 0x1.0p-53; };
+    auto hemi = [&](double max_theta) {
+      double ct = 1 - u() * (1 - std::cos(max_theta)), st = std::sqrt(1 - ct * ct), ph = 2 * kPi * u();
+      return std::array<double, 3>{st * std::cos(ph), st * std::sin(ph), ct};
+    };
+    std::vector<std::array<double, 6>> d;
+    const double max_theta = 85.0 * kPi / 180.0;
+    for (int i = 0; i < 2048; ++i) {
+      auto wo = hemi(max_theta);
+      std::array<double, 3> wi;
+      if (i < 1024) {
+        wi = hemi(max_theta);  // anywhere: diffuse and broad lobes
+      } else {
+        // Near the mirror direction (within 10 degrees): where sharp lobes live.
+        double m[3] = {-wo[0], -wo[1], wo[2]};
+        auto off = hemi(10.0 * kPi / 180.0);
+        // Rotate `off` from +z to m (Duff et al. frame).
+        double sign = std::copysign(1.0, m[2]), a = -1.0 / (sign + m[2]), b = m[0] * m[1] * a;
+        double t[3] = {1 + sign * m[0] * m[0] * a, sign * b, -sign * m[0]}, bt[3] = {b, sign + m[1] * m[1] * a, -m[1]};
+        for (int c = 0; c < 3; ++c) wi[c] = off[0] * t[c] + off[1] * bt[c] + off[2] * m[c];
+        if (wi[2] <= 0.02) wi = hemi(max_theta);
+      }
+      d.push_back({wi[0], wi[1], wi[2], wo[0], wo[1], wo[2]});
+    }
+    return d;
+  }();
+  return dirs;
+}
+
+BrdfError brdf_error(const Params& fitted, const Params& truth) {
+  Params a = fitted, b = truth;
+  a.normal_a = a.normal_b = b.normal_a = b.normal_b = 0;  // compared in their own frames
+  double se = 0, sb = 0;
+  size_t n = 0;
+  for (const auto& d : brdf_error_directions()) {
+    auto fa = eval_brdf(a, &d[0], &d[3]);
+    auto fb = eval_brdf(b, &d[0], &d[3]);
+    for (int c = 0; c < 3; ++c) {
+      se += (fa[c] - fb[c]) * (fa[c] - fb[c]);
+      sb += fb[c] * fb[c];
+      ++n;
+    }
+  }
+  BrdfError e;
+  e.rms = std::sqrt(se / n);
+  e.relative = sb > 0 ? std::sqrt(se / sb) : e.rms;
+  return e;
+}
+
+}  // namespace cider::fit

@@ -1,0 +1,35 @@
+#pragma once
+// Vectorised objective kernels, built with -ffast-math (exp/log through libmvec, <= 4 ulp).
+// Arithmetic only on validated data: no NaN tests in here.
+#include <cstddef>
+
+namespace cider::fit::kernels {
+
+struct Lobes {
+  int count = 0;
+  double cx[3], cy[3], cz[3], n[3];
+};
+
+// spec[j] = sum_k max(0, base_kj)^n_k with base_kj = cx px[j] + cy py[j] + cz pz[j],
+// n ln base capped at log_cap.
+void lobe_sum(size_t n, const double* px, const double* py, const double* pz, const Lobes& l, double log_cap,
+              double* spec);
+
+// The same with the normal replaced: directions are re-expressed in the frame (t, b, nrm)
+// (9 numbers, rows); valid[j] = 1 when both directions are above the new horizon, else 0
+// and spec[j] = 0.
+void lobe_sum_rotated(size_t n, const double* wix, const double* wiy, const double* wiz, const double* wox,
+                      const double* woy, const double* woz, const double* frame, const Lobes& l, double log_cap,
+                      double* spec, double* valid);
+
+// Sum over samples of (I_c - valid (rho_c/pi + spec))^2 over the three channels; `valid`
+// may be null (all valid). rho_over_pi: 3 numbers.
+double squared_error(size_t n, const double* r, const double* g, const double* b, const double* spec,
+                     const double* valid, const double* rho_over_pi);
+
+// Variable projection: per channel the mean over valid samples of I_c - spec (the least-
+// squares rho_c/pi given the lobes). Returns the number of valid samples.
+double diffuse_projection(size_t n, const double* r, const double* g, const double* b, const double* spec,
+                          const double* valid, double* rho_over_pi);
+
+}  // namespace cider::fit::kernels
