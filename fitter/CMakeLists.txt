@@ -7,6 +7,8 @@ add_library(cider_fitter
   src/model.cpp
   src/objective_kernels.cpp
   src/synthetic.cpp
+  src/samples_file.cpp
+  src/surface.cpp
 )
 target_include_directories(cider_fitter PUBLIC include)
 target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)

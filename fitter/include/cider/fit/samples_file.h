@@ -1,0 +1,52 @@
+#pragma once
+// The samples file: per-texel reflectance samples, the contract between the resampler and
+// the fitter (docs/samples-format.md). Little-endian binary:
+//
+//   "CIDERSMP" | u32 version (1) | u32 header bytes | u64 texels | u64 samples
+//   | JSON header | texel records (68 bytes each) | sample records (40 bytes each)
+//
+// texel record: u64 id, u64 first sample, u32 sample count, i32 surface id, f32 uv[2],
+//               f32 position[3] (world, m), f32 normal[3], f32 tangent[3] (world, unit)
+// sample record: f32 wi[3], f32 wo[3] (texel tangent frame, unit), f32 reflectance rgb[3]
+//                (1/sr), u32 capture index
+#include <cstdint>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cider/fit/texel.h"
+
+namespace cider::fit {
+
+struct TexelRecord {
+  uint64_t id = 0;
+  uint64_t first = 0;
+  uint32_t count = 0;
+  int32_t surface_id = -1;
+  float uv[2] = {0, 0};
+  float position[3] = {0, 0, 0};
+  float normal[3] = {0, 0, 1};
+  float tangent[3] = {1, 0, 0};
+};
+
+struct SampleRecord {
+  float wi[3], wo[3], rgb[3];
+  uint32_t capture = 0;
+};
+
+struct SamplesFile {
+  nlohmann::json header = nlohmann::json::object();
+  std::vector<TexelRecord> texels;
+  std::vector<SampleRecord> samples;
+
+  TexelData texel(size_t i) const;  // texel i's samples as the fitter's SoA
+  // Appends a texel with its samples (fills first/count).
+  void add(TexelRecord t, const std::vector<SampleRecord>& s);
+};
+
+void write_samples(const std::string& path, const SamplesFile& f);
+// Throws cider::Error naming the file (and the texel / sample) when the file is missing,
+// truncated, of another format or version, inconsistent, or holds NaN/Inf.
+SamplesFile read_samples(const std::string& path);
+
+}  // namespace cider::fit

@@ -1,0 +1,94 @@
+#pragma once
+// Fitting texels and whole surfaces with LM, jDE or CIDER, and the named presets.
+//
+// Determinism: texels are fitted in fixed tiles of `tile_texels` consecutive texels (in
+// file order, which the resampler makes spatially coherent); each tile has its own case
+// base and visits its texels in order; every texel's seed is derived from (seed, texel id).
+// Tiles run in parallel, so results are bit-identical for any thread count.
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cider/fit/model.h"
+#include "cider/fit/samples_file.h"
+#include "cider/opt/case_base.h"
+#include "cider/opt/jde.h"
+#include "cider/opt/lm.h"
+
+namespace cider::fit {
+
+enum class Method { LM, JDE, CIDER };
+Method parse_method(const std::string& name);
+const char* to_string(Method m);
+
+struct FitSettings {
+  Method method = Method::CIDER;
+  std::string preset = "paper-ceramic";
+  ModelSpec model;
+  Bounds bounds;
+  opt::JdeSettings jde;
+  opt::LmSettings lm;
+  int case_capacity = 40;   // CIDER
+  int case_inject = 20;     // CIDER
+  bool polish = false;      // LM from the best DE individual (beyond the paper)
+  int min_samples = 20;     // fewer: status too_few_samples, no fit
+  int tile_texels = 64;
+  uint64_t seed = 1;
+
+  nlohmann::json to_json() const;
+  void validate(const std::string& source) const;
+};
+
+// Presets by name (docs/fitting.md):
+//   paper-ceramic  jDE/CIDER: population 120, <= 2000 generations, stall 200, 2 lobes,
+//                  case base 40, inject 20; LM: <= 2000 iterations, 1 lobe
+//   paper-plastic  jDE/CIDER: population 70, <= 1000 generations, stall 200, 1 lobe;
+//                  LM: <= 2000 iterations, 1 lobe
+//   fast           ours: rho_d projected out (8-dim search for 2 lobes), population 60,
+//                  <= 1000 generations, stall 100, case base 40, inject 6, LM polish;
+//                  2 lobes for every method
+FitSettings preset(const std::string& name, Method method);
+std::vector<std::string> preset_names();
+
+enum class TexelStatus { Ok, TooFewSamples };
+const char* to_string(TexelStatus s);
+
+struct TexelFit {
+  uint64_t id = 0;
+  TexelStatus status = TexelStatus::Ok;
+  size_t samples = 0;
+  Params params;
+  double objective = 0;  // eq. 7 at the result
+  double rms = 0;        // sqrt(objective / (3 samples))
+  opt::RunRecord run;    // evaluations, iterations, seconds, stop reason, history
+};
+
+// Fits one texel. `base` is the CIDER case base (used and updated when method is CIDER).
+TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base);
+// The LM starting point from a simple model: rho_d from the darker half of the samples,
+// one Phong-like lobe (n = 20) scaled to the brightest residual, further lobes broader.
+std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m);
+
+// Fits every texel, tile-parallel. `progress` is called after each tile (done, total).
+std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const FitSettings& s,
+                                 const std::function<void(size_t, size_t)>& progress = {});
+
+struct SurfaceFitOptions {
+  std::string out_dir;
+  bool resume = false;   // keep finished tiles of an interrupted run with the same settings
+  bool progress = true;  // stderr progress line when it is a terminal
+};
+struct SurfaceFitSummary {
+  size_t texels = 0, fitted = 0, too_few = 0, tiles_done_before = 0;
+  double seconds = 0;
+  uint64_t evaluations = 0;
+};
+// Fits a samples file into out_dir (fit.json, texels.csv, tiles/): see docs/fitting.md.
+SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o);
+
+// One CSV row per texel (header from csv_header(K, normals)).
+std::string csv_header(const ModelSpec& m);
+std::string csv_row(const TexelFit& f, const ModelSpec& m);
+
+}  // namespace cider::fit

@@ -1,0 +1,149 @@
+#include "cider/fit/samples_file.h"
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+
+#include "cider/error.h"
+
+namespace cider::fit {
+namespace {
+constexpr char kMagic[8] = {'C', 'I', 'D', 'E', 'R', 'S', 'M', 'P'};
+constexpr uint32_t kVersion = 1;
+constexpr size_t kTexelBytes = 68, kSampleBytes = 40;
+
+template <class T>
+void put(std::string& out, const T& v) {
+  out.append(reinterpret_cast<const char*>(&v), sizeof(T));
+}
+template <class T>
+T get(const char*& p) {
+  T v;
+  std::memcpy(&v, p, sizeof(T));
+  p += sizeof(T);
+  return v;
+}
+}  // namespace
+
+TexelData SamplesFile::texel(size_t i) const {
+  const TexelRecord& t = texels.at(i);
+  TexelData d;
+  d.id = t.id;
+  d.reserve(t.count);
+  for (uint64_t k = t.first; k < t.first + t.count; ++k) {
+    const SampleRecord& s = samples[k];
+    double wi[3] = {s.wi[0], s.wi[1], s.wi[2]}, wo[3] = {s.wo[0], s.wo[1], s.wo[2]};
+    // float storage: renormalise so the model sees unit vectors
+    double li = std::sqrt(wi[0] * wi[0] + wi[1] * wi[1] + wi[2] * wi[2]);
+    double lo = std::sqrt(wo[0] * wo[0] + wo[1] * wo[1] + wo[2] * wo[2]);
+    for (int c = 0; c < 3; ++c) {
+      wi[c] /= li;
+      wo[c] /= lo;
+    }
+    double rgb[3] = {s.rgb[0], s.rgb[1], s.rgb[2]};
+    d.add(wi, wo, rgb);
+  }
+  return d;
+}
+
+void SamplesFile::add(TexelRecord t, const std::vector<SampleRecord>& s) {
+  t.first = samples.size();
+  t.count = uint32_t(s.size());
+  texels.push_back(t);
+  samples.insert(samples.end(), s.begin(), s.end());
+}
+
+void write_samples(const std::string& path, const SamplesFile& f) {
+  std::string head = f.header.dump();
+  std::string out;
+  out.reserve(32 + head.size() + f.texels.size() * kTexelBytes + f.samples.size() * kSampleBytes);
+  out.append(kMagic, 8);
+  put(out, kVersion);
+  put(out, uint32_t(head.size()));
+  put(out, uint64_t(f.texels.size()));
+  put(out, uint64_t(f.samples.size()));
+  out += head;
+  for (const TexelRecord& t : f.texels) {
+    put(out, t.id);
+    put(out, t.first);
+    put(out, t.count);
+    put(out, t.surface_id);
+    for (float v : t.uv) put(out, v);
+    for (float v : t.position) put(out, v);
+    for (float v : t.normal) put(out, v);
+    for (float v : t.tangent) put(out, v);
+  }
+  for (const SampleRecord& s : f.samples) {
+    for (float v : s.wi) put(out, v);
+    for (float v : s.wo) put(out, v);
+    for (float v : s.rgb) put(out, v);
+    put(out, s.capture);
+  }
+  std::string tmp = path + ".partial";
+  {
+    std::ofstream o(tmp, std::ios::binary);
+    if (!o) throw Error(path, "cannot write samples file");
+    o.write(out.data(), std::streamsize(out.size()));
+    if (!o) throw Error(path, "write failed (disk full?)");
+  }
+  std::filesystem::rename(tmp, path);
+}
+
+SamplesFile read_samples(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw Error(path, "samples file not found or unreadable");
+  std::string buf((std::istreambuf_iterator<char>(in)), {});
+  if (buf.size() < 32 || std::memcmp(buf.data(), kMagic, 8) != 0) throw Error(path, "not a cider samples file (bad magic)");
+  const char* p = buf.data() + 8;
+  uint32_t version = get<uint32_t>(p), head_bytes = get<uint32_t>(p);
+  uint64_t nt = get<uint64_t>(p), ns = get<uint64_t>(p);
+  if (version != kVersion) throw Error(path, "unsupported samples file version " + std::to_string(version));
+  // Overflow-safe size check before trusting the counts.
+  if (nt > buf.size() / kTexelBytes || ns > buf.size() / kSampleBytes ||
+      32 + uint64_t(head_bytes) + nt * kTexelBytes + ns * kSampleBytes != buf.size())
+    throw Error(path, "file size " + std::to_string(buf.size()) + " does not match its " + std::to_string(nt) +
+                          " texels and " + std::to_string(ns) + " samples (truncated?)");
+  SamplesFile f;
+  try {
+    f.header = nlohmann::json::parse(std::string(p, head_bytes));
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(path, std::string("malformed JSON header: ") + e.what());
+  }
+  p += head_bytes;
+  f.texels.resize(nt);
+  for (TexelRecord& t : f.texels) {
+    t.id = get<uint64_t>(p);
+    t.first = get<uint64_t>(p);
+    t.count = get<uint32_t>(p);
+    t.surface_id = get<int32_t>(p);
+    for (float& v : t.uv) v = get<float>(p);
+    for (float& v : t.position) v = get<float>(p);
+    for (float& v : t.normal) v = get<float>(p);
+    for (float& v : t.tangent) v = get<float>(p);
+    if (t.first + t.count > ns || t.first + t.count < t.first)
+      throw Error(path, "texel " + std::to_string(t.id) + " refers to samples beyond the end of the file");
+  }
+  f.samples.resize(ns);
+  for (SampleRecord& s : f.samples) {
+    for (float& v : s.wi) v = get<float>(p);
+    for (float& v : s.wo) v = get<float>(p);
+    for (float& v : s.rgb) v = get<float>(p);
+    s.capture = get<uint32_t>(p);
+  }
+  for (const TexelRecord& t : f.texels)
+    for (uint64_t k = t.first; k < t.first + t.count; ++k) {
+      const SampleRecord& s = f.samples[k];
+      const float* v = s.wi;
+      for (int i = 0; i < 9; ++i)
+        if (!std::isfinite(v[i]))
+          throw Error(path, "texel " + std::to_string(t.id) + " sample " + std::to_string(k - t.first) + " holds NaN or Inf");
+      double li = std::sqrt(double(s.wi[0]) * s.wi[0] + double(s.wi[1]) * s.wi[1] + double(s.wi[2]) * s.wi[2]);
+      double lo = std::sqrt(double(s.wo[0]) * s.wo[0] + double(s.wo[1]) * s.wo[1] + double(s.wo[2]) * s.wo[2]);
+      if (std::abs(li - 1) > 1e-3 || std::abs(lo - 1) > 1e-3)
+        throw Error(path, "texel " + std::to_string(t.id) + " sample " + std::to_string(k - t.first) + ": direction is not a unit vector");
+    }
+  return f;
+}
+
+}  // namespace cider::fit

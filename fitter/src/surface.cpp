@@ -1,0 +1,351 @@
+#include "cider/fit/surface.h"
+
+#include <tbb/parallel_for.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstring>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <numbers>
+#include <sstream>
+
+#include "cider/error.h"
+#include "cider/rng.h"
+
+namespace cider::fit {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+Method parse_method(const std::string& name) {
+  if (name == "lm") return Method::LM;
+  if (name == "jde") return Method::JDE;
+  if (name == "cider") return Method::CIDER;
+  throw Error("--method", "unknown method \"" + name + "\" (expected lm, jde or cider)");
+}
+const char* to_string(Method m) { return m == Method::LM ? "lm" : m == Method::JDE ? "jde" : "cider"; }
+const char* to_string(TexelStatus s) { return s == TexelStatus::Ok ? "ok" : "too_few_samples"; }
+
+std::vector<std::string> preset_names() { return {"paper-ceramic", "paper-plastic", "fast"}; }
+
+FitSettings preset(const std::string& name, Method method) {
+  FitSettings s;
+  s.method = method;
+  s.preset = name;
+  if (name == "paper-ceramic" || name == "paper-plastic") {
+    bool ceramic = name == "paper-ceramic";
+    s.jde.population = ceramic ? 120 : 70;
+    s.jde.max_generations = ceramic ? 2000 : 1000;
+    s.jde.stall_generations = 200;
+    s.model.lobes = method == Method::LM ? 1 : (ceramic ? 2 : 1);  // the paper ran LM with 1 lobe
+    s.lm.max_iterations = 2000;
+    s.case_capacity = 40;
+    s.case_inject = 20;
+  } else if (name == "fast") {
+    s.model.lobes = 2;
+    s.model.project_diffuse = method != Method::LM;
+    s.jde.population = 60;
+    s.jde.max_generations = 1000;
+    s.jde.stall_generations = 100;
+    s.lm.max_iterations = 2000;
+    s.case_capacity = 40;
+    s.case_inject = 6;  // 10%: injecting more made fits stop at the injected case (docs/fitting.md)
+    s.polish = method != Method::LM;
+  } else {
+    throw Error("--preset", "unknown preset \"" + name + "\" (expected paper-ceramic, paper-plastic or fast)");
+  }
+  s.jde.record_history = true;
+  return s;
+}
+
+json FitSettings::to_json() const {
+  return {{"method", to_string(method)},
+          {"preset", preset},
+          {"model", {{"lobes", model.lobes}, {"normals", model.normals}, {"project_diffuse", model.project_diffuse}}},
+          {"bounds",
+           {{"rho", {bounds.rho_lo, bounds.rho_hi}}, {"C", {bounds.c_lo, bounds.c_hi}}, {"n", {bounds.n_lo, bounds.n_hi}},
+            {"normal_max_deg", bounds.normal_max_deg}}},
+          {"jde",
+           {{"population", jde.population}, {"max_generations", jde.max_generations},
+            {"stall_generations", jde.stall_generations}, {"tau1", jde.tau1}, {"tau2", jde.tau2},
+            {"F_l", jde.f_lower}, {"F_u", jde.f_upper}, {"F_init", jde.f_init}, {"CR_init", jde.cr_init}}},
+          {"lm", {{"max_iterations", lm.max_iterations}, {"ftol", lm.ftol}, {"xtol", lm.xtol}, {"gtol", lm.gtol}}},
+          {"case_base", {{"capacity", case_capacity}, {"inject", case_inject}, {"descriptor", "mean observed RGB reflectance"}}},
+          {"polish", polish},
+          {"min_samples", min_samples},
+          {"tile_texels", tile_texels},
+          {"seed", seed}};
+}
+
+void FitSettings::validate(const std::string& source) const {
+  if (model.lobes < 1 || model.lobes > 2) throw Error(source, "lobes must be 1 or 2");
+  if (method == Method::LM && model.project_diffuse) throw Error(source, "LM fits the full model (no projected rho_d)");
+  bounds.validate(source);
+  jde.validate(source);
+  lm.validate(source);
+  if (case_capacity < 0 || case_inject < 0 || case_inject > jde.population)
+    throw Error(source, "case base: capacity >= 0 and 0 <= inject <= population");
+  if (min_samples < 1) throw Error(source, "min_samples must be >= 1");
+  if (tile_texels < 1) throw Error(source, "tile_texels must be >= 1");
+}
+
+std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
+  ModelSpec full = m;
+  full.project_diffuse = false;
+  Params p;
+  p.lobes = m.lobes;
+  const size_t n = t.size();
+  const std::vector<double>* ch[3] = {&t.r, &t.g, &t.b};
+  for (int c = 0; c < 3; ++c) {
+    std::vector<double> v(*ch[c]);
+    size_t q = v.size() / 5;  // 20th percentile: samples without highlight
+    if (!v.empty()) std::nth_element(v.begin(), v.begin() + q, v.end());
+    p.rho[c] = v.empty() ? 0.0 : std::clamp(v[q] * std::numbers::pi, 0.0, 1.0);
+  }
+  double peak = 0, peak_v = 0;
+  for (size_t j = 0; j < n; ++j) {
+    double res = (t.r[j] + t.g[j] + t.b[j]) / 3 - (p.rho[0] + p.rho[1] + p.rho[2]) / (3 * std::numbers::pi);
+    double v = -t.wix[j] * t.wox[j] - t.wiy[j] * t.woy[j] + t.wiz[j] * t.woz[j];  // Phong-like base for C = 1
+    if (res > peak && v > 0.05) {
+      peak = res;
+      peak_v = v;
+    }
+  }
+  const double exps[2] = {20.0, 5.0}, share[2] = {1.0, 0.3};
+  for (int k = 0; k < m.lobes; ++k) {
+    double e = exps[k % 2], c;
+    if (peak > 0 && peak_v > 0) c = std::pow(share[k % 2] * peak, 1.0 / e) / peak_v;
+    else c = std::pow(0.1 * (e + 2) / (2 * std::numbers::pi), 1.0 / e);
+    c = std::clamp(c, 0.05, 1.45);
+    p.lobe[k] = {-c, -c, c, e};
+  }
+  std::vector<double> x(full.dim());
+  pack(full, p, x.data());
+  return x;
+}
+
+namespace {
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+}  // namespace
+
+TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base) {
+  auto t0 = std::chrono::steady_clock::now();
+  TexelFit out;
+  out.id = t.id;
+  out.samples = t.size();
+  out.params.lobes = s.model.lobes;
+  if (int(t.size()) < s.min_samples) {
+    out.status = TexelStatus::TooFewSamples;
+    out.run.stop_reason = "too_few_samples";
+    return out;
+  }
+  const uint64_t seed = hash_ids({s.seed, t.id});
+  ModelSpec full = s.model;
+  full.project_diffuse = false;
+  opt::BoxBounds full_box;
+  s.bounds.lower_upper(full, full_box.lo, full_box.hi);
+  Objective full_obj(t, full);
+  auto residuals = [&](const double* x, double* r, double* J) { full_obj.residuals(x, r, J); };
+  const int m = 3 * int(t.size());
+
+  std::vector<double> x_full(full.dim());
+  if (s.method == Method::LM) {
+    out.run = opt::levenberg_marquardt(residuals, m, full_box, lm_initial_guess(t, full), s.lm);
+    x_full = out.run.x;
+  } else {
+    Objective obj(t, s.model);
+    opt::BoxBounds box;
+    s.bounds.lower_upper(s.model, box.lo, box.hi);
+    std::vector<double> desc(3);
+    t.mean_rgb(desc.data());
+    std::vector<std::vector<double>> injected;
+    if (s.method == Method::CIDER && base)
+      for (const opt::Case* c : base->nearest(desc, size_t(s.case_inject))) injected.push_back(c->solution);
+    out.run = opt::jde([&](const double* x) { return obj.value(x); }, box, s.jde, seed, injected);
+    if (s.method == Method::CIDER && base) base->store(desc, out.run.x, out.run.best);
+    // Into the full parameter vector (closed-form rho_d when projected).
+    Params p = unpack(s.model, out.run.x.data());
+    if (s.model.project_diffuse) obj.value(out.run.x.data(), p.rho.data());
+    pack(full, p, x_full.data());
+    if (s.polish) {
+      opt::RunRecord pol = opt::levenberg_marquardt(residuals, m, full_box, x_full, s.lm);
+      out.run.evaluations += pol.evaluations;
+      if (pol.best < full_obj.value(x_full.data())) {
+        x_full = pol.x;
+        out.run.stop_reason += " + lm polish (" + pol.stop_reason + ")";
+      }
+      out.run.history.push_back({out.run.evaluations, std::min(pol.best, out.run.best)});
+    }
+  }
+  out.params = unpack(full, x_full.data());
+  out.objective = full_obj.value(x_full.data());
+  out.run.best = out.objective;
+  out.rms = std::sqrt(out.objective / double(m));
+  out.run.seconds = seconds_since(t0);
+  return out;
+}
+
+std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const FitSettings& s,
+                                 const std::function<void(size_t, size_t)>& progress) {
+  s.validate("fit settings");
+  std::vector<TexelFit> out(texels.size());
+  const size_t T = size_t(s.tile_texels), tiles = (texels.size() + T - 1) / T;
+  std::mutex mu;
+  size_t done = 0;
+  tbb::parallel_for(size_t(0), tiles, [&](size_t tile) {
+    opt::CaseBase base(size_t(s.case_capacity));
+    for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) out[i] = fit_texel(texels[i], s, &base);
+    if (progress) {
+      std::lock_guard<std::mutex> lock(mu);
+      progress(++done, tiles);
+    }
+  });
+  return out;
+}
+
+std::string csv_header(const ModelSpec& m) {
+  std::string h = "texel_id,status,samples,rho_r,rho_g,rho_b";
+  for (int k = 0; k < m.lobes; ++k)
+    for (const char* f : {"cx", "cy", "cz", "n"}) h += ",l" + std::to_string(k) + "_" + f;
+  h += ",normal_theta_deg,normal_phi_deg,objective,rms,evaluations,iterations,seconds,stop_reason";
+  return h;
+}
+
+std::string csv_row(const TexelFit& f, const ModelSpec& m) {
+  std::ostringstream o;
+  char buf[64];
+  auto num = [&](double v) {
+    std::snprintf(buf, sizeof buf, "%.17g", v);
+    o << ',' << buf;
+  };
+  o << f.id << ',' << to_string(f.status) << ',' << f.samples;
+  for (double v : f.params.rho) num(v);
+  for (int k = 0; k < m.lobes; ++k) {
+    const LobeParams& l = f.params.lobe[k];
+    num(l.cx);
+    num(l.cy);
+    num(l.cz);
+    num(l.n);
+  }
+  num(f.params.normal_theta() * 180 / std::numbers::pi);
+  num(f.params.normal_phi() * 180 / std::numbers::pi);
+  num(f.objective);
+  num(f.rms);
+  o << ',' << f.run.evaluations << ',' << f.run.iterations;
+  std::snprintf(buf, sizeof buf, ",%.6f", f.run.seconds);
+  o << buf << ",\"" << f.run.stop_reason << "\"";
+  return o.str();
+}
+
+SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o) {
+  auto t0 = std::chrono::steady_clock::now();
+  s.validate("fit settings");
+  SamplesFile file = read_samples(samples_path);
+  std::vector<TexelData> texels(file.texels.size());
+  for (size_t i = 0; i < texels.size(); ++i) texels[i] = file.texel(i);
+
+  // Identity of the run: the samples and the settings.
+  std::ifstream raw(samples_path, std::ios::binary);
+  std::string bytes((std::istreambuf_iterator<char>(raw)), {});
+  uint64_t h = hash_ids({bytes.size()});
+  for (size_t i = 0; i + 8 <= bytes.size(); i += 8) {
+    uint64_t w;
+    std::memcpy(&w, bytes.data() + i, 8);
+    h = splitmix64(h ^ w);
+  }
+  h = hash_ids({h, std::hash<std::string>{}(s.to_json().dump())});
+  char hex[17];
+  std::snprintf(hex, sizeof hex, "%016llx", (unsigned long long)h);
+
+  fs::path out(o.out_dir), manifest = out / "fit.json";
+  if (fs::exists(manifest)) {
+    json old = json::parse(std::ifstream(manifest), nullptr, false);
+    if (!o.resume) throw Error(manifest.string(), "already holds a fit; pass --resume to continue it (or choose another --out)");
+    if (old.is_discarded() || old.value("config_hash", "") != hex)
+      throw Error(manifest.string(), "holds a fit of other samples or settings; choose another --out");
+  }
+  fs::create_directories(out / "tiles");
+  json m = {{"format", "cider-fit"}, {"format_version", 1}, {"samples", samples_path}, {"config_hash", hex},
+            {"settings", s.to_json()}, {"status", "running"}, {"texels", texels.size()}};
+  auto write_manifest = [&] {
+    std::ofstream f(manifest.string() + ".partial");
+    f << m.dump(2) << "\n";
+    f.close();
+    fs::rename(manifest.string() + ".partial", manifest);
+  };
+  write_manifest();
+
+  const size_t T = size_t(s.tile_texels), tiles = (texels.size() + T - 1) / T;
+  auto tile_path = [&](size_t tile) {
+    char name[32];
+    std::snprintf(name, sizeof name, "tile_%06zu.csv", tile);
+    return out / "tiles" / name;
+  };
+  SurfaceFitSummary sum;
+  sum.texels = texels.size();
+  std::vector<size_t> todo;
+  for (size_t t = 0; t < tiles; ++t) {
+    if (fs::exists(tile_path(t))) ++sum.tiles_done_before;
+    else todo.push_back(t);
+  }
+  bool show = o.progress && isatty(fileno(stderr));
+  std::mutex mu;
+  size_t done = 0;
+  std::atomic<uint64_t> evals{0};
+  std::atomic<size_t> fitted{0}, too_few{0};
+  tbb::parallel_for(size_t(0), todo.size(), [&](size_t k) {
+    size_t tile = todo[k];
+    opt::CaseBase base(size_t(s.case_capacity));
+    std::string rows;
+    for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) {
+      TexelFit f = fit_texel(texels[i], s, &base);
+      rows += csv_row(f, s.model) + "\n";
+      evals += f.run.evaluations;
+      if (f.status == TexelStatus::Ok) ++fitted;
+      else ++too_few;
+    }
+    fs::path p = tile_path(tile);
+    {
+      std::ofstream f(p.string() + ".partial");
+      f << rows;
+    }
+    fs::rename(p.string() + ".partial", p);  // a tile is either complete or absent
+    std::lock_guard<std::mutex> lock(mu);
+    ++done;
+    if (show) {
+      double el = seconds_since(t0);
+      std::fprintf(stderr, "\r[fit] tile %zu/%zu  %.0f s elapsed, ~%.0f s left   ", done + sum.tiles_done_before, tiles,
+                   el, el / done * double(todo.size() - done));
+      std::fflush(stderr);
+    }
+  });
+  if (show) std::fprintf(stderr, "\n");
+  // Merge in texel order.
+  {
+    std::ofstream csv((out / "texels.csv.partial").string());
+    csv << csv_header(s.model) << "\n";
+    for (size_t t = 0; t < tiles; ++t) {
+      std::ifstream in(tile_path(t));
+      csv << in.rdbuf();
+    }
+  }
+  fs::rename(out / "texels.csv.partial", out / "texels.csv");
+  sum.fitted = fitted;
+  sum.too_few = too_few;
+  sum.evaluations = evals;
+  sum.seconds = seconds_since(t0);
+  m["status"] = "complete";
+  m["timings_s"] = {{"total", sum.seconds}, {"tiles_done_before", sum.tiles_done_before}};
+  m["this_run"] = {{"texels_fitted", sum.fitted}, {"too_few_samples", sum.too_few}, {"evaluations", sum.evaluations}};
+  write_manifest();
+  return sum;
+}
+
+}  // namespace cider::fit

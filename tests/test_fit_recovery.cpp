@@ -1,0 +1,320 @@
+// Recovery of known parameters from synthetic rig-like texels, surface fitting determinism,
+// the hard cases, and the samples file.
+#include <gtest/gtest.h>
+#include <tbb/task_arena.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "cider/error.h"
+#include "cider/fit/samples_file.h"
+#include "cider/fit/surface.h"
+#include "cider/fit/synthetic.h"
+#include "test_util.h"
+
+using namespace cider;
+using namespace cider::fit;
+
+namespace {
+
+// A lobe is identifiable only if some sample lies inside it: the largest value of lobe k
+// over the samples is at least half its peak (its value at the mirror direction of the
+// sample's own wo). Sharp highlights are seen by few texels of the rig.
+bool lobe_observed(const Params& p, int k, const TexelData& t) {
+  const LobeParams& l = p.lobe[k];
+  for (size_t j = 0; j < t.size(); ++j) {
+    double v = std::pow(std::max(0.0, l.cx * t.wix[j] * t.wox[j] + l.cy * t.wiy[j] * t.woy[j] + l.cz * t.wiz[j] * t.woz[j]), l.n);
+    double peak = std::pow(std::abs(l.cz) * (t.wox[j] * t.wox[j] + t.woy[j] * t.woy[j] + t.woz[j] * t.woz[j]), l.n);
+    if (v > 0.5 * peak) return true;
+  }
+  return false;
+}
+
+struct Case {
+  TexelData texel;
+  Params truth;
+};
+
+// Texels of the synthetic surface whose lobes are all observed.
+std::vector<Case> observed_texels(int lobes, size_t want) {
+  SyntheticSurface s = synthetic_surface(8, 6, lobes);
+  std::vector<Case> out;
+  for (size_t i = 0; i < s.texels.size() && out.size() < want; ++i) {
+    bool ok = true;
+    for (int k = 0; k < s.truth[i].lobes; ++k) ok = ok && lobe_observed(s.truth[i], k, s.texels[i]);
+    if (ok) out.push_back({s.texels[i], s.truth[i]});
+  }
+  return out;
+}
+
+}  // namespace
+
+TEST(FitRecovery, JdeAndCiderRecoverTwoLobesNoiseFree) {
+  auto cases = observed_texels(2, 3);
+  ASSERT_EQ(cases.size(), 3u);
+  for (Method m : {Method::JDE, Method::CIDER}) {
+    FitSettings s = preset("paper-ceramic", m);
+    opt::CaseBase base(40);
+    uint64_t evals = 0;
+    for (const Case& c : cases) {
+      TexelFit f = fit_texel(c.texel, s, &base);
+      ASSERT_EQ(f.status, TexelStatus::Ok);
+      EXPECT_LT(brdf_error(f.params, c.truth).relative, 1e-3) << to_string(m) << " texel " << c.texel.id;
+      evals += f.run.evaluations;
+    }
+    RecordProperty(std::string(to_string(m)) + "_evaluations", std::to_string(evals));
+  }
+}
+
+TEST(FitRecovery, JdeAndCiderRecoverOneLobeNoiseFree) {
+  auto cases = observed_texels(1, 2);
+  ASSERT_EQ(cases.size(), 2u);
+  for (Method m : {Method::JDE, Method::CIDER}) {
+    FitSettings s = preset("paper-plastic", m);
+    opt::CaseBase base(40);
+    for (const Case& c : cases) {
+      TexelFit f = fit_texel(c.texel, s, &base);
+      EXPECT_LT(brdf_error(f.params, c.truth).relative, 1e-3) << to_string(m) << " texel " << c.texel.id;
+    }
+  }
+}
+
+// Our preset trades robustness for speed; its success rate on the observed texels of the
+// synthetic surface is measured here (48/48 converged when it was tuned; the test allows
+// one miss in twenty).
+TEST(FitRecovery, FastPresetRecoversTwoLobesOnNearlyEveryTexel) {
+  SyntheticSurface s = synthetic_surface(8, 6, 2);
+  FitSettings fs = preset("fast", Method::CIDER);
+  opt::CaseBase base(40);
+  int observed = 0, recovered = 0;
+  for (size_t i = 0; i < s.texels.size(); ++i) {
+    TexelFit f = fit_texel(s.texels[i], fs, &base);
+    if (!(lobe_observed(s.truth[i], 0, s.texels[i]) && lobe_observed(s.truth[i], 1, s.texels[i]))) continue;
+    ++observed;
+    recovered += brdf_error(f.params, s.truth[i]).relative < 1e-3;
+  }
+  ASSERT_GE(observed, 10);
+  EXPECT_GE(recovered * 20, observed * 19) << recovered << " of " << observed;
+  RecordProperty("fast_cider_recovered", std::to_string(recovered) + "/" + std::to_string(observed));
+}
+
+// LM (paper: 1 lobe) converges from its simple initial value on an easy single broad lobe,
+// and, as the paper reports, cannot represent the two-lobe glaze: documented here.
+TEST(FitRecovery, LmOneLobeEasyCaseAndItsLimits) {
+  Params easy;
+  easy.rho = {0.3, 0.4, 0.5};
+  easy.lobes = 1;
+  double c = std::pow(0.2 * 12 / (2 * test::kPi), 1.0 / 10);
+  easy.lobe[0] = {-c, -c, c, 10};
+  auto dirs = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
+  TexelData t = synthesize(easy, dirs);
+  FitSettings s = preset("paper-ceramic", Method::LM);
+  ASSERT_EQ(s.model.lobes, 1);
+  TexelFit f = fit_texel(t, s, nullptr);
+  EXPECT_LT(brdf_error(f.params, easy).relative, 1e-6) << f.run.stop_reason;
+  EXPECT_LT(f.run.iterations, 100);
+  // The ceramic glaze (broad + sharp lobe) with one lobe: a biased fit, far above 1e-3.
+  auto cases = observed_texels(2, 1);
+  TexelFit g = fit_texel(cases[0].texel, s, nullptr);
+  double rel = brdf_error(g.params, cases[0].truth).relative;
+  EXPECT_GT(rel, 1e-2);
+  RecordProperty("lm_one_lobe_on_two_lobe_glaze_relative_error", std::to_string(rel));
+}
+
+TEST(FitRecovery, SurfaceFitIsIdenticalForOneAndTwoThreads) {
+  SyntheticSurface s = synthetic_surface(4, 4, 2, 0.01);
+  FitSettings fs = preset("fast", Method::CIDER);
+  fs.jde.max_generations = 150;
+  fs.tile_texels = 4;
+  std::vector<TexelFit> a, b;
+  tbb::task_arena(1).execute([&] { a = fit_texels(s.texels, fs); });
+  tbb::task_arena(2).execute([&] { b = fit_texels(s.texels, fs); });
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    EXPECT_EQ(a[i].objective, b[i].objective) << "texel " << i;
+    EXPECT_EQ(a[i].run.evaluations, b[i].run.evaluations);
+    for (int c = 0; c < 3; ++c) EXPECT_EQ(a[i].params.rho[c], b[i].params.rho[c]);
+    for (int k = 0; k < 2; ++k) EXPECT_EQ(a[i].params.lobe[k].n, b[i].params.lobe[k].n);
+  }
+}
+
+TEST(FitHardCases, FewZeroAndSingleSamples) {
+  FitSettings s = preset("fast", Method::CIDER);
+  TexelData empty;
+  EXPECT_EQ(fit_texel(empty, s, nullptr).status, TexelStatus::TooFewSamples);
+  auto dirs = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
+  dirs.resize(1);
+  TexelData one = synthesize(ceramic_truth(0.5), dirs);
+  TexelFit f = fit_texel(one, s, nullptr);
+  EXPECT_EQ(f.status, TexelStatus::TooFewSamples);
+  EXPECT_EQ(f.run.stop_reason, "too_few_samples");
+  // Allowed to fit one sample: no crash, no NaN (the problem is underdetermined).
+  s.min_samples = 1;
+  for (Method m : {Method::LM, Method::JDE}) {
+    FitSettings q = preset("fast", m);
+    q.min_samples = 1;
+    q.jde.max_generations = 50;
+    TexelFit g = fit_texel(one, q, nullptr);
+    EXPECT_EQ(g.status, TexelStatus::Ok);
+    EXPECT_TRUE(std::isfinite(g.objective));
+    for (double v : g.params.rho) EXPECT_TRUE(std::isfinite(v));
+  }
+}
+
+TEST(FitHardCases, BlackSaturatedSharpAndGrazing) {
+  auto dirs = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
+  FitSettings s = preset("fast", Method::JDE);
+  s.jde.max_generations = 200;
+  // Black texel: rho_d = 0 and the objective reaches 0.
+  Params black;
+  black.lobes = 2;
+  TexelData t = synthesize(black, dirs);
+  TexelFit f = fit_texel(t, s, nullptr);
+  EXPECT_LT(f.objective, 1e-20);
+  for (double v : f.params.rho) EXPECT_LT(v, 1e-9);
+  // A lobe at n = 9000, near the upper bound: finite, and the fit is close on the samples.
+  Params sharp = ceramic_truth(0.0);
+  double c = std::pow(0.3 * 9002 / (2 * test::kPi), 1.0 / 9000);
+  sharp.lobe[1] = {-c, -c, c, 9000};
+  TexelFit g = fit_texel(synthesize(sharp, dirs), s, nullptr);
+  EXPECT_TRUE(std::isfinite(g.objective));
+  for (int k = 0; k < 2; ++k) EXPECT_TRUE(std::isfinite(g.params.lobe[k].n) && g.params.lobe[k].n <= 1e4);
+  // Grazing only: both directions within 6 degrees of the horizon.
+  std::vector<std::array<double, 6>> g2;
+  for (int j = 0; j < 60; ++j) {
+    double zi = 0.01 + 0.09 * (j % 7) / 6.0, zo = 0.01 + 0.09 * (j % 5) / 4.0, pi_ = 0.1 * j, po = 0.37 * j + 2;
+    double si = std::sqrt(1 - zi * zi), so = std::sqrt(1 - zo * zo);
+    g2.push_back({si * std::cos(pi_), si * std::sin(pi_), zi, so * std::cos(po), so * std::sin(po), zo});
+  }
+  TexelFit h = fit_texel(synthesize(ceramic_truth(0.5), g2), s, nullptr);
+  EXPECT_TRUE(std::isfinite(h.objective));
+  EXPECT_LT(h.rms, 1e-3);
+  // Degenerate bounds: a parameter fixed by lo == hi stays there.
+  FitSettings d = s;
+  d.bounds.n_lo = d.bounds.n_hi = 20;
+  TexelFit k = fit_texel(synthesize(ceramic_truth(0.5), dirs), d, nullptr);
+  EXPECT_NEAR(k.params.lobe[0].n, 20, 1e-9);
+  EXPECT_NEAR(k.params.lobe[1].n, 20, 1e-9);
+}
+
+TEST(SamplesFile, RoundTripAndBadInput) {
+  auto dir = test::temp_dir("samples");
+  SamplesFile f;
+  f.header = {{"source", "test"}};
+  SyntheticSurface s = synthetic_surface(3, 2, 2);
+  for (size_t i = 0; i < s.texels.size(); ++i) {
+    const TexelData& t = s.texels[i];
+    std::vector<SampleRecord> recs;
+    for (size_t j = 0; j < t.size(); ++j)
+      recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])}, {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
+                      {float(t.r[j]), float(t.g[j]), float(t.b[j])}, uint32_t(j)});
+    TexelRecord tr;
+    tr.id = t.id;
+    f.add(tr, recs);
+  }
+  std::string path = (dir / "s.bin").string();
+  write_samples(path, f);
+  SamplesFile g = read_samples(path);
+  EXPECT_EQ(g.header["source"], "test");
+  ASSERT_EQ(g.texels.size(), 6u);
+  EXPECT_EQ(g.texel(4).size(), s.texels[4].size());
+  EXPECT_NEAR(g.texel(4).g[10], s.texels[4].g[10], 1e-6 * s.texels[4].g[10]);
+  // Truncated.
+  std::filesystem::copy_file(path, dir / "t.bin");
+  std::filesystem::resize_file(dir / "t.bin", std::filesystem::file_size(path) - 7);
+  try {
+    read_samples((dir / "t.bin").string());
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("truncated"), std::string::npos) << e.what();
+  }
+  // NaN in a sample.
+  f.samples[f.texels[2].first + 3].rgb[1] = std::nanf("");
+  write_samples((dir / "n.bin").string(), f);
+  try {
+    read_samples((dir / "n.bin").string());
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("sample 3"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("n.bin"), std::string::npos);
+  }
+  std::ofstream(dir / "junk.bin") << "not a samples file at all, really not";
+  EXPECT_THROW(read_samples((dir / "junk.bin").string()), Error);
+  EXPECT_THROW(read_samples((dir / "missing.bin").string()), Error);
+}
+
+TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
+  auto dir = test::temp_dir("surfacefit");
+  SamplesFile f;
+  SyntheticSurface s = synthetic_surface(4, 2, 2);
+  for (const TexelData& t : s.texels) {
+    std::vector<SampleRecord> recs;
+    for (size_t j = 0; j < t.size(); ++j)
+      recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])}, {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
+                      {float(t.r[j]), float(t.g[j]), float(t.b[j])}, 0});
+    TexelRecord tr;
+    tr.id = t.id;
+    f.add(tr, recs);
+  }
+  f.add(TexelRecord{.id = 99}, {});  // a texel without samples
+  std::string path = (dir / "s.bin").string();
+  write_samples(path, f);
+  FitSettings fs = preset("fast", Method::CIDER);
+  fs.jde.max_generations = 100;
+  fs.tile_texels = 3;
+  SurfaceFitOptions o{.out_dir = (dir / "fit").string(), .progress = false};
+  SurfaceFitSummary a = fit_samples_file(path, fs, o);
+  EXPECT_EQ(a.texels, 9u);
+  EXPECT_EQ(a.fitted, 8u);
+  EXPECT_EQ(a.too_few, 1u);
+  std::ifstream csv(dir / "fit" / "texels.csv");
+  std::string header, line;
+  std::getline(csv, header);
+  EXPECT_EQ(header, csv_header(fs.model));
+  int rows = 0, too_few = 0;
+  while (std::getline(csv, line)) {
+    ++rows;
+    too_few += line.find("too_few_samples") != std::string::npos;
+  }
+  EXPECT_EQ(rows, 9);
+  EXPECT_EQ(too_few, 1);
+  // Interrupted: one tile lost; --resume redoes only that tile, and gives the same rows.
+  std::string before;
+  {
+    std::ifstream in(dir / "fit" / "texels.csv");
+    before.assign(std::istreambuf_iterator<char>(in), {});
+  }
+  std::filesystem::remove(dir / "fit" / "tiles" / "tile_000001.csv");
+  EXPECT_THROW(fit_samples_file(path, fs, o), Error);  // no --resume
+  o.resume = true;
+  SurfaceFitSummary b = fit_samples_file(path, fs, o);
+  EXPECT_EQ(b.tiles_done_before, 2u);
+  EXPECT_EQ(b.fitted, 3u);
+  std::string after;
+  {
+    std::ifstream in(dir / "fit" / "texels.csv");
+    after.assign(std::istreambuf_iterator<char>(in), {});
+  }
+  // Identical except the per-texel seconds column.
+  auto strip_seconds = [](std::string s) {
+    std::string out;
+    std::istringstream in(s);
+    std::string l;
+    while (std::getline(in, l)) {
+      auto q = l.rfind(",\"");
+      if (q == std::string::npos) {  // the header
+        out += l + "\n";
+        continue;
+      }
+      auto p = l.rfind(',', q - 1);
+      out += l.substr(0, p) + l.substr(q) + "\n";
+    }
+    return out;
+  };
+  EXPECT_EQ(strip_seconds(before), strip_seconds(after));
+  FitSettings other = fs;
+  other.seed = 2;
+  EXPECT_THROW(fit_samples_file(path, other, o), Error);
+}
