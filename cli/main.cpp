@@ -9,6 +9,9 @@
 #include <memory>
 
 #include "cider/bench_render.h"
+#include "cider/fit/bench_fit.h"
+#include "cider/fit/surface.h"
+#include "cider/fit/synthetic_file.h"
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/rig.h"
@@ -72,6 +75,51 @@ int main(int argc, char** argv) {
   bench_render->add_option("--max-depth", ba.max_depth, "override render.max_depth");
   bench_render->add_option("--lamp-radius", ba.lamp_radius, "override lamps.lamp_radius_m");
 
+  // cider fit
+  std::string fit_samples, fit_out, fit_method = "cider", fit_preset = "paper-ceramic";
+  int fit_lobes = 0, fit_population = 0, fit_generations = 0, fit_stall = -1, fit_min_samples = 0, fit_tile = 0;
+  long long fit_seed = -1;
+  bool fit_normals = false, fit_resume = false, fit_quiet = false, fit_polish = false;
+  CLI::App* fit = app.add_subcommand("fit", "fit the reflectance model to every texel of a samples file");
+  fit->add_option("samples", fit_samples, "samples file (docs/samples-format.md)")->required()->check(CLI::ExistingFile);
+  fit->add_option("--out", fit_out, "output folder (fit.json, texels.csv, tiles/)")->required();
+  fit->add_option("--method", fit_method, "lm, jde or cider")->capture_default_str()->check(CLI::IsMember({"lm", "jde", "cider"}));
+  fit->add_option("--preset", fit_preset, "paper-ceramic, paper-plastic or fast (docs/fitting.md)")
+      ->capture_default_str()->check(CLI::IsMember({"paper-ceramic", "paper-plastic", "fast"}));
+  fit->add_option("--lobes", fit_lobes, "number of Lafortune lobes, 1 or 2 (default: the preset's)")->check(CLI::Range(1, 2));
+  fit->add_flag("--normals", fit_normals, "co-estimate each texel's normal (theta, phi)");
+  fit->add_option("--population", fit_population, "override the jDE population");
+  fit->add_option("--max-generations", fit_generations, "override the jDE generation limit");
+  fit->add_option("--stall", fit_stall, "override the generations without improvement before stopping (0 = never)");
+  fit->add_flag("--polish", fit_polish, "polish the best DE individual with LM");
+  fit->add_option("--min-samples", fit_min_samples, "texels with fewer samples are not fitted (default 20)");
+  fit->add_option("--tile", fit_tile, "texels per tile (one CIDER case base per tile; default 64)");
+  fit->add_option("--seed", fit_seed, "seed of every random choice (default 1)");
+  fit->add_flag("--resume", fit_resume, "continue an interrupted fit with the same samples and settings");
+  fit->add_flag("--quiet", fit_quiet, "no progress line");
+
+  // cider samples synth
+  CLI::App* samples = app.add_subcommand("samples", "samples-file tools");
+  samples->require_subcommand(1);
+  std::string synth_out;
+  int synth_grid = 16, synth_lobes = 2;
+  double synth_noise = 0;
+  long long synth_seed = 1;
+  CLI::App* synth = samples->add_subcommand("synth", "write a synthetic samples file with known parameters (no rendering)");
+  synth->add_option("--out", synth_out, "samples file to write")->required();
+  synth->add_option("--grid", synth_grid, "grid x grid texels")->capture_default_str()->check(CLI::Range(1, 4096));
+  synth->add_option("--lobes", synth_lobes, "lobes of the ground truth")->capture_default_str()->check(CLI::Range(1, 2));
+  synth->add_option("--noise", synth_noise, "relative Gaussian noise on each observation")->capture_default_str();
+  synth->add_option("--seed", synth_seed, "noise seed")->capture_default_str();
+
+  // cider bench fit
+  cider::fit::FitBenchOptions fbo;
+  std::string fb_parts = "all";
+  CLI::App* bench_fit = bench->add_subcommand("fit", "objective throughput, LM against TinySolver, methods on a synthetic surface");
+  bench_fit->add_option("--grid", fbo.grid, "grid x grid texels for the surface part")->capture_default_str();
+  bench_fit->add_option("--runs", fbo.runs, "method:preset pairs for the surface part")->capture_default_str();
+  bench_fit->add_option("--parts", fb_parts, "all, or a comma list of throughput, lm, surface")->capture_default_str();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -97,6 +145,35 @@ int main(int argc, char** argv) {
       std::printf("render: load %.2f s, render %.2f s, write %.2f s, total %.2f s; %.2f Mrays (%.2f Mrays/s)\n",
                   s.seconds_load, s.seconds_render, s.seconds_write, s.seconds_total, s.rays.total() * 1e-6,
                   s.seconds_render > 0 ? s.rays.total() * 1e-6 / s.seconds_render : 0.0);
+    } else if (fit->parsed()) {
+      cider::fit::FitSettings fs = cider::fit::preset(fit_preset, cider::fit::parse_method(fit_method));
+      if (fit_lobes > 0) fs.model.lobes = fit_lobes;
+      fs.model.normals = fit_normals;
+      if (fit_population > 0) fs.jde.population = fit_population;
+      if (fit_generations > 0) fs.jde.max_generations = fit_generations;
+      if (fit_stall >= 0) fs.jde.stall_generations = fit_stall;
+      if (fit_polish) fs.polish = true;
+      if (fit_min_samples > 0) fs.min_samples = fit_min_samples;
+      if (fit_tile > 0) fs.tile_texels = fit_tile;
+      if (fit_seed >= 0) fs.seed = uint64_t(fit_seed);
+      cider::fit::SurfaceFitOptions o{.out_dir = fit_out, .resume = fit_resume, .progress = !fit_quiet};
+      auto s = cider::fit::fit_samples_file(fit_samples, fs, o);
+      std::printf("fit: %zu texels (%zu fitted now, %zu with too few samples, %zu tiles were already done) -> %s\n",
+                  s.texels, s.fitted, s.too_few, s.tiles_done_before, fit_out.c_str());
+      std::printf("fit: %s %s (%s), %.2f s, %llu objective evaluations\n", fit_method.c_str(), fit_preset.c_str(),
+                  fs.model.describe().c_str(), s.seconds, (unsigned long long)s.evaluations);
+    } else if (synth->parsed()) {
+      auto f = cider::fit::synthetic_samples_file(synth_grid, synth_grid, synth_lobes, synth_noise, uint64_t(synth_seed));
+      cider::fit::write_samples(synth_out, f);
+      std::printf("samples: %zu texels, %zu samples -> %s (truth in the header)\n", f.texels.size(), f.samples.size(),
+                  synth_out.c_str());
+    } else if (bench_fit->parsed()) {
+      if (fb_parts != "all") {
+        fbo.throughput = fb_parts.find("throughput") != std::string::npos;
+        fbo.lm_peer = fb_parts.find("lm") != std::string::npos;
+        fbo.surface = fb_parts.find("surface") != std::string::npos;
+      }
+      cider::fit::bench_fit(std::cout, fbo);
     } else if (bench_render->parsed()) {
       cider::Rig rig = cider::Rig::load(ba.rig);
       apply_overrides(rig, ba);

@@ -9,6 +9,9 @@ add_library(cider_fitter
   src/synthetic.cpp
   src/samples_file.cpp
   src/surface.cpp
+  src/synthetic_file.cpp
+  src/bench_fit.cpp
+  src/peak_flops.cpp
 )
 target_include_directories(cider_fitter PUBLIC include)
 target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)
@@ -16,3 +19,11 @@ target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_js
 set_source_files_properties(src/objective_kernels.cpp PROPERTIES COMPILE_OPTIONS "-ffast-math;-fopenmp-simd")
 # Eigen 3.4's AVX-512 reductions trip GCC 12's -Wmaybe-uninitialized (a false positive inside Eigen).
 set_source_files_properties(src/lm.cpp PROPERTIES COMPILE_OPTIONS "-Wno-maybe-uninitialized")
+# The peak-FLOP probe must contract a*b+c into FMAs (ISO C++ mode turns contraction off).
+set_source_files_properties(src/peak_flops.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=fast")
+# Ceres' header-only TinySolver is the LM peer in `cider bench fit` (benchmark-only dependency).
+find_path(CERES_TINY_SOLVER_DIR ceres/tiny_solver.h)
+if(CERES_TINY_SOLVER_DIR)
+  set_source_files_properties(src/bench_fit.cpp PROPERTIES COMPILE_DEFINITIONS "CIDER_HAVE_TINY_SOLVER=1"
+                              COMPILE_OPTIONS "-Wno-maybe-uninitialized")
+endif()

@@ -1,6 +1,7 @@
 #include "cider/opt/lm.h"
 
 #include <Eigen/Core>
+#include <Eigen/Dense>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -70,8 +71,8 @@ const char* status_name(Eigen::LevenbergMarquardtSpace::Status s) {
 
 }  // namespace
 
-RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
-                              const LmSettings& s) {
+RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
+                                    const LmSettings& s) {
   bounds.validate("levenberg_marquardt");
   s.validate("levenberg_marquardt");
   auto t0 = std::chrono::steady_clock::now();
@@ -126,6 +127,99 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
   rec.history.push_back({rec.evaluations, rec.best});
   rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return rec;
+}
+
+RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
+                              const LmSettings& s) {
+  bounds.validate("levenberg_marquardt");
+  s.validate("levenberg_marquardt");
+  auto t0 = std::chrono::steady_clock::now();
+  const int D = bounds.dim();
+  RunRecord rec;
+  Eigen::VectorXd x(D), lo(D), hi(D);
+  for (int j = 0; j < D; ++j) {
+    lo[j] = bounds.lo[j];
+    hi[j] = bounds.hi[j];
+    x[j] = std::clamp(j < int(x0.size()) ? x0[j] : lo[j], lo[j], hi[j]);
+  }
+  auto finish = [&](const std::string& why, double E, int it) {
+    rec.x.assign(x.data(), x.data() + D);
+    rec.best = E;
+    rec.iterations = it;
+    rec.stop_reason = why;
+    rec.history.push_back({rec.evaluations, E});
+    rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return rec;
+  };
+  // Row-major Jacobian from the callback, viewed as an Eigen matrix.
+  using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  RowMajor J(m, D);
+  Eigen::VectorXd r(m), r_new(m);
+  f(x.data(), r.data(), J.data());
+  ++rec.evaluations;
+  double E = r.squaredNorm();
+  if (m < D) return finish("improper_input: fewer residuals than parameters", E, 0);
+  Eigen::MatrixXd H = J.transpose() * J;
+  Eigen::VectorXd g = J.transpose() * r;  // gradient of E/2
+  double lambda = 1e-4, nu = 2.0;
+  Eigen::VectorXd x_new(D), step(D);
+  for (int it = 0; it < s.max_iterations; ++it) {
+    if (!(E > 0)) return finish("converged: zero residual", E, it);
+    // Free parameters: not fixed, and not on a bound that the descent direction -g leaves.
+    std::vector<int> free;
+    for (int j = 0; j < D; ++j) {
+      if (hi[j] <= lo[j]) continue;
+      if ((x[j] <= lo[j] && g[j] > 0) || (x[j] >= hi[j] && g[j] < 0)) continue;
+      free.push_back(j);
+    }
+    if (free.empty()) return finish("converged: every parameter held by its bound", E, it);
+    const int F = int(free.size());
+    double gmax = 0;
+    for (int j : free) gmax = std::max(gmax, std::abs(g[j]));
+    if (gmax <= s.gtol) return finish("converged: gradient below gtol", E, it);
+    Eigen::MatrixXd A(F, F);
+    Eigen::VectorXd b(F);
+    for (int a = 0; a < F; ++a) {
+      b[a] = -g[free[a]];
+      for (int c = 0; c < F; ++c) A(a, c) = H(free[a], free[c]);
+    }
+    // Marquardt scaling by diag(J^T J), kept away from 0 (dead parameters) and infinity.
+    for (int a = 0; a < F; ++a) A(a, a) += lambda * std::clamp(H(free[a], free[a]), 1e-12, 1e32);
+    Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
+    Eigen::VectorXd d = ldlt.solve(b);
+    if (ldlt.info() != Eigen::Success || !d.allFinite()) {
+      lambda *= nu;
+      nu *= 2;
+      if (lambda > 1e32) return finish("singular: no descent step found", E, it);
+      continue;
+    }
+    x_new = x;
+    for (int a = 0; a < F; ++a) x_new[free[a]] = std::clamp(x[free[a]] + d[a], lo[free[a]], hi[free[a]]);
+    step = x_new - x;
+    if (step.norm() <= s.xtol * (x.norm() + s.xtol)) return finish("converged: relative step below xtol", E, it);
+    f(x_new.data(), r_new.data(), nullptr);
+    ++rec.evaluations;
+    double E_new = r_new.squaredNorm();
+    double predicted = E - (r + J * step).squaredNorm();
+    double rho = predicted > 0 ? (E - E_new) / predicted : -1;
+    if (std::isfinite(E_new) && E_new < E && rho > 0) {
+      double reduction = E - E_new;
+      x = x_new;
+      f(x.data(), r.data(), J.data());
+      ++rec.evaluations;
+      E = r.squaredNorm();
+      H.noalias() = J.transpose() * J;
+      g.noalias() = J.transpose() * r;
+      lambda *= std::max(1.0 / 3.0, 1.0 - std::pow(2.0 * rho - 1.0, 3));
+      nu = 2.0;
+      if (reduction <= s.ftol * E_new) return finish("converged: relative reduction below ftol", E, it + 1);
+    } else {
+      lambda *= nu;
+      nu *= 2;
+      if (lambda > 1e32) return finish("converged: no further reduction possible", E, it + 1);
+    }
+  }
+  return finish("max_iterations", E, s.max_iterations);
 }
 
 }  // namespace cider::opt

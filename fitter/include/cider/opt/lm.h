@@ -1,8 +1,19 @@
 #pragma once
-// Levenberg-Marquardt for box-bounded least squares, on Eigen's port of MINPACK's lmder
-// (unsupported/Eigen/LevenbergMarquardt, More 1978) with an analytic Jacobian.
-// Bounds are enforced by the smooth change of variables x = lo + (hi - lo)(1 + sin u)/2
-// (as MINUIT does); parameters with lo == hi are held fixed.
+// Levenberg-Marquardt for box-bounded least squares with an analytic Jacobian.
+//
+// levenberg_marquardt: projected LM on the normal equations (Nielsen's damping update, as
+// Ceres' TinySolver): each step solves (J^T J + lambda diag(J^T J)) d = -J^T r over the free
+// parameters, where a parameter on a bound whose gradient points outward is held for that
+// step, and the trial point is clamped into the box; accepted when the actual reduction is
+// positive against the linear model's prediction.
+//
+// levenberg_marquardt_eigen: Eigen's port of MINPACK's lmder (unsupported/Eigen/
+// LevenbergMarquardt, More 1978) with bounds by the change of variables
+// x = lo + (hi - lo)(1 + sin u)/2 (as MINUIT does). Kept as the reference it was measured
+// against (`cider bench fit`): slower (QR of the full Jacobian per iteration) and it stalls
+// where the optimum lies on a bound (the transform's derivative vanishes there).
+//
+// Both hold parameters with lo == hi fixed.
 #include <cstdint>
 #include <functional>
 #include <vector>
@@ -13,7 +24,8 @@ namespace cider::opt {
 
 struct LmSettings {
   int max_iterations = 2000;
-  double ftol = 1e-12, xtol = 1e-12, gtol = 0;
+  // MINPACK's customary defaults: sqrt(machine epsilon).
+  double ftol = 1.49e-8, xtol = 1.49e-8, gtol = 0;
   void validate(const std::string& source) const;
 };
 
@@ -24,5 +36,7 @@ using Residuals = std::function<void(const double* x, double* r, double* jac)>;
 // Minimises sum r^2 from x0 (clamped into the bounds). RunRecord::best is sum r^2.
 RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
                               const LmSettings& settings);
+RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
+                                    const LmSettings& settings);
 
 }  // namespace cider::opt

@@ -1,0 +1,269 @@
+#include "cider/fit/bench_fit.h"
+
+#include <tbb/parallel_for.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <numeric>
+#include <random>
+
+#include "cider/fit/surface.h"
+#include "cider/fit/synthetic.h"
+#include "cider/opt/lm.h"
+
+#if CIDER_HAVE_TINY_SOLVER
+#include <ceres/tiny_solver.h>
+#endif
+
+namespace cider::fit {
+double measure_peak_gflops(double seconds);
+
+namespace {
+using Clock = std::chrono::steady_clock;
+double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+double median(std::vector<double> v) {
+  if (v.empty()) return std::nan("");
+  std::sort(v.begin(), v.end());
+  return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+}
+
+// A texel with exactly n samples: rig-like directions, cycled with small perturbations.
+TexelData texel_with(size_t n, const Params& truth) {
+  auto dirs = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
+  std::vector<std::array<double, 6>> d;
+  std::mt19937_64 g(4);
+  std::normal_distribution<double> N(0, 0.01);
+  for (size_t j = 0; j < n; ++j) {
+    auto a = dirs[j % dirs.size()];
+    if (j >= dirs.size())
+      for (int c = 0; c < 6; ++c) a[c] += N(g);
+    for (int o : {0, 3}) {
+      double l = std::sqrt(a[o] * a[o] + a[o + 1] * a[o + 1] + a[o + 2] * a[o + 2]);
+      for (int c = 0; c < 3; ++c) a[o + c] /= l;
+    }
+    d.push_back(a);
+  }
+  return synthesize(truth, d, 0.01, 5);
+}
+
+// Arithmetic per sample of the objective, counting exp and log as 20 flops each (their
+// polynomial evaluation): per lobe base 5, n ln base 1, exp + log 40, sum 1; residuals 12.
+double flops_per_sample(int lobes) { return 47.0 * lobes + 12.0; }
+
+void throughput(std::ostream& os, const FitBenchOptions& o) {
+  char buf[256];
+  double peak = measure_peak_gflops(o.seconds_per_measure);
+  os << "\n## Objective evaluations, one core\n\n";
+  std::snprintf(buf, sizeof buf, "measured FMA peak of this core: %.1f GFLOP/s (double)\n\n", peak);
+  os << buf;
+  os << "| lobes | samples | evaluations/s | ns/sample | GFLOP/s | fraction of peak |\n|---|---|---|---|---|---|\n";
+  Params truth = ceramic_truth(0.5);
+  for (int K : {1, 2})
+    for (size_t n : {64, 256, 1024}) {
+      TexelData t = texel_with(n, truth);
+      ModelSpec m{.lobes = K};
+      Objective obj(t, m);
+      std::vector<double> x(m.dim());
+      Params p = truth;
+      p.lobes = K;
+      pack(m, p, x.data());
+      volatile double sink = 0;
+      uint64_t evals = 0;
+      auto t0 = Clock::now();
+      double el = 0;
+      while (el < o.seconds_per_measure) {
+        for (int r = 0; r < 200; ++r) {
+          x[3] += 1e-12;  // defeat any caching of an unchanged point
+          sink = sink + obj.value(x.data());
+        }
+        evals += 200;
+        el = since(t0);
+      }
+      double eps = evals / el, gf = eps * n * flops_per_sample(K) * 1e-9;
+      std::snprintf(buf, sizeof buf, "| %d | %zu | %.0f | %.2f | %.2f | %.3f |\n", K, n, eps, 1e9 / (eps * n), gf,
+                    gf / peak);
+      os << buf;
+    }
+  os << "\n(FLOPs counted " << "as 47 per lobe per sample + 12, exp and log as 20 each; see docs/performance.md)\n";
+}
+
+// One LM comparison: 200 starts at +-spread around the truth; a fit counts as converged when
+// it is within 1e-4 (relative) of the best objective any solver found from any start (the
+// problem is ill-conditioned: C and n of the sharp lobe trade off, so solvers stop at
+// MINPACK-default tolerances well before 1e-6).
+void lm_case(std::ostream& os, const char* title, const std::vector<std::array<double, 6>>& dirs) {
+  char buf[256];
+  os << "\n" << title << "\n\n";
+  os << "| start | solver | median time per fit (us) | median iterations | converged |\n|---|---|---|---|---|\n";
+  Params truth = ceramic_truth(0.5);
+  TexelData t = synthesize(truth, dirs, 0.01, 5);
+  ModelSpec m{.lobes = 2};
+  Objective obj(t, m);
+  std::vector<double> xt(m.dim());
+  pack(m, truth, xt.data());
+  opt::BoxBounds box;
+  Bounds{}.lower_upper(m, box.lo, box.hi);
+  const int M = 3 * int(t.size());
+  auto res = [&](const double* x, double* r_, double* J) { obj.residuals(x, r_, J); };
+  double e_best = opt::levenberg_marquardt(res, M, box, xt, {.max_iterations = 20000, .ftol = 0, .xtol = 0}).best;
+  for (double spread : {0.01, 0.05, 0.10}) {
+    std::mt19937_64 g(11);
+    std::uniform_real_distribution<double> U(-spread, spread);
+    const int fits = 200;
+    std::vector<std::vector<double>> starts;
+    for (int i = 0; i < fits; ++i) {
+      std::vector<double> x = xt;
+      for (double& v : x) v *= 1 + U(g);
+      for (int j = 0; j < m.dim(); ++j) x[j] = std::clamp(x[j], box.lo[j], box.hi[j]);
+      starts.push_back(x);
+    }
+    struct Row {
+      std::string name;
+      std::vector<double> times, its, best;
+    };
+    std::vector<Row> rows(3);
+    rows[0].name = "ours (projected LM, normal equations)";
+    rows[1].name = "Eigen LevenbergMarquardt (MINPACK), bounds by sin transform";
+    rows[2].name = "Ceres TinySolver (unbounded)";
+    for (const auto& x0 : starts) {
+      auto t0 = Clock::now();
+      opt::RunRecord a = opt::levenberg_marquardt(res, M, box, x0, {});
+      rows[0].times.push_back(since(t0));
+      rows[0].its.push_back(a.iterations);
+      rows[0].best.push_back(a.best);
+      t0 = Clock::now();
+      opt::RunRecord b = opt::levenberg_marquardt_eigen(res, M, box, x0, {});
+      rows[1].times.push_back(since(t0));
+      rows[1].its.push_back(b.iterations);
+      rows[1].best.push_back(b.best);
+#if CIDER_HAVE_TINY_SOLVER
+      struct Functor {
+        typedef double Scalar;
+        enum { NUM_RESIDUALS = Eigen::Dynamic, NUM_PARAMETERS = 11 };
+        const Objective* obj;
+        int m;
+        mutable std::vector<double> jr;
+        int NumResiduals() const { return m; }
+        bool operator()(const double* x, double* r, double* J) const {
+          if (!J) {
+            obj->residuals(x, r, nullptr);
+            return true;
+          }
+          jr.resize(size_t(m) * 11);
+          obj->residuals(x, r, jr.data());
+          for (int i = 0; i < m; ++i)
+            for (int j = 0; j < 11; ++j) J[size_t(j) * m + i] = jr[size_t(i) * 11 + j];  // column-major
+          return true;
+        }
+      };
+      Functor f{&obj, M, {}};
+      Eigen::Matrix<double, 11, 1> x;
+      for (int j = 0; j < 11; ++j) x[j] = x0[j];
+      ceres::TinySolver<Functor> solver;
+      solver.options.max_num_iterations = 2000;
+      t0 = Clock::now();
+      auto summary = solver.Solve(f, &x);
+      rows[2].times.push_back(since(t0));
+      rows[2].its.push_back(summary.iterations);
+      // Unbounded: a result outside the box is not a solution of the bounded problem.
+      bool inside = true;
+      for (int j = 0; j < 11; ++j) inside = inside && x[j] >= box.lo[j] && x[j] <= box.hi[j];
+      rows[2].best.push_back(inside ? obj.value(x.data()) : INFINITY);
+#endif
+    }
+    for (const Row& r : rows)
+      for (double b : r.best) e_best = std::min(e_best, b);
+    for (const Row& r : rows) {
+      if (r.times.empty()) {
+        os << "| | " << r.name << " | not built (libceres-dev missing) | | |\n";
+        continue;
+      }
+      int ok = 0;
+      for (double b : r.best) ok += b <= e_best * (1 + 1e-4);
+      std::snprintf(buf, sizeof buf, "| +-%.0f%% | %s | %.0f | %.0f | %d/%d |\n", spread * 100, r.name.c_str(),
+                    median(r.times) * 1e6, median(r.its), ok, fits);
+      os << buf;
+    }
+  }
+}
+
+void lm_peer(std::ostream& os, const FitBenchOptions&) {
+  os << "\n## LM time per fit: 11 parameters (2 lobes), 300 residuals (100 samples, 1% noise), analytic Jacobian, one core\n";
+  auto all = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
+  std::vector<std::array<double, 6>> spread, first;
+  for (size_t j = 0; j < 100; ++j) spread.push_back(all[j * all.size() / 100]);
+  first.assign(all.begin(), all.begin() + 100);
+  lm_case(os, "Samples spread over the texel's directions (the optimum lies inside the bounds):", spread);
+  lm_case(os, "The texel's first 100 directions (the sharp lobe is weakly observed; the bounded optimum has C on its bound):", first);
+}
+
+void surface(std::ostream& os, const FitBenchOptions& o) {
+  char buf[512];
+  auto t_gen = Clock::now();
+  SyntheticSurface s = synthetic_surface(o.grid, o.grid, 2, 0.0, 1);
+  std::snprintf(buf, sizeof buf, "\n## Surface: %d x %d synthetic texels (2-lobe glaze, noise-free, rig-like directions; %.2f s to make)\n\n",
+                o.grid, o.grid, since(t_gen));
+  os << buf;
+  os << "| method:preset | model | wall (s) | median time/texel (ms) | median evaluations/texel | median BRDF rel. error | texels < 1e-3 | median rms |\n"
+        "|---|---|---|---|---|---|---|---|\n";
+  std::vector<TexelFit> jde_paper, cider_paper;
+  for (const std::string& run : o.runs) {
+    auto colon = run.find(':');
+    Method m = parse_method(run.substr(0, colon));
+    FitSettings fs = preset(run.substr(colon + 1), m);
+    auto t0 = Clock::now();
+    std::vector<TexelFit> fits = fit_texels(s.texels, fs);
+    double wall = since(t0);
+    std::vector<double> times, evals, errs, rms;
+    int good = 0;
+    for (size_t i = 0; i < fits.size(); ++i) {
+      times.push_back(fits[i].run.seconds);
+      evals.push_back(double(fits[i].run.evaluations));
+      double e = brdf_error(fits[i].params, s.truth[i]).relative;
+      errs.push_back(e);
+      rms.push_back(fits[i].rms);
+      good += e < 1e-3;
+    }
+    std::snprintf(buf, sizeof buf, "| %s | %s | %.1f | %.1f | %.0f | %.2e | %d/%zu | %.2e |\n", run.c_str(),
+                  fs.model.describe().c_str(), wall, median(times) * 1e3, median(evals), median(errs), good, fits.size(),
+                  median(rms));
+    os << buf;
+    os.flush();
+    if (run == "jde:paper-ceramic") jde_paper = fits;
+    if (run == "cider:paper-ceramic") cider_paper = fits;
+  }
+  if (!jde_paper.empty() && !cider_paper.empty()) {
+    // For each texel, the evaluations CIDER needed to reach jDE's final objective, over the
+    // evaluations jDE used in all.
+    std::vector<double> ratio;
+    int reached = 0;
+    for (size_t i = 0; i < jde_paper.size(); ++i) {
+      double target = jde_paper[i].objective * (1 + 1e-9) + 1e-30;
+      for (const auto& [ev, best] : cider_paper[i].run.history)
+        if (best <= target) {
+          ratio.push_back(double(ev) / double(jde_paper[i].run.evaluations));
+          ++reached;
+          break;
+        }
+    }
+    std::snprintf(buf, sizeof buf,
+                  "\nCIDER (paper preset) reached jDE's final objective on %d of %zu texels; median evaluations to "
+                  "get there / jDE's evaluations: **%.3f** (the paper's wall-time ratio: 0.81)\n",
+                  reached, jde_paper.size(), median(ratio));
+    os << buf;
+  }
+}
+
+}  // namespace
+
+void bench_fit(std::ostream& os, const FitBenchOptions& o) {
+  os << "# cider bench fit\n";
+  if (o.throughput) throughput(os, o);
+  if (o.lm_peer) lm_peer(os, o);
+  if (o.surface) surface(os, o);
+}
+
+}  // namespace cider::fit

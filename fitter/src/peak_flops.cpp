@@ -1,0 +1,40 @@
+// Measures the core's double-precision FMA throughput (the "peak" the objective's FLOP rate
+// is compared with): 16 independent chains of 512-bit (or the widest available) FMAs.
+#include <chrono>
+#include <cstdint>
+
+namespace cider::fit {
+
+double measure_peak_gflops(double seconds) {
+#if defined(__AVX512F__)
+  constexpr int W = 8;
+#elif defined(__AVX2__)
+  constexpr int W = 4;
+#else
+  constexpr int W = 2;
+#endif
+  typedef double vec __attribute__((vector_size(W * 8)));
+  constexpr int kChains = 16;
+  vec acc[kChains], mul, add;
+  for (int i = 0; i < W; ++i) {
+    mul[i] = 0.999999;
+    add[i] = 1e-7;
+  }
+  for (int c = 0; c < kChains; ++c)
+    for (int i = 0; i < W; ++i) acc[c][i] = 1.0 + c + i;
+  uint64_t iters = 0;
+  auto t0 = std::chrono::steady_clock::now();
+  double elapsed = 0;
+  while (elapsed < seconds) {
+    for (int r = 0; r < 100000; ++r)
+      for (int c = 0; c < kChains; ++c) acc[c] = acc[c] * mul + add;  // contracted to FMA
+    iters += 100000;
+    elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+  volatile double sink = 0;
+  for (int c = 0; c < kChains; ++c)
+    for (int i = 0; i < W; ++i) sink = sink + acc[c][i];
+  return double(iters) * kChains * W * 2 / elapsed * 1e-9;
+}
+
+}  // namespace cider::fit

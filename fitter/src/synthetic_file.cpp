@@ -1,0 +1,50 @@
+#include "cider/fit/synthetic_file.h"
+
+namespace cider::fit {
+
+SamplesFile synthetic_samples_file(int nx, int ny, int lobes, double noise_sigma, uint64_t seed) {
+  SyntheticSurface s = synthetic_surface(nx, ny, lobes, noise_sigma, seed);
+  SamplesFile f;
+  nlohmann::json truth = nlohmann::json::array();
+  for (size_t i = 0; i < s.texels.size(); ++i) {
+    const TexelData& t = s.texels[i];
+    std::vector<SampleRecord> recs;
+    for (size_t j = 0; j < t.size(); ++j)
+      recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])},
+                      {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
+                      {float(t.r[j]), float(t.g[j]), float(t.b[j])},
+                      uint32_t(j)});
+    TexelRecord r;
+    r.id = t.id;
+    r.uv[0] = float((t.id % nx + 0.5) / nx);
+    r.uv[1] = float((t.id / nx + 0.5) / ny);
+    f.add(r, recs);
+    const Params& p = s.truth[i];
+    nlohmann::json lobes_j = nlohmann::json::array();
+    for (int k = 0; k < p.lobes; ++k) lobes_j.push_back({{"C", {p.lobe[k].cx, p.lobe[k].cy, p.lobe[k].cz}}, {"n", p.lobe[k].n}});
+    truth.push_back({{"rho_d", {p.rho[0], p.rho[1], p.rho[2]}}, {"lobes", lobes_j}});
+  }
+  f.header = {{"source", "synthetic"}, {"grid", {nx, ny}}, {"lobes", lobes}, {"noise_sigma_relative", noise_sigma},
+              {"seed", seed}, {"frame", "texel tangent frame: x tangent, y bitangent, z normal"},
+              {"directions", "default rig (4 turntable angles, 6 cameras, 4 arms x 11 lamps), both cosines >= 0.1"},
+              {"truth", truth}};
+  return f;
+}
+
+std::vector<Params> truth_from_header(const SamplesFile& f) {
+  std::vector<Params> out;
+  if (!f.header.contains("truth")) return out;
+  for (const auto& t : f.header["truth"]) {
+    Params p;
+    for (int c = 0; c < 3; ++c) p.rho[c] = t["rho_d"][c].get<double>();
+    p.lobes = int(t["lobes"].size());
+    for (int k = 0; k < p.lobes && k < kMaxLobes; ++k) {
+      const auto& l = t["lobes"][k];
+      p.lobe[k] = {l["C"][0].get<double>(), l["C"][1].get<double>(), l["C"][2].get<double>(), l["n"].get<double>()};
+    }
+    out.push_back(p);
+  }
+  return out;
+}
+
+}  // namespace cider::fit
