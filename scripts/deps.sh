@@ -16,6 +16,7 @@ CIDER_PACKAGES=(
   nlohmann-json3-dev
   libcli11-dev
   libbenchmark-dev
+  libceres-dev           # benchmark only: Ceres' TinySolver, the LM peer in `cider bench fit`
 )
 
 cider_install_deps() {

@@ -280,6 +280,10 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
   }
   EXPECT_EQ(rows, 9);
   EXPECT_EQ(too_few, 1);
+  std::ifstream hist(dir / "fit" / "history.csv");
+  int hist_rows = 0;
+  while (std::getline(hist, line)) ++hist_rows;
+  EXPECT_GT(hist_rows, 9);  // header + at least one improvement per fitted texel
   // Interrupted: one tile lost; --resume redoes only that tile, and gives the same rows.
   std::string before;
   {

@@ -44,6 +44,20 @@ bool box_average(double x, double y, F&& f, double& mean) {
   return true;
 }
 
+// Closed-form radiance of the Lambertian plane y = 0 (|x|, |z| < 0.95 m) of albedo rho under
+// a point lamp, seen through continuous pixel (px, py): we intersect the ray ourselves.
+auto plane_truth(const PinholeCamera& cam, const Lamp& lamp, double rho) {
+  return [&cam, lamp, rho](double px, double py, double& v) {
+    Vec3 eye = cam.center(), d = cam.ray_direction(px, py);
+    Vec3 p = eye + (-eye.y / d.y) * d;
+    if (std::abs(p.x) > 0.95 || std::abs(p.z) > 0.95) return false;
+    Vec3 to_lamp = lamp.position - p;
+    double d2 = glm::dot(to_lamp, to_lamp);
+    v = rho / kPi * lamp.intensity * (to_lamp.y / std::sqrt(d2)) / d2;
+    return true;
+  };
+}
+
 }  // namespace
 
 // A Lambertian plane of albedo rho under a point lamp of intensity I has radiance
@@ -58,16 +72,7 @@ TEST(Radiometry, LambertPlaneUnderPointLamp) {
   ViewResult r = render(*scene, cam, lamp, {.spp = 16, .max_depth = 4, .seed = 3});
   double max_rel = 0, sum_rel = 0;
   int n = 0;
-  // Independent truth: intersect the ray through (px, py) with y = 0 ourselves.
-  auto radiance = [&](double px, double py, double& v) {
-    Vec3 eye = cam.center(), d = cam.ray_direction(px, py);
-    Vec3 p = eye + (-eye.y / d.y) * d;
-    if (std::abs(p.x) > 0.95 || std::abs(p.z) > 0.95) return false;
-    Vec3 to_lamp = lamp.position - p;
-    double d2 = glm::dot(to_lamp, to_lamp);
-    v = rho / kPi * lamp.intensity * (to_lamp.y / std::sqrt(d2)) / d2;
-    return true;
-  };
+  auto radiance = plane_truth(cam, lamp, rho);
   for (int y = 0; y < 48; ++y)
     for (int x = 0; x < 64; ++x) {
       double expected;
@@ -95,15 +100,7 @@ TEST(Radiometry, SphericalLampMatchesPointIrradiance) {
   ViewResult r = render(*scene, cam, lamp, {.spp = 64, .max_depth = 1, .seed = 5});
   double sum_rel = 0, max_rel = 0;
   int n = 0;
-  auto radiance = [&](double px, double py, double& v) {
-    Vec3 eye = cam.center(), d = cam.ray_direction(px, py);
-    Vec3 p = eye + (-eye.y / d.y) * d;
-    if (std::abs(p.x) > 0.95 || std::abs(p.z) > 0.95) return false;
-    Vec3 l = lamp.position - p;
-    double d2 = glm::dot(l, l);
-    v = rho / kPi * lamp.intensity * (l.y / std::sqrt(d2)) / d2;
-    return true;
-  };
+  auto radiance = plane_truth(cam, lamp, rho);
   for (int y = 0; y < 36; ++y)
     for (int x = 0; x < 48; ++x) {
       double expected;

@@ -303,20 +303,31 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   tbb::parallel_for(size_t(0), todo.size(), [&](size_t k) {
     size_t tile = todo[k];
     opt::CaseBase base(size_t(s.case_capacity));
-    std::string rows;
+    std::string rows, history;
     for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) {
       TexelFit f = fit_texel(texels[i], s, &base);
       rows += csv_row(f, s.model) + "\n";
+      for (const auto& [ev, best] : f.run.history) {
+        char line[96];
+        std::snprintf(line, sizeof line, "%llu,%llu,%.17g\n", (unsigned long long)f.id, (unsigned long long)ev, best);
+        history += line;
+      }
       evals += f.run.evaluations;
       if (f.status == TexelStatus::Ok) ++fitted;
       else ++too_few;
     }
-    fs::path p = tile_path(tile);
+    fs::path p = tile_path(tile), ph = p;
+    ph.replace_extension(".history");
+    {
+      std::ofstream f(ph.string() + ".partial");
+      f << history;
+    }
+    fs::rename(ph.string() + ".partial", ph);
     {
       std::ofstream f(p.string() + ".partial");
       f << rows;
     }
-    fs::rename(p.string() + ".partial", p);  // a tile is either complete or absent
+    fs::rename(p.string() + ".partial", p);  // a tile is either complete or absent (rows last)
     std::lock_guard<std::mutex> lock(mu);
     ++done;
     if (show) {
@@ -337,6 +348,17 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
     }
   }
   fs::rename(out / "texels.csv.partial", out / "texels.csv");
+  {
+    std::ofstream csv((out / "history.csv.partial").string());
+    csv << "texel_id,evaluations,best_objective\n";
+    for (size_t t = 0; t < tiles; ++t) {
+      fs::path ph = tile_path(t);
+      ph.replace_extension(".history");
+      std::ifstream in(ph);
+      if (in) csv << in.rdbuf();
+    }
+  }
+  fs::rename(out / "history.csv.partial", out / "history.csv");
   sum.fitted = fitted;
   sum.too_few = too_few;
   sum.evaluations = evals;
