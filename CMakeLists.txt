@@ -36,6 +36,7 @@ add_compile_definitions(CIDER_VERSION="${PROJECT_VERSION}")
 add_subdirectory(common)
 add_subdirectory(renderer)
 add_subdirectory(fitter)
+add_subdirectory(measure)
 add_subdirectory(scenes)
 add_subdirectory(cli)
 

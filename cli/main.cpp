@@ -14,6 +14,7 @@
 #include "cider/fit/synthetic_file.h"
 #include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/resample.h"
 #include "cider/rig.h"
 
 namespace {
@@ -98,6 +99,23 @@ int main(int argc, char** argv) {
   fit->add_flag("--resume", fit_resume, "continue an interrupted fit with the same samples and settings");
   fit->add_flag("--quiet", fit_quiet, "no progress line");
 
+  // cider resample
+  std::string rs_capture, rs_out;
+  cider::ResampleOptions rso;
+  bool rs_quiet = false;
+  CLI::App* resample = app.add_subcommand("resample", "project every capture onto the mesh's texels and write a samples file");
+  resample->add_option("capture", rs_capture, "capture folder (cider render)")->required()->check(CLI::ExistingDirectory);
+  resample->add_option("--out", rs_out, "samples file to write (docs/samples-format.md)")->required();
+  resample->add_option("--cameras", rso.cameras, "true (the manifest's) or estimated (from cider calibrate)")->capture_default_str();
+  resample->add_option("--atlas", rso.texels.atlas_resolution, "texels per UV unit along u and v (meshes with UVs)")->capture_default_str();
+  resample->add_option("--patch-texel", rso.texels.patch_texel_size, "texel size in m of per-triangle patches (meshes without UVs)")->capture_default_str();
+  resample->add_option("--min-cos", rso.min_cos, "drop samples with cos(theta_i) or cos(theta_r) below this")->capture_default_str();
+  resample->add_option("--saturation", rso.saturation, "drop samples with a pixel value >= this (0: the rig's full well, if any)")->capture_default_str();
+  resample->add_option("--normal-noise", rso.normal_noise_deg, "perturb the normals the resampler uses, degrees (study axis)")->capture_default_str();
+  resample->add_option("--seed", rso.seed, "seed of the normal noise")->capture_default_str();
+  resample->add_flag("--include-held-out", rso.include_held_out, "also sample the held-out captures");
+  resample->add_flag("--quiet", rs_quiet, "no progress line");
+
   // cider samples synth
   CLI::App* samples = app.add_subcommand("samples", "samples-file tools");
   samples->require_subcommand(1);
@@ -145,6 +163,15 @@ int main(int argc, char** argv) {
       std::printf("render: load %.2f s, render %.2f s, write %.2f s, total %.2f s; %.2f Mrays (%.2f Mrays/s)\n",
                   s.seconds_load, s.seconds_render, s.seconds_write, s.seconds_total, s.rays.total() * 1e-6,
                   s.seconds_render > 0 ? s.rays.total() * 1e-6 / s.seconds_render : 0.0);
+    } else if (resample->parsed()) {
+      rso.progress = !rs_quiet;
+      auto s = cider::resample_capture(rs_capture, rs_out, rso);
+      std::printf("resample: %zu texels, %zu samples (%zu texels with fewer than 20) -> %s in %.2f s\n", s.texels, s.samples,
+                  s.texels_below_min, rs_out.c_str(), s.seconds);
+      std::printf("resample: samples per texel, bins of 25: ");
+      for (size_t b = 0; b < s.histogram.size(); ++b)
+        if (s.histogram[b]) std::printf("[%zu-%zu): %zu  ", 25 * b, 25 * b + 25, s.histogram[b]);
+      std::printf("\n");
     } else if (fit->parsed()) {
       cider::fit::FitSettings fs = cider::fit::preset(fit_preset, cider::fit::parse_method(fit_method));
       if (fit_lobes > 0) fs.model.lobes = fit_lobes;

@@ -2,7 +2,7 @@ include(GoogleTest)
 
 function(cider_test name)
   add_executable(${name} ${name}.cpp)
-  target_link_libraries(${name} PRIVATE cider_renderer cider_fitter GTest::gtest_main TBB::tbb ${ARGN})
+  target_link_libraries(${name} PRIVATE cider_renderer cider_fitter cider_measure GTest::gtest_main TBB::tbb ${ARGN})
   gtest_discover_tests(${name} WORKING_DIRECTORY ${PROJECT_SOURCE_DIR} DISCOVERY_TIMEOUT 60)
 endfunction()
 
@@ -15,3 +15,4 @@ cider_test(test_capture)
 cider_test(test_fit_model)
 cider_test(test_optimisers)
 cider_test(test_fit_recovery)
+cider_test(test_resample)

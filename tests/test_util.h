@@ -7,6 +7,9 @@
 #include <random>
 #include <string>
 
+#include <fstream>
+#include <nlohmann/json.hpp>
+
 #include "cider/scene.h"
 
 namespace cider::test {
@@ -43,6 +46,65 @@ inline Mesh sphere_mesh(const Vec3& c, double r, int n_theta, int n_phi) {
       if (i != n_theta - 1) m.indices.insert(m.indices.end(), {b, cc, d});
     }
   return m;
+}
+
+// UV sphere with uv = (phi / 2 pi, theta / pi), counter-clockwise seen from outside.
+inline Mesh uv_sphere_mesh(const Vec3& c, double r, int n_theta, int n_phi) {
+  Mesh m = sphere_mesh(c, r, n_theta, n_phi);
+  for (int i = 0; i <= n_theta; ++i)
+    for (int j = 0; j <= n_phi; ++j) m.uvs.push_back({float(double(j) / n_phi), float(double(i) / n_theta)});
+  // sphere_mesh winds (a, b, d) with theta down and phi around: flip to face outwards.
+  for (size_t t = 0; t < m.indices.size(); t += 3) std::swap(m.indices[t + 1], m.indices[t + 2]);
+  return m;
+}
+
+// Writes meshes as a glTF (+ .bin) with one CIDER_lafortune material per mesh.
+inline void write_gltf(const std::filesystem::path& path, const std::vector<Mesh>& meshes,
+                       const std::vector<nlohmann::json>& materials) {
+  using nlohmann::json;
+  std::string bin;
+  json views = json::array(), accessors = json::array(), gm = json::array(), nodes = json::array(), mats = json::array();
+  auto view = [&](const void* data, size_t bytes, int target) {
+    while (bin.size() % 4) bin.push_back(0);
+    views.push_back({{"buffer", 0}, {"byteOffset", bin.size()}, {"byteLength", bytes}, {"target", target}});
+    bin.append(static_cast<const char*>(data), bytes);
+    return int(views.size() - 1);
+  };
+  for (size_t i = 0; i < meshes.size(); ++i) {
+    const Mesh& m = meshes[i];
+    glm::vec3 lo(1e30f), hi(-1e30f);
+    for (auto& p : m.positions) {
+      lo = glm::min(lo, p);
+      hi = glm::max(hi, p);
+    }
+    json attrs;
+    accessors.push_back({{"bufferView", view(m.positions.data(), m.positions.size() * 12, 34962)}, {"componentType", 5126},
+                         {"count", m.positions.size()}, {"type", "VEC3"}, {"min", {lo.x, lo.y, lo.z}}, {"max", {hi.x, hi.y, hi.z}}});
+    attrs["POSITION"] = accessors.size() - 1;
+    if (!m.normals.empty()) {
+      accessors.push_back({{"bufferView", view(m.normals.data(), m.normals.size() * 12, 34962)}, {"componentType", 5126},
+                           {"count", m.normals.size()}, {"type", "VEC3"}});
+      attrs["NORMAL"] = accessors.size() - 1;
+    }
+    if (!m.uvs.empty()) {
+      accessors.push_back({{"bufferView", view(m.uvs.data(), m.uvs.size() * 8, 34962)}, {"componentType", 5126},
+                           {"count", m.uvs.size()}, {"type", "VEC2"}});
+      attrs["TEXCOORD_0"] = accessors.size() - 1;
+    }
+    accessors.push_back({{"bufferView", view(m.indices.data(), m.indices.size() * 4, 34963)}, {"componentType", 5125},
+                         {"count", m.indices.size()}, {"type", "SCALAR"}});
+    gm.push_back({{"name", m.name}, {"primitives", {{{"attributes", attrs}, {"indices", accessors.size() - 1}, {"material", i}}}}});
+    nodes.push_back({{"mesh", i}});
+    mats.push_back({{"name", "m" + std::to_string(i)}, {"extensions", {{"CIDER_lafortune", materials[i]}}}});
+  }
+  json node_ids = json::array();
+  for (size_t i = 0; i < nodes.size(); ++i) node_ids.push_back(i);
+  std::string bin_name = path.stem().string() + ".bin";
+  json g = {{"asset", {{"version", "2.0"}}}, {"extensionsUsed", {"CIDER_lafortune"}}, {"scene", 0},
+            {"scenes", {{{"nodes", node_ids}}}}, {"nodes", nodes}, {"meshes", gm}, {"materials", mats},
+            {"buffers", {{{"uri", bin_name}, {"byteLength", bin.size()}}}}, {"bufferViews", views}, {"accessors", accessors}};
+  std::ofstream(path) << g.dump();
+  std::ofstream(path.parent_path() / bin_name, std::ios::binary) << bin;
 }
 
 inline std::unique_ptr<Scene> single_mesh_scene(Mesh m, const MaterialField& mat) {

@@ -1,0 +1,56 @@
+#pragma once
+// Resampling (paper, section 3.3): every capture projected onto the mesh's texels, turned
+// into per-texel BRDF samples (wi, wo in the texel's tangent frame, RGB reflectance) and
+// written as a samples file (docs/samples-format.md) for the fitter.
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cider/fit/samples_file.h"
+#include "cider/scene.h"
+
+namespace cider {
+
+// A point of the surface the rig measures: where it is, and the frame the samples use.
+struct Texel {
+  uint64_t id = 0;
+  int surface_id = -1;
+  int prim_id = -1;
+  float bary_u = 0, bary_v = 0;  // barycentrics within the triangle (Embree's u, v)
+  Vec2 uv{0, 0};
+  Vec3 position{0.0};
+  Vec3 ng{0, 0, 1};   // geometric normal (ray offsets)
+  Frame frame;        // the frame the resampler uses (possibly a perturbed normal)
+  Vec3 true_normal;   // the mesh's interpolated normal
+};
+
+struct TexelOptions {
+  int atlas_resolution = 128;     // texels per UV unit along u and v, for meshes with UVs
+  double patch_texel_size = 1e-3; // m, per-triangle patches for meshes without UVs
+};
+// Texels of every surface, in a spatially coherent order (surface, then UV rows / triangles).
+std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o);
+
+struct ResampleOptions {
+  TexelOptions texels;
+  std::string cameras = "true";   // "true" (the manifest's) or a path to estimated cameras (calibration)
+  double min_cos = 0.1;           // drop samples with cos(theta_i) or cos(theta_r) below this (84 deg)
+  double saturation = 0;          // drop samples with a pixel channel >= this (0 = the rig's full well, or none)
+  bool shadow_boundaries = true;  // drop samples whose pixel footprint is partly shadowed from the lamp
+  double normal_noise_deg = 0;    // perturb the normals the resampler uses (study axis); truth is kept
+  uint64_t seed = 1;              // for the normal noise
+  bool include_held_out = false;  // held-out captures are for evaluation, not fitting
+  bool progress = true;
+};
+
+struct ResampleSummary {
+  size_t texels = 0, samples = 0, texels_below_min = 0;
+  std::vector<size_t> histogram;  // samples per texel, bins of 25
+  double seconds = 0;
+  nlohmann::json stats;
+};
+
+// Reads CAPTURE (manifest, images, scene copy), writes the samples file.
+ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o);
+
+}  // namespace cider

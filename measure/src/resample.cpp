@@ -1,0 +1,349 @@
+#include "cider/resample.h"
+
+#include <tbb/parallel_for.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <numbers>
+
+#include "cider/camera.h"
+#include "cider/capture.h"
+#include "cider/error.h"
+#include "cider/image_io.h"
+#include "cider/rng.h"
+
+namespace cider {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+Texel texel_at(const Scene& s, int geom, int prim, double bu, double bv, uint64_t id) {
+  // A zero ray direction keeps the front-face (counter-clockwise) normals unflipped.
+  SurfacePoint sp = s.surface_point(unsigned(geom), unsigned(prim), float(bu), float(bv), Vec3(0.0));
+  Texel t;
+  t.id = id;
+  t.surface_id = geom;
+  t.prim_id = prim;
+  t.bary_u = float(bu);
+  t.bary_v = float(bv);
+  t.uv = sp.uv;
+  t.position = sp.p;
+  t.ng = sp.ng;
+  t.frame = sp.shading;
+  t.true_normal = sp.shading.n;
+  return t;
+}
+
+PinholeCamera camera_from(const json& v, const std::string& src) {
+  PinholeCamera c;
+  try {
+    const json& k = v.at("intrinsics");
+    c.K = {k.at("width").get<int>(), k.at("height").get<int>(), k.at("fx").get<double>(), k.at("fy").get<double>(),
+           k.at("cx").get<double>(), k.at("cy").get<double>()};
+    for (int r = 0; r < 3; ++r) {
+      for (int col = 0; col < 3; ++col) c.R[col][r] = v.at("R_world_to_camera").at(r).at(col).get<double>();
+      c.t[r] = v.at("t_world_to_camera").at(r).get<double>();
+    }
+  } catch (const json::exception& e) {
+    throw Error(src, "view " + std::to_string(v.value("view", -1)) + ": malformed camera: " + e.what());
+  }
+  return c;
+}
+
+// Bilinear interpolation at continuous OpenCV pixel coordinates (centres at integers).
+bool bilinear(const ExrImage& img, double u, double v, double saturation, double out[3], const std::string& path) {
+  int x0 = int(std::floor(u)), y0 = int(std::floor(v));
+  double fx = u - x0, fy = v - y0;
+  const int nc = int(img.channels.size());
+  const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
+  for (int c = 0; c < 3; ++c) out[c] = 0;
+  for (int dy = 0; dy < 2; ++dy)
+    for (int dx = 0; dx < 2; ++dx) {
+      double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
+      const float* px = &img.pixels[(size_t(y0 + dy) * img.width + (x0 + dx)) * nc];
+      for (int c = 0; c < 3; ++c) {
+        float val = px[ch[c]];
+        if (!std::isfinite(val))
+          throw Error(path, "NaN or Inf at pixel (" + std::to_string(x0 + dx) + ", " + std::to_string(y0 + dy) + ")");
+        if (saturation > 0 && val >= saturation) return false;
+        out[c] += w * val;
+      }
+    }
+  return true;
+}
+
+}  // namespace
+
+std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o) {
+  std::vector<Texel> out;
+  for (size_t g = 0; g < scene.meshes().size(); ++g) {
+    const Mesh& m = scene.meshes()[g];
+    if (!m.uvs.empty()) {
+      // UV atlas: texel (i, j) centred at ((i + 0.5)/R, (j + 0.5)/R), on the first triangle
+      // that contains it in UV space.
+      const int R = o.atlas_resolution;
+      std::vector<int> owner(size_t(R) * R, -1);
+      std::vector<float> bu(size_t(R) * R), bv(size_t(R) * R);
+      for (size_t t = 0; t < m.triangle_count(); ++t) {
+        glm::dvec2 a(m.uvs[m.indices[3 * t]]), b(m.uvs[m.indices[3 * t + 1]]), c(m.uvs[m.indices[3 * t + 2]]);
+        double det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
+        if (std::abs(det) < 1e-18) continue;
+        int i0 = std::max(0, int(std::floor(std::min({a.x, b.x, c.x}) * R - 0.5)));
+        int i1 = std::min(R - 1, int(std::ceil(std::max({a.x, b.x, c.x}) * R - 0.5)));
+        int j0 = std::max(0, int(std::floor(std::min({a.y, b.y, c.y}) * R - 0.5)));
+        int j1 = std::min(R - 1, int(std::ceil(std::max({a.y, b.y, c.y}) * R - 0.5)));
+        for (int j = j0; j <= j1; ++j)
+          for (int i = i0; i <= i1; ++i) {
+            size_t k = size_t(j) * R + i;
+            if (owner[k] >= 0) continue;
+            glm::dvec2 p((i + 0.5) / R, (j + 0.5) / R);
+            double l1 = ((p.x - a.x) * (c.y - a.y) - (c.x - a.x) * (p.y - a.y)) / det;
+            double l2 = ((b.x - a.x) * (p.y - a.y) - (p.x - a.x) * (b.y - a.y)) / det;
+            if (l1 < -1e-9 || l2 < -1e-9 || l1 + l2 > 1 + 1e-9) continue;
+            owner[k] = int(t);
+            bu[k] = float(l1);
+            bv[k] = float(l2);
+          }
+      }
+      for (size_t k = 0; k < owner.size(); ++k)
+        if (owner[k] >= 0) out.push_back(texel_at(scene, int(g), owner[k], bu[k], bv[k], out.size()));
+    } else {
+      // Per-triangle patches: the centroids of an n x n subdivision of each triangle.
+      for (size_t t = 0; t < m.triangle_count(); ++t) {
+        glm::dvec3 a(m.positions[m.indices[3 * t]]), b(m.positions[m.indices[3 * t + 1]]), c(m.positions[m.indices[3 * t + 2]]);
+        double area = 0.5 * glm::length(glm::cross(b - a, c - a));
+        int n = std::max(1, int(std::ceil(std::sqrt(2 * area) / o.patch_texel_size)));
+        for (int i = 0; i < n; ++i)
+          for (int j = 0; i + j < n; ++j) {
+            out.push_back(texel_at(scene, int(g), int(t), (i + 1.0 / 3) / n, (j + 1.0 / 3) / n, out.size()));
+            if (i + j < n - 1) out.push_back(texel_at(scene, int(g), int(t), (i + 2.0 / 3) / n, (j + 2.0 / 3) / n, out.size()));
+          }
+      }
+    }
+  }
+  return out;
+}
+
+ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o) {
+  auto t0 = std::chrono::steady_clock::now();
+  const json manifest = load_manifest(capture_dir);
+  const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
+  if (manifest.value("status", "") != "complete")
+    throw Error(mpath, "the capture is incomplete (status \"" + manifest.value("status", "?") + "\"): finish it with cider render --resume");
+  if (o.cameras != "true") throw Error("--cameras", "estimated cameras need the calibration stage (not available yet); use --cameras true");
+  auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
+  std::vector<Texel> texels = make_texels(*scene, o.texels);
+  if (o.normal_noise_deg > 0) {
+    // Each used normal is the true one tilted by an angle ~ |N(0, sigma)| in a uniform
+    // direction (a scanner's normal error); the tangent frame is rebuilt around it.
+    for (Texel& t : texels) {
+      Rng rng(hash_ids({o.seed, t.id, 0x6e6f726dull}));
+      double u1 = 1.0 - rng.uniform(), u2 = rng.uniform(), phi = 2 * std::numbers::pi * rng.uniform();
+      double ang = std::abs(std::sqrt(-2 * std::log(u1)) * std::cos(2 * std::numbers::pi * u2)) * o.normal_noise_deg *
+                   std::numbers::pi / 180;
+      Vec3 n = t.frame.to_world({std::sin(ang) * std::cos(phi), std::sin(ang) * std::sin(phi), std::cos(ang)});
+      t.frame = Frame::from_normal_tangent(glm::normalize(n), t.frame.t);
+    }
+  }
+  double saturation = o.saturation;
+  if (saturation <= 0 && manifest.at("rig").contains("sensor")) {
+    const json& s = manifest["rig"]["sensor"];
+    if (s.value("enabled", false) && s.value("full_well_e", 0.0) > 0)
+      saturation = s["full_well_e"].get<double>() / s["gain_e_per_unit"].get<double>() * (1 - 1e-6);
+  }
+
+  std::vector<std::vector<fit::SampleRecord>> samples(texels.size());
+  const double eps = scene->ray_epsilon();
+  auto occluded = [&](const Vec3& org, const Vec3& dir, double tfar) {
+    RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    RTCRay r;
+    r.org_x = float(org.x); r.org_y = float(org.y); r.org_z = float(org.z);
+    r.dir_x = float(dir.x); r.dir_y = float(dir.y); r.dir_z = float(dir.z);
+    r.tnear = 0; r.tfar = float(tfar); r.time = 0; r.mask = 0xFFFFFFFFu; r.id = 0; r.flags = 0;
+    rtcOccluded1(scene->embree(), &ctx, &r);
+    return r.tfar < 0;
+  };
+  auto first_hit = [&](const Vec3& org, const Vec3& dir, SurfacePoint& sp) {
+    RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    RTCRayHit rh;
+    rh.ray.org_x = float(org.x); rh.ray.org_y = float(org.y); rh.ray.org_z = float(org.z);
+    rh.ray.dir_x = float(dir.x); rh.ray.dir_y = float(dir.y); rh.ray.dir_z = float(dir.z);
+    rh.ray.tnear = 0; rh.ray.tfar = INFINITY; rh.ray.time = 0; rh.ray.mask = 0xFFFFFFFFu; rh.ray.id = 0; rh.ray.flags = 0;
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    rtcIntersect1(scene->embree(), &ctx, &rh);
+    if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
+    sp = scene->surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
+    return true;
+  };
+
+  const json& views = manifest.at("views");
+  const json& captures = manifest.at("captures");
+  bool show = o.progress && isatty(fileno(stderr));
+  json per_view = json::array();
+  size_t dropped_grazing = 0, dropped_shadow = 0, dropped_boundary = 0, dropped_saturated = 0;
+  for (size_t vi = 0; vi < views.size(); ++vi) {
+    const json& view = views[vi];
+    const int v = view.at("view").get<int>();
+    PinholeCamera cam = camera_from(view, mpath);
+    const Vec3 eye = cam.center();
+    // 1. Texels this camera sees properly: in front, not grazing, inside the image with the
+    //    2 x 2 bilinear block, unoccluded, and not at a silhouette (the footprint's corners
+    //    all land on the same surface, on the texel's tangent plane).
+    struct Seen {
+      uint32_t texel;
+      double u, v;
+      Vec3 wo;  // local
+      std::array<Vec3, 4> corner, corner_ng;
+    };
+    std::vector<char> ok(texels.size(), 0);
+    std::vector<Seen> seen_all(texels.size());
+    tbb::parallel_for(size_t(0), texels.size(), [&](size_t i) {
+      const Texel& t = texels[i];
+      Vec3 d = eye - t.position;
+      double dist = glm::length(d);
+      Vec3 wo = d / dist;
+      if (glm::dot(wo, t.ng) <= 0 || glm::dot(wo, t.frame.n) < o.min_cos) return;
+      auto px = cam.project(t.position);
+      if (!px) return;
+      double u = px->x, vv = px->y;
+      int x0 = int(std::floor(u)), y0 = int(std::floor(vv));
+      if (x0 < 1 || y0 < 1 || x0 + 2 >= cam.K.width || y0 + 2 >= cam.K.height) return;
+      if (occluded(t.position + t.ng * eps, wo, dist - 2 * eps)) return;
+      Seen s{uint32_t(i), u, vv, t.frame.to_local(wo), {}, {}};
+      const double tol = 3.0 * dist / cam.K.fx;  // three pixel footprints
+      const double cx[4] = {x0 - 0.5, x0 + 1.5, x0 - 0.5, x0 + 1.5}, cy[4] = {y0 - 0.5, y0 - 0.5, y0 + 1.5, y0 + 1.5};
+      for (int c = 0; c < 4; ++c) {
+        SurfacePoint sp;
+        if (!first_hit(eye, cam.ray_direction(cx[c], cy[c]), sp)) return;
+        if (sp.surface_id != t.surface_id || std::abs(glm::dot(sp.p - t.position, t.ng)) > tol) return;
+        s.corner[c] = sp.p;
+        s.corner_ng[c] = sp.ng;
+      }
+      seen_all[i] = s;
+      ok[i] = 1;
+    });
+    std::vector<Seen> seen;
+    for (size_t i = 0; i < texels.size(); ++i)
+      if (ok[i]) seen.push_back(seen_all[i]);
+    // 2. Each of the view's captures (not held out): one sample per seen texel that the lamp lights.
+    size_t view_samples = 0;
+    for (const json& cap : captures) {
+      if (cap.at("view").get<int>() != v) continue;
+      if (cap.value("held_out", false) && !o.include_held_out) continue;
+      const std::string image_path = (fs::path(capture_dir) / cap.at("image").get<std::string>()).string();
+      ExrImage img = read_exr(image_path);
+      if (img.width != cam.K.width || img.height != cam.K.height)
+        throw Error(image_path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) +
+                                    " but the manifest's camera is " + std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
+      if (img.channel("R") < 0 || img.channel("G") < 0 || img.channel("B") < 0) throw Error(image_path, "has no R, G, B channels");
+      Vec3 L{cap.at("lamp_position_world_m")[0].get<double>(), cap["lamp_position_world_m"][1].get<double>(),
+             cap["lamp_position_world_m"][2].get<double>()};
+      const double I = cap.at("lamp_intensity_W_per_sr").get<double>();
+      const uint32_t cap_index = cap.at("index").get<uint32_t>();
+      std::vector<char> took(seen.size(), 0);
+      std::vector<uint8_t> why(seen.size(), 0);
+      tbb::parallel_for(size_t(0), seen.size(), [&](size_t k) {
+        const Seen& s = seen[k];
+        const Texel& t = texels[s.texel];
+        Vec3 d = L - t.position;
+        double d2 = glm::dot(d, d), dist = std::sqrt(d2);
+        Vec3 wi = d / dist;
+        double cos_i = glm::dot(wi, t.frame.n);
+        if (glm::dot(wi, t.ng) <= 0 || cos_i < o.min_cos) return void(why[k] = 1);
+        if (occluded(t.position + t.ng * eps, wi, dist - 2 * eps)) return void(why[k] = 2);
+        if (o.shadow_boundaries)
+          for (int c = 0; c < 4; ++c) {
+            Vec3 dc = L - s.corner[c];
+            double lc = glm::length(dc);
+            Vec3 side = s.corner_ng[c] * (glm::dot(s.corner_ng[c], dc) >= 0 ? eps : -eps);
+            if (occluded(s.corner[c] + side, dc / lc, lc - 2 * eps)) return void(why[k] = 3);
+          }
+        double rgb[3];
+        if (!bilinear(img, s.u, s.v, saturation, rgb, image_path)) return void(why[k] = 4);
+        // Radiance over the lamp's irradiance at the point, I cos(theta_i) / d^2.
+        double scale = d2 / (I * cos_i);
+        Vec3 wl = t.frame.to_local(wi);
+        fit::SampleRecord r{{float(wl.x), float(wl.y), float(wl.z)},
+                            {float(s.wo.x), float(s.wo.y), float(s.wo.z)},
+                            {float(rgb[0] * scale), float(rgb[1] * scale), float(rgb[2] * scale)},
+                            cap_index};
+        samples[s.texel].push_back(r);
+        took[k] = 1;
+      });
+      for (size_t k = 0; k < seen.size(); ++k) {
+        view_samples += took[k];
+        dropped_grazing += why[k] == 1;
+        dropped_shadow += why[k] == 2;
+        dropped_boundary += why[k] == 3;
+        dropped_saturated += why[k] == 4;
+      }
+    }
+    per_view.push_back({{"view", v}, {"texels_seen", seen.size()}, {"samples", view_samples}});
+    if (show) {
+      std::fprintf(stderr, "\r[resample] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t0));
+      std::fflush(stderr);
+    }
+  }
+  if (show) std::fprintf(stderr, "\n");
+
+  fit::SamplesFile f;
+  ResampleSummary sum;
+  sum.histogram.assign(41, 0);
+  json true_normals = json::array();
+  for (size_t i = 0; i < texels.size(); ++i) {
+    const Texel& t = texels[i];
+    fit::TexelRecord r;
+    r.id = t.id;
+    r.surface_id = t.surface_id;
+    r.uv[0] = float(t.uv.x);
+    r.uv[1] = float(t.uv.y);
+    for (int c = 0; c < 3; ++c) {
+      r.position[c] = float(t.position[c]);
+      r.normal[c] = float(t.frame.n[c]);
+      r.tangent[c] = float(t.frame.t[c]);
+    }
+    f.add(r, samples[i]);
+    sum.samples += samples[i].size();
+    sum.histogram[std::min<size_t>(40, samples[i].size() / 25)]++;
+    if (samples[i].size() < 20) ++sum.texels_below_min;
+    if (o.normal_noise_deg > 0) true_normals.push_back({t.true_normal.x, t.true_normal.y, t.true_normal.z});
+  }
+  sum.texels = texels.size();
+  sum.stats = {{"texels", sum.texels},
+               {"samples", sum.samples},
+               {"texels_with_fewer_than_20_samples", sum.texels_below_min},
+               {"histogram_bin_width", 25},
+               {"histogram", sum.histogram},
+               {"dropped", {{"grazing_or_below_horizon", dropped_grazing}, {"shadowed", dropped_shadow},
+                            {"shadow_boundary", dropped_boundary}, {"saturated", dropped_saturated}}},
+               {"per_view", per_view}};
+  f.header = {{"source", "cider resample"},
+              {"capture", capture_dir},
+              {"cameras", o.cameras},
+              {"frame", "texel tangent frame (x tangent, y bitangent, z normal) of the mesh normal the resampler used"},
+              {"reflectance", "bilinear pixel value (radiance) / (I cos(theta_i) / d^2), 1/sr"},
+              {"min_cos", o.min_cos},
+              {"saturation", saturation},
+              {"shadow_boundaries_dropped", o.shadow_boundaries},
+              {"held_out_included", o.include_held_out},
+              {"texels", {{"atlas_resolution", o.texels.atlas_resolution}, {"patch_texel_size_m", o.texels.patch_texel_size}}},
+              {"normal_noise_deg", o.normal_noise_deg},
+              {"stats", sum.stats}};
+  if (o.normal_noise_deg > 0) f.header["true_normals"] = true_normals;
+  fit::write_samples(samples_path, f);
+  sum.seconds = seconds_since(t0);
+  return sum;
+}
+
+}  // namespace cider
