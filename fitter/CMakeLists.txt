@@ -5,7 +5,6 @@ add_library(cider_fitter
   src/lm.cpp
   src/texel.cpp
   src/model.cpp
-  src/objective_kernels.cpp
   src/synthetic.cpp
   src/samples_file.cpp
   src/surface.cpp
@@ -13,10 +12,13 @@ add_library(cider_fitter
   src/bench_fit.cpp
   src/peak_flops.cpp
 )
+# The vectorised objective kernels, an object library so a test can inspect the generated code.
+add_library(cider_fit_kernels OBJECT src/objective_kernels.cpp)
+target_sources(cider_fitter PRIVATE $<TARGET_OBJECTS:cider_fit_kernels>)
 target_include_directories(cider_fitter PUBLIC include)
 target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)
 # The objective kernels alone use -ffast-math so exp/log vectorise (libmvec); see the header.
-set_source_files_properties(src/objective_kernels.cpp PROPERTIES COMPILE_OPTIONS "-ffast-math;-fopenmp-simd")
+target_compile_options(cider_fit_kernels PRIVATE -ffast-math -fopenmp-simd)
 # Eigen 3.4's AVX-512 reductions trip GCC 12's -Wmaybe-uninitialized (a false positive inside Eigen).
 set_source_files_properties(src/lm.cpp PROPERTIES COMPILE_OPTIONS "-Wno-maybe-uninitialized")
 # The peak-FLOP probe must contract a*b+c into FMAs (ISO C++ mode turns contraction off).

@@ -9,11 +9,13 @@ add_library(cider_renderer
   src/image_io.cpp
   src/capture.cpp
   src/bench_render.cpp
-  src/shading_kernels.cpp
 )
 # The kernels file alone is built with -ffast-math so exp/log vectorise through libmvec;
-# it holds arithmetic only (no NaN tests), see shading_kernels.h.
-set_source_files_properties(src/shading_kernels.cpp PROPERTIES COMPILE_OPTIONS "-ffast-math;-fopenmp-simd")
+# it holds arithmetic only (no NaN tests), see shading_kernels.h. An object library, so a
+# test can check the generated code really calls the vector functions.
+add_library(cider_shading_kernels OBJECT src/shading_kernels.cpp)
+target_compile_options(cider_shading_kernels PRIVATE -ffast-math -fopenmp-simd)
+target_sources(cider_renderer PRIVATE $<TARGET_OBJECTS:cider_shading_kernels>)
 target_include_directories(cider_renderer PUBLIC include)
 target_link_libraries(cider_renderer
   PUBLIC cider_common embree glm::glm nlohmann_json::nlohmann_json TBB::tbb

@@ -16,3 +16,10 @@ cider_test(test_fit_model)
 cider_test(test_optimisers)
 cider_test(test_fit_recovery)
 cider_test(test_resample)
+
+# The hot loops must stay vectorised: their objects must call libmvec's SIMD exp/log
+# (symbols _ZGV...), which GCC emits only for loops it vectorised.
+foreach(kernels cider_shading_kernels cider_fit_kernels)
+  add_test(NAME ${kernels}_vectorised
+           COMMAND sh -c "nm $<TARGET_OBJECTS:${kernels}> | grep -q '_ZGV.*_exp' && nm $<TARGET_OBJECTS:${kernels}> | grep -q '_ZGV.*_log'")
+endforeach()
