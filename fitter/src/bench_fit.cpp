@@ -124,8 +124,9 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
       std::string name;
       std::vector<double> times, its, best;
     };
-    std::vector<Row> rows(3);
+    std::vector<Row> rows(4);
     rows[0].name = "ours (projected LM, normal equations)";
+    rows[3].name = "ours, stopping at TinySolver's function tolerance (1e-6)";
     rows[1].name = "Eigen LevenbergMarquardt (MINPACK), bounds by sin transform";
     rows[2].name = "Ceres TinySolver (unbounded)";
     for (const auto& x0 : starts) {
@@ -134,6 +135,11 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
       rows[0].times.push_back(since(t0));
       rows[0].its.push_back(a.iterations);
       rows[0].best.push_back(a.best);
+      t0 = Clock::now();
+      opt::RunRecord a6 = opt::levenberg_marquardt(res, M, box, x0, {.ftol = 1e-6, .xtol = 1e-8});
+      rows[3].times.push_back(since(t0));
+      rows[3].its.push_back(a6.iterations);
+      rows[3].best.push_back(a6.best);
       t0 = Clock::now();
       opt::RunRecord b = opt::levenberg_marquardt_eigen(res, M, box, x0, {});
       rows[1].times.push_back(since(t0));
