@@ -205,14 +205,9 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   f.header = {{"source", "test"}};
   SyntheticSurface s = synthetic_surface(3, 2, 2);
   for (size_t i = 0; i < s.texels.size(); ++i) {
-    const TexelData& t = s.texels[i];
-    std::vector<SampleRecord> recs;
-    for (size_t j = 0; j < t.size(); ++j)
-      recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])}, {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
-                      {float(t.r[j]), float(t.g[j]), float(t.b[j])}, uint32_t(j)});
     TexelRecord tr;
-    tr.id = t.id;
-    f.add(tr, recs);
+    tr.id = s.texels[i].id;
+    f.add(tr, to_records(s.texels[i]));
   }
   std::string path = (dir / "s.bin").string();
   write_samples(path, f);
@@ -250,13 +245,9 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
   SamplesFile f;
   SyntheticSurface s = synthetic_surface(4, 2, 2);
   for (const TexelData& t : s.texels) {
-    std::vector<SampleRecord> recs;
-    for (size_t j = 0; j < t.size(); ++j)
-      recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])}, {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
-                      {float(t.r[j]), float(t.g[j]), float(t.b[j])}, 0});
     TexelRecord tr;
     tr.id = t.id;
-    f.add(tr, recs);
+    f.add(tr, to_records(t));
   }
   f.add(TexelRecord{.id = 99}, {});  // a texel without samples
   std::string path = (dir / "s.bin").string();

@@ -47,6 +47,17 @@ TexelData SamplesFile::texel(size_t i) const {
   return d;
 }
 
+std::vector<SampleRecord> to_records(const TexelData& t) {
+  std::vector<SampleRecord> recs;
+  recs.reserve(t.size());
+  for (size_t j = 0; j < t.size(); ++j)
+    recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])},
+                    {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
+                    {float(t.r[j]), float(t.g[j]), float(t.b[j])},
+                    uint32_t(j)});
+  return recs;
+}
+
 void SamplesFile::add(TexelRecord t, const std::vector<SampleRecord>& s) {
   t.first = samples.size();
   t.count = uint32_t(s.size());

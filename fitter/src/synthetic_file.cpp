@@ -8,17 +8,11 @@ SamplesFile synthetic_samples_file(int nx, int ny, int lobes, double noise_sigma
   nlohmann::json truth = nlohmann::json::array();
   for (size_t i = 0; i < s.texels.size(); ++i) {
     const TexelData& t = s.texels[i];
-    std::vector<SampleRecord> recs;
-    for (size_t j = 0; j < t.size(); ++j)
-      recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])},
-                      {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
-                      {float(t.r[j]), float(t.g[j]), float(t.b[j])},
-                      uint32_t(j)});
     TexelRecord r;
     r.id = t.id;
     r.uv[0] = float((t.id % nx + 0.5) / nx);
     r.uv[1] = float((t.id / nx + 0.5) / ny);
-    f.add(r, recs);
+    f.add(r, to_records(t));
     const Params& p = s.truth[i];
     nlohmann::json lobes_j = nlohmann::json::array();
     for (int k = 0; k < p.lobes; ++k) lobes_j.push_back({{"C", {p.lobe[k].cx, p.lobe[k].cy, p.lobe[k].cz}}, {"n", p.lobe[k].n}});

@@ -44,6 +44,9 @@ struct SamplesFile {
   void add(TexelRecord t, const std::vector<SampleRecord>& s);
 };
 
+// A texel's samples as records (capture index = sample index).
+std::vector<SampleRecord> to_records(const TexelData& t);
+
 void write_samples(const std::string& path, const SamplesFile& f);
 // Throws cider::Error naming the file (and the texel / sample) when the file is missing,
 // truncated, of another format or version, inconsistent, or holds NaN/Inf.
