@@ -26,7 +26,7 @@ Rig tiny_rig() {
   j["lamps"]["elevations_deg"] = {10, 40, 70};
   j["held_out"] = {{{"turntable", 1}, {"camera", 1}}};
   j["render"]["spp"] = 1;
-  return Rig::from_json(j, "tiny_rig");
+  return Rig::from_json(j, "scenes/rig_default.json");  // the calibration cube resolves next to it
 }
 
 CaptureOptions options(const fs::path& dir) {
@@ -60,6 +60,11 @@ TEST(Capture, ManifestDescribesEveryCaptureAndConvention) {
     EXPECT_TRUE(m["conventions"].contains(k)) << k;
   for (const char* k : {"load", "render", "write", "total"}) EXPECT_TRUE(m["timings_s"].contains(k)) << k;
   EXPECT_TRUE(fs::exists(dir / m["scene"]["file"].get<std::string>()));
+  // The calibration session: the cube at each calibration angle seen by every camera.
+  ASSERT_TRUE(m.contains("calibration"));
+  EXPECT_EQ(m["calibration"]["images"].size(), 4u * 2u);
+  for (const json& c : m["calibration"]["images"]) EXPECT_TRUE(fs::exists(dir / c["image"].get<std::string>()));
+  EXPECT_TRUE(fs::exists(dir / m["calibration"]["scene"].get<std::string>()));
   EXPECT_TRUE(fs::exists(dir / "scene" / "figurine.bin"));
   // The pose in the manifest is the rig's camera, and lamps are where the rig puts them.
   const json& v3 = m["views"][3];

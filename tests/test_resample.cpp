@@ -46,7 +46,7 @@ Rig test_rig() {
   j["lamps"]["elevations_deg"] = {10, 60, 80};
   j["held_out"] = json::array();
   j["render"]["spp"] = 16;
-  return Rig::from_json(j, "test rig");
+  return Rig::from_json(j, "scenes/rig_default.json");
 }
 
 struct Fixture {

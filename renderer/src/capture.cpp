@@ -125,6 +125,57 @@ std::string view_truth_name(int view) {
   return buf;
 }
 
+std::string calibration_image_name(int turntable, int camera) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "calibration/t%02d_c%02d.exr", turntable, camera);
+  return buf;
+}
+
+namespace {
+// The calibration session (paper 3.3): the checker cube on the turntable at each calibration
+// angle, seen by every camera, lit by a lamp 5 cm above each camera (the faces the camera
+// sees are lit), 16 samples per pixel or more so that corners are clean. Returns the
+// manifest section; skips images that exist (resume).
+json render_calibration(const Rig& rig, const fs::path& out, bool show) {
+  fs::path rig_dir = fs::path(rig.source).parent_path();
+  std::string cube_path = (rig_dir / rig.calibration_scene).string();
+  std::unique_ptr<Scene> cube = Scene::load_gltf(cube_path);
+  fs::create_directories(out / "calibration");
+  std::string copied = copy_scene(cube_path, out / "calibration" / "scene");
+  RenderSettings rs = rig.render;
+  rs.spp = std::max(rs.spp, 16);
+  rs.max_depth = 1;
+  Integrator integ(*cube, rs);
+  json images = json::array();
+  const int n_cams = int(rig.camera_elevations.size());
+  for (size_t a = 0; a < rig.calibration_turntable_angles.size(); ++a)
+    for (int c = 0; c < n_cams; ++c) {
+      double angle = rig.calibration_turntable_angles[a];
+      PinholeCamera cam = rig.camera_at(angle, c);
+      Lamp lamp{cam.center() + Vec3(0, 0.05, 0), 0.5, 0.0};
+      std::string name = calibration_image_name(int(a), c);
+      if (!fs::exists(out / name)) {
+        ViewResult r = integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 100000 + a * n_cams + c);
+        write_exr((out / name).string(), r.images[0].width, r.images[0].height, {"R", "G", "B"}, r.images[0].rgb, false,
+                  rig.exr_compression);
+      }
+      images.push_back({{"turntable", a}, {"camera", c}, {"turntable_angle_deg", angle * 180 / std::numbers::pi},
+                        {"image", name}, {"lamp_position_world_m", vec3_json(lamp.position)},
+                        {"lamp_intensity_W_per_sr", lamp.intensity}});
+      if (show) {
+        std::fprintf(stderr, "\r[render] calibration %zu/%zu   ", images.size(), rig.calibration_turntable_angles.size() * n_cams);
+        std::fflush(stderr);
+      }
+    }
+  if (show) std::fprintf(stderr, "\n");
+  return {{"scene", "calibration/scene/" + copied},
+          {"turntable_angles_deg", json::array()},
+          {"images", images},
+          {"lighting", "one point lamp 5 cm above the camera, 0.5 W/sr"},
+          {"world_frame", "turntable frame at the image's calibration angle (the cube rests on the turntable)"}};
+}
+}  // namespace
+
 nlohmann::json load_manifest(const std::string& capture_dir) {
   std::string path = (fs::path(capture_dir) / "manifest.json").string();
   if (!fs::exists(path)) throw Error(path, "no manifest: not a capture folder");
@@ -305,6 +356,13 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     per_view_times.push_back({{"view", v}, {"render_s", render_s}, {"write_s", write_s}});
   }
   if (show) std::fprintf(stderr, "\n");
+  if (opt.calibration && !rig.calibration_scene.empty()) {
+    auto tc = std::chrono::steady_clock::now();
+    manifest["calibration"] = render_calibration(rig, out, show);
+    for (double a : rig.calibration_turntable_angles)
+      manifest["calibration"]["turntable_angles_deg"].push_back(a * 180 / std::numbers::pi);
+    manifest["calibration"]["render_s"] = seconds_since(tc);
+  }
 
   bool all_done = true;
   for (int v = 0; v < n_views && all_done; ++v)

@@ -86,10 +86,12 @@ bool HeldOutRule::matches(const CaptureId& c) const {
          (arm < 0 || arm == c.arm) && (lamp < 0 || lamp == c.lamp);
 }
 
-PinholeCamera Rig::camera(int turntable, int cam) const {
+PinholeCamera Rig::camera(int turntable, int cam) const { return camera_at(turntable_angles.at(turntable), cam); }
+
+PinholeCamera Rig::camera_at(double turntable_angle, int cam) const {
   Vec3 center(0, center_height, 0);
   Vec3 eye_lab = center + camera_radius * direction(camera_azimuth, camera_elevations.at(cam));
-  Vec3 eye = rotate_y(eye_lab, -turntable_angles.at(turntable));
+  Vec3 eye = rotate_y(eye_lab, -turntable_angle);
   return PinholeCamera::look_at(intrinsics, eye, center);
 }
 

@@ -17,6 +17,7 @@ struct CaptureOptions {
   bool force = false;   // overwrite a capture made with other settings
   bool progress = true; // progress line on stderr when it is a terminal
   std::vector<int> only_views;  // render only these view indices (empty = all)
+  bool calibration = true;      // also render the calibration session (rig.calibration_target)
 };
 
 struct CaptureSummary {
@@ -29,6 +30,7 @@ struct CaptureSummary {
 // Image file of a capture, relative to the capture folder.
 std::string capture_image_name(const CaptureId& c);
 std::string view_truth_name(int view);
+std::string calibration_image_name(int turntable, int camera);
 
 CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt);
 

@@ -59,6 +59,8 @@ struct Rig {
   int capture_count() const { return view_count() * lamps_per_view(); }
 
   PinholeCamera camera(int turntable, int camera) const;
+  // Camera `camera` with the turntable at an arbitrary angle (rad), e.g. the calibration's.
+  PinholeCamera camera_at(double turntable_angle, int camera) const;
   Lamp lamp(int turntable, int arm, int lamp) const;
   // All lamps of one turntable position, in capture order (arm-major).
   std::vector<Lamp> lamps(int turntable) const;
