@@ -14,6 +14,7 @@
 #include "cider/fit/synthetic_file.h"
 #include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/calibrate.h"
 #include "cider/resample.h"
 #include "cider/rig.h"
 
@@ -99,6 +100,13 @@ int main(int argc, char** argv) {
   fit->add_flag("--resume", fit_resume, "continue an interrupted fit with the same samples and settings");
   fit->add_flag("--quiet", fit_quiet, "no progress line");
 
+  // cider calibrate
+  std::string cal_capture;
+  int cal_min_points = 40;
+  CLI::App* calibrate = app.add_subcommand("calibrate", "estimate every camera's pose from the capture's calibration session");
+  calibrate->add_option("capture", cal_capture, "capture folder (cider render)")->required()->check(CLI::ExistingDirectory);
+  calibrate->add_option("--min-points", cal_min_points, "fewest board corners a camera must show")->capture_default_str();
+
   // cider resample
   std::string rs_capture, rs_out;
   cider::ResampleOptions rso;
@@ -163,6 +171,24 @@ int main(int argc, char** argv) {
       std::printf("render: load %.2f s, render %.2f s, write %.2f s, total %.2f s; %.2f Mrays (%.2f Mrays/s)\n",
                   s.seconds_load, s.seconds_render, s.seconds_write, s.seconds_total, s.rays.total() * 1e-6,
                   s.seconds_render > 0 ? s.rays.total() * 1e-6 / s.seconds_render : 0.0);
+    } else if (calibrate->parsed()) {
+      auto r = cider::calibrate_capture(cal_capture, cal_min_points);
+      std::printf("| camera | images | boards | points | reprojection RMS (px) | rotation error (deg) | translation error (mm) |\n|---|---|---|---|---|---|---|\n");
+      int failed = 0;
+      for (const auto& c : r.cameras) {
+        if (!c.ok) {
+          std::printf("| %d | failed: %s | | | | | |\n", c.camera, c.problem.c_str());
+          ++failed;
+          continue;
+        }
+        std::printf("| %d | %d | %d | %d | %.4f | %.5f | %.4f |\n", c.camera, c.images_used, c.boards, c.points,
+                    c.reprojection_rms_px, c.rotation_error_deg, c.translation_error_mm);
+      }
+      std::printf("calibrate: %s in %.2f s\n", r.path.c_str(), r.seconds);
+      if (failed) {
+        std::fprintf(stderr, "cider: error: %d camera(s) could not be calibrated (see above)\n", failed);
+        return 1;
+      }
     } else if (resample->parsed()) {
       rso.progress = !rs_quiet;
       auto s = cider::resample_capture(rs_capture, rs_out, rso);

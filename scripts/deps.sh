@@ -16,6 +16,7 @@ CIDER_PACKAGES=(
   nlohmann-json3-dev
   libcli11-dev
   libbenchmark-dev
+  libopencv-core-dev libopencv-imgproc-dev libopencv-calib3d-dev   # calibration
   libceres-dev           # benchmark only: Ceres' TinySolver, the LM peer in `cider bench fit`
 )
 

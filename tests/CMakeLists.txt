@@ -23,3 +23,4 @@ foreach(kernels cider_shading_kernels cider_fit_kernels)
   add_test(NAME ${kernels}_vectorised
            COMMAND sh -c "nm $<TARGET_OBJECTS:${kernels}> | grep -q '_ZGV.*_exp' && nm $<TARGET_OBJECTS:${kernels}> | grep -q '_ZGV.*_log'")
 endforeach()
+cider_test(test_calibrate)

@@ -9,6 +9,7 @@
 #include <fstream>
 #include <numbers>
 
+#include "cider/calibrate.h"
 #include "cider/camera.h"
 #include "cider/capture.h"
 #include "cider/error.h"
@@ -138,7 +139,10 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
   if (manifest.value("status", "") != "complete")
     throw Error(mpath, "the capture is incomplete (status \"" + manifest.value("status", "?") + "\"): finish it with cider render --resume");
-  if (o.cameras != "true") throw Error("--cameras", "estimated cameras need the calibration stage (not available yet); use --cameras true");
+  if (o.cameras != "true" && o.cameras != "estimated")
+    throw Error("--cameras", "expected true or estimated, got \"" + o.cameras + "\"");
+  std::map<int, PinholeCamera> estimated;
+  if (o.cameras == "estimated") estimated = load_estimated_views(capture_dir);
   auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
   std::vector<Texel> texels = make_texels(*scene, o.texels);
   if (o.normal_noise_deg > 0) {
@@ -196,6 +200,13 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
     const json& view = views[vi];
     const int v = view.at("view").get<int>();
     PinholeCamera cam = camera_from(view, mpath);
+    if (o.cameras == "estimated") {
+      auto it = estimated.find(v);
+      if (it == estimated.end())
+        throw Error((fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string(),
+                    "has no estimate for view " + std::to_string(v) + " (its camera failed to calibrate)");
+      cam = it->second;
+    }
     const Vec3 eye = cam.center();
     // 1. Texels this camera sees properly: in front, not grazing, inside the image with the
     //    2 x 2 bilinear block, unoccluded, and not at a silhouette (the footprint's corners

@@ -1,0 +1,43 @@
+#pragma once
+// Calibration (paper, section 3.3): every camera's extrinsics from the capture's calibration
+// session alone (the checker cube on the turntable at known angles, intrinsics known):
+// subpixel chessboard corners (OpenCV findChessboardCornersSB), correspondences to the cube
+// model (each face has its own board size; orientation from the board's handedness and
+// square colours, and for boards symmetric under a half turn from the pose of the other
+// faces), PnP, and a joint Levenberg-Marquardt refinement over all turntable angles (one
+// rigid cube, known angles). Written to CAPTURE/calibration/cameras_estimated.json with the
+// errors against the true cameras.
+#include <map>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cider/camera.h"
+
+namespace cider {
+
+struct CameraCalibration {
+  int camera = 0;
+  bool ok = false;
+  std::string problem;          // why it failed, when it did
+  glm::dmat3 R_lab{1.0};        // lab frame (turntable at 0) -> camera
+  Vec3 t_lab{0.0};
+  int images_used = 0, boards = 0, points = 0;
+  double reprojection_rms_px = 0;
+  double rotation_error_deg = 0, translation_error_mm = 0;  // against the truth (camera centre distance)
+};
+
+struct CalibrationReport {
+  std::vector<CameraCalibration> cameras;
+  double seconds = 0;
+  std::string path;  // cameras_estimated.json
+};
+
+// `min_points`: a camera whose images show fewer corners fails with a message.
+CalibrationReport calibrate_capture(const std::string& capture_dir, int min_points = 40);
+
+// The estimated camera of a capture view, from cameras_estimated.json (resampling with
+// --cameras estimated).
+std::map<int, PinholeCamera> load_estimated_views(const std::string& capture_dir);  // by view index
+
+}  // namespace cider

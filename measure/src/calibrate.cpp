@@ -1,0 +1,334 @@
+#include "cider/calibrate.h"
+
+#include <tbb/parallel_for.h>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <numbers>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
+
+#include "cider/capture.h"
+#include "cider/error.h"
+#include "cider/image_io.h"
+#include "cider/rig.h"
+#include "cider/scene.h"
+
+namespace cider {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+Vec3 rotate_y(const Vec3& v, double a) {
+  double c = std::cos(a), s = std::sin(a);
+  return {c * v.x + s * v.z, v.y, -s * v.x + c * v.z};
+}
+
+// One face's board: its inner corners in world coordinates (row-major, cols-1 per row) and
+// the square colour pattern.
+struct Board {
+  int surface = 0, cols = 0, rows = 0;
+  std::vector<Vec3> corners;  // (cols-1) x (rows-1)
+  bool half_turn_symmetric = false;
+};
+
+// Position on a mesh at texture coordinate uv (the triangle that contains it).
+bool point_at_uv(const Mesh& m, const Vec2& uv, Vec3& out) {
+  for (size_t t = 0; t < m.triangle_count(); ++t) {
+    glm::dvec2 a(m.uvs[m.indices[3 * t]]), b(m.uvs[m.indices[3 * t + 1]]), c(m.uvs[m.indices[3 * t + 2]]);
+    double det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
+    if (std::abs(det) < 1e-18) continue;
+    double l1 = ((uv.x - a.x) * (c.y - a.y) - (c.x - a.x) * (uv.y - a.y)) / det;
+    double l2 = ((b.x - a.x) * (uv.y - a.y) - (uv.x - a.x) * (b.y - a.y)) / det;
+    if (l1 < -1e-9 || l2 < -1e-9 || l1 + l2 > 1 + 1e-9) continue;
+    glm::dvec3 pa(m.positions[m.indices[3 * t]]), pb(m.positions[m.indices[3 * t + 1]]), pc(m.positions[m.indices[3 * t + 2]]);
+    out = (1 - l1 - l2) * pa + l1 * pb + l2 * pc;
+    return true;
+  }
+  return false;
+}
+
+std::vector<Board> boards_of(const Scene& cube, const std::string& src) {
+  std::vector<Board> out;
+  for (size_t s = 0; s < cube.meshes().size(); ++s) {
+    const Mesh& m = cube.meshes()[s];
+    const MaterialField& f = cube.materials()[m.material];
+    if (f.type != FieldType::Checker || m.uvs.empty()) continue;
+    Board b;
+    b.surface = int(s);
+    b.cols = f.cols;
+    b.rows = f.rows;
+    b.half_turn_symmetric = (f.cols + f.rows) % 2 == 0;  // a half turn maps square (0,0) to one of its colour
+    double span = 1 - 2 * f.margin;
+    for (int j = 1; j < f.rows; ++j)
+      for (int i = 1; i < f.cols; ++i) {
+        Vec3 p;
+        if (!point_at_uv(m, {f.margin + span * i / f.cols, f.margin + span * j / f.rows}, p))
+          throw Error(src, "calibration face " + m.name + ": a board corner lies outside its UV layout");
+        b.corners.push_back(p);
+      }
+    out.push_back(std::move(b));
+  }
+  if (out.empty()) throw Error(src, "the calibration scene has no checker boards");
+  return out;
+}
+
+cv::Mat to_gray8(const ExrImage& img) {
+  const int nc = int(img.channels.size()), R = img.channel("R"), G = img.channel("G"), B = img.channel("B");
+  std::vector<float> y(size_t(img.width) * img.height);
+  for (size_t p = 0; p < y.size(); ++p)
+    y[p] = 0.2126f * img.pixels[p * nc + R] + 0.7152f * img.pixels[p * nc + G] + 0.0722f * img.pixels[p * nc + B];
+  std::vector<float> sorted = y;
+  size_t q = sorted.size() * 995 / 1000;
+  std::nth_element(sorted.begin(), sorted.begin() + q, sorted.end());
+  float scale = sorted[q] > 0 ? 230.0f / sorted[q] : 1.0f;
+  cv::Mat g(img.height, img.width, CV_8UC1);
+  for (int r = 0; r < img.height; ++r)
+    for (int c = 0; c < img.width; ++c) {
+      float v = y[size_t(r) * img.width + c] * scale;
+      g.at<uint8_t>(r, c) = uint8_t(std::clamp(v, 0.0f, 255.0f) + 0.5f);
+    }
+  return g;
+}
+
+// Image position of continuous corner-grid coordinates (a, b) (corner (k, l) at (k, l)),
+// extrapolated linearly from the nearest cell of the detected grid.
+cv::Point2f grid_point(const std::vector<cv::Point2f>& c, int w, int h, double a, double b) {
+  int k = std::clamp(int(std::floor(a)), 0, w - 2), l = std::clamp(int(std::floor(b)), 0, h - 2);
+  auto at = [&](int i, int j) { return c[size_t(j) * w + i]; };
+  float fa = float(a - k), fb = float(b - l);
+  return (1 - fa) * (1 - fb) * at(k, l) + fa * (1 - fb) * at(k + 1, l) + (1 - fa) * fb * at(k, l + 1) + fa * fb * at(k + 1, l + 1);
+}
+
+// Mean grey level (3 x 3 pixels) at continuous corner-grid coordinates (a, b); -1 outside
+// the image.
+double level_at(const cv::Mat& g, const std::vector<cv::Point2f>& c, int w, int h, double a, double b) {
+  cv::Point2f p = grid_point(c, w, h, a, b);
+  int x = int(std::lround(p.x)), y = int(std::lround(p.y));
+  if (x < 1 || y < 1 || x + 1 >= g.cols || y + 1 >= g.rows) return -1;
+  double s = 0;
+  for (int dy = -1; dy <= 1; ++dy)
+    for (int dx = -1; dx <= 1; ++dx) s += g.at<uint8_t>(y + dy, x + dx);
+  return s / 9;
+}
+
+// Board square (i, j), 0..cols-1 along u: its boundaries are the inner corners, so its
+// centre is at corner coordinates (i - 0.5, j - 0.5).
+double square_level(const cv::Mat& g, const std::vector<cv::Point2f>& c, int w, int h, int i, int j) {
+  return level_at(g, c, w, h, i - 0.5, j - 0.5);
+}
+
+// A detection is the whole board only if the band just outside it (a third of a square
+// beyond the outer edge, inside the face's white margin) is white all round; a smaller
+// board's pattern found inside a larger face has checker squares there.
+bool is_whole_board(const cv::Mat& g, const std::vector<cv::Point2f>& c, int cols, int rows) {
+  const int w = cols - 1, h = rows - 1;
+  double a = square_level(g, c, w, h, 1, 1), b = square_level(g, c, w, h, 2, 1);
+  if (a < 0 || b < 0) return false;
+  double threshold = 0.5 * (a + b);
+  const double out_lo = -1.0 - 1.0 / 3, out_hi_u = w + 1.0 / 3, out_hi_v = h + 1.0 / 3;
+  auto light = [&](double x, double y) {
+    double v = level_at(g, c, w, h, x, y);
+    return v < 0 || v >= threshold;  // outside the image: no evidence either way
+  };
+  for (int i = 0; i < cols; ++i)
+    if (!light(i - 0.5, out_lo) || !light(i - 0.5, out_hi_v)) return false;
+  for (int j = 0; j < rows; ++j)
+    if (!light(out_lo, j - 0.5) || !light(out_hi_u, j - 0.5)) return false;
+  return true;
+}
+
+// Puts the detected corners into the board's order (i along u, j along v): the image must
+// show the board front side (cross(d_u, d_v) < 0 in image coordinates, y down) and square
+// (1, 1) — black when 1 + 1 is even, as square (0, 0) — darker than square (2, 1).
+// Returns false when the orientation is ambiguous (half-turn symmetric boards), leaving
+// `c` in a front-side order for the caller to resolve with a pose.
+bool orient(std::vector<cv::Point2f>& c, const cv::Mat& g, int cols, int rows, bool symmetric) {
+  const int w = cols - 1, h = rows - 1;
+  auto flip_u = [&] {
+    for (int j = 0; j < h; ++j) std::reverse(c.begin() + j * w, c.begin() + (j + 1) * w);
+  };
+  cv::Point2f du = c[1] - c[0], dv = c[w] - c[0];
+  if (du.x * dv.y - du.y * dv.x > 0) flip_u();  // mirrored order: make it the front side
+  if (symmetric) return false;
+  double dark = square_level(g, c, w, h, 1, 1), light = square_level(g, c, w, h, 2, 1);
+  if (dark > light) std::reverse(c.begin(), c.end());  // a half turn
+  return true;
+}
+
+struct Observation {
+  int board;
+  double angle;
+  std::vector<cv::Point2f> image;
+  bool ambiguous;
+};
+
+}  // namespace
+
+CalibrationReport calibrate_capture(const std::string& capture_dir, int min_points) {
+  auto t0 = std::chrono::steady_clock::now();
+  json m = load_manifest(capture_dir);
+  std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
+  if (!m.contains("calibration")) throw Error(mpath, "has no calibration session (render it with a rig that has calibration_target)");
+  const json& cal = m["calibration"];
+  auto cube = Scene::load_gltf((fs::path(capture_dir) / cal.at("scene").get<std::string>()).string());
+  std::vector<Board> boards = boards_of(*cube, cube->source());
+  Rig rig = Rig::from_json(m.at("rig"), mpath);
+  const Intrinsics& K = rig.intrinsics;
+  cv::Matx33d Kcv(K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1);
+  const int n_cams = int(rig.camera_elevations.size());
+
+  CalibrationReport report;
+  report.cameras.resize(n_cams);
+  tbb::parallel_for(0, n_cams, [&](int cam) {
+    CameraCalibration& cc = report.cameras[cam];
+    cc.camera = cam;
+    std::vector<Observation> obs;
+    for (const json& im : cal.at("images")) {
+      if (im.at("camera").get<int>() != cam) continue;
+      std::string path = (fs::path(capture_dir) / im.at("image").get<std::string>()).string();
+      ExrImage img = read_exr(path);
+      if (img.width != K.width || img.height != K.height) throw Error(path, "size does not match the rig's intrinsics");
+      cv::Mat g = to_gray8(img);
+      double angle = im.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
+      bool any = false;
+      for (size_t b = 0; b < boards.size(); ++b) {
+        std::vector<cv::Point2f> corners;
+        if (!cv::findChessboardCornersSB(g, cv::Size(boards[b].cols - 1, boards[b].rows - 1), corners,
+                                         cv::CALIB_CB_EXHAUSTIVE | cv::CALIB_CB_ACCURACY))
+          continue;
+        if (!is_whole_board(g, corners, boards[b].cols, boards[b].rows)) continue;
+        bool known = orient(corners, g, boards[b].cols, boards[b].rows, boards[b].half_turn_symmetric);
+        obs.push_back({int(b), angle, corners, !known});
+        any = true;
+      }
+      cc.images_used += any;
+    }
+    auto object_points = [&](const Observation& o) {
+      std::vector<cv::Point3d> pts;
+      for (const Vec3& p : boards[o.board].corners) {
+        Vec3 q = rotate_y(p, o.angle);  // turntable frame at `angle` -> lab frame
+        pts.push_back({q.x, q.y, q.z});
+      }
+      return pts;
+    };
+    // 1. Pose from the unambiguous boards.
+    std::vector<cv::Point3d> X;
+    std::vector<cv::Point2d> x;
+    for (const Observation& o : obs)
+      if (!o.ambiguous) {
+        auto P = object_points(o);
+        X.insert(X.end(), P.begin(), P.end());
+        for (auto& p : o.image) x.push_back(p);
+      }
+    if (int(X.size()) < min_points) {
+      cc.problem = "camera " + std::to_string(cam) + ": only " + std::to_string(X.size()) +
+                   " corners of orientable boards found in its calibration images (need " + std::to_string(min_points) +
+                   "): the target is not seen well enough";
+      return;
+    }
+    cv::Vec3d rvec, tvec;
+    cv::solvePnP(X, x, Kcv, cv::noArray(), rvec, tvec, false, cv::SOLVEPNP_ITERATIVE);
+    // 2. Half-turn-symmetric boards: the order that reprojects better under that pose.
+    for (Observation& o : obs) {
+      if (!o.ambiguous) continue;
+      auto P = object_points(o);
+      std::vector<cv::Point2d> proj;
+      cv::projectPoints(P, rvec, tvec, Kcv, cv::noArray(), proj);
+      double e0 = 0, e1 = 0;
+      for (size_t k = 0; k < proj.size(); ++k) {
+        e0 += cv::norm(cv::Point2d(o.image[k]) - proj[k]);
+        e1 += cv::norm(cv::Point2d(o.image[o.image.size() - 1 - k]) - proj[k]);
+      }
+      if (e1 < e0) std::reverse(o.image.begin(), o.image.end());
+      X.insert(X.end(), P.begin(), P.end());
+      for (auto& p : o.image) x.push_back(p);
+    }
+    // 3. Joint refinement over every board of every turntable angle.
+    cv::solvePnPRefineLM(X, x, Kcv, cv::noArray(), rvec, tvec,
+                         cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 200, 1e-12));
+    std::vector<cv::Point2d> proj;
+    cv::projectPoints(X, rvec, tvec, Kcv, cv::noArray(), proj);
+    double se = 0;
+    for (size_t k = 0; k < proj.size(); ++k) se += std::pow(cv::norm(x[k] - proj[k]), 2);
+    cc.reprojection_rms_px = std::sqrt(se / proj.size());
+    cc.points = int(X.size());
+    cc.boards = int(obs.size());
+    cv::Matx33d R;
+    cv::Rodrigues(rvec, R);
+    for (int r = 0; r < 3; ++r) {
+      for (int c = 0; c < 3; ++c) cc.R_lab[c][r] = R(r, c);
+      cc.t_lab[r] = tvec[r];
+    }
+    // Against the truth: the rig's camera with the turntable at 0 (world = lab frame).
+    PinholeCamera truth = rig.camera_at(0.0, cam);
+    glm::dmat3 dR = cc.R_lab * glm::transpose(truth.R);
+    double tr = (dR[0][0] + dR[1][1] + dR[2][2] - 1) / 2;
+    cc.rotation_error_deg = std::acos(std::clamp(tr, -1.0, 1.0)) * 180 / std::numbers::pi;
+    Vec3 centre = -glm::transpose(cc.R_lab) * cc.t_lab;
+    cc.translation_error_mm = glm::length(centre - truth.center()) * 1e3;
+    cc.ok = true;
+  });
+
+  // Write the estimates, with per-view world poses for the resampler.
+  json cams = json::array(), views = json::array();
+  for (const CameraCalibration& c : report.cameras) {
+    json R = json::array();
+    for (int r = 0; r < 3; ++r) R.push_back({c.R_lab[0][r], c.R_lab[1][r], c.R_lab[2][r]});
+    cams.push_back({{"camera", c.camera}, {"ok", c.ok}, {"problem", c.problem}, {"R_lab_to_camera", R},
+                    {"t_lab_to_camera", {c.t_lab.x, c.t_lab.y, c.t_lab.z}}, {"images_used", c.images_used},
+                    {"boards", c.boards}, {"points", c.points}, {"reprojection_rms_px", c.reprojection_rms_px},
+                    {"rotation_error_deg", c.rotation_error_deg}, {"translation_error_mm", c.translation_error_mm}});
+  }
+  for (const json& v : m.at("views")) {
+    const CameraCalibration& c = report.cameras.at(v.at("camera").get<int>());
+    if (!c.ok) continue;
+    double a = v.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
+    // x_cam = R_lab x_lab + t, x_lab = R_y(a) x_world  =>  R_world = R_lab R_y(a).
+    glm::dmat3 Ry(glm::dvec3(std::cos(a), 0, -std::sin(a)), glm::dvec3(0, 1, 0), glm::dvec3(std::sin(a), 0, std::cos(a)));
+    glm::dmat3 Rw = c.R_lab * Ry;
+    json R = json::array();
+    for (int r = 0; r < 3; ++r) R.push_back({Rw[0][r], Rw[1][r], Rw[2][r]});
+    json ve = v;
+    ve["R_world_to_camera"] = R;
+    ve["t_world_to_camera"] = {c.t_lab.x, c.t_lab.y, c.t_lab.z};
+    Vec3 centre = -glm::transpose(Rw) * c.t_lab;
+    ve["camera_center_world_m"] = {centre.x, centre.y, centre.z};
+    views.push_back(ve);
+  }
+  report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  report.path = (fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string();
+  json outj = {{"format", "cider-cameras"}, {"format_version", 1},
+               {"method", "findChessboardCornersSB (exhaustive, accuracy) per face board; solvePnP on orientable boards; "
+                          "half-turn-symmetric boards oriented by that pose; solvePnPRefineLM over all turntable angles"},
+               {"conventions", "OpenCV poses; lab frame = turntable frame at angle 0"},
+               {"cameras", cams}, {"views", views}, {"seconds", report.seconds}};
+  std::ofstream(report.path) << outj.dump(2) << "\n";
+  return report;
+}
+
+std::map<int, PinholeCamera> load_estimated_views(const std::string& capture_dir) {
+  std::string path = (fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string();
+  std::ifstream f(path);
+  if (!f) throw Error(path, "no estimated cameras: run cider calibrate first");
+  json j = json::parse(f, nullptr, false);
+  if (j.is_discarded() || !j.contains("views")) throw Error(path, "malformed estimated cameras file");
+  std::map<int, PinholeCamera> out;
+  for (const json& v : j["views"]) {
+    PinholeCamera c;
+    const json& k = v.at("intrinsics");
+    c.K = {k.at("width").get<int>(), k.at("height").get<int>(), k.at("fx").get<double>(), k.at("fy").get<double>(),
+           k.at("cx").get<double>(), k.at("cy").get<double>()};
+    for (int r = 0; r < 3; ++r) {
+      for (int col = 0; col < 3; ++col) c.R[col][r] = v.at("R_world_to_camera").at(r).at(col).get<double>();
+      c.t[r] = v.at("t_world_to_camera").at(r).get<double>();
+    }
+    out[v.at("view").get<int>()] = c;
+  }
+  return out;
+}
+
+}  // namespace cider
