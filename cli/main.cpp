@@ -81,7 +81,7 @@ int main(int argc, char** argv) {
   std::string fit_samples, fit_out, fit_method = "cider", fit_preset = "paper-ceramic";
   int fit_lobes = 0, fit_population = 0, fit_generations = 0, fit_stall = -1, fit_min_samples = 0, fit_tile = 0;
   long long fit_seed = -1;
-  bool fit_normals = false, fit_resume = false, fit_quiet = false, fit_polish = false;
+  bool fit_normals = false, fit_resume = false, fit_force = false, fit_quiet = false, fit_polish = false;
   CLI::App* fit = app.add_subcommand("fit", "fit the reflectance model to every texel of a samples file");
   fit->add_option("samples", fit_samples, "samples file (docs/samples-format.md)")->required()->check(CLI::ExistingFile);
   fit->add_option("--out", fit_out, "output folder (fit.json, texels.csv, tiles/)")->required();
@@ -98,6 +98,7 @@ int main(int argc, char** argv) {
   fit->add_option("--tile", fit_tile, "texels per tile (one CIDER case base per tile; default 64)");
   fit->add_option("--seed", fit_seed, "seed of every random choice (default 1)");
   fit->add_flag("--resume", fit_resume, "continue an interrupted fit with the same samples and settings");
+  fit->add_flag("--force", fit_force, "replace a fit of other samples or settings (with --resume: only then)");
   fit->add_flag("--quiet", fit_quiet, "no progress line");
 
   // cider calibrate
@@ -209,7 +210,7 @@ int main(int argc, char** argv) {
       if (fit_min_samples > 0) fs.min_samples = fit_min_samples;
       if (fit_tile > 0) fs.tile_texels = fit_tile;
       if (fit_seed >= 0) fs.seed = uint64_t(fit_seed);
-      cider::fit::SurfaceFitOptions o{.out_dir = fit_out, .resume = fit_resume, .progress = !fit_quiet};
+      cider::fit::SurfaceFitOptions o{.out_dir = fit_out, .resume = fit_resume, .force = fit_force, .progress = !fit_quiet};
       auto s = cider::fit::fit_samples_file(fit_samples, fs, o);
       std::printf("fit: %zu texels (%zu fitted now, %zu with too few samples, %zu tiles were already done) -> %s\n",
                   s.texels, s.fitted, s.too_few, s.tiles_done_before, fit_out.c_str());

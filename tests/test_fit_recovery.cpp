@@ -312,4 +312,6 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
   FitSettings other = fs;
   other.seed = 2;
   EXPECT_THROW(fit_samples_file(path, other, o), Error);
+  o.force = true;  // --force replaces it
+  EXPECT_EQ(fit_samples_file(path, other, o).tiles_done_before, 0u);
 }

@@ -267,9 +267,12 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   fs::path out(o.out_dir), manifest = out / "fit.json";
   if (fs::exists(manifest)) {
     json old = json::parse(std::ifstream(manifest), nullptr, false);
-    if (!o.resume) throw Error(manifest.string(), "already holds a fit; pass --resume to continue it (or choose another --out)");
-    if (old.is_discarded() || old.value("config_hash", "") != hex)
-      throw Error(manifest.string(), "holds a fit of other samples or settings; choose another --out");
+    bool same = !old.is_discarded() && old.value("config_hash", "") == hex;
+    if (!o.resume && !o.force)
+      throw Error(manifest.string(), "already holds a fit; pass --resume to continue it or --force to replace it");
+    if (!same && !o.force)
+      throw Error(manifest.string(), "holds a fit of other samples or settings; use --force to replace it");
+    if (!same || !o.resume) fs::remove_all(out);  // --force: start over
   }
   fs::create_directories(out / "tiles");
   json m = {{"format", "cider-fit"}, {"format_version", 1}, {"samples", samples_path}, {"config_hash", hex},

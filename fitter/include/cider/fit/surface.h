@@ -77,6 +77,7 @@ std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const Fit
 struct SurfaceFitOptions {
   std::string out_dir;
   bool resume = false;   // keep finished tiles of an interrupted run with the same settings
+  bool force = false;    // replace a fit of other samples or settings
   bool progress = true;  // stderr progress line when it is a terminal
 };
 struct SurfaceFitSummary {
