@@ -317,17 +317,7 @@ std::map<int, PinholeCamera> load_estimated_views(const std::string& capture_dir
   json j = json::parse(f, nullptr, false);
   if (j.is_discarded() || !j.contains("views")) throw Error(path, "malformed estimated cameras file");
   std::map<int, PinholeCamera> out;
-  for (const json& v : j["views"]) {
-    PinholeCamera c;
-    const json& k = v.at("intrinsics");
-    c.K = {k.at("width").get<int>(), k.at("height").get<int>(), k.at("fx").get<double>(), k.at("fy").get<double>(),
-           k.at("cx").get<double>(), k.at("cy").get<double>()};
-    for (int r = 0; r < 3; ++r) {
-      for (int col = 0; col < 3; ++col) c.R[col][r] = v.at("R_world_to_camera").at(r).at(col).get<double>();
-      c.t[r] = v.at("t_world_to_camera").at(r).get<double>();
-    }
-    out[v.at("view").get<int>()] = c;
-  }
+  for (const json& v : j["views"]) out[v.value("view", -1)] = camera_from_view(v, path);
   return out;
 }
 

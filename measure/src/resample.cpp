@@ -43,22 +43,6 @@ Texel texel_at(const Scene& s, int geom, int prim, double bu, double bv, uint64_
   return t;
 }
 
-PinholeCamera camera_from(const json& v, const std::string& src) {
-  PinholeCamera c;
-  try {
-    const json& k = v.at("intrinsics");
-    c.K = {k.at("width").get<int>(), k.at("height").get<int>(), k.at("fx").get<double>(), k.at("fy").get<double>(),
-           k.at("cx").get<double>(), k.at("cy").get<double>()};
-    for (int r = 0; r < 3; ++r) {
-      for (int col = 0; col < 3; ++col) c.R[col][r] = v.at("R_world_to_camera").at(r).at(col).get<double>();
-      c.t[r] = v.at("t_world_to_camera").at(r).get<double>();
-    }
-  } catch (const json::exception& e) {
-    throw Error(src, "view " + std::to_string(v.value("view", -1)) + ": malformed camera: " + e.what());
-  }
-  return c;
-}
-
 // Bilinear interpolation at continuous OpenCV pixel coordinates (centres at integers).
 bool bilinear(const ExrImage& img, double u, double v, double saturation, double out[3], const std::string& path) {
   int x0 = int(std::floor(u)), y0 = int(std::floor(v));
@@ -199,7 +183,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   for (size_t vi = 0; vi < views.size(); ++vi) {
     const json& view = views[vi];
     const int v = view.at("view").get<int>();
-    PinholeCamera cam = camera_from(view, mpath);
+    PinholeCamera cam = camera_from_view(view, mpath);
     if (o.cameras == "estimated") {
       auto it = estimated.find(v);
       if (it == estimated.end())

@@ -176,6 +176,22 @@ json render_calibration(const Rig& rig, const fs::path& out, bool show) {
 }
 }  // namespace
 
+PinholeCamera camera_from_view(const json& v, const std::string& source) {
+  PinholeCamera c;
+  try {
+    const json& k = v.at("intrinsics");
+    c.K = {k.at("width").get<int>(), k.at("height").get<int>(), k.at("fx").get<double>(), k.at("fy").get<double>(),
+           k.at("cx").get<double>(), k.at("cy").get<double>()};
+    for (int r = 0; r < 3; ++r) {
+      for (int col = 0; col < 3; ++col) c.R[col][r] = v.at("R_world_to_camera").at(r).at(col).get<double>();
+      c.t[r] = v.at("t_world_to_camera").at(r).get<double>();
+    }
+  } catch (const json::exception& e) {
+    throw Error(source, "view " + std::to_string(v.value("view", -1)) + ": malformed camera: " + e.what());
+  }
+  return c;
+}
+
 nlohmann::json load_manifest(const std::string& capture_dir) {
   std::string path = (fs::path(capture_dir) / "manifest.json").string();
   if (!fs::exists(path)) throw Error(path, "no manifest: not a capture folder");

@@ -37,4 +37,8 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
 // Reads and checks a manifest (format, version); throws cider::Error naming the file.
 nlohmann::json load_manifest(const std::string& capture_dir);
 
+// The camera of a manifest view entry (`intrinsics`, `R_world_to_camera`, `t_world_to_camera`);
+// `source` names the file for errors.
+PinholeCamera camera_from_view(const nlohmann::json& view, const std::string& source);
+
 }  // namespace cider
