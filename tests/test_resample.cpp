@@ -218,3 +218,27 @@ TEST(Resample, BadCapturesGiveClearErrors) {
   }
   EXPECT_THROW(resample_capture((fx.dir / "nothing").string(), (fx.dir / "s.bin").string(), o), Error);
 }
+
+// The normal-error study axis: the resampler's normals are tilted by |N(0, sigma)| in a
+// random direction, the true ones are kept in the header for scoring.
+TEST(Resample, NormalNoisePerturbsTheUsedNormalsAndKeepsTheTruth) {
+  const Fixture& fx = fixture();
+  std::string out = (fx.dir / "samples_noisy_normals.bin").string();
+  ResampleOptions o;
+  o.progress = false;
+  o.texels.atlas_resolution = 24;
+  o.normal_noise_deg = 5.0;
+  resample_capture(fx.capture, out, o);
+  fit::SamplesFile f = fit::read_samples(out);
+  ASSERT_TRUE(f.header.contains("true_normals"));
+  ASSERT_EQ(f.header["true_normals"].size(), f.texels.size());
+  double sum = 0;
+  for (size_t i = 0; i < f.texels.size(); ++i) {
+    const auto& t = f.texels[i];
+    Vec3 used{t.normal[0], t.normal[1], t.normal[2]};
+    Vec3 truth{f.header["true_normals"][i][0], f.header["true_normals"][i][1], f.header["true_normals"][i][2]};
+    sum += std::acos(std::clamp(glm::dot(glm::normalize(used), glm::normalize(truth)), -1.0, 1.0)) * 180 / test::kPi;
+  }
+  // E|N(0, sigma)| = sigma sqrt(2/pi) = 3.99 deg for sigma = 5.
+  EXPECT_NEAR(sum / f.texels.size(), 5.0 * std::sqrt(2 / test::kPi), 0.4);
+}
