@@ -128,7 +128,7 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
     rows[0].name = "ours (projected LM, normal equations)";
     rows[3].name = "ours, stopping at TinySolver's function tolerance (1e-6)";
     rows[1].name = "Eigen LevenbergMarquardt (MINPACK), bounds by sin transform";
-    rows[2].name = "Ceres TinySolver (unbounded)";
+    rows[2].name = "Ceres TinySolver (unbounded; tolerances matched to ours)";
     for (const auto& x0 : starts) {
       auto t0 = Clock::now();
       opt::RunRecord a = opt::levenberg_marquardt(res, M, box, x0, {});
@@ -170,6 +170,16 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
       for (int j = 0; j < 11; ++j) x[j] = x0[j];
       ceres::TinySolver<Functor> solver;
       solver.options.max_num_iterations = 2000;
+      // TinySolver's function tolerance is an absolute change of cost (= E/2); match our
+      // relative 1.49e-8 at the start's cost, and our step tolerance.
+      {
+        std::vector<double> r0(M);
+        obj.residuals(x0.data(), r0.data());
+        double cost0 = 0;
+        for (double v : r0) cost0 += 0.5 * v * v;
+        solver.options.function_tolerance = 1.49e-8 * cost0;
+        solver.options.parameter_tolerance = 1.49e-8;
+      }
       t0 = Clock::now();
       auto summary = solver.Solve(f, &x);
       rows[2].times.push_back(since(t0));
