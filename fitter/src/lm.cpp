@@ -161,6 +161,10 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
   if (m < D) return finish("improper_input: fewer residuals than parameters", E, 0);
   Eigen::MatrixXd H = J.transpose() * J;
   Eigen::VectorXd g = J.transpose() * r;  // gradient of E/2
+  // Jacobi scaling from the first Jacobian (as Ceres' TinySolver): the damping acts on the
+  // columns scaled by 1 / (1 + |J_j|), with the scaled diagonal kept in [1e-6, 1e32].
+  Eigen::VectorXd scale(D);
+  for (int j = 0; j < D; ++j) scale[j] = 1.0 / (1.0 + std::sqrt(H(j, j)));
   double lambda = 1e-4, nu = 2.0;
   Eigen::VectorXd x_new(D), step(D);
   for (int it = 0; it < s.max_iterations; ++it) {
@@ -180,13 +184,14 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
     Eigen::MatrixXd A(F, F);
     Eigen::VectorXd b(F);
     for (int a = 0; a < F; ++a) {
-      b[a] = -g[free[a]];
-      for (int c = 0; c < F; ++c) A(a, c) = H(free[a], free[c]);
+      b[a] = -g[free[a]] * scale[free[a]];
+      for (int c = 0; c < F; ++c) A(a, c) = H(free[a], free[c]) * scale[free[a]] * scale[free[c]];
     }
-    // Marquardt scaling by diag(J^T J), kept away from 0 (dead parameters) and infinity.
-    for (int a = 0; a < F; ++a) A(a, a) += lambda * std::clamp(H(free[a], free[a]), 1e-12, 1e32);
+    // Marquardt damping by the scaled diag(J^T J), kept away from 0 (dead parameters) and infinity.
+    for (int a = 0; a < F; ++a) A(a, a) += lambda * std::clamp(A(a, a), 1e-6, 1e32);
     Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
     Eigen::VectorXd d = ldlt.solve(b);
+    for (int a = 0; a < F; ++a) d[a] *= scale[free[a]];
     if (ldlt.info() != Eigen::Success || !d.allFinite()) {
       lambda *= nu;
       nu *= 2;

@@ -1,8 +1,9 @@
 #pragma once
 // Levenberg-Marquardt for box-bounded least squares with an analytic Jacobian.
 //
-// levenberg_marquardt: projected LM on the normal equations (Nielsen's damping update, as
-// Ceres' TinySolver): each step solves (J^T J + lambda diag(J^T J)) d = -J^T r over the free
+// levenberg_marquardt: projected LM on the normal equations (Nielsen's damping update and
+// Jacobi column scaling, as Ceres' TinySolver): each step solves
+// (J^T J + lambda diag(J^T J)) d = -J^T r in the scaled columns over the free
 // parameters, where a parameter on a bound whose gradient points outward is held for that
 // step, and the trial point is clamped into the box; accepted when the actual reduction is
 // positive against the linear model's prediction.
