@@ -177,27 +177,46 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
       free.push_back(j);
     }
     if (free.empty()) return finish("converged: every parameter held by its bound", E, it);
-    const int F = int(free.size());
     double gmax = 0;
     for (int j : free) gmax = std::max(gmax, std::abs(g[j]));
     if (gmax <= s.gtol) return finish("converged: gradient below gtol", E, it);
-    Eigen::MatrixXd A(F, F);
-    Eigen::VectorXd b(F);
-    for (int a = 0; a < F; ++a) {
-      b[a] = -g[free[a]] * scale[free[a]];
-      for (int c = 0; c < F; ++c) A(a, c) = H(free[a], free[c]) * scale[free[a]] * scale[free[c]];
+    // Solve on the free set; a parameter on its bound that the step would push outward is
+    // held too and the system solved again (the active set settles within the iteration).
+    Eigen::VectorXd d;
+    bool solved = false;
+    for (;;) {
+      const int F = int(free.size());
+      Eigen::MatrixXd A(F, F);
+      Eigen::VectorXd b(F);
+      for (int a = 0; a < F; ++a) {
+        b[a] = -g[free[a]] * scale[free[a]];
+        for (int c = 0; c < F; ++c) A(a, c) = H(free[a], free[c]) * scale[free[a]] * scale[free[c]];
+      }
+      // Marquardt damping by the scaled diag(J^T J), kept away from 0 (dead parameters) and infinity.
+      for (int a = 0; a < F; ++a) A(a, a) += lambda * std::clamp(A(a, a), 1e-6, 1e32);
+      Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
+      d = ldlt.solve(b);
+      for (int a = 0; a < F; ++a) d[a] *= scale[free[a]];
+      if (ldlt.info() != Eigen::Success || !d.allFinite()) break;
+      std::vector<int> keep;
+      for (int a = 0; a < F; ++a) {
+        int j = free[a];
+        if ((x[j] <= lo[j] && d[a] < 0) || (x[j] >= hi[j] && d[a] > 0)) continue;
+        keep.push_back(j);
+      }
+      if (keep.size() == free.size() || keep.empty()) {
+        solved = !keep.empty();
+        break;
+      }
+      free = std::move(keep);
     }
-    // Marquardt damping by the scaled diag(J^T J), kept away from 0 (dead parameters) and infinity.
-    for (int a = 0; a < F; ++a) A(a, a) += lambda * std::clamp(A(a, a), 1e-6, 1e32);
-    Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
-    Eigen::VectorXd d = ldlt.solve(b);
-    for (int a = 0; a < F; ++a) d[a] *= scale[free[a]];
-    if (ldlt.info() != Eigen::Success || !d.allFinite()) {
+    if (!solved) {
       lambda *= nu;
       nu *= 2;
       if (lambda > 1e32) return finish("singular: no descent step found", E, it);
       continue;
     }
+    const int F = int(free.size());
     x_new = x;
     for (int a = 0; a < F; ++a) x_new[free[a]] = std::clamp(x[free[a]] + d[a], lo[free[a]], hi[free[a]]);
     step = x_new - x;
