@@ -76,9 +76,11 @@ TEST(Calibrate, ACameraThatDoesNotSeeTheTargetFailsClearly) {
   EXPECT_NE(r.cameras[3].problem.find("camera 3"), std::string::npos);
   EXPECT_NE(r.cameras[3].problem.find("not seen well enough"), std::string::npos);
   EXPECT_TRUE(r.cameras[2].ok);
-  // Resampling with the estimated cameras refuses the view whose camera failed.
-  ResampleOptions o;
-  o.cameras = "estimated";
-  o.progress = false;
-  EXPECT_THROW(resample_capture(cap, (fs::path(cap) / "s.bin").string(), o), Error);  // incomplete capture anyway
+  // The estimates file lists no view of the failed camera, so resampling with estimated
+  // cameras cannot silently use a wrong pose for it.
+  auto views = load_estimated_views(cap);
+  EXPECT_FALSE(views.empty());
+  json m2 = load_manifest(cap);
+  for (const json& v : m2["views"])
+    if (v["camera"] == 3) EXPECT_EQ(views.count(v["view"].get<int>()), 0u);
 }
