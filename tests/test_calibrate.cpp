@@ -81,6 +81,9 @@ TEST(Calibrate, ACameraThatDoesNotSeeTheTargetFailsClearly) {
   auto views = load_estimated_views(cap);
   EXPECT_FALSE(views.empty());
   json m2 = load_manifest(cap);
-  for (const json& v : m2["views"])
-    if (v["camera"] == 3) EXPECT_EQ(views.count(v["view"].get<int>()), 0u);
+  for (const json& v : m2["views"]) {
+    if (v["camera"] == 3) {
+      EXPECT_EQ(views.count(v["view"].get<int>()), 0u);
+    }
+  }
 }
