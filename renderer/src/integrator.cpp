@@ -38,7 +38,7 @@ class Tracer {
  public:
   Tracer(const Scene& s, std::vector<RecordedRay>* log) : scene_(s), log_(log) { rtcInitIntersectContext(&ctx_); }
 
-  // Closest hit; returns false on a miss. `t_hit` receives the hit distance.
+  // Closest hit into `rh` (rh.ray.tfar is its distance); false on a miss.
   bool intersect(const Vec3& org, const Vec3& dir, RTCRayHit& rh) {
     init(rh.ray, org, dir, kInf);
     rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
@@ -77,14 +77,17 @@ struct Vertex {
   Vec3 wo_world;  // towards the previous vertex
   Vec3 wo;        // the same in the shading frame
   Lafortune::LobeAxes axes;
+  Lafortune::Strategy strategy;  // BRDF sampling, which depends on wo only
 
-  static Vertex at(const Scene& scene, const RTCRayHit& rh, const Vec3& dir) {
+  // `sampling`: also prepare BRDF sampling (not needed for point lamps with direct light only).
+  static Vertex at(const Scene& scene, const RTCRayHit& rh, const Vec3& dir, bool sampling = true) {
     Vertex v;
     v.sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
     v.brdf = v.sp.material->at(v.sp.uv);
     v.wo_world = -dir;
     v.wo = v.sp.shading.to_local(v.wo_world);
     v.axes = v.brdf.axes(v.wo);
+    if (sampling) v.strategy = v.brdf.strategy(v.wo);
     return v;
   }
 };
@@ -164,7 +167,7 @@ class PathShader {
       double radiance = lamp.intensity / (kPi * lamp.radius * lamp.radius);
       emitted_over_pdf = radiance / c.pdf;
       Vec3 wi_l = sp.shading.to_local(wi_world);
-      mis = power_heuristic(c.pdf, v.brdf.pdf(wo, wi_l));
+      mis = power_heuristic(c.pdf, v.brdf.pdf(v.strategy, wi_l));
     }
     if (glm::dot(wi_world, sp.ng) <= 0) return Vec3(0.0);
     Vec3 wi = sp.shading.to_local(wi_world);
@@ -193,7 +196,7 @@ class PathShader {
       bool last = depth >= rs_.max_depth;
       if (last && lamp.radius <= 0) break;  // no emission for a BRDF-sampled ray to find
       double us = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
-      auto bs = v->brdf.sample(v->wo, us, u1, u2);
+      auto bs = v->brdf.sample(v->strategy, v->wo, us, u1, u2);
       if (!bs) break;
       Vec3 wi_world = v->sp.shading.to_world(bs->wi);
       if (glm::dot(wi_world, v->sp.ng) <= 0) break;
@@ -348,6 +351,8 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
   std::mutex progress_mutex;
   int tiles_done = 0;
   const Vec3 eye = cam.center();
+  bool needs_sampling = settings_.max_depth > 1;
+  for (const Lamp& l : lamps) needs_sampling = needs_sampling || l.radius > 0;
 
   auto& scratch_pool = scratch_->pool;
   tbb::parallel_for(0, n_tiles, [&](int tile) {
@@ -380,7 +385,7 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
           RTCRayHit rh;
           ++rays.camera;
           if (!tracer.intersect(eye, dir, rh)) continue;
-          hits.push_back(Vertex::at(scene_, rh, dir));
+          hits.push_back(Vertex::at(scene_, rh, dir, needs_sampling));
           hit_pixel.push_back(int(pixel));
           hit_sample.push_back(s);
         }

@@ -25,12 +25,6 @@ double Lafortune::lobe_value(const LafortuneLobe& l, const Vec3& wi, const Vec3&
   return std::exp(l.n * std::log(base));
 }
 
-double Lafortune::specular(const Vec3& wi, const Vec3& wo) const {
-  double s = 0;
-  for (int k = 0; k < lobe_count; ++k) s += lobe_value(lobes[k], wi, wo);
-  return s;
-}
-
 Lafortune::LobeAxes Lafortune::axes(const Vec3& wo) const {
   LobeAxes a;
   for (int k = 0; k < lobe_count; ++k) {
@@ -51,14 +45,10 @@ Vec3 Lafortune::eval(const Vec3& wi, const Vec3& wo, const LobeAxes& a) const {
   return rho_d * kInvPi + Vec3(spec);
 }
 
-Vec3 Lafortune::eval(const Vec3& wi, const Vec3& wo) const {
-  if (!(wi.z > 0) || !(wo.z > 0)) return Vec3(0.0);
-  return rho_d * kInvPi + Vec3(specular(wi, wo));
-}
-
-void Lafortune::strategy(const Vec3& wo, std::array<double, kMaxLobes + 1>& prob,
-                         std::array<Vec3, kMaxLobes>& axis) const {
-  prob.fill(0.0);
+Lafortune::Strategy Lafortune::strategy(const Vec3& wo) const {
+  Strategy st;
+  auto& prob = st.prob;
+  auto& axis = st.axis;
   prob[0] = std::max(0.0, (rho_d.x + rho_d.y + rho_d.z) / 3.0);
   for (int k = 0; k < lobe_count; ++k) {
     const LafortuneLobe& l = lobes[k];
@@ -75,27 +65,26 @@ void Lafortune::strategy(const Vec3& wo, std::array<double, kMaxLobes + 1>& prob
   if (!(total > 0)) {  // black BRDF: fall back to cosine sampling so pdf stays defined
     prob.fill(0.0);
     prob[0] = 1.0;
-    return;
+    return st;
   }
   for (double& p : prob) p /= total;
+  return st;
 }
 
-double Lafortune::pdf(const Vec3& wo, const Vec3& wi) const {
-  std::array<double, kMaxLobes + 1> prob;
-  std::array<Vec3, kMaxLobes> axis;
-  strategy(wo, prob, axis);
+double Lafortune::pdf(const Strategy& st, const Vec3& wi) const {
+  const auto& prob = st.prob;
+  const auto& axis = st.axis;
   double p = wi.z > 0 ? prob[0] * wi.z * kInvPi : 0.0;
   for (int k = 0; k < lobe_count; ++k)
     if (prob[1 + k] > 0) p += prob[1 + k] * cosine_power_pdf(glm::dot(axis[k], wi), lobes[k].n);
   return p;
 }
 
-std::optional<BrdfSample> Lafortune::sample(const Vec3& wo, double u_select, double u1,
+std::optional<BrdfSample> Lafortune::sample(const Strategy& st, const Vec3& wo, double u_select, double u1,
                                             double u2) const {
   if (!(wo.z > 0)) return std::nullopt;
-  std::array<double, kMaxLobes + 1> prob;
-  std::array<Vec3, kMaxLobes> axis;
-  strategy(wo, prob, axis);
+  const auto& prob = st.prob;
+  const auto& axis = st.axis;
 
   int chosen = 0;
   double acc = prob[0];
@@ -121,7 +110,7 @@ std::optional<BrdfSample> Lafortune::sample(const Vec3& wo, double u_select, dou
     wi = f.to_world({sin_a * std::cos(phi), sin_a * std::sin(phi), cos_a});
   }
   if (!(wi.z > 0)) return std::nullopt;
-  double p = pdf(wo, wi);
+  double p = pdf(st, wi);
   if (!(p > 0) || !std::isfinite(p)) return std::nullopt;
   return BrdfSample{wi, eval(wi, wo), p};
 }

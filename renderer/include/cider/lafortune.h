@@ -53,9 +53,7 @@ class Lafortune {
   // One lobe's value max(0, base)^n, in log space.
   static double lobe_value(const LafortuneLobe& l, const Vec3& wi, const Vec3& wo);
   // f_r per channel; 0 when either direction is below the horizon.
-  Vec3 eval(const Vec3& wi, const Vec3& wo) const;
-  // Sum of the lobe terms only (grey).
-  double specular(const Vec3& wi, const Vec3& wo) const;
+  Vec3 eval(const Vec3& wi, const Vec3& wo) const { return eval(wi, wo, axes(wo)); }
 
   // Importance sampling: a mixture of cosine-weighted hemisphere sampling (chosen with
   // probability proportional to the mean diffuse albedo) and, per lobe, a cos^n lobe
@@ -63,17 +61,25 @@ class Lafortune {
   // proportion to an albedo estimate |s|^n 2 pi / (n + 2)). The density is defined on the
   // whole sphere; a draw that lands below the horizon returns nullopt, so the density
   // integrates over the upper hemisphere to 1 minus the probability of such a miss.
-  std::optional<BrdfSample> sample(const Vec3& wo, double u_select, double u1, double u2) const;
-  double pdf(const Vec3& wo, const Vec3& wi) const;
+  std::optional<BrdfSample> sample(const Vec3& wo, double u_select, double u1, double u2) const {
+    return sample(strategy(wo), wo, u_select, u1, u2);
+  }
+  double pdf(const Vec3& wo, const Vec3& wi) const { return pdf(strategy(wo), wi); }
+
+  // The sampling strategy depends on wo only: selection probabilities ([0] diffuse, [1 + k]
+  // lobe k) and each lobe's unit peak axis. A renderer shading one vertex under many lamps
+  // computes it once per vertex.
+  struct Strategy {
+    std::array<double, kMaxLobes + 1> prob{};
+    std::array<Vec3, kMaxLobes> axis{};
+  };
+  Strategy strategy(const Vec3& wo) const;
+  std::optional<BrdfSample> sample(const Strategy& st, const Vec3& wo, double u_select, double u1, double u2) const;
+  double pdf(const Strategy& st, const Vec3& wi) const;
 
   // Throws cider::Error(source, ...) if a parameter is out of its physical/numeric range
   // (negative or >1 albedo, n outside [0.5, 1e5], a lobe whose maximum overflows double).
   void validate(const std::string& source) const;
-
- private:
-  // Selection probabilities: [0] diffuse, [1 + k] lobe k; and each lobe's unit peak axis.
-  void strategy(const Vec3& wo, std::array<double, kMaxLobes + 1>& prob,
-                std::array<Vec3, kMaxLobes>& axis) const;
 };
 
 }  // namespace cider
