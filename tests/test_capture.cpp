@@ -17,8 +17,7 @@ namespace fs = std::filesystem;
 namespace {
 
 Rig tiny_rig() {
-  std::ifstream f("scenes/rig_default.json");
-  json j = json::parse(f);
+  json j = test::default_rig_json();
   j["turntable"]["angles_deg"] = {0, 90};
   j["cameras"]["elevations_deg"] = {20, 50};
   j["cameras"]["intrinsics"] = {{"width", 40}, {"height", 30}, {"fx", 106.25}, {"fy", 106.25}, {"cx", 19.5}, {"cy", 14.5}};

@@ -37,8 +37,7 @@ json smooth_material() {
 }
 
 Rig test_rig() {
-  std::ifstream f("scenes/rig_default.json");
-  json j = json::parse(f);
+  json j = test::default_rig_json();
   j["turntable"]["angles_deg"] = {0, 180};
   j["cameras"]["elevations_deg"] = {20, 50};
   j["cameras"]["intrinsics"] = {{"width", 400}, {"height", 300}, {"fx", 1400}, {"fy", 1400}, {"cx", 199.5}, {"cy", 149.5}};

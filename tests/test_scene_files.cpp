@@ -79,10 +79,6 @@ void expect_error(F&& f, std::initializer_list<std::string> parts) {
   }
 }
 
-json default_rig() {
-  std::ifstream f("scenes/rig_default.json");
-  return json::parse(f);
-}
 
 }  // namespace
 
@@ -212,7 +208,7 @@ TEST(SceneFiles, MalformedRigFilesNameFileAndField) {
   expect_error([&] { Rig::load((dir / "absent.json").string()); }, {"absent.json", "not found"});
 
   auto with = [&](const std::string& name, auto edit) {
-    json j = default_rig();
+    json j = test::default_rig_json();
     edit(j);
     return write(name, j.dump());
   };

@@ -114,6 +114,13 @@ inline std::unique_ptr<Scene> single_mesh_scene(Mesh m, const MaterialField& mat
   return Scene::from_meshes(std::move(meshes), {mat});
 }
 
+// The bundled default rig as JSON, for tests that derive smaller rigs from it. Rigs made from
+// it should be built with source "scenes/rig_default.json" so the calibration cube resolves.
+inline nlohmann::json default_rig_json() {
+  std::ifstream f("scenes/rig_default.json");
+  return nlohmann::json::parse(f);
+}
+
 inline std::filesystem::path temp_dir(const std::string& name) {
   auto p = std::filesystem::temp_directory_path() / ("cider_test_" + name + "_" + std::to_string(::getpid()));
   std::filesystem::remove_all(p);

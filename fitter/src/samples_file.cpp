@@ -6,6 +6,7 @@
 #include <fstream>
 
 #include "cider/error.h"
+#include "cider/rng.h"
 
 namespace cider::fit {
 namespace {
@@ -116,6 +117,7 @@ SamplesFile read_samples(const std::string& path) {
     throw Error(path, "file size " + std::to_string(buf.size()) + " does not match its " + std::to_string(nt) +
                           " texels and " + std::to_string(ns) + " samples (truncated?)");
   SamplesFile f;
+  f.content_hash = hash_bytes(buf);
   try {
     f.header = nlohmann::json::parse(std::string(p, head_bytes));
   } catch (const nlohmann::json::exception& e) {

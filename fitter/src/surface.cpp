@@ -192,6 +192,17 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   return out;
 }
 
+namespace {
+// One tile: its own case base, its texels in order (what makes results thread-independent).
+std::vector<TexelFit> fit_tile(const std::vector<TexelData>& texels, size_t tile, const FitSettings& s) {
+  const size_t T = size_t(s.tile_texels);
+  opt::CaseBase base(size_t(s.case_capacity));
+  std::vector<TexelFit> out;
+  for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) out.push_back(fit_texel(texels[i], s, &base));
+  return out;
+}
+}  // namespace
+
 std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const FitSettings& s,
                                  const std::function<void(size_t, size_t)>& progress) {
   s.validate("fit settings");
@@ -200,8 +211,8 @@ std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const Fit
   std::mutex mu;
   size_t done = 0;
   tbb::parallel_for(size_t(0), tiles, [&](size_t tile) {
-    opt::CaseBase base(size_t(s.case_capacity));
-    for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) out[i] = fit_texel(texels[i], s, &base);
+    std::vector<TexelFit> fits = fit_tile(texels, tile, s);
+    std::move(fits.begin(), fits.end(), out.begin() + tile * T);
     if (progress) {
       std::lock_guard<std::mutex> lock(mu);
       progress(++done, tiles);
@@ -252,15 +263,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   for (size_t i = 0; i < texels.size(); ++i) texels[i] = file.texel(i);
 
   // Identity of the run: the samples and the settings.
-  std::ifstream raw(samples_path, std::ios::binary);
-  std::string bytes((std::istreambuf_iterator<char>(raw)), {});
-  uint64_t h = hash_ids({bytes.size()});
-  for (size_t i = 0; i + 8 <= bytes.size(); i += 8) {
-    uint64_t w;
-    std::memcpy(&w, bytes.data() + i, 8);
-    h = splitmix64(h ^ w);
-  }
-  h = hash_ids({h, std::hash<std::string>{}(s.to_json().dump())});
+  uint64_t h = hash_bytes(s.to_json().dump(), file.content_hash);
   char hex[17];
   std::snprintf(hex, sizeof hex, "%016llx", (unsigned long long)h);
 
@@ -305,10 +308,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   std::atomic<size_t> fitted{0}, too_few{0};
   tbb::parallel_for(size_t(0), todo.size(), [&](size_t k) {
     size_t tile = todo[k];
-    opt::CaseBase base(size_t(s.case_capacity));
     std::string rows, history;
-    for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) {
-      TexelFit f = fit_texel(texels[i], s, &base);
+    for (const TexelFit& f : fit_tile(texels, tile, s)) {
       rows += csv_row(f, s.model) + "\n";
       for (const auto& [ev, best] : f.run.history) {
         char line[96];

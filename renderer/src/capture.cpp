@@ -36,15 +36,6 @@ std::string read_file(const std::string& path) {
   return ss.str();
 }
 
-uint64_t hash_bytes(const std::string& s, uint64_t h = 0) {
-  for (size_t i = 0; i < s.size(); i += 8) {
-    uint64_t w = 0;
-    std::memcpy(&w, s.data() + i, std::min<size_t>(8, s.size() - i));
-    h = splitmix64(h ^ w);
-  }
-  return splitmix64(h ^ s.size());
-}
-
 void write_json_atomic(const std::string& path, const json& j) {
   std::string tmp = path + ".partial";
   {

@@ -1,8 +1,11 @@
 #pragma once
 // Counter-based random numbers. Every random decision is a pure function of
 // (seed, stream ids), so results do not depend on tiling, thread count or order.
+#include <algorithm>
 #include <cstdint>
+#include <cstring>
 #include <initializer_list>
+#include <string_view>
 
 namespace cider {
 
@@ -18,6 +21,17 @@ inline uint64_t hash_ids(std::initializer_list<uint64_t> ids) {
   uint64_t h = 0x243F6A8885A308D3ull;
   for (uint64_t id : ids) h = splitmix64(h ^ splitmix64(id));
   return h;
+}
+
+// Hashes bytes (file contents, settings text) into 64 bits: the identity of a capture or a
+// fit, so that --resume refuses to mix different inputs.
+inline uint64_t hash_bytes(std::string_view s, uint64_t h = 0) {
+  for (size_t i = 0; i < s.size(); i += 8) {
+    uint64_t w = 0;
+    std::memcpy(&w, s.data() + i, std::min<size_t>(8, s.size() - i));
+    h = splitmix64(h ^ w);
+  }
+  return splitmix64(h ^ s.size());
 }
 
 // PCG32 (O'Neill 2014): small state, good statistics, cheap to seed per pixel.

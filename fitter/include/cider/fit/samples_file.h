@@ -38,6 +38,7 @@ struct SamplesFile {
   nlohmann::json header = nlohmann::json::object();
   std::vector<TexelRecord> texels;
   std::vector<SampleRecord> samples;
+  uint64_t content_hash = 0;  // hash of the file's bytes (set by read_samples)
 
   TexelData texel(size_t i) const;  // texel i's samples as the fitter's SoA
   // Appends a texel with its samples (fills first/count).
