@@ -37,6 +37,7 @@ add_subdirectory(common)
 add_subdirectory(renderer)
 add_subdirectory(fitter)
 add_subdirectory(measure)
+add_subdirectory(eval)
 add_subdirectory(scenes)
 add_subdirectory(cli)
 

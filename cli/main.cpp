@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <iostream>
 #include <memory>
+#include <sstream>
 
 #include "cider/bench_render.h"
 #include "cider/fit/bench_fit.h"
@@ -15,6 +16,10 @@
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/calibrate.h"
+#include "cider/eval/evaluate.h"
+#include "cider/eval/pipeline.h"
+#include "cider/eval/report.h"
+#include "cider/eval/sweep.h"
 #include "cider/resample.h"
 #include "cider/rig.h"
 
@@ -125,6 +130,54 @@ int main(int argc, char** argv) {
   resample->add_flag("--include-held-out", rso.include_held_out, "also sample the held-out captures");
   resample->add_flag("--quiet", rs_quiet, "no progress line");
 
+  // cider eval
+  std::string ev_capture, ev_fit;
+  cider::eval::EvalOptions evo;
+  bool ev_quiet = false, ev_no_ceiling = false;
+  CLI::App* eval = app.add_subcommand("eval", "re-render a capture with a fit's texel maps; score PSNR, errors against the truth, speed");
+  eval->add_option("capture", ev_capture, "capture folder (cider render)")->required()->check(CLI::ExistingDirectory);
+  eval->add_option("fit", ev_fit, "fit folder (cider fit)")->required()->check(CLI::ExistingDirectory);
+  eval->add_option("--out", evo.out_dir, "output folder (eval.json, texel_errors.csv, views/)")->required();
+  eval->add_option("--samples", evo.samples, "samples file the fit was made from (default: the one fit.json names)");
+  eval->add_option("--white-level", evo.white_level, "tone convention: what a white diffuser facing the lamp reads (docs/evaluation.md)")->capture_default_str();
+  eval->add_flag("--no-truth-ceiling", ev_no_ceiling, "skip the re-render with the true reflectance at the texels");
+  eval->add_flag("--quiet", ev_quiet, "no progress line");
+
+  // cider run
+  cider::eval::PipelineOptions po;
+  std::string run_methods = "lm,jde,cider";
+  bool run_quiet = false, run_no_plots = false;
+  long long run_seed = 1;
+  CLI::App* run = app.add_subcommand("run", "the whole pipeline: render, calibrate, resample, fit each method, evaluate, report");
+  run->add_option("scene", po.scene, "object scene (glTF 2.0 with the CIDER_lafortune extension)")->required()->check(CLI::ExistingFile);
+  run->add_option("--rig", po.rig, "rig description (JSON)")->capture_default_str()->check(CLI::ExistingFile);
+  run->add_option("--out", po.out_dir, "output folder (every stage's files, report.md)")->required();
+  run->add_option("--methods", run_methods, "comma list of method[:preset][+normals], e.g. lm,jde,cider,cider+normals")->capture_default_str();
+  run->add_option("--preset", po.default_preset, "preset of methods that name none (paper-ceramic, paper-plastic, fast)")->capture_default_str()
+      ->check(CLI::IsMember({"paper-ceramic", "paper-plastic", "fast"}));
+  run->add_option("--cameras", po.cameras, "resample with the true cameras or the calibrated ones")->capture_default_str()
+      ->check(CLI::IsMember({"true", "estimated"}));
+  run->add_option("--atlas", po.atlas, "texels per UV unit along u and v")->capture_default_str();
+  run->add_option("--normal-noise", po.normal_noise_deg, "perturb the resampler's normals by this angular noise, degrees")->capture_default_str();
+  run->add_option("--noise-gain", po.noise_gain, "sensor noise on, with this gain in electrons per unit radiance (0 = off)")->capture_default_str();
+  run->add_option("--spp", po.spp, "override the rig's camera samples per pixel");
+  run->add_option("--min-samples", po.min_samples, "texels with fewer samples are not fitted (default 20)");
+  run->add_option("--max-generations", po.max_generations, "override the DE presets' generation limit");
+  run->add_option("--seed", run_seed, "fit seed")->capture_default_str();
+  run->add_option("--white-level", po.white_level, "PSNR tone convention (docs/evaluation.md)")->capture_default_str();
+  run->add_flag("--no-plots", run_no_plots, "skip the matplotlib plots");
+  run->add_flag("--quiet", run_quiet, "no progress lines");
+
+  // cider sweep
+  std::string sweep_config;
+  cider::eval::SweepOptions swo;
+  bool sweep_quiet = false, sweep_no_plots = false;
+  CLI::App* sweep = app.add_subcommand("sweep", "run a study grid (noise, normal error, cameras, texel density, methods, budget, seed)");
+  sweep->add_option("config", sweep_config, "sweep file (docs/sweeps.md)")->required()->check(CLI::ExistingFile);
+  sweep->add_option("--out", swo.out_dir, "output folder (sweep.csv, sweep.json, plots/, shared stages)")->required();
+  sweep->add_flag("--no-plots", sweep_no_plots, "skip the matplotlib plots");
+  sweep->add_flag("--quiet", sweep_quiet, "no progress lines");
+
   // cider samples synth
   CLI::App* samples = app.add_subcommand("samples", "samples-file tools");
   samples->require_subcommand(1);
@@ -216,6 +269,42 @@ int main(int argc, char** argv) {
                   s.texels, s.fitted, s.too_few, s.tiles_done_before, fit_out.c_str());
       std::printf("fit: %s %s (%s), %.2f s, %llu objective evaluations\n", fit_method.c_str(), fit_preset.c_str(),
                   fs.model.describe().c_str(), s.seconds, (unsigned long long)s.evaluations);
+    } else if (eval->parsed()) {
+      evo.progress = !ev_quiet;
+      evo.truth_ceiling = !ev_no_ceiling;
+      auto r = cider::eval::evaluate_fit(ev_capture, ev_fit, evo);
+      const auto& s = r["summary"];
+      auto shown = [](const nlohmann::json& v, const char* format) {
+        if (v.is_null()) return std::string("n/a");
+        char b[64];
+        std::snprintf(b, sizeof b, format, v.get<double>());
+        return std::string(b);
+      };
+      auto db = [&](const nlohmann::json& v) { return shown(v, "%.2f dB"); };
+      std::printf("eval: PSNR train %s (truth at texels %s), held-out %s (truth at texels %s)\n", db(s["psnr_train_db"]).c_str(),
+                  db(s["psnr_train_truth_at_texels_db"]).c_str(), db(s["psnr_heldout_db"]).c_str(),
+                  db(s["psnr_heldout_truth_at_texels_db"]).c_str());
+      std::printf("eval: BRDF relative RMS error median %.3g, p90 %.3g over %zu texels; normal error median %s\n",
+                  s["brdf_relative_rmse"].is_null() ? NAN : s["brdf_relative_rmse"].get<double>(),
+                  s["brdf_relative_rmse_p90"].is_null() ? NAN : s["brdf_relative_rmse_p90"].get<double>(),
+                  r["truth"]["texels_scored"].get<size_t>(),
+                  shown(s["normal_error_deg"], "%.3f deg").c_str());
+      std::printf("eval: -> %s/eval.json in %.2f s (render %.2f s)\n", evo.out_dir.c_str(), r["timings_s"]["total"].get<double>(),
+                  r["timings_s"]["render"].get<double>());
+    } else if (run->parsed()) {
+      po.progress = !run_quiet;
+      po.plots = !run_no_plots;
+      po.fit_seed = uint64_t(run_seed);
+      std::stringstream ms(run_methods);
+      for (std::string m; std::getline(ms, m, ',');)
+        if (!m.empty()) po.methods.push_back(cider::eval::MethodSpec::parse(m));
+      auto r = cider::eval::run_pipeline(po);
+      std::printf("%s\nreport: %s\n", cider::eval::summary_table(r.report).c_str(), r.report_md_path.c_str());
+    } else if (sweep->parsed()) {
+      swo.progress = !sweep_quiet;
+      swo.plots = !sweep_no_plots;
+      auto r = cider::eval::run_sweep(sweep_config, swo);
+      std::printf("sweep: %zu rows -> %s/sweep.csv, sweep.json\n", r["rows"].size(), swo.out_dir.c_str());
     } else if (synth->parsed()) {
       auto f = cider::fit::synthetic_samples_file(synth_grid, synth_grid, synth_lobes, synth_noise, uint64_t(synth_seed));
       cider::fit::write_samples(synth_out, f);

@@ -17,6 +17,7 @@ CIDER_PACKAGES=(
   libcli11-dev
   libbenchmark-dev
   libopencv-core-dev libopencv-imgproc-dev libopencv-calib3d-dev   # calibration
+  python3-matplotlib     # report plots (python3-numpy comes with it)
   libceres-dev           # benchmark only: Ceres' TinySolver, the LM peer in `cider bench fit`
 )
 

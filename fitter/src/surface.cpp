@@ -268,9 +268,12 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   std::snprintf(hex, sizeof hex, "%016llx", (unsigned long long)h);
 
   fs::path out(o.out_dir), manifest = out / "fit.json";
+  double earlier_runs_s = 0;
   if (fs::exists(manifest)) {
     json old = json::parse(std::ifstream(manifest), nullptr, false);
     bool same = !old.is_discarded() && old.value("config_hash", "") == hex;
+    if (same && o.resume && old.contains("timings_s"))
+      earlier_runs_s = old["timings_s"].value("total", 0.0) + old["timings_s"].value("earlier_runs", 0.0);
     if (!o.resume && !o.force)
       throw Error(manifest.string(), "already holds a fit; pass --resume to continue it or --force to replace it");
     if (!same && !o.force)
@@ -348,8 +351,10 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
     csv << csv_header(s.model) << "\n";
     for (size_t t = 0; t < tiles; ++t) {
       std::ifstream in(tile_path(t));
-      csv << in.rdbuf();
+      if (in.peek() != std::ifstream::traits_type::eof()) csv << in.rdbuf();
     }
+    csv.close();
+    if (!csv) throw Error((out / "texels.csv").string(), "write failed");
   }
   fs::rename(out / "texels.csv.partial", out / "texels.csv");
   {
@@ -359,8 +364,12 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
       fs::path ph = tile_path(t);
       ph.replace_extension(".history");
       std::ifstream in(ph);
-      if (in) csv << in.rdbuf();
+      // An empty stream inserted with << sets the target's failbit (and drops every later
+      // row): tiles of unfitted texels have no history.
+      if (in && in.peek() != std::ifstream::traits_type::eof()) csv << in.rdbuf();
     }
+    csv.close();
+    if (!csv) throw Error((out / "history.csv").string(), "write failed");
   }
   fs::rename(out / "history.csv.partial", out / "history.csv");
   sum.fitted = fitted;
@@ -368,10 +377,99 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   sum.evaluations = evals;
   sum.seconds = seconds_since(t0);
   m["status"] = "complete";
-  m["timings_s"] = {{"total", sum.seconds}, {"tiles_done_before", sum.tiles_done_before}};
+  m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
   m["this_run"] = {{"texels_fitted", sum.fitted}, {"too_few_samples", sum.too_few}, {"evaluations", sum.evaluations}};
   write_manifest();
   return sum;
+}
+
+double SurfaceFit::wall_seconds() const {
+  if (!info.contains("timings_s")) return 0;
+  return info["timings_s"].value("total", 0.0) + info["timings_s"].value("earlier_runs", 0.0);
+}
+
+SurfaceFit read_surface_fit(const std::string& dir) {
+  SurfaceFit out;
+  const fs::path manifest = fs::path(dir) / "fit.json", csv_path = fs::path(dir) / "texels.csv";
+  std::ifstream mf(manifest);
+  if (!mf) throw Error(manifest.string(), "no fit here (cannot open fit.json)");
+  out.info = json::parse(mf, nullptr, false);
+  if (out.info.is_discarded() || out.info.value("format", "") != "cider-fit")
+    throw Error(manifest.string(), "not a cider fit manifest");
+  if (out.info.value("status", "") != "complete")
+    throw Error(manifest.string(), "the fit is unfinished (status \"" + out.info.value("status", "?") +
+                                       "\"): finish it with cider fit --resume");
+  try {
+    const json& m = out.info.at("settings").at("model");
+    out.model.lobes = m.at("lobes").get<int>();
+    out.model.normals = m.at("normals").get<bool>();
+    out.model.project_diffuse = m.at("project_diffuse").get<bool>();
+  } catch (const json::exception& e) {
+    throw Error(manifest.string(), std::string("settings.model: ") + e.what());
+  }
+  if (out.model.lobes < 1 || out.model.lobes > kMaxLobes) throw Error(manifest.string(), "settings.model.lobes out of range");
+  std::ifstream in(csv_path);
+  if (!in) throw Error(csv_path.string(), "cannot open");
+  std::string line;
+  std::getline(in, line);
+  if (line != csv_header(out.model)) throw Error(csv_path.string(), "header does not match fit.json's model");
+  const size_t expect_fields = 3 + 3 + 4 * size_t(out.model.lobes) + 2 + 2 + 3 + 1;
+  size_t line_no = 1;
+  while (std::getline(in, line)) {
+    ++line_no;
+    if (line.empty()) continue;
+    const std::string where = csv_path.string() + ":" + std::to_string(line_no);
+    // The stop reason is the last field, quoted; everything before it is plain numbers.
+    const size_t q = line.find('"'), q_end = line.rfind('"');
+    if (q == std::string::npos || q_end == q) throw Error(where, "no quoted stop reason at the end of the row");
+    const std::string reason = line.substr(q + 1, q_end - q - 1);
+    std::vector<std::string> f;
+    for (size_t start = 0; start < q;) {
+      size_t comma = line.find(',', start);
+      if (comma == std::string::npos || comma >= q) throw Error(where, "malformed row");
+      f.push_back(line.substr(start, comma - start));
+      start = comma + 1;
+    }
+    if (f.size() + 1 != expect_fields)
+      throw Error(where, "expected " + std::to_string(expect_fields) + " fields, found " + std::to_string(f.size() + 1));
+    auto number = [&](size_t i) {
+      char* end = nullptr;
+      double v = std::strtod(f[i].c_str(), &end);
+      if (f[i].empty() || *end != '\0' || !std::isfinite(v)) throw Error(where, "field " + std::to_string(i + 1) + " is not a finite number: \"" + f[i] + "\"");
+      return v;
+    };
+    TexelFit t;
+    t.id = uint64_t(number(0));
+    if (f[1] == "ok") t.status = TexelStatus::Ok;
+    else if (f[1] == "too_few_samples") t.status = TexelStatus::TooFewSamples;
+    else throw Error(where, "unknown status \"" + f[1] + "\"");
+    t.samples = size_t(number(2));
+    size_t i = 3;
+    for (int c = 0; c < 3; ++c) t.params.rho[c] = number(i++);
+    t.params.lobes = out.model.lobes;
+    for (int k = 0; k < out.model.lobes; ++k) {
+      LobeParams& l = t.params.lobe[k];
+      l.cx = number(i++);
+      l.cy = number(i++);
+      l.cz = number(i++);
+      l.n = number(i++);
+    }
+    double theta = number(i++) * std::numbers::pi / 180, phi = number(i++) * std::numbers::pi / 180;
+    t.params.normal_a = std::tan(theta) * std::cos(phi);
+    t.params.normal_b = std::tan(theta) * std::sin(phi);
+    t.objective = number(i++);
+    t.rms = number(i++);
+    t.run.evaluations = uint64_t(number(i++));
+    t.run.iterations = int(number(i++));
+    t.run.seconds = number(i++);
+    t.run.stop_reason = reason;
+    if (t.id != out.texels.size()) throw Error(where, "texel ids are not consecutive (expected " + std::to_string(out.texels.size()) + ")");
+    out.texels.push_back(std::move(t));
+  }
+  if (out.texels.size() != out.info.value("texels", size_t(0)))
+    throw Error(csv_path.string(), "holds " + std::to_string(out.texels.size()) + " texels, fit.json says " +
+                                       std::to_string(out.info.value("texels", size_t(0))));
+  return out;
 }
 
 }  // namespace cider::fit

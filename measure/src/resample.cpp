@@ -38,7 +38,10 @@ Texel texel_at(const Scene& s, int geom, int prim, double bu, double bv, uint64_
   t.uv = sp.uv;
   t.position = sp.p;
   t.ng = sp.ng;
-  t.frame = sp.shading;
+  // The samples file's frame is right-handed (bitangent = normal x tangent, docs/samples-
+  // format.md) whatever the mesh's tangent handedness; the Lafortune family is unchanged by
+  // the bitangent's sign, but a fitted normal offset along it is not.
+  t.frame = Frame::from_normal_tangent(sp.shading.n, sp.shading.t);
   t.true_normal = sp.shading.n;
   return t;
 }
@@ -325,6 +328,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
                {"per_view", per_view}};
   f.header = {{"source", "cider resample"},
               {"capture", capture_dir},
+              {"capture_config_hash", manifest.value("config_hash", "")},
               {"cameras", o.cameras},
               {"frame", "texel tangent frame (x tangent, y bitangent, z normal) of the mesh normal the resampler used"},
               {"reflectance", "bilinear pixel value (radiance) / (I cos(theta_i) / d^2), 1/sr"},

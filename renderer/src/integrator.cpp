@@ -80,10 +80,12 @@ struct Vertex {
   Lafortune::Strategy strategy;  // BRDF sampling, which depends on wo only
 
   // `sampling`: also prepare BRDF sampling (not needed for point lamps with direct light only).
-  static Vertex at(const Scene& scene, const RTCRayHit& rh, const Vec3& dir, bool sampling = true) {
+  static Vertex at(const Scene& scene, const ReflectanceOverride* ov, const RTCRayHit& rh, const Vec3& dir,
+                   bool sampling = true) {
     Vertex v;
     v.sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
     v.brdf = v.sp.material->at(v.sp.uv);
+    if (ov) ov->shade(v.sp, v.brdf, v.sp.shading);
     v.wo_world = -dir;
     v.wo = v.sp.shading.to_local(v.wo_world);
     v.axes = v.brdf.axes(v.wo);
@@ -129,8 +131,8 @@ double hit_lamp(const Lamp& lamp, const Vec3& p, const Vec3& dir) {
 
 class PathShader {
  public:
-  PathShader(const Scene& s, const RenderSettings& rs, Tracer& tr, RayCounts& rc)
-      : scene_(s), rs_(rs), tracer_(tr), rays_(rc) {}
+  PathShader(const Scene& s, const RenderSettings& rs, const ReflectanceOverride* ov, Tracer& tr, RayCounts& rc)
+      : scene_(s), rs_(rs), override_(ov), tracer_(tr), rays_(rc) {}
 
   Vec3 origin_toward(const SurfacePoint& sp, const Vec3& dir) const {
     double side = glm::dot(sp.ng, dir) >= 0 ? 1.0 : -1.0;
@@ -221,7 +223,7 @@ class PathShader {
         beta_next /= q;
       }
       beta = beta_next;
-      v_storage = Vertex::at(scene_, rh, wi_world);
+      v_storage = Vertex::at(scene_, override_, rh, wi_world);
       v = &v_storage;
     }
     return L;
@@ -230,6 +232,7 @@ class PathShader {
  private:
   const Scene& scene_;
   const RenderSettings& rs_;
+  const ReflectanceOverride* override_;
   Tracer& tracer_;
   RayCounts& rays_;
 };
@@ -308,8 +311,8 @@ RayCounts& RayCounts::operator+=(const RayCounts& o) {
   return *this;
 }
 
-Integrator::Integrator(const Scene& scene, RenderSettings settings)
-    : scene_(scene), settings_(settings), scratch_(std::make_unique<Scratch>()) {
+Integrator::Integrator(const Scene& scene, RenderSettings settings, const ReflectanceOverride* override)
+    : scene_(scene), settings_(settings), override_(override), scratch_(std::make_unique<Scratch>()) {
   if (settings_.spp < 1) settings_.spp = 1;
   if (settings_.max_depth < 1) settings_.max_depth = 1;
   if (settings_.tile_size < 1) settings_.tile_size = 16;
@@ -359,7 +362,7 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
     set_flush_to_zero();
     Tracer tracer(scene_, log ? &log->tiles[tile] : nullptr);
     RayCounts& rays = tile_rays[tile];
-    PathShader shader(scene_, settings_, tracer, rays);
+    PathShader shader(scene_, settings_, override_, tracer, rays);
     const int x0 = (tile % tiles_x) * T, y0 = (tile / tiles_x) * T;
     const int x1 = std::min(W, x0 + T), y1 = std::min(H, y0 + T);
 
@@ -385,7 +388,7 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
           RTCRayHit rh;
           ++rays.camera;
           if (!tracer.intersect(eye, dir, rh)) continue;
-          hits.push_back(Vertex::at(scene_, rh, dir, needs_sampling));
+          hits.push_back(Vertex::at(scene_, override_, rh, dir, needs_sampling));
           hit_pixel.push_back(int(pixel));
           hit_sample.push_back(s);
         }

@@ -85,9 +85,19 @@ struct ViewResult {
   RayCounts rays;
 };
 
+// Replaces the scene's reflectance at every hit: the evaluation stage re-renders the rig
+// with fitted texel maps this way, through the same estimator as the capture. `brdf` and
+// `shading` arrive holding the scene's material and frame; an override may change either.
+class ReflectanceOverride {
+ public:
+  virtual ~ReflectanceOverride() = default;
+  virtual void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const = 0;
+};
+
 class Integrator {
  public:
-  Integrator(const Scene& scene, RenderSettings settings);
+  // `override` (optional, not owned) must outlive the integrator.
+  Integrator(const Scene& scene, RenderSettings settings, const ReflectanceOverride* override = nullptr);
   ~Integrator();
 
   // `view_key` separates the random streams of different views (e.g. the view index).
@@ -106,6 +116,7 @@ class Integrator {
  private:
   const Scene& scene_;
   RenderSettings settings_;
+  const ReflectanceOverride* override_ = nullptr;
   // Per-thread tile buffers kept across views (no allocation or page faults per tile).
   struct Scratch;
   std::unique_ptr<Scratch> scratch_;

@@ -92,4 +92,16 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
 std::string csv_header(const ModelSpec& m);
 std::string csv_row(const TexelFit& f, const ModelSpec& m);
 
+// A finished fit folder read back (the evaluation stage's input): fit.json and one TexelFit
+// per texel from texels.csv (run.history is not read; it is in history.csv). Throws
+// cider::Error naming the file and line when the fit is missing, unfinished or malformed.
+struct SurfaceFit {
+  nlohmann::json info;  // fit.json
+  ModelSpec model;
+  std::vector<TexelFit> texels;  // in texel order
+  // Wall time of the fit over every run that made it (a resumed fit adds its earlier runs).
+  double wall_seconds() const;
+};
+SurfaceFit read_surface_fit(const std::string& dir);
+
 }  // namespace cider::fit

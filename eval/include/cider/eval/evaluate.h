@@ -1,0 +1,43 @@
+#pragma once
+// The evaluation stage: `cider eval CAPTURE FIT` (docs/evaluation.md).
+//
+//  - Re-renders every capture (training and held-out) with the fitted texel maps through the
+//    capture's own integrator settings, cameras, lamps and random streams, and scores it
+//    against the captured image under the one tone convention (metrics.h). The same is done
+//    with the true reflectance sampled at the texels: the ceiling that texel quantisation
+//    alone allows, so a fit's PSNR can be read against what any fit could reach.
+//  - Scores the fitted parameters against the scene's true material at every fitted texel:
+//    BRDF-space RMS (fit::brdf_error), per-parameter errors, normal angular error.
+//  - Collects the fit's cost: wall time, evaluations and time per texel.
+// Writes OUT/eval.json, OUT/texel_errors.csv (one row per texel, for error maps) and, for a
+// training and a held-out comparison image, OUT/views/*.npy (tone-mapped capture, re-render
+// and scored mask) from which the report draws its false-colour figures.
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cider/eval/metrics.h"
+#include "cider/rig.h"
+
+namespace cider::eval {
+
+struct EvalOptions {
+  std::string out_dir;
+  std::string samples;        // samples file; empty = the one fit.json names
+  double white_level = 0.5;   // tone convention (metrics.h)
+  bool truth_ceiling = true;  // also re-render with the true reflectance at the texels
+  bool progress = true;
+};
+
+// Evaluates FIT (a `cider fit` folder) against CAPTURE; returns eval.json's content.
+// Throws cider::Error naming the file when an input is missing, unfinished or inconsistent
+// (e.g. a fit made from other samples than the ones given).
+nlohmann::json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, const EvalOptions& o);
+
+// The tone convention of a capture's rig.
+ToneConvention tone_for(const Rig& rig, double white_level);
+
+// Writes a little-endian float32 .npy array (NumPy format 1.0), atomically.
+void write_npy(const std::string& path, const std::vector<size_t>& shape, const std::vector<float>& data);
+
+}  // namespace cider::eval

@@ -1,0 +1,76 @@
+#pragma once
+// The whole pipeline, `cider run SCENE`: render -> calibrate -> resample -> fit (one per
+// method) -> eval (one per method) -> report, into one folder (docs/pipeline.md):
+//
+//   OUT/capture/          cider render (and the calibration session; calibrate writes
+//                         capture/calibration/cameras_estimated.json)
+//   OUT/samples.bin       cider resample
+//   OUT/fit-NAME/         cider fit, one per method
+//   OUT/eval-NAME/        cider eval, one per method
+//   OUT/report.{json,md}, OUT/plots/
+//   OUT/pipeline.json     each stage's input hash, time and state
+//
+// A stage is skipped when pipeline.json records it finished with the same input hash (its
+// settings and the hashes of the stages it reads), so re-running a finished folder does no
+// work; a stage whose inputs changed is redone and so is everything after it. Interrupted
+// renders and fits resume where they stopped (their own resume logic).
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cider/fit/surface.h"
+
+namespace cider::eval {
+
+// A method of the comparison, written method[:preset][+normals], e.g. "lm", "jde",
+// "cider:fast", "cider+normals". The lobe count is the preset's (paper presets: LM 1 lobe,
+// jDE and CIDER 2).
+struct MethodSpec {
+  std::string name;  // as written (also the folder suffix, with ':' and '+' kept readable)
+  fit::Method method = fit::Method::CIDER;
+  std::string preset;  // empty: the pipeline's default preset
+  bool normals = false;
+  static MethodSpec parse(const std::string& text);
+  std::string folder() const;  // "fit-" / "eval-" suffix
+};
+
+struct PipelineOptions {
+  std::string scene, rig = "scenes/rig_default.json", out_dir;
+  std::vector<MethodSpec> methods;
+  std::string default_preset = "paper-ceramic";
+  std::string cameras = "estimated";  // true | estimated (from the calibration session)
+  int atlas = 48;                     // texels per UV unit
+  double normal_noise_deg = 0;        // resampler normal error (study axis)
+  double noise_gain = 0;              // > 0: sensor noise on, with this gain (e-/unit radiance)
+  uint64_t noise_seed = 7;
+  int spp = 0;                        // > 0 overrides the rig's
+  int min_samples = 0;                // > 0 overrides the fit presets' 20
+  int max_generations = 0;            // > 0 overrides the DE presets' budget
+  uint64_t fit_seed = 1;
+  double white_level = 0.5;
+  bool plots = true;
+  bool progress = true;
+  // Shared stages (cider sweep): where the capture and the samples live and which state
+  // file records the stages. Empty: OUT/capture, OUT/samples.bin, OUT/pipeline.json.
+  std::string capture_dir, samples_path, state_file;
+};
+
+struct StageRun {
+  std::string stage;
+  bool ran = false;
+  double seconds = 0;
+  std::string note;
+};
+
+struct PipelineResult {
+  std::vector<StageRun> stages;
+  nlohmann::json report;
+  std::string report_md_path;
+};
+
+PipelineResult run_pipeline(const PipelineOptions& o);
+
+// The fit settings a method gets in the pipeline.
+fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o);
+
+}  // namespace cider::eval

@@ -1,0 +1,37 @@
+#pragma once
+// Study sweeps, `cider sweep CONFIG` (docs/sweeps.md): a base scene and rig and a grid over
+// study axes, every grid point run through the pipeline with shared stages: one capture per
+// distinct render setting (sensor noise), one samples file per distinct resampling setting
+// (capture, cameras, normal noise, texel density), one fit per (samples, method, seed).
+// Every stage is recorded in OUT/sweep-state.json, so an interrupted sweep resumes and a
+// finished one re-runs nothing. Writes OUT/sweep.csv and OUT/sweep.json (one row per grid
+// point and method) and OUT/plots/sweep_*.png.
+//
+// Config (JSON):
+//   { "name": "...", "scene": "scenes/figurine.gltf", "rig": "scenes/rig_default.json",
+//     "base": { pipeline settings: "atlas", "cameras", "preset", "min_samples",
+//               "max_generations", "spp", "white_level" },
+//     "grid": { "noise_gain": [0, 4000, 1000],      sensor gain e-/unit radiance, 0 = off
+//               "normal_noise_deg": [0, 2],
+//               "cameras": ["true", "estimated"],
+//               "atlas": [24, 48],                   texel density (samples per texel)
+//               "methods": ["lm", "cider:fast"],     method[:preset][+normals]
+//               "max_generations": [100, 1000],      budget of the DE methods
+//               "seed": [1, 2] } }
+// Relative paths are relative to the config file's folder. Every axis is optional.
+#include <nlohmann/json.hpp>
+#include <string>
+
+namespace cider::eval {
+
+struct SweepOptions {
+  std::string out_dir;
+  bool plots = true;
+  bool progress = true;
+};
+
+// Runs the sweep; returns sweep.json's content. Throws cider::Error naming the config file
+// and the field for an unknown key, a wrong type or an empty axis.
+nlohmann::json run_sweep(const std::string& config_path, const SweepOptions& o);
+
+}  // namespace cider::eval

@@ -1,0 +1,68 @@
+#pragma once
+// Texel maps as a material: the evaluation stage re-renders the rig with the fitted (or the
+// true) reflectance of every texel, through the same integrator as the capture.
+//
+// Lookup: a surface point takes the reflectance of the nearest texel (in 3D) of its own
+// surface whose normal faces the same way (n . n_texel > 0.2): the texel's cell on the
+// surface, independent of UV seams and usable for per-triangle patches alike.
+// Frame: the point's own interpolated mesh frame, turned by the texel's rotation (from the
+// texel's true mesh normal to the normal the pipeline ended with: the resampler's, possibly
+// perturbed, normal corrected by the fitted normal offset). A map with no normal change
+// therefore shades with the mesh's smooth normals, not with faceted per-texel ones.
+#include <glm/glm.hpp>
+#include <unordered_map>
+#include <vector>
+
+#include "cider/fit/samples_file.h"
+#include "cider/fit/surface.h"
+#include "cider/integrator.h"
+#include "cider/lafortune.h"
+#include "cider/scene.h"
+
+namespace cider::eval {
+
+struct TexelShading {
+  bool valid = false;        // no fit here: renders black and is not scored
+  Lafortune brdf;
+  glm::dmat3 rotation{1.0};  // world rotation applied to the point's shading frame
+};
+
+class TexelMap final : public ReflectanceOverride {
+ public:
+  // Texel positions, normals and surfaces come from the samples file's texel records.
+  TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading);
+
+  // Index of the texel that shades (surface, p, n), or -1 when none is within a few cells.
+  long lookup(int surface_id, const Vec3& p, const Vec3& n) const;
+  void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const override;
+  const std::vector<TexelShading>& texels() const { return shading_; }
+  double cell_size() const { return cell_; }
+
+ private:
+  struct Site {
+    Vec3 p, n;
+    int surface;
+  };
+  uint64_t key(int surface, long ix, long iy, long iz) const;
+  std::vector<Site> sites_;
+  std::vector<TexelShading> shading_;
+  std::unordered_map<uint64_t, std::vector<uint32_t>> grid_;
+  double cell_ = 1e-3;
+};
+
+Lafortune to_lafortune(const fit::Params& p);
+fit::Params to_params(const Lafortune& l);
+
+// Each texel's true shading normal: the samples header's `true_normals` (written when the
+// resampler perturbed normals), else the texel record's normal.
+std::vector<Vec3> true_normals(const fit::SamplesFile& f);
+// The normal the pipeline ended with: the record's normal turned by the fitted offset.
+Vec3 fitted_normal(const fit::TexelRecord& r, const fit::Params& p);
+
+// Shading from a finished fit (valid where the texel was fitted).
+std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::SurfaceFit& fit);
+// The scene's true material at each texel's uv (no rotation), valid where `valid[i]`: the
+// reference that shows what texel quantisation alone costs.
+std::vector<TexelShading> truth_shading(const fit::SamplesFile& f, const Scene& scene, const std::vector<bool>& valid);
+
+}  // namespace cider::eval

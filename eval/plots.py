@@ -1,0 +1,273 @@
+#!/usr/bin/env python3
+"""Plots of a cider report (report.json), written next to it under plots/.
+
+Called by `cider run` / `cider report` (and usable alone: plots.py REPORT.json). Needs
+Debian's python3-matplotlib. Every figure is drawn from files the pipeline wrote:
+report.json, each method's eval folder (texel_errors.csv, views/*.npy) and fit folder
+(history.csv, texels.csv). Colour scales are shared between methods so maps compare.
+"""
+import csv
+import json
+import math
+import os
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def resolve(base, p):
+    return p if os.path.isabs(p) else os.path.join(base, p)
+
+
+def psnr_plot(methods, out):
+    names = [m["name"] for m in methods]
+    tr = [m["psnr_train_db"] or 0 for m in methods]
+    ho = [m["psnr_heldout_db"] or 0 for m in methods]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(names), 3.8))
+    ax.bar(x - 0.2, tr, 0.4, label="training views")
+    ax.bar(x + 0.2, ho, 0.4, label="held-out views")
+    ceil = [m.get("psnr_train_truth_at_texels_db") for m in methods if m.get("psnr_train_truth_at_texels_db")]
+    if ceil:
+        ax.axhline(max(ceil), color="k", ls="--", lw=1, label="truth at the texels (ceiling)")
+    lo = min([v for v in tr + ho if v > 0] + [40]) - 5
+    ax.set_ylim(max(0, lo), None)
+    ax.set_xticks(x, names)
+    ax.set_ylabel("PSNR (dB)")
+    ax.set_title("Re-render against the capture")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def anytime_plot(methods, base, out):
+    """Median over texels of the fit's RMS residual against objective evaluations."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    grid = np.logspace(0, 6, 61)
+    for m in methods:
+        fit_dir = resolve(base, m["fit"])
+        texels = {int(r["texel_id"]): int(r["samples"]) for r in read_csv(os.path.join(fit_dir, "texels.csv"))
+                  if r["status"] == "ok"}
+        hist = {}
+        for r in read_csv(os.path.join(fit_dir, "history.csv")):
+            hist.setdefault(int(r["texel_id"]), []).append((int(r["evaluations"]), float(r["best_objective"])))
+        curves = []
+        for tid, h in hist.items():
+            n = texels.get(tid)
+            if not n:
+                continue
+            h.sort()
+            ev = np.array([e for e, _ in h], dtype=float)
+            ob = np.array([o for _, o in h])
+            idx = np.searchsorted(ev, grid, side="right") - 1
+            val = np.where(idx >= 0, np.sqrt(np.maximum(ob[np.maximum(idx, 0)], 0) / (3 * n)), np.nan)
+            curves.append(val)
+        if not curves:
+            continue
+        c = np.array(curves)
+        with np.errstate(all="ignore"):
+            med = np.nanmedian(c, axis=0)
+        ok = np.isfinite(med)
+        ax.loglog(grid[ok], med[ok], label=m["name"])
+    ax.set_xlabel("objective evaluations per texel")
+    ax.set_ylabel("median RMS residual (1/sr)")
+    ax.set_title("Anytime curves (best so far)")
+    ax.grid(True, which="both", alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def speed_error_plot(methods, out):
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for m in methods:
+        t = m.get("seconds_per_texel")
+        if not t:
+            continue
+        e_obs = m.get("brdf_relative_rmse_observed")
+        e_all = m.get("brdf_relative_rmse")
+        p = ax.scatter([t * 1e3], [e_obs], marker="o", s=40)
+        ax.scatter([t * 1e3], [e_all], marker="x", s=40, color=p.get_facecolor())
+        ax.annotate(m["name"], (t * 1e3, e_obs), textcoords="offset points", xytext=(5, 4), fontsize=8)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("median time per texel (ms, one thread)")
+    ax.set_ylabel("median relative BRDF error")
+    ax.set_title("Speed against error (o: observed directions, x: all directions)")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def atlas_maps(methods, base, outdir):
+    loaded = []
+    for m in methods:
+        ev = resolve(base, m["eval"])
+        info = json.load(open(os.path.join(ev, "eval.json")))
+        res = info.get("atlas_resolution", 0)
+        rows = read_csv(os.path.join(ev, "texel_errors.csv"))
+        if res <= 0 or not rows:
+            continue
+        img = np.full((res, res), np.nan)
+        for r in rows:
+            if r["status"] != "ok" or not r["brdf_relative_observed"]:
+                continue
+            i = min(res - 1, int(float(r["u"]) * res))
+            j = min(res - 1, int(float(r["v"]) * res))
+            img[j, i] = max(float(r["brdf_relative_observed"]), 1e-6)
+        loaded.append((m["name"], img))
+    if not loaded:
+        return []
+    vals = np.concatenate([im[np.isfinite(im)] for _, im in loaded])
+    vmin, vmax = max(1e-4, np.percentile(vals, 2)), max(np.percentile(vals, 98), 1e-3)
+    files = []
+    for name, img in loaded:
+        fig, ax = plt.subplots(figsize=(5, 4.4))
+        cmap = plt.get_cmap("viridis").copy()
+        cmap.set_bad("0.85")
+        im = ax.imshow(img, origin="lower", cmap=cmap, norm=matplotlib.colors.LogNorm(vmin=vmin, vmax=vmax),
+                       extent=(0, 1, 0, 1))
+        fig.colorbar(im, ax=ax, label="relative BRDF error (observed directions)")
+        ax.set_xlabel("u")
+        ax.set_ylabel("v")
+        ax.set_title(f"{name}: error on the texel atlas (grey: not fitted)", fontsize=9)
+        fig.tight_layout()
+        f = os.path.join(outdir, f"atlas_{name}.png")
+        fig.savefig(f, dpi=110)
+        plt.close(fig)
+        files.append(f)
+    return files
+
+
+def view_figures(methods, base, outdir):
+    files = []
+    for m in methods:
+        ev = resolve(base, m["eval"])
+        info = json.load(open(os.path.join(ev, "eval.json")))
+        for c in info.get("comparisons", []):
+            stem = os.path.join(ev, "views", c["split"])
+            try:
+                cap = np.load(stem + "_captured.npy")
+                ren = np.load(stem + "_rendered.npy")
+                mask = np.load(stem + "_mask.npy")
+            except OSError:
+                continue
+            diff = np.abs(cap - ren).mean(axis=2)
+            diff = np.where(mask > 0, diff, np.nan)
+            srgb = lambda x: np.clip(x, 0, 1) ** (1 / 2.2)  # display only; scores use linear values
+            fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+            ax[0].imshow(srgb(cap))
+            ax[0].set_title(f"capture ({c['image']})", fontsize=8)
+            ax[1].imshow(srgb(ren))
+            psnr = c.get("psnr_db")
+            ax[1].set_title(f"{m['name']} re-render" + (f", {psnr:.2f} dB" if psnr else ""), fontsize=8)
+            cmap = plt.get_cmap("magma").copy()
+            cmap.set_bad("0.3")
+            im = ax[2].imshow(diff, cmap=cmap, vmin=0, vmax=max(0.05, np.nanpercentile(diff, 99.5)))
+            ax[2].set_title("|capture - re-render| (tone-mapped, mean of RGB; grey: not scored)", fontsize=8)
+            fig.colorbar(im, ax=ax[2])
+            for a in ax:
+                a.set_axis_off()
+            fig.suptitle(f"{m['name']}, {c['split']} view {c['view']}", fontsize=9)
+            fig.tight_layout()
+            f = os.path.join(outdir, f"view_{m['name']}_{c['split']}.png")
+            fig.savefig(f, dpi=100)
+            plt.close(fig)
+            files.append(f)
+    return files
+
+
+def sweep_plots(sweep, outdir):
+    """Error against each study axis that varies, and error against time, one line per method."""
+    rows = sweep["rows"]
+    made = []
+    methods = sorted({r["method"] for r in rows})
+    for axis, label in (("relative_noise_at_white", "relative sensor noise at white"),
+                        ("normal_noise_deg", "normal noise (deg)"),
+                        ("atlas", "texels per UV unit"),
+                        ("max_generations", "DE generation budget")):
+        if len({r[axis] for r in rows}) < 2:
+            continue
+        fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+        for m in methods:
+            pts = {}
+            for r in rows:
+                if r["method"] == m:
+                    pts.setdefault(r[axis], []).append(r)
+            xs = sorted(pts)
+            err = [np.median([q["brdf_relative_rmse_observed"] or np.nan for q in pts[x]]) for x in xs]
+            ps = [np.median([q["psnr_heldout_db"] or np.nan for q in pts[x]]) for x in xs]
+            ax[0].plot(xs, err, "o-", label=m)
+            ax[1].plot(xs, ps, "o-", label=m)
+        ax[0].set_yscale("log")
+        ax[0].set_xlabel(label)
+        ax[0].set_ylabel("median relative BRDF error (observed dirs)")
+        ax[1].set_xlabel(label)
+        ax[1].set_ylabel("PSNR held-out (dB)")
+        for a in ax:
+            a.grid(True, alpha=0.3)
+            a.legend(fontsize=8)
+        fig.suptitle(f"{sweep['config'].get('name', 'sweep')}: error against {label}", fontsize=10)
+        fig.tight_layout()
+        f = os.path.join(outdir, f"sweep_{axis}.png")
+        fig.savefig(f, dpi=110)
+        plt.close(fig)
+        made.append(f)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for m in methods:
+        pts = [r for r in rows if r["method"] == m and r["seconds_per_texel"]]
+        ax.scatter([r["seconds_per_texel"] * 1e3 for r in pts], [r["brdf_relative_rmse_observed"] for r in pts], label=m)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("median time per texel (ms, one thread)")
+    ax.set_ylabel("median relative BRDF error (observed dirs)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("Error against time, every grid point")
+    fig.tight_layout()
+    f = os.path.join(outdir, "sweep_time.png")
+    fig.savefig(f, dpi=110)
+    plt.close(fig)
+    made.append(f)
+    return made
+
+
+def main():
+    report_path = sys.argv[1]
+    base = os.path.dirname(os.path.abspath(report_path))
+    report = json.load(open(report_path))
+    if report.get("format") == "cider-sweep":
+        outdir = os.path.join(base, "plots")
+        os.makedirs(outdir, exist_ok=True)
+        print("\n".join(os.path.relpath(f, base) for f in sweep_plots(report, outdir)))
+        return
+    methods = report["methods"]
+    outdir = os.path.join(base, "plots")
+    os.makedirs(outdir, exist_ok=True)
+    made = []
+    psnr_plot(methods, os.path.join(outdir, "psnr.png"))
+    made.append("plots/psnr.png")
+    anytime_plot(methods, base, os.path.join(outdir, "anytime.png"))
+    made.append("plots/anytime.png")
+    speed_error_plot(methods, os.path.join(outdir, "speed_error.png"))
+    made.append("plots/speed_error.png")
+    made += [os.path.relpath(f, base) for f in atlas_maps(methods, base, outdir)]
+    made += [os.path.relpath(f, base) for f in view_figures(methods, base, outdir)]
+    print("\n".join(made))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,157 @@
+#include "cider/eval/report.h"
+
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <sstream>
+
+#include "cider/error.h"
+
+namespace cider::eval {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+std::string cell(const json& v, const char* format, double scale = 1.0) {
+  if (!v.is_number()) return "–";
+  char b[64];
+  std::snprintf(b, sizeof b, format, v.get<double>() * scale);
+  return b;
+}
+
+void write_atomic(const fs::path& path, const std::string& text) {
+  std::ofstream f(path.string() + ".partial");
+  f << text;
+  f.close();
+  if (!f) throw Error(path.string(), "write failed");
+  fs::rename(path.string() + ".partial", path);
+}
+
+std::string python() {
+  // Debian's interpreter carries python3-matplotlib; a pyenv or venv python3 on PATH may not.
+  return fs::exists("/usr/bin/python3") ? "/usr/bin/python3" : "python3";
+}
+
+}  // namespace
+
+std::string summary_table(const json& report) {
+  std::ostringstream o;
+  o << "| method | PSNR train (dB) | PSNR held-out (dB) | BRDF rel. error, observed dirs (median) | BRDF rel. error, "
+       "all dirs (median) | rho_d abs. error (median) | normal error (deg, median) | fit wall (s) | evals/texel | "
+       "ms/texel (median) |\n|---|---|---|---|---|---|---|---|---|---|\n";
+  double ceil_train = NAN, ceil_held = NAN;
+  for (const json& m : report.at("methods")) {
+    o << "| " << m.value("name", "?") << " | " << cell(m["psnr_train_db"], "%.2f") << " | "
+      << cell(m["psnr_heldout_db"], "%.2f") << " | " << cell(m["brdf_relative_rmse_observed"], "%.3g") << " | "
+      << cell(m["brdf_relative_rmse"], "%.3g") << " | " << cell(m["rho_d_abs_error"], "%.3g") << " | "
+      << cell(m["normal_error_deg"], "%.2f") << " | " << cell(m["fit_wall_s"], "%.1f") << " | "
+      << cell(m["evals_per_texel"], "%.0f") << " | " << cell(m["seconds_per_texel"], "%.2f", 1e3) << " |\n";
+    if (m["psnr_train_truth_at_texels_db"].is_number()) ceil_train = m["psnr_train_truth_at_texels_db"].get<double>();
+    if (m["psnr_heldout_truth_at_texels_db"].is_number()) ceil_held = m["psnr_heldout_truth_at_texels_db"].get<double>();
+  }
+  if (std::isfinite(ceil_train))
+    o << "| *truth at the texels (ceiling)* | " << cell(json(ceil_train), "%.2f") << " | " << cell(json(ceil_held), "%.2f")
+      << " | 0 | 0 | 0 | 0 | | | |\n";
+  return o.str();
+}
+
+std::vector<std::string> make_plots(const std::string& report_json) {
+  const std::string script = CIDER_SOURCE_DIR "/eval/plots.py";
+  if (!fs::exists(script)) {
+    std::fprintf(stderr, "[report] %s not found: no plots\n", script.c_str());
+    return {};
+  }
+  const std::string py = python();
+  if (std::system((py + " -c 'import matplotlib, numpy' >/dev/null 2>&1").c_str()) != 0) {
+    std::fprintf(stderr, "[report] python3-matplotlib is not installed: no plots (scripts/deps.sh installs it)\n");
+    return {};
+  }
+  const std::string cmd = py + " '" + script + "' '" + report_json + "'";
+  std::unique_ptr<FILE, int (*)(FILE*)> pipe(popen(cmd.c_str(), "r"), pclose);
+  if (!pipe) throw Error(script, "cannot run");
+  std::vector<std::string> files;
+  std::array<char, 512> buf;
+  std::string line;
+  while (fgets(buf.data(), int(buf.size()), pipe.get())) {
+    line = buf.data();
+    while (!line.empty() && (line.back() == '\n' || line.back() == '\r')) line.pop_back();
+    if (!line.empty()) files.push_back(line);
+  }
+  int rc = pclose(pipe.release());
+  if (rc != 0) throw Error(script, "failed on " + report_json + " (exit status " + std::to_string(rc) + ")");
+  return files;
+}
+
+json write_report(const std::string& out_dir, const std::vector<ReportEntry>& entries, const json& stages, bool plots) {
+  fs::create_directories(out_dir);
+  json methods = json::array();
+  json convention;
+  for (const ReportEntry& e : entries) {
+    const fs::path eval_dir = fs::path(e.eval_dir).is_absolute() ? fs::path(e.eval_dir) : fs::path(out_dir) / e.eval_dir;
+    const fs::path path = eval_dir / "eval.json";
+    std::ifstream f(path);
+    if (!f) throw Error(path.string(), "missing: run cider eval first");
+    json ev = json::parse(f, nullptr, false);
+    if (ev.is_discarded() || ev.value("format", "") != "cider-eval") throw Error(path.string(), "not an eval.json");
+    if (convention.is_null()) convention = ev["convention"];
+    json m = ev.at("summary");
+    m.erase("summary_note");
+    m["name"] = e.name;
+    m["method"] = ev["method"];
+    m["preset"] = ev["preset"];
+    m["model"] = ev["model"];
+    m["eval"] = e.eval_dir;
+    m["fit"] = e.fit_dir;
+    m["texels_fitted"] = ev["truth"]["texels_scored"];
+    m["rho_d_abs_error"] = ev["truth"]["rho_d_abs_error"]["median"];
+    m["normal_error_applies"] = ev["truth"]["normal_error_applies"];
+    m["scored_pixel_fraction"] = ev["pixels"]["scored_fraction"];
+    methods.push_back(m);
+  }
+  json report = {{"format", "cider-report"},
+                 {"format_version", 1},
+                 {"convention", convention},
+                 {"methods", methods},
+                 {"stages", stages},
+                 {"notes",
+                  {{"brdf", "relative RMS of f_r(fit) - f_r(truth) over RGB: 'observed' at each texel's sample directions, "
+                            "'all' over a fixed set of 2048 direction pairs (scores extrapolation too); medians over texels"},
+                   {"ceiling", "psnr_*_truth_at_texels_db: re-render with the true reflectance at each texel: what texel "
+                               "quantisation alone allows"},
+                   {"time", "fit_wall_s: the fit stage's wall time on all threads; seconds_per_texel: median per-texel "
+                            "time in one thread"}}}};
+  const fs::path rj = fs::path(out_dir) / "report.json";
+  write_atomic(rj, report.dump(2) + "\n");
+  std::vector<std::string> files;
+  if (plots) files = make_plots(fs::absolute(rj).string());
+  report["plots"] = files;
+  write_atomic(rj, report.dump(2) + "\n");
+
+  std::ostringstream md;
+  md << "# cider report\n\n" << summary_table(report) << "\n";
+  md << "PSNR convention: " << convention.value("tone", "") << ", peak "
+     << cell(convention["peak_radiance_W_m2_sr"], "%.4g") << " W m^-2 sr^-1 (white level "
+     << cell(convention["white_level"], "%.2f") << "); " << convention.value("psnr", "") << ".\n\n";
+  md << "BRDF errors are relative RMS differences of f_r against the truth: at each texel's own sample directions "
+        "(observed) and over a fixed set of 2048 direction pairs (all: includes extrapolation to directions no camera "
+        "saw). Medians over fitted texels; full distributions in each method's eval.json.\n\n";
+  if (stages.is_array() && !stages.empty()) {
+    md << "## Stages\n\n| stage | ran | seconds | note |\n|---|---|---|---|\n";
+    for (const json& s : stages)
+      md << "| " << s.value("stage", "") << " | " << (s.value("ran", false) ? "yes" : "up to date") << " | "
+         << cell(s["seconds"], "%.2f") << " | " << s.value("note", "") << " |\n";
+    md << "\n";
+  }
+  if (!files.empty()) {
+    md << "## Plots\n\n";
+    for (const std::string& f : files) md << "![" << fs::path(f).stem().string() << "](" << f << ")\n\n";
+  }
+  write_atomic(fs::path(out_dir) / "report.md", md.str());
+  return report;
+}
+
+}  // namespace cider::eval

@@ -1,0 +1,179 @@
+#include "cider/eval/sweep.h"
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <numbers>
+#include <set>
+#include <sstream>
+
+#include "cider/error.h"
+#include "cider/eval/pipeline.h"
+#include "cider/eval/report.h"
+#include "cider/rig.h"
+
+namespace cider::eval {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+std::string tag(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", v);
+  return b;
+}
+
+template <class T>
+std::vector<T> axis(const json& grid, const char* key, T fallback, const std::string& src) {
+  if (!grid.contains(key)) return {fallback};
+  const json& a = grid[key];
+  if (!a.is_array() || a.empty()) throw Error(src, std::string("grid.") + key + " must be a non-empty array");
+  std::vector<T> out;
+  try {
+    for (const json& v : a) out.push_back(v.get<T>());
+  } catch (const json::exception& e) {
+    throw Error(src, std::string("grid.") + key + ": " + e.what());
+  }
+  return out;
+}
+
+void write_atomic(const fs::path& path, const std::string& text) {
+  std::ofstream f(path.string() + ".partial");
+  f << text;
+  f.close();
+  if (!f) throw Error(path.string(), "write failed");
+  fs::rename(path.string() + ".partial", path);
+}
+
+}  // namespace
+
+json run_sweep(const std::string& config_path, const SweepOptions& o) {
+  std::ifstream cf(config_path);
+  if (!cf) throw Error(config_path, "cannot open the sweep file");
+  json cfg = json::parse(cf, nullptr, false);
+  if (cfg.is_discarded() || !cfg.is_object()) throw Error(config_path, "not a JSON object");
+  for (const auto& [k, v] : cfg.items())
+    if (k != "name" && k != "scene" && k != "rig" && k != "base" && k != "grid" && k != "comment")
+      throw Error(config_path, "unknown key \"" + k + "\"");
+  const fs::path here = fs::path(config_path).parent_path();
+  auto rel = [&](const std::string& p) { return fs::path(p).is_absolute() ? p : (here / p).lexically_normal().string(); };
+  if (!cfg.contains("scene")) throw Error(config_path, "names no scene");
+  const std::string scene = rel(cfg["scene"].get<std::string>());
+  const std::string rig_path = rel(cfg.value("rig", std::string("rig_default.json")));
+  const json base = cfg.value("base", json::object());
+  const json grid = cfg.value("grid", json::object());
+  for (const auto& [k, v] : grid.items())
+    if (k != "noise_gain" && k != "normal_noise_deg" && k != "cameras" && k != "atlas" && k != "methods" &&
+        k != "max_generations" && k != "seed")
+      throw Error(config_path, "grid: unknown axis \"" + k + "\"");
+  for (const auto& [k, v] : base.items())
+    if (k != "atlas" && k != "cameras" && k != "preset" && k != "min_samples" && k != "max_generations" && k != "spp" &&
+        k != "white_level")
+      throw Error(config_path, "base: unknown key \"" + k + "\"");
+
+  PipelineOptions b;
+  b.scene = scene;
+  b.rig = rig_path;
+  b.atlas = base.value("atlas", 32);
+  b.cameras = base.value("cameras", std::string("true"));
+  b.default_preset = base.value("preset", std::string("fast"));
+  b.min_samples = base.value("min_samples", 0);
+  b.max_generations = base.value("max_generations", 0);
+  b.spp = base.value("spp", 0);
+  b.white_level = base.value("white_level", 0.5);
+  b.progress = o.progress;
+  b.plots = false;
+
+  const auto gains = axis<double>(grid, "noise_gain", 0.0, config_path);
+  const auto nnoise = axis<double>(grid, "normal_noise_deg", 0.0, config_path);
+  const auto cams = axis<std::string>(grid, "cameras", b.cameras, config_path);
+  const auto atlases = axis<int>(grid, "atlas", b.atlas, config_path);
+  const auto budgets = axis<int>(grid, "max_generations", b.max_generations, config_path);
+  const auto seeds = axis<uint64_t>(grid, "seed", 1, config_path);
+  const auto method_names = axis<std::string>(grid, "methods", std::string("cider"), config_path);
+  std::vector<MethodSpec> methods;
+  for (const auto& m : method_names) methods.push_back(MethodSpec::parse(m));
+
+  const Rig rig = Rig::load(rig_path);
+  double imax = 0;
+  for (double i : rig.lamp_intensities) imax = std::max(imax, i);
+  const double white_radiance = imax / (std::numbers::pi * rig.lamp_arc_radius * rig.lamp_arc_radius);
+
+  const fs::path out(o.out_dir);
+  fs::create_directories(out);
+  const std::string state = (out / "sweep-state.json").string();
+  json rows = json::array();
+  std::string csv =
+      "point,noise_gain,relative_noise_at_white,normal_noise_deg,cameras,atlas,max_generations,seed,method,psnr_train_db,"
+      "psnr_heldout_db,psnr_train_truth_at_texels_db,brdf_relative_rmse,brdf_relative_rmse_observed,rho_d_abs_error,"
+      "normal_error_deg,fit_wall_s,evals_per_texel,seconds_per_texel,texels_fitted\n";
+  auto val = [](const json& v) {
+    if (!v.is_number()) return std::string();
+    char b[40];
+    std::snprintf(b, sizeof b, "%.6g", v.get<double>());
+    return std::string(b);
+  };
+  const size_t total = gains.size() * nnoise.size() * cams.size() * atlases.size() * budgets.size() * seeds.size();
+  size_t index = 0;
+  for (double gain : gains)
+    for (double nn : nnoise)
+      for (const std::string& cam : cams)
+        for (int atlas : atlases)
+          for (int budget : budgets)
+            for (uint64_t seed : seeds) {
+              PipelineOptions p = b;
+              p.noise_gain = gain;
+              p.normal_noise_deg = nn;
+              p.cameras = cam;
+              p.atlas = atlas;
+              p.max_generations = budget;
+              p.fit_seed = seed;
+              p.methods = methods;
+              const std::string render_key = "noise_" + tag(gain);
+              const std::string samples_key = render_key + "_cam_" + cam + "_nn_" + tag(nn) + "_atlas_" + std::to_string(atlas);
+              const std::string point = samples_key + "_gen_" + std::to_string(budget) + "_seed_" + std::to_string(seed);
+              p.capture_dir = (out / "renders" / render_key / "capture").string();
+              p.samples_path = (out / "samples" / samples_key / "samples.bin").string();
+              p.out_dir = (out / "points" / point).string();
+              p.state_file = state;
+              std::fprintf(stderr, "[sweep] point %zu/%zu: %s\n", ++index, total, point.c_str());
+              PipelineResult r = run_pipeline(p);
+              for (const json& m : r.report.at("methods")) {
+                json row = {{"point", point}, {"noise_gain", gain},
+                            {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
+                            {"normal_noise_deg", nn}, {"cameras", cam}, {"atlas", atlas}, {"max_generations", budget},
+                            {"seed", seed}, {"method", m["name"]}};
+                for (const char* k : {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
+                                      "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
+                                      "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
+                                      "texels_fitted"})
+                  row[k] = m.value(k, json(nullptr));
+                rows.push_back(row);
+                csv += point + "," + tag(gain) + "," + val(row["relative_noise_at_white"]) + "," + tag(nn) + "," + cam +
+                       "," + std::to_string(atlas) + "," + std::to_string(budget) + "," + std::to_string(seed) + "," +
+                       m["name"].get<std::string>();
+                for (const char* k : {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
+                                      "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
+                                      "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
+                                      "texels_fitted"})
+                  csv += "," + val(row[k]);
+                csv += "\n";
+              }
+            }
+  json result = {{"format", "cider-sweep"}, {"format_version", 1}, {"config", cfg}, {"config_file", config_path},
+                 {"rows", rows},
+                 {"notes", {{"relative_noise_at_white", "1/sqrt(gain * L_white): shot noise of a white diffuser facing the lamp"},
+                            {"parallelism", "grid points run one after another; every stage is parallel inside (oneTBB)"}}}};
+  write_atomic(out / "sweep.json", result.dump(2) + "\n");
+  write_atomic(out / "sweep.csv", csv);
+  if (o.plots) {
+    auto files = make_plots((fs::absolute(out) / "sweep.json").string());
+    result["plots"] = files;
+    write_atomic(out / "sweep.json", result.dump(2) + "\n");
+  }
+  return result;
+}
+
+}  // namespace cider::eval

@@ -1,0 +1,181 @@
+#include "cider/eval/texel_map.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "cider/error.h"
+#include "cider/rng.h"
+
+namespace cider::eval {
+namespace {
+
+Vec3 vec(const float v[3]) { return {v[0], v[1], v[2]}; }
+
+// The minimal rotation taking unit a to unit b (Rodrigues); identity when they agree.
+glm::dmat3 rotation_between(const Vec3& a, const Vec3& b) {
+  Vec3 v = glm::cross(a, b);
+  double c = glm::dot(a, b), s2 = glm::dot(v, v);
+  if (s2 < 1e-30) return glm::dmat3(1.0);  // parallel (antiparallel cannot occur: offsets < 80 deg)
+  glm::dmat3 K(0.0);  // cross-product matrix of v (column-major)
+  K[1][0] = -v.z; K[2][0] = v.y;
+  K[0][1] = v.z;  K[2][1] = -v.x;
+  K[0][2] = -v.y; K[1][2] = v.x;
+  return glm::dmat3(1.0) + K + K * K * ((1.0 - c) / s2);
+}
+
+}  // namespace
+
+Lafortune to_lafortune(const fit::Params& p) {
+  Lafortune l;
+  l.rho_d = {p.rho[0], p.rho[1], p.rho[2]};
+  l.lobe_count = std::min(p.lobes, Lafortune::kMaxLobes);
+  for (int k = 0; k < l.lobe_count; ++k) l.lobes[k] = {p.lobe[k].cx, p.lobe[k].cy, p.lobe[k].cz, p.lobe[k].n};
+  return l;
+}
+
+fit::Params to_params(const Lafortune& l) {
+  fit::Params p;
+  for (int c = 0; c < 3; ++c) p.rho[c] = l.rho_d[c];
+  p.lobes = std::min(l.lobe_count, fit::kMaxLobes);
+  for (int k = 0; k < p.lobes; ++k) p.lobe[k] = {l.lobes[k].cx, l.lobes[k].cy, l.lobes[k].cz, l.lobes[k].n};
+  return p;
+}
+
+std::vector<Vec3> true_normals(const fit::SamplesFile& f) {
+  std::vector<Vec3> out(f.texels.size());
+  const auto it = f.header.find("true_normals");
+  if (it != f.header.end()) {
+    if (!it->is_array() || it->size() != f.texels.size())
+      throw Error("samples header", "true_normals must hold one normal per texel");
+    for (size_t i = 0; i < out.size(); ++i)
+      out[i] = glm::normalize(Vec3((*it)[i][0].get<double>(), (*it)[i][1].get<double>(), (*it)[i][2].get<double>()));
+  } else {
+    for (size_t i = 0; i < out.size(); ++i) out[i] = glm::normalize(vec(f.texels[i].normal));
+  }
+  return out;
+}
+
+Vec3 fitted_normal(const fit::TexelRecord& r, const fit::Params& p) {
+  // The fitter's offset (docs/fitting.md): n' = normalize(a t + b (n x t) + n).
+  Vec3 n = glm::normalize(vec(r.normal)), t = vec(r.tangent);
+  t = glm::normalize(t - n * glm::dot(n, t));
+  Vec3 b = glm::cross(n, t);
+  return glm::normalize(p.normal_a * t + p.normal_b * b + n);
+}
+
+std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::SurfaceFit& fit) {
+  if (fit.texels.size() != f.texels.size())
+    throw Error("fit", "holds " + std::to_string(fit.texels.size()) + " texels but the samples file " +
+                           std::to_string(f.texels.size()));
+  std::vector<Vec3> truth = true_normals(f);
+  std::vector<TexelShading> out(f.texels.size());
+  for (size_t i = 0; i < out.size(); ++i) {
+    const fit::TexelFit& t = fit.texels[i];
+    if (t.status != fit::TexelStatus::Ok) continue;
+    out[i].valid = true;
+    out[i].brdf = to_lafortune(t.params);
+    Vec3 used = fitted_normal(f.texels[i], t.params);
+    out[i].rotation = rotation_between(truth[i], used);
+  }
+  return out;
+}
+
+std::vector<TexelShading> truth_shading(const fit::SamplesFile& f, const Scene& scene, const std::vector<bool>& valid) {
+  std::vector<TexelShading> out(f.texels.size());
+  for (size_t i = 0; i < out.size(); ++i) {
+    const fit::TexelRecord& r = f.texels[i];
+    if (r.surface_id < 0 || size_t(r.surface_id) >= scene.meshes().size())
+      throw Error("samples file", "texel " + std::to_string(r.id) + " names surface " + std::to_string(r.surface_id) +
+                                      ", which the capture's scene does not have");
+    out[i].valid = i < valid.size() && valid[i];
+    const Mesh& m = scene.meshes()[size_t(r.surface_id)];
+    out[i].brdf = scene.materials()[size_t(m.material)].at(Vec2(r.uv[0], r.uv[1]));
+  }
+  return out;
+}
+
+uint64_t TexelMap::key(int surface, long ix, long iy, long iz) const {
+  return hash_ids({uint64_t(surface), uint64_t(ix), uint64_t(iy), uint64_t(iz)});
+}
+
+TexelMap::TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading) : shading_(std::move(shading)) {
+  if (shading_.size() != f.texels.size()) throw Error("TexelMap", "one shading entry per texel expected");
+  sites_.reserve(f.texels.size());
+  for (const auto& r : f.texels) sites_.push_back({vec(r.position), glm::normalize(vec(r.normal)), r.surface_id});
+  // Cell size from the texel spacing: twice the median nearest-neighbour distance of a
+  // deterministic subset (exact enough; the lookup is exact for any cell size).
+  const size_t n = sites_.size();
+  if (n >= 2) {
+    std::vector<double> nn;
+    const size_t step = std::max<size_t>(1, n / 256);
+    for (size_t i = 0; i < n; i += step) {
+      double best = std::numeric_limits<double>::infinity();
+      for (size_t j = 0; j < n; ++j)
+        if (j != i) {
+          Vec3 d = sites_[j].p - sites_[i].p;
+          double d2 = glm::dot(d, d);
+          if (d2 > 0) best = std::min(best, d2);
+        }
+      if (std::isfinite(best)) nn.push_back(std::sqrt(best));
+    }
+    if (!nn.empty()) {
+      std::nth_element(nn.begin(), nn.begin() + nn.size() / 2, nn.end());
+      cell_ = 2.0 * nn[nn.size() / 2];
+    }
+  }
+  for (size_t i = 0; i < n; ++i) {
+    const Vec3& p = sites_[i].p;
+    grid_[key(sites_[i].surface, long(std::floor(p.x / cell_)), long(std::floor(p.y / cell_)),
+              long(std::floor(p.z / cell_)))]
+        .push_back(uint32_t(i));
+  }
+}
+
+long TexelMap::lookup(int surface_id, const Vec3& p, const Vec3& n) const {
+  const long cx = long(std::floor(p.x / cell_)), cy = long(std::floor(p.y / cell_)), cz = long(std::floor(p.z / cell_));
+  long best = -1;
+  double best_d2 = std::numeric_limits<double>::infinity();
+  constexpr int kMaxRing = 3;
+  for (int r = 0; r <= kMaxRing; ++r) {
+    // The shell of cells at Chebyshev distance r from the point's cell.
+    for (long dz = -r; dz <= r; ++dz)
+      for (long dy = -r; dy <= r; ++dy)
+        for (long dx = -r; dx <= r; ++dx) {
+          if (std::max({std::abs(dx), std::abs(dy), std::abs(dz)}) != r) continue;
+          auto it = grid_.find(key(surface_id, cx + dx, cy + dy, cz + dz));
+          if (it == grid_.end()) continue;
+          for (uint32_t i : it->second) {
+            const Site& s = sites_[i];
+            if (glm::dot(s.n, n) <= 0.2) continue;
+            Vec3 d = s.p - p;
+            double d2 = glm::dot(d, d);
+            if (d2 < best_d2 || (d2 == best_d2 && long(i) < best)) {
+              best_d2 = d2;
+              best = long(i);
+            }
+          }
+        }
+    // Every site outside the searched cube is farther than r cells.
+    if (best >= 0 && best_d2 <= double(r) * r * cell_ * cell_) return best;
+  }
+  return best;
+}
+
+void TexelMap::shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const {
+  // The lookup uses the front-side normal: the hit frame faces the ray, the texels face out.
+  Vec3 n_front = sp.shading.n;
+  long i = lookup(sp.surface_id, sp.p, n_front);
+  if (i < 0) i = lookup(sp.surface_id, sp.p, -n_front);
+  if (i < 0 || !shading_[size_t(i)].valid) {
+    brdf = Lafortune{};  // black: such pixels are not scored
+    return;
+  }
+  const TexelShading& t = shading_[size_t(i)];
+  brdf = t.brdf;
+  shading.t = t.rotation * shading.t;
+  shading.b = t.rotation * shading.b;
+  shading.n = t.rotation * shading.n;
+}
+
+}  // namespace cider::eval
