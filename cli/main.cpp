@@ -99,6 +99,8 @@ int main(int argc, char** argv) {
   fit->add_option("--max-generations", fit_generations, "override the jDE generation limit");
   fit->add_option("--stall", fit_stall, "override the generations without improvement before stopping (0 = never)");
   fit->add_flag("--polish", fit_polish, "polish the best DE individual with LM");
+  bool fit_no_peak_bound = false;
+  fit->add_flag("--no-peak-bound", fit_no_peak_bound, "let lobes peak above (n + 2) / (2 pi) (docs/fitting.md)");
   fit->add_option("--min-samples", fit_min_samples, "texels with fewer samples are not fitted (default 20)");
   fit->add_option("--tile", fit_tile, "texels per tile (one CIDER case base per tile; default 64)");
   fit->add_option("--seed", fit_seed, "seed of every random choice (default 1)");
@@ -260,6 +262,7 @@ int main(int argc, char** argv) {
       if (fit_generations > 0) fs.jde.max_generations = fit_generations;
       if (fit_stall >= 0) fs.jde.stall_generations = fit_stall;
       if (fit_polish) fs.polish = true;
+      if (fit_no_peak_bound) fs.model.peak_bound = false;
       if (fit_min_samples > 0) fs.min_samples = fit_min_samples;
       if (fit_tile > 0) fs.tile_texels = fit_tile;
       if (fit_seed >= 0) fs.seed = uint64_t(fit_seed);

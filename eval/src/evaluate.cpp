@@ -241,7 +241,10 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
     const int cm = gt.channel("mask"), cs = gt.channel("surface_id"), cpx = gt.channel("P.X"), cnx = gt.channel("N.X");
     if (cm < 0 || cs < 0 || cpx < 0 || cnx < 0) throw Error(truth_path, "lacks the mask, surface_id, P or N layers");
     const size_t nc = gt.channels.size(), np = size_t(W) * H;
-    std::vector<uint8_t> scored(np, 0);
+    // A pixel is scored when its centre's texel was fitted and so were the texels of its
+    // object neighbours' centres: its jittered samples may fall on an adjacent texel, and
+    // an unfitted texel renders black.
+    std::vector<int8_t> centre(np, -1);  // -1 background, 0 unfitted texel, 1 fitted
     for (size_t p = 0; p < np; ++p) {
       const float* px = &gt.pixels[p * nc];
       if (!(px[cm] > 0.5f)) continue;
@@ -249,9 +252,23 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
       Vec3 pos(px[cpx], px[cpx + 1], px[cpx + 2]), n(px[cnx], px[cnx + 1], px[cnx + 2]);
       long i = fitted_map.lookup(int(px[cs]), pos, n);
       if (i < 0) i = fitted_map.lookup(int(px[cs]), pos, -n);
-      scored[p] = i >= 0 && fitted_map.texels()[size_t(i)].valid;
-      scored_pixels += scored[p];
+      centre[p] = i >= 0 && fitted_map.texels()[size_t(i)].valid;
     }
+    std::vector<uint8_t> scored(np, 0);
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const size_t p = size_t(y) * W + x;
+        if (centre[p] != 1) continue;
+        bool ok = true;
+        for (int dy = -1; dy <= 1 && ok; ++dy)
+          for (int dx = -1; dx <= 1 && ok; ++dx) {
+            const int xx = x + dx, yy = y + dy;
+            if (xx < 0 || yy < 0 || xx >= W || yy >= H) continue;
+            ok = centre[size_t(yy) * W + xx] != 0;
+          }
+        scored[p] = ok;
+        scored_pixels += ok;
+      }
     ImageError view_fit, view_truth;
     int held_images = 0;
     for (int k = 0; k < per_view; ++k) {

@@ -125,6 +125,7 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
   s.model.normals = m.normals;
   if (o.min_samples > 0) s.min_samples = o.min_samples;
   if (o.max_generations > 0) s.jde.max_generations = o.max_generations;
+  if (o.tile_texels > 0) s.tile_texels = o.tile_texels;
   s.seed = o.fit_seed;
   return s;
 }

@@ -103,8 +103,10 @@ TexelMap::TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading)
   if (shading_.size() != f.texels.size()) throw Error("TexelMap", "one shading entry per texel expected");
   sites_.reserve(f.texels.size());
   for (const auto& r : f.texels) sites_.push_back({vec(r.position), glm::normalize(vec(r.normal)), r.surface_id});
-  // Cell size from the texel spacing: twice the median nearest-neighbour distance of a
-  // deterministic subset (exact enough; the lookup is exact for any cell size).
+  // Cell size from the texel spacing: the 90th percentile of the nearest-neighbour distance
+  // of a deterministic subset. Spacing varies (UV atlases crowd texels where the mapping
+  // shrinks, e.g. at a sphere's poles), and the search reaches kMaxRing cells: sized by the
+  // median, the sparse regions would have points with no texel in reach.
   const size_t n = sites_.size();
   if (n >= 2) {
     std::vector<double> nn;
@@ -120,8 +122,8 @@ TexelMap::TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading)
       if (std::isfinite(best)) nn.push_back(std::sqrt(best));
     }
     if (!nn.empty()) {
-      std::nth_element(nn.begin(), nn.begin() + nn.size() / 2, nn.end());
-      cell_ = 2.0 * nn[nn.size() / 2];
+      std::sort(nn.begin(), nn.end());
+      cell_ = nn[std::min(nn.size() - 1, nn.size() * 9 / 10)];
     }
   }
   for (size_t i = 0; i < n; ++i) {
@@ -136,7 +138,7 @@ long TexelMap::lookup(int surface_id, const Vec3& p, const Vec3& n) const {
   const long cx = long(std::floor(p.x / cell_)), cy = long(std::floor(p.y / cell_)), cz = long(std::floor(p.z / cell_));
   long best = -1;
   double best_d2 = std::numeric_limits<double>::infinity();
-  constexpr int kMaxRing = 3;
+  constexpr int kMaxRing = 4;
   for (int r = 0; r <= kMaxRing; ++r) {
     // The shell of cells at Chebyshev distance r from the point's cell.
     for (long dz = -r; dz <= r; ++dz)

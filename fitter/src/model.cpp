@@ -84,6 +84,17 @@ void Bounds::validate(const std::string& source) const {
 double Params::normal_theta() const { return std::atan(std::sqrt(normal_a * normal_a + normal_b * normal_b)); }
 double Params::normal_phi() const { return std::atan2(normal_b, normal_a); }
 
+// ln of the largest |C| component a lobe of exponent n may have: ln((n + 2) / (2 pi)) / n.
+double peak_log_limit(double n) { return std::log((n + 2) / (2 * kPi)) / n; }
+
+// Is lobe k of x beyond the peak bound (so unpack scales it)?
+bool beyond_peak(const ModelSpec& m, const double* x, int k) {
+  if (!m.peak_bound) return false;
+  const double* l = x + m.lobe_offset(k);
+  double mx = std::max({std::abs(l[0]), std::abs(l[1]), std::abs(l[2])});
+  return mx > 0 && std::log(mx) > peak_log_limit(std::exp(l[3]));
+}
+
 Params unpack(const ModelSpec& m, const double* x) {
   Params p;
   p.lobes = m.lobes;
@@ -92,6 +103,14 @@ Params unpack(const ModelSpec& m, const double* x) {
   for (int k = 0; k < m.lobes; ++k) {
     const double* l = x + m.lobe_offset(k);
     p.lobe[k] = {l[0], l[1], l[2], std::exp(l[3])};
+    if (beyond_peak(m, x, k)) {
+      LobeParams& q = p.lobe[k];
+      double mx = std::max({std::abs(q.cx), std::abs(q.cy), std::abs(q.cz)});
+      double scale = std::exp(peak_log_limit(q.n)) / mx;
+      q.cx *= scale;
+      q.cy *= scale;
+      q.cz *= scale;
+    }
   }
   if (m.normals) {
     p.normal_a = x[m.normal_offset()];
@@ -225,11 +244,17 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
       }
     }
   }
-  if (jac && spec_.normals) {
-    // Normal columns by central differences (step 1e-6 in the tangent-plane offsets).
+  // Columns by central differences (step 1e-6): the normal offsets always, and the lobes
+  // that the peak bound scales at x (the analytic columns ignore the scaling's chain rule).
+  std::vector<int> fd_cols;
+  if (jac && spec_.normals) fd_cols = {spec_.normal_offset(), spec_.normal_offset() + 1};
+  if (jac)
+    for (int k = 0; k < spec_.lobes; ++k)
+      if (beyond_peak(spec_, x, k))
+        for (int q = 0; q < 4; ++q) fd_cols.push_back(spec_.lobe_offset(k) + q);
+  if (!fd_cols.empty()) {
     std::vector<double> xp(x, x + D), rp(3 * n_), rm(3 * n_);
-    for (int q = 0; q < 2; ++q) {
-      int col = spec_.normal_offset() + q;
+    for (int col : fd_cols) {
       const double h = 1e-6;
       xp[col] = x[col] + h;
       residuals(xp.data(), rp.data(), nullptr);

@@ -66,7 +66,8 @@ FitSettings preset(const std::string& name, Method method) {
 json FitSettings::to_json() const {
   return {{"method", to_string(method)},
           {"preset", preset},
-          {"model", {{"lobes", model.lobes}, {"normals", model.normals}, {"project_diffuse", model.project_diffuse}}},
+          {"model", {{"lobes", model.lobes}, {"normals", model.normals}, {"project_diffuse", model.project_diffuse},
+                     {"peak_bound", model.peak_bound}}},
           {"bounds",
            {{"rho", {bounds.rho_lo, bounds.rho_hi}}, {"C", {bounds.c_lo, bounds.c_hi}}, {"n", {bounds.n_lo, bounds.n_hi}},
             {"normal_max_deg", bounds.normal_max_deg}}},
@@ -404,6 +405,7 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     out.model.lobes = m.at("lobes").get<int>();
     out.model.normals = m.at("normals").get<bool>();
     out.model.project_diffuse = m.at("project_diffuse").get<bool>();
+    out.model.peak_bound = m.value("peak_bound", false);
   } catch (const json::exception& e) {
     throw Error(manifest.string(), std::string("settings.model: ") + e.what());
   }
@@ -421,7 +423,8 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     const std::string where = csv_path.string() + ":" + std::to_string(line_no);
     // The stop reason is the last field, quoted; everything before it is plain numbers.
     const size_t q = line.find('"'), q_end = line.rfind('"');
-    if (q == std::string::npos || q_end == q) throw Error(where, "no quoted stop reason at the end of the row");
+    if (q == std::string::npos || q_end == q || q_end + 1 != line.size())
+      throw Error(where, "the row must end with the quoted stop reason");
     const std::string reason = line.substr(q + 1, q_end - q - 1);
     std::vector<std::string> f;
     for (size_t start = 0; start < q;) {

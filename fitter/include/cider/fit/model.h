@@ -27,6 +27,11 @@ struct ModelSpec {
   int lobes = 2;                 // K = 1 or 2 (up to kMaxLobes)
   bool normals = false;          // co-estimate the normal (2 extra parameters)
   bool project_diffuse = false;  // solve rho_d in closed form given the lobes (variable projection)
+  // Plausible lobes: each lobe's peak max(|Cx|,|Cy|,|Cz|)^n is held at most (n + 2) / (2 pi),
+  // the peak of a normalised cosine lobe of albedo 1, by scaling C down (in unpack). Without
+  // it a lobe can grow without bound towards directions no sample constrains (|Cx| > Cz
+  // grows towards grazing), and re-renders show spikes there (docs/fitting.md).
+  bool peak_bound = true;
 
   int dim() const { return (project_diffuse ? 0 : 3) + 4 * lobes + (normals ? 2 : 0); }
   int lobe_offset(int k) const { return (project_diffuse ? 0 : 3) + 4 * k; }
@@ -56,7 +61,8 @@ struct Params {
   double normal_phi() const;          // its azimuth in the tangent frame, rad
 };
 
-// Unpacks x (for a projected model rho is left 0: call Objective::value to fill it).
+// Unpacks x (for a projected model rho is left 0: call Objective::value to fill it). With
+// peak_bound, lobes beyond the bound come out scaled onto it.
 Params unpack(const ModelSpec& m, const double* x);
 void pack(const ModelSpec& m, const Params& p, double* x);
 

@@ -1,0 +1,295 @@
+// Evaluation, reports and the pipeline: metrics against hand-computed values, the texel
+// lookup, and the whole pipeline end to end on a tiny in-family scene (noise-free: the
+// re-render with the true reflectance must reproduce the capture exactly, CIDER's must come
+// close), with re-runs that do no work and an interrupted fit that resumes.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "cider/error.h"
+#include "cider/eval/evaluate.h"
+#include "cider/eval/metrics.h"
+#include "cider/eval/pipeline.h"
+#include "cider/eval/report.h"
+#include "cider/eval/sweep.h"
+#include "cider/eval/texel_map.h"
+#include "cider/fit/model.h"
+#include "cider/fit/surface.h"
+#include "test_util.h"
+
+using namespace cider;
+using namespace cider::eval;
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+TEST(Metrics, PsnrOfHandComputedValues) {
+  ToneConvention t;  // peak 1
+  ImageError e;
+  e.add(0.5, 0.5, t);
+  e.add(0.25, 0.75, t);  // squared error 0.25
+  EXPECT_DOUBLE_EQ(e.mse(), 0.125);
+  EXPECT_NEAR(e.psnr_db(), 10 * std::log10(8.0), 1e-12);  // 9.0309 dB
+  // Linear relative RMSE: sqrt(0.25 / (0.25 + 0.5625)).
+  EXPECT_NEAR(e.relative_rmse_linear(), std::sqrt(0.25 / 0.8125), 1e-12);
+  // Values above the peak clip: 3 and 1.5 both read 1.
+  ImageError c;
+  c.add(3.0, 1.5, t);
+  EXPECT_EQ(c.sse, 0.0);
+  EXPECT_TRUE(std::isinf(c.psnr_db()));
+  EXPECT_TRUE(std::isnan(ImageError{}.psnr_db()));  // nothing compared
+  // The rig convention: a white diffuser facing a 0.36 W/sr lamp at 0.6 m radiates
+  // 0.36 / (pi 0.36) = 1/pi; at white level 0.5 the peak is 2/pi.
+  ToneConvention r = ToneConvention::for_rig(0.36, 0.6, 0.5);
+  EXPECT_NEAR(r.peak_radiance, 2 / test::kPi, 1e-15);
+  EXPECT_NEAR(r.tone(1 / test::kPi), 0.5, 1e-15);
+}
+
+TEST(Metrics, DistributionsAndAngles) {
+  Distribution d = Distribution::of({3, 1, 2, 4, 10});
+  EXPECT_EQ(d.count, 5u);
+  EXPECT_DOUBLE_EQ(d.mean, 4.0);
+  EXPECT_DOUBLE_EQ(d.median, 3.0);
+  EXPECT_NEAR(d.p90, 7.6, 1e-12);  // 4 + 0.6 (10 - 4): linear between order statistics
+  EXPECT_DOUBLE_EQ(d.max, 10.0);
+  EXPECT_THROW(Distribution::of({1.0, NAN}), std::invalid_argument);
+  EXPECT_NEAR(angle_deg({1, 0, 0}, {0, 1, 0}), 90.0, 1e-12);
+  const double a = 1e-7;  // acos(dot) would lose this entirely
+  EXPECT_NEAR(angle_deg({0, 0, 1}, {std::sin(a), 0, std::cos(a)}), a * 180 / test::kPi, 1e-15);
+}
+
+TEST(Metrics, BrdfErrorOfAKnownDifference) {
+  fit::Params truth, fitted;
+  truth.rho = {0.5, 0.5, 0.5};
+  fitted.rho = {0.6, 0.6, 0.6};  // f differs by 0.1 / pi at every direction pair
+  fit::BrdfError e = fit::brdf_error(fitted, truth);
+  EXPECT_NEAR(e.rms, 0.1 / test::kPi, 1e-12);
+  EXPECT_NEAR(e.relative, 0.2, 1e-12);
+  EXPECT_EQ(fit::brdf_error(truth, truth).rms, 0.0);
+}
+
+TEST(TexelMap, NearestTexelOfTheSameSideAndSurface) {
+  fit::SamplesFile f;
+  auto add = [&](Vec3 p, Vec3 n, int surface) {
+    fit::TexelRecord r;
+    r.id = f.texels.size();
+    r.surface_id = surface;
+    for (int c = 0; c < 3; ++c) {
+      r.position[c] = float(p[c]);
+      r.normal[c] = float(n[c]);
+    }
+    r.tangent[0] = 1, r.tangent[1] = 0, r.tangent[2] = 0;
+    if (std::abs(n.x) > 0.9) r.tangent[0] = 0, r.tangent[1] = 1;
+    f.add(r, {});
+  };
+  // A 1 mm grid on the top of a thin plate, one texel under it facing down, one on another surface.
+  for (int i = 0; i < 5; ++i)
+    for (int j = 0; j < 5; ++j) add({i * 1e-3, 0, j * 1e-3}, {0, 1, 0}, 0);
+  add({2e-3, -2e-4, 2e-3}, {0, -1, 0}, 0);  // 25
+  add({2e-3, 0, 2e-3}, {0, 1, 0}, 1);       // 26
+  TexelMap map(f, std::vector<TexelShading>(f.texels.size()));
+  EXPECT_EQ(map.lookup(0, {1.1e-3, 0, 3.2e-3}, {0, 1, 0}), 1 * 5 + 3);
+  EXPECT_EQ(map.lookup(0, {2e-3, -2e-4, 2e-3}, {0, -1, 0}), 25);  // the underside
+  EXPECT_EQ(map.lookup(0, {2.1e-3, 0, 2e-3}, {0, 1, 0}), 12);     // not the underside texel
+  EXPECT_EQ(map.lookup(1, {0, 0, 0}, {0, 1, 0}), 26);             // only its own surface
+  EXPECT_EQ(map.lookup(0, {0.5, 0, 0}, {0, 1, 0}), -1);           // nowhere near a texel
+}
+
+namespace {
+
+// Lambert + one broad lobe, constant: in-family, and smooth across any pixel footprint.
+json tiny_material() {
+  double c = std::pow(0.3 * 7 / (2 * test::kPi), 1.0 / 5);
+  return {{"rho_d", {0.55, 0.35, 0.2}}, {"lobes", {{{"C", {-c, -c, c}}, {"n", 5.0}}}}};
+}
+
+struct Tiny {
+  fs::path dir;
+  std::string scene, rig;
+};
+
+const Tiny& tiny() {
+  static Tiny t = [] {
+    Tiny x;
+    x.dir = test::temp_dir("eval");
+    Mesh ball = test::uv_sphere_mesh({0, 0.05, 0}, 0.03, 48, 96);
+    x.scene = (x.dir / "ball.gltf").string();
+    test::write_gltf(x.scene, {ball}, {tiny_material()});
+    json j = test::default_rig_json();
+    j.erase("calibration_target");  // cameras true: no calibration session needed
+    j["turntable"]["angles_deg"] = {0, 120, 240};
+    j["cameras"]["elevations_deg"] = {10, 40, 70};
+    j["cameras"]["intrinsics"] = {{"width", 128}, {"height", 96}, {"fx", 700}, {"fy", 700}, {"cx", 63.5}, {"cy", 47.5}};
+    j["lamps"]["arm_angles_deg"] = {45, 225};
+    j["lamps"]["elevations_deg"] = {5, 25, 45, 65, 85};
+    j["held_out"] = {{{"turntable", 2}, {"camera", 1}}};
+    j["render"]["spp"] = 4;
+    x.rig = (x.dir / "rig.json").string();
+    std::ofstream(x.rig) << j.dump(2);
+    return x;
+  }();
+  return t;
+}
+
+PipelineOptions tiny_options(const std::string& out) {
+  PipelineOptions o;
+  o.scene = tiny().scene;
+  o.rig = tiny().rig;
+  o.out_dir = out;
+  o.methods = {MethodSpec::parse("cider:fast")};
+  o.cameras = "true";
+  o.atlas = 8;
+  o.tile_texels = 16;  // several tiles, so that an interrupted fit has some to keep
+  o.progress = false;
+  return o;
+}
+
+std::string slurp(const fs::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(f), {});
+}
+
+}  // namespace
+
+TEST(Pipeline, MethodSpecs) {
+  MethodSpec m = MethodSpec::parse("cider:fast+normals");
+  EXPECT_EQ(m.method, fit::Method::CIDER);
+  EXPECT_EQ(m.preset, "fast");
+  EXPECT_TRUE(m.normals);
+  EXPECT_EQ(m.folder(), "cider-fast+normals");
+  EXPECT_EQ(MethodSpec::parse("lm").preset, "");
+  EXPECT_THROW(MethodSpec::parse("simplex"), Error);
+  EXPECT_THROW(MethodSpec::parse("jde:quick"), Error);
+}
+
+TEST(Pipeline, EndToEndOnATinyInFamilyScene) {
+  const fs::path out = tiny().dir / "run";
+  PipelineResult r = run_pipeline(tiny_options(out.string()));
+  for (const StageRun& s : r.stages) EXPECT_TRUE(s.ran) << s.stage;
+
+  // Every report file exists and parses.
+  for (const char* f : {"report.json", "eval-cider-fast/eval.json", "fit-cider-fast/fit.json", "pipeline.json"}) {
+    json j = json::parse(std::ifstream(out / f), nullptr, false);
+    EXPECT_FALSE(j.is_discarded()) << f;
+  }
+  EXPECT_TRUE(fs::exists(out / "report.md"));
+  EXPECT_TRUE(fs::exists(out / "eval-cider-fast" / "texel_errors.csv"));
+  const json& plots = r.report["plots"];
+  if (plots.empty()) {
+    std::fprintf(stderr, "note: no plots (python3-matplotlib missing)\n");
+  } else {
+    for (const auto& p : plots) EXPECT_TRUE(fs::exists(out / p.get<std::string>())) << p;
+  }
+
+  const json ev = json::parse(std::ifstream(out / "eval-cider-fast" / "eval.json"));
+  const json& s = ev["summary"];
+  // The capture is noise-free and the material constant, so the true reflectance at the
+  // texels is the scene's: the re-render reproduces the captured pixels (same cameras, lamps
+  // and random streams). Most views match exactly (infinite PSNR, written as null); a few
+  // differ at a handful of pixels (about 65 dB; cause not yet found, see docs/evaluation.md),
+  // so the check is 60 dB: a one-pixel camera slip or a wrong lamp would give < 30 dB.
+  auto at_least = [](const json& v, double db) { return v.is_null() || v.get<double>() >= db; };
+  EXPECT_TRUE(at_least(s["psnr_train_truth_at_texels_db"], 60.0)) << s;
+  EXPECT_TRUE(at_least(s["psnr_heldout_truth_at_texels_db"], 60.0)) << s;
+  int exact = 0;
+  for (const json& v : ev["per_view"]) exact += v["psnr_truth_at_texels_db"].is_null();
+  EXPECT_GE(exact, 1);
+  // Texels near the poles see too few captures of this small rig: most pixels are scored.
+  EXPECT_GT(ev["pixels"]["scored_fraction"].get<double>(), 0.5);
+  EXPECT_GT(ev["psnr"]["heldout"]["images"].get<int>(), 0);
+  // CIDER on noise-free in-family data: above 40 dB on the training views; BRDF error at
+  // the observed directions below 2% (resampling reads bilinear pixels of a curved surface,
+  // so the samples carry a small footprint error), rho_d within 0.01.
+  EXPECT_GT(s["psnr_train_db"].get<double>(), 40.0);
+  EXPECT_GT(s["psnr_heldout_db"].get<double>(), 35.0);
+  EXPECT_LT(s["brdf_relative_rmse_observed"].get<double>(), 0.02);
+  EXPECT_LT(ev["truth"]["rho_d_abs_error"]["median"].get<double>(), 0.01);
+  std::fprintf(stderr, "tiny scene: PSNR train %.2f dB, held-out %.2f dB, BRDF rel. error observed %.4g, all %.4g\n",
+               s["psnr_train_db"].get<double>(), s["psnr_heldout_db"].get<double>(),
+               s["brdf_relative_rmse_observed"].get<double>(), s["brdf_relative_rmse"].get<double>());
+
+  // Re-running a finished folder does no work: every stage is up to date, no file changes.
+  const auto t_eval = fs::last_write_time(out / "eval-cider-fast" / "eval.json");
+  const auto t_fit = fs::last_write_time(out / "fit-cider-fast" / "texels.csv");
+  const auto t_cap = fs::last_write_time(out / "capture" / "manifest.json");
+  PipelineResult again = run_pipeline(tiny_options(out.string()));
+  for (const StageRun& st : again.stages) EXPECT_FALSE(st.ran) << st.stage;
+  EXPECT_EQ(fs::last_write_time(out / "eval-cider-fast" / "eval.json"), t_eval);
+  EXPECT_EQ(fs::last_write_time(out / "fit-cider-fast" / "texels.csv"), t_fit);
+  EXPECT_EQ(fs::last_write_time(out / "capture" / "manifest.json"), t_cap);
+
+  // An interrupted fit (finished tiles on disk, the stage not recorded, no merged output)
+  // resumes: only the missing tiles are fitted, and the result is the same, byte for byte.
+  const std::string texels_before = slurp(out / "fit-cider-fast" / "texels.csv");
+  json state = json::parse(std::ifstream(out / "pipeline.json"));
+  const std::string fit_key = "fit " + (out / "fit-cider-fast").string();
+  ASSERT_TRUE(state["stages"].contains(fit_key));
+  state["stages"].erase(fit_key);
+  std::ofstream(out / "pipeline.json") << state.dump(2);
+  fs::remove(out / "fit-cider-fast" / "texels.csv");
+  std::vector<fs::path> tiles;
+  for (const auto& e : fs::directory_iterator(out / "fit-cider-fast" / "tiles"))
+    if (e.path().extension() == ".csv") tiles.push_back(e.path());
+  std::sort(tiles.begin(), tiles.end());
+  ASSERT_GE(tiles.size(), 2u);
+  fs::remove(tiles.back());
+  PipelineResult resumed = run_pipeline(tiny_options(out.string()));
+  bool fit_ran = false;
+  for (const StageRun& st : resumed.stages)
+    if (st.stage == "fit cider:fast") {
+      fit_ran = st.ran;
+      EXPECT_NE(st.note.find("tiles resumed"), std::string::npos) << st.note;
+    }
+  EXPECT_TRUE(fit_ran);
+  EXPECT_EQ(slurp(out / "fit-cider-fast" / "texels.csv"), texels_before);
+}
+
+TEST(Eval, RefusesAFitOfOtherSamples) {
+  const fs::path out = tiny().dir / "run";
+  if (!fs::exists(out / "fit-cider-fast" / "fit.json")) GTEST_SKIP() << "needs the end-to-end test's folder";
+  // A samples file with one texel fewer: the fit's config hash no longer matches.
+  fit::SamplesFile f = fit::read_samples((out / "samples.bin").string());
+  f.texels.pop_back();
+  const std::string other = (tiny().dir / "other.bin").string();
+  fit::SamplesFile g;
+  g.header = f.header;
+  for (size_t i = 0; i < f.texels.size(); ++i) {
+    std::vector<fit::SampleRecord> s(f.samples.begin() + long(f.texels[i].first),
+                                     f.samples.begin() + long(f.texels[i].first + f.texels[i].count));
+    g.add(f.texels[i], s);
+  }
+  fit::write_samples(other, g);
+  EvalOptions o;
+  o.out_dir = (tiny().dir / "eval-other").string();
+  o.samples = other;
+  o.progress = false;
+  try {
+    evaluate_fit((out / "capture").string(), (out / "fit-cider-fast").string(), o);
+    FAIL() << "no error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("config hash"), std::string::npos) << e.what();
+  }
+  // A fit folder without a fit.
+  EXPECT_THROW(fit::read_surface_fit((tiny().dir / "nowhere").string()), Error);
+}
+
+TEST(Eval, MalformedTexelsCsvNamesTheLine) {
+  const fs::path out = tiny().dir / "run";
+  if (!fs::exists(out / "fit-cider-fast" / "fit.json")) GTEST_SKIP() << "needs the end-to-end test's folder";
+  const fs::path bad = tiny().dir / "badfit";
+  fs::remove_all(bad);
+  fs::create_directories(bad);
+  fs::copy_file(out / "fit-cider-fast" / "fit.json", bad / "fit.json");
+  std::string csv = slurp(out / "fit-cider-fast" / "texels.csv");
+  size_t second = csv.find('\n', csv.find('\n') + 1);  // end of the first data row
+  csv.insert(second, ",7");                            // one field too many on line 2
+  std::ofstream(bad / "texels.csv") << csv;
+  try {
+    fit::read_surface_fit(bad.string());
+    FAIL() << "no error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("texels.csv:2"), std::string::npos) << e.what();
+  }
+}
