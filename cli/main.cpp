@@ -99,8 +99,8 @@ int main(int argc, char** argv) {
   fit->add_option("--max-generations", fit_generations, "override the jDE generation limit");
   fit->add_option("--stall", fit_stall, "override the generations without improvement before stopping (0 = never)");
   fit->add_flag("--polish", fit_polish, "polish the best DE individual with LM");
-  bool fit_no_peak_bound = false;
-  fit->add_flag("--no-peak-bound", fit_no_peak_bound, "let lobes peak above (n + 2) / (2 pi) (docs/fitting.md)");
+  bool fit_peak_bound = false;
+  fit->add_flag("--peak-bound", fit_peak_bound, "hold each lobe's peak at most (n + 2) / (2 pi) (docs/fitting.md)");
   fit->add_option("--min-samples", fit_min_samples, "texels with fewer samples are not fitted (default 20)");
   fit->add_option("--tile", fit_tile, "texels per tile (one CIDER case base per tile; default 64)");
   fit->add_option("--seed", fit_seed, "seed of every random choice (default 1)");
@@ -168,6 +168,8 @@ int main(int argc, char** argv) {
   run->add_option("--seed", run_seed, "fit seed")->capture_default_str();
   run->add_option("--white-level", po.white_level, "PSNR tone convention (docs/evaluation.md)")->capture_default_str();
   run->add_flag("--no-plots", run_no_plots, "skip the matplotlib plots");
+  bool run_no_peak_bound = false;
+  run->add_flag("--no-peak-bound", run_no_peak_bound, "fit without the lobe peak bound (docs/fitting.md)");
   run->add_flag("--quiet", run_quiet, "no progress lines");
 
   // cider sweep
@@ -262,7 +264,7 @@ int main(int argc, char** argv) {
       if (fit_generations > 0) fs.jde.max_generations = fit_generations;
       if (fit_stall >= 0) fs.jde.stall_generations = fit_stall;
       if (fit_polish) fs.polish = true;
-      if (fit_no_peak_bound) fs.model.peak_bound = false;
+      if (fit_peak_bound) fs.model.peak_bound = true;
       if (fit_min_samples > 0) fs.min_samples = fit_min_samples;
       if (fit_tile > 0) fs.tile_texels = fit_tile;
       if (fit_seed >= 0) fs.seed = uint64_t(fit_seed);
@@ -297,6 +299,7 @@ int main(int argc, char** argv) {
     } else if (run->parsed()) {
       po.progress = !run_quiet;
       po.plots = !run_no_plots;
+      po.peak_bound = !run_no_peak_bound;
       po.fit_seed = uint64_t(run_seed);
       std::stringstream ms(run_methods);
       for (std::string m; std::getline(ms, m, ',');)

@@ -248,7 +248,7 @@ TEST(Pipeline, EndToEndOnATinyInFamilyScene) {
 
 TEST(Eval, RefusesAFitOfOtherSamples) {
   const fs::path out = tiny().dir / "run";
-  if (!fs::exists(out / "fit-cider-fast" / "fit.json")) GTEST_SKIP() << "needs the end-to-end test's folder";
+  if (!fs::exists(out / "fit-cider-fast" / "fit.json")) run_pipeline(tiny_options(out.string()));  // own process under ctest
   // A samples file with one texel fewer: the fit's config hash no longer matches.
   fit::SamplesFile f = fit::read_samples((out / "samples.bin").string());
   f.texels.pop_back();
@@ -277,7 +277,7 @@ TEST(Eval, RefusesAFitOfOtherSamples) {
 
 TEST(Eval, MalformedTexelsCsvNamesTheLine) {
   const fs::path out = tiny().dir / "run";
-  if (!fs::exists(out / "fit-cider-fast" / "fit.json")) GTEST_SKIP() << "needs the end-to-end test's folder";
+  if (!fs::exists(out / "fit-cider-fast" / "fit.json")) run_pipeline(tiny_options(out.string()));  // own process under ctest
   const fs::path bad = tiny().dir / "badfit";
   fs::remove_all(bad);
   fs::create_directories(bad);

@@ -123,6 +123,7 @@ std::string MethodSpec::folder() const {
 fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) {
   fit::FitSettings s = fit::preset(m.preset.empty() ? o.default_preset : m.preset, m.method);
   s.model.normals = m.normals;
+  s.model.peak_bound = o.peak_bound;
   if (o.min_samples > 0) s.min_samples = o.min_samples;
   if (o.max_generations > 0) s.jde.max_generations = o.max_generations;
   if (o.tile_texels > 0) s.tile_texels = o.tile_texels;

@@ -104,12 +104,15 @@ Params unpack(const ModelSpec& m, const double* x) {
     const double* l = x + m.lobe_offset(k);
     p.lobe[k] = {l[0], l[1], l[2], std::exp(l[3])};
     if (beyond_peak(m, x, k)) {
+      // Each component is clamped to the bound on its own (not C scaled as a whole): the
+      // map stays separable, flat only along the clamped components, like a box bound,
+      // which differential evolution handles well (scaling C as a whole bent the valley of
+      // sharp lobes and stalled jDE at the bound).
       LobeParams& q = p.lobe[k];
-      double mx = std::max({std::abs(q.cx), std::abs(q.cy), std::abs(q.cz)});
-      double scale = std::exp(peak_log_limit(q.n)) / mx;
-      q.cx *= scale;
-      q.cy *= scale;
-      q.cz *= scale;
+      const double lim = std::exp(peak_log_limit(q.n));
+      q.cx = std::clamp(q.cx, -lim, lim);
+      q.cy = std::clamp(q.cy, -lim, lim);
+      q.cz = std::clamp(q.cz, -lim, lim);
     }
   }
   if (m.normals) {

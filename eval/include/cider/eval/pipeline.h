@@ -46,6 +46,7 @@ struct PipelineOptions {
   int spp = 0;                        // > 0 overrides the rig's
   int min_samples = 0;                // > 0 overrides the fit presets' 20
   int max_generations = 0;            // > 0 overrides the DE presets' budget
+  bool peak_bound = true;             // plausible lobes (fit::ModelSpec::peak_bound)
   int tile_texels = 0;                // > 0 overrides the texels per fit tile (64)
   uint64_t fit_seed = 1;
   double white_level = 0.5;

@@ -28,10 +28,13 @@ struct ModelSpec {
   bool normals = false;          // co-estimate the normal (2 extra parameters)
   bool project_diffuse = false;  // solve rho_d in closed form given the lobes (variable projection)
   // Plausible lobes: each lobe's peak max(|Cx|,|Cy|,|Cz|)^n is held at most (n + 2) / (2 pi),
-  // the peak of a normalised cosine lobe of albedo 1, by scaling C down (in unpack). Without
+  // the peak of a normalised cosine lobe of albedo 1, by clamping each |C| component to
+  // ((n + 2) / (2 pi))^(1/n) (in unpack). Without
   // it a lobe can grow without bound towards directions no sample constrains (|Cx| > Cz
-  // grows towards grazing), and re-renders show spikes there (docs/fitting.md).
-  bool peak_bound = true;
+  // grows towards grazing), and re-renders show spikes there (docs/fitting.md). Off in the
+  // presets (it costs jDE recovery accuracy on sharp lobes, see docs/fitting.md); on in
+  // `cider run` and `cider sweep`.
+  bool peak_bound = false;
 
   int dim() const { return (project_diffuse ? 0 : 3) + 4 * lobes + (normals ? 2 : 0); }
   int lobe_offset(int k) const { return (project_diffuse ? 0 : 3) + 4 * k; }
