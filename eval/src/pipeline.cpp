@@ -123,7 +123,8 @@ std::string MethodSpec::folder() const {
 fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) {
   fit::FitSettings s = fit::preset(m.preset.empty() ? o.default_preset : m.preset, m.method);
   s.model.normals = m.normals;
-  s.model.peak_bound = o.peak_bound;
+  // LM stalls on the clamp (its Jacobian columns go flat there): the bound is for DE only.
+  s.model.peak_bound = o.peak_bound && m.method != fit::Method::LM;
   if (o.min_samples > 0) s.min_samples = o.min_samples;
   if (o.max_generations > 0) s.jde.max_generations = o.max_generations;
   if (o.tile_texels > 0) s.tile_texels = o.tile_texels;
