@@ -1,14 +1,13 @@
 #!/usr/bin/env python3
 """Plots of a cider report (report.json), written next to it under plots/.
 
-Called by `cider run` / `cider report` (and usable alone: plots.py REPORT.json). Needs
+Called by `cider run` and `cider sweep` (and usable alone: plots.py REPORT.json or SWEEP.json). Needs
 Debian's python3-matplotlib. Every figure is drawn from files the pipeline wrote:
 report.json, each method's eval folder (texel_errors.csv, views/*.npy) and fit folder
 (history.csv, texels.csv). Colour scales are shared between methods so maps compare.
 """
 import csv
 import json
-import math
 import os
 import sys
 
@@ -17,6 +16,19 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+
+def save(fig, path, dpi=110):
+    """Lays out, writes and closes a figure; returns its path."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def file_stem(method):
+    """A method's files are named after its eval folder (no ':' or '+' in file names)."""
+    return os.path.basename(method["eval"].rstrip("/")).removeprefix("eval-").replace("+", "_")
 
 
 def read_csv(path):
@@ -45,9 +57,7 @@ def psnr_plot(methods, out):
     ax.set_ylabel("PSNR (dB)")
     ax.set_title("Re-render against the capture")
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    save(fig, out)
 
 
 def anytime_plot(methods, base, out):
@@ -85,9 +95,7 @@ def anytime_plot(methods, base, out):
     ax.grid(True, which="both", alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    save(fig, out)
 
 
 def speed_error_plot(methods, out):
@@ -107,9 +115,7 @@ def speed_error_plot(methods, out):
     ax.set_ylabel("median relative BRDF error")
     ax.set_title("Speed against error (o: observed directions, x: all directions)")
     ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    save(fig, out)
 
 
 def atlas_maps(methods, base, outdir):
@@ -128,13 +134,13 @@ def atlas_maps(methods, base, outdir):
             i = min(res - 1, int(float(r["u"]) * res))
             j = min(res - 1, int(float(r["v"]) * res))
             img[j, i] = max(float(r["brdf_relative_observed"]), 1e-6)
-        loaded.append((m["name"], img))
+        loaded.append((m["name"], file_stem(m), img))
     if not loaded:
         return []
-    vals = np.concatenate([im[np.isfinite(im)] for _, im in loaded])
+    vals = np.concatenate([im[np.isfinite(im)] for _, _, im in loaded])
     vmin, vmax = max(1e-4, np.percentile(vals, 2)), max(np.percentile(vals, 98), 1e-3)
     files = []
-    for name, img in loaded:
+    for name, stem, img in loaded:
         fig, ax = plt.subplots(figsize=(5, 4.4))
         cmap = plt.get_cmap("viridis").copy()
         cmap.set_bad("0.85")
@@ -144,16 +150,14 @@ def atlas_maps(methods, base, outdir):
         ax.set_xlabel("u")
         ax.set_ylabel("v")
         ax.set_title(f"{name}: error on the texel atlas (grey: not fitted)", fontsize=9)
-        fig.tight_layout()
-        f = os.path.join(outdir, f"atlas_{name}.png")
-        fig.savefig(f, dpi=110)
-        plt.close(fig)
-        files.append(f)
+        files.append(save(fig, os.path.join(outdir, f"atlas_{stem}.png")))
     return files
 
 
 def view_figures(methods, base, outdir):
-    files = []
+    """Capture, re-render and difference for each method's comparison images; the
+    difference uses one colour scale across methods and splits so the figures compare."""
+    loaded = []
     for m in methods:
         ev = resolve(base, m["eval"])
         info = json.load(open(os.path.join(ev, "eval.json")))
@@ -165,28 +169,29 @@ def view_figures(methods, base, outdir):
                 mask = np.load(stem + "_mask.npy")
             except OSError:
                 continue
-            diff = np.abs(cap - ren).mean(axis=2)
-            diff = np.where(mask > 0, diff, np.nan)
-            srgb = lambda x: np.clip(x, 0, 1) ** (1 / 2.2)  # display only; scores use linear values
-            fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
-            ax[0].imshow(srgb(cap))
-            ax[0].set_title(f"capture ({c['image']})", fontsize=8)
-            ax[1].imshow(srgb(ren))
-            psnr = c.get("psnr_db")
-            ax[1].set_title(f"{m['name']} re-render" + (f", {psnr:.2f} dB" if psnr else ""), fontsize=8)
-            cmap = plt.get_cmap("magma").copy()
-            cmap.set_bad("0.3")
-            im = ax[2].imshow(diff, cmap=cmap, vmin=0, vmax=max(0.05, np.nanpercentile(diff, 99.5)))
-            ax[2].set_title("|capture - re-render| (tone-mapped, mean of RGB; grey: not scored)", fontsize=8)
-            fig.colorbar(im, ax=ax[2])
-            for a in ax:
-                a.set_axis_off()
-            fig.suptitle(f"{m['name']}, {c['split']} view {c['view']}", fontsize=9)
-            fig.tight_layout()
-            f = os.path.join(outdir, f"view_{m['name']}_{c['split']}.png")
-            fig.savefig(f, dpi=100)
-            plt.close(fig)
-            files.append(f)
+            diff = np.where(mask > 0, np.abs(cap - ren).mean(axis=2), np.nan)
+            loaded.append((m, c, cap, ren, diff))
+    if not loaded:
+        return []
+    vmax = max(0.05, max(np.nanpercentile(d, 99.5) for *_, d in loaded if np.isfinite(d).any()))
+    srgb = lambda x: np.clip(x, 0, 1) ** (1 / 2.2)  # display only; scores use linear values
+    files = []
+    for m, c, cap, ren, diff in loaded:
+        fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+        ax[0].imshow(srgb(cap))
+        ax[0].set_title(f"capture ({c['image']})", fontsize=8)
+        ax[1].imshow(srgb(ren))
+        psnr = c.get("psnr_db")
+        ax[1].set_title(f"{m['name']} re-render" + (f", {psnr:.2f} dB" if psnr else ""), fontsize=8)
+        cmap = plt.get_cmap("magma").copy()
+        cmap.set_bad("0.3")
+        im = ax[2].imshow(diff, cmap=cmap, vmin=0, vmax=vmax)
+        ax[2].set_title("|capture - re-render| (tone-mapped, mean of RGB; grey: not scored)", fontsize=8)
+        fig.colorbar(im, ax=ax[2])
+        for a in ax:
+            a.set_axis_off()
+        fig.suptitle(f"{m['name']}, {c['split']} view {c['view']}", fontsize=9)
+        files.append(save(fig, os.path.join(outdir, f"view_{file_stem(m)}_{c['split']}.png"), dpi=100))
     return files
 
 
@@ -221,11 +226,7 @@ def sweep_plots(sweep, outdir):
             a.grid(True, alpha=0.3)
             a.legend(fontsize=8)
         fig.suptitle(f"{sweep['config'].get('name', 'sweep')}: error against {label}", fontsize=10)
-        fig.tight_layout()
-        f = os.path.join(outdir, f"sweep_{axis}.png")
-        fig.savefig(f, dpi=110)
-        plt.close(fig)
-        made.append(f)
+        made.append(save(fig, os.path.join(outdir, f"sweep_{axis}.png")))
     fig, ax = plt.subplots(figsize=(6, 4))
     for m in methods:
         pts = [r for r in rows if r["method"] == m and r["seconds_per_texel"]]
@@ -237,11 +238,7 @@ def sweep_plots(sweep, outdir):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("Error against time, every grid point")
-    fig.tight_layout()
-    f = os.path.join(outdir, "sweep_time.png")
-    fig.savefig(f, dpi=110)
-    plt.close(fig)
-    made.append(f)
+    made.append(save(fig, os.path.join(outdir, "sweep_time.png")))
     return made
 
 

@@ -12,6 +12,7 @@
 
 #include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/eval/texel_map.h"
 #include "cider/fit/model.h"
 #include "cider/fit/samples_file.h"
@@ -26,16 +27,6 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace {
-
-double seconds_since(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
-
-std::string hex16(uint64_t h) {
-  char b[17];
-  std::snprintf(b, sizeof b, "%016llx", (unsigned long long)h);
-  return b;
-}
 
 // NaN-safe JSON number (nlohmann writes non-finite numbers as null, which is what we want
 // for "no value"; this keeps that explicit).
@@ -80,21 +71,15 @@ void write_npy(const std::string& path, const std::vector<size_t>& shape, const 
   if (shape.size() > 1) dims.resize(dims.size() - 2);
   if (count != data.size()) throw Error(path, "npy shape does not match the data");
   std::string header = "{'descr': '<f4', 'fortran_order': False, 'shape': (" + dims + "), }";
-  size_t total = 10 + header.size() + 1;
+  const size_t total = 10 + header.size() + 1;  // magic, version, length, header, newline
   header.append((64 - total % 64) % 64, ' ');
   header += '\n';
-  const std::string tmp = path + ".partial";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw Error(path, "cannot write");
-    f.write("\x93NUMPY\x01\x00", 8);
-    uint16_t len = uint16_t(header.size());
-    f.write(reinterpret_cast<const char*>(&len), 2);
-    f.write(header.data(), std::streamsize(header.size()));
-    f.write(reinterpret_cast<const char*>(data.data()), std::streamsize(data.size() * sizeof(float)));
-    if (!f) throw Error(path, "write failed");
-  }
-  fs::rename(tmp, path);
+  const uint16_t len = uint16_t(header.size());
+  std::string bytes("\x93NUMPY\x01\x00", 8);
+  bytes.append(reinterpret_cast<const char*>(&len), 2);
+  bytes += header;
+  bytes.append(reinterpret_cast<const char*>(data.data()), data.size() * sizeof(float));
+  write_file_atomic(path, bytes);
 }
 
 json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, const EvalOptions& o) {
@@ -114,7 +99,7 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
   if (samples_path.empty()) throw Error(fit_json, "names no samples file; pass one");
   const fit::SamplesFile sf = fit::read_samples(samples_path);
   // The fit's identity is (settings, samples bytes): refuse a fit of other samples.
-  if (hex16(hash_bytes(fit.info.at("settings").dump(), sf.content_hash)) != fit.info.value("config_hash", ""))
+  if (fit::fit_config_hash(fit.info.at("settings"), sf.content_hash) != fit.info.value("config_hash", ""))
     throw Error(fit_json, "was not made from " + samples_path + " (config hash differs): refit, or pass the right samples");
   if (sf.header.contains("capture_config_hash") &&
       sf.header["capture_config_hash"].get<std::string>() != manifest.value("config_hash", ""))
@@ -153,8 +138,7 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
     double obs_se = 0, obs_ref = 0;
     {
       const fit::TexelData td = sf.texel(i);
-      const Vec3 n_used = glm::normalize(Vec3(r.normal[0], r.normal[1], r.normal[2]));
-      const Frame used = Frame::from_normal_tangent(n_used, Vec3(r.tangent[0], r.tangent[1], r.tangent[2]));
+      const Frame used = texel_frame(r);
       const Frame true_frame = Frame::from_normal_tangent(normals_true[i], used.t);
       for (size_t j = 0; j < td.size(); ++j) {
         const double wi[3] = {td.wix[j], td.wiy[j], td.wiz[j]}, wo[3] = {td.wox[j], td.woy[j], td.woz[j]};
@@ -208,7 +192,6 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
   const double seconds_truth = seconds_since(t_truth);
 
   // Re-render every capture with the fitted maps (and with the truth at the texels).
-  const auto t_render = std::chrono::steady_clock::now();
   TexelMap fitted_map(sf, fitted_shading(sf, fit)), truth_map(sf, truth_maps);
   RenderSettings rs = rig.render;
   rs.ground_truth = false;
@@ -250,8 +233,7 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
       if (!(px[cm] > 0.5f)) continue;
       ++object_pixels;
       Vec3 pos(px[cpx], px[cpx + 1], px[cpx + 2]), n(px[cnx], px[cnx + 1], px[cnx + 2]);
-      long i = fitted_map.lookup(int(px[cs]), pos, n);
-      if (i < 0) i = fitted_map.lookup(int(px[cs]), pos, -n);
+      const long i = fitted_map.lookup_either_side(int(px[cs]), pos, n);
       centre[p] = i >= 0 && fitted_map.texels()[size_t(i)].valid;
     }
     std::vector<uint8_t> scored(np, 0);
@@ -344,18 +326,11 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
     comparisons.push_back({{"split", split_name[s]}, {"view", cp.view}, {"capture", cp.capture}, {"image", cp.image},
                            {"psnr_db", num(cp.psnr)}, {"files", base + "_{captured,rendered,mask}.npy"}});
   }
-  {
-    const std::string path = (fs::path(o.out_dir) / "texel_errors.csv").string();
-    std::ofstream f(path + ".partial");
-    f << errors_csv;
-    f.close();
-    if (!f) throw Error(path, "write failed");
-    fs::rename(path + ".partial", path);
-  }
+  write_file_atomic((fs::path(o.out_dir) / "texel_errors.csv").string(), errors_csv);
 
   const Distribution d_rms = Distribution::of(brdf_rms), d_rel = Distribution::of(brdf_rel),
-                     d_norm = Distribution::of(normal_err), d_sec = Distribution::of(seconds),
-                     d_evals = Distribution::of(evals);
+                     d_obs = Distribution::of(obs_rel), d_norm = Distribution::of(normal_err),
+                     d_sec = Distribution::of(seconds), d_evals = Distribution::of(evals);
   const json& settings = fit.info.at("settings");
   json out = {
       {"format", "cider-eval"},
@@ -383,7 +358,7 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
         {"brdf_rmse", d_rms.to_json()},
         {"brdf_relative_rmse", d_rel.to_json()},
         {"brdf_directions", fit::brdf_error_directions().size()},
-        {"brdf_relative_rmse_observed", Distribution::of(obs_rel).to_json()},
+        {"brdf_relative_rmse_observed", d_obs.to_json()},
         {"brdf_relative_rmse_observed_note", "at each texel's own sample directions, against the true BRDF there"},
         {"rho_d_abs_error", Distribution::of(rho_err).to_json()},
         {"lobes", lobes_comparable ? lobes_json : json("not compared: the fit has another lobe count than the truth")},
@@ -403,7 +378,7 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
         {"brdf_rmse", num(d_rms.median)},
         {"brdf_relative_rmse", num(d_rel.median)},
         {"brdf_relative_rmse_p90", num(d_rel.p90)},
-        {"brdf_relative_rmse_observed", num(Distribution::of(obs_rel).median)},
+        {"brdf_relative_rmse_observed", num(d_obs.median)},
         {"normal_error_deg", normals_apply ? num(d_norm.median) : json(nullptr)},
         {"fit_wall_s", fit.wall_seconds()},
         {"evals_per_texel", num(d_evals.mean)},
@@ -411,15 +386,7 @@ json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, co
         {"summary_note", "brdf_* and normal_error_deg are medians over fitted texels; evals_per_texel is the mean"}}},
       {"timings_s", {{"load", seconds_load}, {"truth_errors", seconds_truth}, {"render", render_s}, {"score", score_s},
                      {"total", seconds_since(t_start)}}}};
-  (void)t_render;
-  const std::string path = (fs::path(o.out_dir) / "eval.json").string();
-  {
-    std::ofstream f(path + ".partial");
-    f << out.dump(2) << "\n";
-    f.close();
-    if (!f) throw Error(path, "write failed");
-  }
-  fs::rename(path + ".partial", path);
+  write_file_atomic((fs::path(o.out_dir) / "eval.json").string(), out.dump(2) + "\n");
   return out;
 }
 

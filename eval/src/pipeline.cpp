@@ -4,11 +4,12 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
-#include <sstream>
+#include <functional>
 
 #include "cider/calibrate.h"
 #include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/eval/evaluate.h"
 #include "cider/eval/report.h"
 #include "cider/resample.h"
@@ -21,41 +22,6 @@ using nlohmann::json;
 
 namespace {
 
-double seconds_since(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
-
-std::string hex16(uint64_t h) {
-  char b[17];
-  std::snprintf(b, sizeof b, "%016llx", (unsigned long long)h);
-  return b;
-}
-
-std::string read_bytes(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  if (!f) throw Error(p.string(), "cannot read");
-  std::ostringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
-
-// The scene's identity: the glTF file and every external buffer or image it names.
-uint64_t scene_hash(const std::string& path) {
-  std::string text = read_bytes(path);
-  uint64_t h = hash_bytes(text, 0x5ce9e);
-  json j = json::parse(text, nullptr, false);
-  if (j.is_discarded()) return h;  // the renderer reports the parse error
-  for (const char* key : {"buffers", "images"})
-    if (j.contains(key))
-      for (const json& b : j[key]) {
-        std::string uri = b.value("uri", "");
-        if (uri.empty() || uri.rfind("data:", 0) == 0) continue;
-        fs::path p = fs::path(path).parent_path() / uri;
-        if (fs::exists(p)) h = hash_bytes(read_bytes(p), h);
-      }
-  return h;
-}
-
 class StateFile {
  public:
   explicit StateFile(fs::path p) : path_(std::move(p)) {
@@ -67,14 +33,9 @@ class StateFile {
     const json& s = state_["stages"];
     return s.contains(stage) && s[stage].value("hash", "") == hash && s[stage].value("status", "") == "done";
   }
-  void record(const std::string& stage, const std::string& hash, double seconds, const json& extra = json::object()) {
-    json e = {{"hash", hash}, {"status", "done"}, {"seconds", seconds}};
-    e.update(extra);
-    state_["stages"][stage] = e;
-    std::ofstream f(path_.string() + ".partial");
-    f << state_.dump(2) << "\n";
-    f.close();
-    fs::rename(path_.string() + ".partial", path_);
+  void record(const std::string& stage, const std::string& hash, double seconds) {
+    state_["stages"][stage] = {{"hash", hash}, {"status", "done"}, {"seconds", seconds}};
+    write_file_atomic(path_.string(), state_.dump(2) + "\n");
   }
   double seconds(const std::string& stage) const {
     const json& s = state_["stages"];
@@ -140,10 +101,24 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   const fs::path out(o.out_dir);
   StateFile state(o.state_file.empty() ? out / "pipeline.json" : fs::path(o.state_file));
   PipelineResult res;
-  auto log = [&](const StageRun& s) {
-    res.stages.push_back(s);
-    std::fprintf(stderr, "[run] %-22s %s%s\n", s.stage.c_str(), s.ran ? cider::fmt(s.seconds).c_str() : "up to date",
-                 s.ran ? " s" : "");
+  // Runs a stage unless the state file records `key` (the stage and its output path, so a
+  // shared state file tells the stages of different sweep points apart and knows when one
+  // output serves several) done with this input hash and the output is there. `work`
+  // returns a note for the report.
+  auto stage = [&](const std::string& name, const std::string& key, uint64_t hash, const fs::path& output,
+                   const std::function<std::string()>& work) {
+    const std::string h = hex16(hash);
+    StageRun run{name, false, state.seconds(key), ""};
+    if (!state.done(key, h) || !fs::exists(output)) {
+      const auto t0 = std::chrono::steady_clock::now();
+      run.note = work();
+      run.ran = true;
+      run.seconds = seconds_since(t0);
+      state.record(key, h, run.seconds);
+    }
+    std::fprintf(stderr, "[run] %-22s %s%s\n", name.c_str(), run.ran ? cider::fmt(run.seconds).c_str() : "up to date",
+                 run.ran ? " s" : "");
+    res.stages.push_back(run);
   };
 
   // 1. render
@@ -155,43 +130,31 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     rig.sensor.seed = o.noise_seed;
   }
   const std::string capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
-  // Stages are recorded under their output path, so a shared state file tells apart the
-  // stages of different sweep points and knows when one output serves several.
-  const std::string k_render = "render " + capture, k_cal = "calibrate " + capture;
-  const std::string h_render = hex16(hash_bytes(rig.to_json().dump(), scene_hash(o.scene)));
-  if (!state.done(k_render, h_render) || !fs::exists(fs::path(capture) / "manifest.json")) {
-    auto t0 = std::chrono::steady_clock::now();
+  const uint64_t h_render = hash_bytes(capture_config_hash(o.scene, rig));
+  stage("render", "render " + capture, h_render, fs::path(capture) / "manifest.json", [&] {
     CaptureOptions co;
     co.out_dir = capture;
     co.resume = true;
     co.force = true;  // a capture of other settings is replaced
     co.progress = o.progress;
-    CaptureSummary s = render_capture(o.scene, rig, co);
-    state.record(k_render, h_render, seconds_since(t0));
-    log({"render", true, seconds_since(t0), std::to_string(s.images_written) + " images"});
-  } else {
-    log({"render", false, state.seconds(k_render), ""});
-  }
+    return std::to_string(render_capture(o.scene, rig, co).images_written) + " images";
+  });
 
   // 2. calibrate
-  std::string h_cal = "true-cameras";
+  constexpr int kMinCorners = 40;
+  uint64_t h_cal = hash_bytes("true cameras");
   if (o.cameras == "estimated") {
-    h_cal = hex16(hash_bytes("calibrate:40", std::stoull(h_render, nullptr, 16)));
-    if (!state.done(k_cal, h_cal) || !fs::exists(fs::path(capture) / "calibration" / "cameras_estimated.json")) {
-      auto t0 = std::chrono::steady_clock::now();
-      CalibrationReport r = calibrate_capture(capture, 40);
+    h_cal = hash_bytes("calibrate " + std::to_string(kMinCorners), h_render);
+    stage("calibrate", "calibrate " + capture, h_cal, fs::path(capture) / "calibration" / "cameras_estimated.json", [&] {
+      CalibrationReport r = calibrate_capture(capture, kMinCorners);
       double worst_rot = 0, worst_mm = 0;
       for (const auto& c : r.cameras) {
         if (!c.ok) throw Error(capture, "camera " + std::to_string(c.camera) + " could not be calibrated: " + c.problem);
         worst_rot = std::max(worst_rot, c.rotation_error_deg);
         worst_mm = std::max(worst_mm, c.translation_error_mm);
       }
-      state.record(k_cal, h_cal, seconds_since(t0));
-      log({"calibrate", true, seconds_since(t0),
-           "worst camera " + cider::fmt(worst_rot) + " deg, " + cider::fmt(worst_mm) + " mm"});
-    } else {
-      log({"calibrate", false, state.seconds(k_cal), ""});
-    }
+      return "worst camera " + cider::fmt(worst_rot) + " deg, " + cider::fmt(worst_mm) + " mm";
+    });
   }
 
   // 3. resample
@@ -201,77 +164,56 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   ro.normal_noise_deg = o.normal_noise_deg;
   ro.progress = o.progress;
   const std::string samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
-  const std::string k_res = "resample " + samples;
-  json ro_json = {{"cameras", ro.cameras}, {"atlas", ro.texels.atlas_resolution}, {"patch", ro.texels.patch_texel_size},
-                  {"min_cos", ro.min_cos}, {"saturation", ro.saturation}, {"normal_noise_deg", ro.normal_noise_deg},
-                  {"seed", ro.seed}};
-  const std::string h_res = hex16(hash_bytes(ro_json.dump() + h_cal, std::stoull(h_render, nullptr, 16)));
-  if (!state.done(k_res, h_res) || !fs::exists(samples)) {
-    auto t0 = std::chrono::steady_clock::now();
+  const uint64_t h_res = hash_bytes(ro.to_json().dump(), h_render ^ h_cal);
+  stage("resample", "resample " + samples, h_res, samples, [&] {
     if (fs::path(samples).has_parent_path()) fs::create_directories(fs::path(samples).parent_path());
     ResampleSummary s = resample_capture(capture, samples, ro);
-    state.record(k_res, h_res, seconds_since(t0));
-    log({"resample", true, seconds_since(t0), std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples"});
-  } else {
-    log({"resample", false, state.seconds(k_res), ""});
-  }
+    return std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples";
+  });
 
   // 4. fit and 5. eval, per method
   std::vector<ReportEntry> entries;
-  json eval_hashes = json::array();
+  uint64_t h_evals = 0;
   for (const MethodSpec& m : o.methods) {
-    const fit::FitSettings fs_ = method_settings(m, o);
+    const fit::FitSettings settings = method_settings(m, o);
     const std::string fit_dir = (out / ("fit-" + m.folder())).string(), eval_dir = (out / ("eval-" + m.folder())).string();
-    const std::string h_fit = hex16(hash_bytes(fs_.to_json().dump(), std::stoull(h_res, nullptr, 16)));
-    const std::string st_fit = "fit " + m.name, st_eval = "eval " + m.name;
-    const std::string k_fit = "fit " + fit_dir, k_eval = "eval " + eval_dir;
-    if (!state.done(k_fit, h_fit) || !fs::exists(fs::path(fit_dir) / "texels.csv")) {
-      auto t0 = std::chrono::steady_clock::now();
+    const uint64_t h_fit = hash_bytes(settings.to_json().dump(), h_res);
+    stage("fit " + m.name, "fit " + fit_dir, h_fit, fs::path(fit_dir) / "texels.csv", [&] {
       fit::SurfaceFitOptions fo{.out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress};
-      auto s = fit::fit_samples_file(samples, fs_, fo);
-      state.record(k_fit, h_fit, seconds_since(t0));
-      log({st_fit, true, seconds_since(t0),
-           std::to_string(s.fitted) + " texels fitted" +
-               (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed" : "")});
-    } else {
-      log({st_fit, false, state.seconds(k_fit), ""});
-    }
-    json eo_json = {{"white_level", o.white_level}, {"truth_ceiling", true}};
-    const std::string h_eval = hex16(hash_bytes(eo_json.dump() + h_fit, std::stoull(h_render, nullptr, 16)));
-    if (!state.done(k_eval, h_eval) || !fs::exists(fs::path(eval_dir) / "eval.json")) {
-      auto t0 = std::chrono::steady_clock::now();
-      EvalOptions eo;
-      eo.out_dir = eval_dir;
-      eo.samples = samples;
-      eo.white_level = o.white_level;
-      eo.progress = o.progress;
+      auto s = fit::fit_samples_file(samples, settings, fo);
+      return std::to_string(s.fitted) + " texels fitted" +
+             (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed" : "");
+    });
+    EvalOptions eo;
+    eo.out_dir = eval_dir;
+    eo.samples = samples;
+    eo.white_level = o.white_level;
+    eo.progress = o.progress;
+    const uint64_t h_eval = hash_bytes(json{{"white_level", eo.white_level}, {"truth_ceiling", eo.truth_ceiling}}.dump(),
+                                       h_fit ^ h_render);
+    stage("eval " + m.name, "eval " + eval_dir, h_eval, fs::path(eval_dir) / "eval.json", [&] {
       evaluate_fit(capture, fit_dir, eo);
-      state.record(k_eval, h_eval, seconds_since(t0));
-      log({st_eval, true, seconds_since(t0), ""});
-    } else {
-      log({st_eval, false, state.seconds(k_eval), ""});
-    }
+      return std::string();
+    });
     entries.push_back({m.name, "eval-" + m.folder(), "fit-" + m.folder()});
-    eval_hashes.push_back(m.name + "=" + h_eval);
+    h_evals = hash_bytes(m.name, h_evals ^ h_eval);
   }
 
   // 6. report
-  const std::string h_rep = hex16(hash_bytes(eval_hashes.dump() + (o.plots ? "plots" : ""), 0x4e9));
   res.report_md_path = (out / "report.md").string();
-  const std::string k_rep = "report " + o.out_dir;
-  if (!state.done(k_rep, h_rep) || !fs::exists(out / "report.json") || !fs::exists(out / "report.md")) {
-    auto t0 = std::chrono::steady_clock::now();
+  const uint64_t h_rep = hash_bytes(o.plots ? "plots" : "no plots", h_evals);
+  bool wrote = false;
+  // Both report files must be there; report.md is written last.
+  const fs::path report_output = fs::exists(out / "report.json") ? out / "report.md" : out / "report.json";
+  stage("report", "report " + o.out_dir, h_rep, report_output, [&] {
     json stages = json::array();
     for (const StageRun& s : res.stages)
       stages.push_back({{"stage", s.stage}, {"ran", s.ran}, {"seconds", s.seconds}, {"note", s.note}});
     res.report = write_report(o.out_dir, entries, stages, o.plots);
-    state.record(k_rep, h_rep, seconds_since(t0));
-    log({"report", true, seconds_since(t0), ""});
-  } else {
-    std::ifstream f(out / "report.json");
-    res.report = json::parse(f, nullptr, false);
-    log({"report", false, state.seconds(k_rep), ""});
-  }
+    wrote = true;
+    return std::string();
+  });
+  if (!wrote) res.report = json::parse(read_file((out / "report.json").string()));
   return res;
 }
 

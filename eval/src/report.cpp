@@ -9,6 +9,8 @@
 #include <sstream>
 
 #include "cider/error.h"
+#include "cider/files.h"
+#include "cider/fit/model.h"
 
 namespace cider::eval {
 namespace fs = std::filesystem;
@@ -23,13 +25,6 @@ std::string cell(const json& v, const char* format, double scale = 1.0) {
   return b;
 }
 
-void write_atomic(const fs::path& path, const std::string& text) {
-  std::ofstream f(path.string() + ".partial");
-  f << text;
-  f.close();
-  if (!f) throw Error(path.string(), "write failed");
-  fs::rename(path.string() + ".partial", path);
-}
 
 std::string python() {
   // Debian's interpreter carries python3-matplotlib; a pyenv or venv python3 on PATH may not.
@@ -112,6 +107,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
     m["scored_pixel_fraction"] = ev["pixels"]["scored_fraction"];
     methods.push_back(m);
   }
+  const std::string pairs = std::to_string(fit::brdf_error_directions().size());
   json report = {{"format", "cider-report"},
                  {"format_version", 1},
                  {"convention", convention},
@@ -119,17 +115,17 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
                  {"stages", stages},
                  {"notes",
                   {{"brdf", "relative RMS of f_r(fit) - f_r(truth) over RGB: 'observed' at each texel's sample directions, "
-                            "'all' over a fixed set of 2048 direction pairs (scores extrapolation too); medians over texels"},
+                            "'all' over a fixed set of " + pairs + " direction pairs (scores extrapolation too); medians over texels"},
                    {"ceiling", "psnr_*_truth_at_texels_db: re-render with the true reflectance at each texel: what texel "
                                "quantisation alone allows"},
                    {"time", "fit_wall_s: the fit stage's wall time on all threads; seconds_per_texel: median per-texel "
                             "time in one thread"}}}};
   const fs::path rj = fs::path(out_dir) / "report.json";
-  write_atomic(rj, report.dump(2) + "\n");
+  write_file_atomic(rj.string(), report.dump(2) + "\n");
   std::vector<std::string> files;
   if (plots) files = make_plots(fs::absolute(rj).string());
   report["plots"] = files;
-  write_atomic(rj, report.dump(2) + "\n");
+  write_file_atomic(rj.string(), report.dump(2) + "\n");
 
   std::ostringstream md;
   md << "# cider report\n\n" << summary_table(report) << "\n";
@@ -137,7 +133,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
      << cell(convention["peak_radiance_W_m2_sr"], "%.4g") << " W m^-2 sr^-1 (white level "
      << cell(convention["white_level"], "%.2f") << "); " << convention.value("psnr", "") << ".\n\n";
   md << "BRDF errors are relative RMS differences of f_r against the truth: at each texel's own sample directions "
-        "(observed) and over a fixed set of 2048 direction pairs (all: includes extrapolation to directions no camera "
+        "(observed) and over a fixed set of " << pairs << " direction pairs (all: includes extrapolation to directions no camera "
         "saw). Medians over fitted texels; full distributions in each method's eval.json.\n\n";
   if (stages.is_array() && !stages.empty()) {
     md << "## Stages\n\n| stage | ran | seconds | note |\n|---|---|---|---|\n";
@@ -150,7 +146,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
     md << "## Plots\n\n";
     for (const std::string& f : files) md << "![" << fs::path(f).stem().string() << "](" << f << ")\n\n";
   }
-  write_atomic(fs::path(out_dir) / "report.md", md.str());
+  write_file_atomic((fs::path(out_dir) / "report.md").string(), md.str());
   return report;
 }
 

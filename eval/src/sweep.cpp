@@ -9,6 +9,8 @@
 #include <sstream>
 
 #include "cider/error.h"
+#include "cider/eval/evaluate.h"
+#include "cider/files.h"
 #include "cider/eval/pipeline.h"
 #include "cider/eval/report.h"
 #include "cider/rig.h"
@@ -39,13 +41,6 @@ std::vector<T> axis(const json& grid, const char* key, T fallback, const std::st
   return out;
 }
 
-void write_atomic(const fs::path& path, const std::string& text) {
-  std::ofstream f(path.string() + ".partial");
-  f << text;
-  f.close();
-  if (!f) throw Error(path.string(), "write failed");
-  fs::rename(path.string() + ".partial", path);
-}
 
 }  // namespace
 
@@ -96,25 +91,20 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   std::vector<MethodSpec> methods;
   for (const auto& m : method_names) methods.push_back(MethodSpec::parse(m));
 
-  const Rig rig = Rig::load(rig_path);
-  double imax = 0;
-  for (double i : rig.lamp_intensities) imax = std::max(imax, i);
-  const double white_radiance = imax / (std::numbers::pi * rig.lamp_arc_radius * rig.lamp_arc_radius);
+  // A white diffuser facing the lamp at the arm radius (the tone convention at white level 1).
+  const double white_radiance = tone_for(Rig::load(rig_path), 1.0).peak_radiance;
 
   const fs::path out(o.out_dir);
   fs::create_directories(out);
   const std::string state = (out / "sweep-state.json").string();
   json rows = json::array();
-  std::string csv =
-      "point,noise_gain,relative_noise_at_white,normal_noise_deg,cameras,atlas,max_generations,seed,method,psnr_train_db,"
-      "psnr_heldout_db,psnr_train_truth_at_texels_db,brdf_relative_rmse,brdf_relative_rmse_observed,rho_d_abs_error,"
-      "normal_error_deg,fit_wall_s,evals_per_texel,seconds_per_texel,texels_fitted\n";
-  auto val = [](const json& v) {
-    if (!v.is_number()) return std::string();
-    char b[40];
-    std::snprintf(b, sizeof b, "%.6g", v.get<double>());
-    return std::string(b);
-  };
+  // One row per (point, method): the axes, then the report's numbers.
+  static const char* const kAxes[] = {"point", "noise_gain", "relative_noise_at_white", "normal_noise_deg", "cameras",
+                                      "atlas", "max_generations", "seed", "method"};
+  static const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
+                                         "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
+                                         "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
+                                         "texels_fitted"};
   const size_t total = gains.size() * nnoise.size() * cams.size() * atlases.size() * budgets.size() * seeds.size();
   size_t index = 0;
   for (double gain : gains)
@@ -145,33 +135,38 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
                             {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
                             {"normal_noise_deg", nn}, {"cameras", cam}, {"atlas", atlas}, {"max_generations", budget},
                             {"seed", seed}, {"method", m["name"]}};
-                for (const char* k : {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
-                                      "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
-                                      "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
-                                      "texels_fitted"})
-                  row[k] = m.value(k, json(nullptr));
+                for (const char* k : kMetrics) row[k] = m.value(k, json(nullptr));
                 rows.push_back(row);
-                csv += point + "," + tag(gain) + "," + val(row["relative_noise_at_white"]) + "," + tag(nn) + "," + cam +
-                       "," + std::to_string(atlas) + "," + std::to_string(budget) + "," + std::to_string(seed) + "," +
-                       m["name"].get<std::string>();
-                for (const char* k : {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
-                                      "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
-                                      "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
-                                      "texels_fitted"})
-                  csv += "," + val(row[k]);
-                csv += "\n";
               }
             }
+  auto cell = [](const json& v) {
+    if (v.is_string()) return v.get<std::string>();
+    if (!v.is_number()) return std::string();  // null: no value
+    char b[40];
+    std::snprintf(b, sizeof b, "%.6g", v.get<double>());
+    return std::string(b);
+  };
+  auto line = [&](const json& row) {  // null: the header
+    std::string l;
+    auto put = [&](const char* k) {
+      if (!l.empty()) l += ',';
+      l += row.is_null() ? std::string(k) : cell(row[k]);
+    };
+    for (const char* k : kAxes) put(k);
+    for (const char* k : kMetrics) put(k);
+    return l + '\n';
+  };
+  std::string csv = line(nullptr);
+  for (const json& row : rows) csv += line(row);
   json result = {{"format", "cider-sweep"}, {"format_version", 1}, {"config", cfg}, {"config_file", config_path},
                  {"rows", rows},
                  {"notes", {{"relative_noise_at_white", "1/sqrt(gain * L_white): shot noise of a white diffuser facing the lamp"},
                             {"parallelism", "grid points run one after another; every stage is parallel inside (oneTBB)"}}}};
-  write_atomic(out / "sweep.json", result.dump(2) + "\n");
-  write_atomic(out / "sweep.csv", csv);
+  write_file_atomic((out / "sweep.json").string(), result.dump(2) + "\n");
+  write_file_atomic((out / "sweep.csv").string(), csv);
   if (o.plots) {
-    auto files = make_plots((fs::absolute(out) / "sweep.json").string());
-    result["plots"] = files;
-    write_atomic(out / "sweep.json", result.dump(2) + "\n");
+    result["plots"] = make_plots((fs::absolute(out) / "sweep.json").string());
+    write_file_atomic((out / "sweep.json").string(), result.dump(2) + "\n");
   }
   return result;
 }

@@ -1,4 +1,7 @@
+#define GLM_ENABLE_EXPERIMENTAL
 #include "cider/eval/texel_map.h"
+
+#include <glm/gtx/quaternion.hpp>
 
 #include <algorithm>
 #include <cmath>
@@ -11,18 +14,6 @@ namespace cider::eval {
 namespace {
 
 Vec3 vec(const float v[3]) { return {v[0], v[1], v[2]}; }
-
-// The minimal rotation taking unit a to unit b (Rodrigues); identity when they agree.
-glm::dmat3 rotation_between(const Vec3& a, const Vec3& b) {
-  Vec3 v = glm::cross(a, b);
-  double c = glm::dot(a, b), s2 = glm::dot(v, v);
-  if (s2 < 1e-30) return glm::dmat3(1.0);  // parallel (antiparallel cannot occur: offsets < 80 deg)
-  glm::dmat3 K(0.0);  // cross-product matrix of v (column-major)
-  K[1][0] = -v.z; K[2][0] = v.y;
-  K[0][1] = v.z;  K[2][1] = -v.x;
-  K[0][2] = -v.y; K[1][2] = v.x;
-  return glm::dmat3(1.0) + K + K * K * ((1.0 - c) / s2);
-}
 
 }  // namespace
 
@@ -56,12 +47,13 @@ std::vector<Vec3> true_normals(const fit::SamplesFile& f) {
   return out;
 }
 
+Frame texel_frame(const fit::TexelRecord& r) {
+  return Frame::from_normal_tangent(glm::normalize(vec(r.normal)), vec(r.tangent));
+}
+
 Vec3 fitted_normal(const fit::TexelRecord& r, const fit::Params& p) {
-  // The fitter's offset (docs/fitting.md): n' = normalize(a t + b (n x t) + n).
-  Vec3 n = glm::normalize(vec(r.normal)), t = vec(r.tangent);
-  t = glm::normalize(t - n * glm::dot(n, t));
-  Vec3 b = glm::cross(n, t);
-  return glm::normalize(p.normal_a * t + p.normal_b * b + n);
+  const auto n = p.normal_local();  // the fitter's offset (docs/fitting.md)
+  return glm::normalize(texel_frame(r).to_world({n[0], n[1], n[2]}));
 }
 
 std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::SurfaceFit& fit) {
@@ -76,7 +68,8 @@ std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::S
     out[i].valid = true;
     out[i].brdf = to_lafortune(t.params);
     Vec3 used = fitted_normal(f.texels[i], t.params);
-    out[i].rotation = rotation_between(truth[i], used);
+    // The minimal rotation from the true normal to the used one (identity when they agree).
+    out[i].rotation = glm::mat3_cast(glm::rotation(truth[i], used));
   }
   return out;
 }
@@ -164,11 +157,13 @@ long TexelMap::lookup(int surface_id, const Vec3& p, const Vec3& n) const {
   return best;
 }
 
+long TexelMap::lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) const {
+  const long i = lookup(surface_id, p, n);
+  return i >= 0 ? i : lookup(surface_id, p, -n);
+}
+
 void TexelMap::shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const {
-  // The lookup uses the front-side normal: the hit frame faces the ray, the texels face out.
-  Vec3 n_front = sp.shading.n;
-  long i = lookup(sp.surface_id, sp.p, n_front);
-  if (i < 0) i = lookup(sp.surface_id, sp.p, -n_front);
+  const long i = lookup_either_side(sp.surface_id, sp.p, sp.shading.n);
   if (i < 0 || !shading_[size_t(i)].valid) {
     brdf = Lafortune{};  // black: such pixels are not scored
     return;

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 
+#include "cider/files.h"
 #include "cider/rng.h"
 
 namespace cider::opt {
@@ -93,7 +94,7 @@ RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s,
   rec.iterations = g;
   rec.best = best;
   rec.x.assign(&pop[size_t(best_i) * D], &pop[size_t(best_i) * D] + D);
-  rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  rec.seconds = seconds_since(t0);
   return rec;
 }
 

@@ -7,6 +7,8 @@
 #include <cmath>
 #include <unsupported/Eigen/LevenbergMarquardt>
 
+#include "cider/files.h"
+
 namespace cider::opt {
 namespace {
 
@@ -96,7 +98,7 @@ RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& 
     rec.best = sum_sq(x);
     rec.evaluations = 1;
     rec.stop_reason = free.empty() ? "no free parameters" : "improper_input: fewer residuals than free parameters";
-    rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    rec.seconds = seconds_since(t0);
     return rec;
   }
   BoundedFunctor functor(f, m, bounds, free, x);
@@ -125,7 +127,7 @@ RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& 
   rec.iterations = it;
   rec.stop_reason = status == Eigen::LevenbergMarquardtSpace::Running ? "max_iterations" : status_name(status);
   rec.history.push_back({rec.evaluations, rec.best});
-  rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  rec.seconds = seconds_since(t0);
   return rec;
 }
 
@@ -148,7 +150,7 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
     rec.iterations = it;
     rec.stop_reason = why;
     rec.history.push_back({rec.evaluations, E});
-    rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    rec.seconds = seconds_since(t0);
     return rec;
   };
   // Row-major Jacobian from the callback, viewed as an Eigen matrix.

@@ -83,6 +83,10 @@ void Bounds::validate(const std::string& source) const {
 
 double Params::normal_theta() const { return std::atan(std::sqrt(normal_a * normal_a + normal_b * normal_b)); }
 double Params::normal_phi() const { return std::atan2(normal_b, normal_a); }
+std::array<double, 3> Params::normal_local() const {
+  const double inv = 1.0 / std::sqrt(normal_a * normal_a + normal_b * normal_b + 1.0);
+  return {normal_a * inv, normal_b * inv, inv};
+}
 
 // ln of the largest |C| component a lobe of exponent n may have: ln((n + 2) / (2 pi)) / n.
 double peak_log_limit(double n) { return std::log((n + 2) / (2 * kPi)) / n; }

@@ -6,6 +6,7 @@
 #include <fstream>
 
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/rng.h"
 
 namespace cider::fit {
@@ -92,14 +93,7 @@ void write_samples(const std::string& path, const SamplesFile& f) {
     for (float v : s.rgb) put(out, v);
     put(out, s.capture);
   }
-  std::string tmp = path + ".partial";
-  {
-    std::ofstream o(tmp, std::ios::binary);
-    if (!o) throw Error(path, "cannot write samples file");
-    o.write(out.data(), std::streamsize(out.size()));
-    if (!o) throw Error(path, "write failed (disk full?)");
-  }
-  std::filesystem::rename(tmp, path);
+  write_file_atomic(path, out);
 }
 
 SamplesFile read_samples(const std::string& path) {

@@ -16,6 +16,7 @@
 #include <sstream>
 
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/rng.h"
 
 namespace cider::fit {
@@ -129,12 +130,6 @@ std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
   pack(full, p, x.data());
   return x;
 }
-
-namespace {
-double seconds_since(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
-}  // namespace
 
 TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base) {
   auto t0 = std::chrono::steady_clock::now();
@@ -256,6 +251,10 @@ std::string csv_row(const TexelFit& f, const ModelSpec& m) {
   return o.str();
 }
 
+std::string fit_config_hash(const nlohmann::json& settings, uint64_t samples_hash) {
+  return hex16(hash_bytes(settings.dump(), samples_hash));
+}
+
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
   s.validate("fit settings");
@@ -263,10 +262,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   std::vector<TexelData> texels(file.texels.size());
   for (size_t i = 0; i < texels.size(); ++i) texels[i] = file.texel(i);
 
-  // Identity of the run: the samples and the settings.
-  uint64_t h = hash_bytes(s.to_json().dump(), file.content_hash);
-  char hex[17];
-  std::snprintf(hex, sizeof hex, "%016llx", (unsigned long long)h);
+  const std::string hex = fit_config_hash(s.to_json(), file.content_hash);
 
   fs::path out(o.out_dir), manifest = out / "fit.json";
   double earlier_runs_s = 0;
@@ -284,12 +280,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   fs::create_directories(out / "tiles");
   json m = {{"format", "cider-fit"}, {"format_version", 1}, {"samples", samples_path}, {"config_hash", hex},
             {"settings", s.to_json()}, {"status", "running"}, {"texels", texels.size()}};
-  auto write_manifest = [&] {
-    std::ofstream f(manifest.string() + ".partial");
-    f << m.dump(2) << "\n";
-    f.close();
-    fs::rename(manifest.string() + ".partial", manifest);
-  };
+  auto write_manifest = [&] { write_file_atomic(manifest.string(), m.dump(2) + "\n"); };
   write_manifest();
 
   const size_t T = size_t(s.tile_texels), tiles = (texels.size() + T - 1) / T;
@@ -326,16 +317,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
     }
     fs::path p = tile_path(tile), ph = p;
     ph.replace_extension(".history");
-    {
-      std::ofstream f(ph.string() + ".partial");
-      f << history;
-    }
-    fs::rename(ph.string() + ".partial", ph);
-    {
-      std::ofstream f(p.string() + ".partial");
-      f << rows;
-    }
-    fs::rename(p.string() + ".partial", p);  // a tile is either complete or absent (rows last)
+    write_file_atomic(ph.string(), history);
+    write_file_atomic(p.string(), rows);  // a tile is either complete or absent (rows last)
     std::lock_guard<std::mutex> lock(mu);
     ++done;
     if (show) {
@@ -347,32 +330,15 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   });
   if (show) std::fprintf(stderr, "\n");
   // Merge in texel order.
-  {
-    std::ofstream csv((out / "texels.csv.partial").string());
-    csv << csv_header(s.model) << "\n";
-    for (size_t t = 0; t < tiles; ++t) {
-      std::ifstream in(tile_path(t));
-      if (in.peek() != std::ifstream::traits_type::eof()) csv << in.rdbuf();
-    }
-    csv.close();
-    if (!csv) throw Error((out / "texels.csv").string(), "write failed");
+  std::string csv = csv_header(s.model) + "\n", history = "texel_id,evaluations,best_objective\n";
+  for (size_t t = 0; t < tiles; ++t) {
+    fs::path p = tile_path(t), ph = p;
+    ph.replace_extension(".history");
+    csv += read_file(p.string());
+    if (fs::exists(ph)) history += read_file(ph.string());
   }
-  fs::rename(out / "texels.csv.partial", out / "texels.csv");
-  {
-    std::ofstream csv((out / "history.csv.partial").string());
-    csv << "texel_id,evaluations,best_objective\n";
-    for (size_t t = 0; t < tiles; ++t) {
-      fs::path ph = tile_path(t);
-      ph.replace_extension(".history");
-      std::ifstream in(ph);
-      // An empty stream inserted with << sets the target's failbit (and drops every later
-      // row): tiles of unfitted texels have no history.
-      if (in && in.peek() != std::ifstream::traits_type::eof()) csv << in.rdbuf();
-    }
-    csv.close();
-    if (!csv) throw Error((out / "history.csv").string(), "write failed");
-  }
-  fs::rename(out / "history.csv.partial", out / "history.csv");
+  write_file_atomic((out / "texels.csv").string(), csv);
+  write_file_atomic((out / "history.csv").string(), history);
   sum.fitted = fitted;
   sum.too_few = too_few;
   sum.evaluations = evals;
@@ -415,7 +381,7 @@ SurfaceFit read_surface_fit(const std::string& dir) {
   std::string line;
   std::getline(in, line);
   if (line != csv_header(out.model)) throw Error(csv_path.string(), "header does not match fit.json's model");
-  const size_t expect_fields = 3 + 3 + 4 * size_t(out.model.lobes) + 2 + 2 + 3 + 1;
+  const size_t expect_fields = size_t(std::count(line.begin(), line.end(), ',')) + 1;  // the header's
   size_t line_no = 1;
   while (std::getline(in, line)) {
     ++line_no;

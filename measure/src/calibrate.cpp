@@ -12,6 +12,7 @@
 
 #include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/image_io.h"
 #include "cider/rig.h"
 #include "cider/scene.h"
@@ -299,14 +300,14 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     ve["camera_center_world_m"] = {centre.x, centre.y, centre.z};
     views.push_back(ve);
   }
-  report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  report.seconds = seconds_since(t0);
   report.path = (fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string();
   json outj = {{"format", "cider-cameras"}, {"format_version", 1},
                {"method", "findChessboardCornersSB (exhaustive, accuracy) per face board; solvePnP on orientable boards; "
                           "half-turn-symmetric boards oriented by that pose; solvePnPRefineLM over all turntable angles"},
                {"conventions", "OpenCV poses; lab frame = turntable frame at angle 0"},
                {"cameras", cams}, {"views", views}, {"seconds", report.seconds}};
-  std::ofstream(report.path) << outj.dump(2) << "\n";
+  write_file_atomic(report.path, outj.dump(2) + "\n");
   return report;
 }
 

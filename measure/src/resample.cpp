@@ -13,6 +13,7 @@
 #include "cider/camera.h"
 #include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/image_io.h"
 #include "cider/rng.h"
 
@@ -21,10 +22,6 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace {
-
-double seconds_since(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
 
 Texel texel_at(const Scene& s, int geom, int prim, double bu, double bv, uint64_t id) {
   // A zero ray direction keeps the front-face (counter-clockwise) normals unflipped.
@@ -69,6 +66,13 @@ bool bilinear(const ExrImage& img, double u, double v, double saturation, double
 }
 
 }  // namespace
+
+json ResampleOptions::to_json() const {
+  return {{"atlas_resolution", texels.atlas_resolution}, {"patch_texel_size_m", texels.patch_texel_size},
+          {"cameras", cameras}, {"min_cos", min_cos}, {"saturation", saturation},
+          {"shadow_boundaries", shadow_boundaries}, {"normal_noise_deg", normal_noise_deg}, {"seed", seed},
+          {"include_held_out", include_held_out}};
+}
 
 std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o) {
   std::vector<Texel> out;

@@ -13,6 +13,7 @@
 #include <sstream>
 
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/image_io.h"
 #include "cider/rng.h"
 
@@ -24,27 +25,23 @@ namespace {
 
 constexpr int kFormatVersion = 1;
 
-double seconds_since(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
+void write_json_atomic(const std::string& path, const json& j) { write_file_atomic(path, j.dump(2) + "\n"); }
 
-std::string read_file(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw Error(path, "cannot read file");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-void write_json_atomic(const std::string& path, const json& j) {
-  std::string tmp = path + ".partial";
-  {
-    std::ofstream f(tmp);
-    if (!f) throw Error(path, "cannot write");
-    f << j.dump(2) << "\n";
-    if (!f) throw Error(path, "write failed (disk full?)");
+// The files a glTF scene is made of: the .gltf/.glb itself, then the buffers and images it
+// references by relative URI (data: URIs are inside the file).
+std::vector<std::string> scene_uris(const std::string& scene_path) {
+  std::vector<std::string> uris;
+  if (fs::path(scene_path).extension() != ".gltf") return uris;
+  json g = json::parse(read_file(scene_path), nullptr, false);
+  for (const char* key : {"buffers", "images"}) {
+    if (!g.is_object() || !g.contains(key)) continue;
+    for (const json& b : g[key]) {
+      if (!b.contains("uri") || !b["uri"].is_string()) continue;
+      std::string uri = b["uri"].get<std::string>();
+      if (uri.rfind("data:", 0) != 0) uris.push_back(uri);
+    }
   }
-  fs::rename(tmp, path);
+  return uris;
 }
 
 // Copies the glTF and the files it references (buffers, images) into dir; returns the
@@ -53,19 +50,9 @@ std::string copy_scene(const std::string& scene_path, const fs::path& dir) {
   fs::create_directories(dir);
   fs::path src(scene_path);
   fs::copy_file(src, dir / src.filename(), fs::copy_options::overwrite_existing);
-  if (src.extension() == ".gltf") {
-    json g = json::parse(read_file(scene_path), nullptr, false);
-    for (const char* key : {"buffers", "images"}) {
-      if (!g.is_object() || !g.contains(key)) continue;
-      for (const json& b : g[key]) {
-        if (!b.contains("uri") || !b["uri"].is_string()) continue;
-        std::string uri = b["uri"].get<std::string>();
-        if (uri.rfind("data:", 0) == 0) continue;
-        fs::path from = src.parent_path() / uri;
-        fs::create_directories((dir / uri).parent_path());
-        fs::copy_file(from, dir / uri, fs::copy_options::overwrite_existing);
-      }
-    }
+  for (const std::string& uri : scene_uris(scene_path)) {
+    fs::create_directories((dir / uri).parent_path());
+    fs::copy_file(src.parent_path() / uri, dir / uri, fs::copy_options::overwrite_existing);
   }
   return src.filename().string();
 }
@@ -199,6 +186,13 @@ nlohmann::json load_manifest(const std::string& capture_dir) {
   return m;
 }
 
+std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
+  uint64_t h = hash_bytes(read_file(scene_path));
+  const fs::path dir = fs::path(scene_path).parent_path();
+  for (const std::string& uri : scene_uris(scene_path)) h = hash_bytes(read_file((dir / uri).string()), h);
+  return hex16(hash_bytes(rig.to_json().dump(), h));
+}
+
 CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt) {
   auto t_start = std::chrono::steady_clock::now();
   CaptureSummary sum;
@@ -209,16 +203,12 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   std::unique_ptr<Scene> scene = Scene::load_gltf(scene_path);
   sum.seconds_load = seconds_since(t_start);
 
-  // The capture's identity: the scene bytes and the rig as used.
   json rig_json = rig.to_json();
-  uint64_t h = hash_bytes(read_file(scene_path));
-  h = hash_bytes(rig_json.dump(), h);
-  char hash_hex[17];
-  std::snprintf(hash_hex, sizeof hash_hex, "%016llx", static_cast<unsigned long long>(h));
+  const std::string hash_hex = capture_config_hash(scene_path, rig);
 
   if (fs::exists(manifest_path)) {
     json old = load_manifest(out.string());
-    bool same = old.value("config_hash", "") == std::string(hash_hex);
+    bool same = old.value("config_hash", "") == hash_hex;
     if (!opt.force && !opt.resume)
       throw Error(manifest_path.string(), "already holds a capture; pass --resume to continue it or --force to replace it");
     if (!opt.force && !same)

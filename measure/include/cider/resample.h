@@ -41,6 +41,8 @@ struct ResampleOptions {
   uint64_t seed = 1;              // for the normal noise
   bool include_held_out = false;  // held-out captures are for evaluation, not fitting
   bool progress = true;
+  // Every option that changes the samples (not `progress`): the identity of a resampling.
+  nlohmann::json to_json() const;
 };
 
 struct ResampleSummary {

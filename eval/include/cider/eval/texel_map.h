@@ -34,6 +34,9 @@ class TexelMap final : public ReflectanceOverride {
 
   // Index of the texel that shades (surface, p, n), or -1 when none is within a few cells.
   long lookup(int surface_id, const Vec3& p, const Vec3& n) const;
+  // The same for a point whose normal may face either way (a hit's shading normal faces
+  // the ray; texels face out): the texel on the side of n, else on the other side.
+  long lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) const;
   void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const override;
   const std::vector<TexelShading>& texels() const { return shading_; }
   double cell_size() const { return cell_; }
@@ -56,6 +59,8 @@ fit::Params to_params(const Lafortune& l);
 // Each texel's true shading normal: the samples header's `true_normals` (written when the
 // resampler perturbed normals), else the texel record's normal.
 std::vector<Vec3> true_normals(const fit::SamplesFile& f);
+// A texel's tangent frame as the samples file defines it (bitangent = normal x tangent).
+Frame texel_frame(const fit::TexelRecord& r);
 // The normal the pipeline ended with: the record's normal turned by the fitted offset.
 Vec3 fitted_normal(const fit::TexelRecord& r, const fit::Params& p);
 

@@ -62,6 +62,7 @@ struct Params {
   double normal_a = 0, normal_b = 0;  // tangent-plane offset of the normal (0 = given normal)
   double normal_theta() const;        // polar angle of the fitted normal from the given one, rad
   double normal_phi() const;          // its azimuth in the tangent frame, rad
+  std::array<double, 3> normal_local() const;  // the fitted normal in the given tangent frame
 };
 
 // Unpacks x (for a projected model rho is left 0: call Objective::value to fill it). With

@@ -85,6 +85,10 @@ struct SurfaceFitSummary {
   double seconds = 0;
   uint64_t evaluations = 0;
 };
+// A fit's identity (fit.json config_hash): its settings (FitSettings::to_json) and the
+// samples file's bytes (SamplesFile::content_hash). The evaluation stage checks it.
+std::string fit_config_hash(const nlohmann::json& settings, uint64_t samples_hash);
+
 // Fits a samples file into out_dir (fit.json, texels.csv, tiles/): see docs/fitting.md.
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o);
 
