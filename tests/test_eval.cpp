@@ -293,3 +293,32 @@ TEST(Eval, MalformedTexelsCsvNamesTheLine) {
     EXPECT_NE(std::string(e.what()).find("texels.csv:2"), std::string::npos) << e.what();
   }
 }
+
+TEST(Eval, SeveralFitsInOnePassEqualOneAtATime) {
+  const fs::path out = tiny().dir / "run";
+  if (!fs::exists(out / "fit-cider-fast" / "fit.json")) run_pipeline(tiny_options(out.string()));  // own process under ctest
+  // A second fit of the same samples with other fitted texels (a higher sample threshold),
+  // so the one-pass evaluation needs two ceiling groups.
+  fit::FitSettings lm = fit::preset("paper-ceramic", fit::Method::LM);
+  lm.min_samples = 40;
+  const std::string lm_dir = (tiny().dir / "fit-lm").string();
+  fit::fit_samples_file((out / "samples.bin").string(), lm, {.out_dir = lm_dir, .force = true, .progress = false});
+  const std::string cider_dir = (out / "fit-cider-fast").string();
+  EvalOptions o;
+  o.samples = (out / "samples.bin").string();
+  o.progress = false;
+  const std::vector<json> together =
+      evaluate_fits((out / "capture").string(), {cider_dir, lm_dir},
+                    {(tiny().dir / "together-cider").string(), (tiny().dir / "together-lm").string()}, o);
+  ASSERT_EQ(together.size(), 2u);
+  const std::string dirs[2] = {cider_dir, lm_dir};
+  for (int i = 0; i < 2; ++i) {
+    o.out_dir = (tiny().dir / ("alone-" + std::to_string(i))).string();
+    const json alone = evaluate_fit((out / "capture").string(), dirs[i], o);
+    for (const char* k : {"psnr", "per_view", "pixels", "truth", "summary", "comparisons"}) {
+      EXPECT_EQ(alone[k], together[size_t(i)][k]) << dirs[i] << ": " << k;
+    }
+  }
+  // The two fits fit different texels, so their scored pixels differ.
+  EXPECT_NE(together[0]["pixels"]["scored"], together[1]["pixels"]["scored"]);
+}

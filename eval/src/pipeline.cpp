@@ -1,5 +1,6 @@
 #include "cider/eval/pipeline.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -105,20 +106,25 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   // shared state file tells the stages of different sweep points apart and knows when one
   // output serves several) done with this input hash and the output is there. `work`
   // returns a note for the report.
+  auto up_to_date = [&](const std::string& key, uint64_t hash, const fs::path& output) {
+    return state.done(key, hex16(hash)) && fs::exists(output);
+  };
+  auto log = [&](const StageRun& run) {
+    std::fprintf(stderr, "[run] %-22s %s%s\n", run.stage.c_str(), run.ran ? cider::fmt(run.seconds).c_str() : "up to date",
+                 run.ran ? " s" : "");
+    res.stages.push_back(run);
+  };
   auto stage = [&](const std::string& name, const std::string& key, uint64_t hash, const fs::path& output,
                    const std::function<std::string()>& work) {
-    const std::string h = hex16(hash);
     StageRun run{name, false, state.seconds(key), ""};
-    if (!state.done(key, h) || !fs::exists(output)) {
+    if (!up_to_date(key, hash, output)) {
       const auto t0 = std::chrono::steady_clock::now();
       run.note = work();
       run.ran = true;
       run.seconds = seconds_since(t0);
-      state.record(key, h, run.seconds);
+      state.record(key, hex16(hash), run.seconds);
     }
-    std::fprintf(stderr, "[run] %-22s %s%s\n", name.c_str(), run.ran ? cider::fmt(run.seconds).c_str() : "up to date",
-                 run.ran ? " s" : "");
-    res.stages.push_back(run);
+    log(run);
   };
 
   // 1. render
@@ -171,9 +177,13 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     return std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples";
   });
 
-  // 4. fit and 5. eval, per method
-  std::vector<ReportEntry> entries;
-  uint64_t h_evals = 0;
+  // 4. fit, per method
+  struct MethodRun {
+    const MethodSpec* method;
+    std::string fit_dir, eval_dir, eval_key;
+    uint64_t h_eval;
+  };
+  std::vector<MethodRun> runs;
   for (const MethodSpec& m : o.methods) {
     const fit::FitSettings settings = method_settings(m, o);
     const std::string fit_dir = (out / ("fit-" + m.folder())).string(), eval_dir = (out / ("eval-" + m.folder())).string();
@@ -184,19 +194,43 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       return std::to_string(s.fitted) + " texels fitted" +
              (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed" : "");
     });
-    EvalOptions eo;
-    eo.out_dir = eval_dir;
-    eo.samples = samples;
-    eo.white_level = o.white_level;
-    eo.progress = o.progress;
-    const uint64_t h_eval = hash_bytes(json{{"white_level", eo.white_level}, {"truth_ceiling", eo.truth_ceiling}}.dump(),
-                                       h_fit ^ h_render);
-    stage("eval " + m.name, "eval " + eval_dir, h_eval, fs::path(eval_dir) / "eval.json", [&] {
-      evaluate_fit(capture, fit_dir, eo);
-      return std::string();
-    });
-    entries.push_back({m.name, "eval-" + m.folder(), "fit-" + m.folder()});
-    h_evals = hash_bytes(m.name, h_evals ^ h_eval);
+    runs.push_back({&m, fit_dir, eval_dir, "eval " + eval_dir, 0});
+    runs.back().h_eval = hash_bytes(json{{"white_level", o.white_level}, {"truth_ceiling", true}}.dump(), h_fit ^ h_render);
+  }
+
+  // 5. eval: every method not up to date in one pass over the capture (each image read
+  // once, the truth-at-texels ceiling rendered once); each is recorded on its own.
+  {
+    std::vector<std::string> fit_dirs, eval_dirs;
+    std::vector<const MethodRun*> pending;
+    for (const MethodRun& r : runs)
+      if (!up_to_date(r.eval_key, r.h_eval, fs::path(r.eval_dir) / "eval.json")) {
+        pending.push_back(&r);
+        fit_dirs.push_back(r.fit_dir);
+        eval_dirs.push_back(r.eval_dir);
+      }
+    double seconds = 0;
+    if (!pending.empty()) {
+      EvalOptions eo;
+      eo.samples = samples;
+      eo.white_level = o.white_level;
+      eo.progress = o.progress;
+      const auto t0 = std::chrono::steady_clock::now();
+      evaluate_fits(capture, fit_dirs, eval_dirs, eo);
+      seconds = seconds_since(t0);
+      for (const MethodRun* r : pending) state.record(r->eval_key, hex16(r->h_eval), seconds);
+    }
+    const std::string note = pending.size() > 1 ? "one pass for " + std::to_string(pending.size()) + " methods" : "";
+    for (const MethodRun& r : runs) {
+      const bool ran = std::find(pending.begin(), pending.end(), &r) != pending.end();
+      log({"eval " + r.method->name, ran, ran ? seconds : state.seconds(r.eval_key), ran ? note : ""});
+    }
+  }
+  std::vector<ReportEntry> entries;
+  uint64_t h_evals = 0;
+  for (const MethodRun& r : runs) {
+    entries.push_back({r.method->name, "eval-" + r.method->folder(), "fit-" + r.method->folder()});
+    h_evals = hash_bytes(r.method->name, h_evals ^ r.h_eval);
   }
 
   // 6. report

@@ -34,6 +34,13 @@ struct EvalOptions {
 // (e.g. a fit made from other samples than the ones given).
 nlohmann::json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, const EvalOptions& o);
 
+// Several fits of one samples file at once, fit i into out_dirs[i] (EvalOptions::out_dir is
+// not used): every captured image and truth layer is read once, and the truth-at-texels
+// ceiling rendered once per set of fitted texels, whatever the number of fits. The results
+// equal those of evaluate_fit one fit at a time (tested).
+std::vector<nlohmann::json> evaluate_fits(const std::string& capture_dir, const std::vector<std::string>& fit_dirs,
+                                          const std::vector<std::string>& out_dirs, const EvalOptions& o);
+
 // The tone convention of a capture's rig.
 ToneConvention tone_for(const Rig& rig, double white_level);
 
