@@ -289,13 +289,14 @@ int main(int argc, char** argv) {
       std::printf("eval: PSNR train %s (truth at texels %s), held-out %s (truth at texels %s)\n", db(s["psnr_train_db"]).c_str(),
                   db(s["psnr_train_truth_at_texels_db"]).c_str(), db(s["psnr_heldout_db"]).c_str(),
                   db(s["psnr_heldout_truth_at_texels_db"]).c_str());
-      std::printf("eval: BRDF relative RMS error median %.3g, p90 %.3g over %zu texels; normal error median %s\n",
-                  s["brdf_relative_rmse"].is_null() ? NAN : s["brdf_relative_rmse"].get<double>(),
-                  s["brdf_relative_rmse_p90"].is_null() ? NAN : s["brdf_relative_rmse_p90"].get<double>(),
-                  r["truth"]["texels_scored"].get<size_t>(),
+      std::printf("eval: BRDF relative RMS error median %s (observed directions %s), p90 %s over %zu texels; normal error median %s\n",
+                  shown(s["brdf_relative_rmse"], "%.3g").c_str(), shown(s["brdf_relative_rmse_observed"], "%.3g").c_str(),
+                  shown(s["brdf_relative_rmse_p90"], "%.3g").c_str(), r["truth"]["texels_scored"].get<size_t>(),
                   shown(s["normal_error_deg"], "%.3f deg").c_str());
-      std::printf("eval: -> %s/eval.json in %.2f s (render %.2f s)\n", evo.out_dir.c_str(), r["timings_s"]["total"].get<double>(),
-                  r["timings_s"]["render"].get<double>());
+      const auto& tm = r["timings_s"];
+      std::printf("eval: -> %s/eval.json in %.2f s (render %.2f s, truth at texels %.2f s, reading and scoring %.2f s)\n",
+                  evo.out_dir.c_str(), tm["total"].get<double>(), tm["render"].get<double>(),
+                  tm["render_truth_at_texels"].get<double>(), tm["score"].get<double>());
     } else if (run->parsed()) {
       po.progress = !run_quiet;
       po.plots = !run_no_plots;

@@ -9,6 +9,7 @@
 #include <numeric>
 #include <random>
 
+#include "cider/files.h"
 #include "cider/fit/surface.h"
 #include "cider/fit/synthetic.h"
 #include "cider/opt/lm.h"
@@ -22,7 +23,6 @@ double measure_peak_gflops(double seconds);
 
 namespace {
 using Clock = std::chrono::steady_clock;
-double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
 double median(std::vector<double> v) {
   if (v.empty()) return std::nan("");
@@ -80,7 +80,7 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
           sink = sink + obj.value(x.data());
         }
         evals += 200;
-        el = since(t0);
+        el = seconds_since(t0);
       }
       double eps = evals / el, gf = eps * n * flops_per_sample(K) * 1e-9;
       std::snprintf(buf, sizeof buf, "| %d | %zu | %.0f | %.2f | %.2f | %.3f |\n", K, n, eps, 1e9 / (eps * n), gf,
@@ -132,17 +132,17 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
     for (const auto& x0 : starts) {
       auto t0 = Clock::now();
       opt::RunRecord a = opt::levenberg_marquardt(res, M, box, x0, {});
-      rows[0].times.push_back(since(t0));
+      rows[0].times.push_back(seconds_since(t0));
       rows[0].its.push_back(a.iterations);
       rows[0].best.push_back(a.best);
       t0 = Clock::now();
       opt::RunRecord a6 = opt::levenberg_marquardt(res, M, box, x0, {.ftol = 1e-6, .xtol = 1e-8});
-      rows[3].times.push_back(since(t0));
+      rows[3].times.push_back(seconds_since(t0));
       rows[3].its.push_back(a6.iterations);
       rows[3].best.push_back(a6.best);
       t0 = Clock::now();
       opt::RunRecord b = opt::levenberg_marquardt_eigen(res, M, box, x0, {});
-      rows[1].times.push_back(since(t0));
+      rows[1].times.push_back(seconds_since(t0));
       rows[1].its.push_back(b.iterations);
       rows[1].best.push_back(b.best);
 #if CIDER_HAVE_TINY_SOLVER
@@ -182,7 +182,7 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
       }
       t0 = Clock::now();
       auto summary = solver.Solve(f, &x);
-      rows[2].times.push_back(since(t0));
+      rows[2].times.push_back(seconds_since(t0));
       rows[2].its.push_back(summary.iterations);
       // Unbounded: a result outside the box is not a solution of the bounded problem.
       bool inside = true;
@@ -221,7 +221,7 @@ void surface(std::ostream& os, const FitBenchOptions& o) {
   auto t_gen = Clock::now();
   SyntheticSurface s = synthetic_surface(o.grid, o.grid, 2, 0.0, 1);
   std::snprintf(buf, sizeof buf, "\n## Surface: %d x %d synthetic texels (2-lobe glaze, noise-free, rig-like directions; %.2f s to make)\n\n",
-                o.grid, o.grid, since(t_gen));
+                o.grid, o.grid, seconds_since(t_gen));
   os << buf;
   os << "| method:preset | model | wall (s) | median time/texel (ms) | median evaluations/texel | median BRDF rel. error | texels < 1e-3 | median rms |\n"
         "|---|---|---|---|---|---|---|---|\n";
@@ -232,7 +232,7 @@ void surface(std::ostream& os, const FitBenchOptions& o) {
     FitSettings fs = preset(run.substr(colon + 1), m);
     auto t0 = Clock::now();
     std::vector<TexelFit> fits = fit_texels(s.texels, fs);
-    double wall = since(t0);
+    double wall = seconds_since(t0);
     std::vector<double> times, evals, errs, rms;
     int good = 0;
     for (size_t i = 0; i < fits.size(); ++i) {

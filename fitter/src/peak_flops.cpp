@@ -3,6 +3,8 @@
 #include <chrono>
 #include <cstdint>
 
+#include "cider/files.h"
+
 namespace cider::fit {
 
 double measure_peak_gflops(double seconds) {
@@ -29,7 +31,7 @@ double measure_peak_gflops(double seconds) {
     for (int r = 0; r < 100000; ++r)
       for (int c = 0; c < kChains; ++c) acc[c] = acc[c] * mul + add;  // contracted to FMA
     iters += 100000;
-    elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    elapsed = seconds_since(t0);
   }
   volatile double sink = 0;
   for (int c = 0; c < kChains; ++c)

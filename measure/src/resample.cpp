@@ -157,31 +157,6 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
 
   std::vector<std::vector<fit::SampleRecord>> samples(texels.size());
   const double eps = scene->ray_epsilon();
-  auto occluded = [&](const Vec3& org, const Vec3& dir, double tfar) {
-    RTCIntersectContext ctx;
-    rtcInitIntersectContext(&ctx);
-    RTCRay r;
-    r.org_x = float(org.x); r.org_y = float(org.y); r.org_z = float(org.z);
-    r.dir_x = float(dir.x); r.dir_y = float(dir.y); r.dir_z = float(dir.z);
-    r.tnear = 0; r.tfar = float(tfar); r.time = 0; r.mask = 0xFFFFFFFFu; r.id = 0; r.flags = 0;
-    rtcOccluded1(scene->embree(), &ctx, &r);
-    return r.tfar < 0;
-  };
-  auto first_hit = [&](const Vec3& org, const Vec3& dir, SurfacePoint& sp) {
-    RTCIntersectContext ctx;
-    rtcInitIntersectContext(&ctx);
-    RTCRayHit rh;
-    rh.ray.org_x = float(org.x); rh.ray.org_y = float(org.y); rh.ray.org_z = float(org.z);
-    rh.ray.dir_x = float(dir.x); rh.ray.dir_y = float(dir.y); rh.ray.dir_z = float(dir.z);
-    rh.ray.tnear = 0; rh.ray.tfar = INFINITY; rh.ray.time = 0; rh.ray.mask = 0xFFFFFFFFu; rh.ray.id = 0; rh.ray.flags = 0;
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    rtcIntersect1(scene->embree(), &ctx, &rh);
-    if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
-    sp = scene->surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
-    return true;
-  };
-
   const json& views = manifest.at("views");
   const json& captures = manifest.at("captures");
   bool show = o.progress && isatty(fileno(stderr));
@@ -221,16 +196,15 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
       double u = px->x, vv = px->y;
       int x0 = int(std::floor(u)), y0 = int(std::floor(vv));
       if (x0 < 1 || y0 < 1 || x0 + 2 >= cam.K.width || y0 + 2 >= cam.K.height) return;
-      if (occluded(t.position + t.ng * eps, wo, dist - 2 * eps)) return;
+      if (scene->occluded(t.position + t.ng * eps, wo, dist - 2 * eps)) return;
       Seen s{uint32_t(i), u, vv, t.frame.to_local(wo), {}, {}};
       const double tol = 3.0 * dist / cam.K.fx;  // three pixel footprints
       const double cx[4] = {x0 - 0.5, x0 + 1.5, x0 - 0.5, x0 + 1.5}, cy[4] = {y0 - 0.5, y0 - 0.5, y0 + 1.5, y0 + 1.5};
       for (int c = 0; c < 4; ++c) {
-        SurfacePoint sp;
-        if (!first_hit(eye, cam.ray_direction(cx[c], cy[c]), sp)) return;
-        if (sp.surface_id != t.surface_id || std::abs(glm::dot(sp.p - t.position, t.ng)) > tol) return;
-        s.corner[c] = sp.p;
-        s.corner_ng[c] = sp.ng;
+        const auto sp = scene->intersect(eye, cam.ray_direction(cx[c], cy[c]));
+        if (!sp || sp->surface_id != t.surface_id || std::abs(glm::dot(sp->p - t.position, t.ng)) > tol) return;
+        s.corner[c] = sp->p;
+        s.corner_ng[c] = sp->ng;
       }
       seen_all[i] = s;
       ok[i] = 1;
@@ -263,13 +237,13 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
         Vec3 wi = d / dist;
         double cos_i = glm::dot(wi, t.frame.n);
         if (glm::dot(wi, t.ng) <= 0 || cos_i < o.min_cos) return void(why[k] = 1);
-        if (occluded(t.position + t.ng * eps, wi, dist - 2 * eps)) return void(why[k] = 2);
+        if (scene->occluded(t.position + t.ng * eps, wi, dist - 2 * eps)) return void(why[k] = 2);
         if (o.shadow_boundaries)
           for (int c = 0; c < 4; ++c) {
             Vec3 dc = L - s.corner[c];
             double lc = glm::length(dc);
             Vec3 side = s.corner_ng[c] * (glm::dot(s.corner_ng[c], dc) >= 0 ? eps : -eps);
-            if (occluded(s.corner[c] + side, dc / lc, lc - 2 * eps)) return void(why[k] = 3);
+            if (scene->occluded(s.corner[c] + side, dc / lc, lc - 2 * eps)) return void(why[k] = 3);
           }
         double rgb[3];
         if (!bilinear(img, s.u, s.v, saturation, rgb, image_path)) return void(why[k] = 4);

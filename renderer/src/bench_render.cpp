@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cstdio>
 
+#include "cider/files.h"
 #include "cider/integrator.h"
 
 namespace cider {
@@ -13,7 +14,7 @@ double best_time(int repeats, F&& f) {
   for (int r = 0; r < repeats; ++r) {
     auto t0 = std::chrono::steady_clock::now();
     f();
-    best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    best = std::min(best, seconds_since(t0));
   }
   return best;
 }

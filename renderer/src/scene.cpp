@@ -314,6 +314,36 @@ void Scene::build(const std::string& source) {
   eps_ = 1e-5 * std::max(extent, 1e-3);
 }
 
+namespace {
+RTCRay make_ray(const Vec3& o, const Vec3& d, double tfar) {
+  RTCRay r;
+  r.org_x = float(o.x); r.org_y = float(o.y); r.org_z = float(o.z);
+  r.dir_x = float(d.x); r.dir_y = float(d.y); r.dir_z = float(d.z);
+  r.tnear = 0; r.tfar = float(tfar); r.time = 0; r.mask = 0xFFFFFFFFu; r.id = 0; r.flags = 0;
+  return r;
+}
+}  // namespace
+
+bool Scene::occluded(const Vec3& org, const Vec3& dir, double tfar) const {
+  RTCIntersectContext ctx;
+  rtcInitIntersectContext(&ctx);
+  RTCRay r = make_ray(org, dir, tfar);
+  rtcOccluded1(scene_, &ctx, &r);
+  return r.tfar < 0;
+}
+
+std::optional<SurfacePoint> Scene::intersect(const Vec3& org, const Vec3& dir) const {
+  RTCIntersectContext ctx;
+  rtcInitIntersectContext(&ctx);
+  RTCRayHit rh;
+  rh.ray = make_ray(org, dir, INFINITY);
+  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  rtcIntersect1(scene_, &ctx, &rh);
+  if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return std::nullopt;
+  return surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
+}
+
 SurfacePoint Scene::surface_point(unsigned geom_id, unsigned prim_id, float bu, float bv,
                                   const Vec3& ray_dir) const {
   const Mesh& m = meshes_[geom_id];

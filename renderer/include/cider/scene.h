@@ -5,6 +5,7 @@
 #include <glm/glm.hpp>
 
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -59,6 +60,12 @@ class Scene {
   // Surface attributes at an Embree hit. `ray_dir` is the ray's direction (world).
   SurfacePoint surface_point(unsigned geom_id, unsigned prim_id, float bu, float bv,
                              const Vec3& ray_dir) const;
+
+  // Single rays for the measurement stages and tests (the integrator casts through its own
+  // counting tracer). `occluded`: is anything hit within (0, tfar)? `intersect`: the closest
+  // hit, as a SurfacePoint oriented to the ray.
+  bool occluded(const Vec3& org, const Vec3& dir, double tfar) const;
+  std::optional<SurfacePoint> intersect(const Vec3& org, const Vec3& dir) const;
 
   // Robust ray-origin offset for a point on a surface of this scene, in metres: rays leave
   // from p + offset * n on the side they travel to, so they cannot re-hit their own triangle.
