@@ -3,7 +3,10 @@
 // `scenes_up_to_date` regenerates them and compares bytes.
 //
 //   cider_make_scenes OUT_DIR
+#include <OpenImageIO/imageio.h>
+
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -106,10 +109,48 @@ std::vector<MeshData> make_cube(double side) {
   return faces;
 }
 
+// The figurine's glaze detail the scanned mesh misses: a tangent-space normal map of a bump
+// height field over the UV atlas. The map stores n = normalize(-gx, -gy, 1) with (gx, gy)
+// the field's slope along the tangent (+u) and bitangent (+v):
+//   h(u, v) = a1 sin(2 pi 8 u) sin(2 pi 6 v) + a2 sin(2 pi (5 u + 4 v) + 1)
+//   gx = dh/du, gy = dh/dv, with 2 pi 8 a1 = 0.10 and 2 pi 5 a2 = 0.06,
+// so tilts reach about 9 degrees. Periodic in u (seamless at the UV seam); 16-bit RGB.
+struct NormalImage {
+  int width, height;
+  std::vector<uint16_t> rgb;
+};
+NormalImage make_figurine_normal_map(int w, int h) {
+  NormalImage img{w, h, std::vector<uint16_t>(size_t(w) * h * 3)};
+  const double a1 = 0.10 / (2 * kPi * 8), a2 = 0.06 / (2 * kPi * 5);
+  for (int j = 0; j < h; ++j)
+    for (int i = 0; i < w; ++i) {
+      double u = (i + 0.5) / w, v = (j + 0.5) / h;
+      double U = 2 * kPi * 8 * u, V = 2 * kPi * 6 * v, W = 2 * kPi * (5 * u + 4 * v) + 1;
+      double gx = a1 * 2 * kPi * 8 * std::cos(U) * std::sin(V) + a2 * 2 * kPi * 5 * std::cos(W);
+      double gy = a1 * 2 * kPi * 6 * std::sin(U) * std::cos(V) + a2 * 2 * kPi * 4 * std::cos(W);
+      V3 n = normalize({-gx, -gy, 1.0});
+      const double c[3] = {n.x, n.y, n.z};
+      for (int k = 0; k < 3; ++k)
+        img.rgb[3 * (size_t(j) * w + i) + k] = uint16_t(std::lround((c[k] * 0.5 + 0.5) * 65535.0));
+    }
+  return img;
+}
+
+void write_png16(const std::filesystem::path& path, const NormalImage& img) {
+  auto out = OIIO::ImageOutput::create(path.string());
+  OIIO::ImageSpec spec(img.width, img.height, 3, OIIO::TypeDesc::UINT16);
+  if (!out || !out->open(path.string(), spec) || !out->write_image(OIIO::TypeDesc::UINT16, img.rgb.data()) ||
+      !out->close()) {
+    std::fprintf(stderr, "cannot write %s\n", path.string().c_str());
+    std::exit(1);
+  }
+}
+
 // Writes meshes (one glTF mesh with one primitive each, one node each) and materials.
+// `textures` (optional): glTF "images", "samplers" and "textures" arrays, merged as given.
 void write_gltf(const std::filesystem::path& path, const std::vector<MeshData>& meshes,
                 const std::vector<std::string>& names, const std::vector<int>& material_of, const json& materials,
-                const std::string& description) {
+                const std::string& description, const json& textures = json::object()) {
   std::string bin_name = path.stem().string() + ".bin";
   std::vector<unsigned char> bin;
   json views = json::array(), accessors = json::array(), gmeshes = json::array(), nodes = json::array();
@@ -156,6 +197,7 @@ void write_gltf(const std::filesystem::path& path, const std::vector<MeshData>& 
             {"buffers", {{{"uri", bin_name}, {"byteLength", bin.size()}}}},
             {"bufferViews", views},
             {"accessors", accessors}};
+  g.update(textures);
   std::ofstream(path) << g.dump(1) << "\n";
   std::ofstream(path.parent_path() / bin_name, std::ios::binary).write(reinterpret_cast<const char*>(bin.data()), bin.size());
 }
@@ -182,9 +224,16 @@ int main(int argc, char** argv) {
   json iron = {{"rho_d", {0.35, 0.20, 0.10}}, {"lobes", {phong_like_lobe(0.08, 8.0), phong_like_lobe(0.20, 150.0)}}};
   json glaze = celadon;
   glaze["field"] = {{"type", "uv_waves"}, {"alt", iron}, {"frequency", {3.0, 2.0}}, {"phase", {0.0, 0.1}}, {"sharpness", 0.35}};
-  write_gltf(out / "figurine.gltf", {make_figurine(128, 96)}, {"figurine"}, {0},
-             json::array({material("glaze", glaze, {0.42, 0.55, 0.45})}),
-             "Glazed-ceramic figurine: twisted grooved gourd, 10 cm, Lambert + 2 Lafortune lobes varying over uv");
+  json glaze_material = material("glaze", glaze, {0.42, 0.55, 0.45});
+  glaze_material["normalTexture"] = {{"index", 0}, {"texCoord", 0}, {"scale", 1.0}};
+  write_png16(out / "figurine_normal.png", make_figurine_normal_map(512, 384));
+  json figurine_textures = {{"images", {{{"uri", "figurine_normal.png"}, {"name", "glaze bumps"}}}},
+                            {"samplers", {{{"wrapS", 10497}, {"wrapT", 33071}}}},  // REPEAT in u, CLAMP in v
+                            {"textures", {{{"source", 0}, {"sampler", 0}}}}};
+  write_gltf(out / "figurine.gltf", {make_figurine(128, 96)}, {"figurine"}, {0}, json::array({glaze_material}),
+             "Glazed-ceramic figurine: twisted grooved gourd, 10 cm, Lambert + 2 Lafortune lobes varying over uv, "
+             "bump detail in a normal map (up to ~9 degrees) that the mesh does not have",
+             figurine_textures);
 
   // Calibration cube: matte paper with a black checker inset on each face; each face has
   // its own board size so that faces (and their orientation) can be told apart.

@@ -3,6 +3,7 @@
 // re-render with the true reflectance must reproduce the capture exactly, CIDER's must come
 // close), with re-runs that do no work and an interrupted fit that resumes.
 #include <gtest/gtest.h>
+#include <OpenImageIO/imageio.h>
 
 #include <cmath>
 #include <filesystem>
@@ -321,4 +322,48 @@ TEST(Eval, SeveralFitsInOnePassEqualOneAtATime) {
   }
   // The two fits fit different texels, so their scored pixels differ.
   EXPECT_NE(together[0]["pixels"]["scored"], together[1]["pixels"]["scored"]);
+}
+
+// The tiny ball with fine normal detail in a glTF normal map: the resampler sees the mesh
+// normals only, and co-estimating the normal recovers the detail (the fitted normals end
+// much closer to the true shading normals than the mesh's) and fits the captures better.
+TEST(Pipeline, NormalCoEstimationRecoversNormalMapDetail) {
+  const fs::path dir = test::temp_dir("eval_normal_map");
+  Mesh ball = test::uv_sphere_mesh({0, 0.05, 0}, 0.03, 48, 96);
+  const std::string scene = (dir / "ball.gltf").string();
+  test::write_gltf(scene, {ball}, {tiny_material()});
+  // A smooth tilt field, about 10 degrees: n_ts = normalize(gx, gy, 1) in 8-bit RGB.
+  const int W = 64, H = 64;
+  std::vector<unsigned char> px(size_t(W) * H * 3);
+  for (int j = 0; j < H; ++j)
+    for (int i = 0; i < W; ++i) {
+      const double u = (i + 0.5) / W, v = (j + 0.5) / H;
+      const Vec3 n = glm::normalize(Vec3(0.18 * std::sin(2 * test::kPi * u), 0.12 * std::cos(2 * test::kPi * 2 * v), 1.0));
+      for (int c = 0; c < 3; ++c) px[3 * (size_t(j) * W + i) + c] = (unsigned char)std::lround((n[c] * 0.5 + 0.5) * 255);
+    }
+  {
+    auto out = OIIO::ImageOutput::create((dir / "bumps.png").string());
+    ASSERT_TRUE(out && out->open((dir / "bumps.png").string(), OIIO::ImageSpec(W, H, 3, OIIO::TypeDesc::UINT8)));
+    ASSERT_TRUE(out->write_image(OIIO::TypeDesc::UINT8, px.data()) && out->close());
+  }
+  json g = json::parse(std::ifstream(scene));
+  g["images"] = {{{"uri", "bumps.png"}}};
+  g["textures"] = {{{"source", 0}}};
+  g["materials"][0]["normalTexture"] = {{"index", 0}};
+  std::ofstream(scene) << g.dump(1);
+
+  PipelineOptions o = tiny_options((dir / "run").string());
+  o.scene = scene;
+  o.methods = {MethodSpec::parse("cider:fast"), MethodSpec::parse("cider:fast+normals")};
+  run_pipeline(o);
+  const json plain = json::parse(std::ifstream(dir / "run" / "eval-cider-fast" / "eval.json"))["summary"];
+  const json fitted = json::parse(std::ifstream(dir / "run" / "eval-cider-fast+normals" / "eval.json"))["summary"];
+  // Without co-estimation the normal error is the detail itself (the mesh normal's angle to
+  // the shading normal); with it, the detail is mostly recovered.
+  const double mesh_err = plain["normal_error_deg"].get<double>(), fit_err = fitted["normal_error_deg"].get<double>();
+  std::fprintf(stderr, "normal map ball: median normal error %.2f deg (mesh) -> %.2f deg (fitted); PSNR train %.2f -> %.2f dB\n",
+               mesh_err, fit_err, plain["psnr_train_db"].get<double>(), fitted["psnr_train_db"].get<double>());
+  EXPECT_GT(mesh_err, 3.0);
+  EXPECT_LT(fit_err, 0.3 * mesh_err);
+  EXPECT_GT(fitted["psnr_train_db"].get<double>(), plain["psnr_train_db"].get<double>() + 3.0);
 }

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <limits>
 #include <random>
 
 #include "cider/error.h"
@@ -54,7 +55,11 @@ TEST(FitModel, ObjectiveIsEquationSeven) {
       for (size_t j = 0; j < t.size(); ++j) {
         double wi[3] = {t.wix[j], t.wiy[j], t.wiz[j]}, wo[3] = {t.wox[j], t.woy[j], t.woz[j]};
         auto f = eval_brdf(p, wi, wo);
-        e += std::pow(t.r[j] - f[0], 2) + std::pow(t.g[j] - f[1], 2) + std::pow(t.b[j] - f[2], 2);
+        // With a co-estimated normal n' the samples, divided by the irradiance at the given
+        // normal (z), are predicted as f times cos(n', wi) / cos(z, wi).
+        const auto n = p.normal_local();
+        const double ratio = normals ? (n[0] * wi[0] + n[1] * wi[1] + n[2] * wi[2]) / wi[2] : 1.0;
+        e += std::pow(t.r[j] - ratio * f[0], 2) + std::pow(t.g[j] - ratio * f[1], 2) + std::pow(t.b[j] - ratio * f[2], 2);
       }
       EXPECT_NEAR(obj.value(x.data()), e, 1e-9 * e) << "normals " << normals;
     }
@@ -66,9 +71,14 @@ TEST(FitModel, ObjectiveIsEquationSeven) {
 }
 
 TEST(FitModel, ProjectedDiffuseIsTheLeastSquaresRho) {
+  for (bool normals : {false, true}) {
   Params truth = ceramic_truth(0.6);
+  if (normals) {  // a tilted normal: the irradiance ratio weights the projection
+    truth.normal_a = 0.08;
+    truth.normal_b = 0.05;
+  }
   TexelData t = figurine_texel(truth);
-  ModelSpec full{.lobes = 2}, proj{.lobes = 2, .project_diffuse = true};
+  ModelSpec full{.lobes = 2, .normals = normals}, proj{.lobes = 2, .normals = normals, .project_diffuse = true};
   std::vector<double> xf(full.dim()), xp(proj.dim());
   pack(full, truth, xf.data());
   pack(proj, truth, xp.data());
@@ -90,20 +100,28 @@ TEST(FitModel, ProjectedDiffuseIsTheLeastSquaresRho) {
       EXPECT_GT(of.value(x2.data()), e_at);
     }
   }
+  }
 }
 
 TEST(FitModel, JacobianMatchesFiniteDifferences) {
   Params truth = ceramic_truth(0.4);
   TexelData t = figurine_texel(truth, 0.02);
   std::mt19937_64 g(7);
-  for (int lobes : {1, 2}) {
-    ModelSpec m{.lobes = lobes};
+  for (int lobes : {1, 2})
+  for (bool normals : {false, true}) {
+    ModelSpec m{.lobes = lobes, .normals = normals};
     Objective obj(t, m);
     const int D = m.dim(), M = 3 * int(t.size());
     for (int trial = 0; trial < 5; ++trial) {
-      // Points near the truth, where lobes are active on many samples.
+      // Points near the truth, where lobes are active on many samples; with normals, a
+      // tilted normal (the frame derivatives are not trivial at a = b = 0 only).
       std::vector<double> x(D);
-      pack(m, truth, x.data());
+      Params at = truth;
+      if (normals) {
+        at.normal_a = 0.06;
+        at.normal_b = -0.04;
+      }
+      pack(m, at, x.data());
       std::normal_distribution<double> N(0, 0.02);
       for (double& v : x) v += N(g);
       std::vector<double> r(M), J(size_t(M) * D), rp(M), rm(M);
@@ -120,10 +138,15 @@ TEST(FitModel, JacobianMatchesFiniteDifferences) {
         for (int i = 0; i < M; ++i) scale = std::max(scale, std::abs(J[size_t(i) * D + col]));
         for (int i = 0; i < M; ++i) {
           double fd = (rp[i] - rm[i]) / (2 * h);
-          worst = std::max(worst, std::abs(fd - J[size_t(i) * D + col]) / std::max(scale, 1e-8));
+          // Relative to the column's scale, above the difference quotient's own rounding
+          // floor (a few ulps of the residual over 2h): a nearly inactive lobe column holds
+          // values near that floor.
+          double floor = 8 * std::numeric_limits<double>::epsilon() * std::max(1.0, std::abs(r[i])) / (2 * h);
+          double e = std::max(0.0, std::abs(fd - J[size_t(i) * D + col]) - floor) / std::max(scale, 1e-8);
+          worst = std::max(worst, e);
         }
       }
-      EXPECT_LT(worst, 1e-5) << "lobes " << lobes;
+      EXPECT_LT(worst, 1e-5) << "lobes " << lobes << " normals " << normals;
     }
   }
 }

@@ -109,8 +109,54 @@ TEST(SceneFiles, BundledScenesAreTheGeneratorsOutput) {
   fs::path dir = test::temp_dir("scenes");
   std::string cmd = std::string(CIDER_MAKE_SCENES) + " " + dir.string();
   ASSERT_EQ(std::system(cmd.c_str()), 0);
-  for (const char* f : {"figurine.gltf", "figurine.bin", "calibration_cube.gltf", "calibration_cube.bin"})
+  for (const char* f : {"figurine.gltf", "figurine.bin", "figurine_normal.png", "calibration_cube.gltf", "calibration_cube.bin"})
     EXPECT_EQ(slurp(dir / f), slurp(fs::path("scenes") / f)) << f << " differs: rerun cider_make_scenes scenes";
+}
+
+// The figurine's normal map, decoded by the loader and applied in the mesh's tangent frame,
+// against the height field it was generated from (make_scenes.cpp): a check of the 16-bit
+// decode, the image orientation (row 0 at v = 0), the wrap and the tangent-space mapping.
+TEST(SceneFiles, NormalMapPerturbsShadingNotTheMesh) {
+  auto fig = Scene::load_gltf("scenes/figurine.gltf");
+  ASSERT_TRUE(fig->has_normal_maps());
+  const double kPi = 3.14159265358979323846;
+  const double a1 = 0.10 / (2 * kPi * 8), a2 = 0.06 / (2 * kPi * 5);
+  double worst = 0, max_tilt = 0;
+  const Mesh& m = fig->meshes()[0];
+  for (size_t prim = 7; prim < m.triangle_count(); prim += 97) {
+    SurfacePoint sp = fig->surface_point(0, unsigned(prim), 0.3f, 0.3f, Vec3(0.0));
+    double u = sp.uv.x, v = sp.uv.y;
+    if (v < 0.01 || v > 0.99) continue;  // clamped rows at the poles
+    double U = 2 * kPi * 8 * u, V = 2 * kPi * 6 * v, W = 2 * kPi * (5 * u + 4 * v) + 1;
+    double gx = a1 * 2 * kPi * 8 * std::cos(U) * std::sin(V) + a2 * 2 * kPi * 5 * std::cos(W);
+    double gy = a1 * 2 * kPi * 6 * std::sin(U) * std::cos(V) + a2 * 2 * kPi * 4 * std::cos(W);
+    const Frame& f = sp.mesh_frame;
+    Vec3 expect = glm::normalize(-gx * f.t - gy * f.b + f.n);
+    double err = std::acos(std::min(1.0, glm::dot(expect, sp.shading.n))) * 180 / kPi;
+    worst = std::max(worst, err);
+    max_tilt = std::max(max_tilt, std::acos(std::min(1.0, glm::dot(f.n, sp.shading.n))) * 180 / kPi);
+    // The mesh frame is the interpolated normal alone; the shading frame stays orthonormal.
+    EXPECT_NEAR(glm::length(sp.shading.n), 1.0, 1e-12);
+    EXPECT_NEAR(glm::dot(sp.shading.n, sp.shading.t), 0.0, 1e-12);
+  }
+  EXPECT_LT(worst, 0.05) << "degrees";
+  EXPECT_GT(max_tilt, 5.0) << "the detail should be visible";
+  EXPECT_LT(max_tilt, 10.0);
+}
+
+TEST(SceneFiles, MissingOrMalformedNormalMapIsAClearError) {
+  fs::path dir = test::temp_dir("normal_map");
+  for (const char* f : {"figurine.gltf", "figurine.bin"}) fs::copy_file(fs::path("scenes") / f, dir / f);
+  // Missing image.
+  try {
+    Scene::load_gltf((dir / "figurine.gltf").string());
+    FAIL() << "missing normal map accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("figurine.gltf"), std::string::npos) << e.what();
+  }
+  // Not an image.
+  std::ofstream(dir / "figurine_normal.png") << "not a png";
+  EXPECT_THROW(Scene::load_gltf((dir / "figurine.gltf").string()), Error);
 }
 
 TEST(SceneFiles, MeshesWithAndWithoutUvAndTangentsLoad) {

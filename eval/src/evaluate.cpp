@@ -257,7 +257,8 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     }
     e.group = int(g);
   }
-  const bool normals_noisy = sf.header.value("normal_noise_deg", 0.0) > 0;
+  // Normal error applies where the resampler's normals are not the true ones.
+  const bool normals_noisy = sf.header.contains("true_normals");
   const double seconds_truth = seconds_since(t_truth);
 
   // Every view once: its truth layers and captures are read once, the ceiling rendered once

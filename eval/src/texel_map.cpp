@@ -33,12 +33,13 @@ fit::Params to_params(const Lafortune& l) {
   return p;
 }
 
-std::vector<Vec3> true_normals(const fit::SamplesFile& f) {
+namespace {
+std::vector<Vec3> header_normals(const fit::SamplesFile& f, const char* key) {
   std::vector<Vec3> out(f.texels.size());
-  const auto it = f.header.find("true_normals");
+  const auto it = f.header.find(key);
   if (it != f.header.end()) {
     if (!it->is_array() || it->size() != f.texels.size())
-      throw Error("samples header", "true_normals must hold one normal per texel");
+      throw Error("samples header", std::string(key) + " must hold one normal per texel");
     for (size_t i = 0; i < out.size(); ++i)
       out[i] = glm::normalize(Vec3((*it)[i][0].get<double>(), (*it)[i][1].get<double>(), (*it)[i][2].get<double>()));
   } else {
@@ -46,6 +47,10 @@ std::vector<Vec3> true_normals(const fit::SamplesFile& f) {
   }
   return out;
 }
+}  // namespace
+
+std::vector<Vec3> true_normals(const fit::SamplesFile& f) { return header_normals(f, "true_normals"); }
+std::vector<Vec3> mesh_normals(const fit::SamplesFile& f) { return header_normals(f, "mesh_normals"); }
 
 Frame texel_frame(const fit::TexelRecord& r) {
   return Frame::from_normal_tangent(glm::normalize(vec(r.normal)), vec(r.tangent));
@@ -60,7 +65,7 @@ std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::S
   if (fit.texels.size() != f.texels.size())
     throw Error("fit", "holds " + std::to_string(fit.texels.size()) + " texels but the samples file " +
                            std::to_string(f.texels.size()));
-  std::vector<Vec3> truth = true_normals(f);
+  std::vector<Vec3> mesh = mesh_normals(f);
   std::vector<TexelShading> out(f.texels.size());
   for (size_t i = 0; i < out.size(); ++i) {
     const fit::TexelFit& t = fit.texels[i];
@@ -68,8 +73,8 @@ std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::S
     out[i].valid = true;
     out[i].brdf = to_lafortune(t.params);
     Vec3 used = fitted_normal(f.texels[i], t.params);
-    // The minimal rotation from the true normal to the used one (identity when they agree).
-    out[i].rotation = glm::mat3_cast(glm::rotation(truth[i], used));
+    // The minimal rotation from the mesh normal to the used one (identity when they agree).
+    out[i].rotation = glm::mat3_cast(glm::rotation(mesh[i], used));
   }
   return out;
 }
@@ -82,6 +87,7 @@ std::vector<TexelShading> truth_shading(const fit::SamplesFile& f, const Scene& 
       throw Error("samples file", "texel " + std::to_string(r.id) + " names surface " + std::to_string(r.surface_id) +
                                       ", which the capture's scene does not have");
     out[i].valid = i < valid.size() && valid[i];
+    out[i].scene_frame = true;
     const Mesh& m = scene.meshes()[size_t(r.surface_id)];
     out[i].brdf = scene.materials()[size_t(m.material)].at(Vec2(r.uv[0], r.uv[1]));
   }
@@ -170,9 +176,10 @@ void TexelMap::shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) co
   }
   const TexelShading& t = shading_[size_t(i)];
   brdf = t.brdf;
-  shading.t = t.rotation * shading.t;
-  shading.b = t.rotation * shading.b;
-  shading.n = t.rotation * shading.n;
+  if (t.scene_frame) return;
+  shading.t = t.rotation * sp.mesh_frame.t;
+  shading.b = t.rotation * sp.mesh_frame.b;
+  shading.n = t.rotation * sp.mesh_frame.n;
 }
 
 }  // namespace cider::eval

@@ -26,6 +26,39 @@ void rotated_frame(double a, double b, double f[9]) {
   std::copy(v, v + 9, f);
 }
 
+// d f / d a and d f / d b of rotated_frame (same layout), analytically: with
+// s = |(a, b, 1)|, dn'/da = (e_x - n'_x n') / s, dn'/db = (e_y - n'_y n') / s; for
+// u = e_x - n'_x n', t' = u / |u|, dt' = (du - t' (t' . du)) / |u|; b' = n' x t'.
+void rotated_frame_derivatives(double a, double b, double da[9], double db[9]) {
+  using V = std::array<double, 3>;
+  auto dot = [](const V& x, const V& y) { return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]; };
+  auto cross = [](const V& x, const V& y) {
+    return V{x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]};
+  };
+  const double s = std::sqrt(a * a + b * b + 1.0);
+  const V n{a / s, b / s, 1.0 / s};
+  const V u{1 - n[0] * n[0], -n[0] * n[1], -n[0] * n[2]};
+  const double ul = std::sqrt(dot(u, u));
+  const V t{u[0] / ul, u[1] / ul, u[2] / ul};
+  for (int which = 0; which < 2; ++which) {
+    const int axis = which;  // e_x for a, e_y for b
+    V dn;
+    for (int c = 0; c < 3; ++c) dn[c] = ((c == axis ? 1.0 : 0.0) - n[axis] * n[c]) / s;
+    V du;
+    for (int c = 0; c < 3; ++c) du[c] = -dn[0] * n[c] - n[0] * dn[c];
+    const double tdu = dot(t, du);
+    V dt;
+    for (int c = 0; c < 3; ++c) dt[c] = (du[c] - t[c] * tdu) / ul;
+    const V c1 = cross(dn, t), c2 = cross(n, dt);
+    double* out = which == 0 ? da : db;
+    for (int c = 0; c < 3; ++c) {
+      out[c] = dt[c];
+      out[3 + c] = c1[c] + c2[c];
+      out[6 + c] = dn[c];
+    }
+  }
+}
+
 kernels::Lobes kernel_lobes(const Params& p) {
   kernels::Lobes l;
   l.count = p.lobes;
@@ -162,6 +195,14 @@ std::array<double, 3> eval_brdf(const Params& p, const double wi_in[3], const do
   return {p.rho[0] * kInvPi + s, p.rho[1] * kInvPi + s, p.rho[2] * kInvPi + s};
 }
 
+std::array<double, 3> predict_sample(const Params& p, const double wi[3], const double wo[3]) {
+  auto f = eval_brdf(p, wi, wo);
+  if (p.normal_a == 0 && p.normal_b == 0) return f;
+  const auto n = p.normal_local();
+  const double ratio = (n[0] * wi[0] + n[1] * wi[1] + n[2] * wi[2]) / wi[2];
+  return {f[0] * ratio, f[1] * ratio, f[2] * ratio};
+}
+
 Objective::Objective(const TexelData& t, ModelSpec m) : spec_(m), n_(t.size()), t_(t) {
   px_.resize(n_);
   py_.resize(n_);
@@ -207,20 +248,36 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
     value(x, p.rho.data());
     --evals_;
   }
-  double f[9];
+  double f[9], fa[9], fb[9];
   rotated_frame(p.normal_a, p.normal_b, f);
+  if (jac && spec_.normals) rotated_frame_derivatives(p.normal_a, p.normal_b, fa, fb);
   for (size_t j = 0; j < n_; ++j) {
     double px = px_[j], py = py_[j], pz = pz_[j], v = 1.0;
+    // d(wi'_q wo'_q)/da and /db per axis q, for the normal columns.
+    double dpa[3] = {0, 0, 0}, dpb[3] = {0, 0, 0}, dva = 0, dvb = 0;
     if (spec_.normals) {
+      const double wi0[3] = {t_.wix[j], t_.wiy[j], t_.wiz[j]}, wo0[3] = {t_.wox[j], t_.woy[j], t_.woz[j]};
+      auto row = [](const double* m, int q, const double w[3]) { return m[3 * q] * w[0] + m[3 * q + 1] * w[1] + m[3 * q + 2] * w[2]; };
       double wi[3], wo[3];
-      for (int a = 0; a < 3; ++a) {
-        wi[a] = f[3 * a] * t_.wix[j] + f[3 * a + 1] * t_.wiy[j] + f[3 * a + 2] * t_.wiz[j];
-        wo[a] = f[3 * a] * t_.wox[j] + f[3 * a + 1] * t_.woy[j] + f[3 * a + 2] * t_.woz[j];
+      for (int q = 0; q < 3; ++q) {
+        wi[q] = row(f, q, wi0);
+        wo[q] = row(f, q, wo0);
       }
       px = wi[0] * wo[0];
       py = wi[1] * wo[1];
       pz = wi[2] * wo[2];
-      v = (wi[2] > 0 && wo[2] > 0) ? 1.0 : 0.0;
+      // The model's factor: 0 below the new horizon, else the irradiance ratio (the
+      // samples were divided by the irradiance at the given normal; objective_kernels.h).
+      const bool above = wi[2] > 0 && wo[2] > 0;
+      v = above ? wi[2] / wi0[2] : 0.0;
+      if (jac && above) {
+        for (int q = 0; q < 3; ++q) {
+          dpa[q] = row(fa, q, wi0) * wo[q] + wi[q] * row(fa, q, wo0);
+          dpb[q] = row(fb, q, wi0) * wo[q] + wi[q] * row(fb, q, wo0);
+        }
+        dva = row(fa, 2, wi0) / wi0[2];
+        dvb = row(fb, 2, wi0) / wi0[2];
+      }
     }
     double spec = 0;
     double lobe[kMaxLobes], base[kMaxLobes];
@@ -237,6 +294,10 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
       double* row = jac + (3 * j + c) * D;
       std::fill(row, row + D, 0.0);
       if (!spec_.project_diffuse) row[c] = -v * kInvPi;
+      if (spec_.normals) {  // the factor's own derivative times the whole BRDF
+        row[spec_.normal_offset()] = -dva * (p.rho[c] * kInvPi + spec);
+        row[spec_.normal_offset() + 1] = -dvb * (p.rho[c] * kInvPi + spec);
+      }
       for (int k = 0; k < p.lobes; ++k) {
         double* col = row + spec_.lobe_offset(k);
         const LobeParams& l = p.lobe[k];
@@ -248,13 +309,19 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
         col[1] = g * py / base[k];
         col[2] = g * pz / base[k];
         col[3] = g * std::log(base[k]);
+        if (spec_.normals) {
+          // d base / da = sum_q C_q d(wi'_q wo'_q)/da; the horizon test is piecewise
+          // constant (its derivative is zero almost everywhere).
+          double* nc = row + spec_.normal_offset();
+          nc[0] += g / base[k] * (l.cx * dpa[0] + l.cy * dpa[1] + l.cz * dpa[2]);
+          nc[1] += g / base[k] * (l.cx * dpb[0] + l.cy * dpb[1] + l.cz * dpb[2]);
+        }
       }
     }
   }
-  // Columns by central differences (step 1e-6): the normal offsets always, and the lobes
-  // that the peak bound scales at x (the analytic columns ignore the scaling's chain rule).
+  // Columns by central differences (step 1e-6): the lobes that the peak bound scales at x
+  // (the analytic columns ignore the scaling's chain rule).
   std::vector<int> fd_cols;
-  if (jac && spec_.normals) fd_cols = {spec_.normal_offset(), spec_.normal_offset() + 1};
   if (jac)
     for (int k = 0; k < spec_.lobes; ++k)
       if (beyond_peak(spec_, x, k))

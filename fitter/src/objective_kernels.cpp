@@ -28,7 +28,7 @@ template <int K>
 void lobe_sum_rotated_k(size_t n, const double* __restrict wix, const double* __restrict wiy,
                         const double* __restrict wiz, const double* __restrict wox, const double* __restrict woy,
                         const double* __restrict woz, const double* f, const Lobes& l, double log_cap,
-                        double* __restrict spec, double* __restrict valid) {
+                        double* __restrict spec, double* __restrict weight) {
   const double t0 = f[0], t1 = f[1], t2 = f[2], b0 = f[3], b1 = f[4], b2 = f[5], n0 = f[6], n1 = f[7], n2 = f[8];
 #pragma omp simd
   for (size_t j = 0; j < n; ++j) {
@@ -41,9 +41,10 @@ void lobe_sum_rotated_k(size_t n, const double* __restrict wix, const double* __
     double px = ix * ox, py = iy * oy, pz = iz * oz;
     double s = 0;
     for (int k = 0; k < K; ++k) s += lobe(l.cx[k] * px + l.cy[k] * py + l.cz[k] * pz, l.n[k], log_cap);
-    double v = (iz > 0 && oz > 0) ? 1.0 : 0.0;
-    spec[j] = s * v;
-    valid[j] = v;
+    // Zero below the new horizon, else the irradiance ratio cos(new normal) / cos(given).
+    double v = (iz > 0 && oz > 0) ? iz / wiz[j] : 0.0;
+    spec[j] = v > 0 ? s : 0.0;
+    weight[j] = v;
   }
 }
 
@@ -63,12 +64,12 @@ void lobe_sum(size_t n, const double* px, const double* py, const double* pz, co
 
 void lobe_sum_rotated(size_t n, const double* wix, const double* wiy, const double* wiz, const double* wox,
                       const double* woy, const double* woz, const double* frame, const Lobes& l, double log_cap,
-                      double* spec, double* valid) {
+                      double* spec, double* weight) {
   switch (l.count) {
-    case 0: return lobe_sum_rotated_k<0>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, valid);
-    case 1: return lobe_sum_rotated_k<1>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, valid);
-    case 2: return lobe_sum_rotated_k<2>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, valid);
-    default: return lobe_sum_rotated_k<3>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, valid);
+    case 0: return lobe_sum_rotated_k<0>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
+    case 1: return lobe_sum_rotated_k<1>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
+    case 2: return lobe_sum_rotated_k<2>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
+    default: return lobe_sum_rotated_k<3>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
   }
 }
 
@@ -97,16 +98,18 @@ double squared_error(size_t n, const double* __restrict r, const double* __restr
 double diffuse_projection(size_t n, const double* __restrict r, const double* __restrict g,
                           const double* __restrict b, const double* __restrict spec, const double* __restrict valid,
                           double* rho) {
-  double sr = 0, sg = 0, sb = 0, cnt = 0;
-#pragma omp simd reduction(+ : sr, sg, sb, cnt)
+  // Minimises sum_j (I_j - w_j (rho + s_j))^2: rho = sum w (I - w s) / sum w^2.
+  double sr = 0, sg = 0, sb = 0, ww = 0, cnt = 0;
+#pragma omp simd reduction(+ : sr, sg, sb, ww, cnt)
   for (size_t j = 0; j < n; ++j) {
-    double v = valid ? valid[j] : 1.0, s = spec[j];
+    double v = valid ? valid[j] : 1.0, s = v * spec[j];
     sr += v * (r[j] - s);
     sg += v * (g[j] - s);
     sb += v * (b[j] - s);
-    cnt += v;
+    ww += v * v;
+    cnt += v > 0 ? 1.0 : 0.0;
   }
-  double inv = cnt > 0 ? 1.0 / cnt : 0.0;
+  double inv = ww > 0 ? 1.0 / ww : 0.0;
   rho[0] = sr * inv;
   rho[1] = sg * inv;
   rho[2] = sb * inv;

@@ -16,19 +16,22 @@ void lobe_sum(size_t n, const double* px, const double* py, const double* pz, co
               double* spec);
 
 // The same with the normal replaced: directions are re-expressed in the frame (t, b, nrm)
-// (9 numbers, rows); valid[j] = 1 when both directions are above the new horizon, else 0
-// and spec[j] = 0.
+// (9 numbers, rows). weight[j] is the model's factor on the whole BRDF: 0 when a direction
+// is below the new horizon (and then spec[j] = 0), else the irradiance ratio
+// (wi . nrm) / wi.z, since the samples' reflectance was divided by the irradiance at the
+// given normal (wi.z > 0 in every sample).
 void lobe_sum_rotated(size_t n, const double* wix, const double* wiy, const double* wiz, const double* wox,
                       const double* woy, const double* woz, const double* frame, const Lobes& l, double log_cap,
-                      double* spec, double* valid);
+                      double* spec, double* weight);
 
-// Sum over samples of (I_c - valid (rho_c/pi + spec))^2 over the three channels; `valid`
-// may be null (all valid). rho_over_pi: 3 numbers.
+// Sum over samples of (I_c - w (rho_c/pi + spec))^2 over the three channels, w = valid[j];
+// `valid` may be null (all 1). rho_over_pi: 3 numbers.
 double squared_error(size_t n, const double* r, const double* g, const double* b, const double* spec,
                      const double* valid, const double* rho_over_pi);
 
-// Variable projection: per channel the mean over valid samples of I_c - spec (the least-
-// squares rho_c/pi given the lobes). Returns the number of valid samples.
+// Variable projection: per channel the least-squares rho_c/pi given the lobes and weights
+// (sum w (I_c - w spec) / sum w^2; the mean of I_c - spec when every w is 1). Returns the
+// number of samples with w > 0.
 double diffuse_projection(size_t n, const double* r, const double* g, const double* b, const double* spec,
                           const double* valid, double* rho_over_pi);
 

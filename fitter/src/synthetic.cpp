@@ -62,7 +62,7 @@ TexelData synthesize(const Params& truth, const std::vector<std::array<double, 6
   t.reserve(dirs.size());
   Rng rng(hash_ids({seed, id}));
   for (const auto& d : dirs) {
-    auto f = eval_brdf(truth, &d[0], &d[3]);
+    auto f = predict_sample(truth, &d[0], &d[3]);  // as the resampler would measure it
     double rgb[3];
     for (int c = 0; c < 3; ++c) {
       double noise = 0;

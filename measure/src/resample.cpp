@@ -38,7 +38,10 @@ Texel texel_at(const Scene& s, int geom, int prim, double bu, double bv, uint64_
   // The samples file's frame is right-handed (bitangent = normal x tangent, docs/samples-
   // format.md) whatever the mesh's tangent handedness; the Lafortune family is unchanged by
   // the bitangent's sign, but a fitted normal offset along it is not.
-  t.frame = Frame::from_normal_tangent(sp.shading.n, sp.shading.t);
+  // The resampler sees the coarse mesh only (mesh_frame), as a scanner would; the normal
+  // map's detail is kept as the truth for scoring.
+  t.frame = Frame::from_normal_tangent(sp.mesh_frame.n, sp.mesh_frame.t);
+  t.mesh_normal = sp.mesh_frame.n;
   t.true_normal = sp.shading.n;
   return t;
 }
@@ -276,7 +279,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   fit::SamplesFile f;
   ResampleSummary sum;
   sum.histogram.assign(41, 0);
-  json true_normals = json::array();
+  json true_normals = json::array(), mesh_normals = json::array();
+  bool truth_differs = false, mesh_differs = false;
   for (size_t i = 0; i < texels.size(); ++i) {
     const Texel& t = texels[i];
     fit::TexelRecord r;
@@ -293,7 +297,13 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
     sum.samples += samples[i].size();
     sum.histogram[std::min<size_t>(40, samples[i].size() / 25)]++;
     if (samples[i].size() < 20) ++sum.texels_below_min;
-    if (o.normal_noise_deg > 0) true_normals.push_back({t.true_normal.x, t.true_normal.y, t.true_normal.z});
+    true_normals.push_back({t.true_normal.x, t.true_normal.y, t.true_normal.z});
+    mesh_normals.push_back({t.mesh_normal.x, t.mesh_normal.y, t.mesh_normal.z});
+    // Written only when they differ from the frame normals (float records): normal noise,
+    // or a normal map.
+    const Vec3 written(r.normal[0], r.normal[1], r.normal[2]);
+    truth_differs = truth_differs || glm::length(t.true_normal - written) > 1e-6;
+    mesh_differs = mesh_differs || glm::length(t.mesh_normal - written) > 1e-6;
   }
   sum.texels = texels.size();
   sum.stats = {{"texels", sum.texels},
@@ -317,7 +327,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
               {"texels", {{"atlas_resolution", o.texels.atlas_resolution}, {"patch_texel_size_m", o.texels.patch_texel_size}}},
               {"normal_noise_deg", o.normal_noise_deg},
               {"stats", sum.stats}};
-  if (o.normal_noise_deg > 0) f.header["true_normals"] = true_normals;
+  if (truth_differs) f.header["true_normals"] = true_normals;
+  if (mesh_differs) f.header["mesh_normals"] = mesh_normals;
   fit::write_samples(samples_path, f);
   sum.seconds = seconds_since(t0);
   return sum;

@@ -168,6 +168,58 @@ void add_node_meshes(const tinygltf::Model& m, int node, const glm::dmat4& paren
   for (int c : n.children) add_node_meshes(m, c, world, path, out, depth + 1);
 }
 
+// The material's glTF normalTexture, decoded to unit tangent-space vectors; null if none.
+std::shared_ptr<const NormalMap> load_normal_map(const tinygltf::Model& m, const tinygltf::NormalTextureInfo& info,
+                                                 const std::string& path, const std::string& where) {
+  if (info.index < 0) return nullptr;
+  const std::string w = where + " normalTexture";
+  if (info.index >= static_cast<int>(m.textures.size())) throw Error(w, "texture index out of range");
+  if (info.texCoord != 0) throw Error(w, "only TEXCOORD_0 is supported (texCoord " + std::to_string(info.texCoord) + ")");
+  const tinygltf::Texture& tex = m.textures[info.index];
+  if (tex.source < 0 || tex.source >= static_cast<int>(m.images.size())) throw Error(w, "texture has no valid image");
+  const tinygltf::Image& img = m.images[tex.source];
+  auto nm = std::make_shared<NormalMap>();
+  nm->source = path + ": image \"" + (img.uri.empty() ? img.name : img.uri) + "\"";
+  if (img.width <= 0 || img.height <= 0 || img.component < 3 || (img.bits != 8 && img.bits != 16))
+    throw Error(nm->source, "normal map must be an 8- or 16-bit RGB(A) image (got " + std::to_string(img.component) +
+                                " channels of " + std::to_string(img.bits) + " bits)");
+  const size_t need = size_t(img.width) * img.height * img.component * (img.bits / 8);
+  if (img.image.size() < need) throw Error(nm->source, "image data is truncated");
+  if (!(std::isfinite(info.scale) && info.scale >= 0 && info.scale <= 100))
+    throw Error(w, "scale must be in [0, 100]");
+  if (tex.sampler >= 0) {
+    const tinygltf::Sampler& smp = m.samplers.at(tex.sampler);
+    for (int wrap : {smp.wrapS, smp.wrapT})
+      if (wrap != TINYGLTF_TEXTURE_WRAP_REPEAT && wrap != TINYGLTF_TEXTURE_WRAP_CLAMP_TO_EDGE)
+        throw Error(w, "sampler wrap mode " + std::to_string(wrap) + " is not supported (REPEAT or CLAMP_TO_EDGE)");
+    nm->repeat_s = smp.wrapS == TINYGLTF_TEXTURE_WRAP_REPEAT;
+    nm->repeat_t = smp.wrapT == TINYGLTF_TEXTURE_WRAP_REPEAT;
+  }
+  nm->width = img.width;
+  nm->height = img.height;
+  nm->scale = info.scale;
+  nm->xyz.resize(size_t(img.width) * img.height * 3);
+  const double max_value = img.bits == 16 ? 65535.0 : 255.0;
+  for (size_t i = 0; i < size_t(img.width) * img.height; ++i) {
+    double v[3];
+    for (int c = 0; c < 3; ++c) {
+      const size_t at = i * img.component + c;
+      double q = img.bits == 16 ? double(uint16_t(img.image[2 * at] | (img.image[2 * at + 1] << 8)))
+                                : double(img.image[at]);
+      v[c] = 2.0 * q / max_value - 1.0;
+    }
+    // glTF: scaledNormal = normalize((2 c - 1) * vec3(scale, scale, 1)).
+    Vec3 n(v[0] * info.scale, v[1] * info.scale, v[2]);
+    double len = glm::length(n);
+    if (!(len > 0) || n.z <= 0)
+      throw Error(nm->source, "texel " + std::to_string(i % img.width) + ", " + std::to_string(i / img.width) +
+                                  " decodes to a normal at or below the tangent plane");
+    n /= len;
+    for (int c = 0; c < 3; ++c) nm->xyz[3 * i + c] = float(n[c]);
+  }
+  return nm;
+}
+
 void embree_error(void*, RTCError code, const char* str) {
   // Embree reports through a callback; a C++ exception cannot cross it, so we log here
   // and check rtcGetDeviceError after each build step.
@@ -210,6 +262,7 @@ std::unique_ptr<Scene> Scene::load_gltf(const std::string& path) {
   if (meshes.empty()) throw Error(path, "the scene contains no mesh");
 
   std::vector<MaterialField> materials;
+  std::vector<std::shared_ptr<const NormalMap>> normal_maps;
   for (size_t i = 0; i < model.materials.size(); ++i) {
     const tinygltf::Material& gm = model.materials[i];
     std::string where = path + ": material \"" + gm.name + "\" (" + std::to_string(i) + ")";
@@ -225,6 +278,7 @@ std::unique_ptr<Scene> Scene::load_gltf(const std::string& path) {
     }
     f.name = gm.name;
     materials.push_back(std::move(f));
+    normal_maps.push_back(load_normal_map(model, gm.normalTexture, path, where));
   }
   int default_material = -1;
   for (Mesh& m : meshes) {
@@ -238,14 +292,18 @@ std::unique_ptr<Scene> Scene::load_gltf(const std::string& path) {
       throw Error(path, "mesh \"" + m.name + "\" refers to material " + std::to_string(m.material) + " which does not exist");
     }
   }
-  return from_meshes(std::move(meshes), std::move(materials), path);
+  return from_meshes(std::move(meshes), std::move(materials), path, std::move(normal_maps));
 }
 
 std::unique_ptr<Scene> Scene::from_meshes(std::vector<Mesh> meshes, std::vector<MaterialField> materials,
-                                          const std::string& source) {
+                                          const std::string& source,
+                                          std::vector<std::shared_ptr<const NormalMap>> normal_maps) {
   std::unique_ptr<Scene> s(new Scene());
   s->meshes_ = std::move(meshes);
   s->materials_ = std::move(materials);
+  if (normal_maps.size() > s->materials_.size())
+    throw Error(source, "more normal maps than materials");
+  s->normal_maps_ = std::move(normal_maps);
   s->build(source);
   return s;
 }
@@ -376,10 +434,54 @@ SurfacePoint Scene::surface_point(unsigned geom_id, unsigned prim_id, float bu, 
   } else {
     sp.shading = Frame::from_normal(ns);
   }
+  sp.mesh_frame = sp.shading;
+  if (const NormalMap* nm = normal_map(size_t(m.material))) {
+    // Tangent space of the (possibly flipped) interpolated frame; the tangent keeps its
+    // direction, so the perturbation follows the texture whichever side is seen.
+    const Frame& f = sp.mesh_frame;
+    Vec3 d = nm->sample(sp.uv);
+    Vec3 n = glm::normalize(f.t * d.x + f.b * d.y + f.n * d.z);
+    double handed = glm::dot(glm::cross(f.n, f.t), f.b) < 0 ? -1.0 : 1.0;
+    sp.shading = Frame::from_normal_tangent(n, f.t, handed);
+  }
   sp.surface_id = static_cast<int>(geom_id);
   sp.prim_id = static_cast<int>(prim_id);
   sp.material = &materials_[m.material];
   return sp;
+}
+
+bool Scene::has_normal_maps() const {
+  for (const auto& nm : normal_maps_)
+    if (nm) return true;
+  return false;
+}
+
+Vec3 NormalMap::sample(const Vec2& uv) const {
+  // Texel centres at ((i + 0.5) / W, (j + 0.5) / H).
+  auto coord = [](double t, int size, bool repeat, int& i0, int& i1, double& f) {
+    double x = t * size - 0.5;
+    double fl = std::floor(x);
+    f = x - fl;
+    long i = long(fl);
+    if (repeat) {
+      i0 = int(((i % size) + size) % size);
+      i1 = (i0 + 1) % size;
+    } else {
+      i0 = int(std::clamp<long>(i, 0, size - 1));
+      i1 = int(std::clamp<long>(i + 1, 0, size - 1));
+    }
+  };
+  int x0, x1, y0, y1;
+  double fx, fy;
+  coord(std::isfinite(uv.x) ? uv.x : 0.0, width, repeat_s, x0, x1, fx);
+  coord(std::isfinite(uv.y) ? uv.y : 0.0, height, repeat_t, y0, y1, fy);
+  auto at = [&](int x, int y) {
+    const float* p = &xyz[3 * (size_t(y) * width + x)];
+    return Vec3(p[0], p[1], p[2]);
+  };
+  Vec3 n = (1 - fy) * ((1 - fx) * at(x0, y0) + fx * at(x1, y0)) + fy * ((1 - fx) * at(x0, y1) + fx * at(x1, y1));
+  double len = glm::length(n);
+  return len > 0 ? n / len : Vec3(0, 0, 1);
 }
 
 }  // namespace cider

@@ -20,8 +20,9 @@ struct Texel {
   Vec2 uv{0, 0};
   Vec3 position{0.0};
   Vec3 ng{0, 0, 1};   // geometric normal (ray offsets)
-  Frame frame;        // the frame the resampler uses (possibly a perturbed normal)
-  Vec3 true_normal;   // the mesh's interpolated normal
+  Frame frame;        // the frame the resampler uses: the mesh's, or a perturbed one (noise)
+  Vec3 mesh_normal;   // the mesh's interpolated normal (what a scanner measures)
+  Vec3 true_normal;   // the shading normal the renderer used (mesh normal + normal map)
 };
 
 struct TexelOptions {

@@ -26,11 +26,26 @@ struct Mesh {
   size_t triangle_count() const { return indices.size() / 3; }
 };
 
+// A tangent-space normal map (glTF `normalTexture`): the fine normal detail a scanned mesh
+// misses. Texels hold unit tangent-space normals decoded from the image (2 c - 1, x and y
+// times `scale`, renormalised); sampled bilinearly in glTF uv (image row 0 at v = 0).
+struct NormalMap {
+  std::string source;        // the image, for messages
+  int width = 0, height = 0;
+  std::vector<float> xyz;    // width * height unit vectors, row-major
+  double scale = 1.0;
+  bool repeat_s = true, repeat_t = true;  // glTF sampler wrap: REPEAT, else CLAMP_TO_EDGE
+  // The unit tangent-space normal at uv (bilinear, then renormalised).
+  Vec3 sample(const Vec2& uv) const;
+};
+
 // Everything the integrator needs about a hit.
 struct SurfacePoint {
   Vec3 p;          // world position (barycentric interpolation of the triangle)
   Vec3 ng;         // unit geometric normal, flipped to the side the ray came from
-  Frame shading;   // shading frame (interpolated normal, tangent), same side as ng
+  Frame shading;   // shading frame (interpolated normal and tangent, then the material's
+                   // normal map if it has one), same side as ng
+  Frame mesh_frame;  // the interpolated frame before the normal map: what a scanner measures
   Vec2 uv{0, 0};
   int surface_id = -1;  // index into Scene::meshes
   int prim_id = -1;     // triangle within the mesh
@@ -42,15 +57,22 @@ class Scene {
   // Loads a .gltf/.glb file. Throws cider::Error naming the file and the problem.
   static std::unique_ptr<Scene> load_gltf(const std::string& path);
   // Builds a scene from meshes already in memory (tests, procedural scenes).
+  // `normal_maps` (optional) holds one entry per material (null = none).
   static std::unique_ptr<Scene> from_meshes(std::vector<Mesh> meshes,
                                             std::vector<MaterialField> materials,
-                                            const std::string& source = "<memory>");
+                                            const std::string& source = "<memory>",
+                                            std::vector<std::shared_ptr<const NormalMap>> normal_maps = {});
   ~Scene();
   Scene(const Scene&) = delete;
   Scene& operator=(const Scene&) = delete;
 
   const std::vector<Mesh>& meshes() const { return meshes_; }
   const std::vector<MaterialField>& materials() const { return materials_; }
+  // The normal map of material i, or null.
+  const NormalMap* normal_map(size_t material) const {
+    return material < normal_maps_.size() ? normal_maps_[material].get() : nullptr;
+  }
+  bool has_normal_maps() const;
   const std::string& source() const { return source_; }
   RTCScene embree() const { return scene_; }
   size_t triangle_count() const;
@@ -78,6 +100,7 @@ class Scene {
   std::string source_;
   std::vector<Mesh> meshes_;
   std::vector<MaterialField> materials_;
+  std::vector<std::shared_ptr<const NormalMap>> normal_maps_;  // per material, may be null
   std::vector<std::vector<Vec3>> face_tangents_;  // per mesh per triangle, when no TANGENT
   RTCDevice device_ = nullptr;
   RTCScene scene_ = nullptr;

@@ -5,10 +5,12 @@
 // Lookup: a surface point takes the reflectance of the nearest texel (in 3D) of its own
 // surface whose normal faces the same way (n . n_texel > 0.2): the texel's cell on the
 // surface, independent of UV seams and usable for per-triangle patches alike.
-// Frame: the point's own interpolated mesh frame, turned by the texel's rotation (from the
-// texel's true mesh normal to the normal the pipeline ended with: the resampler's, possibly
-// perturbed, normal corrected by the fitted normal offset). A map with no normal change
-// therefore shades with the mesh's smooth normals, not with faceted per-texel ones.
+// Frame: the point's own interpolated mesh frame (SurfacePoint::mesh_frame, without the
+// scene's normal map), turned by the texel's rotation (from the texel's mesh normal to the
+// normal the pipeline ended with: the resampler's, possibly perturbed, normal corrected by
+// the fitted normal offset). A map with no normal change therefore shades with the mesh's
+// smooth normals, not with faceted per-texel ones. The truth map keeps the scene's own
+// shading frame (normal map included).
 #include <glm/glm.hpp>
 #include <unordered_map>
 #include <vector>
@@ -24,7 +26,8 @@ namespace cider::eval {
 struct TexelShading {
   bool valid = false;        // no fit here: renders black and is not scored
   Lafortune brdf;
-  glm::dmat3 rotation{1.0};  // world rotation applied to the point's shading frame
+  glm::dmat3 rotation{1.0};  // world rotation applied to the point's mesh frame
+  bool scene_frame = false;  // keep the scene's shading frame instead (the truth map)
 };
 
 class TexelMap final : public ReflectanceOverride {
@@ -56,9 +59,12 @@ class TexelMap final : public ReflectanceOverride {
 Lafortune to_lafortune(const fit::Params& p);
 fit::Params to_params(const Lafortune& l);
 
-// Each texel's true shading normal: the samples header's `true_normals` (written when the
-// resampler perturbed normals), else the texel record's normal.
+// Each texel's true shading normal: the samples header's `true_normals` (written when they
+// differ from the records': a normal map, or normal noise), else the texel record's normal.
 std::vector<Vec3> true_normals(const fit::SamplesFile& f);
+// Each texel's mesh normal: the header's `mesh_normals` (written with normal noise), else
+// the texel record's normal.
+std::vector<Vec3> mesh_normals(const fit::SamplesFile& f);
 // A texel's tangent frame as the samples file defines it (bitangent = normal x tangent).
 Frame texel_frame(const fit::TexelRecord& r);
 // The normal the pipeline ended with: the record's normal turned by the fitted offset.

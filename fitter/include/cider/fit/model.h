@@ -9,6 +9,8 @@
 //   rho_d r, g, b                  (omitted when the diffuse term is projected out)
 //   per lobe: Cx, Cy, Cz, ln n     (n searched on a log scale)
 //   normal offset a, b             (with normals: n' = normalize(a t + b b + n), |a|,|b| <= tan theta_max)
+// With normals the model predicts a sample as f_r(R wi, R wo) (R wi).z / wi.z (R: the frame
+// of n'): the samples were divided by the irradiance at the given normal (predict_sample).
 // Numerics: powers as exp(n ln base); base <= 0 gives exactly 0; n ln base is capped at
 // kLogCap (a peak of e^30 ~ 1e13, far above any physical BRDF) so no point inside the
 // bounds overflows; no NaN for any finite x.
@@ -72,6 +74,10 @@ void pack(const ModelSpec& m, const Params& p, double* x);
 
 // f_r for one direction pair (tangent frame of the given normal), the fitter's model.
 std::array<double, 3> eval_brdf(const Params& p, const double wi[3], const double wo[3]);
+// What the objective compares a sample with: f_r times the irradiance ratio
+// cos(fitted normal, wi) / wi.z (1 without a normal offset). Samples are reflectance
+// divided by the irradiance at the given normal (z), while the light arrives at the true one.
+std::array<double, 3> predict_sample(const Params& p, const double wi[3], const double wo[3]);
 
 // The objective over one texel's samples. Evaluation is vectorised (objective_kernels.cpp).
 class Objective {
@@ -83,7 +89,8 @@ class Objective {
   // E(x). For a projected model, `rho_out` (if given) receives the closed-form rho_d.
   double value(const double* x, double* rho_out = nullptr) const;
   // Residuals r_{3j+c} = I_c(j) - f_c(j) (size 3 N) and, if jac != nullptr, the Jacobian
-  // d r / d x, row-major (3N x dim). Normal columns use central differences (documented).
+  // d r / d x, row-major (3N x dim), analytic (normal columns included); only lobes the
+  // peak bound scales at x use central differences.
   void residuals(const double* x, double* r, double* jac = nullptr) const;
   uint64_t evaluations() const { return evals_; }
 
