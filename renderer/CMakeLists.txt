@@ -1,6 +1,8 @@
 add_library(cider_renderer
   src/lafortune.cpp
   src/material.cpp
+  src/dielectric.cpp
+  src/subsurface.cpp
   src/scene.cpp
   src/camera.cpp
   src/rig.cpp

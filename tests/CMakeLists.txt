@@ -8,6 +8,7 @@ endfunction()
 
 cider_test(test_lafortune)
 cider_test(test_render)
+cider_test(test_subsurface)
 cider_test(test_scene_files)
 target_compile_definitions(test_scene_files PRIVATE CIDER_MAKE_SCENES="$<TARGET_FILE:cider_make_scenes>")
 add_dependencies(test_scene_files cider_make_scenes)

@@ -235,7 +235,8 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
                         {"triangles", m.triangle_count()}, {"has_uv", !m.uvs.empty()}, {"has_tangents", !m.tangents.empty()}});
   }
   json materials = json::array();
-  for (const MaterialField& f : scene->materials()) materials.push_back({{"name", f.name}, {"CIDER_lafortune", f.to_json()}});
+  for (const MaterialField& f : scene->materials())
+    materials.push_back({{"name", f.name}, {f.plastic ? "CIDER_plastic" : "CIDER_lafortune", f.to_json()}});
   manifest["scene"] = {{"file", "scene/" + scene_file}, {"source", scene_path}, {"triangles", scene->triangle_count()},
                        {"bounds_min_m", vec3_json(scene->bounds_min())}, {"bounds_max_m", vec3_json(scene->bounds_max())},
                        {"surfaces", surfaces}, {"materials", materials},

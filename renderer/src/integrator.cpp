@@ -12,6 +12,7 @@
 #include <numbers>
 
 #include "cider/rng.h"
+#include "cider/subsurface.h"
 #include "shading_kernels.h"
 
 namespace cider {
@@ -78,6 +79,7 @@ struct Vertex {
   Vec3 wo;        // the same in the shading frame
   Lafortune::LobeAxes axes;
   Lafortune::Strategy strategy;  // BRDF sampling, which depends on wo only
+  const PlasticMedium* plastic = nullptr;  // shaded by the subsurface walk instead of brdf
 
   // `sampling`: also prepare BRDF sampling (not needed for point lamps with direct light only).
   static Vertex at(const Scene& scene, const ReflectanceOverride* ov, const RTCRayHit& rh, const Vec3& dir,
@@ -85,6 +87,8 @@ struct Vertex {
     Vertex v;
     v.sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
     v.brdf = v.sp.material->at(v.sp.uv);
+    // An override replaces the reflectance, plastic included (eval re-renders fitted maps).
+    if (v.sp.material->plastic && !ov) v.plastic = &*v.sp.material->plastic;
     if (ov) ov->shade(v.sp, v.brdf, v.sp.shading);
     v.wo_world = -dir;
     v.wo = v.sp.shading.to_local(v.wo_world);
@@ -129,6 +133,34 @@ double hit_lamp(const Lamp& lamp, const Vec3& p, const Vec3& dir) {
   return tc - std::sqrt(r2 - d2);
 }
 
+// A direction towards the lamp from p: for a point lamp the lamp itself (intensity / d^2),
+// for a sphere a uniform direction in the cone it subtends (radiance / pdf). False when p
+// is inside the lamp. `rng` may be null for a point lamp (it draws nothing).
+bool lamp_sample(const Lamp& lamp, const Vec3& p, Rng* rng, Vec3& wi_world, double& emitted_over_pdf,
+                 double& dist_limit, double* cone_pdf = nullptr) {
+  if (lamp.radius <= 0) {
+    const Vec3 d = lamp.position - p;
+    const double dist2 = glm::dot(d, d);
+    if (!(dist2 > 0)) return false;
+    const double dist = std::sqrt(dist2);
+    wi_world = d / dist;
+    emitted_over_pdf = lamp.intensity / dist2;
+    dist_limit = dist;
+    return true;
+  }
+  const double u1 = rng->uniform(), u2 = rng->uniform();
+  const LampCone c = lamp_cone(lamp, p);
+  if (!c.valid) return false;
+  const double cos_t = 1.0 - u1 * c.one_minus_cos;
+  const double sin_t = std::sqrt(std::max(0.0, u1 * c.one_minus_cos * (1.0 + cos_t)));
+  const double phi = 2.0 * kPi * u2;
+  wi_world = Frame::from_normal(c.axis).to_world({sin_t * std::cos(phi), sin_t * std::sin(phi), cos_t});
+  dist_limit = c.dist * cos_t - std::sqrt(std::max(0.0, lamp.radius * lamp.radius - c.dist * c.dist * sin_t * sin_t));
+  emitted_over_pdf = lamp.intensity / (kPi * lamp.radius * lamp.radius) / c.pdf;
+  if (cone_pdf) *cone_pdf = c.pdf;
+  return true;
+}
+
 class PathShader {
  public:
   PathShader(const Scene& s, const RenderSettings& rs, const ReflectanceOverride* ov, Tracer& tr, RayCounts& rc)
@@ -146,31 +178,10 @@ class PathShader {
     const SurfacePoint& sp = v.sp;
     const Vec3& wo = v.wo;
     Vec3 wi_world;
-    double emitted_over_pdf, dist_limit, mis = 1.0;
-    if (lamp.radius <= 0) {
-      Vec3 d = lamp.position - sp.p;
-      double dist2 = glm::dot(d, d);
-      if (!(dist2 > 0)) return Vec3(0.0);
-      double dist = std::sqrt(dist2);
-      wi_world = d / dist;
-      emitted_over_pdf = lamp.intensity / dist2;
-      dist_limit = dist;
-    } else {
-      double u1 = rng->uniform(), u2 = rng->uniform();
-      LampCone c = lamp_cone(lamp, sp.p);
-      if (!c.valid) return Vec3(0.0);
-      double cos_t = 1.0 - u1 * c.one_minus_cos;
-      double sin_t = std::sqrt(std::max(0.0, u1 * c.one_minus_cos * (1.0 + cos_t)));
-      double phi = 2.0 * kPi * u2;
-      wi_world = Frame::from_normal(c.axis).to_world({sin_t * std::cos(phi), sin_t * std::sin(phi), cos_t});
-      // Distance to the sphere along the sampled direction, from the sampled angle itself
-      // (a direction inside the cone hits by construction; no ray-sphere test can miss it).
-      dist_limit = c.dist * cos_t - std::sqrt(std::max(0.0, lamp.radius * lamp.radius - c.dist * c.dist * sin_t * sin_t));
-      double radiance = lamp.intensity / (kPi * lamp.radius * lamp.radius);
-      emitted_over_pdf = radiance / c.pdf;
-      Vec3 wi_l = sp.shading.to_local(wi_world);
-      mis = power_heuristic(c.pdf, v.brdf.pdf(v.strategy, wi_l));
-    }
+    double emitted_over_pdf, dist_limit, mis = 1.0, cone_pdf = 0;
+    if (!lamp_sample(lamp, sp.p, rng, wi_world, emitted_over_pdf, dist_limit, &cone_pdf))
+      return Vec3(0.0);
+    if (lamp.radius > 0) mis = power_heuristic(cone_pdf, v.brdf.pdf(v.strategy, sp.shading.to_local(wi_world)));
     if (glm::dot(wi_world, sp.ng) <= 0) return Vec3(0.0);
     Vec3 wi = sp.shading.to_local(wi_world);
     if (!(wi.z > 0)) return Vec3(0.0);
@@ -181,6 +192,60 @@ class PathShader {
     float tfar = float((dist_limit - scene_.ray_epsilon()) * (1.0 - 1e-6));
     if (tracer_.occluded(org, wi_world, tfar)) return Vec3(0.0);
     return f * (wi.z * emitted_over_pdf * mis);
+  }
+
+  // Next-event estimate through the plastic's interface at p (frame `out`: z outwards,
+  // `ng_out` the outward geometric normal), for the path arriving along wo (local).
+  Vec3 interface_direct(const Vec3& p, const Frame& out, const Vec3& ng_out, const Vec3& wo,
+                        const RoughDielectric& surface, const Lamp& lamp, Rng& rng) {
+    Vec3 wi_world;
+    double emitted_over_pdf, dist_limit;
+    if (!lamp_sample(lamp, p, &rng, wi_world, emitted_over_pdf, dist_limit)) return Vec3(0.0);
+    if (glm::dot(wi_world, ng_out) <= 0) return Vec3(0.0);
+    const Vec3 wi = out.to_local(wi_world);
+    if (!(wi.z > 0)) return Vec3(0.0);
+    const double f = surface.eval(wo, wi);
+    if (!(f > 0)) return Vec3(0.0);
+    ++rays_.shadow;
+    const float tfar = float((dist_limit - scene_.ray_epsilon()) * (1.0 - 1e-6));
+    if (tracer_.occluded(p + ng_out * scene_.ray_epsilon(), wi_world, tfar)) return Vec3(0.0);
+    return Vec3(f * wi.z * emitted_over_pdf);
+  }
+
+  // The plastic at a primary hit, under every lamp at once (out[l]): the interface's gloss
+  // by next-event estimation, then one random walk through the interior whose boundary
+  // vertices estimate every lamp (subsurface.h). Area lamps are sampled by next-event
+  // estimation only (no MIS: transmitted paths never look for emitters).
+  template <class Key>
+  void subsurface(const Vertex& v, std::span<const Lamp> lamps, Key&& rng_key, Vec3* out) {
+    const PlasticMedium& m = *v.plastic;
+    const RoughDielectric surface = m.interface();
+    for (size_t l = 0; l < lamps.size(); ++l) out[l] = Vec3(0.0);
+    if (!(v.wo.z > 0)) return;  // seen from below the shading horizon
+    Rng rng(rng_key());
+    const SurfacePoint& sp = v.sp;
+    for (size_t l = 0; l < lamps.size(); ++l)
+      out[l] += interface_direct(sp.p, sp.shading, sp.ng, v.wo, surface, lamps[l], rng);
+    const double uc = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
+    auto s = surface.sample(v.wo, uc, u1, u2);
+    if (!s || s->reflected) return;  // the gloss was estimated above; no indirect light outside
+    const Vec3 dir = sp.shading.to_world(s->wi);
+    if (glm::dot(dir, sp.ng) >= 0) return;
+    const double eps = scene_.ray_epsilon();
+    auto hit = [&](const Vec3& org, const Vec3& d) -> std::optional<std::pair<SurfacePoint, double>> {
+      RTCRayHit rh;
+      ++rays_.subsurface;
+      if (!tracer_.intersect(org, d, rh)) return std::nullopt;
+      return std::make_pair(scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, d),
+                            double(rh.ray.tfar));
+    };
+    auto boundary = [&](const SurfacePoint& b, const Frame& outward, const Vec3& wo, const Vec3& beta) {
+      for (size_t l = 0; l < lamps.size(); ++l)
+        out[l] += beta * interface_direct(b.p, outward, -b.ng, wo, surface, lamps[l], rng);
+    };
+    WalkResult w = random_walk(m, sp.p - sp.ng * eps, dir, Vec3(s->weight()), rng, hit, boundary, eps);
+    if (w.end == WalkResult::End::Lost) ++rays_.walks_lost;
+    if (w.end == WalkResult::End::Truncated) ++rays_.walks_truncated;
   }
 
   // Radiance towards the camera from the primary hit `first` under `lamp`. The random
@@ -253,7 +318,8 @@ kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double
     const Frame& f = v.sp.shading;
     // The BRDF is zero when the viewer is below the shading horizon (shading and geometric
     // normals disagree at silhouettes); a zero geometric normal makes the kernel skip the hit.
-    const Vec3 ng = v.wo.z > 0 ? v.sp.ng : Vec3(0.0);
+    // Plastic hits are shaded by the subsurface walk, not by this kernel.
+    const Vec3 ng = v.wo.z > 0 && !v.plastic ? v.sp.ng : Vec3(0.0);
     const Vec3 vals[6] = {v.sp.p, ng, f.t, f.b, f.n, v.brdf.rho_d / std::numbers::pi};
     for (int a = 0; a < 6; ++a)
       for (int d = 0; d < 3; ++d) c[3 * a + d][i] = vals[a][d];
@@ -292,6 +358,7 @@ struct TileScratch {
   std::vector<Vec3> accum;
   std::vector<double> soa, lit;  // the hits as a kernels::HitBatch, and a kernel's output
   std::vector<uint32_t> lit_index;
+  std::vector<Vec3> subsurface;  // per plastic hit, per lamp
 };
 
 }  // namespace
@@ -308,11 +375,15 @@ RayCounts& RayCounts::operator+=(const RayCounts& o) {
   bounce += o.bounce;
   ground_truth += o.ground_truth;
   camera_saved += o.camera_saved;
+  subsurface += o.subsurface;
+  walks_lost += o.walks_lost;
+  walks_truncated += o.walks_truncated;
   return *this;
 }
 
 Integrator::Integrator(const Scene& scene, RenderSettings settings, const ReflectanceOverride* override)
     : scene_(scene), settings_(settings), override_(override), scratch_(std::make_unique<Scratch>()) {
+  for (const MaterialField& m : scene.materials()) scene_has_plastic_ = scene_has_plastic_ || (m.plastic && !override);
   if (settings_.spp < 1) settings_.spp = 1;
   if (settings_.max_depth < 1) settings_.max_depth = 1;
   if (settings_.tile_size < 1) settings_.tile_size = 16;
@@ -422,6 +493,18 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
     if (fast_direct) batch = make_batch(hits, scratch.soa);
     std::vector<Vec3>& accum = scratch.accum;
     accum.resize((x1 - x0) * (y1 - y0));
+    // Plastic hits: one random walk per hit serves every lamp (only scenes with a plastic
+    // pay for this loop's test).
+    std::vector<Vec3>& sss = scratch.subsurface;
+    sss.clear();
+    if (scene_has_plastic_)
+      for (size_t h = 0; h < hits.size(); ++h) {
+        if (!hits[h].plastic) continue;
+        if (sss.empty()) sss.resize(hits.size() * lamps.size());
+        shader.subsurface(hits[h], lamps, [&] {
+          return hash_ids({settings_.seed, view_key, uint64_t(hit_pixel[h]), uint64_t(hit_sample[h]), 0x55u});
+        }, &sss[h * lamps.size()]);
+      }
     for (size_t l = 0; l < lamps.size(); ++l) {
       std::fill(accum.begin(), accum.end(), Vec3(0.0));
       const Lamp& lamp = lamps[l];
@@ -448,6 +531,7 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
         }
       } else {
         for (size_t h = 0; h < hits.size(); ++h) {
+          if (hits[h].plastic) continue;  // added below
           Vec3 L = shader.radiance(hits[h], lamp, [&] {
             return hash_ids({settings_.seed, view_key, uint64_t(hit_pixel[h]), uint64_t(hit_sample[h]), l + 1});
           });
@@ -455,6 +539,12 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
           accum[(py - y0) * (x1 - x0) + (px - x0)] += L;
         }
       }
+      if (!sss.empty())
+        for (size_t h = 0; h < hits.size(); ++h) {
+          if (!hits[h].plastic) continue;
+          int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
+          accum[(py - y0) * (x1 - x0) + (px - x0)] += sss[h * lamps.size() + l];
+        }
       Image& img = out.images[l];
       for (int y = y0; y < y1; ++y)
         for (int x = x0; x < x1; ++x) {

@@ -162,6 +162,7 @@ MaterialField MaterialField::from_json(const json& ext, const std::string& sourc
 }
 
 json MaterialField::to_json() const {
+  if (plastic) return plastic->to_json();  // the CIDER_plastic object
   json j = brdf_json(base);
   if (type == FieldType::Constant) return j;
   json f;

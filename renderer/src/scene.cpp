@@ -17,6 +17,7 @@ namespace cider {
 namespace {
 
 constexpr const char* kExtension = "CIDER_lafortune";
+constexpr const char* kPlasticExtension = "CIDER_plastic";
 
 nlohmann::json to_json(const tinygltf::Value& v) {
   using nlohmann::json;
@@ -267,8 +268,14 @@ std::unique_ptr<Scene> Scene::load_gltf(const std::string& path) {
     const tinygltf::Material& gm = model.materials[i];
     std::string where = path + ": material \"" + gm.name + "\" (" + std::to_string(i) + ")";
     auto it = gm.extensions.find(kExtension);
+    auto plastic = gm.extensions.find(kPlasticExtension);
     MaterialField f;
-    if (it != gm.extensions.end()) {
+    if (plastic != gm.extensions.end()) {
+      if (it != gm.extensions.end())
+        throw Error(where, std::string("has both ") + kExtension + " and " + kPlasticExtension + "; choose one");
+      f = MaterialField::lambert(Vec3(0.0), gm.name);
+      f.plastic = PlasticMedium::from_json(to_json(plastic->second), where + " extension " + kPlasticExtension);
+    } else if (it != gm.extensions.end()) {
       f = MaterialField::from_json(to_json(it->second), where + " extension " + kExtension);
     } else {
       // No reflectance extension: Lambertian with the glTF base colour as albedo.

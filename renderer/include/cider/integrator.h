@@ -61,7 +61,9 @@ struct RayCounts {
   uint64_t camera = 0, shadow = 0, bounce = 0, ground_truth = 0;
   // Camera rays a per-image renderer would have traced again for every further lamp.
   uint64_t camera_saved = 0;
-  uint64_t total() const { return camera + shadow + bounce + ground_truth; }
+  uint64_t subsurface = 0;  // random-walk rays inside plastics
+  uint64_t walks_lost = 0, walks_truncated = 0;  // walks that escaped an open mesh / hit the event cap
+  uint64_t total() const { return camera + shadow + bounce + ground_truth + subsurface; }
   RayCounts& operator+=(const RayCounts& o);
 };
 
@@ -117,6 +119,7 @@ class Integrator {
   const Scene& scene_;
   RenderSettings settings_;
   const ReflectanceOverride* override_ = nullptr;
+  bool scene_has_plastic_ = false;
   // Per-thread tile buffers kept across views (no allocation or page faults per tile).
   struct Scratch;
   std::unique_ptr<Scratch> scratch_;

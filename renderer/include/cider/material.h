@@ -3,9 +3,11 @@
 // A MaterialField maps a surface point's texture coordinate to a Lafortune BRDF by blending
 // a base parameter set with an alternative one through a documented procedural weight.
 #include <nlohmann/json_fwd.hpp>
+#include <optional>
 #include <string>
 
 #include "cider/lafortune.h"
+#include "cider/subsurface.h"
 
 namespace cider {
 
@@ -21,6 +23,9 @@ struct MaterialField {
   // checker: a cols x rows board inside a margin (uv units) of base; square (0, 0) is alt.
   int cols = 8, rows = 8;
   double margin = 0.0;
+  // A subsurface-scattering plastic (extension CIDER_plastic) instead of a Lafortune BRDF:
+  // the renderer shades it with the random walk; `base` stays black.
+  std::optional<PlasticMedium> plastic;
 
   // Blend weight of alt at uv, in [0, 1].
   double weight(const Vec2& uv) const;
@@ -32,6 +37,7 @@ struct MaterialField {
   static MaterialField from_json(const nlohmann::json& ext, const std::string& source);
   // A plain Lambertian material (used for glTF materials without the extension).
   static MaterialField lambert(const Vec3& albedo, const std::string& name);
+  // The CIDER_lafortune object (the CIDER_plastic object for a plastic).
   nlohmann::json to_json() const;
 };
 

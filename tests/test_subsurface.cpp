@@ -1,0 +1,361 @@
+// The subsurface-scattering plastic: the rough dielectric interface (Fresnel, generalised
+// reciprocity, sampling consistent with evaluation), the Henyey-Greenstein phase function,
+// energy conservation of the random walk, a semi-infinite slab's reflectance against
+// Chandrasekhar's H-function, and the rendered plastic (point lamps reach the interior;
+// deterministic for any thread count; ceramic scenes do not take the plastic path).
+#include <gtest/gtest.h>
+#include <tbb/global_control.h>
+
+#include <cmath>
+#include <random>
+
+#include "cider/dielectric.h"
+#include "cider/integrator.h"
+#include "cider/scene.h"
+#include "cider/subsurface.h"
+#include "test_util.h"
+
+using namespace cider;
+
+namespace {
+
+Vec3 uniform_sphere(std::mt19937_64& g) {
+  std::uniform_real_distribution<double> U(0, 1);
+  double z = 1 - 2 * U(g), r = std::sqrt(std::max(0.0, 1 - z * z)), phi = 2 * test::kPi * U(g);
+  return {r * std::cos(phi), r * std::sin(phi), z};
+}
+
+// Closest hit of a scene as the walk wants it: the surface point and its distance.
+auto scene_hit(const Scene& s) {
+  return [&s](const Vec3& org, const Vec3& dir) -> std::optional<std::pair<SurfacePoint, double>> {
+    auto sp = s.intersect(org, dir);
+    if (!sp) return std::nullopt;
+    return std::make_pair(*sp, glm::length(sp->p - org));
+  };
+}
+
+// Total reflectance of `medium` filling `scene`, for light arriving along -z_in at `entry`
+// (outside the surface point `p` with outward geometric normal `ng`): the mean throughput
+// of the paths that leave, including the interface's own reflection. Returns {mean, stderr}.
+std::pair<double, double> total_reflectance(const Scene& scene, const PlasticMedium& m, const Vec3& p, const Vec3& ng,
+                                            const Vec3& wo_world, int paths, int channel, uint64_t seed,
+                                            int* lost = nullptr) {
+  const RoughDielectric surface = m.interface();
+  const Frame f = Frame::from_normal(ng);
+  const Vec3 wo = f.to_local(wo_world);
+  double sum = 0, sum2 = 0;
+  for (int i = 0; i < paths; ++i) {
+    Rng rng(hash_ids({seed, uint64_t(i)}));
+    double value = 0;
+    const double uc = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
+    auto s = surface.sample(wo, uc, u1, u2);
+    if (s) {
+      if (s->reflected) {
+        value = s->weight();
+      } else {
+        const Vec3 dir = f.to_world(s->wi);
+        WalkResult w = random_walk(m, p - ng * scene.ray_epsilon(), dir, Vec3(s->weight()), rng, scene_hit(scene),
+                                   [](auto&&...) {}, scene.ray_epsilon());
+        if (w.end == WalkResult::End::Exited) value = w.beta[channel];
+        if (w.end == WalkResult::End::Lost && lost) ++*lost;
+      }
+    }
+    sum += value;
+    sum2 += value * value;
+  }
+  const double mean = sum / paths;
+  return {mean, std::sqrt(std::max(0.0, sum2 / paths - mean * mean) / paths)};
+}
+
+// Chandrasekhar's H-function for isotropic scattering of albedo a, by iterating
+//   1 / H(mu) = sqrt(1 - a) + (a / 2) int_0^1 mu' H(mu') / (mu + mu') dmu'
+// (Chandrasekhar 1960, Radiative Transfer, ch. V, eq. 5.? in the "alternative form"; the
+// iteration is the classical one) with Gauss-Legendre quadrature on [0, 1].
+double chandrasekhar_h(double a, double mu) {
+  const int n = 64;
+  std::vector<double> x(n), w(n);
+  for (int i = 0; i < n; ++i) {  // Legendre roots by Newton's method
+    double z = std::cos(test::kPi * (i + 0.75) / (n + 0.5)), pp = 0;
+    for (int it = 0; it < 100; ++it) {
+      double p1 = 1, p2 = 0;
+      for (int j = 0; j < n; ++j) {
+        double p3 = p2;
+        p2 = p1;
+        p1 = ((2 * j + 1) * z * p2 - j * p3) / (j + 1);
+      }
+      pp = n * (z * p1 - p2) / (z * z - 1);
+      double z1 = z;
+      z = z1 - p1 / pp;
+      if (std::abs(z - z1) < 1e-15) break;
+    }
+    x[i] = 0.5 * (1 - z);
+    w[i] = 1.0 / ((1 - z * z) * pp * pp);  // 2 / ((1 - z^2) P'^2), halved for [0, 1]
+  }
+  std::vector<double> h(n, 1.0);
+  auto eval = [&](double m) {
+    double s = 0;
+    for (int j = 0; j < n; ++j) s += w[j] * x[j] * h[j] / (m + x[j]);
+    return 1.0 / (std::sqrt(1 - a) + a / 2 * s);
+  };
+  for (int it = 0; it < 20000; ++it) {
+    std::vector<double> next(n);
+    double change = 0;
+    for (int i = 0; i < n; ++i) {
+      next[i] = eval(x[i]);
+      change = std::max(change, std::abs(next[i] - h[i]));
+    }
+    h = next;
+    if (change < 1e-13) break;
+  }
+  return eval(mu);
+}
+
+Mesh box_mesh(const Vec3& lo, const Vec3& hi) {
+  Mesh m;
+  m.name = "box";
+  for (int i = 0; i < 8; ++i)
+    m.positions.push_back(glm::vec3(i & 1 ? hi.x : lo.x, i & 2 ? hi.y : lo.y, i & 4 ? hi.z : lo.z));
+  // Outward counter-clockwise faces.
+  const uint32_t q[6][4] = {{0, 2, 3, 1}, {4, 5, 7, 6}, {0, 1, 5, 4}, {2, 6, 7, 3}, {0, 4, 6, 2}, {1, 3, 7, 5}};
+  for (const auto& f : q) m.indices.insert(m.indices.end(), {f[0], f[1], f[2], f[0], f[2], f[3]});
+  return m;
+}
+
+MaterialField plastic_material(const PlasticMedium& m) {
+  MaterialField f = MaterialField::lambert(Vec3(0.0), "plastic");
+  f.plastic = m;
+  return f;
+}
+
+}  // namespace
+
+TEST(Dielectric, FresnelMatchesClosedForms) {
+  // Normal incidence: ((eta - 1) / (eta + 1))^2, from either side.
+  EXPECT_NEAR(fresnel_dielectric(1.0, 1.5), 0.04, 1e-12);
+  EXPECT_NEAR(fresnel_dielectric(-1.0, 1.5), 0.04, 1e-12);
+  // Total internal reflection beyond the critical angle asin(1 / 1.5) from inside.
+  const double crit = std::asin(1 / 1.5);
+  EXPECT_EQ(fresnel_dielectric(-std::cos(crit + 0.01), 1.5), 1.0);
+  EXPECT_LT(fresnel_dielectric(-std::cos(crit - 0.01), 1.5), 1.0);
+  // The same ray seen from both sides has the same reflectance (Stokes relations).
+  for (double deg : {10.0, 30.0, 60.0, 85.0}) {
+    double ci = std::cos(deg * test::kPi / 180), si = std::sin(deg * test::kPi / 180);
+    double ct = std::sqrt(1 - si * si / (1.5 * 1.5));
+    EXPECT_NEAR(fresnel_dielectric(ci, 1.5), fresnel_dielectric(-ct, 1.5), 1e-12) << deg;
+  }
+  EXPECT_NEAR(fresnel_dielectric(0.3, 1.0), 0.0, 1e-15);  // index-matched: no reflection
+}
+
+TEST(Dielectric, GeneralisedReciprocity) {
+  // Radiance mode: f(wo, wi) / eta_o^2 = f(wi, wo) / eta_i^2 (Veach 1997, eq. 5.14).
+  const RoughDielectric d(1.5, 0.3);
+  std::mt19937_64 g(3);
+  int transmissions = 0, reflections = 0;
+  for (int i = 0; i < 20000; ++i) {
+    Vec3 a = uniform_sphere(g), b = uniform_sphere(g);
+    double fab = d.eval(a, b), fba = d.eval(b, a);
+    if (fab == 0 && fba == 0) continue;
+    double eta_a = a.z > 0 ? 1.0 : 1.5, eta_b = b.z > 0 ? 1.0 : 1.5;
+    // Relative 1e-7: the half vector of near-grazing pairs loses a few digits.
+    EXPECT_NEAR(fab / (eta_a * eta_a), fba / (eta_b * eta_b), 1e-7 * std::max(fab, fba)) << i;
+    (a.z * b.z > 0 ? reflections : transmissions)++;
+  }
+  EXPECT_GT(transmissions, 500);
+  EXPECT_GT(reflections, 500);
+}
+
+TEST(Dielectric, SamplingAgreesWithEvaluation) {
+  // For fixed wo: E[f |cos| / pdf] over sample() equals the integral of f |cos| over the
+  // sphere (estimated with uniform directions), and the pdf integrates to the fraction of
+  // draws that succeed. Both sides are Monte Carlo: 5 standard errors.
+  for (double alpha : {0.1, 0.4}) {
+    const RoughDielectric d(1.5, alpha);
+    for (double theta_deg : {20.0, 60.0, 150.0, 170.0}) {  // > 90: from inside
+      const double th = theta_deg * test::kPi / 180;
+      const Vec3 wo(std::sin(th), 0, std::cos(th));
+      std::mt19937_64 g(11);
+      std::uniform_real_distribution<double> U(0, 1);
+      const int n = 200000;
+      double sw = 0, sw2 = 0, ok = 0;
+      for (int i = 0; i < n; ++i) {
+        auto s = d.sample(wo, U(g), U(g), U(g));
+        if (!s) continue;
+        ok += 1;
+        // The sample's f and pdf are what eval and pdf say at its direction.
+        if (i % 97 == 0) {
+          EXPECT_NEAR(s->f, d.eval(wo, s->wi), 1e-9 * s->f);
+          EXPECT_NEAR(s->pdf, d.pdf(wo, s->wi), 1e-9 * s->pdf);
+        }
+        const double w = s->weight();
+        sw += w;
+        sw2 += w * w;
+      }
+      double si = 0, si2 = 0, sp = 0, sp2 = 0;
+      for (int i = 0; i < n; ++i) {
+        const Vec3 wi = uniform_sphere(g);
+        const double v = d.eval(wo, wi) * std::abs(wi.z) * 4 * test::kPi, p = d.pdf(wo, wi) * 4 * test::kPi;
+        si += v;
+        si2 += v * v;
+        sp += p;
+        sp2 += p * p;
+      }
+      auto se = [&](double s, double s2) { return std::sqrt(std::max(0.0, s2 / n - (s / n) * (s / n)) / n); };
+      EXPECT_NEAR(sw / n, si / n, 5 * (se(sw, sw2) + se(si, si2))) << "alpha " << alpha << " theta " << theta_deg;
+      EXPECT_NEAR(ok / n, sp / n, 5 * (std::sqrt(ok / n * (1 - ok / n) / n) + se(sp, sp2)))
+          << "alpha " << alpha << " theta " << theta_deg;
+    }
+  }
+}
+
+TEST(Subsurface, HenyeyGreensteinIsNormalisedAndHasMeanCosineG) {
+  for (double g : {0.0, 0.5, -0.3, 0.9}) {
+    // Normalisation over the sphere: 2 pi int_{-1}^{1} p(c) dc = 1 (midpoint rule).
+    double integral = 0;
+    const int n = 200000;
+    for (int i = 0; i < n; ++i) integral += 2 * test::kPi * hg_phase(-1 + (i + 0.5) * 2.0 / n, g) * 2.0 / n;
+    EXPECT_NEAR(integral, 1.0, 1e-4) << g;
+    // Samples have mean cosine g with the forward direction.
+    const Vec3 fwd = glm::normalize(Vec3(0.3, -0.5, 0.8));
+    Rng rng(5);
+    double mean = 0;
+    for (int i = 0; i < n; ++i) {
+      double u1 = rng.uniform(), u2 = rng.uniform();
+      mean += glm::dot(sample_hg(fwd, g, u1, u2), fwd) / n;
+    }
+    EXPECT_NEAR(mean, g, 5e-3) << g;
+  }
+}
+
+TEST(Subsurface, NonAbsorbingInteriorWithALosslessInterfaceReturnsAllEnergy) {
+  // A sphere of albedo 1 behind a smooth interface (F + T = 1 exactly): every path leaves
+  // eventually, with throughput 1 (the 1/eta^2 factors of entry and exit cancel).
+  auto scene = test::single_mesh_scene(test::sphere_mesh({0, 0, 0}, 0.02, 48, 96), MaterialField::lambert(Vec3(0.0), "x"));
+  PlasticMedium m;
+  m.albedo = Vec3(1.0);
+  m.roughness = 0;
+  m.mean_free_path = 2e-3;
+  int lost = 0;
+  const Vec3 ng(0, 0, 1), p(0, 0, 0.02);
+  for (double deg : {0.0, 45.0, 80.0}) {
+    const double th = deg * test::kPi / 180;
+    auto [mean, se] = total_reflectance(*scene, m, p, ng, {std::sin(th), 0, std::cos(th)}, 4000, 0, 1, &lost);
+    EXPECT_NEAR(mean, 1.0, std::max(5 * se, 1e-9)) << deg;
+  }
+  EXPECT_EQ(lost, 0);
+  // A rough interface loses energy: single-scattering microfacets drop the light that
+  // would scatter between facets (Heitz et al. 2016), and a walk meets the interface several
+  // times (total internal reflection). The loss vanishes as the roughness does.
+  double previous = 1.0;
+  for (double alpha : {0.02, 0.1, 0.2}) {
+    m.roughness = alpha;
+    auto [rough, se_r] = total_reflectance(*scene, m, p, ng, {0, 0, 1}, 4000, 0, 2);
+    std::fprintf(stderr, "albedo-1 sphere, interface alpha %.2f: total reflectance %.4f +- %.4f\n", alpha, rough, se_r);
+    EXPECT_LT(rough, previous + 3 * se_r) << alpha;
+    if (alpha == 0.02) EXPECT_GT(rough, 0.97);
+    previous = rough;
+  }
+  m.albedo = Vec3(0.9);
+  m.roughness = 0;
+  auto [absorbing, se_a] = total_reflectance(*scene, m, p, ng, {0, 0, 1}, 4000, 0, 3);
+  EXPECT_LT(absorbing, 0.9);
+  (void)se_a;
+}
+
+TEST(Subsurface, SemiInfiniteSlabMatchesChandrasekhar) {
+  // Reference: the plane albedo of a semi-infinite, index-matched, isotropically scattering
+  // medium lit at normal incidence, A(1) = 1 - H(1) sqrt(1 - a) (Chandrasekhar 1960,
+  // Radiative Transfer, ch. IV-V; values also in van de Hulst 1980, Multiple Light
+  // Scattering, vol. 1). First the H solver against an exact identity, the zeroth moment
+  // int_0^1 H(mu) dmu = 2 (1 - sqrt(1 - a)) / a (Chandrasekhar 1960, ch. V).
+  for (double a : {0.5, 0.9, 0.99}) {
+    double m0 = 0;
+    const int n = 2000;
+    for (int i = 0; i < n; ++i) m0 += chandrasekhar_h(a, (i + 0.5) / n) / n;
+    EXPECT_NEAR(m0, 2 * (1 - std::sqrt(1 - a)) / a, 1e-5) << a;
+  }
+  // The slab: a 2 m box, mean free path 1 cm (100 free paths to the sides, 200 deep).
+  auto scene = test::single_mesh_scene(box_mesh({-1, -2, -1}, {1, 0, 1}), MaterialField::lambert(Vec3(0.0), "x"));
+  PlasticMedium m;
+  m.ior = 1.0;
+  m.mean_free_path = 0.01;
+  m.anisotropy = 0;
+  for (double a : {0.5, 0.9, 0.99}) {
+    m.albedo = Vec3(a);
+    const double expect = 1 - chandrasekhar_h(a, 1.0) * std::sqrt(1 - a);
+    int lost = 0;
+    auto [mean, se] = total_reflectance(*scene, m, {0, 0, 0}, {0, 1, 0}, {0, 1, 0}, 20000, 0, 7, &lost);
+    std::fprintf(stderr, "slab albedo %.2f: walk %.4f +- %.4f, Chandrasekhar %.4f\n", a, mean, se, expect);
+    EXPECT_NEAR(mean, expect, 4 * se + 2e-3) << a;
+    EXPECT_EQ(lost, 0);
+  }
+}
+
+namespace {
+// A plastic sphere under one point lamp behind it, seen by a camera in front.
+struct BacklitSphere {
+  std::unique_ptr<Scene> scene;
+  PinholeCamera cam;
+  std::vector<Lamp> lamps;
+};
+BacklitSphere backlit_sphere(bool plastic) {
+  PlasticMedium m;
+  m.albedo = Vec3(0.99, 0.9, 0.6);
+  m.mean_free_path = 2e-3;
+  m.roughness = 0.15;
+  BacklitSphere b;
+  MaterialField mat = plastic ? plastic_material(m) : MaterialField::lambert(Vec3(0.7), "matte");
+  b.scene = test::single_mesh_scene(test::sphere_mesh({0, 0, 0}, 0.01, 64, 128), mat);
+  b.cam = PinholeCamera::look_at(Intrinsics{48, 48, 400, 400, 23.5, 23.5}, {0, 0, 0.1}, {0, 0, 0});
+  b.lamps = {Lamp{{0.05, 0, -0.1}, 1.0, 0.0}};  // behind and to the side: half the visible disc is unlit
+  return b;
+}
+}  // namespace
+
+TEST(Subsurface, PointLampsLightTheInteriorThroughTheInterface) {
+  // Light enters on the lit side and leaves where the lamp cannot reach: the plastic glows
+  // on the camera's side of the terminator; a matte sphere is black there.
+  RenderSettings rs;
+  rs.spp = 16;
+  for (bool plastic : {true, false}) {
+    BacklitSphere b = backlit_sphere(plastic);
+    Integrator integ(*b.scene, rs);
+    ViewResult v = integ.render_view(b.cam, b.lamps, 0);
+    // Pixels on the sphere facing away from the lamp (n . to_lamp < -0.2).
+    double sum = 0;
+    int count = 0;
+    for (int i = 0; i < 48 * 48; ++i) {
+      if (v.truth.mask[i] < 1) continue;
+      Vec3 n(v.truth.normal[3 * i], v.truth.normal[3 * i + 1], v.truth.normal[3 * i + 2]);
+      Vec3 p(v.truth.position[3 * i], v.truth.position[3 * i + 1], v.truth.position[3 * i + 2]);
+      if (glm::dot(n, glm::normalize(b.lamps[0].position - p)) > -0.2) continue;
+      sum += v.images[0].rgb[3 * i];
+      ++count;
+    }
+    ASSERT_GT(count, 50);
+    if (plastic) {
+      EXPECT_GT(sum / count, 1e-3) << "translucency";
+      EXPECT_GT(v.rays.subsurface, 0u);
+      EXPECT_EQ(v.rays.walks_lost, 0u);
+    } else {
+      EXPECT_EQ(sum, 0.0);
+      EXPECT_EQ(v.rays.subsurface, 0u);  // a scene without plastic never takes the walk
+    }
+  }
+}
+
+TEST(Subsurface, RenderIsIdenticalForAnyThreadCount) {
+  BacklitSphere b = backlit_sphere(true);
+  RenderSettings rs;
+  rs.spp = 4;
+  rs.tile_size = 8;
+  std::vector<float> one, two;
+  {
+    tbb::global_control c(tbb::global_control::max_allowed_parallelism, 1);
+    one = Integrator(*b.scene, rs).render_view(b.cam, b.lamps, 3).images[0].rgb;
+  }
+  {
+    tbb::global_control c(tbb::global_control::max_allowed_parallelism, 2);
+    two = Integrator(*b.scene, rs).render_view(b.cam, b.lamps, 3).images[0].rgb;
+  }
+  EXPECT_EQ(one, two);
+}
