@@ -88,6 +88,57 @@ MeshData make_figurine(int nu, int nv) {
   return m;
 }
 
+// The plastic figurine: a toy mushroom 9 cm tall, a surface of revolution closed at both
+// poles (the random walk needs a closed interior). Its cap flares out to a thin rim (about
+// 3 mm at 4 cm radius) where translucency shows; the stem is thick. The profile is a
+// Catmull-Rom curve through (radius, height) control points, from the bottom pole to the top.
+V3 mushroom_profile(double t) {
+  static const double pts[][2] = {{0.0, 0.0},     {0.014, 0.0005}, {0.017, 0.004},  {0.015, 0.02},  {0.012, 0.04},
+                                  {0.013, 0.052}, {0.025, 0.057},  {0.038, 0.0595}, {0.042, 0.062}, {0.040, 0.0655},
+                                  {0.032, 0.072}, {0.020, 0.083},  {0.008, 0.089},  {0.0, 0.090}};
+  const int n = int(std::size(pts));
+  double x = t * (n - 1);
+  int i = std::min(n - 2, int(std::floor(x)));
+  double f = x - i;
+  auto P = [&](int k, int c) { return pts[std::clamp(k, 0, n - 1)][c]; };
+  double out[2];
+  for (int c = 0; c < 2; ++c) {  // uniform Catmull-Rom
+    double p0 = P(i - 1, c), p1 = P(i, c), p2 = P(i + 1, c), p3 = P(i + 2, c);
+    out[c] = 0.5 * (2 * p1 + (-p0 + p2) * f + (2 * p0 - 5 * p1 + 4 * p2 - p3) * f * f + (-p0 + 3 * p1 - 3 * p2 + p3) * f * f * f);
+  }
+  return {std::max(0.0, out[0]), out[1], 0.0};
+}
+
+V3 mushroom_point(double u, double v) {
+  V3 rp = mushroom_profile(v);
+  return {rp.x * std::sin(2.0 * kPi * u), rp.y, rp.x * std::cos(2.0 * kPi * u)};
+}
+
+MeshData make_mushroom(int nu, int nv) {
+  MeshData m;
+  const double h = 1e-5;
+  for (int j = 1; j < nv; ++j)
+    for (int i = 0; i <= nu; ++i) {
+      double u = double(i) / nu, v = double(j) / nv;
+      V3 pu = mushroom_point(u + h, v) - mushroom_point(u - h, v);
+      V3 pv = mushroom_point(u, v + h) - mushroom_point(u, v - h);
+      m.vertex(mushroom_point(u, v), normalize(cross(pu, pv)), u, v, normalize(pu));
+    }
+  auto ring = [&](int j, int i) { return uint32_t((j - 1) * (nu + 1) + i); };
+  uint32_t bottom = m.count();
+  for (int i = 0; i < nu; ++i) m.vertex(mushroom_point(0, 0), {0, -1, 0}, (i + 0.5) / nu, 0.0, {1, 0, 0});
+  uint32_t top = m.count();
+  for (int i = 0; i < nu; ++i) m.vertex(mushroom_point(0, 1), {0, 1, 0}, (i + 0.5) / nu, 1.0, {1, 0, 0});
+  for (int i = 0; i < nu; ++i) m.idx.insert(m.idx.end(), {bottom + i, ring(1, i + 1), ring(1, i)});
+  for (int j = 1; j < nv - 1; ++j)
+    for (int i = 0; i < nu; ++i) {
+      uint32_t a = ring(j, i), b = ring(j, i + 1), c = ring(j + 1, i + 1), d = ring(j + 1, i);
+      m.idx.insert(m.idx.end(), {a, b, c, a, c, d});
+    }
+  for (int i = 0; i < nu; ++i) m.idx.insert(m.idx.end(), {ring(nv - 1, i), ring(nv - 1, i + 1), top + i});
+  return m;
+}
+
 // The calibration cube: 8 cm, resting on the turntable, one primitive (and material) per face.
 std::vector<MeshData> make_cube(double side) {
   std::vector<MeshData> faces;
@@ -234,6 +285,21 @@ int main(int argc, char** argv) {
              "Glazed-ceramic figurine: twisted grooved gourd, 10 cm, Lambert + 2 Lafortune lobes varying over uv, "
              "bump detail in a normal map (up to ~9 degrees) that the mesh does not have",
              figurine_textures);
+
+  // Plastic: a glossy, translucent red-orange (single-scattering albedo high in red), mean
+  // free path 0.5 mm, smooth-ish interface. Outside the fitter's model, as in the paper.
+  json plastic_material = {{"name", "plastic"},
+                           {"pbrMetallicRoughness", {{"baseColorFactor", {0.8, 0.35, 0.15, 1.0}},
+                                                     {"metallicFactor", 0.0}, {"roughnessFactor", 0.1}}},
+                           {"extensions", {{"CIDER_plastic", {{"albedo", {0.995, 0.9, 0.7}},
+                                                              {"mean_free_path_m", 5e-4},
+                                                              {"anisotropy", 0.0},
+                                                              {"ior", 1.5},
+                                                              {"roughness", 0.08}}}}}};
+  write_gltf(out / "plastic.gltf", {make_mushroom(128, 96)}, {"mushroom"}, {0}, json::array({plastic_material}),
+             "Plastic figurine: a toy mushroom 9 cm tall with a thin cap rim, glossy interface over a "
+             "subsurface-scattering interior (CIDER_plastic)",
+             {{"extensionsUsed", {"CIDER_lafortune", "CIDER_plastic"}}});
 
   // Calibration cube: matte paper with a black checker inset on each face; each face has
   // its own board size so that faces (and their orientation) can be told apart.

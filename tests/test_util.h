@@ -33,7 +33,8 @@ inline Mesh sphere_mesh(const Vec3& c, double r, int n_theta, int n_phi) {
   m.name = "sphere";
   for (int i = 0; i <= n_theta; ++i)
     for (int j = 0; j <= n_phi; ++j) {
-      double th = kPi * i / n_theta, ph = 2 * kPi * j / n_phi;
+      // The seam column repeats column 0 exactly (a watertight mesh: no float crack).
+      double th = kPi * i / n_theta, ph = 2 * kPi * (j % n_phi) / n_phi;
       Vec3 n{std::sin(th) * std::cos(ph), std::cos(th), std::sin(th) * std::sin(ph)};
       m.positions.push_back(glm::vec3(c + r * n));
       m.normals.push_back(glm::vec3(n));

@@ -230,6 +230,14 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   // Parameters against the truth; fits grouped by their fitted texels.
   const auto t_truth = std::chrono::steady_clock::now();
   const std::vector<Vec3> normals_true = true_normals(sf);
+  // In the model's family when no texel lies on a plastic (subsurface) surface: only then
+  // do parameter errors and the truth-at-texels ceiling mean something.
+  bool in_family = true;
+  for (const fit::TexelRecord& r : sf.texels)
+    if (r.surface_id >= 0 && size_t(r.surface_id) < scene->meshes().size() &&
+        scene->materials()[size_t(scene->meshes()[size_t(r.surface_id)].material)].plastic)
+      in_family = false;
+  const bool render_ceiling = o.truth_ceiling && in_family;
   const std::vector<TexelShading> truth_all = truth_shading(sf, *scene, std::vector<bool>(sf.texels.size(), true));
   std::vector<CeilingGroup> groups;
   RenderSettings rs = rig.render;
@@ -242,6 +250,13 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     e.valid.resize(sf.texels.size());
     for (size_t i = 0; i < e.valid.size(); ++i) e.valid[i] = e.fit.texels[i].status == fit::TexelStatus::Ok;
     score_parameters(e, sf, truth_all, normals_true);
+    if (!in_family) {  // the truth is not a Lafortune BRDF: keep normals, speed and PSNR only
+      e.brdf_rms.clear();
+      e.brdf_rel.clear();
+      e.obs_rel.clear();
+      e.rho_err.clear();
+      e.lobes_comparable = false;
+    }
     e.map = std::make_unique<TexelMap>(sf, fitted_shading(sf, e.fit));
     e.integrator = std::make_unique<Integrator>(*scene, rs, e.map.get());
     size_t g = 0;
@@ -279,7 +294,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
       e.integrator->render_view(cam, lamps, uint64_t(v), e.view);
       e.render_s += seconds_since(t0);
     }
-    if (o.truth_ceiling)
+    if (render_ceiling)
       for (CeilingGroup& g : groups) {
         auto t0 = std::chrono::steady_clock::now();
         g.integrator->render_view(cam, lamps, uint64_t(v), g.view);
@@ -358,7 +373,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
             }
         return light;
       };
-      if (o.truth_ceiling)
+      if (render_ceiling)
         for (CeilingGroup& g : groups) {
           ImageError e;
           score(g.scored, g.view.images[size_t(k)].rgb, e);
@@ -448,13 +463,17 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
         {"convention", tone.to_json()},
         {"psnr", {{"train", split_json(e.split[0], g.split[0], split_images[0])},
                   {"heldout", split_json(e.split[1], g.split[1], split_images[1])}}},
-        {"truth_ceiling_rendered", o.truth_ceiling},
+        {"truth_ceiling_rendered", render_ceiling},
+        {"in_model_family", in_family},
         {"pixels", {{"object", object_pixels}, {"scored", g.scored_pixels},
                     {"scored_fraction", num(object_pixels ? double(g.scored_pixels) / double(object_pixels) : NAN)}}},
         {"per_view", e.per_view},
         {"comparisons", comparisons},
         {"truth",
-         {{"texels_scored", e.brdf_rms.size()},
+         {{"texels_scored", e.normal_err.size()},
+          {"note", in_family ? "against the scene's Lafortune parameters"
+                             : "the scene's material is outside the model family (subsurface plastic): only normals "
+                               "are scored against truth; BRDF and parameter errors are null"},
           {"texels", sf.texels.size()},
           {"brdf_rmse", d_rms.to_json()},
           {"brdf_relative_rmse", d_rel.to_json()},
@@ -467,7 +486,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
           {"normal_error_applies", normals_apply}}},
         {"speed",
          {{"fit_wall_s", e.fit.wall_seconds()},
-          {"texels_fitted", e.brdf_rms.size()},
+          {"texels_fitted", e.normal_err.size()},
           {"evaluations_per_texel", d_evals.to_json()},
           {"seconds_per_texel", d_sec.to_json()},
           {"seconds_per_texel_note", "per-texel wall time inside one worker thread"}}},

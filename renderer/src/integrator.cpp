@@ -194,42 +194,42 @@ class PathShader {
     return f * (wi.z * emitted_over_pdf * mis);
   }
 
-  // Next-event estimate through the plastic's interface at p (frame `out`: z outwards,
-  // `ng_out` the outward geometric normal), for the path arriving along wo (local).
-  Vec3 interface_direct(const Vec3& p, const Frame& out, const Vec3& ng_out, const Vec3& wo,
-                        const RoughDielectric& surface, const Lamp& lamp, Rng& rng) {
+  // Next-event estimate at p towards `lamp` of a BSDF f(wi) (wi local to `frame`, z out;
+  // `ng_out` the outward geometric normal), f = 0 below the horizon.
+  template <class F>
+  Vec3 direct_at(const Vec3& p, const Frame& frame, const Vec3& ng_out, const Lamp& lamp, Rng& rng, F&& f) {
     Vec3 wi_world;
     double emitted_over_pdf, dist_limit;
     if (!lamp_sample(lamp, p, &rng, wi_world, emitted_over_pdf, dist_limit)) return Vec3(0.0);
     if (glm::dot(wi_world, ng_out) <= 0) return Vec3(0.0);
-    const Vec3 wi = out.to_local(wi_world);
+    const Vec3 wi = frame.to_local(wi_world);
     if (!(wi.z > 0)) return Vec3(0.0);
-    const double f = surface.eval(wo, wi);
-    if (!(f > 0)) return Vec3(0.0);
+    const double value = f(wi);
+    if (!(value > 0)) return Vec3(0.0);
     ++rays_.shadow;
     const float tfar = float((dist_limit - scene_.ray_epsilon()) * (1.0 - 1e-6));
     if (tracer_.occluded(p + ng_out * scene_.ray_epsilon(), wi_world, tfar)) return Vec3(0.0);
-    return Vec3(f * wi.z * emitted_over_pdf);
+    return Vec3(value * wi.z * emitted_over_pdf);
   }
 
-  // The plastic at a primary hit, under every lamp at once (out[l]): the interface's gloss
-  // by next-event estimation, then one random walk through the interior whose boundary
+  // The plastic at a primary hit, under every lamp at once (out[l]): the gloss lobe by
+  // next-event estimation, then one random walk through the interior whose boundary
   // vertices estimate every lamp (subsurface.h). Area lamps are sampled by next-event
-  // estimation only (no MIS: transmitted paths never look for emitters).
+  // estimation only (no MIS: the walk's exits never look for emitters).
   template <class Key>
   void subsurface(const Vertex& v, std::span<const Lamp> lamps, Key&& rng_key, Vec3* out) {
     const PlasticMedium& m = *v.plastic;
-    const RoughDielectric surface = m.interface();
+    const RoughDielectric gloss = m.interface();
     for (size_t l = 0; l < lamps.size(); ++l) out[l] = Vec3(0.0);
     if (!(v.wo.z > 0)) return;  // seen from below the shading horizon
     Rng rng(rng_key());
     const SurfacePoint& sp = v.sp;
     for (size_t l = 0; l < lamps.size(); ++l)
-      out[l] += interface_direct(sp.p, sp.shading, sp.ng, v.wo, surface, lamps[l], rng);
-    const double uc = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
-    auto s = surface.sample(v.wo, uc, u1, u2);
-    if (!s || s->reflected) return;  // the gloss was estimated above; no indirect light outside
-    const Vec3 dir = sp.shading.to_world(s->wi);
+      out[l] += direct_at(sp.p, sp.shading, sp.ng, lamps[l], rng, [&](const Vec3& wi) { return gloss.eval(v.wo, wi); });
+    // The rest enters, diffusely.
+    const double entering = 1.0 - fresnel_dielectric(v.wo.z, m.ior);
+    const double u1 = rng.uniform(), u2 = rng.uniform();
+    const Vec3 dir = cosine_direction(-sp.shading.n, u1, u2);
     if (glm::dot(dir, sp.ng) >= 0) return;
     const double eps = scene_.ray_epsilon();
     auto hit = [&](const Vec3& org, const Vec3& d) -> std::optional<std::pair<SurfacePoint, double>> {
@@ -239,11 +239,13 @@ class PathShader {
       return std::make_pair(scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, d),
                             double(rh.ray.tfar));
     };
-    auto boundary = [&](const SurfacePoint& b, const Frame& outward, const Vec3& wo, const Vec3& beta) {
+    auto boundary = [&](const SurfacePoint& b, const Frame& outward, const Vec3& beta, double T) {
+      if (!(T > 0)) return;
       for (size_t l = 0; l < lamps.size(); ++l)
-        out[l] += beta * interface_direct(b.p, outward, -b.ng, wo, surface, lamps[l], rng);
+        out[l] += beta * direct_at(b.p, outward, -b.ng, lamps[l], rng, [&](const Vec3&) { return T / kPi; });
     };
-    WalkResult w = random_walk(m, sp.p - sp.ng * eps, dir, Vec3(s->weight()), rng, hit, boundary, eps);
+    ++rays_.walks;
+    WalkResult w = random_walk(m, sp.p - sp.ng * eps, dir, Vec3(entering), rng, hit, boundary, eps);
     if (w.end == WalkResult::End::Lost) ++rays_.walks_lost;
     if (w.end == WalkResult::End::Truncated) ++rays_.walks_truncated;
   }
@@ -376,6 +378,7 @@ RayCounts& RayCounts::operator+=(const RayCounts& o) {
   ground_truth += o.ground_truth;
   camera_saved += o.camera_saved;
   subsurface += o.subsurface;
+  walks += o.walks;
   walks_lost += o.walks_lost;
   walks_truncated += o.walks_truncated;
   return *this;

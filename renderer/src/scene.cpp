@@ -331,6 +331,10 @@ void Scene::build(const std::string& source) {
   rtcSetDeviceErrorFunction(device_, embree_error, nullptr);
   scene_ = rtcNewScene(device_);
   rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_MEDIUM);
+  // Random walks inside a plastic must not slip out between triangles: robust traversal
+  // for scenes that have one (only they pay for it).
+  for (const MaterialField& m : materials_)
+    if (m.plastic) rtcSetSceneFlags(scene_, RTC_SCENE_FLAG_ROBUST);
 
   bmin_ = glm::dvec3(std::numeric_limits<double>::max());
   bmax_ = -bmin_;

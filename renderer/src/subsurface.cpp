@@ -29,6 +29,11 @@ Vec3 sample_hg(const Vec3& forward, double g, double u1, double u2) {
   return Frame::from_normal(forward).to_world({sin_t * std::cos(phi), sin_t * std::sin(phi), cos_t});
 }
 
+Vec3 cosine_direction(const Vec3& axis, double u1, double u2) {
+  const double r = std::sqrt(u1), phi = 2 * kPi * u2;
+  return Frame::from_normal(axis).to_world({r * std::cos(phi), r * std::sin(phi), std::sqrt(std::max(0.0, 1 - u1))});
+}
+
 PlasticMedium PlasticMedium::from_json(const json& j, const std::string& source) {
   if (!j.is_object()) throw Error(source, "expected a JSON object");
   const std::set<std::string> keys = {"albedo", "mean_free_path_m", "anisotropy", "ior", "roughness"};

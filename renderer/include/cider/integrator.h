@@ -62,7 +62,8 @@ struct RayCounts {
   // Camera rays a per-image renderer would have traced again for every further lamp.
   uint64_t camera_saved = 0;
   uint64_t subsurface = 0;  // random-walk rays inside plastics
-  uint64_t walks_lost = 0, walks_truncated = 0;  // walks that escaped an open mesh / hit the event cap
+  uint64_t walks = 0;       // random walks (one per plastic primary hit sample)
+  uint64_t walks_lost = 0, walks_truncated = 0;  // walks that slipped out of the mesh / hit the event cap
   uint64_t total() const { return camera + shadow + bounce + ground_truth + subsurface; }
   RayCounts& operator+=(const RayCounts& o);
 };

@@ -1,20 +1,26 @@
 #pragma once
 // Subsurface-scattering plastic (glTF extension "CIDER_plastic", docs/scene-format.md): a
-// rough dielectric interface (dielectric.h) around a homogeneous scattering interior that
+// glossy dielectric interface (dielectric.h) around a homogeneous scattering interior that
 // fills the closed mesh. Light transport inside is a volumetric random walk, as Cycles'
-// random-walk SSS but with the interface's own Fresnel transmission at entry and exit
-// instead of diffuse entry/exit lobes, and ended by Russian roulette rather than a bounce
-// cap (a cap of 256 loses ~4% of the energy at albedo 0.999):
-//   - free flights t ~ sigma_t exp(-sigma_t t), sigma_t = 1 / mean_free_path (grey);
-//   - at each scattering the throughput is multiplied by the single-scattering albedo
-//     (per RGB channel: exact, since sigma_t is shared by the channels) and the direction
-//     drawn from the Henyey-Greenstein phase function;
-//   - where a flight reaches the boundary, next-event estimation through the rough
-//     interface to the lamps (the only way point lamps light the interior: a smooth
-//     interface would make their contribution a delta that no shadow ray can find), then
-//     the interface is sampled: internal reflection continues the walk, transmission ends it.
-// Why this and not a BSSRDF: a diffusion or photon-beam profile assumes a semi-infinite
-// flat medium, wrong on the thin and curved parts where translucency shows (docs/decisions.md).
+// random-walk SSS with Fresnel-weighted diffuse entry and exit, ended by Russian roulette
+// rather than a bounce cap (a cap of 256 loses ~4% of the energy at albedo 0.999):
+//   - gloss: the rough dielectric's reflection lobe (Fresnel, GGX), by next-event estimation;
+//   - entry: the rest, 1 - F(cos theta_o) (Fresnel at the macro normal), enters with a
+//     cosine-distributed direction (a diffusing boundary layer);
+//   - free flights t ~ sigma_t exp(-sigma_t t), sigma_t = 1 / mean_free_path (grey); at each
+//     scattering the throughput is multiplied by the single-scattering albedo (per RGB
+//     channel: exact, since sigma_t is shared by the channels) and the direction drawn from
+//     the Henyey-Greenstein phase function;
+//   - where a flight reaches the boundary, the walk leaves with probability
+//     T = 1 - F_inside(theta) (total internal reflection beyond the critical angle) and
+//     otherwise reflects specularly; the light that leaves is spread as a Lambertian,
+//     so next-event estimation at that vertex weighs each lamp by T cos(theta_l) / pi. This
+//     is what lets point lamps light the interior with little noise (a next-event estimate
+//     through the exact rough transmission lobe gave fireflies at alpha = 0.08: docs/decisions.md).
+// Energy: with albedo 1 every walk leaves with its throughput, so a lit object returns
+// F + (1 - F) = 1 of the light (tested), up to the gloss lobe's microfacet loss.
+// Why not a BSSRDF: a diffusion or photon-beam profile assumes a semi-infinite flat medium,
+// wrong on the thin and curved parts where translucency shows (docs/decisions.md).
 #include <algorithm>
 #include <cmath>
 #include <nlohmann/json_fwd.hpp>
@@ -37,7 +43,7 @@ struct PlasticMedium {
   int rr_start = 16;             // Russian roulette from this scattering event on
   int max_events = 1000000;      // safety stop (counted, never reached in practice)
 
-  RoughDielectric interface() const { return {ior, roughness}; }
+  RoughDielectric interface() const { return {ior, roughness}; }  // the gloss lobe
   static PlasticMedium from_json(const nlohmann::json& j, const std::string& source);
   nlohmann::json to_json() const;
 };
@@ -48,40 +54,52 @@ struct PlasticMedium {
 double hg_phase(double cos_theta, double g);
 Vec3 sample_hg(const Vec3& forward, double g, double u1, double u2);
 
+// Probability that a flight reaching the boundary from inside at cos_theta (> 0, to the
+// outward normal) leaves: 1 - F (0 beyond the critical angle).
+inline double exit_probability(double cos_theta, double ior) { return 1.0 - fresnel_dielectric(-cos_theta, ior); }
+// A cosine-distributed direction around `axis` (entry into the medium: axis = -normal).
+Vec3 cosine_direction(const Vec3& axis, double u1, double u2);
+
 struct WalkResult {
   enum class End { Exited, Absorbed, Lost, Truncated } end = End::Absorbed;
   Vec3 beta{0.0};    // throughput of the path that left the medium (Exited)
   Vec3 point{0.0};   // where it left
-  Vec3 dir{0.0};     // its world direction outside
+  Vec3 normal{0.0};  // the outward shading normal there (the exit is Lambertian about it)
   int scatterings = 0;
   int boundary_hits = 0;
 };
 
 // The walk from just inside the boundary at `org`, travelling along `dir` with throughput
 // `beta`. `hit(org, dir)` returns the closest boundary hit as std::optional<{SurfacePoint,
-// distance}>, `boundary(sp, outward_frame, wo_local, beta)` is called at every boundary
-// vertex before the interface is sampled (next-event estimation; wo_local.z < 0 points back
-// into the medium), `offset` is the ray-origin offset. Deterministic given `rng`.
+// distance}>; `boundary(sp, outward_frame, beta, T)` is called at every boundary vertex with
+// the probability T that the walk leaves there (next-event estimation: the lamp at
+// direction l contributes beta T cos(l) / pi E); `offset` is the ray-origin offset.
+// Deterministic given `rng`.
 template <class HitFn, class BoundaryFn>
 WalkResult random_walk(const PlasticMedium& m, Vec3 org, Vec3 dir, Vec3 beta, Rng& rng, HitFn&& hit,
                        BoundaryFn&& boundary, double offset) {
-  const RoughDielectric surface = m.interface();
   const double sigma_t = 1.0 / m.mean_free_path;
+  const Vec3 beta0 = glm::max(beta, Vec3(1e-300));
   WalkResult r;
   for (int events = 0; events < m.max_events; ++events) {
     auto h = hit(org, dir);
-    if (!h) {  // an open mesh: the walk escaped through a hole
+    if (!h) {  // an open mesh, or a ray slipping between triangles (Embree is not watertight)
       r.end = WalkResult::End::Lost;
       return r;
     }
     const auto& [sp, dist] = *h;
     const double t = -std::log(1.0 - rng.uniform()) / sigma_t;
-    if (t < dist) {
+    // A scattering point closer to the boundary than the ray offset is taken as reaching
+    // it: a ray from within float precision of the surface could miss it and escape.
+    if (t < dist - offset) {
       org += t * dir;
       beta *= m.albedo;
       ++r.scatterings;
       if (r.scatterings >= m.rr_start) {
-        const double q = std::min(1.0, std::max({beta.x, beta.y, beta.z}));
+        // Relative to the throughput the walk started with: a dim entry is not a reason to
+        // stop (with albedo 1 the walk is never cut).
+        const Vec3 rel = beta / beta0;
+        const double q = std::min(1.0, std::max({rel.x, rel.y, rel.z}));
         if (!(rng.uniform() < q)) {
           r.end = WalkResult::End::Absorbed;
           return r;
@@ -95,31 +113,22 @@ WalkResult random_walk(const PlasticMedium& m, Vec3 org, Vec3 dir, Vec3 beta, Rn
     // At the boundary, seen from inside: the hit's frame faces the ray (inwards).
     ++r.boundary_hits;
     const Frame out = Frame::from_normal_tangent(-sp.shading.n, sp.shading.t);
-    const Vec3 wo = out.to_local(-dir);
-    boundary(sp, out, wo, beta);
-    const double uc = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
-    auto s = surface.sample(wo, uc, u1, u2);
-    if (!s) {
-      r.end = WalkResult::End::Absorbed;
-      return r;
-    }
-    beta *= s->weight();
-    const Vec3 wi = out.to_world(s->wi);
-    // The geometric normal decides the side a ray leaves on (sp.ng faces inwards here).
-    const bool leaves = glm::dot(wi, sp.ng) < 0;
-    if (leaves != (s->wi.z > 0)) {  // shading and geometric normals disagree: drop
-      r.end = WalkResult::End::Absorbed;
-      return r;
-    }
-    if (leaves) {
+    const double cos_theta = std::abs(glm::dot(dir, out.n));
+    const double T = exit_probability(cos_theta, m.ior);
+    boundary(sp, out, beta, T);
+    if (rng.uniform() < T) {
       r.end = WalkResult::End::Exited;
       r.beta = beta;
       r.point = sp.p;
-      r.dir = wi;
+      r.normal = out.n;
       return r;
     }
-    org = sp.p + sp.ng * offset;  // internal reflection: stay inside
-    dir = wi;
+    // Specular internal reflection about the shading normal, or about the geometric one
+    // where the two disagree so much that the former would leave (sp.ng faces inwards).
+    Vec3 reflected = dir - 2.0 * glm::dot(dir, out.n) * out.n;
+    if (glm::dot(reflected, sp.ng) <= 0) reflected = dir - 2.0 * glm::dot(dir, sp.ng) * sp.ng;
+    org = sp.p + sp.ng * offset;
+    dir = reflected;
   }
   r.end = WalkResult::End::Truncated;
   return r;
