@@ -81,6 +81,10 @@ int main(int argc, char** argv) {
   bench_render->add_option("--spp", ba.spp, "override render.spp");
   bench_render->add_option("--max-depth", ba.max_depth, "override render.max_depth");
   bench_render->add_option("--lamp-radius", ba.lamp_radius, "override lamps.lamp_radius_m");
+  std::vector<std::string> against;
+  bench_render->add_option("--against", against,
+                           "also print the capture cost of these scenes next to --scene's (same views and settings)")
+      ->check(CLI::ExistingFile);
 
   // cider fit
   std::string fit_samples, fit_out, fit_method = "cider", fit_preset = "paper-ceramic";
@@ -331,6 +335,12 @@ int main(int argc, char** argv) {
       for (int v = 0; v < std::min(bench_views, rig.view_count()); ++v) views.push_back(v);
       cider::RenderBenchResult r = cider::bench_render(ba.scene, rig, views, repeats, unshared);
       cider::print_render_bench(std::cout, r, rig, used_threads);
+      if (!against.empty()) {
+        std::vector<cider::SceneCost> costs{cider::scene_cost(ba.scene, rig, views, repeats)};
+        for (const std::string& s : against) costs.push_back(cider::scene_cost(s, rig, views, repeats));
+        std::cout << "\n";
+        cider::print_scene_costs(std::cout, costs, rig, used_threads);
+      }
     }
   } catch (const cider::Error& e) {
     std::fprintf(stderr, "cider: error: %s\n", e.what());

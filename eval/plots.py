@@ -100,17 +100,24 @@ def anytime_plot(methods, base, out):
 
 def speed_error_plot(methods, out):
     fig, ax = plt.subplots(figsize=(6, 4))
+    plotted = 0
     for m in methods:
         t = m.get("seconds_per_texel")
-        if not t:
-            continue
         e_obs = m.get("brdf_relative_rmse_observed")
         e_all = m.get("brdf_relative_rmse")
+        if not t or not e_obs:  # no truth errors: a material outside the model family
+            continue
         p = ax.scatter([t * 1e3], [e_obs], marker="o", s=40)
-        ax.scatter([t * 1e3], [e_all], marker="x", s=40, color=p.get_facecolor())
+        if e_all:
+            ax.scatter([t * 1e3], [e_all], marker="x", s=40, color=p.get_facecolor())
         ax.annotate(m["name"], (t * 1e3, e_obs), textcoords="offset points", xytext=(5, 4), fontsize=8)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
+        plotted += 1
+    if plotted:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+    else:
+        ax.text(0.5, 0.5, "no BRDF errors against truth\n(material outside the model family)",
+                ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("median time per texel (ms, one thread)")
     ax.set_ylabel("median relative BRDF error")
     ax.set_title("Speed against error (o: observed directions, x: all directions)")

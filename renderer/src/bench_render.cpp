@@ -86,4 +86,42 @@ void print_render_bench(std::ostream& os, const RenderBenchResult& r, const Rig&
   os << buf;
 }
 
+SceneCost scene_cost(const std::string& scene_path, const Rig& rig, const std::vector<int>& views, int repeats) {
+  auto scene = Scene::load_gltf(scene_path);
+  Integrator integ(*scene, rig.render);
+  const int n_cams = int(rig.camera_elevations.size());
+  SceneCost c;
+  c.scene = scene_path;
+  ViewResult out;
+  for (int v : views) {
+    const PinholeCamera cam = rig.camera(v / n_cams, v % n_cams);
+    const std::vector<Lamp> lamps = rig.lamps(v / n_cams);
+    c.seconds += best_time(repeats, [&] { integ.render_view(cam, lamps, uint64_t(v), out); });
+    c.rays += out.rays.total();
+    c.subsurface_rays += out.rays.subsurface;
+    c.walks += out.rays.walks;
+    c.walks_lost += out.rays.walks_lost;
+    c.images += int(lamps.size());
+  }
+  return c;
+}
+
+void print_scene_costs(std::ostream& os, const std::vector<SceneCost>& costs, const Rig& rig, int threads) {
+  if (costs.empty()) return;
+  char buf[512];
+  os << "# capture cost per scene: " << costs[0].images / std::max(1, rig.lamps_per_view()) << " views x "
+     << rig.lamps_per_view() << " lamps, " << rig.intrinsics.width << "x" << rig.intrinsics.height << ", spp "
+     << rig.render.spp << ", threads " << threads << "\n";
+  os << "| scene | rays per image | of which random-walk | walks (lost) | ms per image | time vs first |\n"
+        "|---|---|---|---|---|---|\n";
+  const double base = costs[0].seconds / costs[0].images;
+  for (const SceneCost& c : costs) {
+    const double per = c.seconds / c.images;
+    std::snprintf(buf, sizeof buf, "| %s | %.0f | %.0f | %llu (%llu) | %.2f | %.2fx |\n", c.scene.c_str(),
+                  double(c.rays) / c.images, double(c.subsurface_rays) / c.images, (unsigned long long)c.walks,
+                  (unsigned long long)c.walks_lost, 1e3 * per, per / base);
+    os << buf;
+  }
+}
+
 }  // namespace cider

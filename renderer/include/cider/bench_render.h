@@ -25,4 +25,16 @@ RenderBenchResult bench_render(const std::string& scene_path, const Rig& rig, co
                                int repeats, int unshared_lamps);
 void print_render_bench(std::ostream& os, const RenderBenchResult& r, const Rig& rig, int threads);
 
+// What one scene's capture costs at the rig's settings: the same views rendered (best of
+// `repeats`), for a side-by-side comparison of materials (e.g. plastic against ceramic).
+struct SceneCost {
+  std::string scene;
+  int images = 0;
+  double seconds = 0;
+  uint64_t rays = 0, subsurface_rays = 0, walks = 0, walks_lost = 0;
+};
+SceneCost scene_cost(const std::string& scene_path, const Rig& rig, const std::vector<int>& views, int repeats);
+// Rows relative to the first scene.
+void print_scene_costs(std::ostream& os, const std::vector<SceneCost>& costs, const Rig& rig, int threads);
+
 }  // namespace cider
