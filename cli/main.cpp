@@ -205,7 +205,7 @@ int main(int argc, char** argv) {
   std::string fb_parts = "all";
   CLI::App* bench_fit = bench->add_subcommand("fit", "objective throughput, LM against TinySolver, methods on a synthetic surface");
   bench_fit->add_option("--grid", fbo.grid, "grid x grid texels for the surface part")->capture_default_str();
-  bench_fit->add_option("--runs", fbo.runs, "method:preset pairs for the surface part")->capture_default_str();
+  bench_fit->add_option("--runs", fbo.runs, "method:preset[+normals] pairs for the surface part")->capture_default_str();
   bench_fit->add_option("--parts", fb_parts, "all, or a comma list of throughput, lm, surface")->capture_default_str();
 
   try {

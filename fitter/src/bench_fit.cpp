@@ -59,12 +59,13 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
   os << "\n## Objective evaluations, one core\n\n";
   std::snprintf(buf, sizeof buf, "measured FMA peak of this core: %.1f GFLOP/s (double)\n\n", peak);
   os << buf;
-  os << "| lobes | samples | evaluations/s | ns/sample | GFLOP/s | fraction of peak |\n|---|---|---|---|---|---|\n";
+  os << "| lobes | normal | samples | evaluations/s | ns/sample | GFLOP/s | fraction of peak |\n|---|---|---|---|---|---|---|\n";
   Params truth = ceramic_truth(0.5);
+  for (bool normals : {false, true})
   for (int K : {1, 2})
     for (size_t n : {64, 256, 1024}) {
       TexelData t = texel_with(n, truth);
-      ModelSpec m{.lobes = K};
+      ModelSpec m{.lobes = K, .normals = normals};
       Objective obj(t, m);
       std::vector<double> x(m.dim());
       Params p = truth;
@@ -83,8 +84,10 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
         el = seconds_since(t0);
       }
       double eps = evals / el, gf = eps * n * flops_per_sample(K) * 1e-9;
-      std::snprintf(buf, sizeof buf, "| %d | %zu | %.0f | %.2f | %.2f | %.3f |\n", K, n, eps, 1e9 / (eps * n), gf,
-                    gf / peak);
+      // GFLOP/s counts the lobe arithmetic only (the rotation into the fitted frame adds 36
+      // FLOPs per sample, not counted).
+      std::snprintf(buf, sizeof buf, "| %d | %s | %zu | %.0f | %.2f | %.2f | %.3f |\n", K, normals ? "yes" : "no", n, eps,
+                    1e9 / (eps * n), gf, gf / peak);
       os << buf;
     }
   os << "\n(FLOPs counted " << "as 47 per lobe per sample + 12, exp and log as 20 each; see docs/performance.md)\n";
@@ -229,7 +232,11 @@ void surface(std::ostream& os, const FitBenchOptions& o) {
   for (const std::string& run : o.runs) {
     auto colon = run.find(':');
     Method m = parse_method(run.substr(0, colon));
-    FitSettings fs = preset(run.substr(colon + 1), m);
+    std::string preset_name = run.substr(colon + 1);
+    const bool normals = preset_name.size() > 8 && preset_name.substr(preset_name.size() - 8) == "+normals";
+    if (normals) preset_name.resize(preset_name.size() - 8);
+    FitSettings fs = preset(preset_name, m);
+    fs.model.normals = normals;  // the surface's normals are exact: this measures the cost
     auto t0 = Clock::now();
     std::vector<TexelFit> fits = fit_texels(s.texels, fs);
     double wall = seconds_since(t0);
