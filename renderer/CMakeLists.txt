@@ -7,6 +7,7 @@ add_library(cider_renderer
   src/camera.cpp
   src/rig.cpp
   src/sensor.cpp
+  src/ldr.cpp
   src/integrator.cpp
   src/image_io.cpp
   src/capture.cpp

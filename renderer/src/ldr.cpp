@@ -1,0 +1,170 @@
+#include "cider/ldr.h"
+
+#include <OpenImageIO/imageio.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <set>
+
+#include "cider/error.h"
+#include "cider/rng.h"
+
+namespace cider {
+using nlohmann::json;
+
+double ResponseCurve::operator()(double x) const {
+  x = std::clamp(x, 0.0, 1.0);
+  return std::pow((1 + knee) * x / (x + knee), 1.0 / gamma);
+}
+
+double ResponseCurve::inverse(double y) const {
+  y = std::clamp(y, 0.0, 1.0);
+  const double u = std::pow(y, gamma);  // = (1 + k) x / (x + k)
+  return u * knee / (1 + knee - u);
+}
+
+Vec3 LdrSensor::gains(int camera) const {
+  if (camera_gains.empty()) return Vec3(1.0);
+  return camera_gains[size_t(std::min<int>(camera, int(camera_gains.size()) - 1))];
+}
+
+std::vector<uint16_t> LdrSensor::expose(const std::vector<float>& rgb, int camera, int exposure,
+                                        uint64_t capture_key) const {
+  const Vec3 g = gains(camera);
+  const double t = exposures.at(size_t(exposure));
+  const double scale = t / white_radiance;
+  std::vector<uint16_t> codes(rgb.size());
+  for (size_t i = 0; i < rgb.size(); ++i) {
+    const double x = std::max(0.0, double(rgb[i])) * g[int(i % 3)] * scale;
+    Rng rng(hash_ids({seed, capture_key, uint64_t(exposure), i}));
+    double e = x * full_well_e;
+    if (e > 0) {
+      // Beyond ~1e7 electrons the Poisson draw is as good as its normal approximation.
+      if (e < 1e7) {
+        std::poisson_distribution<long long> poisson(e);
+        e = double(poisson(rng));
+      } else {
+        std::normal_distribution<double> n(e, std::sqrt(e));
+        e = n(rng);
+      }
+    }
+    if (read_noise_e > 0) {
+      std::normal_distribution<double> read(0.0, read_noise_e);
+      e += read(rng);
+    }
+    const double y = response(std::clamp(e / full_well_e, 0.0, 1.0));
+    codes[i] = uint16_t(std::lround(y * max_code()));
+  }
+  return codes;
+}
+
+LdrSensor LdrSensor::from_json(const json& j, const std::string& source) {
+  const std::string where = source + " sensor.ldr";
+  if (!j.is_object()) throw Error(where, "must be an object");
+  static const std::set<std::string> keys = {"enabled", "bits", "exposures", "white_radiance", "full_well_e",
+                                             "read_noise_e", "response", "camera_gains", "seed", "model"};
+  for (auto it = j.begin(); it != j.end(); ++it)
+    if (!keys.count(it.key())) throw Error(where, "unknown field \"" + it.key() + "\"");
+  LdrSensor s;
+  try {
+    s.enabled = j.value("enabled", s.enabled);
+    s.bits = j.value("bits", s.bits);
+    if (j.contains("exposures")) s.exposures = j["exposures"].get<std::vector<double>>();
+    s.white_radiance = j.value("white_radiance", s.white_radiance);
+    s.full_well_e = j.value("full_well_e", s.full_well_e);
+    s.read_noise_e = j.value("read_noise_e", s.read_noise_e);
+    s.seed = j.value("seed", s.seed);
+    if (j.contains("response")) {
+      s.response.gamma = j["response"].value("gamma", s.response.gamma);
+      s.response.knee = j["response"].value("knee", s.response.knee);
+    }
+    if (j.contains("camera_gains")) {
+      s.camera_gains.clear();
+      for (const json& g : j["camera_gains"]) {
+        auto v = g.get<std::vector<double>>();
+        if (v.size() != 3) throw Error(where, "camera_gains entries must be [r, g, b]");
+        s.camera_gains.push_back({v[0], v[1], v[2]});
+      }
+    }
+  } catch (const json::exception& e) {
+    throw Error(where, std::string("wrong type: ") + e.what());
+  }
+  if (s.bits != 8 && s.bits != 12) throw Error(where, "bits must be 8 or 12");
+  if (s.exposures.size() < 2) throw Error(where, "a bracket needs at least 2 exposures");
+  for (size_t k = 0; k < s.exposures.size(); ++k)
+    if (!(s.exposures[k] > 0) || (k > 0 && !(s.exposures[k] > s.exposures[k - 1])))
+      throw Error(where, "exposures must be positive and increasing");
+  if (!(s.white_radiance > 0) || !(s.full_well_e > 0) || !(s.read_noise_e >= 0))
+    throw Error(where, "white_radiance and full_well_e must be > 0, read_noise_e >= 0");
+  if (!(s.response.gamma > 0) || !(s.response.knee > 0)) throw Error(where, "response gamma and knee must be > 0");
+  for (const Vec3& g : s.camera_gains)
+    if (!(g.x > 0 && g.y > 0 && g.z > 0)) throw Error(where, "camera gains must be > 0");
+  return s;
+}
+
+json LdrSensor::to_json() const {
+  json gains = json::array();
+  for (const Vec3& g : camera_gains) gains.push_back({g.x, g.y, g.z});
+  return {{"enabled", enabled},
+          {"bits", bits},
+          {"exposures", exposures},
+          {"white_radiance", white_radiance},
+          {"full_well_e", full_well_e},
+          {"read_noise_e", read_noise_e},
+          {"response", {{"gamma", response.gamma}, {"knee", response.knee}}},
+          {"camera_gains", gains},
+          {"seed", seed},
+          {"model", "x = g_c t L / white_radiance; e = Poisson(x full_well) + N(0, read_noise); code = round(f(clamp(e / "
+                    "full_well, 0, 1)) (2^bits - 1)); f(x) = ((1 + knee) x / (x + knee))^(1 / gamma)"}};
+}
+
+void write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits) {
+  namespace fs = std::filesystem;
+  if (codes.size() != size_t(width) * height * 3) throw Error(path, "code buffer size does not match the image size");
+  const fs::path final_path(path);
+  const fs::path tmp = final_path.parent_path() / (final_path.stem().string() + ".partial.png");
+  auto out = OIIO::ImageOutput::create(tmp.string());
+  if (!out) throw Error(path, "cannot create a PNG writer: " + OIIO::geterror());
+  const bool eight = bits <= 8;
+  OIIO::ImageSpec spec(width, height, 3, eight ? OIIO::TypeDesc::UINT8 : OIIO::TypeDesc::UINT16);
+  if (!out->open(tmp.string(), spec)) throw Error(path, "cannot open for writing: " + out->geterror());
+  bool ok;
+  if (eight) {
+    std::vector<uint8_t> b(codes.begin(), codes.end());
+    ok = out->write_image(OIIO::TypeDesc::UINT8, b.data());
+  } else {
+    ok = out->write_image(OIIO::TypeDesc::UINT16, codes.data());
+  }
+  if (!ok || !out->close()) throw Error(path, "write failed: " + out->geterror());
+  std::error_code ec;
+  fs::rename(tmp, final_path, ec);
+  if (ec) throw Error(path, "cannot move the finished image into place: " + ec.message());
+}
+
+std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height) {
+  if (!std::filesystem::exists(path)) throw Error(path, "image file not found");
+  auto in = OIIO::ImageInput::open(path);
+  if (!in) throw Error(path, "cannot read image: " + OIIO::geterror());
+  const OIIO::ImageSpec& spec = in->spec();
+  if (spec.nchannels != 3) throw Error(path, "expected an RGB image, found " + std::to_string(spec.nchannels) + " channels");
+  width = spec.width;
+  height = spec.height;
+  std::vector<uint16_t> codes(size_t(width) * height * 3);
+  const bool eight = spec.format == OIIO::TypeDesc::UINT8;
+  bool ok;
+  if (eight) {
+    std::vector<uint8_t> b(codes.size());
+    ok = in->read_image(0, 0, 0, 3, OIIO::TypeDesc::UINT8, b.data());
+    std::copy(b.begin(), b.end(), codes.begin());
+  } else {
+    ok = in->read_image(0, 0, 0, 3, OIIO::TypeDesc::UINT16, codes.data());
+  }
+  if (!ok) throw Error(path, "cannot read pixels (truncated or corrupt file?): " + in->geterror());
+  in->close();
+  return codes;
+}
+
+}  // namespace cider

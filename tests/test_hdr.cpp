@@ -1,0 +1,200 @@
+// The LDR sensor and its calibration: the response curve recovered from brackets against
+// the true one, HDR merging against the true radiance, white balance from the colour chart
+// against the true gains.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "cider/error.h"
+#include "cider/hdr.h"
+#include "cider/ldr.h"
+#include "test_util.h"
+
+using namespace cider;
+
+namespace {
+
+// A synthetic radiance image spanning four decades (what a glossy object under a point lamp
+// shows: dark diffuse, bright highlights), interleaved RGB.
+std::vector<float> radiance_ramp(int w, int h, uint64_t seed) {
+  std::mt19937_64 g(seed);
+  std::uniform_real_distribution<double> U(0, 1);
+  std::vector<float> rgb(size_t(w) * h * 3);
+  for (size_t i = 0; i < rgb.size(); ++i) rgb[i] = float(std::pow(10.0, -2.5 + 4.0 * U(g)));
+  return rgb;
+}
+
+// noisy = false: a full well so deep and no read noise that only quantisation remains.
+LdrSensor sensor(int bits, bool noisy) {
+  LdrSensor s;
+  s.enabled = true;
+  s.bits = bits;
+  s.exposures = {1.0 / 64, 1.0 / 16, 1.0 / 4, 1.0, 4.0};
+  s.white_radiance = 1.0;
+  s.full_well_e = noisy ? 20000 : 1e12;
+  s.read_noise_e = noisy ? 5 : 0;
+  s.camera_gains = {Vec3(1.1, 1.0, 0.8)};
+  return s;
+}
+
+// Recovers the camera's response from `pixels` pixels of the brackets, the three channels
+// pooled (the sensor has one response curve; each channel's pixels are separate unknowns).
+std::array<RecoveredResponse, 3> recover(const LdrSensor& s, const std::vector<std::vector<uint16_t>>& br, size_t pixels) {
+  std::vector<std::vector<uint16_t>> codes(br.size());
+  for (size_t j = 0; j < br.size(); ++j) codes[j].assign(br[j].begin(), br[j].begin() + 3 * pixels);
+  RecoveredResponse r = recover_response(codes, s.exposures, s.bits);
+  return {r, r, r};
+}
+
+}  // namespace
+
+TEST(Ldr, ResponseCurveIsMonotoneAndInvertible) {
+  ResponseCurve f;
+  EXPECT_DOUBLE_EQ(f(0), 0);
+  EXPECT_NEAR(f(1), 1, 1e-15);
+  double prev = 0;
+  for (int i = 1; i <= 1000; ++i) {
+    const double x = i / 1000.0, y = f(x);
+    EXPECT_GT(y, prev);
+    EXPECT_NEAR(f.inverse(y), x, 1e-12);
+    prev = y;
+  }
+}
+
+TEST(Ldr, RecoveredResponseMatchesTheTrueCurve) {
+  // The recovered f^-1 is known up to a scale per channel: compare shapes, normalised at
+  // the code where the true x = 0.5, over codes whose true exposure is in [0.01, 0.95].
+  for (bool noisy : {false, true})
+  for (int bits : {8, 12}) {
+    LdrSensor s = sensor(bits, noisy);
+    const int W = 64, H = 64;
+    std::vector<float> L = radiance_ramp(W, H, 3);
+    std::vector<std::vector<uint16_t>> br;
+    for (size_t j = 0; j < s.exposures.size(); ++j) br.push_back(s.expose(L, 0, int(j), 1));
+    auto rec = recover(s, br, 1500);
+    const int zmax = s.max_code();
+    const int zref = int(std::lround(s.response(0.5) * zmax));
+    std::vector<double> err;
+    for (int c = 0; c < 3; ++c)
+      for (int z = 1; z < zmax; ++z) {
+        const double x = s.response.inverse(double(z) / zmax);
+        if (x < 0.01 || x > 0.95) continue;
+        const double truth = x / s.response.inverse(double(zref) / zmax);
+        const double got = rec[c].exposure(z) / rec[c].exposure(zref);
+        err.push_back(std::abs(got / truth - 1));
+      }
+    std::sort(err.begin(), err.end());
+    const double median = err[err.size() / 2], worst = err.back();
+    std::fprintf(stderr, "%d-bit, %s: recovered response over x in [0.01, 0.95]: median rel. error %.4f, worst %.4f\n",
+                 bits, noisy ? "noisy" : "noise-free", median, worst);
+    // Noise-free: only quantisation (an 8-bit code spans ~1% of exposure at x = 0.01). With
+    // shot and read noise the smoothed least squares still holds the shape to a few %.
+    EXPECT_LT(median, noisy ? 0.006 : 0.002) << bits;
+    EXPECT_LT(worst, noisy ? 0.02 : 0.015) << bits;
+  }
+}
+
+TEST(Ldr, MergedBracketsAndChartGainsRecoverRadiance) {
+  for (bool noisy : {false, true})
+  for (int bits : {8, 12}) {
+    LdrSensor s = sensor(bits, noisy);
+    const int W = 64, H = 64;
+    std::vector<float> L = radiance_ramp(W, H, 5);
+    std::vector<std::vector<uint16_t>> br;
+    for (size_t j = 0; j < s.exposures.size(); ++j) br.push_back(s.expose(L, 0, int(j), 2));
+    auto rec = recover(s, br, 1500);
+    MergedImage m = merge_brackets(br, s.exposures, rec, W, H);
+    // White balance: a chart's patches at a known irradiance, through the same camera.
+    const auto& rho = color_chart_reflectances();
+    ASSERT_EQ(rho.size(), 24u);
+    const double E = 2.0;  // W m^-2 at the chart
+    // Each patch covers 256 pixels, as a chart filling part of an image would; its value
+    // is the mean of their merged values.
+    const int per_patch = 256;
+    std::vector<float> chart;
+    std::vector<Vec3> expected;
+    for (const Vec3& r : rho) {
+      expected.push_back(r * E / test::kPi);
+      for (int k = 0; k < per_patch; ++k)
+        for (int c = 0; c < 3; ++c) chart.push_back(float(r[c] * E / test::kPi));
+    }
+    std::vector<std::vector<uint16_t>> cbr;
+    for (size_t j = 0; j < s.exposures.size(); ++j) cbr.push_back(s.expose(chart, 0, int(j), 3));
+    MergedImage cm = merge_brackets(cbr, s.exposures, rec, per_patch, 24);
+    std::vector<Vec3> measured;
+    for (int p = 0; p < 24; ++p) {
+      Vec3 mean(0.0);
+      for (int k = 0; k < per_patch; ++k)
+        for (int c = 0; c < 3; ++c) mean[c] += cm.rgb[3 * (size_t(p) * per_patch + k) + c] / per_patch;
+      measured.push_back(mean);
+    }
+    const Vec3 G = chart_gains(measured, expected);
+    // The gains' ratios are the camera's colour gains (the response's free scale is shared
+    // by a channel's image and chart); radiance = M / G.
+    const Vec3 g = s.gains(0);
+    std::fprintf(stderr, "%d-bit, %s: white balance ratios r/g %.4f (true %.4f), b/g %.4f (true %.4f)\n", bits,
+                 noisy ? "noisy" : "noise-free", G.x / G.y, g.x / g.y, G.z / G.y, g.z / g.y);
+    EXPECT_NEAR((G.x / G.y) / (g.x / g.y), 1.0, 0.005) << bits;
+    EXPECT_NEAR((G.z / G.y) / (g.z / g.y), 1.0, 0.005) << bits;
+    // Against the truth, and (to separate calibration error from the sensor's own noise)
+    // against the same brackets merged with the true response and gains.
+    std::array<RecoveredResponse, 3> ideal;
+    for (int c = 0; c < 3; ++c) {
+      ideal[c].bits = bits;
+      for (int z = 0; z <= s.max_code(); ++z)
+        ideal[c].g.push_back(std::log(std::max(1e-12, s.response.inverse(double(z) / s.max_code()))));
+    }
+    MergedImage mi = merge_brackets(br, s.exposures, ideal, W, H);
+    std::vector<double> rel, cal;
+    for (size_t i = 0; i < L.size(); ++i) {
+      const double x = L[i] * g[int(i % 3)];  // exposure at t = 1
+      if (x * s.exposures.back() < 0.02 || x * s.exposures.front() > 0.9) continue;  // outside the bracket
+      const double got = m.rgb[i] / G[int(i % 3)];
+      rel.push_back(std::abs(got / L[i] - 1));
+      const double ideal_L = mi.rgb[i] * s.white_radiance / g[int(i % 3)];
+      cal.push_back(std::abs(got / ideal_L - 1));
+    }
+    std::sort(rel.begin(), rel.end());
+    std::sort(cal.begin(), cal.end());
+    const double median = rel[rel.size() / 2], p90 = rel[rel.size() * 9 / 10], cal_median = cal[cal.size() / 2];
+    std::fprintf(stderr,
+                 "%d-bit, %s: radiance after merge + white balance: median rel. error %.4f (p90 %.4f); against the "
+                 "ideal calibration of the same brackets %.4f\n",
+                 bits, noisy ? "noisy" : "noise-free", median, p90, cal_median);
+    EXPECT_LT(cal_median, 0.01) << bits;
+    if (!noisy) EXPECT_LT(median, bits == 8 ? 0.005 : 0.001) << bits;
+    EXPECT_EQ(m.saturated, 0u);
+  }
+}
+
+TEST(Ldr, SaturatedEverywhereIsCountedNotInvented) {
+  LdrSensor s = sensor(8, false);
+  std::vector<float> L(3 * 4, 1e6f);  // far beyond the shortest exposure
+  std::vector<std::vector<uint16_t>> br;
+  for (size_t j = 0; j < s.exposures.size(); ++j) br.push_back(s.expose(L, 0, int(j), 4));
+  std::array<RecoveredResponse, 3> r;
+  for (auto& x : r) {
+    x.bits = 8;
+    x.g.assign(256, 0.0);
+    for (int z = 0; z < 256; ++z) x.g[size_t(z)] = std::log(s.response.inverse(z / 255.0) + 1e-9);
+  }
+  MergedImage m = merge_brackets(br, s.exposures, r, 4, 1);
+  EXPECT_EQ(m.saturated, 12u);
+  for (float v : m.rgb) EXPECT_TRUE(std::isfinite(v));
+}
+
+TEST(Ldr, PngCodesRoundTripAndBadFilesAreErrors) {
+  const auto dir = test::temp_dir("ldr_png");
+  std::vector<uint16_t> codes(2 * 3 * 3);
+  for (size_t i = 0; i < codes.size(); ++i) codes[i] = uint16_t(i * 200);
+  write_png_codes((dir / "a.png").string(), 2, 3, codes, 12);
+  int w, h;
+  EXPECT_EQ(read_png_codes((dir / "a.png").string(), w, h), codes);
+  EXPECT_EQ(w, 2);
+  EXPECT_EQ(h, 3);
+  EXPECT_THROW(read_png_codes((dir / "missing.png").string(), w, h), Error);
+  nlohmann::json bad = {{"bits", 10}};
+  EXPECT_THROW(LdrSensor::from_json(bad, "rig.json"), Error);
+  EXPECT_THROW(LdrSensor::from_json({{"exposures", {1.0, 0.5}}}, "rig.json"), Error);
+}
