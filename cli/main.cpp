@@ -16,6 +16,7 @@
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/calibrate.h"
+#include "cider/hdr.h"
 #include "cider/eval/evaluate.h"
 #include "cider/eval/pipeline.h"
 #include "cider/eval/report.h"
@@ -166,6 +167,7 @@ int main(int argc, char** argv) {
   run->add_option("--atlas", po.atlas, "texels per UV unit along u and v")->capture_default_str();
   run->add_option("--normal-noise", po.normal_noise_deg, "perturb the resampler's normals by this angular noise, degrees")->capture_default_str();
   run->add_option("--noise-gain", po.noise_gain, "sensor noise on, with this gain in electrons per unit radiance (0 = off)")->capture_default_str();
+  run->add_option("--ldr", po.ldr_bits, "LDR sensor on: 8- or 12-bit brackets through the rig's response curve and colour gains, calibrated back to HDR (docs/sensor.md)");
   run->add_option("--spp", po.spp, "override the rig's camera samples per pixel");
   run->add_option("--min-samples", po.min_samples, "texels with fewer samples are not fitted (default 20)");
   run->add_option("--max-generations", po.max_generations, "override the DE presets' generation limit");
@@ -234,6 +236,16 @@ int main(int argc, char** argv) {
                   s.seconds_load, s.seconds_render, s.seconds_write, s.seconds_total, s.rays.total() * 1e-6,
                   s.seconds_render > 0 ? s.rays.total() * 1e-6 / s.seconds_render : 0.0);
     } else if (calibrate->parsed()) {
+      if (cider::load_manifest(cal_capture).contains("ldr")) {
+        cider::SensorCalibration s = cider::calibrate_sensor(cal_capture);
+        for (const auto& c : s.cameras)
+          std::printf("sensor camera %d: response shape error median %.4f (worst %.4f), gain ratio error %.4f, HDR "
+                      "radiance median rel. error %.4f, %zu saturated pixel channels\n",
+                      c.camera, c.response_median_error, c.response_worst_error, c.gain_ratio_error,
+                      c.radiance_median_error, c.saturated);
+        std::printf("sensor: %d HDR images merged (%d kept) -> %s in %.2f s\n", s.merged, s.kept, s.path.c_str(),
+                    s.seconds);
+      }
       auto r = cider::calibrate_capture(cal_capture, cal_min_points);
       std::printf("| camera | images | boards | points | reprojection RMS (px) | rotation error (deg) | translation error (mm) |\n|---|---|---|---|---|---|---|\n");
       int failed = 0;

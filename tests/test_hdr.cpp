@@ -6,7 +6,14 @@
 #include <cmath>
 #include <random>
 
+#include <fstream>
+#include <map>
+
+#include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/fit/samples_file.h"
+#include "cider/resample.h"
+#include "cider/rig.h"
 #include "cider/hdr.h"
 #include "cider/ldr.h"
 #include "test_util.h"
@@ -106,7 +113,7 @@ TEST(Ldr, MergedBracketsAndChartGainsRecoverRadiance) {
     auto rec = recover(s, br, 1500);
     MergedImage m = merge_brackets(br, s.exposures, rec, W, H);
     // White balance: a chart's patches at a known irradiance, through the same camera.
-    const auto& rho = color_chart_reflectances();
+    const auto& rho = color_chart_reflectance_table();
     ASSERT_EQ(rho.size(), 24u);
     const double E = 2.0;  // W m^-2 at the chart
     // Each patch covers 256 pixels, as a chart filling part of an image would; its value
@@ -197,4 +204,77 @@ TEST(Ldr, PngCodesRoundTripAndBadFilesAreErrors) {
   nlohmann::json bad = {{"bits", 10}};
   EXPECT_THROW(LdrSensor::from_json(bad, "rig.json"), Error);
   EXPECT_THROW(LdrSensor::from_json({{"exposures", {1.0, 0.5}}}, "rig.json"), Error);
+}
+
+// The whole sensor path on a tiny capture: LDR brackets with wrong colour gains per camera
+// and noise, calibrated (response, gains from the chart, merge), then resampled; against the
+// same capture resampled from its true linear radiance.
+TEST(Ldr, CalibratedCaptureResamplesCloseToTheTrueRadiance) {
+  const auto dir = test::temp_dir("ldr_capture");
+  Mesh ball = test::uv_sphere_mesh({0, 0.05, 0}, 0.03, 48, 96);
+  const double c = std::pow(0.3 * 7 / (2 * test::kPi), 1.0 / 5);
+  nlohmann::json mat = {{"rho_d", {0.55, 0.35, 0.2}}, {"lobes", {{{"C", {-c, -c, c}}, {"n", 5.0}}}}};
+  test::write_gltf(dir / "ball.gltf", {ball}, {mat});
+  nlohmann::json j = test::default_rig_json();
+  j.erase("calibration_target");
+  j["turntable"]["angles_deg"] = {0, 180};
+  j["cameras"]["elevations_deg"] = {15, 50};
+  j["cameras"]["intrinsics"] = {{"width", 128}, {"height", 96}, {"fx", 700}, {"fy", 700}, {"cx", 63.5}, {"cy", 47.5}};
+  j["lamps"]["arm_angles_deg"] = {45, 225};
+  j["lamps"]["elevations_deg"] = {10, 40, 70};
+  j["held_out"] = nlohmann::json::array();
+  j["ldr"] = {{"enabled", true}, {"bits", 8}, {"exposures", {1.0 / 16, 1.0 / 4, 1.0, 4.0}}, {"white_radiance", 1.0},
+              {"full_well_e", 20000}, {"read_noise_e", 5}, {"camera_gains", {{1.15, 1.0, 0.75}, {0.9, 1.0, 1.2}}}};
+  const std::string rig_path = (dir / "rig.json").string();
+  std::ofstream(rig_path) << j.dump(2);
+  const Rig rig = Rig::load(rig_path);
+  CaptureOptions co;
+  co.out_dir = (dir / "capture").string();
+  co.progress = false;
+  render_capture((dir / "ball.gltf").string(), rig, co);
+  // Before calibration, resampling refuses (the measured images do not exist yet).
+  ResampleOptions ro;
+  ro.texels.atlas_resolution = 8;
+  ro.progress = false;
+  EXPECT_THROW(resample_capture(co.out_dir, (dir / "early.bin").string(), ro), Error);
+
+  SensorCalibration s = calibrate_sensor(co.out_dir, false);
+  ASSERT_EQ(s.cameras.size(), 2u);
+  for (const auto& cam : s.cameras) {
+    std::fprintf(stderr,
+                 "camera %d: response shape error median %.4f (worst %.4f), gain ratio error %.4f, radiance median "
+                 "rel. error %.4f, saturated %zu\n",
+                 cam.camera, cam.response_median_error, cam.response_worst_error, cam.gain_ratio_error,
+                 cam.radiance_median_error, cam.saturated);
+    EXPECT_LT(cam.response_median_error, 0.01);
+    EXPECT_LT(cam.gain_ratio_error, 0.01);
+    EXPECT_LT(cam.radiance_median_error, 0.03);  // shot noise of the brackets included
+  }
+  resample_capture(co.out_dir, (dir / "ldr.bin").string(), ro);
+  ro.true_radiance = true;
+  resample_capture(co.out_dir, (dir / "true.bin").string(), ro);
+  const fit::SamplesFile a = fit::read_samples((dir / "ldr.bin").string()), b = fit::read_samples((dir / "true.bin").string());
+  ASSERT_EQ(a.texels.size(), b.texels.size());
+  std::vector<double> rel;
+  size_t matched = 0, total_true = 0;
+  for (size_t t = 0; t < b.texels.size(); ++t) {
+    std::map<uint32_t, const fit::SampleRecord*> by_capture;
+    for (uint32_t k = 0; k < a.texels[t].count; ++k) by_capture[a.samples[a.texels[t].first + k].capture] = &a.samples[a.texels[t].first + k];
+    for (uint32_t k = 0; k < b.texels[t].count; ++k) {
+      const fit::SampleRecord& tr = b.samples[b.texels[t].first + k];
+      ++total_true;
+      auto it = by_capture.find(tr.capture);
+      if (it == by_capture.end()) continue;
+      ++matched;
+      for (int q = 0; q < 3; ++q)
+        if (tr.rgb[q] > 0.02) rel.push_back(std::abs(it->second->rgb[q] / tr.rgb[q] - 1));
+    }
+  }
+  std::sort(rel.begin(), rel.end());
+  const double median = rel[rel.size() / 2], p90 = rel[rel.size() * 9 / 10];
+  std::fprintf(stderr, "LDR-calibrated reflectance against the true radiance's: median rel. difference %.4f, p90 %.4f; %zu of %zu samples kept\n",
+               median, p90, matched, total_true);
+  // The bound: 3% median, the brackets' shot noise (the merge of one pixel) dominating.
+  EXPECT_LT(median, 0.03);
+  EXPECT_GT(double(matched) / double(total_true), 0.95);
 }

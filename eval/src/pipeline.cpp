@@ -8,6 +8,7 @@
 #include <functional>
 
 #include "cider/calibrate.h"
+#include "cider/hdr.h"
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/files.h"
@@ -135,6 +136,11 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     rig.sensor.gain_e_per_unit = o.noise_gain;
     rig.sensor.seed = o.noise_seed;
   }
+  if (o.ldr_bits != 0) {
+    if (o.ldr_bits != 8 && o.ldr_bits != 12) throw Error("--ldr", "expected 8 or 12 bits");
+    rig.ldr.enabled = true;
+    rig.ldr.bits = o.ldr_bits;
+  }
   const std::string capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
   const uint64_t h_render = hash_bytes(capture_config_hash(o.scene, rig));
   stage("render", "render " + capture, h_render, fs::path(capture) / "manifest.json", [&] {
@@ -161,6 +167,24 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       }
       return "worst camera " + cider::fmt(worst_rot) + " deg, " + cider::fmt(worst_mm) + " mm";
     });
+  }
+
+  // 2b. the LDR sensor's calibration: response, colour gains, merged HDR images
+  if (rig.ldr.enabled) {
+    const uint64_t h_sensor = hash_bytes("calibrate sensor", h_render);
+    stage("calibrate sensor", "calibrate sensor " + capture, h_sensor,
+          fs::path(capture) / "calibration" / "sensor_calibration.json", [&] {
+            SensorCalibration s = calibrate_sensor(capture, o.progress);
+            double resp = 0, gain = 0, rad = 0;
+            for (const auto& c : s.cameras) {
+              resp = std::max(resp, c.response_median_error);
+              gain = std::max(gain, c.gain_ratio_error);
+              rad = std::max(rad, c.radiance_median_error);
+            }
+            return std::to_string(s.merged) + " HDR images; worst camera: response " + cider::fmt(resp) +
+                   ", gain ratio " + cider::fmt(gain) + ", radiance " + cider::fmt(rad) + " (median rel. errors)";
+          });
+    h_cal = hash_bytes("sensor calibrated", h_cal);
   }
 
   // 3. resample

@@ -7,7 +7,15 @@
 #include <cmath>
 #include <limits>
 
+#include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/files.h"
+#include "cider/image_io.h"
+
+#include <chrono>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <unistd.h>
 
 namespace cider {
 namespace {
@@ -116,7 +124,11 @@ MergedImage merge_brackets(const std::vector<std::vector<uint16_t>>& brackets, c
       saturated.push_back(i);
     }  // else: black in every exposure, 0
   }
-  for (size_t i : saturated) m.rgb[i] = largest;
+  m.saturated_mask.assign(size_t(width) * height, 0);
+  for (size_t i : saturated) {
+    m.rgb[i] = largest;
+    m.saturated_mask[i / 3] = 1;
+  }
   m.saturated = saturated.size();
   return m;
 }
@@ -136,28 +148,178 @@ Vec3 chart_gains(const std::vector<Vec3>& measured, const std::vector<Vec3>& exp
   return g;
 }
 
-const std::vector<Vec3>& color_chart_reflectances() {
-  // sRGB (D65) values of the ColorChecker Classic as commonly published (e.g. BabelColor's
-  // averages), linearised with the sRGB transfer function: an RGB stand-in for the chart,
-  // not its spectra.
-  static const std::vector<Vec3> rho = [] {
-    const int srgb[24][3] = {{115, 82, 68},   {194, 150, 130}, {98, 122, 157},  {87, 108, 67},   {133, 128, 177},
-                             {103, 189, 170}, {214, 126, 44},  {80, 91, 166},   {193, 90, 99},   {94, 60, 108},
-                             {157, 188, 64},  {224, 163, 46},  {56, 61, 150},   {70, 148, 73},   {175, 54, 60},
-                             {231, 199, 31},  {187, 86, 149},  {8, 133, 161},   {243, 243, 242}, {200, 200, 200},
-                             {160, 160, 160}, {122, 122, 121}, {85, 85, 85},    {52, 52, 52}};
-    std::vector<Vec3> out;
-    for (const auto& p : srgb) {
-      Vec3 v;
-      for (int c = 0; c < 3; ++c) {
-        const double s = p[c] / 255.0;
-        v[c] = s <= 0.04045 ? s / 12.92 : std::pow((s + 0.055) / 1.055, 2.4);
+namespace {
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+Vec3 vec3(const json& j) { return {j.at(0).get<double>(), j.at(1).get<double>(), j.at(2).get<double>()}; }
+
+std::vector<std::vector<uint16_t>> read_brackets(const fs::path& dir, const json& names, int& w, int& h) {
+  std::vector<std::vector<uint16_t>> b;
+  for (const json& n : names) {
+    int bw, bh;
+    b.push_back(read_png_codes((dir / n.get<std::string>()).string(), bw, bh));
+    if (!b.empty() && b.size() > 1 && (bw != w || bh != h))
+      throw Error((dir / n.get<std::string>()).string(), "bracket size differs from the other exposures");
+    w = bw;
+    h = bh;
+  }
+  return b;
+}
+}  // namespace
+
+SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const fs::path dir(capture_dir);
+  const json manifest = load_manifest(capture_dir);
+  const std::string mpath = (dir / "manifest.json").string();
+  if (!manifest.contains("ldr")) throw Error(mpath, "the capture has no LDR brackets (rig key \"ldr\" off)");
+  if (!manifest.contains("chart")) throw Error(mpath, "the capture has no colour-chart session");
+  const LdrSensor truth = LdrSensor::from_json(manifest["ldr"], mpath);  // for the error report only
+  const std::vector<double>& times = truth.exposures;
+  const bool show = progress && isatty(fileno(stderr));
+  fs::create_directories(dir / "hdr");
+  SensorCalibration out;
+  const json& views = manifest.at("views");
+  const json& captures = manifest.at("captures");
+  json cams_json = json::array();
+  for (const json& chart : manifest["chart"].at("images")) {
+    const int c = chart.at("camera").get<int>();
+    SensorCalibration::Camera cc;
+    cc.camera = c;
+    // 1. The response, from the chart and from the object captures of this camera's first view.
+    int w = 0, h = 0;
+    const auto chart_br = read_brackets(dir, chart.at("brackets"), w, h);
+    std::vector<std::vector<uint16_t>> samples(times.size());
+    auto take = [&](const std::vector<std::vector<uint16_t>>& br, size_t stride) {
+      for (size_t i = 0; i < br[0].size(); i += stride) {
+        bool any = false;
+        for (const auto& e : br) any = any || e[i] > 0;
+        if (!any) continue;  // black in every exposure: no information
+        for (size_t j = 0; j < br.size(); ++j) samples[j].push_back(br[j][i]);
       }
-      out.push_back(v);
+    };
+    take(chart_br, 7);
+    int object_images = 0;
+    for (const json& cap : captures) {
+      if (cap.at("camera").get<int>() != c || cap.at("turntable").get<int>() != 0) continue;
+      if (object_images++ % 4 != 0) continue;  // every fourth lamp of the view
+      int ow = 0, oh = 0;
+      take(read_brackets(dir, cap.at("brackets"), ow, oh), 13);
     }
-    return out;
-  }();
-  return rho;
+    if (samples[0].size() < 200)
+      throw Error(mpath, "camera " + std::to_string(c) + ": too few exposed pixels (" + std::to_string(samples[0].size()) +
+                             ") to recover its response");
+    const RecoveredResponse r = recover_response(samples, times, truth.bits);
+    const std::array<RecoveredResponse, 3> rs{r, r, r};
+    {  // The recovered shape against the true curve (normalised where the true x = 0.5).
+      const int zmax = truth.max_code(), zref = int(std::lround(truth.response(0.5) * zmax));
+      std::vector<double> err;
+      for (int z = 1; z < zmax; ++z) {
+        const double x = truth.response.inverse(double(z) / zmax);
+        if (x < 0.01 || x > 0.95) continue;
+        err.push_back(std::abs(r.exposure(z) / r.exposure(zref) / (x / truth.response.inverse(double(zref) / zmax)) - 1));
+      }
+      std::sort(err.begin(), err.end());
+      cc.response_median_error = err.empty() ? 0 : err[err.size() / 2];
+      cc.response_worst_error = err.empty() ? 0 : err.back();
+    }
+    // 2. Gains: the chart's patches, merged, against their expected radiance.
+    const MergedImage cm = merge_brackets(chart_br, times, rs, w, h);
+    const PinholeCamera cam = camera_from_view(views.at(size_t(chart.at("view").get<int>())), mpath);
+    const Vec3 lamp = vec3(chart.at("lamp_position_world_m"));
+    const double I = chart.at("lamp_intensity_W_per_sr").get<double>();
+    std::vector<Vec3> measured, expected;
+    for (const json& p : chart.at("patches")) {
+      const Vec3 centre = vec3(p.at("center_world_m")), n = vec3(p.at("normal_world")), rho = vec3(p.at("reflectance"));
+      const auto px = cam.project(centre);
+      if (!px) continue;
+      const int cx = int(std::lround(px->x)), cy = int(std::lround(px->y));
+      Vec3 sum(0.0);
+      int count = 0;
+      for (int dy = -3; dy <= 3; ++dy)
+        for (int dx = -3; dx <= 3; ++dx) {
+          const int x = cx + dx, y = cy + dy;
+          if (x < 0 || y < 0 || x >= w || y >= h) continue;
+          for (int q = 0; q < 3; ++q) sum[q] += cm.rgb[3 * (size_t(y) * w + x) + q];
+          ++count;
+        }
+      if (count == 0) continue;
+      const Vec3 d = lamp - centre;
+      const double dist2 = glm::dot(d, d), cos_l = std::max(0.0, glm::dot(n, d) / std::sqrt(dist2));
+      measured.push_back(sum / double(count));
+      expected.push_back(rho * (I * cos_l / dist2 / 3.14159265358979323846));
+    }
+    if (measured.size() < 6) throw Error(mpath, "camera " + std::to_string(c) + ": the colour chart is not in view");
+    cc.gains = chart_gains(measured, expected);
+    const Vec3 g = truth.gains(c);
+    cc.gain_ratio_error = std::max(std::abs((cc.gains.x / cc.gains.y) / (g.x / g.y) - 1),
+                                   std::abs((cc.gains.z / cc.gains.y) / (g.z / g.y) - 1));
+    // 3. Every capture of this camera: merged, divided by the gains, into hdr/.
+    std::vector<double> rel;
+    for (const json& cap : captures) {
+      if (cap.at("camera").get<int>() != c) continue;
+      const std::string image = cap.at("image").get<std::string>();
+      const fs::path target = dir / hdr_image_name(image);
+      if (fs::exists(target)) {
+        ++out.kept;
+        continue;
+      }
+      int bw = 0, bh = 0;
+      const auto br = read_brackets(dir, cap.at("brackets"), bw, bh);
+      MergedImage m = merge_brackets(br, times, rs, bw, bh);
+      cc.saturated += m.saturated;
+      for (size_t i = 0; i < m.rgb.size(); ++i) m.rgb[i] = float(m.rgb[i] / cc.gains[int(i % 3)]);
+      // The error against the true radiance, on pixels well inside the bracket.
+      if (rel.size() < 200000) {
+        const ExrImage t = read_exr((dir / image).string());
+        const Vec3 tg = truth.gains(c);
+        for (size_t i = 0; i < m.rgb.size(); i += 5) {
+          const double L = t.pixels[i];
+          const double x = L * tg[int(i % 3)] / truth.white_radiance;
+          if (x * times.back() < 0.05 || x * times.front() > 0.9) continue;
+          rel.push_back(std::abs(m.rgb[i] / L - 1));
+        }
+      }
+      std::vector<float> px(size_t(bw) * bh * 4);
+      for (size_t p = 0; p < size_t(bw) * bh; ++p) {
+        for (int q = 0; q < 3; ++q) px[4 * p + q] = m.rgb[3 * p + q];
+        px[4 * p + 3] = m.saturated_mask[p];
+      }
+      write_exr(target.string(), bw, bh, {"R", "G", "B", "saturated"}, px);
+      ++out.merged;
+      if (show) {
+        std::fprintf(stderr, "\r[calibrate] camera %d: %d HDR images merged   ", c, out.merged);
+        std::fflush(stderr);
+      }
+    }
+    if (!rel.empty()) {
+      std::nth_element(rel.begin(), rel.begin() + long(rel.size() / 2), rel.end());
+      cc.radiance_median_error = rel[rel.size() / 2];
+    }
+    cams_json.push_back({{"camera", c},
+                         {"response_shape_error", {{"median", cc.response_median_error}, {"worst", cc.response_worst_error},
+                                                   {"range", "codes whose true exposure x is in [0.01, 0.95]"}}},
+                         {"gains_merged_units_per_radiance", {cc.gains.x, cc.gains.y, cc.gains.z}},
+                         {"gain_ratio_error", cc.gain_ratio_error},
+                         {"radiance_median_relative_error", cc.radiance_median_error},
+                         {"saturated_pixel_channels", cc.saturated},
+                         {"response_g", r.g}});
+    out.cameras.push_back(cc);
+  }
+  if (show) std::fprintf(stderr, "\n");
+  out.seconds = seconds_since(t0);
+  out.path = (dir / "calibration" / "sensor_calibration.json").string();
+  fs::create_directories(dir / "calibration");
+  const json report = {{"format", "cider-sensor-calibration"},
+                       {"method", "Debevec-Malik response (channels pooled, 256 knots, lambda 100), hat-weighted merge, "
+                                  "colour gains from the chart by least squares through the origin (measure/hdr.h)"},
+                       {"cameras", cams_json},
+                       {"hdr_images_merged", out.merged},
+                       {"hdr_images_kept", out.kept},
+                       {"seconds", out.seconds}};
+  write_file_atomic(out.path, report.dump(2) + "\n");
+  return out;
 }
 
 }  // namespace cider

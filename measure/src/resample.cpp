@@ -52,11 +52,13 @@ bool bilinear(const ExrImage& img, double u, double v, double saturation, double
   double fx = u - x0, fy = v - y0;
   const int nc = int(img.channels.size());
   const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
+  const int sat = img.channel("saturated");
   for (int c = 0; c < 3; ++c) out[c] = 0;
   for (int dy = 0; dy < 2; ++dy)
     for (int dx = 0; dx < 2; ++dx) {
       double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
       const float* px = &img.pixels[(size_t(y0 + dy) * img.width + (x0 + dx)) * nc];
+      if (sat >= 0 && px[sat] > 0) return false;  // saturated in every exposure (hdr/ images)
       for (int c = 0; c < 3; ++c) {
         float val = px[ch[c]];
         if (!std::isfinite(val))
@@ -74,7 +76,7 @@ json ResampleOptions::to_json() const {
   return {{"atlas_resolution", texels.atlas_resolution}, {"patch_texel_size_m", texels.patch_texel_size},
           {"cameras", cameras}, {"min_cos", min_cos}, {"saturation", saturation},
           {"shadow_boundaries", shadow_boundaries}, {"normal_noise_deg", normal_noise_deg}, {"seed", seed},
-          {"include_held_out", include_held_out}};
+          {"include_held_out", include_held_out}, {"true_radiance", true_radiance}};
 }
 
 std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o) {
@@ -151,6 +153,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
       t.frame = Frame::from_normal_tangent(glm::normalize(n), t.frame.t);
     }
   }
+  const bool ldr = manifest.contains("ldr") && !o.true_radiance;
   double saturation = o.saturation;
   if (saturation <= 0 && manifest.at("rig").contains("sensor")) {
     const json& s = manifest["rig"]["sensor"];
@@ -220,7 +223,13 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
     for (const json& cap : captures) {
       if (cap.at("view").get<int>() != v) continue;
       if (cap.value("held_out", false) && !o.include_held_out) continue;
-      const std::string image_path = (fs::path(capture_dir) / cap.at("image").get<std::string>()).string();
+      // With the LDR sensor the measured image is the calibration stage's merge, not the
+      // true radiance in images/.
+      const std::string image_name = cap.at("image").get<std::string>();
+      const std::string image_path =
+          (fs::path(capture_dir) / (ldr ? hdr_image_name(image_name) : image_name)).string();
+      if (ldr && !fs::exists(image_path))
+        throw Error(image_path, "missing: the capture has LDR brackets; run cider calibrate first (it merges them into hdr/)");
       ExrImage img = read_exr(image_path);
       if (img.width != cam.K.width || img.height != cam.K.height)
         throw Error(image_path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) +
@@ -324,6 +333,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
               {"saturation", saturation},
               {"shadow_boundaries_dropped", o.shadow_boundaries},
               {"held_out_included", o.include_held_out},
+              {"images", ldr ? "hdr/: LDR brackets merged and white-balanced by the calibration stage"
+                             : "images/: the rendered linear radiance"},
               {"texels", {{"atlas_resolution", o.texels.atlas_resolution}, {"patch_texel_size_m", o.texels.patch_texel_size}}},
               {"normal_noise_deg", o.normal_noise_deg},
               {"stats", sum.stats}};

@@ -16,6 +16,7 @@
 #include "cider/files.h"
 #include "cider/image_io.h"
 #include "cider/rng.h"
+#include "cider/ldr.h"
 
 namespace cider {
 namespace fs = std::filesystem;
@@ -103,6 +104,33 @@ std::string view_truth_name(int view) {
   return buf;
 }
 
+std::string bracket_name(const std::string& image_name, int exposure) {
+  fs::path p(image_name);
+  std::string dir = p.parent_path().string();
+  if (dir == "images") dir = "ldr";
+  return (fs::path(dir) / (p.stem().string() + "_e" + std::to_string(exposure) + ".png")).string();
+}
+
+std::string hdr_image_name(const std::string& image_name) {
+  return (fs::path("hdr") / fs::path(image_name).filename()).string();
+}
+
+std::vector<ChartPatch> chart_patches(const Rig& rig, int camera) {
+  const PinholeCamera cam = rig.camera_at(0.0, camera);
+  const Vec3 C(0, rig.center_height, 0);
+  const Vec3 n = glm::normalize(cam.center() - C);
+  const Vec3 right = glm::normalize(glm::cross(Vec3(0, 1, 0), n)), up = glm::cross(n, right);
+  const auto& rho = color_chart_reflectance_table();
+  std::vector<ChartPatch> out;
+  const double pitch = 0.019;  // 15 mm patches, 4 mm gaps
+  for (int row = 0; row < 4; ++row)
+    for (int col = 0; col < 6; ++col) {
+      const Vec3 c = C + (col - 2.5) * pitch * right + (1.5 - row) * pitch * up;
+      out.push_back({c, n, rho[size_t(row * 6 + col)]});
+    }
+  return out;
+}
+
 std::string calibration_image_name(int turntable, int camera) {
   char buf[64];
   std::snprintf(buf, sizeof buf, "calibration/t%02d_c%02d.exr", turntable, camera);
@@ -114,6 +142,74 @@ namespace {
 // angle, seen by every camera, lit by a lamp 5 cm above each camera (the faces the camera
 // sees are lit), 16 samples per pixel or more so that corners are clean. Returns the
 // manifest section; skips images that exist (resume).
+// The chart as meshes: one quad per patch, each its own Lambertian material.
+std::unique_ptr<Scene> chart_scene(const Rig& rig, int camera, const std::vector<Vec3>& reflectances) {
+  const std::vector<ChartPatch> patches = chart_patches(rig, camera);
+  std::vector<Mesh> meshes;
+  std::vector<MaterialField> mats;
+  const Vec3 C(0, rig.center_height, 0);
+  const Vec3 n = patches[0].normal;
+  const Vec3 right = glm::normalize(glm::cross(Vec3(0, 1, 0), n)), up = glm::cross(n, right);
+  const double h = 0.0075;  // half a patch
+  for (size_t p = 0; p < patches.size(); ++p) {
+    Mesh m;
+    m.name = "patch" + std::to_string(p);
+    const Vec3& c = patches[p].center;
+    for (Vec3 corner : {c - h * right - h * up, c + h * right - h * up, c + h * right + h * up, c - h * right + h * up}) {
+      m.positions.push_back(glm::vec3(corner));
+      m.normals.push_back(glm::vec3(n));
+    }
+    m.indices = {0, 1, 2, 0, 2, 3};
+    m.material = int(p);
+    meshes.push_back(std::move(m));
+    mats.push_back(MaterialField::lambert(reflectances[p], "patch" + std::to_string(p)));
+  }
+  (void)C;
+  return Scene::from_meshes(std::move(meshes), std::move(mats), "colour chart");
+}
+
+// The LDR calibration session: every camera photographs the colour chart (brackets).
+json render_chart(const Rig& rig, const fs::path& out) {
+  fs::create_directories(out / "calibration");
+  fs::create_directories(out / "ldr");
+  const auto& rho = color_chart_reflectance_table();
+  RenderSettings rs = rig.render;
+  rs.spp = std::max(rs.spp, 16);
+  rs.max_depth = 1;
+  rs.ground_truth = false;
+  json images = json::array();
+  const int n_cams = int(rig.camera_elevations.size());
+  for (int c = 0; c < n_cams; ++c) {
+    const PinholeCamera cam = rig.camera_at(0.0, c);
+    const Lamp lamp{cam.center() + Vec3(0, 0.05, 0), rig.lamp_intensities.empty() ? 0.36 : rig.lamp_intensities[0], 0.0};
+    const std::string name = "calibration/chart_c" + std::string(c < 10 ? "0" : "") + std::to_string(c) + ".exr";
+    json brackets = json::array();
+    for (size_t k = 0; k < rig.ldr.exposures.size(); ++k) brackets.push_back(bracket_name(name, int(k)));
+    if (!fs::exists(out / brackets.back().get<std::string>())) {
+      auto scene = chart_scene(rig, c, rho);
+      Integrator integ(*scene, rs);
+      ViewResult r = integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 200000 + uint64_t(c));
+      const Image& img = r.images[0];
+      write_exr((out / name).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, false, rig.exr_compression);
+      for (size_t k = 0; k < rig.ldr.exposures.size(); ++k)
+        write_png_codes((out / brackets[k].get<std::string>()).string(), img.width, img.height,
+                        rig.ldr.expose(img.rgb, c, int(k), 900000 + uint64_t(c)), rig.ldr.bits);
+    }
+    json patches = json::array();
+    const std::vector<ChartPatch> ps = chart_patches(rig, c);
+    for (const ChartPatch& p : ps)
+      patches.push_back({{"center_world_m", vec3_json(p.center)}, {"normal_world", vec3_json(p.normal)},
+                         {"reflectance", vec3_json(p.reflectance)}, {"size_m", 0.015}});
+    images.push_back({{"camera", c}, {"view", c}, {"image", name}, {"brackets", brackets},
+                      {"lamp_position_world_m", vec3_json(lamp.position)}, {"lamp_intensity_W_per_sr", lamp.intensity},
+                      {"patches", patches}});
+  }
+  return {{"images", images},
+          {"note", "each camera at turntable angle 0 photographs a Lambertian colour chart facing it, lit by a point "
+                   "lamp 5 cm above the camera; `image` is the chart's true linear radiance, `brackets` what the "
+                   "camera recorded"}};
+}
+
 json render_calibration(const Rig& rig, const fs::path& out, bool show) {
   fs::path rig_dir = fs::path(rig.source).parent_path();
   std::string cube_path = (rig_dir / rig.calibration_scene).string();
@@ -276,11 +372,22 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
         captures.push_back({{"index", captures.size()}, {"view", v}, {"turntable", t}, {"camera", c}, {"arm", a}, {"lamp", l},
                             {"image", capture_image_name(id)}, {"held_out", rig.is_held_out(id)},
                             {"lamp_position_world_m", vec3_json(lp.position)}, {"lamp_intensity_W_per_sr", lp.intensity}});
+        if (rig.ldr.enabled) {
+          json br = json::array();
+          for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) br.push_back(bracket_name(capture_image_name(id), int(e)));
+          captures.back()["brackets"] = br;
+        }
       }
   }
   manifest["views"] = views;
   manifest["lamps"] = lamps_json;
   manifest["captures"] = captures;
+  if (rig.ldr.enabled) {
+    fs::create_directories(out / "ldr");
+    manifest["ldr"] = rig.ldr.to_json();
+    manifest["ldr"]["note"] = "images/ hold the true linear radiance; ldr/ what the cameras recorded (PNG codes, "
+                              "12-bit codes stored as 16-bit values 0..4095); the calibration stage merges them into hdr/";
+  }
   write_json_atomic(manifest_path.string(), manifest);
 
   std::vector<int> todo;
@@ -342,6 +449,11 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
       CaptureId id{t, c, k / int(rig.lamp_elevations.size()), k % int(rig.lamp_elevations.size())};
       Image& img = res.images[k];
       rig.sensor.apply(img.rgb, uint64_t(v) * per_view + k);
+      // Brackets first: the linear image, written last, marks the capture done.
+      if (rig.ldr.enabled)
+        for (size_t e = 0; e < rig.ldr.exposures.size(); ++e)
+          write_png_codes((out / bracket_name(capture_image_name(id), int(e))).string(), img.width, img.height,
+                          rig.ldr.expose(img.rgb, c, int(e), uint64_t(v) * per_view + k), rig.ldr.bits);
       write_exr((out / capture_image_name(id)).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, rig.half_float, rig.exr_compression);
     });
     double write_s = seconds_since(t1);
@@ -354,6 +466,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     per_view_times.push_back({{"view", v}, {"render_s", render_s}, {"write_s", write_s}});
   }
   if (show) std::fprintf(stderr, "\n");
+  if (rig.ldr.enabled) manifest["chart"] = render_chart(rig, out);
   if (opt.calibration && !rig.calibration_scene.empty()) {
     auto tc = std::chrono::steady_clock::now();
     manifest["calibration"] = render_calibration(rig, out, show);

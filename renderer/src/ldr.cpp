@@ -65,7 +65,7 @@ LdrSensor LdrSensor::from_json(const json& j, const std::string& source) {
   const std::string where = source + " sensor.ldr";
   if (!j.is_object()) throw Error(where, "must be an object");
   static const std::set<std::string> keys = {"enabled", "bits", "exposures", "white_radiance", "full_well_e",
-                                             "read_noise_e", "response", "camera_gains", "seed", "model"};
+                                             "read_noise_e", "response", "camera_gains", "seed", "model", "note"};
   for (auto it = j.begin(); it != j.end(); ++it)
     if (!keys.count(it.key())) throw Error(where, "unknown field \"" + it.key() + "\"");
   LdrSensor s;
@@ -165,6 +165,30 @@ std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& h
   if (!ok) throw Error(path, "cannot read pixels (truncated or corrupt file?): " + in->geterror());
   in->close();
   return codes;
+}
+
+const std::vector<Vec3>& color_chart_reflectance_table() {
+  // sRGB (D65) values of the ColorChecker Classic as commonly published (e.g. BabelColor's
+  // averages), linearised with the sRGB transfer function: an RGB stand-in for the chart,
+  // not its spectra.
+  static const std::vector<Vec3> rho = [] {
+    const int srgb[24][3] = {{115, 82, 68},   {194, 150, 130}, {98, 122, 157},  {87, 108, 67},   {133, 128, 177},
+                             {103, 189, 170}, {214, 126, 44},  {80, 91, 166},   {193, 90, 99},   {94, 60, 108},
+                             {157, 188, 64},  {224, 163, 46},  {56, 61, 150},   {70, 148, 73},   {175, 54, 60},
+                             {231, 199, 31},  {187, 86, 149},  {8, 133, 161},   {243, 243, 242}, {200, 200, 200},
+                             {160, 160, 160}, {122, 122, 121}, {85, 85, 85},    {52, 52, 52}};
+    std::vector<Vec3> out;
+    for (const auto& p : srgb) {
+      Vec3 v;
+      for (int c = 0; c < 3; ++c) {
+        const double s = p[c] / 255.0;
+        v[c] = s <= 0.04045 ? s / 12.92 : std::pow((s + 0.055) / 1.055, 2.4);
+      }
+      out.push_back(v);
+    }
+    return out;
+  }();
+  return rho;
 }
 
 }  // namespace cider

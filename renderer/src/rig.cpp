@@ -131,7 +131,7 @@ Rig Rig::from_json(const json& j, const std::string& source) {
   Rig rig;
   rig.source = source;
   r.keys(j, "", {"name", "comment", "units", "center_height_m", "turntable", "cameras", "lamps", "held_out",
-                 "render", "sensor", "calibration_target"});
+                 "render", "sensor", "ldr", "calibration_target"});
   if (j.contains("name") && j["name"].is_string()) rig.name = j["name"].get<std::string>();
   rig.center_height = r.num_or(j, "", "center_height_m", -10, 10, 0.05);
 
@@ -220,6 +220,7 @@ Rig Rig::from_json(const json& j, const std::string& source) {
       throw Error(source, std::string("field \"sensor\": ") + e.what());
     }
   }
+  if (j.contains("ldr")) rig.ldr = LdrSensor::from_json(j["ldr"], source);
   return rig;
 }
 
@@ -257,6 +258,7 @@ json Rig::to_json() const {
         {"exr_compression", to_string(exr_compression)}}},
       {"sensor", sensor.to_json()},
   };
+  if (ldr.enabled) j["ldr"] = ldr.to_json();  // absent when off: old captures keep their hash
   if (!calibration_scene.empty())
     j["calibration_target"] = {{"scene", calibration_scene},
                                {"turntable_angles_deg", to_deg(calibration_turntable_angles)}};

@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "cider/frame.h"
+#include "cider/ldr.h"
 
 namespace cider {
 
@@ -43,6 +44,8 @@ struct MergedImage {
   std::vector<float> rgb;      // merged exposure per channel (radiance x unknown gain)
   size_t saturated = 0;        // pixel channels saturated in every exposure (set to the
                                // largest finite estimate of the image, and counted)
+  std::vector<uint8_t> saturated_mask;  // per pixel: 1 when any channel is (hdr/ images carry
+                                        // it as channel "saturated"; resampling drops those)
 };
 // brackets[j]: interleaved RGB codes at times[j]; responses: one per channel.
 MergedImage merge_brackets(const std::vector<std::vector<uint16_t>>& brackets, const std::vector<double>& times,
@@ -51,8 +54,26 @@ MergedImage merge_brackets(const std::vector<std::vector<uint16_t>>& brackets, c
 // Per-channel gain G (M = G L) from patches' merged values and their expected radiance.
 Vec3 chart_gains(const std::vector<Vec3>& measured, const std::vector<Vec3>& expected);
 
-// The colour chart's 24 patch reflectances (linear RGB, Macbeth-like; docs/sensor.md), row
-// by row from the top left as on the X-Rite ColorChecker Classic.
-const std::vector<Vec3>& color_chart_reflectances();
+// The calibration stage for a capture with the LDR sensor (manifest "ldr"): per camera, the
+// response from its brackets (chart and object captures, channels pooled), the colour gains
+// from its chart image, then every capture merged and divided by the gains into
+// CAPTURE/hdr/ (what resampling reads). Existing hdr images are kept (resumable). Writes
+// CAPTURE/calibration/sensor_calibration.json with the errors against the true sensor
+// (response shape, gain ratios, and the merged radiance against the true images/).
+struct SensorCalibration {
+  struct Camera {
+    int camera = 0;
+    double response_median_error = 0, response_worst_error = 0;  // shape of f^-1, x in [0.01, 0.95]
+    Vec3 gains{0.0};                                              // G (merged units per radiance)
+    double gain_ratio_error = 0;                                  // max |(G_r/G_g)/(g_r/g_g) - 1|, same for b
+    double radiance_median_error = 0;                             // hdr against images/, well-exposed object pixels
+    size_t saturated = 0;                                         // pixel channels saturated in every exposure
+  };
+  std::vector<Camera> cameras;
+  int merged = 0, kept = 0;
+  double seconds = 0;
+  std::string path;
+};
+SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress = true);
 
 }  // namespace cider

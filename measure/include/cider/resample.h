@@ -41,6 +41,9 @@ struct ResampleOptions {
   double normal_noise_deg = 0;    // perturb the normals the resampler uses (study axis); truth is kept
   uint64_t seed = 1;              // for the normal noise
   bool include_held_out = false;  // held-out captures are for evaluation, not fitting
+  // With the LDR sensor, resample the true radiance (images/) instead of the calibrated
+  // merge (hdr/): the reference that shows what the sensor and its calibration cost.
+  bool true_radiance = false;
   bool progress = true;
   // Every option that changes the samples (not `progress`): the identity of a resampling.
   nlohmann::json to_json() const;

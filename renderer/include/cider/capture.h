@@ -31,6 +31,18 @@ struct CaptureSummary {
 std::string capture_image_name(const CaptureId& c);
 std::string view_truth_name(int view);
 std::string calibration_image_name(int turntable, int camera);
+// With the LDR sensor (rig.ldr): bracket k of an image ("images/X.exr" -> "ldr/X_e<k>.png"),
+// and the HDR image the calibration stage merges from the brackets ("hdr/X.exr").
+std::string bracket_name(const std::string& image_name, int exposure);
+std::string hdr_image_name(const std::string& image_name);
+// The colour chart of the LDR calibration session for one camera (turntable angle 0): 24
+// Lambertian patches (hdr.h's reflectances, 6 x 4, 15 mm with 4 mm gaps) facing the camera
+// at the rig centre, lit by a lamp 5 cm above the camera. The manifest's "chart" section
+// records its patches and lamp (docs/sensor.md).
+struct ChartPatch {
+  Vec3 center, normal, reflectance;
+};
+std::vector<ChartPatch> chart_patches(const Rig& rig, int camera);
 
 CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt);
 

@@ -52,4 +52,8 @@ void write_png_codes(const std::string& path, int width, int height, const std::
 // Reads codes back (as written: 8-bit or 16-bit RGB). Throws naming the file.
 std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height);
 
+// The colour chart's 24 patch reflectances (linear RGB, Macbeth-like; docs/sensor.md), row
+// by row from the top left as on the X-Rite ColorChecker Classic.
+const std::vector<Vec3>& color_chart_reflectance_table();
+
 }  // namespace cider

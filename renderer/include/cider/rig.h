@@ -14,6 +14,7 @@
 #include "cider/camera.h"
 #include "cider/image_io.h"
 #include "cider/integrator.h"
+#include "cider/ldr.h"
 #include "cider/sensor.h"
 
 namespace cider {
@@ -51,6 +52,7 @@ struct Rig {
   std::vector<double> calibration_turntable_angles;  // rad
   RenderSettings render;
   SensorNoise sensor;
+  LdrSensor ldr;                       // optional LDR brackets (docs/sensor.md), rig key "ldr"
   bool half_float = false;             // EXR pixel type for captures
   ExrCompression exr_compression = ExrCompression::Rle;
 

@@ -42,6 +42,7 @@ struct PipelineOptions {
   int atlas = 48;                     // texels per UV unit
   double normal_noise_deg = 0;        // resampler normal error (study axis)
   double noise_gain = 0;              // > 0: sensor noise on, with this gain (e-/unit radiance)
+  int ldr_bits = 0;                   // 8 or 12: the rig's LDR sensor on (brackets, calibrated), 0 = as the rig says
   uint64_t noise_seed = 7;
   int spp = 0;                        // > 0 overrides the rig's
   int min_samples = 0;                // > 0 overrides the fit presets' 20
