@@ -135,6 +135,7 @@ int main(int argc, char** argv) {
   resample->add_option("--normal-noise", rso.normal_noise_deg, "perturb the normals the resampler uses, degrees (study axis)")->capture_default_str();
   resample->add_option("--seed", rso.seed, "seed of the normal noise")->capture_default_str();
   resample->add_flag("--include-held-out", rso.include_held_out, "also sample the held-out captures");
+  resample->add_flag("--true-radiance", rso.true_radiance, "with LDR brackets: resample the true radiance (images/) instead of the calibrated hdr/");
   resample->add_flag("--quiet", rs_quiet, "no progress line");
 
   // cider eval

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <numbers>
 #include <random>
 #include <set>
 
@@ -14,6 +15,13 @@
 
 namespace cider {
 using nlohmann::json;
+
+namespace {
+double gaussian(Rng& rng) {  // Box-Muller from two uniforms in (0, 1]
+  const double u1 = 1.0 - rng.uniform(), u2 = rng.uniform();
+  return std::sqrt(-2 * std::log(u1)) * std::cos(2 * std::numbers::pi * u2);
+}
+}  // namespace
 
 double ResponseCurve::operator()(double x) const {
   x = std::clamp(x, 0.0, 1.0);
@@ -41,19 +49,17 @@ std::vector<uint16_t> LdrSensor::expose(const std::vector<float>& rgb, int camer
     const double x = std::max(0.0, double(rgb[i])) * g[int(i % 3)] * scale;
     Rng rng(hash_ids({seed, capture_key, uint64_t(exposure), i}));
     double e = x * full_well_e;
-    if (e > 0) {
-      // Beyond ~1e7 electrons the Poisson draw is as good as its normal approximation.
-      if (e < 1e7) {
+    if (e < 1000) {
+      // Exact Poisson where it differs from its normal approximation; the read noise added.
+      if (e > 0) {
         std::poisson_distribution<long long> poisson(e);
         e = double(poisson(rng));
-      } else {
-        std::normal_distribution<double> n(e, std::sqrt(e));
-        e = n(rng);
       }
-    }
-    if (read_noise_e > 0) {
-      std::normal_distribution<double> read(0.0, read_noise_e);
-      e += read(rng);
+      e += read_noise_e * gaussian(rng);
+    } else {
+      // Poisson(e) + Normal(0, s^2) ~ Normal(e, e + s^2) within 1/sqrt(e) < 3% of a standard
+      // deviation in skewness: one Box-Muller draw instead of a rejection sampler.
+      e += std::sqrt(e + read_noise_e * read_noise_e) * gaussian(rng);
     }
     const double y = response(std::clamp(e / full_well_e, 0.0, 1.0));
     codes[i] = uint16_t(std::lround(y * max_code()));
@@ -130,6 +136,7 @@ void write_png_codes(const std::string& path, int width, int height, const std::
   if (!out) throw Error(path, "cannot create a PNG writer: " + OIIO::geterror());
   const bool eight = bits <= 8;
   OIIO::ImageSpec spec(width, height, 3, eight ? OIIO::TypeDesc::UINT8 : OIIO::TypeDesc::UINT16);
+  spec.attribute("png:compressionLevel", 1);  // brackets are many: fast zlib, still lossless
   if (!out->open(tmp.string(), spec)) throw Error(path, "cannot open for writing: " + out->geterror());
   bool ok;
   if (eight) {
