@@ -367,3 +367,57 @@ TEST(Pipeline, NormalCoEstimationRecoversNormalMapDetail) {
   EXPECT_LT(fit_err, 0.3 * mesh_err);
   EXPECT_GT(fitted["psnr_train_db"].get<double>(), plain["psnr_train_db"].get<double>() + 3.0);
 }
+
+// A small sweep on the tiny ball: 2 noise levels x 2 normal-noise levels x LM. Shared stages
+// are shared (one render per noise level, one samples file per resampling), a re-run does no
+// work, the table holds every point, and the study axes move the scores the right way.
+TEST(Sweep, RunsTheGridSharesStagesAndResumes) {
+  const fs::path dir = test::temp_dir("sweep");
+  const json cfg = {{"name", "tiny"},
+                    {"scene", tiny().scene},
+                    {"rig", tiny().rig},
+                    {"base", {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}}},
+                    {"grid", {{"noise_gain", {0, 300}}, {"normal_noise_deg", {0, 4}}, {"methods", {"lm"}}}}};
+  const std::string cfg_path = (dir / "sweep.json").string();
+  std::ofstream(cfg_path) << cfg.dump(2);
+  SweepOptions so;
+  so.out_dir = (dir / "out").string();
+  so.plots = false;
+  so.progress = false;
+  const json r = run_sweep(cfg_path, so);
+  ASSERT_EQ(r["rows"].size(), 4u);
+  int renders = 0, samples = 0;
+  for (const auto& e : fs::directory_iterator(dir / "out" / "renders")) renders += e.is_directory();
+  for (const auto& e : fs::directory_iterator(dir / "out" / "samples")) samples += e.is_directory();
+  EXPECT_EQ(renders, 2);  // one per noise level, shared by both normal-noise levels
+  EXPECT_EQ(samples, 4);
+  // The table: a header and one line per row.
+  std::ifstream csv(dir / "out" / "sweep.csv");
+  int lines = 0;
+  for (std::string l; std::getline(csv, l);) ++lines;
+  EXPECT_EQ(lines, 5);
+  auto at = [&](double gain, double nn) {
+    for (const json& row : r["rows"])
+      if (row["noise_gain"].get<double>() == gain && row["normal_noise_deg"].get<double>() == nn) return row;
+    return json();
+  };
+  // Noise lowers the PSNR; normal noise shows as normal error of about the median of
+  // |N(0, 4 deg)| (2.7 deg) and lowers the PSNR too.
+  EXPECT_LT(at(300, 0)["psnr_train_db"].get<double>(), at(0, 0)["psnr_train_db"].get<double>());
+  EXPECT_LT(at(0, 4)["psnr_train_db"].get<double>(), at(0, 0)["psnr_train_db"].get<double>());
+  EXPECT_TRUE(at(0, 0)["normal_error_deg"].is_null());
+  EXPECT_NEAR(at(0, 4)["normal_error_deg"].get<double>(), 0.674 * 4, 0.6);
+  // A finished sweep re-runs nothing: the state file is unchanged.
+  const std::string state = slurp(dir / "out" / "sweep-state.json");
+  const json again = run_sweep(cfg_path, so);
+  EXPECT_EQ(slurp(dir / "out" / "sweep-state.json"), state);
+  EXPECT_EQ(again["rows"], r["rows"]);
+  // A malformed grid names the file and the axis.
+  std::ofstream(cfg_path) << json{{"scene", tiny().scene}, {"grid", {{"atlas", json::array()}}}}.dump();
+  try {
+    run_sweep(cfg_path, so);
+    FAIL() << "empty axis accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("grid.atlas"), std::string::npos) << e.what();
+  }
+}
