@@ -135,6 +135,7 @@ int main(int argc, char** argv) {
   resample->add_option("--normal-noise", rso.normal_noise_deg, "perturb the normals the resampler uses, degrees (study axis)")->capture_default_str();
   resample->add_option("--seed", rso.seed, "seed of the normal noise")->capture_default_str();
   resample->add_flag("--include-held-out", rso.include_held_out, "also sample the held-out captures");
+  resample->add_option("--max-samples", rso.max_samples, "keep at most this many samples per texel (a deterministic subset; 0 = all)")->capture_default_str();
   resample->add_flag("--true-radiance", rso.true_radiance, "with LDR brackets: resample the true radiance (images/) instead of the calibrated hdr/");
   resample->add_flag("--quiet", rs_quiet, "no progress line");
 
@@ -168,6 +169,7 @@ int main(int argc, char** argv) {
   run->add_option("--atlas", po.atlas, "texels per UV unit along u and v")->capture_default_str();
   run->add_option("--normal-noise", po.normal_noise_deg, "perturb the resampler's normals by this angular noise, degrees")->capture_default_str();
   run->add_option("--noise-gain", po.noise_gain, "sensor noise on, with this gain in electrons per unit radiance (0 = off)")->capture_default_str();
+  run->add_option("--max-samples", po.max_samples, "keep at most this many samples per texel (0 = all)");
   run->add_option("--ldr", po.ldr_bits, "LDR sensor on: 8- or 12-bit brackets through the rig's response curve and colour gains, calibrated back to HDR (docs/sensor.md)");
   run->add_option("--spp", po.spp, "override the rig's camera samples per pixel");
   run->add_option("--min-samples", po.min_samples, "texels with fewer samples are not fitted (default 20)");

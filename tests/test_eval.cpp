@@ -3,6 +3,7 @@
 // re-render with the true reflectance must reproduce the capture exactly, CIDER's must come
 // close), with re-runs that do no work and an interrupted fit that resumes.
 #include <gtest/gtest.h>
+#include <set>
 #include <OpenImageIO/imageio.h>
 
 #include <cmath>
@@ -16,6 +17,7 @@
 #include "cider/eval/pipeline.h"
 #include "cider/eval/report.h"
 #include "cider/eval/sweep.h"
+#include "cider/resample.h"
 #include "cider/eval/texel_map.h"
 #include "cider/fit/model.h"
 #include "cider/fit/surface.h"
@@ -420,4 +422,33 @@ TEST(Sweep, RunsTheGridSharesStagesAndResumes) {
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("grid.atlas"), std::string::npos) << e.what();
   }
+}
+
+// The samples-per-texel axis: at most N samples per texel, a subset that nests as N grows.
+TEST(Pipeline, MaxSamplesPerTexelKeepsANestedSubset) {
+  const fs::path dir = test::temp_dir("max_samples");
+  PipelineOptions o = tiny_options((dir / "all").string());
+  o.methods = {MethodSpec::parse("lm")};
+  run_pipeline(o);
+  const fit::SamplesFile all = fit::read_samples((dir / "all" / "samples.bin").string());
+  ResampleOptions ro;
+  ro.texels.atlas_resolution = o.atlas;
+  ro.progress = false;
+  ro.max_samples = 10;
+  resample_capture((dir / "all" / "capture").string(), (dir / "ten.bin").string(), ro);
+  ro.max_samples = 20;
+  resample_capture((dir / "all" / "capture").string(), (dir / "twenty.bin").string(), ro);
+  const fit::SamplesFile ten = fit::read_samples((dir / "ten.bin").string()),
+                         twenty = fit::read_samples((dir / "twenty.bin").string());
+  ASSERT_EQ(ten.texels.size(), all.texels.size());
+  size_t capped = 0;
+  for (size_t t = 0; t < all.texels.size(); ++t) {
+    EXPECT_EQ(ten.texels[t].count, std::min<uint32_t>(10, all.texels[t].count));
+    capped += all.texels[t].count > 10;
+    std::set<uint32_t> in20;
+    for (uint32_t k = 0; k < twenty.texels[t].count; ++k) in20.insert(twenty.samples[twenty.texels[t].first + k].capture);
+    for (uint32_t k = 0; k < ten.texels[t].count; ++k)
+      EXPECT_TRUE(in20.count(ten.samples[ten.texels[t].first + k].capture)) << "texel " << t;
+  }
+  EXPECT_GT(capped, 10u);
 }

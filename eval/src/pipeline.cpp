@@ -192,6 +192,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   ro.cameras = o.cameras;
   ro.texels.atlas_resolution = o.atlas;
   ro.normal_noise_deg = o.normal_noise_deg;
+  ro.max_samples = o.max_samples;
   ro.progress = o.progress;
   const std::string samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
   const uint64_t h_res = hash_bytes(ro.to_json().dump(), h_render ^ h_cal);

@@ -61,7 +61,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const json grid = cfg.value("grid", json::object());
   for (const auto& [k, v] : grid.items())
     if (k != "noise_gain" && k != "normal_noise_deg" && k != "cameras" && k != "atlas" && k != "methods" &&
-        k != "max_generations" && k != "seed")
+        k != "max_generations" && k != "seed" && k != "samples_per_texel")
       throw Error(config_path, "grid: unknown axis \"" + k + "\"");
   for (const auto& [k, v] : base.items())
     if (k != "atlas" && k != "cameras" && k != "preset" && k != "min_samples" && k != "max_generations" && k != "spp" &&
@@ -85,6 +85,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const auto nnoise = axis<double>(grid, "normal_noise_deg", 0.0, config_path);
   const auto cams = axis<std::string>(grid, "cameras", b.cameras, config_path);
   const auto atlases = axis<int>(grid, "atlas", b.atlas, config_path);
+  const auto max_samples = axis<int>(grid, "samples_per_texel", 0, config_path);
   const auto budgets = axis<int>(grid, "max_generations", b.max_generations, config_path);
   const auto seeds = axis<uint64_t>(grid, "seed", 1, config_path);
   const auto method_names = axis<std::string>(grid, "methods", std::string("cider"), config_path);
@@ -100,17 +101,19 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   json rows = json::array();
   // One row per (point, method): the axes, then the report's numbers.
   static const char* const kAxes[] = {"point", "noise_gain", "relative_noise_at_white", "normal_noise_deg", "cameras",
-                                      "atlas", "max_generations", "seed", "method"};
+                                      "atlas", "samples_per_texel", "max_generations", "seed", "method"};
   static const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
                                          "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
                                          "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
                                          "texels_fitted"};
-  const size_t total = gains.size() * nnoise.size() * cams.size() * atlases.size() * budgets.size() * seeds.size();
+  const size_t total =
+      gains.size() * nnoise.size() * cams.size() * atlases.size() * max_samples.size() * budgets.size() * seeds.size();
   size_t index = 0;
   for (double gain : gains)
     for (double nn : nnoise)
       for (const std::string& cam : cams)
         for (int atlas : atlases)
+          for (int max_s : max_samples)
           for (int budget : budgets)
             for (uint64_t seed : seeds) {
               PipelineOptions p = b;
@@ -118,11 +121,13 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
               p.normal_noise_deg = nn;
               p.cameras = cam;
               p.atlas = atlas;
+              p.max_samples = max_s;
               p.max_generations = budget;
               p.fit_seed = seed;
               p.methods = methods;
               const std::string render_key = "noise_" + tag(gain);
-              const std::string samples_key = render_key + "_cam_" + cam + "_nn_" + tag(nn) + "_atlas_" + std::to_string(atlas);
+              const std::string samples_key = render_key + "_cam_" + cam + "_nn_" + tag(nn) + "_atlas_" + std::to_string(atlas) +
+                                              (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
               const std::string point = samples_key + "_gen_" + std::to_string(budget) + "_seed_" + std::to_string(seed);
               p.capture_dir = (out / "renders" / render_key / "capture").string();
               p.samples_path = (out / "samples" / samples_key / "samples.bin").string();
@@ -133,7 +138,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
               for (const json& m : r.report.at("methods")) {
                 json row = {{"point", point}, {"noise_gain", gain},
                             {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
-                            {"normal_noise_deg", nn}, {"cameras", cam}, {"atlas", atlas}, {"max_generations", budget},
+                            {"normal_noise_deg", nn}, {"cameras", cam}, {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget},
                             {"seed", seed}, {"method", m["name"]}};
                 for (const char* k : kMetrics) row[k] = m.value(k, json(nullptr));
                 rows.push_back(row);

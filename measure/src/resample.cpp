@@ -76,7 +76,7 @@ json ResampleOptions::to_json() const {
   return {{"atlas_resolution", texels.atlas_resolution}, {"patch_texel_size_m", texels.patch_texel_size},
           {"cameras", cameras}, {"min_cos", min_cos}, {"saturation", saturation},
           {"shadow_boundaries", shadow_boundaries}, {"normal_noise_deg", normal_noise_deg}, {"seed", seed},
-          {"include_held_out", include_held_out}, {"true_radiance", true_radiance}};
+          {"include_held_out", include_held_out}, {"true_radiance", true_radiance}, {"max_samples", max_samples}};
 }
 
 std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o) {
@@ -290,6 +290,17 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   sum.histogram.assign(41, 0);
   json true_normals = json::array(), mesh_normals = json::array();
   bool truth_differs = false, mesh_differs = false;
+  if (o.max_samples > 0)
+    for (size_t i = 0; i < texels.size(); ++i) {
+      auto& s = samples[i];
+      if (int(s.size()) <= o.max_samples) continue;
+      // Keep the max_samples with the smallest hash of (seed, texel, capture): a subset that
+      // does not depend on the order samples were found in, and nests as max_samples grows.
+      auto key = [&](const fit::SampleRecord& r) { return hash_ids({o.seed, 0x5A4Du, texels[i].id, uint64_t(r.capture)}); };
+      std::sort(s.begin(), s.end(), [&](const auto& a, const auto& b) { return key(a) < key(b); });
+      s.resize(size_t(o.max_samples));
+      std::sort(s.begin(), s.end(), [](const auto& a, const auto& b) { return a.capture < b.capture; });
+    }
   for (size_t i = 0; i < texels.size(); ++i) {
     const Texel& t = texels[i];
     fit::TexelRecord r;

@@ -44,6 +44,9 @@ struct ResampleOptions {
   // With the LDR sensor, resample the true radiance (images/) instead of the calibrated
   // merge (hdr/): the reference that shows what the sensor and its calibration cost.
   bool true_radiance = false;
+  // At most this many samples per texel (0 = all): a deterministic subset (hash order of
+  // texel id and capture, seeded), the sweep's "samples per texel" axis.
+  int max_samples = 0;
   bool progress = true;
   // Every option that changes the samples (not `progress`): the identity of a resampling.
   nlohmann::json to_json() const;

@@ -14,7 +14,8 @@
 //     "grid": { "noise_gain": [0, 4000, 1000],      sensor gain e-/unit radiance, 0 = off
 //               "normal_noise_deg": [0, 2],
 //               "cameras": ["true", "estimated"],
-//               "atlas": [24, 48],                   texel density (samples per texel)
+//               "atlas": [24, 48],                   texel density
+//               "samples_per_texel": [50, 200, 0],   at most this many samples per texel (0 = all)
 //               "methods": ["lm", "cider:fast"],     method[:preset][+normals]
 //               "max_generations": [100, 1000],      budget of the DE methods
 //               "seed": [1, 2] } }
