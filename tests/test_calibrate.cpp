@@ -19,10 +19,11 @@ namespace fs = std::filesystem;
 
 namespace {
 // The default rig; only one view of the object is rendered (calibration needs none).
-std::string capture(const std::string& name, bool noise) {
+std::string capture(const std::string& name, bool noise, int calibration_spp = 16) {
   fs::path dir = test::temp_dir(name);
   Rig rig = Rig::load("scenes/rig_default.json");
   rig.sensor.enabled = noise;
+  rig.calibration_spp = calibration_spp;
   CaptureOptions o;
   o.out_dir = (dir / "capture").string();
   o.progress = false;
@@ -48,6 +49,22 @@ TEST(Calibrate, NoiseFreeRendersGiveThePoses) {
     EXPECT_GE(c.points, 100);
   }
   EXPECT_TRUE(fs::exists(r.path));
+}
+
+// At 64 spp one board of camera 4 is detected in the wrong orientation (session 3: a joint
+// fit through it ended 36 deg and 315 mm off with 24 px RMS, reported as a success). The
+// consensus over single-board poses rejects it.
+TEST(Calibrate, ABoardThatDisagreesIsRejectedNotFitted) {
+  std::string cap = capture("calib_spp64", false, 64);
+  CalibrationReport r = calibrate_capture(cap);
+  int rejected = 0;
+  for (const CameraCalibration& c : r.cameras) {
+    ASSERT_TRUE(c.ok) << c.problem;
+    EXPECT_LT(c.reprojection_rms_px, 0.08) << "camera " << c.camera;
+    EXPECT_LT(c.rotation_error_deg, 0.15) << "camera " << c.camera;
+    rejected += c.boards_rejected;
+  }
+  EXPECT_GE(rejected, 1);  // the case this test exists for is still in the data
 }
 
 TEST(Calibrate, DegradesGracefullyWithSensorNoise) {

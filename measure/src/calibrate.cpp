@@ -216,48 +216,86 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       }
       return pts;
     };
-    // 1. Pose from the unambiguous boards.
+    auto board_rms = [&](const Observation& o, const cv::Vec3d& r, const cv::Vec3d& t, bool reversed) {
+      std::vector<cv::Point2d> proj;
+      cv::projectPoints(object_points(o), r, t, Kcv, cv::noArray(), proj);
+      double se = 0;
+      for (size_t k = 0; k < proj.size(); ++k)
+        se += std::pow(cv::norm(cv::Point2d(o.image[reversed ? o.image.size() - 1 - k : k]) - proj[k]), 2);
+      return std::sqrt(se / double(proj.size()));
+    };
+    // A board that agrees with a pose reprojects within this (clean corners: ~0.05 px).
+    constexpr double kInlierPx = 1.0;
+    // 1. A robust initial pose: PnP from each orientable board alone, keeping the pose most
+    //    other orientable boards agree with (a board matched or oriented wrongly would
+    //    otherwise pull the joint fit tens of degrees off, silently).
+    cv::Vec3d rvec, tvec;
+    int best_inliers = -1;
+    double best_rms = 1e300;
+    for (const Observation& o : obs) {
+      if (o.ambiguous) continue;
+      cv::Vec3d r, t;
+      std::vector<cv::Point2d> img(o.image.begin(), o.image.end());
+      if (!cv::solvePnP(object_points(o), img, Kcv, cv::noArray(), r, t, false, cv::SOLVEPNP_IPPE)) continue;
+      int inliers = 0;
+      double rms_sum = 0;
+      for (const Observation& q : obs)
+        if (!q.ambiguous) {
+          const double e = board_rms(q, r, t, false);
+          if (e < kInlierPx) {
+            ++inliers;
+            rms_sum += e;
+          }
+        }
+      if (inliers > best_inliers || (inliers == best_inliers && rms_sum < best_rms)) {
+        best_inliers = inliers;
+        best_rms = rms_sum;
+        rvec = r;
+        tvec = t;
+      }
+    }
+    // 2. Every board that agrees with it (half-turn-symmetric ones in the order that does),
+    //    jointly refined; then once more without any board the refinement left outside.
     std::vector<cv::Point3d> X;
     std::vector<cv::Point2d> x;
-    for (const Observation& o : obs)
-      if (!o.ambiguous) {
+    int rejected = 0;
+    for (int pass = 0; pass < 2; ++pass) {
+      X.clear();
+      x.clear();
+      rejected = 0;
+      int accepted = 0;
+      for (Observation& o : obs) {
+        const double fwd = board_rms(o, rvec, tvec, false);
+        const double rev = o.ambiguous ? board_rms(o, rvec, tvec, true) : 1e300;
+        if (std::min(fwd, rev) >= kInlierPx) {
+          ++rejected;
+          continue;
+        }
+        if (rev < fwd) std::reverse(o.image.begin(), o.image.end());
+        o.ambiguous = false;
         auto P = object_points(o);
         X.insert(X.end(), P.begin(), P.end());
         for (auto& p : o.image) x.push_back(p);
+        ++accepted;
       }
+      cc.boards = accepted;
+      if (int(X.size()) < min_points) break;
+      cv::solvePnPRefineLM(X, x, Kcv, cv::noArray(), rvec, tvec,
+                           cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 200, 1e-12));
+    }
     if (int(X.size()) < min_points) {
       cc.problem = "camera " + std::to_string(cam) + ": only " + std::to_string(X.size()) +
-                   " corners of orientable boards found in its calibration images (need " + std::to_string(min_points) +
-                   "): the target is not seen well enough";
+                   " corners of boards that agree on one pose (need " + std::to_string(min_points) + "; " +
+                   std::to_string(rejected) + " boards disagreed): the target is not seen well enough";
       return;
     }
-    cv::Vec3d rvec, tvec;
-    cv::solvePnP(X, x, Kcv, cv::noArray(), rvec, tvec, false, cv::SOLVEPNP_ITERATIVE);
-    // 2. Half-turn-symmetric boards: the order that reprojects better under that pose.
-    for (Observation& o : obs) {
-      if (!o.ambiguous) continue;
-      auto P = object_points(o);
-      std::vector<cv::Point2d> proj;
-      cv::projectPoints(P, rvec, tvec, Kcv, cv::noArray(), proj);
-      double e0 = 0, e1 = 0;
-      for (size_t k = 0; k < proj.size(); ++k) {
-        e0 += cv::norm(cv::Point2d(o.image[k]) - proj[k]);
-        e1 += cv::norm(cv::Point2d(o.image[o.image.size() - 1 - k]) - proj[k]);
-      }
-      if (e1 < e0) std::reverse(o.image.begin(), o.image.end());
-      X.insert(X.end(), P.begin(), P.end());
-      for (auto& p : o.image) x.push_back(p);
-    }
-    // 3. Joint refinement over every board of every turntable angle.
-    cv::solvePnPRefineLM(X, x, Kcv, cv::noArray(), rvec, tvec,
-                         cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 200, 1e-12));
+    cc.boards_rejected = rejected;
     std::vector<cv::Point2d> proj;
     cv::projectPoints(X, rvec, tvec, Kcv, cv::noArray(), proj);
     double se = 0;
     for (size_t k = 0; k < proj.size(); ++k) se += std::pow(cv::norm(x[k] - proj[k]), 2);
     cc.reprojection_rms_px = std::sqrt(se / proj.size());
     cc.points = int(X.size());
-    cc.boards = int(obs.size());
     cv::Matx33d R;
     cv::Rodrigues(rvec, R);
     for (int r = 0; r < 3; ++r) {
@@ -281,7 +319,8 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     for (int r = 0; r < 3; ++r) R.push_back({c.R_lab[0][r], c.R_lab[1][r], c.R_lab[2][r]});
     cams.push_back({{"camera", c.camera}, {"ok", c.ok}, {"problem", c.problem}, {"R_lab_to_camera", R},
                     {"t_lab_to_camera", {c.t_lab.x, c.t_lab.y, c.t_lab.z}}, {"images_used", c.images_used},
-                    {"boards", c.boards}, {"points", c.points}, {"reprojection_rms_px", c.reprojection_rms_px},
+                    {"boards", c.boards}, {"boards_rejected", c.boards_rejected}, {"points", c.points},
+                    {"reprojection_rms_px", c.reprojection_rms_px},
                     {"rotation_error_deg", c.rotation_error_deg}, {"translation_error_mm", c.translation_error_mm}});
   }
   for (const json& v : m.at("views")) {

@@ -217,7 +217,7 @@ json render_calibration(const Rig& rig, const fs::path& out, bool show) {
   fs::create_directories(out / "calibration");
   std::string copied = copy_scene(cube_path, out / "calibration" / "scene");
   RenderSettings rs = rig.render;
-  rs.spp = std::max(rs.spp, 16);
+  rs.spp = rig.calibration_spp;
   rs.max_depth = 1;
   Integrator integ(*cube, rs);
   json images = json::array();

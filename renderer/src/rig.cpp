@@ -188,11 +188,12 @@ Rig Rig::from_json(const json& j, const std::string& source) {
   }
   if (j.contains("calibration_target")) {
     const json& c = j["calibration_target"];
-    r.keys(c, "calibration_target", {"scene", "turntable_angles_deg"});
+    r.keys(c, "calibration_target", {"scene", "turntable_angles_deg", "spp"});
     const json& sc = r.child(c, "calibration_target", "scene");
     if (!sc.is_string()) throw Error(source, "field \"calibration_target.scene\" must be a file name");
     rig.calibration_scene = sc.get<std::string>();
     rig.calibration_turntable_angles = to_rad(r.list(c, "calibration_target", "turntable_angles_deg", -360, 360));
+    rig.calibration_spp = int(r.num_or(c, "calibration_target", "spp", 1, 4096, 16));
   }
   if (j.contains("render")) {
     const json& rs = j["render"];
@@ -262,6 +263,9 @@ json Rig::to_json() const {
   if (!calibration_scene.empty())
     j["calibration_target"] = {{"scene", calibration_scene},
                                {"turntable_angles_deg", to_deg(calibration_turntable_angles)}};
+  // Written only when not the default, so that captures made before the option existed keep
+  // their identity (config_hash).
+  if (!calibration_scene.empty() && calibration_spp != 16) j["calibration_target"]["spp"] = calibration_spp;
   return j;
 }
 

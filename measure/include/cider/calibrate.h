@@ -23,6 +23,7 @@ struct CameraCalibration {
   glm::dmat3 R_lab{1.0};        // lab frame (turntable at 0) -> camera
   Vec3 t_lab{0.0};
   int images_used = 0, boards = 0, points = 0;
+  int boards_rejected = 0;      // detected boards that disagreed with the consensus pose (> 1 px)
   double reprojection_rms_px = 0;
   double rotation_error_deg = 0, translation_error_mm = 0;  // against the truth (camera centre distance)
 };
