@@ -56,28 +56,25 @@ V3 figurine_point(double u, double v) {
   return {r * std::sin(2.0 * kPi * u), H * v, r * std::cos(2.0 * kPi * u)};
 }
 
-MeshData make_figurine(int nu, int nv) {
+// A closed surface over (u, v) in [0, 1]^2, u around (periodic), v from the bottom pole
+// (v = 0) to the top one: rings j = 1..nv-1 with a duplicated seam column, one pole vertex per
+// u-segment; normals and tangents (along +u) by central differences of the point function.
+template <class PointFn>
+MeshData make_uv_surface(int nu, int nv, PointFn&& point) {
   MeshData m;
   const double h = 1e-5;
-  auto normal_tangent = [&](double u, double v, V3& n, V3& t) {
-    V3 pu = figurine_point(u + h, v) - figurine_point(u - h, v);
-    V3 pv = figurine_point(u, v + h) - figurine_point(u, v - h);
-    n = normalize(cross(pu, pv));
-    t = normalize(pu);
-  };
-  // Rings j = 1..nv-1 with a duplicated seam column; one pole vertex per u-segment.
   for (int j = 1; j < nv; ++j)
     for (int i = 0; i <= nu; ++i) {
       double u = double(i) / nu, v = double(j) / nv;
-      V3 n, t;
-      normal_tangent(u, v, n, t);
-      m.vertex(figurine_point(u, v), n, u, v, t);
+      V3 pu = point(u + h, v) - point(u - h, v);
+      V3 pv = point(u, v + h) - point(u, v - h);
+      m.vertex(point(u, v), normalize(cross(pu, pv)), u, v, normalize(pu));
     }
   auto ring = [&](int j, int i) { return uint32_t((j - 1) * (nu + 1) + i); };
   uint32_t bottom = m.count();
-  for (int i = 0; i < nu; ++i) m.vertex(figurine_point(0, 0), {0, -1, 0}, (i + 0.5) / nu, 0.0, {1, 0, 0});
+  for (int i = 0; i < nu; ++i) m.vertex(point(0, 0), {0, -1, 0}, (i + 0.5) / nu, 0.0, {1, 0, 0});
   uint32_t top = m.count();
-  for (int i = 0; i < nu; ++i) m.vertex(figurine_point(0, 1), {0, 1, 0}, (i + 0.5) / nu, 1.0, {1, 0, 0});
+  for (int i = 0; i < nu; ++i) m.vertex(point(0, 1), {0, 1, 0}, (i + 0.5) / nu, 1.0, {1, 0, 0});
   for (int i = 0; i < nu; ++i) m.idx.insert(m.idx.end(), {bottom + i, ring(1, i + 1), ring(1, i)});
   for (int j = 1; j < nv - 1; ++j)
     for (int i = 0; i < nu; ++i) {
@@ -112,31 +109,6 @@ V3 mushroom_profile(double t) {
 V3 mushroom_point(double u, double v) {
   V3 rp = mushroom_profile(v);
   return {rp.x * std::sin(2.0 * kPi * u), rp.y, rp.x * std::cos(2.0 * kPi * u)};
-}
-
-MeshData make_mushroom(int nu, int nv) {
-  MeshData m;
-  const double h = 1e-5;
-  for (int j = 1; j < nv; ++j)
-    for (int i = 0; i <= nu; ++i) {
-      double u = double(i) / nu, v = double(j) / nv;
-      V3 pu = mushroom_point(u + h, v) - mushroom_point(u - h, v);
-      V3 pv = mushroom_point(u, v + h) - mushroom_point(u, v - h);
-      m.vertex(mushroom_point(u, v), normalize(cross(pu, pv)), u, v, normalize(pu));
-    }
-  auto ring = [&](int j, int i) { return uint32_t((j - 1) * (nu + 1) + i); };
-  uint32_t bottom = m.count();
-  for (int i = 0; i < nu; ++i) m.vertex(mushroom_point(0, 0), {0, -1, 0}, (i + 0.5) / nu, 0.0, {1, 0, 0});
-  uint32_t top = m.count();
-  for (int i = 0; i < nu; ++i) m.vertex(mushroom_point(0, 1), {0, 1, 0}, (i + 0.5) / nu, 1.0, {1, 0, 0});
-  for (int i = 0; i < nu; ++i) m.idx.insert(m.idx.end(), {bottom + i, ring(1, i + 1), ring(1, i)});
-  for (int j = 1; j < nv - 1; ++j)
-    for (int i = 0; i < nu; ++i) {
-      uint32_t a = ring(j, i), b = ring(j, i + 1), c = ring(j + 1, i + 1), d = ring(j + 1, i);
-      m.idx.insert(m.idx.end(), {a, b, c, a, c, d});
-    }
-  for (int i = 0; i < nu; ++i) m.idx.insert(m.idx.end(), {ring(nv - 1, i), ring(nv - 1, i + 1), top + i});
-  return m;
 }
 
 // The calibration cube: 8 cm, resting on the turntable, one primitive (and material) per face.
@@ -281,7 +253,7 @@ int main(int argc, char** argv) {
   json figurine_textures = {{"images", {{{"uri", "figurine_normal.png"}, {"name", "glaze bumps"}}}},
                             {"samplers", {{{"wrapS", 10497}, {"wrapT", 33071}}}},  // REPEAT in u, CLAMP in v
                             {"textures", {{{"source", 0}, {"sampler", 0}}}}};
-  write_gltf(out / "figurine.gltf", {make_figurine(128, 96)}, {"figurine"}, {0}, json::array({glaze_material}),
+  write_gltf(out / "figurine.gltf", {make_uv_surface(128, 96, figurine_point)}, {"figurine"}, {0}, json::array({glaze_material}),
              "Glazed-ceramic figurine: twisted grooved gourd, 10 cm, Lambert + 2 Lafortune lobes varying over uv, "
              "bump detail in a normal map (up to ~9 degrees) that the mesh does not have",
              figurine_textures);
@@ -296,7 +268,7 @@ int main(int argc, char** argv) {
                                                               {"anisotropy", 0.0},
                                                               {"ior", 1.5},
                                                               {"roughness", 0.08}}}}}};
-  write_gltf(out / "plastic.gltf", {make_mushroom(128, 96)}, {"mushroom"}, {0}, json::array({plastic_material}),
+  write_gltf(out / "plastic.gltf", {make_uv_surface(128, 96, mushroom_point)}, {"mushroom"}, {0}, json::array({plastic_material}),
              "Plastic figurine: a toy mushroom 9 cm tall with a thin cap rim, glossy interface over a "
              "subsurface-scattering interior (CIDER_plastic)",
              {{"extensionsUsed", {"CIDER_lafortune", "CIDER_plastic"}}});
