@@ -10,6 +10,7 @@ import csv
 import json
 import os
 import sys
+import warnings
 
 import matplotlib
 
@@ -85,7 +86,8 @@ def anytime_plot(methods, base, out):
         if not curves:
             continue
         c = np.array(curves)
-        with np.errstate(all="ignore"):
+        with warnings.catch_warnings():  # evaluation counts before any texel's first entry
+            warnings.simplefilter("ignore", RuntimeWarning)
             med = np.nanmedian(c, axis=0)
         ok = np.isfinite(med)
         ax.loglog(grid[ok], med[ok], label=m["name"])
