@@ -170,7 +170,9 @@ TEST(Ldr, MergedBracketsAndChartGainsRecoverRadiance) {
                  "ideal calibration of the same brackets %.4f\n",
                  bits, noisy ? "noisy" : "noise-free", median, p90, cal_median);
     EXPECT_LT(cal_median, 0.01) << bits;
-    if (!noisy) EXPECT_LT(median, bits == 8 ? 0.005 : 0.001) << bits;
+    if (!noisy) {
+      EXPECT_LT(median, bits == 8 ? 0.005 : 0.001) << bits;
+    }
     EXPECT_EQ(m.saturated, 0u);
   }
 }

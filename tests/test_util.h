@@ -96,7 +96,10 @@ inline void write_gltf(const std::filesystem::path& path, const std::vector<Mesh
                          {"count", m.indices.size()}, {"type", "SCALAR"}});
     gm.push_back({{"name", m.name}, {"primitives", {{{"attributes", attrs}, {"indices", accessors.size() - 1}, {"material", i}}}}});
     nodes.push_back({{"mesh", i}});
-    mats.push_back({{"name", "m" + std::to_string(i)}, {"extensions", {{"CIDER_lafortune", materials[i]}}}});
+    // (std::to_string first: GCC 12 warns falsely (-Wrestrict) about "m" + std::string.)
+    std::string name = std::to_string(i);
+    name.insert(name.begin(), 'm');
+    mats.push_back({{"name", name}, {"extensions", {{"CIDER_lafortune", materials[i]}}}});
   }
   json node_ids = json::array();
   for (size_t i = 0; i < nodes.size(); ++i) node_ids.push_back(i);
