@@ -239,7 +239,8 @@ int main(int argc, char** argv) {
                   s.seconds_load, s.seconds_render, s.seconds_write, s.seconds_total, s.rays.total() * 1e-6,
                   s.seconds_render > 0 ? s.rays.total() * 1e-6 / s.seconds_render : 0.0);
     } else if (calibrate->parsed()) {
-      if (cider::load_manifest(cal_capture).contains("ldr")) {
+      const nlohmann::json cal_manifest = cider::load_manifest(cal_capture);
+      if (cal_manifest.contains("ldr")) {
         cider::SensorCalibration s = cider::calibrate_sensor(cal_capture);
         for (const auto& c : s.cameras)
           std::printf("sensor camera %d: response shape error median %.4f (worst %.4f), gain ratio error %.4f, HDR "
@@ -248,6 +249,7 @@ int main(int argc, char** argv) {
                       c.radiance_median_error, c.saturated);
         std::printf("sensor: %d HDR images merged (%d kept) -> %s in %.2f s\n", s.merged, s.kept, s.path.c_str(),
                     s.seconds);
+        if (!cal_manifest.contains("calibration")) return 0;  // no checker-cube session: poses not estimated
       }
       auto r = cider::calibrate_capture(cal_capture, cal_min_points);
       std::printf("| camera | images | boards | points | reprojection RMS (px) | rotation error (deg) | translation error (mm) |\n|---|---|---|---|---|---|---|\n");
