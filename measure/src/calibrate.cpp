@@ -290,6 +290,15 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       return;
     }
     cc.boards_rejected = rejected;
+    {  // The corners against the true projections (the reprojection RMS understates them).
+      const PinholeCamera truth = rig.camera_at(0.0, cam);
+      double se_true = 0;
+      for (size_t k = 0; k < X.size(); ++k) {
+        auto p = truth.project(Vec3(X[k].x, X[k].y, X[k].z));
+        if (p) se_true += std::pow(p->x - x[k].x, 2) + std::pow(p->y - x[k].y, 2);
+      }
+      cc.corner_error_true_px = std::sqrt(se_true / double(X.size()));
+    }
     std::vector<cv::Point2d> proj;
     cv::projectPoints(X, rvec, tvec, Kcv, cv::noArray(), proj);
     double se = 0;
@@ -320,7 +329,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     cams.push_back({{"camera", c.camera}, {"ok", c.ok}, {"problem", c.problem}, {"R_lab_to_camera", R},
                     {"t_lab_to_camera", {c.t_lab.x, c.t_lab.y, c.t_lab.z}}, {"images_used", c.images_used},
                     {"boards", c.boards}, {"boards_rejected", c.boards_rejected}, {"points", c.points},
-                    {"reprojection_rms_px", c.reprojection_rms_px},
+                    {"reprojection_rms_px", c.reprojection_rms_px}, {"corner_error_true_px", c.corner_error_true_px},
                     {"rotation_error_deg", c.rotation_error_deg}, {"translation_error_mm", c.translation_error_mm}});
   }
   for (const json& v : m.at("views")) {

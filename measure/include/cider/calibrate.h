@@ -25,6 +25,7 @@ struct CameraCalibration {
   int images_used = 0, boards = 0, points = 0;
   int boards_rejected = 0;      // detected boards that disagreed with the consensus pose (> 1 px)
   double reprojection_rms_px = 0;
+  double corner_error_true_px = 0;  // detected corners against the true camera's projections
   double rotation_error_deg = 0, translation_error_mm = 0;  // against the truth (camera centre distance)
 };
 
