@@ -147,7 +147,6 @@ std::unique_ptr<Scene> chart_scene(const Rig& rig, int camera, const std::vector
   const std::vector<ChartPatch> patches = chart_patches(rig, camera);
   std::vector<Mesh> meshes;
   std::vector<MaterialField> mats;
-  const Vec3 C(0, rig.center_height, 0);
   const Vec3 n = patches[0].normal;
   const Vec3 right = glm::normalize(glm::cross(Vec3(0, 1, 0), n)), up = glm::cross(n, right);
   const double h = 0.0075;  // half a patch
@@ -164,7 +163,6 @@ std::unique_ptr<Scene> chart_scene(const Rig& rig, int camera, const std::vector
     meshes.push_back(std::move(m));
     mats.push_back(MaterialField::lambert(reflectances[p], "patch" + std::to_string(p)));
   }
-  (void)C;
   return Scene::from_meshes(std::move(meshes), std::move(mats), "colour chart");
 }
 
