@@ -9,7 +9,10 @@
 #include <cmath>
 #include <random>
 
+#include <nlohmann/json.hpp>
+
 #include "cider/dielectric.h"
+#include "cider/error.h"
 #include "cider/integrator.h"
 #include "cider/scene.h"
 #include "cider/subsurface.h"
@@ -356,4 +359,36 @@ TEST(Subsurface, RenderIsIdenticalForAnyThreadCount) {
     two = Integrator(*b.scene, rs).render_view(b.cam, b.lamps, 3).images[0].rgb;
   }
   EXPECT_EQ(one, two);
+}
+
+TEST(Subsurface, MalformedPlasticExtensionNamesTheField) {
+  const nlohmann::json good = {{"albedo", {0.9, 0.5, 0.3}}, {"mean_free_path_m", 1e-3}, {"anisotropy", 0.2},
+                               {"ior", 1.4}, {"roughness", 0.1}};
+  PlasticMedium m = PlasticMedium::from_json(good, "scene.gltf: material \"p\"");
+  EXPECT_DOUBLE_EQ(m.ior, 1.4);
+  EXPECT_EQ(PlasticMedium::from_json(m.to_json(), "round trip").to_json(), m.to_json());
+  auto expect_error = [](nlohmann::json j, const std::string& field) {
+    try {
+      PlasticMedium::from_json(j, "scene.gltf: material \"p\"");
+      ADD_FAILURE() << "accepted " << j.dump();
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("scene.gltf"), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find(field), std::string::npos) << e.what();
+    }
+  };
+  nlohmann::json j = good;
+  j["colour"] = 1;
+  expect_error(j, "colour");
+  j = good;
+  j["mean_free_path_m"] = 0;
+  expect_error(j, "mean_free_path_m");
+  j = good;
+  j["anisotropy"] = 1.0;
+  expect_error(j, "anisotropy");
+  j = good;
+  j["albedo"] = {0.5, 1.2, 0.1};
+  expect_error(j, "albedo");
+  j = good;
+  j["ior"] = "glass";
+  expect_error(j, "ior");
 }
