@@ -191,7 +191,8 @@ TEST(Pipeline, EndToEndOnATinyInFamilyScene) {
   // The capture is noise-free and the material constant, so the true reflectance at the
   // texels is the scene's: the re-render reproduces the captured pixels (same cameras, lamps
   // and random streams). Most views match exactly (infinite PSNR, written as null); a few
-  // differ at a handful of pixels (about 65 dB; cause not yet found, see docs/evaluation.md),
+  // differ at a handful of pixels (about 65 dB: samples landing on unfitted texels at the
+  // edge of the fitted region, see docs/evaluation.md),
   // so the check is 60 dB: a one-pixel camera slip or a wrong lamp would give < 30 dB.
   auto at_least = [](const json& v, double db) { return v.is_null() || v.get<double>() >= db; };
   EXPECT_TRUE(at_least(s["psnr_train_truth_at_texels_db"], 60.0)) << s;
