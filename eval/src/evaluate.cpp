@@ -118,8 +118,10 @@ struct CeilingGroup {
 };
 
 // Parameters against the truth at every fitted texel (eval.json "truth", texel_errors.csv).
+// Outside the model family (`in_family` false: the truth is no Lafortune BRDF) only the
+// normal error and the speed are scored; the BRDF columns stay empty.
 void score_parameters(FitEval& e, const fit::SamplesFile& sf, const std::vector<TexelShading>& truth_maps,
-                      const std::vector<Vec3>& normals_true) {
+                      const std::vector<Vec3>& normals_true, bool in_family) {
   e.c_err.assign(size_t(e.fit.model.lobes), {});
   e.logn_err.assign(size_t(e.fit.model.lobes), {});
   e.errors_csv =
@@ -134,11 +136,21 @@ void score_parameters(FitEval& e, const fit::SamplesFile& sf, const std::vector<
       e.errors_csv += row;
       continue;
     }
+    const double ne = angle_deg(fitted_normal(r, f.params), normals_true[i]);
+    e.normal_err.push_back(ne);
+    e.seconds.push_back(f.run.seconds);
+    e.evals.push_back(double(f.run.evaluations));
+    if (!in_family) {
+      e.lobes_comparable = false;
+      std::snprintf(row, sizeof row, "%llu,%d,%.6f,%.6f,ok,%zu,,,,,%.9g\n", (unsigned long long)r.id, r.surface_id,
+                    r.uv[0], r.uv[1], f.samples, ne);
+      e.errors_csv += row;
+      continue;
+    }
     fit::Params truth = to_params(truth_maps[i].brdf);
     fit::BrdfError be = fit::brdf_error(f.params, truth);
     double re = 0;
     for (int c = 0; c < 3; ++c) re += std::abs(f.params.rho[c] - truth.rho[c]) / 3;
-    double ne = angle_deg(fitted_normal(r, f.params), normals_true[i]);
     // BRDF error at the texel's own sample directions, where the data constrain the fit
     // (the fixed direction set also scores extrapolation to directions no camera saw).
     // The truth is evaluated in the true normal's frame (the samples' frame may be perturbed).
@@ -165,9 +177,6 @@ void score_parameters(FitEval& e, const fit::SamplesFile& sf, const std::vector<
     e.brdf_rms.push_back(be.rms);
     e.brdf_rel.push_back(be.relative);
     e.rho_err.push_back(re);
-    e.normal_err.push_back(ne);
-    e.seconds.push_back(f.run.seconds);
-    e.evals.push_back(double(f.run.evaluations));
     if (truth.lobes != f.params.lobes) {
       e.lobes_comparable = false;
     } else {
@@ -249,14 +258,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
                   "was not made from " + samples_path + " (config hash differs): refit, or pass the right samples");
     e.valid.resize(sf.texels.size());
     for (size_t i = 0; i < e.valid.size(); ++i) e.valid[i] = e.fit.texels[i].status == fit::TexelStatus::Ok;
-    score_parameters(e, sf, truth_all, normals_true);
-    if (!in_family) {  // the truth is not a Lafortune BRDF: keep normals, speed and PSNR only
-      e.brdf_rms.clear();
-      e.brdf_rel.clear();
-      e.obs_rel.clear();
-      e.rho_err.clear();
-      e.lobes_comparable = false;
-    }
+    score_parameters(e, sf, truth_all, normals_true, in_family);
     e.map = std::make_unique<TexelMap>(sf, fitted_shading(sf, e.fit));
     e.integrator = std::make_unique<Integrator>(*scene, rs, e.map.get());
     size_t g = 0;

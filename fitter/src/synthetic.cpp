@@ -66,10 +66,7 @@ TexelData synthesize(const Params& truth, const std::vector<std::array<double, 6
     double rgb[3];
     for (int c = 0; c < 3; ++c) {
       double noise = 0;
-      if (noise_sigma > 0) {  // Box-Muller from two uniforms in (0, 1]
-        double u1 = 1.0 - rng.uniform(), u2 = rng.uniform();
-        noise = std::sqrt(-2 * std::log(u1)) * std::cos(2 * kPi * u2);
-      }
+      if (noise_sigma > 0) noise = rng.normal();
       rgb[c] = f[c] * (1 + noise_sigma * noise);
     }
     t.add(&d[0], &d[3], rgb);

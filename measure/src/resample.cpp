@@ -146,9 +146,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
     // direction (a scanner's normal error); the tangent frame is rebuilt around it.
     for (Texel& t : texels) {
       Rng rng(hash_ids({o.seed, t.id, 0x6e6f726dull}));
-      double u1 = 1.0 - rng.uniform(), u2 = rng.uniform(), phi = 2 * std::numbers::pi * rng.uniform();
-      double ang = std::abs(std::sqrt(-2 * std::log(u1)) * std::cos(2 * std::numbers::pi * u2)) * o.normal_noise_deg *
-                   std::numbers::pi / 180;
+      const double g = rng.normal(), phi = 2 * std::numbers::pi * rng.uniform();
+      const double ang = std::abs(g) * o.normal_noise_deg * std::numbers::pi / 180;
       Vec3 n = t.frame.to_world({std::sin(ang) * std::cos(phi), std::sin(ang) * std::sin(phi), std::cos(ang)});
       t.frame = Frame::from_normal_tangent(glm::normalize(n), t.frame.t);
     }
@@ -296,10 +295,15 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
       if (int(s.size()) <= o.max_samples) continue;
       // Keep the max_samples with the smallest hash of (seed, texel, capture): a subset that
       // does not depend on the order samples were found in, and nests as max_samples grows.
-      auto key = [&](const fit::SampleRecord& r) { return hash_ids({o.seed, 0x5A4Du, texels[i].id, uint64_t(r.capture)}); };
-      std::sort(s.begin(), s.end(), [&](const auto& a, const auto& b) { return key(a) < key(b); });
-      s.resize(size_t(o.max_samples));
-      std::sort(s.begin(), s.end(), [](const auto& a, const auto& b) { return a.capture < b.capture; });
+      std::vector<std::pair<uint64_t, fit::SampleRecord>> keyed;
+      keyed.reserve(s.size());
+      for (const fit::SampleRecord& r : s) keyed.push_back({hash_ids({o.seed, 0x5A4Du, texels[i].id, uint64_t(r.capture)}), r});
+      std::nth_element(keyed.begin(), keyed.begin() + o.max_samples, keyed.end(),
+                       [](const auto& a, const auto& b) { return a.first < b.first; });
+      keyed.resize(size_t(o.max_samples));
+      std::sort(keyed.begin(), keyed.end(), [](const auto& a, const auto& b) { return a.second.capture < b.second.capture; });
+      s.clear();
+      for (const auto& k : keyed) s.push_back(k.second);
     }
   for (size_t i = 0; i < texels.size(); ++i) {
     const Texel& t = texels[i];

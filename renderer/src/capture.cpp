@@ -138,12 +138,8 @@ std::string calibration_image_name(int turntable, int camera) {
 }
 
 namespace {
-// The calibration session (paper 3.3): the checker cube on the turntable at each calibration
-// angle, seen by every camera, lit by a lamp 5 cm above each camera (the faces the camera
-// sees are lit), 16 samples per pixel or more so that corners are clean. Returns the
-// manifest section; skips images that exist (resume).
 // The chart as meshes: one quad per patch, each its own Lambertian material.
-std::unique_ptr<Scene> chart_scene(const Rig& rig, int camera, const std::vector<Vec3>& reflectances) {
+std::unique_ptr<Scene> chart_scene(const Rig& rig, int camera) {
   const std::vector<ChartPatch> patches = chart_patches(rig, camera);
   std::vector<Mesh> meshes;
   std::vector<MaterialField> mats;
@@ -161,7 +157,7 @@ std::unique_ptr<Scene> chart_scene(const Rig& rig, int camera, const std::vector
     m.indices = {0, 1, 2, 0, 2, 3};
     m.material = int(p);
     meshes.push_back(std::move(m));
-    mats.push_back(MaterialField::lambert(reflectances[p], "patch" + std::to_string(p)));
+    mats.push_back(MaterialField::lambert(patches[p].reflectance, "patch" + std::to_string(p)));
   }
   return Scene::from_meshes(std::move(meshes), std::move(mats), "colour chart");
 }
@@ -170,7 +166,6 @@ std::unique_ptr<Scene> chart_scene(const Rig& rig, int camera, const std::vector
 json render_chart(const Rig& rig, const fs::path& out) {
   fs::create_directories(out / "calibration");
   fs::create_directories(out / "ldr");
-  const auto& rho = color_chart_reflectance_table();
   RenderSettings rs = rig.render;
   rs.spp = std::max(rs.spp, 16);
   rs.max_depth = 1;
@@ -184,7 +179,7 @@ json render_chart(const Rig& rig, const fs::path& out) {
     json brackets = json::array();
     for (size_t k = 0; k < rig.ldr.exposures.size(); ++k) brackets.push_back(bracket_name(name, int(k)));
     if (!fs::exists(out / brackets.back().get<std::string>())) {
-      auto scene = chart_scene(rig, c, rho);
+      auto scene = chart_scene(rig, c);
       Integrator integ(*scene, rs);
       ViewResult r = integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 200000 + uint64_t(c));
       const Image& img = r.images[0];
@@ -208,6 +203,10 @@ json render_chart(const Rig& rig, const fs::path& out) {
                    "camera recorded"}};
 }
 
+// The calibration session (paper 3.3): the checker cube on the turntable at each calibration
+// angle, seen by every camera, lit by a lamp 5 cm above each camera (the faces the camera
+// sees are lit), at the rig's calibration_target.spp (16 by default) so that corners are clean. Returns the
+// manifest section; skips images that exist (resume).
 json render_calibration(const Rig& rig, const fs::path& out, bool show) {
   fs::path rig_dir = fs::path(rig.source).parent_path();
   std::string cube_path = (rig_dir / rig.calibration_scene).string();

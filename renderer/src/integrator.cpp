@@ -13,6 +13,7 @@
 
 #include "cider/rng.h"
 #include "cider/subsurface.h"
+#include "embree_ray.h"
 #include "shading_kernels.h"
 
 namespace cider {
@@ -41,7 +42,7 @@ class Tracer {
 
   // Closest hit into `rh` (rh.ray.tfar is its distance); false on a miss.
   bool intersect(const Vec3& org, const Vec3& dir, RTCRayHit& rh) {
-    init(rh.ray, org, dir, kInf);
+    rh.ray = make_ray(org, dir, kInf);
     rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
     rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
     if (log_) log_->push_back(record(rh.ray, false));
@@ -49,19 +50,13 @@ class Tracer {
     return rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
   }
   bool occluded(const Vec3& org, const Vec3& dir, float tfar) {
-    RTCRay r;
-    init(r, org, dir, tfar);
+    RTCRay r = make_ray(org, dir, tfar);
     if (log_) log_->push_back(record(r, true));
     rtcOccluded1(scene_.embree(), &ctx_, &r);
     return r.tfar < 0;
   }
 
  private:
-  static void init(RTCRay& r, const Vec3& o, const Vec3& d, float tfar) {
-    r.org_x = float(o.x); r.org_y = float(o.y); r.org_z = float(o.z);
-    r.dir_x = float(d.x); r.dir_y = float(d.y); r.dir_z = float(d.z);
-    r.tnear = 0.0f; r.tfar = tfar; r.time = 0.0f; r.mask = 0xFFFFFFFFu; r.id = 0; r.flags = 0;
-  }
   static RecordedRay record(const RTCRay& r, bool occ) {
     return {{r.org_x, r.org_y, r.org_z}, {r.dir_x, r.dir_y, r.dir_z}, r.tnear, r.tfar, occ};
   }
@@ -171,45 +166,34 @@ class PathShader {
     return sp.p + sp.ng * (side * scene_.ray_epsilon());
   }
 
-  // Next-event estimate of the lamp's direct contribution at v (MIS-weighted when the lamp
-  // has area, so that the BRDF-sampled hits of the lamp add the complementary weight).
-  // `rng` may be null for a point lamp (nothing is random then).
-  Vec3 direct(const Vertex& v, const Lamp& lamp, Rng* rng) {
-    const SurfacePoint& sp = v.sp;
-    const Vec3& wo = v.wo;
-    Vec3 wi_world;
-    double emitted_over_pdf, dist_limit, mis = 1.0, cone_pdf = 0;
-    if (!lamp_sample(lamp, sp.p, rng, wi_world, emitted_over_pdf, dist_limit, &cone_pdf))
-      return Vec3(0.0);
-    if (lamp.radius > 0) mis = power_heuristic(cone_pdf, v.brdf.pdf(v.strategy, sp.shading.to_local(wi_world)));
-    if (glm::dot(wi_world, sp.ng) <= 0) return Vec3(0.0);
-    Vec3 wi = sp.shading.to_local(wi_world);
-    if (!(wi.z > 0)) return Vec3(0.0);
-    Vec3 f = v.brdf.eval(wi, wo, v.axes);
-    if (max_component(f) <= 0) return Vec3(0.0);
-    Vec3 org = origin_toward(sp, wi_world);
-    ++rays_.shadow;
-    float tfar = float((dist_limit - scene_.ray_epsilon()) * (1.0 - 1e-6));
-    if (tracer_.occluded(org, wi_world, tfar)) return Vec3(0.0);
-    return f * (wi.z * emitted_over_pdf * mis);
-  }
-
-  // Next-event estimate at p towards `lamp` of a BSDF f(wi) (wi local to `frame`, z out;
-  // `ng_out` the outward geometric normal), f = 0 below the horizon.
+  // Next-event estimate at p towards `lamp`: f(wi, cone_pdf) is the BSDF (times any MIS
+  // weight) at the local direction wi of `frame` (z out, `ng_out` the outward geometric
+  // normal; cone_pdf the lamp sampling density, 0 for a point lamp). `rng` may be null for a
+  // point lamp (nothing is random then).
   template <class F>
-  Vec3 direct_at(const Vec3& p, const Frame& frame, const Vec3& ng_out, const Lamp& lamp, Rng& rng, F&& f) {
+  Vec3 direct_at(const Vec3& p, const Frame& frame, const Vec3& ng_out, const Lamp& lamp, Rng* rng, F&& f) {
     Vec3 wi_world;
-    double emitted_over_pdf, dist_limit;
-    if (!lamp_sample(lamp, p, &rng, wi_world, emitted_over_pdf, dist_limit)) return Vec3(0.0);
+    double emitted_over_pdf, dist_limit, cone_pdf = 0;
+    if (!lamp_sample(lamp, p, rng, wi_world, emitted_over_pdf, dist_limit, &cone_pdf)) return Vec3(0.0);
     if (glm::dot(wi_world, ng_out) <= 0) return Vec3(0.0);
     const Vec3 wi = frame.to_local(wi_world);
     if (!(wi.z > 0)) return Vec3(0.0);
-    const double value = f(wi);
-    if (!(value > 0)) return Vec3(0.0);
+    const Vec3 value = f(wi, cone_pdf);
+    if (max_component(value) <= 0) return Vec3(0.0);
     ++rays_.shadow;
     const float tfar = float((dist_limit - scene_.ray_epsilon()) * (1.0 - 1e-6));
     if (tracer_.occluded(p + ng_out * scene_.ray_epsilon(), wi_world, tfar)) return Vec3(0.0);
-    return Vec3(value * wi.z * emitted_over_pdf);
+    return value * (wi.z * emitted_over_pdf);
+  }
+
+  // The lamp's direct contribution at v, MIS-weighted when the lamp has area (so that the
+  // BRDF-sampled hits of the lamp add the complementary weight).
+  Vec3 direct(const Vertex& v, const Lamp& lamp, Rng* rng) {
+    return direct_at(v.sp.p, v.sp.shading, v.sp.ng, lamp, rng, [&](const Vec3& wi, double cone_pdf) {
+      Vec3 f = v.brdf.eval(wi, v.wo, v.axes);
+      if (lamp.radius > 0) f *= power_heuristic(cone_pdf, v.brdf.pdf(v.strategy, wi));
+      return f;
+    });
   }
 
   // The plastic at a primary hit, under every lamp at once (out[l]): the gloss lobe by
@@ -225,7 +209,8 @@ class PathShader {
     Rng rng(rng_key());
     const SurfacePoint& sp = v.sp;
     for (size_t l = 0; l < lamps.size(); ++l)
-      out[l] += direct_at(sp.p, sp.shading, sp.ng, lamps[l], rng, [&](const Vec3& wi) { return gloss.eval(v.wo, wi); });
+      out[l] += direct_at(sp.p, sp.shading, sp.ng, lamps[l], &rng,
+                          [&](const Vec3& wi, double) { return Vec3(gloss.eval(v.wo, wi)); });
     // The rest enters, diffusely.
     const double entering = 1.0 - fresnel_dielectric(v.wo.z, m.ior);
     const double u1 = rng.uniform(), u2 = rng.uniform();
@@ -242,7 +227,7 @@ class PathShader {
     auto boundary = [&](const SurfacePoint& b, const Frame& outward, const Vec3& beta, double T) {
       if (!(T > 0)) return;
       for (size_t l = 0; l < lamps.size(); ++l)
-        out[l] += beta * direct_at(b.p, outward, -b.ng, lamps[l], rng, [&](const Vec3&) { return T / kPi; });
+        out[l] += beta * direct_at(b.p, outward, -b.ng, lamps[l], &rng, [&](const Vec3&, double) { return Vec3(T / kPi); });
     };
     ++rays_.walks;
     WalkResult w = random_walk(m, sp.p - sp.ng * eps, dir, Vec3(entering), rng, hit, boundary, eps);

@@ -16,12 +16,6 @@
 namespace cider {
 using nlohmann::json;
 
-namespace {
-double gaussian(Rng& rng) {  // Box-Muller from two uniforms in (0, 1]
-  const double u1 = 1.0 - rng.uniform(), u2 = rng.uniform();
-  return std::sqrt(-2 * std::log(u1)) * std::cos(2 * std::numbers::pi * u2);
-}
-}  // namespace
 
 double ResponseCurve::operator()(double x) const {
   x = std::clamp(x, 0.0, 1.0);
@@ -55,11 +49,11 @@ std::vector<uint16_t> LdrSensor::expose(const std::vector<float>& rgb, int camer
         std::poisson_distribution<long long> poisson(e);
         e = double(poisson(rng));
       }
-      e += read_noise_e * gaussian(rng);
+      e += read_noise_e * rng.normal();
     } else {
       // Poisson(e) + Normal(0, s^2) ~ Normal(e, e + s^2) within 1/sqrt(e) < 3% of a standard
       // deviation in skewness: one Box-Muller draw instead of a rejection sampler.
-      e += std::sqrt(e + read_noise_e * read_noise_e) * gaussian(rng);
+      e += std::sqrt(e + read_noise_e * read_noise_e) * rng.normal();
     }
     const double y = response(std::clamp(e / full_well_e, 0.0, 1.0));
     codes[i] = uint16_t(std::lround(y * max_code()));

@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 
 #include "cider/error.h"
+#include "embree_ray.h"
 
 namespace cider {
 namespace {
@@ -383,20 +384,10 @@ void Scene::build(const std::string& source) {
   eps_ = 1e-5 * std::max(extent, 1e-3);
 }
 
-namespace {
-RTCRay make_ray(const Vec3& o, const Vec3& d, double tfar) {
-  RTCRay r;
-  r.org_x = float(o.x); r.org_y = float(o.y); r.org_z = float(o.z);
-  r.dir_x = float(d.x); r.dir_y = float(d.y); r.dir_z = float(d.z);
-  r.tnear = 0; r.tfar = float(tfar); r.time = 0; r.mask = 0xFFFFFFFFu; r.id = 0; r.flags = 0;
-  return r;
-}
-}  // namespace
-
 bool Scene::occluded(const Vec3& org, const Vec3& dir, double tfar) const {
   RTCIntersectContext ctx;
   rtcInitIntersectContext(&ctx);
-  RTCRay r = make_ray(org, dir, tfar);
+  RTCRay r = make_ray(org, dir, float(tfar));
   rtcOccluded1(scene_, &ctx, &r);
   return r.tfar < 0;
 }

@@ -2,9 +2,11 @@
 // Counter-based random numbers. Every random decision is a pure function of
 // (seed, stream ids), so results do not depend on tiling, thread count or order.
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <initializer_list>
+#include <numbers>
 #include <string_view>
 
 namespace cider {
@@ -59,6 +61,11 @@ class Rng {
   double uniform() {
     uint64_t hi = next(), lo = next();
     return static_cast<double>(((hi << 32) | lo) >> 11) * 0x1.0p-53;
+  }
+  // Standard normal by Box-Muller from two uniforms (the first in (0, 1], so log is finite).
+  double normal() {
+    const double u1 = 1.0 - uniform(), u2 = uniform();
+    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * std::numbers::pi * u2);
   }
 
  private:
