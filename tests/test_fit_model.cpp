@@ -135,14 +135,14 @@ TEST(FitModel, JacobianMatchesFiniteDifferences) {
         obj.residuals(xp.data(), rp.data());
         obj.residuals(xm.data(), rm.data());
         double scale = 0;
-        for (int i = 0; i < M; ++i) scale = std::max(scale, std::abs(J[size_t(i) * D + col]));
+        for (int i = 0; i < M; ++i) scale = std::max(scale, std::abs(J[size_t(col) * M + i]));
         for (int i = 0; i < M; ++i) {
           double fd = (rp[i] - rm[i]) / (2 * h);
           // Relative to the column's scale, above the difference quotient's own rounding
           // floor (a few ulps of the residual over 2h): a nearly inactive lobe column holds
           // values near that floor.
           double floor = 8 * std::numeric_limits<double>::epsilon() * std::max(1.0, std::abs(r[i])) / (2 * h);
-          double e = std::max(0.0, std::abs(fd - J[size_t(i) * D + col]) - floor) / std::max(scale, 1e-8);
+          double e = std::max(0.0, std::abs(fd - J[size_t(col) * M + i]) - floor) / std::max(scale, 1e-8);
           worst = std::max(worst, e);
         }
       }

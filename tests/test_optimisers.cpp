@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <numbers>
+#include <random>
 
 #include "cider/error.h"
 #include "cider/opt/case_base.h"
@@ -132,9 +133,9 @@ TEST(LevenbergMarquardt, FitsAnExponentialWithBounds) {
       double e = std::exp(-x[1] * ts[i]);
       r[i] = ys[i] - (x[0] * e + x[2]);
       if (J) {
-        J[3 * i] = -e;
-        J[3 * i + 1] = x[0] * ts[i] * e;
-        J[3 * i + 2] = -1;
+        J[i] = -e;  // column-major
+        J[40 + i] = x[0] * ts[i] * e;
+        J[80 + i] = -1;
       }
     }
   };
@@ -154,7 +155,7 @@ TEST(LevenbergMarquardt, FitsAnExponentialWithBounds) {
   Residuals g = [&](const double* x, double* r, double* J) {
     f(x, r, J);
     if (J)
-      for (size_t i = 0; i < ts.size(); ++i) J[3 * i + 2] = 0;  // pretend c has no effect
+      for (size_t i = 0; i < ts.size(); ++i) J[80 + i] = 0;  // pretend c has no effect
   };
   RunRecord s = levenberg_marquardt(g, 40, bb, {1, 1, 1}, {.max_iterations = 50});
   for (double v : s.x) EXPECT_TRUE(std::isfinite(v));
@@ -163,4 +164,51 @@ TEST(LevenbergMarquardt, FitsAnExponentialWithBounds) {
   Residuals two = [&](const double* x, double* r, double*) { r[0] = x[0] - 1; r[1] = x[1] - x[2]; };
   RunRecord u = levenberg_marquardt(two, 2, bb, {1, 1, 1}, {});
   EXPECT_NE(u.stop_reason.find("fewer residuals"), std::string::npos);
+}
+
+TEST(LevenbergMarquardt, BoxConstrainedLinearLeastSquaresMeetsTheKktConditions) {
+  // min |A x - y|^2 over a box is convex with a unique optimum, characterised by the KKT
+  // conditions: zero gradient on free parameters, gradient >= 0 on a lower bound and <= 0 on
+  // an upper one. y is made from a point outside the box in several coordinates so that
+  // bounds are active (steps cross them and get pinned).
+  std::mt19937_64 g(3);
+  std::normal_distribution<double> N(0, 1);
+  for (int trial = 0; trial < 20; ++trial) {
+    const int m = 30, d = 6;
+    std::vector<double> A(size_t(m) * d), y(m);  // A column-major
+    for (double& a : A) a = N(g);
+    std::vector<double> outside(d);
+    for (double& v : outside) v = 2.0 * N(g);
+    for (int i = 0; i < m; ++i) {
+      y[i] = 0.1 * N(g);
+      for (int j = 0; j < d; ++j) y[i] += A[size_t(j) * m + i] * outside[j];
+    }
+    Residuals f = [&](const double* x, double* r, double* J) {
+      for (int i = 0; i < m; ++i) {
+        r[i] = -y[i];
+        for (int j = 0; j < d; ++j) r[i] += A[size_t(j) * m + i] * x[j];
+      }
+      if (J) std::copy(A.begin(), A.end(), J);
+    };
+    BoxBounds bb = box(d, -1, 1);
+    RunRecord rec = levenberg_marquardt(f, m, bb, std::vector<double>(d, 0.0), {});
+    ASSERT_TRUE(bb.contains(rec.x.data()));
+    std::vector<double> r(m);
+    f(rec.x.data(), r.data(), nullptr);
+    int active = 0;
+    for (int j = 0; j < d; ++j) {
+      double gj = 0;  // gradient of |r|^2 / 2
+      for (int i = 0; i < m; ++i) gj += A[size_t(j) * m + i] * r[i];
+      const bool at_lo = rec.x[j] <= -1 + 1e-12, at_hi = rec.x[j] >= 1 - 1e-12;
+      active += at_lo || at_hi;
+      if (at_lo)
+        EXPECT_GT(gj, -1e-6) << "trial " << trial << " parameter " << j;
+      else if (at_hi)
+        EXPECT_LT(gj, 1e-6) << "trial " << trial << " parameter " << j;
+      else
+        EXPECT_NEAR(gj, 0.0, 1e-6) << "trial " << trial << " parameter " << j;
+    }
+    EXPECT_GT(active, 0) << "trial " << trial << ": the test needs active bounds";
+    EXPECT_NE(rec.stop_reason.find("converged"), std::string::npos) << rec.stop_reason;
+  }
 }

@@ -2,6 +2,8 @@
 
 #include <tbb/parallel_for.h>
 
+#include <Eigen/Core>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -96,11 +98,15 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
 // One LM comparison: 200 starts at +-spread around the truth; a fit counts as converged when
 // it is within 1e-4 (relative) of the best objective any solver found from any start (the
 // problem is ill-conditioned: C and n of the sharp lobe trade off, so solvers stop at
-// MINPACK-default tolerances well before 1e-6).
+// MINPACK-default tolerances well before 1e-6). Solvers stop by different rules, so besides
+// the time to stop each row reports the time until the solver first evaluated a point within
+// 1e-4 of the lowest objective any solver reached from the same start (every solver's trial
+// points pass through the same probe).
 void lm_case(std::ostream& os, const char* title, const std::vector<std::array<double, 6>>& dirs) {
-  char buf[256];
+  char buf[320];
   os << "\n" << title << "\n\n";
-  os << "| start | solver | median time per fit (us) | median iterations | converged |\n|---|---|---|---|---|\n";
+  os << "| start | solver | median time to stop (us) | median iterations | converged | median time to within 1e-4 of the start's best (us) |\n"
+        "|---|---|---|---|---|---|\n";
   Params truth = ceramic_truth(0.5);
   TexelData t = synthesize(truth, dirs, 0.01, 5);
   ModelSpec m{.lobes = 2};
@@ -110,8 +116,23 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
   opt::BoxBounds box;
   Bounds{}.lower_upper(m, box.lo, box.hi);
   const int M = 3 * int(t.size());
-  auto res = [&](const double* x, double* r_, double* J) { obj.residuals(x, r_, J); };
-  double e_best = opt::levenberg_marquardt(res, M, box, xt, {.max_iterations = 20000, .ftol = 0, .xtol = 0}).best;
+  auto plain = [&](const double* x, double* r_, double* J) { obj.residuals(x, r_, J); };
+  double e_best = opt::levenberg_marquardt(plain, M, box, xt, {.max_iterations = 20000, .ftol = 0, .xtol = 0}).best;
+  // The probe: every residual-only evaluation (a trial point) with its time since the fit
+  // began, to find afterwards when a fit first came within 1e-4 of the best.
+  struct Probe {
+    Clock::time_point start;
+    std::vector<std::pair<double, double>> trials;  // (seconds, objective)
+    void see(const double* r, int m_) {
+      double e = 0;
+      for (int i = 0; i < m_; ++i) e += r[i] * r[i];
+      trials.push_back({seconds_since(start), e});
+    }
+  } probe;
+  auto res = [&](const double* x, double* r_, double* J) {
+    obj.residuals(x, r_, J);
+    if (!J) probe.see(r_, M);
+  };
   for (double spread : {0.01, 0.05, 0.10}) {
     std::mt19937_64 g(11);
     std::uniform_real_distribution<double> U(-spread, spread);
@@ -126,49 +147,48 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
     struct Row {
       std::string name;
       std::vector<double> times, its, best;
+      std::vector<std::vector<std::pair<double, double>>> trials;
     };
     std::vector<Row> rows(4);
     rows[0].name = "ours (projected LM, normal equations)";
     rows[3].name = "ours, stopping at TinySolver's function tolerance (1e-6)";
     rows[1].name = "Eigen LevenbergMarquardt (MINPACK), bounds by sin transform";
     rows[2].name = "Ceres TinySolver (unbounded; tolerances matched to ours)";
+    auto record = [&](Row& row, double iterations, double best) {
+      row.times.push_back(seconds_since(probe.start));
+      row.its.push_back(iterations);
+      row.best.push_back(best);
+      row.trials.push_back(std::move(probe.trials));
+    };
+    auto begin = [&] {
+      probe.trials.clear();
+      probe.start = Clock::now();
+    };
     for (const auto& x0 : starts) {
-      auto t0 = Clock::now();
+      begin();
       opt::RunRecord a = opt::levenberg_marquardt(res, M, box, x0, {});
-      rows[0].times.push_back(seconds_since(t0));
-      rows[0].its.push_back(a.iterations);
-      rows[0].best.push_back(a.best);
-      t0 = Clock::now();
+      record(rows[0], a.iterations, a.best);
+      begin();
       opt::RunRecord a6 = opt::levenberg_marquardt(res, M, box, x0, {.ftol = 1e-6, .xtol = 1e-8});
-      rows[3].times.push_back(seconds_since(t0));
-      rows[3].its.push_back(a6.iterations);
-      rows[3].best.push_back(a6.best);
-      t0 = Clock::now();
+      record(rows[3], a6.iterations, a6.best);
+      begin();
       opt::RunRecord b = opt::levenberg_marquardt_eigen(res, M, box, x0, {});
-      rows[1].times.push_back(seconds_since(t0));
-      rows[1].its.push_back(b.iterations);
-      rows[1].best.push_back(b.best);
+      record(rows[1], b.iterations, b.best);
 #if CIDER_HAVE_TINY_SOLVER
       struct Functor {
         typedef double Scalar;
         enum { NUM_RESIDUALS = Eigen::Dynamic, NUM_PARAMETERS = 11 };
         const Objective* obj;
+        Probe* probe;
         int m;
-        mutable std::vector<double> jr;
         int NumResiduals() const { return m; }
         bool operator()(const double* x, double* r, double* J) const {
-          if (!J) {
-            obj->residuals(x, r, nullptr);
-            return true;
-          }
-          jr.resize(size_t(m) * 11);
-          obj->residuals(x, r, jr.data());
-          for (int i = 0; i < m; ++i)
-            for (int j = 0; j < 11; ++j) J[size_t(j) * m + i] = jr[size_t(i) * 11 + j];  // column-major
+          obj->residuals(x, r, J);  // column-major, as TinySolver wants it
+          if (!J) probe->see(r, m);
           return true;
         }
       };
-      Functor f{&obj, M, {}};
+      Functor f{&obj, &probe, M};
       Eigen::Matrix<double, 11, 1> x;
       for (int j = 0; j < 11; ++j) x[j] = x0[j];
       ceres::TinySolver<Functor> solver;
@@ -183,38 +203,109 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
         solver.options.function_tolerance = 1.49e-8 * cost0;
         solver.options.parameter_tolerance = 1.49e-8;
       }
-      t0 = Clock::now();
+      begin();
       auto summary = solver.Solve(f, &x);
-      rows[2].times.push_back(seconds_since(t0));
-      rows[2].its.push_back(summary.iterations);
       // Unbounded: a result outside the box is not a solution of the bounded problem.
       bool inside = true;
       for (int j = 0; j < 11; ++j) inside = inside && x[j] >= box.lo[j] && x[j] <= box.hi[j];
-      rows[2].best.push_back(inside ? obj.value(x.data()) : INFINITY);
+      record(rows[2], summary.iterations, inside ? obj.value(x.data()) : INFINITY);
 #endif
     }
     for (const Row& r : rows)
       for (double b : r.best) e_best = std::min(e_best, b);
     for (const Row& r : rows) {
       if (r.times.empty()) {
-        os << "| | " << r.name << " | not built (libceres-dev missing) | | |\n";
+        os << "| | " << r.name << " | not built (libceres-dev missing) | | | |\n";
         continue;
       }
       int ok = 0;
       for (double b : r.best) ok += b <= e_best * (1 + 1e-4);
-      std::snprintf(buf, sizeof buf, "| +-%.0f%% | %s | %.0f | %.0f | %d/%d |\n", spread * 100, r.name.c_str(),
-                    median(r.times) * 1e6, median(r.its), ok, fits);
+      // Per start: the first trial within 1e-4 of the lowest objective any solver reached
+      // from that start (local convergence speed; the global best is in another basin from
+      // most starts of the first case).
+      std::vector<double> to_target;
+      for (size_t f = 0; f < r.trials.size(); ++f) {
+        double e_start = INFINITY;
+        for (const Row& other : rows)
+          if (f < other.best.size()) e_start = std::min(e_start, other.best[f]);
+        double when = INFINITY;
+        for (const auto& [sec, e] : r.trials[f])
+          if (e <= e_start * (1 + 1e-4)) {
+            when = sec;
+            break;
+          }
+        to_target.push_back(when);
+      }
+      double tt = median(to_target);
+      char ttbuf[64];
+      if (std::isfinite(tt))
+        std::snprintf(ttbuf, sizeof ttbuf, "%.0f", tt * 1e6);
+      else
+        std::snprintf(ttbuf, sizeof ttbuf, "not reached in most fits");
+      std::snprintf(buf, sizeof buf, "| +-%.0f%% | %s | %.0f | %.0f | %d/%d | %s |\n", spread * 100, r.name.c_str(),
+                    median(r.times) * 1e6, median(r.its), ok, fits, ttbuf);
       os << buf;
     }
   }
 }
 
-void lm_peer(std::ostream& os, const FitBenchOptions&) {
+// The parts of one LM iteration at the peer comparison's shape, each timed over repeated
+// calls (J^T J both ways side by side: ours by column dot products, Eigen's general product).
+void lm_iteration_parts(std::ostream& os, const std::vector<std::array<double, 6>>& dirs, double seconds) {
+  Params truth = ceramic_truth(0.5);
+  TexelData t = synthesize(truth, dirs, 0.01, 5);
+  ModelSpec m{.lobes = 2};
+  Objective obj(t, m);
+  const int M = 3 * int(t.size()), D = m.dim();
+  std::vector<double> x(D), r(M);
+  pack(m, truth, x.data());
+  Eigen::MatrixXd J(M, D), H(D, D);
+  volatile double sink = 0;
+  auto time_us = [&](auto&& fn) {
+    uint64_t calls = 0;
+    auto t0 = Clock::now();
+    double el = 0;
+    while (el < seconds) {
+      for (int k = 0; k < 100; ++k) fn();
+      calls += 100;
+      el = seconds_since(t0);
+    }
+    return el / double(calls) * 1e6;
+  };
+  char buf[200];
+  os << "\nThe parts of an iteration (us per call):\n\n| part | us |\n|---|---|\n";
+  auto row = [&](const char* name, double us) {
+    std::snprintf(buf, sizeof buf, "| %s | %.2f |\n", name, us);
+    os << buf;
+  };
+  row("residuals", time_us([&] {
+        x[3] += 1e-13;
+        obj.residuals(x.data(), r.data());
+        sink = sink + r[0];
+      }));
+  row("residuals and Jacobian (column-major)", time_us([&] {
+        x[3] += 1e-13;
+        obj.residuals(x.data(), r.data(), J.data());
+        sink = sink + J(0, 3);
+      }));
+  row("J^T J by column dot products (ours)", time_us([&] {
+        for (int a = 0; a < D; ++a)
+          for (int b = 0; b <= a; ++b) H(a, b) = H(b, a) = J.col(a).dot(J.col(b));
+        sink = sink + H(1, 0);
+      }));
+  row("J^T J by Eigen's matrix product", time_us([&] {
+        H.noalias() = J.transpose() * J;
+        sink = sink + H(1, 0);
+      }));
+}
+
+void lm_peer(std::ostream& os, const FitBenchOptions& o) {
   os << "\n## LM time per fit: 11 parameters (2 lobes), 300 residuals (100 samples, 1% noise), analytic Jacobian, one core\n";
   auto all = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
   std::vector<std::array<double, 6>> spread, first;
   for (size_t j = 0; j < 100; ++j) spread.push_back(all[j * all.size() / 100]);
   first.assign(all.begin(), all.begin() + 100);
+  lm_iteration_parts(os, spread, o.seconds_per_measure);
   lm_case(os, "Samples spread over the texel's directions (the optimum lies inside the bounds):", spread);
   lm_case(os, "The texel's first 100 directions (the sharp lobe is weakly observed; the bounded optimum has C on its bound):", first);
 }

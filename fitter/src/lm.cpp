@@ -48,7 +48,7 @@ struct BoundedFunctor : Eigen::DenseFunctor<double> {
     for (size_t k = 0; k < free.size(); ++k) {
       int j = free[k];
       double scale = (b.hi[j] - b.lo[j]) * std::cos(u[k]) * 0.5;
-      for (int i = 0; i < m; ++i) fjac(i, k) = jac_buf[size_t(i) * D + j] * scale;
+      for (int i = 0; i < m; ++i) fjac(i, k) = jac_buf[size_t(j) * m + i] * scale;
     }
     return 0;
   }
@@ -131,6 +131,19 @@ RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& 
   return rec;
 }
 
+namespace {
+// H = J^T J (both triangles) and g = J^T r from a column-major J: one dot product of two
+// contiguous columns per entry, which for these shapes (a few hundred rows, ~10 columns) is
+// ~3.5x faster than Eigen's general matrix product (docs/performance.md).
+void normal_equations(const Eigen::MatrixXd& J, const Eigen::VectorXd& r, Eigen::MatrixXd& H, Eigen::VectorXd& g) {
+  const Eigen::Index D = J.cols();
+  for (Eigen::Index a = 0; a < D; ++a) {
+    g[a] = J.col(a).dot(r);
+    for (Eigen::Index b = 0; b <= a; ++b) H(a, b) = H(b, a) = J.col(a).dot(J.col(b));
+  }
+}
+}  // namespace
+
 RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
                               const LmSettings& s) {
   bounds.validate("levenberg_marquardt");
@@ -153,80 +166,95 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
     rec.seconds = seconds_since(t0);
     return rec;
   };
-  // Row-major Jacobian from the callback, viewed as an Eigen matrix.
-  using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-  RowMajor J(m, D);
+  Eigen::MatrixXd J(m, D);  // column-major, as the callback writes it
   Eigen::VectorXd r(m), r_new(m);
   f(x.data(), r.data(), J.data());
   ++rec.evaluations;
   double E = r.squaredNorm();
   if (m < D) return finish("improper_input: fewer residuals than parameters", E, 0);
-  Eigen::MatrixXd H = J.transpose() * J;
-  Eigen::VectorXd g = J.transpose() * r;  // gradient of E/2
+  Eigen::MatrixXd H(D, D), A(D, D);
+  Eigen::VectorXd g(D);  // gradient of E/2
+  normal_equations(J, r, H, g);
   // Jacobi scaling from the first Jacobian (as Ceres' TinySolver): the damping acts on the
   // columns scaled by 1 / (1 + |J_j|), with the scaled diagonal kept in [1e-6, 1e32].
   Eigen::VectorXd scale(D);
   for (int j = 0; j < D; ++j) scale[j] = 1.0 / (1.0 + std::sqrt(H(j, j)));
   double lambda = 1e-4, nu = 2.0;
-  Eigen::VectorXd x_new(D), step(D);
+  Eigen::VectorXd x_new(D), step(D), b(D), d(D);
+  Eigen::LDLT<Eigen::MatrixXd> ldlt(D);
+  // Per parameter: free, or pinned to move by exactly step[j] (0 when held on its bound or
+  // fixed; bound - x when the step would have crossed the bound).
+  std::vector<char> pinned(D);
   for (int it = 0; it < s.max_iterations; ++it) {
     if (!(E > 0)) return finish("converged: zero residual", E, it);
-    // Free parameters: not fixed, and not on a bound that the descent direction -g leaves.
-    std::vector<int> free;
-    for (int j = 0; j < D; ++j) {
-      if (hi[j] <= lo[j]) continue;
-      if ((x[j] <= lo[j] && g[j] > 0) || (x[j] >= hi[j] && g[j] < 0)) continue;
-      free.push_back(j);
-    }
-    if (free.empty()) return finish("converged: every parameter held by its bound", E, it);
+    // Held: fixed, or on a bound that the descent direction -g leaves.
     double gmax = 0;
-    for (int j : free) gmax = std::max(gmax, std::abs(g[j]));
+    int n_free = 0;
+    step.setZero();
+    for (int j = 0; j < D; ++j) {
+      pinned[j] = hi[j] <= lo[j] || (x[j] <= lo[j] && g[j] > 0) || (x[j] >= hi[j] && g[j] < 0);
+      if (!pinned[j]) {
+        ++n_free;
+        gmax = std::max(gmax, std::abs(g[j]));
+      }
+    }
+    if (n_free == 0) return finish("converged: every parameter held by its bound", E, it);
     if (gmax <= s.gtol) return finish("converged: gradient below gtol", E, it);
-    // Solve on the free set; a parameter on its bound that the step would push outward is
-    // held too and the system solved again (the active set settles within the iteration).
-    Eigen::VectorXd d;
+    // The damped step over the free parameters, given the pinned ones' moves; a free
+    // parameter the step would take out of the box is pinned at that bound and the rest
+    // solved again, so the trial point is the model's minimiser on that face rather than a
+    // clipped step (which the linear model mispredicts; docs/fitting.md).
     bool solved = false;
-    for (;;) {
-      const int F = int(free.size());
-      Eigen::MatrixXd A(F, F);
-      Eigen::VectorXd b(F);
-      for (int a = 0; a < F; ++a) {
-        b[a] = -g[free[a]] * scale[free[a]];
-        for (int c = 0; c < F; ++c) A(a, c) = H(free[a], free[c]) * scale[free[a]] * scale[free[c]];
+    for (int pass = 0; pass <= D; ++pass) {
+      for (int a = 0; a < D; ++a) {
+        for (int c = 0; c < D; ++c) A(a, c) = H(a, c) * scale[a] * scale[c];
+        A(a, a) += lambda * std::clamp(A(a, a), 1e-6, 1e32);
       }
-      // Marquardt damping by the scaled diag(J^T J), kept away from 0 (dead parameters) and infinity.
-      for (int a = 0; a < F; ++a) A(a, a) += lambda * std::clamp(A(a, a), 1e-6, 1e32);
-      Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
+      for (int a = 0; a < D; ++a) {
+        b[a] = -g[a] * scale[a];
+        if (pinned[a]) continue;
+        for (int c = 0; c < D; ++c)
+          if (pinned[c]) b[a] -= A(a, c) * step[c] / scale[c];
+      }
+      for (int a = 0; a < D; ++a)
+        if (pinned[a]) {
+          A.row(a).setZero();
+          A.col(a).setZero();
+          A(a, a) = 1.0;
+          b[a] = step[a] / scale[a];
+        }
+      ldlt.compute(A);
       d = ldlt.solve(b);
-      for (int a = 0; a < F; ++a) d[a] *= scale[free[a]];
       if (ldlt.info() != Eigen::Success || !d.allFinite()) break;
-      std::vector<int> keep;
-      for (int a = 0; a < F; ++a) {
-        int j = free[a];
-        if ((x[j] <= lo[j] && d[a] < 0) || (x[j] >= hi[j] && d[a] > 0)) continue;
-        keep.push_back(j);
+      bool crossed = false;
+      for (int j = 0; j < D; ++j) {
+        if (pinned[j]) continue;
+        step[j] = d[j] * scale[j];
+        if (x[j] + step[j] < lo[j] || x[j] + step[j] > hi[j]) {
+          step[j] = (x[j] + step[j] < lo[j] ? lo[j] : hi[j]) - x[j];
+          pinned[j] = 1;
+          crossed = true;
+        }
       }
-      if (keep.size() == free.size() || keep.empty()) {
-        solved = !keep.empty();
+      if (!crossed) {
+        solved = true;
         break;
       }
-      free = std::move(keep);
     }
-    if (!solved) {
+    if (!solved || step.squaredNorm() == 0) {
       lambda *= nu;
       nu *= 2;
       if (lambda > 1e32) return finish("singular: no descent step found", E, it);
       continue;
     }
-    const int F = int(free.size());
-    x_new = x;
-    for (int a = 0; a < F; ++a) x_new[free[a]] = std::clamp(x[free[a]] + d[a], lo[free[a]], hi[free[a]]);
+    for (int j = 0; j < D; ++j) x_new[j] = std::clamp(x[j] + step[j], lo[j], hi[j]);
     step = x_new - x;
     if (step.norm() <= s.xtol * (x.norm() + s.xtol)) return finish("converged: relative step below xtol", E, it);
     f(x_new.data(), r_new.data(), nullptr);
     ++rec.evaluations;
     double E_new = r_new.squaredNorm();
-    double predicted = E - (r + J * step).squaredNorm();
+    // E - |r + J step|^2, in parameter space.
+    double predicted = -(2.0 * g.dot(step) + step.dot(H * step));
     double rho = predicted > 0 ? (E - E_new) / predicted : -1;
     if (std::isfinite(E_new) && E_new < E && rho > 0) {
       double reduction = E - E_new;
@@ -234,8 +262,7 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
       f(x.data(), r.data(), J.data());
       ++rec.evaluations;
       E = r.squaredNorm();
-      H.noalias() = J.transpose() * J;
-      g.noalias() = J.transpose() * r;
+      normal_equations(J, r, H, g);
       lambda *= std::max(1.0 / 3.0, 1.0 - std::pow(2.0 * rho - 1.0, 3));
       nu = 2.0;
       if (reduction <= s.ftol * E_new) return finish("converged: relative reduction below ftol", E, it + 1);

@@ -248,74 +248,63 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
     value(x, p.rho.data());
     --evals_;
   }
-  double f[9], fa[9], fb[9];
-  rotated_frame(p.normal_a, p.normal_b, f);
-  if (jac && spec_.normals) rotated_frame_derivatives(p.normal_a, p.normal_b, fa, fb);
-  for (size_t j = 0; j < n_; ++j) {
-    double px = px_[j], py = py_[j], pz = pz_[j], v = 1.0;
-    // d(wi'_q wo'_q)/da and /db per axis q, for the normal columns.
-    double dpa[3] = {0, 0, 0}, dpb[3] = {0, 0, 0}, dva = 0, dvb = 0;
+  const kernels::Lobes l = kernel_lobes(p);
+  const size_t n = n_;
+  double* spec = spec_buf_.data();
+  double* w = spec_.normals ? valid_buf_.data() : nullptr;  // the model's factor per sample (1 without normals)
+  double* d = nullptr;                                       // derivative arrays (objective_kernels.h)
+  if (jac) grad_buf_.resize((4 * size_t(p.lobes) + 4) * n);
+  if (jac) d = grad_buf_.data();
+  if (spec_.normals) {
+    double f[9], fa[9], fb[9];
+    rotated_frame(p.normal_a, p.normal_b, f);
+    if (jac) {
+      rotated_frame_derivatives(p.normal_a, p.normal_b, fa, fb);
+      kernels::lobe_sum_rotated_jacobian(n, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(),
+                                         t_.woy.data(), t_.woz.data(), f, fa, fb, l, kLogCap, spec, w, d);
+    } else {
+      kernels::lobe_sum_rotated(n, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
+                                t_.woz.data(), f, l, kLogCap, spec, w);
+    }
+  } else if (jac) {
+    kernels::lobe_sum_jacobian(n, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec, d);
+  } else {
+    kernels::lobe_sum(n, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec);
+  }
+  const double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
+  const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
+  for (size_t j = 0; j < n; ++j) {
+    const double v = w ? w[j] : 1.0;
+    for (int c = 0; c < 3; ++c) r[3 * j + c] = I[c][j] - v * (rho_pi[c] + spec[j]);
+  }
+  if (jac) {
+    // Column-major (3N x D). The three channels' rows share the lobe columns (grey lobes);
+    // they differ in the rho column and, with normals, in the factor's derivative times the
+    // channel's BRDF.
+    const size_t M = 3 * n;
+    std::fill(jac, jac + M * D, 0.0);
+    if (!spec_.project_diffuse)
+      for (int c = 0; c < 3; ++c)
+        for (size_t j = 0; j < n; ++j) jac[c * M + 3 * j + c] = -(w ? w[j] : 1.0) * kInvPi;
+    for (int k = 0; k < p.lobes; ++k)
+      for (int q = 0; q < 4; ++q) {
+        double* col = jac + size_t(spec_.lobe_offset(k) + q) * M;
+        const double* dq = d + (4 * k + q) * n;
+        for (size_t j = 0; j < n; ++j) {
+          const double v = -(w ? w[j] : 1.0) * dq[j];
+          col[3 * j] = v;
+          col[3 * j + 1] = v;
+          col[3 * j + 2] = v;
+        }
+      }
     if (spec_.normals) {
-      const double wi0[3] = {t_.wix[j], t_.wiy[j], t_.wiz[j]}, wo0[3] = {t_.wox[j], t_.woy[j], t_.woz[j]};
-      auto row = [](const double* m, int q, const double w[3]) { return m[3 * q] * w[0] + m[3 * q + 1] * w[1] + m[3 * q + 2] * w[2]; };
-      double wi[3], wo[3];
-      for (int q = 0; q < 3; ++q) {
-        wi[q] = row(f, q, wi0);
-        wo[q] = row(f, q, wo0);
-      }
-      px = wi[0] * wo[0];
-      py = wi[1] * wo[1];
-      pz = wi[2] * wo[2];
-      // The model's factor: 0 below the new horizon, else the irradiance ratio (the
-      // samples were divided by the irradiance at the given normal; objective_kernels.h).
-      const bool above = wi[2] > 0 && wo[2] > 0;
-      v = above ? wi[2] / wi0[2] : 0.0;
-      if (jac && above) {
-        for (int q = 0; q < 3; ++q) {
-          dpa[q] = row(fa, q, wi0) * wo[q] + wi[q] * row(fa, q, wo0);
-          dpb[q] = row(fb, q, wi0) * wo[q] + wi[q] * row(fb, q, wo0);
-        }
-        dva = row(fa, 2, wi0) / wi0[2];
-        dvb = row(fb, 2, wi0) / wi0[2];
-      }
-    }
-    double spec = 0;
-    double lobe[kMaxLobes], base[kMaxLobes];
-    for (int k = 0; k < p.lobes; ++k) {
-      const LobeParams& l = p.lobe[k];
-      base[k] = l.cx * px + l.cy * py + l.cz * pz;
-      lobe[k] = lobe_scalar(base[k], l.n);
-      spec += lobe[k];
-    }
-    const double I[3] = {t_.r[j], t_.g[j], t_.b[j]};
-    for (int c = 0; c < 3; ++c) r[3 * j + c] = I[c] - v * (p.rho[c] * kInvPi + spec);
-    if (!jac) continue;
-    for (int c = 0; c < 3; ++c) {
-      double* row = jac + (3 * j + c) * D;
-      std::fill(row, row + D, 0.0);
-      if (!spec_.project_diffuse) row[c] = -v * kInvPi;
-      if (spec_.normals) {  // the factor's own derivative times the whole BRDF
-        row[spec_.normal_offset()] = -dva * (p.rho[c] * kInvPi + spec);
-        row[spec_.normal_offset() + 1] = -dvb * (p.rho[c] * kInvPi + spec);
-      }
-      for (int k = 0; k < p.lobes; ++k) {
-        double* col = row + spec_.lobe_offset(k);
-        const LobeParams& l = p.lobe[k];
-        // d/dC = n base^(n-1) p = lobe n p / base; d/d(ln n) = lobe n ln base. Zero where the
-        // base is clamped (<= 0) or the cap is active.
-        if (!(base[k] > 0) || l.n * std::log(base[k]) >= kLogCap) continue;
-        double g = -v * lobe[k] * l.n;
-        col[0] = g * px / base[k];
-        col[1] = g * py / base[k];
-        col[2] = g * pz / base[k];
-        col[3] = g * std::log(base[k]);
-        if (spec_.normals) {
-          // d base / da = sum_q C_q d(wi'_q wo'_q)/da; the horizon test is piecewise
-          // constant (its derivative is zero almost everywhere).
-          double* nc = row + spec_.normal_offset();
-          nc[0] += g / base[k] * (l.cx * dpa[0] + l.cy * dpa[1] + l.cz * dpa[2]);
-          nc[1] += g / base[k] * (l.cx * dpb[0] + l.cy * dpb[1] + l.cz * dpb[2]);
-        }
+      const int K = p.lobes;
+      for (int e = 0; e < 2; ++e) {
+        double* col = jac + size_t(spec_.normal_offset() + e) * M;
+        const double* ds = d + (4 * K + e) * n;
+        const double* dw = d + (4 * K + 2 + e) * n;
+        for (size_t j = 0; j < n; ++j)
+          for (int c = 0; c < 3; ++c) col[3 * j + c] = -w[j] * ds[j] - dw[j] * (rho_pi[c] + spec[j]);
       }
     }
   }
@@ -336,7 +325,7 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
       residuals(xp.data(), rm.data(), nullptr);
       xp[col] = x[col];
       evals_ -= 2;
-      for (size_t i = 0; i < 3 * n_; ++i) jac[i * D + col] = (rp[i] - rm[i]) / (2 * h);
+      for (size_t i = 0; i < 3 * n_; ++i) jac[size_t(col) * 3 * n_ + i] = (rp[i] - rm[i]) / (2 * h);
     }
   }
 }

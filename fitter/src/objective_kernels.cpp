@@ -13,6 +13,94 @@ inline double lobe(double base, double e, double log_cap) {
   return base > 0 ? v : 0.0;
 }
 
+// The lobe and what its derivatives need: dc = n lobe / base (times p_q gives d lobe / d C_q)
+// and dn = n lobe ln base (d lobe / d ln n); both 0 where the base is clamped or the cap holds.
+inline double lobe_grad(double base, double e, double log_cap, double& dc, double& dn) {
+  const bool positive = base > 0;
+  double safe = positive ? base : 1.0;
+  double lb = std::log(safe);
+  double t = e * lb;
+  const bool live = positive && t < log_cap;
+  t = t < log_cap ? t : log_cap;
+  double v = std::exp(t);
+  double g = live ? e * v : 0.0;
+  dc = g / safe;
+  dn = g * lb;
+  return positive ? v : 0.0;
+}
+
+template <int K>
+void lobe_sum_jacobian_k(size_t n, const double* __restrict px, const double* __restrict py,
+                         const double* __restrict pz, const Lobes& l, double log_cap, double* __restrict spec,
+                         double* __restrict d) {
+#pragma omp simd
+  for (size_t j = 0; j < n; ++j) {
+    double s = 0;
+    for (int k = 0; k < K; ++k) {
+      double dc, dn;
+      s += lobe_grad(l.cx[k] * px[j] + l.cy[k] * py[j] + l.cz[k] * pz[j], l.n[k], log_cap, dc, dn);
+      d[(4 * k + 0) * n + j] = dc * px[j];
+      d[(4 * k + 1) * n + j] = dc * py[j];
+      d[(4 * k + 2) * n + j] = dc * pz[j];
+      d[(4 * k + 3) * n + j] = dn;
+    }
+    spec[j] = s;
+  }
+}
+
+template <int K>
+void lobe_sum_rotated_jacobian_k(size_t n, const double* __restrict wix, const double* __restrict wiy,
+                                 const double* __restrict wiz, const double* __restrict wox,
+                                 const double* __restrict woy, const double* __restrict woz, const double* f,
+                                 const double* fa, const double* fb, const Lobes& l, double log_cap,
+                                 double* __restrict spec, double* __restrict weight, double* __restrict d) {
+  double* __restrict ds_a = d + 4 * K * n;
+  double* __restrict ds_b = ds_a + n;
+  double* __restrict dw_a = ds_b + n;
+  double* __restrict dw_b = dw_a + n;
+#pragma omp simd
+  for (size_t j = 0; j < n; ++j) {
+    const double i0 = wix[j], i1 = wiy[j], i2 = wiz[j], o0 = wox[j], o1 = woy[j], o2 = woz[j];
+    double wi[3], wo[3], pa[3], pb[3];
+    for (int q = 0; q < 3; ++q) {
+      wi[q] = f[3 * q] * i0 + f[3 * q + 1] * i1 + f[3 * q + 2] * i2;
+      wo[q] = f[3 * q] * o0 + f[3 * q + 1] * o1 + f[3 * q + 2] * o2;
+    }
+    // d(wi'_q wo'_q)/da and /db per axis q.
+    for (int q = 0; q < 3; ++q) {
+      double ia = fa[3 * q] * i0 + fa[3 * q + 1] * i1 + fa[3 * q + 2] * i2;
+      double oa = fa[3 * q] * o0 + fa[3 * q + 1] * o1 + fa[3 * q + 2] * o2;
+      double ib = fb[3 * q] * i0 + fb[3 * q + 1] * i1 + fb[3 * q + 2] * i2;
+      double ob = fb[3 * q] * o0 + fb[3 * q + 1] * o1 + fb[3 * q + 2] * o2;
+      pa[q] = ia * wo[q] + wi[q] * oa;
+      pb[q] = ib * wo[q] + wi[q] * ob;
+    }
+    const double px = wi[0] * wo[0], py = wi[1] * wo[1], pz = wi[2] * wo[2];
+    const bool above = wi[2] > 0 && wo[2] > 0;
+    const double on = above ? 1.0 : 0.0;
+    double s = 0, sa = 0, sb = 0;
+    for (int k = 0; k < K; ++k) {
+      double dc, dn;
+      s += lobe_grad(l.cx[k] * px + l.cy[k] * py + l.cz[k] * pz, l.n[k], log_cap, dc, dn);
+      dc *= on;
+      d[(4 * k + 0) * n + j] = dc * px;
+      d[(4 * k + 1) * n + j] = dc * py;
+      d[(4 * k + 2) * n + j] = dc * pz;
+      d[(4 * k + 3) * n + j] = dn * on;
+      // d base / da = sum_q C_q d(wi'_q wo'_q)/da (the horizon test is piecewise constant).
+      sa += dc * (l.cx[k] * pa[0] + l.cy[k] * pa[1] + l.cz[k] * pa[2]);
+      sb += dc * (l.cx[k] * pb[0] + l.cy[k] * pb[1] + l.cz[k] * pb[2]);
+    }
+    const double inv_z = 1.0 / i2;
+    spec[j] = above ? s : 0.0;
+    weight[j] = above ? wi[2] * inv_z : 0.0;
+    ds_a[j] = sa;
+    ds_b[j] = sb;
+    dw_a[j] = on * (fa[6] * i0 + fa[7] * i1 + fa[8] * i2) * inv_z;
+    dw_b[j] = on * (fb[6] * i0 + fb[7] * i1 + fb[8] * i2) * inv_z;
+  }
+}
+
 template <int K>
 void lobe_sum_k(size_t n, const double* __restrict px, const double* __restrict py, const double* __restrict pz,
                 const Lobes& l, double log_cap, double* __restrict spec) {
@@ -70,6 +158,35 @@ void lobe_sum_rotated(size_t n, const double* wix, const double* wiy, const doub
     case 1: return lobe_sum_rotated_k<1>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
     case 2: return lobe_sum_rotated_k<2>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
     default: return lobe_sum_rotated_k<3>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
+  }
+}
+
+void lobe_sum_jacobian(size_t n, const double* px, const double* py, const double* pz, const Lobes& l,
+                       double log_cap, double* spec, double* d) {
+  switch (l.count) {
+    case 0: return lobe_sum_jacobian_k<0>(n, px, py, pz, l, log_cap, spec, d);
+    case 1: return lobe_sum_jacobian_k<1>(n, px, py, pz, l, log_cap, spec, d);
+    case 2: return lobe_sum_jacobian_k<2>(n, px, py, pz, l, log_cap, spec, d);
+    default: return lobe_sum_jacobian_k<3>(n, px, py, pz, l, log_cap, spec, d);
+  }
+}
+
+void lobe_sum_rotated_jacobian(size_t n, const double* wix, const double* wiy, const double* wiz,
+                               const double* wox, const double* woy, const double* woz, const double* frame,
+                               const double* frame_a, const double* frame_b, const Lobes& l, double log_cap,
+                               double* spec, double* weight, double* d) {
+  switch (l.count) {
+#define CIDER_ROTATED_JACOBIAN(K)                                                                              \
+  case K:                                                                                                      \
+    return lobe_sum_rotated_jacobian_k<K>(n, wix, wiy, wiz, wox, woy, woz, frame, frame_a, frame_b, l, log_cap, \
+                                          spec, weight, d);
+    CIDER_ROTATED_JACOBIAN(0)
+    CIDER_ROTATED_JACOBIAN(1)
+    CIDER_ROTATED_JACOBIAN(2)
+#undef CIDER_ROTATED_JACOBIAN
+    default:
+      return lobe_sum_rotated_jacobian_k<3>(n, wix, wiy, wiz, wox, woy, woz, frame, frame_a, frame_b, l, log_cap,
+                                            spec, weight, d);
   }
 }
 

@@ -24,6 +24,21 @@ void lobe_sum_rotated(size_t n, const double* wix, const double* wiy, const doub
                       const double* woy, const double* woz, const double* frame, const Lobes& l, double log_cap,
                       double* spec, double* weight);
 
+// The lobe sum with its derivatives, for the Jacobian. d holds 4K arrays of n (lobe k: d spec /
+// d Cx_k, Cy_k, Cz_k, ln n_k at offsets (4k + q) n); zero where a base is <= 0 or the cap
+// is active, as the clamped model's derivative.
+void lobe_sum_jacobian(size_t n, const double* px, const double* py, const double* pz, const Lobes& l,
+                       double log_cap, double* spec, double* d);
+
+// The rotated lobe sum with its derivatives: besides spec and weight as lobe_sum_rotated,
+// d holds 4K + 4 arrays of n: the 4K lobe columns of spec, then d spec / da, d spec / db,
+// d weight / da, d weight / db (frame_a, frame_b: the frame's derivatives by the normal
+// offset a and b). Every derivative is 0 below the new horizon.
+void lobe_sum_rotated_jacobian(size_t n, const double* wix, const double* wiy, const double* wiz,
+                               const double* wox, const double* woy, const double* woz, const double* frame,
+                               const double* frame_a, const double* frame_b, const Lobes& l, double log_cap,
+                               double* spec, double* weight, double* d);
+
 // Sum over samples of (I_c - w (rho_c/pi + spec))^2 over the three channels, w = valid[j];
 // `valid` may be null (all 1). rho_over_pi: 3 numbers.
 double squared_error(size_t n, const double* r, const double* g, const double* b, const double* spec,

@@ -89,7 +89,7 @@ class Objective {
   // E(x). For a projected model, `rho_out` (if given) receives the closed-form rho_d.
   double value(const double* x, double* rho_out = nullptr) const;
   // Residuals r_{3j+c} = I_c(j) - f_c(j) (size 3 N) and, if jac != nullptr, the Jacobian
-  // d r / d x, row-major (3N x dim), analytic (normal columns included); only lobes the
+  // d r / d x, column-major (3N x dim, as opt::Residuals), analytic (normal columns included); only lobes the
   // peak bound scales at x use central differences.
   void residuals(const double* x, double* r, double* jac = nullptr) const;
   uint64_t evaluations() const { return evals_; }
@@ -99,7 +99,7 @@ class Objective {
   size_t n_;
   const TexelData& t_;
   std::vector<double> px_, py_, pz_;  // wi * wo per axis, precomputed for the given normal
-  mutable std::vector<double> spec_buf_, valid_buf_;
+  mutable std::vector<double> spec_buf_, valid_buf_, grad_buf_;
   mutable uint64_t evals_ = 0;
 };
 

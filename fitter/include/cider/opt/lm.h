@@ -5,14 +5,16 @@
 // Jacobi column scaling, as Ceres' TinySolver): each step solves
 // (J^T J + lambda diag(J^T J)) d = -J^T r in the scaled columns over the free
 // parameters, where a parameter on a bound whose gradient points outward is held for that
-// step, and the trial point is clamped into the box; accepted when the actual reduction is
-// positive against the linear model's prediction.
+// step, and a parameter the step would carry across a bound is pinned at that bound and the
+// others solved again (so the trial is the damped model's minimiser on that face, not a
+// clipped step); accepted when the actual reduction is positive against the linear model's
+// prediction. J^T J is formed by column dot products (the Jacobian is column-major).
 //
 // levenberg_marquardt_eigen: Eigen's port of MINPACK's lmder (unsupported/Eigen/
 // LevenbergMarquardt, More 1978) with bounds by the change of variables
 // x = lo + (hi - lo)(1 + sin u)/2 (as MINUIT does). Kept as the reference it was measured
-// against (`cider bench fit`): slower (QR of the full Jacobian per iteration) and it stalls
-// where the optimum lies on a bound (the transform's derivative vanishes there).
+// against (`cider bench fit`): it stops in fewer iterations but short of the optimum (and
+// stalls where the optimum lies on a bound: the transform's derivative vanishes there).
 //
 // Both hold parameters with lo == hi fixed.
 #include <cstdint>
@@ -30,8 +32,8 @@ struct LmSettings {
   void validate(const std::string& source) const;
 };
 
-// residuals(x, r, jac): r has m entries; jac (row-major m x dim) is null when only the
-// residuals are wanted.
+// residuals(x, r, jac): r has m entries; jac (column-major m x dim, as Eigen and Ceres'
+// TinySolver) is null when only the residuals are wanted.
 using Residuals = std::function<void(const double* x, double* r, double* jac)>;
 
 // Minimises sum r^2 from x0 (clamped into the bounds). RunRecord::best is sum r^2.
