@@ -19,11 +19,12 @@ namespace fs = std::filesystem;
 
 namespace {
 // The default rig; only one view of the object is rendered (calibration needs none).
-std::string capture(const std::string& name, bool noise, int calibration_spp = 16) {
+// calibration_spp 0: the rig's default (64).
+std::string capture(const std::string& name, bool noise, int calibration_spp = 0) {
   fs::path dir = test::temp_dir(name);
   Rig rig = Rig::load("scenes/rig_default.json");
   rig.sensor.enabled = noise;
-  rig.calibration_spp = calibration_spp;
+  if (calibration_spp > 0) rig.calibration_spp = calibration_spp;
   CaptureOptions o;
   o.out_dir = (dir / "capture").string();
   o.progress = false;
@@ -33,49 +34,55 @@ std::string capture(const std::string& name, bool noise, int calibration_spp = 1
 }
 }  // namespace
 
-// Measured on the default rig (320 x 240, cube of 8 cm at 0.5 m: a square is ~10 px):
-// reprojection RMS 0.02-0.05 px, rotation 0.02-0.10 deg, camera centre 0.17-0.83 mm. The
-// bounds below hold those with margin; issue 4's targets (0.01 deg, 0.05 mm) are NOT met at
-// this resolution (docs/performance.md).
-TEST(Calibrate, NoiseFreeRendersGiveThePoses) {
+// Measured on the default rig (320 x 240, cube of 8 cm at 0.5 m: a square is ~10 px; 64 spp;
+// docs/calibration.md): reprojection RMS 0.006-0.019 px, corners against the true projections
+// 0.007-0.023 px, rotation 0.002-0.017 deg, camera centre 0.018-0.136 mm. The bounds hold
+// those with margin (before the grid-line refinement and at 16 spp: 0.02-0.10 deg,
+// 0.17-0.83 mm). Issue 4's targets (0.01 deg, 0.05 mm) are met by some cameras only.
+//
+// The same capture holds a board of camera 4 that the detector orients wrongly (session 3: a
+// joint fit through it ended 36 deg and 315 mm off with 24 px RMS, reported as a success);
+// the consensus over single-board poses must reject it.
+TEST(Calibrate, NoiseFreeRendersGiveThePosesAndABadBoardIsRejected) {
   std::string cap = capture("calib", false);
   CalibrationReport r = calibrate_capture(cap);
   ASSERT_EQ(r.cameras.size(), 6u);
-  for (const CameraCalibration& c : r.cameras) {
-    ASSERT_TRUE(c.ok) << c.problem;
-    EXPECT_LT(c.reprojection_rms_px, 0.08) << "camera " << c.camera;
-    EXPECT_LT(c.rotation_error_deg, 0.15) << "camera " << c.camera;
-    EXPECT_LT(c.translation_error_mm, 1.2) << "camera " << c.camera;
-    EXPECT_GE(c.points, 100);
-  }
-  EXPECT_TRUE(fs::exists(r.path));
-}
-
-// At 64 spp one board of camera 4 is detected in the wrong orientation (session 3: a joint
-// fit through it ended 36 deg and 315 mm off with 24 px RMS, reported as a success). The
-// consensus over single-board poses rejects it.
-TEST(Calibrate, ABoardThatDisagreesIsRejectedNotFitted) {
-  std::string cap = capture("calib_spp64", false, 64);
-  CalibrationReport r = calibrate_capture(cap);
   int rejected = 0;
   for (const CameraCalibration& c : r.cameras) {
     ASSERT_TRUE(c.ok) << c.problem;
-    EXPECT_LT(c.reprojection_rms_px, 0.08) << "camera " << c.camera;
-    EXPECT_LT(c.rotation_error_deg, 0.15) << "camera " << c.camera;
+    EXPECT_LT(c.reprojection_rms_px, 0.03) << "camera " << c.camera;
+    EXPECT_LT(c.corner_error_true_px, 0.035) << "camera " << c.camera;
+    EXPECT_LT(c.rotation_error_deg, 0.025) << "camera " << c.camera;
+    EXPECT_LT(c.translation_error_mm, 0.2) << "camera " << c.camera;
+    EXPECT_GE(c.points, 100);
     rejected += c.boards_rejected;
   }
-  EXPECT_GE(rejected, 1);  // the case this test exists for is still in the data
+  EXPECT_GE(rejected, 1);  // the case the consensus exists for is still in the data
+  EXPECT_TRUE(fs::exists(r.path));
 }
 
+// With the rig's Poisson-Gaussian sensor noise on the calibration images (4000 e- per unit,
+// 3 e- read noise): corners 0.012-0.028 px against the truth, rotation 0.003-0.024 deg,
+// camera centre 0.045-0.20 mm (docs/calibration.md). Before session 4 the calibration
+// session was rendered without the sensor, so this test did not see noise at all.
 TEST(Calibrate, DegradesGracefullyWithSensorNoise) {
   std::string cap = capture("calib_noise", true);
+  std::string clean = capture("calib_noise_off", false);
   CalibrationReport r = calibrate_capture(cap);
   for (const CameraCalibration& c : r.cameras) {
     ASSERT_TRUE(c.ok) << c.problem;
-    EXPECT_LT(c.reprojection_rms_px, 0.3) << "camera " << c.camera;
-    EXPECT_LT(c.rotation_error_deg, 0.5) << "camera " << c.camera;
-    EXPECT_LT(c.translation_error_mm, 5.0) << "camera " << c.camera;
+    EXPECT_LT(c.reprojection_rms_px, 0.05) << "camera " << c.camera;
+    EXPECT_LT(c.corner_error_true_px, 0.05) << "camera " << c.camera;
+    EXPECT_LT(c.rotation_error_deg, 0.05) << "camera " << c.camera;
+    EXPECT_LT(c.translation_error_mm, 0.4) << "camera " << c.camera;
   }
+  // The noise reached the calibration images.
+  ExrImage noisy = read_exr((fs::path(cap) / "calibration" / "t00_c00.exr").string());
+  ExrImage quiet = read_exr((fs::path(clean) / "calibration" / "t00_c00.exr").string());
+  ASSERT_EQ(noisy.pixels.size(), quiet.pixels.size());
+  double diff = 0;
+  for (size_t i = 0; i < noisy.pixels.size(); ++i) diff += std::abs(noisy.pixels[i] - quiet.pixels[i]);
+  EXPECT_GT(diff / double(noisy.pixels.size()), 1e-4);
 }
 
 TEST(Calibrate, ACameraThatDoesNotSeeTheTargetFailsClearly) {

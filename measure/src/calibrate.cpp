@@ -160,11 +160,162 @@ bool orient(std::vector<cv::Point2f>& c, const cv::Mat& g, int cols, int rows, b
   return true;
 }
 
+// Luminance as doubles (unquantised; the detector itself needs 8 bits).
+cv::Mat to_gray(const ExrImage& img) {
+  const int nc = int(img.channels.size()), R = img.channel("R"), G = img.channel("G"), B = img.channel("B");
+  cv::Mat g(img.height, img.width, CV_64FC1);
+  for (int r = 0; r < img.height; ++r)
+    for (int c = 0; c < img.width; ++c) {
+      const size_t p = size_t(r) * img.width + c;
+      g.at<double>(r, c) =
+          0.2126 * img.pixels[p * nc + R] + 0.7152 * img.pixels[p * nc + G] + 0.0722 * img.pixels[p * nc + B];
+    }
+  return g;
+}
+
+// Bilinear sample; false outside the image.
+bool sample(const cv::Mat& g, const cv::Point2d& p, double& v) {
+  const int x0 = int(std::floor(p.x)), y0 = int(std::floor(p.y));
+  if (x0 < 0 || y0 < 0 || x0 + 1 >= g.cols || y0 + 1 >= g.rows) return false;
+  const double fx = p.x - x0, fy = p.y - y0;
+  v = (1 - fx) * (1 - fy) * g.at<double>(y0, x0) + fx * (1 - fy) * g.at<double>(y0, x0 + 1) +
+      (1 - fx) * fy * g.at<double>(y0 + 1, x0) + fx * fy * g.at<double>(y0 + 1, x0 + 1);
+  return true;
+}
+
+// Where an edge crosses the segment q + u n, |u| <= w, by the area rule: with plateaus L
+// (u < e) and R (u > e) the profile integrates to L (e + w) + R (w - e) for any blur that
+// preserves integrals (the pixel footprint's box filter), whatever the edge's sub-pixel
+// phase. False when the window leaves the image, has no contrast, or the edge is not inside.
+bool edge_offset(const cv::Mat& g, const cv::Point2d& q, const cv::Point2d& n, double w, double& e) {
+  constexpr double du = 0.125, plateau = 0.75;
+  double area = 0, left = 0, right = 0, prev = 0;
+  int nl = 0, nr = 0;
+  for (double u = -w; u <= w + 1e-9; u += du) {
+    double v;
+    if (!sample(g, q + u * n, v)) return false;
+    if (u > -w) area += 0.5 * (v + prev) * du;
+    prev = v;
+    if (u <= -w + plateau) left += v, ++nl;
+    if (u >= w - plateau) right += v, ++nr;
+  }
+  left /= nl;
+  right /= nr;
+  if (!(std::abs(left - right) > 1e-3 * (std::abs(left) + std::abs(right)))) return false;
+  e = (area - w * (left + right)) / (left - right);
+  return std::abs(e) <= w - plateau;
+}
+
+struct ImageLine {
+  cv::Point2d point, dir;  // dir: unit
+};
+
+// Total-least-squares line through the edge points of a grid line: the edge crossings
+// sampled every half pixel along each segment between consecutive corners (`along`), away
+// from the corners (where the crossing line's edge enters the window). `across`: the
+// smallest spacing to the neighbouring parallel line, which bounds the window.
+bool fit_grid_line(const cv::Mat& g, const std::vector<cv::Point2d>& along, double across, ImageLine& line) {
+  const double w = std::min(3.0, 0.45 * across);
+  if (w < 1.5) return false;
+  std::vector<cv::Point2d> edge;
+  for (size_t k = 0; k + 1 < along.size(); ++k) {
+    const cv::Point2d P = along[k], Q = along[k + 1];
+    const double len = cv::norm(Q - P);
+    const cv::Point2d t = (Q - P) / len, n(-t.y, t.x);
+    const double margin = std::max(2.0, 0.25 * len);
+    for (double s = margin; s <= len - margin + 1e-9; s += 0.5) {
+      double e;
+      if (edge_offset(g, P + s * t, n, w, e)) edge.push_back(P + s * t + e * n);
+    }
+  }
+  if (edge.size() < 6) return false;
+  cv::Point2d m(0, 0);
+  for (const auto& p : edge) m += p;
+  m *= 1.0 / double(edge.size());
+  double sxx = 0, sxy = 0, syy = 0;
+  for (const auto& p : edge) {
+    const cv::Point2d d = p - m;
+    sxx += d.x * d.x;
+    sxy += d.x * d.y;
+    syy += d.y * d.y;
+  }
+  const double angle = 0.5 * std::atan2(2 * sxy, sxx - syy);
+  line = {m, {std::cos(angle), std::sin(angle)}};
+  return true;
+}
+
+// Refines a detected board's corners (the detector's order: nc per row, nr rows) as the
+// intersections of its grid lines, each fitted to the edge points along its whole length:
+// the image of a planar grid line is straight (pinhole), so every edge pixel between the
+// corners constrains it. Against findChessboardCornersSB's own refinement this took the
+// corner error against the truth from 0.03-0.06 px to 0.016-0.033 px on the default rig
+// (docs/calibration.md). A corner whose lines cannot be fitted keeps the detector's
+// position; a fitted one more than 1 px from it is not trusted (the detector's is kept).
+// Returns how many corners moved.
+int refine_by_grid_lines(const cv::Mat& g, std::vector<cv::Point2f>& c, int nc, int nr) {
+  auto at = [&](int i, int j) { return cv::Point2d(c[size_t(j) * nc + i]); };
+  std::vector<ImageLine> row(nr), col(nc);
+  std::vector<char> row_ok(nr), col_ok(nc);
+  for (int j = 0; j < nr; ++j) {
+    std::vector<cv::Point2d> along;
+    double across = 1e300;
+    for (int i = 0; i < nc; ++i) {
+      along.push_back(at(i, j));
+      if (j > 0) across = std::min(across, cv::norm(at(i, j) - at(i, j - 1)));
+      if (j + 1 < nr) across = std::min(across, cv::norm(at(i, j) - at(i, j + 1)));
+    }
+    row_ok[j] = fit_grid_line(g, along, across, row[j]);
+  }
+  for (int i = 0; i < nc; ++i) {
+    std::vector<cv::Point2d> along;
+    double across = 1e300;
+    for (int j = 0; j < nr; ++j) {
+      along.push_back(at(i, j));
+      if (i > 0) across = std::min(across, cv::norm(at(i, j) - at(i - 1, j)));
+      if (i + 1 < nc) across = std::min(across, cv::norm(at(i, j) - at(i + 1, j)));
+    }
+    col_ok[i] = fit_grid_line(g, along, across, col[i]);
+  }
+  int moved = 0;
+  for (int j = 0; j < nr; ++j)
+    for (int i = 0; i < nc; ++i) {
+      if (!row_ok[j] || !col_ok[i]) continue;
+      const ImageLine &a = row[j], &b = col[i];
+      const double det = b.dir.x * a.dir.y - a.dir.x * b.dir.y;  // a.p + s a.d = b.p + t b.d
+      if (std::abs(det) < 1e-3) continue;
+      const cv::Point2d d = b.point - a.point;
+      const double s = (b.dir.x * d.y - b.dir.y * d.x) / det;
+      const cv::Point2d x = a.point + s * a.dir;
+      if (cv::norm(x - at(i, j)) > 1.0) continue;
+      c[size_t(j) * nc + i] = cv::Point2f(float(x.x), float(x.y));
+      ++moved;
+    }
+  return moved;
+}
+
+// The smallest distance between neighbouring corners of a detected board (pixels).
+double min_corner_spacing(const std::vector<cv::Point2f>& c, int nc, int nr) {
+  double m = 1e300;
+  for (int j = 0; j < nr; ++j)
+    for (int i = 0; i < nc; ++i) {
+      if (i + 1 < nc) m = std::min(m, double(cv::norm(c[size_t(j) * nc + i + 1] - c[size_t(j) * nc + i])));
+      if (j + 1 < nr) m = std::min(m, double(cv::norm(c[size_t(j + 1) * nc + i] - c[size_t(j) * nc + i])));
+    }
+  return m;
+}
+
+// Boards whose squares are this small in some direction (strongly foreshortened) carry
+// corner biases of 0.02-0.05 px along it at this scale, in the detector's corners and the
+// grid-line fit alike (at 4x the resolution the same boards are unbiased: a pixel-scale
+// effect); they are used only when a camera has too few corners without them.
+constexpr double kMinSquarePx = 6.0;
+
 struct Observation {
   int board;
   double angle;
   std::vector<cv::Point2f> image;
   bool ambiguous;
+  bool foreshortened = false;
 };
 
 }  // namespace
@@ -193,7 +344,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       std::string path = (fs::path(capture_dir) / im.at("image").get<std::string>()).string();
       ExrImage img = read_exr(path);
       if (img.width != K.width || img.height != K.height) throw Error(path, "size does not match the rig's intrinsics");
-      cv::Mat g = to_gray8(img);
+      cv::Mat g = to_gray8(img), gray = to_gray(img);
       double angle = im.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
       bool any = false;
       for (size_t b = 0; b < boards.size(); ++b) {
@@ -202,11 +353,21 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
                                          cv::CALIB_CB_EXHAUSTIVE | cv::CALIB_CB_ACCURACY))
           continue;
         if (!is_whole_board(g, corners, boards[b].cols, boards[b].rows)) continue;
+        const int nc = boards[b].cols - 1, nr = boards[b].rows - 1;
+        refine_by_grid_lines(gray, corners, nc, nr);
+        const bool foreshortened = min_corner_spacing(corners, nc, nr) < kMinSquarePx;
         bool known = orient(corners, g, boards[b].cols, boards[b].rows, boards[b].half_turn_symmetric);
-        obs.push_back({int(b), angle, corners, !known});
+        obs.push_back({int(b), angle, corners, !known, foreshortened});
         any = true;
       }
       cc.images_used += any;
+    }
+    {
+      size_t sharp_points = 0;
+      for (const Observation& o : obs)
+        if (!o.foreshortened) sharp_points += o.image.size();
+      if (int(sharp_points) >= min_points)
+        std::erase_if(obs, [](const Observation& o) { return o.foreshortened; });
     }
     auto object_points = [&](const Observation& o) {
       std::vector<cv::Point3d> pts;

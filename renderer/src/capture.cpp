@@ -205,8 +205,9 @@ json render_chart(const Rig& rig, const fs::path& out) {
 
 // The calibration session (paper 3.3): the checker cube on the turntable at each calibration
 // angle, seen by every camera, lit by a lamp 5 cm above each camera (the faces the camera
-// sees are lit), at the rig's calibration_target.spp (16 by default) so that corners are clean. Returns the
-// manifest section; skips images that exist (resume).
+// sees are lit), at the rig's calibration_target.spp (64 by default: the corner error halves from 16;
+// docs/calibration.md) so that corners are clean, through the rig's sensor noise when it is
+// on. Returns the manifest section; skips images that exist (resume).
 json render_calibration(const Rig& rig, const fs::path& out, bool show) {
   fs::path rig_dir = fs::path(rig.source).parent_path();
   std::string cube_path = (rig_dir / rig.calibration_scene).string();
@@ -227,6 +228,8 @@ json render_calibration(const Rig& rig, const fs::path& out, bool show) {
       std::string name = calibration_image_name(int(a), c);
       if (!fs::exists(out / name)) {
         ViewResult r = integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 100000 + a * n_cams + c);
+        // The rig's sensor sees the calibration session too (its own noise stream).
+        rig.sensor.apply(r.images[0].rgb, (uint64_t(1) << 40) + a * n_cams + c);
         write_exr((out / name).string(), r.images[0].width, r.images[0].height, {"R", "G", "B"}, r.images[0].rgb, false,
                   rig.exr_compression);
       }

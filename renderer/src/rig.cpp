@@ -193,7 +193,7 @@ Rig Rig::from_json(const json& j, const std::string& source) {
     if (!sc.is_string()) throw Error(source, "field \"calibration_target.scene\" must be a file name");
     rig.calibration_scene = sc.get<std::string>();
     rig.calibration_turntable_angles = to_rad(r.list(c, "calibration_target", "turntable_angles_deg", -360, 360));
-    rig.calibration_spp = int(r.num_or(c, "calibration_target", "spp", 1, 4096, 16));
+    rig.calibration_spp = int(r.num_or(c, "calibration_target", "spp", 1, 4096, 64));
   }
   if (j.contains("render")) {
     const json& rs = j["render"];
@@ -265,7 +265,7 @@ json Rig::to_json() const {
                                {"turntable_angles_deg", to_deg(calibration_turntable_angles)}};
   // Written only when not the default, so that captures made before the option existed keep
   // their identity (config_hash).
-  if (!calibration_scene.empty() && calibration_spp != 16) j["calibration_target"]["spp"] = calibration_spp;
+  if (!calibration_scene.empty() && calibration_spp != 64) j["calibration_target"]["spp"] = calibration_spp;
   return j;
 }
 

@@ -50,7 +50,7 @@ struct Rig {
   // to the rig file) and the turntable angles it is imaged at. Rendered by the calibration stage.
   std::string calibration_scene;
   std::vector<double> calibration_turntable_angles;  // rad
-  int calibration_spp = 16;                          // samples per pixel of the calibration images
+  int calibration_spp = 64;                          // samples per pixel of the calibration images
   RenderSettings render;
   SensorNoise sensor;
   LdrSensor ldr;                       // optional LDR brackets (docs/sensor.md), rig key "ldr"
