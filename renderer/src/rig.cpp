@@ -263,9 +263,9 @@ json Rig::to_json() const {
   if (!calibration_scene.empty())
     j["calibration_target"] = {{"scene", calibration_scene},
                                {"turntable_angles_deg", to_deg(calibration_turntable_angles)}};
-  // Written only when not the default, so that captures made before the option existed keep
-  // their identity (config_hash).
-  if (!calibration_scene.empty() && calibration_spp != 64) j["calibration_target"]["spp"] = calibration_spp;
+  // Always written: the default changed (16 -> 64, session 4; the session also gained the
+  // sensor noise then), and a capture made before must not pass for one made now (config_hash).
+  if (!calibration_scene.empty()) j["calibration_target"]["spp"] = calibration_spp;
   return j;
 }
 
