@@ -54,6 +54,21 @@ std::array<RecoveredResponse, 3> recover(const LdrSensor& s, const std::vector<s
   return {r, r, r};
 }
 
+// One bracket of `L` through the sensor (camera 0), exposure by exposure.
+std::vector<std::vector<uint16_t>> bracket(const LdrSensor& s, const std::vector<float>& L, uint64_t key) {
+  std::vector<std::vector<uint16_t>> br;
+  for (size_t j = 0; j < s.exposures.size(); ++j) br.push_back(s.expose(L, 0, int(j), key));
+  return br;
+}
+
+// The sensor's true response as a RecoveredResponse (g = ln f^-1), for every channel.
+std::array<RecoveredResponse, 3> true_response(const LdrSensor& s) {
+  RecoveredResponse r;
+  r.bits = s.bits;
+  for (int z = 0; z <= s.max_code(); ++z) r.g.push_back(std::log(std::max(1e-12, s.response.inverse(double(z) / s.max_code()))));
+  return {r, r, r};
+}
+
 }  // namespace
 
 TEST(Ldr, ResponseCurveIsMonotoneAndInvertible) {
@@ -75,23 +90,9 @@ TEST(Ldr, RecoveredResponseMatchesTheTrueCurve) {
   for (bool noisy : {false, true})
   for (int bits : {8, 12}) {
     LdrSensor s = sensor(bits, noisy);
-    const int W = 64, H = 64;
-    std::vector<float> L = radiance_ramp(W, H, 3);
-    std::vector<std::vector<uint16_t>> br;
-    for (size_t j = 0; j < s.exposures.size(); ++j) br.push_back(s.expose(L, 0, int(j), 1));
-    auto rec = recover(s, br, 1500);
-    const int zmax = s.max_code();
-    const int zref = int(std::lround(s.response(0.5) * zmax));
-    std::vector<double> err;
-    for (int c = 0; c < 3; ++c)
-      for (int z = 1; z < zmax; ++z) {
-        const double x = s.response.inverse(double(z) / zmax);
-        if (x < 0.01 || x > 0.95) continue;
-        const double truth = x / s.response.inverse(double(zref) / zmax);
-        const double got = rec[c].exposure(z) / rec[c].exposure(zref);
-        err.push_back(std::abs(got / truth - 1));
-      }
-    std::sort(err.begin(), err.end());
+    const auto br = bracket(s, radiance_ramp(64, 64, 3), 1);
+    // The channels share one pooled curve (recover), so one channel's shape is all of them.
+    const std::vector<double> err = response_shape_errors(recover(s, br, 1500)[0], s.response);
     const double median = err[err.size() / 2], worst = err.back();
     std::fprintf(stderr, "%d-bit, %s: recovered response over x in [0.01, 0.95]: median rel. error %.4f, worst %.4f\n",
                  bits, noisy ? "noisy" : "noise-free", median, worst);
@@ -107,9 +108,8 @@ TEST(Ldr, MergedBracketsAndChartGainsRecoverRadiance) {
   for (int bits : {8, 12}) {
     LdrSensor s = sensor(bits, noisy);
     const int W = 64, H = 64;
-    std::vector<float> L = radiance_ramp(W, H, 5);
-    std::vector<std::vector<uint16_t>> br;
-    for (size_t j = 0; j < s.exposures.size(); ++j) br.push_back(s.expose(L, 0, int(j), 2));
+    const std::vector<float> L = radiance_ramp(W, H, 5);
+    const auto br = bracket(s, L, 2);
     auto rec = recover(s, br, 1500);
     MergedImage m = merge_brackets(br, s.exposures, rec, W, H);
     // White balance: a chart's patches at a known irradiance, through the same camera.
@@ -126,9 +126,7 @@ TEST(Ldr, MergedBracketsAndChartGainsRecoverRadiance) {
       for (int k = 0; k < per_patch; ++k)
         for (int c = 0; c < 3; ++c) chart.push_back(float(r[c] * E / test::kPi));
     }
-    std::vector<std::vector<uint16_t>> cbr;
-    for (size_t j = 0; j < s.exposures.size(); ++j) cbr.push_back(s.expose(chart, 0, int(j), 3));
-    MergedImage cm = merge_brackets(cbr, s.exposures, rec, per_patch, 24);
+    MergedImage cm = merge_brackets(bracket(s, chart, 3), s.exposures, rec, per_patch, 24);
     std::vector<Vec3> measured;
     for (int p = 0; p < 24; ++p) {
       Vec3 mean(0.0);
@@ -146,13 +144,7 @@ TEST(Ldr, MergedBracketsAndChartGainsRecoverRadiance) {
     EXPECT_NEAR((G.z / G.y) / (g.z / g.y), 1.0, 0.005) << bits;
     // Against the truth, and (to separate calibration error from the sensor's own noise)
     // against the same brackets merged with the true response and gains.
-    std::array<RecoveredResponse, 3> ideal;
-    for (int c = 0; c < 3; ++c) {
-      ideal[c].bits = bits;
-      for (int z = 0; z <= s.max_code(); ++z)
-        ideal[c].g.push_back(std::log(std::max(1e-12, s.response.inverse(double(z) / s.max_code()))));
-    }
-    MergedImage mi = merge_brackets(br, s.exposures, ideal, W, H);
+    MergedImage mi = merge_brackets(br, s.exposures, true_response(s), W, H);
     std::vector<double> rel, cal;
     for (size_t i = 0; i < L.size(); ++i) {
       const double x = L[i] * g[int(i % 3)];  // exposure at t = 1
@@ -179,16 +171,8 @@ TEST(Ldr, MergedBracketsAndChartGainsRecoverRadiance) {
 
 TEST(Ldr, SaturatedEverywhereIsCountedNotInvented) {
   LdrSensor s = sensor(8, false);
-  std::vector<float> L(3 * 4, 1e6f);  // far beyond the shortest exposure
-  std::vector<std::vector<uint16_t>> br;
-  for (size_t j = 0; j < s.exposures.size(); ++j) br.push_back(s.expose(L, 0, int(j), 4));
-  std::array<RecoveredResponse, 3> r;
-  for (auto& x : r) {
-    x.bits = 8;
-    x.g.assign(256, 0.0);
-    for (int z = 0; z < 256; ++z) x.g[size_t(z)] = std::log(s.response.inverse(z / 255.0) + 1e-9);
-  }
-  MergedImage m = merge_brackets(br, s.exposures, r, 4, 1);
+  const std::vector<float> L(3 * 4, 1e6f);  // far beyond the shortest exposure
+  MergedImage m = merge_brackets(bracket(s, L, 4), s.exposures, true_response(s), 4, 1);
   EXPECT_EQ(m.saturated, 12u);
   for (float v : m.rgb) EXPECT_TRUE(std::isfinite(v));
 }

@@ -154,9 +154,15 @@ TEST(SceneFiles, MissingOrMalformedNormalMapIsAClearError) {
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("figurine.gltf"), std::string::npos) << e.what();
   }
-  // Not an image.
+  // Not an image: the message names the scene and the image.
   std::ofstream(dir / "figurine_normal.png") << "not a png";
-  EXPECT_THROW(Scene::load_gltf((dir / "figurine.gltf").string()), Error);
+  try {
+    Scene::load_gltf((dir / "figurine.gltf").string());
+    FAIL() << "undecodable normal map accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("figurine.gltf"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("image"), std::string::npos) << e.what();
+  }
 }
 
 TEST(SceneFiles, MeshesWithAndWithoutUvAndTangentsLoad) {

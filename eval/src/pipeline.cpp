@@ -52,27 +52,12 @@ class StateFile {
 }  // namespace
 
 MethodSpec MethodSpec::parse(const std::string& text) {
+  const fit::MethodChoice c = fit::parse_method_choice(text, "--methods");
   MethodSpec m;
   m.name = text;
-  std::string s = text;
-  const std::string plus = "+normals";
-  if (s.size() > plus.size() && s.compare(s.size() - plus.size(), plus.size(), plus) == 0) {
-    m.normals = true;
-    s.resize(s.size() - plus.size());
-  }
-  size_t colon = s.find(':');
-  std::string method = s.substr(0, colon);
-  if (colon != std::string::npos) m.preset = s.substr(colon + 1);
-  try {
-    m.method = fit::parse_method(method);
-  } catch (const Error&) {
-    throw Error("--methods", "\"" + text + "\": expected method[:preset][+normals] with method lm, jde or cider");
-  }
-  if (!m.preset.empty()) {
-    bool known = false;
-    for (const auto& p : fit::preset_names()) known = known || p == m.preset;
-    if (!known) throw Error("--methods", "\"" + text + "\": unknown preset \"" + m.preset + "\"");
-  }
+  m.method = c.method;
+  m.preset = c.preset;
+  m.normals = c.normals;
   return m;
 }
 

@@ -250,7 +250,8 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
 }
 
 // The parts of one LM iteration at the peer comparison's shape, each timed over repeated
-// calls (J^T J both ways side by side: ours by column dot products, Eigen's general product).
+// calls (the normal equations both ways side by side: ours by column dot products, Eigen's
+// general products).
 void lm_iteration_parts(std::ostream& os, const std::vector<std::array<double, 6>>& dirs, double seconds) {
   Params truth = ceramic_truth(0.5);
   TexelData t = synthesize(truth, dirs, 0.01, 5);
@@ -260,6 +261,7 @@ void lm_iteration_parts(std::ostream& os, const std::vector<std::array<double, 6
   std::vector<double> x(D), r(M);
   pack(m, truth, x.data());
   Eigen::MatrixXd J(M, D), H(D, D);
+  Eigen::VectorXd rv(M), g(D);
   volatile double sink = 0;
   auto time_us = [&](auto&& fn) {
     uint64_t calls = 0;
@@ -288,13 +290,14 @@ void lm_iteration_parts(std::ostream& os, const std::vector<std::array<double, 6
         obj.residuals(x.data(), r.data(), J.data());
         sink = sink + J(0, 3);
       }));
-  row("J^T J by column dot products (ours)", time_us([&] {
-        for (int a = 0; a < D; ++a)
-          for (int b = 0; b <= a; ++b) H(a, b) = H(b, a) = J.col(a).dot(J.col(b));
+  for (int i = 0; i < M; ++i) rv[i] = r[i];
+  row("J^T J and J^T r by column dot products (ours: opt::normal_equations)", time_us([&] {
+        opt::normal_equations(J, rv, H, g);
         sink = sink + H(1, 0);
       }));
-  row("J^T J by Eigen's matrix product", time_us([&] {
+  row("J^T J and J^T r by Eigen's matrix products", time_us([&] {
         H.noalias() = J.transpose() * J;
+        g.noalias() = J.transpose() * rv;
         sink = sink + H(1, 0);
       }));
 }
@@ -321,13 +324,10 @@ void surface(std::ostream& os, const FitBenchOptions& o) {
         "|---|---|---|---|---|---|---|---|\n";
   std::vector<TexelFit> jde_paper, cider_paper;
   for (const std::string& run : o.runs) {
-    auto colon = run.find(':');
-    Method m = parse_method(run.substr(0, colon));
-    std::string preset_name = run.substr(colon + 1);
-    const bool normals = preset_name.size() > 8 && preset_name.substr(preset_name.size() - 8) == "+normals";
-    if (normals) preset_name.resize(preset_name.size() - 8);
-    FitSettings fs = preset(preset_name, m);
-    fs.model.normals = normals;  // the surface's normals are exact: this measures the cost
+    const MethodChoice choice = parse_method_choice(run, "--runs");
+    if (choice.preset.empty()) throw Error("--runs", "\"" + run + "\": expected method:preset[+normals]");
+    FitSettings fs = preset(choice.preset, choice.method);
+    fs.model.normals = choice.normals;  // the surface's normals are exact: this measures the cost
     auto t0 = Clock::now();
     std::vector<TexelFit> fits = fit_texels(s.texels, fs);
     double wall = seconds_since(t0);

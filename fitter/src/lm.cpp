@@ -131,10 +131,6 @@ RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& 
   return rec;
 }
 
-namespace {
-// H = J^T J (both triangles) and g = J^T r from a column-major J: one dot product of two
-// contiguous columns per entry, which for these shapes (a few hundred rows, ~10 columns) is
-// ~3.5x faster than Eigen's general matrix product (docs/performance.md).
 void normal_equations(const Eigen::MatrixXd& J, const Eigen::VectorXd& r, Eigen::MatrixXd& H, Eigen::VectorXd& g) {
   const Eigen::Index D = J.cols();
   for (Eigen::Index a = 0; a < D; ++a) {
@@ -142,7 +138,6 @@ void normal_equations(const Eigen::MatrixXd& J, const Eigen::VectorXd& r, Eigen:
     for (Eigen::Index b = 0; b <= a; ++b) H(a, b) = H(b, a) = J.col(a).dot(J.col(b));
   }
 }
-}  // namespace
 
 RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
                               const LmSettings& s) {
@@ -172,7 +167,7 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
   ++rec.evaluations;
   double E = r.squaredNorm();
   if (m < D) return finish("improper_input: fewer residuals than parameters", E, 0);
-  Eigen::MatrixXd H(D, D), A(D, D);
+  Eigen::MatrixXd H(D, D), A(D, D), damped(D, D);
   Eigen::VectorXd g(D);  // gradient of E/2
   normal_equations(J, r, H, g);
   // Jacobi scaling from the first Jacobian (as Ceres' TinySolver): the damping acts on the
@@ -204,12 +199,15 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
     // parameter the step would take out of the box is pinned at that bound and the rest
     // solved again, so the trial point is the model's minimiser on that face rather than a
     // clipped step (which the linear model mispredicts; docs/fitting.md).
+    // The scaled, damped system (Marquardt damping by the scaled diag(J^T J), kept away from
+    // 0 for dead parameters and from infinity); each pass below pins rows and columns of a copy.
+    for (int a = 0; a < D; ++a) {
+      for (int c = 0; c < D; ++c) damped(a, c) = H(a, c) * scale[a] * scale[c];
+      damped(a, a) += lambda * std::clamp(damped(a, a), 1e-6, 1e32);
+    }
     bool solved = false;
     for (int pass = 0; pass <= D; ++pass) {
-      for (int a = 0; a < D; ++a) {
-        for (int c = 0; c < D; ++c) A(a, c) = H(a, c) * scale[a] * scale[c];
-        A(a, a) += lambda * std::clamp(A(a, a), 1e-6, 1e32);
-      }
+      A = damped;
       for (int a = 0; a < D; ++a) {
         b[a] = -g[a] * scale[a];
         if (pinned[a]) continue;

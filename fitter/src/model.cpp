@@ -216,62 +216,63 @@ Objective::Objective(const TexelData& t, ModelSpec m) : spec_(m), n_(t.size()), 
   valid_buf_.resize(n_);
 }
 
+const double* Objective::lobe_terms(const Params& p, double* d) const {
+  const kernels::Lobes l = kernel_lobes(p);
+  double* spec = spec_buf_.data();
+  if (!spec_.normals) {
+    if (d)
+      kernels::lobe_sum_jacobian(n_, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec, d);
+    else
+      kernels::lobe_sum(n_, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec);
+    return nullptr;
+  }
+  double f[9];
+  rotated_frame(p.normal_a, p.normal_b, f);
+  double* w = valid_buf_.data();
+  if (d) {
+    double fa[9], fb[9];
+    rotated_frame_derivatives(p.normal_a, p.normal_b, fa, fb);
+    kernels::lobe_sum_rotated_jacobian(n_, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
+                                       t_.woz.data(), f, fa, fb, l, kLogCap, spec, w, d);
+  } else {
+    kernels::lobe_sum_rotated(n_, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
+                              t_.woz.data(), f, l, kLogCap, spec, w);
+  }
+  return w;
+}
+
+void Objective::project_rho(const double* w, double rho_pi[3]) const {
+  kernels::diffuse_projection(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), w, rho_pi);
+  for (int c = 0; c < 3; ++c) rho_pi[c] = std::clamp(rho_pi[c], 0.0, kInvPi);  // rho_d in [0, 1]
+}
+
 double Objective::value(const double* x, double* rho_out) const {
   ++evals_;
-  Params p = unpack(spec_, x);
-  kernels::Lobes l = kernel_lobes(p);
-  const double* valid = nullptr;
-  if (spec_.normals) {
-    double f[9];
-    rotated_frame(p.normal_a, p.normal_b, f);
-    kernels::lobe_sum_rotated(n_, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
-                              t_.woz.data(), f, l, kLogCap, spec_buf_.data(), valid_buf_.data());
-    valid = valid_buf_.data();
-  } else {
-    kernels::lobe_sum(n_, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec_buf_.data());
-  }
+  const Params p = unpack(spec_, x);
+  const double* w = lobe_terms(p, nullptr);
   double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
   if (spec_.project_diffuse) {
-    kernels::diffuse_projection(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), valid, rho_pi);
-    for (int c = 0; c < 3; ++c) rho_pi[c] = std::clamp(rho_pi[c], 0.0, kInvPi);  // rho_d in [0, 1]
+    project_rho(w, rho_pi);
     if (rho_out)
       for (int c = 0; c < 3; ++c) rho_out[c] = rho_pi[c] * kPi;
   }
-  return kernels::squared_error(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), valid, rho_pi);
+  return kernels::squared_error(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), w, rho_pi);
 }
 
 void Objective::residuals(const double* x, double* r, double* jac) const {
   ++evals_;
   const int D = spec_.dim();
-  Params p = unpack(spec_, x);
-  if (spec_.project_diffuse) {  // residuals at the closed-form rho_d (not counted twice)
-    value(x, p.rho.data());
-    --evals_;
-  }
-  const kernels::Lobes l = kernel_lobes(p);
+  const Params p = unpack(spec_, x);
   const size_t n = n_;
-  double* spec = spec_buf_.data();
-  double* w = spec_.normals ? valid_buf_.data() : nullptr;  // the model's factor per sample (1 without normals)
-  double* d = nullptr;                                       // derivative arrays (objective_kernels.h)
-  if (jac) grad_buf_.resize((4 * size_t(p.lobes) + 4) * n);
-  if (jac) d = grad_buf_.data();
-  if (spec_.normals) {
-    double f[9], fa[9], fb[9];
-    rotated_frame(p.normal_a, p.normal_b, f);
-    if (jac) {
-      rotated_frame_derivatives(p.normal_a, p.normal_b, fa, fb);
-      kernels::lobe_sum_rotated_jacobian(n, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(),
-                                         t_.woy.data(), t_.woz.data(), f, fa, fb, l, kLogCap, spec, w, d);
-    } else {
-      kernels::lobe_sum_rotated(n, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
-                                t_.woz.data(), f, l, kLogCap, spec, w);
-    }
-  } else if (jac) {
-    kernels::lobe_sum_jacobian(n, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec, d);
-  } else {
-    kernels::lobe_sum(n, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec);
+  double* d = nullptr;  // derivative arrays (objective_kernels.h)
+  if (jac) {
+    grad_buf_.resize((4 * size_t(p.lobes) + 4) * n);
+    d = grad_buf_.data();
   }
-  const double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
+  const double* w = lobe_terms(p, d);  // the model's factor per sample (null: 1, without normals)
+  const double* spec = spec_buf_.data();
+  double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
+  if (spec_.project_diffuse) project_rho(w, rho_pi);  // residuals at the closed-form rho_d
   const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
   for (size_t j = 0; j < n; ++j) {
     const double v = w ? w[j] : 1.0;

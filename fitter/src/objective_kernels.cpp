@@ -1,17 +1,10 @@
 #include "objective_kernels.h"
 
 #include <cmath>
+#include <type_traits>
 
 namespace cider::fit::kernels {
 namespace {
-
-inline double lobe(double base, double e, double log_cap) {
-  double safe = base > 0 ? base : 1.0;  // log of a positive number only
-  double t = e * std::log(safe);
-  t = t < log_cap ? t : log_cap;
-  double v = std::exp(t);
-  return base > 0 ? v : 0.0;
-}
 
 // The lobe and what its derivatives need: dc = n lobe / base (times p_q gives d lobe / d C_q)
 // and dn = n lobe ln base (d lobe / d ln n); both 0 where the base is clamped or the cap holds.
@@ -27,6 +20,12 @@ inline double lobe_grad(double base, double e, double log_cap, double& dc, doubl
   dc = g / safe;
   dn = g * lb;
   return positive ? v : 0.0;
+}
+
+// The lobe alone (the compiler drops the derivatives' arithmetic).
+inline double lobe(double base, double e, double log_cap) {
+  double dc, dn;
+  return lobe_grad(base, e, log_cap, dc, dn);
 }
 
 template <int K>
@@ -138,56 +137,45 @@ void lobe_sum_rotated_k(size_t n, const double* __restrict wix, const double* __
 
 }  // namespace
 
+namespace {
+// Calls f(std::integral_constant<int, K>) for the lobe count (the kernels are unrolled per K).
+template <class F>
+void with_lobe_count(int count, F&& f) {
+  switch (count) {
+    case 0: return f(std::integral_constant<int, 0>{});
+    case 1: return f(std::integral_constant<int, 1>{});
+    case 2: return f(std::integral_constant<int, 2>{});
+    default: return f(std::integral_constant<int, 3>{});
+  }
+}
+}  // namespace
+
 void lobe_sum(size_t n, const double* px, const double* py, const double* pz, const Lobes& l, double log_cap,
               double* spec) {
-  switch (l.count) {
-    case 0:
-      for (size_t j = 0; j < n; ++j) spec[j] = 0;
-      return;
-    case 1: return lobe_sum_k<1>(n, px, py, pz, l, log_cap, spec);
-    case 2: return lobe_sum_k<2>(n, px, py, pz, l, log_cap, spec);
-    default: return lobe_sum_k<3>(n, px, py, pz, l, log_cap, spec);
-  }
+  with_lobe_count(l.count, [&](auto K) { lobe_sum_k<decltype(K)::value>(n, px, py, pz, l, log_cap, spec); });
 }
 
 void lobe_sum_rotated(size_t n, const double* wix, const double* wiy, const double* wiz, const double* wox,
                       const double* woy, const double* woz, const double* frame, const Lobes& l, double log_cap,
                       double* spec, double* weight) {
-  switch (l.count) {
-    case 0: return lobe_sum_rotated_k<0>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
-    case 1: return lobe_sum_rotated_k<1>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
-    case 2: return lobe_sum_rotated_k<2>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
-    default: return lobe_sum_rotated_k<3>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
-  }
+  with_lobe_count(l.count, [&](auto K) {
+    lobe_sum_rotated_k<decltype(K)::value>(n, wix, wiy, wiz, wox, woy, woz, frame, l, log_cap, spec, weight);
+  });
 }
 
 void lobe_sum_jacobian(size_t n, const double* px, const double* py, const double* pz, const Lobes& l,
                        double log_cap, double* spec, double* d) {
-  switch (l.count) {
-    case 0: return lobe_sum_jacobian_k<0>(n, px, py, pz, l, log_cap, spec, d);
-    case 1: return lobe_sum_jacobian_k<1>(n, px, py, pz, l, log_cap, spec, d);
-    case 2: return lobe_sum_jacobian_k<2>(n, px, py, pz, l, log_cap, spec, d);
-    default: return lobe_sum_jacobian_k<3>(n, px, py, pz, l, log_cap, spec, d);
-  }
+  with_lobe_count(l.count, [&](auto K) { lobe_sum_jacobian_k<decltype(K)::value>(n, px, py, pz, l, log_cap, spec, d); });
 }
 
 void lobe_sum_rotated_jacobian(size_t n, const double* wix, const double* wiy, const double* wiz,
                                const double* wox, const double* woy, const double* woz, const double* frame,
                                const double* frame_a, const double* frame_b, const Lobes& l, double log_cap,
                                double* spec, double* weight, double* d) {
-  switch (l.count) {
-#define CIDER_ROTATED_JACOBIAN(K)                                                                              \
-  case K:                                                                                                      \
-    return lobe_sum_rotated_jacobian_k<K>(n, wix, wiy, wiz, wox, woy, woz, frame, frame_a, frame_b, l, log_cap, \
-                                          spec, weight, d);
-    CIDER_ROTATED_JACOBIAN(0)
-    CIDER_ROTATED_JACOBIAN(1)
-    CIDER_ROTATED_JACOBIAN(2)
-#undef CIDER_ROTATED_JACOBIAN
-    default:
-      return lobe_sum_rotated_jacobian_k<3>(n, wix, wiy, wiz, wox, woy, woz, frame, frame_a, frame_b, l, log_cap,
-                                            spec, weight, d);
-  }
+  with_lobe_count(l.count, [&](auto K) {
+    lobe_sum_rotated_jacobian_k<decltype(K)::value>(n, wix, wiy, wiz, wox, woy, woz, frame, frame_a, frame_b, l, log_cap, spec,
+                                     weight, d);
+  });
 }
 
 double squared_error(size_t n, const double* __restrict r, const double* __restrict g, const double* __restrict b,

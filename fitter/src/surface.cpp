@@ -34,6 +34,29 @@ const char* to_string(TexelStatus s) { return s == TexelStatus::Ok ? "ok" : "too
 
 std::vector<std::string> preset_names() { return {"paper-ceramic", "paper-plastic", "fast"}; }
 
+MethodChoice parse_method_choice(const std::string& text, const std::string& source) {
+  MethodChoice m;
+  std::string s = text;
+  const std::string plus = "+normals";
+  if (s.size() > plus.size() && s.compare(s.size() - plus.size(), plus.size(), plus) == 0) {
+    m.normals = true;
+    s.resize(s.size() - plus.size());
+  }
+  const size_t colon = s.find(':');
+  if (colon != std::string::npos) m.preset = s.substr(colon + 1);
+  try {
+    m.method = parse_method(s.substr(0, colon));
+  } catch (const Error&) {
+    throw Error(source, "\"" + text + "\": expected method[:preset][+normals] with method lm, jde or cider");
+  }
+  if (!m.preset.empty()) {
+    const auto names = preset_names();
+    if (std::find(names.begin(), names.end(), m.preset) == names.end())
+      throw Error(source, "\"" + text + "\": unknown preset \"" + m.preset + "\"");
+  }
+  return m;
+}
+
 FitSettings preset(const std::string& name, Method method) {
   FitSettings s;
   s.method = method;

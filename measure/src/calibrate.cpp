@@ -77,22 +77,30 @@ std::vector<Board> boards_of(const Scene& cube, const std::string& src) {
   return out;
 }
 
-cv::Mat to_gray8(const ExrImage& img) {
+// Luminance as doubles (unquantised: what the grid-line fit reads).
+cv::Mat to_gray(const ExrImage& img) {
   const int nc = int(img.channels.size()), R = img.channel("R"), G = img.channel("G"), B = img.channel("B");
-  std::vector<float> y(size_t(img.width) * img.height);
-  for (size_t p = 0; p < y.size(); ++p)
-    y[p] = 0.2126f * img.pixels[p * nc + R] + 0.7152f * img.pixels[p * nc + G] + 0.0722f * img.pixels[p * nc + B];
-  std::vector<float> sorted = y;
-  size_t q = sorted.size() * 995 / 1000;
-  std::nth_element(sorted.begin(), sorted.begin() + q, sorted.end());
-  float scale = sorted[q] > 0 ? 230.0f / sorted[q] : 1.0f;
-  cv::Mat g(img.height, img.width, CV_8UC1);
+  cv::Mat g(img.height, img.width, CV_64FC1);
   for (int r = 0; r < img.height; ++r)
     for (int c = 0; c < img.width; ++c) {
-      float v = y[size_t(r) * img.width + c] * scale;
-      g.at<uint8_t>(r, c) = uint8_t(std::clamp(v, 0.0f, 255.0f) + 0.5f);
+      const size_t p = size_t(r) * img.width + c;
+      g.at<double>(r, c) =
+          0.2126 * img.pixels[p * nc + R] + 0.7152 * img.pixels[p * nc + G] + 0.0722 * img.pixels[p * nc + B];
     }
   return g;
+}
+
+// The luminance tone-mapped to 8 bits (the detector needs them): the 99.5th percentile at 230.
+cv::Mat to_gray8(const cv::Mat& gray) {
+  std::vector<double> sorted(gray.begin<double>(), gray.end<double>());
+  const size_t q = sorted.size() * 995 / 1000;
+  std::nth_element(sorted.begin(), sorted.begin() + q, sorted.end());
+  const double scale = sorted[q] > 0 ? 230.0 / sorted[q] : 1.0;
+  cv::Mat g8(gray.rows, gray.cols, CV_8UC1);
+  for (int r = 0; r < gray.rows; ++r)
+    for (int c = 0; c < gray.cols; ++c)
+      g8.at<uint8_t>(r, c) = uint8_t(std::clamp(gray.at<double>(r, c) * scale, 0.0, 255.0) + 0.5);
+  return g8;
 }
 
 // Image position of continuous corner-grid coordinates (a, b) (corner (k, l) at (k, l)),
@@ -158,19 +166,6 @@ bool orient(std::vector<cv::Point2f>& c, const cv::Mat& g, int cols, int rows, b
   double dark = square_level(g, c, w, h, 1, 1), light = square_level(g, c, w, h, 2, 1);
   if (dark > light) std::reverse(c.begin(), c.end());  // a half turn
   return true;
-}
-
-// Luminance as doubles (unquantised; the detector itself needs 8 bits).
-cv::Mat to_gray(const ExrImage& img) {
-  const int nc = int(img.channels.size()), R = img.channel("R"), G = img.channel("G"), B = img.channel("B");
-  cv::Mat g(img.height, img.width, CV_64FC1);
-  for (int r = 0; r < img.height; ++r)
-    for (int c = 0; c < img.width; ++c) {
-      const size_t p = size_t(r) * img.width + c;
-      g.at<double>(r, c) =
-          0.2126 * img.pixels[p * nc + R] + 0.7152 * img.pixels[p * nc + G] + 0.0722 * img.pixels[p * nc + B];
-    }
-  return g;
 }
 
 // Bilinear sample; false outside the image.
@@ -248,34 +243,31 @@ bool fit_grid_line(const cv::Mat& g, const std::vector<cv::Point2d>& along, doub
 // intersections of its grid lines, each fitted to the edge points along its whole length:
 // the image of a planar grid line is straight (pinhole), so every edge pixel between the
 // corners constrains it. Against findChessboardCornersSB's own refinement this took the
-// corner error against the truth from 0.03-0.06 px to 0.016-0.033 px on the default rig
-// (docs/calibration.md). A corner whose lines cannot be fitted keeps the detector's
+// corner error against the truth from 0.03-0.06 px to 0.016-0.033 px on the default rig at
+// 16 spp (docs/calibration.md). A corner whose lines cannot be fitted keeps the detector's
 // position; a fitted one more than 1 px from it is not trusted (the detector's is kept).
 // Returns how many corners moved.
 int refine_by_grid_lines(const cv::Mat& g, std::vector<cv::Point2f>& c, int nc, int nr) {
   auto at = [&](int i, int j) { return cv::Point2d(c[size_t(j) * nc + i]); };
-  std::vector<ImageLine> row(nr), col(nc);
-  std::vector<char> row_ok(nr), col_ok(nc);
-  for (int j = 0; j < nr; ++j) {
-    std::vector<cv::Point2d> along;
-    double across = 1e300;
-    for (int i = 0; i < nc; ++i) {
-      along.push_back(at(i, j));
-      if (j > 0) across = std::min(across, cv::norm(at(i, j) - at(i, j - 1)));
-      if (j + 1 < nr) across = std::min(across, cv::norm(at(i, j) - at(i, j + 1)));
+  // A family of parallel grid lines: line l through corners corner(l, 0 .. n_along - 1).
+  auto fit_family = [&](int n_lines, int n_along, auto corner, std::vector<ImageLine>& lines, std::vector<char>& ok) {
+    lines.resize(n_lines);
+    ok.assign(n_lines, 0);
+    for (int l = 0; l < n_lines; ++l) {
+      std::vector<cv::Point2d> along;
+      double across = 1e300;
+      for (int k = 0; k < n_along; ++k) {
+        along.push_back(corner(l, k));
+        if (l > 0) across = std::min(across, cv::norm(corner(l, k) - corner(l - 1, k)));
+        if (l + 1 < n_lines) across = std::min(across, cv::norm(corner(l, k) - corner(l + 1, k)));
+      }
+      ok[l] = fit_grid_line(g, along, across, lines[l]);
     }
-    row_ok[j] = fit_grid_line(g, along, across, row[j]);
-  }
-  for (int i = 0; i < nc; ++i) {
-    std::vector<cv::Point2d> along;
-    double across = 1e300;
-    for (int j = 0; j < nr; ++j) {
-      along.push_back(at(i, j));
-      if (i > 0) across = std::min(across, cv::norm(at(i, j) - at(i - 1, j)));
-      if (i + 1 < nc) across = std::min(across, cv::norm(at(i, j) - at(i + 1, j)));
-    }
-    col_ok[i] = fit_grid_line(g, along, across, col[i]);
-  }
+  };
+  std::vector<ImageLine> row, col;
+  std::vector<char> row_ok, col_ok;
+  fit_family(nr, nc, [&](int j, int i) { return at(i, j); }, row, row_ok);
+  fit_family(nc, nr, [&](int i, int j) { return at(i, j); }, col, col_ok);
   int moved = 0;
   for (int j = 0; j < nr; ++j)
     for (int i = 0; i < nc; ++i) {
@@ -344,7 +336,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       std::string path = (fs::path(capture_dir) / im.at("image").get<std::string>()).string();
       ExrImage img = read_exr(path);
       if (img.width != K.width || img.height != K.height) throw Error(path, "size does not match the rig's intrinsics");
-      cv::Mat g = to_gray8(img), gray = to_gray(img);
+      const cv::Mat gray = to_gray(img), g = to_gray8(gray);
       double angle = im.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
       bool any = false;
       for (size_t b = 0; b < boards.size(); ++b) {
@@ -385,7 +377,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
         se += std::pow(cv::norm(cv::Point2d(o.image[reversed ? o.image.size() - 1 - k : k]) - proj[k]), 2);
       return std::sqrt(se / double(proj.size()));
     };
-    // A board that agrees with a pose reprojects within this (clean corners: ~0.05 px).
+    // A board that agrees with a pose reprojects within this (clean corners: 0.01-0.05 px).
     constexpr double kInlierPx = 1.0;
     // 1. A robust initial pose: PnP from each orientable board alone, keeping the pose most
     //    other orientable boards agree with (a board matched or oriented wrongly would
@@ -451,8 +443,9 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       return;
     }
     cc.boards_rejected = rejected;
+    // The truth: the rig's camera with the turntable at 0 (world = lab frame).
+    const PinholeCamera truth = rig.camera_at(0.0, cam);
     {  // The corners against the true projections (the reprojection RMS understates them).
-      const PinholeCamera truth = rig.camera_at(0.0, cam);
       double se_true = 0;
       for (size_t k = 0; k < X.size(); ++k) {
         auto p = truth.project(Vec3(X[k].x, X[k].y, X[k].z));
@@ -472,8 +465,6 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       for (int c = 0; c < 3; ++c) cc.R_lab[c][r] = R(r, c);
       cc.t_lab[r] = tvec[r];
     }
-    // Against the truth: the rig's camera with the turntable at 0 (world = lab frame).
-    PinholeCamera truth = rig.camera_at(0.0, cam);
     glm::dmat3 dR = cc.R_lab * glm::transpose(truth.R);
     double tr = (dR[0][0] + dR[1][1] + dR[2][2] - 1) / 2;
     cc.rotation_error_deg = std::acos(std::clamp(tr, -1.0, 1.0)) * 180 / std::numbers::pi;

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <numbers>
 
 #include "cider/capture.h"
 #include "cider/error.h"
@@ -92,6 +93,19 @@ RecoveredResponse recover_response(const std::vector<std::vector<uint16_t>>& cod
   return r;
 }
 
+std::vector<double> response_shape_errors(const RecoveredResponse& r, const ResponseCurve& truth) {
+  const int zmax = (1 << r.bits) - 1, zref = int(std::lround(truth(0.5) * zmax));
+  const double x_ref = truth.inverse(double(zref) / zmax);
+  std::vector<double> err;
+  for (int z = 1; z < zmax; ++z) {
+    const double x = truth.inverse(double(z) / zmax);
+    if (x < 0.01 || x > 0.95) continue;
+    err.push_back(std::abs(r.exposure(z) / r.exposure(zref) / (x / x_ref) - 1));
+  }
+  std::sort(err.begin(), err.end());
+  return err;
+}
+
 MergedImage merge_brackets(const std::vector<std::vector<uint16_t>>& brackets, const std::vector<double>& times,
                            const std::array<RecoveredResponse, 3>& responses, int width, int height) {
   const size_t np = size_t(width) * height * 3;
@@ -102,6 +116,8 @@ MergedImage merge_brackets(const std::vector<std::vector<uint16_t>>& brackets, c
   m.width = width;
   m.height = height;
   m.rgb.assign(np, 0.0f);
+  std::vector<double> log_t(times.size());
+  for (size_t j = 0; j < times.size(); ++j) log_t[j] = std::log(times[j]);
   std::vector<size_t> saturated;
   float largest = 0;
   for (size_t i = 0; i < np; ++i) {
@@ -114,7 +130,7 @@ MergedImage merge_brackets(const std::vector<std::vector<uint16_t>>& brackets, c
       if (z < zmax) all_saturated = false;
       // The end codes carry no information about the exposure (clipped): weight 0.
       const double w = (z == 0 || z == zmax) ? 0.0 : hat(z, zmax);
-      num += w * (r.g[size_t(z)] - std::log(times[j]));
+      num += w * (r.g[size_t(z)] - log_t[j]);
       den += w;
     }
     if (den > 0) {
@@ -159,7 +175,7 @@ std::vector<std::vector<uint16_t>> read_brackets(const fs::path& dir, const json
   for (const json& n : names) {
     int bw, bh;
     b.push_back(read_png_codes((dir / n.get<std::string>()).string(), bw, bh));
-    if (!b.empty() && b.size() > 1 && (bw != w || bh != h))
+    if (b.size() > 1 && (bw != w || bh != h))
       throw Error((dir / n.get<std::string>()).string(), "bracket size differs from the other exposures");
     w = bw;
     h = bh;
@@ -212,15 +228,8 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
                              ") to recover its response");
     const RecoveredResponse r = recover_response(samples, times, truth.bits);
     const std::array<RecoveredResponse, 3> rs{r, r, r};
-    {  // The recovered shape against the true curve (normalised where the true x = 0.5).
-      const int zmax = truth.max_code(), zref = int(std::lround(truth.response(0.5) * zmax));
-      std::vector<double> err;
-      for (int z = 1; z < zmax; ++z) {
-        const double x = truth.response.inverse(double(z) / zmax);
-        if (x < 0.01 || x > 0.95) continue;
-        err.push_back(std::abs(r.exposure(z) / r.exposure(zref) / (x / truth.response.inverse(double(zref) / zmax)) - 1));
-      }
-      std::sort(err.begin(), err.end());
+    {  // The recovered shape against the true curve.
+      const std::vector<double> err = response_shape_errors(r, truth.response);
       cc.response_median_error = err.empty() ? 0 : err[err.size() / 2];
       cc.response_worst_error = err.empty() ? 0 : err.back();
     }
@@ -248,7 +257,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
       const Vec3 d = lamp - centre;
       const double dist2 = glm::dot(d, d), cos_l = std::max(0.0, glm::dot(n, d) / std::sqrt(dist2));
       measured.push_back(sum / double(count));
-      expected.push_back(rho * (I * cos_l / dist2 / 3.14159265358979323846));
+      expected.push_back(rho * (I * cos_l / dist2 / std::numbers::pi));
     }
     if (measured.size() < 6) throw Error(mpath, "camera " + std::to_string(c) + ": the colour chart is not in view");
     cc.gains = chart_gains(measured, expected);

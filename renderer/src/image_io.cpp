@@ -20,8 +20,9 @@ int ExrImage::channel(const std::string& name) const {
 }
 
 namespace {
+// X.exr -> X.partial.exr (the extension kept, so that the writer picks the same format).
 std::filesystem::path partial_path(const std::filesystem::path& p) {
-  return p.parent_path() / (p.stem().string() + ".partial.exr");
+  return p.parent_path() / (p.stem().string() + ".partial" + p.extension().string());
 }
 void move_into_place(const std::filesystem::path& tmp, const std::string& path) {
   std::error_code ec;
@@ -113,6 +114,49 @@ ExrImage read_exr(const std::string& path) {
     throw Error(path, "cannot read pixels (truncated or corrupt file?): " + in->geterror());
   in->close();
   return img;
+}
+
+void write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits) {
+  if (codes.size() != size_t(width) * height * 3) throw Error(path, "code buffer size does not match the image size");
+  const std::filesystem::path tmp = partial_path(path);
+  auto out = OIIO::ImageOutput::create(tmp.string());
+  if (!out) throw Error(path, "cannot create a PNG writer: " + OIIO::geterror());
+  const bool eight = bits <= 8;
+  OIIO::ImageSpec spec(width, height, 3, eight ? OIIO::TypeDesc::UINT8 : OIIO::TypeDesc::UINT16);
+  spec.attribute("png:compressionLevel", 1);  // brackets are many: fast zlib, still lossless
+  if (!out->open(tmp.string(), spec)) throw Error(path, "cannot open for writing: " + out->geterror());
+  bool ok;
+  if (eight) {
+    std::vector<uint8_t> b(codes.begin(), codes.end());
+    ok = out->write_image(OIIO::TypeDesc::UINT8, b.data());
+  } else {
+    ok = out->write_image(OIIO::TypeDesc::UINT16, codes.data());
+  }
+  if (!ok || !out->close()) throw Error(path, "write failed: " + out->geterror());
+  move_into_place(tmp, path);
+}
+
+std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height) {
+  if (!std::filesystem::exists(path)) throw Error(path, "image file not found");
+  auto in = OIIO::ImageInput::open(path);
+  if (!in) throw Error(path, "cannot read image: " + OIIO::geterror());
+  const OIIO::ImageSpec& spec = in->spec();
+  if (spec.nchannels != 3) throw Error(path, "expected an RGB image, found " + std::to_string(spec.nchannels) + " channels");
+  width = spec.width;
+  height = spec.height;
+  std::vector<uint16_t> codes(size_t(width) * height * 3);
+  const bool eight = spec.format == OIIO::TypeDesc::UINT8;
+  bool ok;
+  if (eight) {
+    std::vector<uint8_t> b(codes.size());
+    ok = in->read_image(0, 0, 0, 3, OIIO::TypeDesc::UINT8, b.data());
+    std::copy(b.begin(), b.end(), codes.begin());
+  } else {
+    ok = in->read_image(0, 0, 0, 3, OIIO::TypeDesc::UINT16, codes.data());
+  }
+  if (!ok) throw Error(path, "cannot read pixels (truncated or corrupt file?): " + in->geterror());
+  in->close();
+  return codes;
 }
 
 }  // namespace cider

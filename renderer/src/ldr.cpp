@@ -1,12 +1,8 @@
 #include "cider/ldr.h"
 
-#include <OpenImageIO/imageio.h>
-
 #include <algorithm>
 #include <cmath>
-#include <filesystem>
 #include <nlohmann/json.hpp>
-#include <numbers>
 #include <random>
 #include <set>
 
@@ -62,7 +58,7 @@ std::vector<uint16_t> LdrSensor::expose(const std::vector<float>& rgb, int camer
 }
 
 LdrSensor LdrSensor::from_json(const json& j, const std::string& source) {
-  const std::string where = source + " sensor.ldr";
+  const std::string where = source + " field \"ldr\"";  // the rig's (and the manifest's) top-level key
   if (!j.is_object()) throw Error(where, "must be an object");
   static const std::set<std::string> keys = {"enabled", "bits", "exposures", "white_radiance", "full_well_e",
                                              "read_noise_e", "response", "camera_gains", "seed", "model", "note"};
@@ -119,53 +115,6 @@ json LdrSensor::to_json() const {
           {"seed", seed},
           {"model", "x = g_c t L / white_radiance; e = Poisson(x full_well) + N(0, read_noise); code = round(f(clamp(e / "
                     "full_well, 0, 1)) (2^bits - 1)); f(x) = ((1 + knee) x / (x + knee))^(1 / gamma)"}};
-}
-
-void write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits) {
-  namespace fs = std::filesystem;
-  if (codes.size() != size_t(width) * height * 3) throw Error(path, "code buffer size does not match the image size");
-  const fs::path final_path(path);
-  const fs::path tmp = final_path.parent_path() / (final_path.stem().string() + ".partial.png");
-  auto out = OIIO::ImageOutput::create(tmp.string());
-  if (!out) throw Error(path, "cannot create a PNG writer: " + OIIO::geterror());
-  const bool eight = bits <= 8;
-  OIIO::ImageSpec spec(width, height, 3, eight ? OIIO::TypeDesc::UINT8 : OIIO::TypeDesc::UINT16);
-  spec.attribute("png:compressionLevel", 1);  // brackets are many: fast zlib, still lossless
-  if (!out->open(tmp.string(), spec)) throw Error(path, "cannot open for writing: " + out->geterror());
-  bool ok;
-  if (eight) {
-    std::vector<uint8_t> b(codes.begin(), codes.end());
-    ok = out->write_image(OIIO::TypeDesc::UINT8, b.data());
-  } else {
-    ok = out->write_image(OIIO::TypeDesc::UINT16, codes.data());
-  }
-  if (!ok || !out->close()) throw Error(path, "write failed: " + out->geterror());
-  std::error_code ec;
-  fs::rename(tmp, final_path, ec);
-  if (ec) throw Error(path, "cannot move the finished image into place: " + ec.message());
-}
-
-std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height) {
-  if (!std::filesystem::exists(path)) throw Error(path, "image file not found");
-  auto in = OIIO::ImageInput::open(path);
-  if (!in) throw Error(path, "cannot read image: " + OIIO::geterror());
-  const OIIO::ImageSpec& spec = in->spec();
-  if (spec.nchannels != 3) throw Error(path, "expected an RGB image, found " + std::to_string(spec.nchannels) + " channels");
-  width = spec.width;
-  height = spec.height;
-  std::vector<uint16_t> codes(size_t(width) * height * 3);
-  const bool eight = spec.format == OIIO::TypeDesc::UINT8;
-  bool ok;
-  if (eight) {
-    std::vector<uint8_t> b(codes.size());
-    ok = in->read_image(0, 0, 0, 3, OIIO::TypeDesc::UINT8, b.data());
-    std::copy(b.begin(), b.end(), codes.begin());
-  } else {
-    ok = in->read_image(0, 0, 0, 3, OIIO::TypeDesc::UINT16, codes.data());
-  }
-  if (!ok) throw Error(path, "cannot read pixels (truncated or corrupt file?): " + in->geterror());
-  in->close();
-  return codes;
 }
 
 const std::vector<Vec3>& color_chart_reflectance_table() {

@@ -39,6 +39,12 @@ struct RecoveredResponse {
 RecoveredResponse recover_response(const std::vector<std::vector<uint16_t>>& codes, const std::vector<double>& times,
                                    int bits, double lambda = 100.0);
 
+// The recovered response's shape against a known curve, as the tests and the calibration
+// report score it: |(E(z) / E(z_ref)) / (x(z) / x(z_ref)) - 1| for every code z whose true
+// exposure x(z) = truth^-1(z / z_max) is in [0.01, 0.95], z_ref the code of x = 0.5
+// (the response is known up to a scale). Sorted ascending.
+std::vector<double> response_shape_errors(const RecoveredResponse& r, const ResponseCurve& truth);
+
 struct MergedImage {
   int width = 0, height = 0;
   std::vector<float> rgb;      // merged exposure per channel (radiance x unknown gain)

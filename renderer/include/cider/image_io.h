@@ -1,6 +1,8 @@
 #pragma once
-// OpenEXR reading and writing through OpenImageIO. Writes are atomic (a temporary file
-// renamed into place), so an interrupted run never leaves a half-written image behind.
+// OpenEXR reading and writing through OpenImageIO, and the LDR brackets' PNG codes. Writes
+// are atomic (a temporary file renamed into place), so an interrupted run never leaves a
+// half-written image behind.
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -30,5 +32,11 @@ void write_exr_oiio(const std::string& path, int width, int height, const std::v
                     const std::vector<float>& pixels);
 // Throws cider::Error naming the file when it is missing, unreadable or truncated.
 ExrImage read_exr(const std::string& path);
+
+// Integer codes (the LDR sensor's brackets): an 8-bit (bits <= 8) or 16-bit RGB PNG,
+// written atomically. Throws cider::Error naming the file.
+void write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits);
+// Reads codes back (as written: 8-bit or 16-bit RGB). Throws naming the file.
+std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height);
 
 }  // namespace cider

@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "cider/frame.h"
+#include "cider/image_io.h"  // write_png_codes, read_png_codes: the brackets' files
 
 namespace cider {
 
@@ -46,11 +47,6 @@ struct LdrSensor {
   static LdrSensor from_json(const nlohmann::json& j, const std::string& source);
   nlohmann::json to_json() const;
 };
-
-// 8-bit (bits <= 8) or 16-bit RGB PNG of codes; atomic. Throws cider::Error naming the file.
-void write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits);
-// Reads codes back (as written: 8-bit or 16-bit RGB). Throws naming the file.
-std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height);
 
 // The colour chart's 24 patch reflectances (linear RGB, Macbeth-like; docs/sensor.md), row
 // by row from the top left as on the X-Rite ColorChecker Classic.

@@ -95,6 +95,12 @@ class Objective {
   uint64_t evaluations() const { return evals_; }
 
  private:
+  // The lobe sum into spec_buf_ (with the derivative arrays into d when not null) and, with
+  // normals, the per-sample factor into valid_buf_; returns the factor, or null (all 1).
+  const double* lobe_terms(const Params& p, double* d) const;
+  // The closed-form rho_d / pi given spec_buf_ and the factor (variable projection), in [0, 1/pi].
+  void project_rho(const double* w, double rho_pi[3]) const;
+
   ModelSpec spec_;
   size_t n_;
   const TexelData& t_;

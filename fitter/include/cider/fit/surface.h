@@ -51,6 +51,16 @@ struct FitSettings {
 FitSettings preset(const std::string& name, Method method);
 std::vector<std::string> preset_names();
 
+// A method as the command lines and sweeps write it, method[:preset][+normals] (e.g. "lm",
+// "cider:fast", "cider+normals"); `preset` is empty when not written. An unknown method or
+// preset throws cider::Error(source, ...) quoting `text`.
+struct MethodChoice {
+  Method method = Method::CIDER;
+  std::string preset;
+  bool normals = false;
+};
+MethodChoice parse_method_choice(const std::string& text, const std::string& source);
+
 enum class TexelStatus { Ok, TooFewSamples };
 const char* to_string(TexelStatus s);
 

@@ -17,6 +17,7 @@
 // stalls where the optimum lies on a bound: the transform's derivative vanishes there).
 //
 // Both hold parameters with lo == hi fixed.
+#include <Eigen/Core>
 #include <cstdint>
 #include <functional>
 #include <vector>
@@ -35,6 +36,12 @@ struct LmSettings {
 // residuals(x, r, jac): r has m entries; jac (column-major m x dim, as Eigen and Ceres'
 // TinySolver) is null when only the residuals are wanted.
 using Residuals = std::function<void(const double* x, double* r, double* jac)>;
+
+// H = J^T J (both triangles) and g = J^T r from a column-major J (m x D), as
+// levenberg_marquardt forms them: one dot product of two contiguous columns per entry,
+// ~3x faster than Eigen's general matrix products at a few hundred rows and ~10 columns
+// (`cider bench fit --parts lm` times both). H and g must be sized D x D and D.
+void normal_equations(const Eigen::MatrixXd& J, const Eigen::VectorXd& r, Eigen::MatrixXd& H, Eigen::VectorXd& g);
 
 // Minimises sum r^2 from x0 (clamped into the bounds). RunRecord::best is sum r^2.
 RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
