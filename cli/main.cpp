@@ -252,17 +252,17 @@ int main(int argc, char** argv) {
         if (!cal_manifest.contains("calibration")) return 0;  // no checker-cube session: poses not estimated
       }
       auto r = cider::calibrate_capture(cal_capture, cal_min_points);
-      std::printf("| camera | images | boards (rejected) | points | reprojection RMS (px) | corner error vs truth (px) | rotation error (deg) | translation error (mm) |\n|---|---|---|---|---|---|---|---|\n");
+      std::printf("| camera | images | boards (rejected) | points | reprojection RMS (px) | corner error vs truth (px) | rotation error (deg) | translation error (mm) | camera centre error (mm) |\n|---|---|---|---|---|---|---|---|---|\n");
       int failed = 0;
       for (const auto& c : r.cameras) {
         if (!c.ok) {
-          std::printf("| %d | failed: %s | | | | | | |\n", c.camera, c.problem.c_str());
+          std::printf("| %d | failed: %s | | | | | | | |\n", c.camera, c.problem.c_str());
           ++failed;
           continue;
         }
-        std::printf("| %d | %d | %d (%d) | %d | %.4f | %.4f | %.5f | %.4f |\n", c.camera, c.images_used, c.boards,
+        std::printf("| %d | %d | %d (%d) | %d | %.4f | %.4f | %.5f | %.4f | %.4f |\n", c.camera, c.images_used, c.boards,
                     c.boards_rejected, c.points, c.reprojection_rms_px, c.corner_error_true_px, c.rotation_error_deg,
-                    c.translation_error_mm);
+                    c.translation_error_mm, c.center_error_mm);
       }
       std::printf("calibrate: %s in %.2f s\n", r.path.c_str(), r.seconds);
       if (failed) {

@@ -183,16 +183,23 @@ bool sample(const cv::Mat& g, const cv::Point2d& p, double& v) {
 // preserves integrals (the pixel footprint's box filter), whatever the edge's sub-pixel
 // phase. False when the window leaves the image, has no contrast, or the edge is not inside.
 bool edge_offset(const cv::Mat& g, const cv::Point2d& q, const cv::Point2d& n, double w, double& e) {
-  constexpr double du = 0.125, plateau = 0.75;
+  constexpr double plateau = 0.75;
+  // The trapezoid rule must span exactly [-w, w]: a window a fraction of a step short loses
+  // that much of one plateau's area, which moves the edge by up to ~0.1 px towards the dark
+  // side when the dark side is the short one (measured on the foreshortened boards, where
+  // w < 3 px is not a multiple of the step).
+  const int steps = int(std::ceil(2 * w / 0.125));
+  const double du = 2 * w / steps;
   double area = 0, left = 0, right = 0, prev = 0;
   int nl = 0, nr = 0;
-  for (double u = -w; u <= w + 1e-9; u += du) {
+  for (int k = 0; k <= steps; ++k) {
+    const double u = -w + k * du;
     double v;
     if (!sample(g, q + u * n, v)) return false;
-    if (u > -w) area += 0.5 * (v + prev) * du;
+    if (k > 0) area += 0.5 * (v + prev) * du;
     prev = v;
-    if (u <= -w + plateau) left += v, ++nl;
-    if (u >= w - plateau) right += v, ++nr;
+    if (u <= -w + plateau + 1e-9) left += v, ++nl;
+    if (u >= w - plateau - 1e-9) right += v, ++nr;
   }
   left /= nl;
   right /= nr;
@@ -239,6 +246,58 @@ bool fit_grid_line(const cv::Mat& g, const std::vector<cv::Point2d>& along, doub
   return true;
 }
 
+// The board's luminance divided by its illumination. The area rule assumes flat plateaus;
+// the lamp's irradiance (cos / d^2) instead varies across a face, by up to ~0.2% per pixel
+// on oblique faces, and a plateau gradient g (relative, per pixel, across the edge) moves
+// the area rule's edge by g (w^2/2 - 0.375 w) ~ 3.4 g px towards the brighter side: every
+// grid line of a face shifts the same way (measured before this correction: 0.004-0.03 px
+// board-wide shifts towards the lamp, docs/calibration.md). The illumination of a planar
+// Lambertian face is smooth in the image, so a quadratic in the image coordinates fitted to
+// the log luminance at every square's centre (one offset for the dark squares' albedo)
+// models it; dividing it out leaves the steps the area rule expects.
+cv::Mat flat_field(const cv::Mat& g, const std::vector<cv::Point2f>& c, int nc, int nr) {
+  struct Sample {
+    double x, y, log_v;
+    int parity;
+  };
+  std::vector<Sample> samples;
+  double cx = 0, cy = 0;
+  for (const auto& p : c) cx += p.x, cy += p.y;
+  cx /= double(c.size());
+  cy /= double(c.size());
+  const double scale = 1.0 / std::max(1.0, 0.5 * double(cv::norm(c.front() - c.back())));
+  for (int j = 0; j <= nr; ++j)
+    for (int i = 0; i <= nc; ++i) {  // square (i, j): centre at corner-grid (i - 0.5, j - 0.5)
+      const cv::Point2f q = grid_point(c, nc, nr, i - 0.5, j - 0.5);
+      double sum = 0;
+      int n = 0;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          double v;
+          if (sample(g, cv::Point2d(q.x + 0.5 * dx, q.y + 0.5 * dy), v)) sum += v, ++n;
+        }
+      if (n == 9 && sum > 0) samples.push_back({(q.x - cx) * scale, (q.y - cy) * scale, std::log(sum / 9), (i + j) % 2});
+    }
+  if (samples.size() < 12) return g;
+  // log v = a0 + a1 x + a2 y + a3 x^2 + a4 x y + a5 y^2 + a6 [parity 1]
+  cv::Mat A(int(samples.size()), 7, CV_64F), b(int(samples.size()), 1, CV_64F), a;
+  for (size_t k = 0; k < samples.size(); ++k) {
+    const Sample& s = samples[k];
+    const double row[7] = {1, s.x, s.y, s.x * s.x, s.x * s.y, s.y * s.y, double(s.parity)};
+    for (int q = 0; q < 7; ++q) A.at<double>(int(k), q) = row[q];
+    b.at<double>(int(k)) = s.log_v;
+  }
+  if (!cv::solve(A, b, a, cv::DECOMP_SVD)) return g;
+  const double* k = a.ptr<double>();
+  cv::Mat out(g.rows, g.cols, CV_64F);
+  for (int r = 0; r < g.rows; ++r)
+    for (int col = 0; col < g.cols; ++col) {
+      const double x = (col - cx) * scale, y = (r - cy) * scale;
+      out.at<double>(r, col) = g.at<double>(r, col) * std::exp(-(k[1] * x + k[2] * y + k[3] * x * x + k[4] * x * y + k[5] * y * y));
+    }
+  return out;
+}
+
 // Refines a detected board's corners (the detector's order: nc per row, nr rows) as the
 // intersections of its grid lines, each fitted to the edge points along its whole length:
 // the image of a planar grid line is straight (pinhole), so every edge pixel between the
@@ -247,7 +306,8 @@ bool fit_grid_line(const cv::Mat& g, const std::vector<cv::Point2d>& along, doub
 // 16 spp (docs/calibration.md). A corner whose lines cannot be fitted keeps the detector's
 // position; a fitted one more than 1 px from it is not trusted (the detector's is kept).
 // Returns how many corners moved.
-int refine_by_grid_lines(const cv::Mat& g, std::vector<cv::Point2f>& c, int nc, int nr) {
+int refine_by_grid_lines(const cv::Mat& gray, std::vector<cv::Point2f>& c, int nc, int nr) {
+  const cv::Mat g = flat_field(gray, c, nc, nr);
   auto at = [&](int i, int j) { return cv::Point2d(c[size_t(j) * nc + i]); };
   // A family of parallel grid lines: line l through corners corner(l, 0 .. n_along - 1).
   auto fit_family = [&](int n_lines, int n_along, auto corner, std::vector<ImageLine>& lines, std::vector<char>& ok) {
@@ -468,8 +528,8 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     glm::dmat3 dR = cc.R_lab * glm::transpose(truth.R);
     double tr = (dR[0][0] + dR[1][1] + dR[2][2] - 1) / 2;
     cc.rotation_error_deg = std::acos(std::clamp(tr, -1.0, 1.0)) * 180 / std::numbers::pi;
-    Vec3 centre = -glm::transpose(cc.R_lab) * cc.t_lab;
-    cc.translation_error_mm = glm::length(centre - truth.center()) * 1e3;
+    cc.translation_error_mm = glm::length(cc.t_lab - truth.t) * 1e3;
+    cc.center_error_mm = glm::length(-glm::transpose(cc.R_lab) * cc.t_lab - truth.center()) * 1e3;
     cc.ok = true;
   });
 
@@ -482,7 +542,8 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
                     {"t_lab_to_camera", {c.t_lab.x, c.t_lab.y, c.t_lab.z}}, {"images_used", c.images_used},
                     {"boards", c.boards}, {"boards_rejected", c.boards_rejected}, {"points", c.points},
                     {"reprojection_rms_px", c.reprojection_rms_px}, {"corner_error_true_px", c.corner_error_true_px},
-                    {"rotation_error_deg", c.rotation_error_deg}, {"translation_error_mm", c.translation_error_mm}});
+                    {"rotation_error_deg", c.rotation_error_deg}, {"translation_error_mm", c.translation_error_mm},
+                    {"center_error_mm", c.center_error_mm}});
   }
   for (const json& v : m.at("views")) {
     const CameraCalibration& c = report.cameras.at(v.at("camera").get<int>());

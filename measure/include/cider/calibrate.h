@@ -26,7 +26,11 @@ struct CameraCalibration {
   int boards_rejected = 0;      // detected boards that disagreed with the consensus pose (> 1 px)
   double reprojection_rms_px = 0;
   double corner_error_true_px = 0;  // detected corners against the true camera's projections
-  double rotation_error_deg = 0, translation_error_mm = 0;  // against the truth (camera centre distance)
+  // Against the truth: rotation angle of R_est R_true^T; translation = |t_est - t_true| (the
+  // OpenCV translation: the lab origin, at the target, in the camera frame); camera centre
+  // distance |C_est - C_true|, larger, as a sideways centre shift traded against a rotation
+  // (the camera swinging about the target) barely changes the images.
+  double rotation_error_deg = 0, translation_error_mm = 0, center_error_mm = 0;
 };
 
 struct CalibrationReport {
