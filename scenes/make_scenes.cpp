@@ -111,12 +111,17 @@ V3 mushroom_point(double u, double v) {
   return {rp.x * std::sin(2.0 * kPi * u), rp.y, rp.x * std::cos(2.0 * kPi * u)};
 }
 
-// The calibration cube: 8 cm, resting on the turntable, one primitive (and material) per face.
-std::vector<MeshData> make_cube(double side) {
+// The calibration cube: resting on the turntable, one primitive (and material) per face,
+// its centre `offset_x` off the turntable axis. Off the axis, the faces a camera sees at the
+// four 90-degree turns stand at four places (+-offset in depth and sideways), so even the
+// lowest camera (one face per turn) and the highest (the top face only) see a target that
+// spans more than one face's extent; centred, the four faces the 5-degree camera sees coincide
+// in one plane and its rotation error was 0.017 against 0.0015 deg (docs/calibration.md).
+std::vector<MeshData> make_cube(double side, double offset_x) {
   std::vector<MeshData> faces;
   const V3 normals[6] = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}, {0, 0, 1}, {0, 0, -1}};
   const V3 tangents[6] = {{0, 0, -1}, {0, 0, 1}, {1, 0, 0}, {1, 0, 0}, {1, 0, 0}, {-1, 0, 0}};
-  const V3 c{0, side / 2, 0};
+  const V3 c{offset_x, side / 2, 0};
   for (int f = 0; f < 6; ++f) {
     MeshData m;
     V3 n = normals[f], t = tangents[f], b = cross(n, t);
@@ -288,7 +293,8 @@ int main(int argc, char** argv) {
     names.push_back(face_names[f]);
     mat_of.push_back(f);
   }
-  write_gltf(out / "calibration_cube.gltf", make_cube(0.08), names, mat_of, mats,
-             "Calibration cube: 8 cm, diffuse, checker board inset on each face (sizes differ per face)");
+  write_gltf(out / "calibration_cube.gltf", make_cube(0.08, 0.015), names, mat_of, mats,
+             "Calibration cube: 8 cm, diffuse, checker board inset on each face (sizes differ per face), "
+             "its centre 1.5 cm off the turntable axis along +x");
   return 0;
 }
