@@ -34,11 +34,12 @@ std::string capture(const std::string& name, bool noise, int calibration_spp = 0
 }
 }  // namespace
 
-// Measured on the default rig (320 x 240, cube of 8 cm at 0.5 m: a square is ~10 px; 64 spp;
-// docs/calibration.md): reprojection RMS 0.006-0.019 px, corners against the true projections
-// 0.007-0.023 px, rotation 0.002-0.017 deg, camera centre 0.018-0.136 mm. The bounds hold
-// those with margin (before the grid-line refinement and at 16 spp: 0.02-0.10 deg,
-// 0.17-0.83 mm). Issue 4's targets (0.01 deg, 0.05 mm) are met by some cameras only.
+// Issue 4's targets on the default rig (320 x 240, the 8 cm cube at 0.5 m: a square is
+// ~10 px; 64 spp): rotation below 0.01 deg, translation below 0.05 mm, reprojection RMS below
+// 0.05 px. Measured (docs/calibration.md, render seeds 1 and 2): reprojection 0.005-0.006 px,
+// corners against the true projections 0.005-0.006 px, rotation 0.0004-0.0036 deg,
+// translation 0.001-0.010 mm, camera centre 0.005-0.030 mm (session 4: 0.002-0.017 deg,
+// camera centre 0.018-0.136 mm; session 3: 0.02-0.10 deg).
 //
 // The same capture holds a board of camera 4 that the detector orients wrongly (session 3: a
 // joint fit through it ended 36 deg and 315 mm off with 24 px RMS, reported as a success);
@@ -50,11 +51,12 @@ TEST(Calibrate, NoiseFreeRendersGiveThePosesAndABadBoardIsRejected) {
   int rejected = 0;
   for (const CameraCalibration& c : r.cameras) {
     ASSERT_TRUE(c.ok) << c.problem;
-    EXPECT_LT(c.reprojection_rms_px, 0.03) << "camera " << c.camera;
-    EXPECT_LT(c.corner_error_true_px, 0.035) << "camera " << c.camera;
-    EXPECT_LT(c.rotation_error_deg, 0.025) << "camera " << c.camera;
-    EXPECT_LT(c.translation_error_mm, 0.2) << "camera " << c.camera;
-    EXPECT_GE(c.points, 100);
+    EXPECT_LT(c.reprojection_rms_px, 0.015) << "camera " << c.camera;
+    EXPECT_LT(c.corner_error_true_px, 0.015) << "camera " << c.camera;
+    EXPECT_LT(c.rotation_error_deg, 0.01) << "camera " << c.camera;
+    EXPECT_LT(c.translation_error_mm, 0.05) << "camera " << c.camera;
+    EXPECT_LT(c.center_error_mm, 0.08) << "camera " << c.camera;
+    EXPECT_GE(c.points, 200);
     rejected += c.boards_rejected;
   }
   EXPECT_GE(rejected, 1);  // the case the consensus exists for is still in the data
@@ -62,19 +64,21 @@ TEST(Calibrate, NoiseFreeRendersGiveThePosesAndABadBoardIsRejected) {
 }
 
 // With the rig's Poisson-Gaussian sensor noise on the calibration images (4000 e- per unit,
-// 3 e- read noise): corners 0.012-0.028 px against the truth, rotation 0.003-0.024 deg,
-// camera centre 0.045-0.20 mm (docs/calibration.md). Before session 4 the calibration
-// session was rendered without the sensor, so this test did not see noise at all.
+// 3 e- read noise): corners 0.010-0.018 px against the truth, rotation 0.001-0.006 deg,
+// translation 0.007-0.020 mm, camera centre 0.011-0.048 mm (docs/calibration.md). Before
+// session 4 the calibration session was rendered without the sensor, so this test did not
+// see noise at all.
 TEST(Calibrate, DegradesGracefullyWithSensorNoise) {
   std::string cap = capture("calib_noise", true);
   std::string clean = capture("calib_noise_off", false);
   CalibrationReport r = calibrate_capture(cap);
   for (const CameraCalibration& c : r.cameras) {
     ASSERT_TRUE(c.ok) << c.problem;
-    EXPECT_LT(c.reprojection_rms_px, 0.05) << "camera " << c.camera;
-    EXPECT_LT(c.corner_error_true_px, 0.05) << "camera " << c.camera;
-    EXPECT_LT(c.rotation_error_deg, 0.05) << "camera " << c.camera;
-    EXPECT_LT(c.translation_error_mm, 0.4) << "camera " << c.camera;
+    EXPECT_LT(c.reprojection_rms_px, 0.04) << "camera " << c.camera;
+    EXPECT_LT(c.corner_error_true_px, 0.04) << "camera " << c.camera;
+    EXPECT_LT(c.rotation_error_deg, 0.02) << "camera " << c.camera;
+    EXPECT_LT(c.translation_error_mm, 0.06) << "camera " << c.camera;
+    EXPECT_LT(c.center_error_mm, 0.15) << "camera " << c.camera;
   }
   // The noise reached the calibration images.
   ExrImage noisy = read_exr((fs::path(cap) / "calibration" / "t00_c00.exr").string());

@@ -28,11 +28,13 @@ Vec3 rotate_y(const Vec3& v, double a) {
   return {c * v.x + s * v.z, v.y, -s * v.x + c * v.z};
 }
 
-// One face's board: its inner corners in world coordinates (row-major, cols-1 per row) and
-// the square colour pattern.
+// One face's board: its lattice of square corners in world coordinates — the inner corners
+// the detector finds and the outer ring where the squares meet the face's white margin —
+// row-major, (cols + 1) x (rows + 1), and the square colour pattern.
 struct Board {
   int surface = 0, cols = 0, rows = 0;
-  std::vector<Vec3> corners;  // (cols-1) x (rows-1)
+  double margin_u = 0, margin_v = 0;  // the white margin's width, in squares along u and v
+  std::vector<Vec3> corners;  // lattice (i, j), i = 0..cols, j = 0..rows, at corners[j * (cols + 1) + i]
   bool half_turn_symmetric = false;
 };
 
@@ -64,8 +66,10 @@ std::vector<Board> boards_of(const Scene& cube, const std::string& src) {
     b.rows = f.rows;
     b.half_turn_symmetric = (f.cols + f.rows) % 2 == 0;  // a half turn maps square (0,0) to one of its colour
     double span = 1 - 2 * f.margin;
-    for (int j = 1; j < f.rows; ++j)
-      for (int i = 1; i < f.cols; ++i) {
+    b.margin_u = f.margin * f.cols / span;
+    b.margin_v = f.margin * f.rows / span;
+    for (int j = 0; j <= f.rows; ++j)
+      for (int i = 0; i <= f.cols; ++i) {
         Vec3 p;
         if (!point_at_uv(m, {f.margin + span * i / f.cols, f.margin + span * j / f.rows}, p))
           throw Error(src, "calibration face " + m.name + ": a board corner lies outside its UV layout");
@@ -181,7 +185,9 @@ bool sample(const cv::Mat& g, const cv::Point2d& p, double& v) {
 // Where an edge crosses the segment q + u n, |u| <= w, by the area rule: with plateaus L
 // (u < e) and R (u > e) the profile integrates to L (e + w) + R (w - e) for any blur that
 // preserves integrals (the pixel footprint's box filter), whatever the edge's sub-pixel
-// phase. False when the window leaves the image, has no contrast, or the edge is not inside.
+// phase. False when the window leaves the image, has no contrast (the checker's is 20:1; a
+// white square against the white margin, on the outer lattice lines, has none), or the edge
+// is not inside.
 bool edge_offset(const cv::Mat& g, const cv::Point2d& q, const cv::Point2d& n, double w, double& e) {
   constexpr double plateau = 0.75;
   // The trapezoid rule must span exactly [-w, w]: a window a fraction of a step short loses
@@ -203,7 +209,7 @@ bool edge_offset(const cv::Mat& g, const cv::Point2d& q, const cv::Point2d& n, d
   }
   left /= nl;
   right /= nr;
-  if (!(std::abs(left - right) > 1e-3 * (std::abs(left) + std::abs(right)))) return false;
+  if (!(std::abs(left - right) > 0.5 * (std::abs(left) + std::abs(right)))) return false;
   e = (area - w * (left + right)) / (left - right);
   return std::abs(e) <= w - plateau;
 }
@@ -254,7 +260,8 @@ bool fit_grid_line(const cv::Mat& g, const std::vector<cv::Point2d>& along, doub
 // board-wide shifts towards the lamp, docs/calibration.md). The illumination of a planar
 // Lambertian face is smooth in the image, so a quadratic in the image coordinates fitted to
 // the log luminance at every square's centre (one offset for the dark squares' albedo)
-// models it; dividing it out leaves the steps the area rule expects.
+// models it; dividing it out leaves the steps the area rule expects. `c`: the board's whole
+// corner lattice (nc x nr), so its cells are the squares.
 cv::Mat flat_field(const cv::Mat& g, const std::vector<cv::Point2f>& c, int nc, int nr) {
   struct Sample {
     double x, y, log_v;
@@ -266,9 +273,9 @@ cv::Mat flat_field(const cv::Mat& g, const std::vector<cv::Point2f>& c, int nc, 
   cx /= double(c.size());
   cy /= double(c.size());
   const double scale = 1.0 / std::max(1.0, 0.5 * double(cv::norm(c.front() - c.back())));
-  for (int j = 0; j <= nr; ++j)
-    for (int i = 0; i <= nc; ++i) {  // square (i, j): centre at corner-grid (i - 0.5, j - 0.5)
-      const cv::Point2f q = grid_point(c, nc, nr, i - 0.5, j - 0.5);
+  for (int j = 0; j + 1 < nr; ++j)
+    for (int i = 0; i + 1 < nc; ++i) {  // the square between lattice corners (i, j) and (i + 1, j + 1)
+      const cv::Point2f q = grid_point(c, nc, nr, i + 0.5, j + 0.5);
       double sum = 0;
       int n = 0;
       for (int dy = -1; dy <= 1; ++dy)
@@ -298,19 +305,41 @@ cv::Mat flat_field(const cv::Mat& g, const std::vector<cv::Point2f>& c, int nc, 
   return out;
 }
 
-// Refines a detected board's corners (the detector's order: nc per row, nr rows) as the
-// intersections of its grid lines, each fitted to the edge points along its whole length:
-// the image of a planar grid line is straight (pinhole), so every edge pixel between the
-// corners constrains it. Against findChessboardCornersSB's own refinement this took the
-// corner error against the truth from 0.03-0.06 px to 0.016-0.033 px on the default rig at
-// 16 spp (docs/calibration.md). A corner whose lines cannot be fitted keeps the detector's
-// position; a fitted one more than 1 px from it is not trusted (the detector's is kept).
-// Returns how many corners moved.
-int refine_by_grid_lines(const cv::Mat& gray, std::vector<cv::Point2f>& c, int nc, int nr) {
+// The board's whole corner lattice, (nc + 2) x (nr + 2), from the detector's inner corners
+// (nc x nr): the outer ring extrapolated from the nearest cell (a first guess for the grid
+// lines' fit; within a few tenths of a pixel under the rig's perspective).
+std::vector<cv::Point2f> extend_lattice(const std::vector<cv::Point2f>& inner, int nc, int nr) {
+  std::vector<cv::Point2f> out;
+  for (int j = -1; j <= nr; ++j)
+    for (int i = -1; i <= nc; ++i) out.push_back(grid_point(inner, nc, nr, i, j));
+  return out;
+}
+
+enum class CornerSource : char { guess, detector, lines };
+
+// Refines a board's corner lattice (row-major, nc per row, nr rows; the outer ring where the
+// squares meet the white margin included) as the intersections of its grid lines, each
+// fitted to the edge points along its whole length: the image of a planar grid line is
+// straight (pinhole), so every edge pixel between the corners constrains it (the outer lines
+// have edges along their dark squares only). Against findChessboardCornersSB's own
+// refinement this took the corner error against the truth from 0.03-0.06 px to 0.006 px on
+// the default rig (docs/calibration.md); the outer ring widens the target a camera sees by
+// two squares in each direction. A corner whose lines cannot be fitted, or whose fitted
+// position is more than 1 px from the first guess, keeps its previous source: `guess` for
+// the extrapolated outer ring (not to be used), `detector` for the inner corners.
+// `margin_i`, `margin_j`: the white margin's width in lattice spacings along i and j; an
+// outer line's window must stay inside it (beyond is the face's edge).
+std::vector<CornerSource> refine_by_grid_lines(const cv::Mat& gray, std::vector<cv::Point2f>& c, int nc, int nr,
+                                               double margin_i, double margin_j) {
+  std::vector<CornerSource> source(c.size(), CornerSource::detector);
+  for (int j = 0; j < nr; ++j)
+    for (int i = 0; i < nc; ++i)
+      if (i == 0 || j == 0 || i == nc - 1 || j == nr - 1) source[size_t(j) * nc + i] = CornerSource::guess;
   const cv::Mat g = flat_field(gray, c, nc, nr);
   auto at = [&](int i, int j) { return cv::Point2d(c[size_t(j) * nc + i]); };
   // A family of parallel grid lines: line l through corners corner(l, 0 .. n_along - 1).
-  auto fit_family = [&](int n_lines, int n_along, auto corner, std::vector<ImageLine>& lines, std::vector<char>& ok) {
+  auto fit_family = [&](int n_lines, int n_along, double margin, auto corner, std::vector<ImageLine>& lines,
+                        std::vector<char>& ok) {
     lines.resize(n_lines);
     ok.assign(n_lines, 0);
     for (int l = 0; l < n_lines; ++l) {
@@ -321,14 +350,15 @@ int refine_by_grid_lines(const cv::Mat& gray, std::vector<cv::Point2f>& c, int n
         if (l > 0) across = std::min(across, cv::norm(corner(l, k) - corner(l - 1, k)));
         if (l + 1 < n_lines) across = std::min(across, cv::norm(corner(l, k) - corner(l + 1, k)));
       }
+      if (l == 0 || l + 1 == n_lines) across *= std::min(1.0, margin);
       ok[l] = fit_grid_line(g, along, across, lines[l]);
     }
   };
   std::vector<ImageLine> row, col;
   std::vector<char> row_ok, col_ok;
-  fit_family(nr, nc, [&](int j, int i) { return at(i, j); }, row, row_ok);
-  fit_family(nc, nr, [&](int i, int j) { return at(i, j); }, col, col_ok);
-  int moved = 0;
+  fit_family(nr, nc, margin_j, [&](int j, int i) { return at(i, j); }, row, row_ok);
+  fit_family(nc, nr, margin_i, [&](int i, int j) { return at(i, j); }, col, col_ok);
+  std::vector<cv::Point2f> refined = c;
   for (int j = 0; j < nr; ++j)
     for (int i = 0; i < nc; ++i) {
       if (!row_ok[j] || !col_ok[i]) continue;
@@ -339,10 +369,47 @@ int refine_by_grid_lines(const cv::Mat& gray, std::vector<cv::Point2f>& c, int n
       const double s = (b.dir.x * d.y - b.dir.y * d.x) / det;
       const cv::Point2d x = a.point + s * a.dir;
       if (cv::norm(x - at(i, j)) > 1.0) continue;
-      c[size_t(j) * nc + i] = cv::Point2f(float(x.x), float(x.y));
-      ++moved;
+      refined[size_t(j) * nc + i] = cv::Point2f(float(x.x), float(x.y));
+      source[size_t(j) * nc + i] = CornerSource::lines;
     }
-  return moved;
+  // The board is planar, so its lattice is exactly a homography of the ideal grid: the outer
+  // ring must agree with the one the inner corners give, within 3x their own scatter about it
+  // and at least 0.05 px (on the default rig's noise-free renders the outer corners sit
+  // 0.006 px (median), 0.015 px (90th percentile) from it; an outer line pulled by the face's
+  // edge sat 0.5 px off before its window was kept inside the margin).
+  std::vector<cv::Point2f> ideal, seen;
+  for (int j = 1; j + 1 < nr; ++j)
+    for (int i = 1; i + 1 < nc; ++i)
+      if (source[size_t(j) * nc + i] == CornerSource::lines) {
+        ideal.emplace_back(float(i), float(j));
+        seen.push_back(refined[size_t(j) * nc + i]);
+      }
+  if (ideal.size() >= 8) {
+    const cv::Mat H = cv::findHomography(ideal, seen, 0);
+    double tolerance = 1e300;
+    if (!H.empty()) {
+      std::vector<cv::Point2f> fitted;
+      cv::perspectiveTransform(ideal, fitted, H);
+      double se = 0;
+      for (size_t k = 0; k < fitted.size(); ++k) se += std::pow(cv::norm(fitted[k] - seen[k]), 2);
+      tolerance = std::max(0.05, 3 * std::sqrt(se / double(fitted.size())));
+    }
+    for (int j = 0; j < nr; ++j)
+      for (int i = 0; i < nc; ++i) {
+        const size_t k = size_t(j) * nc + i;
+        if (source[k] != CornerSource::lines || !(i == 0 || j == 0 || i == nc - 1 || j == nr - 1)) continue;
+        std::vector<cv::Point2f> p{{float(i), float(j)}}, q;
+        if (!H.empty()) cv::perspectiveTransform(p, q, H);
+        const double off = H.empty() ? 1e300 : cv::norm(q[0] - refined[k]);
+        if (off > tolerance) source[k] = CornerSource::guess;
+      }
+  } else {
+    for (int j = 0; j < nr; ++j)
+      for (int i = 0; i < nc; ++i)
+        if (i == 0 || j == 0 || i == nc - 1 || j == nr - 1) source[size_t(j) * nc + i] = CornerSource::guess;
+  }
+  c = std::move(refined);
+  return source;
 }
 
 // The smallest distance between neighbouring corners of a detected board (pixels).
@@ -362,10 +429,13 @@ double min_corner_spacing(const std::vector<cv::Point2f>& c, int nc, int nr) {
 // effect); they are used only when a camera has too few corners without them.
 constexpr double kMinSquarePx = 6.0;
 
+// One board in one image: its corners found, each with its index in the board's lattice
+// (Board::corners).
 struct Observation {
   int board;
   double angle;
   std::vector<cv::Point2f> image;
+  std::vector<int> lattice_index;
   bool ambiguous;
   bool foreshortened = false;
 };
@@ -406,10 +476,18 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
           continue;
         if (!is_whole_board(g, corners, boards[b].cols, boards[b].rows)) continue;
         const int nc = boards[b].cols - 1, nr = boards[b].rows - 1;
-        refine_by_grid_lines(gray, corners, nc, nr);
         const bool foreshortened = min_corner_spacing(corners, nc, nr) < kMinSquarePx;
-        bool known = orient(corners, g, boards[b].cols, boards[b].rows, boards[b].half_turn_symmetric);
-        obs.push_back({int(b), angle, corners, !known, foreshortened});
+        const bool known = orient(corners, g, boards[b].cols, boards[b].rows, boards[b].half_turn_symmetric);
+        std::vector<cv::Point2f> lattice = extend_lattice(corners, nc, nr);
+        const std::vector<CornerSource> source =
+            refine_by_grid_lines(gray, lattice, nc + 2, nr + 2, boards[b].margin_u, boards[b].margin_v);
+        Observation o{int(b), angle, {}, {}, !known, foreshortened};
+        for (size_t k = 0; k < lattice.size(); ++k)
+          if (source[k] != CornerSource::guess) {
+            o.image.push_back(lattice[k]);
+            o.lattice_index.push_back(int(k));
+          }
+        obs.push_back(std::move(o));
         any = true;
       }
       cc.images_used += any;
@@ -421,20 +499,21 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       if (int(sharp_points) >= min_points)
         std::erase_if(obs, [](const Observation& o) { return o.foreshortened; });
     }
-    auto object_points = [&](const Observation& o) {
+    // The lattice seen after a half turn: index k becomes n - 1 - k (row-major order reversed).
+    auto half_turn = [&](const Observation& o, int k) { return int(boards[o.board].corners.size()) - 1 - k; };
+    auto object_points = [&](const Observation& o, bool reversed = false) {
       std::vector<cv::Point3d> pts;
-      for (const Vec3& p : boards[o.board].corners) {
-        Vec3 q = rotate_y(p, o.angle);  // turntable frame at `angle` -> lab frame
+      for (int k : o.lattice_index) {
+        Vec3 q = rotate_y(boards[o.board].corners[size_t(reversed ? half_turn(o, k) : k)], o.angle);  // -> lab frame
         pts.push_back({q.x, q.y, q.z});
       }
       return pts;
     };
     auto board_rms = [&](const Observation& o, const cv::Vec3d& r, const cv::Vec3d& t, bool reversed) {
       std::vector<cv::Point2d> proj;
-      cv::projectPoints(object_points(o), r, t, Kcv, cv::noArray(), proj);
+      cv::projectPoints(object_points(o, reversed), r, t, Kcv, cv::noArray(), proj);
       double se = 0;
-      for (size_t k = 0; k < proj.size(); ++k)
-        se += std::pow(cv::norm(cv::Point2d(o.image[reversed ? o.image.size() - 1 - k : k]) - proj[k]), 2);
+      for (size_t k = 0; k < proj.size(); ++k) se += std::pow(cv::norm(cv::Point2d(o.image[k]) - proj[k]), 2);
       return std::sqrt(se / double(proj.size()));
     };
     // A board that agrees with a pose reprojects within this (clean corners: 0.01-0.05 px).
@@ -484,7 +563,8 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
           ++rejected;
           continue;
         }
-        if (rev < fwd) std::reverse(o.image.begin(), o.image.end());
+        if (rev < fwd)
+          for (int& k : o.lattice_index) k = half_turn(o, k);
         o.ambiguous = false;
         auto P = object_points(o);
         X.insert(X.end(), P.begin(), P.end());
