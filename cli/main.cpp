@@ -264,7 +264,8 @@ int main(int argc, char** argv) {
                     c.boards_rejected, c.points, c.reprojection_rms_px, c.corner_error_true_px, c.rotation_error_deg,
                     c.translation_error_mm, c.center_error_mm);
       }
-      std::printf("calibrate: %s in %.2f s\n", r.path.c_str(), r.seconds);
+      std::printf("calibrate: %s in %.2f s (thread time: detector %.2f s, grid lines %.2f s, poses %.2f s)\n",
+                  r.path.c_str(), r.seconds, r.seconds_detect, r.seconds_refine, r.seconds_pose);
       if (failed) {
         std::fprintf(stderr, "cider: error: %d camera(s) could not be calibrated (see above)\n", failed);
         return 1;

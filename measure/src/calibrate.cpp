@@ -224,16 +224,23 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       bool any = false;
       for (size_t b = 0; b < boards.size(); ++b) {
         std::vector<cv::Point2f> corners;
-        if (!cv::findChessboardCornersSB(g, cv::Size(boards[b].cols - 1, boards[b].rows - 1), corners,
-                                         cv::CALIB_CB_EXHAUSTIVE | cv::CALIB_CB_ACCURACY))
-          continue;
+        const auto t_detect = std::chrono::steady_clock::now();
+        // Without CALIB_CB_ACCURACY (its upsampled sub-pixel pass): the grid lines replace the
+        // detector's positions, and it took half the time (11 -> 5 s on the default rig) for the
+        // same accuracy. CALIB_CB_EXHAUSTIVE finds the foreshortened boards.
+        const bool found = cv::findChessboardCornersSB(g, cv::Size(boards[b].cols - 1, boards[b].rows - 1), corners,
+                                                       cv::CALIB_CB_EXHAUSTIVE);
+        cc.seconds_detect += seconds_since(t_detect);
+        if (!found) continue;
         if (!is_whole_board(g, corners, boards[b].cols, boards[b].rows)) continue;
         const int nc = boards[b].cols - 1, nr = boards[b].rows - 1;
         const bool foreshortened = min_corner_spacing(corners, nc, nr) < kMinSquarePx;
         const bool known = orient(corners, g, boards[b].cols, boards[b].rows, boards[b].half_turn_symmetric);
+        const auto t_refine = std::chrono::steady_clock::now();
         std::vector<cv::Point2f> lattice = extend_lattice(corners, nc, nr);
         const std::vector<CornerSource> source =
             refine_by_grid_lines(gray, lattice, nc + 2, nr + 2, boards[b].margin_u, boards[b].margin_v);
+        cc.seconds_refine += seconds_since(t_refine);
         Observation o{int(b), angle, {}, {}, !known, foreshortened};
         for (size_t k = 0; k < lattice.size(); ++k)
           if (source[k] != CornerSource::guess) {
@@ -245,6 +252,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       }
       cc.images_used += any;
     }
+    const auto t_pose = std::chrono::steady_clock::now();
     {
       size_t sharp_points = 0;
       for (const Observation& o : obs)
@@ -329,6 +337,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       cv::solvePnPRefineLM(X, x, Kcv, cv::noArray(), rvec, tvec,
                            cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 200, 1e-12));
     }
+    cc.seconds_pose = seconds_since(t_pose);
     if (int(X.size()) < min_points) {
       cc.problem = "camera " + std::to_string(cam) + ": only " + std::to_string(X.size()) +
                    " corners of boards that agree on one pose (need " + std::to_string(min_points) + "; " +
@@ -395,12 +404,21 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     views.push_back(ve);
   }
   report.seconds = seconds_since(t0);
+  for (const CameraCalibration& c : report.cameras) {
+    report.seconds_detect += c.seconds_detect;
+    report.seconds_refine += c.seconds_refine;
+    report.seconds_pose += c.seconds_pose;
+  }
   report.path = (fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string();
   json outj = {{"format", "cider-cameras"}, {"format_version", 1},
-               {"method", "findChessboardCornersSB (exhaustive, accuracy) per face board; solvePnP on orientable boards; "
-                          "half-turn-symmetric boards oriented by that pose; solvePnPRefineLM over all turntable angles"},
+               {"method", "findChessboardCornersSB (exhaustive) per face board; corners refined as intersections of grid "
+                          "lines fitted to area-rule edge points (flat-fielded; outer ring against the margin "
+                          "included); solvePnP on orientable boards; half-turn-symmetric boards oriented by that pose; "
+                          "solvePnPRefineLM over all turntable angles"},
                {"conventions", "OpenCV poses; lab frame = turntable frame at angle 0"},
-               {"cameras", cams}, {"views", views}, {"seconds", report.seconds}};
+               {"cameras", cams}, {"views", views}, {"seconds", report.seconds},
+               {"thread_seconds", {{"detector", report.seconds_detect}, {"grid_lines", report.seconds_refine},
+                                   {"poses", report.seconds_pose}}}};
   write_file_atomic(report.path, outj.dump(2) + "\n");
   return report;
 }

@@ -31,11 +31,15 @@ struct CameraCalibration {
   // distance |C_est - C_true|, larger, as a sideways centre shift traded against a rotation
   // (the camera swinging about the target) barely changes the images.
   double rotation_error_deg = 0, translation_error_mm = 0, center_error_mm = 0;
+  double seconds_detect = 0, seconds_refine = 0, seconds_pose = 0;  // this camera's stages
 };
 
 struct CalibrationReport {
   std::vector<CameraCalibration> cameras;
-  double seconds = 0;
+  double seconds = 0;  // wall time
+  // Thread time of the stages, summed over the cameras: findChessboardCornersSB, the
+  // grid-line refinement (flat field, edge points, lines, outer ring), consensus and poses.
+  double seconds_detect = 0, seconds_refine = 0, seconds_pose = 0;
   std::string path;  // cameras_estimated.json
 };
 
