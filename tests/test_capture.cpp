@@ -165,3 +165,27 @@ TEST(Capture, TruncatedImageGivesAClearError) {
   EXPECT_THROW(read_exr((dir / "missing.exr").string()), Error);
   EXPECT_THROW(load_manifest(dir.string()), Error);  // no manifest: not a capture
 }
+
+// The capture's identity covers the calibration cube by content, not only by the name the rig
+// gives it: before session 5 a changed cube kept the old calibration images on resume.
+TEST(Capture, IdentityCoversTheCalibrationCubesContent) {
+  fs::path dir = test::temp_dir("identity");
+  for (const char* f : {"rig_default.json", "calibration_cube.gltf", "calibration_cube.bin"})
+    fs::copy_file(fs::path("scenes") / f, dir / f, fs::copy_options::overwrite_existing);
+  const std::string before = capture_config_hash("scenes/figurine.gltf", Rig::load((dir / "rig_default.json").string()));
+  EXPECT_EQ(before, capture_config_hash("scenes/figurine.gltf", Rig::load((dir / "rig_default.json").string())));
+  {
+    std::fstream bin(dir / "calibration_cube.bin", std::ios::in | std::ios::out | std::ios::binary);
+    const char first = char(bin.get());
+    bin.seekp(0);
+    bin.put(char(first ^ 1));  // the first vertex moves
+  }
+  EXPECT_NE(before, capture_config_hash("scenes/figurine.gltf", Rig::load((dir / "rig_default.json").string())));
+  fs::remove(dir / "calibration_cube.bin");
+  try {
+    capture_config_hash("scenes/figurine.gltf", Rig::load((dir / "rig_default.json").string()));
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("calibration_cube.bin"), std::string::npos) << e.what();
+  }
+}

@@ -283,9 +283,18 @@ nlohmann::json load_manifest(const std::string& capture_dir) {
 }
 
 std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
-  uint64_t h = hash_bytes(read_file(scene_path));
-  const fs::path dir = fs::path(scene_path).parent_path();
-  for (const std::string& uri : scene_uris(scene_path)) h = hash_bytes(read_file((dir / uri).string()), h);
+  // A scene's glTF and every file it references, by content.
+  auto hash_scene = [](const std::string& path, uint64_t h) {
+    h = hash_bytes(read_file(path), h);
+    const fs::path dir = fs::path(path).parent_path();
+    for (const std::string& uri : scene_uris(path)) h = hash_bytes(read_file((dir / uri).string()), h);
+    return h;
+  };
+  uint64_t h = hash_scene(scene_path, 0);
+  // The calibration cube by content too (the rig names it by path only): before session 5 a
+  // changed cube kept the old calibration images on resume.
+  if (!rig.calibration_scene.empty())
+    h = hash_scene((fs::path(rig.source).parent_path() / rig.calibration_scene).string(), h);
   return hex16(hash_bytes(rig.to_json().dump(), h));
 }
 

@@ -47,7 +47,8 @@ std::vector<ChartPatch> chart_patches(const Rig& rig, int camera);
 CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt);
 
 // A capture's identity (manifest config_hash): the bytes of the scene and of every buffer
-// and image it references, and the rig as used. Throws cider::Error naming a missing file.
+// and image it references, the same for the rig's calibration cube, and the rig as used.
+// Throws cider::Error naming a missing file.
 std::string capture_config_hash(const std::string& scene_path, const Rig& rig);
 
 // Reads and checks a manifest (format, version); throws cider::Error naming the file.
