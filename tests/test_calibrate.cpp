@@ -115,3 +115,33 @@ TEST(Calibrate, ACameraThatDoesNotSeeTheTargetFailsClearly) {
     }
   }
 }
+
+// Bad calibration images are clear errors naming the image: missing, NaN pixels.
+TEST(Calibrate, MissingOrNaNCalibrationImageIsAClearError) {
+  fs::path dir = test::temp_dir("calib_bad");
+  Rig rig = Rig::load("scenes/rig_default.json");
+  rig.camera_elevations = {35.0 * M_PI / 180};  // one camera, one angle: the check comes first
+  rig.calibration_turntable_angles = {0.0};
+  rig.held_out.clear();
+  CaptureOptions o;
+  o.out_dir = (dir / "capture").string();
+  o.progress = false;
+  o.only_views = {0};
+  render_capture("scenes/figurine.gltf", rig, o);
+  const fs::path image = fs::path(o.out_dir) / "calibration" / "t00_c00.exr";
+  ExrImage img = read_exr(image.string());
+  auto expect_error = [&](const std::string& what) {
+    try {
+      calibrate_capture(o.out_dir);
+      FAIL() << "expected an error about " << what;
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("t00_c00.exr"), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find(what), std::string::npos) << e.what();
+    }
+  };
+  img.pixels[(size_t(7) * img.width + 11) * img.channels.size()] = std::nanf("");
+  write_exr(image.string(), img.width, img.height, img.channels, img.pixels);
+  expect_error("NaN or Inf at pixel (11, 7)");
+  fs::remove(image);
+  expect_error("t00_c00.exr");
+}

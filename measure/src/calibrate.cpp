@@ -83,15 +83,19 @@ std::vector<Board> boards_of(const Scene& cube, const std::string& src) {
   return out;
 }
 
-// Luminance as doubles (unquantised: what the grid-line fit reads).
-cv::Mat to_gray(const ExrImage& img) {
+// Luminance as doubles (unquantised: what the grid-line fit reads). `path` names the image
+// in errors: no R, G, B channels, or a NaN / Inf pixel.
+cv::Mat to_gray(const ExrImage& img, const std::string& path) {
   const int nc = int(img.channels.size()), R = img.channel("R"), G = img.channel("G"), B = img.channel("B");
+  if (R < 0 || G < 0 || B < 0) throw Error(path, "has no R, G and B channels");
   cv::Mat g(img.height, img.width, CV_64FC1);
   for (int r = 0; r < img.height; ++r)
     for (int c = 0; c < img.width; ++c) {
       const size_t p = size_t(r) * img.width + c;
-      g.at<double>(r, c) =
+      const double v =
           0.2126 * img.pixels[p * nc + R] + 0.7152 * img.pixels[p * nc + G] + 0.0722 * img.pixels[p * nc + B];
+      if (!std::isfinite(v)) throw Error(path, "NaN or Inf at pixel (" + std::to_string(c) + ", " + std::to_string(r) + ")");
+      g.at<double>(r, c) = v;
     }
   return g;
 }
@@ -219,7 +223,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
       std::string path = (fs::path(capture_dir) / im.at("image").get<std::string>()).string();
       ExrImage img = read_exr(path);
       if (img.width != K.width || img.height != K.height) throw Error(path, "size does not match the rig's intrinsics");
-      const cv::Mat gray = to_gray(img), g = to_gray8(gray);
+      const cv::Mat gray = to_gray(img, path), g = to_gray8(gray);
       double angle = im.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
       bool any = false;
       for (size_t b = 0; b < boards.size(); ++b) {
