@@ -189,3 +189,17 @@ TEST(Capture, IdentityCoversTheCalibrationCubesContent) {
     EXPECT_NE(std::string(e.what()).find("calibration_cube.bin"), std::string::npos) << e.what();
   }
 }
+
+// A rig changed in code is checked before anything is written: the manifest must read back.
+TEST(Capture, AnInconsistentRigIsRefusedBeforeRendering) {
+  fs::path dir = test::temp_dir("bad_rig");
+  Rig rig = tiny_rig();
+  rig.camera_elevations.pop_back();  // the held-out rule names camera 1, which is gone
+  try {
+    render_capture("scenes/figurine.gltf", rig, options(dir));
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("held_out[0].camera"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(dir / "manifest.json"));
+}

@@ -144,13 +144,15 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     h_cal = hash_bytes("calibrate " + std::to_string(kMinCorners), h_render);
     stage("calibrate", "calibrate " + capture, h_cal, fs::path(capture) / "calibration" / "cameras_estimated.json", [&] {
       CalibrationReport r = calibrate_capture(capture, kMinCorners);
-      double worst_rot = 0, worst_mm = 0;
+      double worst_rot = 0, worst_mm = 0, worst_centre = 0;
       for (const auto& c : r.cameras) {
         if (!c.ok) throw Error(capture, "camera " + std::to_string(c.camera) + " could not be calibrated: " + c.problem);
         worst_rot = std::max(worst_rot, c.rotation_error_deg);
         worst_mm = std::max(worst_mm, c.translation_error_mm);
+        worst_centre = std::max(worst_centre, c.center_error_mm);
       }
-      return "worst camera " + cider::fmt(worst_rot) + " deg, " + cider::fmt(worst_mm) + " mm";
+      return "worst camera " + cider::fmt(worst_rot) + " deg, translation " + cider::fmt(worst_mm) + " mm, centre " +
+             cider::fmt(worst_centre) + " mm";
     });
   }
 

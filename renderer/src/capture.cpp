@@ -305,6 +305,9 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   fs::path manifest_path = out / "manifest.json";
   sum.manifest_path = manifest_path.string();
 
+  // A rig changed in code is checked as a rig file would be: the manifest must read back
+  // (a held-out rule naming a camera the rig no longer has was written, then refused on load).
+  Rig::from_json(rig.to_json(), rig.source.empty() ? "the rig" : rig.source);
   std::unique_ptr<Scene> scene = Scene::load_gltf(scene_path);
   sum.seconds_load = seconds_since(t_start);
 
