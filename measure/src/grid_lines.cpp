@@ -75,9 +75,10 @@ bool sample(const cv::Mat& g, const cv::Point2d& p, double& v) {
 bool edge_offset(const cv::Mat& g, const cv::Point2d& q, const cv::Point2d& n, double w, double& e) {
   constexpr double plateau = 0.75;
   // The trapezoid rule must span exactly [-w, w]: a window a fraction of a step short loses
-  // that much of one plateau's area, which moves the edge by up to ~0.1 px towards the dark
-  // side when the dark side is the short one (measured on the foreshortened boards, where
-  // w < 3 px is not a multiple of the step).
+  // that much of one plateau's area, which moves the edge by about that fraction (up to
+  // ~0.1 px) towards the short side when that side is the light one, and hardly at all when
+  // it is the dark one, so a grid line's segments alternated (measured on the foreshortened
+  // boards, where w < 3 px is not a multiple of the step).
   const int steps = int(std::ceil(2 * w / 0.125));
   const double du = 2 * w / steps;
   double area = 0, left = 0, right = 0, prev = 0;
@@ -99,7 +100,7 @@ bool edge_offset(const cv::Mat& g, const cv::Point2d& q, const cv::Point2d& n, d
 }
 
 // The board's luminance divided by its illumination. The area rule assumes flat plateaus;
-// the lamp's irradiance (cos / d^2) instead varies across a face, by up to ~0.2% per pixel
+// the lamp's irradiance (cos / d^2) instead varies across a face, by up to ~0.5% per pixel
 // on oblique faces, and a plateau gradient g (relative, per pixel, across the edge) moves
 // the area rule's edge by g (w^2/2 - 0.375 w) ~ 3.4 g px towards the brighter side: every
 // grid line of a face shifts the same way (measured before this correction: 0.004-0.03 px

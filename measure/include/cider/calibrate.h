@@ -1,7 +1,9 @@
 #pragma once
 // Calibration (paper, section 3.3): every camera's extrinsics from the capture's calibration
 // session alone (the checker cube on the turntable at known angles, intrinsics known):
-// subpixel chessboard corners (OpenCV findChessboardCornersSB), correspondences to the cube
+// chessboards found by OpenCV's findChessboardCornersSB, their corners (and the outer ring
+// against each face's margin) refined to ~0.006 px as intersections of fitted grid lines
+// (measure/src/grid_lines.h; docs/calibration.md), correspondences to the cube
 // model (each face has its own board size; orientation from the board's handedness and
 // square colours, and for boards symmetric under a half turn from the pose of the other
 // faces), PnP, and a joint Levenberg-Marquardt refinement over all turntable angles (one
