@@ -133,7 +133,9 @@ int main(int argc, char** argv) {
   resample->add_option("--min-cos", rso.min_cos, "drop samples with cos(theta_i) or cos(theta_r) below this")->capture_default_str();
   resample->add_option("--saturation", rso.saturation, "drop samples with a pixel value >= this (0: the rig's full well, if any)")->capture_default_str();
   resample->add_option("--normal-noise", rso.normal_noise_deg, "perturb the normals the resampler uses, degrees (study axis)")->capture_default_str();
-  resample->add_option("--seed", rso.seed, "seed of the normal noise")->capture_default_str();
+  resample->add_option("--camera-error-deg", rso.camera_error_deg, "turn every camera by exactly this angle, degrees (calibration-error study axis)")->capture_default_str();
+  resample->add_option("--camera-error-mm", rso.camera_error_mm, "move every camera centre by exactly this distance, mm (calibration-error study axis)")->capture_default_str();
+  resample->add_option("--seed", rso.seed, "seed of the normal noise and the camera error directions")->capture_default_str();
   resample->add_flag("--include-held-out", rso.include_held_out, "also sample the held-out captures");
   resample->add_option("--max-samples", rso.max_samples, "keep at most this many samples per texel (a deterministic subset; 0 = all)")->capture_default_str();
   resample->add_flag("--true-radiance", rso.true_radiance, "with LDR brackets: resample the true radiance (images/) instead of the calibrated hdr/");
@@ -168,6 +170,8 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"true", "estimated"}));
   run->add_option("--atlas", po.atlas, "texels per UV unit along u and v")->capture_default_str();
   run->add_option("--normal-noise", po.normal_noise_deg, "perturb the resampler's normals by this angular noise, degrees")->capture_default_str();
+  run->add_option("--camera-error-deg", po.camera_error_deg, "turn every camera the resampler uses by exactly this angle, degrees")->capture_default_str();
+  run->add_option("--camera-error-mm", po.camera_error_mm, "move every camera centre the resampler uses by exactly this distance, mm")->capture_default_str();
   run->add_option("--noise-gain", po.noise_gain, "sensor noise on, with this gain in electrons per unit radiance (0 = off)")->capture_default_str();
   run->add_option("--max-samples", po.max_samples, "keep at most this many samples per texel (0 = all)");
   run->add_option("--ldr", po.ldr_bits, "LDR sensor on: 8- or 12-bit brackets through the rig's response curve and colour gains, calibrated back to HDR (docs/sensor.md)");

@@ -211,16 +211,18 @@ def sweep_plots(sweep, outdir):
     methods = sorted({r["method"] for r in rows})
     for axis, label in (("relative_noise_at_white", "relative sensor noise at white"),
                         ("normal_noise_deg", "normal noise (deg)"),
+                        ("camera_error_deg", "camera pose error (deg)"),
+                        ("camera_error_mm", "camera centre error (mm)"),
                         ("atlas", "texels per UV unit"),
                         ("max_generations", "DE generation budget")):
-        if len({r[axis] for r in rows}) < 2:
+        if len({r.get(axis, 0) for r in rows}) < 2:  # sweeps before session 5 lack the camera axes
             continue
         fig, ax = plt.subplots(1, 2, figsize=(11, 4))
         for m in methods:
             pts = {}
             for r in rows:
                 if r["method"] == m:
-                    pts.setdefault(r[axis], []).append(r)
+                    pts.setdefault(r.get(axis, 0), []).append(r)
             xs = sorted(pts)
             err = [np.median([q["brdf_relative_rmse_observed"] or np.nan for q in pts[x]]) for x in xs]
             ps = [np.median([q["psnr_heldout_db"] or np.nan for q in pts[x]]) for x in xs]

@@ -425,6 +425,40 @@ TEST(Sweep, RunsTheGridSharesStagesAndResumes) {
   }
 }
 
+// The calibration-error axis: one render, one samples file per camera error, and a pose
+// error lowers the PSNR (the samples are misregistered; the evaluation renders with the
+// true cameras).
+TEST(Sweep, CameraErrorAxisSharesTheRenderAndCostsPsnr) {
+  const fs::path dir = test::temp_dir("sweep_camera");
+  const json cfg = {{"name", "tiny camera error"},
+                    {"scene", tiny().scene},
+                    {"rig", tiny().rig},
+                    {"base", {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}}},
+                    {"grid", {{"camera_error_deg", {0, 0.5}}, {"camera_error_mm", {0, 2}}, {"methods", {"lm"}}}}};
+  const std::string cfg_path = (dir / "sweep.json").string();
+  std::ofstream(cfg_path) << cfg.dump(2);
+  SweepOptions so;
+  so.out_dir = (dir / "out").string();
+  so.plots = false;
+  so.progress = false;
+  const json r = run_sweep(cfg_path, so);
+  ASSERT_EQ(r["rows"].size(), 4u);
+  int renders = 0, samples = 0;
+  for (const auto& e : fs::directory_iterator(dir / "out" / "renders")) renders += e.is_directory();
+  for (const auto& e : fs::directory_iterator(dir / "out" / "samples")) samples += e.is_directory();
+  EXPECT_EQ(renders, 1);
+  EXPECT_EQ(samples, 4);
+  auto psnr = [&](double deg, double mm) {
+    for (const json& row : r["rows"])
+      if (row["camera_error_deg"].get<double>() == deg && row["camera_error_mm"].get<double>() == mm)
+        return row["psnr_train_db"].get<double>();
+    return std::nan("");
+  };
+  EXPECT_LT(psnr(0.5, 0), psnr(0, 0));
+  EXPECT_LT(psnr(0, 2), psnr(0, 0));
+  EXPECT_LT(psnr(0.5, 2), psnr(0, 0));
+}
+
 // The samples-per-texel axis: at most N samples per texel, a subset that nests as N grows.
 TEST(Pipeline, MaxSamplesPerTexelKeepsANestedSubset) {
   const fs::path dir = test::temp_dir("max_samples");

@@ -2,6 +2,7 @@
 // away from a camera or lie in a lamp's shadow get no sample; bad captures give clear errors.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -86,24 +87,16 @@ bool plate_blocks(const Vec3& p, const Vec3& L) {
 
 }  // namespace
 
-TEST(Resample, ReflectanceEqualsTheTrueBrdf) {
-  const Fixture& fx = fixture();
-  std::string out = (fx.dir / "samples.bin").string();
-  ResampleOptions o;
-  o.progress = false;
-  o.texels.atlas_resolution = 48;
-  o.min_cos = 0.35;  // a stated, stricter grazing threshold than the default 0.1
-  ResampleSummary sum = resample_capture(fx.capture, out, o);
-  fit::SamplesFile f = fit::read_samples(out);
-  auto scene = Scene::load_gltf(fx.scene);
-  ASSERT_GT(sum.samples, 2000u);
+// Relative errors of every sample's reflectance against the true BRDF at its directions, on
+// the ball away from its UV poles (there a pixel's footprint spans the whole polar fan of
+// triangles, whose interpolated normals differ, so the pixel averages other normals).
+std::vector<double> reflectance_errors(const std::string& samples_path, double* worst_out = nullptr) {
+  fit::SamplesFile f = fit::read_samples(samples_path);
+  auto scene = Scene::load_gltf(fixture().scene);
   double worst = 0;
-  size_t n = 0, within = 0;
   std::vector<double> errors;
   for (size_t i = 0; i < f.texels.size(); ++i) {
     const fit::TexelRecord& t = f.texels[i];
-    // The ball only, away from its UV poles: there a pixel's footprint spans the whole polar
-    // fan of triangles, whose interpolated normals differ, so the pixel averages other normals.
     if (t.surface_id != 0 || t.uv[1] < 0.1 || t.uv[1] > 0.9) continue;
     const MaterialField& m = scene->materials()[scene->meshes()[0].material];
     Lafortune brdf = m.at({t.uv[0], t.uv[1]});
@@ -114,23 +107,107 @@ TEST(Resample, ReflectanceEqualsTheTrueBrdf) {
       for (int c = 0; c < 3; ++c) {
         double rel = std::abs(s.rgb[c] - truth[c]) / truth[c];
         worst = std::max(worst, rel);
-        within += rel < 0.01;
         errors.push_back(rel);
         if (std::getenv("CIDER_VERBOSE") && rel >= 0.01 && c == 0)
           std::printf("texel %llu uv %.3f %.3f wi.z %.3f wo.z %.3f rel %.4f meas %.5f true %.5f\n", (unsigned long long)t.id,
                       t.uv[0], t.uv[1], wi.z, wo.z, rel, s.rgb[c], truth[c]);
-        ++n;
       }
     }
   }
+  if (worst_out) *worst_out = worst;
+  return errors;
+}
+
+double median(std::vector<double> v) {
+  std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+  return v[v.size() / 2];
+}
+
+TEST(Resample, ReflectanceEqualsTheTrueBrdf) {
+  const Fixture& fx = fixture();
+  std::string out = (fx.dir / "samples.bin").string();
+  ResampleOptions o;
+  o.progress = false;
+  o.texels.atlas_resolution = 48;
+  o.min_cos = 0.35;  // a stated, stricter grazing threshold than the default 0.1
+  ResampleSummary sum = resample_capture(fx.capture, out, o);
+  ASSERT_GT(sum.samples, 2000u);
+  double worst = 0;
+  const std::vector<double> errors = reflectance_errors(out, &worst);
+  const size_t n = errors.size();
+  const size_t within = size_t(std::count_if(errors.begin(), errors.end(), [](double e) { return e < 0.01; }));
   ASSERT_GT(n, 6000u);
   RecordProperty("worst_relative_error", std::to_string(worst));
   // A pixel is the average over its footprint, the texel one point of it: the two differ
   // where the BRDF or the irradiance is not linear across the footprint (grazing angles,
   // an occluder's corner inside the footprint). With cos >= 0.35 that is rare.
   EXPECT_GE(double(within), 0.995 * n) << "worst " << worst;
-  std::nth_element(errors.begin(), errors.begin() + errors.size() / 2, errors.end());
-  EXPECT_LT(errors[errors.size() / 2], 1e-3);
+  EXPECT_LT(median(errors), 1e-3);
+}
+
+// The calibration-error axis: every view of one rig camera gets the same pose error, of
+// exactly the stated size, in the lab frame (a miscalibrated camera on the arc), drawn from
+// the seed.
+TEST(Resample, PerturbedCamerasHaveExactlyTheStatedError) {
+  const Rig rig = test_rig();
+  const double deg = 0.05, mm = 0.3;
+  for (int c = 0; c < 2; ++c) {
+    std::vector<PinholeCamera> lab_poses;
+    for (double a : rig.turntable_angles) {
+      const PinholeCamera truth = rig.camera_at(a, c);
+      const PinholeCamera p = perturb_camera(truth, c, deg, mm, 11);
+      const glm::dmat3 dR = p.R * glm::transpose(truth.R);
+      const double angle = std::acos(std::clamp((dR[0][0] + dR[1][1] + dR[2][2] - 1) / 2, -1.0, 1.0)) * 180 / test::kPi;
+      EXPECT_NEAR(angle, deg, 1e-6) << "camera " << c;
+      EXPECT_NEAR(glm::length(p.center() - truth.center()) * 1e3, mm, 1e-9) << "camera " << c;
+      // Back to the lab frame (x_world = R_y(a)^T x_lab): the same pose for every view.
+      const glm::dmat3 Ry(glm::dvec3(std::cos(a), 0, -std::sin(a)), glm::dvec3(0, 1, 0), glm::dvec3(std::sin(a), 0, std::cos(a)));
+      PinholeCamera lab = p;
+      lab.R = p.R * glm::transpose(Ry);
+      lab_poses.push_back(lab);
+      const PinholeCamera again = perturb_camera(truth, c, deg, mm, 11);
+      EXPECT_EQ(again.R, p.R);
+      EXPECT_EQ(again.t, p.t);
+    }
+    for (size_t k = 1; k < lab_poses.size(); ++k) {
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) EXPECT_NEAR(lab_poses[k].R[i][j], lab_poses[0].R[i][j], 1e-12);
+      for (int i = 0; i < 3; ++i) EXPECT_NEAR(lab_poses[k].t[i], lab_poses[0].t[i], 1e-12);
+    }
+  }
+  // Other cameras and other seeds: other directions.
+  const PinholeCamera t0 = rig.camera_at(0, 0);
+  EXPECT_NE(perturb_camera(t0, 0, deg, mm, 11).t, perturb_camera(t0, 1, deg, mm, 11).t);
+  EXPECT_NE(perturb_camera(t0, 0, deg, mm, 11).t, perturb_camera(t0, 0, deg, mm, 12).t);
+}
+
+// What a pose error costs the samples, on the noise-free capture (1400 px focal length at
+// 0.5 m): the reflectance error against the truth grows with the error. Measured: median
+// 0.0004 (none), 0.0097 (0.02 deg + 0.1 mm), 0.097 (0.2 deg + 1 mm).
+TEST(Resample, CameraErrorDegradesTheSamples) {
+  const Fixture& fx = fixture();
+  std::vector<double> medians;
+  for (double scale : {0.0, 0.1, 1.0}) {
+    ResampleOptions o;
+    o.progress = false;
+    o.texels.atlas_resolution = 48;
+    o.min_cos = 0.35;
+    o.camera_error_deg = 0.2 * scale;
+    o.camera_error_mm = 1.0 * scale;
+    const std::string out = (fx.dir / ("samples_camerr_" + std::to_string(scale) + ".bin")).string();
+    resample_capture(fx.capture, out, o);
+    medians.push_back(median(reflectance_errors(out)));
+    EXPECT_EQ(fit::read_samples(out).header.at("camera_error").at("deg").get<double>(), o.camera_error_deg);
+  }
+  RecordProperty("median_relative_errors", std::to_string(medians[0]) + " " + std::to_string(medians[1]) + " " +
+                                               std::to_string(medians[2]));
+  EXPECT_LT(medians[0], 1e-3);
+  EXPECT_GT(medians[1], 3 * medians[0]);
+  EXPECT_GT(medians[2], 3 * medians[1]);
+  ResampleOptions bad;
+  bad.progress = false;
+  bad.camera_error_deg = -1;
+  EXPECT_THROW(resample_capture(fx.capture, (fx.dir / "bad.bin").string(), bad), Error);
 }
 
 TEST(Resample, NoSampleFacingAwayOrInShadow) {

@@ -179,6 +179,8 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   ro.cameras = o.cameras;
   ro.texels.atlas_resolution = o.atlas;
   ro.normal_noise_deg = o.normal_noise_deg;
+  ro.camera_error_deg = o.camera_error_deg;
+  ro.camera_error_mm = o.camera_error_mm;
   ro.max_samples = o.max_samples;
   ro.progress = o.progress;
   const std::string samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;

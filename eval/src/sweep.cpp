@@ -60,8 +60,8 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const json base = cfg.value("base", json::object());
   const json grid = cfg.value("grid", json::object());
   for (const auto& [k, v] : grid.items())
-    if (k != "noise_gain" && k != "normal_noise_deg" && k != "cameras" && k != "atlas" && k != "methods" &&
-        k != "max_generations" && k != "seed" && k != "samples_per_texel")
+    if (k != "noise_gain" && k != "normal_noise_deg" && k != "camera_error_deg" && k != "camera_error_mm" &&
+        k != "cameras" && k != "atlas" && k != "methods" && k != "max_generations" && k != "seed" && k != "samples_per_texel")
       throw Error(config_path, "grid: unknown axis \"" + k + "\"");
   for (const auto& [k, v] : base.items())
     if (k != "atlas" && k != "cameras" && k != "preset" && k != "min_samples" && k != "max_generations" && k != "spp" &&
@@ -83,6 +83,8 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
 
   const auto gains = axis<double>(grid, "noise_gain", 0.0, config_path);
   const auto nnoise = axis<double>(grid, "normal_noise_deg", 0.0, config_path);
+  const auto cam_deg = axis<double>(grid, "camera_error_deg", 0.0, config_path);
+  const auto cam_mm = axis<double>(grid, "camera_error_mm", 0.0, config_path);
   const auto cams = axis<std::string>(grid, "cameras", b.cameras, config_path);
   const auto atlases = axis<int>(grid, "atlas", b.atlas, config_path);
   const auto max_samples = axis<int>(grid, "samples_per_texel", 0, config_path);
@@ -100,50 +102,61 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const std::string state = (out / "sweep-state.json").string();
   json rows = json::array();
   // One row per (point, method): the axes, then the report's numbers.
-  static const char* const kAxes[] = {"point", "noise_gain", "relative_noise_at_white", "normal_noise_deg", "cameras",
-                                      "atlas", "samples_per_texel", "max_generations", "seed", "method"};
+  static const char* const kAxes[] = {"point", "noise_gain", "relative_noise_at_white", "normal_noise_deg",
+                                      "camera_error_deg", "camera_error_mm", "cameras", "atlas", "samples_per_texel",
+                                      "max_generations", "seed", "method"};
   static const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
                                          "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
                                          "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
                                          "texels_fitted"};
-  const size_t total =
-      gains.size() * nnoise.size() * cams.size() * atlases.size() * max_samples.size() * budgets.size() * seeds.size();
-  size_t index = 0;
-  for (double gain : gains)
-    for (double nn : nnoise)
-      for (const std::string& cam : cams)
-        for (int atlas : atlases)
-          for (int max_s : max_samples)
-          for (int budget : budgets)
-            for (uint64_t seed : seeds) {
-              PipelineOptions p = b;
-              p.noise_gain = gain;
-              p.normal_noise_deg = nn;
-              p.cameras = cam;
-              p.atlas = atlas;
-              p.max_samples = max_s;
-              p.max_generations = budget;
-              p.fit_seed = seed;
-              p.methods = methods;
-              const std::string render_key = "noise_" + tag(gain);
-              const std::string samples_key = render_key + "_cam_" + cam + "_nn_" + tag(nn) + "_atlas_" + std::to_string(atlas) +
-                                              (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
-              const std::string point = samples_key + "_gen_" + std::to_string(budget) + "_seed_" + std::to_string(seed);
-              p.capture_dir = (out / "renders" / render_key / "capture").string();
-              p.samples_path = (out / "samples" / samples_key / "samples.bin").string();
-              p.out_dir = (out / "points" / point).string();
-              p.state_file = state;
-              std::fprintf(stderr, "[sweep] point %zu/%zu: %s\n", ++index, total, point.c_str());
-              PipelineResult r = run_pipeline(p);
-              for (const json& m : r.report.at("methods")) {
-                json row = {{"point", point}, {"noise_gain", gain},
-                            {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
-                            {"normal_noise_deg", nn}, {"cameras", cam}, {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget},
-                            {"seed", seed}, {"method", m["name"]}};
-                for (const char* k : kMetrics) row[k] = m.value(k, json(nullptr));
-                rows.push_back(row);
-              }
-            }
+  // The grid, walked as an odometer (the last axis fastest).
+  const std::vector<size_t> sizes = {gains.size(), nnoise.size(), cam_deg.size(), cam_mm.size(), cams.size(),
+                                     atlases.size(), max_samples.size(), budgets.size(), seeds.size()};
+  size_t total = 1;
+  for (size_t n : sizes) total *= n;
+  std::vector<size_t> at(sizes.size(), 0);
+  for (size_t index = 0; index < total; ++index) {
+    {
+      size_t rest = index;
+      for (size_t a = sizes.size(); a-- > 0;) at[a] = rest % sizes[a], rest /= sizes[a];
+    }
+    const double gain = gains[at[0]], nn = nnoise[at[1]], cdeg = cam_deg[at[2]], cmm = cam_mm[at[3]];
+    const std::string& cam = cams[at[4]];
+    const int atlas = atlases[at[5]], max_s = max_samples[at[6]], budget = budgets[at[7]];
+    const uint64_t seed = seeds[at[8]];
+    PipelineOptions p = b;
+    p.noise_gain = gain;
+    p.normal_noise_deg = nn;
+    p.camera_error_deg = cdeg;
+    p.camera_error_mm = cmm;
+    p.cameras = cam;
+    p.atlas = atlas;
+    p.max_samples = max_s;
+    p.max_generations = budget;
+    p.fit_seed = seed;
+    p.methods = methods;
+    const std::string render_key = "noise_" + tag(gain);
+    const std::string samples_key =
+        render_key + "_cam_" + cam + "_nn_" + tag(nn) +
+        (cdeg > 0 || cmm > 0 ? "_camerr_" + tag(cdeg) + "deg_" + tag(cmm) + "mm" : std::string()) + "_atlas_" +
+        std::to_string(atlas) + (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
+    const std::string point = samples_key + "_gen_" + std::to_string(budget) + "_seed_" + std::to_string(seed);
+    p.capture_dir = (out / "renders" / render_key / "capture").string();
+    p.samples_path = (out / "samples" / samples_key / "samples.bin").string();
+    p.out_dir = (out / "points" / point).string();
+    p.state_file = state;
+    std::fprintf(stderr, "[sweep] point %zu/%zu: %s\n", index + 1, total, point.c_str());
+    PipelineResult r = run_pipeline(p);
+    for (const json& m : r.report.at("methods")) {
+      json row = {{"point", point}, {"noise_gain", gain},
+                  {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
+                  {"normal_noise_deg", nn}, {"camera_error_deg", cdeg}, {"camera_error_mm", cmm}, {"cameras", cam},
+                  {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget}, {"seed", seed},
+                  {"method", m["name"]}};
+      for (const char* k : kMetrics) row[k] = m.value(k, json(nullptr));
+      rows.push_back(row);
+    }
+  }
   auto cell = [](const json& v) {
     if (v.is_string()) return v.get<std::string>();
     if (!v.is_number()) return std::string();  // null: no value

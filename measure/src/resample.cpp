@@ -75,8 +75,27 @@ bool bilinear(const ExrImage& img, double u, double v, double saturation, double
 json ResampleOptions::to_json() const {
   return {{"atlas_resolution", texels.atlas_resolution}, {"patch_texel_size_m", texels.patch_texel_size},
           {"cameras", cameras}, {"min_cos", min_cos}, {"saturation", saturation},
-          {"shadow_boundaries", shadow_boundaries}, {"normal_noise_deg", normal_noise_deg}, {"seed", seed},
+          {"shadow_boundaries", shadow_boundaries}, {"normal_noise_deg", normal_noise_deg},
+          {"camera_error_deg", camera_error_deg}, {"camera_error_mm", camera_error_mm}, {"seed", seed},
           {"include_held_out", include_held_out}, {"true_radiance", true_radiance}, {"max_samples", max_samples}};
+}
+
+PinholeCamera perturb_camera(const PinholeCamera& cam, int rig_camera, double deg, double mm, uint64_t seed) {
+  Rng rng(hash_ids({seed, uint64_t(rig_camera), 0x63616d657272ull}));
+  auto direction = [&] {
+    Vec3 d(rng.normal(), rng.normal(), rng.normal());
+    return glm::normalize(d);
+  };
+  const Vec3 axis = direction(), shift = direction();
+  // R' = dR R, with dR the rotation by `deg` about `axis` (camera frame); C' = C + R^T (mm shift).
+  const double a = deg * std::numbers::pi / 180, c = std::cos(a), s = std::sin(a);
+  const glm::dmat3 K(0, axis.z, -axis.y, -axis.z, 0, axis.x, axis.y, -axis.x, 0);  // [axis]_x, column-major
+  const glm::dmat3 dR = glm::dmat3(1.0) + s * K + (1 - c) * K * K;
+  PinholeCamera out = cam;
+  out.R = dR * cam.R;
+  const Vec3 centre = cam.center() + glm::transpose(cam.R) * (shift * (mm * 1e-3));
+  out.t = -out.R * centre;
+  return out;
 }
 
 std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o) {
@@ -135,6 +154,10 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
   if (manifest.value("status", "") != "complete")
     throw Error(mpath, "the capture is incomplete (status \"" + manifest.value("status", "?") + "\"): finish it with cider render --resume");
+  if (!(o.camera_error_deg >= 0 && o.camera_error_deg <= 90))
+    throw Error("--camera-error-deg", "expected an angle in [0, 90] degrees, got " + std::to_string(o.camera_error_deg));
+  if (!(o.camera_error_mm >= 0 && o.camera_error_mm <= 1000))
+    throw Error("--camera-error-mm", "expected a distance in [0, 1000] mm, got " + std::to_string(o.camera_error_mm));
   if (o.cameras != "true" && o.cameras != "estimated")
     throw Error("--cameras", "expected true or estimated, got \"" + o.cameras + "\"");
   std::map<int, PinholeCamera> estimated;
@@ -178,6 +201,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
                     "has no estimate for view " + std::to_string(v) + " (its camera failed to calibrate)");
       cam = it->second;
     }
+    if (o.camera_error_deg != 0 || o.camera_error_mm != 0)
+      cam = perturb_camera(cam, view.at("camera").get<int>(), o.camera_error_deg, o.camera_error_mm, o.seed);
     const Vec3 eye = cam.center();
     // 1. Texels this camera sees properly: in front, not grazing, inside the image with the
     //    2 x 2 bilinear block, unoccluded, and not at a silhouette (the footprint's corners
@@ -352,6 +377,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
                              : "images/: the rendered linear radiance"},
               {"texels", {{"atlas_resolution", o.texels.atlas_resolution}, {"patch_texel_size_m", o.texels.patch_texel_size}}},
               {"normal_noise_deg", o.normal_noise_deg},
+              {"camera_error", {{"deg", o.camera_error_deg}, {"mm", o.camera_error_mm}, {"seed", o.seed}}},
               {"stats", sum.stats}};
   if (truth_differs) f.header["true_normals"] = true_normals;
   if (mesh_differs) f.header["mesh_normals"] = mesh_normals;

@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "cider/camera.h"
 #include "cider/fit/samples_file.h"
 #include "cider/scene.h"
 
@@ -39,7 +40,11 @@ struct ResampleOptions {
   double saturation = 0;          // drop samples with a pixel channel >= this (0 = the rig's full well, or none)
   bool shadow_boundaries = true;  // drop samples whose pixel footprint is partly shadowed from the lamp
   double normal_noise_deg = 0;    // perturb the normals the resampler uses (study axis); truth is kept
-  uint64_t seed = 1;              // for the normal noise
+  // Calibration error as a study axis: every camera the resampler uses (true or estimated)
+  // turned by exactly this angle and its centre moved by exactly this distance, in directions
+  // drawn per rig camera (the same for all its views), seeded; see perturb_camera.
+  double camera_error_deg = 0, camera_error_mm = 0;
+  uint64_t seed = 1;              // for the normal noise and the camera error directions
   bool include_held_out = false;  // held-out captures are for evaluation, not fitting
   // With the LDR sensor, resample the true radiance (images/) instead of the calibrated
   // merge (hdr/): the reference that shows what the sensor and its calibration cost.
@@ -58,6 +63,12 @@ struct ResampleSummary {
   double seconds = 0;
   nlohmann::json stats;
 };
+
+// `cam` with a pose error of exactly `deg` (a rotation about a random axis, in the camera
+// frame) and `mm` (the centre moved in a random direction), the directions drawn from
+// (seed, rig camera index): every view of one rig camera gets the same error in the lab
+// frame, as a miscalibrated camera on the arc would.
+PinholeCamera perturb_camera(const PinholeCamera& cam, int rig_camera, double deg, double mm, uint64_t seed);
 
 // Reads CAPTURE (manifest, images, scene copy), writes the samples file.
 ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o);

@@ -42,6 +42,7 @@ struct PipelineOptions {
   int atlas = 48;                     // texels per UV unit
   int max_samples = 0;                // at most this many samples per texel (0 = all; ResampleOptions)
   double normal_noise_deg = 0;        // resampler normal error (study axis)
+  double camera_error_deg = 0, camera_error_mm = 0;  // resampler camera pose error (study axis)
   double noise_gain = 0;              // > 0: sensor noise on, with this gain (e-/unit radiance)
   int ldr_bits = 0;                   // 8 or 12: the rig's LDR sensor on (brackets, calibrated), 0 = as the rig says
   uint64_t noise_seed = 7;

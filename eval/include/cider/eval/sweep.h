@@ -2,7 +2,8 @@
 // Study sweeps, `cider sweep CONFIG` (docs/sweeps.md): a base scene and rig and a grid over
 // study axes, every grid point run through the pipeline with shared stages: one capture per
 // distinct render setting (sensor noise), one samples file per distinct resampling setting
-// (capture, cameras, normal noise, texel density), one fit per (samples, method, seed).
+// (capture, cameras, normal noise, camera error, texel density), one fit per (samples,
+// method, seed).
 // Every stage is recorded in OUT/sweep-state.json, so an interrupted sweep resumes and a
 // finished one re-runs nothing. Writes OUT/sweep.csv and OUT/sweep.json (one row per grid
 // point and method) and OUT/plots/sweep_*.png.
@@ -13,6 +14,8 @@
 //               "max_generations", "spp", "white_level" },
 //     "grid": { "noise_gain": [0, 4000, 1000],      sensor gain e-/unit radiance, 0 = off
 //               "normal_noise_deg": [0, 2],
+//               "camera_error_deg": [0, 0.05],       every camera turned by exactly this
+//               "camera_error_mm": [0, 0.5],         every camera centre moved by exactly this
 //               "cameras": ["true", "estimated"],
 //               "atlas": [24, 48],                   texel density
 //               "samples_per_texel": [50, 200, 0],   at most this many samples per texel (0 = all)
