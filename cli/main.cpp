@@ -4,6 +4,7 @@
 #include <tbb/info.h>
 
 #include <CLI/CLI.hpp>
+#include <cmath>
 #include <cstdio>
 #include <iostream>
 #include <memory>
@@ -246,11 +247,13 @@ int main(int argc, char** argv) {
       const nlohmann::json cal_manifest = cider::load_manifest(cal_capture);
       if (cal_manifest.contains("ldr")) {
         cider::SensorCalibration s = cider::calibrate_sensor(cal_capture);
-        for (const auto& c : s.cameras)
+        for (const auto& c : s.cameras) {
+          char radiance[64] = "not measured (merged by an earlier run)";
+          if (std::isfinite(c.radiance_median_error)) std::snprintf(radiance, sizeof radiance, "%.4f", c.radiance_median_error);
           std::printf("sensor camera %d: response shape error median %.4f (worst %.4f), gain ratio error %.4f, HDR "
-                      "radiance median rel. error %.4f, %zu saturated pixel channels\n",
-                      c.camera, c.response_median_error, c.response_worst_error, c.gain_ratio_error,
-                      c.radiance_median_error, c.saturated);
+                      "radiance median rel. error %s, %zu saturated pixel channels\n",
+                      c.camera, c.response_median_error, c.response_worst_error, c.gain_ratio_error, radiance, c.saturated);
+        }
         std::printf("sensor: %d HDR images merged (%d kept) -> %s in %.2f s\n", s.merged, s.kept, s.path.c_str(),
                     s.seconds);
         if (!cal_manifest.contains("calibration")) return 0;  // no checker-cube session: poses not estimated

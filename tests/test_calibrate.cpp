@@ -9,6 +9,7 @@
 #include "cider/calibrate.h"
 #include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/hdr.h"
 #include "cider/image_io.h"
 #include "cider/resample.h"
 #include "test_util.h"
@@ -113,6 +114,49 @@ TEST(Calibrate, ACameraThatDoesNotSeeTheTargetFailsClearly) {
     if (v["camera"] == 3) {
       EXPECT_EQ(views.count(v["view"].get<int>()), 0u);
     }
+  }
+}
+
+// An LDR rig records the calibration session as brackets too, and the poses come from
+// their merge with the recovered response (calibration/hdr/), not from the true radiance.
+// Measured (8-bit, the rig's response, gains and 5 exposures): corners 0.011-0.015 px,
+// rotation 0.0014-0.0069 deg, translation 0.002-0.018 mm, camera centre 0.004-0.058 mm.
+TEST(Calibrate, AnLdrRigCalibratesFromItsBrackets) {
+  fs::path dir = test::temp_dir("calib_ldr");
+  Rig rig = Rig::load("scenes/rig_default.json");
+  rig.ldr.enabled = true;
+  CaptureOptions o;
+  o.out_dir = (dir / "capture").string();
+  o.progress = false;
+  o.only_views = {0};
+  render_capture("scenes/figurine.gltf", rig, o);
+  // Before the sensor calibration the merged images do not exist: a clear error.
+  try {
+    calibrate_capture(o.out_dir);
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("must be merged first"), std::string::npos) << e.what();
+  }
+  calibrate_sensor(o.out_dir, false);
+  // What the poses see is the camera's record: quantised, noisy, white-balanced back.
+  const ExrImage merged = read_exr((fs::path(o.out_dir) / "calibration" / "hdr" / "t00_c00.exr").string());
+  const ExrImage truth = read_exr((fs::path(o.out_dir) / "calibration" / "t00_c00.exr").string());
+  double rel = 0;
+  size_t n = 0;
+  for (size_t p = 0; p < size_t(truth.width) * truth.height; ++p) {
+    const double t = truth.pixels[3 * p + 1], m = merged.pixels[4 * p + 1];
+    if (t > 0.05) rel += std::abs(m / t - 1), ++n;
+  }
+  ASSERT_GT(n, 1000u);
+  EXPECT_GT(rel / double(n), 1e-3);
+  EXPECT_LT(rel / double(n), 0.05);
+  CalibrationReport r = calibrate_capture(o.out_dir);
+  for (const CameraCalibration& c : r.cameras) {
+    ASSERT_TRUE(c.ok) << c.problem;
+    EXPECT_LT(c.corner_error_true_px, 0.03) << "camera " << c.camera;
+    EXPECT_LT(c.rotation_error_deg, 0.02) << "camera " << c.camera;
+    EXPECT_LT(c.translation_error_mm, 0.05) << "camera " << c.camera;
+    EXPECT_LT(c.center_error_mm, 0.15) << "camera " << c.camera;
   }
 }
 

@@ -137,11 +137,30 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     return std::to_string(render_capture(o.scene, rig, co).images_written) + " images";
   });
 
-  // 2. calibrate
+  // 2. the LDR sensor's calibration: response, colour gains, merged HDR images (of the
+  //    object captures and of the calibration session, which the poses then come from)
+  uint64_t h_sensor = 0;
+  if (rig.ldr.enabled) {
+    h_sensor = hash_bytes("calibrate sensor", h_render);
+    stage("calibrate sensor", "calibrate sensor " + capture, h_sensor,
+          fs::path(capture) / "calibration" / "sensor_calibration.json", [&] {
+            SensorCalibration s = calibrate_sensor(capture, o.progress);
+            double resp = 0, gain = 0, rad = 0;
+            for (const auto& c : s.cameras) {
+              resp = std::max(resp, c.response_median_error);
+              gain = std::max(gain, c.gain_ratio_error);
+              rad = std::max(rad, c.radiance_median_error);
+            }
+            return std::to_string(s.merged) + " HDR images; worst camera: response " + cider::fmt(resp) +
+                   ", gain ratio " + cider::fmt(gain) + ", radiance " + cider::fmt(rad) + " (median rel. errors)";
+          });
+  }
+
+  // 2b. calibrate the cameras' poses
   constexpr int kMinCorners = 40;
   uint64_t h_cal = hash_bytes("true cameras");
   if (o.cameras == "estimated") {
-    h_cal = hash_bytes("calibrate " + std::to_string(kMinCorners), h_render);
+    h_cal = hash_bytes("calibrate " + std::to_string(kMinCorners), rig.ldr.enabled ? h_sensor : h_render);
     stage("calibrate", "calibrate " + capture, h_cal, fs::path(capture) / "calibration" / "cameras_estimated.json", [&] {
       CalibrationReport r = calibrate_capture(capture, kMinCorners);
       double worst_rot = 0, worst_mm = 0, worst_centre = 0;
@@ -155,24 +174,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
              cider::fmt(worst_centre) + " mm";
     });
   }
-
-  // 2b. the LDR sensor's calibration: response, colour gains, merged HDR images
-  if (rig.ldr.enabled) {
-    const uint64_t h_sensor = hash_bytes("calibrate sensor", h_render);
-    stage("calibrate sensor", "calibrate sensor " + capture, h_sensor,
-          fs::path(capture) / "calibration" / "sensor_calibration.json", [&] {
-            SensorCalibration s = calibrate_sensor(capture, o.progress);
-            double resp = 0, gain = 0, rad = 0;
-            for (const auto& c : s.cameras) {
-              resp = std::max(resp, c.response_median_error);
-              gain = std::max(gain, c.gain_ratio_error);
-              rad = std::max(rad, c.radiance_median_error);
-            }
-            return std::to_string(s.merged) + " HDR images; worst camera: response " + cider::fmt(resp) +
-                   ", gain ratio " + cider::fmt(gain) + ", radiance " + cider::fmt(rad) + " (median rel. errors)";
-          });
-    h_cal = hash_bytes("sensor calibrated", h_cal);
-  }
+  if (rig.ldr.enabled) h_cal = hash_bytes("sensor calibrated", h_cal);
 
   // 3. resample
   ResampleOptions ro;

@@ -222,7 +222,15 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     std::vector<Observation> obs;
     for (const json& im : cal.at("images")) {
       if (im.at("camera").get<int>() != cam) continue;
-      std::string path = (fs::path(capture_dir) / im.at("image").get<std::string>()).string();
+      // An LDR camera recorded brackets: the poses come from their merge (calibration/hdr/,
+      // written by the sensor calibration), not from the true radiance in `image`.
+      const bool ldr = im.contains("brackets");
+      const std::string path =
+          (fs::path(capture_dir) / (ldr ? calibration_hdr_name(im.at("image").get<std::string>())
+                                        : im.at("image").get<std::string>())).string();
+      if (ldr && !fs::exists(path))
+        throw Error(path, "missing: this LDR capture's calibration images must be merged first (the sensor "
+                          "calibration; cider calibrate runs it)");
       ExrImage img = read_exr(path);
       if (img.width != K.width || img.height != K.height) throw Error(path, "size does not match the rig's intrinsics");
       const cv::Mat gray = to_gray(img, path), g = to_gray8(gray);

@@ -195,9 +195,24 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
   const std::vector<double>& times = truth.exposures;
   const bool show = progress && isatty(fileno(stderr));
   fs::create_directories(dir / "hdr");
+  if (manifest.contains("calibration")) fs::create_directories(dir / "calibration" / "hdr");
+  // A merged image: radiance and the mask of pixels saturated in every exposure.
+  auto write_merged = [](const fs::path& target, const MergedImage& m, int bw, int bh) {
+    std::vector<float> px(size_t(bw) * bh * 4);
+    for (size_t p = 0; p < size_t(bw) * bh; ++p) {
+      for (int q = 0; q < 3; ++q) px[4 * p + q] = m.rgb[3 * p + q];
+      px[4 * p + 3] = m.saturated_mask[p];
+    }
+    write_exr(target.string(), bw, bh, {"R", "G", "B", "saturated"}, px);
+  };
   SensorCalibration out;
   const json& views = manifest.at("views");
   const json& captures = manifest.at("captures");
+  // A capture rendered only in part (render --views) has brackets for the views it holds;
+  // the linear image, written after its brackets, marks a capture done. In a complete
+  // capture a missing bracket stays an error naming it. (Resampling refuses partial captures.)
+  const bool partial = manifest.value("status", "") != "complete";
+  auto rendered = [&](const json& cap) { return !partial || fs::exists(dir / cap.at("image").get<std::string>()); };
   json cams_json = json::array();
   for (const json& chart : manifest["chart"].at("images")) {
     const int c = chart.at("camera").get<int>();
@@ -219,6 +234,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     int object_images = 0;
     for (const json& cap : captures) {
       if (cap.at("camera").get<int>() != c || cap.at("turntable").get<int>() != 0) continue;
+      if (!rendered(cap)) continue;
       if (object_images++ % 4 != 0) continue;  // every fourth lamp of the view
       int ow = 0, oh = 0;
       take(read_brackets(dir, cap.at("brackets"), ow, oh), 13);
@@ -267,7 +283,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     // 3. Every capture of this camera: merged, divided by the gains, into hdr/.
     std::vector<double> rel;
     for (const json& cap : captures) {
-      if (cap.at("camera").get<int>() != c) continue;
+      if (cap.at("camera").get<int>() != c || !rendered(cap)) continue;
       const std::string image = cap.at("image").get<std::string>();
       const fs::path target = dir / hdr_image_name(image);
       if (fs::exists(target)) {
@@ -290,21 +306,35 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
           rel.push_back(std::abs(m.rgb[i] / L - 1));
         }
       }
-      std::vector<float> px(size_t(bw) * bh * 4);
-      for (size_t p = 0; p < size_t(bw) * bh; ++p) {
-        for (int q = 0; q < 3; ++q) px[4 * p + q] = m.rgb[3 * p + q];
-        px[4 * p + 3] = m.saturated_mask[p];
-      }
-      write_exr(target.string(), bw, bh, {"R", "G", "B", "saturated"}, px);
+      write_merged(target, m, bw, bh);
       ++out.merged;
       if (show) {
         std::fprintf(stderr, "\r[calibrate] camera %d: %d HDR images merged   ", c, out.merged);
         std::fflush(stderr);
       }
     }
+    // 4. This camera's calibration-session images, for the pose calibration (LDR captures
+    //    record the checker cube as brackets too).
+    if (manifest.contains("calibration"))
+      for (const json& im : manifest["calibration"].at("images")) {
+        if (im.at("camera").get<int>() != c || !im.contains("brackets")) continue;
+        const fs::path target = dir / calibration_hdr_name(im.at("image").get<std::string>());
+        if (fs::exists(target)) {
+          ++out.kept;
+          continue;
+        }
+        int bw = 0, bh = 0;
+        const auto br = read_brackets(dir, im.at("brackets"), bw, bh);
+        MergedImage m = merge_brackets(br, times, rs, bw, bh);
+        for (size_t i = 0; i < m.rgb.size(); ++i) m.rgb[i] = float(m.rgb[i] / cc.gains[int(i % 3)]);
+        write_merged(target, m, bw, bh);
+        ++out.merged;
+      }
     if (!rel.empty()) {
       std::nth_element(rel.begin(), rel.begin() + long(rel.size() / 2), rel.end());
       cc.radiance_median_error = rel[rel.size() / 2];
+    } else {
+      cc.radiance_median_error = std::nan("");
     }
     cams_json.push_back({{"camera", c},
                          {"response_shape_error", {{"median", cc.response_median_error}, {"worst", cc.response_worst_error},

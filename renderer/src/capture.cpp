@@ -115,6 +115,10 @@ std::string hdr_image_name(const std::string& image_name) {
   return (fs::path("hdr") / fs::path(image_name).filename()).string();
 }
 
+std::string calibration_hdr_name(const std::string& image_name) {
+  return (fs::path("calibration") / "hdr" / fs::path(image_name).filename()).string();
+}
+
 std::vector<ChartPatch> chart_patches(const Rig& rig, int camera) {
   const PinholeCamera cam = rig.camera_at(0.0, camera);
   const Vec3 C(0, rig.center_height, 0);
@@ -226,27 +230,43 @@ json render_calibration(const Rig& rig, const fs::path& out, bool show) {
       PinholeCamera cam = rig.camera_at(angle, c);
       Lamp lamp{cam.center() + Vec3(0, 0.05, 0), 0.5, 0.0};
       std::string name = calibration_image_name(int(a), c);
-      if (!fs::exists(out / name)) {
+      json brackets = json::array();
+      if (rig.ldr.enabled)
+        for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) brackets.push_back(bracket_name(name, int(e)));
+      bool done = fs::exists(out / name);
+      for (const json& b : brackets) done = done && fs::exists(out / b.get<std::string>());  // older captures: none
+      if (!done) {
         ViewResult r = integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 100000 + a * n_cams + c);
-        // The rig's sensor sees the calibration session too (its own noise stream).
-        rig.sensor.apply(r.images[0].rgb, (uint64_t(1) << 40) + a * n_cams + c);
-        write_exr((out / name).string(), r.images[0].width, r.images[0].height, {"R", "G", "B"}, r.images[0].rgb, false,
-                  rig.exr_compression);
+        Image& img = r.images[0];
+        // The rig's sensor sees the calibration session too (its own noise streams), and an
+        // LDR camera records it as brackets, from which the calibration must work.
+        rig.sensor.apply(img.rgb, (uint64_t(1) << 40) + a * n_cams + c);
+        for (size_t e = 0; e < brackets.size(); ++e)  // brackets first: the EXR marks the image done
+          write_png_codes((out / brackets[e].get<std::string>()).string(), img.width, img.height,
+                          rig.ldr.expose(img.rgb, c, int(e), (uint64_t(1) << 41) + a * n_cams + c), rig.ldr.bits);
+        write_exr((out / name).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, false, rig.exr_compression);
       }
-      images.push_back({{"turntable", a}, {"camera", c}, {"turntable_angle_deg", angle * 180 / std::numbers::pi},
-                        {"image", name}, {"lamp_position_world_m", vec3_json(lamp.position)},
-                        {"lamp_intensity_W_per_sr", lamp.intensity}});
+      json entry = {{"turntable", a}, {"camera", c}, {"turntable_angle_deg", angle * 180 / std::numbers::pi},
+                    {"image", name}, {"lamp_position_world_m", vec3_json(lamp.position)},
+                    {"lamp_intensity_W_per_sr", lamp.intensity}};
+      if (rig.ldr.enabled) entry["brackets"] = brackets;
+      images.push_back(entry);
       if (show) {
         std::fprintf(stderr, "\r[render] calibration %zu/%zu   ", images.size(), rig.calibration_turntable_angles.size() * n_cams);
         std::fflush(stderr);
       }
     }
   if (show) std::fprintf(stderr, "\n");
-  return {{"scene", "calibration/scene/" + copied},
-          {"turntable_angles_deg", json::array()},
-          {"images", images},
-          {"lighting", "one point lamp 5 cm above the camera, 0.5 W/sr"},
-          {"world_frame", "turntable frame at the image's calibration angle (the cube rests on the turntable)"}};
+  json session = {{"scene", "calibration/scene/" + copied},
+                  {"turntable_angles_deg", json::array()},
+                  {"images", images},
+                  {"lighting", "one point lamp 5 cm above the camera, 0.5 W/sr"},
+                  {"world_frame", "turntable frame at the image's calibration angle (the cube rests on the turntable)"}};
+  if (rig.ldr.enabled)
+    session["note"] = "LDR sensor: `image` is the true linear radiance, `brackets` what the camera recorded; cider "
+                      "calibrate merges them into calibration/hdr/ with the recovered response and estimates the "
+                      "poses from those";
+  return session;
 }
 }  // namespace
 

@@ -72,7 +72,9 @@ struct SensorCalibration {
     double response_median_error = 0, response_worst_error = 0;  // shape of f^-1, x in [0.01, 0.95]
     Vec3 gains{0.0};                                              // G (merged units per radiance)
     double gain_ratio_error = 0;                                  // max |(G_r/G_g)/(g_r/g_g) - 1|, same for b
-    double radiance_median_error = 0;                             // hdr against images/, well-exposed object pixels
+    // hdr against images/, well-exposed object pixels of the images merged in this run; NaN
+    // when every image was kept from an earlier run (nothing measured)
+    double radiance_median_error = 0;
     size_t saturated = 0;                                         // pixel channels saturated in every exposure
   };
   std::vector<Camera> cameras;

@@ -35,6 +35,8 @@ std::string calibration_image_name(int turntable, int camera);
 // and the HDR image the calibration stage merges from the brackets ("hdr/X.exr").
 std::string bracket_name(const std::string& image_name, int exposure);
 std::string hdr_image_name(const std::string& image_name);
+// The merged HDR image of a calibration-session image of an LDR capture (cider calibrate).
+std::string calibration_hdr_name(const std::string& image_name);
 // The colour chart of the LDR calibration session for one camera (turntable angle 0): 24
 // Lambertian patches (hdr.h's reflectances, 6 x 4, 15 mm with 4 mm gaps) facing the camera
 // at the rig centre, lit by a lamp 5 cm above the camera. The manifest's "chart" section
