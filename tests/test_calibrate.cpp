@@ -19,19 +19,37 @@ using nlohmann::json;
 namespace fs = std::filesystem;
 
 namespace {
-// The default rig; only one view of the object is rendered (calibration needs none).
-// calibration_spp 0: the rig's default (64).
-std::string capture(const std::string& name, bool noise, int calibration_spp = 0) {
+// A capture of `rig` with only one view of the object rendered (calibration needs none).
+std::string capture(const std::string& name, const Rig& rig) {
   fs::path dir = test::temp_dir(name);
-  Rig rig = Rig::load("scenes/rig_default.json");
-  rig.sensor.enabled = noise;
-  if (calibration_spp > 0) rig.calibration_spp = calibration_spp;
   CaptureOptions o;
   o.out_dir = (dir / "capture").string();
   o.progress = false;
   o.only_views = {0};
   render_capture("scenes/figurine.gltf", rig, o);
   return o.out_dir;
+}
+
+// Every camera calibrated, within these bounds against the truth.
+struct Bounds {
+  double reprojection_px, corner_px, rotation_deg, translation_mm, center_mm;
+};
+void expect_within(const CalibrationReport& r, const Bounds& b) {
+  for (const CameraCalibration& c : r.cameras) {
+    ASSERT_TRUE(c.ok) << c.problem;
+    EXPECT_LT(c.reprojection_rms_px, b.reprojection_px) << "camera " << c.camera;
+    EXPECT_LT(c.corner_error_true_px, b.corner_px) << "camera " << c.camera;
+    EXPECT_LT(c.rotation_error_deg, b.rotation_deg) << "camera " << c.camera;
+    EXPECT_LT(c.translation_error_mm, b.translation_mm) << "camera " << c.camera;
+    EXPECT_LT(c.center_error_mm, b.center_mm) << "camera " << c.camera;
+  }
+}
+
+// The default rig, with or without its sensor noise.
+std::string capture(const std::string& name, bool noise) {
+  Rig rig = Rig::load("scenes/rig_default.json");
+  rig.sensor.enabled = noise;
+  return capture(name, rig);
 }
 }  // namespace
 
@@ -49,14 +67,9 @@ TEST(Calibrate, NoiseFreeRendersGiveThePosesAndABadBoardIsRejected) {
   std::string cap = capture("calib", false);
   CalibrationReport r = calibrate_capture(cap);
   ASSERT_EQ(r.cameras.size(), 6u);
+  expect_within(r, {0.015, 0.015, 0.01, 0.05, 0.08});  // the targets: 0.05 px, 0.01 deg, 0.05 mm
   int rejected = 0;
   for (const CameraCalibration& c : r.cameras) {
-    ASSERT_TRUE(c.ok) << c.problem;
-    EXPECT_LT(c.reprojection_rms_px, 0.015) << "camera " << c.camera;
-    EXPECT_LT(c.corner_error_true_px, 0.015) << "camera " << c.camera;
-    EXPECT_LT(c.rotation_error_deg, 0.01) << "camera " << c.camera;
-    EXPECT_LT(c.translation_error_mm, 0.05) << "camera " << c.camera;
-    EXPECT_LT(c.center_error_mm, 0.08) << "camera " << c.camera;
     EXPECT_GE(c.points, 200);
     rejected += c.boards_rejected;
   }
@@ -73,14 +86,7 @@ TEST(Calibrate, DegradesGracefullyWithSensorNoise) {
   std::string cap = capture("calib_noise", true);
   std::string clean = capture("calib_noise_off", false);
   CalibrationReport r = calibrate_capture(cap);
-  for (const CameraCalibration& c : r.cameras) {
-    ASSERT_TRUE(c.ok) << c.problem;
-    EXPECT_LT(c.reprojection_rms_px, 0.04) << "camera " << c.camera;
-    EXPECT_LT(c.corner_error_true_px, 0.04) << "camera " << c.camera;
-    EXPECT_LT(c.rotation_error_deg, 0.02) << "camera " << c.camera;
-    EXPECT_LT(c.translation_error_mm, 0.06) << "camera " << c.camera;
-    EXPECT_LT(c.center_error_mm, 0.15) << "camera " << c.camera;
-  }
+  expect_within(r, {0.04, 0.04, 0.02, 0.06, 0.15});
   // The noise reached the calibration images.
   ExrImage noisy = read_exr((fs::path(cap) / "calibration" / "t00_c00.exr").string());
   ExrImage quiet = read_exr((fs::path(clean) / "calibration" / "t00_c00.exr").string());
@@ -122,25 +128,20 @@ TEST(Calibrate, ACameraThatDoesNotSeeTheTargetFailsClearly) {
 // Measured (8-bit, the rig's response, gains and 5 exposures): corners 0.011-0.015 px,
 // rotation 0.0014-0.0069 deg, translation 0.002-0.018 mm, camera centre 0.004-0.058 mm.
 TEST(Calibrate, AnLdrRigCalibratesFromItsBrackets) {
-  fs::path dir = test::temp_dir("calib_ldr");
   Rig rig = Rig::load("scenes/rig_default.json");
   rig.ldr.enabled = true;
-  CaptureOptions o;
-  o.out_dir = (dir / "capture").string();
-  o.progress = false;
-  o.only_views = {0};
-  render_capture("scenes/figurine.gltf", rig, o);
+  const std::string cap = capture("calib_ldr", rig);
   // Before the sensor calibration the merged images do not exist: a clear error.
   try {
-    calibrate_capture(o.out_dir);
+    calibrate_capture(cap);
     FAIL() << "expected an error";
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("must be merged first"), std::string::npos) << e.what();
   }
-  calibrate_sensor(o.out_dir, false);
+  calibrate_sensor(cap, false);
   // What the poses see is the camera's record: quantised, noisy, white-balanced back.
-  const ExrImage merged = read_exr((fs::path(o.out_dir) / "calibration" / "hdr" / "t00_c00.exr").string());
-  const ExrImage truth = read_exr((fs::path(o.out_dir) / "calibration" / "t00_c00.exr").string());
+  const ExrImage merged = read_exr((fs::path(cap) / "calibration" / "hdr" / "t00_c00.exr").string());
+  const ExrImage truth = read_exr((fs::path(cap) / "calibration" / "t00_c00.exr").string());
   double rel = 0;
   size_t n = 0;
   for (size_t p = 0; p < size_t(truth.width) * truth.height; ++p) {
@@ -150,33 +151,22 @@ TEST(Calibrate, AnLdrRigCalibratesFromItsBrackets) {
   ASSERT_GT(n, 1000u);
   EXPECT_GT(rel / double(n), 1e-3);
   EXPECT_LT(rel / double(n), 0.05);
-  CalibrationReport r = calibrate_capture(o.out_dir);
-  for (const CameraCalibration& c : r.cameras) {
-    ASSERT_TRUE(c.ok) << c.problem;
-    EXPECT_LT(c.corner_error_true_px, 0.03) << "camera " << c.camera;
-    EXPECT_LT(c.rotation_error_deg, 0.02) << "camera " << c.camera;
-    EXPECT_LT(c.translation_error_mm, 0.05) << "camera " << c.camera;
-    EXPECT_LT(c.center_error_mm, 0.15) << "camera " << c.camera;
-  }
+  CalibrationReport r = calibrate_capture(cap);
+  expect_within(r, {0.03, 0.03, 0.02, 0.05, 0.15});
 }
 
 // Bad calibration images are clear errors naming the image: missing, NaN pixels.
 TEST(Calibrate, MissingOrNaNCalibrationImageIsAClearError) {
-  fs::path dir = test::temp_dir("calib_bad");
   Rig rig = Rig::load("scenes/rig_default.json");
   rig.camera_elevations = {35.0 * M_PI / 180};  // one camera, one angle: the check comes first
   rig.calibration_turntable_angles = {0.0};
   rig.held_out.clear();
-  CaptureOptions o;
-  o.out_dir = (dir / "capture").string();
-  o.progress = false;
-  o.only_views = {0};
-  render_capture("scenes/figurine.gltf", rig, o);
-  const fs::path image = fs::path(o.out_dir) / "calibration" / "t00_c00.exr";
+  const std::string cap = capture("calib_bad", rig);
+  const fs::path image = fs::path(cap) / "calibration" / "t00_c00.exr";
   ExrImage img = read_exr(image.string());
   auto expect_error = [&](const std::string& what) {
     try {
-      calibrate_capture(o.out_dir);
+      calibrate_capture(cap);
       FAIL() << "expected an error about " << what;
     } catch (const Error& e) {
       EXPECT_NE(std::string(e.what()).find("t00_c00.exr"), std::string::npos) << e.what();

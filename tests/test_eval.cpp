@@ -371,29 +371,48 @@ TEST(Pipeline, NormalCoEstimationRecoversNormalMapDetail) {
   EXPECT_GT(fitted["psnr_train_db"].get<double>(), plain["psnr_train_db"].get<double>() + 3.0);
 }
 
+namespace {
+// A sweep of LM on the tiny ball at 8 texels per UV unit over `grid`, and how many renders
+// and samples files it made.
+struct TinySweep {
+  fs::path dir;
+  std::string cfg_path;
+  SweepOptions so;
+  json result;
+  int renders = 0, samples = 0;
+};
+TinySweep tiny_sweep(const std::string& name, const json& grid) {
+  TinySweep t;
+  t.dir = test::temp_dir(name);
+  const json cfg = {{"name", name},
+                    {"scene", tiny().scene},
+                    {"rig", tiny().rig},
+                    {"base", {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}}},
+                    {"grid", grid}};
+  t.cfg_path = (t.dir / "sweep.json").string();
+  std::ofstream(t.cfg_path) << cfg.dump(2);
+  t.so.out_dir = (t.dir / "out").string();
+  t.so.plots = false;
+  t.so.progress = false;
+  t.result = run_sweep(t.cfg_path, t.so);
+  for (const auto& e : fs::directory_iterator(t.dir / "out" / "renders")) t.renders += e.is_directory();
+  for (const auto& e : fs::directory_iterator(t.dir / "out" / "samples")) t.samples += e.is_directory();
+  return t;
+}
+}  // namespace
+
 // A small sweep on the tiny ball: 2 noise levels x 2 normal-noise levels x LM. Shared stages
 // are shared (one render per noise level, one samples file per resampling), a re-run does no
 // work, the table holds every point, and the study axes move the scores the right way.
 TEST(Sweep, RunsTheGridSharesStagesAndResumes) {
-  const fs::path dir = test::temp_dir("sweep");
-  const json cfg = {{"name", "tiny"},
-                    {"scene", tiny().scene},
-                    {"rig", tiny().rig},
-                    {"base", {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}}},
-                    {"grid", {{"noise_gain", {0, 300}}, {"normal_noise_deg", {0, 4}}, {"methods", {"lm"}}}}};
-  const std::string cfg_path = (dir / "sweep.json").string();
-  std::ofstream(cfg_path) << cfg.dump(2);
-  SweepOptions so;
-  so.out_dir = (dir / "out").string();
-  so.plots = false;
-  so.progress = false;
-  const json r = run_sweep(cfg_path, so);
+  const TinySweep t = tiny_sweep("sweep", {{"noise_gain", {0, 300}}, {"normal_noise_deg", {0, 4}}, {"methods", {"lm"}}});
+  const fs::path& dir = t.dir;
+  const std::string& cfg_path = t.cfg_path;
+  const SweepOptions& so = t.so;
+  const json& r = t.result;
   ASSERT_EQ(r["rows"].size(), 4u);
-  int renders = 0, samples = 0;
-  for (const auto& e : fs::directory_iterator(dir / "out" / "renders")) renders += e.is_directory();
-  for (const auto& e : fs::directory_iterator(dir / "out" / "samples")) samples += e.is_directory();
-  EXPECT_EQ(renders, 2);  // one per noise level, shared by both normal-noise levels
-  EXPECT_EQ(samples, 4);
+  EXPECT_EQ(t.renders, 2);  // one per noise level, shared by both normal-noise levels
+  EXPECT_EQ(t.samples, 4);
   // The table: a header and one line per row.
   std::ifstream csv(dir / "out" / "sweep.csv");
   int lines = 0;
@@ -429,25 +448,12 @@ TEST(Sweep, RunsTheGridSharesStagesAndResumes) {
 // error lowers the PSNR (the samples are misregistered; the evaluation renders with the
 // true cameras).
 TEST(Sweep, CameraErrorAxisSharesTheRenderAndCostsPsnr) {
-  const fs::path dir = test::temp_dir("sweep_camera");
-  const json cfg = {{"name", "tiny camera error"},
-                    {"scene", tiny().scene},
-                    {"rig", tiny().rig},
-                    {"base", {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}}},
-                    {"grid", {{"camera_error_deg", {0, 0.5}}, {"camera_error_mm", {0, 2}}, {"methods", {"lm"}}}}};
-  const std::string cfg_path = (dir / "sweep.json").string();
-  std::ofstream(cfg_path) << cfg.dump(2);
-  SweepOptions so;
-  so.out_dir = (dir / "out").string();
-  so.plots = false;
-  so.progress = false;
-  const json r = run_sweep(cfg_path, so);
+  const TinySweep t =
+      tiny_sweep("sweep_camera", {{"camera_error_deg", {0, 0.5}}, {"camera_error_mm", {0, 2}}, {"methods", {"lm"}}});
+  const json& r = t.result;
   ASSERT_EQ(r["rows"].size(), 4u);
-  int renders = 0, samples = 0;
-  for (const auto& e : fs::directory_iterator(dir / "out" / "renders")) renders += e.is_directory();
-  for (const auto& e : fs::directory_iterator(dir / "out" / "samples")) samples += e.is_directory();
-  EXPECT_EQ(renders, 1);
-  EXPECT_EQ(samples, 4);
+  EXPECT_EQ(t.renders, 1);
+  EXPECT_EQ(t.samples, 4);
   auto psnr = [&](double deg, double mm) {
     for (const json& row : r["rows"])
       if (row["camera_error_deg"].get<double>() == deg && row["camera_error_mm"].get<double>() == mm)

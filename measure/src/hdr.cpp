@@ -281,6 +281,12 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     cc.gain_ratio_error = std::max(std::abs((cc.gains.x / cc.gains.y) / (g.x / g.y) - 1),
                                    std::abs((cc.gains.z / cc.gains.y) / (g.z / g.y) - 1));
     // 3. Every capture of this camera: merged, divided by the gains, into hdr/.
+    auto merge_to_radiance = [&](const json& brackets, int& bw, int& bh) {
+      const auto br = read_brackets(dir, brackets, bw, bh);
+      MergedImage m = merge_brackets(br, times, rs, bw, bh);
+      for (size_t i = 0; i < m.rgb.size(); ++i) m.rgb[i] = float(m.rgb[i] / cc.gains[int(i % 3)]);
+      return m;
+    };
     std::vector<double> rel;
     for (const json& cap : captures) {
       if (cap.at("camera").get<int>() != c || !rendered(cap)) continue;
@@ -291,10 +297,8 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
         continue;
       }
       int bw = 0, bh = 0;
-      const auto br = read_brackets(dir, cap.at("brackets"), bw, bh);
-      MergedImage m = merge_brackets(br, times, rs, bw, bh);
+      MergedImage m = merge_to_radiance(cap.at("brackets"), bw, bh);
       cc.saturated += m.saturated;
-      for (size_t i = 0; i < m.rgb.size(); ++i) m.rgb[i] = float(m.rgb[i] / cc.gains[int(i % 3)]);
       // The error against the true radiance, on pixels well inside the bracket.
       if (rel.size() < 200000) {
         const ExrImage t = read_exr((dir / image).string());
@@ -324,10 +328,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
           continue;
         }
         int bw = 0, bh = 0;
-        const auto br = read_brackets(dir, im.at("brackets"), bw, bh);
-        MergedImage m = merge_brackets(br, times, rs, bw, bh);
-        for (size_t i = 0; i < m.rgb.size(); ++i) m.rgb[i] = float(m.rgb[i] / cc.gains[int(i % 3)]);
-        write_merged(target, m, bw, bh);
+        write_merged(target, merge_to_radiance(im.at("brackets"), bw, bh), bw, bh);
         ++out.merged;
       }
     if (!rel.empty()) {
