@@ -328,7 +328,8 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
           continue;
         }
         int bw = 0, bh = 0;
-        write_merged(target, merge_to_radiance(im.at("brackets"), bw, bh), bw, bh);
+        const MergedImage m = merge_to_radiance(im.at("brackets"), bw, bh);  // sets bw, bh
+        write_merged(target, m, bw, bh);
         ++out.merged;
       }
     if (!rel.empty()) {
