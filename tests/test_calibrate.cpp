@@ -56,8 +56,8 @@ std::string capture(const std::string& name, bool noise) {
 // Issue 4's targets on the default rig (320 x 240, the 8 cm cube at 0.5 m: a square is
 // ~10 px; 64 spp): rotation below 0.01 deg, translation below 0.05 mm, reprojection RMS below
 // 0.05 px. Measured (docs/calibration.md, render seeds 1 and 2): reprojection 0.005-0.006 px,
-// corners against the true projections 0.005-0.006 px, rotation 0.0004-0.0036 deg,
-// translation 0.001-0.010 mm, camera centre 0.005-0.030 mm (session 4: 0.002-0.017 deg,
+// corners against the true projections 0.005-0.006 px, rotation 0.0004-0.0034 deg,
+// translation 0.001-0.010 mm, camera centre 0.004-0.028 mm (session 4: 0.002-0.017 deg,
 // camera centre 0.018-0.136 mm; session 3: 0.02-0.10 deg).
 //
 // The same capture holds a board of camera 4 that the detector orients wrongly (session 3: a
@@ -78,8 +78,8 @@ TEST(Calibrate, NoiseFreeRendersGiveThePosesAndABadBoardIsRejected) {
 }
 
 // With the rig's Poisson-Gaussian sensor noise on the calibration images (4000 e- per unit,
-// 3 e- read noise): corners 0.010-0.018 px against the truth, rotation 0.001-0.006 deg,
-// translation 0.007-0.020 mm, camera centre 0.011-0.048 mm (docs/calibration.md). Before
+// 3 e- read noise): corners 0.010-0.017 px against the truth, rotation 0.0012-0.0047 deg,
+// translation 0.006-0.020 mm, camera centre 0.013-0.038 mm (docs/calibration.md). Before
 // session 4 the calibration session was rendered without the sensor, so this test did not
 // see noise at all.
 TEST(Calibrate, DegradesGracefullyWithSensorNoise) {

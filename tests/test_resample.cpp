@@ -161,9 +161,8 @@ TEST(Resample, PerturbedCamerasHaveExactlyTheStatedError) {
       EXPECT_NEAR(angle, deg, 1e-6) << "camera " << c;
       EXPECT_NEAR(glm::length(p.center() - truth.center()) * 1e3, mm, 1e-9) << "camera " << c;
       // Back to the lab frame (x_world = R_y(a)^T x_lab): the same pose for every view.
-      const glm::dmat3 Ry(glm::dvec3(std::cos(a), 0, -std::sin(a)), glm::dvec3(0, 1, 0), glm::dvec3(std::sin(a), 0, std::cos(a)));
       PinholeCamera lab = p;
-      lab.R = p.R * glm::transpose(Ry);
+      lab.R = p.R * glm::transpose(turntable_rotation(a));
       lab_poses.push_back(lab);
       const PinholeCamera again = perturb_camera(truth, c, deg, mm, 11);
       EXPECT_EQ(again.R, p.R);

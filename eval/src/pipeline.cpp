@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -145,14 +146,16 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     stage("calibrate sensor", "calibrate sensor " + capture, h_sensor,
           fs::path(capture) / "calibration" / "sensor_calibration.json", [&] {
             SensorCalibration s = calibrate_sensor(capture, o.progress);
-            double resp = 0, gain = 0, rad = 0;
+            double resp = 0, gain = 0, rad = -1;
             for (const auto& c : s.cameras) {
               resp = std::max(resp, c.response_median_error);
               gain = std::max(gain, c.gain_ratio_error);
-              rad = std::max(rad, c.radiance_median_error);
+              if (std::isfinite(c.radiance_median_error)) rad = std::max(rad, c.radiance_median_error);
             }
             return std::to_string(s.merged) + " HDR images; worst camera: response " + cider::fmt(resp) +
-                   ", gain ratio " + cider::fmt(gain) + ", radiance " + cider::fmt(rad) + " (median rel. errors)";
+                   ", gain ratio " + cider::fmt(gain) + ", radiance " +
+                   (rad >= 0 ? cider::fmt(rad) : std::string("not measured (images merged earlier)")) +
+                   " (median rel. errors)";
           });
   }
 

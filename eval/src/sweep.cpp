@@ -59,10 +59,11 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const std::string rig_path = rel(cfg.value("rig", std::string("rig_default.json")));
   const json base = cfg.value("base", json::object());
   const json grid = cfg.value("grid", json::object());
+  static const std::set<std::string> kGridAxes = {"noise_gain", "normal_noise_deg", "camera_error_deg", "camera_error_mm",
+                                                   "cameras", "atlas", "methods", "max_generations", "seed",
+                                                   "samples_per_texel"};
   for (const auto& [k, v] : grid.items())
-    if (k != "noise_gain" && k != "normal_noise_deg" && k != "camera_error_deg" && k != "camera_error_mm" &&
-        k != "cameras" && k != "atlas" && k != "methods" && k != "max_generations" && k != "seed" && k != "samples_per_texel")
-      throw Error(config_path, "grid: unknown axis \"" + k + "\"");
+    if (!kGridAxes.count(k)) throw Error(config_path, "grid: unknown axis \"" + k + "\"");
   for (const auto& [k, v] : base.items())
     if (k != "atlas" && k != "cameras" && k != "preset" && k != "min_samples" && k != "max_generations" && k != "spp" &&
         k != "white_level")

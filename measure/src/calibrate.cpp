@@ -25,11 +25,6 @@ using nlohmann::json;
 namespace {
 using namespace grid_lines;
 
-Vec3 rotate_y(const Vec3& v, double a) {
-  double c = std::cos(a), s = std::sin(a);
-  return {c * v.x + s * v.z, v.y, -s * v.x + c * v.z};
-}
-
 // One face's board: its lattice of square corners in world coordinates — the inner corners
 // the detector finds and the outer ring where the squares meet the face's white margin —
 // row-major, (cols + 1) x (rows + 1), and the square colour pattern.
@@ -279,7 +274,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     auto object_points = [&](const Observation& o, bool reversed = false) {
       std::vector<cv::Point3d> pts;
       for (int k : o.lattice_index) {
-        Vec3 q = rotate_y(boards[o.board].corners[size_t(reversed ? half_turn(o, k) : k)], o.angle);  // -> lab frame
+        const Vec3 q = turntable_rotation(o.angle) * boards[o.board].corners[size_t(reversed ? half_turn(o, k) : k)];
         pts.push_back({q.x, q.y, q.z});
       }
       return pts;
@@ -406,8 +401,7 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     if (!c.ok) continue;
     double a = v.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
     // x_cam = R_lab x_lab + t, x_lab = R_y(a) x_world  =>  R_world = R_lab R_y(a).
-    glm::dmat3 Ry(glm::dvec3(std::cos(a), 0, -std::sin(a)), glm::dvec3(0, 1, 0), glm::dvec3(std::sin(a), 0, std::cos(a)));
-    glm::dmat3 Rw = c.R_lab * Ry;
+    const glm::dmat3 Rw = c.R_lab * turntable_rotation(a);
     json R = json::array();
     for (int r = 0; r < 3; ++r) R.push_back({Rw[0][r], Rw[1][r], Rw[2][r]});
     json ve = v;

@@ -3,6 +3,8 @@
 #include <tbb/parallel_for.h>
 #include <unistd.h>
 
+#include <glm/gtc/quaternion.hpp>
+
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -88,9 +90,7 @@ PinholeCamera perturb_camera(const PinholeCamera& cam, int rig_camera, double de
   };
   const Vec3 axis = direction(), shift = direction();
   // R' = dR R, with dR the rotation by `deg` about `axis` (camera frame); C' = C + R^T (mm shift).
-  const double a = deg * std::numbers::pi / 180, c = std::cos(a), s = std::sin(a);
-  const glm::dmat3 K(0, axis.z, -axis.y, -axis.z, 0, axis.x, axis.y, -axis.x, 0);  // [axis]_x, column-major
-  const glm::dmat3 dR = glm::dmat3(1.0) + s * K + (1 - c) * K * K;
+  const glm::dmat3 dR = glm::mat3_cast(glm::angleAxis(deg * std::numbers::pi / 180, axis));
   PinholeCamera out = cam;
   out.R = dR * cam.R;
   const Vec3 centre = cam.center() + glm::transpose(cam.R) * (shift * (mm * 1e-3));

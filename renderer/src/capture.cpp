@@ -213,8 +213,7 @@ json render_chart(const Rig& rig, const fs::path& out) {
 // docs/calibration.md) so that corners are clean, through the rig's sensor noise when it is
 // on. Returns the manifest section; skips images that exist (resume).
 json render_calibration(const Rig& rig, const fs::path& out, bool show) {
-  fs::path rig_dir = fs::path(rig.source).parent_path();
-  std::string cube_path = (rig_dir / rig.calibration_scene).string();
+  const std::string cube_path = rig.calibration_scene_path();
   std::unique_ptr<Scene> cube = Scene::load_gltf(cube_path);
   fs::create_directories(out / "calibration");
   std::string copied = copy_scene(cube_path, out / "calibration" / "scene");
@@ -314,7 +313,7 @@ std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
   // The calibration cube by content too (the rig names it by path only): before session 5 a
   // changed cube kept the old calibration images on resume.
   if (!rig.calibration_scene.empty())
-    h = hash_scene((fs::path(rig.source).parent_path() / rig.calibration_scene).string(), h);
+    h = hash_scene(rig.calibration_scene_path(), h);
   return hex16(hash_bytes(rig.to_json().dump(), h));
 }
 

@@ -1,6 +1,7 @@
 #include "cider/rig.h"
 
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <numbers>
@@ -63,10 +64,7 @@ struct Reader {
   }
 };
 
-Vec3 rotate_y(const Vec3& v, double a) {
-  double c = std::cos(a), s = std::sin(a);
-  return {c * v.x + s * v.z, v.y, -s * v.x + c * v.z};
-}
+Vec3 rotate_y(const Vec3& v, double a) { return turntable_rotation(a) * v; }
 Vec3 direction(double azimuth, double elevation) {
   return {std::sin(azimuth) * std::cos(elevation), std::sin(elevation), std::cos(azimuth) * std::cos(elevation)};
 }
@@ -193,7 +191,7 @@ Rig Rig::from_json(const json& j, const std::string& source) {
     if (!sc.is_string()) throw Error(source, "field \"calibration_target.scene\" must be a file name");
     rig.calibration_scene = sc.get<std::string>();
     rig.calibration_turntable_angles = to_rad(r.list(c, "calibration_target", "turntable_angles_deg", -360, 360));
-    rig.calibration_spp = int(r.num_or(c, "calibration_target", "spp", 1, 4096, 64));
+    rig.calibration_spp = int(r.num_or(c, "calibration_target", "spp", 1, 4096, rig.calibration_spp));
   }
   if (j.contains("render")) {
     const json& rs = j["render"];
@@ -267,6 +265,15 @@ json Rig::to_json() const {
                                {"turntable_angles_deg", to_deg(calibration_turntable_angles)},
                                {"spp", calibration_spp}};
   return j;
+}
+
+glm::dmat3 turntable_rotation(double angle) {
+  const double c = std::cos(angle), s = std::sin(angle);
+  return glm::dmat3(glm::dvec3(c, 0, -s), glm::dvec3(0, 1, 0), glm::dvec3(s, 0, c));  // columns
+}
+
+std::string Rig::calibration_scene_path() const {
+  return (std::filesystem::path(source).parent_path() / calibration_scene).string();
 }
 
 }  // namespace cider

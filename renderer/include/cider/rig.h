@@ -49,6 +49,7 @@ struct Rig {
   // Calibration session (paper 3.3): the target scene (path as written in the file, relative
   // to the rig file) and the turntable angles it is imaged at. Rendered by the calibration stage.
   std::string calibration_scene;
+  std::string calibration_scene_path() const;        // calibration_scene resolved next to the rig file
   std::vector<double> calibration_turntable_angles;  // rad
   int calibration_spp = 64;                          // samples per pixel of the calibration images
   RenderSettings render;
@@ -74,5 +75,10 @@ struct Rig {
   static Rig from_json(const nlohmann::json& j, const std::string& source);
   nlohmann::json to_json() const;  // the rig as it was used (angles in degrees)
 };
+
+// The turntable's rotation by `angle` (rad) about +Y (right-handed): a point at x in the
+// turntable frame at that angle is at turntable_rotation(angle) x in the lab frame (the
+// turntable frame at angle 0).
+glm::dmat3 turntable_rotation(double angle);
 
 }  // namespace cider
