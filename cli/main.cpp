@@ -181,6 +181,7 @@ int main(int argc, char** argv) {
   run->add_option("--max-generations", po.max_generations, "override the DE presets' generation limit");
   run->add_option("--seed", run_seed, "fit seed")->capture_default_str();
   run->add_option("--white-level", po.white_level, "PSNR tone convention (docs/evaluation.md)")->capture_default_str();
+  run->add_flag("--budget", po.budget, "the error budget: also fit every method to true-camera and perfect samples and score the five rungs (docs/evaluation.md)");
   run->add_flag("--no-plots", run_no_plots, "skip the matplotlib plots");
   bool run_no_peak_bound = false;
   run->add_flag("--no-peak-bound", run_no_peak_bound, "fit without the lobe peak bound (docs/fitting.md)");

@@ -62,7 +62,12 @@ def psnr_plot(methods, out):
 
 
 def anytime_plot(methods, base, out):
-    """Median over texels of the fit's RMS residual against objective evaluations."""
+    """Median over every fitted texel of its best-so-far RMS residual against evaluations.
+
+    Each texel's curve is its best objective so far, carried forward after its run ends; before
+    its first record it counts as not yet reached (+inf), so the median is drawn from the budget
+    at which half the texels have a value. A median of non-increasing curves over a fixed set of
+    texels cannot rise."""
     fig, ax = plt.subplots(figsize=(6, 4))
     grid = np.logspace(0, 6, 61)
     for m in methods:
@@ -73,31 +78,99 @@ def anytime_plot(methods, base, out):
         for r in read_csv(os.path.join(fit_dir, "history.csv")):
             hist.setdefault(int(r["texel_id"]), []).append((int(r["evaluations"]), float(r["best_objective"])))
         curves = []
-        for tid, h in hist.items():
-            n = texels.get(tid)
-            if not n:
+        for tid, n in texels.items():
+            h = sorted(hist.get(tid, []))
+            if not h:
                 continue
-            h.sort()
             ev = np.array([e for e, _ in h], dtype=float)
-            ob = np.array([o for _, o in h])
+            ob = np.minimum.accumulate(np.array([o for _, o in h]))  # best so far
             idx = np.searchsorted(ev, grid, side="right") - 1
-            val = np.where(idx >= 0, np.sqrt(np.maximum(ob[np.maximum(idx, 0)], 0) / (3 * n)), np.nan)
+            val = np.where(idx >= 0, np.sqrt(np.maximum(ob[np.maximum(idx, 0)], 0) / (3 * n)), np.inf)
             curves.append(val)
         if not curves:
             continue
-        c = np.array(curves)
-        with warnings.catch_warnings():  # evaluation counts before any texel's first entry
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(c, axis=0)
+        med = np.median(np.array(curves), axis=0)
         ok = np.isfinite(med)
         ax.loglog(grid[ok], med[ok], label=m["name"])
     ax.set_xlabel("objective evaluations per texel")
-    ax.set_ylabel("median RMS residual (1/sr)")
-    ax.set_title("Anytime curves (best so far)")
+    ax.set_ylabel("median best-so-far RMS residual (1/sr)")
+    ax.set_title("Anytime curves: median over all fitted texels, final value carried forward", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     save(fig, out)
+
+
+RUNGS = ["truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras", "as_measured"]
+
+
+def budget_plots(methods, outdir):
+    """Waterfall per method: each rung's PSNR (training and held-out), the drop between
+    consecutive rungs labelled with the stage it measures."""
+    files = []
+    for m in methods:
+        b = m.get("budget")
+        if not b:
+            continue
+        fig, ax = plt.subplots(figsize=(8, 4))
+        x = np.arange(len(RUNGS))
+        for off, split, label in ((-0.2, "psnr_train_db", "training views"), (0.2, "psnr_heldout_db", "held-out views")):
+            vals = [b.get(r, {}).get(split) for r in RUNGS]
+            ys = [v if v is not None else np.nan for v in vals]
+            ax.bar(x + off, ys, 0.4, label=label)
+            for xi, y in zip(x, ys):
+                if np.isfinite(y):
+                    ax.text(xi + off, y + 0.2, f"{y:.1f}", ha="center", fontsize=7)
+        lo = np.nanmin([b.get(r, {}).get("psnr_train_db") or np.nan for r in RUNGS] +
+                       [b.get(r, {}).get("psnr_heldout_db") or np.nan for r in RUNGS])
+        ax.set_ylim(max(0, lo - 4) if np.isfinite(lo) else 0, None)
+        ax.set_xticks(x, [r.replace("_", " ") for r in RUNGS], fontsize=8)
+        ax.set_ylabel("PSNR (dB)")
+        ax.set_title(f"{m['name']}: error budget (each rung substitutes truth for one stage)", fontsize=9)
+        ax.legend(fontsize=8, loc="lower left")
+        ax.grid(True, axis="y", alpha=0.3)
+        files.append(save(fig, os.path.join(outdir, f"budget_{file_stem(m)}.png")))
+    return files
+
+
+def sample_error_map(methods, base, outdir):
+    """Per-texel relative RMS error of the samples against their exact values (one map: the
+    samples are the same for every method)."""
+    for m in methods:
+        ev = resolve(base, m["eval"])
+        info = json.load(open(os.path.join(ev, "eval.json")))
+        res = info.get("atlas_resolution", 0)
+        rows = read_csv(os.path.join(ev, "texel_errors.csv"))
+        if res <= 0 or not rows or "sample_relative_rmse" not in rows[0]:
+            continue
+        img = np.full((res, res), np.nan)
+        cov = np.full((res, res), np.nan)
+        for r in rows:
+            i = min(res - 1, int(float(r["u"]) * res))
+            j = min(res - 1, int(float(r["v"]) * res))
+            if r["sample_relative_rmse"]:
+                img[j, i] = max(float(r["sample_relative_rmse"]), 1e-6)
+            if r.get("lobe_coverage_min"):
+                cov[j, i] = float(r["lobe_coverage_min"])
+        if not np.isfinite(img).any():
+            continue
+        fig, ax = plt.subplots(1, 2, figsize=(10, 4.4))
+        cmap = plt.get_cmap("viridis").copy()
+        cmap.set_bad("0.85")
+        vals = img[np.isfinite(img)]
+        im = ax[0].imshow(img, origin="lower", cmap=cmap, extent=(0, 1, 0, 1),
+                          norm=matplotlib.colors.LogNorm(vmin=max(1e-5, np.percentile(vals, 2)),
+                                                         vmax=max(np.percentile(vals, 98), 1e-4)))
+        fig.colorbar(im, ax=ax[0], label="sample relative RMS error")
+        ax[0].set_title("samples against their exact values (grey: no samples)", fontsize=9)
+        im = ax[1].imshow(cov, origin="lower", cmap=cmap, vmin=0, vmax=1, extent=(0, 1, 0, 1))
+        fig.colorbar(im, ax=ax[1], label="least-observed lobe: max over samples / peak")
+        ax[1].set_title("lobe coverage (< 0.1 unobserved, >= 0.5 observed)", fontsize=9)
+        for a in ax:
+            a.set_xlabel("u")
+            a.set_ylabel("v")
+        return [save(fig, os.path.join(outdir, "samples_vs_truth.png"))]
+    return []
 
 
 def speed_error_plot(methods, out):
@@ -272,6 +345,8 @@ def main():
     made.append("plots/anytime.png")
     speed_error_plot(methods, os.path.join(outdir, "speed_error.png"))
     made.append("plots/speed_error.png")
+    made += [os.path.relpath(f, base) for f in budget_plots(methods, outdir)]
+    made += [os.path.relpath(f, base) for f in sample_error_map(methods, base, outdir)]
     made += [os.path.relpath(f, base) for f in atlas_maps(methods, base, outdir)]
     made += [os.path.relpath(f, base) for f in view_figures(methods, base, outdir)]
     print("\n".join(made))

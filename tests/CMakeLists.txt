@@ -27,6 +27,7 @@ foreach(kernels cider_shading_kernels cider_fit_kernels)
 endforeach()
 cider_test(test_calibrate)
 cider_test(test_eval cider_eval PkgConfig::OIIO)
+cider_test(test_budget cider_eval)
 # The calibration's corner refinement is internal to cider_measure (OpenCV types).
 cider_test(test_grid_lines)
 target_include_directories(test_grid_lines SYSTEM PRIVATE ${PROJECT_SOURCE_DIR}/measure/src ${OPENCV_INCLUDE_DIR})

@@ -13,6 +13,7 @@
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/eval/budget.h"
 #include "cider/eval/texel_map.h"
 #include "cider/fit/model.h"
 #include "cider/fit/samples_file.h"
@@ -84,70 +85,103 @@ void write_npy(const std::string& path, const std::vector<size_t>& shape, const 
 
 namespace {
 
-// Everything scored for one fit.
-struct FitEval {
-  std::string fit_dir, out_dir;
-  fit::SurfaceFit fit;
-  std::vector<bool> valid;  // texel fitted
-  int group = 0;            // index of its ceiling group (fits with the same fitted texels)
-  // Against the truth, per fitted texel.
-  std::vector<double> brdf_rms, brdf_rel, obs_rel, rho_err, normal_err, seconds, evals;
-  std::vector<std::vector<double>> c_err, logn_err;
-  bool lobes_comparable = true;
-  std::string errors_csv;
-  // Re-rendering.
+// One samples file with its truth and oracles, shared by every fit made from it.
+struct SamplesSet {
+  std::string path;
+  fit::SamplesFile sf;
+  TexelTruth truth;
+  std::vector<TexelCoverage> coverage;
+  SampleErrors errors;
+};
+
+// A texel map rendered for every view.
+struct Render {
   std::unique_ptr<TexelMap> map;
   std::unique_ptr<Integrator> integrator;
   ViewResult view;
-  ImageError split[2];
-  Comparison cmp[2];
-  json per_view = json::array();
-  double render_s = 0;
+  double seconds = 0;
 };
 
-// Fits with the same fitted texels share the scored pixels and the truth-at-texels ceiling.
-struct CeilingGroup {
+// A set of fitted texels and the pixels scored for it (of the current view).
+struct Mask {
   std::vector<bool> valid;
-  std::unique_ptr<TexelMap> map;  // the true reflectance at the texels
-  std::unique_ptr<Integrator> integrator;
-  ViewResult view;
-  std::vector<uint8_t> scored;  // of the current view
-  ImageError split[2], view_error;
+  std::vector<uint8_t> scored;
   uint64_t scored_pixels = 0;
-  double render_s = 0;
+};
+
+// A render scored over a mask: pooled per split, and for the current view.
+struct Score {
+  int render = -1, mask = -1;
+  ImageError split[2], view;
+};
+
+// One fit (or the truth put into a fit's form) and its errors against the truth.
+struct FitEval {
+  std::string fit_dir, out_dir;
+  const SamplesSet* samples = nullptr;
+  fit::SurfaceFit fit;
+  std::vector<bool> valid;  // texel fitted
+  std::vector<double> brdf_rms, brdf_rel, obs_rel, rho_err, normal_err, seconds, evals;
+  std::vector<double> rel_by_coverage[3];  // brdf_rel split by the texel's CoverageClass
+  std::vector<std::vector<double>> c_err, logn_err;
+  bool lobes_comparable = true;
+  std::string errors_csv;
+  int render = -1, mask = -1, score = -1, ceiling_score = -1;
+  Comparison cmp[2];
+  json per_view = json::array();
+  // The error budget: each rung's score and the fit it scores (null for truth_at_points).
+  struct Rung {
+    const char* name;
+    int score = -1;
+    const FitEval* fit = nullptr;
+    std::string note;
+  };
+  std::vector<Rung> rungs;
+  int budget_mask = -1;
+  std::string budget_note;
 };
 
 // Parameters against the truth at every fitted texel (eval.json "truth", texel_errors.csv).
-// Outside the model family (`in_family` false: the truth is no Lafortune BRDF) only the
-// normal error and the speed are scored; the BRDF columns stay empty.
-void score_parameters(FitEval& e, const fit::SamplesFile& sf, const std::vector<TexelShading>& truth_maps,
-                      const std::vector<Vec3>& normals_true, bool in_family) {
+// Outside the model family (no Lafortune truth) only the normal error and the speed are
+// scored; the BRDF columns stay empty.
+void score_parameters(FitEval& e) {
+  const fit::SamplesFile& sf = e.samples->sf;
+  const TexelTruth& tt = e.samples->truth;
+  const bool in_family = tt.in_family;
   e.c_err.assign(size_t(e.fit.model.lobes), {});
   e.logn_err.assign(size_t(e.fit.model.lobes), {});
   e.errors_csv =
-      "texel_id,surface_id,u,v,status,samples,brdf_rmse,brdf_relative,brdf_relative_observed,rho_abs_error,normal_error_deg\n";
+      "texel_id,surface_id,u,v,status,samples,brdf_rmse,brdf_relative,brdf_relative_observed,rho_abs_error,"
+      "normal_error_deg,sample_relative_rmse,lobe_coverage_min,coverage_class\n";
   for (size_t i = 0; i < sf.texels.size(); ++i) {
     const fit::TexelRecord& r = sf.texels[i];
     const fit::TexelFit& f = e.fit.texels[i];
-    char row[320];
+    char oracle[96] = ",,";  // sample error, coverage: known wherever the truth is a Lafortune BRDF
+    if (in_family) {
+      const double se = e.samples->errors.texel_relative_rmse[i];
+      const TexelCoverage& c = e.samples->coverage[i];
+      std::snprintf(oracle, sizeof oracle, "%s,%.6g,%s", std::isfinite(se) ? cider::fmt(se).c_str() : "", c.min_fraction,
+                    to_string(c.cls));
+    }
+    char row[420];
     if (!e.valid[i]) {
-      std::snprintf(row, sizeof row, "%llu,%d,%.6f,%.6f,%s,%zu,,,,,\n", (unsigned long long)r.id, r.surface_id, r.uv[0],
-                    r.uv[1], fit::to_string(f.status), f.samples);
+      std::snprintf(row, sizeof row, "%llu,%d,%.6f,%.6f,%s,%zu,,,,,,%s\n", (unsigned long long)r.id, r.surface_id, r.uv[0],
+                    r.uv[1], fit::to_string(f.status), f.samples, oracle);
       e.errors_csv += row;
       continue;
     }
-    const double ne = angle_deg(fitted_normal(r, f.params), normals_true[i]);
+    const double ne = angle_deg(fitted_normal(r, f.params), tt.normal[i]);
     e.normal_err.push_back(ne);
     e.seconds.push_back(f.run.seconds);
     e.evals.push_back(double(f.run.evaluations));
     if (!in_family) {
       e.lobes_comparable = false;
-      std::snprintf(row, sizeof row, "%llu,%d,%.6f,%.6f,ok,%zu,,,,,%.9g\n", (unsigned long long)r.id, r.surface_id,
-                    r.uv[0], r.uv[1], f.samples, ne);
+      std::snprintf(row, sizeof row, "%llu,%d,%.6f,%.6f,ok,%zu,,,,,%.9g,%s\n", (unsigned long long)r.id, r.surface_id,
+                    r.uv[0], r.uv[1], f.samples, ne, oracle);
       e.errors_csv += row;
       continue;
     }
-    fit::Params truth = to_params(truth_maps[i].brdf);
+    fit::Params truth = to_params(tt.brdf[i]);
     fit::BrdfError be = fit::brdf_error(f.params, truth);
     double re = 0;
     for (int c = 0; c < 3; ++c) re += std::abs(f.params.rho[c] - truth.rho[c]) / 3;
@@ -158,7 +192,7 @@ void score_parameters(FitEval& e, const fit::SamplesFile& sf, const std::vector<
     {
       const fit::TexelData td = sf.texel(i);
       const Frame used = texel_frame(r);
-      const Frame true_frame = Frame::from_normal_tangent(normals_true[i], used.t);
+      const Frame true_frame = Frame::from_normal_tangent(tt.normal[i], used.t);
       for (size_t j = 0; j < td.size(); ++j) {
         const double wi[3] = {td.wix[j], td.wiy[j], td.wiz[j]}, wo[3] = {td.wox[j], td.woy[j], td.woz[j]};
         Vec3 wi_t = true_frame.to_local(used.to_world({wi[0], wi[1], wi[2]}));
@@ -176,6 +210,7 @@ void score_parameters(FitEval& e, const fit::SamplesFile& sf, const std::vector<
     e.obs_rel.push_back(obs);
     e.brdf_rms.push_back(be.rms);
     e.brdf_rel.push_back(be.relative);
+    e.rel_by_coverage[int(e.samples->coverage[i].cls)].push_back(be.relative);
     e.rho_err.push_back(re);
     if (truth.lobes != f.params.lobes) {
       e.lobes_comparable = false;
@@ -195,24 +230,141 @@ void score_parameters(FitEval& e, const fit::SamplesFile& sf, const std::vector<
         e.logn_err[size_t(k)].push_back(std::abs(std::log(a.n / b.n)));
       }
     }
-    std::snprintf(row, sizeof row, "%llu,%d,%.6f,%.6f,ok,%zu,%.9g,%.9g,%.9g,%.9g,%.9g\n", (unsigned long long)r.id,
-                  r.surface_id, r.uv[0], r.uv[1], f.samples, be.rms, be.relative, obs, re, ne);
+    std::snprintf(row, sizeof row, "%llu,%d,%.6f,%.6f,ok,%zu,%.9g,%.9g,%.9g,%.9g,%.9g,%s\n", (unsigned long long)r.id,
+                  r.surface_id, r.uv[0], r.uv[1], f.samples, be.rms, be.relative, obs, re, ne, oracle);
     e.errors_csv += row;
   }
+}
+
+// The truth in a fit's form, for the truth_at_texels rung: each texel's true BRDF and, for a
+// model that estimates normals, the true texel normal (else the mesh normal) as the normal
+// offset a fit would hold, so that it renders through exactly the path of a fitted map.
+fit::SurfaceFit truth_as_fit(const SamplesSet& s, const std::vector<bool>& valid, bool normals) {
+  fit::SurfaceFit f;
+  f.model.normals = normals;
+  f.model.lobes = 1;
+  const bool mesh_differs = s.sf.header.contains("mesh_normals");
+  const std::vector<Vec3> mesh = mesh_normals(s.sf);
+  for (size_t i = 0; i < s.sf.texels.size(); ++i) {
+    const fit::TexelRecord& r = s.sf.texels[i];
+    fit::TexelFit t;
+    t.id = r.id;
+    t.samples = r.count;
+    t.status = valid[i] ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
+    t.params = to_params(s.truth.brdf[i]);
+    f.model.lobes = std::max(f.model.lobes, t.params.lobes);
+    // Without normal noise the record's normal is the mesh normal: a zero offset, as a fit has.
+    if (normals || mesh_differs) {
+      const Vec3 l = texel_frame(r).to_local(normals ? s.truth.normal[i] : mesh[i]);
+      t.params.normal_a = l.x / l.z;
+      t.params.normal_b = l.y / l.z;
+    }
+    f.texels.push_back(t);
+  }
+  return f;
+}
+
+json coverage_split(const FitEval& e) {
+  json out = json::object();
+  for (int c = 0; c < 3; ++c) {
+    const Distribution d = Distribution::of(e.rel_by_coverage[c]);
+    out[to_string(CoverageClass(c))] = {{"texels", d.count}, {"median", num(d.median)}, {"p90", num(d.p90)}};
+  }
+  return out;
+}
+
+// A rung's numbers: PSNR of its score, BRDF errors of its fit (0 for truth_at_points).
+json rung_json(const FitEval::Rung& r, const Score& s) {
+  json j = {{"psnr_train_db", num(s.split[0].psnr_db())}, {"psnr_heldout_db", num(s.split[1].psnr_db())},
+            {"relative_rmse_linear_train", num(s.split[0].relative_rmse_linear())}};
+  if (!r.fit) {
+    j.update({{"brdf_relative_rmse", 0.0}, {"brdf_relative_rmse_observed", 0.0}, {"brdf_rmse", 0.0},
+              {"rho_d_abs_error", 0.0}, {"normal_error_deg", 0.0}, {"sample_relative_rmse", nullptr}});
+  } else {
+    const FitEval& f = *r.fit;
+    j.update({{"brdf_relative_rmse", num(Distribution::of(f.brdf_rel).median)},
+              {"brdf_relative_rmse_observed", num(Distribution::of(f.obs_rel).median)},
+              {"brdf_rmse", num(Distribution::of(f.brdf_rms).median)},
+              {"rho_d_abs_error", num(Distribution::of(f.rho_err).median)},
+              {"normal_error_deg", num(Distribution::of(f.normal_err).median)},
+              {"brdf_relative_rmse_by_coverage", coverage_split(f)},
+              {"sample_relative_rmse", f.samples->errors.summary.value("relative_rmse", json(nullptr))}});
+    if (!f.fit_dir.empty()) j["fit"] = f.fit_dir;
+    j["samples"] = f.samples->path;
+  }
+  if (!r.note.empty()) j["note"] = r.note;
+  return j;
+}
+
+// What each rung substitutes, and the stage whose cost the drop to the next rung measures.
+struct RungInfo {
+  const char* name;
+  const char* what;
+  const char* cost_of;  // the drop from this rung to the next
+};
+constexpr RungInfo kRungs[] = {
+    {"truth_at_points", "true BRDF of the point's texel, the scene's own shading frame at every point (normal map included)",
+     "one normal per texel, shaded through the fitted-map path"},
+    {"truth_at_texels", "true BRDF and true texel normal (mesh normal for models without normals) through the fitted-map path",
+     "identifiability and optimiser (the method on exact samples)"},
+    {"perfect_samples", "the method fitted to exact samples at the texel centres (true-camera directions)",
+     "measurement and resampling (pixel integration, interpolation, interreflection, noise)"},
+    {"true_cameras", "the method fitted to samples resampled with the true cameras", "camera calibration"},
+    {"as_measured", "the method fitted to the pipeline's samples", ""}};
+
+json budget_json(const FitEval& e, const std::vector<Score>& scores, const std::vector<Mask>& masks) {
+  json rungs = json::object(), costs = json::array();
+  std::string inverted;
+  for (size_t k = 0; k < e.rungs.size(); ++k) {
+    const Score& s = scores[size_t(e.rungs[k].score)];
+    json j = rung_json(e.rungs[k], s);
+    j["what"] = kRungs[k].what;
+    rungs[kRungs[k].name] = j;
+    if (k == 0) continue;
+    const Score& up = scores[size_t(e.rungs[k - 1].score)];
+    const double dt = up.split[0].psnr_db() - s.split[0].psnr_db(), dh = up.split[1].psnr_db() - s.split[1].psnr_db();
+    costs.push_back({{"stage", kRungs[k - 1].cost_of}, {"from", kRungs[k - 1].name}, {"to", kRungs[k].name},
+                     {"train_db", num(dt)}, {"heldout_db", num(dh)}});
+    // Ordered: no rung above the one before it by more than 0.05 dB (MC noise of a re-render).
+    if ((std::isfinite(dt) && dt < -0.05) || (std::isfinite(dh) && dh < -0.05))
+      inverted += std::string(inverted.empty() ? "" : "; ") + kRungs[k].name + " above " + kRungs[k - 1].name;
+  }
+  json out = {{"rungs", rungs},
+              {"order", {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras", "as_measured"}},
+              {"costs_db", costs},
+              {"ordered", inverted.empty()},
+              {"scored_pixels", masks[size_t(e.budget_mask)].scored_pixels},
+              {"texels", size_t(std::count(masks[size_t(e.budget_mask)].valid.begin(),
+                                           masks[size_t(e.budget_mask)].valid.end(), true))},
+              {"note", "every rung scored over the same pixels: those whose texels every rung's fit fitted"}};
+  if (!inverted.empty())
+    out["order_note"] = inverted + ": a fit can absorb part of the error of the stage above it (for example light "
+                                   "from interreflections or an irradiance error that exact samples lack), or the "
+                                   "optimiser found a better optimum on one set of samples than on another";
+  if (!e.budget_note.empty()) out["availability"] = e.budget_note;
+  return out;
 }
 
 }  // namespace
 
 json evaluate_fit(const std::string& capture_dir, const std::string& fit_dir, const EvalOptions& o) {
   if (o.out_dir.empty()) throw Error("eval", "no output folder given");
-  return evaluate_fits(capture_dir, {fit_dir}, {o.out_dir}, o).at(0);
+  return evaluate_fits(capture_dir, {FitToEvaluate{fit_dir, o.out_dir, {}}}, o).at(0);
 }
 
 std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vector<std::string>& fit_dirs,
                                 const std::vector<std::string>& out_dirs, const EvalOptions& o) {
-  const auto t_start = std::chrono::steady_clock::now();
   if (fit_dirs.empty() || fit_dirs.size() != out_dirs.size())
     throw Error("eval", "one output folder per fit expected");
+  std::vector<FitToEvaluate> fits;
+  for (size_t i = 0; i < fit_dirs.size(); ++i) fits.push_back({fit_dirs[i], out_dirs[i], {}});
+  return evaluate_fits(capture_dir, fits, o);
+}
+
+std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vector<FitToEvaluate>& to_eval,
+                                const EvalOptions& o) {
+  const auto t_start = std::chrono::steady_clock::now();
+  if (to_eval.empty()) throw Error("eval", "no fit to evaluate");
   const json manifest = load_manifest(capture_dir);
   const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
   if (manifest.value("status", "") != "complete")
@@ -221,65 +373,153 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
   const ToneConvention tone = tone_for(rig, o.white_level);
 
-  std::vector<FitEval> fits(fit_dirs.size());
-  for (size_t i = 0; i < fits.size(); ++i) {
-    if (out_dirs[i].empty()) throw Error("eval", "no output folder given for " + fit_dirs[i]);
-    fits[i].fit_dir = fit_dirs[i];
-    fits[i].out_dir = out_dirs[i];
-    fits[i].fit = fit::read_surface_fit(fit_dirs[i]);
+  // Samples files, each read once with its truth and oracles.
+  std::vector<std::unique_ptr<SamplesSet>> sample_sets;
+  auto samples_set = [&](const std::string& path) -> const SamplesSet* {
+    for (const auto& s : sample_sets)
+      if (s->path == path) return s.get();
+    auto s = std::make_unique<SamplesSet>();
+    s->path = path;
+    s->sf = fit::read_samples(path);
+    if (s->sf.header.contains("capture_config_hash") &&
+        s->sf.header["capture_config_hash"].get<std::string>() != manifest.value("config_hash", ""))
+      throw Error(path, "was resampled from another capture than " + capture_dir);
+    s->truth = texel_truth(s->sf, *scene);
+    s->coverage = coverage(s->sf, s->truth);
+    s->errors = sample_errors(s->sf, s->truth);
+    sample_sets.push_back(std::move(s));
+    return sample_sets.back().get();
+  };
+  // Fits, each checked against the samples it claims (its identity is (settings, samples bytes)).
+  std::vector<std::unique_ptr<FitEval>> fits, extra;  // evaluated fits; budget rungs' fits
+  auto load_fit = [&](const std::string& dir, const SamplesSet* s) {
+    auto e = std::make_unique<FitEval>();
+    e->fit_dir = dir;
+    e->fit = fit::read_surface_fit(dir);
+    e->samples = s;
+    if (fit::fit_config_hash(e->fit.info.at("settings"), s->sf.content_hash) != e->fit.info.value("config_hash", ""))
+      throw Error((fs::path(dir) / "fit.json").string(),
+                  "was not made from " + s->path + " (config hash differs): refit, or pass the right samples");
+    if (e->fit.texels.size() != s->sf.texels.size())
+      throw Error((fs::path(dir) / "fit.json").string(), "holds another number of texels than " + s->path);
+    e->valid.resize(s->sf.texels.size());
+    for (size_t i = 0; i < e->valid.size(); ++i) e->valid[i] = e->fit.texels[i].status == fit::TexelStatus::Ok;
+    return e;
+  };
+  for (const FitToEvaluate& t : to_eval)
+    if (t.out_dir.empty()) throw Error("eval", "no output folder given for " + t.fit_dir);
+  const fit::SurfaceFit first = fit::read_surface_fit(to_eval[0].fit_dir);
+  const std::string samples_path = o.samples.empty() ? first.info.value("samples", "") : o.samples;
+  if (samples_path.empty()) throw Error((fs::path(to_eval[0].fit_dir) / "fit.json").string(), "names no samples file; pass one");
+  const SamplesSet* main_samples = samples_set(samples_path);
+  const fit::SamplesFile& sf = main_samples->sf;
+  for (const FitToEvaluate& t : to_eval) {
+    fits.push_back(load_fit(t.fit_dir, main_samples));
+    fits.back()->out_dir = t.out_dir;
   }
-  const std::string samples_path = o.samples.empty() ? fits[0].fit.info.value("samples", "") : o.samples;
-  if (samples_path.empty()) throw Error((fs::path(fit_dirs[0]) / "fit.json").string(), "names no samples file; pass one");
-  const fit::SamplesFile sf = fit::read_samples(samples_path);
-  if (sf.header.contains("capture_config_hash") &&
-      sf.header["capture_config_hash"].get<std::string>() != manifest.value("config_hash", ""))
-    throw Error(samples_path, "was resampled from another capture than " + capture_dir);
   const double seconds_load = seconds_since(t_start);
 
-  // Parameters against the truth; fits grouped by their fitted texels.
   const auto t_truth = std::chrono::steady_clock::now();
-  const std::vector<Vec3> normals_true = true_normals(sf);
-  // In the model's family when no texel lies on a plastic (subsurface) surface: only then
-  // do parameter errors and the truth-at-texels ceiling mean something.
-  bool in_family = true;
-  for (const fit::TexelRecord& r : sf.texels)
-    if (r.surface_id >= 0 && size_t(r.surface_id) < scene->meshes().size() &&
-        scene->materials()[size_t(scene->meshes()[size_t(r.surface_id)].material)].plastic)
-      in_family = false;
+  const bool in_family = main_samples->truth.in_family;
   const bool render_ceiling = o.truth_ceiling && in_family;
-  const std::vector<TexelShading> truth_all = truth_shading(sf, *scene, std::vector<bool>(sf.texels.size(), true));
-  std::vector<CeilingGroup> groups;
   RenderSettings rs = rig.render;
   rs.ground_truth = false;
-  for (FitEval& e : fits) {
-    // The fit's identity is (settings, samples bytes): refuse a fit of other samples.
-    if (fit::fit_config_hash(e.fit.info.at("settings"), sf.content_hash) != e.fit.info.value("config_hash", ""))
-      throw Error((fs::path(e.fit_dir) / "fit.json").string(),
-                  "was not made from " + samples_path + " (config hash differs): refit, or pass the right samples");
-    e.valid.resize(sf.texels.size());
-    for (size_t i = 0; i < e.valid.size(); ++i) e.valid[i] = e.fit.texels[i].status == fit::TexelStatus::Ok;
-    score_parameters(e, sf, truth_all, normals_true, in_family);
-    e.map = std::make_unique<TexelMap>(sf, fitted_shading(sf, e.fit));
-    e.integrator = std::make_unique<Integrator>(*scene, rs, e.map.get());
-    size_t g = 0;
-    while (g < groups.size() && groups[g].valid != e.valid) ++g;
-    if (g == groups.size()) {
-      CeilingGroup c;
-      c.valid = e.valid;
-      std::vector<TexelShading> shading = truth_all;
-      for (size_t i = 0; i < shading.size(); ++i) shading[i].valid = e.valid[i];
-      c.map = std::make_unique<TexelMap>(sf, std::move(shading));
-      c.integrator = std::make_unique<Integrator>(*scene, rs, c.map.get());
-      groups.push_back(std::move(c));
+  std::vector<Render> renders;
+  std::vector<Mask> masks;
+  std::vector<Score> scores;
+  auto add_render = [&](std::vector<TexelShading> shading) {
+    Render r;
+    r.map = std::make_unique<TexelMap>(sf, std::move(shading));
+    r.integrator = std::make_unique<Integrator>(*scene, rs, r.map.get());
+    renders.push_back(std::move(r));
+    return int(renders.size() - 1);
+  };
+  auto mask_of = [&](const std::vector<bool>& valid) {
+    for (size_t m = 0; m < masks.size(); ++m)
+      if (masks[m].valid == valid) return int(m);
+    masks.push_back({valid, {}, 0});
+    return int(masks.size() - 1);
+  };
+  auto score_of = [&](int render, int mask) {
+    for (size_t s = 0; s < scores.size(); ++s)
+      if (scores[s].render == render && scores[s].mask == mask) return int(s);
+    Score s;
+    s.render = render;
+    s.mask = mask;
+    scores.push_back(s);
+    return int(scores.size() - 1);
+  };
+  // Renders of the truth, shared by every fit with the same fitted texels (and model class).
+  std::vector<std::pair<std::vector<bool>, int>> at_points;
+  std::vector<std::tuple<std::vector<bool>, bool, FitEval*, int>> at_texels;
+  auto truth_at_points = [&](const std::vector<bool>& valid) {
+    for (const auto& [v, r] : at_points)
+      if (v == valid) return r;
+    std::vector<TexelShading> shading = truth_shading(sf, *scene, valid);
+    at_points.push_back({valid, add_render(std::move(shading))});
+    return at_points.back().second;
+  };
+  auto truth_at_texels = [&](const std::vector<bool>& valid, bool normals) -> const FitEval* {
+    for (const auto& [v, n, f, r] : at_texels)
+      if (v == valid && n == normals) return f;
+    auto e = std::make_unique<FitEval>();
+    e->samples = main_samples;
+    e->fit = truth_as_fit(*main_samples, valid, normals);
+    e->valid = valid;
+    score_parameters(*e);
+    e->render = add_render(fitted_shading(sf, e->fit));
+    extra.push_back(std::move(e));
+    at_texels.push_back({valid, normals, extra.back().get(), extra.back()->render});
+    return extra.back().get();
+  };
+
+  for (size_t i = 0; i < fits.size(); ++i) {
+    FitEval& e = *fits[i];
+    score_parameters(e);
+    e.render = add_render(fitted_shading(sf, e.fit));
+    e.mask = mask_of(e.valid);
+    e.score = score_of(e.render, e.mask);
+    if (render_ceiling) e.ceiling_score = score_of(truth_at_points(e.valid), e.mask);
+    if (!to_eval[i].budget) continue;
+    const BudgetFits& b = *to_eval[i].budget;
+    if (!in_family) {
+      e.budget_note = "not available: the scene's material is outside the model family (no exact samples, no true BRDF)";
+      continue;
     }
-    e.group = int(g);
+    if (b.perfect_fit.empty() || b.perfect_samples.empty()) throw Error("eval --budget", "no perfect-samples fit given");
+    FitEval* tc = nullptr;
+    if (!b.true_cameras_fit.empty()) {
+      extra.push_back(load_fit(b.true_cameras_fit, samples_set(b.true_cameras_samples)));
+      tc = extra.back().get();
+      score_parameters(*tc);
+    }
+    extra.push_back(load_fit(b.perfect_fit, samples_set(b.perfect_samples)));
+    FitEval* pf = extra.back().get();
+    score_parameters(*pf);
+    if (pf->samples->sf.texels.size() != sf.texels.size() || (tc && tc->samples->sf.texels.size() != sf.texels.size()))
+      throw Error(b.perfect_samples, "holds other texels than " + samples_path);
+    // Every rung is scored over the texels every rung's fit fitted.
+    std::vector<bool> both = e.valid;
+    for (size_t t = 0; t < both.size(); ++t) both[t] = both[t] && pf->valid[t] && (!tc || tc->valid[t]);
+    e.budget_mask = mask_of(both);
+    const bool normals = e.fit.model.normals;
+    const FitEval* tt = truth_at_texels(both, normals);
+    pf->render = add_render(fitted_shading(pf->samples->sf, pf->fit));
+    if (tc) tc->render = add_render(fitted_shading(tc->samples->sf, tc->fit));
+    e.rungs = {{"truth_at_points", score_of(truth_at_points(both), e.budget_mask), nullptr, ""},
+               {"truth_at_texels", score_of(tt->render, e.budget_mask), tt,
+                normals ? "true texel normals" : "mesh normals (the model does not estimate normals)"},
+               {"perfect_samples", score_of(pf->render, e.budget_mask), pf, ""},
+               {"true_cameras", score_of(tc ? tc->render : e.render, e.budget_mask), tc ? tc : &e,
+                tc ? "" : "the as-measured samples were resampled with the true cameras: the same fit"},
+               {"as_measured", score_of(e.render, e.budget_mask), &e, ""}};
   }
   // Normal error applies where the resampler's normals are not the true ones.
   const bool normals_noisy = sf.header.contains("true_normals");
   const double seconds_truth = seconds_since(t_truth);
 
-  // Every view once: its truth layers and captures are read once, the ceiling rendered once
-  // per group, each fit's re-render scored against the same captured pixels.
+  // Every view once: its truth layers and captures are read once, every map rendered once,
+  // every score taken against the same captured pixels.
   const int n_el = int(rig.lamp_elevations.size()), per_view = rig.lamps_per_view();
   int split_images[2] = {0, 0};
   uint64_t object_pixels = 0;
@@ -291,17 +531,11 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     const int v = vj.at("view").get<int>(), t = vj.at("turntable").get<int>(), c = vj.at("camera").get<int>();
     const PinholeCamera cam = camera_from_view(vj, mpath);
     const std::vector<Lamp> lamps = rig.lamps(t);
-    for (FitEval& e : fits) {
+    for (Render& r : renders) {
       auto t0 = std::chrono::steady_clock::now();
-      e.integrator->render_view(cam, lamps, uint64_t(v), e.view);
-      e.render_s += seconds_since(t0);
+      r.integrator->render_view(cam, lamps, uint64_t(v), r.view);
+      r.seconds += seconds_since(t0);
     }
-    if (render_ceiling)
-      for (CeilingGroup& g : groups) {
-        auto t0 = std::chrono::steady_clock::now();
-        g.integrator->render_view(cam, lamps, uint64_t(v), g.view);
-        g.render_s += seconds_since(t0);
-      }
 
     auto ts0 = std::chrono::steady_clock::now();
     const std::string truth_path = (fs::path(capture_dir) / vj.at("truth").get<std::string>()).string();
@@ -319,15 +553,15 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
       if (!(px[cm] > 0.5f)) continue;
       ++object_pixels;
       Vec3 pos(px[cpx], px[cpx + 1], px[cpx + 2]), n(px[cnx], px[cnx + 1], px[cnx + 2]);
-      const long i = groups[0].map->lookup_either_side(int(px[cs]), pos, n);
+      const long i = renders[0].map->lookup_either_side(int(px[cs]), pos, n);
       centre_texel[p] = i >= 0 ? i : -2;
     }
     // A pixel is scored when its centre's texel was fitted and so were the texels of its
     // object neighbours' centres: its jittered samples may fall on an adjacent texel, and
     // an unfitted texel renders black.
-    for (CeilingGroup& g : groups) {
-      auto fitted = [&](size_t p) { return centre_texel[p] >= 0 && g.valid[size_t(centre_texel[p])]; };
-      g.scored.assign(np, 0);
+    for (Mask& m : masks) {
+      auto fitted = [&](size_t p) { return centre_texel[p] >= 0 && m.valid[size_t(centre_texel[p])]; };
+      m.scored.assign(np, 0);
       for (int y = 0; y < H; ++y)
         for (int x = 0; x < W; ++x) {
           const size_t p = size_t(y) * W + x;
@@ -340,12 +574,11 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
               const size_t q = size_t(yy) * W + xx;
               ok = centre_texel[q] == -1 || fitted(q);  // background, or a fitted texel
             }
-          g.scored[p] = ok;
-          g.scored_pixels += ok;
+          m.scored[p] = ok;
+          m.scored_pixels += ok;
         }
-      g.view_error = ImageError{};
     }
-    std::vector<ImageError> view_fit(fits.size());
+    for (Score& s : scores) s.view = ImageError{};
     int held_images = 0;
     for (int k = 0; k < per_view; ++k) {
       const CaptureId id{t, c, k / n_el, k % n_el};
@@ -365,54 +598,51 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
           if (!std::isfinite(cap[3 * p + q]))
             throw Error(path, "NaN or Inf at pixel (" + std::to_string(p % W) + ", " + std::to_string(p / W) + ")");
         }
-      auto score = [&](const std::vector<uint8_t>& scored, const std::vector<float>& rendered, ImageError& e) {
-        double light = 0;
+      for (Score& s : scores) {
+        const std::vector<uint8_t>& scored = masks[size_t(s.mask)].scored;
+        const std::vector<float>& rendered = renders[size_t(s.render)].view.images[size_t(k)].rgb;
+        ImageError err;
         for (size_t p = 0; p < np; ++p)
           if (scored[p])
-            for (int q = 0; q < 3; ++q) {
-              e.add(rendered[3 * p + q], cap[3 * p + q], tone);
-              light += tone.tone(cap[3 * p + q]);
+            for (int q = 0; q < 3; ++q) err.add(rendered[3 * p + q], cap[3 * p + q], tone);
+        s.split[held] += err;
+        s.view += err;
+        // The comparison image kept for the report: the capture of a split whose scored
+        // pixels carry the most light (highlights and texture show best).
+        for (auto& fe : fits) {
+          FitEval& e = *fe;
+          if (e.score != int(&s - scores.data())) continue;
+          double light = 0;
+          for (size_t p = 0; p < np; ++p)
+            if (scored[p])
+              for (int q = 0; q < 3; ++q) light += tone.tone(cap[3 * p + q]);
+          Comparison& cp = e.cmp[held];
+          if (light > cp.score) {
+            cp.score = light;
+            cp.view = v;
+            cp.capture = v * per_view + k;
+            cp.image = capture_image_name(id);
+            cp.psnr = err.psnr_db();
+            cp.captured.resize(3 * np);
+            cp.rendered.resize(3 * np);
+            cp.mask.assign(scored.begin(), scored.end());
+            for (size_t i = 0; i < 3 * np; ++i) {
+              cp.captured[i] = float(tone.tone(cap[i]));
+              cp.rendered[i] = float(tone.tone(rendered[i]));
             }
-        return light;
-      };
-      if (render_ceiling)
-        for (CeilingGroup& g : groups) {
-          ImageError e;
-          score(g.scored, g.view.images[size_t(k)].rgb, e);
-          g.split[held] += e;
-          g.view_error += e;
-        }
-      for (size_t f = 0; f < fits.size(); ++f) {
-        FitEval& e = fits[f];
-        const std::vector<uint8_t>& scored = groups[size_t(e.group)].scored;
-        const std::vector<float>& rf = e.view.images[size_t(k)].rgb;
-        ImageError err;
-        const double light = score(scored, rf, err);
-        e.split[held] += err;
-        view_fit[f] += err;
-        Comparison& cp = e.cmp[held];
-        if (light > cp.score) {
-          cp.score = light;
-          cp.view = v;
-          cp.capture = v * per_view + k;
-          cp.image = capture_image_name(id);
-          cp.psnr = err.psnr_db();
-          cp.captured.resize(3 * np);
-          cp.rendered.resize(3 * np);
-          cp.mask.assign(scored.begin(), scored.end());
-          for (size_t i = 0; i < 3 * np; ++i) {
-            cp.captured[i] = float(tone.tone(cap[i]));
-            cp.rendered[i] = float(tone.tone(rf[i]));
           }
         }
       }
     }
     score_s += seconds_since(ts0);
     const char* split = held_images == 0 ? "train" : held_images == per_view ? "heldout" : "mixed";
-    for (size_t f = 0; f < fits.size(); ++f)
-      fits[f].per_view.push_back({{"view", v}, {"turntable", t}, {"camera", c}, {"split", split},
-                                  {"psnr_db", num(view_fit[f].psnr_db())},
-                                  {"psnr_truth_at_texels_db", num(groups[size_t(fits[f].group)].view_error.psnr_db())}});
+    for (auto& fe : fits) {
+      FitEval& e = *fe;
+      e.per_view.push_back({{"view", v}, {"turntable", t}, {"camera", c}, {"split", split},
+                            {"psnr_db", num(scores[size_t(e.score)].view.psnr_db())},
+                            {"psnr_truth_at_texels_db",
+                             e.ceiling_score >= 0 ? num(scores[size_t(e.ceiling_score)].view.psnr_db()) : json(nullptr)}});
+    }
     if (show) {
       std::fprintf(stderr, "\r[eval] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t_start));
       std::fflush(stderr);
@@ -421,8 +651,16 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   if (show) std::fprintf(stderr, "\n");
 
   std::vector<json> results;
-  for (FitEval& e : fits) {
-    const CeilingGroup& g = groups[size_t(e.group)];
+  const ImageError none[2];
+  double render_budget_s = 0;
+  for (const Render& r : renders) render_budget_s += r.seconds;
+  for (auto& fe : fits) render_budget_s -= renders[size_t(fe->render)].seconds;
+  for (const auto& [v, r] : at_points) render_budget_s -= renders[size_t(r)].seconds;
+  for (auto& fe : fits) {
+    FitEval& e = *fe;
+    const Mask& mk = masks[size_t(e.mask)];
+    const ImageError* ceiling = e.ceiling_score >= 0 ? scores[size_t(e.ceiling_score)].split : none;
+    const Score& sc = scores[size_t(e.score)];
     fs::create_directories(fs::path(e.out_dir) / "views");
     json comparisons = json::array();
     const char* split_name[2] = {"train", "heldout"};
@@ -449,7 +687,15 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     const Distribution d_rms = Distribution::of(e.brdf_rms), d_rel = Distribution::of(e.brdf_rel),
                        d_obs = Distribution::of(e.obs_rel), d_norm = Distribution::of(e.normal_err),
                        d_sec = Distribution::of(e.seconds), d_evals = Distribution::of(e.evals);
+    const json by_coverage = coverage_split(e);
     const json& settings = e.fit.info.at("settings");
+    json coverage_counts = json::object();
+    if (in_family) {
+      size_t counts[3] = {0, 0, 0};
+      for (size_t i = 0; i < sf.texels.size(); ++i)
+        if (e.valid[i]) ++counts[int(main_samples->coverage[i].cls)];
+      for (int c = 0; c < 3; ++c) coverage_counts[to_string(CoverageClass(c))] = counts[c];
+    }
     json out = {
         {"format", "cider-eval"},
         {"format_version", 1},
@@ -463,14 +709,15 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
         {"preset", settings.value("preset", "")},
         {"model", settings.at("model")},
         {"convention", tone.to_json()},
-        {"psnr", {{"train", split_json(e.split[0], g.split[0], split_images[0])},
-                  {"heldout", split_json(e.split[1], g.split[1], split_images[1])}}},
+        {"psnr", {{"train", split_json(sc.split[0], ceiling[0], split_images[0])},
+                  {"heldout", split_json(sc.split[1], ceiling[1], split_images[1])}}},
         {"truth_ceiling_rendered", render_ceiling},
         {"in_model_family", in_family},
-        {"pixels", {{"object", object_pixels}, {"scored", g.scored_pixels},
-                    {"scored_fraction", num(object_pixels ? double(g.scored_pixels) / double(object_pixels) : NAN)}}},
+        {"pixels", {{"object", object_pixels}, {"scored", mk.scored_pixels},
+                    {"scored_fraction", num(object_pixels ? double(mk.scored_pixels) / double(object_pixels) : NAN)}}},
         {"per_view", e.per_view},
         {"comparisons", comparisons},
+        {"samples_vs_truth", main_samples->errors.summary},
         {"truth",
          {{"texels_scored", e.normal_err.size()},
           {"note", in_family ? "against the scene's Lafortune parameters"
@@ -482,6 +729,12 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
           {"brdf_directions", fit::brdf_error_directions().size()},
           {"brdf_relative_rmse_observed", d_obs.to_json()},
           {"brdf_relative_rmse_observed_note", "at each texel's own sample directions, against the true BRDF there"},
+          {"brdf_relative_rmse_by_coverage", by_coverage},
+          {"coverage",
+           {{"texels", coverage_counts},
+            {"definition", "per true lobe, the largest value over the texel's samples as a fraction of the lobe's "
+                           "peak; observed: every lobe >= " + cider::fmt(kObservedFraction) +
+                               ", unobserved: some lobe < " + cider::fmt(kUnobservedFraction) + ", else weakly observed"}}},
           {"rho_d_abs_error", Distribution::of(e.rho_err).to_json()},
           {"lobes", e.lobes_comparable ? lobes_json : json("not compared: the fit has another lobe count than the truth")},
           {"normal_error_deg", d_norm.to_json()},
@@ -493,25 +746,30 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
           {"seconds_per_texel", d_sec.to_json()},
           {"seconds_per_texel_note", "per-texel wall time inside one worker thread"}}},
         {"summary",
-         {{"psnr_train_db", num(e.split[0].psnr_db())},
-          {"psnr_heldout_db", num(e.split[1].psnr_db())},
-          {"psnr_train_truth_at_texels_db", num(g.split[0].psnr_db())},
-          {"psnr_heldout_truth_at_texels_db", num(g.split[1].psnr_db())},
+         {{"psnr_train_db", num(sc.split[0].psnr_db())},
+          {"psnr_heldout_db", num(sc.split[1].psnr_db())},
+          {"psnr_train_truth_at_texels_db", num(ceiling[0].psnr_db())},
+          {"psnr_heldout_truth_at_texels_db", num(ceiling[1].psnr_db())},
           {"brdf_rmse", num(d_rms.median)},
           {"brdf_relative_rmse", num(d_rel.median)},
           {"brdf_relative_rmse_p90", num(d_rel.p90)},
           {"brdf_relative_rmse_observed", num(d_obs.median)},
+          {"brdf_relative_rmse_by_coverage", by_coverage},
           {"normal_error_deg", normals_apply ? num(d_norm.median) : json(nullptr)},
           {"fit_wall_s", e.fit.wall_seconds()},
           {"evals_per_texel", num(d_evals.mean)},
           {"seconds_per_texel", num(d_sec.median)},
           {"summary_note", "brdf_* and normal_error_deg are medians over fitted texels; evals_per_texel is the mean"}}},
         {"timings_s",
-         {{"load", seconds_load}, {"truth_errors", seconds_truth}, {"render", e.render_s},
-          {"render_truth_at_texels", g.render_s}, {"score", score_s}, {"total", seconds_since(t_start)},
+         {{"load", seconds_load}, {"truth_errors", seconds_truth}, {"render", renders[size_t(e.render)].seconds},
+          {"render_truth_at_texels",
+           e.ceiling_score >= 0 ? renders[size_t(scores[size_t(e.ceiling_score)].render)].seconds : 0.0},
+          {"render_budget_rungs", render_budget_s}, {"score", score_s}, {"total", seconds_since(t_start)},
           {"fits_evaluated_together", fits.size()},
-          {"note", "load, truth_errors, score and total are shared by the fits evaluated together; the ceiling "
-                   "render by the fits with the same fitted texels"}}}};
+          {"note", "load, truth_errors, score, total and render_budget_rungs are shared by the fits evaluated "
+                   "together; the ceiling render by the fits with the same fitted texels"}}}};
+    if (!e.rungs.empty()) out["budget"] = budget_json(e, scores, masks);
+    else if (!e.budget_note.empty()) out["budget"] = {{"availability", e.budget_note}};
     write_file_atomic((fs::path(e.out_dir) / "eval.json").string(), out.dump(2) + "\n");
     results.push_back(std::move(out));
   }

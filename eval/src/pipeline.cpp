@@ -7,12 +7,14 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <optional>
 
 #include "cider/calibrate.h"
 #include "cider/hdr.h"
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/eval/budget.h"
 #include "cider/eval/evaluate.h"
 #include "cider/eval/report.h"
 #include "cider/resample.h"
@@ -196,37 +198,90 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     return std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples";
   });
 
-  // 4. fit, per method
+  // 3b. the error budget's samples: resampled with the true cameras (unless the pipeline's
+  //     already were), and their perfect counterpart (exact values at the texel centres)
+  std::string samples_true = samples, samples_perfect;
+  uint64_t h_res_true = h_res, h_perfect = 0;
+  bool budget_true_cameras = false;
+  if (o.budget) {
+    const fs::path sp(samples);
+    auto beside = [&](const std::string& tag) {
+      return (sp.parent_path() / (sp.stem().string() + "-" + tag + sp.extension().string())).string();
+    };
+    ResampleOptions rt = ro;
+    rt.cameras = "true";
+    rt.camera_error_deg = rt.camera_error_mm = 0;
+    budget_true_cameras = rt.to_json() != ro.to_json();
+    if (budget_true_cameras) {
+      samples_true = beside("true-cameras");
+      const uint64_t h_cal_true =
+          rig.ldr.enabled ? hash_bytes("sensor calibrated", hash_bytes("true cameras", h_sensor)) : hash_bytes("true cameras");
+      h_res_true = hash_bytes(rt.to_json().dump(), h_render ^ h_cal_true);
+      stage("resample (true cameras)", "resample " + samples_true, h_res_true, samples_true, [&] {
+        ResampleSummary s = resample_capture(capture, samples_true, rt);
+        return std::to_string(s.samples) + " samples";
+      });
+    }
+    samples_perfect = beside("perfect");
+    h_perfect = hash_bytes("perfect samples", h_res_true);
+    stage("perfect samples", "perfect samples " + samples_perfect, h_perfect, samples_perfect, [&] {
+      write_perfect_samples(capture, samples_true, samples_perfect);
+      return std::string("exact values at the texel centres, directions of ") + fs::path(samples_true).filename().string();
+    });
+  }
+
+  // 4. fit, per method (and per budget rung)
   struct MethodRun {
     const MethodSpec* method;
     std::string fit_dir, eval_dir, eval_key;
     uint64_t h_eval;
+    std::optional<BudgetFits> budget;
   };
   std::vector<MethodRun> runs;
-  for (const MethodSpec& m : o.methods) {
-    const fit::FitSettings settings = method_settings(m, o);
-    const std::string fit_dir = (out / ("fit-" + m.folder())).string(), eval_dir = (out / ("eval-" + m.folder())).string();
-    const uint64_t h_fit = hash_bytes(settings.to_json().dump(), h_res);
-    stage("fit " + m.name, "fit " + fit_dir, h_fit, fs::path(fit_dir) / "texels.csv", [&] {
+  auto fit_stage = [&](const std::string& name, const std::string& fit_dir, const std::string& from,
+                       const fit::FitSettings& settings, uint64_t h_samples) {
+    const uint64_t h_fit = hash_bytes(settings.to_json().dump(), h_samples);
+    stage(name, "fit " + fit_dir, h_fit, fs::path(fit_dir) / "texels.csv", [&] {
       fit::SurfaceFitOptions fo{.out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress};
-      auto s = fit::fit_samples_file(samples, settings, fo);
+      auto s = fit::fit_samples_file(from, settings, fo);
       return std::to_string(s.fitted) + " texels fitted" +
              (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed" : "");
     });
-    runs.push_back({&m, fit_dir, eval_dir, "eval " + eval_dir, 0});
-    runs.back().h_eval = hash_bytes(json{{"white_level", o.white_level}, {"truth_ceiling", true}}.dump(), h_fit ^ h_render);
+    return h_fit;
+  };
+  for (const MethodSpec& m : o.methods) {
+    const fit::FitSettings settings = method_settings(m, o);
+    const std::string fit_dir = (out / ("fit-" + m.folder())).string(), eval_dir = (out / ("eval-" + m.folder())).string();
+    const uint64_t h_fit = fit_stage("fit " + m.name, fit_dir, samples, settings, h_res);
+    runs.push_back({&m, fit_dir, eval_dir, "eval " + eval_dir, 0, std::nullopt});
+    uint64_t h_budget = 0;
+    if (o.budget) {
+      BudgetFits b;
+      const fs::path bdir = out / "budget";
+      if (budget_true_cameras) {
+        b.true_cameras_fit = (bdir / ("fit-" + m.folder() + "-true-cameras")).string();
+        b.true_cameras_samples = samples_true;
+        h_budget = fit_stage("fit " + m.name + " (true cameras)", b.true_cameras_fit, samples_true, settings, h_res_true);
+      }
+      b.perfect_fit = (bdir / ("fit-" + m.folder() + "-perfect-samples")).string();
+      b.perfect_samples = samples_perfect;
+      h_budget = hash_bytes("budget", h_budget ^ fit_stage("fit " + m.name + " (perfect samples)", b.perfect_fit,
+                                                           samples_perfect, settings, h_perfect));
+      runs.back().budget = b;
+    }
+    runs.back().h_eval =
+        hash_bytes(json{{"white_level", o.white_level}, {"truth_ceiling", true}}.dump(), h_fit ^ h_render ^ h_budget);
   }
 
   // 5. eval: every method not up to date in one pass over the capture (each image read
-  // once, the truth-at-texels ceiling rendered once); each is recorded on its own.
+  // once, the truth maps rendered once per set of fitted texels); each is recorded on its own.
   {
-    std::vector<std::string> fit_dirs, eval_dirs;
+    std::vector<FitToEvaluate> to_eval;
     std::vector<const MethodRun*> pending;
     for (const MethodRun& r : runs)
       if (!up_to_date(r.eval_key, r.h_eval, fs::path(r.eval_dir) / "eval.json")) {
         pending.push_back(&r);
-        fit_dirs.push_back(r.fit_dir);
-        eval_dirs.push_back(r.eval_dir);
+        to_eval.push_back({r.fit_dir, r.eval_dir, r.budget});
       }
     double seconds = 0;
     if (!pending.empty()) {
@@ -235,7 +290,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       eo.white_level = o.white_level;
       eo.progress = o.progress;
       const auto t0 = std::chrono::steady_clock::now();
-      evaluate_fits(capture, fit_dirs, eval_dirs, eo);
+      evaluate_fits(capture, to_eval, eo);
       seconds = seconds_since(t0);
       for (const MethodRun* r : pending) state.record(r->eval_key, hex16(r->h_eval), seconds);
     }

@@ -54,6 +54,55 @@ std::string summary_table(const json& report) {
   return o.str();
 }
 
+std::string budget_tables(const json& report) {
+  std::ostringstream o;
+  bool any = false;
+  for (const json& m : report.at("methods")) {
+    if (!m.contains("budget")) continue;
+    if (!any) {
+      o << "## Error budget\n\nEach rung substitutes ground truth for one stage; the drop from one rung to the next is "
+           "that stage's cost (definitions: docs/evaluation.md). Every rung of a method is scored over the same pixels.\n\n";
+      any = true;
+    }
+    o << "### " << m.value("name", "?") << "\n\n| rung | PSNR train (dB) | PSNR held-out (dB) | drop train / held-out (dB) | "
+         "BRDF rel. error, observed dirs | BRDF rel. error, all dirs | normal error (deg) | sample rel. RMSE |\n"
+         "|---|---|---|---|---|---|---|---|\n";
+    const json& b = m["budget"];
+    const json& costs = m.value("budget_costs_db", json::array());
+    size_t k = 0;
+    for (const char* rung : {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras", "as_measured"}) {
+      if (!b.contains(rung)) continue;
+      const json& r = b[rung];
+      std::string drop = "";
+      if (k > 0 && k - 1 < costs.size())
+        drop = cell(costs[k - 1]["train_db"], "%+.2f") + " / " + cell(costs[k - 1]["heldout_db"], "%+.2f") + " (" +
+               costs[k - 1].value("stage", "") + ")";
+      o << "| " << rung << " | " << cell(r["psnr_train_db"], "%.2f") << " | " << cell(r["psnr_heldout_db"], "%.2f")
+        << " | " << drop << " | " << cell(r["brdf_relative_rmse_observed"], "%.3g") << " | "
+        << cell(r["brdf_relative_rmse"], "%.3g") << " | " << cell(r["normal_error_deg"], "%.2f") << " | "
+        << cell(r["sample_relative_rmse"], "%.3g") << " |\n";
+      ++k;
+    }
+    if (m.contains("budget_order_note")) o << "\nNot ordered: " << m["budget_order_note"].get<std::string>() << ".\n";
+    o << "\n";
+  }
+  return o.str();
+}
+
+std::string sample_error_text(const json& s) {
+  if (!s.is_object() || !s.value("scored", false)) return "";
+  std::ostringstream o;
+  const json& r = s["relative_error"];
+  const json& h = s["highlight"];
+  o << "## Samples against the truth\n\n" << s.value("samples", 0) << " samples; relative error median "
+    << cell(r["median"], "%.3g") << ", p90 " << cell(r["p90"], "%.3g") << ", p99 " << cell(r["p99"], "%.3g")
+    << "; relative RMSE " << cell(s["relative_rmse"], "%.3g") << ". Highlight samples (" << h.value("definition", "")
+    << "): " << h.value("samples", 0) << " (" << cell(h["share_of_samples"], "%.1f%%", 100) << " of all), carrying "
+    << cell(h["share_of_squared_error"], "%.1f%%", 100) << " of the squared error; their relative error median "
+    << cell(h["relative_error"]["median"], "%.3g") << ".\n\n";
+  return o.str();
+}
+
 std::vector<std::string> make_plots(const std::string& report_json) {
   const std::string script = CIDER_SOURCE_DIR "/eval/plots.py";
   if (!fs::exists(script)) {
@@ -84,7 +133,7 @@ std::vector<std::string> make_plots(const std::string& report_json) {
 json write_report(const std::string& out_dir, const std::vector<ReportEntry>& entries, const json& stages, bool plots) {
   fs::create_directories(out_dir);
   json methods = json::array();
-  json convention;
+  json convention, samples_vs_truth;
   for (const ReportEntry& e : entries) {
     const fs::path eval_dir = fs::path(e.eval_dir).is_absolute() ? fs::path(e.eval_dir) : fs::path(out_dir) / e.eval_dir;
     const fs::path path = eval_dir / "eval.json";
@@ -105,6 +154,21 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
     m["rho_d_abs_error"] = ev["truth"]["rho_d_abs_error"]["median"];
     m["normal_error_applies"] = ev["truth"]["normal_error_applies"];
     m["scored_pixel_fraction"] = ev["pixels"]["scored_fraction"];
+    if (ev.contains("budget") && ev["budget"].contains("rungs")) {
+      const json& b = ev["budget"];
+      m["budget"] = json::object();
+      for (const auto& [rung, v] : b["rungs"].items()) {
+        json r = json::object();
+        for (const char* k : {"psnr_train_db", "psnr_heldout_db", "brdf_relative_rmse", "brdf_relative_rmse_observed",
+                              "brdf_rmse", "rho_d_abs_error", "normal_error_deg", "sample_relative_rmse"})
+          r[k] = v.value(k, json(nullptr));
+        m["budget"][rung] = r;
+      }
+      m["budget_costs_db"] = b["costs_db"];
+      m["budget_ordered"] = b["ordered"];
+      if (b.contains("order_note")) m["budget_order_note"] = b["order_note"];
+    }
+    if (samples_vs_truth.is_null() && ev.contains("samples_vs_truth")) samples_vs_truth = ev["samples_vs_truth"];
     methods.push_back(m);
   }
   const std::string pairs = std::to_string(fit::brdf_error_directions().size());
@@ -113,6 +177,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
                  {"convention", convention},
                  {"methods", methods},
                  {"stages", stages},
+                 {"samples_vs_truth", samples_vs_truth},
                  {"notes",
                   {{"brdf", "relative RMS of f_r(fit) - f_r(truth) over RGB: 'observed' at each texel's sample directions, "
                             "'all' over a fixed set of " + pairs + " direction pairs (scores extrapolation too); medians over texels"},
@@ -135,6 +200,8 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
   md << "BRDF errors are relative RMS differences of f_r against the truth: at each texel's own sample directions "
         "(observed) and over a fixed set of " << pairs << " direction pairs (all: includes extrapolation to directions no camera "
         "saw). Medians over fitted texels; full distributions in each method's eval.json.\n\n";
+  md << budget_tables(report);
+  md << sample_error_text(samples_vs_truth);
   if (stages.is_array() && !stages.empty()) {
     md << "## Stages\n\n| stage | ran | seconds | note |\n|---|---|---|---|\n";
     for (const json& s : stages)

@@ -66,7 +66,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     if (!kGridAxes.count(k)) throw Error(config_path, "grid: unknown axis \"" + k + "\"");
   for (const auto& [k, v] : base.items())
     if (k != "atlas" && k != "cameras" && k != "preset" && k != "min_samples" && k != "max_generations" && k != "spp" &&
-        k != "white_level")
+        k != "white_level" && k != "budget")
       throw Error(config_path, "base: unknown key \"" + k + "\"");
 
   PipelineOptions b;
@@ -79,6 +79,11 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   b.max_generations = base.value("max_generations", 0);
   b.spp = base.value("spp", 0);
   b.white_level = base.value("white_level", 0.5);
+  try {
+    b.budget = base.value("budget", false);
+  } catch (const json::exception&) {
+    throw Error(config_path, "base.budget must be true or false");
+  }
   b.progress = o.progress;
   b.plots = false;
 
@@ -110,6 +115,9 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
                                          "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
                                          "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
                                          "texels_fitted"};
+  // With base.budget, each rung's PSNR (null without it).
+  static const char* const kBudgetRungs[] = {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras",
+                                             "as_measured"};
   // The grid, walked as an odometer (the last axis fastest).
   const std::vector<size_t> sizes = {gains.size(), nnoise.size(), cam_deg.size(), cam_mm.size(), cams.size(),
                                      atlases.size(), max_samples.size(), budgets.size(), seeds.size()};
@@ -155,6 +163,12 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
                   {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget}, {"seed", seed},
                   {"method", m["name"]}};
       for (const char* k : kMetrics) row[k] = m.value(k, json(nullptr));
+      for (const char* rung : kBudgetRungs)
+        for (const char* split : {"train", "heldout"}) {
+          const json* v = m.contains("budget") && m["budget"].contains(rung) ? &m["budget"][rung] : nullptr;
+          row[std::string("budget_") + rung + "_" + split + "_db"] =
+              v ? v->value(std::string("psnr_") + split + "_db", json(nullptr)) : json(nullptr);
+        }
       rows.push_back(row);
     }
   }
@@ -173,6 +187,11 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     };
     for (const char* k : kAxes) put(k);
     for (const char* k : kMetrics) put(k);
+    for (const char* rung : kBudgetRungs)
+      for (const char* split : {"train", "heldout"}) {
+        const std::string k = std::string("budget_") + rung + "_" + split + "_db";
+        put(k.c_str());
+      }
     return l + '\n';
   };
   std::string csv = line(nullptr);

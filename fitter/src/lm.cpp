@@ -157,7 +157,7 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
     rec.best = E;
     rec.iterations = it;
     rec.stop_reason = why;
-    rec.history.push_back({rec.evaluations, E});
+    if (rec.history.empty() || rec.history.back().first != rec.evaluations) rec.history.push_back({rec.evaluations, E});
     rec.seconds = seconds_since(t0);
     return rec;
   };
@@ -166,6 +166,7 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
   f(x.data(), r.data(), J.data());
   ++rec.evaluations;
   double E = r.squaredNorm();
+  rec.history.push_back({rec.evaluations, E});  // best so far, after every accepted step (anytime curves)
   if (m < D) return finish("improper_input: fewer residuals than parameters", E, 0);
   Eigen::MatrixXd H(D, D), A(D, D), damped(D, D);
   Eigen::VectorXd g(D);  // gradient of E/2
@@ -260,6 +261,7 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
       f(x.data(), r.data(), J.data());
       ++rec.evaluations;
       E = r.squaredNorm();
+      rec.history.push_back({rec.evaluations, E});
       normal_equations(J, r, H, g);
       lambda *= std::max(1.0 / 3.0, 1.0 - std::pow(2.0 * rho - 1.0, 3));
       nu = 2.0;

@@ -13,6 +13,7 @@
 // training and a held-out comparison image, OUT/views/*.npy (tone-mapped capture, re-render
 // and scored mask) from which the report draws its false-colour figures.
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -40,6 +41,24 @@ nlohmann::json evaluate_fit(const std::string& capture_dir, const std::string& f
 // equal those of evaluate_fit one fit at a time (tested).
 std::vector<nlohmann::json> evaluate_fits(const std::string& capture_dir, const std::vector<std::string>& fit_dirs,
                                           const std::vector<std::string>& out_dirs, const EvalOptions& o);
+
+// The error budget's rungs that need fits of their own, for one method (docs/evaluation.md):
+// the method fitted to samples resampled with the true cameras, and to perfect samples
+// (cider::eval::perfect_samples). An empty true-cameras fit means the as-measured samples
+// were resampled with the true cameras already (that rung is the as-measured fit).
+struct BudgetFits {
+  std::string true_cameras_fit, true_cameras_samples;
+  std::string perfect_fit, perfect_samples;
+};
+struct FitToEvaluate {
+  std::string fit_dir, out_dir;
+  std::optional<BudgetFits> budget;  // given: eval.json gets "budget" with the five rungs
+};
+// The general form: fits of one samples file, each with its budget rungs if asked for.
+// Renders shared between rungs: the truth maps once per set of fitted texels (and model
+// class), every fit's map once whatever the number of rungs it serves.
+std::vector<nlohmann::json> evaluate_fits(const std::string& capture_dir, const std::vector<FitToEvaluate>& fits,
+                                          const EvalOptions& o);
 
 // The tone convention of a capture's rig.
 ToneConvention tone_for(const Rig& rig, double white_level);

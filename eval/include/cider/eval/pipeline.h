@@ -7,6 +7,8 @@
 //   OUT/samples.bin       cider resample
 //   OUT/fit-NAME/         cider fit, one per method
 //   OUT/eval-NAME/        cider eval, one per method
+//   OUT/samples-true-cameras.bin, OUT/samples-perfect.bin, OUT/budget/fit-NAME-{true-cameras,
+//                         perfect-samples}/   with --budget: the rungs' samples and fits
 //   OUT/report.{json,md}, OUT/plots/
 //   OUT/pipeline.json     each stage's input hash, time and state
 //
@@ -53,6 +55,10 @@ struct PipelineOptions {
   int tile_texels = 0;                // > 0 overrides the texels per fit tile (64)
   uint64_t fit_seed = 1;
   double white_level = 0.5;
+  // The error budget (docs/evaluation.md): every method also fitted to samples resampled with
+  // the true cameras (when the pipeline's are not) and to perfect samples, and every eval
+  // scores the five rungs.
+  bool budget = false;
   bool plots = true;
   bool progress = true;
   // Shared stages (cider sweep): where the capture and the samples live and which state

@@ -1,0 +1,191 @@
+#include "cider/eval/budget.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include <filesystem>
+
+#include "cider/capture.h"
+#include "cider/error.h"
+#include "cider/eval/metrics.h"
+#include "cider/eval/texel_map.h"
+
+namespace cider::eval {
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+TexelTruth texel_truth(const fit::SamplesFile& f, const Scene& scene) {
+  TexelTruth t;
+  t.brdf.resize(f.texels.size());
+  t.normal = true_normals(f);
+  for (size_t i = 0; i < f.texels.size(); ++i) {
+    const fit::TexelRecord& r = f.texels[i];
+    if (r.surface_id < 0 || size_t(r.surface_id) >= scene.meshes().size())
+      throw Error("samples file", "texel " + std::to_string(r.id) + " names surface " + std::to_string(r.surface_id) +
+                                      ", which the capture's scene does not have");
+    const MaterialField& m = scene.materials()[size_t(scene.meshes()[size_t(r.surface_id)].material)];
+    if (m.plastic) t.in_family = false;
+    else t.brdf[i] = m.at(Vec2(r.uv[0], r.uv[1]));
+  }
+  return t;
+}
+
+Vec3 exact_sample(const fit::SamplesFile& f, const TexelTruth& t, size_t texel, const Vec3& wi, const Vec3& wo) {
+  const Frame used = texel_frame(f.texels[texel]);
+  const Frame truth = Frame::from_normal_tangent(t.normal[texel], used.t);
+  const Vec3 wi_t = truth.to_local(used.to_world(wi)), wo_t = truth.to_local(used.to_world(wo));
+  if (!(wi.z > 0) || !(wi_t.z > 0)) return Vec3(0.0);
+  return t.brdf[texel].eval(wi_t, wo_t) * (wi_t.z / wi.z);
+}
+
+namespace {
+Vec3 dir(const float v[3]) { return {v[0], v[1], v[2]}; }
+}  // namespace
+
+fit::SamplesFile perfect_samples(const fit::SamplesFile& f, const TexelTruth& t, const std::string& source) {
+  if (!t.in_family) throw Error(source, "perfect samples need a Lafortune truth; the scene has a subsurface plastic");
+  fit::SamplesFile out = f;
+  for (size_t i = 0; i < f.texels.size(); ++i) {
+    const fit::TexelRecord& r = f.texels[i];
+    for (uint64_t j = r.first; j < r.first + r.count; ++j) {
+      fit::SampleRecord& s = out.samples[j];
+      const Vec3 v = exact_sample(f, t, i, dir(s.wi), dir(s.wo));
+      for (int c = 0; c < 3; ++c) s.rgb[c] = float(v[c]);
+    }
+  }
+  out.header["source"] = "cider perfect samples";
+  out.header["reflectance"] =
+      "exact: f_true(wi', wo') max(wi'.z, 0) / wi.z at the texel centre (wi', wo' in the true shading frame)";
+  out.header["perfect_samples_of"] = source;
+  out.header.erase("stats");
+  return out;
+}
+
+void write_perfect_samples(const std::string& capture_dir, const std::string& samples_in, const std::string& samples_out) {
+  const json manifest = load_manifest(capture_dir);
+  auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
+  const fit::SamplesFile f = fit::read_samples(samples_in);
+  fit::write_samples(samples_out, perfect_samples(f, texel_truth(f, *scene), samples_in));
+}
+
+double lobe_peak(const LafortuneLobe& l) {
+  const double c = std::max({std::abs(l.cx), std::abs(l.cy), std::max(l.cz, 0.0)});
+  return c > 0 ? std::exp(l.n * std::log(c)) : 0.0;
+}
+
+const char* to_string(CoverageClass c) {
+  return c == CoverageClass::Observed ? "observed" : c == CoverageClass::Weak ? "weakly_observed" : "unobserved";
+}
+
+namespace {
+// Lobe indices of a BRDF in ascending n (the order lobes are matched and reported in).
+std::vector<int> ascending_n(const Lafortune& b) {
+  std::vector<int> ix(size_t(b.lobe_count));
+  for (int k = 0; k < b.lobe_count; ++k) ix[size_t(k)] = k;
+  std::stable_sort(ix.begin(), ix.end(), [&](int a, int c) { return b.lobes[a].n < b.lobes[c].n; });
+  return ix;
+}
+}  // namespace
+
+std::vector<TexelCoverage> coverage(const fit::SamplesFile& f, const TexelTruth& t) {
+  std::vector<TexelCoverage> out(f.texels.size());
+  if (!t.in_family) return out;
+  for (size_t i = 0; i < f.texels.size(); ++i) {
+    const fit::TexelRecord& r = f.texels[i];
+    const Lafortune& b = t.brdf[i];
+    const Frame used = texel_frame(r);
+    const Frame truth = Frame::from_normal_tangent(t.normal[i], used.t);
+    TexelCoverage& c = out[i];
+    for (int k : ascending_n(b)) {
+      const double peak = lobe_peak(b.lobes[k]);
+      double best = 0;
+      for (uint64_t j = r.first; j < r.first + r.count; ++j) {
+        const fit::SampleRecord& s = f.samples[j];
+        const Vec3 wi = truth.to_local(used.to_world(dir(s.wi))), wo = truth.to_local(used.to_world(dir(s.wo)));
+        if (wi.z > 0 && wo.z > 0) best = std::max(best, Lafortune::lobe_value(b.lobes[k], wi, wo));
+      }
+      c.lobe.push_back(peak > 0 ? std::min(1.0, best / peak) : 1.0);
+      c.min_fraction = std::min(c.min_fraction, c.lobe.back());
+    }
+    c.cls = c.min_fraction >= kObservedFraction ? CoverageClass::Observed
+            : c.min_fraction < kUnobservedFraction ? CoverageClass::Unobserved
+                                                   : CoverageClass::Weak;
+  }
+  return out;
+}
+
+SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
+  SampleErrors out;
+  out.texel_relative_rmse.assign(f.texels.size(), std::nan(""));
+  if (!t.in_family) {
+    out.summary = {{"scored", false}, {"note", "the scene's material is outside the model family: no exact samples"}};
+    return out;
+  }
+  std::vector<double> rel_all, rel_high;
+  double se_all = 0, se_high = 0, ref_all = 0;
+  size_t n_all = 0, n_high = 0, n_zero = 0;
+  for (size_t i = 0; i < f.texels.size(); ++i) {
+    const fit::TexelRecord& r = f.texels[i];
+    if (r.count == 0) continue;
+    const Lafortune& b = t.brdf[i];
+    const Frame used = texel_frame(r);
+    const Frame truth = Frame::from_normal_tangent(t.normal[i], used.t);
+    int sharp = -1;
+    for (int k = 0; k < b.lobe_count; ++k)
+      if (sharp < 0 || b.lobes[k].n > b.lobes[sharp].n) sharp = k;
+    const double half_peak = sharp >= 0 ? 0.5 * lobe_peak(b.lobes[sharp]) : 0.0;
+    double se = 0, ref = 0;
+    for (uint64_t j = r.first; j < r.first + r.count; ++j) {
+      const fit::SampleRecord& s = f.samples[j];
+      const Vec3 wi = dir(s.wi), wo = dir(s.wo);
+      const Vec3 exact = exact_sample(f, t, i, wi, wo);
+      const Vec3 d = Vec3(s.rgb[0], s.rgb[1], s.rgb[2]) - exact;
+      const double e2 = glm::dot(d, d), r2 = glm::dot(exact, exact);
+      se += e2;
+      ref += r2;
+      ++n_all;
+      const Vec3 wi_t = truth.to_local(used.to_world(wi)), wo_t = truth.to_local(used.to_world(wo));
+      const bool high = sharp >= 0 && half_peak > 0 && wi_t.z > 0 && wo_t.z > 0 &&
+                        Lafortune::lobe_value(b.lobes[sharp], wi_t, wo_t) >= half_peak;
+      if (high) {
+        ++n_high;
+        se_high += e2;
+      }
+      if (r2 > 0) {
+        rel_all.push_back(std::sqrt(e2 / r2));
+        if (high) rel_high.push_back(rel_all.back());
+      } else {
+        ++n_zero;
+      }
+    }
+    se_all += se;
+    ref_all += ref;
+    out.texel_relative_rmse[i] = ref > 0 ? std::sqrt(se / ref) : std::sqrt(se);
+  }
+  auto dist = [](std::vector<double> v) {
+    json j = Distribution::of(v).to_json();
+    std::sort(v.begin(), v.end());
+    j["p99"] = v.empty() ? json(nullptr) : json(percentile(v, 0.99));
+    return j;
+  };
+  std::vector<double> texel_rel;
+  for (double v : out.texel_relative_rmse)
+    if (std::isfinite(v)) texel_rel.push_back(v);
+  out.summary = {
+      {"scored", true},
+      {"exact_value", "f_true(wi', wo') max(wi'.z, 0) / wi.z at the texel centre, wi', wo' in the true shading frame"},
+      {"samples", n_all},
+      {"samples_with_zero_exact_value", n_zero},
+      {"relative_error", dist(rel_all)},
+      {"relative_rmse", ref_all > 0 ? json(std::sqrt(se_all / ref_all)) : json(nullptr)},
+      {"texel_relative_rmse", Distribution::of(texel_rel).to_json()},
+      {"highlight",
+       {{"definition", "the sharpest true lobe at least half its peak at the sample's directions"},
+        {"samples", n_high},
+        {"share_of_samples", n_all ? json(double(n_high) / double(n_all)) : json(nullptr)},
+        {"share_of_squared_error", se_all > 0 ? json(se_high / se_all) : json(nullptr)},
+        {"relative_error", dist(rel_high)}}}};
+  return out;
+}
+
+}  // namespace cider::eval
