@@ -38,17 +38,8 @@ struct Cleanup : ::testing::Environment {
 };
 const auto* const kCleanup = ::testing::AddGlobalTestEnvironment(new Cleanup);
 
-// A small rig: 3 turntable steps, 3 cameras, 10 lamps, one held-out view, true cameras.
 std::string small_rig(const fs::path& dir) {
-  json j = test::default_rig_json();
-  j.erase("calibration_target");
-  j["turntable"]["angles_deg"] = {0, 120, 240};
-  j["cameras"]["elevations_deg"] = {10, 40, 70};
-  j["cameras"]["intrinsics"] = {{"width", 128}, {"height", 96}, {"fx", 700}, {"fy", 700}, {"cx", 63.5}, {"cy", 47.5}};
-  j["lamps"]["arm_angles_deg"] = {45, 225};
-  j["lamps"]["elevations_deg"] = {5, 25, 45, 65, 85};
-  j["held_out"] = {{{"turntable", 2}, {"camera", 1}}};
-  j["render"]["spp"] = 4;
+  const json j = test::small_rig_json();
   const std::string path = (dir / "rig.json").string();
   std::ofstream(path) << j.dump(2);
   return path;

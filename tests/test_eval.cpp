@@ -120,15 +120,7 @@ const Tiny& tiny() {
     Mesh ball = test::uv_sphere_mesh({0, 0.05, 0}, 0.03, 48, 96);
     x.scene = (x.dir / "ball.gltf").string();
     test::write_gltf(x.scene, {ball}, {tiny_material()});
-    json j = test::default_rig_json();
-    j.erase("calibration_target");  // cameras true: no calibration session needed
-    j["turntable"]["angles_deg"] = {0, 120, 240};
-    j["cameras"]["elevations_deg"] = {10, 40, 70};
-    j["cameras"]["intrinsics"] = {{"width", 128}, {"height", 96}, {"fx", 700}, {"fy", 700}, {"cx", 63.5}, {"cy", 47.5}};
-    j["lamps"]["arm_angles_deg"] = {45, 225};
-    j["lamps"]["elevations_deg"] = {5, 25, 45, 65, 85};
-    j["held_out"] = {{{"turntable", 2}, {"camera", 1}}};
-    j["render"]["spp"] = 4;
+    json j = test::small_rig_json();  // cameras true: no calibration session needed
     x.rig = (x.dir / "rig.json").string();
     std::ofstream(x.rig) << j.dump(2);
     return x;

@@ -125,6 +125,21 @@ inline nlohmann::json default_rig_json() {
   return nlohmann::json::parse(f);
 }
 
+// A small rig for end-to-end tests: 3 turntable steps, 3 cameras (128 x 96), 10 lamps, one
+// held-out view, 4 spp, no calibration session (true cameras).
+inline nlohmann::json small_rig_json() {
+  nlohmann::json j = default_rig_json();
+  j.erase("calibration_target");
+  j["turntable"]["angles_deg"] = {0, 120, 240};
+  j["cameras"]["elevations_deg"] = {10, 40, 70};
+  j["cameras"]["intrinsics"] = {{"width", 128}, {"height", 96}, {"fx", 700}, {"fy", 700}, {"cx", 63.5}, {"cy", 47.5}};
+  j["lamps"]["arm_angles_deg"] = {45, 225};
+  j["lamps"]["elevations_deg"] = {5, 25, 45, 65, 85};
+  j["held_out"] = {{{"turntable", 2}, {"camera", 1}}};
+  j["render"]["spp"] = 4;
+  return j;
+}
+
 inline std::filesystem::path temp_dir(const std::string& name) {
   auto p = std::filesystem::temp_directory_path() / ("cider_test_" + name + "_" + std::to_string(::getpid()));
   std::filesystem::remove_all(p);

@@ -26,6 +26,19 @@ std::string cell(const json& v, const char* format, double scale = 1.0) {
 }
 
 
+// "0.12 (300) / 0.5 (200) / 0.93 (250)": median relative BRDF error over all directions and
+// texel count per coverage class.
+std::string by_coverage(const json& m) {
+  if (!m.contains("brdf_relative_rmse_by_coverage")) return "–";
+  std::string out;
+  for (const char* c : {"observed", "weakly_observed", "unobserved"}) {
+    const json& v = m["brdf_relative_rmse_by_coverage"].value(c, json::object());
+    if (!out.empty()) out += " / ";
+    out += cell(v.value("median", json(nullptr)), "%.3g") + " (" + std::to_string(v.value("texels", 0)) + ")";
+  }
+  return out;
+}
+
 std::string python() {
   // Debian's interpreter carries python3-matplotlib; a pyenv or venv python3 on PATH may not.
   return fs::exists("/usr/bin/python3") ? "/usr/bin/python3" : "python3";
@@ -36,13 +49,14 @@ std::string python() {
 std::string summary_table(const json& report) {
   std::ostringstream o;
   o << "| method | PSNR train (dB) | PSNR held-out (dB) | BRDF rel. error, observed dirs (median) | BRDF rel. error, "
-       "all dirs (median) | rho_d abs. error (median) | normal error (deg, median) | fit wall (s) | evals/texel | "
-       "ms/texel (median) |\n|---|---|---|---|---|---|---|---|---|---|\n";
+       "all dirs (median) | all dirs by lobe coverage: observed / weakly / unobserved texels | rho_d abs. error (median) | "
+       "normal error (deg, median) | fit wall (s) | evals/texel | ms/texel (median) |\n"
+       "|---|---|---|---|---|---|---|---|---|---|---|\n";
   double ceil_train = NAN, ceil_held = NAN;
   for (const json& m : report.at("methods")) {
     o << "| " << m.value("name", "?") << " | " << cell(m["psnr_train_db"], "%.2f") << " | "
       << cell(m["psnr_heldout_db"], "%.2f") << " | " << cell(m["brdf_relative_rmse_observed"], "%.3g") << " | "
-      << cell(m["brdf_relative_rmse"], "%.3g") << " | " << cell(m["rho_d_abs_error"], "%.3g") << " | "
+      << cell(m["brdf_relative_rmse"], "%.3g") << " | " << by_coverage(m) << " | " << cell(m["rho_d_abs_error"], "%.3g") << " | "
       << cell(m["normal_error_deg"], "%.2f") << " | " << cell(m["fit_wall_s"], "%.1f") << " | "
       << cell(m["evals_per_texel"], "%.0f") << " | " << cell(m["seconds_per_texel"], "%.2f", 1e3) << " |\n";
     if (m["psnr_train_truth_at_texels_db"].is_number()) ceil_train = m["psnr_train_truth_at_texels_db"].get<double>();
@@ -50,11 +64,11 @@ std::string summary_table(const json& report) {
   }
   if (std::isfinite(ceil_train))
     o << "| *truth at the texels (ceiling)* | " << cell(json(ceil_train), "%.2f") << " | " << cell(json(ceil_held), "%.2f")
-      << " | 0 | 0 | 0 | 0 | | | |\n";
+      << " | 0 | 0 | 0 | 0 | 0 | | | |\n";
   return o.str();
 }
 
-std::string budget_tables(const json& report) {
+static std::string budget_tables(const json& report) {
   std::ostringstream o;
   bool any = false;
   for (const json& m : report.at("methods")) {
@@ -89,7 +103,7 @@ std::string budget_tables(const json& report) {
   return o.str();
 }
 
-std::string sample_error_text(const json& s) {
+static std::string sample_error_text(const json& s) {
   if (!s.is_object() || !s.value("scored", false)) return "";
   std::ostringstream o;
   const json& r = s["relative_error"];
