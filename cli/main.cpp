@@ -145,13 +145,17 @@ int main(int argc, char** argv) {
   // cider eval
   std::string ev_capture, ev_fit;
   cider::eval::EvalOptions evo;
-  bool ev_quiet = false, ev_no_ceiling = false;
+  bool ev_quiet = false, ev_no_ceiling = false, ev_budget = false;
+  std::string ev_filter = "bilinear";
   CLI::App* eval = app.add_subcommand("eval", "re-render a capture with a fit's texel maps; score PSNR, errors against the truth, speed");
   eval->add_option("capture", ev_capture, "capture folder (cider render)")->required()->check(CLI::ExistingDirectory);
   eval->add_option("fit", ev_fit, "fit folder (cider fit)")->required()->check(CLI::ExistingDirectory);
   eval->add_option("--out", evo.out_dir, "output folder (eval.json, texel_errors.csv, views/)")->required();
   eval->add_option("--samples", evo.samples, "samples file the fit was made from (default: the one fit.json names)");
   eval->add_option("--white-level", evo.white_level, "tone convention: what a white diffuser facing the lamp reads (docs/evaluation.md)")->capture_default_str();
+  eval->add_option("--texel-filter", ev_filter, "re-render texel lookup: bilinear (between atlas texel centres) or nearest")->capture_default_str()
+      ->check(CLI::IsMember({"bilinear", "nearest"}));
+  eval->add_flag("--budget", ev_budget, "the error budget: fit the fit's settings to true-camera and perfect samples (in OUT/budget/) and score the five rungs (docs/evaluation.md)");
   eval->add_flag("--no-truth-ceiling", ev_no_ceiling, "skip the re-render with the true reflectance at the texels");
   eval->add_flag("--quiet", ev_quiet, "no progress line");
 
@@ -181,6 +185,8 @@ int main(int argc, char** argv) {
   run->add_option("--max-generations", po.max_generations, "override the DE presets' generation limit");
   run->add_option("--seed", run_seed, "fit seed")->capture_default_str();
   run->add_option("--white-level", po.white_level, "PSNR tone convention (docs/evaluation.md)")->capture_default_str();
+  run->add_option("--texel-filter", po.texel_filter, "re-render texel lookup: bilinear (between atlas texel centres) or nearest")->capture_default_str()
+      ->check(CLI::IsMember({"bilinear", "nearest"}));
   run->add_flag("--budget", po.budget, "the error budget: also fit every method to true-camera and perfect samples and score the five rungs (docs/evaluation.md)");
   run->add_flag("--no-plots", run_no_plots, "skip the matplotlib plots");
   bool run_no_peak_bound = false;
@@ -308,7 +314,15 @@ int main(int argc, char** argv) {
     } else if (eval->parsed()) {
       evo.progress = !ev_quiet;
       evo.truth_ceiling = !ev_no_ceiling;
-      auto r = cider::eval::evaluate_fit(ev_capture, ev_fit, evo);
+      evo.texel_filter = cider::eval::parse_texel_filter(ev_filter, "--texel-filter");
+      cider::eval::FitToEvaluate what{ev_fit, evo.out_dir, std::nullopt};
+      if (ev_budget) {
+        const auto info = cider::fit::read_surface_fit(ev_fit).info;
+        const std::string samples = evo.samples.empty() ? info.value("samples", "") : evo.samples;
+        what.budget = cider::eval::prepare_budget(ev_capture, samples, ev_fit,
+                                                  (std::filesystem::path(evo.out_dir) / "budget").string(), !ev_quiet);
+      }
+      auto r = cider::eval::evaluate_fits(ev_capture, {what}, evo).at(0);
       const auto& s = r["summary"];
       auto shown = [](const nlohmann::json& v, const char* format) {
         if (v.is_null()) return std::string("n/a");

@@ -1,4 +1,4 @@
-// Generates the bundled scenes (figurine.gltf, calibration_cube.gltf and their .bin files)
+// Generates the bundled scenes (figurine.gltf, figurine_smooth.gltf, calibration_cube.gltf and their .bin files)
 // deterministically. The checked-in files are this program's output; the test
 // `scenes_up_to_date` regenerates them and compares bytes.
 //
@@ -178,8 +178,10 @@ void write_png16(const std::filesystem::path& path, const NormalImage& img) {
 // `textures` (optional): glTF "images", "samplers" and "textures" arrays, merged as given.
 void write_gltf(const std::filesystem::path& path, const std::vector<MeshData>& meshes,
                 const std::vector<std::string>& names, const std::vector<int>& material_of, const json& materials,
-                const std::string& description, const json& textures = json::object()) {
-  std::string bin_name = path.stem().string() + ".bin";
+                const std::string& description, const json& textures = json::object(), std::string bin_name = "") {
+  // `bin_name`: the buffer file (default: the glTF's stem + .bin); a scene that shares another's
+  // geometry names that scene's buffer (the bytes are the same).
+  if (bin_name.empty()) bin_name = path.stem().string() + ".bin";
   std::vector<unsigned char> bin;
   json views = json::array(), accessors = json::array(), gmeshes = json::array(), nodes = json::array();
   auto add_view = [&](const void* data, size_t bytes, int target) {
@@ -262,6 +264,14 @@ int main(int argc, char** argv) {
              "Glazed-ceramic figurine: twisted grooved gourd, 10 cm, Lambert + 2 Lafortune lobes varying over uv, "
              "bump detail in a normal map (up to ~9 degrees) that the mesh does not have",
              figurine_textures);
+  // The same figurine without its normal map (a smooth glaze, the mesh's normals exact): the
+  // scene under which per-texel recovery, not the unmodelled bump detail, limits the error.
+  json smooth_material = material("glaze", glaze, {0.42, 0.55, 0.45});
+  write_gltf(out / "figurine_smooth.gltf", {make_uv_surface(128, 96, figurine_point)}, {"figurine"}, {0},
+             json::array({smooth_material}),
+             "Glazed-ceramic figurine without its normal map: the geometry and glaze of figurine.gltf, smooth "
+             "(the mesh normals are the true ones)",
+             json::object(), "figurine.bin");
 
   // Plastic: a glossy, translucent red-orange (single-scattering albedo high in red), mean
   // free path 0.5 mm, smooth-ish interface. Outside the fitter's model, as in the paper.

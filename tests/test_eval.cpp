@@ -373,14 +373,12 @@ struct TinySweep {
   json result;
   int renders = 0, samples = 0;
 };
-TinySweep tiny_sweep(const std::string& name, const json& grid) {
+TinySweep tiny_sweep(const std::string& name, const json& grid, const json& base_extra = json::object()) {
   TinySweep t;
   t.dir = test::temp_dir(name);
-  const json cfg = {{"name", name},
-                    {"scene", tiny().scene},
-                    {"rig", tiny().rig},
-                    {"base", {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}}},
-                    {"grid", grid}};
+  json base = {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}};
+  base.update(base_extra);
+  const json cfg = {{"name", name}, {"scene", tiny().scene}, {"rig", tiny().rig}, {"base", base}, {"grid", grid}};
   t.cfg_path = (t.dir / "sweep.json").string();
   std::ofstream(t.cfg_path) << cfg.dump(2);
   t.so.out_dir = (t.dir / "out").string();
@@ -440,8 +438,13 @@ TEST(Sweep, RunsTheGridSharesStagesAndResumes) {
 // error lowers the PSNR (the samples are misregistered; the evaluation renders with the
 // true cameras).
 TEST(Sweep, CameraErrorAxisSharesTheRenderAndCostsPsnr) {
-  const TinySweep t =
-      tiny_sweep("sweep_camera", {{"camera_error_deg", {0, 0.5}}, {"camera_error_mm", {0, 2}}, {"methods", {"lm"}}});
+  // Nearest-texel re-renders: LM (no peak bound) leaves a few texels of this sparse rig with
+  // lobes that grow without bound towards grazing (BRDF error p90 ~ 1e4), and a bilinear
+  // lookup spreads each over its neighbours' cells, so those texels, not the pose error,
+  // would decide the PSNR (measured: 22.0 dB bilinear, 27.9 dB nearest without camera error).
+  const TinySweep t = tiny_sweep("sweep_camera",
+                                 {{"camera_error_deg", {0, 0.5}}, {"camera_error_mm", {0, 2}}, {"methods", {"lm"}}},
+                                 {{"texel_filter", "nearest"}});
   const json& r = t.result;
   ASSERT_EQ(r["rows"].size(), 4u);
   EXPECT_EQ(t.renders, 1);

@@ -109,8 +109,9 @@ TEST(SceneFiles, BundledScenesAreTheGeneratorsOutput) {
   fs::path dir = test::temp_dir("scenes");
   std::string cmd = std::string(CIDER_MAKE_SCENES) + " " + dir.string();
   ASSERT_EQ(std::system(cmd.c_str()), 0);
-  for (const char* f : {"figurine.gltf", "figurine.bin", "figurine_normal.png", "plastic.gltf", "plastic.bin", "calibration_cube.gltf", "calibration_cube.bin"})
+  for (const char* f : {"figurine.gltf", "figurine_smooth.gltf", "figurine.bin", "figurine_normal.png", "plastic.gltf", "plastic.bin", "calibration_cube.gltf", "calibration_cube.bin"})
     EXPECT_EQ(slurp(dir / f), slurp(fs::path("scenes") / f)) << f << " differs: rerun cider_make_scenes scenes";
+  fs::remove_all(dir);
 }
 
 // The figurine's normal map, decoded by the loader and applied in the mesh's tangent frame,

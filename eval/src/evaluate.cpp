@@ -135,6 +135,7 @@ struct FitEval {
     int score = -1;
     const FitEval* fit = nullptr;
     std::string note;
+    bool fitted_to_samples = true;  // false for the truth rungs: no samples went into them
   };
   std::vector<Rung> rungs;
   int budget_mask = -1;
@@ -288,9 +289,10 @@ json rung_json(const FitEval::Rung& r, const Score& s) {
               {"rho_d_abs_error", num(Distribution::of(f.rho_err).median)},
               {"normal_error_deg", num(Distribution::of(f.normal_err).median)},
               {"brdf_relative_rmse_by_coverage", coverage_split(f)},
-              {"sample_relative_rmse", f.samples->errors.summary.value("relative_rmse", json(nullptr))}});
+              {"sample_relative_rmse", r.fitted_to_samples ? f.samples->errors.summary.value("relative_rmse", json(nullptr))
+                                                           : json(nullptr)}});
     if (!f.fit_dir.empty()) j["fit"] = f.fit_dir;
-    j["samples"] = f.samples->path;
+    if (r.fitted_to_samples) j["samples"] = f.samples->path;
   }
   if (!r.note.empty()) j["note"] = r.note;
   return j;
@@ -429,7 +431,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   std::vector<Score> scores;
   auto add_render = [&](std::vector<TexelShading> shading) {
     Render r;
-    r.map = std::make_unique<TexelMap>(sf, std::move(shading));
+    r.map = std::make_unique<TexelMap>(sf, std::move(shading), o.texel_filter);
     r.integrator = std::make_unique<Integrator>(*scene, rs, r.map.get());
     renders.push_back(std::move(r));
     return int(renders.size() - 1);
@@ -506,9 +508,9 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     const FitEval* tt = truth_at_texels(both, normals);
     pf->render = add_render(fitted_shading(pf->samples->sf, pf->fit));
     if (tc) tc->render = add_render(fitted_shading(tc->samples->sf, tc->fit));
-    e.rungs = {{"truth_at_points", score_of(truth_at_points(both), e.budget_mask), nullptr, ""},
+    e.rungs = {{"truth_at_points", score_of(truth_at_points(both), e.budget_mask), nullptr, "", false},
                {"truth_at_texels", score_of(tt->render, e.budget_mask), tt,
-                normals ? "true texel normals" : "mesh normals (the model does not estimate normals)"},
+                normals ? "true texel normals" : "mesh normals (the model does not estimate normals)", false},
                {"perfect_samples", score_of(pf->render, e.budget_mask), pf, ""},
                {"true_cameras", score_of(tc ? tc->render : e.render, e.budget_mask), tc ? tc : &e,
                 tc ? "" : "the as-measured samples were resampled with the true cameras: the same fit"},
@@ -709,6 +711,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
         {"preset", settings.value("preset", "")},
         {"model", settings.at("model")},
         {"convention", tone.to_json()},
+        {"texel_filter", to_string(o.texel_filter)},
         {"psnr", {{"train", split_json(sc.split[0], ceiling[0], split_images[0])},
                   {"heldout", split_json(sc.split[1], ceiling[1], split_images[1])}}},
         {"truth_ceiling_rendered", render_ceiling},

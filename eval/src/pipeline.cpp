@@ -83,10 +83,53 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
   return s;
 }
 
+BudgetFits prepare_budget(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
+                          const std::string& budget_dir, bool progress) {
+  const fit::SamplesFile sf = fit::read_samples(samples_path);
+  if (!sf.header.contains("resample_options"))
+    throw Error(samples_path, "names no resample_options (not written by cider resample, or by an older one): "
+                              "resample again to evaluate its budget");
+  const ResampleOptions ro = ResampleOptions::from_json(sf.header["resample_options"], samples_path);
+  const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
+  const fit::FitSettings settings =
+      fit::FitSettings::from_json(f.info.at("settings"), (fs::path(fit_dir) / "fit.json").string());
+  fs::create_directories(budget_dir);
+  const fs::path bdir(budget_dir);
+  BudgetFits b;
+  std::string samples_true = samples_path;
+  ResampleOptions rt = ro;
+  rt.cameras = "true";
+  rt.camera_error_deg = rt.camera_error_mm = 0;
+  rt.progress = progress;
+  if (rt.to_json() != ro.to_json()) {
+    samples_true = (bdir / "samples-true-cameras.bin").string();
+    bool reuse = false;
+    if (fs::exists(samples_true)) {
+      const fit::SamplesFile old = fit::read_samples(samples_true);
+      reuse = old.header.value("resample_options", json()) == rt.to_json() &&
+              old.header.value("capture_config_hash", "") == sf.header.value("capture_config_hash", "");
+    }
+    if (!reuse) resample_capture(capture_dir, samples_true, rt);
+    b.true_cameras_samples = samples_true;
+    b.true_cameras_fit = (bdir / "fit-true-cameras").string();
+  }
+  b.perfect_samples = (bdir / "samples-perfect.bin").string();
+  write_perfect_samples(capture_dir, samples_true, b.perfect_samples);
+  b.perfect_fit = (bdir / "fit-perfect-samples").string();
+  auto fit_into = [&](const std::string& from, const std::string& dir) {
+    fit::SurfaceFitOptions fo{.out_dir = dir, .resume = true, .force = true, .progress = progress};
+    fit::fit_samples_file(from, settings, fo);
+  };
+  if (!b.true_cameras_fit.empty()) fit_into(b.true_cameras_samples, b.true_cameras_fit);
+  fit_into(b.perfect_samples, b.perfect_fit);
+  return b;
+}
+
 PipelineResult run_pipeline(const PipelineOptions& o) {
   if (o.out_dir.empty()) throw Error("run", "no output folder");
   if (o.methods.empty()) throw Error("--methods", "no methods given");
   if (o.cameras != "true" && o.cameras != "estimated") throw Error("--cameras", "expected true or estimated");
+  parse_texel_filter(o.texel_filter, "--texel-filter");  // refused before any work
   fs::create_directories(o.out_dir);
   const fs::path out(o.out_dir);
   StateFile state(o.state_file.empty() ? out / "pipeline.json" : fs::path(o.state_file));
@@ -269,8 +312,9 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
                                                            samples_perfect, settings, h_perfect));
       runs.back().budget = b;
     }
-    runs.back().h_eval =
-        hash_bytes(json{{"white_level", o.white_level}, {"truth_ceiling", true}}.dump(), h_fit ^ h_render ^ h_budget);
+    runs.back().h_eval = hash_bytes(
+        json{{"white_level", o.white_level}, {"truth_ceiling", true}, {"texel_filter", o.texel_filter}}.dump(),
+        h_fit ^ h_render ^ h_budget);
   }
 
   // 5. eval: every method not up to date in one pass over the capture (each image read
@@ -288,6 +332,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       EvalOptions eo;
       eo.samples = samples;
       eo.white_level = o.white_level;
+      eo.texel_filter = parse_texel_filter(o.texel_filter, "--texel-filter");
       eo.progress = o.progress;
       const auto t0 = std::chrono::steady_clock::now();
       evaluate_fits(capture, to_eval, eo);

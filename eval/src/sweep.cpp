@@ -66,7 +66,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     if (!kGridAxes.count(k)) throw Error(config_path, "grid: unknown axis \"" + k + "\"");
   for (const auto& [k, v] : base.items())
     if (k != "atlas" && k != "cameras" && k != "preset" && k != "min_samples" && k != "max_generations" && k != "spp" &&
-        k != "white_level" && k != "budget")
+        k != "white_level" && k != "budget" && k != "texel_filter")
       throw Error(config_path, "base: unknown key \"" + k + "\"");
 
   PipelineOptions b;
@@ -81,9 +81,11 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   b.white_level = base.value("white_level", 0.5);
   try {
     b.budget = base.value("budget", false);
+    b.texel_filter = base.value("texel_filter", std::string("bilinear"));
   } catch (const json::exception&) {
-    throw Error(config_path, "base.budget must be true or false");
+    throw Error(config_path, "base.budget must be true or false, base.texel_filter a string");
   }
+  parse_texel_filter(b.texel_filter, config_path + ": base.texel_filter");
   b.progress = o.progress;
   b.plots = false;
 

@@ -94,12 +94,33 @@ std::vector<TexelShading> truth_shading(const fit::SamplesFile& f, const Scene& 
   return out;
 }
 
+TexelFilter parse_texel_filter(const std::string& name, const std::string& source) {
+  if (name == "nearest") return TexelFilter::Nearest;
+  if (name == "bilinear") return TexelFilter::Bilinear;
+  throw Error(source, "unknown texel filter \"" + name + "\" (expected nearest or bilinear)");
+}
+const char* to_string(TexelFilter f) { return f == TexelFilter::Nearest ? "nearest" : "bilinear"; }
+
 uint64_t TexelMap::key(int surface, long ix, long iy, long iz) const {
   return hash_ids({uint64_t(surface), uint64_t(ix), uint64_t(iy), uint64_t(iz)});
 }
 
-TexelMap::TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading) : shading_(std::move(shading)) {
+TexelMap::TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading, TexelFilter filter)
+    : shading_(std::move(shading)), filter_(filter) {
   if (shading_.size() != f.texels.size()) throw Error("TexelMap", "one shading entry per texel expected");
+  quat_.reserve(shading_.size());
+  for (const TexelShading& t : shading_) quat_.push_back(glm::quat_cast(t.rotation));
+  if (f.header.contains("texels") && f.header["texels"].is_object())
+    atlas_ = f.header["texels"].value("atlas_resolution", 0);
+  if (filter_ == TexelFilter::Bilinear && atlas_ > 0) {
+    // Atlas texels sit at uv ((i + 0.5) / R, (j + 0.5) / R); per-triangle patches do not.
+    for (size_t i = 0; i < f.texels.size(); ++i) {
+      const double x = f.texels[i].uv[0] * atlas_ - 0.5, y = f.texels[i].uv[1] * atlas_ - 0.5;
+      const long ix = std::lround(x), iy = std::lround(y);
+      if (std::abs(x - double(ix)) > 1e-3 || std::abs(y - double(iy)) > 1e-3) continue;
+      atlas_cell_.emplace(key(f.texels[i].surface_id, ix, iy, 0), uint32_t(i));
+    }
+  }
   sites_.reserve(f.texels.size());
   for (const auto& r : f.texels) sites_.push_back({vec(r.position), glm::normalize(vec(r.normal)), r.surface_id});
   // Cell size from the texel spacing: the 90th percentile of the nearest-neighbour distance
@@ -168,7 +189,85 @@ long TexelMap::lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) 
   return i >= 0 ? i : lookup(surface_id, p, -n);
 }
 
+bool TexelMap::blend(int surface_id, const Vec2& uv, Lafortune& brdf, glm::dmat3& rotation, bool& scene_frame) const {
+  if (atlas_cell_.empty()) return false;
+  const double x = uv.x * atlas_ - 0.5, y = uv.y * atlas_ - 0.5;
+  const long i0 = long(std::floor(x)), j0 = long(std::floor(y));
+  const double fx = x - double(i0), fy = y - double(j0);
+  uint32_t idx[4];
+  double w[4];
+  int n = 0;
+  double total = 0;
+  for (int c = 0; c < 4; ++c) {
+    const int dx = c & 1, dy = c >> 1;
+    auto it = atlas_cell_.find(key(surface_id, i0 + dx, j0 + dy, 0));
+    if (it == atlas_cell_.end() || !shading_[it->second].valid) continue;
+    const double wc = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
+    if (!(wc > 0)) continue;
+    idx[n] = it->second;
+    w[n++] = wc;
+    total += wc;
+  }
+  if (n == 0 || !(total > 0)) return false;
+  const TexelShading& first = shading_[idx[0]];
+  for (int k = 1; k < n; ++k)
+    if (shading_[idx[k]].scene_frame != first.scene_frame) return false;
+  // Texels that agree give exactly their own values (a constant material stays bit-exact).
+  auto same = [&](const TexelShading& a, const TexelShading& b) {
+    if (a.brdf.rho_d != b.brdf.rho_d || a.rotation != b.rotation) return false;
+    for (int l = 0; l < a.brdf.lobe_count; ++l) {
+      const LafortuneLobe &p = a.brdf.lobes[l], &r = b.brdf.lobes[l];
+      if (p.cx != r.cx || p.cy != r.cy || p.cz != r.cz || p.n != r.n) return false;
+    }
+    return true;
+  };
+  bool all_same = true;
+  for (int k = 1; k < n && all_same; ++k) all_same = same(first, shading_[idx[k]]);
+  if (all_same) {
+    brdf = first.brdf;
+    rotation = first.rotation;
+    scene_frame = first.scene_frame;
+    return true;
+  }
+  // The blend of the BRDF values: sum_k w_k f_k is rho = sum w_k rho_k plus every texel's
+  // lobes, each scaled by its weight as w max(0, C.x)^n = max(0, w^(1/n) C.x)^n: a Lafortune
+  // BRDF again, whatever the lobes' order or count (blending parameters would pair unrelated
+  // lobes of different texels).
+  int lobes = 0;
+  for (int k = 0; k < n; ++k) lobes += shading_[idx[k]].brdf.lobe_count;
+  if (lobes > Lafortune::kMaxLobes) return false;
+  brdf = Lafortune{};
+  glm::dquat q(0, 0, 0, 0);
+  for (int k = 0; k < n; ++k) {
+    const TexelShading& t = shading_[idx[k]];
+    const double wk = w[k] / total;
+    brdf.rho_d += wk * t.brdf.rho_d;
+    for (int l = 0; l < t.brdf.lobe_count; ++l) {
+      const LafortuneLobe& src = t.brdf.lobes[l];
+      const double scale = std::exp(std::log(wk) / src.n);
+      brdf.lobes[brdf.lobe_count++] = {scale * src.cx, scale * src.cy, scale * src.cz, src.n};
+    }
+    const glm::dquat& qk = quat_[idx[k]];
+    q += (glm::dot(q, qk) < 0 ? -wk : wk) * qk;  // one hemisphere of the double cover
+  }
+  rotation = glm::mat3_cast(glm::normalize(q));
+  scene_frame = first.scene_frame;
+  return true;
+}
+
 void TexelMap::shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const {
+  if (filter_ == TexelFilter::Bilinear) {
+    glm::dmat3 rotation(1.0);
+    bool scene_frame = false;
+    // The point must also face a texel of its own side (a thin shell's two faces share uv).
+    if (lookup_either_side(sp.surface_id, sp.p, sp.shading.n) >= 0 && blend(sp.surface_id, sp.uv, brdf, rotation, scene_frame)) {
+      if (scene_frame) return;
+      shading.t = rotation * sp.mesh_frame.t;
+      shading.b = rotation * sp.mesh_frame.b;
+      shading.n = rotation * sp.mesh_frame.n;
+      return;
+    }
+  }
   const long i = lookup_either_side(sp.surface_id, sp.p, sp.shading.n);
   if (i < 0 || !shading_[size_t(i)].valid) {
     brdf = Lafortune{};  // black: such pixels are not scored

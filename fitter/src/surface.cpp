@@ -107,6 +107,61 @@ json FitSettings::to_json() const {
           {"seed", seed}};
 }
 
+FitSettings FitSettings::from_json(const json& j, const std::string& source) {
+  FitSettings s;
+  const char* field = "";
+  try {
+    auto get = [&](const json& o, const char* key) -> const json& {
+      field = key;
+      return o.at(key);
+    };
+    s.method = parse_method(get(j, "method").get<std::string>());
+    s.preset = get(j, "preset").get<std::string>();
+    const json& m = get(j, "model");
+    s.model.lobes = get(m, "lobes").get<int>();
+    s.model.normals = get(m, "normals").get<bool>();
+    s.model.project_diffuse = get(m, "project_diffuse").get<bool>();
+    s.model.peak_bound = get(m, "peak_bound").get<bool>();
+    const json& b = get(j, "bounds");
+    s.bounds.rho_lo = get(b, "rho").at(0).get<double>();
+    s.bounds.rho_hi = b["rho"].at(1).get<double>();
+    s.bounds.c_lo = get(b, "C").at(0).get<double>();
+    s.bounds.c_hi = b["C"].at(1).get<double>();
+    s.bounds.n_lo = get(b, "n").at(0).get<double>();
+    s.bounds.n_hi = b["n"].at(1).get<double>();
+    s.bounds.normal_max_deg = get(b, "normal_max_deg").get<double>();
+    const json& d = get(j, "jde");
+    s.jde.population = get(d, "population").get<int>();
+    s.jde.max_generations = get(d, "max_generations").get<int>();
+    s.jde.stall_generations = get(d, "stall_generations").get<int>();
+    s.jde.tau1 = get(d, "tau1").get<double>();
+    s.jde.tau2 = get(d, "tau2").get<double>();
+    s.jde.f_lower = get(d, "F_l").get<double>();
+    s.jde.f_upper = get(d, "F_u").get<double>();
+    s.jde.f_init = get(d, "F_init").get<double>();
+    s.jde.cr_init = get(d, "CR_init").get<double>();
+    s.jde.record_history = true;
+    const json& l = get(j, "lm");
+    s.lm.max_iterations = get(l, "max_iterations").get<int>();
+    s.lm.ftol = get(l, "ftol").get<double>();
+    s.lm.xtol = get(l, "xtol").get<double>();
+    s.lm.gtol = get(l, "gtol").get<double>();
+    const json& c = get(j, "case_base");
+    s.case_capacity = get(c, "capacity").get<int>();
+    s.case_inject = get(c, "inject").get<int>();
+    s.polish = get(j, "polish").get<bool>();
+    s.min_samples = get(j, "min_samples").get<int>();
+    s.tile_texels = get(j, "tile_texels").get<int>();
+    s.seed = get(j, "seed").get<uint64_t>();
+  } catch (const json::exception& e) {
+    throw Error(source, std::string("settings.") + field + ": " + e.what());
+  } catch (const Error& e) {
+    throw Error(source, std::string("settings.method: ") + e.what());
+  }
+  s.validate(source);
+  return s;
+}
+
 void FitSettings::validate(const std::string& source) const {
   if (model.lobes < 1 || model.lobes > 2) throw Error(source, "lobes must be 1 or 2");
   if (method == Method::LM && model.project_diffuse) throw Error(source, "LM fits the full model (no projected rho_d)");

@@ -82,6 +82,33 @@ json ResampleOptions::to_json() const {
           {"include_held_out", include_held_out}, {"true_radiance", true_radiance}, {"max_samples", max_samples}};
 }
 
+ResampleOptions ResampleOptions::from_json(const json& j, const std::string& source) {
+  ResampleOptions o;
+  const char* field = "";
+  try {
+    auto get = [&](const char* key) -> const json& {
+      field = key;
+      return j.at(key);
+    };
+    o.texels.atlas_resolution = get("atlas_resolution").get<int>();
+    o.texels.patch_texel_size = get("patch_texel_size_m").get<double>();
+    o.cameras = get("cameras").get<std::string>();
+    o.min_cos = get("min_cos").get<double>();
+    o.saturation = get("saturation").get<double>();
+    o.shadow_boundaries = get("shadow_boundaries").get<bool>();
+    o.normal_noise_deg = get("normal_noise_deg").get<double>();
+    o.camera_error_deg = get("camera_error_deg").get<double>();
+    o.camera_error_mm = get("camera_error_mm").get<double>();
+    o.seed = get("seed").get<uint64_t>();
+    o.include_held_out = get("include_held_out").get<bool>();
+    o.true_radiance = get("true_radiance").get<bool>();
+    o.max_samples = get("max_samples").get<int>();
+  } catch (const json::exception& e) {
+    throw Error(source, std::string("resample_options.") + field + ": " + e.what());
+  }
+  return o;
+}
+
 PinholeCamera perturb_camera(const PinholeCamera& cam, int rig_camera, double deg, double mm, uint64_t seed) {
   Rng rng(hash_ids({seed, uint64_t(rig_camera), 0x63616d657272ull}));
   auto direction = [&] {
@@ -378,6 +405,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
               {"texels", {{"atlas_resolution", o.texels.atlas_resolution}, {"patch_texel_size_m", o.texels.patch_texel_size}}},
               {"normal_noise_deg", o.normal_noise_deg},
               {"camera_error", {{"deg", o.camera_error_deg}, {"mm", o.camera_error_mm}, {"seed", o.seed}}},
+              {"resample_options", o.to_json()},
               {"stats", sum.stats}};
   if (truth_differs) f.header["true_normals"] = true_normals;
   if (mesh_differs) f.header["mesh_normals"] = mesh_normals;

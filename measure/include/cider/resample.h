@@ -53,8 +53,11 @@ struct ResampleOptions {
   // texel id and capture, seeded), the sweep's "samples per texel" axis.
   int max_samples = 0;
   bool progress = true;
-  // Every option that changes the samples (not `progress`): the identity of a resampling.
+  // Every option that changes the samples (not `progress`): the identity of a resampling,
+  // written into the samples header as "resample_options".
   nlohmann::json to_json() const;
+  // The inverse of to_json; throws cider::Error(source, ...) naming a missing or wrong field.
+  static ResampleOptions from_json(const nlohmann::json& j, const std::string& source);
 };
 
 struct ResampleSummary {

@@ -30,7 +30,10 @@ struct BrdfSample {
 
 class Lafortune {
  public:
-  static constexpr int kMaxLobes = 3;
+  // Up to 8 lobes in a BRDF: a blend of four 2-lobe texels (eval/texel_map.h) holds all
+  // their lobes; a scene file's material holds at most kMaxFileLobes.
+  static constexpr int kMaxLobes = 8;
+  static constexpr int kMaxFileLobes = 3;
 
   Vec3 rho_d{0.0};
   int lobe_count = 0;

@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "cider/eval/metrics.h"
+#include "cider/eval/texel_map.h"
 #include "cider/rig.h"
 
 namespace cider::eval {
@@ -27,6 +28,9 @@ struct EvalOptions {
   std::string samples;        // samples file; empty = the one fit.json names
   double white_level = 0.5;   // tone convention (metrics.h)
   bool truth_ceiling = true;  // also re-render with the true reflectance at the texels
+  // How re-renders look texels up (texel_map.h): bilinear between atlas texel centres by
+  // default, nearest texel as the option (docs/evaluation.md).
+  TexelFilter texel_filter = TexelFilter::Bilinear;
   bool progress = true;
 };
 

@@ -20,6 +20,7 @@
 #include <string>
 #include <vector>
 
+#include "cider/eval/evaluate.h"
 #include "cider/fit/surface.h"
 
 namespace cider::eval {
@@ -59,6 +60,7 @@ struct PipelineOptions {
   // the true cameras (when the pipeline's are not) and to perfect samples, and every eval
   // scores the five rungs.
   bool budget = false;
+  std::string texel_filter = "bilinear";  // re-render lookup: bilinear | nearest (texel_map.h)
   bool plots = true;
   bool progress = true;
   // Shared stages (cider sweep): where the capture and the samples live and which state
@@ -80,6 +82,13 @@ struct PipelineResult {
 };
 
 PipelineResult run_pipeline(const PipelineOptions& o);
+
+// The budget rungs of one finished fit, made (or reused) in BUDGET_DIR for `cider eval
+// --budget`: the fit's samples resampled again with the true cameras (the options come from
+// the samples header; skipped when they were the true cameras already), their perfect
+// samples, and the fit's settings fitted to each. Finished fits are reused (fit resume).
+BudgetFits prepare_budget(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
+                          const std::string& budget_dir, bool progress);
 
 // The fit settings a method gets in the pipeline.
 fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o);

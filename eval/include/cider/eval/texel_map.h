@@ -2,9 +2,14 @@
 // Texel maps as a material: the evaluation stage re-renders the rig with the fitted (or the
 // true) reflectance of every texel, through the same integrator as the capture.
 //
-// Lookup: a surface point takes the reflectance of the nearest texel (in 3D) of its own
-// surface whose normal faces the same way (n . n_texel > 0.2): the texel's cell on the
-// surface, independent of UV seams and usable for per-triangle patches alike.
+// Lookup (TexelFilter): `nearest`, a surface point takes the reflectance of the nearest texel
+// (in 3D) of its own surface whose normal faces the same way (n . n_texel > 0.2): the texel's
+// cell on the surface, independent of UV seams and usable for per-triangle patches alike.
+// `bilinear` (atlas texels), the point blends the four texels around its uv on the atlas
+// grid with bilinear weights, over those that exist and are valid: the BRDF values (rho_d
+// linearly, and every texel's lobes with C scaled by w^(1/n), which is w times the lobe: a
+// Lafortune BRDF with up to 8 lobes) and the texels' normal rotations as a normalised
+// quaternion sum. Points without atlas neighbours (per-triangle patches) take the nearest texel.
 // Frame: the point's own interpolated mesh frame (SurfacePoint::mesh_frame, without the
 // scene's normal map), turned by the texel's rotation (from the texel's mesh normal to the
 // normal the pipeline ended with: the resampler's, possibly perturbed, normal corrected by
@@ -12,6 +17,8 @@
 // smooth normals, not with faceted per-texel ones. The truth map keeps the scene's own
 // shading frame (normal map included).
 #include <glm/glm.hpp>
+#include <glm/gtc/quaternion.hpp>
+#include <string>
 #include <unordered_map>
 #include <vector>
 
@@ -30,10 +37,15 @@ struct TexelShading {
   bool scene_frame = false;  // keep the scene's shading frame instead (the truth map)
 };
 
+enum class TexelFilter { Nearest, Bilinear };
+TexelFilter parse_texel_filter(const std::string& name, const std::string& source);
+const char* to_string(TexelFilter f);
+
 class TexelMap final : public ReflectanceOverride {
  public:
-  // Texel positions, normals and surfaces come from the samples file's texel records.
-  TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading);
+  // Texel positions, normals and surfaces come from the samples file's texel records; the
+  // atlas grid (for bilinear lookup) from its header's texels.atlas_resolution.
+  TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading, TexelFilter filter = TexelFilter::Nearest);
 
   // Index of the texel that shades (surface, p, n), or -1 when none is within a few cells.
   long lookup(int surface_id, const Vec3& p, const Vec3& n) const;
@@ -41,6 +53,9 @@ class TexelMap final : public ReflectanceOverride {
   // the ray; texels face out): the texel on the side of n, else on the other side.
   long lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) const;
   void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const override;
+  // The bilinear blend at (surface, uv); false where it does not apply (no atlas texel there,
+  // lobe counts that differ, no valid texel among the four).
+  bool blend(int surface_id, const Vec2& uv, Lafortune& brdf, glm::dmat3& rotation, bool& scene_frame) const;
   const std::vector<TexelShading>& texels() const { return shading_; }
   double cell_size() const { return cell_; }
 
@@ -54,6 +69,10 @@ class TexelMap final : public ReflectanceOverride {
   std::vector<TexelShading> shading_;
   std::unordered_map<uint64_t, std::vector<uint32_t>> grid_;
   double cell_ = 1e-3;
+  TexelFilter filter_ = TexelFilter::Nearest;
+  int atlas_ = 0;                                    // texels per UV unit (0: no atlas)
+  std::unordered_map<uint64_t, uint32_t> atlas_cell_;  // (surface, i, j) -> texel
+  std::vector<glm::dquat> quat_;                     // each texel's rotation
 };
 
 Lafortune to_lafortune(const fit::Params& p);

@@ -37,6 +37,9 @@ struct FitSettings {
   uint64_t seed = 1;
 
   nlohmann::json to_json() const;
+  // The inverse of to_json (a fit.json's "settings"); throws cider::Error(source, ...) naming
+  // the field that is missing or of the wrong type.
+  static FitSettings from_json(const nlohmann::json& j, const std::string& source);
   void validate(const std::string& source) const;
 };
 
