@@ -8,6 +8,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <random>
 #include <nlohmann/json.hpp>
 
 #include "cider/capture.h"
@@ -15,6 +16,7 @@
 #include "cider/eval/evaluate.h"
 #include "cider/eval/pipeline.h"
 #include "cider/eval/texel_map.h"
+#include "cider/error.h"
 #include "cider/files.h"
 #include "cider/fit/surface.h"
 #include "cider/resample.h"
@@ -304,4 +306,92 @@ TEST(Budget, PipelineWritesEveryRungForEveryMethod) {
   EXPECT_TRUE(fs::exists(root() / "run" / "budget" / "fit-lm+normals-perfect-samples" / "texels.csv"));
   // A finished folder re-runs nothing.
   for (const StageRun& s : run_pipeline(o).stages) EXPECT_FALSE(s.ran) << s.stage;
+  // `cider eval --budget` (prepare_budget, then one evaluation) gives the pipeline's rungs.
+  const fs::path run = root() / "run";
+  const BudgetFits b = prepare_budget((run / "capture").string(), (run / "samples.bin").string(),
+                                      (run / "fit-lm").string(), (root() / "eval-budget").string(), false);
+  EXPECT_TRUE(b.true_cameras_fit.empty());  // the samples used the true cameras
+  EvalOptions eo;
+  eo.samples = (run / "samples.bin").string();
+  eo.progress = false;
+  const json ev =
+      evaluate_fits((run / "capture").string(), {FitToEvaluate{(run / "fit-lm").string(), (root() / "eval-lm").string(), b}}, eo)
+          .at(0);
+  for (const char* rung : {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras", "as_measured"})
+    expect_same_psnr(ev["budget"]["rungs"][rung], methods[0]["budget"][rung], rung);
+}
+
+TEST(TexelFilter, BilinearBlendIsTheWeightedSumOfTheTexelsBrdfValues) {
+  // A 2 x 2 atlas (resolution 2): texel centres at uv 0.25 and 0.75, four different BRDFs
+  // (lobe counts 1 and 2), one of them invalid.
+  fit::SamplesFile f;
+  f.header["texels"] = {{"atlas_resolution", 2}};
+  std::vector<TexelShading> shading;
+  auto lobe = [](double c, double n) { return LafortuneLobe{-c, -c, c, n}; };
+  for (int j = 0; j < 2; ++j)
+    for (int i = 0; i < 2; ++i) {
+      fit::TexelRecord r;
+      r.id = f.texels.size();
+      r.surface_id = 0;
+      r.uv[0] = float((i + 0.5) / 2), r.uv[1] = float((j + 0.5) / 2);
+      r.position[0] = float(i * 0.01), r.position[2] = float(j * 0.01);
+      r.normal[0] = 0, r.normal[1] = 1, r.normal[2] = 0;
+      f.add(r, {});
+      TexelShading t;
+      t.valid = true;
+      t.brdf.rho_d = {0.1 + 0.2 * i, 0.3, 0.2 + 0.1 * j};
+      t.brdf.lobe_count = 1 + (i + j) % 2;
+      t.brdf.lobes[0] = lobe(0.9 + 0.05 * i, 10 + 20 * j);
+      t.brdf.lobes[1] = lobe(1.0, 200);
+      shading.push_back(t);
+    }
+  shading[3].valid = false;  // renormalised away
+  const TexelMap map(f, shading, TexelFilter::Bilinear);
+  const Vec2 uv(0.4, 0.6);  // x = 0.3, y = 0.7 in texel units from texel (0, 0)
+  Lafortune b;
+  glm::dmat3 rot(1.0);
+  bool scene_frame = true;
+  ASSERT_TRUE(map.blend(0, uv, b, rot, scene_frame));
+  EXPECT_FALSE(scene_frame);
+  const double w[3] = {0.7 * 0.3, 0.3 * 0.3, 0.7 * 0.7};  // texels 0, 1, 2 (3 is invalid)
+  const double total = w[0] + w[1] + w[2];
+  std::mt19937_64 g(5);
+  for (int trial = 0; trial < 200; ++trial) {
+    const Vec3 wi = test::random_hemisphere(g), wo = test::random_hemisphere(g);
+    Vec3 expect(0.0);
+    for (int k = 0; k < 3; ++k) expect += (w[k] / total) * shading[size_t(k)].brdf.eval(wi, wo);
+    const Vec3 got = b.eval(wi, wo);
+    for (int c = 0; c < 3; ++c) EXPECT_NEAR(got[c], expect[c], 1e-12 * (1 + expect[c])) << trial;
+  }
+  // At a texel centre the blend is that texel, exactly; the nearest filter never blends.
+  ASSERT_TRUE(map.blend(0, Vec2(0.25, 0.25), b, rot, scene_frame));
+  EXPECT_EQ(b.rho_d, shading[0].brdf.rho_d);
+  EXPECT_EQ(parse_texel_filter("nearest", "test"), TexelFilter::Nearest);
+  EXPECT_THROW(parse_texel_filter("trilinear", "test"), Error);
+  const TexelMap nearest(f, shading, TexelFilter::Nearest);
+  EXPECT_FALSE(nearest.blend(0, uv, b, rot, scene_frame));
+}
+
+TEST(Budget, SettingsAndResampleOptionsRoundTripThroughJson) {
+  for (const std::string& p : fit::preset_names())
+    for (fit::Method m : {fit::Method::LM, fit::Method::JDE, fit::Method::CIDER}) {
+      fit::FitSettings s = fit::preset(p, m);
+      s.seed = 12345678901234ull;
+      s.model.normals = true;
+      EXPECT_EQ(fit::FitSettings::from_json(s.to_json(), "test").to_json(), s.to_json()) << p;
+    }
+  json broken = fit::preset("fast", fit::Method::CIDER).to_json();
+  broken["jde"].erase("population");
+  try {
+    fit::FitSettings::from_json(broken, "fit.json");
+    FAIL() << "a missing field was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("population"), std::string::npos) << e.what();
+  }
+  ResampleOptions r;
+  r.cameras = "estimated";
+  r.camera_error_deg = 0.2;
+  r.max_samples = 50;
+  r.seed = 99;
+  EXPECT_EQ(ResampleOptions::from_json(r.to_json(), "test").to_json(), r.to_json());
 }
