@@ -198,7 +198,7 @@ int main(int argc, char** argv) {
   cider::eval::SweepOptions swo;
   bool sweep_quiet = false, sweep_no_plots = false;
   CLI::App* sweep = app.add_subcommand("sweep", "run a study grid (noise, normal error, cameras, texel density, methods, budget, seed)");
-  sweep->add_option("config", sweep_config, "sweep file (docs/sweeps.md)")->required()->check(CLI::ExistingFile);
+  sweep->add_option("config", sweep_config, "sweep file (docs/pipeline.md)")->required()->check(CLI::ExistingFile);
   sweep->add_option("--out", swo.out_dir, "output folder (sweep.csv, sweep.json, plots/, shared stages)")->required();
   sweep->add_flag("--no-plots", sweep_no_plots, "skip the matplotlib plots");
   sweep->add_flag("--quiet", sweep_quiet, "no progress lines");

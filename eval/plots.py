@@ -51,7 +51,14 @@ def psnr_plot(methods, out):
     ax.bar(x + 0.2, ho, 0.4, label="held-out views")
     ceil = [m.get("psnr_train_truth_at_texels_db") for m in methods if m.get("psnr_train_truth_at_texels_db")]
     if ceil:
-        ax.axhline(max(ceil), color="k", ls="--", lw=1, label="truth at the texels (ceiling)")
+        ax.axhline(max(ceil), color="k", ls="--", lw=1, label="truth at points")
+    labelled = False
+    for i, m in enumerate(methods):  # what a fit of the method's model class can reach
+        r = m.get("psnr_train_reachable_db")
+        if r:
+            ax.plot([i - 0.4, i + 0.4], [r, r], color="0.3", ls=":", lw=1.5,
+                    label=None if labelled else "truth at texels (reachable, training views)")
+            labelled = True
     lo = min([v for v in tr + ho if v > 0] + [40]) - 5
     ax.set_ylim(max(0, lo), None)
     ax.set_xticks(x, names)

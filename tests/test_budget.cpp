@@ -298,6 +298,10 @@ TEST(Budget, PipelineWritesEveryRungForEveryMethod) {
     expect_same_psnr(m["budget"]["true_cameras"], m["budget"]["as_measured"], "true_cameras vs as_measured");
     EXPECT_EQ(m["budget_costs_db"].size(), 4u);
     EXPECT_TRUE(m["budget"]["as_measured"]["psnr_train_db"].is_number());
+    // Every eval reports the reachable ceiling (the budget's truth_at_texels rung; the same
+    // pixels here: the rungs fitted the same texels).
+    EXPECT_EQ(m["psnr_train_reachable_db"], m["budget"]["truth_at_texels"]["psnr_train_db"]);
+    EXPECT_EQ(m["psnr_heldout_reachable_db"], m["budget"]["truth_at_texels"]["psnr_heldout_db"]);
   }
   EXPECT_NE(read_file((root() / "run" / "report.md").string()).find("## Error budget"), std::string::npos);
   // The samples are shared: one perfect-samples file, one perfect fit per method.

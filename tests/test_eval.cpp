@@ -460,6 +460,24 @@ TEST(Sweep, CameraErrorAxisSharesTheRenderAndCostsPsnr) {
   EXPECT_LT(psnr(0.5, 2), psnr(0, 0));
 }
 
+// base.budget: every row carries the five rungs; a point with a camera error gets its own
+// true-camera samples beside its samples file, and its calibration rung costs PSNR.
+TEST(Sweep, BudgetRungsInEveryRow) {
+  const TinySweep t = tiny_sweep("sweep_budget", {{"camera_error_deg", {0, 0.5}}, {"methods", {"lm"}}},
+                                 {{"budget", true}, {"texel_filter", "nearest"}});
+  ASSERT_EQ(t.result["rows"].size(), 2u);
+  for (const json& row : t.result["rows"])
+    for (const char* rung : {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras", "as_measured"})
+      EXPECT_TRUE(row[std::string("budget_") + rung + "_train_db"].is_number()) << rung << " " << row.dump();
+  const json& bad = t.result["rows"][1];
+  ASSERT_EQ(bad["camera_error_deg"].get<double>(), 0.5);
+  EXPECT_LT(bad["budget_as_measured_train_db"].get<double>(), bad["budget_true_cameras_train_db"].get<double>());
+  int true_camera_files = 0;
+  for (const auto& e : fs::recursive_directory_iterator(t.dir / "out" / "samples"))
+    true_camera_files += e.path().filename() == "samples-true-cameras.bin";
+  EXPECT_EQ(true_camera_files, 1);  // only the point with a camera error needs one
+}
+
 // The samples-per-texel axis: at most N samples per texel, a subset that nests as N grows.
 TEST(Pipeline, MaxSamplesPerTexelKeepsANestedSubset) {
   const fs::path dir = test::temp_dir("max_samples");

@@ -126,7 +126,7 @@ struct FitEval {
   std::vector<std::vector<double>> c_err, logn_err;
   bool lobes_comparable = true;
   std::string errors_csv;
-  int render = -1, mask = -1, score = -1, ceiling_score = -1;
+  int render = -1, mask = -1, score = -1, ceiling_score = -1, reachable_score = -1;
   Comparison cmp[2];
   json per_view = json::array();
   // The error budget: each rung's score and the fit it scores (null for truth_at_points).
@@ -327,8 +327,11 @@ json budget_json(const FitEval& e, const std::vector<Score>& scores, const std::
     const double dt = up.split[0].psnr_db() - s.split[0].psnr_db(), dh = up.split[1].psnr_db() - s.split[1].psnr_db();
     costs.push_back({{"stage", kRungs[k - 1].cost_of}, {"from", kRungs[k - 1].name}, {"to", kRungs[k].name},
                      {"train_db", num(dt)}, {"heldout_db", num(dh)}});
-    // Ordered: no rung above the one before it by more than 0.05 dB (MC noise of a re-render).
-    if ((std::isfinite(dt) && dt < -0.05) || (std::isfinite(dh) && dh < -0.05))
+    // Ordered: no rung above the one before it by more than kOrderSlackDb. Re-renders share
+    // their random streams, but a DE fit moves by up to ~0.2 dB for any change of its samples
+    // (docs/results.md), so smaller inversions are that, not a stage that helps.
+    constexpr double kOrderSlackDb = 0.2;
+    if ((std::isfinite(dt) && dt < -kOrderSlackDb) || (std::isfinite(dh) && dh < -kOrderSlackDb))
       inverted += std::string(inverted.empty() ? "" : "; ") + kRungs[k].name + " above " + kRungs[k - 1].name;
   }
   json out = {{"rungs", rungs},
@@ -481,7 +484,10 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     e.render = add_render(fitted_shading(sf, e.fit));
     e.mask = mask_of(e.valid);
     e.score = score_of(e.render, e.mask);
-    if (render_ceiling) e.ceiling_score = score_of(truth_at_points(e.valid), e.mask);
+    if (render_ceiling) {
+      e.ceiling_score = score_of(truth_at_points(e.valid), e.mask);
+      e.reachable_score = score_of(truth_at_texels(e.valid, e.fit.model.normals)->render, e.mask);
+    }
     if (!to_eval[i].budget) continue;
     const BudgetFits& b = *to_eval[i].budget;
     if (!in_family) {
@@ -662,6 +668,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     FitEval& e = *fe;
     const Mask& mk = masks[size_t(e.mask)];
     const ImageError* ceiling = e.ceiling_score >= 0 ? scores[size_t(e.ceiling_score)].split : none;
+    const ImageError* reachable = e.reachable_score >= 0 ? scores[size_t(e.reachable_score)].split : none;
     const Score& sc = scores[size_t(e.score)];
     fs::create_directories(fs::path(e.out_dir) / "views");
     json comparisons = json::array();
@@ -714,6 +721,10 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
         {"texel_filter", to_string(o.texel_filter)},
         {"psnr", {{"train", split_json(sc.split[0], ceiling[0], split_images[0])},
                   {"heldout", split_json(sc.split[1], ceiling[1], split_images[1])}}},
+        {"psnr_reachable",
+         {{"train_db", num(reachable[0].psnr_db())}, {"heldout_db", num(reachable[1].psnr_db())},
+          {"what", "the truth_at_texels rung: true BRDF and (for models with normals) true normal per texel, through the "
+                   "fitted-map path; what a fit of this model class can reach"}}},
         {"truth_ceiling_rendered", render_ceiling},
         {"in_model_family", in_family},
         {"pixels", {{"object", object_pixels}, {"scored", mk.scored_pixels},
@@ -753,6 +764,8 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
           {"psnr_heldout_db", num(sc.split[1].psnr_db())},
           {"psnr_train_truth_at_texels_db", num(ceiling[0].psnr_db())},
           {"psnr_heldout_truth_at_texels_db", num(ceiling[1].psnr_db())},
+          {"psnr_train_reachable_db", num(reachable[0].psnr_db())},
+          {"psnr_heldout_reachable_db", num(reachable[1].psnr_db())},
           {"brdf_rmse", num(d_rms.median)},
           {"brdf_relative_rmse", num(d_rel.median)},
           {"brdf_relative_rmse_p90", num(d_rel.p90)},

@@ -53,6 +53,8 @@ std::string summary_table(const json& report) {
        "normal error (deg, median) | fit wall (s) | evals/texel | ms/texel (median) |\n"
        "|---|---|---|---|---|---|---|---|---|---|---|\n";
   double ceil_train = NAN, ceil_held = NAN;
+  // The reachable ceilings, one per model class (with and without normals).
+  double reach[2][2] = {{NAN, NAN}, {NAN, NAN}};
   for (const json& m : report.at("methods")) {
     o << "| " << m.value("name", "?") << " | " << cell(m["psnr_train_db"], "%.2f") << " | "
       << cell(m["psnr_heldout_db"], "%.2f") << " | " << cell(m["brdf_relative_rmse_observed"], "%.3g") << " | "
@@ -61,10 +63,19 @@ std::string summary_table(const json& report) {
       << cell(m["evals_per_texel"], "%.0f") << " | " << cell(m["seconds_per_texel"], "%.2f", 1e3) << " |\n";
     if (m["psnr_train_truth_at_texels_db"].is_number()) ceil_train = m["psnr_train_truth_at_texels_db"].get<double>();
     if (m["psnr_heldout_truth_at_texels_db"].is_number()) ceil_held = m["psnr_heldout_truth_at_texels_db"].get<double>();
+    const int cls = m.contains("model") && m["model"].value("normals", false) ? 1 : 0;
+    if (m.value("psnr_train_reachable_db", json()).is_number()) reach[cls][0] = m["psnr_train_reachable_db"].get<double>();
+    if (m.value("psnr_heldout_reachable_db", json()).is_number()) reach[cls][1] = m["psnr_heldout_reachable_db"].get<double>();
   }
   if (std::isfinite(ceil_train))
-    o << "| *truth at the texels (ceiling)* | " << cell(json(ceil_train), "%.2f") << " | " << cell(json(ceil_held), "%.2f")
-      << " | 0 | 0 | 0 | 0 | 0 | | | |\n";
+    o << "| *truth at points (no per-texel fit reaches it)* | " << cell(json(ceil_train), "%.2f") << " | "
+      << cell(json(ceil_held), "%.2f") << " | 0 | 0 | 0 | 0 | 0 | | | |\n";
+  const char* reach_name[2] = {"*truth at texels, mesh normals (reachable without normals)*",
+                               "*truth at texels, true normals (reachable with normals)*"};
+  for (int c = 0; c < 2; ++c)
+    if (std::isfinite(reach[c][0]))
+      o << "| " << reach_name[c] << " | " << cell(json(reach[c][0]), "%.2f") << " | " << cell(json(reach[c][1]), "%.2f")
+        << " | | 0 | | 0 | " << (c ? "0" : "") << " | | | |\n";
   return o.str();
 }
 
@@ -195,8 +206,9 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
                  {"notes",
                   {{"brdf", "relative RMS of f_r(fit) - f_r(truth) over RGB: 'observed' at each texel's sample directions, "
                             "'all' over a fixed set of " + pairs + " direction pairs (scores extrapolation too); medians over texels"},
-                   {"ceiling", "psnr_*_truth_at_texels_db: re-render with the true reflectance at each texel: what texel "
-                               "quantisation alone allows"},
+                   {"ceiling", "psnr_*_truth_at_texels_db: re-render with the true BRDF of each point's texel in the "
+                               "point's own true frame (the budget's truth_at_points); psnr_*_reachable_db: the true BRDF "
+                               "and normal per texel through the fitted-map path (truth_at_texels), what a fit can reach"},
                    {"time", "fit_wall_s: the fit stage's wall time on all threads; seconds_per_texel: median per-texel "
                             "time in one thread"}}}};
   const fs::path rj = fs::path(out_dir) / "report.json";

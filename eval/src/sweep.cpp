@@ -114,6 +114,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
                                       "camera_error_deg", "camera_error_mm", "cameras", "atlas", "samples_per_texel",
                                       "max_generations", "seed", "method"};
   static const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
+                                         "psnr_train_reachable_db",
                                          "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
                                          "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
                                          "texels_fitted"};

@@ -1,5 +1,5 @@
 #pragma once
-// Study sweeps, `cider sweep CONFIG` (docs/sweeps.md): a base scene and rig and a grid over
+// Study sweeps, `cider sweep CONFIG` (docs/pipeline.md): a base scene and rig and a grid over
 // study axes, every grid point run through the pipeline with shared stages: one capture per
 // distinct render setting (sensor noise), one samples file per distinct resampling setting
 // (capture, cameras, normal noise, camera error, texel density), one fit per (samples,
