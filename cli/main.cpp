@@ -331,9 +331,14 @@ int main(int argc, char** argv) {
         return std::string(b);
       };
       auto db = [&](const nlohmann::json& v) { return shown(v, "%.2f dB"); };
-      std::printf("eval: PSNR train %s (truth at texels %s), held-out %s (truth at texels %s)\n", db(s["psnr_train_db"]).c_str(),
+      std::printf("eval: PSNR train %s (reachable %s, truth at points %s), held-out %s (reachable %s, truth at points %s)\n",
+                  db(s["psnr_train_db"]).c_str(), db(s["psnr_train_reachable_db"]).c_str(),
                   db(s["psnr_train_truth_at_texels_db"]).c_str(), db(s["psnr_heldout_db"]).c_str(),
-                  db(s["psnr_heldout_truth_at_texels_db"]).c_str());
+                  db(s["psnr_heldout_reachable_db"]).c_str(), db(s["psnr_heldout_truth_at_texels_db"]).c_str());
+      if (r.contains("budget") && r["budget"].contains("rungs"))
+        for (const char* rung : {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras", "as_measured"})
+          std::printf("eval: budget %-16s %s / %s\n", rung, db(r["budget"]["rungs"][rung]["psnr_train_db"]).c_str(),
+                      db(r["budget"]["rungs"][rung]["psnr_heldout_db"]).c_str());
       std::printf("eval: BRDF relative RMS error median %s (observed directions %s), p90 %s over %zu texels; normal error median %s\n",
                   shown(s["brdf_relative_rmse"], "%.3g").c_str(), shown(s["brdf_relative_rmse_observed"], "%.3g").c_str(),
                   shown(s["brdf_relative_rmse_p90"], "%.3g").c_str(), r["truth"]["texels_scored"].get<size_t>(),
