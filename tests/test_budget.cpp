@@ -30,15 +30,11 @@ namespace fs = std::filesystem;
 
 namespace {
 
-// Every folder this file's tests make, removed when the tests end.
-fs::path& root() {
-  static fs::path p = test::temp_dir("budget");
+// Every folder this file's tests make (removed by test_util.h's TempDirs when they pass).
+const fs::path& root() {
+  static const fs::path p = test::temp_dir("budget");
   return p;
 }
-struct Cleanup : ::testing::Environment {
-  void TearDown() override { fs::remove_all(root()); }
-};
-const auto* const kCleanup = ::testing::AddGlobalTestEnvironment(new Cleanup);
 
 std::string small_rig(const fs::path& dir) {
   const json j = test::small_rig_json();

@@ -8,7 +8,10 @@
 #include <string>
 
 #include <fstream>
+#include <gtest/gtest.h>
+#include <mutex>
 #include <nlohmann/json.hpp>
+#include <vector>
 
 #include "cider/scene.h"
 
@@ -140,10 +143,31 @@ inline nlohmann::json small_rig_json() {
   return j;
 }
 
+// Every folder temp_dir made, removed when the test program ends with every test passed
+// (a failing run keeps them for inspection).
+struct TempDirs : ::testing::Environment {
+  static std::vector<std::filesystem::path>& list() {
+    static std::vector<std::filesystem::path> dirs;
+    return dirs;
+  }
+  static std::mutex& lock() {
+    static std::mutex m;
+    return m;
+  }
+  void TearDown() override {
+    if (!::testing::UnitTest::GetInstance()->Passed()) return;
+    std::lock_guard<std::mutex> g(lock());
+    for (const auto& d : list()) std::filesystem::remove_all(d);
+  }
+};
+inline ::testing::Environment* const kTempDirs = ::testing::AddGlobalTestEnvironment(new TempDirs);
+
 inline std::filesystem::path temp_dir(const std::string& name) {
   auto p = std::filesystem::temp_directory_path() / ("cider_test_" + name + "_" + std::to_string(::getpid()));
   std::filesystem::remove_all(p);
   std::filesystem::create_directories(p);
+  std::lock_guard<std::mutex> g(TempDirs::lock());
+  TempDirs::list().push_back(p);
   return p;
 }
 

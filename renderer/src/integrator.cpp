@@ -293,14 +293,16 @@ class PathShader {
 kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double>& storage) {
   constexpr int K = kernels::kMaxLobes;
   static_assert(K == Lafortune::kMaxLobes, "the shading kernels take every lobe a BRDF can hold");
-  constexpr int kColumns = 18 + 5 * K;
   const size_t n = hits.size();
-  storage.resize(kColumns * n);  // every column is written below
-  auto col = [&](int c) { return storage.data() + c * n; };
   kernels::HitBatch b;
   b.count = n;
-  double* c[kColumns];
-  for (int i = 0; i < kColumns; ++i) c[i] = col(i);
+  for (const Vertex& v : hits) b.lobes = std::max(b.lobes, v.brdf.lobe_count);
+  // Columns only for the lobes this batch uses (a blended texel map holds up to K).
+  const int columns = 18 + 5 * b.lobes;
+  storage.resize(size_t(columns) * n);  // every column is written below
+  auto col = [&](int c) { return storage.data() + size_t(c) * n; };
+  double* c[18 + 5 * K] = {};
+  for (int i = 0; i < columns; ++i) c[i] = col(i);
   for (size_t i = 0; i < n; ++i) {
     const Vertex& v = hits[i];
     const Frame& f = v.sp.shading;
@@ -311,7 +313,6 @@ kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double
     const Vec3 vals[6] = {v.sp.p, ng, f.t, f.b, f.n, v.brdf.rho_d / std::numbers::pi};
     for (int a = 0; a < 6; ++a)
       for (int d = 0; d < 3; ++d) c[3 * a + d][i] = vals[a][d];
-    b.lobes = std::max(b.lobes, v.brdf.lobe_count);
     for (int k = 0; k < v.brdf.lobe_count; ++k) {
       c[18 + 5 * k][i] = v.axes.s[k].x;
       c[19 + 5 * k][i] = v.axes.s[k].y;
@@ -319,7 +320,7 @@ kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double
       c[21 + 5 * k][i] = v.brdf.lobes[k].n;
       c[22 + 5 * k][i] = v.axes.min_base[k];
     }
-    for (int k = v.brdf.lobe_count; k < K; ++k) {
+    for (int k = v.brdf.lobe_count; k < b.lobes; ++k) {
       c[18 + 5 * k][i] = c[19 + 5 * k][i] = c[20 + 5 * k][i] = 0.0;  // s = 0: base 0 never exceeds min_base
       c[21 + 5 * k][i] = 1.0;
       c[22 + 5 * k][i] = 1.0;
@@ -331,7 +332,7 @@ kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double
   b.bx = c[9]; b.by = c[10]; b.bz = c[11];
   b.nx = c[12]; b.ny = c[13]; b.nz = c[14];
   b.rho_r = c[15]; b.rho_g = c[16]; b.rho_b = c[17];
-  for (int k = 0; k < K; ++k) {
+  for (int k = 0; k < b.lobes; ++k) {
     b.sx[k] = c[18 + 5 * k]; b.sy[k] = c[19 + 5 * k]; b.sz[k] = c[20 + 5 * k];
     b.n[k] = c[21 + 5 * k]; b.min_base[k] = c[22 + 5 * k];
   }
