@@ -395,3 +395,29 @@ TEST(Budget, SettingsAndResampleOptionsRoundTripThroughJson) {
   r.seed = 99;
   EXPECT_EQ(ResampleOptions::from_json(r.to_json(), "test").to_json(), r.to_json());
 }
+
+TEST(Budget, OutsideTheModelFamilyTheBudgetSaysItIsNotAvailable) {
+  // The bundled plastic (a subsurface medium): no exact samples, no true Lafortune BRDF.
+  const fs::path dir = root() / "plastic";
+  fs::create_directories(dir);
+  for (const char* f : {"plastic.gltf", "plastic.bin"}) fs::copy_file(fs::path("scenes") / f, dir / f);
+  PipelineOptions o;
+  o.scene = (dir / "plastic.gltf").string();
+  o.rig = ball().rig;
+  o.out_dir = (dir / "run").string();
+  o.methods = {MethodSpec::parse("lm")};
+  o.cameras = "true";
+  o.atlas = 8;
+  o.budget = true;
+  o.progress = false;
+  o.plots = false;
+  const PipelineResult r = run_pipeline(o);
+  const json ev = json::parse(read_file((dir / "run" / "eval-lm" / "eval.json").string()));
+  EXPECT_FALSE(ev["in_model_family"].get<bool>());
+  ASSERT_TRUE(ev.contains("budget"));
+  EXPECT_FALSE(ev["budget"].contains("rungs"));
+  EXPECT_NE(ev["budget"].value("availability", "").find("outside the model family"), std::string::npos) << ev["budget"];
+  EXPECT_FALSE(fs::exists(dir / "run" / "samples-perfect.bin"));
+  EXPECT_FALSE(r.report["methods"][0].contains("budget"));
+  EXPECT_NE(read_file((dir / "run" / "report.md").string()).find("Error budget of lm: not available"), std::string::npos);
+}

@@ -20,6 +20,7 @@
 #include "cider/resample.h"
 #include "cider/rig.h"
 #include "cider/rng.h"
+#include "cider/scene.h"
 
 namespace cider::eval {
 namespace fs = std::filesystem;
@@ -246,7 +247,17 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   std::string samples_true = samples, samples_perfect;
   uint64_t h_res_true = h_res, h_perfect = 0;
   bool budget_true_cameras = false;
+  // A material outside the model family (subsurface plastic) has no exact samples and no
+  // true Lafortune BRDF: the budget is reported as not available instead.
+  bool budget_possible = o.budget;
   if (o.budget) {
+    auto scene = Scene::load_gltf(o.scene);
+    for (const MaterialField& m : scene->materials()) budget_possible = budget_possible && !m.plastic;
+    if (!budget_possible)
+      std::fprintf(stderr, "[run] budget: not available, %s has a subsurface plastic (outside the model family)\n",
+                   o.scene.c_str());
+  }
+  if (budget_possible) {
     const fs::path sp(samples);
     auto beside = [&](const std::string& tag) {
       return (sp.parent_path() / (sp.stem().string() + "-" + tag + sp.extension().string())).string();
@@ -298,7 +309,8 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     const uint64_t h_fit = fit_stage("fit " + m.name, fit_dir, samples, settings, h_res);
     runs.push_back({&m, fit_dir, eval_dir, "eval " + eval_dir, 0, std::nullopt});
     uint64_t h_budget = 0;
-    if (o.budget) {
+    if (o.budget && !budget_possible) runs.back().budget = BudgetFits{};  // eval.json says why there is none
+    if (budget_possible) {
       BudgetFits b;
       const fs::path bdir = out / "budget";
       if (budget_true_cameras) {
@@ -313,7 +325,8 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       runs.back().budget = b;
     }
     runs.back().h_eval = hash_bytes(
-        json{{"white_level", o.white_level}, {"truth_ceiling", true}, {"texel_filter", o.texel_filter}}.dump(),
+        json{{"white_level", o.white_level}, {"truth_ceiling", true}, {"texel_filter", o.texel_filter},
+             {"budget", o.budget}}.dump(),
         h_fit ^ h_render ^ h_budget);
   }
 

@@ -83,6 +83,8 @@ static std::string budget_tables(const json& report) {
   std::ostringstream o;
   bool any = false;
   for (const json& m : report.at("methods")) {
+    if (m.contains("budget_availability"))
+      o << "Error budget of " << m.value("name", "?") << ": " << m["budget_availability"].get<std::string>() << ".\n\n";
     if (!m.contains("budget")) continue;
     if (!any) {
       o << "## Error budget\n\nEach rung substitutes ground truth for one stage; the drop from one rung to the next is "
@@ -193,6 +195,8 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
       m["budget_ordered"] = b["ordered"];
       if (b.contains("order_note")) m["budget_order_note"] = b["order_note"];
     }
+    if (ev.contains("budget") && !ev["budget"].contains("rungs"))
+      m["budget_availability"] = ev["budget"].value("availability", "not available");
     if (samples_vs_truth.is_null() && ev.contains("samples_vs_truth")) samples_vs_truth = ev["samples_vs_truth"];
     methods.push_back(m);
   }
