@@ -351,7 +351,8 @@ TEST(TexelFilter, BilinearBlendIsTheWeightedSumOfTheTexelsBrdfValues) {
   Lafortune b;
   glm::dmat3 rot(1.0);
   bool scene_frame = true;
-  ASSERT_TRUE(map.blend(0, uv, b, rot, scene_frame));
+  const Vec3 p(0.003, 0, 0.007), up(0, 1, 0);  // on the plate, between the texel sites
+  ASSERT_TRUE(map.blend(0, uv, p, up, b, rot, scene_frame));
   EXPECT_FALSE(scene_frame);
   const double w[3] = {0.7 * 0.3, 0.3 * 0.3, 0.7 * 0.7};  // texels 0, 1, 2 (3 is invalid)
   const double total = w[0] + w[1] + w[2];
@@ -364,12 +365,14 @@ TEST(TexelFilter, BilinearBlendIsTheWeightedSumOfTheTexelsBrdfValues) {
     for (int c = 0; c < 3; ++c) EXPECT_NEAR(got[c], expect[c], 1e-12 * (1 + expect[c])) << trial;
   }
   // At a texel centre the blend is that texel, exactly; the nearest filter never blends.
-  ASSERT_TRUE(map.blend(0, Vec2(0.25, 0.25), b, rot, scene_frame));
+  ASSERT_TRUE(map.blend(0, Vec2(0.25, 0.25), Vec3(0.0), up, b, rot, scene_frame));
   EXPECT_EQ(b.rho_d, shading[0].brdf.rho_d);
   EXPECT_EQ(parse_texel_filter("nearest", "test"), TexelFilter::Nearest);
   EXPECT_THROW(parse_texel_filter("trilinear", "test"), Error);
   const TexelMap nearest(f, shading, TexelFilter::Nearest);
-  EXPECT_FALSE(nearest.blend(0, uv, b, rot, scene_frame));
+  EXPECT_FALSE(nearest.blend(0, uv, p, up, b, rot, scene_frame));
+  // A point far from the texels on the surface (another chart at the same uv) is not blended.
+  EXPECT_FALSE(map.blend(0, uv, Vec3(0.5, 0, 0.5), up, b, rot, scene_frame));
 }
 
 TEST(Budget, SettingsAndResampleOptionsRoundTripThroughJson) {

@@ -189,8 +189,12 @@ long TexelMap::lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) 
   return i >= 0 ? i : lookup(surface_id, p, -n);
 }
 
-bool TexelMap::blend(int surface_id, const Vec2& uv, Lafortune& brdf, glm::dmat3& rotation, bool& scene_frame) const {
+bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& normal, Lafortune& brdf,
+                     glm::dmat3& rotation, bool& scene_frame) const {
   if (atlas_cell_.empty()) return false;
+  // Neighbours in uv must be neighbours on the surface: an atlas packs charts side by side, and
+  // a texel across a chart border (far in 3D) or on the other face of a thin shell stays out.
+  const double reach2 = 9.0 * cell_ * cell_;
   const double x = uv.x * atlas_ - 0.5, y = uv.y * atlas_ - 0.5;
   const long i0 = long(std::floor(x)), j0 = long(std::floor(y));
   const double fx = x - double(i0), fy = y - double(j0);
@@ -202,6 +206,9 @@ bool TexelMap::blend(int surface_id, const Vec2& uv, Lafortune& brdf, glm::dmat3
     const int dx = c & 1, dy = c >> 1;
     auto it = atlas_cell_.find(key(surface_id, i0 + dx, j0 + dy, 0));
     if (it == atlas_cell_.end() || !shading_[it->second].valid) continue;
+    const Site& site = sites_[it->second];
+    const Vec3 d = site.p - p;
+    if (glm::dot(d, d) > reach2 || std::abs(glm::dot(site.n, normal)) <= 0.2) continue;
     const double wc = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
     if (!(wc > 0)) continue;
     idx[n] = it->second;
@@ -259,8 +266,7 @@ void TexelMap::shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) co
   if (filter_ == TexelFilter::Bilinear) {
     glm::dmat3 rotation(1.0);
     bool scene_frame = false;
-    // The point must also face a texel of its own side (a thin shell's two faces share uv).
-    if (lookup_either_side(sp.surface_id, sp.p, sp.shading.n) >= 0 && blend(sp.surface_id, sp.uv, brdf, rotation, scene_frame)) {
+    if (blend(sp.surface_id, sp.uv, sp.p, sp.shading.n, brdf, rotation, scene_frame)) {
       if (scene_frame) return;
       shading.t = rotation * sp.mesh_frame.t;
       shading.b = rotation * sp.mesh_frame.b;

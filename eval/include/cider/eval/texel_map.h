@@ -6,7 +6,8 @@
 // (in 3D) of its own surface whose normal faces the same way (n . n_texel > 0.2): the texel's
 // cell on the surface, independent of UV seams and usable for per-triangle patches alike.
 // `bilinear` (atlas texels), the point blends the four texels around its uv on the atlas
-// grid with bilinear weights, over those that exist and are valid: the BRDF values (rho_d
+// grid with bilinear weights, over those that exist, are valid and lie near the point on the
+// surface (within 3 texel spacings, normal not perpendicular: no blending across charts): the BRDF values (rho_d
 // linearly, and every texel's lobes with C scaled by w^(1/n), which is w times the lobe: a
 // Lafortune BRDF with up to 8 lobes) and the texels' normal rotations as a normalised
 // quaternion sum. Points without atlas neighbours (per-triangle patches) take the nearest texel.
@@ -53,9 +54,11 @@ class TexelMap final : public ReflectanceOverride {
   // the ray; texels face out): the texel on the side of n, else on the other side.
   long lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) const;
   void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const override;
-  // The bilinear blend at (surface, uv); false where it does not apply (no atlas texel there,
-  // lobe counts that differ, no valid texel among the four).
-  bool blend(int surface_id, const Vec2& uv, Lafortune& brdf, glm::dmat3& rotation, bool& scene_frame) const;
+  // The bilinear blend at (surface, uv) of a point p with shading normal n; false where it does
+  // not apply (no valid atlas texel among the four within 3 texel spacings of p whose normal
+  // is not perpendicular to n, or more lobes than a BRDF holds).
+  bool blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& n, Lafortune& brdf, glm::dmat3& rotation,
+             bool& scene_frame) const;
   const std::vector<TexelShading>& texels() const { return shading_; }
   double cell_size() const { return cell_; }
 
