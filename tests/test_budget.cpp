@@ -424,3 +424,56 @@ TEST(Budget, OutsideTheModelFamilyTheBudgetSaysItIsNotAvailable) {
   EXPECT_FALSE(r.report["methods"][0].contains("budget"));
   EXPECT_NE(read_file((dir / "run" / "report.md").string()).find("Error budget of lm: not available"), std::string::npos);
 }
+
+TEST(TexelFilter, PatchTexelsBlendTheirNeighboursWithinOneSpacing) {
+  // Three patch texels (no atlas grid) at the corners of an equilateral triangle of side 1 cm.
+  fit::SamplesFile f;
+  std::vector<TexelShading> shading;
+  const double s = 0.01;
+  const Vec3 site[3] = {{0, 0, 0}, {s, 0, 0}, {s / 2, 0, s * std::sqrt(3.0) / 2}};
+  for (int i = 0; i < 3; ++i) {
+    fit::TexelRecord r;
+    r.id = f.texels.size();
+    r.surface_id = 0;
+    for (int c = 0; c < 3; ++c) r.position[c] = float(site[i][c]);
+    r.normal[0] = 0, r.normal[1] = 1, r.normal[2] = 0;
+    f.add(r, {});
+    TexelShading t;
+    t.valid = true;
+    t.brdf.rho_d = {0.2 + 0.3 * i, 0.4, 0.1};
+    t.brdf.lobe_count = 1;
+    t.brdf.lobes[0] = {-0.95, -0.95, 0.95, 20.0 + 40 * i};
+    shading.push_back(t);
+  }
+  const TexelMap map(f, shading, TexelFilter::Bilinear);
+  ASSERT_NEAR(map.cell_size(), s, 1e-6);
+  const Vec3 up(0, 1, 0);
+  Lafortune b;
+  glm::dmat3 rot(1.0);
+  bool scene_frame = true;
+  // At a site: that texel alone (its neighbours are one spacing away, weight 0).
+  ASSERT_TRUE(map.patch_blend(0, site[1], up, b, rot, scene_frame));
+  EXPECT_EQ(b.lobe_count, 1);
+  EXPECT_EQ(b.rho_d, shading[1].brdf.rho_d);
+  // Near the centroid: the three, weighted (1 - d / h)^2 (d from the stored float32 sites).
+  const Vec3 c = (site[0] + site[1] + site[2]) / 3.0 + Vec3(0.001, 0, 0);
+  ASSERT_TRUE(map.patch_blend(0, c, up, b, rot, scene_frame));
+  EXPECT_EQ(b.lobe_count, 3);
+  double w[3], total = 0;
+  for (int i = 0; i < 3; ++i) {
+    const Vec3 stored(f.texels[size_t(i)].position[0], f.texels[size_t(i)].position[1], f.texels[size_t(i)].position[2]);
+    const double d = glm::length(stored - c) / map.cell_size();
+    total += w[i] = (1 - d) * (1 - d);
+  }
+  EXPECT_GT(w[0] / total, 0.2);  // every texel takes part
+  std::mt19937_64 g(3);
+  for (int trial = 0; trial < 100; ++trial) {
+    const Vec3 wi = test::random_hemisphere(g), wo = test::random_hemisphere(g);
+    Vec3 expect(0.0);
+    for (int i = 0; i < 3; ++i) expect += (w[i] / total) * shading[size_t(i)].brdf.eval(wi, wo);
+    const Vec3 got = b.eval(wi, wo);
+    for (int q = 0; q < 3; ++q) EXPECT_NEAR(got[q], expect[q], 1e-12 * (1 + expect[q]));
+  }
+  // Out of reach of every texel: no blend (the nearest lookup takes over).
+  EXPECT_FALSE(map.patch_blend(0, Vec3(0.1, 0, 0.1), up, b, rot, scene_frame));
+}

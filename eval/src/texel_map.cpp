@@ -119,6 +119,7 @@ TexelMap::TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading,
       const long ix = std::lround(x), iy = std::lround(y);
       if (std::abs(x - double(ix)) > 1e-3 || std::abs(y - double(iy)) > 1e-3) continue;
       atlas_cell_.emplace(key(f.texels[i].surface_id, ix, iy, 0), uint32_t(i));
+      atlas_surfaces_.insert(f.texels[i].surface_id);
     }
   }
   sites_.reserve(f.texels.size());
@@ -201,7 +202,6 @@ bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& 
   uint32_t idx[4];
   double w[4];
   int n = 0;
-  double total = 0;
   for (int c = 0; c < 4; ++c) {
     const int dx = c & 1, dy = c >> 1;
     auto it = atlas_cell_.find(key(surface_id, i0 + dx, j0 + dy, 0));
@@ -213,8 +213,52 @@ bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& 
     if (!(wc > 0)) continue;
     idx[n] = it->second;
     w[n++] = wc;
-    total += wc;
   }
+  return mix(idx, w, n, brdf, rotation, scene_frame);
+}
+
+bool TexelMap::patch_blend(int surface_id, const Vec3& p, const Vec3& normal, Lafortune& brdf, glm::dmat3& rotation,
+                           bool& scene_frame) const {
+  // The patch's neighbours: every valid texel of the surface within one texel spacing h of the
+  // point (normal not perpendicular), weighted (1 - d / h)^2, which is 1 at a texel's own site
+  // with its neighbours at 0 there, and falls to 0 as a texel leaves reach (continuous); the
+  // four largest weights are kept.
+  const double h = cell_;
+  const long cx = long(std::floor(p.x / cell_)), cy = long(std::floor(p.y / cell_)), cz = long(std::floor(p.z / cell_));
+  uint32_t idx[4];
+  double w[4];
+  int n = 0;
+  for (long dz = -1; dz <= 1; ++dz)
+    for (long dy = -1; dy <= 1; ++dy)
+      for (long dx = -1; dx <= 1; ++dx) {
+        auto it = grid_.find(key(surface_id, cx + dx, cy + dy, cz + dz));
+        if (it == grid_.end()) continue;
+        for (uint32_t i : it->second) {
+          const Site& s = sites_[i];
+          if (!shading_[i].valid || std::abs(glm::dot(s.n, normal)) <= 0.2) continue;
+          const double d = glm::length(s.p - p);
+          if (!(d < h)) continue;
+          const double wi = (1 - d / h) * (1 - d / h);
+          // Keep the four largest (ties by index, so the result does not depend on grid order).
+          const bool full = n == 4;
+          if (full && (wi < w[3] || (wi == w[3] && i > idx[3]))) continue;
+          int at = full ? 3 : n++;
+          idx[at] = i;
+          w[at] = wi;
+          while (at > 0 && (w[at] > w[at - 1] || (w[at] == w[at - 1] && idx[at] < idx[at - 1]))) {
+            std::swap(w[at], w[at - 1]);
+            std::swap(idx[at], idx[at - 1]);
+            --at;
+          }
+        }
+      }
+  return mix(idx, w, n, brdf, rotation, scene_frame);
+}
+
+bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Lafortune& brdf, glm::dmat3& rotation,
+                    bool& scene_frame) const {
+  double total = 0;
+  for (int k = 0; k < n; ++k) total += w[k];
   if (n == 0 || !(total > 0)) return false;
   const TexelShading& first = shading_[idx[0]];
   for (int k = 1; k < n; ++k)
@@ -266,7 +310,9 @@ void TexelMap::shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) co
   if (filter_ == TexelFilter::Bilinear) {
     glm::dmat3 rotation(1.0);
     bool scene_frame = false;
-    if (blend(sp.surface_id, sp.uv, sp.p, sp.shading.n, brdf, rotation, scene_frame)) {
+    if (blend(sp.surface_id, sp.uv, sp.p, sp.shading.n, brdf, rotation, scene_frame) ||
+        (!atlas_surfaces_.count(sp.surface_id) &&
+         patch_blend(sp.surface_id, sp.p, sp.shading.n, brdf, rotation, scene_frame))) {
       if (scene_frame) return;
       shading.t = rotation * sp.mesh_frame.t;
       shading.b = rotation * sp.mesh_frame.b;

@@ -10,7 +10,9 @@
 // surface (within 3 texel spacings, normal not perpendicular: no blending across charts): the BRDF values (rho_d
 // linearly, and every texel's lobes with C scaled by w^(1/n), which is w times the lobe: a
 // Lafortune BRDF with up to 8 lobes) and the texels' normal rotations as a normalised
-// quaternion sum. Points without atlas neighbours (per-triangle patches) take the nearest texel.
+// quaternion sum. Per-triangle patches (no atlas grid) blend the same way over the texels
+// within one texel spacing of the point, weighted (1 - d / spacing)^2; a point with no texel
+// in reach takes the nearest texel.
 // Frame: the point's own interpolated mesh frame (SurfacePoint::mesh_frame, without the
 // scene's normal map), turned by the texel's rotation (from the texel's mesh normal to the
 // normal the pipeline ended with: the resampler's, possibly perturbed, normal corrected by
@@ -21,6 +23,7 @@
 #include <glm/gtc/quaternion.hpp>
 #include <string>
 #include <unordered_map>
+#include <unordered_set>
 #include <vector>
 
 #include "cider/fit/samples_file.h"
@@ -59,6 +62,10 @@ class TexelMap final : public ReflectanceOverride {
   // is not perpendicular to n, or more lobes than a BRDF holds).
   bool blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& n, Lafortune& brdf, glm::dmat3& rotation,
              bool& scene_frame) const;
+  // For texels without an atlas grid (per-triangle patches): the blend of the texels within one
+  // texel spacing of p, weighted (1 - d / spacing)^2 (at most four); false when none is in reach.
+  bool patch_blend(int surface_id, const Vec3& p, const Vec3& n, Lafortune& brdf, glm::dmat3& rotation,
+                   bool& scene_frame) const;
   const std::vector<TexelShading>& texels() const { return shading_; }
   double cell_size() const { return cell_; }
 
@@ -68,6 +75,8 @@ class TexelMap final : public ReflectanceOverride {
     int surface;
   };
   uint64_t key(int surface, long ix, long iy, long iz) const;
+  // The value blend of texels idx[0..n) with weights w (normalised here).
+  bool mix(const uint32_t* idx, const double* w, int n, Lafortune& brdf, glm::dmat3& rotation, bool& scene_frame) const;
   std::vector<Site> sites_;
   std::vector<TexelShading> shading_;
   std::unordered_map<uint64_t, std::vector<uint32_t>> grid_;
@@ -75,6 +84,7 @@ class TexelMap final : public ReflectanceOverride {
   TexelFilter filter_ = TexelFilter::Nearest;
   int atlas_ = 0;                                    // texels per UV unit (0: no atlas)
   std::unordered_map<uint64_t, uint32_t> atlas_cell_;  // (surface, i, j) -> texel
+  std::unordered_set<int> atlas_surfaces_;             // surfaces with atlas texels
   std::vector<glm::dquat> quat_;                     // each texel's rotation
 };
 
