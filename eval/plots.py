@@ -295,7 +295,7 @@ def sweep_plots(sweep, outdir):
                         ("camera_error_mm", "camera centre error (mm)"),
                         ("atlas", "texels per UV unit"),
                         ("max_generations", "DE generation budget")):
-        if len({r.get(axis, 0) for r in rows}) < 2:  # sweeps before session 5 lack the camera axes
+        if len({r.get(axis, 0) for r in rows}) < 2:  # older sweep.json files lack some axes
             continue
         fig, ax = plt.subplots(1, 2, figsize=(11, 4))
         for m in methods:

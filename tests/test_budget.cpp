@@ -86,8 +86,9 @@ fit::FitSettings lm_settings() {
   return s;
 }
 
-// A fit folder written by hand: every texel with enough samples holds the true parameters.
-void write_truth_fit(const std::string& dir, const std::string& samples_path) {
+// A fit folder written by hand: every texel with enough samples holds the true parameters
+// (rho_d scaled by `rho_scale`: 1 for the truth itself).
+void write_truth_fit(const std::string& dir, const std::string& samples_path, double rho_scale = 1.0) {
   const fit::SamplesFile sf = fit::read_samples(samples_path);
   const json manifest = load_manifest(ball().capture);
   auto scene = Scene::load_gltf((fs::path(ball().capture) / manifest["scene"]["file"].get<std::string>()).string());
@@ -101,6 +102,7 @@ void write_truth_fit(const std::string& dir, const std::string& samples_path) {
     t.samples = r.count;
     t.status = int(r.count) >= s.min_samples ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
     t.params = to_params(scene->materials()[0].at(Vec2(r.uv[0], r.uv[1])));
+    for (double& c : t.params.rho) c *= rho_scale;
     t.run.stop_reason = "written by the test";
     csv += fit::csv_row(t, s.model) + "\n";
   }
@@ -241,6 +243,10 @@ TEST(Budget, PerfectSamplesRungEqualsAsMeasuredOnExactSamples) {
   const json& r = ev["budget"]["rungs"];
   expect_same_psnr(r["perfect_samples"], r["as_measured"], "perfect_samples vs as_measured");
   EXPECT_EQ(r["perfect_samples"]["brdf_relative_rmse"], r["as_measured"]["brdf_relative_rmse"]);
+  // ...and each rung is the fit it names (equal numbers, different fits and samples).
+  EXPECT_EQ(r["perfect_samples"]["fit"], fp.out_dir);
+  EXPECT_EQ(r["perfect_samples"]["samples"], again);
+  EXPECT_EQ(r["as_measured"]["fit"], fo.out_dir);
   EXPECT_TRUE(r["as_measured"]["psnr_train_db"].is_number());
   // LM on exact in-family samples recovers the truth: close to the truth_at_texels rung.
   EXPECT_GT(r["as_measured"]["psnr_train_db"].get<double>(), 45.0) << r.dump(2);
@@ -267,6 +273,19 @@ TEST(Budget, TruthAtTexelsEqualsAFitHoldingTheTrueParametersBitForBit) {
   // the texels here, up to the frame (the mesh's interpolated frame either way).
   EXPECT_TRUE(ev["budget"]["ordered"].get<bool>()) << ev["budget"].dump(2);
   EXPECT_EQ(ev["budget"]["costs_db"].size(), 4u);
+  // The rungs come from their own maps: a fit that is not the truth (rho_d 10 % low) scores
+  // below the same truth_at_texels rung, and so does its perfect-samples twin.
+  write_truth_fit((dir / "fit-off").string(), ball().samples, 0.9);
+  write_truth_fit((dir / "fit-off-perfect").string(), ball().perfect, 0.9);
+  const json off = evaluate_fits(ball().capture,
+                                 {FitToEvaluate{(dir / "fit-off").string(), (dir / "eval-off").string(),
+                                                BudgetFits{"", "", (dir / "fit-off-perfect").string(), ball().perfect}}},
+                                 eo)
+                       .at(0)["budget"]["rungs"];
+  expect_same_psnr(off["truth_at_texels"], r["truth_at_texels"], "truth_at_texels does not depend on the fit");
+  EXPECT_LT(off["as_measured"]["psnr_train_db"].get<double>(), 40.0) << off.dump(2);
+  EXPECT_EQ(off["perfect_samples"]["fit"], (dir / "fit-off-perfect").string());
+  EXPECT_GT(off["as_measured"]["brdf_relative_rmse"].get<double>(), 0.01);
 }
 
 TEST(Budget, PipelineWritesEveryRungForEveryMethod) {

@@ -57,12 +57,11 @@ std::string capture(const std::string& name, bool noise) {
 // ~10 px; 64 spp): rotation below 0.01 deg, translation below 0.05 mm, reprojection RMS below
 // 0.05 px. Measured (docs/calibration.md, render seeds 1 and 2): reprojection 0.005-0.006 px,
 // corners against the true projections 0.005-0.006 px, rotation 0.0004-0.0034 deg,
-// translation 0.001-0.010 mm, camera centre 0.004-0.028 mm (session 4: 0.002-0.017 deg,
-// camera centre 0.018-0.136 mm; session 3: 0.02-0.10 deg).
+// translation 0.001-0.010 mm, camera centre 0.004-0.028 mm.
 //
-// The same capture holds a board of camera 4 that the detector orients wrongly (session 3: a
-// joint fit through it ended 36 deg and 315 mm off with 24 px RMS, reported as a success);
-// the consensus over single-board poses must reject it.
+// The same capture holds a board of camera 4 that the detector orients wrongly (a joint fit
+// through it ends 36 deg and 315 mm off with 24 px RMS, which looks like a success); the
+// consensus over single-board poses must reject it.
 TEST(Calibrate, NoiseFreeRendersGiveThePosesAndABadBoardIsRejected) {
   std::string cap = capture("calib", false);
   CalibrationReport r = calibrate_capture(cap);

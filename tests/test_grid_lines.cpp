@@ -3,7 +3,7 @@
 // over its footprint (polygon clipping: under a homography every square is a quadrilateral
 // and every edge straight), times a smooth illumination. The true corners are the homography
 // of the lattice, so the refined ones are checked against independent truth, including the
-// two biases found in session 5: a window a fraction of a step short of [-w, w] (0.1 px on
+// two biases such a refinement can carry: a window a fraction of a step short of [-w, w] (0.1 px on
 // foreshortened boards) and the lamp's illumination gradient (0.004-0.03 px).
 #include <gtest/gtest.h>
 

@@ -45,7 +45,8 @@ TEST(Jde, SolvesRastriginAndMostRosenbrockRuns) {
   JdeSettings s{.population = 50, .max_generations = 3000, .stall_generations = 0};
   RunRecord r = jde([](const double* x) { return rastrigin(x, 10); }, box(10, -5.12, 5.12), s, 2);
   EXPECT_LT(r.best, 1e-10);  // the global minimum 0 (not a local one at >= 1)
-  // Rosenbrock is bimodal for DE (REFERENCES.md): test the fraction of runs that converge.
+  // Rosenbrock in 10-D has a local minimum near x0 = -1 where DE runs can settle: test the
+  // fraction of runs that reach the global one.
   int converged = 0;
   for (uint64_t seed = 0; seed < 6; ++seed) {
     RunRecord q = jde([](const double* x) { return rosenbrock(x, 5); }, box(5, -2.048, 2.048), {.population = 40, .max_generations = 3000, .stall_generations = 0}, seed);

@@ -30,12 +30,12 @@ TexelTruth texel_truth(const fit::SamplesFile& f, const Scene& scene) {
   return t;
 }
 
-Vec3 exact_sample(const fit::SamplesFile& f, const TexelTruth& t, size_t texel, const Vec3& wi, const Vec3& wo) {
-  const Frame used = texel_frame(f.texels[texel]);
-  const Frame truth = Frame::from_normal_tangent(t.normal[texel], used.t);
-  const Vec3 wi_t = truth.to_local(used.to_world(wi)), wo_t = truth.to_local(used.to_world(wo));
+TexelFrames::TexelFrames(const fit::SamplesFile& f, const TexelTruth& t, size_t texel)
+    : used(texel_frame(f.texels[texel])), truth(Frame::from_normal_tangent(t.normal[texel], used.t)) {}
+
+Vec3 exact_sample(const Lafortune& brdf, const Vec3& wi, const Vec3& wi_t, const Vec3& wo_t) {
   if (!(wi.z > 0) || !(wi_t.z > 0)) return Vec3(0.0);
-  return t.brdf[texel].eval(wi_t, wo_t) * (wi_t.z / wi.z);
+  return brdf.eval(wi_t, wo_t) * (wi_t.z / wi.z);
 }
 
 namespace {
@@ -47,9 +47,10 @@ fit::SamplesFile perfect_samples(const fit::SamplesFile& f, const TexelTruth& t,
   fit::SamplesFile out = f;
   for (size_t i = 0; i < f.texels.size(); ++i) {
     const fit::TexelRecord& r = f.texels[i];
+    const TexelFrames frames(f, t, i);
     for (uint64_t j = r.first; j < r.first + r.count; ++j) {
       fit::SampleRecord& s = out.samples[j];
-      const Vec3 v = exact_sample(f, t, i, dir(s.wi), dir(s.wo));
+      const Vec3 v = exact_sample(t.brdf[i], dir(s.wi), frames.to_true(dir(s.wi)), frames.to_true(dir(s.wo)));
       for (int c = 0; c < 3; ++c) s.rgb[c] = float(v[c]);
     }
   }
@@ -93,15 +94,14 @@ std::vector<TexelCoverage> coverage(const fit::SamplesFile& f, const TexelTruth&
   for (size_t i = 0; i < f.texels.size(); ++i) {
     const fit::TexelRecord& r = f.texels[i];
     const Lafortune& b = t.brdf[i];
-    const Frame used = texel_frame(r);
-    const Frame truth = Frame::from_normal_tangent(t.normal[i], used.t);
+    const TexelFrames frames(f, t, i);
     TexelCoverage& c = out[i];
     for (int k : ascending_n(b)) {
       const double peak = lobe_peak(b.lobes[k]);
       double best = 0;
       for (uint64_t j = r.first; j < r.first + r.count; ++j) {
         const fit::SampleRecord& s = f.samples[j];
-        const Vec3 wi = truth.to_local(used.to_world(dir(s.wi))), wo = truth.to_local(used.to_world(dir(s.wo)));
+        const Vec3 wi = frames.to_true(dir(s.wi)), wo = frames.to_true(dir(s.wo));
         if (wi.z > 0 && wo.z > 0) best = std::max(best, Lafortune::lobe_value(b.lobes[k], wi, wo));
       }
       c.lobe.push_back(peak > 0 ? std::min(1.0, best / peak) : 1.0);
@@ -128,8 +128,7 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
     const fit::TexelRecord& r = f.texels[i];
     if (r.count == 0) continue;
     const Lafortune& b = t.brdf[i];
-    const Frame used = texel_frame(r);
-    const Frame truth = Frame::from_normal_tangent(t.normal[i], used.t);
+    const TexelFrames frames(f, t, i);
     int sharp = -1;
     for (int k = 0; k < b.lobe_count; ++k)
       if (sharp < 0 || b.lobes[k].n > b.lobes[sharp].n) sharp = k;
@@ -137,14 +136,13 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
     double se = 0, ref = 0;
     for (uint64_t j = r.first; j < r.first + r.count; ++j) {
       const fit::SampleRecord& s = f.samples[j];
-      const Vec3 wi = dir(s.wi), wo = dir(s.wo);
-      const Vec3 exact = exact_sample(f, t, i, wi, wo);
+      const Vec3 wi = dir(s.wi), wi_t = frames.to_true(wi), wo_t = frames.to_true(dir(s.wo));
+      const Vec3 exact = exact_sample(b, wi, wi_t, wo_t);
       const Vec3 d = Vec3(s.rgb[0], s.rgb[1], s.rgb[2]) - exact;
       const double e2 = glm::dot(d, d), r2 = glm::dot(exact, exact);
       se += e2;
       ref += r2;
       ++n_all;
-      const Vec3 wi_t = truth.to_local(used.to_world(wi)), wo_t = truth.to_local(used.to_world(wo));
       const bool high = sharp >= 0 && half_peak > 0 && wi_t.z > 0 && wo_t.z > 0 &&
                         Lafortune::lobe_value(b.lobes[sharp], wi_t, wo_t) >= half_peak;
       if (high) {

@@ -109,10 +109,10 @@ struct Mask {
   uint64_t scored_pixels = 0;
 };
 
-// A render scored over a mask: pooled per split, and for the current view.
+// A render scored over a mask: pooled per split, for the current view and its current image.
 struct Score {
   int render = -1, mask = -1;
-  ImageError split[2], view;
+  ImageError split[2], view, image;
 };
 
 // One fit (or the truth put into a fit's form) and its errors against the truth.
@@ -192,12 +192,10 @@ void score_parameters(FitEval& e) {
     double obs_se = 0, obs_ref = 0;
     {
       const fit::TexelData td = sf.texel(i);
-      const Frame used = texel_frame(r);
-      const Frame true_frame = Frame::from_normal_tangent(tt.normal[i], used.t);
+      const TexelFrames frames(sf, tt, i);
       for (size_t j = 0; j < td.size(); ++j) {
         const double wi[3] = {td.wix[j], td.wiy[j], td.wiz[j]}, wo[3] = {td.wox[j], td.woy[j], td.woz[j]};
-        Vec3 wi_t = true_frame.to_local(used.to_world({wi[0], wi[1], wi[2]}));
-        Vec3 wo_t = true_frame.to_local(used.to_world({wo[0], wo[1], wo[2]}));
+        const Vec3 wi_t = frames.to_true({wi[0], wi[1], wi[2]}), wo_t = frames.to_true({wo[0], wo[1], wo[2]});
         const double wit[3] = {wi_t.x, wi_t.y, wi_t.z}, wot[3] = {wo_t.x, wo_t.y, wo_t.z};
         auto ff = fit::eval_brdf(f.params, wi, wo);
         auto ft = fit::eval_brdf(truth, wit, wot);
@@ -397,10 +395,10 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   };
   // Fits, each checked against the samples it claims (its identity is (settings, samples bytes)).
   std::vector<std::unique_ptr<FitEval>> fits, extra;  // evaluated fits; budget rungs' fits
-  auto load_fit = [&](const std::string& dir, const SamplesSet* s) {
+  auto load_fit = [&](const std::string& dir, const SamplesSet* s, fit::SurfaceFit read = {}) {
     auto e = std::make_unique<FitEval>();
     e->fit_dir = dir;
-    e->fit = fit::read_surface_fit(dir);
+    e->fit = read.info.is_null() ? fit::read_surface_fit(dir) : std::move(read);
     e->samples = s;
     if (fit::fit_config_hash(e->fit.info.at("settings"), s->sf.content_hash) != e->fit.info.value("config_hash", ""))
       throw Error((fs::path(dir) / "fit.json").string(),
@@ -413,14 +411,14 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   };
   for (const FitToEvaluate& t : to_eval)
     if (t.out_dir.empty()) throw Error("eval", "no output folder given for " + t.fit_dir);
-  const fit::SurfaceFit first = fit::read_surface_fit(to_eval[0].fit_dir);
+  fit::SurfaceFit first = fit::read_surface_fit(to_eval[0].fit_dir);
   const std::string samples_path = o.samples.empty() ? first.info.value("samples", "") : o.samples;
   if (samples_path.empty()) throw Error((fs::path(to_eval[0].fit_dir) / "fit.json").string(), "names no samples file; pass one");
   const SamplesSet* main_samples = samples_set(samples_path);
   const fit::SamplesFile& sf = main_samples->sf;
-  for (const FitToEvaluate& t : to_eval) {
-    fits.push_back(load_fit(t.fit_dir, main_samples));
-    fits.back()->out_dir = t.out_dir;
+  for (size_t i = 0; i < to_eval.size(); ++i) {
+    fits.push_back(load_fit(to_eval[i].fit_dir, main_samples, i == 0 ? std::move(first) : fit::SurfaceFit{}));
+    fits.back()->out_dir = to_eval[i].out_dir;
   }
   const double seconds_load = seconds_since(t_start);
 
@@ -615,29 +613,35 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
             for (int q = 0; q < 3; ++q) err.add(rendered[3 * p + q], cap[3 * p + q], tone);
         s.split[held] += err;
         s.view += err;
-        // The comparison image kept for the report: the capture of a split whose scored
-        // pixels carry the most light (highlights and texture show best).
-        for (auto& fe : fits) {
-          FitEval& e = *fe;
-          if (e.score != int(&s - scores.data())) continue;
-          double light = 0;
+        s.image = err;
+      }
+      // The comparison image kept for the report: the capture of a split whose scored pixels
+      // carry the most light (highlights and texture show best); the light once per mask.
+      std::vector<double> light(masks.size(), -1.0);
+      for (auto& fe : fits) {
+        FitEval& e = *fe;
+        const std::vector<uint8_t>& scored = masks[size_t(e.mask)].scored;
+        double& l = light[size_t(e.mask)];
+        if (l < 0) {
+          l = 0;
           for (size_t p = 0; p < np; ++p)
             if (scored[p])
-              for (int q = 0; q < 3; ++q) light += tone.tone(cap[3 * p + q]);
-          Comparison& cp = e.cmp[held];
-          if (light > cp.score) {
-            cp.score = light;
-            cp.view = v;
-            cp.capture = v * per_view + k;
-            cp.image = capture_image_name(id);
-            cp.psnr = err.psnr_db();
-            cp.captured.resize(3 * np);
-            cp.rendered.resize(3 * np);
-            cp.mask.assign(scored.begin(), scored.end());
-            for (size_t i = 0; i < 3 * np; ++i) {
-              cp.captured[i] = float(tone.tone(cap[i]));
-              cp.rendered[i] = float(tone.tone(rendered[i]));
-            }
+              for (int q = 0; q < 3; ++q) l += tone.tone(cap[3 * p + q]);
+        }
+        Comparison& cp = e.cmp[held];
+        if (l > cp.score) {
+          const std::vector<float>& rendered = renders[size_t(e.render)].view.images[size_t(k)].rgb;
+          cp.score = l;
+          cp.view = v;
+          cp.capture = v * per_view + k;
+          cp.image = capture_image_name(id);
+          cp.psnr = scores[size_t(e.score)].image.psnr_db();
+          cp.captured.resize(3 * np);
+          cp.rendered.resize(3 * np);
+          cp.mask.assign(scored.begin(), scored.end());
+          for (size_t i = 0; i < 3 * np; ++i) {
+            cp.captured[i] = float(tone.tone(cap[i]));
+            cp.rendered[i] = float(tone.tone(rendered[i]));
           }
         }
       }

@@ -84,6 +84,17 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
   return s;
 }
 
+namespace {
+// The options of `ro` with the true cameras and no camera error: the true_cameras rung's
+// resampling (everything else, normal noise included, stays).
+ResampleOptions with_true_cameras(const ResampleOptions& ro) {
+  ResampleOptions rt = ro;
+  rt.cameras = "true";
+  rt.camera_error_deg = rt.camera_error_mm = 0;
+  return rt;
+}
+}  // namespace
+
 BudgetFits prepare_budget(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
                           const std::string& budget_dir, bool progress) {
   const fit::SamplesFile sf = fit::read_samples(samples_path);
@@ -98,9 +109,7 @@ BudgetFits prepare_budget(const std::string& capture_dir, const std::string& sam
   const fs::path bdir(budget_dir);
   BudgetFits b;
   std::string samples_true = samples_path;
-  ResampleOptions rt = ro;
-  rt.cameras = "true";
-  rt.camera_error_deg = rt.camera_error_mm = 0;
+  ResampleOptions rt = with_true_cameras(ro);
   rt.progress = progress;
   if (rt.to_json() != ro.to_json()) {
     samples_true = (bdir / "samples-true-cameras.bin").string();
@@ -262,9 +271,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     auto beside = [&](const std::string& tag) {
       return (sp.parent_path() / (sp.stem().string() + "-" + tag + sp.extension().string())).string();
     };
-    ResampleOptions rt = ro;
-    rt.cameras = "true";
-    rt.camera_error_deg = rt.camera_error_mm = 0;
+    const ResampleOptions rt = with_true_cameras(ro);
     budget_true_cameras = rt.to_json() != ro.to_json();
     if (budget_true_cameras) {
       samples_true = beside("true-cameras");

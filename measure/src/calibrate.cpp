@@ -177,9 +177,7 @@ double min_corner_spacing(const std::vector<cv::Point2f>& c, int nc, int nr) {
 
 // Boards whose squares are this small in some direction (strongly foreshortened: the top
 // face from 20 deg, ~3.4 px) are the least accurate, so they are used only when a camera has
-// too few corners without them. Session 4 measured 0.02-0.05 px biases on them, most of it
-// the edge window's bug fixed in session 5; with the fix, including them moves camera 1's
-// corners from 0.0052 to 0.0070 px and its rotation from 0.0012 to 0.0021 deg (camera 4:
+// too few corners without them: including them moves camera 1's corners from 0.0052 to 0.0070 px and its rotation from 0.0012 to 0.0021 deg (camera 4:
 // 0.0011 -> 0.0004 deg), docs/calibration.md.
 constexpr double kMinSquarePx = 6.0;
 

@@ -310,8 +310,8 @@ std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
     return h;
   };
   uint64_t h = hash_scene(scene_path, 0);
-  // The calibration cube by content too (the rig names it by path only): before session 5 a
-  // changed cube kept the old calibration images on resume.
+  // The calibration cube by content too (the rig names it by path only): a changed cube must
+  // not keep the old calibration images on resume.
   if (!rig.calibration_scene.empty())
     h = hash_scene(rig.calibration_scene_path(), h);
   return hex16(hash_bytes(rig.to_json().dump(), h));

@@ -258,8 +258,8 @@ json Rig::to_json() const {
       {"sensor", sensor.to_json()},
   };
   if (ldr.enabled) j["ldr"] = ldr.to_json();  // absent when off: old captures keep their hash
-  // spp is always written: its default changed (16 -> 64, session 4; the session also gained
-  // the sensor noise then), and a capture made before must not pass for one made now (config_hash).
+  // spp is always written, default or not: a capture made under another default must not
+  // pass for one made now (config_hash).
   if (!calibration_scene.empty())
     j["calibration_target"] = {{"scene", calibration_scene},
                                {"turntable_angles_deg", to_deg(calibration_turntable_angles)},

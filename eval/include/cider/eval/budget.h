@@ -31,8 +31,17 @@ struct TexelTruth {
 // Throws cider::Error when a texel names a surface the scene does not have.
 TexelTruth texel_truth(const fit::SamplesFile& f, const Scene& scene);
 
-// The exact sample (formula above) of texel i for local directions wi, wo of its frame.
-Vec3 exact_sample(const fit::SamplesFile& f, const TexelTruth& t, size_t texel, const Vec3& wi, const Vec3& wo);
+// A texel's two frames: the one its samples use (the record's) and the true shading frame
+// (true normal, the used frame's tangent). Built once per texel, used for all its samples.
+struct TexelFrames {
+  Frame used, truth;
+  TexelFrames(const fit::SamplesFile& f, const TexelTruth& t, size_t texel);
+  Vec3 to_true(const Vec3& local) const { return truth.to_local(used.to_world(local)); }
+};
+
+// The exact sample (formula above) of a texel with true BRDF `brdf`: wi is the incident
+// direction in the used frame, wi_t and wo_t both directions in the true frame.
+Vec3 exact_sample(const Lafortune& brdf, const Vec3& wi, const Vec3& wi_t, const Vec3& wo_t);
 
 // `f` with every sample's reflectance replaced by its exact value (same directions, texels
 // and captures): the perfect_samples rung's input. Refuses a scene outside the model family.
