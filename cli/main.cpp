@@ -105,6 +105,13 @@ int main(int argc, char** argv) {
   fit->add_option("--max-generations", fit_generations, "override the jDE generation limit");
   fit->add_option("--stall", fit_stall, "override the generations without improvement before stopping (0 = never)");
   fit->add_flag("--polish", fit_polish, "polish the best DE individual with LM");
+  int fit_polish_every = -1;
+  fit->add_option("--polish-every", fit_polish_every, "LM-polish the DE's best every N generations, stop when that stops improving (0 = off; default: the preset's)");
+  int fit_polish_patience = 0;
+  fit->add_option("--polish-patience", fit_polish_patience, "polishes in a row without improvement before stopping (default: the preset's)");
+  std::string fit_de_objective = "float";
+  fit->add_option("--de-objective", fit_de_objective, "precision of the objective DE selects by: float or double")
+      ->capture_default_str()->check(CLI::IsMember({"float", "double"}));
   bool fit_peak_bound = false;
   fit->add_flag("--peak-bound", fit_peak_bound, "hold each lobe's peak at most (n + 2) / (2 pi) (docs/fitting.md)");
   fit->add_option("--min-samples", fit_min_samples, "texels with fewer samples are not fitted (default 20)");
@@ -181,6 +188,9 @@ int main(int argc, char** argv) {
   run->add_option("--max-samples", po.max_samples, "keep at most this many samples per texel (0 = all)");
   run->add_option("--ldr", po.ldr_bits, "LDR sensor on: 8- or 12-bit brackets through the rig's response curve and colour gains, calibrated back to HDR (docs/sensor.md)");
   run->add_option("--spp", po.spp, "override the rig's camera samples per pixel");
+  std::string run_de_objective = "float";
+  run->add_option("--de-objective", run_de_objective, "precision of the objective DE selects by: float or double")
+      ->capture_default_str()->check(CLI::IsMember({"float", "double"}));
   run->add_option("--min-samples", po.min_samples, "texels with fewer samples are not fitted (default 20)");
   run->add_option("--max-generations", po.max_generations, "override the DE presets' generation limit");
   run->add_option("--seed", run_seed, "fit seed")->capture_default_str();
@@ -223,7 +233,11 @@ int main(int argc, char** argv) {
   CLI::App* bench_fit = bench->add_subcommand("fit", "objective throughput, LM against TinySolver, methods on a synthetic surface");
   bench_fit->add_option("--grid", fbo.grid, "grid x grid texels for the surface part")->capture_default_str();
   bench_fit->add_option("--runs", fbo.runs, "method:preset[+normals] pairs for the surface part")->capture_default_str();
-  bench_fit->add_option("--parts", fb_parts, "all, or a comma list of throughput, lm, surface")->capture_default_str();
+  bench_fit->add_option("--parts", fb_parts, "all (throughput, lm, surface), or a comma list of throughput, lm, surface, cider")
+      ->capture_default_str();
+  bench_fit->add_option("--samples", fbo.samples, "samples file for the cider part (default: the synthetic surface)")
+      ->check(CLI::ExistingFile);
+  bench_fit->add_flag("--normals", fbo.normals, "the cider part with the normal co-estimated");
 
   try {
     app.parse(argc, argv);
@@ -301,6 +315,9 @@ int main(int argc, char** argv) {
       if (fit_generations > 0) fs.jde.max_generations = fit_generations;
       if (fit_stall >= 0) fs.jde.stall_generations = fit_stall;
       if (fit_polish) fs.polish = true;
+      if (fit_polish_every >= 0) fs.polish_every = fit_polish_every;
+      if (fit_polish_patience > 0) fs.polish_patience = fit_polish_patience;
+      fs.de_objective = cider::fit::parse_precision(fit_de_objective, "--de-objective");
       if (fit_peak_bound) fs.model.peak_bound = true;
       if (fit_min_samples > 0) fs.min_samples = fit_min_samples;
       if (fit_tile > 0) fs.tile_texels = fit_tile;
@@ -344,13 +361,14 @@ int main(int argc, char** argv) {
                   shown(s["brdf_relative_rmse_p90"], "%.3g").c_str(), r["truth"]["texels_scored"].get<size_t>(),
                   shown(s["normal_error_deg"], "%.3f deg").c_str());
       const auto& tm = r["timings_s"];
-      std::printf("eval: -> %s/eval.json in %.2f s (render %.2f s, truth at texels %.2f s, reading and scoring %.2f s)\n",
-                  evo.out_dir.c_str(), tm["total"].get<double>(), tm["render"].get<double>(),
-                  tm["render_truth_at_texels"].get<double>(), tm["score"].get<double>());
+      std::printf("eval: -> %s/eval.json in %.2f s (render of %zu texel maps %.2f s, reading and scoring %.2f s)\n",
+                  evo.out_dir.c_str(), tm["total"].get<double>(), tm["texel_maps_rendered"].get<size_t>(),
+                  tm["render"].get<double>(), tm["score"].get<double>());
     } else if (run->parsed()) {
       po.progress = !run_quiet;
       po.plots = !run_no_plots;
       po.peak_bound = !run_no_peak_bound;
+      po.de_objective = cider::fit::parse_precision(run_de_objective, "--de-objective");
       po.fit_seed = uint64_t(run_seed);
       std::stringstream ms(run_methods);
       for (std::string m; std::getline(ms, m, ',');)
@@ -372,6 +390,7 @@ int main(int argc, char** argv) {
         fbo.throughput = fb_parts.find("throughput") != std::string::npos;
         fbo.lm_peer = fb_parts.find("lm") != std::string::npos;
         fbo.surface = fb_parts.find("surface") != std::string::npos;
+        fbo.cider = fb_parts.find("cider") != std::string::npos;
       }
       cider::fit::bench_fit(std::cout, fbo);
     } else if (bench_render->parsed()) {

@@ -400,8 +400,17 @@ TEST(Budget, SettingsAndResampleOptionsRoundTripThroughJson) {
       fit::FitSettings s = fit::preset(p, m);
       s.seed = 12345678901234ull;
       s.model.normals = true;
+      s.de_objective = m == fit::Method::JDE ? fit::Precision::Double : fit::Precision::Float;
       EXPECT_EQ(fit::FitSettings::from_json(s.to_json(), "test").to_json(), s.to_json()) << p;
     }
+  json half = fit::preset("fast", fit::Method::CIDER).to_json();
+  half["de_objective"] = "half";
+  try {
+    fit::FitSettings::from_json(half, "fit.json");
+    FAIL() << "an unknown precision was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("de_objective"), std::string::npos) << e.what();
+  }
   json broken = fit::preset("fast", fit::Method::CIDER).to_json();
   broken["jde"].erase("population");
   try {

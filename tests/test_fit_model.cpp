@@ -2,11 +2,15 @@
 // Jacobian against finite differences, and no NaN/Inf anywhere inside the bounds.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <bit>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <random>
 
 #include "cider/error.h"
+#include "cider/fit/fast_math.h"
 #include "cider/fit/model.h"
 #include "cider/fit/synthetic.h"
 
@@ -219,4 +223,102 @@ TEST(FitModel, NaNInSamplesIsRejected) {
   TexelData u = figurine_texel(ceramic_truth(0.5));
   u.wix[3] *= 2;
   EXPECT_THROW(u.validate("samples.bin"), Error);
+}
+
+// The single-precision log2 of the float objective, against std::log2 in double: every
+// mantissa at the exponents where the reduction changes (x in [1/2, 2)), a stride elsewhere.
+TEST(FastMath, Log2WithinItsBoundOnEveryMantissa) {
+  std::vector<float> x(1 << 23), y(x.size());
+  double worst = 0;
+  for (int e : {-126, -60, -2, -1, 0, 1, 2, 30}) {
+    const int stride = (e == -1 || e == 0) ? 1 : 13;
+    size_t n = 0;
+    for (uint32_t m = 0; m < (1u << 23); m += stride) x[n++] = std::ldexp(1.0f + float(m) * 0x1p-23f, e);
+    fast_log2(n, x.data(), y.data());
+    for (size_t i = 0; i < n; ++i) {
+      const double truth = std::log2(double(x[i]));
+      const double err = std::abs(double(y[i]) - truth) / std::max(1.0, std::abs(truth));
+      worst = std::max(worst, err);
+      ASSERT_LE(err, kLog2AbsError) << "x = " << x[i];
+    }
+  }
+  std::printf("fast_log2: worst |error| / max(1, |log2 x|) = %.3g (bound %.3g)\n", worst, kLog2AbsError);
+}
+
+TEST(FastMath, Exp2WithinItsBoundOverItsRange) {
+  // Every 31st float in [-1/2, 1/2] with |y| >= 2^-20 (the polynomial's interval), and a dense
+  // grid over [-126, 126] (every integer part).
+  std::vector<float> y, out;
+  for (uint32_t bits = std::bit_cast<uint32_t>(0x1p-20f); bits <= std::bit_cast<uint32_t>(0.5f); bits += 31) {
+    y.push_back(std::bit_cast<float>(bits));
+    y.push_back(-std::bit_cast<float>(bits));
+  }
+  for (int i = 0; i <= 4000000; ++i) y.push_back(float(-126.0 + 252.0 * i / 4000000));
+  out.resize(y.size());
+  fast_exp2(y.size(), y.data(), out.data());
+  double worst = 0;
+  for (size_t i = 0; i < y.size(); ++i) {
+    const double truth = std::exp2(double(y[i]));
+    const double err = std::abs(double(out[i]) - truth) / truth;
+    worst = std::max(worst, err);
+    ASSERT_LE(err, kExp2RelError) << "y = " << y[i];
+  }
+  std::printf("fast_exp2: worst relative error = %.3g (bound %.3g)\n", worst, kExp2RelError);
+}
+
+// The float objective (DE's selection) against the double one at random points inside the
+// bounds, for every model form, texel sizes that are not multiples of the 16 lanes.
+TEST(FitModel, SinglePrecisionObjectiveMatchesDouble) {
+  std::mt19937_64 g(11);
+  double worst_moderate = 0, worst_any = 0, worst_near = 0;
+  for (double noise : {0.0, 0.02}) {
+    Params truth = ceramic_truth(0.4);
+    TexelData t = figurine_texel(truth, noise);
+    ASSERT_NE(t.size() % 16, 0u);
+    for (int lobes : {1, 2})
+      for (bool normals : {false, true})
+        for (bool project : {false, true}) {
+          ModelSpec m{.lobes = lobes, .normals = normals, .project_diffuse = project};
+          Objective obj(t, m);
+          for (int trial = 0; trial < 200; ++trial) {
+            auto x = random_point(m, Bounds{}, g);
+            const double e64 = obj.value(x.data()), e32 = obj.value_f32(x.data());
+            const double rel = std::abs(e32 - e64) / e64;
+            double max_n = 0;
+            for (int k = 0; k < lobes; ++k) max_n = std::max(max_n, std::exp(x[m.lobe_offset(k) + 3]));
+            worst_any = std::max(worst_any, rel);
+            // The lobe's relative error grows with n (n times log2's input rounding, 2^-24),
+            // E's is about twice the lobe's where the lobe dominates the residuals.
+            if (max_n <= 300) worst_moderate = std::max(worst_moderate, rel);
+            EXPECT_LE(rel, max_n <= 300 ? 1e-4 : 3e-3) << "lobes " << lobes << " normals " << normals << " n " << max_n;
+          }
+          // Near the optimum (every parameter within 2% of the truth; sharp lobe n = 300), where
+          // DE's last generations select: the float rounding of the lobe's base (~3 2^-24) times
+          // n log2 gives the lobe ~6e-5 relative error, E within 1e-4, rho within 1e-6.
+          Params near = truth;
+          near.lobes = lobes;
+          if (normals) near.normal_a = 0.01;
+          std::uniform_real_distribution<double> jitter(0.98, 1.02);
+          for (int trial = 0; trial < 50; ++trial) {
+            std::vector<double> x(m.dim());
+            pack(m, near, x.data());
+            for (double& v : x) v *= jitter(g);
+            double rho64[3] = {0, 0, 0}, rho32[3] = {0, 0, 0};
+            const double e64 = obj.value(x.data(), rho64), e32 = obj.value_f32(x.data(), rho32);
+            EXPECT_LE(std::abs(e32 - e64), 1e-4 * e64) << "lobes " << lobes << " normals " << normals;
+            worst_near = std::max(worst_near, std::abs(e32 - e64) / e64);
+            for (int c = 0; c < 3; ++c) EXPECT_NEAR(rho32[c], rho64[c], 1e-6);
+          }
+          // At the truth without noise both are ~0 (float: at its rounding floor).
+          if (noise == 0 && lobes == 2) {
+            std::vector<double> xt(m.dim());
+            pack(m, truth, xt.data());
+            double sum_sq = 0;
+            for (size_t j = 0; j < t.size(); ++j) sum_sq += t.r[j] * t.r[j] + t.g[j] * t.g[j] + t.b[j] * t.b[j];
+            EXPECT_LT(obj.value_f32(xt.data()), 1e-10 * sum_sq);
+          }
+        }
+  }
+  std::printf("float objective: worst relative error %.3g (random points, n <= 300), %.3g (any n), %.3g (near the optimum)\n",
+              worst_moderate, worst_any, worst_near);
 }

@@ -51,21 +51,32 @@ std::vector<Case> observed_texels(int lobes, size_t want) {
 
 }  // namespace
 
+// Without a polish, so DE's own result is checked: selection by the float objective (the
+// default) recovers as the double one does.
 TEST(FitRecovery, JdeAndCiderRecoverTwoLobesNoiseFree) {
   auto cases = observed_texels(2, 3);
   ASSERT_EQ(cases.size(), 3u);
-  for (Method m : {Method::JDE, Method::CIDER}) {
-    FitSettings s = preset("paper-ceramic", m);
-    opt::CaseBase base(40);
-    uint64_t evals = 0;
-    for (const Case& c : cases) {
-      TexelFit f = fit_texel(c.texel, s, &base);
-      ASSERT_EQ(f.status, TexelStatus::Ok);
-      EXPECT_LT(brdf_error(f.params, c.truth).relative, 1e-3) << to_string(m) << " texel " << c.texel.id;
-      evals += f.run.evaluations;
+  for (Precision precision : {Precision::Float, Precision::Double})
+    for (Method m : {Method::JDE, Method::CIDER}) {
+      FitSettings s = preset("paper-ceramic", m);
+      ASSERT_FALSE(s.polish);
+      s.de_objective = precision;
+      opt::CaseBase base(40);
+      uint64_t evals = 0;
+      for (const Case& c : cases) {
+        TexelFit f = fit_texel(c.texel, s, &base);
+        ASSERT_EQ(f.status, TexelStatus::Ok);
+        EXPECT_LT(brdf_error(f.params, c.truth).relative, 1e-3)
+            << to_string(m) << " (" << to_string(precision) << ") texel " << c.texel.id;
+        // The reported objective is the double one at the result.
+        Objective obj(c.texel, ModelSpec{.lobes = 2});
+        std::vector<double> x(obj.spec().dim());
+        pack(obj.spec(), f.params, x.data());
+        EXPECT_EQ(f.objective, obj.value(x.data()));
+        evals += f.run.evaluations;
+      }
+      RecordProperty(std::string(to_string(m)) + "_" + to_string(precision) + "_evaluations", std::to_string(evals));
     }
-    RecordProperty(std::string(to_string(m)) + "_evaluations", std::to_string(evals));
-  }
 }
 
 TEST(FitRecovery, JdeAndCiderRecoverOneLobeNoiseFree) {
@@ -188,7 +199,12 @@ TEST(FitHardCases, BlackSaturatedSharpAndGrazing) {
     double si = std::sqrt(1 - zi * zi), so = std::sqrt(1 - zo * zo);
     g2.push_back({si * std::cos(pi_), si * std::sin(pi_), zi, so * std::cos(po), so * std::sin(po), zo});
   }
-  TexelFit h = fit_texel(synthesize(ceramic_truth(0.5), g2), s, nullptr);
+  // The preset's full 1000 generations: with 200, whether jDE finds the basin depends on the
+  // seed (measured over 20 seeds: 5/20 with the double objective, 11/20 with float; 20/20
+  // for both at 1000).
+  FitSettings grazing = s;
+  grazing.jde.max_generations = 1000;
+  TexelFit h = fit_texel(synthesize(ceramic_truth(0.5), g2), grazing, nullptr);
   EXPECT_TRUE(std::isfinite(h.objective));
   EXPECT_LT(h.rms, 1e-3);
   // Degenerate bounds: a parameter fixed by lo == hi stays there.
@@ -314,4 +330,29 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
   EXPECT_THROW(fit_samples_file(path, other, o), Error);
   o.force = true;  // --force replaces it
   EXPECT_EQ(fit_samples_file(path, other, o).tiles_done_before, 0u);
+}
+
+// The memetic stop (fast preset: LM polish every 50 generations, stop after five polishes in
+// a row without a 1e-6 improvement) against DE run to its own stall, on a noisy synthetic
+// surface: the same objective or better on nearly every texel (measured: 23 of 24), at about
+// half the evaluations (measured 0.48).
+TEST(FitRecovery, MemeticStopKeepsTheObjectiveWithFewerEvaluations) {
+  SyntheticSurface s = synthetic_surface(6, 4, 2, 0.01);
+  FitSettings memetic = preset("fast", Method::JDE);
+  ASSERT_EQ(memetic.polish_every, 50);
+  FitSettings plain = memetic;
+  plain.polish_every = 0;
+  uint64_t e_memetic = 0, e_plain = 0;
+  int worse = 0, stopped_by_check = 0;
+  for (const TexelData& t : s.texels) {
+    TexelFit a = fit_texel(t, memetic, nullptr), b = fit_texel(t, plain, nullptr);
+    e_memetic += a.run.evaluations;
+    e_plain += b.run.evaluations;
+    worse += a.objective > b.objective * (1 + 1e-6);
+    stopped_by_check += a.run.stop_reason.find("stopped_by_check") != std::string::npos;
+  }
+  EXPECT_GE(stopped_by_check * 4, int(s.texels.size()) * 3);  // the rest stalled first
+  EXPECT_LE(worse, 1) << "of " << s.texels.size();
+  EXPECT_LT(double(e_memetic), 0.6 * double(e_plain)) << e_memetic << " vs " << e_plain;
+  RecordProperty("evaluations_memetic_over_plain", std::to_string(double(e_memetic) / double(e_plain)));
 }

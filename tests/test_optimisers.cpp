@@ -83,6 +83,40 @@ TEST(Jde, IsDeterministicAndHonoursBoundsAndStopping) {
   EXPECT_THROW(jde(f, bad, s, 1), Error);
 }
 
+// The caller's per-generation check sees every generation's best in order and can stop the run;
+// the injection trace follows the injected individuals.
+TEST(Jde, GenerationCheckStopsTheRunAndTheTraceFollowsTheCases) {
+  auto f = [](const double* x) { return sphere(x, 4); };
+  JdeSettings s{.population = 20, .max_generations = 500, .stall_generations = 0};
+  std::vector<int> seen;
+  double last_best = INFINITY;
+  bool monotone = true;
+  GenerationCheck check = [&](int g, const double* x, double best) {
+    seen.push_back(g);
+    monotone = monotone && best <= last_best && best == sphere(x, 4);
+    last_best = best;
+    return g < 37;
+  };
+  RunRecord r = jde(f, box(4, -1, 1), s, 5, {}, nullptr, check);
+  EXPECT_EQ(r.stop_reason, "stopped_by_check");
+  EXPECT_EQ(r.iterations, 37);
+  EXPECT_EQ(r.evaluations, 20u * 38);  // the initial population and 37 generations
+  ASSERT_EQ(seen.size(), 37u);
+  for (int g = 0; g < 37; ++g) EXPECT_EQ(seen[size_t(g)], g + 1);
+  EXPECT_TRUE(monotone);
+  EXPECT_EQ(r.best, last_best);
+  // A case at the optimum: the best descends from it in every generation.
+  InjectionTrace trace;
+  RunRecord c = jde(f, box(4, -1, 1), {.population = 20, .max_generations = 30, .stall_generations = 0}, 5,
+                    {std::vector<double>(4, 0.0)}, &trace);
+  EXPECT_EQ(trace.injected_objective, std::vector<double>{0.0});
+  EXPECT_EQ(trace.random_objective.size(), 19u);
+  EXPECT_EQ(trace.generations, 30);
+  EXPECT_EQ(trace.best_descends_from_case, 30);
+  EXPECT_TRUE(trace.final_best_descends_from_case);
+  EXPECT_EQ(c.best, 0.0);
+}
+
 TEST(Cider, ExactCaseConvergesAtOnce) {
   // Injecting the exact solution: the initial population already holds the optimum.
   auto f = [](const double* x) { return rosenbrock(x, 6); };

@@ -322,3 +322,61 @@ TEST(Determinism, ImagesIdenticalForOneAndTwoThreads) {
   ViewResult c = Integrator(*scene, rs2).render_view(cam, lamps, 5);
   EXPECT_NE(0, std::memcmp(a.images[0].rgb.data(), c.images[0].rgb.data(), a.images[0].rgb.size() * sizeof(float)));
 }
+
+namespace {
+// A reflectance that depends on the point (albedo from the position, a lobe, a tilted normal):
+// what the evaluation's texel maps do.
+struct TestOverride : ReflectanceOverride {
+  double scale = 1, tilt = 0;
+  void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const override {
+    brdf.rho_d = Vec3(0.2 + 0.1 * std::sin(40 * sp.p.x), 0.3, 0.4) * scale;
+    brdf.lobe_count = 1;
+    brdf.lobes[0] = {-0.9 * scale, -0.9 * scale, 0.9, 20.0 * scale};
+    if (tilt != 0) shading = Frame::from_normal(glm::normalize(shading.n + tilt * shading.t));
+  }
+};
+}  // namespace
+
+// Several texel maps from one geometry pass (the evaluation's re-render): every image
+// bit-identical to a separate render of each map, on the direct-light kernel and on the
+// general path (area lamps, bounces); the shared pass casts fewer rays.
+TEST(Determinism, SharedRaysRenderEachReflectanceAsAlone) {
+  auto scene = Scene::load_gltf("scenes/figurine.gltf");
+  Rig rig = Rig::load("scenes/rig_default.json");
+  PinholeCamera cam = rig.camera(0, 1);
+  cam.K = {80, 60, 212.5, 212.5, 39.5, 29.5};
+  TestOverride a, b, c;
+  b.scale = 0.7;
+  c.tilt = 0.3;
+  std::vector<const ReflectanceOverride*> maps{&a, &b, &c};
+  for (bool general : {false, true}) {
+    std::vector<Lamp> lamps = rig.lamps(0);
+    lamps.resize(4);
+    RenderSettings rs{.spp = 4, .max_depth = 1, .seed = 8, .tile_size = 8};
+    if (general) {
+      for (Lamp& l : lamps) l.radius = 0.01;
+      rs.max_depth = 3;
+    }
+    std::vector<ViewResult> shared(3);
+    std::vector<ViewResult*> outs{&shared[0], &shared[1], &shared[2]};
+    Integrator(*scene, rs, maps).render_views(cam, lamps, 3, outs);
+    uint64_t separate_rays = 0;
+    for (size_t m = 0; m < maps.size(); ++m) {
+      ViewResult alone = Integrator(*scene, rs, maps[m]).render_view(cam, lamps, 3);
+      separate_rays += alone.rays.total();
+      double energy = 0;
+      for (size_t l = 0; l < lamps.size(); ++l) {
+        ASSERT_EQ(0, std::memcmp(alone.images[l].rgb.data(), shared[m].images[l].rgb.data(),
+                                 alone.images[l].rgb.size() * sizeof(float)))
+            << "reflectance " << m << " lamp " << l << (general ? " (general path)" : "");
+        for (float v : alone.images[l].rgb) energy += v;
+      }
+      EXPECT_GT(energy, 0.0);
+    }
+    if (!general) {
+      EXPECT_LT(shared[0].rays.total() * 2, separate_rays);  // camera and shadow rays once
+    }
+  }
+  EXPECT_THROW(Integrator(*scene, RenderSettings{}, std::vector<const ReflectanceOverride*>{&a, nullptr}),
+               std::invalid_argument);
+}

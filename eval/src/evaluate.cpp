@@ -94,12 +94,10 @@ struct SamplesSet {
   SampleErrors errors;
 };
 
-// A texel map rendered for every view.
+// A texel map rendered for every view (all maps by one Integrator, sharing the rays).
 struct Render {
   std::unique_ptr<TexelMap> map;
-  std::unique_ptr<Integrator> integrator;
   ViewResult view;
-  double seconds = 0;
 };
 
 // A set of fitted texels and the pixels scored for it (of the current view).
@@ -433,7 +431,6 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   auto add_render = [&](std::vector<TexelShading> shading) {
     Render r;
     r.map = std::make_unique<TexelMap>(sf, std::move(shading), o.texel_filter);
-    r.integrator = std::make_unique<Integrator>(*scene, rs, r.map.get());
     renders.push_back(std::move(r));
     return int(renders.size() - 1);
   };
@@ -532,16 +529,22 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   const bool show = o.progress && isatty(fileno(stderr));
   double score_s = 0;
   const json& views = manifest.at("views");
+  std::vector<const ReflectanceOverride*> maps;
+  std::vector<ViewResult*> views_out;
+  for (Render& r : renders) {
+    maps.push_back(r.map.get());
+    views_out.push_back(&r.view);
+  }
+  const Integrator integrator(*scene, rs, maps);
+  double render_s = 0;
   for (size_t vi = 0; vi < views.size(); ++vi) {
     const json& vj = views[vi];
     const int v = vj.at("view").get<int>(), t = vj.at("turntable").get<int>(), c = vj.at("camera").get<int>();
     const PinholeCamera cam = camera_from_view(vj, mpath);
     const std::vector<Lamp> lamps = rig.lamps(t);
-    for (Render& r : renders) {
-      auto t0 = std::chrono::steady_clock::now();
-      r.integrator->render_view(cam, lamps, uint64_t(v), r.view);
-      r.seconds += seconds_since(t0);
-    }
+    auto t0 = std::chrono::steady_clock::now();
+    integrator.render_views(cam, lamps, uint64_t(v), views_out);
+    render_s += seconds_since(t0);
 
     auto ts0 = std::chrono::steady_clock::now();
     const std::string truth_path = (fs::path(capture_dir) / vj.at("truth").get<std::string>()).string();
@@ -664,10 +667,6 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
 
   std::vector<json> results;
   const ImageError none[2];
-  double render_budget_s = 0;
-  for (const Render& r : renders) render_budget_s += r.seconds;
-  for (auto& fe : fits) render_budget_s -= renders[size_t(fe->render)].seconds;
-  for (const auto& [v, r] : at_points) render_budget_s -= renders[size_t(r)].seconds;
   for (auto& fe : fits) {
     FitEval& e = *fe;
     const Mask& mk = masks[size_t(e.mask)];
@@ -781,13 +780,12 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
           {"seconds_per_texel", num(d_sec.median)},
           {"summary_note", "brdf_* and normal_error_deg are medians over fitted texels; evals_per_texel is the mean"}}},
         {"timings_s",
-         {{"load", seconds_load}, {"truth_errors", seconds_truth}, {"render", renders[size_t(e.render)].seconds},
-          {"render_truth_at_texels",
-           e.ceiling_score >= 0 ? renders[size_t(scores[size_t(e.ceiling_score)].render)].seconds : 0.0},
-          {"render_budget_rungs", render_budget_s}, {"score", score_s}, {"total", seconds_since(t_start)},
+         {{"load", seconds_load}, {"truth_errors", seconds_truth}, {"render", render_s},
+          {"texel_maps_rendered", renders.size()}, {"score", score_s}, {"total", seconds_since(t_start)},
           {"fits_evaluated_together", fits.size()},
-          {"note", "load, truth_errors, score, total and render_budget_rungs are shared by the fits evaluated "
-                   "together; the ceiling render by the fits with the same fitted texels"}}}};
+          {"note", "every stage is shared by the fits evaluated together; render: all texel maps (fits, truth "
+                   "at the texels, budget rungs) from one geometry pass per view (the same camera and shadow "
+                   "rays)"}}}};
     if (!e.rungs.empty()) out["budget"] = budget_json(e, scores, masks);
     else if (!e.budget_note.empty()) out["budget"] = {{"availability", e.budget_note}};
     write_file_atomic((fs::path(e.out_dir) / "eval.json").string(), out.dump(2) + "\n");

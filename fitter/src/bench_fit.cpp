@@ -8,13 +8,19 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <numbers>
 #include <numeric>
+#include <optional>
 #include <random>
 
 #include "cider/files.h"
+#include "cider/fit/fast_math.h"
+#include "cider/fit/samples_file.h"
+#include "cider/rng.h"
 #include "cider/fit/surface.h"
 #include "cider/fit/synthetic.h"
 #include "cider/opt/lm.h"
+#include "objective_kernels.h"
 
 #if CIDER_HAVE_TINY_SOLVER
 #include <ceres/tiny_solver.h>
@@ -22,6 +28,7 @@
 
 namespace cider::fit {
 double measure_peak_gflops(double seconds);
+double measure_peak_gflops_f32(double seconds);
 
 namespace {
 using Clock = std::chrono::steady_clock;
@@ -55,44 +62,95 @@ TexelData texel_with(size_t n, const Params& truth) {
 // polynomial evaluation): per lobe base 5, n ln base 1, exp + log 40, sum 1; residuals 12.
 double flops_per_sample(int lobes) { return 47.0 * lobes + 12.0; }
 
+// Seconds per element of `f` (which processes n elements) over L1-resident arrays.
+template <class F>
+double seconds_per_element(double seconds, size_t n, F&& f) {
+  uint64_t calls = 0;
+  auto t0 = Clock::now();
+  double el = 0;
+  while (el < seconds) {
+    for (int r = 0; r < 100; ++r) f();
+    calls += 100;
+    el = seconds_since(t0);
+  }
+  return el / (double(calls) * double(n));
+}
+
+// The objective's evaluations/s in double (libmvec exp/log) and in float (fast_log2 /
+// fast_exp2, 16 lanes), each against two bounds measured in the same run: the core's FMA peak,
+// and the op-mix bound, the time the kernel's operations take at their measured throughput
+// (exp and log at their array rate, the rest at the FMA rate): per sample
+// K (exp + log + 7 FMA) + 12 FMA, + 22 FMA for the rotation into a fitted normal's frame.
 void throughput(std::ostream& os, const FitBenchOptions& o) {
-  char buf[256];
-  double peak = measure_peak_gflops(o.seconds_per_measure);
+  char buf[320];
+  const double sec = o.seconds_per_measure;
+  const double peak64 = measure_peak_gflops(sec), peak32 = measure_peak_gflops_f32(sec);
+  const size_t N = 4096;
+  std::vector<double> xd(N), yd(N);
+  std::vector<float> xf(N), yf(N);
+  for (size_t i = 0; i < N; ++i) {
+    xd[i] = 0.01 + 2.0 * double(i) / N;  // log's inputs: bases in (0, 2)
+    xf[i] = float(xd[i]);
+  }
+  volatile double sink = 0;
+  const double log64 = seconds_per_element(sec, N, [&] { kernels::log_array(N, xd.data(), yd.data()); sink = sink + yd[7]; });
+  const double log32 = seconds_per_element(sec, N, [&] { fast_log2(N, xf.data(), yf.data()); sink = sink + yf[7]; });
+  for (size_t i = 0; i < N; ++i) {
+    xd[i] = -30.0 * double(i) / N;  // exp's inputs: n ln base <= 0
+    xf[i] = float(xd[i] / std::numbers::ln2);
+  }
+  const double exp64 = seconds_per_element(sec, N, [&] { kernels::exp_array(N, xd.data(), yd.data()); sink = sink + yd[7]; });
+  const double exp32 = seconds_per_element(sec, N, [&] { fast_exp2(N, xf.data(), yf.data()); sink = sink + yf[7]; });
+  const double fma64 = 2.0 / (peak64 * 1e9), fma32 = 2.0 / (peak32 * 1e9);  // seconds per lane-FMA
+
   os << "\n## Objective evaluations, one core\n\n";
-  std::snprintf(buf, sizeof buf, "measured FMA peak of this core: %.1f GFLOP/s (double)\n\n", peak);
+  os << "Measured in this run (ns per element; FMA: one lane of the widest vector):\n\n"
+        "| operation | double | float |\n|---|---|---|\n";
+  std::snprintf(buf, sizeof buf, "| FMA (peak %.1f / %.1f GFLOP/s) | %.4f | %.4f |\n", peak64, peak32, fma64 * 1e9, fma32 * 1e9);
   os << buf;
-  os << "| lobes | normal | samples | evaluations/s | ns/sample | GFLOP/s | fraction of peak |\n|---|---|---|---|---|---|---|\n";
+  std::snprintf(buf, sizeof buf, "| log (libmvec) / log2 (fast_log2) | %.3f | %.3f |\n", log64 * 1e9, log32 * 1e9);
+  os << buf;
+  std::snprintf(buf, sizeof buf, "| exp (libmvec) / exp2 (fast_exp2) | %.3f | %.3f |\n\n", exp64 * 1e9, exp32 * 1e9);
+  os << buf;
+  os << "| kernel | lobes | normal | samples | evaluations/s | ns/sample | x double | fraction of FMA peak | fraction of op-mix bound |\n"
+        "|---|---|---|---|---|---|---|---|---|\n";
   Params truth = ceramic_truth(0.5);
   for (bool normals : {false, true})
-  for (int K : {1, 2})
-    for (size_t n : {64, 256, 1024}) {
-      TexelData t = texel_with(n, truth);
-      ModelSpec m{.lobes = K, .normals = normals};
-      Objective obj(t, m);
-      std::vector<double> x(m.dim());
-      Params p = truth;
-      p.lobes = K;
-      pack(m, p, x.data());
-      volatile double sink = 0;
-      uint64_t evals = 0;
-      auto t0 = Clock::now();
-      double el = 0;
-      while (el < o.seconds_per_measure) {
-        for (int r = 0; r < 200; ++r) {
-          x[3] += 1e-12;  // defeat any caching of an unchanged point
-          sink = sink + obj.value(x.data());
+    for (int K : {1, 2})
+      for (size_t n : {64, 256, 1024}) {
+        TexelData t = texel_with(n, truth);
+        ModelSpec m{.lobes = K, .normals = normals};
+        Objective obj(t, m);
+        std::vector<double> x(m.dim());
+        Params p = truth;
+        p.lobes = K;
+        pack(m, p, x.data());
+        double eps_double = 0;
+        for (bool single : {false, true}) {
+          uint64_t evals = 0;
+          auto t0 = Clock::now();
+          double el = 0;
+          while (el < sec) {
+            for (int r = 0; r < 200; ++r) {
+              x[3] += 1e-12;  // defeat any caching of an unchanged point
+              sink = sink + (single ? obj.value_f32(x.data()) : obj.value(x.data()));
+            }
+            evals += 200;
+            el = seconds_since(t0);
+          }
+          const double eps = evals / el;
+          if (!single) eps_double = eps;
+          const double gf = eps * n * flops_per_sample(K) * 1e-9;
+          const double fma = single ? fma32 : fma64;
+          const double bound = K * ((single ? log32 + exp32 : log64 + exp64) + 7 * fma) + 12 * fma + (normals ? 22 * fma : 0);
+          std::snprintf(buf, sizeof buf, "| %s | %d | %s | %zu | %.0f | %.2f | %.2f | %.3f | %.2f |\n",
+                        single ? "float (16 lanes)" : "double (libmvec)", K, normals ? "yes" : "no", n, eps,
+                        1e9 / (eps * n), eps / eps_double, gf / (single ? peak32 : peak64), bound * eps * n);
+          os << buf;
         }
-        evals += 200;
-        el = seconds_since(t0);
       }
-      double eps = evals / el, gf = eps * n * flops_per_sample(K) * 1e-9;
-      // GFLOP/s counts the lobe arithmetic only (the rotation into the fitted frame adds 36
-      // FLOPs per sample, not counted).
-      std::snprintf(buf, sizeof buf, "| %d | %s | %zu | %.0f | %.2f | %.2f | %.3f |\n", K, normals ? "yes" : "no", n, eps,
-                    1e9 / (eps * n), gf, gf / peak);
-      os << buf;
-    }
-  os << "\n(FLOPs counted " << "as 47 per lobe per sample + 12, exp and log as 20 each; see docs/performance.md)\n";
+  os << "\n(fraction of FMA peak counts 47 FLOPs per lobe per sample + 12, exp and log as 20 each, against the "
+        "peak of the kernel's precision; see docs/performance.md)\n";
 }
 
 // One LM comparison: 200 starts at +-spread around the truth; a fit counts as converged when
@@ -371,6 +429,122 @@ void surface(std::ostream& os, const FitBenchOptions& o) {
   }
 }
 
+// CIDER against jDE, texel by texel in tile order (each tile its own case base, as fit_texels):
+// the injected cases' objective on the texel against the random individuals', how often the
+// best descends from a case, when the last significant improvement came, and the evaluations
+// each needs to come within 1e-6 (relative) of jDE's final objective. DE only (no polish).
+void cider_cases(std::ostream& os, const FitBenchOptions& o) {
+  std::vector<TexelData> texels;
+  std::string source;
+  if (o.samples.empty()) {
+    texels = synthetic_surface(o.grid, o.grid, 2, 0.01).texels;
+    source = "the synthetic surface (" + std::to_string(o.grid) + " x " + std::to_string(o.grid) + ", 1% noise)";
+  } else {
+    const SamplesFile f = read_samples(o.samples);
+    for (size_t i = 0; i < f.texels.size(); ++i) texels.push_back(f.texel(i));
+    source = o.samples;
+  }
+  FitSettings cs = preset("fast", Method::CIDER);
+  cs.model.normals = o.normals;
+  cs.model.peak_bound = true;
+  struct Row {
+    bool fitted = false;
+    opt::RunRecord jde, cider;
+    opt::InjectionTrace trace, jde_trace;
+  };
+  std::vector<Row> rows(texels.size());
+  const size_t T = size_t(cs.tile_texels), tiles = (texels.size() + T - 1) / T;
+  auto t0 = Clock::now();
+  tbb::parallel_for(size_t(0), tiles, [&](size_t tile) {
+    opt::CaseBase base(size_t(cs.case_capacity));
+    for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) {
+      const TexelData& t = texels[i];
+      if (int(t.size()) < cs.min_samples) continue;
+      Objective obj(t, cs.model);
+      opt::BoxBounds box;
+      cs.bounds.lower_upper(cs.model, box.lo, box.hi);
+      auto f = [&](const double* x) { return obj.value_f32(x); };
+      const uint64_t seed = hash_ids({cs.seed, t.id});
+      std::vector<double> desc(3);
+      t.mean_rgb(desc.data());
+      std::vector<std::vector<double>> injected;
+      for (const opt::Case* c : base.nearest(desc, size_t(cs.case_inject))) injected.push_back(c->solution);
+      Row& r = rows[i];
+      r.fitted = true;
+      r.jde = opt::jde(f, box, cs.jde, seed, {}, &r.jde_trace);
+      r.cider = opt::jde(f, box, cs.jde, seed, injected, &r.trace);
+      base.store(desc, r.cider.x, r.cider.best);
+    }
+  });
+  const double wall = seconds_since(t0);
+  auto reach = [](const opt::RunRecord& r, double target) -> std::optional<uint64_t> {
+    for (const auto& [e, v] : r.history)
+      if (v <= target) return e;
+    return std::nullopt;
+  };
+  size_t fitted = 0, with_cases = 0, case_beats_random_best = 0, case_beats_random_median = 0, final_from_case = 0,
+         reached = 0;
+  double sum_from_case_share = 0, sum_jde_reach = 0, sum_cider_reach = 0, sum_jde_evals = 0, sum_cider_evals = 0;
+  std::vector<double> case_over_median, sig_j, sig_c, stop_j, stop_c;
+  for (const Row& r : rows) {
+    if (!r.fitted) continue;
+    ++fitted;
+    sum_jde_evals += double(r.jde.evaluations);
+    sum_cider_evals += double(r.cider.evaluations);
+    sig_j.push_back(r.jde_trace.last_significant_improvement);
+    stop_j.push_back(r.jde_trace.generations);
+    sig_c.push_back(r.trace.last_significant_improvement);
+    stop_c.push_back(r.trace.generations);
+    const double target = r.jde.best + 1e-6 * std::abs(r.jde.best);
+    auto ej = reach(r.jde, target), ec = reach(r.cider, target);
+    if (ej && ec) {
+      ++reached;
+      sum_jde_reach += double(*ej);
+      sum_cider_reach += double(*ec);
+    }
+    if (r.trace.injected_objective.empty()) continue;
+    ++with_cases;
+    const double best_case = *std::min_element(r.trace.injected_objective.begin(), r.trace.injected_objective.end());
+    const double best_random = *std::min_element(r.trace.random_objective.begin(), r.trace.random_objective.end());
+    const double med_random = median(r.trace.random_objective);
+    case_beats_random_best += best_case < best_random;
+    case_beats_random_median += best_case < med_random;
+    case_over_median.push_back(best_case / med_random);
+    final_from_case += r.trace.final_best_descends_from_case;
+    sum_from_case_share += double(r.trace.best_descends_from_case) / std::max(1, r.trace.generations);
+  }
+  char buf[400];
+  os << "\n## CIDER's case base against jDE (fast preset" << (o.normals ? " + normals" : "") << ", DE only) on " << source
+     << "\n\n";
+  std::snprintf(buf, sizeof buf,
+                "%zu texels fitted by both in %.1f s (wall); %zu of them with cases injected (the first texel of each "
+                "tile has none)\n\n",
+                fitted, wall, with_cases);
+  os << buf;
+  os << "| measure | value |\n|---|---|\n";
+  auto row = [&](const char* what, const std::string& v) { os << "| " << what << " | " << v << " |\n"; };
+  auto pct = [](double a, double b) {
+    char t[64];
+    std::snprintf(t, sizeof t, "%.1f%% (%.0f of %.0f)", b > 0 ? 100 * a / b : 0.0, a, b);
+    return std::string(t);
+  };
+  auto fmt = [](const char* f, double v) {
+    char t[64];
+    std::snprintf(t, sizeof t, f, v);
+    return std::string(t);
+  };
+  row("best injected case below the random individuals' best (at initialisation)", pct(case_beats_random_best, with_cases));
+  row("best injected case below the random individuals' median", pct(case_beats_random_median, with_cases));
+  row("best injected case / random median objective (median over texels)", fmt("%.3g", median(case_over_median)));
+  row("final best descends from a case (base-vector lineage)", pct(final_from_case, with_cases));
+  row("share of generations whose best descends from a case (mean)", fmt("%.2f", sum_from_case_share / std::max<size_t>(1, with_cases)));
+  row("jDE: generation of the last >1e-6 improvement / at stop (medians)", fmt("%.0f", median(sig_j)) + " / " + fmt("%.0f", median(stop_j)));
+  row("CIDER: generation of the last >1e-6 improvement / at stop (medians)", fmt("%.0f", median(sig_c)) + " / " + fmt("%.0f", median(stop_c)));
+  row("evaluations per texel, jDE / CIDER (mean)", fmt("%.0f", sum_jde_evals / fitted) + " / " + fmt("%.0f", sum_cider_evals / fitted));
+  row("texels where CIDER comes within 1e-6 of jDE's final objective", pct(reached, fitted));
+  row("evaluations to get there, CIDER / jDE (sums over those texels)", fmt("%.3f", sum_cider_reach / std::max(1.0, sum_jde_reach)));
+}
+
 }  // namespace
 
 void bench_fit(std::ostream& os, const FitBenchOptions& o) {
@@ -378,6 +552,7 @@ void bench_fit(std::ostream& os, const FitBenchOptions& o) {
   if (o.throughput) throughput(os, o);
   if (o.lm_peer) lm_peer(os, o);
   if (o.surface) surface(os, o);
+  if (o.cider) cider_cases(os, o);
 }
 
 }  // namespace cider::fit

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 
 #include "cider/files.h"
 #include "cider/rng.h"
@@ -9,7 +10,8 @@
 namespace cider::opt {
 
 RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s, uint64_t seed,
-              const std::vector<std::vector<double>>& injected) {
+              const std::vector<std::vector<double>>& injected, InjectionTrace* trace,
+              const GenerationCheck& check) {
   bounds.validate("jde");
   s.validate("jde");
   auto t0 = std::chrono::steady_clock::now();
@@ -28,12 +30,16 @@ RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s,
 
   RunRecord rec;
   int best_i = 0;
+  const int n_injected = int(std::min(injected.size(), size_t(NP)));
   for (int i = 0; i < NP; ++i) {
     fit[i] = f(&pop[size_t(i) * D]);
     ++rec.evaluations;
     if (fit[i] < fit[best_i]) best_i = i;
+    if (trace) (i < n_injected ? trace->injected_objective : trace->random_objective).push_back(fit[i]);
   }
-  double best = fit[best_i];
+  std::vector<uint8_t> from_case(NP, 0), trial_from_case(NP, 0);
+  for (int i = 0; i < n_injected; ++i) from_case[i] = 1;
+  double best = fit[best_i], last_significant = best;
   if (s.record_history) rec.history.push_back({rec.evaluations, best});
   int stall = 0, g = 0;
   rec.stop_reason = "max_generations";
@@ -70,6 +76,7 @@ RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s,
       }
       trial_F[i] = Fi;
       trial_CR[i] = CRi;
+      trial_from_case[i] = from_case[r1];
       trial_fit[i] = f(u);
       ++rec.evaluations;
     }
@@ -80,6 +87,7 @@ RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s,
         fit[i] = trial_fit[i];
         F[i] = trial_F[i];
         CR[i] = trial_CR[i];
+        from_case[i] = trial_from_case[i];
         if (fit[i] < best) {
           best = fit[i];
           best_i = i;
@@ -88,10 +96,26 @@ RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s,
       }
     }
     stall = improved ? 0 : stall + 1;
+    if (trace) {
+      trace->best_descends_from_case += from_case[best_i];
+      if (best < last_significant - 1e-6 * std::abs(last_significant)) {
+        last_significant = best;
+        trace->last_significant_improvement = g + 1;
+      }
+    }
     if (improved && s.record_history) rec.history.push_back({rec.evaluations, best});
+    if (check && !check(g + 1, &pop[size_t(best_i) * D], best)) {
+      rec.stop_reason = "stopped_by_check";
+      ++g;
+      break;
+    }
   }
   if (g == s.max_generations && best <= s.target) rec.stop_reason = "target_reached";
   rec.iterations = g;
+  if (trace) {
+    trace->generations = g;
+    trace->final_best_descends_from_case = from_case[best_i];
+  }
   rec.best = best;
   rec.x.assign(&pop[size_t(best_i) * D], &pop[size_t(best_i) * D] + D);
   rec.seconds = seconds_since(t0);

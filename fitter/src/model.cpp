@@ -6,6 +6,7 @@
 #include <random>
 
 #include "cider/error.h"
+#include "objective_f32.h"
 #include "objective_kernels.h"
 
 namespace cider::fit {
@@ -257,6 +258,22 @@ double Objective::value(const double* x, double* rho_out) const {
       for (int c = 0; c < 3; ++c) rho_out[c] = rho_pi[c] * kPi;
   }
   return kernels::squared_error(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), w, rho_pi);
+}
+
+Objective::~Objective() = default;
+
+double Objective::value_f32(const double* x, double* rho_out) const {
+  ++evals_;
+  if (!f32_) f32_ = std::make_unique<kernels::SamplesF32>(t_);
+  const Params p = unpack(spec_, x);
+  double frame[9];
+  if (spec_.normals) rotated_frame(p.normal_a, p.normal_b, frame);
+  double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
+  const double e = kernels::objective_f32(*f32_, kernel_lobes(p), spec_.normals ? frame : nullptr, kLogCap,
+                                          spec_.project_diffuse, rho_pi);
+  if (spec_.project_diffuse && rho_out)
+    for (int c = 0; c < 3; ++c) rho_out[c] = rho_pi[c] * kPi;
+  return e;
 }
 
 void Objective::residuals(const double* x, double* r, double* jac) const {

@@ -221,4 +221,13 @@ double diffuse_projection(size_t n, const double* __restrict r, const double* __
   return cnt;
 }
 
+void exp_array(size_t n, const double* __restrict x, double* __restrict out) {
+#pragma omp simd
+  for (size_t j = 0; j < n; ++j) out[j] = std::exp(x[j]);
+}
+void log_array(size_t n, const double* __restrict x, double* __restrict out) {
+#pragma omp simd
+  for (size_t j = 0; j < n; ++j) out[j] = std::log(x[j]);
+}
+
 }  // namespace cider::fit::kernels

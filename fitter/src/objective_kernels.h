@@ -50,4 +50,8 @@ double squared_error(size_t n, const double* r, const double* g, const double* b
 double diffuse_projection(size_t n, const double* r, const double* g, const double* b, const double* spec,
                           const double* valid, double* rho_over_pi);
 
+// exp and log over arrays through the same libmvec calls as the kernels (the bench's roofline).
+void exp_array(size_t n, const double* x, double* out);
+void log_array(size_t n, const double* x, double* out);
+
 }  // namespace cider::fit::kernels

@@ -1,5 +1,6 @@
 // Measures the core's double-precision FMA throughput (the "peak" the objective's FLOP rate
-// is compared with): 16 independent chains of 512-bit (or the widest available) FMAs.
+// is compared with): 16 independent chains of 512-bit (or the widest available) FMAs, in
+// double and in float.
 #include <chrono>
 #include <cstdint>
 
@@ -7,15 +8,17 @@
 
 namespace cider::fit {
 
-double measure_peak_gflops(double seconds) {
+namespace {
+template <class T>
+double peak_gflops(double seconds) {
 #if defined(__AVX512F__)
-  constexpr int W = 8;
+  constexpr int W = 64 / sizeof(T);
 #elif defined(__AVX2__)
-  constexpr int W = 4;
+  constexpr int W = 32 / sizeof(T);
 #else
-  constexpr int W = 2;
+  constexpr int W = 16 / sizeof(T);
 #endif
-  typedef double vec __attribute__((vector_size(W * 8)));
+  typedef T vec __attribute__((vector_size(W * sizeof(T))));
   constexpr int kChains = 16;
   vec acc[kChains], mul, add;
   for (int i = 0; i < W; ++i) {
@@ -38,5 +41,9 @@ double measure_peak_gflops(double seconds) {
     for (int i = 0; i < W; ++i) sink = sink + acc[c][i];
   return double(iters) * kChains * W * 2 / elapsed * 1e-9;
 }
+}  // namespace
+
+double measure_peak_gflops(double seconds) { return peak_gflops<double>(seconds); }
+double measure_peak_gflops_f32(double seconds) { return peak_gflops<float>(seconds); }
 
 }  // namespace cider::fit

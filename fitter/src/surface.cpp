@@ -11,6 +11,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <mutex>
 #include <numbers>
 #include <sstream>
@@ -31,6 +32,13 @@ Method parse_method(const std::string& name) {
 }
 const char* to_string(Method m) { return m == Method::LM ? "lm" : m == Method::JDE ? "jde" : "cider"; }
 const char* to_string(TexelStatus s) { return s == TexelStatus::Ok ? "ok" : "too_few_samples"; }
+
+Precision parse_precision(const std::string& name, const std::string& source) {
+  if (name == "float") return Precision::Float;
+  if (name == "double") return Precision::Double;
+  throw Error(source, "unknown precision \"" + name + "\" (expected float or double)");
+}
+const char* to_string(Precision p) { return p == Precision::Float ? "float" : "double"; }
 
 std::vector<std::string> preset_names() { return {"paper-ceramic", "paper-plastic", "fast"}; }
 
@@ -80,6 +88,8 @@ FitSettings preset(const std::string& name, Method method) {
     s.case_capacity = 40;
     s.case_inject = 6;  // 10%: injecting more made fits stop at the injected case (docs/fitting.md)
     s.polish = method != Method::LM;
+    s.polish_every = method != Method::LM ? 50 : 0;  // the memetic stop (docs/fitting.md)
+    s.polish_patience = 5;
   } else {
     throw Error("--preset", "unknown preset \"" + name + "\" (expected paper-ceramic, paper-plastic or fast)");
   }
@@ -102,6 +112,9 @@ json FitSettings::to_json() const {
           {"lm", {{"max_iterations", lm.max_iterations}, {"ftol", lm.ftol}, {"xtol", lm.xtol}, {"gtol", lm.gtol}}},
           {"case_base", {{"capacity", case_capacity}, {"inject", case_inject}, {"descriptor", "mean observed RGB reflectance"}}},
           {"polish", polish},
+          {"polish_every", polish_every},
+          {"polish_patience", polish_patience},
+          {"de_objective", to_string(de_objective)},
           {"min_samples", min_samples},
           {"tile_texels", tile_texels},
           {"seed", seed}};
@@ -109,6 +122,7 @@ json FitSettings::to_json() const {
 
 FitSettings FitSettings::from_json(const json& j, const std::string& source) {
   FitSettings s;
+  std::string de_objective;
   const char* field = "";
   try {
     auto get = [&](const json& o, const char* key) -> const json& {
@@ -150,6 +164,9 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     s.case_capacity = get(c, "capacity").get<int>();
     s.case_inject = get(c, "inject").get<int>();
     s.polish = get(j, "polish").get<bool>();
+    s.polish_every = get(j, "polish_every").get<int>();
+    s.polish_patience = get(j, "polish_patience").get<int>();
+    de_objective = get(j, "de_objective").get<std::string>();
     s.min_samples = get(j, "min_samples").get<int>();
     s.tile_texels = get(j, "tile_texels").get<int>();
     s.seed = get(j, "seed").get<uint64_t>();
@@ -158,6 +175,7 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
   } catch (const Error& e) {
     throw Error(source, std::string("settings.method: ") + e.what());
   }
+  s.de_objective = parse_precision(de_objective, source + ": settings.de_objective");
   s.validate(source);
   return s;
 }
@@ -171,6 +189,7 @@ void FitSettings::validate(const std::string& source) const {
   if (case_capacity < 0 || case_inject < 0 || case_inject > jde.population)
     throw Error(source, "case base: capacity >= 0 and 0 <= inject <= population");
   if (min_samples < 1) throw Error(source, "min_samples must be >= 1");
+  if (polish_every < 0 || polish_patience < 1) throw Error(source, "polish_every must be >= 0 and polish_patience >= 1");
   if (tile_texels < 1) throw Error(source, "tile_texels must be >= 1");
 }
 
@@ -242,20 +261,61 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
     std::vector<std::vector<double>> injected;
     if (s.method == Method::CIDER && base)
       for (const opt::Case* c : base->nearest(desc, size_t(s.case_inject))) injected.push_back(c->solution);
-    out.run = opt::jde([&](const double* x) { return obj.value(x); }, box, s.jde, seed, injected);
-    if (s.method == Method::CIDER && base) base->store(desc, out.run.x, out.run.best);
-    // Into the full parameter vector (closed-form rho_d when projected).
-    Params p = unpack(s.model, out.run.x.data());
-    if (s.model.project_diffuse) obj.value(out.run.x.data(), p.rho.data());
-    pack(full, p, x_full.data());
+    // A DE point in the full parameter vector (closed-form rho_d when projected).
+    auto to_full = [&](const double* x) {
+      Params p = unpack(s.model, x);
+      if (s.model.project_diffuse) obj.value(x, p.rho.data());
+      std::vector<double> xf(full.dim());
+      pack(full, p, xf.data());
+      return xf;
+    };
+    // Memetic stop: the best polish so far, and whether the latest one improved on it.
+    opt::RunRecord best_polish;
+    best_polish.best = std::numeric_limits<double>::infinity();
+    uint64_t polish_evals = 0;
+    int stale = 0;
+    // The checkpoints' polish only has to find the basin's floor roughly; the final polish
+    // (full settings) finishes from the best point found.
+    opt::LmSettings checkpoint_lm = s.lm;
+    checkpoint_lm.max_iterations = std::min(s.lm.max_iterations, 50);
+    opt::GenerationCheck check;
+    if (s.polish_every > 0)
+      check = [&](int generation, const double* best_x, double) {
+        if (generation % s.polish_every) return true;
+        opt::RunRecord pol = opt::levenberg_marquardt(residuals, m, full_box, to_full(best_x), checkpoint_lm);
+        polish_evals += pol.evaluations;
+        const bool significant = !std::isfinite(best_polish.best) || pol.best < best_polish.best * (1 - 1e-6);
+        if (pol.best < best_polish.best) best_polish = std::move(pol);
+        stale = significant ? 0 : stale + 1;
+        return stale < s.polish_patience;
+      };
+    if (s.de_objective == Precision::Float)
+      out.run = opt::jde([&](const double* x) { return obj.value_f32(x); }, box, s.jde, seed, injected, nullptr, check);
+    else
+      out.run = opt::jde([&](const double* x) { return obj.value(x); }, box, s.jde, seed, injected, nullptr, check);
+    // The best individual's objective in double (what the run reports).
+    out.run.best = obj.value(out.run.x.data());
+    x_full = to_full(out.run.x.data());
+    out.run.evaluations += polish_evals;
+    // The final polish from the best point so far (a checkpoint's polish or DE's best).
     if (s.polish) {
-      opt::RunRecord pol = opt::levenberg_marquardt(residuals, m, full_box, x_full, s.lm);
+      const bool from_checkpoint = best_polish.best < full_obj.value(x_full.data());
+      opt::RunRecord pol = opt::levenberg_marquardt(residuals, m, full_box, from_checkpoint ? best_polish.x : x_full, s.lm);
       out.run.evaluations += pol.evaluations;
-      if (pol.best < full_obj.value(x_full.data())) {
-        x_full = pol.x;
-        out.run.stop_reason += " + lm polish (" + pol.stop_reason + ")";
-      }
-      out.run.history.push_back({out.run.evaluations, std::min(pol.best, out.run.best)});
+      if (pol.best < best_polish.best) best_polish = std::move(pol);
+    }
+    if (best_polish.best < full_obj.value(x_full.data())) {
+      x_full = best_polish.x;
+      out.run.stop_reason += " + lm polish (" + best_polish.stop_reason + ")";
+    }
+    if (s.polish || s.polish_every > 0)
+      out.run.history.push_back({out.run.evaluations, std::min(best_polish.best, out.run.best)});
+    // The case base keeps the texel's final solution (polished, if that was better), in the
+    // search's layout.
+    if (s.method == Method::CIDER && base) {
+      std::vector<double> x(s.model.dim());
+      pack(s.model, unpack(full, x_full.data()), x.data());
+      base->store(desc, x, full_obj.value(x_full.data()));
     }
   }
   out.params = unpack(full, x_full.data());

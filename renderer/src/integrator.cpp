@@ -9,6 +9,7 @@
 #include <cmath>
 #include <limits>
 #include <mutex>
+#include <stdexcept>
 #include <numbers>
 
 #include "cider/rng.h"
@@ -79,17 +80,26 @@ struct Vertex {
   // `sampling`: also prepare BRDF sampling (not needed for point lamps with direct light only).
   static Vertex at(const Scene& scene, const ReflectanceOverride* ov, const RTCRayHit& rh, const Vec3& dir,
                    bool sampling = true) {
+    Vertex v = hit(scene, rh, dir);
+    v.shade(ov, sampling);
+    return v;
+  }
+  // The surface point and the scene's own material: what every reflectance shares.
+  static Vertex hit(const Scene& scene, const RTCRayHit& rh, const Vec3& dir) {
     Vertex v;
     v.sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
     v.brdf = v.sp.material->at(v.sp.uv);
-    // An override replaces the reflectance, plastic included (eval re-renders fitted maps).
-    if (v.sp.material->plastic && !ov) v.plastic = &*v.sp.material->plastic;
-    if (ov) ov->shade(v.sp, v.brdf, v.sp.shading);
     v.wo_world = -dir;
-    v.wo = v.sp.shading.to_local(v.wo_world);
-    v.axes = v.brdf.axes(v.wo);
-    if (sampling) v.strategy = v.brdf.strategy(v.wo);
     return v;
+  }
+  // The reflectance (the scene's, or an override's) and what depends on it.
+  void shade(const ReflectanceOverride* ov, bool sampling) {
+    // An override replaces the reflectance, plastic included (eval re-renders fitted maps).
+    if (sp.material->plastic && !ov) plastic = &*sp.material->plastic;
+    if (ov) ov->shade(sp, brdf, sp.shading);
+    wo = sp.shading.to_local(wo_world);
+    axes = brdf.axes(wo);
+    if (sampling) strategy = brdf.strategy(wo);
   }
 };
 
@@ -342,7 +352,8 @@ kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double
 // Per-thread scratch reused across tiles and views: a tile's primary hits (~0.4 MB) would
 // otherwise be a fresh mmap and a round of page faults per tile.
 struct TileScratch {
-  std::vector<Vertex> hits;
+  std::vector<Vertex> hits, hits_base;
+  std::vector<int8_t> visible;  // per lamp and hit: shadow ray result shared by the reflectances (-1: not traced)
   std::vector<int> hit_pixel, hit_sample;
   std::vector<Vec3> accum;
   std::vector<double> soa, lit;  // the hits as a kernels::HitBatch, and a kernel's output
@@ -372,7 +383,15 @@ RayCounts& RayCounts::operator+=(const RayCounts& o) {
 }
 
 Integrator::Integrator(const Scene& scene, RenderSettings settings, const ReflectanceOverride* override)
-    : scene_(scene), settings_(settings), override_(override), scratch_(std::make_unique<Scratch>()) {
+    : Integrator(scene, settings, std::vector<const ReflectanceOverride*>{override}) {}
+
+Integrator::Integrator(const Scene& scene, RenderSettings settings, std::vector<const ReflectanceOverride*> overrides)
+    : scene_(scene), settings_(settings), overrides_(std::move(overrides)), scratch_(std::make_unique<Scratch>()) {
+  if (overrides_.empty()) throw std::invalid_argument("Integrator: no reflectance to render");
+  if (overrides_.size() > 1)
+    for (const ReflectanceOverride* o : overrides_)
+      if (!o) throw std::invalid_argument("Integrator: several reflectances must all be overrides");
+  const ReflectanceOverride* override = overrides_[0];
   for (const MaterialField& m : scene.materials()) scene_has_plastic_ = scene_has_plastic_ || (m.plastic && !override);
   if (settings_.spp < 1) settings_.spp = 1;
   if (settings_.max_depth < 1) settings_.max_depth = 1;
@@ -388,6 +407,16 @@ ViewResult Integrator::render_view(const PinholeCamera& cam, std::span<const Lam
 
 void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lamps, uint64_t view_key,
                              ViewResult& out, RayLog* log, const std::function<void(int, int)>& progress) const {
+  if (overrides_.size() != 1) throw std::invalid_argument("Integrator::render_view: use render_views for several reflectances");
+  ViewResult* outs[1] = {&out};
+  render_views(cam, lamps, view_key, outs, log, progress);
+}
+
+void Integrator::render_views(const PinholeCamera& cam, std::span<const Lamp> lamps, uint64_t view_key,
+                              std::span<ViewResult* const> outs, RayLog* log,
+                              const std::function<void(int, int)>& progress) const {
+  if (outs.size() != overrides_.size()) throw std::invalid_argument("Integrator::render_views: one result per reflectance");
+  const size_t n_refl = overrides_.size();
   const int W = cam.K.width, H = cam.K.height, T = settings_.tile_size;
   const int tiles_x = (W + T - 1) / T, tiles_y = (H + T - 1) / T, n_tiles = tiles_x * tiles_y;
   const int spp = settings_.spp;
@@ -395,13 +424,16 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
   const bool stratified = strata * strata == spp;
 
   // Every pixel of every image is written below, so reused images need no clearing.
-  out.images.resize(lamps.size());
-  for (Image& img : out.images) {
-    img.width = W;
-    img.height = H;
-    img.rgb.resize(size_t(W) * H * 3);
+  for (ViewResult* o : outs) {
+    o->images.resize(lamps.size());
+    for (Image& img : o->images) {
+      img.width = W;
+      img.height = H;
+      img.rgb.resize(size_t(W) * H * 3);
+    }
+    o->rays = RayCounts{};
   }
-  out.rays = RayCounts{};
+  ViewResult& out = *outs[0];  // rays and ground truth (traced once for every reflectance)
   GroundTruth& gt = out.truth;
   gt.width = W;
   gt.height = H;
@@ -423,16 +455,15 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
     set_flush_to_zero();
     Tracer tracer(scene_, log ? &log->tiles[tile] : nullptr);
     RayCounts& rays = tile_rays[tile];
-    PathShader shader(scene_, settings_, override_, tracer, rays);
     const int x0 = (tile % tiles_x) * T, y0 = (tile / tiles_x) * T;
     const int x1 = std::min(W, x0 + T), y1 = std::min(H, y0 + T);
 
     // 1. Camera rays and primary hits, once for all lamps.
     TileScratch& scratch = scratch_pool.local();
-    std::vector<Vertex>& hits = scratch.hits;
+    std::vector<Vertex>& hits_base = scratch.hits_base;
     std::vector<int>& hit_pixel = scratch.hit_pixel;
     std::vector<int>& hit_sample = scratch.hit_sample;
-    hits.clear();
+    hits_base.clear();
     hit_pixel.clear();
     hit_sample.clear();
     for (int y = y0; y < y1; ++y)
@@ -449,7 +480,7 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
           RTCRayHit rh;
           ++rays.camera;
           if (!tracer.intersect(eye, dir, rh)) continue;
-          hits.push_back(Vertex::at(scene_, override_, rh, dir, needs_sampling));
+          hits_base.push_back(Vertex::hit(scene_, rh, dir));
           hit_pixel.push_back(int(pixel));
           hit_sample.push_back(s);
         }
@@ -475,10 +506,19 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
       }
     rays.camera_saved += rays.camera * (lamps.size() > 0 ? lamps.size() - 1 : 0);
 
-    // 2. Shade every primary hit under every lamp. Direct light from a point lamp (the
-    //    default rig) goes through the vectorised kernel, then one shadow ray per lit hit;
-    //    everything else (area lamps, indirect bounces) through the general path shader.
+    // 2. Shade every primary hit under every lamp, for each reflectance. Direct light from a
+    //    point lamp (the default rig) goes through the vectorised kernel, then one shadow ray
+    //    per lit hit, traced once for all reflectances (it depends only on the hit and the
+    //    lamp); everything else (area lamps, indirect bounces) through the general path shader.
     const bool fast_direct = settings_.max_depth <= 1;
+    std::vector<int8_t>& visible = scratch.visible;
+    if (n_refl > 1) visible.assign(lamps.size() * hits_base.size(), int8_t(-1));
+    for (size_t m = 0; m < n_refl; ++m) {
+    const ReflectanceOverride* override = overrides_[m];
+    PathShader shader(scene_, settings_, override, tracer, rays);
+    std::vector<Vertex>& hits = scratch.hits;
+    hits = hits_base;
+    for (Vertex& v : hits) v.shade(override, needs_sampling);
     kernels::HitBatch batch;
     if (fast_direct) batch = make_batch(hits, scratch.soa);
     std::vector<Vec3>& accum = scratch.accum;
@@ -512,10 +552,17 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
         for (size_t j = 0; j < m; ++j) {
           const uint32_t h = lit.lit[j];
           const SurfacePoint& sp = hits[h].sp;
-          Vec3 dir{lit.dx[h], lit.dy[h], lit.dz[h]};
-          ++rays.shadow;
-          float tfar = float((lit.dist[h] - scene_.ray_epsilon()) * (1.0 - 1e-6));
-          if (tracer.occluded(sp.p + sp.ng * scene_.ray_epsilon(), dir, tfar)) continue;
+          int8_t* seen = n_refl > 1 ? &visible[l * hits.size() + h] : nullptr;
+          if (!seen || *seen < 0) {
+            Vec3 dir{lit.dx[h], lit.dy[h], lit.dz[h]};
+            ++rays.shadow;
+            float tfar = float((lit.dist[h] - scene_.ray_epsilon()) * (1.0 - 1e-6));
+            const bool blocked = tracer.occluded(sp.p + sp.ng * scene_.ray_epsilon(), dir, tfar);
+            if (seen) *seen = blocked ? 0 : 1;
+            if (blocked) continue;
+          } else if (*seen == 0) {
+            continue;
+          }
           int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
           accum[(py - y0) * (x1 - x0) + (px - x0)] += Vec3{lit.r[j], lit.g[j], lit.b[j]};
         }
@@ -535,7 +582,7 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
           int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
           accum[(py - y0) * (x1 - x0) + (px - x0)] += sss[h * lamps.size() + l];
         }
-      Image& img = out.images[l];
+      Image& img = outs[m]->images[l];
       for (int y = y0; y < y1; ++y)
         for (int x = x0; x < x1; ++x) {
           Vec3 v = accum[(y - y0) * (x1 - x0) + (x - x0)] / double(spp);
@@ -545,6 +592,7 @@ void Integrator::render_view(const PinholeCamera& cam, std::span<const Lamp> lam
           img.rgb[i + 2] = float(v.z);
         }
     }
+    }  // reflectances
     if (progress) {
       std::lock_guard<std::mutex> lock(progress_mutex);
       progress(++tiles_done, n_tiles);

@@ -101,6 +101,10 @@ class Integrator {
  public:
   // `override` (optional, not owned) must outlive the integrator.
   Integrator(const Scene& scene, RenderSettings settings, const ReflectanceOverride* override = nullptr);
+  // Several reflectances (all overrides, not owned) rendered by render_views from the same
+  // camera rays and, for direct light from point lamps, the same shadow rays: each image is
+  // bit-identical to a separate Integrator's, at the cost of one geometry pass.
+  Integrator(const Scene& scene, RenderSettings settings, std::vector<const ReflectanceOverride*> overrides);
   ~Integrator();
 
   // `view_key` separates the random streams of different views (e.g. the view index).
@@ -114,12 +118,18 @@ class Integrator {
   void render_view(const PinholeCamera& camera, std::span<const Lamp> lamps, uint64_t view_key, ViewResult& out,
                    RayLog* log = nullptr, const std::function<void(int done, int total)>& progress = {}) const;
 
+  // One result per reflectance of the constructor (outs[0] also receives the ray counts,
+  // which count each shared ray once, and the ground truth layers).
+  void render_views(const PinholeCamera& camera, std::span<const Lamp> lamps, uint64_t view_key,
+                    std::span<ViewResult* const> outs, RayLog* log = nullptr,
+                    const std::function<void(int done, int total)>& progress = {}) const;
+
   const RenderSettings& settings() const { return settings_; }
 
  private:
   const Scene& scene_;
   RenderSettings settings_;
-  const ReflectanceOverride* override_ = nullptr;
+  std::vector<const ReflectanceOverride*> overrides_;
   bool scene_has_plastic_ = false;
   // Per-thread tile buffers kept across views (no allocation or page faults per tile).
   struct Scratch;

@@ -51,6 +51,7 @@ struct PipelineOptions {
   uint64_t noise_seed = 7;
   int spp = 0;                        // > 0 overrides the rig's
   int min_samples = 0;                // > 0 overrides the fit presets' 20
+  fit::Precision de_objective = fit::Precision::Float;  // DE's selection (fit::FitSettings)
   int max_generations = 0;            // > 0 overrides the DE presets' budget
   bool peak_bound = true;             // plausible lobes (fit::ModelSpec::peak_bound)
   int tile_texels = 0;                // > 0 overrides the texels per fit tile (64)

@@ -15,12 +15,16 @@
 // kLogCap (a peak of e^30 ~ 1e13, far above any physical BRDF) so no point inside the
 // bounds overflows; no NaN for any finite x.
 #include <array>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "cider/fit/texel.h"
 
 namespace cider::fit {
+namespace kernels {
+class SamplesF32;
+}
 
 constexpr int kMaxLobes = 3;
 constexpr double kLogCap = 30.0;
@@ -83,11 +87,16 @@ std::array<double, 3> predict_sample(const Params& p, const double wi[3], const 
 class Objective {
  public:
   Objective(const TexelData& t, ModelSpec m);
+  ~Objective();
   const ModelSpec& spec() const { return spec_; }
   size_t samples() const { return n_; }
 
   // E(x). For a projected model, `rho_out` (if given) receives the closed-form rho_d.
   double value(const double* x, double* rho_out = nullptr) const;
+  // E(x) in single precision (objective_f32.h: 16 lanes; relative error ~1e-4 near the
+  // optimum, up to ~2e-3 where a lobe with n near 1e4 dominates): for differential
+  // evolution's selection, not for reported values.
+  double value_f32(const double* x, double* rho_out = nullptr) const;
   // Residuals r_{3j+c} = I_c(j) - f_c(j) (size 3 N) and, if jac != nullptr, the Jacobian
   // d r / d x, column-major (3N x dim, as opt::Residuals), analytic (normal columns included); only lobes the
   // peak bound scales at x use central differences.
@@ -106,6 +115,7 @@ class Objective {
   const TexelData& t_;
   std::vector<double> px_, py_, pz_;  // wi * wo per axis, precomputed for the given normal
   mutable std::vector<double> spec_buf_, valid_buf_, grad_buf_;
+  mutable std::unique_ptr<kernels::SamplesF32> f32_;  // built on the first value_f32
   mutable uint64_t evals_ = 0;
 };
 

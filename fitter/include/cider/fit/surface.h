@@ -22,6 +22,12 @@ enum class Method { LM, JDE, CIDER };
 Method parse_method(const std::string& name);
 const char* to_string(Method m);
 
+// The precision of the objective differential evolution's selection evaluates (the reported
+// objective, LM and the polish are always double): Float is objective_f32.h's 16-lane kernel.
+enum class Precision { Float, Double };
+Precision parse_precision(const std::string& name, const std::string& source);
+const char* to_string(Precision p);
+
 struct FitSettings {
   Method method = Method::CIDER;
   std::string preset = "paper-ceramic";
@@ -32,6 +38,12 @@ struct FitSettings {
   int case_capacity = 40;   // CIDER
   int case_inject = 20;     // CIDER
   bool polish = false;      // LM from the best DE individual (beyond the paper)
+  // Memetic stop: every polish_every generations LM polishes the DE's best; DE stops after
+  // polish_patience polishes in a row that improve on the best polish by no more than 1e-6
+  // relative; the best polish is the result (polish_every 0 = off; docs/fitting.md).
+  int polish_every = 0;
+  int polish_patience = 5;
+  Precision de_objective = Precision::Float;  // jDE / CIDER selection
   int min_samples = 20;     // fewer: status too_few_samples, no fit
   int tile_texels = 64;
   uint64_t seed = 1;

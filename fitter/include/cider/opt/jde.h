@@ -38,9 +38,27 @@ struct JdeSettings {
 
 using Objective = std::function<double(const double* x)>;
 
+// What a run did with its injected individuals (CIDER's cases), for the analysis in
+// `cider bench fit --parts cider`. Descent follows the base vector (x_r1 of the mutant,
+// which carries the trial's position; the difference vector only moves it).
+struct InjectionTrace {
+  std::vector<double> injected_objective, random_objective;  // the initial population's
+  int generations = 0;
+  int best_descends_from_case = 0;  // generations whose best individual descends from a case
+  bool final_best_descends_from_case = false;
+  // The last generation whose best improved by more than 1e-6 relative (later improvements
+  // are the last digits: what the stall counter keeps waiting on).
+  int last_significant_improvement = 0;
+};
+
+// Called after every generation with its number (from 1), the best point and its objective;
+// returning false stops the run (stop reason "stopped_by_check"): a caller's own criterion.
+using GenerationCheck = std::function<bool(int generation, const double* best_x, double best)>;
+
 // `injected` individuals (clamped into the bounds) replace the first ones of the random
 // initial population: this is how CIDER seeds jDE from its case base.
 RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& settings, uint64_t seed,
-              const std::vector<std::vector<double>>& injected = {});
+              const std::vector<std::vector<double>>& injected = {}, InjectionTrace* trace = nullptr,
+              const GenerationCheck& check = {});
 
 }  // namespace cider::opt

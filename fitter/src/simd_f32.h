@@ -1,0 +1,74 @@
+#pragma once
+// 16-lane single-precision vectors (GCC vector extensions: one AVX-512 register, or two AVX2 /
+// four SSE registers on narrower targets) and the log2 / exp2 the float objective needs.
+// Compile with -ffp-contract=fast (FMAs) and without -ffast-math (the rounding trick in exp2
+// needs IEEE order of operations).
+//
+// Accuracy (tested in test_fit_model.cpp, FastMath.*): log2 on positive normal floats, absolute
+// error <= 2^-23 * max(1, |log2 x|); exp2 on [-126, 126], relative error <= 2e-7.
+// Polynomials: least-squares fits on Chebyshev nodes with Lawson reweighting (near minimax),
+// log2(1 + t) = t P8(t) for t in [sqrt(1/2) - 1, sqrt(2) - 1], 2^f = Q6(f) for f in [-1/2, 1/2].
+#include <cstddef>
+#include <cstdint>
+#include <cstring>
+
+namespace cider::fit::simd {
+
+constexpr size_t kLanes = 16;
+typedef float vf __attribute__((vector_size(64)));
+typedef int32_t vi __attribute__((vector_size(64)));
+
+inline vf load(const float* p) {
+  vf v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void store(float* p, vf v) { std::memcpy(p, &v, sizeof v); }
+inline vf splat(float x) { return vf{} + x; }
+inline vf select(vi mask, vf a, vf b) { return (vf)((mask & (vi)a) | (~mask & (vi)b)); }
+inline vf vmin(vf a, vf b) { return select(a < b, a, b); }
+inline vf vmax(vf a, vf b) { return select(a > b, a, b); }
+inline double hsum(vf v) {
+  double s = 0;
+  for (size_t i = 0; i < kLanes; ++i) s += double(v[i]);
+  return s;
+}
+
+// log2 of positive normal floats (x <= 0, subnormals, inf and NaN: undefined).
+inline vf log2(vf x) {
+  vi bits = (vi)x;
+  vi e = ((bits >> 23) & 0xff) - 127;
+  vf m = (vf)((bits & 0x007fffff) | 0x3f800000);  // mantissa in [1, 2)
+  vi big = m > 1.41421356f;                       // reduce to [sqrt(1/2), sqrt(2))
+  m = select(big, m * 0.5f, m);
+  e = e - big;  // big is -1 where true
+  vf t = m - 1.0f;
+  vf p = splat(0x1.01b364p-3f);
+  p = p * t + -0x1.a87b5ap-3f;
+  p = p * t + 0x1.b9c99ap-3f;
+  p = p * t + -0x1.e95c2cp-3f;
+  p = p * t + 0x1.26d382p-2f;
+  p = p * t + -0x1.715c4cp-2f;
+  p = p * t + 0x1.ec73d6p-2f;
+  p = p * t + -0x1.71547p-1f;
+  p = p * t + 0x1.715476p+0f;
+  return __builtin_convertvector(e, vf) + t * p;
+}
+
+// 2^y for y in [-126, 126] (callers clamp).
+inline vf exp2(vf y) {
+  const float shifter = 0x1.8p23f;  // adding it rounds to an integer (|y| < 2^22)
+  vf k = (y + shifter) - shifter;
+  vf f = y - k;  // [-1/2, 1/2]
+  vf p = splat(0x1.41d31cp-13f);
+  p = p * f + 0x1.5f456ap-10f;
+  p = p * f + 0x1.3b2dbcp-7f;
+  p = p * f + 0x1.c6aed4p-5f;
+  p = p * f + 0x1.ebfbdap-3f;
+  p = p * f + 0x1.62e43p-1f;
+  p = p * f + 1.0f;
+  vi scale = (__builtin_convertvector(k, vi) + 127) << 23;
+  return p * (vf)scale;
+}
+
+}  // namespace cider::fit::simd
