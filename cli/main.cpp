@@ -109,9 +109,9 @@ int main(int argc, char** argv) {
   fit->add_option("--polish-every", fit_polish_every, "LM-polish the DE's best every N generations, stop when that stops improving (0 = off; default: the preset's)");
   int fit_polish_patience = 0;
   fit->add_option("--polish-patience", fit_polish_patience, "polishes in a row without improvement before stopping (default: the preset's)");
-  std::string fit_de_objective = "float";
-  fit->add_option("--de-objective", fit_de_objective, "precision of the objective DE selects by: float or double")
-      ->capture_default_str()->check(CLI::IsMember({"float", "double"}));
+  std::string fit_de_objective;
+  fit->add_option("--de-objective", fit_de_objective, "precision of the objective DE selects by: float or double (default: the preset's)")
+      ->check(CLI::IsMember({"float", "double"}));
   bool fit_peak_bound = false;
   fit->add_flag("--peak-bound", fit_peak_bound, "hold each lobe's peak at most (n + 2) / (2 pi) (docs/fitting.md)");
   fit->add_option("--min-samples", fit_min_samples, "texels with fewer samples are not fitted (default 20)");
@@ -188,9 +188,9 @@ int main(int argc, char** argv) {
   run->add_option("--max-samples", po.max_samples, "keep at most this many samples per texel (0 = all)");
   run->add_option("--ldr", po.ldr_bits, "LDR sensor on: 8- or 12-bit brackets through the rig's response curve and colour gains, calibrated back to HDR (docs/sensor.md)");
   run->add_option("--spp", po.spp, "override the rig's camera samples per pixel");
-  std::string run_de_objective = "float";
-  run->add_option("--de-objective", run_de_objective, "precision of the objective DE selects by: float or double")
-      ->capture_default_str()->check(CLI::IsMember({"float", "double"}));
+  std::string run_de_objective;
+  run->add_option("--de-objective", run_de_objective, "precision of the objective DE selects by: float or double (default: each preset's)")
+      ->check(CLI::IsMember({"float", "double"}));
   run->add_option("--min-samples", po.min_samples, "texels with fewer samples are not fitted (default 20)");
   run->add_option("--max-generations", po.max_generations, "override the DE presets' generation limit");
   run->add_option("--seed", run_seed, "fit seed")->capture_default_str();
@@ -317,7 +317,7 @@ int main(int argc, char** argv) {
       if (fit_polish) fs.polish = true;
       if (fit_polish_every >= 0) fs.polish_every = fit_polish_every;
       if (fit_polish_patience > 0) fs.polish_patience = fit_polish_patience;
-      fs.de_objective = cider::fit::parse_precision(fit_de_objective, "--de-objective");
+      if (!fit_de_objective.empty()) fs.de_objective = cider::fit::parse_precision(fit_de_objective, "--de-objective");
       if (fit_peak_bound) fs.model.peak_bound = true;
       if (fit_min_samples > 0) fs.min_samples = fit_min_samples;
       if (fit_tile > 0) fs.tile_texels = fit_tile;
@@ -368,7 +368,7 @@ int main(int argc, char** argv) {
       po.progress = !run_quiet;
       po.plots = !run_no_plots;
       po.peak_bound = !run_no_peak_bound;
-      po.de_objective = cider::fit::parse_precision(run_de_objective, "--de-objective");
+      if (!run_de_objective.empty()) po.de_objective = cider::fit::parse_precision(run_de_objective, "--de-objective");
       po.fit_seed = uint64_t(run_seed);
       std::stringstream ms(run_methods);
       for (std::string m; std::getline(ms, m, ',');)

@@ -223,7 +223,8 @@ def atlas_maps(methods, base, outdir):
             i = min(res - 1, int(float(r["u"]) * res))
             j = min(res - 1, int(float(r["v"]) * res))
             img[j, i] = max(float(r["brdf_relative_observed"]), 1e-6)
-        loaded.append((m["name"], file_stem(m), img))
+        if np.isfinite(img).any():  # no truth to score (a plastic scene): no map
+            loaded.append((m["name"], file_stem(m), img))
     if not loaded:
         return []
     vals = np.concatenate([im[np.isfinite(im)] for _, _, im in loaded])

@@ -441,8 +441,9 @@ TEST(Budget, OutsideTheModelFamilyTheBudgetSaysItIsNotAvailable) {
   o.atlas = 8;
   o.budget = true;
   o.progress = false;
-  o.plots = false;
+  o.plots = true;  // the plots of a report without truth scores (no atlas error maps) must not fail
   const PipelineResult r = run_pipeline(o);
+  for (const auto& p : r.report["plots"]) EXPECT_TRUE(fs::exists(dir / "run" / p.get<std::string>())) << p;
   const json ev = json::parse(read_file((dir / "run" / "eval-lm" / "eval.json").string()));
   EXPECT_FALSE(ev["in_model_family"].get<bool>());
   ASSERT_TRUE(ev.contains("budget"));

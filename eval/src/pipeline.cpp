@@ -78,7 +78,7 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
   // LM stalls on the clamp (its Jacobian columns go flat there): the bound is for DE only.
   s.model.peak_bound = o.peak_bound && m.method != fit::Method::LM;
   if (o.min_samples > 0) s.min_samples = o.min_samples;
-  s.de_objective = o.de_objective;
+  if (o.de_objective) s.de_objective = *o.de_objective;
   if (o.max_generations > 0) s.jde.max_generations = o.max_generations;
   if (o.tile_texels > 0) s.tile_texels = o.tile_texels;
   s.seed = o.fit_seed;

@@ -78,6 +78,9 @@ FitSettings preset(const std::string& name, Method method) {
     s.lm.max_iterations = 2000;
     s.case_capacity = 40;
     s.case_inject = 20;
+    // No polish follows the paper's DE, so its selection keeps double precision: with float,
+    // noise-free fits end at the float objective's floor (BRDF error ~1e-5, docs/fitting.md).
+    s.de_objective = Precision::Double;
   } else if (name == "fast") {
     s.model.lobes = 2;
     s.model.project_diffuse = method != Method::LM;

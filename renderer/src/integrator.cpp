@@ -516,8 +516,9 @@ void Integrator::render_views(const PinholeCamera& cam, std::span<const Lamp> la
     for (size_t m = 0; m < n_refl; ++m) {
     const ReflectanceOverride* override = overrides_[m];
     PathShader shader(scene_, settings_, override, tracer, rays);
-    std::vector<Vertex>& hits = scratch.hits;
-    hits = hits_base;
+    // One reflectance shades the base hits in place; several shade copies.
+    std::vector<Vertex>& hits = n_refl == 1 ? hits_base : scratch.hits;
+    if (n_refl > 1) hits = hits_base;
     for (Vertex& v : hits) v.shade(override, needs_sampling);
     kernels::HitBatch batch;
     if (fast_direct) batch = make_batch(hits, scratch.soa);

@@ -17,6 +17,7 @@
 // work; a stage whose inputs changed is redone and so is everything after it. Interrupted
 // renders and fits resume where they stopped (their own resume logic).
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -51,7 +52,7 @@ struct PipelineOptions {
   uint64_t noise_seed = 7;
   int spp = 0;                        // > 0 overrides the rig's
   int min_samples = 0;                // > 0 overrides the fit presets' 20
-  fit::Precision de_objective = fit::Precision::Float;  // DE's selection (fit::FitSettings)
+  std::optional<fit::Precision> de_objective;  // DE's selection (fit::FitSettings); unset: the preset's
   int max_generations = 0;            // > 0 overrides the DE presets' budget
   bool peak_bound = true;             // plausible lobes (fit::ModelSpec::peak_bound)
   int tile_texels = 0;                // > 0 overrides the texels per fit tile (64)

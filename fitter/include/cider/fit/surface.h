@@ -57,7 +57,8 @@ struct FitSettings {
 
 // Presets by name (docs/fitting.md):
 //   paper-ceramic  jDE/CIDER: population 120, <= 2000 generations, stall 200, 2 lobes,
-//                  case base 40, inject 20; LM: <= 2000 iterations, 1 lobe
+//                  case base 40, inject 20, double objective (no polish); LM: <= 2000
+//                  iterations, 1 lobe
 //   paper-plastic  jDE/CIDER: population 70, <= 1000 generations, stall 200, 1 lobe;
 //                  LM: <= 2000 iterations, 1 lobe
 //   fast           ours: rho_d projected out (8-dim search for 2 lobes), population 60,
