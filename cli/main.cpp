@@ -106,9 +106,11 @@ int main(int argc, char** argv) {
   fit->add_option("--stall", fit_stall, "override the generations without improvement before stopping (0 = never)");
   fit->add_flag("--polish", fit_polish, "polish the best DE individual with LM");
   int fit_polish_every = -1;
-  fit->add_option("--polish-every", fit_polish_every, "LM-polish the DE's best every N generations, stop when that stops improving (0 = off; default: the preset's)");
+  fit->add_option("--polish-every", fit_polish_every, "LM-polish the DE's best every N generations, stop when that stops improving (0 = off; default: the preset's)")
+      ->check(CLI::Range(0, 100000));
   int fit_polish_patience = 0;
-  fit->add_option("--polish-patience", fit_polish_patience, "polishes in a row without improvement before stopping (default: the preset's)");
+  fit->add_option("--polish-patience", fit_polish_patience, "polishes in a row without improvement before stopping (default: the preset's)")
+      ->check(CLI::Range(1, 1000));
   std::string fit_de_objective;
   fit->add_option("--de-objective", fit_de_objective, "precision of the objective DE selects by: float or double (default: the preset's)")
       ->check(CLI::IsMember({"float", "double"}));
