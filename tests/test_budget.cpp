@@ -118,6 +118,22 @@ void expect_same_psnr(const json& a, const json& b, const char* what) {
   EXPECT_EQ(a["psnr_heldout_db"], b["psnr_heldout_db"]) << what;
 }
 
+// A blended BRDF against the weighted sum of the texels' own BRDFs (weights w, normalised) at
+// random direction pairs.
+void expect_weighted_sum(const Lafortune& b, const std::vector<TexelShading>& shading, const std::vector<double>& w,
+                         uint64_t seed, int trials) {
+  double total = 0;
+  for (double v : w) total += v;
+  std::mt19937_64 g(seed);
+  for (int trial = 0; trial < trials; ++trial) {
+    const Vec3 wi = test::random_hemisphere(g), wo = test::random_hemisphere(g);
+    Vec3 expect(0.0);
+    for (size_t k = 0; k < w.size(); ++k) expect += (w[k] / total) * shading[k].brdf.eval(wi, wo);
+    const Vec3 got = b.eval(wi, wo);
+    for (int c = 0; c < 3; ++c) EXPECT_NEAR(got[c], expect[c], 1e-12 * (1 + expect[c])) << "trial " << trial;
+  }
+}
+
 }  // namespace
 
 TEST(Budget, CoverageSplitsObservedWeakAndUnobservedLobes) {
@@ -373,16 +389,7 @@ TEST(TexelFilter, BilinearBlendIsTheWeightedSumOfTheTexelsBrdfValues) {
   const Vec3 p(0.003, 0, 0.007), up(0, 1, 0);  // on the plate, between the texel sites
   ASSERT_TRUE(map.blend(0, uv, p, up, b, rot, scene_frame));
   EXPECT_FALSE(scene_frame);
-  const double w[3] = {0.7 * 0.3, 0.3 * 0.3, 0.7 * 0.7};  // texels 0, 1, 2 (3 is invalid)
-  const double total = w[0] + w[1] + w[2];
-  std::mt19937_64 g(5);
-  for (int trial = 0; trial < 200; ++trial) {
-    const Vec3 wi = test::random_hemisphere(g), wo = test::random_hemisphere(g);
-    Vec3 expect(0.0);
-    for (int k = 0; k < 3; ++k) expect += (w[k] / total) * shading[size_t(k)].brdf.eval(wi, wo);
-    const Vec3 got = b.eval(wi, wo);
-    for (int c = 0; c < 3; ++c) EXPECT_NEAR(got[c], expect[c], 1e-12 * (1 + expect[c])) << trial;
-  }
+  expect_weighted_sum(b, shading, {0.7 * 0.3, 0.3 * 0.3, 0.7 * 0.7}, 5, 200);  // texels 0, 1, 2 (3 is invalid)
   // At a texel centre the blend is that texel, exactly; the nearest filter never blends.
   ASSERT_TRUE(map.blend(0, Vec2(0.25, 0.25), Vec3(0.0), up, b, rot, scene_frame));
   EXPECT_EQ(b.rho_d, shading[0].brdf.rho_d);
@@ -495,14 +502,7 @@ TEST(TexelFilter, PatchTexelsBlendTheirNeighboursWithinOneSpacing) {
     total += w[i] = (1 - d) * (1 - d);
   }
   EXPECT_GT(w[0] / total, 0.2);  // every texel takes part
-  std::mt19937_64 g(3);
-  for (int trial = 0; trial < 100; ++trial) {
-    const Vec3 wi = test::random_hemisphere(g), wo = test::random_hemisphere(g);
-    Vec3 expect(0.0);
-    for (int i = 0; i < 3; ++i) expect += (w[i] / total) * shading[size_t(i)].brdf.eval(wi, wo);
-    const Vec3 got = b.eval(wi, wo);
-    for (int q = 0; q < 3; ++q) EXPECT_NEAR(got[q], expect[q], 1e-12 * (1 + expect[q]));
-  }
+  expect_weighted_sum(b, shading, {w[0], w[1], w[2]}, 3, 100);
   // Out of reach of every texel: no blend (the nearest lookup takes over).
   EXPECT_FALSE(map.patch_blend(0, Vec3(0.1, 0, 0.1), up, b, rot, scene_frame));
 }

@@ -62,7 +62,8 @@ TexelData texel_with(size_t n, const Params& truth) {
 // polynomial evaluation): per lobe base 5, n ln base 1, exp + log 40, sum 1; residuals 12.
 double flops_per_sample(int lobes) { return 47.0 * lobes + 12.0; }
 
-// Seconds per element of `f` (which processes n elements) over L1-resident arrays.
+// Seconds per element of `f` (each call processes n elements), timed over repeated calls for
+// at least `seconds`.
 template <class F>
 double seconds_per_element(double seconds, size_t n, F&& f) {
   uint64_t calls = 0;
@@ -127,18 +128,10 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
         pack(m, p, x.data());
         double eps_double = 0;
         for (bool single : {false, true}) {
-          uint64_t evals = 0;
-          auto t0 = Clock::now();
-          double el = 0;
-          while (el < sec) {
-            for (int r = 0; r < 200; ++r) {
-              x[3] += 1e-12;  // defeat any caching of an unchanged point
-              sink = sink + (single ? obj.value_f32(x.data()) : obj.value(x.data()));
-            }
-            evals += 200;
-            el = seconds_since(t0);
-          }
-          const double eps = evals / el;
+          const double eps = 1.0 / seconds_per_element(sec, 1, [&] {
+            x[3] += 1e-12;  // defeat any caching of an unchanged point
+            sink = sink + (single ? obj.value_f32(x.data()) : obj.value(x.data()));
+          });
           if (!single) eps_double = eps;
           const double gf = eps * n * flops_per_sample(K) * 1e-9;
           const double fma = single ? fma32 : fma64;
@@ -321,17 +314,7 @@ void lm_iteration_parts(std::ostream& os, const std::vector<std::array<double, 6
   Eigen::MatrixXd J(M, D), H(D, D);
   Eigen::VectorXd rv(M), g(D);
   volatile double sink = 0;
-  auto time_us = [&](auto&& fn) {
-    uint64_t calls = 0;
-    auto t0 = Clock::now();
-    double el = 0;
-    while (el < seconds) {
-      for (int k = 0; k < 100; ++k) fn();
-      calls += 100;
-      el = seconds_since(t0);
-    }
-    return el / double(calls) * 1e6;
-  };
+  auto time_us = [&](auto&& fn) { return seconds_per_element(seconds, 1, fn) * 1e6; };
   char buf[200];
   os << "\nThe parts of an iteration (us per call):\n\n| part | us |\n|---|---|\n";
   auto row = [&](const char* name, double us) {

@@ -252,6 +252,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   const int m = 3 * int(t.size());
 
   std::vector<double> x_full(full.dim());
+  std::vector<double> desc(3);  // CIDER's case descriptor
   if (s.method == Method::LM) {
     out.run = opt::levenberg_marquardt(residuals, m, full_box, lm_initial_guess(t, full), s.lm);
     x_full = out.run.x;
@@ -259,15 +260,18 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
     Objective obj(t, s.model);
     opt::BoxBounds box;
     s.bounds.lower_upper(s.model, box.lo, box.hi);
-    std::vector<double> desc(3);
     t.mean_rgb(desc.data());
     std::vector<std::vector<double>> injected;
     if (s.method == Method::CIDER && base)
       for (const opt::Case* c : base->nearest(desc, size_t(s.case_inject))) injected.push_back(c->solution);
-    // A DE point in the full parameter vector (closed-form rho_d when projected).
-    auto to_full = [&](const double* x) {
+    // A DE point in the full parameter vector (closed-form rho_d when projected); `e`, if
+    // given, receives the point's objective (double).
+    auto to_full = [&](const double* x, double* e = nullptr) {
       Params p = unpack(s.model, x);
-      if (s.model.project_diffuse) obj.value(x, p.rho.data());
+      if (s.model.project_diffuse || e) {
+        const double v = obj.value(x, s.model.project_diffuse ? p.rho.data() : nullptr);
+        if (e) *e = v;
+      }
       std::vector<double> xf(full.dim());
       pack(full, p, xf.data());
       return xf;
@@ -296,33 +300,34 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
       out.run = opt::jde([&](const double* x) { return obj.value_f32(x); }, box, s.jde, seed, injected, nullptr, check);
     else
       out.run = opt::jde([&](const double* x) { return obj.value(x); }, box, s.jde, seed, injected, nullptr, check);
-    // The best individual's objective in double (what the run reports).
-    out.run.best = obj.value(out.run.x.data());
-    x_full = to_full(out.run.x.data());
+    // The best individual in the full layout, with its objective in double (what the run
+    // reports; DE selected by `de_objective`).
+    x_full = to_full(out.run.x.data(), &out.run.best);
+    const double e_de = full_obj.value(x_full.data());
     out.run.evaluations += polish_evals;
     // The final polish from the best point so far (a checkpoint's polish or DE's best).
     if (s.polish) {
-      const bool from_checkpoint = best_polish.best < full_obj.value(x_full.data());
+      const bool from_checkpoint = best_polish.best < e_de;
       opt::RunRecord pol = opt::levenberg_marquardt(residuals, m, full_box, from_checkpoint ? best_polish.x : x_full, s.lm);
       out.run.evaluations += pol.evaluations;
       if (pol.best < best_polish.best) best_polish = std::move(pol);
     }
-    if (best_polish.best < full_obj.value(x_full.data())) {
+    if (best_polish.best < e_de) {
       x_full = best_polish.x;
       out.run.stop_reason += " + lm polish (" + best_polish.stop_reason + ")";
     }
     if (s.polish || s.polish_every > 0)
       out.run.history.push_back({out.run.evaluations, std::min(best_polish.best, out.run.best)});
-    // The case base keeps the texel's final solution (polished, if that was better), in the
-    // search's layout.
-    if (s.method == Method::CIDER && base) {
-      std::vector<double> x(s.model.dim());
-      pack(s.model, unpack(full, x_full.data()), x.data());
-      base->store(desc, x, full_obj.value(x_full.data()));
-    }
   }
   out.params = unpack(full, x_full.data());
   out.objective = full_obj.value(x_full.data());
+  // CIDER's case base keeps the texel's final solution (polished, if that was better), in the
+  // search's layout.
+  if (s.method == Method::CIDER && base) {
+    std::vector<double> x(s.model.dim());
+    pack(s.model, out.params, x.data());
+    base->store(desc, x, out.objective);
+  }
   out.run.best = out.objective;
   out.rms = std::sqrt(out.objective / double(m));
   out.run.seconds = seconds_since(t0);
