@@ -28,6 +28,10 @@ endforeach()
 cider_test(test_calibrate)
 cider_test(test_eval cider_eval PkgConfig::OIIO)
 cider_test(test_budget cider_eval)
+# Faults through the real tool (full disk, damage, kills, --force): runs the cider binary.
+cider_test(test_reliability)
+target_compile_definitions(test_reliability PRIVATE CIDER_EXE="$<TARGET_FILE:cider>")
+add_dependencies(test_reliability cider)
 # The calibration's corner refinement is internal to cider_measure (OpenCV types).
 cider_test(test_grid_lines)
 target_include_directories(test_grid_lines SYSTEM PRIVATE ${PROJECT_SOURCE_DIR}/measure/src ${OPENCV_INCLUDE_DIR})

@@ -401,6 +401,49 @@ std::string fit_config_hash(const nlohmann::json& settings, uint64_t samples_has
   return hex16(hash_bytes(settings.dump(), samples_hash));
 }
 
+bool is_fit_file(const std::string& rel) {
+  if (rel == "fit.json" || rel == "texels.csv" || rel == "history.csv") return true;
+  // tiles/tile_NNNNNN.csv, .history
+  if (!rel.starts_with("tiles/tile_")) return false;
+  const size_t dot = rel.find('.', 11);
+  if (dot == std::string::npos || dot == 11) return false;
+  for (size_t i = 11; i < dot; ++i)
+    if (rel[i] < '0' || rel[i] > '9') return false;
+  const std::string ext = rel.substr(dot);
+  return ext == ".csv" || ext == ".history";
+}
+
+namespace {
+// A tile file ends with a line that makes it self-checking: "# cider tile I rows N hash H",
+// H the hash of the bytes before that line. A resumed fit redoes a tile whose seal is
+// missing or wrong (outside damage: a truncated or edited file).
+std::string seal_tile(size_t tile, size_t rows, const std::string& body) {
+  return body + "# cider tile " + std::to_string(tile) + " rows " + std::to_string(rows) + " hash " +
+         hex16(hash_bytes(body)) + "\n";
+}
+
+// The tile's rows, or "" with `problem` set.
+std::string unseal_tile(const fs::path& path, size_t tile, size_t rows, std::string& problem) {
+  std::string bytes;
+  try {
+    bytes = read_file(path.string());
+  } catch (const Error&) {
+    problem = "missing or unreadable";
+    return "";
+  }
+  const size_t last = bytes.size() >= 2 ? bytes.rfind('\n', bytes.size() - 2) : std::string::npos;
+  const size_t start = last == std::string::npos ? 0 : last + 1;
+  const std::string body = bytes.substr(0, start);
+  const std::string expect = seal_tile(tile, rows, body).substr(start);
+  if (bytes.compare(start, std::string::npos, expect) != 0) {
+    problem = bytes.find("# cider tile", start) == start ? "its seal does not match its rows (damaged)"
+                                                           : "it has no seal (truncated or damaged)";
+    return "";
+  }
+  return body;
+}
+}  // namespace
+
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
   s.validate("fit settings");
@@ -420,8 +463,9 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
     if (!o.resume && !o.force)
       throw Error(manifest.string(), "already holds a fit; pass --resume to continue it or --force to replace it");
     if (!same && !o.force)
-      throw Error(manifest.string(), "holds a fit of other samples or settings; use --force to replace it");
-    if (!same || !o.resume) fs::remove_all(out);  // --force: start over
+      throw Error(manifest.string(), old.is_discarded() ? "is not readable JSON; use --force to replace the fit"
+                                                        : "holds a fit of other samples or settings; use --force to replace it");
+    if (!same || !o.resume) remove_owned_files(out, is_fit_file, "a fit");  // --force: start over
   }
   fs::create_directories(out / "tiles");
   json m = {{"format", "cider-fit"}, {"format_version", 1}, {"samples", samples_path}, {"config_hash", hex},
@@ -437,10 +481,27 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   };
   SurfaceFitSummary sum;
   sum.texels = texels.size();
+  auto tile_rows = [&](size_t tile) { return std::min(T, texels.size() - tile * T); };
+  auto history_path = [&](size_t tile) { return fs::path(tile_path(tile)).replace_extension(".history"); };
   std::vector<size_t> todo;
   for (size_t t = 0; t < tiles; ++t) {
-    if (fs::exists(tile_path(t))) ++sum.tiles_done_before;
-    else todo.push_back(t);
+    if (!fs::exists(tile_path(t)) && !fs::exists(history_path(t))) {
+      todo.push_back(t);
+      continue;
+    }
+    std::string problem;
+    if (unseal_tile(tile_path(t), t, tile_rows(t), problem).empty() && problem.empty()) problem = "empty";
+    std::string history_problem;
+    unseal_tile(history_path(t), t, tile_rows(t), history_problem);
+    if (problem.empty() && history_problem.empty()) {
+      ++sum.tiles_done_before;
+      continue;
+    }
+    const std::string why = !problem.empty() ? tile_path(t).filename().string() + ": " + problem
+                                             : history_path(t).filename().string() + ": " + history_problem;
+    std::fprintf(stderr, "fit: tile %zu is fitted again: %s\n", t, why.c_str());
+    sum.tiles_redone.push_back({t, why});
+    todo.push_back(t);
   }
   bool show = o.progress && isatty(fileno(stderr));
   std::mutex mu;
@@ -450,7 +511,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   tbb::parallel_for(size_t(0), todo.size(), [&](size_t k) {
     size_t tile = todo[k];
     std::string rows, history;
-    for (const TexelFit& f : fit_tile(texels, tile, s)) {
+    const std::vector<TexelFit> fits = fit_tile(texels, tile, s);
+    for (const TexelFit& f : fits) {
       rows += csv_row(f, s.model) + "\n";
       for (const auto& [ev, best] : f.run.history) {
         char line[96];
@@ -461,10 +523,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
       if (f.status == TexelStatus::Ok) ++fitted;
       else ++too_few;
     }
-    fs::path p = tile_path(tile), ph = p;
-    ph.replace_extension(".history");
-    write_file_atomic(ph.string(), history);
-    write_file_atomic(p.string(), rows);  // a tile is either complete or absent (rows last)
+    write_file_atomic(history_path(tile).string(), seal_tile(tile, fits.size(), history));
+    write_file_atomic(tile_path(tile).string(), seal_tile(tile, fits.size(), rows));
     std::lock_guard<std::mutex> lock(mu);
     ++done;
     if (show) {
@@ -478,19 +538,25 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   // Merge in texel order.
   std::string csv = csv_header(s.model) + "\n", history = "texel_id,evaluations,best_objective\n";
   for (size_t t = 0; t < tiles; ++t) {
-    fs::path p = tile_path(t), ph = p;
-    ph.replace_extension(".history");
-    csv += read_file(p.string());
-    if (fs::exists(ph)) history += read_file(ph.string());
+    std::string problem;
+    csv += unseal_tile(tile_path(t), t, tile_rows(t), problem);
+    history += unseal_tile(history_path(t), t, tile_rows(t), problem);
+    if (!problem.empty())  // damaged while this run was merging: nothing to trust, say so
+      throw Error(tile_path(t).string(), problem + "; run the fit again with --resume");
   }
-  write_file_atomic((out / "texels.csv").string(), csv);
-  write_file_atomic((out / "history.csv").string(), history);
+  FileLedger files;
+  files.add("texels.csv", write_file_atomic((out / "texels.csv").string(), csv));
+  files.add("history.csv", write_file_atomic((out / "history.csv").string(), history));
+  m["files"] = files.to_json();
   sum.fitted = fitted;
   sum.too_few = too_few;
   sum.evaluations = evals;
   sum.seconds = seconds_since(t0);
   m["status"] = "complete";
   m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
+  json redone = json::array();
+  for (const auto& [t, why] : sum.tiles_redone) redone.push_back({{"tile", t}, {"why", why}});
+  m["tiles_fitted_again"] = redone;
   m["this_run"] = {{"texels_fitted", sum.fitted}, {"too_few_samples", sum.too_few}, {"evaluations", sum.evaluations}};
   write_manifest();
   return sum;
@@ -522,6 +588,10 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     throw Error(manifest.string(), std::string("settings.model: ") + e.what());
   }
   if (out.model.lobes < 1 || out.model.lobes > kMaxLobes) throw Error(manifest.string(), "settings.model.lobes out of range");
+  if (out.info.contains("files")) {  // fits written before files were recorded have none
+    const std::string problem = FileLedger::from_json(out.info["files"], manifest.string()).problem(dir, {"texels.csv"});
+    if (!problem.empty()) throw Error(csv_path.string(), problem.substr(problem.find(": ") + 2) + "; run the fit again with --resume");
+  }
   std::ifstream in(csv_path);
   if (!in) throw Error(csv_path.string(), "cannot open");
   std::string line;

@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cstring>
 #include <numbers>
+#include <regex>
 #include <cstdio>
 #include <ctime>
 #include <filesystem>
@@ -24,7 +25,9 @@ using nlohmann::json;
 
 namespace {
 
-constexpr int kFormatVersion = 1;
+// 2: the manifest records every finished file ("files": size and hash). Version 1 captures
+// are still read; resuming one renders its views again (nothing is recorded to check).
+constexpr int kFormatVersion = 2;
 
 void write_json_atomic(const std::string& path, const json& j) { write_file_atomic(path, j.dump(2) + "\n"); }
 
@@ -45,16 +48,18 @@ std::vector<std::string> scene_uris(const std::string& scene_path) {
   return uris;
 }
 
-// Copies the glTF and the files it references (buffers, images) into dir; returns the
-// copied glTF's file name. The copy makes the capture self-contained ground truth.
-std::string copy_scene(const std::string& scene_path, const fs::path& dir) {
+// Copies the glTF and the files it references (buffers, images) into dir (checked writes,
+// recorded in the ledger under `prefix`); returns the copied glTF's file name. The copy makes
+// the capture self-contained ground truth.
+std::string copy_scene(const std::string& scene_path, const fs::path& dir, const std::string& prefix, FileLedger& ledger) {
   fs::create_directories(dir);
   fs::path src(scene_path);
-  fs::copy_file(src, dir / src.filename(), fs::copy_options::overwrite_existing);
-  for (const std::string& uri : scene_uris(scene_path)) {
-    fs::create_directories((dir / uri).parent_path());
-    fs::copy_file(src.parent_path() / uri, dir / uri, fs::copy_options::overwrite_existing);
-  }
+  auto copy = [&](const fs::path& from, const std::string& name) {
+    fs::create_directories((dir / name).parent_path());
+    ledger.add(prefix + name, write_file_atomic((dir / name).string(), read_file(from.string())));
+  };
+  copy(src, src.filename().string());
+  for (const std::string& uri : scene_uris(scene_path)) copy(src.parent_path() / uri, uri);
   return src.filename().string();
 }
 
@@ -167,7 +172,7 @@ std::unique_ptr<Scene> chart_scene(const Rig& rig, int camera) {
 }
 
 // The LDR calibration session: every camera photographs the colour chart (brackets).
-json render_chart(const Rig& rig, const fs::path& out) {
+json render_chart(const Rig& rig, const fs::path& out, FileLedger& ledger) {
   fs::create_directories(out / "calibration");
   fs::create_directories(out / "ldr");
   RenderSettings rs = rig.render;
@@ -182,15 +187,19 @@ json render_chart(const Rig& rig, const fs::path& out) {
     const std::string name = "calibration/chart_c" + std::string(c < 10 ? "0" : "") + std::to_string(c) + ".exr";
     json brackets = json::array();
     for (size_t k = 0; k < rig.ldr.exposures.size(); ++k) brackets.push_back(bracket_name(name, int(k)));
-    if (!fs::exists(out / brackets.back().get<std::string>())) {
+    std::vector<std::string> names{name};
+    for (const json& b : brackets) names.push_back(b.get<std::string>());
+    if (!ledger.problem(out, names).empty()) {
       auto scene = chart_scene(rig, c);
       Integrator integ(*scene, rs);
       ViewResult r = integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 200000 + uint64_t(c));
       const Image& img = r.images[0];
-      write_exr((out / name).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, false, rig.exr_compression);
+      ledger.add(name, write_exr((out / name).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, false,
+                                 rig.exr_compression));
       for (size_t k = 0; k < rig.ldr.exposures.size(); ++k)
-        write_png_codes((out / brackets[k].get<std::string>()).string(), img.width, img.height,
-                        rig.ldr.expose(img.rgb, c, int(k), 900000 + uint64_t(c)), rig.ldr.bits);
+        ledger.add(brackets[k].get<std::string>(),
+                   write_png_codes((out / brackets[k].get<std::string>()).string(), img.width, img.height,
+                                   rig.ldr.expose(img.rgb, c, int(k), 900000 + uint64_t(c)), rig.ldr.bits));
     }
     json patches = json::array();
     const std::vector<ChartPatch> ps = chart_patches(rig, c);
@@ -212,11 +221,11 @@ json render_chart(const Rig& rig, const fs::path& out) {
 // sees are lit), at the rig's calibration_target.spp (64 by default: the corner error halves from 16;
 // docs/calibration.md) so that corners are clean, through the rig's sensor noise when it is
 // on. Returns the manifest section; skips images that exist (resume).
-json render_calibration(const Rig& rig, const fs::path& out, bool show) {
+json render_calibration(const Rig& rig, const fs::path& out, bool show, FileLedger& ledger) {
   const std::string cube_path = rig.calibration_scene_path();
   std::unique_ptr<Scene> cube = Scene::load_gltf(cube_path);
   fs::create_directories(out / "calibration");
-  std::string copied = copy_scene(cube_path, out / "calibration" / "scene");
+  std::string copied = copy_scene(cube_path, out / "calibration" / "scene", "calibration/scene/", ledger);
   RenderSettings rs = rig.render;
   rs.spp = rig.calibration_spp;
   rs.max_depth = 1;
@@ -232,18 +241,20 @@ json render_calibration(const Rig& rig, const fs::path& out, bool show) {
       json brackets = json::array();
       if (rig.ldr.enabled)
         for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) brackets.push_back(bracket_name(name, int(e)));
-      bool done = fs::exists(out / name);
-      for (const json& b : brackets) done = done && fs::exists(out / b.get<std::string>());  // older captures: none
-      if (!done) {
+      std::vector<std::string> names{name};
+      for (const json& b : brackets) names.push_back(b.get<std::string>());
+      if (!ledger.problem(out, names).empty()) {
         ViewResult r = integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 100000 + a * n_cams + c);
         Image& img = r.images[0];
         // The rig's sensor sees the calibration session too (its own noise streams), and an
         // LDR camera records it as brackets, from which the calibration must work.
         rig.sensor.apply(img.rgb, (uint64_t(1) << 40) + a * n_cams + c);
-        for (size_t e = 0; e < brackets.size(); ++e)  // brackets first: the EXR marks the image done
-          write_png_codes((out / brackets[e].get<std::string>()).string(), img.width, img.height,
-                          rig.ldr.expose(img.rgb, c, int(e), (uint64_t(1) << 41) + a * n_cams + c), rig.ldr.bits);
-        write_exr((out / name).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, false, rig.exr_compression);
+        for (size_t e = 0; e < brackets.size(); ++e)
+          ledger.add(brackets[e].get<std::string>(),
+                     write_png_codes((out / brackets[e].get<std::string>()).string(), img.width, img.height,
+                                     rig.ldr.expose(img.rgb, c, int(e), (uint64_t(1) << 41) + a * n_cams + c), rig.ldr.bits));
+        ledger.add(name, write_exr((out / name).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, false,
+                                   rig.exr_compression));
       }
       json entry = {{"turntable", a}, {"camera", c}, {"turntable_angle_deg", angle * 180 / std::numbers::pi},
                     {"image", name}, {"lamp_position_world_m", vec3_json(lamp.position)},
@@ -296,9 +307,21 @@ nlohmann::json load_manifest(const std::string& capture_dir) {
   }
   if (!m.is_object() || m.value("format", "") != "cider-capture")
     throw Error(path, "field \"format\" is not \"cider-capture\"");
-  if (m.value("format_version", 0) != kFormatVersion)
-    throw Error(path, "unsupported format_version (expected " + std::to_string(kFormatVersion) + ")");
+  const int version = m.value("format_version", 0);
+  if (version != 1 && version != kFormatVersion)
+    throw Error(path, "unsupported format_version " + std::to_string(version) + " (this cider reads 1 and " +
+                          std::to_string(kFormatVersion) + ")");
   return m;
+}
+
+bool is_capture_file(const std::string& rel) {
+  static const std::regex kNames(
+      "manifest\\.json|(images|hdr)/t\\d+_c\\d+_a\\d+_l\\d+\\.exr|ldr/t\\d+_c\\d+_a\\d+_l\\d+_e\\d+\\.png|"
+      "truth/view_\\d+\\.exr|scene/.+|calibration/scene/.+|calibration/(t\\d+_c\\d+|chart_c\\d+)(_e\\d+\\.png|\\.exr)|"
+      "calibration/hdr/(t\\d+_c\\d+|chart_c\\d+)\\.exr|calibration/(cameras_estimated|sensor_calibration)\\.json");
+  // Temporaries of earlier versions were NAME.partial.
+  const std::string name = rel.ends_with(".partial") ? rel.substr(0, rel.size() - 8) : rel;
+  return std::regex_match(name, kNames);
 }
 
 std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
@@ -333,6 +356,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   json rig_json = rig.to_json();
   const std::string hash_hex = capture_config_hash(scene_path, rig);
 
+  FileLedger ledger;  // the finished files, kept from an earlier run of the same capture
   if (fs::exists(manifest_path)) {
     json old = load_manifest(out.string());
     bool same = old.value("config_hash", "") == hash_hex;
@@ -341,11 +365,12 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     if (!opt.force && !same)
       throw Error(manifest_path.string(), "holds a capture of a different scene or rig (config_hash " +
                                               old.value("config_hash", "?") + " vs " + hash_hex + "); use --force to replace it");
-    if (opt.force && !same) fs::remove_all(out);
+    if (same && old.contains("files")) ledger = FileLedger::from_json(old["files"], manifest_path.string());
+    if (opt.force && !same) remove_owned_files(out, is_capture_file, "a capture");
   }
   fs::create_directories(out / "images");
   fs::create_directories(out / "truth");
-  std::string scene_file = copy_scene(scene_path, out / "scene");
+  std::string scene_file = copy_scene(scene_path, out / "scene", "scene/", ledger);
 
   // Static manifest parts.
   json manifest;
@@ -354,6 +379,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   manifest["software"] = {{"name", "cider"}, {"version", CIDER_VERSION}};
   manifest["config_hash"] = hash_hex;
   manifest["status"] = "incomplete";
+  manifest["files"] = json::object();
   manifest["conventions"] = conventions();
   json surfaces = json::array();
   for (size_t i = 0; i < scene->meshes().size(); ++i) {
@@ -419,7 +445,11 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     manifest["ldr"]["note"] = "images/ hold the true linear radiance; ldr/ what the cameras recorded (PNG codes, "
                               "12-bit codes stored as 16-bit values 0..4095); the calibration stage merges them into hdr/";
   }
-  write_json_atomic(manifest_path.string(), manifest);
+  auto write_manifest = [&] {
+    manifest["files"] = ledger.to_json();
+    write_json_atomic(manifest_path.string(), manifest);
+  };
+  write_manifest();
 
   std::vector<int> todo;
   if (opt.only_views.empty()) {
@@ -436,15 +466,33 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   json per_view_times = json::array();
   int images_total = int(todo.size()) * per_view, images_done = 0;
   ViewResult res;  // reused across views
+  const int n_lamps = int(rig.lamp_elevations.size());
+  auto view_files = [&](int v) {
+    std::vector<std::string> names{view_truth_name(v)};
+    for (int k = 0; k < per_view; ++k) {
+      const std::string image = capture_image_name({v / n_cams, v % n_cams, k / n_lamps, k % n_lamps});
+      if (rig.ldr.enabled)
+        for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) names.push_back(bracket_name(image, int(e)));
+      names.push_back(image);
+    }
+    return names;
+  };
   for (size_t vi = 0; vi < todo.size(); ++vi) {
     int v = todo[vi], t = v / n_cams, c = v % n_cams;
-    bool complete = fs::exists(out / view_truth_name(v));
-    for (int k = 0; k < per_view && complete; ++k)
-      complete = fs::exists(out / capture_image_name({t, c, k / int(rig.lamp_elevations.size()), k % int(rig.lamp_elevations.size())}));
-    if (complete) {
+    const std::vector<std::string> names = view_files(v);
+    const std::string problem = ledger.problem(out, names);
+    if (problem.empty()) {
       ++sum.views_skipped;
       images_done += per_view;
       continue;
+    }
+    // A view that was never started says nothing; one with a damaged or unrecorded file says
+    // which (a finished view is redone whole: its files share one render).
+    bool started = false;
+    for (const std::string& n : names) started = started || fs::exists(out / n);
+    if (started) {
+      std::fprintf(stderr, "render: view %d is rendered again: %s\n", v, problem.c_str());
+      sum.views_redone.push_back({v, problem});
     }
     auto t0 = std::chrono::steady_clock::now();
     std::vector<Lamp> lamps = rig.lamps(t);
@@ -472,21 +520,25 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
       o[5] = g.normal[3 * p]; o[6] = g.normal[3 * p + 1]; o[7] = g.normal[3 * p + 2];
       o[8] = g.mask[p]; o[9] = g.surface_id[p]; o[10] = g.prim_id[p]; o[11] = g.uv[2 * p]; o[12] = g.uv[2 * p + 1];
     }
-    write_exr((out / view_truth_name(v)).string(), g.width, g.height,
-              {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"},
-              layers, false, rig.exr_compression);
+    ledger.add(view_truth_name(v),
+               write_exr((out / view_truth_name(v)).string(), g.width, g.height,
+                         {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"},
+                         layers, false, rig.exr_compression));
     // Noise and EXR compression are per image and independent: run them in parallel.
     tbb::parallel_for(0, per_view, [&](int k) {
       CaptureId id{t, c, k / int(rig.lamp_elevations.size()), k % int(rig.lamp_elevations.size())};
       Image& img = res.images[k];
       rig.sensor.apply(img.rgb, uint64_t(v) * per_view + k);
-      // Brackets first: the linear image, written last, marks the capture done.
       if (rig.ldr.enabled)
-        for (size_t e = 0; e < rig.ldr.exposures.size(); ++e)
-          write_png_codes((out / bracket_name(capture_image_name(id), int(e))).string(), img.width, img.height,
-                          rig.ldr.expose(img.rgb, c, int(e), uint64_t(v) * per_view + k), rig.ldr.bits);
-      write_exr((out / capture_image_name(id)).string(), img.width, img.height, {"R", "G", "B"}, img.rgb, rig.half_float, rig.exr_compression);
+        for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) {
+          const std::string name = bracket_name(capture_image_name(id), int(e));
+          ledger.add(name, write_png_codes((out / name).string(), img.width, img.height,
+                                           rig.ldr.expose(img.rgb, c, int(e), uint64_t(v) * per_view + k), rig.ldr.bits));
+        }
+      ledger.add(capture_image_name(id), write_exr((out / capture_image_name(id)).string(), img.width, img.height,
+                                                   {"R", "G", "B"}, img.rgb, rig.half_float, rig.exr_compression));
     });
+    write_manifest();  // the view counts as finished once its records are on disk
     double write_s = seconds_since(t1);
     sum.seconds_render += render_s;
     sum.seconds_write += write_s;
@@ -497,10 +549,10 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     per_view_times.push_back({{"view", v}, {"render_s", render_s}, {"write_s", write_s}});
   }
   if (show) std::fprintf(stderr, "\n");
-  if (rig.ldr.enabled) manifest["chart"] = render_chart(rig, out);
+  if (rig.ldr.enabled) manifest["chart"] = render_chart(rig, out, ledger);
   if (opt.calibration && !rig.calibration_scene.empty()) {
     auto tc = std::chrono::steady_clock::now();
-    manifest["calibration"] = render_calibration(rig, out, show);
+    manifest["calibration"] = render_calibration(rig, out, show, ledger);
     for (double a : rig.calibration_turntable_angles)
       manifest["calibration"]["turntable_angles_deg"].push_back(a * 180 / std::numbers::pi);
     manifest["calibration"]["render_s"] = seconds_since(tc);
@@ -508,9 +560,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
 
   bool all_done = true;
   for (int v = 0; v < n_views && all_done; ++v)
-    for (int k = 0; k < per_view && all_done; ++k)
-      all_done = fs::exists(out / capture_image_name({v / n_cams, v % n_cams, k / int(rig.lamp_elevations.size()),
-                                                      k % int(rig.lamp_elevations.size())}));
+    for (const std::string& n : view_files(v)) all_done = all_done && ledger.has(n);
   sum.seconds_total = seconds_since(t_start);
   manifest["status"] = all_done ? "complete" : "incomplete";
   std::time_t now = std::time(nullptr);
@@ -520,9 +570,12 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
                            {"render", sum.seconds_render}, {"write", sum.seconds_write},
                            {"total", sum.seconds_total},  {"views_rendered", sum.views_rendered},
                            {"views_skipped_as_done", sum.views_skipped}, {"per_view", per_view_times}};
+  json redone = json::array();
+  for (const auto& [v, why] : sum.views_redone) redone.push_back({{"view", v}, {"why", why}});
+  manifest["timings_s"]["views_rendered_again"] = redone;
   manifest["rays"] = {{"camera", sum.rays.camera}, {"shadow", sum.rays.shadow}, {"bounce", sum.rays.bounce},
                       {"ground_truth", sum.rays.ground_truth}, {"camera_saved_by_sharing", sum.rays.camera_saved}};
-  write_json_atomic(manifest_path.string(), manifest);
+  write_manifest();
   return sum;
 }
 

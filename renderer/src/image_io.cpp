@@ -4,10 +4,13 @@
 #include <OpenEXR/ImfFrameBuffer.h>
 #include <OpenEXR/ImfHeader.h>
 #include <OpenEXR/ImfOutputFile.h>
+#include <OpenEXR/ImfStdIO.h>
+#include <OpenImageIO/filesystem.h>
 #include <OpenImageIO/imageio.h>
 #include <half.h>
 
 #include <filesystem>
+#include <sstream>
 
 #include "cider/error.h"
 
@@ -20,10 +23,6 @@ int ExrImage::channel(const std::string& name) const {
 }
 
 namespace {
-// X.exr -> X.partial.exr (the extension kept, so that the writer picks the same format).
-std::filesystem::path partial_path(const std::filesystem::path& p) {
-  return p.parent_path() / (p.stem().string() + ".partial" + p.extension().string());
-}
 void move_into_place(const std::filesystem::path& tmp, const std::string& path) {
   std::error_code ec;
   std::filesystem::rename(tmp, path, ec);
@@ -49,11 +48,10 @@ const char* to_string(ExrCompression c) {
   return "?";
 }
 
-void write_exr(const std::string& path, int width, int height, const std::vector<std::string>& channels,
-               const std::vector<float>& pixels, bool half, ExrCompression compression) {
+FileRecord write_exr(const std::string& path, int width, int height, const std::vector<std::string>& channels,
+                     const std::vector<float>& pixels, bool half, ExrCompression compression) {
   const size_t nc = channels.size();
   if (pixels.size() != size_t(width) * height * nc) throw Error(path, "pixel buffer size does not match the image size");
-  std::filesystem::path tmp = partial_path(path);
   try {
     Imf::Header header(width, height);
     header.compression() = compression == ExrCompression::None  ? Imf::NO_COMPRESSION
@@ -64,19 +62,24 @@ void write_exr(const std::string& path, int width, int height, const std::vector
     for (const std::string& c : channels) header.channels().insert(c, Imf::Channel(type));
     std::vector<::half> halves;
     if (half) halves.assign(pixels.begin(), pixels.end());
-    Imf::OutputFile file(tmp.string().c_str(), header);
-    Imf::FrameBuffer fb;
-    for (size_t c = 0; c < nc; ++c) {
-      char* base = half ? reinterpret_cast<char*>(halves.data() + c) : reinterpret_cast<char*>(const_cast<float*>(pixels.data() + c));
-      size_t elem = half ? sizeof(::half) : sizeof(float);
-      fb.insert(channels[c], Imf::Slice(type, base, elem * nc, elem * nc * width));
-    }
-    file.setFrameBuffer(fb);
-    file.writePixels(height);
+    Imf::StdOSStream stream;
+    {
+      Imf::OutputFile file(stream, header);
+      Imf::FrameBuffer fb;
+      for (size_t c = 0; c < nc; ++c) {
+        char* base = half ? reinterpret_cast<char*>(halves.data() + c) : reinterpret_cast<char*>(const_cast<float*>(pixels.data() + c));
+        size_t elem = half ? sizeof(::half) : sizeof(float);
+        fb.insert(channels[c], Imf::Slice(type, base, elem * nc, elem * nc * width));
+      }
+      file.setFrameBuffer(fb);
+      file.writePixels(height);
+    }  // the destructor writes the line-offset table
+    return write_file_atomic(path, stream.str());
+  } catch (const Error&) {
+    throw;
   } catch (const std::exception& e) {
     throw Error(path, std::string("cannot write EXR: ") + e.what());
   }
-  move_into_place(tmp, path);
 }
 
 void write_exr_oiio(const std::string& path, int width, int height, const std::vector<std::string>& channels,
@@ -116,15 +119,16 @@ ExrImage read_exr(const std::string& path) {
   return img;
 }
 
-void write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits) {
+FileRecord write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits) {
   if (codes.size() != size_t(width) * height * 3) throw Error(path, "code buffer size does not match the image size");
-  const std::filesystem::path tmp = partial_path(path);
-  auto out = OIIO::ImageOutput::create(tmp.string());
+  std::vector<unsigned char> encoded;
+  OIIO::Filesystem::IOVecOutput proxy(encoded);
+  auto out = OIIO::ImageOutput::create(path, &proxy);
   if (!out) throw Error(path, "cannot create a PNG writer: " + OIIO::geterror());
   const bool eight = bits <= 8;
   OIIO::ImageSpec spec(width, height, 3, eight ? OIIO::TypeDesc::UINT8 : OIIO::TypeDesc::UINT16);
   spec.attribute("png:compressionLevel", 1);  // brackets are many: fast zlib, still lossless
-  if (!out->open(tmp.string(), spec)) throw Error(path, "cannot open for writing: " + out->geterror());
+  if (!out->open(path, spec)) throw Error(path, "cannot encode PNG: " + out->geterror());
   bool ok;
   if (eight) {
     std::vector<uint8_t> b(codes.begin(), codes.end());
@@ -132,8 +136,8 @@ void write_png_codes(const std::string& path, int width, int height, const std::
   } else {
     ok = out->write_image(OIIO::TypeDesc::UINT16, codes.data());
   }
-  if (!ok || !out->close()) throw Error(path, "write failed: " + out->geterror());
-  move_into_place(tmp, path);
+  if (!ok || !out->close()) throw Error(path, "PNG encoding failed: " + out->geterror());
+  return write_file_atomic(path, std::string_view(reinterpret_cast<const char*>(encoded.data()), encoded.size()));
 }
 
 std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height) {

@@ -1,43 +1,89 @@
 #pragma once
-// The file and timing helpers every stage uses. Outputs are written atomically (a
-// temporary next to the file, renamed over it), so an interrupted run never leaves a
-// half-written file that a resumed run would take for finished work.
+// The file and timing helpers every stage uses (docs/reliability.md).
+//
+// Outputs are written atomically and checked: the bytes go to a temporary next to the file
+// through checked POSIX calls (every write, fsync and close), and only then is it renamed
+// over the final name, so a full disk or a kill never leaves a damaged file under a finished
+// name. Every finished file has a FileRecord (size and content hash) that the stage keeps in
+// its manifest, and a resumed run checks the record instead of trusting that a file exists.
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
-#include <sstream>
+#include <functional>
+#include <map>
+#include <mutex>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include "cider/error.h"
 
 namespace cider {
 
 // The whole file; throws cider::Error naming it when it cannot be read.
-inline std::string read_file(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw Error(path, "cannot read file");
-  std::ostringstream s;
-  s << f.rdbuf();
-  if (f.bad()) throw Error(path, "read failed");
-  return s.str();
-}
+std::string read_file(const std::string& path);
 
-// Writes `bytes` to path + ".partial" and renames it over `path`; throws cider::Error
-// naming the file when it cannot be written (e.g. a full disk).
-inline void write_file_atomic(const std::string& path, std::string_view bytes) {
-  const std::string tmp = path + ".partial";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw Error(path, "cannot write");
-    f.write(bytes.data(), std::streamsize(bytes.size()));
-    f.close();
-    if (!f) throw Error(path, "write failed (disk full?)");
+// What a finished file must still be: its size and the 64-bit hash of its bytes.
+struct FileRecord {
+  uint64_t bytes = 0;
+  uint64_t hash = 0;
+  bool operator==(const FileRecord&) const = default;
+  nlohmann::json to_json() const;  // {"bytes": N, "hash": "16 hex digits"}
+  // Throws cider::Error(source, ...) when `j` is not such an object.
+  static FileRecord from_json(const nlohmann::json& j, const std::string& source);
+};
+FileRecord record_of(std::string_view bytes);
+
+// Writes `bytes` to a temporary beside `path` and renames it over `path`; throws
+// cider::Error naming the file when any write, the flush to disk or the close fails (the
+// temporary is removed then). Returns the finished file's record.
+FileRecord write_file_atomic(const std::string& path, std::string_view bytes);
+
+// Why the file at `path` is not the one recorded ("" when it is): missing, another size,
+// or other content.
+std::string file_problem(const std::string& path, const FileRecord& recorded);
+
+// The records of a stage's finished files by name relative to its folder, kept in the
+// stage's manifest ("files"). Thread-safe: the writers of a view or a tile add in parallel.
+class FileLedger {
+ public:
+  FileLedger() = default;
+  FileLedger(const FileLedger& o) : records_(o.snapshot()) {}
+  FileLedger& operator=(const FileLedger& o) {
+    auto r = o.snapshot();
+    std::lock_guard<std::mutex> g(mutex_);
+    records_ = std::move(r);
+    return *this;
   }
-  std::filesystem::rename(tmp, path);
-}
+  // Throws cider::Error(source, ...) on a malformed "files" object.
+  static FileLedger from_json(const nlohmann::json& files, const std::string& source);
+  nlohmann::json to_json() const;
+  void add(const std::string& name, const FileRecord& record);
+  void erase(const std::string& name);
+  bool has(const std::string& name) const;
+  // "" when every name is recorded and on disk as recorded, else what is wrong with the first
+  // one that is not ("images/x.exr: missing", "... 100 bytes where 120 were written").
+  std::string problem(const std::filesystem::path& dir, const std::vector<std::string>& names) const;
+
+ private:
+  std::map<std::string, FileRecord> snapshot() const;
+  mutable std::mutex mutex_;
+  std::map<std::string, FileRecord> records_;
+};
+
+// The temporary write_file_atomic uses for `path` (also for the images, whose writers pick
+// the format by extension: X.exr -> X.partial.exr).
+std::filesystem::path partial_path(const std::filesystem::path& path);
+
+// A stage that starts over (--force, or its inputs changed) deletes only the files it wrote:
+// `owned` says whether a path relative to `dir` is one of the stage's names (a temporary of
+// an owned name counts as owned). When `dir` holds anything else, nothing is deleted and
+// cider::Error lists what is there (the first ten). Empty folders left behind are removed;
+// `dir` itself stays.
+void remove_owned_files(const std::filesystem::path& dir, const std::function<bool(const std::string&)>& owned,
+                        const std::string& what);
 
 // A 64-bit hash as the 16 hex digits the manifests record (config_hash).
 inline std::string hex16(uint64_t h) {

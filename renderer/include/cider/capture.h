@@ -1,7 +1,8 @@
 #pragma once
 // Renders every capture of a rig into a capture folder (docs/capture-format.md): the
-// contract with every later stage. Work is committed view by view (each image is written
-// atomically), so an interrupted run resumes where it stopped and loses no finished view.
+// contract with every later stage. Work is committed view by view: each image is written
+// atomically and recorded (size, hash) in the manifest, so an interrupted run resumes where it
+// stopped, and a resumed run checks the records and renders a damaged view again.
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -22,6 +23,8 @@ struct CaptureOptions {
 
 struct CaptureSummary {
   int views_rendered = 0, views_skipped = 0, images_written = 0;
+  // Views that had files but were rendered again, and why (a damaged or unrecorded file).
+  std::vector<std::pair<int, std::string>> views_redone;
   double seconds_load = 0, seconds_render = 0, seconds_write = 0, seconds_total = 0;
   RayCounts rays;
   std::string manifest_path;
@@ -52,6 +55,10 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
 // and image it references, the same for the rig's calibration cube, and the rig as used.
 // Throws cider::Error naming a missing file.
 std::string capture_config_hash(const std::string& scene_path, const Rig& rig);
+
+// Whether a path relative to a capture folder is one of the names cider writes there (render,
+// calibrate): the only files `render --force` deletes.
+bool is_capture_file(const std::string& relative_path);
 
 // Reads and checks a manifest (format, version); throws cider::Error naming the file.
 nlohmann::json load_manifest(const std::string& capture_dir);

@@ -1,10 +1,13 @@
 #pragma once
-// OpenEXR reading and writing through OpenImageIO, and the LDR brackets' PNG codes. Writes
-// are atomic (a temporary file renamed into place), so an interrupted run never leaves a
-// half-written image behind.
+// OpenEXR reading and writing through OpenImageIO, and the LDR brackets' PNG codes. Images
+// are encoded in memory and written with cider::write_file_atomic (checked writes, renamed
+// into place), so a full disk or a kill never leaves a damaged image under its final name;
+// the writers return the finished file's record for the stage's manifest.
 #include <cstdint>
 #include <string>
 #include <vector>
+
+#include "cider/files.h"
 
 namespace cider {
 
@@ -25,8 +28,8 @@ const char* to_string(ExrCompression c);
 // `half` stores 16-bit floats (smaller files, ~1e-3 relative precision), else 32-bit.
 // Written with OpenEXR directly, one thread per image; the capture writer compresses the
 // images of a view in parallel (bench_exr compares OpenImageIO's writer).
-void write_exr(const std::string& path, int width, int height, const std::vector<std::string>& channels,
-               const std::vector<float>& pixels, bool half = false, ExrCompression compression = ExrCompression::Rle);
+FileRecord write_exr(const std::string& path, int width, int height, const std::vector<std::string>& channels,
+                     const std::vector<float>& pixels, bool half = false, ExrCompression compression = ExrCompression::Rle);
 // The same through OpenImageIO, kept for the I/O benchmark.
 void write_exr_oiio(const std::string& path, int width, int height, const std::vector<std::string>& channels,
                     const std::vector<float>& pixels);
@@ -35,7 +38,7 @@ ExrImage read_exr(const std::string& path);
 
 // Integer codes (the LDR sensor's brackets): an 8-bit (bits <= 8) or 16-bit RGB PNG,
 // written atomically. Throws cider::Error naming the file.
-void write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits);
+FileRecord write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits);
 // Reads codes back (as written: 8-bit or 16-bit RGB). Throws naming the file.
 std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height);
 

@@ -108,12 +108,18 @@ struct SurfaceFitOptions {
 };
 struct SurfaceFitSummary {
   size_t texels = 0, fitted = 0, too_few = 0, tiles_done_before = 0;
+  // Tiles found damaged (their seal did not match) and fitted again, and why.
+  std::vector<std::pair<size_t, std::string>> tiles_redone;
   double seconds = 0;
   uint64_t evaluations = 0;
 };
 // A fit's identity (fit.json config_hash): its settings (FitSettings::to_json) and the
 // samples file's bytes (SamplesFile::content_hash). The evaluation stage checks it.
 std::string fit_config_hash(const nlohmann::json& settings, uint64_t samples_hash);
+
+// Whether a path relative to a fit folder is one of the names cider fit writes there: the
+// only files --force deletes.
+bool is_fit_file(const std::string& relative_path);
 
 // Fits a samples file into out_dir (fit.json, texels.csv, tiles/): see docs/fitting.md.
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o);

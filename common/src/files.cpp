@@ -1,0 +1,179 @@
+#include "cider/files.h"
+
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <fstream>
+#include <sstream>
+
+#include "cider/rng.h"
+
+namespace cider {
+namespace fs = std::filesystem;
+
+std::string read_file(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw Error(path, "cannot read file");
+  std::ostringstream s;
+  s << f.rdbuf();
+  if (f.bad()) throw Error(path, "read failed");
+  return s.str();
+}
+
+nlohmann::json FileRecord::to_json() const { return {{"bytes", bytes}, {"hash", hex16(hash)}}; }
+
+FileRecord FileRecord::from_json(const nlohmann::json& j, const std::string& source) {
+  if (!j.is_object() || !j.contains("bytes") || !j["bytes"].is_number_unsigned() || !j.contains("hash") ||
+      !j["hash"].is_string() || j["hash"].get<std::string>().size() != 16)
+    throw Error(source, "a file record must be {\"bytes\": N, \"hash\": \"16 hex digits\"}");
+  FileRecord r;
+  r.bytes = j["bytes"].get<uint64_t>();
+  const std::string h = j["hash"].get<std::string>();
+  char* end = nullptr;
+  r.hash = std::strtoull(h.c_str(), &end, 16);
+  if (end != h.c_str() + 16) throw Error(source, "file record hash \"" + h + "\" is not 16 hex digits");
+  return r;
+}
+
+FileRecord record_of(std::string_view bytes) { return {bytes.size(), hash_bytes(bytes)}; }
+
+fs::path partial_path(const fs::path& p) {
+  return p.parent_path() / (p.stem().string() + ".partial" + p.extension().string());
+}
+
+FileRecord write_file_atomic(const std::string& path, std::string_view bytes) {
+  const std::string tmp = partial_path(path).string();
+  auto fail = [&](const char* what, int err) {
+    ::unlink(tmp.c_str());
+    throw Error(path, std::string(what) + ": " + std::strerror(err) + (err == ENOSPC ? " (disk full)" : ""));
+  };
+  int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0) throw Error(path, std::string("cannot create ") + tmp + ": " + std::strerror(errno));
+  size_t done = 0;
+  while (done < bytes.size()) {
+    ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      int err = n < 0 ? errno : EIO;
+      ::close(fd);
+      fail("write failed", err);
+    }
+    done += size_t(n);
+  }
+  // fsync: a write the kernel could not put on disk is reported here or at close, not later.
+  if (::fsync(fd) != 0) {
+    int err = errno;
+    ::close(fd);
+    fail("flush to disk failed", err);
+  }
+  if (::close(fd) != 0) fail("close failed", errno);
+  std::error_code ec;
+  fs::rename(tmp, path, ec);
+  if (ec) {
+    ::unlink(tmp.c_str());
+    throw Error(path, "cannot move the finished file into place: " + ec.message());
+  }
+  return record_of(bytes);
+}
+
+std::string file_problem(const std::string& path, const FileRecord& recorded) {
+  std::error_code ec;
+  const uintmax_t size = fs::file_size(path, ec);
+  if (ec) return "missing";
+  if (size != recorded.bytes)
+    return std::to_string(size) + " bytes where " + std::to_string(recorded.bytes) + " were written";
+  std::string bytes;
+  try {
+    bytes = read_file(path);
+  } catch (const Error&) {
+    return "unreadable";
+  }
+  if (hash_bytes(bytes) != recorded.hash) return "content differs from what was written (damaged)";
+  return "";
+}
+
+FileLedger FileLedger::from_json(const nlohmann::json& files, const std::string& source) {
+  FileLedger l;
+  if (!files.is_object()) throw Error(source, "field \"files\" must be an object of file records");
+  for (const auto& [name, rec] : files.items()) l.records_[name] = FileRecord::from_json(rec, source + ": files." + name);
+  return l;
+}
+
+nlohmann::json FileLedger::to_json() const {
+  nlohmann::json j = nlohmann::json::object();
+  for (const auto& [name, rec] : snapshot()) j[name] = rec.to_json();
+  return j;
+}
+
+std::map<std::string, FileRecord> FileLedger::snapshot() const {
+  std::lock_guard<std::mutex> g(mutex_);
+  return records_;
+}
+
+void FileLedger::add(const std::string& name, const FileRecord& record) {
+  std::lock_guard<std::mutex> g(mutex_);
+  records_[name] = record;
+}
+
+void FileLedger::erase(const std::string& name) {
+  std::lock_guard<std::mutex> g(mutex_);
+  records_.erase(name);
+}
+
+bool FileLedger::has(const std::string& name) const {
+  std::lock_guard<std::mutex> g(mutex_);
+  return records_.count(name) != 0;
+}
+
+std::string FileLedger::problem(const fs::path& dir, const std::vector<std::string>& names) const {
+  for (const std::string& name : names) {
+    FileRecord rec;
+    {
+      std::lock_guard<std::mutex> g(mutex_);
+      auto it = records_.find(name);
+      if (it == records_.end()) return name + ": " + (fs::exists(dir / name) ? "not recorded as finished" : "missing");
+      rec = it->second;
+    }
+    const std::string p = file_problem((dir / name).string(), rec);
+    if (!p.empty()) return name + ": " + p;
+  }
+  return "";
+}
+
+void remove_owned_files(const fs::path& dir, const std::function<bool(const std::string&)>& owned,
+                        const std::string& what) {
+  if (!fs::exists(dir)) return;
+  auto is_owned = [&](const fs::path& rel) {
+    if (owned(rel.generic_string())) return true;
+    // A temporary of an owned name: X.partial.ext -> X.ext.
+    const std::string stem = rel.stem().string();
+    if (stem.size() > 8 && stem.ends_with(".partial"))
+      return owned((rel.parent_path() / (stem.substr(0, stem.size() - 8) + rel.extension().string())).generic_string());
+    return false;
+  };
+  std::vector<fs::path> mine, foreign, dirs;
+  for (auto it = fs::recursive_directory_iterator(dir); it != fs::recursive_directory_iterator(); ++it) {
+    const fs::path rel = fs::relative(it->path(), dir);
+    if (it->is_directory() && !it->is_symlink()) dirs.push_back(it->path());
+    else (is_owned(rel) ? mine : foreign).push_back(rel);
+  }
+  if (!foreign.empty()) {
+    std::sort(foreign.begin(), foreign.end());
+    std::string list;
+    for (size_t i = 0; i < foreign.size() && i < 10; ++i) list += (i ? ", " : "") + foreign[i].generic_string();
+    if (foreign.size() > 10) list += ", ... (" + std::to_string(foreign.size()) + " in all)";
+    throw Error(dir.string(), "holds files that are not " + what + "'s own (" + list +
+                                  "); nothing was deleted: move them away or choose another folder");
+  }
+  for (const fs::path& rel : mine) fs::remove(dir / rel);
+  // Deepest first: a folder emptied of the stage's files goes too.
+  std::sort(dirs.begin(), dirs.end(), [](const fs::path& a, const fs::path& b) { return a.string() > b.string(); });
+  std::error_code ec;
+  for (const fs::path& d : dirs)
+    if (fs::is_empty(d, ec)) fs::remove(d, ec);
+}
+
+}  // namespace cider

@@ -1,0 +1,284 @@
+// Faults a user meets, through the real `cider` tool: a full disk, files damaged from outside,
+// kills at random points, --force next to the user's own files (docs/reliability.md). Each
+// ends in a clear error or in an output identical to an uninterrupted run.
+#include <sys/mount.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <random>
+#include <sstream>
+
+#include "cider/files.h"
+#include "cider/fit/surface.h"
+#include "cider/capture.h"
+#include "test_util.h"
+
+namespace cider {
+namespace {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+struct Result {
+  int code = -1;
+  std::string out;  // stdout and stderr
+};
+
+// Runs `cider ARGS` through the shell (PREFIX before it: ulimit, timeout).
+Result cider(const std::string& args, const std::string& prefix = "") {
+  const std::string cmd = prefix + " " + CIDER_EXE + " --threads 2 " + args + " 2>&1";
+  Result r;
+  FILE* p = ::popen(cmd.c_str(), "r");
+  if (!p) return r;
+  char buf[4096];
+  for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) r.out.append(buf, n);
+  const int status = ::pclose(p);
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+  return r;
+}
+
+// A rig small enough to render in about a second: 2 turntable steps x 2 cameras, 3 lamps.
+fs::path tiny_rig(const fs::path& dir) {
+  json j = test::default_rig_json();
+  j.erase("calibration_target");
+  j["turntable"]["angles_deg"] = {0, 90};
+  j["cameras"]["elevations_deg"] = {20, 50};
+  j["cameras"]["intrinsics"] = {{"width", 64}, {"height", 48}, {"fx", 170}, {"fy", 170}, {"cx", 31.5}, {"cy", 23.5}};
+  j["lamps"]["arm_angles_deg"] = {45};
+  j["lamps"]["elevations_deg"] = {10, 40, 70};
+  j["held_out"] = {{{"turntable", 1}, {"camera", 1}}};
+  j["render"]["spp"] = 1;
+  const fs::path p = dir / "rig.json";
+  std::ofstream(p) << j.dump(2);
+  return p;
+}
+
+// Every regular file under dir by relative path, with its bytes.
+std::map<std::string, std::string> files_of(const fs::path& dir) {
+  std::map<std::string, std::string> out;
+  for (const auto& e : fs::recursive_directory_iterator(dir))
+    if (e.is_regular_file()) out[fs::relative(e.path(), dir).generic_string()] = read_file(e.path().string());
+  return out;
+}
+
+// The capture's images and truth layers (the manifest differs in its timings).
+std::map<std::string, std::string> images_of(const fs::path& dir) {
+  std::map<std::string, std::string> out;
+  for (auto& [name, bytes] : files_of(dir))
+    if (name.starts_with("images/") || name.starts_with("truth/")) out[name] = bytes;
+  return out;
+}
+
+void flip_byte(const fs::path& p, size_t at) {
+  std::string b = read_file(p.string());
+  b[at] = char(b[at] ^ 0x10);
+  std::ofstream(p, std::ios::binary) << b;
+}
+
+struct Reference {
+  fs::path dir, rig, capture;
+};
+
+Reference rendered(const std::string& name) {
+  Reference r;
+  r.dir = test::temp_dir(name);
+  r.rig = tiny_rig(r.dir);
+  r.capture = r.dir / "reference";
+  Result ok = cider("render scenes/figurine.gltf --quiet --rig " + r.rig.string() + " --out " + r.capture.string());
+  EXPECT_EQ(ok.code, 0) << ok.out;
+  return r;
+}
+
+// Disk full while rendering: every image under its final name is complete (byte-identical to
+// an uninterrupted render), the run fails naming the file, and after space is freed
+// --resume completes the capture identically. (The writer used to rename a truncated image
+// into place, and resume counted its view as done.)
+TEST(Reliability, RenderOnAFullDiskLeavesNoDamagedImageAndResumes) {
+  Reference ref = rendered("fulldisk");
+  const auto expect = images_of(ref.capture);
+  // Room for the scene copy and the manifest, and for about half the images.
+  uintmax_t room = 0;
+  for (auto& [n, b] : files_of(ref.capture)) {
+    const uintmax_t pages = (b.size() + 4095) / 4096 * 4096;
+    room += n == "manifest.json" ? 3 * pages : expect.count(n) ? pages / 2 : pages;
+  }
+  const fs::path mnt = ref.dir / "small_disk", cap = mnt / "capture";
+  fs::create_directories(mnt);
+  // A small tmpfs holding about half the capture: writes fail with ENOSPC part way.
+  const std::string size = "size=" + std::to_string(room / 4096 * 4096);
+  if (::mount("tmpfs", mnt.c_str(), "tmpfs", 0, size.c_str()) != 0)
+    GTEST_SKIP() << "mounting a small tmpfs needs root (CAP_SYS_ADMIN): " << std::strerror(errno);
+  Result full = cider("render scenes/figurine.gltf --quiet --rig " + ref.rig.string() + " --out " + cap.string());
+  EXPECT_NE(full.code, 0) << full.out;
+  EXPECT_NE(full.out.find("No space left on device (disk full)"), std::string::npos) << full.out;
+  EXPECT_NE(full.out.find(cap.string()), std::string::npos) << "the error names the file: " << full.out;
+  size_t finished = 0;
+  for (auto& [name, bytes] : files_of(cap)) {
+    EXPECT_EQ(name.find(".partial"), std::string::npos) << name << " (a temporary left behind)";
+    if (!expect.count(name)) continue;
+    EXPECT_TRUE(bytes == expect.at(name)) << name << " is under its final name but not the finished image";
+    ++finished;
+  }
+  EXPECT_LT(finished, expect.size());
+  // Space freed: the folder moves to a disk with room, and the capture is resumed.
+  const fs::path moved = ref.dir / "moved";
+  fs::copy(cap, moved, fs::copy_options::recursive);
+  ASSERT_EQ(::umount(mnt.c_str()), 0);
+  Result resumed = cider("render scenes/figurine.gltf --quiet --resume --rig " + ref.rig.string() + " --out " + moved.string());
+  ASSERT_EQ(resumed.code, 0) << resumed.out;
+  EXPECT_TRUE(images_of(moved) == expect);
+  EXPECT_EQ(load_manifest(moved.string())["status"], "complete");
+}
+
+// Damage from outside (a truncated image, a flipped bit in another view): --resume checks the
+// manifest's records, says which views it renders again, and the result equals the original.
+TEST(Reliability, RenderResumeRedoesDamagedViews) {
+  Reference ref = rendered("damaged_capture");
+  const auto expect = images_of(ref.capture);
+  const fs::path cap = ref.dir / "damaged";
+  fs::copy(ref.capture, cap, fs::copy_options::recursive);
+  fs::resize_file(cap / "images/t00_c01_a00_l02.exr", fs::file_size(cap / "images/t00_c01_a00_l02.exr") / 2);
+  flip_byte(cap / "images/t01_c00_a00_l01.exr", fs::file_size(cap / "images/t01_c00_a00_l01.exr") / 2);
+  Result r = cider("render scenes/figurine.gltf --quiet --resume --rig " + ref.rig.string() + " --out " + cap.string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("view 1 is rendered again: images/t00_c01_a00_l02.exr"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("view 2 is rendered again: images/t01_c00_a00_l01.exr: content differs"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("2 views rendered (2 already done)"), std::string::npos) << r.out;
+  EXPECT_TRUE(images_of(cap) == expect);
+  const json m = load_manifest(cap.string());
+  EXPECT_EQ(m["timings_s"]["views_rendered_again"].size(), 2u);
+}
+
+// --force replaces a capture of other settings but deletes only cider's own files: next to a
+// file of the user's it refuses, lists it and deletes nothing.
+TEST(Reliability, RenderForceDeletesOnlyItsOwnFiles) {
+  Reference ref = rendered("force_capture");
+  std::ofstream(ref.capture / "notes.txt") << "my notes";
+  fs::copy_file(ref.capture / "images/t00_c00_a00_l00.exr", ref.capture / "images/mine.exr");
+  const auto before = files_of(ref.capture);
+  const std::string args = "render scenes/figurine.gltf --quiet --force --spp 2 --rig " + ref.rig.string() + " --out " +
+                           ref.capture.string();
+  Result refused = cider(args);
+  EXPECT_EQ(refused.code, 1) << refused.out;
+  EXPECT_NE(refused.out.find("images/mine.exr, notes.txt"), std::string::npos) << refused.out;
+  EXPECT_NE(refused.out.find("nothing was deleted"), std::string::npos) << refused.out;
+  EXPECT_TRUE(files_of(ref.capture) == before);
+  fs::remove(ref.capture / "notes.txt");
+  fs::remove(ref.capture / "images/mine.exr");
+  Result replaced = cider(args);
+  ASSERT_EQ(replaced.code, 0) << replaced.out;
+  EXPECT_EQ(load_manifest(ref.capture.string())["rig"]["render"]["spp"], 2);
+}
+
+// kill -9 at seeded random moments of a render, then --resume: identical to an uninterrupted run.
+TEST(Reliability, RenderKilledAtRandomPointsResumesIdentically) {
+  Reference ref = rendered("killed_render");
+  const auto expect = images_of(ref.capture);
+  std::mt19937_64 g(11);
+  std::uniform_real_distribution<double> delay(0.05, 0.6);
+  for (int k = 0; k < 3; ++k) {
+    const fs::path cap = ref.dir / ("killed" + std::to_string(k));
+    const std::string args = "render scenes/figurine.gltf --quiet --rig " + ref.rig.string() + " --out " + cap.string();
+    Result killed = cider(args, "timeout -s KILL " + std::to_string(delay(g)));
+    Result resumed = cider(args + " --resume");
+    ASSERT_EQ(resumed.code, 0) << "killed run: " << killed.out << "\nresumed: " << resumed.out;
+    EXPECT_TRUE(images_of(cap) == expect) << "kill " << k;
+  }
+}
+
+// texels.csv without its timing column (seconds, the field before the quoted stop reason).
+std::string without_timings(const std::string& csv) {
+  std::string out;
+  std::istringstream in(csv);
+  for (std::string line; std::getline(in, line);) {
+    const size_t q = line.find(",\""), c = q == std::string::npos ? q : line.rfind(',', q - 1);
+    out += (c == std::string::npos ? line : line.substr(0, c) + line.substr(q)) + "\n";
+  }
+  return out;
+}
+
+struct FitReference {
+  fs::path dir, samples, fit;
+};
+
+FitReference fitted(const std::string& name) {
+  FitReference r;
+  r.dir = test::temp_dir(name);
+  r.samples = r.dir / "samples.bin";
+  r.fit = r.dir / "fit";
+  Result s = cider("samples synth --grid 8 --lobes 1 --noise 0.01 --out " + r.samples.string());
+  EXPECT_EQ(s.code, 0) << s.out;
+  Result f = cider("fit " + r.samples.string() + " --method lm --lobes 1 --tile 16 --quiet --out " + r.fit.string());
+  EXPECT_EQ(f.code, 0) << f.out;
+  return r;
+}
+
+// A tile damaged from outside (truncated; one digit changed) is found by its seal and fitted
+// again; the merged texels.csv equals the original. (Resume used to splice the damaged rows.)
+TEST(Reliability, FitResumeRefitsDamagedTiles) {
+  FitReference ref = fitted("damaged_fit");
+  const std::string expect = without_timings(read_file((ref.fit / "texels.csv").string()));
+  const fs::path t1 = ref.fit / "tiles/tile_000001.csv", t2 = ref.fit / "tiles/tile_000002.csv";
+  fs::resize_file(t1, fs::file_size(t1) * 2 / 3);
+  std::string b = read_file(t2.string());
+  const size_t at = b.find(",0.") + 3;
+  b[at] = b[at] == '5' ? '6' : '5';
+  std::ofstream(t2, std::ios::binary) << b;
+  Result r = cider("fit " + ref.samples.string() + " --method lm --lobes 1 --tile 16 --quiet --resume --out " + ref.fit.string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("tile 1 is fitted again: tile_000001.csv: it has no seal"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("tile 2 is fitted again: tile_000002.csv: its seal does not match"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("2 tiles were already done"), std::string::npos) << r.out;
+  EXPECT_TRUE(without_timings(read_file((ref.fit / "texels.csv").string())) == expect) << "texels.csv differs";
+}
+
+// A damaged texels.csv is refused by the stages that read it, naming the file.
+TEST(Reliability, DamagedFitResultIsRefused) {
+  FitReference ref = fitted("damaged_texels");
+  flip_byte(ref.fit / "texels.csv", fs::file_size(ref.fit / "texels.csv") / 2);
+  try {
+    fit::read_surface_fit(ref.fit.string());
+    ADD_FAILURE() << "a damaged texels.csv was read";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("texels.csv: content differs from what was written"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Reliability, FitForceDeletesOnlyItsOwnFiles) {
+  FitReference ref = fitted("force_fit");
+  std::ofstream(ref.fit / "tiles" / "readme.md") << "mine";
+  const std::string args = "fit " + ref.samples.string() + " --method lm --lobes 2 --quiet --force --out " + ref.fit.string();
+  Result refused = cider(args);
+  EXPECT_EQ(refused.code, 1) << refused.out;
+  EXPECT_NE(refused.out.find("(tiles/readme.md); nothing was deleted"), std::string::npos) << refused.out;
+  EXPECT_TRUE(fs::exists(ref.fit / "tiles/tile_000003.csv"));
+  fs::remove(ref.fit / "tiles" / "readme.md");
+  Result replaced = cider(args);
+  ASSERT_EQ(replaced.code, 0) << replaced.out;
+  EXPECT_FALSE(fs::exists(ref.fit / "tiles/tile_000003.csv")) << "the old tiling's tiles are gone";
+}
+
+// kill -9 at seeded random moments of a fit, then --resume: texels.csv identical.
+TEST(Reliability, FitKilledAtRandomPointsResumesIdentically) {
+  FitReference ref = fitted("killed_fit");
+  const std::string args_tail = " --method cider --preset fast --tile 8 --quiet --out ";
+  const fs::path full = ref.dir / "cider_full";
+  ASSERT_EQ(cider("fit " + ref.samples.string() + args_tail + full.string()).code, 0);
+  const std::string expect = without_timings(read_file((full / "texels.csv").string()));
+  std::mt19937_64 g(5);
+  std::uniform_real_distribution<double> delay(0.1, 1.0);
+  for (int k = 0; k < 3; ++k) {
+    const fs::path out = ref.dir / ("cider_killed" + std::to_string(k));
+    const std::string args = "fit " + ref.samples.string() + args_tail + out.string();
+    cider(args, "timeout -s KILL " + std::to_string(delay(g)));
+    Result resumed = cider(args + " --resume");
+    ASSERT_EQ(resumed.code, 0) << resumed.out;
+    EXPECT_TRUE(without_timings(read_file((out / "texels.csv").string())) == expect) << "texels.csv differs, kill " << k;
+  }
+}
+
+}  // namespace
+}  // namespace cider
