@@ -6,8 +6,10 @@
 #include <CLI/CLI.hpp>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <iostream>
 #include <memory>
+#include <optional>
 #include <sstream>
 
 #include "cider/bench_render.h"
@@ -27,22 +29,37 @@
 
 namespace {
 
+// Options that override a field of a file: each goes into the file's layout and through the
+// file's own checks, so a value the file may not hold is refused with the file's message.
+struct Overrides {
+  nlohmann::json patch = nlohmann::json::object();
+  std::string given;  // "--spp 0 --seed 3", for the message
+  template <class T>
+  void set(const std::optional<T>& v, const char* option, const char* pointer) {
+    if (!v) return;
+    patch[nlohmann::json::json_pointer(pointer)] = *v;
+    given += std::string(given.empty() ? "" : " ") + option + " " + nlohmann::json(*v).dump();
+  }
+};
+
 struct RenderArgs {
   std::string scene, rig = "scenes/rig_default.json", out;
   bool resume = false, force = false, quiet = false, noise = false, half = false;
   std::vector<int> views;
-  int spp = 0, max_depth = 0;
-  long long seed = -1;
-  double lamp_radius = -1;
+  std::optional<int> spp, max_depth;
+  std::optional<long long> seed;
+  std::optional<double> lamp_radius;
 };
 
 void apply_overrides(cider::Rig& rig, const RenderArgs& a) {
-  if (a.spp > 0) rig.render.spp = a.spp;
-  if (a.max_depth > 0) rig.render.max_depth = a.max_depth;
-  if (a.seed >= 0) rig.render.seed = uint64_t(a.seed);
-  if (a.lamp_radius >= 0) rig.lamp_radius = a.lamp_radius;
+  Overrides o;
+  o.set(a.spp, "--spp", "/render/spp");
+  o.set(a.max_depth, "--max-depth", "/render/max_depth");
+  o.set(a.seed, "--seed", "/render/seed");
+  o.set(a.lamp_radius, "--lamp-radius", "/lamps/lamp_radius_m");
+  if (a.half) o.set(std::optional<bool>(true), "--half", "/render/half_float");
+  if (!o.given.empty()) rig = rig.with(o.patch, o.given);
   if (a.noise) rig.sensor.enabled = true;
-  if (a.half) rig.half_float = true;
 }
 
 }  // namespace
@@ -90,8 +107,9 @@ int main(int argc, char** argv) {
 
   // cider fit
   std::string fit_samples, fit_out, fit_method = "cider", fit_preset = "paper-ceramic";
-  int fit_lobes = 0, fit_population = 0, fit_generations = 0, fit_stall = -1, fit_min_samples = 0, fit_tile = 0;
-  long long fit_seed = -1;
+  int fit_lobes = 0;
+  std::optional<int> fit_population, fit_generations, fit_stall, fit_min_samples, fit_tile;
+  std::optional<long long> fit_seed;
   bool fit_normals = false, fit_resume = false, fit_force = false, fit_quiet = false, fit_polish = false;
   CLI::App* fit = app.add_subcommand("fit", "fit the reflectance model to every texel of a samples file");
   fit->add_option("samples", fit_samples, "samples file (docs/samples-format.md)")->required()->check(CLI::ExistingFile);
@@ -105,12 +123,10 @@ int main(int argc, char** argv) {
   fit->add_option("--max-generations", fit_generations, "override the jDE generation limit");
   fit->add_option("--stall", fit_stall, "override the generations without improvement before stopping (0 = never)");
   fit->add_flag("--polish", fit_polish, "polish the best DE individual with LM");
-  int fit_polish_every = -1;
-  fit->add_option("--polish-every", fit_polish_every, "LM-polish the DE's best every N generations, stop when that stops improving (0 = off; default: the preset's)")
-      ->check(CLI::Range(0, 100000));
-  int fit_polish_patience = 0;
-  fit->add_option("--polish-patience", fit_polish_patience, "polishes in a row without improvement before stopping (default: the preset's)")
-      ->check(CLI::Range(1, 1000));
+  std::optional<int> fit_polish_every;
+  fit->add_option("--polish-every", fit_polish_every, "LM-polish the DE's best every N generations, stop when that stops improving (0 = off; default: the preset's)");
+  std::optional<int> fit_polish_patience;
+  fit->add_option("--polish-patience", fit_polish_patience, "polishes in a row without improvement before stopping (default: the preset's)");
   std::string fit_de_objective;
   fit->add_option("--de-objective", fit_de_objective, "precision of the objective DE selects by: float or double (default: the preset's)")
       ->check(CLI::IsMember({"float", "double"}));
@@ -118,7 +134,7 @@ int main(int argc, char** argv) {
   fit->add_flag("--peak-bound", fit_peak_bound, "hold each lobe's peak at most (n + 2) / (2 pi) (docs/fitting.md)");
   fit->add_option("--min-samples", fit_min_samples, "texels with fewer samples are not fitted (default 20)");
   fit->add_option("--tile", fit_tile, "texels per tile (one CIDER case base per tile; default 64)");
-  fit->add_option("--seed", fit_seed, "seed of every random choice (default 1)");
+  fit->add_option("--seed", fit_seed, "seed of every random choice (default 1)")->check(CLI::NonNegativeNumber);
   fit->add_flag("--resume", fit_resume, "continue an interrupted fit with the same samples and settings");
   fit->add_flag("--force", fit_force, "replace a fit of other samples or settings (with --resume: only then)");
   fit->add_flag("--quiet", fit_quiet, "no progress line");
@@ -133,7 +149,7 @@ int main(int argc, char** argv) {
   // cider resample
   std::string rs_capture, rs_out;
   cider::ResampleOptions rso;
-  bool rs_quiet = false;
+  bool rs_quiet = false, rs_force = false;
   CLI::App* resample = app.add_subcommand("resample", "project every capture onto the mesh's texels and write a samples file");
   resample->add_option("capture", rs_capture, "capture folder (cider render)")->required()->check(CLI::ExistingDirectory);
   resample->add_option("--out", rs_out, "samples file to write (docs/samples-format.md)")->required();
@@ -150,6 +166,7 @@ int main(int argc, char** argv) {
   resample->add_option("--max-samples", rso.max_samples, "keep at most this many samples per texel (a deterministic subset; 0 = all)")->capture_default_str();
   resample->add_flag("--true-radiance", rso.true_radiance, "with LDR brackets: resample the true radiance (images/) instead of the calibrated hdr/");
   resample->add_flag("--quiet", rs_quiet, "no progress line");
+  resample->add_flag("--force", rs_force, "replace an existing samples file");
 
   // cider eval
   std::string ev_capture, ev_fit;
@@ -302,6 +319,9 @@ int main(int argc, char** argv) {
       }
     } else if (resample->parsed()) {
       rso.progress = !rs_quiet;
+      rso.validate("cider resample");
+      if (std::filesystem::exists(rs_out) && !rs_force)
+        throw cider::Error(rs_out, "exists; pass --force to replace it");
       auto s = cider::resample_capture(rs_capture, rs_out, rso);
       std::printf("resample: %zu texels, %zu samples (%zu texels with fewer than 20) -> %s in %.2f s\n", s.texels, s.samples,
                   s.texels_below_min, rs_out.c_str(), s.seconds);
@@ -313,17 +333,25 @@ int main(int argc, char** argv) {
       cider::fit::FitSettings fs = cider::fit::preset(fit_preset, cider::fit::parse_method(fit_method));
       if (fit_lobes > 0) fs.model.lobes = fit_lobes;
       fs.model.normals = fit_normals;
-      if (fit_population > 0) fs.jde.population = fit_population;
-      if (fit_generations > 0) fs.jde.max_generations = fit_generations;
-      if (fit_stall >= 0) fs.jde.stall_generations = fit_stall;
+      // Each option replaces its field; the settings are then checked as a fit.json's are.
+      std::string given;
+      auto take = [&](const auto& v, auto& field, const char* option) {
+        if (!v) return;
+        field = *v;
+        given += std::string(given.empty() ? "" : " ") + option + " " + std::to_string(*v);
+      };
+      take(fit_population, fs.jde.population, "--population");
+      take(fit_generations, fs.jde.max_generations, "--max-generations");
+      take(fit_stall, fs.jde.stall_generations, "--stall");
+      take(fit_polish_every, fs.polish_every, "--polish-every");
+      take(fit_polish_patience, fs.polish_patience, "--polish-patience");
+      take(fit_min_samples, fs.min_samples, "--min-samples");
+      take(fit_tile, fs.tile_texels, "--tile");
+      if (fit_seed) fs.seed = uint64_t(*fit_seed);
       if (fit_polish) fs.polish = true;
-      if (fit_polish_every >= 0) fs.polish_every = fit_polish_every;
-      if (fit_polish_patience > 0) fs.polish_patience = fit_polish_patience;
       if (!fit_de_objective.empty()) fs.de_objective = cider::fit::parse_precision(fit_de_objective, "--de-objective");
       if (fit_peak_bound) fs.model.peak_bound = true;
-      if (fit_min_samples > 0) fs.min_samples = fit_min_samples;
-      if (fit_tile > 0) fs.tile_texels = fit_tile;
-      if (fit_seed >= 0) fs.seed = uint64_t(fit_seed);
+      fs.validate(given.empty() ? "fit preset " + fit_preset : given);
       cider::fit::SurfaceFitOptions o{.out_dir = fit_out, .resume = fit_resume, .force = fit_force, .progress = !fit_quiet};
       auto s = cider::fit::fit_samples_file(fit_samples, fs, o);
       std::printf("fit: %zu texels (%zu fitted now, %zu with too few samples, %zu tiles were already done) -> %s\n",

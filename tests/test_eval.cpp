@@ -282,6 +282,17 @@ TEST(Eval, MalformedTexelsCsvNamesTheLine) {
   size_t second = csv.find('\n', csv.find('\n') + 1);  // end of the first data row
   csv.insert(second, ",7");                            // one field too many on line 2
   std::ofstream(bad / "texels.csv") << csv;
+  // cider's own fit.json records texels.csv: the edit is found as damage.
+  try {
+    fit::read_surface_fit(bad.string());
+    FAIL() << "no error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("texels.csv: content differs from what was written"), std::string::npos) << e.what();
+  }
+  // A fit written by another tool records no files: the row parser names the line.
+  json m = json::parse(slurp(bad / "fit.json"));
+  m.erase("files");
+  std::ofstream(bad / "fit.json") << m.dump();
   try {
     fit::read_surface_fit(bad.string());
     FAIL() << "no error";

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/fit/samples_file.h"
 #include "cider/fit/surface.h"
 #include "cider/fit/synthetic.h"
@@ -240,6 +241,18 @@ TEST(SamplesFile, RoundTripAndBadInput) {
     FAIL();
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("truncated"), std::string::npos) << e.what();
+  }
+  // One bit flipped in a sample value (still a finite number): the checksum finds it.
+  {
+    std::string bytes = read_file(path);
+    bytes[bytes.size() - 8 - 40 * 5 + 26] ^= 0x01;  // reflectance[1] of the fifth sample from the end
+    std::ofstream(dir / "flip.bin", std::ios::binary) << bytes;
+    try {
+      read_samples((dir / "flip.bin").string());
+      FAIL() << "a flipped bit went unnoticed";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("flip.bin: checksum does not match the contents"), std::string::npos) << e.what();
+    }
   }
   // NaN in a sample.
   f.samples[f.texels[2].first + 3].rgb[1] = std::nanf("");

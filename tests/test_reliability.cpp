@@ -280,5 +280,45 @@ TEST(Reliability, FitKilledAtRandomPointsResumesIdentically) {
   }
 }
 
+// A value given on the command line goes through the checks of the same field in a file, with
+// the file's message under the option's name, before any work: nothing is written. (Such
+// values used to be replaced by the defaults without a word.)
+TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
+  Reference ref = rendered("cli_values");
+  FitReference fit = fitted("cli_values_fit");
+  const fs::path out = ref.dir / "never_written";
+  const std::string rig = " --rig " + ref.rig.string(), o = " --quiet --out " + out.string();
+  const std::string cap = ref.capture.string(), samples = fit.samples.string();
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {"render scenes/figurine.gltf --spp 0" + rig + o, "--spp 0: field \"render.spp\" = 0 is outside [1, 65536]"},
+      {"render scenes/figurine.gltf --max-depth 0" + rig + o, "field \"render.max_depth\" = 0 is outside [1, 1024]"},
+      {"render scenes/figurine.gltf --lamp-radius -1" + rig + o, "field \"lamps.lamp_radius_m\" = -1 is outside [0, 1]"},
+      {"render scenes/figurine.gltf --seed -3" + rig + o, "field \"render.seed\" = -3 is outside"},
+      {"fit " + samples + " --min-samples 0" + o, "--min-samples 0: min_samples must be >= 1"},
+      {"fit " + samples + " --tile -5" + o, "--tile -5: tile_texels must be >= 1"},
+      {"fit " + samples + " --population 0" + o, "--population 0: jDE population must be at least 4"},
+      {"fit " + samples + " --stall -1" + o, "--stall -1: jDE stall_generations must be >= 0"},
+      {"fit " + samples + " --polish-every -2" + o, "polish_every must be >= 0"},
+      {"samples synth --noise nan --out " + (out / "s.bin").string(), "noise = nan: must be in [0, 10]"},
+      {"resample " + cap + " --atlas 0 --out " + (out / "s.bin").string(), "atlas_resolution (--atlas) = 0: must be in [1, 65536]"},
+      {"resample " + cap + " --min-cos 2 --out " + (out / "s.bin").string(), "min_cos (--min-cos) = 2: must be in [0, 1)"},
+      {"resample " + cap + " --normal-noise nan --out " + (out / "s.bin").string(), "normal_noise_deg (--normal-noise) = nan"},
+      {"resample " + cap + " --out " + samples, samples + ": exists; pass --force to replace it"},
+      {"run scenes/figurine.gltf --atlas 0" + rig + o, "atlas_resolution (--atlas) = 0"},
+      {"run scenes/figurine.gltf --min-samples 0 --methods lm" + rig + o, "method lm: min_samples must be >= 1"},
+      {"run scenes/figurine.gltf --spp 0" + rig + o, "--spp 0: field \"render.spp\" = 0 is outside"},
+      {"run scenes/figurine.gltf --noise-gain -1" + rig + o, "noise gain = -1: must be a finite number >= 0"},
+      {"run scenes/figurine.gltf --ldr 10" + rig + o, "--ldr: expected 8 or 12 bits, got 10"},
+      {"run scenes/figurine.gltf --white-level 0" + rig + o, "white_level (--white-level) = 0"},
+  };
+  for (const auto& [args, message] : cases) {
+    Result r = cider(args);
+    EXPECT_EQ(r.code, 1) << args << "\n" << r.out;
+    EXPECT_NE(r.out.find(message), std::string::npos) << args << "\n" << r.out;
+    EXPECT_FALSE(fs::exists(out)) << args << " wrote " << out;
+    fs::remove_all(out);
+  }
+}
+
 }  // namespace
 }  // namespace cider

@@ -77,12 +77,52 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
   s.model.normals = m.normals;
   // LM stalls on the clamp (its Jacobian columns go flat there): the bound is for DE only.
   s.model.peak_bound = o.peak_bound && m.method != fit::Method::LM;
-  if (o.min_samples > 0) s.min_samples = o.min_samples;
+  if (o.min_samples) s.min_samples = *o.min_samples;
   if (o.de_objective) s.de_objective = *o.de_objective;
-  if (o.max_generations > 0) s.jde.max_generations = o.max_generations;
-  if (o.tile_texels > 0) s.tile_texels = o.tile_texels;
+  if (o.max_generations) s.jde.max_generations = *o.max_generations;
+  if (o.tile_texels) s.tile_texels = *o.tile_texels;
   s.seed = o.fit_seed;
   return s;
+}
+
+Rig pipeline_rig(const PipelineOptions& o) {
+  Rig rig = Rig::load(o.rig);
+  if (o.spp) rig = rig.with({{"render", {{"spp", *o.spp}}}}, "--spp " + std::to_string(*o.spp));
+  if (!(o.noise_gain >= 0 && std::isfinite(o.noise_gain)))
+    throw Error("--noise-gain", "noise gain = " + fmt(o.noise_gain) + ": must be a finite number >= 0 (0 = off)");
+  if (o.noise_gain > 0) {
+    rig.sensor.enabled = true;
+    rig.sensor.gain_e_per_unit = o.noise_gain;
+    rig.sensor.seed = o.noise_seed;
+  }
+  if (o.ldr_bits != 0) {
+    if (o.ldr_bits != 8 && o.ldr_bits != 12) throw Error("--ldr", "expected 8 or 12 bits, got " + std::to_string(o.ldr_bits));
+    rig.ldr.enabled = true;
+    rig.ldr.bits = o.ldr_bits;
+  }
+  return rig;
+}
+
+ResampleOptions pipeline_resample_options(const PipelineOptions& o) {
+  ResampleOptions ro;
+  ro.cameras = o.cameras;
+  ro.texels.atlas_resolution = o.atlas;
+  ro.normal_noise_deg = o.normal_noise_deg;
+  ro.camera_error_deg = o.camera_error_deg;
+  ro.camera_error_mm = o.camera_error_mm;
+  ro.max_samples = o.max_samples;
+  ro.progress = o.progress;
+  return ro;
+}
+
+void PipelineOptions::validate(const std::string& source) const {
+  if (methods.empty()) throw Error(source, "no methods to fit (--methods)");
+  if (!(white_level > 0 && std::isfinite(white_level)))
+    throw Error(source, "white_level (--white-level) = " + fmt(white_level) + ": must be a finite number > 0");
+  parse_texel_filter(texel_filter, source + ": texel_filter");
+  pipeline_rig(*this);
+  pipeline_resample_options(*this).validate(source);
+  for (const MethodSpec& m : methods) method_settings(m, *this).validate(source + ": method " + m.name);
 }
 
 namespace {
@@ -138,9 +178,7 @@ BudgetFits prepare_budget(const std::string& capture_dir, const std::string& sam
 
 PipelineResult run_pipeline(const PipelineOptions& o) {
   if (o.out_dir.empty()) throw Error("run", "no output folder");
-  if (o.methods.empty()) throw Error("--methods", "no methods given");
-  if (o.cameras != "true" && o.cameras != "estimated") throw Error("--cameras", "expected true or estimated");
-  parse_texel_filter(o.texel_filter, "--texel-filter");  // refused before any work
+  o.validate("run options");  // refused before any work
   fs::create_directories(o.out_dir);
   const fs::path out(o.out_dir);
   StateFile state(o.state_file.empty() ? out / "pipeline.json" : fs::path(o.state_file));
@@ -171,18 +209,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   };
 
   // 1. render
-  Rig rig = Rig::load(o.rig);
-  if (o.spp > 0) rig.render.spp = o.spp;
-  if (o.noise_gain > 0) {
-    rig.sensor.enabled = true;
-    rig.sensor.gain_e_per_unit = o.noise_gain;
-    rig.sensor.seed = o.noise_seed;
-  }
-  if (o.ldr_bits != 0) {
-    if (o.ldr_bits != 8 && o.ldr_bits != 12) throw Error("--ldr", "expected 8 or 12 bits");
-    rig.ldr.enabled = true;
-    rig.ldr.bits = o.ldr_bits;
-  }
+  const Rig rig = pipeline_rig(o);
   const std::string capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
   const uint64_t h_render = hash_bytes(capture_config_hash(o.scene, rig));
   stage("render", "render " + capture, h_render, fs::path(capture) / "manifest.json", [&] {
@@ -236,14 +263,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   if (rig.ldr.enabled) h_cal = hash_bytes("sensor calibrated", h_cal);
 
   // 3. resample
-  ResampleOptions ro;
-  ro.cameras = o.cameras;
-  ro.texels.atlas_resolution = o.atlas;
-  ro.normal_noise_deg = o.normal_noise_deg;
-  ro.camera_error_deg = o.camera_error_deg;
-  ro.camera_error_mm = o.camera_error_mm;
-  ro.max_samples = o.max_samples;
-  ro.progress = o.progress;
+  const ResampleOptions ro = pipeline_resample_options(o);
   const std::string samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
   const uint64_t h_res = hash_bytes(ro.to_json().dump(), h_render ^ h_cal);
   stage("resample", "resample " + samples, h_res, samples, [&] {

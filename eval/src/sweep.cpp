@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 #include <numbers>
+#include <optional>
 #include <set>
 #include <sstream>
 
@@ -75,10 +76,14 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   b.atlas = base.value("atlas", 32);
   b.cameras = base.value("cameras", std::string("true"));
   b.default_preset = base.value("preset", std::string("fast"));
-  b.min_samples = base.value("min_samples", 0);
-  b.max_generations = base.value("max_generations", 0);
-  b.spp = base.value("spp", 0);
-  b.white_level = base.value("white_level", 0.5);
+  try {
+    if (base.contains("min_samples")) b.min_samples = base["min_samples"].get<int>();
+    if (base.contains("max_generations")) b.max_generations = base["max_generations"].get<int>();
+    if (base.contains("spp")) b.spp = base["spp"].get<int>();
+    b.white_level = base.value("white_level", 0.5);
+  } catch (const json::exception&) {
+    throw Error(config_path, "base.min_samples, max_generations and spp must be integers, white_level a number");
+  }
   try {
     b.budget = base.value("budget", false);
     b.texel_filter = base.value("texel_filter", std::string("bilinear"));
@@ -96,7 +101,11 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const auto cams = axis<std::string>(grid, "cameras", b.cameras, config_path);
   const auto atlases = axis<int>(grid, "atlas", b.atlas, config_path);
   const auto max_samples = axis<int>(grid, "samples_per_texel", 0, config_path);
-  const auto budgets = axis<int>(grid, "max_generations", b.max_generations, config_path);
+  std::vector<std::optional<int>> budgets{b.max_generations};
+  if (grid.contains("max_generations")) {
+    budgets.clear();
+    for (int g : axis<int>(grid, "max_generations", 0, config_path)) budgets.push_back(g);
+  }
   const auto seeds = axis<uint64_t>(grid, "seed", 1, config_path);
   const auto method_names = axis<std::string>(grid, "methods", std::string("cider"), config_path);
   std::vector<MethodSpec> methods;
@@ -134,7 +143,9 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     }
     const double gain = gains[at[0]], nn = nnoise[at[1]], cdeg = cam_deg[at[2]], cmm = cam_mm[at[3]];
     const std::string& cam = cams[at[4]];
-    const int atlas = atlases[at[5]], max_s = max_samples[at[6]], budget = budgets[at[7]];
+    const int atlas = atlases[at[5]], max_s = max_samples[at[6]];
+    const std::optional<int> budget = budgets[at[7]];
+    const int budget_shown = budget.value_or(0);  // folder names and rows: 0 = the presets' budget
     const uint64_t seed = seeds[at[8]];
     PipelineOptions p = b;
     p.noise_gain = gain;
@@ -152,7 +163,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
         render_key + "_cam_" + cam + "_nn_" + tag(nn) +
         (cdeg > 0 || cmm > 0 ? "_camerr_" + tag(cdeg) + "deg_" + tag(cmm) + "mm" : std::string()) + "_atlas_" +
         std::to_string(atlas) + (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
-    const std::string point = samples_key + "_gen_" + std::to_string(budget) + "_seed_" + std::to_string(seed);
+    const std::string point = samples_key + "_gen_" + std::to_string(budget_shown) + "_seed_" + std::to_string(seed);
     p.capture_dir = (out / "renders" / render_key / "capture").string();
     p.samples_path = (out / "samples" / samples_key / "samples.bin").string();
     p.out_dir = (out / "points" / point).string();
@@ -163,7 +174,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
       json row = {{"point", point}, {"noise_gain", gain},
                   {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
                   {"normal_noise_deg", nn}, {"camera_error_deg", cdeg}, {"camera_error_mm", cmm}, {"cameras", cam},
-                  {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget}, {"seed", seed},
+                  {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget_shown}, {"seed", seed},
                   {"method", m["name"]}};
       for (const char* k : kMetrics) row[k] = m.value(k, json(nullptr));
       for (const char* rung : kBudgetRungs)

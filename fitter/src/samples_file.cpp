@@ -12,7 +12,9 @@
 namespace cider::fit {
 namespace {
 constexpr char kMagic[8] = {'C', 'I', 'D', 'E', 'R', 'S', 'M', 'P'};
-constexpr uint32_t kVersion = 1;
+// 2: the file ends with a checksum (hash_bytes of every byte before it). Version 1 files
+// (no checksum) are still read.
+constexpr uint32_t kVersion = 2;
 constexpr size_t kTexelBytes = 68, kSampleBytes = 40;
 
 template <class T>
@@ -93,6 +95,7 @@ void write_samples(const std::string& path, const SamplesFile& f) {
     for (float v : s.rgb) put(out, v);
     put(out, s.capture);
   }
+  put(out, hash_bytes(out));
   write_file_atomic(path, out);
 }
 
@@ -104,12 +107,20 @@ SamplesFile read_samples(const std::string& path) {
   const char* p = buf.data() + 8;
   uint32_t version = get<uint32_t>(p), head_bytes = get<uint32_t>(p);
   uint64_t nt = get<uint64_t>(p), ns = get<uint64_t>(p);
-  if (version != kVersion) throw Error(path, "unsupported samples file version " + std::to_string(version));
+  if (version != 1 && version != kVersion)
+    throw Error(path, "unsupported samples file version " + std::to_string(version) + " (this cider reads 1 and 2)");
+  const uint64_t checksum_bytes = version >= 2 ? 8 : 0;
   // Overflow-safe size check before trusting the counts.
   if (nt > buf.size() / kTexelBytes || ns > buf.size() / kSampleBytes ||
-      32 + uint64_t(head_bytes) + nt * kTexelBytes + ns * kSampleBytes != buf.size())
+      32 + uint64_t(head_bytes) + nt * kTexelBytes + ns * kSampleBytes + checksum_bytes != buf.size())
     throw Error(path, "file size " + std::to_string(buf.size()) + " does not match its " + std::to_string(nt) +
                           " texels and " + std::to_string(ns) + " samples (truncated?)");
+  if (checksum_bytes) {
+    uint64_t stored;
+    std::memcpy(&stored, buf.data() + buf.size() - 8, 8);
+    if (stored != hash_bytes(std::string_view(buf.data(), buf.size() - 8)))
+      throw Error(path, "checksum does not match the contents: the file is damaged (write it again with cider resample)");
+  }
   SamplesFile f;
   f.content_hash = hash_bytes(buf);
   try {

@@ -1,8 +1,14 @@
 #include "cider/fit/synthetic_file.h"
 
+#include "cider/error.h"
+
 namespace cider::fit {
 
 SamplesFile synthetic_samples_file(int nx, int ny, int lobes, double noise_sigma, uint64_t seed) {
+  if (!(noise_sigma >= 0 && noise_sigma <= 10))
+    throw Error("samples synth", "noise = " + fmt(noise_sigma) + ": must be in [0, 10] (relative Gaussian noise)");
+  if (nx < 1 || ny < 1 || lobes < 1 || lobes > 2)
+    throw Error("samples synth", "grid must be >= 1 and lobes 1 or 2");
   SyntheticSurface s = synthetic_surface(nx, ny, lobes, noise_sigma, seed);
   SamplesFile f;
   nlohmann::json truth = nlohmann::json::array();

@@ -106,7 +106,29 @@ ResampleOptions ResampleOptions::from_json(const json& j, const std::string& sou
   } catch (const json::exception& e) {
     throw Error(source, std::string("resample_options.") + field + ": " + e.what());
   }
+  o.validate(source);
   return o;
+}
+
+void ResampleOptions::validate(const std::string& source) const {
+  auto check = [&](bool ok, const char* field, const char* option, double v, const char* rule) {
+    if (!ok) throw Error(source, std::string(field) + " (" + option + ") = " + fmt(v) + ": " + rule);
+  };
+  check(texels.atlas_resolution >= 1 && texels.atlas_resolution <= 65536, "atlas_resolution", "--atlas",
+        texels.atlas_resolution, "must be in [1, 65536] texels per UV unit");
+  check(texels.patch_texel_size > 0 && texels.patch_texel_size < 1, "patch_texel_size_m", "--patch-texel",
+        texels.patch_texel_size, "must be in (0, 1) m");
+  check(min_cos >= 0 && min_cos < 1, "min_cos", "--min-cos", min_cos, "must be in [0, 1) (a cosine; 1 keeps no sample)");
+  check(saturation >= 0 && std::isfinite(saturation), "saturation", "--saturation", saturation, "must be a finite number >= 0");
+  check(normal_noise_deg >= 0 && normal_noise_deg <= 90, "normal_noise_deg", "--normal-noise", normal_noise_deg,
+        "must be in [0, 90] degrees");
+  check(camera_error_deg >= 0 && camera_error_deg <= 90, "camera_error_deg", "--camera-error-deg", camera_error_deg,
+        "must be in [0, 90] degrees");
+  check(camera_error_mm >= 0 && camera_error_mm <= 1e4, "camera_error_mm", "--camera-error-mm", camera_error_mm,
+        "must be in [0, 1e4] mm");
+  check(max_samples >= 0, "max_samples", "--max-samples", max_samples, "must be >= 0 (0 = all)");
+  if (cameras != "true" && cameras != "estimated")
+    throw Error(source, "cameras (--cameras) = \"" + cameras + "\": must be \"true\" or \"estimated\"");
 }
 
 PinholeCamera perturb_camera(const PinholeCamera& cam, int rig_camera, double deg, double mm, uint64_t seed) {
@@ -177,6 +199,7 @@ std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o) {
 
 ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
+  o.validate("resample options");
   const json manifest = load_manifest(capture_dir);
   const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
   if (manifest.value("status", "") != "complete")

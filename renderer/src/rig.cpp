@@ -272,6 +272,17 @@ glm::dmat3 turntable_rotation(double angle) {
   return glm::dmat3(glm::dvec3(c, 0, -s), glm::dvec3(0, 1, 0), glm::dvec3(s, 0, c));  // columns
 }
 
+Rig Rig::with(const json& patch, const std::string& what) const {
+  json j = to_json();
+  j.merge_patch(patch);
+  try {
+    return from_json(j, source);
+  } catch (const Error& e) {
+    const std::string msg = e.what();
+    throw Error(what, e.source().empty() ? msg : msg.substr(e.source().size() + 2));
+  }
+}
+
 std::string Rig::calibration_scene_path() const {
   return (std::filesystem::path(source).parent_path() / calibration_scene).string();
 }

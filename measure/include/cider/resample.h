@@ -58,6 +58,9 @@ struct ResampleOptions {
   nlohmann::json to_json() const;
   // The inverse of to_json; throws cider::Error(source, ...) naming a missing or wrong field.
   static ResampleOptions from_json(const nlohmann::json& j, const std::string& source);
+  // Throws cider::Error(source, ...) naming the field (and its cider resample option) whose
+  // value cannot give samples: atlas < 1, min_cos outside [0, 1), a NaN, a negative noise, ...
+  void validate(const std::string& source) const;
 };
 
 struct ResampleSummary {

@@ -74,6 +74,10 @@ struct Rig {
   static Rig load(const std::string& path);
   static Rig from_json(const nlohmann::json& j, const std::string& source);
   nlohmann::json to_json() const;  // the rig as it was used (angles in degrees)
+  // The rig with fields replaced (a JSON merge patch in the rig file's layout, e.g.
+  // {"render": {"spp": 4}}), checked exactly as the file is: a value the file may not hold is
+  // refused with the file's message, under `what` (the command line's options).
+  Rig with(const nlohmann::json& patch, const std::string& what) const;
 };
 
 // The turntable's rotation by `angle` (rad) about +Y (right-handed): a point at x in the

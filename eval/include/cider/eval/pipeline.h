@@ -23,6 +23,8 @@
 
 #include "cider/eval/evaluate.h"
 #include "cider/fit/surface.h"
+#include "cider/resample.h"
+#include "cider/rig.h"
 
 namespace cider::eval {
 
@@ -50,12 +52,14 @@ struct PipelineOptions {
   double noise_gain = 0;              // > 0: sensor noise on, with this gain (e-/unit radiance)
   int ldr_bits = 0;                   // 8 or 12: the rig's LDR sensor on (brackets, calibrated), 0 = as the rig says
   uint64_t noise_seed = 7;
-  int spp = 0;                        // > 0 overrides the rig's
-  int min_samples = 0;                // > 0 overrides the fit presets' 20
-  std::optional<fit::Precision> de_objective;  // DE's selection (fit::FitSettings); unset: the preset's
-  int max_generations = 0;            // > 0 overrides the DE presets' budget
-  bool peak_bound = true;             // plausible lobes (fit::ModelSpec::peak_bound)
-  int tile_texels = 0;                // > 0 overrides the texels per fit tile (64)
+  // Overrides; unset: the rig's or the presets' value. Each is checked as the same field of a
+  // rig file or fit.json is (validate).
+  std::optional<int> spp;              // the rig's camera samples per pixel
+  std::optional<int> min_samples;      // the fit presets' 20
+  std::optional<fit::Precision> de_objective;  // DE's selection (fit::FitSettings)
+  std::optional<int> max_generations;  // the DE presets' budget
+  bool peak_bound = true;              // plausible lobes (fit::ModelSpec::peak_bound)
+  std::optional<int> tile_texels;      // the texels per fit tile (64)
   uint64_t fit_seed = 1;
   double white_level = 0.5;
   // The error budget (docs/evaluation.md): every method also fitted to samples resampled with
@@ -68,6 +72,11 @@ struct PipelineOptions {
   // Shared stages (cider sweep): where the capture and the samples live and which state
   // file records the stages. Empty: OUT/capture, OUT/samples.bin, OUT/pipeline.json.
   std::string capture_dir, samples_path, state_file;
+
+  // Checks every option before any stage runs (an hour of rendering must not end in a
+  // refused value): the rig with its overrides, the resampling and every method's fit
+  // settings, through the same checks as their files; throws cider::Error(source, ...).
+  void validate(const std::string& source) const;
 };
 
 struct StageRun {
@@ -91,6 +100,12 @@ PipelineResult run_pipeline(const PipelineOptions& o);
 // samples, and the fit's settings fitted to each. Finished fits are reused (fit resume).
 BudgetFits prepare_budget(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
                           const std::string& budget_dir, bool progress);
+
+// The rig a pipeline renders with: the rig file with the options' overrides (spp, sensor
+// noise, LDR), checked as a rig file is.
+Rig pipeline_rig(const PipelineOptions& o);
+// The resampling a pipeline does.
+ResampleOptions pipeline_resample_options(const PipelineOptions& o);
 
 // The fit settings a method gets in the pipeline.
 fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o);
