@@ -80,7 +80,7 @@ def anytime_plot(methods, base, out):
     for m in methods:
         fit_dir = resolve(base, m["fit"])
         texels = {int(r["texel_id"]): int(r["samples"]) for r in read_csv(os.path.join(fit_dir, "texels.csv"))
-                  if r["status"] == "ok"}
+                  if r["status"] != "too_few_samples"}
         hist = {}
         for r in read_csv(os.path.join(fit_dir, "history.csv")):
             hist.setdefault(int(r["texel_id"]), []).append((int(r["evaluations"]), float(r["best_objective"])))
@@ -218,7 +218,7 @@ def atlas_maps(methods, base, outdir):
             continue
         img = np.full((res, res), np.nan)
         for r in rows:
-            if r["status"] != "ok" or not r["brdf_relative_observed"]:
+            if r["status"] == "too_few_samples" or not r["brdf_relative_observed"]:
                 continue
             i = min(res - 1, int(float(r["u"]) * res))
             j = min(res - 1, int(float(r["v"]) * res))

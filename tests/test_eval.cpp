@@ -287,7 +287,10 @@ TEST(Eval, MalformedTexelsCsvNamesTheLine) {
     fit::read_surface_fit(bad.string());
     FAIL() << "no error";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("texels.csv: content differs from what was written"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("texels.csv: " + std::to_string(csv.size()) + " bytes where " +
+                                         std::to_string(csv.size() - 2) + " were written"),
+              std::string::npos)
+        << e.what();
   }
   // A fit written by another tool records no files: the row parser names the line.
   json m = json::parse(slurp(bad / "fit.json"));

@@ -10,6 +10,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/rng.h"
 #include "cider/fit/samples_file.h"
 #include "cider/fit/surface.h"
 #include "cider/fit/synthetic.h"
@@ -173,6 +174,30 @@ TEST(FitHardCases, FewZeroAndSingleSamples) {
     EXPECT_TRUE(std::isfinite(g.objective));
     for (double v : g.params.rho) EXPECT_TRUE(std::isfinite(v));
   }
+}
+
+// Statuses say what a fit can be trusted for: a texel the model explains is ok, one with fewer
+// residuals than parameters is underdetermined, one the model cannot explain (isolated
+// spikes, no reflectance structure) is a poor fit; all three keep their parameters.
+TEST(FitRecovery, StatusesSayWhatAFitCanBeTrustedFor) {
+  auto dirs = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
+  FitSettings s = preset("fast", Method::JDE);
+  s.min_samples = 1;
+  const TexelData good = synthesize(ceramic_truth(0.5), dirs, 0.01);
+  EXPECT_EQ(fit_texel(good, s, nullptr).status, TexelStatus::Ok);
+  const std::vector<std::array<double, 6>> three(dirs.begin(), dirs.begin() + 3);
+  const TexelFit few = fit_texel(synthesize(ceramic_truth(0.5), three), s, nullptr);
+  EXPECT_EQ(few.status, TexelStatus::Underdetermined) << "9 residuals, " << 3 + 4 * s.model.lobes << " parameters";
+  TexelData spikes;
+  for (size_t j = 0; j < dirs.size(); ++j) {
+    const double v = splitmix64(j) % 10 == 0 ? 10.0 : 0.0, rgb[3] = {v, v, v};
+    spikes.add(&dirs[j][0], &dirs[j][3], rgb);
+  }
+  const TexelFit poor = fit_texel(spikes, s, nullptr);
+  EXPECT_EQ(poor.status, TexelStatus::PoorFit) << "rms " << poor.rms;
+  for (TexelStatus st : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::TooFewSamples})
+    EXPECT_EQ(parse_texel_status(to_string(st), "test"), st);
+  EXPECT_THROW(parse_texel_status("fine", "test"), Error);
 }
 
 TEST(FitHardCases, BlackSaturatedSharpAndGrazing) {

@@ -233,6 +233,15 @@ TEST(SceneFiles, MalformedSceneFilesNameFileAndField) {
   ext["field"] = {{"type", "perlin"}, {"alt", good_ext()}};
   triangle_gltf(dir, "ftype", false, false, ext);
   expect_error([&] { Scene::load_gltf((dir / "ftype.gltf").string()); }, {"ftype.gltf", "perlin"});
+
+  // An extension the asset requires and cider does not implement: refused (glTF 2.0, 3.12).
+  triangle_gltf(dir, "required", false, false, good_ext());
+  json g = json::parse(std::ifstream(dir / "required.gltf"));
+  g["extensionsUsed"] = {"CIDER_lafortune", "KHR_texture_transform"};
+  g["extensionsRequired"] = {"KHR_texture_transform"};
+  std::ofstream(dir / "required.gltf") << g.dump();
+  expect_error([&] { Scene::load_gltf((dir / "required.gltf").string()); },
+               {"required.gltf", "requires the glTF extension \"KHR_texture_transform\""});
 }
 
 TEST(SceneFiles, DefaultRigResemblesThePapers) {

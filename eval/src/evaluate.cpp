@@ -28,6 +28,13 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace {
+// How many texels of a fit have each status (fit/surface.h), for eval.json and the report.
+json texel_status_counts(const fit::SurfaceFit& f) {
+  json c = {{"ok", 0}, {"poor_fit", 0}, {"underdetermined", 0}, {"too_few_samples", 0}};
+  for (const fit::TexelFit& t : f.texels) c[fit::to_string(t.status)] = c[fit::to_string(t.status)].get<int>() + 1;
+  return c;
+}
+
 
 // NaN-safe JSON number (nlohmann writes non-finite numbers as null, which is what we want
 // for "no value"; this keeps that explicit).
@@ -404,7 +411,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     if (e->fit.texels.size() != s->sf.texels.size())
       throw Error((fs::path(dir) / "fit.json").string(), "holds another number of texels than " + s->path);
     e->valid.resize(s->sf.texels.size());
-    for (size_t i = 0; i < e->valid.size(); ++i) e->valid[i] = e->fit.texels[i].status == fit::TexelStatus::Ok;
+    for (size_t i = 0; i < e->valid.size(); ++i) e->valid[i] = fit::has_fit(e->fit.texels[i].status);
     return e;
   };
   for (const FitToEvaluate& t : to_eval)
@@ -759,6 +766,7 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
         {"speed",
          {{"fit_wall_s", e.fit.wall_seconds()},
           {"texels_fitted", e.normal_err.size()},
+          {"texel_statuses", texel_status_counts(e.fit)},
           {"evaluations_per_texel", d_evals.to_json()},
           {"seconds_per_texel", d_sec.to_json()},
           {"seconds_per_texel_note", "per-texel wall time inside one worker thread"}}},

@@ -10,6 +10,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/fit/surface.h"
 #include "cider/fit/model.h"
 
 namespace cider::eval {
@@ -178,6 +179,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
     m["eval"] = e.eval_dir;
     m["fit"] = e.fit_dir;
     m["texels_fitted"] = ev["truth"]["texels_scored"];
+    m["texel_statuses"] = ev["speed"].value("texel_statuses", json(nullptr));
     m["rho_d_abs_error"] = ev["truth"]["rho_d_abs_error"]["median"];
     m["normal_error_applies"] = ev["truth"]["normal_error_applies"];
     m["scored_pixel_fraction"] = ev["pixels"]["scored_fraction"];
@@ -231,6 +233,16 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
         "(observed) and over a fixed set of " << pairs << " direction pairs (all: includes extrapolation to directions no camera "
         "saw). Medians over fitted texels; full distributions in each method's eval.json.\n\n";
   md << budget_tables(report);
+  md << "## Texel statuses\n\nok: fitted; poor_fit: residual RMS above " << cider::fmt(fit::kPoorFitRatio)
+     << " x the samples' own RMS; underdetermined: fewer residuals (3 x samples) than parameters; too_few_samples: "
+        "not fitted (docs/fitting.md).\n\n| method | ok | poor_fit | underdetermined | too_few_samples |\n|---|---|---|---|---|\n";
+  for (const json& m : methods) {
+    const json& c = m.value("texel_statuses", json(nullptr));
+    auto n = [&](const char* k) { return c.is_object() && c.contains(k) ? std::to_string(c[k].get<long>()) : std::string("n/a"); };
+    md << "| " << m.value("name", "") << " | " << n("ok") << " | " << n("poor_fit") << " | " << n("underdetermined") << " | "
+       << n("too_few_samples") << " |\n";
+  }
+  md << "\n";
   md << sample_error_text(samples_vs_truth);
   if (stages.is_array() && !stages.empty()) {
     md << "## Stages\n\n| stage | ran | seconds | note |\n|---|---|---|---|\n";

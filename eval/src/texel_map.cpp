@@ -69,7 +69,7 @@ std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::S
   std::vector<TexelShading> out(f.texels.size());
   for (size_t i = 0; i < out.size(); ++i) {
     const fit::TexelFit& t = fit.texels[i];
-    if (t.status != fit::TexelStatus::Ok) continue;
+    if (!fit::has_fit(t.status)) continue;
     out[i].valid = true;
     out[i].brdf = to_lafortune(t.params);
     Vec3 used = fitted_normal(f.texels[i], t.params);

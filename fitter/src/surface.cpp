@@ -31,7 +31,21 @@ Method parse_method(const std::string& name) {
   throw Error("--method", "unknown method \"" + name + "\" (expected lm, jde or cider)");
 }
 const char* to_string(Method m) { return m == Method::LM ? "lm" : m == Method::JDE ? "jde" : "cider"; }
-const char* to_string(TexelStatus s) { return s == TexelStatus::Ok ? "ok" : "too_few_samples"; }
+const char* to_string(TexelStatus s) {
+  switch (s) {
+    case TexelStatus::Ok: return "ok";
+    case TexelStatus::PoorFit: return "poor_fit";
+    case TexelStatus::Underdetermined: return "underdetermined";
+    case TexelStatus::TooFewSamples: return "too_few_samples";
+  }
+  return "?";
+}
+
+TexelStatus parse_texel_status(const std::string& name, const std::string& source) {
+  for (TexelStatus s : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::TooFewSamples})
+    if (name == to_string(s)) return s;
+  throw Error(source, "unknown status \"" + name + "\" (expected ok, poor_fit, underdetermined or too_few_samples)");
+}
 
 Precision parse_precision(const std::string& name, const std::string& source) {
   if (name == "float") return Precision::Float;
@@ -330,6 +344,10 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   }
   out.run.best = out.objective;
   out.rms = std::sqrt(out.objective / double(m));
+  double data_ss = 0;
+  for (size_t j = 0; j < t.size(); ++j) data_ss += t.r[j] * t.r[j] + t.g[j] * t.g[j] + t.b[j] * t.b[j];
+  if (m < full.dim()) out.status = TexelStatus::Underdetermined;
+  else if (out.rms > kPoorFitRatio * std::sqrt(data_ss / double(m))) out.status = TexelStatus::PoorFit;
   out.run.seconds = seconds_since(t0);
   return out;
 }
@@ -507,7 +525,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   std::mutex mu;
   size_t done = 0;
   std::atomic<uint64_t> evals{0};
-  std::atomic<size_t> fitted{0}, too_few{0};
+  std::atomic<size_t> fitted{0}, too_few{0}, poor{0}, underdetermined{0};
   tbb::parallel_for(size_t(0), todo.size(), [&](size_t k) {
     size_t tile = todo[k];
     std::string rows, history;
@@ -520,8 +538,10 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
         history += line;
       }
       evals += f.run.evaluations;
-      if (f.status == TexelStatus::Ok) ++fitted;
+      if (has_fit(f.status)) ++fitted;
       else ++too_few;
+      if (f.status == TexelStatus::PoorFit) ++poor;
+      if (f.status == TexelStatus::Underdetermined) ++underdetermined;
     }
     write_file_atomic(history_path(tile).string(), seal_tile(tile, fits.size(), history));
     write_file_atomic(tile_path(tile).string(), seal_tile(tile, fits.size(), rows));
@@ -550,6 +570,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   m["files"] = files.to_json();
   sum.fitted = fitted;
   sum.too_few = too_few;
+  sum.poor_fit = poor;
+  sum.underdetermined = underdetermined;
   sum.evaluations = evals;
   sum.seconds = seconds_since(t0);
   m["status"] = "complete";
@@ -557,7 +579,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   json redone = json::array();
   for (const auto& [t, why] : sum.tiles_redone) redone.push_back({{"tile", t}, {"why", why}});
   m["tiles_fitted_again"] = redone;
-  m["this_run"] = {{"texels_fitted", sum.fitted}, {"too_few_samples", sum.too_few}, {"evaluations", sum.evaluations}};
+  m["this_run"] = {{"texels_fitted", sum.fitted}, {"too_few_samples", sum.too_few}, {"poor_fit", sum.poor_fit},
+                   {"underdetermined", sum.underdetermined}, {"evaluations", sum.evaluations}};
   write_manifest();
   return sum;
 }
@@ -625,9 +648,7 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     };
     TexelFit t;
     t.id = uint64_t(number(0));
-    if (f[1] == "ok") t.status = TexelStatus::Ok;
-    else if (f[1] == "too_few_samples") t.status = TexelStatus::TooFewSamples;
-    else throw Error(where, "unknown status \"" + f[1] + "\"");
+    t.status = parse_texel_status(f[1], where);
     t.samples = size_t(number(2));
     size_t i = 3;
     for (int c = 0; c < 3; ++c) t.params.rho[c] = number(i++);

@@ -254,6 +254,12 @@ std::unique_ptr<Scene> Scene::load_gltf(const std::string& path) {
     while (!err.empty() && (err.back() == '\n' || err.back() == ' ')) err.pop_back();
     throw Error(path, "cannot read glTF: " + (err.empty() ? std::string("unknown error") : err));
   }
+  // The glTF specification: a loader must refuse an asset that requires an extension it does
+  // not implement. cider implements its own two; texture transforms and the like it does not.
+  for (const std::string& ext : model.extensionsRequired)
+    if (ext != kExtension && ext != kPlasticExtension)
+      throw Error(path, "requires the glTF extension \"" + ext +
+                            "\" (extensionsRequired), which cider does not implement (it knows CIDER_lafortune and CIDER_plastic)");
   std::vector<Mesh> meshes;
   int scene_index = model.defaultScene >= 0 ? model.defaultScene : 0;
   if (!model.scenes.empty()) {

@@ -77,8 +77,18 @@ struct MethodChoice {
 };
 MethodChoice parse_method_choice(const std::string& text, const std::string& source);
 
-enum class TexelStatus { Ok, TooFewSamples };
+// What a texel's fit can be trusted for (docs/fitting.md). Every status but too_few_samples
+// has fitted parameters.
+enum class TexelStatus {
+  Ok,
+  PoorFit,          // residual RMS above kPoorFitRatio x the samples' own RMS: the model explains little
+  Underdetermined,  // fewer residuals (3 x samples) than free parameters: they are not pinned down
+  TooFewSamples,    // fewer than min_samples: not fitted
+};
+inline constexpr double kPoorFitRatio = 0.5;
 const char* to_string(TexelStatus s);
+TexelStatus parse_texel_status(const std::string& name, const std::string& source);
+inline bool has_fit(TexelStatus s) { return s != TexelStatus::TooFewSamples; }
 
 struct TexelFit {
   uint64_t id = 0;
@@ -108,6 +118,7 @@ struct SurfaceFitOptions {
 };
 struct SurfaceFitSummary {
   size_t texels = 0, fitted = 0, too_few = 0, tiles_done_before = 0;
+  size_t poor_fit = 0, underdetermined = 0;  // of `fitted`
   // Tiles found damaged (their seal did not match) and fitted again, and why.
   std::vector<std::pair<size_t, std::string>> tiles_redone;
   double seconds = 0;
