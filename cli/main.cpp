@@ -325,6 +325,7 @@ int main(int argc, char** argv) {
       auto s = cider::resample_capture(rs_capture, rs_out, rso);
       std::printf("resample: %zu texels, %zu samples (%zu texels with fewer than 20) -> %s in %.2f s\n", s.texels, s.samples,
                   s.texels_below_min, rs_out.c_str(), s.seconds);
+      for (const std::string& w : s.warnings) std::fprintf(stderr, "resample: warning: %s\n", w.c_str());
       std::printf("resample: samples per texel, bins of 25: ");
       for (size_t b = 0; b < s.histogram.size(); ++b)
         if (s.histogram[b]) std::printf("[%zu-%zu): %zu  ", 25 * b, 25 * b + 25, s.histogram[b]);

@@ -11,6 +11,7 @@ add_library(cider_renderer
   src/integrator.cpp
   src/image_io.cpp
   src/capture.cpp
+  src/preflight.cpp
   src/bench_render.cpp
 )
 # The kernels file alone is built with -ffast-math so exp/log vectorise through libmvec;

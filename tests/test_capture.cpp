@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include "cider/capture.h"
+#include "cider/preflight.h"
 #include "cider/error.h"
 #include "cider/image_io.h"
 #include "test_util.h"
@@ -202,4 +203,68 @@ TEST(Capture, AnInconsistentRigIsRefusedBeforeRendering) {
     EXPECT_NE(std::string(e.what()).find("held_out[0].camera"), std::string::npos) << e.what();
   }
   EXPECT_FALSE(fs::exists(dir / "manifest.json"));
+}
+
+// The directional albedo estimate against closed forms: a Lambertian reflects rho_d from
+// every direction; a lobe Cz^n (wi.z wo.z)^n reflects Cz^n 2 pi / (n + 2) at normal
+// incidence, its largest value.
+TEST(Preflight, DirectionalAlbedoMatchesClosedForms) {
+  Lafortune lambert;
+  lambert.rho_d = {0.3, 0.8, 0.5};
+  AlbedoPeak a = max_directional_albedo(lambert);
+  EXPECT_NEAR(a.albedo, 0.8, 1e-12);
+  Lafortune lobe;
+  lobe.lobe_count = 1;
+  const double n = 20, cz = std::pow(0.8 * (n + 2) / (2 * std::numbers::pi), 1 / n);
+  lobe.lobes[0] = {0, 0, cz, n};
+  a = max_directional_albedo(lobe);
+  EXPECT_NEAR(a.albedo, 0.8, 0.008) << "1% of the closed form";
+  EXPECT_EQ(a.theta_deg, 0);
+}
+
+// Setups that cannot give a result are refused before anything is written; ones that give a
+// poor result are named (and recorded in the manifest).
+TEST(Preflight, RefusesWhatCannotWorkAndNamesWhatWorksPoorly) {
+  const Rig rig = tiny_rig();
+  auto check = [&](std::vector<Mesh> meshes, MaterialField mat) {
+    return preflight(*Scene::from_meshes(std::move(meshes), {std::move(mat)}, "test"), rig, "test.gltf");
+  };
+  const MaterialField grey = MaterialField::lambert({0.5, 0.5, 0.5}, "grey");
+  EXPECT_TRUE(check({test::plane_mesh(0.04, rig.center_height)}, grey).empty());
+  // Every triangle degenerate; one of three.
+  Mesh flat = test::plane_mesh(0.04, rig.center_height);
+  for (auto& p : flat.positions) p.x = 0;
+  try {
+    check({flat}, grey);
+    ADD_FAILURE() << "all-degenerate mesh accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("test.gltf: every one of its 2 triangles is degenerate"), std::string::npos) << e.what();
+  }
+  Mesh some = test::plane_mesh(0.04, rig.center_height);
+  some.indices.insert(some.indices.end(), {0, 0, 1});
+  auto w = check({some}, grey);
+  ASSERT_EQ(w.size(), 1u);
+  EXPECT_EQ(w[0], "1 of 3 triangles are degenerate (zero area) and are never hit");
+  // Out of every camera's sight: refused.
+  try {
+    check({test::plane_mesh(0.04, 50.0)}, grey);
+    ADD_FAILURE() << "an object no camera sees was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("no camera of the rig sees any part of the object"), std::string::npos) << e.what();
+  }
+  // A 30 cm object overfills every view.
+  w = check({test::plane_mesh(0.30, rig.center_height)}, grey);
+  ASSERT_EQ(w.size(), 1u);
+  EXPECT_NE(w[0].find("in 4 of 4 views the object runs past the frame"), std::string::npos) << w[0];
+  // A lobe reflecting 1.5 of what it receives at normal incidence.
+  MaterialField bright = grey;
+  bright.name = "bright";
+  bright.base.rho_d = Vec3(0.0);
+  bright.base.lobe_count = 1;
+  bright.base.lobes[0] = {0, 0, std::pow(1.5 * 22 / (2 * std::numbers::pi), 1 / 20.0), 20};
+  w = check({test::plane_mesh(0.04, rig.center_height)}, bright);
+  ASSERT_EQ(w.size(), 1u);
+  EXPECT_NE(w[0].find("material \"bright\" (base) reflects more energy than it receives: directional albedo 1.5"),
+            std::string::npos)
+      << w[0];
 }

@@ -320,5 +320,36 @@ TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
   }
 }
 
+// A setup that works poorly runs, and says so where the user reads the result: a 60 cm
+// plane in a rig framed for a 4 cm object runs past every frame; the render warns, the
+// manifest records it, and report.md lists it (with the resampler's note on the texels no
+// camera saw, and the fit's on texels with too few samples) before its tables.
+TEST(Reliability, PoorSetupsAreNamedInTheManifestAndTheReport) {
+  const fs::path dir = test::temp_dir("poor_setup");
+  const fs::path rig = tiny_rig(dir);
+  Mesh plane = test::plane_mesh(0.60, 0.05);
+  plane.uvs = {{0, 0}, {1, 0}, {1, 1}, {0, 1}};
+  test::write_gltf(dir / "big.gltf", {plane}, {{{"rho_d", {0.5, 0.5, 0.5}}, {"lobes", json::array()}}});
+  const std::string run = "run " + (dir / "big.gltf").string() + " --rig " + rig.string() + " --out " +
+                          (dir / "run").string() + " --methods lm --cameras true --atlas 16 --no-plots --quiet";
+  // The tiny rig gives a texel at most 9 training samples: nothing reaches the default 20.
+  Result r = cider(run);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("fit: warning: no texel has enough samples to be fitted (min_samples 20; the most any texel has: 9)"),
+            std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("render: warning: in 4 of 4 views the object runs past the frame"), std::string::npos) << r.out;
+  EXPECT_NE(read_file((dir / "run" / "report.md").string()).find("- fit lm: no texel has enough samples"), std::string::npos);
+  r = cider(run + " --min-samples 5");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const json m = load_manifest((dir / "run" / "capture").string());
+  ASSERT_EQ(m["warnings"].size(), 1u);
+  const std::string md = read_file((dir / "run" / "report.md").string());
+  EXPECT_NE(md.find("## Warnings\n\n- render: in 4 of 4 views the object runs past the frame"), std::string::npos) << md;
+  EXPECT_NE(md.find("- resample: "), std::string::npos) << md;
+  EXPECT_NE(md.find("(more than half) got no sample"), std::string::npos) << md;
+  EXPECT_NE(md.find("- fit lm: "), std::string::npos) << md;
+  EXPECT_NE(md.find("texels have fewer than min_samples (5) samples and are not fitted"), std::string::npos) << md;
+}
+
 }  // namespace
 }  // namespace cider

@@ -158,7 +158,8 @@ std::vector<std::string> make_plots(const std::string& report_json) {
   return files;
 }
 
-json write_report(const std::string& out_dir, const std::vector<ReportEntry>& entries, const json& stages, bool plots) {
+json write_report(const std::string& out_dir, const std::vector<ReportEntry>& entries, const json& stages, bool plots,
+                  const json& warnings) {
   fs::create_directories(out_dir);
   json methods = json::array();
   json convention, samples_vs_truth;
@@ -208,6 +209,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
                  {"convention", convention},
                  {"methods", methods},
                  {"stages", stages},
+                 {"warnings", warnings},
                  {"samples_vs_truth", samples_vs_truth},
                  {"notes",
                   {{"brdf", "relative RMS of f_r(fit) - f_r(truth) over RGB: 'observed' at each texel's sample directions, "
@@ -225,7 +227,14 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
   write_file_atomic(rj.string(), report.dump(2) + "\n");
 
   std::ostringstream md;
-  md << "# cider report\n\n" << summary_table(report) << "\n";
+  md << "# cider report\n\n";
+  if (warnings.is_array() && !warnings.empty()) {
+    md << "## Warnings\n\n";
+    for (const json& w : warnings) md << "- " << w.get<std::string>() << "\n";
+    md << "\n";
+  }
+  md << summary_table(report) << "\n";
+  md << "\"–\": not measured (nothing to score, e.g. no held-out pixel on a fitted texel, or no truth for the scene).\n\n";
   md << "PSNR convention: " << convention.value("tone", "") << ", peak "
      << cell(convention["peak_radiance_W_m2_sr"], "%.4g") << " W m^-2 sr^-1 (white level "
      << cell(convention["white_level"], "%.2f") << "); " << convention.value("psnr", "") << ".\n\n";

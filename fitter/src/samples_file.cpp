@@ -99,6 +99,22 @@ void write_samples(const std::string& path, const SamplesFile& f) {
   write_file_atomic(path, out);
 }
 
+nlohmann::json read_samples_header(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw Error(path, "samples file not found or unreadable");
+  char head[32];
+  if (!in.read(head, 32) || std::memcmp(head, kMagic, 8) != 0) throw Error(path, "not a cider samples file (bad magic)");
+  uint32_t bytes;
+  std::memcpy(&bytes, head + 12, 4);
+  std::string text(bytes, '\0');
+  if (!in.read(text.data(), bytes)) throw Error(path, "truncated header");
+  try {
+    return nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(path, std::string("malformed JSON header: ") + e.what());
+  }
+}
+
 SamplesFile read_samples(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw Error(path, "samples file not found or unreadable");

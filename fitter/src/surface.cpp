@@ -574,6 +574,28 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   sum.underdetermined = underdetermined;
   sum.evaluations = evals;
   sum.seconds = seconds_since(t0);
+  // Warnings (fit.json, stderr, the report): most of the surface unfitted, or many poor fits.
+  // Counted over the whole fit (resumed tiles included), from the merged rows.
+  size_t all_too_few = 0, all_poor = 0, most_samples = 0;
+  for (const TexelData& t : texels) most_samples = std::max(most_samples, t.size());
+  std::istringstream rows(csv);
+  for (std::string line; std::getline(rows, line);) {
+    all_too_few += line.find(",too_few_samples,") != std::string::npos;
+    all_poor += line.find(",poor_fit,") != std::string::npos;
+  }
+  const size_t all_fitted = texels.size() - all_too_few;
+  if (all_fitted == 0)
+    sum.warnings.push_back("no texel has enough samples to be fitted (min_samples " + std::to_string(s.min_samples) +
+                           "; the most any texel has: " + std::to_string(most_samples) + ")");
+  else if (2 * all_too_few > texels.size())
+    sum.warnings.push_back(std::to_string(all_too_few) + " of " + std::to_string(texels.size()) +
+                           " texels have fewer than min_samples (" + std::to_string(s.min_samples) + ") samples and are not fitted");
+  if (all_fitted && 10 * all_poor > all_fitted)
+    sum.warnings.push_back(std::to_string(all_poor) + " of " + std::to_string(all_fitted) +
+                           " fitted texels are poor fits (residual RMS above " + fmt(kPoorFitRatio) +
+                           " x the samples' RMS): the model misses what they saw (a normal not estimated, too few lobes?)");
+  for (const std::string& w : sum.warnings) std::fprintf(stderr, "fit: warning: %s\n", w.c_str());
+  m["warnings"] = sum.warnings;
   m["status"] = "complete";
   m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
   json redone = json::array();

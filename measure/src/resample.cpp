@@ -363,6 +363,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   ResampleSummary sum;
   sum.histogram.assign(41, 0);
   json true_normals = json::array(), mesh_normals = json::array();
+  size_t unseen = 0;  // texels without a sample
   bool truth_differs = false, mesh_differs = false;
   if (o.max_samples > 0)
     for (size_t i = 0; i < texels.size(); ++i) {
@@ -396,6 +397,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
     sum.samples += samples[i].size();
     sum.histogram[std::min<size_t>(40, samples[i].size() / 25)]++;
     if (samples[i].size() < 20) ++sum.texels_below_min;
+    if (samples[i].empty()) ++unseen;
     true_normals.push_back({t.true_normal.x, t.true_normal.y, t.true_normal.z});
     mesh_normals.push_back({t.mesh_normal.x, t.mesh_normal.y, t.mesh_normal.z});
     // Written only when they differ from the frame normals (float records): normal noise,
@@ -405,6 +407,13 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
     mesh_differs = mesh_differs || glm::length(t.mesh_normal - written) > 1e-6;
   }
   sum.texels = texels.size();
+  if (sum.samples == 0)
+    throw Error(capture_dir, "no texel got a single sample (" + std::to_string(texels.size()) +
+                                 " texels): check the cameras, --min-cos and --saturation");
+  if (2 * unseen > texels.size())
+    sum.warnings.push_back(std::to_string(unseen) + " of " + std::to_string(texels.size()) +
+                           " texels (more than half) got no sample: parts of the object no camera saw, or that run "
+                           "past the frame, cannot be fitted");
   sum.stats = {{"texels", sum.texels},
                {"samples", sum.samples},
                {"texels_with_fewer_than_20_samples", sum.texels_below_min},
@@ -429,7 +438,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
               {"normal_noise_deg", o.normal_noise_deg},
               {"camera_error", {{"deg", o.camera_error_deg}, {"mm", o.camera_error_mm}, {"seed", o.seed}}},
               {"resample_options", o.to_json()},
-              {"stats", sum.stats}};
+              {"stats", sum.stats},
+              {"warnings", sum.warnings}};
   if (truth_differs) f.header["true_normals"] = true_normals;
   if (mesh_differs) f.header["mesh_normals"] = mesh_normals;
   fit::write_samples(samples_path, f);

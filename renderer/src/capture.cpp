@@ -18,6 +18,7 @@
 #include "cider/image_io.h"
 #include "cider/rng.h"
 #include "cider/ldr.h"
+#include "cider/preflight.h"
 
 namespace cider {
 namespace fs = std::filesystem;
@@ -351,6 +352,10 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   // (a held-out rule naming a camera the rig no longer has was written, then refused on load).
   Rig::from_json(rig.to_json(), rig.source.empty() ? "the rig" : rig.source);
   std::unique_ptr<Scene> scene = Scene::load_gltf(scene_path);
+  // Refuses a setup that cannot give a result before anything is written; names poor ones.
+  const std::vector<std::string> warnings = preflight(*scene, rig, scene_path);
+  for (const std::string& w : warnings) std::fprintf(stderr, "render: warning: %s\n", w.c_str());
+  sum.warnings = warnings;
   sum.seconds_load = seconds_since(t_start);
 
   json rig_json = rig.to_json();
@@ -379,6 +384,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   manifest["software"] = {{"name", "cider"}, {"version", CIDER_VERSION}};
   manifest["config_hash"] = hash_hex;
   manifest["status"] = "incomplete";
+  manifest["warnings"] = warnings;  // preflight (docs/reliability.md)
   manifest["files"] = json::object();
   manifest["conventions"] = conventions();
   json surfaces = json::array();

@@ -65,6 +65,7 @@ struct ResampleOptions {
 
 struct ResampleSummary {
   size_t texels = 0, samples = 0, texels_below_min = 0;
+  std::vector<std::string> warnings;  // e.g. more than half the texels without a sample
   std::vector<size_t> histogram;  // samples per texel, bins of 25
   double seconds = 0;
   nlohmann::json stats;

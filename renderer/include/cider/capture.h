@@ -25,6 +25,7 @@ struct CaptureSummary {
   int views_rendered = 0, views_skipped = 0, images_written = 0;
   // Views that had files but were rendered again, and why (a damaged or unrecorded file).
   std::vector<std::pair<int, std::string>> views_redone;
+  std::vector<std::string> warnings;  // preflight: setups that give a poor result (preflight.h)
   double seconds_load = 0, seconds_render = 0, seconds_write = 0, seconds_total = 0;
   RayCounts rays;
   std::string manifest_path;

@@ -15,9 +15,11 @@ struct ReportEntry {
 };
 
 // Reads each entry's eval.json and writes OUT/report.json, OUT/report.md and OUT/plots/.
-// `stages` (optional) holds the pipeline's per-stage timings for the report.
+// `stages` (optional) holds the pipeline's per-stage timings for the report; `warnings` the
+// stages' warnings (render preflight, resampling), listed first in report.md.
 nlohmann::json write_report(const std::string& out_dir, const std::vector<ReportEntry>& entries,
-                            const nlohmann::json& stages = nlohmann::json::array(), bool plots = true);
+                            const nlohmann::json& stages = nlohmann::json::array(), bool plots = true,
+                            const nlohmann::json& warnings = nlohmann::json::array());
 
 // The Markdown summary table of a report.json.
 std::string summary_table(const nlohmann::json& report);

@@ -51,6 +51,8 @@ std::vector<SampleRecord> to_records(const TexelData& t);
 void write_samples(const std::string& path, const SamplesFile& f);
 // Throws cider::Error naming the file (and the texel / sample) when the file is missing,
 // truncated, of another format or version, inconsistent, or holds NaN/Inf.
+// Only the JSON header (cheap on a large file); throws cider::Error naming the file.
+nlohmann::json read_samples_header(const std::string& path);
 SamplesFile read_samples(const std::string& path);
 
 }  // namespace cider::fit

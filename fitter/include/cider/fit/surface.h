@@ -119,6 +119,7 @@ struct SurfaceFitOptions {
 struct SurfaceFitSummary {
   size_t texels = 0, fitted = 0, too_few = 0, tiles_done_before = 0;
   size_t poor_fit = 0, underdetermined = 0;  // of `fitted`
+  std::vector<std::string> warnings;         // also in fit.json: most texels unfitted, many poor fits
   // Tiles found damaged (their seal did not match) and fitted again, and why.
   std::vector<std::pair<size_t, std::string>> tiles_redone;
   double seconds = 0;
