@@ -36,3 +36,8 @@ add_dependencies(test_reliability cider)
 cider_test(test_grid_lines)
 target_include_directories(test_grid_lines SYSTEM PRIVATE ${PROJECT_SOURCE_DIR}/measure/src ${OPENCV_INCLUDE_DIR})
 target_link_libraries(test_grid_lines PRIVATE ${OPENCV_core})
+
+# Every cider command the README and docs/ show, on reduced settings (tests/docs_commands.py).
+add_test(NAME docs_commands COMMAND python3 ${PROJECT_SOURCE_DIR}/tests/docs_commands.py $<TARGET_FILE:cider>
+         WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+set_tests_properties(docs_commands PROPERTIES TIMEOUT 1200)

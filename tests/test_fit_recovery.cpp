@@ -170,7 +170,7 @@ TEST(FitHardCases, FewZeroAndSingleSamples) {
     q.min_samples = 1;
     q.jde.max_generations = 50;
     TexelFit g = fit_texel(one, q, nullptr);
-    EXPECT_EQ(g.status, TexelStatus::Ok);
+    EXPECT_EQ(g.status, TexelStatus::Underdetermined) << "3 residuals";
     EXPECT_TRUE(std::isfinite(g.objective));
     for (double v : g.params.rho) EXPECT_TRUE(std::isfinite(v));
   }

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <chrono>
 #include <random>
 #include <sstream>
 
@@ -175,18 +176,23 @@ TEST(Reliability, RenderForceDeletesOnlyItsOwnFiles) {
 
 // kill -9 at seeded random moments of a render, then --resume: identical to an uninterrupted run.
 TEST(Reliability, RenderKilledAtRandomPointsResumesIdentically) {
+  const auto t0 = std::chrono::steady_clock::now();
   Reference ref = rendered("killed_render");
+  const double full_s = seconds_since(t0);
   const auto expect = images_of(ref.capture);
   std::mt19937_64 g(11);
-  std::uniform_real_distribution<double> delay(0.05, 0.6);
+  std::uniform_real_distribution<double> delay(0.1 * full_s, 0.9 * full_s);  // inside the run
+  int kills = 0;
   for (int k = 0; k < 3; ++k) {
     const fs::path cap = ref.dir / ("killed" + std::to_string(k));
     const std::string args = "render scenes/figurine.gltf --quiet --rig " + ref.rig.string() + " --out " + cap.string();
     Result killed = cider(args, "timeout -s KILL " + std::to_string(delay(g)));
+    kills += killed.code == 128 + 9;
     Result resumed = cider(args + " --resume");
     ASSERT_EQ(resumed.code, 0) << "killed run: " << killed.out << "\nresumed: " << resumed.out;
     EXPECT_TRUE(images_of(cap) == expect) << "kill " << k;
   }
+  EXPECT_GE(kills, 2) << "the kills must land inside the run";
 }
 
 // texels.csv without its timing column (seconds, the field before the quoted stop reason).
@@ -266,18 +272,22 @@ TEST(Reliability, FitKilledAtRandomPointsResumesIdentically) {
   FitReference ref = fitted("killed_fit");
   const std::string args_tail = " --method cider --preset fast --tile 8 --quiet --out ";
   const fs::path full = ref.dir / "cider_full";
+  const auto t0 = std::chrono::steady_clock::now();
   ASSERT_EQ(cider("fit " + ref.samples.string() + args_tail + full.string()).code, 0);
+  const double full_s = seconds_since(t0);
   const std::string expect = without_timings(read_file((full / "texels.csv").string()));
   std::mt19937_64 g(5);
-  std::uniform_real_distribution<double> delay(0.1, 1.0);
+  std::uniform_real_distribution<double> delay(0.1 * full_s, 0.9 * full_s);  // inside the run
+  int kills = 0;
   for (int k = 0; k < 3; ++k) {
     const fs::path out = ref.dir / ("cider_killed" + std::to_string(k));
     const std::string args = "fit " + ref.samples.string() + args_tail + out.string();
-    cider(args, "timeout -s KILL " + std::to_string(delay(g)));
+    kills += cider(args, "timeout -s KILL " + std::to_string(delay(g))).code == 128 + 9;
     Result resumed = cider(args + " --resume");
     ASSERT_EQ(resumed.code, 0) << resumed.out;
     EXPECT_TRUE(without_timings(read_file((out / "texels.csv").string())) == expect) << "texels.csv differs, kill " << k;
   }
+  EXPECT_GE(kills, 2) << "the kills must land inside the run";
 }
 
 // A value given on the command line goes through the checks of the same field in a file, with
@@ -349,6 +359,52 @@ TEST(Reliability, PoorSetupsAreNamedInTheManifestAndTheReport) {
   EXPECT_NE(md.find("(more than half) got no sample"), std::string::npos) << md;
   EXPECT_NE(md.find("- fit lm: "), std::string::npos) << md;
   EXPECT_NE(md.find("texels have fewer than min_samples (5) samples and are not fitted"), std::string::npos) << md;
+}
+
+// kill -9 at seeded random moments of a sweep, then the same command again: sweep.csv equals
+// an uninterrupted sweep's (its timing columns aside).
+TEST(Reliability, SweepKilledAtRandomPointsResumesIdentically) {
+  const fs::path dir = test::temp_dir("killed_sweep");
+  const fs::path rig = tiny_rig(dir);
+  json cfg = {{"scene", fs::absolute("scenes/figurine.gltf").string()},
+              {"rig", rig.string()},
+              {"base", {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}, {"min_samples", 5}, {"max_generations", 5}}},
+              {"grid", {{"noise_gain", {0, 4000}}, {"methods", {"lm", "cider:fast"}}}}};
+  std::ofstream(dir / "sweep.json") << cfg.dump(2);
+  // Columns of sweep.csv that are times: blanked before comparing.
+  auto without_times = [](const std::string& csv) {
+    std::istringstream in(csv);
+    std::string header, out;
+    std::getline(in, header);
+    std::vector<bool> timing;
+    for (std::istringstream h(header); std::getline(h, header, ',');)
+      timing.push_back(header == "fit_wall_s" || header == "seconds_per_texel");
+    for (std::string line; std::getline(in, line);) {
+      std::istringstream f(line);
+      size_t k = 0;
+      for (std::string v; std::getline(f, v, ','); ++k) out += (k < timing.size() && timing[k] ? "t" : v) + ",";
+      out += "\n";
+    }
+    return out;
+  };
+  auto sweep = [&](const fs::path& out, const std::string& prefix = "") {
+    return cider("sweep " + (dir / "sweep.json").string() + " --no-plots --quiet --out " + out.string(), prefix);
+  };
+  const auto t0 = std::chrono::steady_clock::now();
+  ASSERT_EQ(sweep(dir / "full").code, 0);
+  const double full_s = seconds_since(t0);
+  const std::string expect = without_times(read_file((dir / "full" / "sweep.csv").string()));
+  std::mt19937_64 g(3);
+  std::uniform_real_distribution<double> delay(0.1 * full_s, 0.9 * full_s);  // inside the run
+  int kills = 0;
+  for (int k = 0; k < 3; ++k) {
+    const fs::path out = dir / ("killed" + std::to_string(k));
+    kills += sweep(out, "timeout -s KILL " + std::to_string(delay(g))).code == 128 + 9;
+    Result resumed = sweep(out);
+    ASSERT_EQ(resumed.code, 0) << resumed.out;
+    EXPECT_TRUE(without_times(read_file((out / "sweep.csv").string())) == expect) << "sweep.csv differs, kill " << k;
+  }
+  EXPECT_GE(kills, 2) << "the kills must land inside the run";
 }
 
 }  // namespace

@@ -33,7 +33,10 @@ class StateFile {
   explicit StateFile(fs::path p) : path_(std::move(p)) {
     std::ifstream f(path_);
     if (f) state_ = json::parse(f, nullptr, false);
-    if (!state_.is_object()) state_ = {{"format", "cider-pipeline"}, {"stages", json::object()}};
+    if (f && !state_.is_object())  // every stage checks its own outputs again (resume), so nothing is lost
+      std::fprintf(stderr, "%s: damaged (not JSON); every stage is checked again\n", path_.string().c_str());
+    if (!state_.is_object() || !state_.contains("stages") || !state_["stages"].is_object())
+      state_ = {{"format", "cider-pipeline"}, {"stages", json::object()}};
   }
   bool done(const std::string& stage, const std::string& hash) const {
     const json& s = state_["stages"];

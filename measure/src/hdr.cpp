@@ -197,13 +197,26 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
   fs::create_directories(dir / "hdr");
   if (manifest.contains("calibration")) fs::create_directories(dir / "calibration" / "hdr");
   // A merged image: radiance and the mask of pixels saturated in every exposure.
-  auto write_merged = [](const fs::path& target, const MergedImage& m, int bw, int bh) {
+  // The merged images an earlier run finished (sensor_calibration.json "files"), checked
+  // before they are kept: a damaged one is merged again.
+  FileLedger ledger;
+  const fs::path report_path = dir / "calibration" / "sensor_calibration.json";
+  if (fs::exists(report_path)) {
+    const json old = json::parse(read_file(report_path.string()), nullptr, false);
+    if (old.is_object() && old.contains("files")) ledger = FileLedger::from_json(old["files"], report_path.string());
+  }
+  auto finished = [&](const std::string& name) {
+    const std::string problem = ledger.problem(dir, {name});
+    if (!problem.empty() && fs::exists(dir / name)) std::fprintf(stderr, "calibrate: merging again: %s\n", problem.c_str());
+    return problem.empty();
+  };
+  auto write_merged = [&](const std::string& name, const MergedImage& m, int bw, int bh) {
     std::vector<float> px(size_t(bw) * bh * 4);
     for (size_t p = 0; p < size_t(bw) * bh; ++p) {
       for (int q = 0; q < 3; ++q) px[4 * p + q] = m.rgb[3 * p + q];
       px[4 * p + 3] = m.saturated_mask[p];
     }
-    write_exr(target.string(), bw, bh, {"R", "G", "B", "saturated"}, px);
+    ledger.add(name, write_exr((dir / name).string(), bw, bh, {"R", "G", "B", "saturated"}, px));
   };
   SensorCalibration out;
   const json& views = manifest.at("views");
@@ -291,8 +304,8 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     for (const json& cap : captures) {
       if (cap.at("camera").get<int>() != c || !rendered(cap)) continue;
       const std::string image = cap.at("image").get<std::string>();
-      const fs::path target = dir / hdr_image_name(image);
-      if (fs::exists(target)) {
+      const std::string target = hdr_image_name(image);
+      if (finished(target)) {
         ++out.kept;
         continue;
       }
@@ -322,8 +335,8 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     if (manifest.contains("calibration"))
       for (const json& im : manifest["calibration"].at("images")) {
         if (im.at("camera").get<int>() != c || !im.contains("brackets")) continue;
-        const fs::path target = dir / calibration_hdr_name(im.at("image").get<std::string>());
-        if (fs::exists(target)) {
+        const std::string target = calibration_hdr_name(im.at("image").get<std::string>());
+        if (finished(target)) {
           ++out.kept;
           continue;
         }
@@ -358,7 +371,8 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
                        {"cameras", cams_json},
                        {"hdr_images_merged", out.merged},
                        {"hdr_images_kept", out.kept},
-                       {"seconds", out.seconds}};
+                       {"seconds", out.seconds},
+                       {"files", ledger.to_json()}};
   write_file_atomic(out.path, report.dump(2) + "\n");
   return out;
 }

@@ -1,0 +1,229 @@
+#!/usr/bin/env python3
+"""Every cider command the README and docs/ show, run on reduced settings (docs/reliability.md).
+
+A documented command must not break unnoticed. This collects each `build/cider ...` line of
+the indented code blocks of README.md and docs/*.md (with its continuation lines) and:
+
+- a synopsis (placeholders such as SCENE.gltf, optional [--flags], a|b choices): checks that
+  the subcommand exists and names only options its --help lists;
+- a concrete command: runs it, with the same options, on a reduced rig (two turntable angles,
+  three lamps, 1 spp) and reduced sizes (atlas 8, DE budgets of 5 generations, sweeps cut to
+  two values per axis), in a temporary folder standing for the repository's out/ and /tmp,
+  and checks that it exits 0 and that a run or sweep wrote its report.
+
+Usage: docs_commands.py CIDER_EXE   (from the repository root; the folder is removed on success)
+"""
+import glob
+import json
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+CIDER = os.path.abspath(sys.argv[1])
+ROOT = os.getcwd()
+PLACEHOLDER = re.compile(r"\[|\bSCENE\b|\bCAPTURE\b|\bFIT\b|\bDIR\b|S\.bin|RIG\.json|OTHER\.gltf|\bP\b\]?|\.\.\.")
+
+
+def documented_commands():
+    """(file, line, command) for every build/cider line of an indented code block."""
+    out = []
+    for path in ["README.md"] + sorted(glob.glob("docs/*.md")):
+        lines = open(path, encoding="utf-8").read().split("\n")
+        i = 0
+        while i < len(lines):
+            raw = lines[i]
+            text = raw.strip()
+            if raw.startswith("    ") and re.match(r"^(\./)?build/cider\b", text):
+                start = i
+                while text.endswith("\\") and i + 1 < len(lines):
+                    i += 1
+                    text = text[:-1] + " " + lines[i].strip()
+                out.append((path, start + 1, text))
+            i += 1
+    return out
+
+
+def strip_comment(cmd):
+    # "# ..." after the command, and a prose tail in parentheses ("(also ...)").
+    cmd = re.sub(r"\s+#.*$", "", cmd)
+    return re.sub(r"\s+\(also .*\)$", "", cmd).strip()
+
+
+def subcommand_and_options(tokens):
+    words = [t for t in tokens[1:] if not t.startswith("-")]
+    sub = []
+    for w in words[:2]:
+        if w in ("render", "calibrate", "resample", "samples", "synth", "fit", "eval", "run", "sweep", "bench", "fit"):
+            sub.append(w)
+        else:
+            break
+    if sub[:1] == ["bench"] and len(words) > 1 and words[1] in ("render", "fit"):
+        sub = ["bench", words[1]]
+    if sub[:1] == ["samples"]:
+        sub = ["samples", "synth"]
+    options = [t.split("=")[0] for t in tokens if t.startswith("--")]
+    return sub, options
+
+
+def help_text(sub):
+    r = subprocess.run([CIDER] + sub + ["--help"], capture_output=True, text=True)
+    return r.returncode, r.stdout + r.stderr
+
+
+def check_synopsis(cmd):
+    tokens = re.findall(r"--[A-Za-z][\w-]*", cmd)
+    sub, _ = subcommand_and_options(["cider"] + cmd.replace("[", " ").replace("]", " ").split()[1:])
+    code, text = help_text(sub)
+    if code != 0:
+        return "subcommand %r has no --help (exit %d)" % (" ".join(sub), code)
+    missing = [t for t in set(tokens) if t not in ("--help", "--threads") and t not in text]
+    return "options not in --help: " + ", ".join(sorted(missing)) if missing else ""
+
+
+class Work:
+    def __init__(self):
+        self.dir = tempfile.mkdtemp(prefix="cider_docs_")
+        self.rig = os.path.join(self.dir, "rig_small.json")
+        self.document = ""
+        rig = json.load(open(os.path.join(ROOT, "scenes/rig_default.json")))
+        rig["turntable"]["angles_deg"] = rig["turntable"]["angles_deg"][::2][:2]
+        rig["lamps"]["arm_angles_deg"] = rig["lamps"]["arm_angles_deg"][:1]
+        rig["lamps"]["elevations_deg"] = [10, 40, 70]
+        if isinstance(rig["lamps"]["intensity_W_per_sr"], list):
+            rig["lamps"]["intensity_W_per_sr"] = rig["lamps"]["intensity_W_per_sr"][:3]
+        rig["held_out"] = [{"turntable": 1, "camera": 1}]
+        rig.setdefault("render", {})["spp"] = 1
+        rig["calibration_target"]["spp"] = 16
+        json.dump(rig, open(self.rig, "w"), indent=1)
+        for f in ("calibration_cube.gltf", "calibration_cube.bin"):  # named relative to the rig
+            shutil.copy(os.path.join(ROOT, "scenes", f), self.dir)
+
+    def path(self, p):
+        # out/ is shared by all documents (the demo's folder is read by others); /tmp/X is
+        # per document, as each document's commands are meant to be run together.
+        if p.startswith("out/"):
+            return os.path.join(self.dir, p)
+        if p.startswith("/tmp/"):
+            return os.path.join(self.dir, "tmp_" + self.document, p[5:])
+        return p
+
+    def sweep_file(self, path):
+        cfg = json.load(open(path))
+        here = os.path.dirname(os.path.abspath(path))
+        cfg["scene"] = os.path.normpath(os.path.join(here, cfg["scene"]))
+        cfg["rig"] = self.rig
+        cfg["base"]["atlas"] = 8
+        cfg["base"]["max_generations"] = 5
+        cfg["grid"] = {k: v[:2] for k, v in cfg["grid"].items()}
+        out = os.path.join(self.dir, "sweep_" + os.path.basename(path))
+        json.dump(cfg, open(out, "w"), indent=1)
+        return out
+
+    def reduce(self, tokens):
+        """The command with its paths in the work folder and reduced sizes."""
+        sub, _ = subcommand_and_options(tokens)
+        out, i = [CIDER], 1
+        while i < len(tokens):
+            t = tokens[i]
+            nxt = tokens[i + 1] if i + 1 < len(tokens) else None
+            if t == "--rig":
+                i += 2
+                continue
+            if t == "--out" and nxt:
+                mapped = self.path(nxt)
+                if not os.path.isabs(mapped):
+                    mapped = os.path.join(self.dir, mapped)
+                out += [t, mapped]
+                i += 2
+                continue
+            if t in ("--spp", "--views") and nxt and sub[:1] != ["render"]:
+                out += [t, "1"]
+                i += 2
+                continue
+            if t == "--atlas" and nxt:
+                out += [t, "8"]
+                i += 2
+                continue
+            if t == "--grid" and nxt:
+                out += [t, "4"]
+                i += 2
+                continue
+            if t == "--seed" and nxt == "S":
+                out += [t, "1"]
+                i += 2
+                continue
+            if "|" in t and not t.startswith("-"):
+                t = t.split("|")[0]
+            if t.endswith(".json") and sub == ["sweep"]:
+                out.append(self.sweep_file(t))
+                i += 1
+                continue
+            out.append(self.path(t) if not t.startswith("-") else t)
+            i += 1
+        for placeholder in ("F", "E"):
+            out = [os.path.join(self.dir, placeholder) if t == placeholder else t for t in out]
+        if sub[:1] in (["render"], ["run"]) or sub == ["bench", "render"]:
+            out += ["--rig", self.rig]
+        if sub == ["bench", "render"]:
+            out += ["--repeats", "1"]
+        if sub == ["run"] or (sub == ["fit"] and "lm" not in tokens):
+            out += ["--max-generations", "5"]
+        if sub == ["fit"] and "--min-samples" not in tokens:
+            out += ["--min-samples", "5"]
+        if sub == ["run"] and "--min-samples" not in tokens:
+            out += ["--min-samples", "5"]
+        return out
+
+
+def main():
+    work = Work()
+    commands = documented_commands()
+    failures, ran, checked = [], 0, 0
+    # Producers first: the other commands read out/demo (scripts/demo) and out/smooth.
+    demo = "build/cider run scenes/figurine.gltf --out out/demo --methods lm,jde:fast,cider:fast,cider:fast+normals " \
+           "--atlas 32 --cameras estimated --budget"
+    ordered = [("scripts/demo", 0, demo)] + sorted(
+        commands, key=lambda c: 0 if " run " in c[2] else 1 if " sweep " in c[2] else 2)
+    for path, line, raw in ordered:
+        cmd = strip_comment(raw).replace("./build/cider", "build/cider")
+        where = "%s:%d" % (path, line)
+        if PLACEHOLDER.search(cmd):
+            checked += 1
+            problem = check_synopsis(cmd)
+            if problem:
+                failures.append("%s: %s\n    %s" % (where, problem, cmd))
+            continue
+        tokens = shlex.split(cmd)
+        work.document = os.path.basename(path).replace(".", "_")
+        argv = work.reduce(tokens)
+        t0 = time.time()
+        r = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+        ran += 1
+        print("[%5.1f s] %s: %s" % (time.time() - t0, where, " ".join(argv[1:])), flush=True)
+        if r.returncode != 0:
+            failures.append("%s: exit %d\n    %s\n    %s" % (where, r.returncode, " ".join(argv),
+                                                         (r.stdout + r.stderr).strip()[-1500:]))
+            continue
+        sub, _ = subcommand_and_options(tokens)
+        if sub in (["run"], ["sweep"]):
+            out_dir = argv[argv.index("--out") + 1]
+            made = os.path.join(out_dir, "report.md" if sub == ["run"] else "sweep.csv")
+            if not os.path.exists(made):
+                failures.append("%s: exit 0 but no %s" % (where, made))
+    print("%d documented commands run, %d synopses checked, %d failed" % (ran, checked, len(failures)))
+    for f in failures:
+        print("FAILED " + f)
+    if failures:
+        print("(work folder kept: %s)" % work.dir)
+        return 1
+    shutil.rmtree(work.dir)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
