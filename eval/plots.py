@@ -148,7 +148,7 @@ def sample_error_map(methods, base, outdir):
         info = json.load(open(os.path.join(ev, "eval.json")))
         res = info.get("atlas_resolution", 0)
         rows = read_csv(os.path.join(ev, "texel_errors.csv"))
-        if res <= 0 or not rows or "sample_relative_rmse" not in rows[0]:
+        if res <= 0 or not rows or "sample_relative_rmse" not in rows[0] or not has_atlas(rows):
             continue
         img = np.full((res, res), np.nan)
         cov = np.full((res, res), np.nan)
@@ -207,6 +207,16 @@ def speed_error_plot(methods, out):
     save(fig, out)
 
 
+def has_atlas(rows):
+    """Texels laid out on a UV atlas: a mesh without UVs (per-triangle patches, uv = 0) has
+    every texel in one cell, and a map of it would mean nothing."""
+    cells = {(r["u"], r["v"]) for r in rows}
+    if len(rows) > 1 and len(cells) == 1:
+        print("plots.py: no atlas maps: the texels have no UV layout (a mesh without UVs)", file=sys.stderr)
+        return False
+    return True
+
+
 def atlas_maps(methods, base, outdir):
     loaded = []
     for m in methods:
@@ -214,7 +224,7 @@ def atlas_maps(methods, base, outdir):
         info = json.load(open(os.path.join(ev, "eval.json")))
         res = info.get("atlas_resolution", 0)
         rows = read_csv(os.path.join(ev, "texel_errors.csv"))
-        if res <= 0 or not rows:
+        if res <= 0 or not rows or not has_atlas(rows):
             continue
         img = np.full((res, res), np.nan)
         for r in rows:

@@ -40,4 +40,5 @@ target_link_libraries(test_grid_lines PRIVATE ${OPENCV_core})
 # Every cider command the README and docs/ show, on reduced settings (tests/docs_commands.py).
 add_test(NAME docs_commands COMMAND python3 ${PROJECT_SOURCE_DIR}/tests/docs_commands.py $<TARGET_FILE:cider>
          WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
-set_tests_properties(docs_commands PROPERTIES TIMEOUT 1200)
+# Its cost makes a parallel ctest start it first (it is the longest test).
+set_tests_properties(docs_commands PROPERTIES TIMEOUT 1200 COST 10000)

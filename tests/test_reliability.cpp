@@ -361,6 +361,32 @@ TEST(Reliability, PoorSetupsAreNamedInTheManifestAndTheReport) {
   EXPECT_NE(md.find("texels have fewer than min_samples (5) samples and are not fitted"), std::string::npos) << md;
 }
 
+// A finished stage's output damaged or edited afterwards (a digit of eval.json, the samples
+// file truncated): the next `cider run` finds it against pipeline.json's record, says so and
+// makes it again; the results equal the first run's.
+TEST(Reliability, PipelineRedoesAStageWhoseOutputWasDamaged) {
+  const fs::path dir = test::temp_dir("damaged_stage");
+  const fs::path rig = tiny_rig(dir), out = dir / "run";
+  const std::string run = "run scenes/figurine.gltf --rig " + rig.string() + " --out " + out.string() +
+                          " --methods lm --cameras true --atlas 8 --min-samples 5 --no-plots --quiet";
+  ASSERT_EQ(cider(run).code, 0);
+  const json first = json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"];
+  std::string ev = read_file((out / "eval-lm" / "eval.json").string());
+  const size_t at = ev.find("\"psnr_train_db\": ") + 17;
+  ev[at] = ev[at] == '1' ? '2' : '1';  // the first digit of the train PSNR
+  std::ofstream(out / "eval-lm" / "eval.json", std::ios::binary) << ev;
+  fs::resize_file(out / "samples.bin", fs::file_size(out / "samples.bin") - 100);
+  Result again = cider(run);
+  ASSERT_EQ(again.code, 0) << again.out;
+  EXPECT_NE(again.out.find("samples.bin: " + std::to_string(fs::file_size(out / "samples.bin") - 100)), std::string::npos)
+      << again.out;
+  EXPECT_NE(again.out.find("since the stage finished; it runs again"), std::string::npos) << again.out;
+  EXPECT_EQ(json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"], first);
+  // Nothing damaged: nothing runs.
+  Result third = cider(run);
+  EXPECT_EQ(third.out.find("runs again"), std::string::npos) << third.out;
+}
+
 // kill -9 at seeded random moments of a sweep, then the same command again: sweep.csv equals
 // an uninterrupted sweep's (its timing columns aside).
 TEST(Reliability, SweepKilledAtRandomPointsResumesIdentically) {

@@ -154,6 +154,7 @@ TEST(SceneFiles, MissingOrMalformedNormalMapIsAClearError) {
     FAIL() << "missing normal map accepted";
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("figurine.gltf"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("normal map image file not found: "), std::string::npos) << e.what();
   }
   // Not an image: the message names the scene and the image.
   std::ofstream(dir / "figurine_normal.png") << "not a png";
@@ -163,6 +164,7 @@ TEST(SceneFiles, MissingOrMalformedNormalMapIsAClearError) {
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("figurine.gltf"), std::string::npos) << e.what();
     EXPECT_NE(std::string(e.what()).find("image"), std::string::npos) << e.what();
+    EXPECT_EQ(std::string(e.what()).find("-1 channels"), std::string::npos) << e.what();
   }
 }
 

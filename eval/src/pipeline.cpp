@@ -38,12 +38,28 @@ class StateFile {
     if (!state_.is_object() || !state_.contains("stages") || !state_["stages"].is_object())
       state_ = {{"format", "cider-pipeline"}, {"stages", json::object()}};
   }
-  bool done(const std::string& stage, const std::string& hash) const {
+  // Done with this input hash, and its outputs still the files the stage finished (size and
+  // content: an output damaged or edited since is made again, and the run says so).
+  bool done(const std::string& stage, const std::string& hash, const std::vector<fs::path>& outputs) const {
     const json& s = state_["stages"];
-    return s.contains(stage) && s[stage].value("hash", "") == hash && s[stage].value("status", "") == "done";
+    if (!s.contains(stage) || s[stage].value("hash", "") != hash || s[stage].value("status", "") != "done") return false;
+    for (const fs::path& output : outputs) {
+      if (!fs::exists(output)) return false;
+      const json& recorded = s[stage].value("outputs", json::object());
+      if (!recorded.contains(output.string())) continue;  // a folder, or recorded by an older cider
+      const std::string problem = file_problem(output.string(), FileRecord::from_json(recorded[output.string()], path_.string()));
+      if (!problem.empty()) {
+        std::fprintf(stderr, "[run] %s: %s since the stage finished; it runs again\n", output.string().c_str(), problem.c_str());
+        return false;
+      }
+    }
+    return true;
   }
-  void record(const std::string& stage, const std::string& hash, double seconds) {
-    state_["stages"][stage] = {{"hash", hash}, {"status", "done"}, {"seconds", seconds}};
+  void record(const std::string& stage, const std::string& hash, double seconds, const std::vector<fs::path>& outputs) {
+    json entry = {{"hash", hash}, {"status", "done"}, {"seconds", seconds}, {"outputs", json::object()}};
+    for (const fs::path& output : outputs)
+      if (fs::is_regular_file(output)) entry["outputs"][output.string()] = record_of(read_file(output.string())).to_json();
+    state_["stages"][stage] = entry;
     write_file_atomic(path_.string(), state_.dump(2) + "\n");
   }
   double seconds(const std::string& stage) const {
@@ -188,25 +204,25 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   PipelineResult res;
   // Runs a stage unless the state file records `key` (the stage and its output path, so a
   // shared state file tells the stages of different sweep points apart and knows when one
-  // output serves several) done with this input hash and the output is there. `work`
-  // returns a note for the report.
-  auto up_to_date = [&](const std::string& key, uint64_t hash, const fs::path& output) {
-    return state.done(key, hex16(hash)) && fs::exists(output);
+  // output serves several) done with this input hash and the outputs are there as it
+  // finished them. `work` returns a note for the report.
+  auto up_to_date = [&](const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs) {
+    return state.done(key, hex16(hash), outputs);
   };
   auto log = [&](const StageRun& run) {
     std::fprintf(stderr, "[run] %-22s %s%s\n", run.stage.c_str(), run.ran ? cider::fmt(run.seconds).c_str() : "up to date",
                  run.ran ? " s" : "");
     res.stages.push_back(run);
   };
-  auto stage = [&](const std::string& name, const std::string& key, uint64_t hash, const fs::path& output,
+  auto stage = [&](const std::string& name, const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs,
                    const std::function<std::string()>& work) {
     StageRun run{name, false, state.seconds(key), ""};
-    if (!up_to_date(key, hash, output)) {
+    if (!up_to_date(key, hash, outputs)) {
       const auto t0 = std::chrono::steady_clock::now();
       run.note = work();
       run.ran = true;
       run.seconds = seconds_since(t0);
-      state.record(key, hex16(hash), run.seconds);
+      state.record(key, hex16(hash), run.seconds, outputs);
     }
     log(run);
   };
@@ -215,7 +231,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   const Rig rig = pipeline_rig(o);
   const std::string capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
   const uint64_t h_render = hash_bytes(capture_config_hash(o.scene, rig));
-  stage("render", "render " + capture, h_render, fs::path(capture) / "manifest.json", [&] {
+  stage("render", "render " + capture, h_render, {fs::path(capture) / "manifest.json"}, [&] {
     CaptureOptions co;
     co.out_dir = capture;
     co.resume = true;
@@ -230,7 +246,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   if (rig.ldr.enabled) {
     h_sensor = hash_bytes("calibrate sensor", h_render);
     stage("calibrate sensor", "calibrate sensor " + capture, h_sensor,
-          fs::path(capture) / "calibration" / "sensor_calibration.json", [&] {
+          {fs::path(capture) / "calibration" / "sensor_calibration.json"}, [&] {
             SensorCalibration s = calibrate_sensor(capture, o.progress);
             double resp = 0, gain = 0, rad = -1;
             for (const auto& c : s.cameras) {
@@ -250,7 +266,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   uint64_t h_cal = hash_bytes("true cameras");
   if (o.cameras == "estimated") {
     h_cal = hash_bytes("calibrate " + std::to_string(kMinCorners), rig.ldr.enabled ? h_sensor : h_render);
-    stage("calibrate", "calibrate " + capture, h_cal, fs::path(capture) / "calibration" / "cameras_estimated.json", [&] {
+    stage("calibrate", "calibrate " + capture, h_cal, {fs::path(capture) / "calibration" / "cameras_estimated.json"}, [&] {
       CalibrationReport r = calibrate_capture(capture, kMinCorners);
       double worst_rot = 0, worst_mm = 0, worst_centre = 0;
       for (const auto& c : r.cameras) {
@@ -269,7 +285,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   const ResampleOptions ro = pipeline_resample_options(o);
   const std::string samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
   const uint64_t h_res = hash_bytes(ro.to_json().dump(), h_render ^ h_cal);
-  stage("resample", "resample " + samples, h_res, samples, [&] {
+  stage("resample", "resample " + samples, h_res, {samples}, [&] {
     if (fs::path(samples).has_parent_path()) fs::create_directories(fs::path(samples).parent_path());
     ResampleSummary s = resample_capture(capture, samples, ro);
     return std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples";
@@ -302,14 +318,14 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       const uint64_t h_cal_true =
           rig.ldr.enabled ? hash_bytes("sensor calibrated", hash_bytes("true cameras", h_sensor)) : hash_bytes("true cameras");
       h_res_true = hash_bytes(rt.to_json().dump(), h_render ^ h_cal_true);
-      stage("resample (true cameras)", "resample " + samples_true, h_res_true, samples_true, [&] {
+      stage("resample (true cameras)", "resample " + samples_true, h_res_true, {samples_true}, [&] {
         ResampleSummary s = resample_capture(capture, samples_true, rt);
         return std::to_string(s.samples) + " samples";
       });
     }
     samples_perfect = beside("perfect");
     h_perfect = hash_bytes("perfect samples", h_res_true);
-    stage("perfect samples", "perfect samples " + samples_perfect, h_perfect, samples_perfect, [&] {
+    stage("perfect samples", "perfect samples " + samples_perfect, h_perfect, {samples_perfect}, [&] {
       write_perfect_samples(capture, samples_true, samples_perfect);
       return std::string("exact values at the texel centres, directions of ") + fs::path(samples_true).filename().string();
     });
@@ -326,7 +342,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   auto fit_stage = [&](const std::string& name, const std::string& fit_dir, const std::string& from,
                        const fit::FitSettings& settings, uint64_t h_samples) {
     const uint64_t h_fit = hash_bytes(settings.to_json().dump(), h_samples);
-    stage(name, "fit " + fit_dir, h_fit, fs::path(fit_dir) / "texels.csv", [&] {
+    stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
       fit::SurfaceFitOptions fo{.out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress};
       auto s = fit::fit_samples_file(from, settings, fo);
       return std::to_string(s.fitted) + " texels fitted" +
@@ -367,7 +383,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     std::vector<FitToEvaluate> to_eval;
     std::vector<const MethodRun*> pending;
     for (const MethodRun& r : runs)
-      if (!up_to_date(r.eval_key, r.h_eval, fs::path(r.eval_dir) / "eval.json")) {
+      if (!up_to_date(r.eval_key, r.h_eval, {fs::path(r.eval_dir) / "eval.json"})) {
         pending.push_back(&r);
         to_eval.push_back({r.fit_dir, r.eval_dir, r.budget});
       }
@@ -381,7 +397,8 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       const auto t0 = std::chrono::steady_clock::now();
       evaluate_fits(capture, to_eval, eo);
       seconds = seconds_since(t0);
-      for (const MethodRun* r : pending) state.record(r->eval_key, hex16(r->h_eval), seconds);
+      for (const MethodRun* r : pending)
+        state.record(r->eval_key, hex16(r->h_eval), seconds, {fs::path(r->eval_dir) / "eval.json"});
     }
     const std::string note = pending.size() > 1 ? "one pass for " + std::to_string(pending.size()) + " methods" : "";
     for (const MethodRun& r : runs) {
@@ -400,9 +417,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   res.report_md_path = (out / "report.md").string();
   const uint64_t h_rep = hash_bytes(o.plots ? "plots" : "no plots", h_evals);
   bool wrote = false;
-  // Both report files must be there; report.md is written last.
-  const fs::path report_output = fs::exists(out / "report.json") ? out / "report.md" : out / "report.json";
-  stage("report", "report " + o.out_dir, h_rep, report_output, [&] {
+  stage("report", "report " + o.out_dir, h_rep, {out / "report.json", out / "report.md"}, [&] {
     json stages = json::array();
     for (const StageRun& s : res.stages)
       stages.push_back({{"stage", s.stage}, {"ran", s.ran}, {"seconds", s.seconds}, {"note", s.note}});

@@ -182,6 +182,12 @@ std::shared_ptr<const NormalMap> load_normal_map(const tinygltf::Model& m, const
   const tinygltf::Image& img = m.images[tex.source];
   auto nm = std::make_shared<NormalMap>();
   nm->source = path + ": image \"" + (img.uri.empty() ? img.name : img.uri) + "\"";
+  if (img.image.empty() && img.width <= 0) {  // tinygltf leaves an image it could not read undecoded
+    const std::filesystem::path file = std::filesystem::path(path).parent_path() / img.uri;
+    if (!img.uri.empty() && img.uri.rfind("data:", 0) != 0 && !std::filesystem::exists(file))
+      throw Error(nm->source, "normal map image file not found: " + file.string());
+    throw Error(nm->source, "normal map image could not be decoded (not a PNG or JPEG?)");
+  }
   if (img.width <= 0 || img.height <= 0 || img.component < 3 || (img.bits != 8 && img.bits != 16))
     throw Error(nm->source, "normal map must be an 8- or 16-bit RGB(A) image (got " + std::to_string(img.component) +
                                 " channels of " + std::to_string(img.bits) + " bits)");
