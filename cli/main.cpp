@@ -67,6 +67,7 @@ void apply_overrides(cider::Rig& rig, const RenderArgs& a) {
 int main(int argc, char** argv) {
   CLI::App app{"cider: synthetic reflectance-measurement rig, recovery and scoring"};
   app.require_subcommand(1);
+  app.set_version_flag("--version", std::string("cider ") + CIDER_VERSION);
   int threads = 0;
   app.add_option("--threads", threads, "worker threads (default: all cores); results do not depend on it");
 

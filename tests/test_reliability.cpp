@@ -241,6 +241,40 @@ TEST(Reliability, FitResumeRefitsDamagedTiles) {
   EXPECT_TRUE(without_timings(read_file((ref.fit / "texels.csv").string())) == expect) << "texels.csv differs";
 }
 
+// Disk full while fitting: the fit fails naming the file; every tile under its final name is
+// sealed and complete; moved to a disk with room, --resume gives the same texels.csv.
+TEST(Reliability, FitOnAFullDiskLeavesNoDamagedTileAndResumes) {
+  FitReference ref = fitted("fulldisk_fit");
+  const std::string expect = without_timings(read_file((ref.fit / "texels.csv").string()));
+  uintmax_t room = 0;  // fit.json and about half the tiles
+  for (auto& [n, b] : files_of(ref.fit))
+    if (n.starts_with("tiles/tile_")) room += (b.size() + 4095) / 4096 * 4096 / 2;
+  const fs::path mnt = ref.dir / "small_disk", out = mnt / "fit";
+  fs::create_directories(mnt);
+  const std::string size = "size=" + std::to_string(room / 4096 * 4096 + 3 * 4096);
+  if (::mount("tmpfs", mnt.c_str(), "tmpfs", 0, size.c_str()) != 0)
+    GTEST_SKIP() << "mounting a small tmpfs needs root (CAP_SYS_ADMIN): " << std::strerror(errno);
+  const std::string args = " --method lm --lobes 1 --tile 16 --quiet --out ";
+  Result full = cider("fit " + ref.samples.string() + args + out.string());
+  EXPECT_NE(full.code, 0) << full.out;
+  EXPECT_NE(full.out.find("No space left on device (disk full)"), std::string::npos) << full.out;
+  size_t tiles = 0;
+  for (auto& [name, bytes] : files_of(out)) {
+    EXPECT_EQ(name.find(".partial"), std::string::npos) << name << " (a temporary left behind)";
+    tiles += name.starts_with("tiles/") && name.ends_with(".csv");
+  }
+  EXPECT_GT(tiles, 0u) << "some tiles finish before the disk is full";
+  EXPECT_LT(tiles, 4u);
+  const fs::path moved = ref.dir / "moved";
+  fs::copy(out, moved, fs::copy_options::recursive);
+  ASSERT_EQ(::umount(mnt.c_str()), 0);
+  Result resumed = cider("fit " + ref.samples.string() + args + moved.string() + " --resume");
+  ASSERT_EQ(resumed.code, 0) << resumed.out;
+  EXPECT_EQ(resumed.out.find("fitted again"), std::string::npos) << "no tile was damaged: " << resumed.out;
+  EXPECT_NE(resumed.out.find(std::to_string(tiles) + " tiles were already done"), std::string::npos) << resumed.out;
+  EXPECT_TRUE(without_timings(read_file((moved / "texels.csv").string())) == expect) << "texels.csv differs";
+}
+
 // A damaged texels.csv is refused by the stages that read it, naming the file.
 TEST(Reliability, DamagedFitResultIsRefused) {
   FitReference ref = fitted("damaged_texels");

@@ -503,7 +503,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   auto history_path = [&](size_t tile) { return fs::path(tile_path(tile)).replace_extension(".history"); };
   std::vector<size_t> todo;
   for (size_t t = 0; t < tiles; ++t) {
-    if (!fs::exists(tile_path(t)) && !fs::exists(history_path(t))) {
+    if (!fs::exists(tile_path(t))) {  // the rows are written last: a tile without them was not finished
       todo.push_back(t);
       continue;
     }
