@@ -364,6 +364,27 @@ TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
   }
 }
 
+// The LDR sensor's calibration keeps the HDR images an earlier run merged only when they match
+// its records: a damaged one is merged again, named, and equals the original.
+TEST(Reliability, SensorCalibrationRemergesADamagedHdrImage) {
+  const fs::path dir = test::temp_dir("damaged_hdr");
+  json rig = json::parse(read_file(tiny_rig(dir).string()));
+  rig["ldr"]["enabled"] = true;
+  std::ofstream(dir / "rig_ldr.json") << rig.dump(2);
+  const fs::path cap = dir / "capture";
+  ASSERT_EQ(cider("render scenes/figurine.gltf --quiet --rig " + (dir / "rig_ldr.json").string() + " --out " + cap.string()).code, 0);
+  Result first = cider("calibrate " + cap.string());
+  ASSERT_EQ(first.code, 0) << first.out;
+  const std::string image = "hdr/t00_c01_a00_l01.exr";
+  const std::string original = read_file((cap / image).string());
+  flip_byte(cap / image, original.size() / 2);
+  Result again = cider("calibrate " + cap.string());
+  ASSERT_EQ(again.code, 0) << again.out;
+  EXPECT_NE(again.out.find("calibrate: merging again: " + image + ": content differs"), std::string::npos) << again.out;
+  EXPECT_TRUE(read_file((cap / image).string()) == original);
+  EXPECT_NE(again.out.find("1 HDR images merged"), std::string::npos) << again.out;
+}
+
 // A setup that works poorly runs, and says so where the user reads the result: a 60 cm
 // plane in a rig framed for a 4 cm object runs past every frame; the render warns, the
 // manifest records it, and report.md lists it (with the resampler's note on the texels no
