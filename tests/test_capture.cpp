@@ -252,6 +252,12 @@ TEST(Preflight, RefusesWhatCannotWorkAndNamesWhatWorksPoorly) {
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("no camera of the rig sees any part of the object"), std::string::npos) << e.what();
   }
+  // A 4 mm plate 10 cm off the axis: the views at turntable 90 deg see it, those at 0 do not.
+  Mesh aside = test::plane_mesh(0.004, rig.center_height);
+  for (auto& p : aside.positions) p.x += 0.1f;
+  w = check({aside}, grey);
+  ASSERT_FALSE(w.empty());
+  EXPECT_EQ(w[0], "2 of 4 views see nothing of the object (views 0, 1)");
   // A 30 cm object overfills every view.
   w = check({test::plane_mesh(0.30, rig.center_height)}, grey);
   ASSERT_EQ(w.size(), 1u);

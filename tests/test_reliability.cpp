@@ -442,6 +442,20 @@ TEST(Reliability, PipelineRedoesAStageWhoseOutputWasDamaged) {
   EXPECT_EQ(third.out.find("runs again"), std::string::npos) << third.out;
 }
 
+// A mesh without UVs (per-triangle patches, every texel at uv 0): the report draws no atlas map
+// (it would be one meaningless cell) and says why.
+TEST(Reliability, NoAtlasMapsForAMeshWithoutUvs) {
+  const fs::path dir = test::temp_dir("no_uv");
+  const fs::path rig = tiny_rig(dir);
+  test::write_gltf(dir / "plate.gltf", {test::plane_mesh(0.03, 0.05)}, {{{"rho_d", {0.5, 0.5, 0.5}}, {"lobes", json::array()}}});
+  Result r = cider("run " + (dir / "plate.gltf").string() + " --rig " + rig.string() + " --out " + (dir / "run").string() +
+                   " --methods lm --cameras true --min-samples 5 --quiet");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("no atlas maps: the texels have no UV layout"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "run" / "plots" / "atlas_lm.png"));
+  EXPECT_TRUE(fs::exists(dir / "run" / "plots" / "psnr.png")) << "the other plots are drawn";
+}
+
 // kill -9 at seeded random moments of a sweep, then the same command again: sweep.csv equals
 // an uninterrupted sweep's (its timing columns aside).
 TEST(Reliability, SweepKilledAtRandomPointsResumesIdentically) {
