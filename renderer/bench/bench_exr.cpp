@@ -46,6 +46,15 @@ void BM_WriteOIIOZip(benchmark::State& state) {
 }
 BENCHMARK(BM_WriteOIIOZip)->Unit(benchmark::kMillisecond);
 
+// The checked write every cider file goes through (write, fsync, close, rename), alone, for
+// the bytes of an RLE capture: what the guarantees of docs/reliability.md cost per file.
+void BM_CheckedWrite(benchmark::State& state) {
+  const std::string bytes(222630, 'x');
+  for (auto _ : state) cider::write_file_atomic(kPath, bytes);
+  state.SetLabel("write_file_atomic (fsync), 222.6 kB");
+}
+BENCHMARK(BM_CheckedWrite)->Unit(benchmark::kMillisecond);
+
 }  // namespace
 
 BENCHMARK_MAIN();

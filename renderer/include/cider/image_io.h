@@ -19,7 +19,7 @@ struct ExrImage {
   int channel(const std::string& name) const;  // index or -1
 };
 
-// EXR compression; RLE is the default for captures: lossless, ~2.7x faster to write than ZIP
+// EXR compression; RLE is the default for captures: lossless, ~2.6x faster to write than ZIP
 // and ~7% larger on renders with a black background (bench_exr, docs/performance.md).
 enum class ExrCompression { None, Rle, Zip, Piz };
 ExrCompression parse_exr_compression(const std::string& name, const std::string& source);
