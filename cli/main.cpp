@@ -358,10 +358,11 @@ int main(int argc, char** argv) {
       auto s = cider::fit::fit_samples_file(fit_samples, fs, o);
       std::printf("fit: %zu texels (%zu fitted now, %zu with too few samples, %zu tiles were already done) -> %s\n",
                   s.texels, s.fitted, s.too_few, s.tiles_done_before, fit_out.c_str());
-      if (s.poor_fit || s.underdetermined)
-        std::printf("fit: of the fitted, %zu poor fits (residual RMS above %.1f x the samples' RMS) and %zu "
-                    "underdetermined (fewer residuals than parameters): status column of texels.csv\n",
-                    s.poor_fit, cider::fit::kPoorFitRatio, s.underdetermined);
+      if (s.poor_fit || s.underdetermined || s.lobe_unobserved)
+        std::printf("fit: of the fitted, %zu with a lobe no sample saw near its peak, %zu poor fits (residual RMS above "
+                    "%.1f x the samples' RMS), %zu underdetermined (fewer residuals than parameters): status column "
+                    "of texels.csv\n",
+                    s.lobe_unobserved, s.poor_fit, cider::fit::kPoorFitRatio, s.underdetermined);
       std::printf("fit: %s %s (%s), %.2f s, %llu objective evaluations\n", fit_method.c_str(), fit_preset.c_str(),
                   fs.model.describe().c_str(), s.seconds, (unsigned long long)s.evaluations);
     } else if (eval->parsed()) {

@@ -176,15 +176,48 @@ TEST(FitHardCases, FewZeroAndSingleSamples) {
   }
 }
 
-// Statuses say what a fit can be trusted for: a texel the model explains is ok, one with fewer
-// residuals than parameters is underdetermined, one the model cannot explain (isolated
-// spikes, no reflectance structure) is a poor fit; all three keep their parameters.
+// Lobe coverage against its closed form: a Phong-like lobe C = (-c, -c, c) takes
+// c^n cos^n(alpha) at a sample alpha away from the mirror direction, and its peak is c^n.
+TEST(FitRecovery, LobeCoverageIsTheFractionOfThePeakTheSamplesSaw) {
+  Params p;
+  p.lobes = 1;
+  const double c = 1.02, n = 20, deg = std::numbers::pi / 180;
+  p.lobe[0] = {-c, -c, c, n};
+  auto texel = [&](double alpha) {  // wo at 40 deg, wi at its mirror turned by alpha
+    TexelData t;
+    const double wo[3] = {std::sin(40 * deg), 0, std::cos(40 * deg)};
+    const double wi[3] = {-std::sin((40 + alpha) * deg), 0, std::cos((40 + alpha) * deg)}, rgb[3] = {0.1, 0.1, 0.1};
+    t.add(wi, wo, rgb);
+    return t;
+  };
+  EXPECT_NEAR(lobe_coverage(p, texel(0))[0], 1.0, 1e-12);
+  EXPECT_NEAR(lobe_coverage(p, texel(10))[0], std::pow(std::cos(10 * deg), n), 1e-12);
+  EXPECT_NEAR(lobe_coverage(p, texel(30))[0], std::pow(std::cos(30 * deg), n), 1e-12);
+}
+
+// Statuses say what a fit can be trusted for: a texel the model explains is ok, one whose
+// lobe no sample saw near its peak is lobe_unobserved, one with fewer residuals than
+// parameters is underdetermined, one the model cannot explain (isolated spikes, no
+// reflectance structure) is a poor fit; all keep their parameters.
 TEST(FitRecovery, StatusesSayWhatAFitCanBeTrustedFor) {
   auto dirs = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
   FitSettings s = preset("fast", Method::JDE);
   s.min_samples = 1;
-  const TexelData good = synthesize(ceramic_truth(0.5), dirs, 0.01);
-  EXPECT_EQ(fit_texel(good, s, nullptr).status, TexelStatus::Ok);
+  // The rig-like directions miss the sharp lobe's peak (the truth's own coverage is 0.003):
+  // the fit's second lobe is extrapolated, and says so. With three samples at mirror
+  // directions added, both lobes are seen and the fit is ok.
+  const TexelData rig_like = synthesize(ceramic_truth(0.5), dirs, 0.01);
+  EXPECT_LT(lobe_coverage(ceramic_truth(0.5), rig_like)[1], kUnseenLobe);
+  EXPECT_EQ(fit_texel(rig_like, s, nullptr).status, TexelStatus::LobeUnobserved);
+  auto seen_dirs = dirs;
+  for (double deg : {20.0, 35.0, 50.0}) {
+    const double sn = std::sin(deg * std::numbers::pi / 180), cs = std::cos(deg * std::numbers::pi / 180);
+    seen_dirs.push_back({-sn, 0, cs, sn, 0, cs});
+  }
+  const TexelData good = synthesize(ceramic_truth(0.5), seen_dirs, 0.01);
+  const TexelFit good_fit = fit_texel(good, s, nullptr);
+  const auto fit_seen = lobe_coverage(good_fit.params, good);
+  EXPECT_EQ(good_fit.status, TexelStatus::Ok) << "fitted lobe coverage " << fit_seen[0] << ", " << fit_seen[1];
   const std::vector<std::array<double, 6>> three(dirs.begin(), dirs.begin() + 3);
   const TexelFit few = fit_texel(synthesize(ceramic_truth(0.5), three), s, nullptr);
   EXPECT_EQ(few.status, TexelStatus::Underdetermined) << "9 residuals, " << 3 + 4 * s.model.lobes << " parameters";
@@ -195,7 +228,28 @@ TEST(FitRecovery, StatusesSayWhatAFitCanBeTrustedFor) {
   }
   const TexelFit poor = fit_texel(spikes, s, nullptr);
   EXPECT_EQ(poor.status, TexelStatus::PoorFit) << "rms " << poor.rms;
-  for (TexelStatus st : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::TooFewSamples})
+  // A sharp lobe that peaks where no sample looked, judged on the texel's samples: named
+  // when it matters (its peak against the diffuse value), not when it is negligible.
+  Params sharp;
+  sharp.rho = {0.5, 0.5, 0.5};
+  sharp.lobes = 1;
+  sharp.lobe[0] = {-1.01, -1.01, 1.01, 300};  // peak 1.01^300 ~ 20 at the mirror direction
+  std::vector<std::array<double, 6>> off;      // every sample > 25 deg from the mirror direction
+  for (const auto& d : dirs)
+    if (-d[0] * d[3] - d[1] * d[4] + d[2] * d[5] < std::cos(25 * std::numbers::pi / 180)) off.push_back(d);
+  ASSERT_GT(off.size(), 20u);
+  const TexelData unseen = synthesize(sharp, off);
+  EXPECT_LT(lobe_coverage(sharp, unseen)[0], kUnseenLobe);
+  EXPECT_EQ(judge_fit(sharp, unseen, 0.0, 7), TexelStatus::LobeUnobserved);
+  std::vector<std::array<double, 6>> with_peak = off;  // plus one sample at the mirror direction
+  const double s30 = 0.5, c30 = std::sqrt(0.75);
+  with_peak.push_back({-s30, 0, c30, s30, 0, c30});
+  EXPECT_EQ(judge_fit(sharp, synthesize(sharp, with_peak), 0.0, 7), TexelStatus::Ok) << "one sample sees the peak";
+  Params faint = sharp;
+  faint.lobe[0] = {-0.98, -0.98, 0.98, 300};  // peak 0.98^300 ~ 0.002, below 0.1 x rho_d / pi
+  EXPECT_EQ(judge_fit(faint, synthesize(faint, off), 0.0, 7), TexelStatus::Ok) << "a negligible lobe is not named";
+  for (TexelStatus st : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::TooFewSamples,
+                         TexelStatus::LobeUnobserved})
     EXPECT_EQ(parse_texel_status(to_string(st), "test"), st);
   EXPECT_THROW(parse_texel_status("fine", "test"), Error);
 }

@@ -95,8 +95,7 @@ Reference rendered(const std::string& name) {
 
 // Disk full while rendering: every image under its final name is complete (byte-identical to
 // an uninterrupted render), the run fails naming the file, and after space is freed
-// --resume completes the capture identically. (The writer used to rename a truncated image
-// into place, and resume counted its view as done.)
+// --resume completes the capture identically.
 TEST(Reliability, RenderOnAFullDiskLeavesNoDamagedImageAndResumes) {
   Reference ref = rendered("fulldisk");
   const auto expect = images_of(ref.capture);
@@ -223,7 +222,7 @@ FitReference fitted(const std::string& name) {
 }
 
 // A tile damaged from outside (truncated; one digit changed) is found by its seal and fitted
-// again; the merged texels.csv equals the original. (Resume used to splice the damaged rows.)
+// again; the merged texels.csv equals the original.
 TEST(Reliability, FitResumeRefitsDamagedTiles) {
   FitReference ref = fitted("damaged_fit");
   const std::string expect = without_timings(read_file((ref.fit / "texels.csv").string()));
@@ -325,8 +324,7 @@ TEST(Reliability, FitKilledAtRandomPointsResumesIdentically) {
 }
 
 // A value given on the command line goes through the checks of the same field in a file, with
-// the file's message under the option's name, before any work: nothing is written. (Such
-// values used to be replaced by the defaults without a word.)
+// the file's message under the option's name, before any work: nothing is written.
 TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
   Reference ref = rendered("cli_values");
   FitReference fit = fitted("cli_values_fit");

@@ -30,7 +30,7 @@ using nlohmann::json;
 namespace {
 // How many texels of a fit have each status (fit/surface.h), for eval.json and the report.
 json texel_status_counts(const fit::SurfaceFit& f) {
-  json c = {{"ok", 0}, {"poor_fit", 0}, {"underdetermined", 0}, {"too_few_samples", 0}};
+  json c = {{"ok", 0}, {"lobe_unobserved", 0}, {"poor_fit", 0}, {"underdetermined", 0}, {"too_few_samples", 0}};
   for (const fit::TexelFit& t : f.texels) c[fit::to_string(t.status)] = c[fit::to_string(t.status)].get<int>() + 1;
   return c;
 }

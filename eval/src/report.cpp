@@ -242,14 +242,17 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
         "(observed) and over a fixed set of " << pairs << " direction pairs (all: includes extrapolation to directions no camera "
         "saw). Medians over fitted texels; full distributions in each method's eval.json.\n\n";
   md << budget_tables(report);
-  md << "## Texel statuses\n\nok: fitted; poor_fit: residual RMS above " << cider::fmt(fit::kPoorFitRatio)
+  md << "## Texel statuses\n\nok: fitted; lobe_unobserved: a lobe that matters peaks where no sample reached "
+     << cider::fmt(fit::kUnseenLobe) << " of its peak (its shape is extrapolated); poor_fit: residual RMS above "
+     << cider::fmt(fit::kPoorFitRatio)
      << " x the samples' own RMS; underdetermined: fewer residuals (3 x samples) than parameters; too_few_samples: "
-        "not fitted (docs/fitting.md).\n\n| method | ok | poor_fit | underdetermined | too_few_samples |\n|---|---|---|---|---|\n";
+        "not fitted (docs/fitting.md).\n\n| method | ok | lobe_unobserved | poor_fit | underdetermined | too_few_samples |\n"
+        "|---|---|---|---|---|---|\n";
   for (const json& m : methods) {
     const json& c = m.value("texel_statuses", json(nullptr));
     auto n = [&](const char* k) { return c.is_object() && c.contains(k) ? std::to_string(c[k].get<long>()) : std::string("n/a"); };
-    md << "| " << m.value("name", "") << " | " << n("ok") << " | " << n("poor_fit") << " | " << n("underdetermined") << " | "
-       << n("too_few_samples") << " |\n";
+    md << "| " << m.value("name", "") << " | " << n("ok") << " | " << n("lobe_unobserved") << " | " << n("poor_fit") << " | "
+       << n("underdetermined") << " | " << n("too_few_samples") << " |\n";
   }
   md << "\n";
   md << sample_error_text(samples_vs_truth);

@@ -196,6 +196,26 @@ std::array<double, 3> eval_brdf(const Params& p, const double wi_in[3], const do
   return {p.rho[0] * kInvPi + s, p.rho[1] * kInvPi + s, p.rho[2] * kInvPi + s};
 }
 
+std::vector<double> lobe_coverage(const Params& p, const TexelData& t) {
+  std::vector<double> out;
+  for (int k = 0; k < p.lobes; ++k) {
+    Params one = p;  // lobe k alone, in the fitted frame
+    one.rho = {0, 0, 0};
+    one.lobes = 1;
+    one.lobe[0] = p.lobe[k];
+    const LobeParams& l = p.lobe[k];
+    const double log_peak = l.n * std::log(std::max({std::abs(l.cx), std::abs(l.cy), std::abs(l.cz)}));
+    double best = 0;
+    for (size_t j = 0; j < t.size(); ++j) {
+      const double wi[3] = {t.wix[j], t.wiy[j], t.wiz[j]}, wo[3] = {t.wox[j], t.woy[j], t.woz[j]};
+      best = std::max(best, eval_brdf(one, wi, wo)[0]);
+    }
+    // The model caps n ln(base) at kLogCap, so the peak it can reach is capped too.
+    out.push_back(best > 0 ? std::min(1.0, best / std::exp(std::min(log_peak, kLogCap))) : 0.0);
+  }
+  return out;
+}
+
 std::array<double, 3> predict_sample(const Params& p, const double wi[3], const double wo[3]) {
   auto f = eval_brdf(p, wi, wo);
   if (p.normal_a == 0 && p.normal_b == 0) return f;

@@ -37,14 +37,17 @@ const char* to_string(TexelStatus s) {
     case TexelStatus::PoorFit: return "poor_fit";
     case TexelStatus::Underdetermined: return "underdetermined";
     case TexelStatus::TooFewSamples: return "too_few_samples";
+    case TexelStatus::LobeUnobserved: return "lobe_unobserved";
   }
   return "?";
 }
 
 TexelStatus parse_texel_status(const std::string& name, const std::string& source) {
-  for (TexelStatus s : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::TooFewSamples})
+  for (TexelStatus s : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::TooFewSamples,
+                        TexelStatus::LobeUnobserved})
     if (name == to_string(s)) return s;
-  throw Error(source, "unknown status \"" + name + "\" (expected ok, poor_fit, underdetermined or too_few_samples)");
+  throw Error(source, "unknown status \"" + name +
+                          "\" (expected ok, poor_fit, underdetermined, lobe_unobserved or too_few_samples)");
 }
 
 Precision parse_precision(const std::string& name, const std::string& source) {
@@ -245,6 +248,22 @@ std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
   return x;
 }
 
+TexelStatus judge_fit(const Params& p, const TexelData& t, double rms, int parameters) {
+  const int m = 3 * int(t.size());
+  if (m < parameters) return TexelStatus::Underdetermined;
+  double data_ss = 0;
+  for (size_t j = 0; j < t.size(); ++j) data_ss += t.r[j] * t.r[j] + t.g[j] * t.g[j] + t.b[j] * t.b[j];
+  if (rms > kPoorFitRatio * std::sqrt(data_ss / double(m))) return TexelStatus::PoorFit;
+  const std::vector<double> seen = lobe_coverage(p, t);
+  const double diffuse = std::max({p.rho[0], p.rho[1], p.rho[2]}) / std::numbers::pi;
+  for (int k = 0; k < p.lobes; ++k) {
+    const LobeParams& l = p.lobe[k];
+    const double peak = std::exp(std::min(kLogCap, l.n * std::log(std::max({std::abs(l.cx), std::abs(l.cy), std::abs(l.cz)}))));
+    if (seen[size_t(k)] < kUnseenLobe && peak >= kLobeMatters * diffuse && peak > 1e-9) return TexelStatus::LobeUnobserved;
+  }
+  return TexelStatus::Ok;
+}
+
 TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base) {
   auto t0 = std::chrono::steady_clock::now();
   TexelFit out;
@@ -344,10 +363,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   }
   out.run.best = out.objective;
   out.rms = std::sqrt(out.objective / double(m));
-  double data_ss = 0;
-  for (size_t j = 0; j < t.size(); ++j) data_ss += t.r[j] * t.r[j] + t.g[j] * t.g[j] + t.b[j] * t.b[j];
-  if (m < full.dim()) out.status = TexelStatus::Underdetermined;
-  else if (out.rms > kPoorFitRatio * std::sqrt(data_ss / double(m))) out.status = TexelStatus::PoorFit;
+  out.status = judge_fit(out.params, t, out.rms, full.dim());
   out.run.seconds = seconds_since(t0);
   return out;
 }
@@ -525,7 +541,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   std::mutex mu;
   size_t done = 0;
   std::atomic<uint64_t> evals{0};
-  std::atomic<size_t> fitted{0}, too_few{0}, poor{0}, underdetermined{0};
+  std::atomic<size_t> fitted{0}, too_few{0}, poor{0}, underdetermined{0}, unobserved{0};
   tbb::parallel_for(size_t(0), todo.size(), [&](size_t k) {
     size_t tile = todo[k];
     std::string rows, history;
@@ -542,6 +558,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
       else ++too_few;
       if (f.status == TexelStatus::PoorFit) ++poor;
       if (f.status == TexelStatus::Underdetermined) ++underdetermined;
+      if (f.status == TexelStatus::LobeUnobserved) ++unobserved;
     }
     write_file_atomic(history_path(tile).string(), seal_tile(tile, fits.size(), history));
     write_file_atomic(tile_path(tile).string(), seal_tile(tile, fits.size(), rows));
@@ -572,6 +589,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   sum.too_few = too_few;
   sum.poor_fit = poor;
   sum.underdetermined = underdetermined;
+  sum.lobe_unobserved = unobserved;
   sum.evaluations = evals;
   sum.seconds = seconds_since(t0);
   // Warnings (fit.json, stderr, the report): most of the surface unfitted, or many poor fits.
@@ -602,7 +620,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   for (const auto& [t, why] : sum.tiles_redone) redone.push_back({{"tile", t}, {"why", why}});
   m["tiles_fitted_again"] = redone;
   m["this_run"] = {{"texels_fitted", sum.fitted}, {"too_few_samples", sum.too_few}, {"poor_fit", sum.poor_fit},
-                   {"underdetermined", sum.underdetermined}, {"evaluations", sum.evaluations}};
+                   {"underdetermined", sum.underdetermined}, {"lobe_unobserved", sum.lobe_unobserved},
+                   {"evaluations", sum.evaluations}};
   write_manifest();
   return sum;
 }

@@ -78,6 +78,11 @@ void pack(const ModelSpec& m, const Params& p, double* x);
 
 // f_r for one direction pair (tangent frame of the given normal), the fitter's model.
 std::array<double, 3> eval_brdf(const Params& p, const double wi[3], const double wo[3]);
+// How well a texel's samples saw each fitted lobe: per lobe, its largest value over the
+// samples as a fraction of its peak max(|Cx|, |Cy|, |Cz|)^n (the value at its best direction
+// pair). A lobe near 0 was fitted where no sample looked: its shape is extrapolated.
+std::vector<double> lobe_coverage(const Params& p, const TexelData& t);
+
 // What the objective compares a sample with: f_r times the irradiance ratio
 // cos(fitted normal, wi) / wi.z (1 without a normal offset). Samples are reflectance
 // divided by the irradiance at the given normal (z), while the light arrives at the true one.

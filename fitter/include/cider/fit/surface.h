@@ -84,11 +84,17 @@ enum class TexelStatus {
   PoorFit,          // residual RMS above kPoorFitRatio x the samples' own RMS: the model explains little
   Underdetermined,  // fewer residuals (3 x samples) than free parameters: they are not pinned down
   TooFewSamples,    // fewer than min_samples: not fitted
+  LobeUnobserved,   // a lobe that matters peaks where no sample looked (coverage < kUnseenLobe)
 };
 inline constexpr double kPoorFitRatio = 0.5;
+// A lobe is unobserved when no sample reaches this fraction of its peak, and it matters when
+// its peak is at least kLobeMatters x the largest diffuse value rho_d / pi.
+inline constexpr double kUnseenLobe = 0.1, kLobeMatters = 0.1;
 const char* to_string(TexelStatus s);
 TexelStatus parse_texel_status(const std::string& name, const std::string& source);
 inline bool has_fit(TexelStatus s) { return s != TexelStatus::TooFewSamples; }
+// The status of a fit with parameters p and residual RMS rms to texel t (`parameters` free).
+TexelStatus judge_fit(const Params& p, const TexelData& t, double rms, int parameters);
 
 struct TexelFit {
   uint64_t id = 0;
@@ -118,7 +124,7 @@ struct SurfaceFitOptions {
 };
 struct SurfaceFitSummary {
   size_t texels = 0, fitted = 0, too_few = 0, tiles_done_before = 0;
-  size_t poor_fit = 0, underdetermined = 0;  // of `fitted`
+  size_t poor_fit = 0, underdetermined = 0, lobe_unobserved = 0;  // of `fitted`
   std::vector<std::string> warnings;         // also in fit.json: most texels unfitted, many poor fits
   // Tiles found damaged (their seal did not match) and fitted again, and why.
   std::vector<std::pair<size_t, std::string>> tiles_redone;
