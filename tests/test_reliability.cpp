@@ -168,9 +168,11 @@ TEST(Reliability, RenderForceDeletesOnlyItsOwnFiles) {
   EXPECT_TRUE(files_of(ref.capture) == before);
   fs::remove(ref.capture / "notes.txt");
   fs::remove(ref.capture / "images/mine.exr");
+  fs::create_directories(ref.capture / "my_empty_folder");  // holds no file: not in the way, and kept
   Result replaced = cider(args);
   ASSERT_EQ(replaced.code, 0) << replaced.out;
   EXPECT_EQ(load_manifest(ref.capture.string())["rig"]["render"]["spp"], 2);
+  EXPECT_TRUE(fs::is_directory(ref.capture / "my_empty_folder"));
 }
 
 // kill -9 at seeded random moments of a render, then --resume: identical to an uninterrupted run.

@@ -154,11 +154,10 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
       return owned((rel.parent_path() / (stem.substr(0, stem.size() - 8) + rel.extension().string())).generic_string());
     return false;
   };
-  std::vector<fs::path> mine, foreign, dirs;
+  std::vector<fs::path> mine, foreign;
   for (auto it = fs::recursive_directory_iterator(dir); it != fs::recursive_directory_iterator(); ++it) {
     const fs::path rel = fs::relative(it->path(), dir);
-    if (it->is_directory() && !it->is_symlink()) dirs.push_back(it->path());
-    else (is_owned(rel) ? mine : foreign).push_back(rel);
+    if (!it->is_directory() || it->is_symlink()) (is_owned(rel) ? mine : foreign).push_back(rel);
   }
   if (!foreign.empty()) {
     std::sort(foreign.begin(), foreign.end());
@@ -168,12 +167,18 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
     throw Error(dir.string(), "holds files that are not " + what + "'s own (" + list +
                                   "); nothing was deleted: move them away or choose another folder");
   }
-  for (const fs::path& rel : mine) fs::remove(dir / rel);
-  // Deepest first: a folder emptied of the stage's files goes too.
-  std::sort(dirs.begin(), dirs.end(), [](const fs::path& a, const fs::path& b) { return a.string() > b.string(); });
+  // Folders emptied of the stage's files go too (deepest first); a folder that held none of
+  // them (a user's, even an empty one) stays.
+  std::vector<fs::path> emptied;
+  for (const fs::path& rel : mine) {
+    fs::remove(dir / rel);
+    for (fs::path p = rel.parent_path(); !p.empty(); p = p.parent_path()) emptied.push_back(p);
+  }
+  std::sort(emptied.begin(), emptied.end(), [](const fs::path& a, const fs::path& b) { return a.string() > b.string(); });
+  emptied.erase(std::unique(emptied.begin(), emptied.end()), emptied.end());
   std::error_code ec;
-  for (const fs::path& d : dirs)
-    if (fs::is_empty(d, ec)) fs::remove(d, ec);
+  for (const fs::path& d : emptied)
+    if (fs::is_empty(dir / d, ec)) fs::remove(dir / d, ec);
 }
 
 }  // namespace cider

@@ -80,8 +80,8 @@ std::filesystem::path partial_path(const std::filesystem::path& path);
 // A stage that starts over (--force, or its inputs changed) deletes only the files it wrote:
 // `owned` says whether a path relative to `dir` is one of the stage's names (a temporary of
 // an owned name counts as owned). When `dir` holds anything else, nothing is deleted and
-// cider::Error lists what is there (the first ten). Empty folders left behind are removed;
-// `dir` itself stays.
+// cider::Error lists what is there (the first ten). Folders emptied of the stage's files are
+// removed; other folders, and `dir` itself, stay.
 void remove_owned_files(const std::filesystem::path& dir, const std::function<bool(const std::string&)>& owned,
                         const std::string& what);
 
