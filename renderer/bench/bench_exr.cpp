@@ -23,6 +23,10 @@ std::vector<float> capture_like(int w, int h) {
 }
 
 const std::string kPath = (std::filesystem::temp_directory_path() / "cider_bench_exr.exr").string();
+// The benchmark's one file, removed when the program ends.
+struct RemoveAtExit {
+  ~RemoveAtExit() { std::filesystem::remove(kPath); }
+} remove_at_exit;
 
 void BM_WriteOpenEXR(benchmark::State& state) {
   auto px = capture_like(320, 240);
