@@ -26,7 +26,7 @@ import time
 
 CIDER = os.path.abspath(sys.argv[1])
 ROOT = os.getcwd()
-PLACEHOLDER = re.compile(r"\[|\bSCENE\b|\bCAPTURE\b|\bFIT\b|\bDIR\b|S\.bin|RIG\.json|OTHER\.gltf|\bP\b\]?|\.\.\.")
+PLACEHOLDER = re.compile(r"\[|\bSCENE\b|\bCAPTURE\b|\bFIT\b|\bDIR\b|S\.bin|RIG\.json|OTHER\.gltf|\bP\b|\.\.\.")
 
 
 def documented_commands():
@@ -54,11 +54,11 @@ def strip_comment(cmd):
     return re.sub(r"\s+\(also .*\)$", "", cmd).strip()
 
 
-def subcommand_and_options(tokens):
+def subcommand(tokens):
     words = [t for t in tokens[1:] if not t.startswith("-")]
     sub = []
     for w in words[:2]:
-        if w in ("render", "calibrate", "resample", "samples", "synth", "fit", "eval", "run", "sweep", "bench", "fit"):
+        if w in ("render", "calibrate", "resample", "samples", "synth", "fit", "eval", "run", "sweep", "bench"):
             sub.append(w)
         else:
             break
@@ -66,8 +66,7 @@ def subcommand_and_options(tokens):
         sub = ["bench", words[1]]
     if sub[:1] == ["samples"]:
         sub = ["samples", "synth"]
-    options = [t.split("=")[0] for t in tokens if t.startswith("--")]
-    return sub, options
+    return sub
 
 
 def help_text(sub):
@@ -77,7 +76,7 @@ def help_text(sub):
 
 def check_synopsis(cmd):
     tokens = re.findall(r"--[A-Za-z][\w-]*", cmd)
-    sub, _ = subcommand_and_options(["cider"] + cmd.replace("[", " ").replace("]", " ").split()[1:])
+    sub = subcommand(["cider"] + cmd.replace("[", " ").replace("]", " ").split()[1:])
     code, text = help_text(sub)
     if code != 0:
         return "subcommand %r has no --help (exit %d)" % (" ".join(sub), code)
@@ -126,7 +125,7 @@ class Work:
 
     def reduce(self, tokens):
         """The command with its paths in the work folder and reduced sizes."""
-        sub, _ = subcommand_and_options(tokens)
+        sub = subcommand(tokens)
         out, i = [CIDER], 1
         while i < len(tokens):
             t = tokens[i]
@@ -209,7 +208,7 @@ def main():
             failures.append("%s: exit %d\n    %s\n    %s" % (where, r.returncode, " ".join(argv),
                                                          (r.stdout + r.stderr).strip()[-1500:]))
             continue
-        sub, _ = subcommand_and_options(tokens)
+        sub = subcommand(tokens)
         if sub in (["run"], ["sweep"]):
             out_dir = argv[argv.index("--out") + 1]
             made = os.path.join(out_dir, "report.md" if sub == ["run"] else "sweep.csv")

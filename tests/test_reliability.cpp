@@ -380,7 +380,10 @@ TEST(Reliability, SensorCalibrationRemergesADamagedHdrImage) {
   flip_byte(cap / image, original.size() / 2);
   Result again = cider("calibrate " + cap.string());
   ASSERT_EQ(again.code, 0) << again.out;
-  EXPECT_NE(again.out.find("calibrate: merging again: " + image + ": content differs"), std::string::npos) << again.out;
+  EXPECT_NE(again.out.find("calibrate: merging again 1 HDR image(s) that did not match their record (first: " + image +
+                           ": content differs"),
+            std::string::npos)
+      << again.out;
   EXPECT_TRUE(read_file((cap / image).string()) == original);
   EXPECT_NE(again.out.find("1 HDR images merged"), std::string::npos) << again.out;
 }

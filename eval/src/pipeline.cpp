@@ -421,13 +421,13 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     json stages = json::array();
     for (const StageRun& s : res.stages)
       stages.push_back({{"stage", s.stage}, {"ran", s.ran}, {"seconds", s.seconds}, {"note", s.note}});
-    // The stages' warnings: the render's preflight and the resampling's.
+    // The stages' warnings: the render's preflight, the resampling's and each fit's.
     json warnings = json::array();
     for (const json& w : load_manifest(capture).value("warnings", json::array())) warnings.push_back("render: " + w.get<std::string>());
     for (const json& w : fit::read_samples_header(samples).value("warnings", json::array()))
       warnings.push_back("resample: " + w.get<std::string>());
     for (const ReportEntry& e : entries)
-      for (const json& w : fit::read_surface_fit((out / e.fit_dir).string()).info.value("warnings", json::array()))
+      for (const json& w : json::parse(read_file((out / e.fit_dir / "fit.json").string())).value("warnings", json::array()))
         warnings.push_back("fit " + e.name + ": " + w.get<std::string>());
     res.report = write_report(o.out_dir, entries, stages, o.plots, warnings);
     wrote = true;

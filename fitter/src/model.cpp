@@ -196,6 +196,12 @@ std::array<double, 3> eval_brdf(const Params& p, const double wi_in[3], const do
   return {p.rho[0] * kInvPi + s, p.rho[1] * kInvPi + s, p.rho[2] * kInvPi + s};
 }
 
+double lobe_peak(const LobeParams& l) {
+  // Both directions are above the horizon (z > 0): a negative Cz only lowers the base.
+  const double c = std::max({std::abs(l.cx), std::abs(l.cy), std::max(l.cz, 0.0)});
+  return c > 0 ? std::exp(std::min(kLogCap, l.n * std::log(c))) : 0.0;
+}
+
 std::vector<double> lobe_coverage(const Params& p, const TexelData& t) {
   std::vector<double> out;
   for (int k = 0; k < p.lobes; ++k) {
@@ -203,15 +209,12 @@ std::vector<double> lobe_coverage(const Params& p, const TexelData& t) {
     one.rho = {0, 0, 0};
     one.lobes = 1;
     one.lobe[0] = p.lobe[k];
-    const LobeParams& l = p.lobe[k];
-    const double log_peak = l.n * std::log(std::max({std::abs(l.cx), std::abs(l.cy), std::abs(l.cz)}));
     double best = 0;
     for (size_t j = 0; j < t.size(); ++j) {
       const double wi[3] = {t.wix[j], t.wiy[j], t.wiz[j]}, wo[3] = {t.wox[j], t.woy[j], t.woz[j]};
       best = std::max(best, eval_brdf(one, wi, wo)[0]);
     }
-    // The model caps n ln(base) at kLogCap, so the peak it can reach is capped too.
-    out.push_back(best > 0 ? std::min(1.0, best / std::exp(std::min(log_peak, kLogCap))) : 0.0);
+    out.push_back(best > 0 ? std::min(1.0, best / lobe_peak(p.lobe[k])) : 0.0);
   }
   return out;
 }

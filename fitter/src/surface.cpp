@@ -257,8 +257,7 @@ TexelStatus judge_fit(const Params& p, const TexelData& t, double rms, int param
   const std::vector<double> seen = lobe_coverage(p, t);
   const double diffuse = std::max({p.rho[0], p.rho[1], p.rho[2]}) / std::numbers::pi;
   for (int k = 0; k < p.lobes; ++k) {
-    const LobeParams& l = p.lobe[k];
-    const double peak = std::exp(std::min(kLogCap, l.n * std::log(std::max({std::abs(l.cx), std::abs(l.cy), std::abs(l.cz)}))));
+    const double peak = lobe_peak(p.lobe[k]);
     if (seen[size_t(k)] < kUnseenLobe && peak >= kLobeMatters * diffuse && peak > 1e-9) return TexelStatus::LobeUnobserved;
   }
   return TexelStatus::Ok;

@@ -205,9 +205,11 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     const json old = json::parse(read_file(report_path.string()), nullptr, false);
     if (old.is_object() && old.contains("files")) ledger = FileLedger::from_json(old["files"], report_path.string());
   }
+  size_t merged_again = 0;  // images on disk that did not match their record
+  std::string first_again;
   auto finished = [&](const std::string& name) {
     const std::string problem = ledger.problem(dir, {name});
-    if (!problem.empty() && fs::exists(dir / name)) std::fprintf(stderr, "calibrate: merging again: %s\n", problem.c_str());
+    if (!problem.empty() && fs::exists(dir / name) && merged_again++ == 0) first_again = problem;
     return problem.empty();
   };
   auto write_merged = [&](const std::string& name, const MergedImage& m, int bw, int bh) {
@@ -362,6 +364,10 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     out.cameras.push_back(cc);
   }
   if (show) std::fprintf(stderr, "\n");
+  // One line, not one per image: a capture merged by an older cider has no records at all.
+  if (merged_again)
+    std::fprintf(stderr, "calibrate: merging again %zu HDR image(s) that did not match their record (first: %s)\n",
+                 merged_again, first_again.c_str());
   out.seconds = seconds_since(t0);
   out.path = (dir / "calibration" / "sensor_calibration.json").string();
   fs::create_directories(dir / "calibration");

@@ -78,9 +78,13 @@ void pack(const ModelSpec& m, const Params& p, double* x);
 
 // f_r for one direction pair (tangent frame of the given normal), the fitter's model.
 std::array<double, 3> eval_brdf(const Params& p, const double wi[3], const double wo[3]);
+// A lobe's largest value over direction pairs above the horizon, max(|Cx|, |Cy|, Cz+)^n,
+// capped as the model caps it (n ln base <= kLogCap). (eval/budget.cpp's lobe_peak is the
+// same bound for the renderer's Lafortune lobes.)
+double lobe_peak(const LobeParams& l);
 // How well a texel's samples saw each fitted lobe: per lobe, its largest value over the
-// samples as a fraction of its peak max(|Cx|, |Cy|, |Cz|)^n (the value at its best direction
-// pair). A lobe near 0 was fitted where no sample looked: its shape is extrapolated.
+// samples as a fraction of lobe_peak. A lobe near 0 was fitted where no sample looked: its
+// shape is extrapolated.
 std::vector<double> lobe_coverage(const Params& p, const TexelData& t);
 
 // What the objective compares a sample with: f_r times the irradiance ratio
