@@ -18,15 +18,8 @@ namespace fs = std::filesystem;
 namespace {
 
 Rig tiny_rig() {
-  json j = test::default_rig_json();
-  j["turntable"]["angles_deg"] = {0, 90};
-  j["cameras"]["elevations_deg"] = {20, 50};
-  j["cameras"]["intrinsics"] = {{"width", 40}, {"height", 30}, {"fx", 106.25}, {"fy", 106.25}, {"cx", 19.5}, {"cy", 14.5}};
-  j["lamps"]["arm_angles_deg"] = {45};
-  j["lamps"]["elevations_deg"] = {10, 40, 70};
-  j["held_out"] = {{{"turntable", 1}, {"camera", 1}}};
-  j["render"]["spp"] = 1;
-  return Rig::from_json(j, "scenes/rig_default.json");  // the calibration cube resolves next to it
+  // The calibration cube resolves next to the default rig.
+  return Rig::from_json(test::tiny_rig_json(40, 30), "scenes/rig_default.json");
 }
 
 CaptureOptions options(const fs::path& dir) {

@@ -41,17 +41,10 @@ Result cider(const std::string& args, const std::string& prefix = "") {
   return r;
 }
 
-// A rig small enough to render in about a second: 2 turntable steps x 2 cameras, 3 lamps.
+// The tiny rig at 64 x 48 without the calibration session, written into dir.
 fs::path tiny_rig(const fs::path& dir) {
-  json j = test::default_rig_json();
+  json j = test::tiny_rig_json(64, 48);
   j.erase("calibration_target");
-  j["turntable"]["angles_deg"] = {0, 90};
-  j["cameras"]["elevations_deg"] = {20, 50};
-  j["cameras"]["intrinsics"] = {{"width", 64}, {"height", 48}, {"fx", 170}, {"fy", 170}, {"cx", 31.5}, {"cy", 23.5}};
-  j["lamps"]["arm_angles_deg"] = {45};
-  j["lamps"]["elevations_deg"] = {10, 40, 70};
-  j["held_out"] = {{{"turntable", 1}, {"camera", 1}}};
-  j["render"]["spp"] = 1;
   const fs::path p = dir / "rig.json";
   std::ofstream(p) << j.dump(2);
   return p;

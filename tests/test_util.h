@@ -128,6 +128,22 @@ inline nlohmann::json default_rig_json() {
   return nlohmann::json::parse(f);
 }
 
+// A rig that renders in about a second: 2 turntable steps x 2 cameras (width x height pixels,
+// the default field of view), 3 lamps, one held-out view, 1 spp.
+inline nlohmann::json tiny_rig_json(int width, int height) {
+  nlohmann::json j = default_rig_json();
+  const double f = 106.25 * width / 40.0;
+  j["turntable"]["angles_deg"] = {0, 90};
+  j["cameras"]["elevations_deg"] = {20, 50};
+  j["cameras"]["intrinsics"] = {{"width", width}, {"height", height}, {"fx", f}, {"fy", f},
+                                {"cx", (width - 1) / 2.0}, {"cy", (height - 1) / 2.0}};
+  j["lamps"]["arm_angles_deg"] = {45};
+  j["lamps"]["elevations_deg"] = {10, 40, 70};
+  j["held_out"] = {{{"turntable", 1}, {"camera", 1}}};
+  j["render"]["spp"] = 1;
+  return j;
+}
+
 // A small rig for end-to-end tests: 3 turntable steps, 3 cameras (128 x 96), 10 lamps, one
 // held-out view, 4 spp, no calibration session (true cameras).
 inline nlohmann::json small_rig_json() {
