@@ -1,5 +1,4 @@
 add_library(cider_renderer
-  src/lafortune.cpp
   src/material.cpp
   src/dielectric.cpp
   src/subsurface.cpp
@@ -19,6 +18,7 @@ add_library(cider_renderer
 # test can check the generated code really calls the vector functions.
 add_library(cider_shading_kernels OBJECT src/shading_kernels.cpp)
 target_compile_options(cider_shading_kernels PRIVATE -ffast-math -fopenmp-simd)
+target_link_libraries(cider_shading_kernels PRIVATE cider_common)  # cider/lafortune.h
 target_sources(cider_renderer PRIVATE $<TARGET_OBJECTS:cider_shading_kernels>)
 target_include_directories(cider_renderer PUBLIC include)
 target_link_libraries(cider_renderer

@@ -101,8 +101,8 @@ void write_truth_fit(const std::string& dir, const std::string& samples_path, do
     t.id = r.id;
     t.samples = r.count;
     t.status = int(r.count) >= s.min_samples ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
-    t.params = to_params(scene->materials()[0].at(Vec2(r.uv[0], r.uv[1])));
-    for (double& c : t.params.rho) c *= rho_scale;
+    t.params = fit::Params{scene->materials()[0].at(Vec2(r.uv[0], r.uv[1]))};
+    t.params.rho_d *= rho_scale;
     t.run.stop_reason = "written by the test";
     csv += fit::csv_row(t, s.model) + "\n";
   }
@@ -177,8 +177,8 @@ TEST(Budget, CoverageSplitsObservedWeakAndUnobservedLobes) {
   EXPECT_GT(c[1].lobe[0], 0.05);  // the broad lobe was seen
   EXPECT_EQ(c[2].cls, CoverageClass::Weak);
   EXPECT_NEAR(c[2].lobe[1], std::pow(std::cos(a), 300), 3e-5);
-  EXPECT_NEAR(lobe_peak(brdf.lobes[1]), 1.0, 1e-15);
-  EXPECT_NEAR(lobe_peak({-0.5, -0.5, 1.2, 4}), std::pow(1.2, 4), 1e-12);
+  EXPECT_NEAR(Lafortune::lobe_peak(brdf.lobes[1]), 1.0, 1e-15);
+  EXPECT_NEAR(Lafortune::lobe_peak({-0.5, -0.5, 1.2, 4}), std::pow(1.2, 4), 1e-12);
 }
 
 TEST(Budget, SamplesOfAFlatLambertianPatchMatchTheirExactValues) {

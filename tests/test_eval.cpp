@@ -65,8 +65,8 @@ TEST(Metrics, DistributionsAndAngles) {
 
 TEST(Metrics, BrdfErrorOfAKnownDifference) {
   fit::Params truth, fitted;
-  truth.rho = {0.5, 0.5, 0.5};
-  fitted.rho = {0.6, 0.6, 0.6};  // f differs by 0.1 / pi at every direction pair
+  truth.rho_d = {0.5, 0.5, 0.5};
+  fitted.rho_d = {0.6, 0.6, 0.6};  // f differs by 0.1 / pi at every direction pair
   fit::BrdfError e = fit::brdf_error(fitted, truth);
   EXPECT_NEAR(e.rms, 0.1 / test::kPi, 1e-12);
   EXPECT_NEAR(e.relative, 0.2, 1e-12);

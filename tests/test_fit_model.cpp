@@ -88,7 +88,7 @@ TEST(FitModel, ProjectedDiffuseIsTheLeastSquaresRho) {
   pack(proj, truth, xp.data());
   double rho[3];
   EXPECT_LT(Objective(t, proj).value(xp.data(), rho), 1e-20);
-  for (int c = 0; c < 3; ++c) EXPECT_NEAR(rho[c], truth.rho[c], 1e-12);
+  for (int c = 0; c < 3; ++c) EXPECT_NEAR(rho[c], truth.rho_d[c], 1e-12);
   // With wrong lobes the projected objective is the minimum over rho of the full one.
   xp[2] *= 0.9;
   std::copy(xp.begin(), xp.end(), xf.begin() + 3);
@@ -199,14 +199,14 @@ TEST(FitModel, FiniteEverywhereInsideTheBounds) {
 TEST(FitModel, BrdfErrorIsZeroForEqualAndGrowsWithDifference) {
   Params a = ceramic_truth(0.2), b = a;
   EXPECT_EQ(brdf_error(a, b).rms, 0.0);
-  b.rho[1] += 0.01;
+  b.rho_d[1] += 0.01;
   double e1 = brdf_error(b, a).relative;
-  b.rho[1] += 0.04;
+  b.rho_d[1] += 0.04;
   EXPECT_GT(brdf_error(b, a).relative, e1);
   EXPECT_GT(e1, 0.0);
   // Swapping the two lobes is the same BRDF.
   Params s = a;
-  std::swap(s.lobe[0], s.lobe[1]);
+  std::swap(s.lobes[0], s.lobes[1]);
   EXPECT_LT(brdf_error(s, a).relative, 1e-14);
 }
 
@@ -296,7 +296,7 @@ TEST(FitModel, SinglePrecisionObjectiveMatchesDouble) {
           // DE's last generations select: the float rounding of the lobe's base (~3 2^-24) times
           // n log2 gives the lobe ~6e-5 relative error, E within 1e-4, rho within 1e-6.
           Params near = truth;
-          near.lobes = lobes;
+          near.lobe_count = lobes;
           if (normals) near.normal_a = 0.01;
           std::uniform_real_distribution<double> jitter(0.98, 1.02);
           for (int trial = 0; trial < 50; ++trial) {

@@ -25,7 +25,7 @@ namespace {
 // over the samples is at least half its peak (its value at the mirror direction of the
 // sample's own wo). Sharp highlights are seen by few texels of the rig.
 bool lobe_observed(const Params& p, int k, const TexelData& t) {
-  const LobeParams& l = p.lobe[k];
+  const LafortuneLobe& l = p.lobes[k];
   for (size_t j = 0; j < t.size(); ++j) {
     double v = std::pow(std::max(0.0, l.cx * t.wix[j] * t.wox[j] + l.cy * t.wiy[j] * t.woy[j] + l.cz * t.wiz[j] * t.woz[j]), l.n);
     double peak = std::pow(std::abs(l.cz) * (t.wox[j] * t.wox[j] + t.woy[j] * t.woy[j] + t.woz[j] * t.woz[j]), l.n);
@@ -45,7 +45,7 @@ std::vector<Case> observed_texels(int lobes, size_t want) {
   std::vector<Case> out;
   for (size_t i = 0; i < s.texels.size() && out.size() < want; ++i) {
     bool ok = true;
-    for (int k = 0; k < s.truth[i].lobes; ++k) ok = ok && lobe_observed(s.truth[i], k, s.texels[i]);
+    for (int k = 0; k < s.truth[i].lobe_count; ++k) ok = ok && lobe_observed(s.truth[i], k, s.texels[i]);
     if (ok) out.push_back({s.texels[i], s.truth[i]});
   }
   return out;
@@ -117,10 +117,10 @@ TEST(FitRecovery, FastPresetRecoversTwoLobesOnNearlyEveryTexel) {
 // and, as the paper reports, cannot represent the two-lobe glaze: documented here.
 TEST(FitRecovery, LmOneLobeEasyCaseAndItsLimits) {
   Params easy;
-  easy.rho = {0.3, 0.4, 0.5};
-  easy.lobes = 1;
+  easy.rho_d = {0.3, 0.4, 0.5};
+  easy.lobe_count = 1;
   double c = std::pow(0.2 * 12 / (2 * test::kPi), 1.0 / 10);
-  easy.lobe[0] = {-c, -c, c, 10};
+  easy.lobes[0] = {-c, -c, c, 10};
   auto dirs = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
   TexelData t = synthesize(easy, dirs);
   FitSettings s = preset("paper-ceramic", Method::LM);
@@ -148,8 +148,8 @@ TEST(FitRecovery, SurfaceFitIsIdenticalForOneAndTwoThreads) {
   for (size_t i = 0; i < a.size(); ++i) {
     EXPECT_EQ(a[i].objective, b[i].objective) << "texel " << i;
     EXPECT_EQ(a[i].run.evaluations, b[i].run.evaluations);
-    for (int c = 0; c < 3; ++c) EXPECT_EQ(a[i].params.rho[c], b[i].params.rho[c]);
-    for (int k = 0; k < 2; ++k) EXPECT_EQ(a[i].params.lobe[k].n, b[i].params.lobe[k].n);
+    for (int c = 0; c < 3; ++c) EXPECT_EQ(a[i].params.rho_d[c], b[i].params.rho_d[c]);
+    for (int k = 0; k < 2; ++k) EXPECT_EQ(a[i].params.lobes[k].n, b[i].params.lobes[k].n);
   }
 }
 
@@ -172,7 +172,7 @@ TEST(FitHardCases, FewZeroAndSingleSamples) {
     TexelFit g = fit_texel(one, q, nullptr);
     EXPECT_EQ(g.status, TexelStatus::Underdetermined) << "3 residuals";
     EXPECT_TRUE(std::isfinite(g.objective));
-    for (double v : g.params.rho) EXPECT_TRUE(std::isfinite(v));
+    for (int c = 0; c < 3; ++c) EXPECT_TRUE(std::isfinite(g.params.rho_d[c]));
   }
 }
 
@@ -180,9 +180,9 @@ TEST(FitHardCases, FewZeroAndSingleSamples) {
 // c^n cos^n(alpha) at a sample alpha away from the mirror direction, and its peak is c^n.
 TEST(FitRecovery, LobeCoverageIsTheFractionOfThePeakTheSamplesSaw) {
   Params p;
-  p.lobes = 1;
+  p.lobe_count = 1;
   const double c = 1.02, n = 20, deg = std::numbers::pi / 180;
-  p.lobe[0] = {-c, -c, c, n};
+  p.lobes[0] = {-c, -c, c, n};
   auto texel = [&](double alpha) {  // wo at 40 deg, wi at its mirror turned by alpha
     TexelData t;
     const double wo[3] = {std::sin(40 * deg), 0, std::cos(40 * deg)};
@@ -231,9 +231,9 @@ TEST(FitRecovery, StatusesSayWhatAFitCanBeTrustedFor) {
   // A sharp lobe that peaks where no sample looked, judged on the texel's samples: named
   // when it matters (its peak against the diffuse value), not when it is negligible.
   Params sharp;
-  sharp.rho = {0.5, 0.5, 0.5};
-  sharp.lobes = 1;
-  sharp.lobe[0] = {-1.01, -1.01, 1.01, 300};  // peak 1.01^300 ~ 20 at the mirror direction
+  sharp.rho_d = {0.5, 0.5, 0.5};
+  sharp.lobe_count = 1;
+  sharp.lobes[0] = {-1.01, -1.01, 1.01, 300};  // peak 1.01^300 ~ 20 at the mirror direction
   std::vector<std::array<double, 6>> off;      // every sample > 25 deg from the mirror direction
   for (const auto& d : dirs)
     if (-d[0] * d[3] - d[1] * d[4] + d[2] * d[5] < std::cos(25 * std::numbers::pi / 180)) off.push_back(d);
@@ -246,7 +246,7 @@ TEST(FitRecovery, StatusesSayWhatAFitCanBeTrustedFor) {
   with_peak.push_back({-s30, 0, c30, s30, 0, c30});
   EXPECT_EQ(judge_fit(sharp, synthesize(sharp, with_peak), 0.0, 7), TexelStatus::Ok) << "one sample sees the peak";
   Params faint = sharp;
-  faint.lobe[0] = {-0.98, -0.98, 0.98, 300};  // peak 0.98^300 ~ 0.002, below 0.1 x rho_d / pi
+  faint.lobes[0] = {-0.98, -0.98, 0.98, 300};  // peak 0.98^300 ~ 0.002, below 0.1 x rho_d / pi
   EXPECT_EQ(judge_fit(faint, synthesize(faint, off), 0.0, 7), TexelStatus::Ok) << "a negligible lobe is not named";
   for (TexelStatus st : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::TooFewSamples,
                          TexelStatus::LobeUnobserved})
@@ -260,18 +260,18 @@ TEST(FitHardCases, BlackSaturatedSharpAndGrazing) {
   s.jde.max_generations = 200;
   // Black texel: rho_d = 0 and the objective reaches 0.
   Params black;
-  black.lobes = 2;
+  black.lobe_count = 2;
   TexelData t = synthesize(black, dirs);
   TexelFit f = fit_texel(t, s, nullptr);
   EXPECT_LT(f.objective, 1e-20);
-  for (double v : f.params.rho) EXPECT_LT(v, 1e-9);
+  for (int c = 0; c < 3; ++c) EXPECT_LT(f.params.rho_d[c], 1e-9);
   // A lobe at n = 9000, near the upper bound: finite, and the fit is close on the samples.
   Params sharp = ceramic_truth(0.0);
   double c = std::pow(0.3 * 9002 / (2 * test::kPi), 1.0 / 9000);
-  sharp.lobe[1] = {-c, -c, c, 9000};
+  sharp.lobes[1] = {-c, -c, c, 9000};
   TexelFit g = fit_texel(synthesize(sharp, dirs), s, nullptr);
   EXPECT_TRUE(std::isfinite(g.objective));
-  for (int k = 0; k < 2; ++k) EXPECT_TRUE(std::isfinite(g.params.lobe[k].n) && g.params.lobe[k].n <= 1e4);
+  for (int k = 0; k < 2; ++k) EXPECT_TRUE(std::isfinite(g.params.lobes[k].n) && g.params.lobes[k].n <= 1e4);
   // Grazing only: both directions within 6 degrees of the horizon.
   std::vector<std::array<double, 6>> g2;
   for (int j = 0; j < 60; ++j) {
@@ -291,8 +291,8 @@ TEST(FitHardCases, BlackSaturatedSharpAndGrazing) {
   FitSettings d = s;
   d.bounds.n_lo = d.bounds.n_hi = 20;
   TexelFit k = fit_texel(synthesize(ceramic_truth(0.5), dirs), d, nullptr);
-  EXPECT_NEAR(k.params.lobe[0].n, 20, 1e-9);
-  EXPECT_NEAR(k.params.lobe[1].n, 20, 1e-9);
+  EXPECT_NEAR(k.params.lobes[0].n, 20, 1e-9);
+  EXPECT_NEAR(k.params.lobes[1].n, 20, 1e-9);
 }
 
 TEST(SamplesFile, RoundTripAndBadInput) {

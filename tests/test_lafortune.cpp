@@ -254,12 +254,41 @@ TEST(Lafortune, ValidateRejectsImpossibleParameters) {
   EXPECT_THROW(bad.validate("x"), Error);
   bad = b;
   bad.lobes[1].cz = 2.0;
-  bad.lobes[1].n = 5000;  // 2^5000 overflows
+  bad.lobes[1].n = 5000;  // 2^5000 overflows double
   try {
     bad.validate("scene.gltf");
     FAIL() << "expected an error";
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("scene.gltf"), std::string::npos);
-    EXPECT_NE(std::string(e.what()).find("overflows"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("cap"), std::string::npos);
   }
+  // A scene's lobe must stay below the cap (so it is never silently capped): 1.1^300 = e^28.6
+  // passes, 1.1^320 = e^30.5 does not.
+  bad = b;
+  bad.lobes[1] = {-1.1, -1.1, 1.1, 300};
+  EXPECT_NO_THROW(bad.validate("x"));
+  bad.lobes[1].n = 320;
+  EXPECT_THROW(bad.validate("x"), Error);
+}
+
+TEST(Lafortune, PowersAreCappedAlike) {
+  // One lobe well past the cap (a fitted lobe may be): every evaluation path gives e^kLogCap,
+  // below the cap they give the formula.
+  Lafortune b;
+  b.lobe_count = 1;
+  b.lobes[0] = {0, 0, 1.5, 1000};  // 1.5^1000 = e^405
+  const Vec3 up{0, 0, 1};
+  const double cap = std::exp(Lafortune::kLogCap);
+  EXPECT_DOUBLE_EQ(Lafortune::lobe_power(1.5, 1000), cap);
+  EXPECT_DOUBLE_EQ(Lafortune::lobe_value(b.lobes[0], up, up), cap);
+  EXPECT_DOUBLE_EQ(b.eval(up, up).x, cap);
+  EXPECT_DOUBLE_EQ(Lafortune::lobe_peak(b.lobes[0]), cap);
+  // Below the cap: exp(n ln base) carries n times ln's rounding, ~1e-13 relative at n = 1000.
+  EXPECT_NEAR(Lafortune::lobe_power(0.99, 1000), std::pow(0.99, 1000), 1e-12 * std::pow(0.99, 1000));
+  b.lobes[0].n = 20;  // 1.5^20 = e^8.1
+  const Vec3 wi = glm::normalize(Vec3(0.1, 0.0, 1.0));
+  EXPECT_NEAR(b.eval(wi, up).x, std::pow(1.5 * wi.z, 20), 1e-13 * std::pow(1.5 * wi.z, 20));
+  EXPECT_NEAR(Lafortune::lobe_value(b.lobes[0], wi, up), std::pow(1.5 * wi.z, 20), 1e-13 * std::pow(1.5 * wi.z, 20));
+  EXPECT_DOUBLE_EQ(Lafortune::lobe_power(0.0, 10), 0.0);
+  EXPECT_DOUBLE_EQ(Lafortune::lobe_power(-0.5, 10), 0.0);
 }

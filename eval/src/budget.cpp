@@ -69,11 +69,6 @@ void write_perfect_samples(const std::string& capture_dir, const std::string& sa
   fit::write_samples(samples_out, perfect_samples(f, texel_truth(f, *scene), samples_in));
 }
 
-double lobe_peak(const LafortuneLobe& l) {
-  const double c = std::max({std::abs(l.cx), std::abs(l.cy), std::max(l.cz, 0.0)});
-  return c > 0 ? std::exp(l.n * std::log(c)) : 0.0;
-}
-
 const char* to_string(CoverageClass c) {
   return c == CoverageClass::Observed ? "observed" : c == CoverageClass::Weak ? "weakly_observed" : "unobserved";
 }
@@ -97,7 +92,7 @@ std::vector<TexelCoverage> coverage(const fit::SamplesFile& f, const TexelTruth&
     const TexelFrames frames(f, t, i);
     TexelCoverage& c = out[i];
     for (int k : ascending_n(b)) {
-      const double peak = lobe_peak(b.lobes[k]);
+      const double peak = Lafortune::lobe_peak(b.lobes[k]);
       double best = 0;
       for (uint64_t j = r.first; j < r.first + r.count; ++j) {
         const fit::SampleRecord& s = f.samples[j];
@@ -132,7 +127,7 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
     int sharp = -1;
     for (int k = 0; k < b.lobe_count; ++k)
       if (sharp < 0 || b.lobes[k].n > b.lobes[sharp].n) sharp = k;
-    const double half_peak = sharp >= 0 ? 0.5 * lobe_peak(b.lobes[sharp]) : 0.0;
+    const double half_peak = sharp >= 0 ? 0.5 * Lafortune::lobe_peak(b.lobes[sharp]) : 0.0;
     double se = 0, ref = 0;
     for (uint64_t j = r.first; j < r.first + r.count; ++j) {
       const fit::SampleRecord& s = f.samples[j];

@@ -187,10 +187,10 @@ void score_parameters(FitEval& e) {
       e.errors_csv += row;
       continue;
     }
-    fit::Params truth = to_params(tt.brdf[i]);
+    const fit::Params truth{tt.brdf[i]};
     fit::BrdfError be = fit::brdf_error(f.params, truth);
     double re = 0;
-    for (int c = 0; c < 3; ++c) re += std::abs(f.params.rho[c] - truth.rho[c]) / 3;
+    for (int c = 0; c < 3; ++c) re += std::abs(f.params.rho_d[c] - truth.rho_d[c]) / 3;
     // BRDF error at the texel's own sample directions, where the data constrain the fit
     // (the fixed direction set also scores extrapolation to directions no camera saw).
     // The truth is evaluated in the true normal's frame (the samples' frame may be perturbed).
@@ -216,19 +216,19 @@ void score_parameters(FitEval& e) {
     e.brdf_rel.push_back(be.relative);
     e.rel_by_coverage[int(e.samples->coverage[i].cls)].push_back(be.relative);
     e.rho_err.push_back(re);
-    if (truth.lobes != f.params.lobes) {
+    if (truth.lobe_count != f.params.lobe_count) {
       e.lobes_comparable = false;
     } else {
       // Lobes are matched by sharpness (ascending n): the model is symmetric in lobe order.
       auto order = [](const fit::Params& p) {
-        std::vector<int> ix(size_t(p.lobes));
-        for (int k = 0; k < p.lobes; ++k) ix[size_t(k)] = k;
-        std::sort(ix.begin(), ix.end(), [&](int a, int b) { return p.lobe[a].n < p.lobe[b].n; });
+        std::vector<int> ix(size_t(p.lobe_count));
+        for (int k = 0; k < p.lobe_count; ++k) ix[size_t(k)] = k;
+        std::sort(ix.begin(), ix.end(), [&](int a, int b) { return p.lobes[a].n < p.lobes[b].n; });
         return ix;
       };
       auto of = order(f.params), ot = order(truth);
-      for (int k = 0; k < truth.lobes; ++k) {
-        const fit::LobeParams &a = f.params.lobe[of[size_t(k)]], &b = truth.lobe[ot[size_t(k)]];
+      for (int k = 0; k < truth.lobe_count; ++k) {
+        const LafortuneLobe &a = f.params.lobes[of[size_t(k)]], &b = truth.lobes[ot[size_t(k)]];
         e.c_err[size_t(k)].push_back(
             std::sqrt((a.cx - b.cx) * (a.cx - b.cx) + (a.cy - b.cy) * (a.cy - b.cy) + (a.cz - b.cz) * (a.cz - b.cz)));
         e.logn_err[size_t(k)].push_back(std::abs(std::log(a.n / b.n)));
@@ -255,8 +255,8 @@ fit::SurfaceFit truth_as_fit(const SamplesSet& s, const std::vector<bool>& valid
     t.id = r.id;
     t.samples = r.count;
     t.status = valid[i] ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
-    t.params = to_params(s.truth.brdf[i]);
-    f.model.lobes = std::max(f.model.lobes, t.params.lobes);
+    t.params = fit::Params{s.truth.brdf[i]};
+    f.model.lobes = std::max(f.model.lobes, t.params.lobe_count);
     // Without normal noise the record's normal is the mesh normal: a zero offset, as a fit has.
     if (normals || mesh_differs) {
       const Vec3 l = texel_frame(r).to_local(normals ? s.truth.normal[i] : mesh[i]);

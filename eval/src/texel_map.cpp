@@ -17,22 +17,6 @@ Vec3 vec(const float v[3]) { return {v[0], v[1], v[2]}; }
 
 }  // namespace
 
-Lafortune to_lafortune(const fit::Params& p) {
-  Lafortune l;
-  l.rho_d = {p.rho[0], p.rho[1], p.rho[2]};
-  l.lobe_count = std::min(p.lobes, Lafortune::kMaxLobes);
-  for (int k = 0; k < l.lobe_count; ++k) l.lobes[k] = {p.lobe[k].cx, p.lobe[k].cy, p.lobe[k].cz, p.lobe[k].n};
-  return l;
-}
-
-fit::Params to_params(const Lafortune& l) {
-  fit::Params p;
-  for (int c = 0; c < 3; ++c) p.rho[c] = l.rho_d[c];
-  p.lobes = std::min(l.lobe_count, fit::kMaxLobes);
-  for (int k = 0; k < p.lobes; ++k) p.lobe[k] = {l.lobes[k].cx, l.lobes[k].cy, l.lobes[k].cz, l.lobes[k].n};
-  return p;
-}
-
 namespace {
 std::vector<Vec3> header_normals(const fit::SamplesFile& f, const char* key) {
   std::vector<Vec3> out(f.texels.size());
@@ -71,7 +55,7 @@ std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::S
     const fit::TexelFit& t = fit.texels[i];
     if (!fit::has_fit(t.status)) continue;
     out[i].valid = true;
-    out[i].brdf = to_lafortune(t.params);
+    out[i].brdf = t.params;  // the BRDF part of the fitted parameters
     Vec3 used = fitted_normal(f.texels[i], t.params);
     // The minimal rotation from the mesh normal to the used one (identity when they agree).
     out[i].rotation = glm::mat3_cast(glm::rotation(mesh[i], used));

@@ -124,7 +124,7 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
         Objective obj(t, m);
         std::vector<double> x(m.dim());
         Params p = truth;
-        p.lobes = K;
+        p.lobe_count = K;
         pack(m, p, x.data());
         double eps_double = 0;
         for (bool single : {false, true}) {

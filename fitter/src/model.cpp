@@ -62,19 +62,14 @@ void rotated_frame_derivatives(double a, double b, double da[9], double db[9]) {
 
 kernels::Lobes kernel_lobes(const Params& p) {
   kernels::Lobes l;
-  l.count = p.lobes;
-  for (int k = 0; k < p.lobes; ++k) {
-    l.cx[k] = p.lobe[k].cx;
-    l.cy[k] = p.lobe[k].cy;
-    l.cz[k] = p.lobe[k].cz;
-    l.n[k] = p.lobe[k].n;
+  l.count = p.lobe_count;
+  for (int k = 0; k < p.lobe_count; ++k) {
+    l.cx[k] = p.lobes[k].cx;
+    l.cy[k] = p.lobes[k].cy;
+    l.cz[k] = p.lobes[k].cz;
+    l.n[k] = p.lobes[k].n;
   }
   return l;
-}
-
-double lobe_scalar(double base, double n) {
-  if (!(base > 0)) return 0.0;
-  return std::exp(std::min(n * std::log(base), kLogCap));
 }
 }  // namespace
 
@@ -135,18 +130,18 @@ bool beyond_peak(const ModelSpec& m, const double* x, int k) {
 
 Params unpack(const ModelSpec& m, const double* x) {
   Params p;
-  p.lobes = m.lobes;
+  p.lobe_count = m.lobes;
   if (!m.project_diffuse)
-    for (int c = 0; c < 3; ++c) p.rho[c] = x[c];
+    for (int c = 0; c < 3; ++c) p.rho_d[c] = x[c];
   for (int k = 0; k < m.lobes; ++k) {
     const double* l = x + m.lobe_offset(k);
-    p.lobe[k] = {l[0], l[1], l[2], std::exp(l[3])};
+    p.lobes[k] = {l[0], l[1], l[2], std::exp(l[3])};
     if (beyond_peak(m, x, k)) {
       // Each component is clamped to the bound on its own (not C scaled as a whole): the
       // map stays separable, flat only along the clamped components, like a box bound,
       // which differential evolution handles well (scaling C as a whole bent the valley of
       // sharp lobes and stalled jDE at the bound).
-      LobeParams& q = p.lobe[k];
+      LafortuneLobe& q = p.lobes[k];
       const double lim = std::exp(peak_log_limit(q.n));
       q.cx = std::clamp(q.cx, -lim, lim);
       q.cy = std::clamp(q.cy, -lim, lim);
@@ -162,10 +157,10 @@ Params unpack(const ModelSpec& m, const double* x) {
 
 void pack(const ModelSpec& m, const Params& p, double* x) {
   if (!m.project_diffuse)
-    for (int c = 0; c < 3; ++c) x[c] = p.rho[c];
+    for (int c = 0; c < 3; ++c) x[c] = p.rho_d[c];
   for (int k = 0; k < m.lobes; ++k) {
     double* l = x + m.lobe_offset(k);
-    const LobeParams& q = k < p.lobes ? p.lobe[k] : LobeParams{};
+    const LafortuneLobe& q = k < p.lobe_count ? p.lobes[k] : LafortuneLobe{};
     l[0] = q.cx;
     l[1] = q.cy;
     l[2] = q.cz;
@@ -178,7 +173,7 @@ void pack(const ModelSpec& m, const Params& p, double* x) {
 }
 
 std::array<double, 3> eval_brdf(const Params& p, const double wi_in[3], const double wo_in[3]) {
-  double wi[3] = {wi_in[0], wi_in[1], wi_in[2]}, wo[3] = {wo_in[0], wo_in[1], wo_in[2]};
+  Vec3 wi{wi_in[0], wi_in[1], wi_in[2]}, wo{wo_in[0], wo_in[1], wo_in[2]};
   if (p.normal_a != 0 || p.normal_b != 0) {
     double f[9];
     rotated_frame(p.normal_a, p.normal_b, f);
@@ -187,34 +182,23 @@ std::array<double, 3> eval_brdf(const Params& p, const double wi_in[3], const do
       wo[r] = f[3 * r] * wo_in[0] + f[3 * r + 1] * wo_in[1] + f[3 * r + 2] * wo_in[2];
     }
   }
-  if (!(wi[2] > 0) || !(wo[2] > 0)) return {0, 0, 0};
-  double s = 0;
-  for (int k = 0; k < p.lobes; ++k) {
-    const LobeParams& l = p.lobe[k];
-    s += lobe_scalar(l.cx * wi[0] * wo[0] + l.cy * wi[1] * wo[1] + l.cz * wi[2] * wo[2], l.n);
-  }
-  return {p.rho[0] * kInvPi + s, p.rho[1] * kInvPi + s, p.rho[2] * kInvPi + s};
-}
-
-double lobe_peak(const LobeParams& l) {
-  // Both directions are above the horizon (z > 0): a negative Cz only lowers the base.
-  const double c = std::max({std::abs(l.cx), std::abs(l.cy), std::max(l.cz, 0.0)});
-  return c > 0 ? std::exp(std::min(kLogCap, l.n * std::log(c))) : 0.0;
+  const Vec3 v = p.eval(wi, wo);
+  return {v.x, v.y, v.z};
 }
 
 std::vector<double> lobe_coverage(const Params& p, const TexelData& t) {
   std::vector<double> out;
-  for (int k = 0; k < p.lobes; ++k) {
+  for (int k = 0; k < p.lobe_count; ++k) {
     Params one = p;  // lobe k alone, in the fitted frame
-    one.rho = {0, 0, 0};
-    one.lobes = 1;
-    one.lobe[0] = p.lobe[k];
+    one.rho_d = Vec3(0.0);
+    one.lobe_count = 1;
+    one.lobes[0] = p.lobes[k];
     double best = 0;
     for (size_t j = 0; j < t.size(); ++j) {
       const double wi[3] = {t.wix[j], t.wiy[j], t.wiz[j]}, wo[3] = {t.wox[j], t.woy[j], t.woz[j]};
       best = std::max(best, eval_brdf(one, wi, wo)[0]);
     }
-    out.push_back(best > 0 ? std::min(1.0, best / lobe_peak(p.lobe[k])) : 0.0);
+    out.push_back(best > 0 ? std::min(1.0, best / Lafortune::lobe_peak(p.lobes[k])) : 0.0);
   }
   return out;
 }
@@ -245,9 +229,9 @@ const double* Objective::lobe_terms(const Params& p, double* d) const {
   double* spec = spec_buf_.data();
   if (!spec_.normals) {
     if (d)
-      kernels::lobe_sum_jacobian(n_, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec, d);
+      kernels::lobe_sum_jacobian(n_, px_.data(), py_.data(), pz_.data(), l, Lafortune::kLogCap, spec, d);
     else
-      kernels::lobe_sum(n_, px_.data(), py_.data(), pz_.data(), l, kLogCap, spec);
+      kernels::lobe_sum(n_, px_.data(), py_.data(), pz_.data(), l, Lafortune::kLogCap, spec);
     return nullptr;
   }
   double f[9];
@@ -257,10 +241,10 @@ const double* Objective::lobe_terms(const Params& p, double* d) const {
     double fa[9], fb[9];
     rotated_frame_derivatives(p.normal_a, p.normal_b, fa, fb);
     kernels::lobe_sum_rotated_jacobian(n_, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
-                                       t_.woz.data(), f, fa, fb, l, kLogCap, spec, w, d);
+                                       t_.woz.data(), f, fa, fb, l, Lafortune::kLogCap, spec, w, d);
   } else {
     kernels::lobe_sum_rotated(n_, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
-                              t_.woz.data(), f, l, kLogCap, spec, w);
+                              t_.woz.data(), f, l, Lafortune::kLogCap, spec, w);
   }
   return w;
 }
@@ -274,7 +258,7 @@ double Objective::value(const double* x, double* rho_out) const {
   ++evals_;
   const Params p = unpack(spec_, x);
   const double* w = lobe_terms(p, nullptr);
-  double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
+  double rho_pi[3] = {p.rho_d[0] * kInvPi, p.rho_d[1] * kInvPi, p.rho_d[2] * kInvPi};
   if (spec_.project_diffuse) {
     project_rho(w, rho_pi);
     if (rho_out)
@@ -291,8 +275,8 @@ double Objective::value_f32(const double* x, double* rho_out) const {
   const Params p = unpack(spec_, x);
   double frame[9];
   if (spec_.normals) rotated_frame(p.normal_a, p.normal_b, frame);
-  double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
-  const double e = kernels::objective_f32(*f32_, kernel_lobes(p), spec_.normals ? frame : nullptr, kLogCap,
+  double rho_pi[3] = {p.rho_d[0] * kInvPi, p.rho_d[1] * kInvPi, p.rho_d[2] * kInvPi};
+  const double e = kernels::objective_f32(*f32_, kernel_lobes(p), spec_.normals ? frame : nullptr, Lafortune::kLogCap,
                                           spec_.project_diffuse, rho_pi);
   if (spec_.project_diffuse && rho_out)
     for (int c = 0; c < 3; ++c) rho_out[c] = rho_pi[c] * kPi;
@@ -306,12 +290,12 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
   const size_t n = n_;
   double* d = nullptr;  // derivative arrays (objective_kernels.h)
   if (jac) {
-    grad_buf_.resize((4 * size_t(p.lobes) + 4) * n);
+    grad_buf_.resize((4 * size_t(p.lobe_count) + 4) * n);
     d = grad_buf_.data();
   }
   const double* w = lobe_terms(p, d);  // the model's factor per sample (null: 1, without normals)
   const double* spec = spec_buf_.data();
-  double rho_pi[3] = {p.rho[0] * kInvPi, p.rho[1] * kInvPi, p.rho[2] * kInvPi};
+  double rho_pi[3] = {p.rho_d[0] * kInvPi, p.rho_d[1] * kInvPi, p.rho_d[2] * kInvPi};
   if (spec_.project_diffuse) project_rho(w, rho_pi);  // residuals at the closed-form rho_d
   const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
   for (size_t j = 0; j < n; ++j) {
@@ -327,7 +311,7 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
     if (!spec_.project_diffuse)
       for (int c = 0; c < 3; ++c)
         for (size_t j = 0; j < n; ++j) jac[c * M + 3 * j + c] = -(w ? w[j] : 1.0) * kInvPi;
-    for (int k = 0; k < p.lobes; ++k)
+    for (int k = 0; k < p.lobe_count; ++k)
       for (int q = 0; q < 4; ++q) {
         double* col = jac + size_t(spec_.lobe_offset(k) + q) * M;
         const double* dq = d + (4 * k + q) * n;
@@ -339,7 +323,7 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
         }
       }
     if (spec_.normals) {
-      const int K = p.lobes;
+      const int K = p.lobe_count;
       for (int e = 0; e < 2; ++e) {
         double* col = jac + size_t(spec_.normal_offset() + e) * M;
         const double* ds = d + (4 * K + e) * n;

@@ -217,18 +217,18 @@ std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
   ModelSpec full = m;
   full.project_diffuse = false;
   Params p;
-  p.lobes = m.lobes;
+  p.lobe_count = m.lobes;
   const size_t n = t.size();
   const std::vector<double>* ch[3] = {&t.r, &t.g, &t.b};
   for (int c = 0; c < 3; ++c) {
     std::vector<double> v(*ch[c]);
     size_t q = v.size() / 5;  // 20th percentile: samples without highlight
     if (!v.empty()) std::nth_element(v.begin(), v.begin() + q, v.end());
-    p.rho[c] = v.empty() ? 0.0 : std::clamp(v[q] * std::numbers::pi, 0.0, 1.0);
+    p.rho_d[c] = v.empty() ? 0.0 : std::clamp(v[q] * std::numbers::pi, 0.0, 1.0);
   }
   double peak = 0, peak_v = 0;
   for (size_t j = 0; j < n; ++j) {
-    double res = (t.r[j] + t.g[j] + t.b[j]) / 3 - (p.rho[0] + p.rho[1] + p.rho[2]) / (3 * std::numbers::pi);
+    double res = (t.r[j] + t.g[j] + t.b[j]) / 3 - (p.rho_d[0] + p.rho_d[1] + p.rho_d[2]) / (3 * std::numbers::pi);
     double v = -t.wix[j] * t.wox[j] - t.wiy[j] * t.woy[j] + t.wiz[j] * t.woz[j];  // Phong-like base for C = 1
     if (res > peak && v > 0.05) {
       peak = res;
@@ -241,7 +241,7 @@ std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
     if (peak > 0 && peak_v > 0) c = std::pow(share[k % 2] * peak, 1.0 / e) / peak_v;
     else c = std::pow(0.1 * (e + 2) / (2 * std::numbers::pi), 1.0 / e);
     c = std::clamp(c, 0.05, 1.45);
-    p.lobe[k] = {-c, -c, c, e};
+    p.lobes[k] = {-c, -c, c, e};
   }
   std::vector<double> x(full.dim());
   pack(full, p, x.data());
@@ -255,9 +255,9 @@ TexelStatus judge_fit(const Params& p, const TexelData& t, double rms, int param
   for (size_t j = 0; j < t.size(); ++j) data_ss += t.r[j] * t.r[j] + t.g[j] * t.g[j] + t.b[j] * t.b[j];
   if (rms > kPoorFitRatio * std::sqrt(data_ss / double(m))) return TexelStatus::PoorFit;
   const std::vector<double> seen = lobe_coverage(p, t);
-  const double diffuse = std::max({p.rho[0], p.rho[1], p.rho[2]}) / std::numbers::pi;
-  for (int k = 0; k < p.lobes; ++k) {
-    const double peak = lobe_peak(p.lobe[k]);
+  const double diffuse = std::max({p.rho_d[0], p.rho_d[1], p.rho_d[2]}) / std::numbers::pi;
+  for (int k = 0; k < p.lobe_count; ++k) {
+    const double peak = Lafortune::lobe_peak(p.lobes[k]);
     if (seen[size_t(k)] < kUnseenLobe && peak >= kLobeMatters * diffuse && peak > 1e-9) return TexelStatus::LobeUnobserved;
   }
   return TexelStatus::Ok;
@@ -268,7 +268,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   TexelFit out;
   out.id = t.id;
   out.samples = t.size();
-  out.params.lobes = s.model.lobes;
+  out.params.lobe_count = s.model.lobes;
   if (int(t.size()) < s.min_samples) {
     out.status = TexelStatus::TooFewSamples;
     out.run.stop_reason = "too_few_samples";
@@ -301,7 +301,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
     auto to_full = [&](const double* x, double* e = nullptr) {
       Params p = unpack(s.model, x);
       if (s.model.project_diffuse || e) {
-        const double v = obj.value(x, s.model.project_diffuse ? p.rho.data() : nullptr);
+        const double v = obj.value(x, s.model.project_diffuse ? &p.rho_d.x : nullptr);
         if (e) *e = v;
       }
       std::vector<double> xf(full.dim());
@@ -412,9 +412,9 @@ std::string csv_row(const TexelFit& f, const ModelSpec& m) {
     o << ',' << buf;
   };
   o << f.id << ',' << to_string(f.status) << ',' << f.samples;
-  for (double v : f.params.rho) num(v);
+  for (int c = 0; c < 3; ++c) num(f.params.rho_d[c]);
   for (int k = 0; k < m.lobes; ++k) {
-    const LobeParams& l = f.params.lobe[k];
+    const LafortuneLobe& l = f.params.lobes[k];
     num(l.cx);
     num(l.cy);
     num(l.cz);
@@ -650,7 +650,7 @@ SurfaceFit read_surface_fit(const std::string& dir) {
   } catch (const json::exception& e) {
     throw Error(manifest.string(), std::string("settings.model: ") + e.what());
   }
-  if (out.model.lobes < 1 || out.model.lobes > kMaxLobes) throw Error(manifest.string(), "settings.model.lobes out of range");
+  if (out.model.lobes < 1 || out.model.lobes > Lafortune::kMaxModelLobes) throw Error(manifest.string(), "settings.model.lobes out of range");
   if (out.info.contains("files")) {  // fits written before files were recorded have none
     const std::string problem = FileLedger::from_json(out.info["files"], manifest.string()).problem(dir, {"texels.csv"});
     if (!problem.empty()) throw Error(csv_path.string(), problem.substr(problem.find(": ") + 2) + "; run the fit again with --resume");
@@ -691,10 +691,10 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     t.status = parse_texel_status(f[1], where);
     t.samples = size_t(number(2));
     size_t i = 3;
-    for (int c = 0; c < 3; ++c) t.params.rho[c] = number(i++);
-    t.params.lobes = out.model.lobes;
+    for (int c = 0; c < 3; ++c) t.params.rho_d[c] = number(i++);
+    t.params.lobe_count = out.model.lobes;
     for (int k = 0; k < out.model.lobes; ++k) {
-      LobeParams& l = t.params.lobe[k];
+      LafortuneLobe& l = t.params.lobes[k];
       l.cx = number(i++);
       l.cy = number(i++);
       l.cz = number(i++);

@@ -24,7 +24,7 @@ V arc(double radius, double azimuth, double elevation, double h) {
   return {radius * std::sin(azimuth) * std::cos(elevation), h + radius * std::sin(elevation),
           radius * std::cos(azimuth) * std::cos(elevation)};
 }
-LobeParams phong_like(double albedo, double n) {
+LafortuneLobe phong_like(double albedo, double n) {
   double c = std::pow(albedo * (n + 2) / (2 * kPi), 1.0 / n);
   return {-c, -c, c, n};
 }
@@ -77,16 +77,16 @@ TexelData synthesize(const Params& truth, const std::vector<std::array<double, 6
 Params ceramic_truth(double w) {
   // Celadon and iron-brown glazes of the bundled figurine (scenes/make_scenes.cpp).
   const double rho_a[3] = {0.42, 0.55, 0.45}, rho_b[3] = {0.35, 0.20, 0.10};
-  LobeParams a0 = phong_like(0.10, 12), a1 = phong_like(0.25, 300), b0 = phong_like(0.08, 8), b1 = phong_like(0.20, 150);
-  auto mix = [&](const LobeParams& p, const LobeParams& q) {
-    return LobeParams{(1 - w) * p.cx + w * q.cx, (1 - w) * p.cy + w * q.cy, (1 - w) * p.cz + w * q.cz,
+  LafortuneLobe a0 = phong_like(0.10, 12), a1 = phong_like(0.25, 300), b0 = phong_like(0.08, 8), b1 = phong_like(0.20, 150);
+  auto mix = [&](const LafortuneLobe& p, const LafortuneLobe& q) {
+    return LafortuneLobe{(1 - w) * p.cx + w * q.cx, (1 - w) * p.cy + w * q.cy, (1 - w) * p.cz + w * q.cz,
                       std::exp((1 - w) * std::log(p.n) + w * std::log(q.n))};
   };
   Params p;
-  for (int c = 0; c < 3; ++c) p.rho[c] = (1 - w) * rho_a[c] + w * rho_b[c];
-  p.lobes = 2;
-  p.lobe[0] = mix(a0, b0);
-  p.lobe[1] = mix(a1, b1);
+  for (int c = 0; c < 3; ++c) p.rho_d[c] = (1 - w) * rho_a[c] + w * rho_b[c];
+  p.lobe_count = 2;
+  p.lobes[0] = mix(a0, b0);
+  p.lobes[1] = mix(a1, b1);
   return p;
 }
 
@@ -98,8 +98,8 @@ SyntheticSurface synthetic_surface(int nx, int ny, int lobes, double noise_sigma
       double w = 0.5 + 0.5 * std::sin(2 * kPi * u) * std::sin(2 * kPi * v);
       Params truth = ceramic_truth(w);
       if (lobes == 1) {  // the sharp lobe alone (plastic-like single lobe)
-        truth.lobes = 1;
-        truth.lobe[0] = truth.lobe[1];
+        truth.lobe_count = 1;
+        truth.lobes[0] = truth.lobes[1];
       }
       // Normals sweep azimuth 0..360 deg and elevation 10..70 deg across the grid.
       double az = 2 * kPi * u, el = (10 + 60 * v) * kPi / 180;

@@ -21,8 +21,8 @@ SamplesFile synthetic_samples_file(int nx, int ny, int lobes, double noise_sigma
     f.add(r, to_records(t));
     const Params& p = s.truth[i];
     nlohmann::json lobes_j = nlohmann::json::array();
-    for (int k = 0; k < p.lobes; ++k) lobes_j.push_back({{"C", {p.lobe[k].cx, p.lobe[k].cy, p.lobe[k].cz}}, {"n", p.lobe[k].n}});
-    truth.push_back({{"rho_d", {p.rho[0], p.rho[1], p.rho[2]}}, {"lobes", lobes_j}});
+    for (int k = 0; k < p.lobe_count; ++k) lobes_j.push_back({{"C", {p.lobes[k].cx, p.lobes[k].cy, p.lobes[k].cz}}, {"n", p.lobes[k].n}});
+    truth.push_back({{"rho_d", {p.rho_d[0], p.rho_d[1], p.rho_d[2]}}, {"lobes", lobes_j}});
   }
   f.header = {{"source", "synthetic"}, {"grid", {nx, ny}}, {"lobes", lobes}, {"noise_sigma_relative", noise_sigma},
               {"seed", seed}, {"frame", "texel tangent frame: x tangent, y bitangent, z normal"},
@@ -36,11 +36,11 @@ std::vector<Params> truth_from_header(const SamplesFile& f) {
   if (!f.header.contains("truth")) return out;
   for (const auto& t : f.header["truth"]) {
     Params p;
-    for (int c = 0; c < 3; ++c) p.rho[c] = t["rho_d"][c].get<double>();
-    p.lobes = int(t["lobes"].size());
-    for (int k = 0; k < p.lobes && k < kMaxLobes; ++k) {
+    for (int c = 0; c < 3; ++c) p.rho_d[c] = t["rho_d"][c].get<double>();
+    p.lobe_count = int(t["lobes"].size());
+    for (int k = 0; k < p.lobe_count && k < Lafortune::kMaxModelLobes; ++k) {
       const auto& l = t["lobes"][k];
-      p.lobe[k] = {l["C"][0].get<double>(), l["C"][1].get<double>(), l["C"][2].get<double>(), l["n"].get<double>()};
+      p.lobes[k] = {l["C"][0].get<double>(), l["C"][1].get<double>(), l["C"][2].get<double>(), l["n"].get<double>()};
     }
     out.push_back(p);
   }

@@ -302,7 +302,6 @@ class PathShader {
 // Lays the hits out as a kernels::HitBatch (columns of `storage`).
 kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double>& storage) {
   constexpr int K = kernels::kMaxLobes;
-  static_assert(K == Lafortune::kMaxLobes, "the shading kernels take every lobe a BRDF can hold");
   const size_t n = hits.size();
   kernels::HitBatch b;
   b.count = n;

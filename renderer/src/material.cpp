@@ -54,9 +54,9 @@ Lafortune parse_brdf(const json& j, const std::string& where, const std::set<std
   if (j.contains("lobes")) {
     const json& lobes = j["lobes"];
     if (!lobes.is_array()) throw Error(where, "field \"lobes\" must be an array");
-    if (lobes.size() > Lafortune::kMaxFileLobes)
+    if (lobes.size() > Lafortune::kMaxModelLobes)
       throw Error(where, "field \"lobes\" has " + std::to_string(lobes.size()) +
-                             " lobes; at most " + std::to_string(Lafortune::kMaxFileLobes));
+                             " lobes; at most " + std::to_string(Lafortune::kMaxModelLobes));
     b.lobe_count = static_cast<int>(lobes.size());
     for (int k = 0; k < b.lobe_count; ++k) {
       std::string lw = where + " lobes[" + std::to_string(k) + "]";

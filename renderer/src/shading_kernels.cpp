@@ -1,5 +1,6 @@
 #include "shading_kernels.h"
 
+#include <algorithm>
 #include <cmath>
 
 namespace cider::kernels {
@@ -26,7 +27,8 @@ void shade_lit(const HitBatch& h, size_t m, const PointLampOut& o) {
 #pragma omp simd
     for (size_t t = 0; t < q; ++t) {
       const uint32_t j = o.sel[t];
-      o.spec[j] += std::exp(ne[o.lit[j]] * std::log(o.base[j]));  // base > min_base >= 0
+      // Lafortune::lobe_power (base > min_base >= 0), vectorised.
+      o.spec[j] += std::exp(std::min(ne[o.lit[j]] * std::log(o.base[j]), Lafortune::kLogCap));
     }
   }
 #pragma omp simd

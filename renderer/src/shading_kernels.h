@@ -5,9 +5,11 @@
 #include <cstddef>
 #include <cstdint>
 
+#include "cider/lafortune.h"
+
 namespace cider::kernels {
 
-constexpr int kMaxLobes = 8;  // Lafortune::kMaxLobes (checked in integrator.cpp)
+constexpr int kMaxLobes = Lafortune::kMaxLobes;
 
 // A tile's primary hits, structure of arrays. Lobe k of hit i: base = s_k . wi (s_k = C_k
 // (x) wo in the shading frame), skipped below min_base; hits with fewer lobes have s = 0.

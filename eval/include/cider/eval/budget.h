@@ -50,11 +50,8 @@ fit::SamplesFile perfect_samples(const fit::SamplesFile& f, const TexelTruth& t,
 // Reads SAMPLES_IN (resampled from CAPTURE), writes its perfect samples to SAMPLES_OUT.
 void write_perfect_samples(const std::string& capture_dir, const std::string& samples_in, const std::string& samples_out);
 
-// A lobe's peak over the hemisphere pair: max(|Cx|, |Cy|, max(Cz, 0))^n.
-double lobe_peak(const LafortuneLobe& l);
-
 // Per texel, for each true lobe in ascending n: the largest value the lobe takes over the
-// texel's samples (true frame) as a fraction of its peak. A texel is "observed" when every
+// texel's samples (true frame) as a fraction of its peak (Lafortune::lobe_peak). A texel is "observed" when every
 // lobe reached kObservedFraction of its peak, "unobserved" when some lobe stayed below
 // kUnobservedFraction, "weakly observed" otherwise.
 inline constexpr double kObservedFraction = 0.5, kUnobservedFraction = 0.1;

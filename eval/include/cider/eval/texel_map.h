@@ -88,9 +88,6 @@ class TexelMap final : public ReflectanceOverride {
   std::vector<glm::dquat> quat_;                     // each texel's rotation
 };
 
-Lafortune to_lafortune(const fit::Params& p);
-fit::Params to_params(const Lafortune& l);
-
 // Each texel's true shading normal: the samples header's `true_normals` (written when they
 // differ from the records': a normal map, or normal noise), else the texel record's normal.
 std::vector<Vec3> true_normals(const fit::SamplesFile& f);

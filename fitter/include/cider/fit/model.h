@@ -4,33 +4,31 @@
 //   f_r(wi, wo) = rho_d / pi + sum_k max(0, Cx_k wi.x wo.x + Cy_k wi.y wo.y + Cz_k wi.z wo.z)^n_k
 //   E(x) = sum_j sum_c (I_c(j) - f_c(wi_j, wo_j))^2                          (paper eq. 7)
 //
-// exactly the renderer's cider::Lafortune family (rho_d per channel, grey lobes).
-// The search vector x (box-bounded, see Bounds) holds, in order:
+// f_r is cider::Lafortune (cider/lafortune.h), the one definition the renderer shades with;
+// the objective's vectorised kernels (objective_kernels.h, objective_f32.h) are tested
+// against it. The search vector x (box-bounded, see Bounds) holds, in order:
 //   rho_d r, g, b                  (omitted when the diffuse term is projected out)
 //   per lobe: Cx, Cy, Cz, ln n     (n searched on a log scale)
 //   normal offset a, b             (with normals: n' = normalize(a t + b b + n), |a|,|b| <= tan theta_max)
 // With normals the model predicts a sample as f_r(R wi, R wo) (R wi).z / wi.z (R: the frame
 // of n'): the samples were divided by the irradiance at the given normal (predict_sample).
-// Numerics: powers as exp(n ln base); base <= 0 gives exactly 0; n ln base is capped at
-// kLogCap (a peak of e^30 ~ 1e13, far above any physical BRDF) so no point inside the
-// bounds overflows; no NaN for any finite x.
+// Numerics: n ln base is capped at Lafortune::kLogCap, so no point inside the bounds
+// overflows; no NaN for any finite x.
 #include <array>
 #include <memory>
 #include <string>
 #include <vector>
 
 #include "cider/fit/texel.h"
+#include "cider/lafortune.h"
 
 namespace cider::fit {
 namespace kernels {
 class SamplesF32;
 }
 
-constexpr int kMaxLobes = 3;
-constexpr double kLogCap = 30.0;
-
 struct ModelSpec {
-  int lobes = 2;                 // K = 1 or 2 (up to kMaxLobes)
+  int lobes = 2;                 // K = 1 or 2 (up to Lafortune::kMaxModelLobes)
   bool normals = false;          // co-estimate the normal (2 extra parameters)
   bool project_diffuse = false;  // solve rho_d in closed form given the lobes (variable projection)
   // Plausible lobes: each lobe's peak max(|Cx|,|Cy|,|Cz|)^n is held at most (n + 2) / (2 pi),
@@ -57,14 +55,9 @@ struct Bounds {
   void validate(const std::string& source) const;
 };
 
-// Physical parameters of one texel.
-struct LobeParams {
-  double cx = 0, cy = 0, cz = 0, n = 1;
-};
-struct Params {
-  std::array<double, 3> rho{0, 0, 0};
-  int lobes = 0;
-  std::array<LobeParams, kMaxLobes> lobe{};
+// Physical parameters of one texel: its BRDF (rho_d, lobe_count lobes) and the offset of its
+// normal.
+struct Params : Lafortune {
   double normal_a = 0, normal_b = 0;  // tangent-plane offset of the normal (0 = given normal)
   double normal_theta() const;        // polar angle of the fitted normal from the given one, rad
   double normal_phi() const;          // its azimuth in the tangent frame, rad
@@ -76,14 +69,11 @@ struct Params {
 Params unpack(const ModelSpec& m, const double* x);
 void pack(const ModelSpec& m, const Params& p, double* x);
 
-// f_r for one direction pair (tangent frame of the given normal), the fitter's model.
+// f_r for one direction pair in the tangent frame of the given normal: Lafortune::eval in
+// the frame of the fitted normal.
 std::array<double, 3> eval_brdf(const Params& p, const double wi[3], const double wo[3]);
-// A lobe's largest value over direction pairs above the horizon, max(|Cx|, |Cy|, Cz+)^n,
-// capped as the model caps it (n ln base <= kLogCap). (eval/budget.cpp's lobe_peak is the
-// same bound for the renderer's Lafortune lobes.)
-double lobe_peak(const LobeParams& l);
 // How well a texel's samples saw each fitted lobe: per lobe, its largest value over the
-// samples as a fraction of lobe_peak. A lobe near 0 was fitted where no sample looked: its
+// samples as a fraction of Lafortune::lobe_peak. A lobe near 0 was fitted where no sample looked: its
 // shape is extrapolated.
 std::vector<double> lobe_coverage(const Params& p, const TexelData& t);
 

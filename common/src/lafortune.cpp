@@ -11,6 +11,7 @@ namespace cider {
 namespace {
 constexpr double kPi = std::numbers::pi;
 constexpr double kInvPi = 1.0 / std::numbers::pi;
+const double kCapValue = std::exp(Lafortune::kLogCap);
 
 // cos^n lobe density around a unit axis: (n + 1) / (2 pi) * max(0, cos)^n.
 double cosine_power_pdf(double cos_alpha, double n) {
@@ -19,18 +20,13 @@ double cosine_power_pdf(double cos_alpha, double n) {
 }
 }  // namespace
 
-double Lafortune::lobe_value(const LafortuneLobe& l, const Vec3& wi, const Vec3& wo) {
-  double base = l.cx * wi.x * wo.x + l.cy * wi.y * wo.y + l.cz * wi.z * wo.z;
-  if (!(base > 0)) return 0.0;
-  return std::exp(l.n * std::log(base));
-}
-
 Lafortune::LobeAxes Lafortune::axes(const Vec3& wo) const {
   LobeAxes a;
   for (int k = 0; k < lobe_count; ++k) {
     a.s[k] = {lobes[k].cx * wo.x, lobes[k].cy * wo.y, lobes[k].cz * wo.z};
     // 1 - x <= exp(-x): skipping below 1 - 50/n is conservative and needs no exp.
     a.min_base[k] = std::max(0.0, 1.0 - kNegligibleLog / lobes[k].n);
+    a.cap_base[k] = std::exp(kLogCap / lobes[k].n);
   }
   return a;
 }
@@ -40,7 +36,7 @@ Vec3 Lafortune::eval(const Vec3& wi, const Vec3& wo, const LobeAxes& a) const {
   double spec = 0;
   for (int k = 0; k < lobe_count; ++k) {
     double base = glm::dot(a.s[k], wi);
-    if (base > a.min_base[k]) spec += std::pow(base, lobes[k].n);
+    if (base > a.min_base[k]) spec += base < a.cap_base[k] ? std::pow(base, lobes[k].n) : kCapValue;
   }
   return rho_d * kInvPi + Vec3(spec);
 }
@@ -56,8 +52,8 @@ Lafortune::Strategy Lafortune::strategy(const Vec3& wo) const {
     double len = glm::length(s);
     if (!(len > 0)) continue;
     axis[k] = s / len;
-    // |s|^n bounds the lobe's peak; capped so a huge lobe cannot overflow the sum.
-    double log_peak = std::min(l.n * std::log(len), 60.0);
+    // |s|^n bounds the lobe's peak (capped as the lobe is).
+    double log_peak = std::min(l.n * std::log(len), kLogCap);
     prob[1 + k] = std::exp(log_peak) * 2.0 * kPi / (l.n + 2.0);
   }
   double total = 0;
@@ -130,10 +126,10 @@ void Lafortune::validate(const std::string& source) const {
       throw Error(source, where + "C is not finite");
     if (!(l.n >= 0.5 && l.n <= 1e5))
       throw Error(source, where + "exponent n = " + fmt(l.n) + " is outside [0.5, 1e5]");
-    double cmax = std::max({std::abs(l.cx), std::abs(l.cy), std::abs(l.cz)});
-    if (cmax > 0 && l.n * std::log(cmax) > 600.0)
-      throw Error(source, where + "max|C|^n = exp(" + fmt(l.n * std::log(cmax)) +
-                              ") overflows; reduce |C| or n");
+    const double cmax = std::max({std::abs(l.cx), std::abs(l.cy), l.cz});
+    if (cmax > 0 && l.n * std::log(cmax) >= kLogCap)
+      throw Error(source, where + "peak max(|Cx|, |Cy|, Cz)^n = exp(" + fmt(l.n * std::log(cmax)) +
+                              ") reaches the model's cap exp(" + fmt(kLogCap) + "); reduce |C| or n");
   }
 }
 

@@ -1,6 +1,8 @@
 #pragma once
-// Lambert + K Lafortune lobes (Lafortune et al. 1997), the glazed-ceramic family and
-// exactly the fitter's model:
+// Lambert + K Lafortune lobes (Lafortune et al. 1997), the glazed-ceramic family. This is
+// the one definition of the family: the renderer shades with it, the fitter's parameters
+// are it (fit::Params) and its vectorised kernels are tested against it, and the
+// evaluation's texel maps hold it.
 //
 //   f_r(wi, wo) = rho_d / pi + sum_k max(0, Cx_k wi.x wo.x + Cy_k wi.y wo.y + Cz_k wi.z wo.z)^n_k
 //
@@ -8,9 +10,13 @@
 // away from the surface. rho_d is the diffuse albedo per RGB channel (so the diffuse term
 // is rho_d / pi); the lobes are grey (shared by the channels). A lobe whose base is <= 0
 // contributes exactly 0 (pbrt-v1's clamp): otherwise non-integer n gives NaN and even n a
-// false mirrored lobe. Powers are taken in log space so n up to 1e4 neither overflows nor
-// collapses; the whole model is evaluated in double precision.
+// false mirrored lobe. Powers are taken in log space, n ln base capped at kLogCap (a value
+// of e^30 ~ 1e13, far above any physical BRDF), so that no lobe overflows: a scene's
+// material never reaches the cap (validate), a fitted lobe may, and the renderer then shows
+// what the fitter's objective saw. The whole model is evaluated in double precision.
+#include <algorithm>
 #include <array>
+#include <cmath>
 #include <optional>
 #include <string>
 
@@ -31,9 +37,10 @@ struct BrdfSample {
 class Lafortune {
  public:
   // Up to 8 lobes in a BRDF: a blend of four 2-lobe texels (eval/texel_map.h) holds all
-  // their lobes; a scene file's material holds at most kMaxFileLobes.
+  // their lobes; a scene file's material or a fitted texel holds at most kMaxModelLobes.
   static constexpr int kMaxLobes = 8;
-  static constexpr int kMaxFileLobes = 3;
+  static constexpr int kMaxModelLobes = 3;
+  static constexpr double kLogCap = 30.0;
 
   Vec3 rho_d{0.0};
   int lobe_count = 0;
@@ -43,18 +50,30 @@ class Lafortune {
   // base_k = s_k . wi, s_k = (Cx wo.x, Cy wo.y, Cz wo.z). A renderer that evaluates one
   // vertex under many lamps computes the s_k once (axes) and then evaluates cheaply.
   // Bases below min_base = max(0, 1 - 50/n) contribute less than exp(-kNegligibleLog) ~ 2e-22
-  // and are skipped
-  // without a log/exp (most lamp directions are far outside a sharp lobe).
+  // and are skipped without a log/exp (most lamp directions are far outside a sharp lobe).
   static constexpr double kNegligibleLog = 50.0;
+  // Bases at or above cap_base = e^(kLogCap / n) take the capped value without a log.
   struct LobeAxes {
     std::array<Vec3, kMaxLobes> s{};
     std::array<double, kMaxLobes> min_base{};
+    std::array<double, kMaxLobes> cap_base{};
   };
   LobeAxes axes(const Vec3& wo) const;
   Vec3 eval(const Vec3& wi, const Vec3& wo, const LobeAxes& axes) const;
 
-  // One lobe's value max(0, base)^n, in log space.
-  static double lobe_value(const LafortuneLobe& l, const Vec3& wi, const Vec3& wo);
+  // max(0, base)^n in log space, n ln base capped at kLogCap: every lobe's value is this.
+  static double lobe_power(double base, double n) {
+    return base > 0 ? std::exp(std::min(n * std::log(base), kLogCap)) : 0.0;
+  }
+  // One lobe's value at a direction pair.
+  static double lobe_value(const LafortuneLobe& l, const Vec3& wi, const Vec3& wo) {
+    return lobe_power(l.cx * wi.x * wo.x + l.cy * wi.y * wo.y + l.cz * wi.z * wo.z, l.n);
+  }
+  // A lobe's largest value over direction pairs above the horizon: max(|Cx|, |Cy|, Cz+)^n,
+  // capped (a negative Cz only lowers the base when both z > 0).
+  static double lobe_peak(const LafortuneLobe& l) {
+    return lobe_power(std::max({std::abs(l.cx), std::abs(l.cy), l.cz}), l.n);
+  }
   // f_r per channel; 0 when either direction is below the horizon.
   Vec3 eval(const Vec3& wi, const Vec3& wo) const { return eval(wi, wo, axes(wo)); }
 
@@ -81,7 +100,7 @@ class Lafortune {
   double pdf(const Strategy& st, const Vec3& wi) const;
 
   // Throws cider::Error(source, ...) if a parameter is out of its physical/numeric range
-  // (negative or >1 albedo, n outside [0.5, 1e5], a lobe whose maximum overflows double).
+  // (negative or >1 albedo, n outside [0.5, 1e5], a lobe whose peak reaches the cap).
   void validate(const std::string& source) const;
 };
 
