@@ -103,11 +103,11 @@ void write_truth_fit(const std::string& dir, const std::string& samples_path, do
     t.status = int(r.count) >= s.min_samples ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
     t.params = fit::Params{scene->materials()[0].at(Vec2(r.uv[0], r.uv[1]))};
     t.params.rho_d *= rho_scale;
-    t.run.stop_reason = "written by the test";
+    t.run.message = "written by the test";
     csv += fit::csv_row(t, s.model) + "\n";
   }
   write_file_atomic((fs::path(dir) / "texels.csv").string(), csv);
-  const json info = {{"format", "cider-fit"}, {"format_version", 1}, {"samples", samples_path},
+  const json info = {{"format", "cider-fit"}, {"format_version", fit::kFitFormatVersion}, {"samples", samples_path},
                      {"config_hash", fit::fit_config_hash(s.to_json(), sf.content_hash)}, {"settings", s.to_json()},
                      {"status", "complete"}, {"texels", sf.texels.size()}};
   write_file_atomic((fs::path(dir) / "fit.json").string(), info.dump(2));

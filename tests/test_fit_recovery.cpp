@@ -1,6 +1,7 @@
 // Recovery of known parameters from synthetic rig-like texels, surface fitting determinism,
 // the hard cases, and the samples file.
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 #include <tbb/task_arena.h>
 
 #include <cmath>
@@ -126,7 +127,7 @@ TEST(FitRecovery, LmOneLobeEasyCaseAndItsLimits) {
   FitSettings s = preset("paper-ceramic", Method::LM);
   ASSERT_EQ(s.model.lobes, 1);
   TexelFit f = fit_texel(t, s, nullptr);
-  EXPECT_LT(brdf_error(f.params, easy).relative, 1e-6) << f.run.stop_reason;
+  EXPECT_LT(brdf_error(f.params, easy).relative, 1e-6) << f.run.message;
   EXPECT_LT(f.run.iterations, 100);
   // The ceramic glaze (broad + sharp lobe) with one lobe: a biased fit, far above 1e-3.
   auto cases = observed_texels(2, 1);
@@ -162,7 +163,7 @@ TEST(FitHardCases, FewZeroAndSingleSamples) {
   TexelData one = synthesize(ceramic_truth(0.5), dirs);
   TexelFit f = fit_texel(one, s, nullptr);
   EXPECT_EQ(f.status, TexelStatus::TooFewSamples);
-  EXPECT_EQ(f.run.stop_reason, "too_few_samples");
+  EXPECT_EQ(f.run.termination, opt::Termination::NotRun);
   // Allowed to fit one sample: no crash, no NaN (the problem is underdetermined).
   s.min_samples = 1;
   for (Method m : {Method::LM, Method::JDE}) {
@@ -357,7 +358,7 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
     tr.id = t.id;
     f.add(tr, to_records(t));
   }
-  f.add(TexelRecord{.id = 99}, {});  // a texel without samples
+  f.add(TexelRecord{.id = 8}, {});  // a texel without samples (ids 0-7 are the surface's)
   std::string path = (dir / "s.bin").string();
   write_samples(path, f);
   FitSettings fs = preset("fast", Method::CIDER);
@@ -401,22 +402,44 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
     after.assign(std::istreambuf_iterator<char>(in), {});
   }
   // Identical except the per-texel seconds column.
-  auto strip_seconds = [](std::string s) {
-    std::string out;
-    std::istringstream in(s);
-    std::string l;
-    while (std::getline(in, l)) {
-      auto q = l.rfind(",\"");
-      if (q == std::string::npos) {  // the header
-        out += l + "\n";
-        continue;
-      }
-      auto p = l.rfind(',', q - 1);
-      out += l.substr(0, p) + l.substr(q) + "\n";
+  EXPECT_EQ(test::without_seconds(before), test::without_seconds(after));
+  // Each texel's termination and message come back from texels.csv: the fast preset's
+  // memetic stop ends DE by its check, the sample-less texel was not run.
+  const SurfaceFit read = read_surface_fit((dir / "fit").string());
+  ASSERT_EQ(read.texels.size(), 9u);
+  for (const TexelFit& t : read.texels) {
+    EXPECT_FALSE(t.run.message.empty()) << t.id;
+    if (t.status == TexelStatus::TooFewSamples)
+      EXPECT_EQ(t.run.termination, opt::Termination::NotRun);
+    else
+      EXPECT_TRUE(t.run.termination == opt::Termination::StoppedByCheck ||
+                  t.run.termination == opt::Termination::Stalled ||
+                  t.run.termination == opt::Termination::MaxIterations)
+          << opt::to_string(t.run.termination);
+  }
+  {  // a fit folder of another format version is refused by name, not misread
+    const auto manifest = dir / "fit" / "fit.json";
+    std::ifstream in(manifest);
+    const std::string original((std::istreambuf_iterator<char>(in)), {});
+    nlohmann::json j = nlohmann::json::parse(original);
+    j["format_version"] = 1;
+    std::ofstream(manifest) << j.dump();
+    try {
+      read_surface_fit((dir / "fit").string());
+      ADD_FAILURE() << "expected an error";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("format_version 1"), std::string::npos) << e.what();
     }
-    return out;
-  };
-  EXPECT_EQ(strip_seconds(before), strip_seconds(after));
+    std::ofstream(manifest) << original;
+  }
+  EXPECT_EQ(opt::parse_termination("stalled", "x"), opt::Termination::Stalled);
+  try {
+    opt::parse_termination("done", "texels.csv:3");
+    ADD_FAILURE() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("texels.csv:3"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("converged"), std::string::npos) << "lists the valid names";
+  }
   FitSettings other = fs;
   other.seed = 2;
   EXPECT_THROW(fit_samples_file(path, other, o), Error);
@@ -441,7 +464,7 @@ TEST(FitRecovery, MemeticStopKeepsTheObjectiveWithFewerEvaluations) {
     e_memetic += a.run.evaluations;
     e_plain += b.run.evaluations;
     worse += a.objective > b.objective * (1 + 1e-6);
-    stopped_by_check += a.run.stop_reason.find("stopped_by_check") != std::string::npos;
+    stopped_by_check += a.run.termination == opt::Termination::StoppedByCheck;
   }
   EXPECT_GE(stopped_by_check * 4, int(s.texels.size()) * 3);  // the rest stalled first
   EXPECT_LE(worse, 1) << "of " << s.texels.size();

@@ -37,7 +37,7 @@ TEST(Jde, SolvesSphere) {
   JdeSettings s{.population = 50, .max_generations = 1500, .stall_generations = 0};
   RunRecord r = jde([](const double* x) { return sphere(x, 10); }, box(10, -100, 100), s, 1);
   EXPECT_LT(r.best, 1e-20);
-  EXPECT_EQ(r.stop_reason, "max_generations");
+  EXPECT_EQ(r.termination, Termination::MaxIterations);
   EXPECT_EQ(r.evaluations, 50u * 1501);
 }
 
@@ -64,7 +64,7 @@ TEST(Jde, IsDeterministicAndHonoursBoundsAndStopping) {
   EXPECT_EQ(a.x, c.x);
   EXPECT_EQ(a.evaluations, c.evaluations);
   EXPECT_NE(a.x, d.x);
-  EXPECT_EQ(a.stop_reason, "stalled");
+  EXPECT_EQ(a.termination, Termination::Stalled);
   EXPECT_LT(a.iterations, 500);
   EXPECT_TRUE(b.contains(a.x.data()));
   EXPECT_EQ(a.x[2], 2.0);
@@ -76,7 +76,7 @@ TEST(Jde, IsDeterministicAndHonoursBoundsAndStopping) {
   // Target stop.
   JdeSettings t = s;
   t.target = 6.0;
-  EXPECT_EQ(jde(f, b, t, 9).stop_reason, "target_reached");
+  EXPECT_EQ(jde(f, b, t, 9).termination, Termination::TargetReached);
   // Bad settings are errors.
   EXPECT_THROW(jde(f, b, {.population = 3}, 1), Error);
   BoxBounds bad = box(2, 1, 0);
@@ -98,7 +98,7 @@ TEST(Jde, GenerationCheckStopsTheRunAndTheTraceFollowsTheCases) {
     return g < 37;
   };
   RunRecord r = jde(f, box(4, -1, 1), s, 5, {}, nullptr, check);
-  EXPECT_EQ(r.stop_reason, "stopped_by_check");
+  EXPECT_EQ(r.termination, Termination::StoppedByCheck);
   EXPECT_EQ(r.iterations, 37);
   EXPECT_EQ(r.evaluations, 20u * 38);  // the initial population and 37 generations
   ASSERT_EQ(seen.size(), 37u);
@@ -123,7 +123,7 @@ TEST(Cider, ExactCaseConvergesAtOnce) {
   JdeSettings s{.population = 40, .max_generations = 2000, .stall_generations = 20, .target = 1e-30};
   RunRecord with = jde(f, box(6, -2, 2), s, 3, {std::vector<double>(6, 1.0)});
   EXPECT_EQ(with.best, 0.0);
-  EXPECT_EQ(with.stop_reason, "target_reached");
+  EXPECT_EQ(with.termination, Termination::TargetReached);
   EXPECT_EQ(with.evaluations, 40u);  // the initial population only
   RunRecord without = jde(f, box(6, -2, 2), s, 3);
   EXPECT_GT(without.evaluations, 100 * with.evaluations);
@@ -180,7 +180,7 @@ TEST(LevenbergMarquardt, FitsAnExponentialWithBounds) {
   EXPECT_NEAR(r.x[1], b, 1e-8);
   EXPECT_NEAR(r.x[2], c, 1e-8);
   EXPECT_LT(r.best, 1e-20);
-  EXPECT_NE(r.stop_reason.find("converged"), std::string::npos) << r.stop_reason;
+  EXPECT_EQ(r.termination, Termination::Converged) << r.message;
   // A bound that excludes the truth: the fit stays inside and ends on the bound.
   BoxBounds tight{{0, 0, 0}, {10, 1.0, 10}};
   RunRecord q = levenberg_marquardt(f, 40, tight, {1, 0.5, 1}, {});
@@ -198,7 +198,8 @@ TEST(LevenbergMarquardt, FitsAnExponentialWithBounds) {
   // Fewer residuals than parameters: reported, not a crash.
   Residuals two = [&](const double* x, double* r, double*) { r[0] = x[0] - 1; r[1] = x[1] - x[2]; };
   RunRecord u = levenberg_marquardt(two, 2, bb, {1, 1, 1}, {});
-  EXPECT_NE(u.stop_reason.find("fewer residuals"), std::string::npos);
+  EXPECT_EQ(u.termination, Termination::ImproperInput);
+  EXPECT_NE(u.message.find("fewer residuals"), std::string::npos);
 }
 
 TEST(LevenbergMarquardt, BoxConstrainedLinearLeastSquaresMeetsTheKktConditions) {
@@ -244,6 +245,6 @@ TEST(LevenbergMarquardt, BoxConstrainedLinearLeastSquaresMeetsTheKktConditions) 
         EXPECT_NEAR(gj, 0.0, 1e-6) << "trial " << trial << " parameter " << j;
     }
     EXPECT_GT(active, 0) << "trial " << trial << ": the test needs active bounds";
-    EXPECT_NE(rec.stop_reason.find("converged"), std::string::npos) << rec.stop_reason;
+    EXPECT_EQ(rec.termination, Termination::Converged) << rec.message;
   }
 }

@@ -189,17 +189,6 @@ TEST(Reliability, RenderKilledAtRandomPointsResumesIdentically) {
   EXPECT_GE(kills, 2) << "the kills must land inside the run";
 }
 
-// texels.csv without its timing column (seconds, the field before the quoted stop reason).
-std::string without_timings(const std::string& csv) {
-  std::string out;
-  std::istringstream in(csv);
-  for (std::string line; std::getline(in, line);) {
-    const size_t q = line.find(",\""), c = q == std::string::npos ? q : line.rfind(',', q - 1);
-    out += (c == std::string::npos ? line : line.substr(0, c) + line.substr(q)) + "\n";
-  }
-  return out;
-}
-
 struct FitReference {
   fs::path dir, samples, fit;
 };
@@ -220,7 +209,7 @@ FitReference fitted(const std::string& name) {
 // again; the merged texels.csv equals the original.
 TEST(Reliability, FitResumeRefitsDamagedTiles) {
   FitReference ref = fitted("damaged_fit");
-  const std::string expect = without_timings(read_file((ref.fit / "texels.csv").string()));
+  const std::string expect = test::without_seconds(read_file((ref.fit / "texels.csv").string()));
   const fs::path t1 = ref.fit / "tiles/tile_000001.csv", t2 = ref.fit / "tiles/tile_000002.csv";
   fs::resize_file(t1, fs::file_size(t1) * 2 / 3);
   std::string b = read_file(t2.string());
@@ -232,14 +221,14 @@ TEST(Reliability, FitResumeRefitsDamagedTiles) {
   EXPECT_NE(r.out.find("tile 1 is fitted again: tile_000001.csv: it has no seal"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("tile 2 is fitted again: tile_000002.csv: its seal does not match"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("2 tiles were already done"), std::string::npos) << r.out;
-  EXPECT_TRUE(without_timings(read_file((ref.fit / "texels.csv").string())) == expect) << "texels.csv differs";
+  EXPECT_TRUE(test::without_seconds(read_file((ref.fit / "texels.csv").string())) == expect) << "texels.csv differs";
 }
 
 // Disk full while fitting: the fit fails naming the file; every tile under its final name is
 // sealed and complete; moved to a disk with room, --resume gives the same texels.csv.
 TEST(Reliability, FitOnAFullDiskLeavesNoDamagedTileAndResumes) {
   FitReference ref = fitted("fulldisk_fit");
-  const std::string expect = without_timings(read_file((ref.fit / "texels.csv").string()));
+  const std::string expect = test::without_seconds(read_file((ref.fit / "texels.csv").string()));
   uintmax_t room = 0;  // fit.json and about half the tiles
   for (auto& [n, b] : files_of(ref.fit))
     if (n.starts_with("tiles/tile_")) room += (b.size() + 4095) / 4096 * 4096 / 2;
@@ -266,7 +255,7 @@ TEST(Reliability, FitOnAFullDiskLeavesNoDamagedTileAndResumes) {
   ASSERT_EQ(resumed.code, 0) << resumed.out;
   EXPECT_EQ(resumed.out.find("fitted again"), std::string::npos) << "no tile was damaged: " << resumed.out;
   EXPECT_NE(resumed.out.find(std::to_string(tiles) + " tiles were already done"), std::string::npos) << resumed.out;
-  EXPECT_TRUE(without_timings(read_file((moved / "texels.csv").string())) == expect) << "texels.csv differs";
+  EXPECT_TRUE(test::without_seconds(read_file((moved / "texels.csv").string())) == expect) << "texels.csv differs";
 }
 
 // A damaged texels.csv is refused by the stages that read it, naming the file.
@@ -303,7 +292,7 @@ TEST(Reliability, FitKilledAtRandomPointsResumesIdentically) {
   const auto t0 = std::chrono::steady_clock::now();
   ASSERT_EQ(cider("fit " + ref.samples.string() + args_tail + full.string()).code, 0);
   const double full_s = seconds_since(t0);
-  const std::string expect = without_timings(read_file((full / "texels.csv").string()));
+  const std::string expect = test::without_seconds(read_file((full / "texels.csv").string()));
   std::mt19937_64 g(5);
   std::uniform_real_distribution<double> delay(0.1 * full_s, 0.9 * full_s);  // inside the run
   int kills = 0;
@@ -313,7 +302,7 @@ TEST(Reliability, FitKilledAtRandomPointsResumesIdentically) {
     kills += cider(args, "timeout -s KILL " + std::to_string(delay(g))).code == 128 + 9;
     Result resumed = cider(args + " --resume");
     ASSERT_EQ(resumed.code, 0) << resumed.out;
-    EXPECT_TRUE(without_timings(read_file((out / "texels.csv").string())) == expect) << "texels.csv differs, kill " << k;
+    EXPECT_TRUE(test::without_seconds(read_file((out / "texels.csv").string())) == expect) << "texels.csv differs, kill " << k;
   }
   EXPECT_GE(kills, 2) << "the kills must land inside the run";
 }

@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <numbers>
 #include <random>
+#include <sstream>
 #include <string>
 
 #include <fstream>
@@ -185,6 +186,23 @@ inline std::filesystem::path temp_dir(const std::string& name) {
   std::lock_guard<std::mutex> g(TempDirs::lock());
   TempDirs::list().push_back(p);
   return p;
+}
+
+// texels.csv (a fit's rows) without the per-texel seconds, the one field that differs between
+// runs: rows end "seconds,termination,\"message\""; the header is kept.
+inline std::string without_seconds(const std::string& csv) {
+  std::string out;
+  std::istringstream in(csv);
+  for (std::string line; std::getline(in, line);) {
+    const size_t q = line.rfind(",\"");
+    if (q == std::string::npos || q == 0) {
+      out += line + "\n";
+      continue;
+    }
+    const size_t termination = line.rfind(',', q - 1), seconds = line.rfind(',', termination - 1);
+    out += line.substr(0, seconds) + line.substr(termination) + "\n";
+  }
+  return out;
 }
 
 inline Vec3 random_hemisphere(std::mt19937_64& g) {

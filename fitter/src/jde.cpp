@@ -42,14 +42,17 @@ RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s,
   double best = fit[best_i], last_significant = best;
   if (s.record_history) rec.history.push_back({rec.evaluations, best});
   int stall = 0, g = 0;
-  rec.stop_reason = "max_generations";
+  rec.termination = Termination::MaxIterations;
+  rec.message = "generation limit";
   for (g = 0; g < s.max_generations; ++g) {
     if (best <= s.target) {
-      rec.stop_reason = "target_reached";
+      rec.termination = Termination::TargetReached;
+      rec.message = "objective at or below the target";
       break;
     }
     if (s.stall_generations > 0 && stall >= s.stall_generations) {
-      rec.stop_reason = "stalled";
+      rec.termination = Termination::Stalled;
+      rec.message = "no improvement for stall_generations generations";
       break;
     }
     // Build and evaluate all trials from the current population (generational).
@@ -105,12 +108,16 @@ RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s,
     }
     if (improved && s.record_history) rec.history.push_back({rec.evaluations, best});
     if (check && !check(g + 1, &pop[size_t(best_i) * D], best)) {
-      rec.stop_reason = "stopped_by_check";
+      rec.termination = Termination::StoppedByCheck;
+      rec.message = "the caller's check";
       ++g;
       break;
     }
   }
-  if (g == s.max_generations && best <= s.target) rec.stop_reason = "target_reached";
+  if (g == s.max_generations && best <= s.target) {
+    rec.termination = Termination::TargetReached;
+    rec.message = "objective at or below the target";
+  }
   rec.iterations = g;
   if (trace) {
     trace->generations = g;

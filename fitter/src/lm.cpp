@@ -54,20 +54,26 @@ struct BoundedFunctor : Eigen::DenseFunctor<double> {
   }
 };
 
-const char* status_name(Eigen::LevenbergMarquardtSpace::Status s) {
+void set_stop(RunRecord& rec, Termination t, const char* message) {
+  rec.termination = t;
+  rec.message = message;
+}
+
+void set_eigen_stop(RunRecord& rec, Eigen::LevenbergMarquardtSpace::Status s) {
   using namespace Eigen::LevenbergMarquardtSpace;
   switch (s) {
-    case ImproperInputParameters: return "improper_input (fewer residuals than parameters?)";
-    case RelativeReductionTooSmall: return "converged: relative reduction below ftol";
-    case RelativeErrorTooSmall: return "converged: relative step below xtol";
-    case RelativeErrorAndReductionTooSmall: return "converged: ftol and xtol";
-    case CosinusTooSmall: return "converged: gradient orthogonal to residuals (gtol)";
-    case TooManyFunctionEvaluation: return "max_evaluations";
-    case FtolTooSmall: return "ftol too small: no further reduction possible";
-    case XtolTooSmall: return "xtol too small: no further improvement possible";
-    case GtolTooSmall: return "gtol too small: residuals orthogonal to the Jacobian";
-    case UserAsked: return "user_asked";
-    default: return "unknown";
+    case Running: return set_stop(rec, Termination::MaxIterations, "iteration limit");
+    case ImproperInputParameters: return set_stop(rec, Termination::ImproperInput, "fewer residuals than parameters?");
+    case RelativeReductionTooSmall: return set_stop(rec, Termination::Converged, "relative reduction below ftol");
+    case RelativeErrorTooSmall: return set_stop(rec, Termination::Converged, "relative step below xtol");
+    case RelativeErrorAndReductionTooSmall: return set_stop(rec, Termination::Converged, "ftol and xtol");
+    case CosinusTooSmall: return set_stop(rec, Termination::Converged, "gradient orthogonal to residuals (gtol)");
+    case TooManyFunctionEvaluation: return set_stop(rec, Termination::MaxIterations, "evaluation limit");
+    case FtolTooSmall: return set_stop(rec, Termination::Converged, "ftol too small: no further reduction possible");
+    case XtolTooSmall: return set_stop(rec, Termination::Converged, "xtol too small: no further improvement possible");
+    case GtolTooSmall: return set_stop(rec, Termination::Converged, "gtol too small: residuals orthogonal to the Jacobian");
+    case UserAsked: return set_stop(rec, Termination::StoppedByCheck, "user asked");
+    default: return set_stop(rec, Termination::Failed, "unknown MINPACK status");
   }
 }
 
@@ -97,7 +103,7 @@ RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& 
     rec.x = x;
     rec.best = sum_sq(x);
     rec.evaluations = 1;
-    rec.stop_reason = free.empty() ? "no free parameters" : "improper_input: fewer residuals than free parameters";
+    set_stop(rec, Termination::ImproperInput, free.empty() ? "no free parameters" : "fewer residuals than free parameters");
     rec.seconds = seconds_since(t0);
     return rec;
   }
@@ -125,7 +131,7 @@ RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& 
   rec.best = sum_sq(rec.x);
   rec.evaluations = functor.evaluations + 1;
   rec.iterations = it;
-  rec.stop_reason = status == Eigen::LevenbergMarquardtSpace::Running ? "max_iterations" : status_name(status);
+  set_eigen_stop(rec, status);
   rec.history.push_back({rec.evaluations, rec.best});
   rec.seconds = seconds_since(t0);
   return rec;
@@ -152,11 +158,11 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
     hi[j] = bounds.hi[j];
     x[j] = std::clamp(j < int(x0.size()) ? x0[j] : lo[j], lo[j], hi[j]);
   }
-  auto finish = [&](const std::string& why, double E, int it) {
+  auto finish = [&](Termination why, const char* message, double E, int it) {
     rec.x.assign(x.data(), x.data() + D);
     rec.best = E;
     rec.iterations = it;
-    rec.stop_reason = why;
+    set_stop(rec, why, message);
     if (rec.history.empty() || rec.history.back().first != rec.evaluations) rec.history.push_back({rec.evaluations, E});
     rec.seconds = seconds_since(t0);
     return rec;
@@ -167,7 +173,7 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
   ++rec.evaluations;
   double E = r.squaredNorm();
   rec.history.push_back({rec.evaluations, E});  // best so far, after every accepted step (anytime curves)
-  if (m < D) return finish("improper_input: fewer residuals than parameters", E, 0);
+  if (m < D) return finish(Termination::ImproperInput, "fewer residuals than parameters", E, 0);
   Eigen::MatrixXd H(D, D), A(D, D), damped(D, D);
   Eigen::VectorXd g(D);  // gradient of E/2
   normal_equations(J, r, H, g);
@@ -182,7 +188,7 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
   // fixed; bound - x when the step would have crossed the bound).
   std::vector<char> pinned(D);
   for (int it = 0; it < s.max_iterations; ++it) {
-    if (!(E > 0)) return finish("converged: zero residual", E, it);
+    if (!(E > 0)) return finish(Termination::Converged, "zero residual", E, it);
     // Held: fixed, or on a bound that the descent direction -g leaves.
     double gmax = 0;
     int n_free = 0;
@@ -194,8 +200,8 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
         gmax = std::max(gmax, std::abs(g[j]));
       }
     }
-    if (n_free == 0) return finish("converged: every parameter held by its bound", E, it);
-    if (gmax <= s.gtol) return finish("converged: gradient below gtol", E, it);
+    if (n_free == 0) return finish(Termination::Converged, "every parameter held by its bound", E, it);
+    if (gmax <= s.gtol) return finish(Termination::Converged, "gradient below gtol", E, it);
     // The damped step over the free parameters, given the pinned ones' moves; a free
     // parameter the step would take out of the box is pinned at that bound and the rest
     // solved again, so the trial point is the model's minimiser on that face rather than a
@@ -243,12 +249,12 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
     if (!solved || step.squaredNorm() == 0) {
       lambda *= nu;
       nu *= 2;
-      if (lambda > 1e32) return finish("singular: no descent step found", E, it);
+      if (lambda > 1e32) return finish(Termination::Failed, "singular: no descent step found", E, it);
       continue;
     }
     for (int j = 0; j < D; ++j) x_new[j] = std::clamp(x[j] + step[j], lo[j], hi[j]);
     step = x_new - x;
-    if (step.norm() <= s.xtol * (x.norm() + s.xtol)) return finish("converged: relative step below xtol", E, it);
+    if (step.norm() <= s.xtol * (x.norm() + s.xtol)) return finish(Termination::Converged, "relative step below xtol", E, it);
     f(x_new.data(), r_new.data(), nullptr);
     ++rec.evaluations;
     double E_new = r_new.squaredNorm();
@@ -265,14 +271,14 @@ RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds
       normal_equations(J, r, H, g);
       lambda *= std::max(1.0 / 3.0, 1.0 - std::pow(2.0 * rho - 1.0, 3));
       nu = 2.0;
-      if (reduction <= s.ftol * E_new) return finish("converged: relative reduction below ftol", E, it + 1);
+      if (reduction <= s.ftol * E_new) return finish(Termination::Converged, "relative reduction below ftol", E, it + 1);
     } else {
       lambda *= nu;
       nu *= 2;
-      if (lambda > 1e32) return finish("converged: no further reduction possible", E, it + 1);
+      if (lambda > 1e32) return finish(Termination::Converged, "no further reduction possible", E, it + 1);
     }
   }
-  return finish("max_iterations", E, s.max_iterations);
+  return finish(Termination::MaxIterations, "iteration limit", E, s.max_iterations);
 }
 
 }  // namespace cider::opt

@@ -7,6 +7,36 @@
 
 namespace cider::opt {
 
+namespace {
+constexpr Termination kTerminations[] = {Termination::Converged,     Termination::Failed,
+                                         Termination::MaxIterations, Termination::Stalled,
+                                         Termination::TargetReached, Termination::StoppedByCheck,
+                                         Termination::ImproperInput, Termination::NotRun};
+}  // namespace
+
+const char* to_string(Termination t) {
+  switch (t) {
+    case Termination::Converged: return "converged";
+    case Termination::Failed: return "failed";
+    case Termination::MaxIterations: return "max_iterations";
+    case Termination::Stalled: return "stalled";
+    case Termination::TargetReached: return "target_reached";
+    case Termination::StoppedByCheck: return "stopped_by_check";
+    case Termination::ImproperInput: return "improper_input";
+    case Termination::NotRun: return "not_run";
+  }
+  return "?";
+}
+
+Termination parse_termination(const std::string& name, const std::string& source) {
+  std::string names;
+  for (Termination t : kTerminations) {
+    if (name == to_string(t)) return t;
+    names += std::string(names.empty() ? "" : ", ") + to_string(t);
+  }
+  throw Error(source, "unknown termination \"" + name + "\" (one of " + names + ")");
+}
+
 void BoxBounds::validate(const std::string& source) const {
   if (lo.size() != hi.size()) throw Error(source, "bounds: lower and upper have different sizes");
   if (lo.empty()) throw Error(source, "bounds: no parameters");

@@ -271,7 +271,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   out.params.lobe_count = s.model.lobes;
   if (int(t.size()) < s.min_samples) {
     out.status = TexelStatus::TooFewSamples;
-    out.run.stop_reason = "too_few_samples";
+    out.run.message = "too few samples (" + std::to_string(t.size()) + " < min_samples " + std::to_string(s.min_samples) + ")";
     return out;
   }
   const uint64_t seed = hash_ids({s.seed, t.id});
@@ -332,6 +332,8 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
       out.run = opt::jde([&](const double* x) { return obj.value_f32(x); }, box, s.jde, seed, injected, nullptr, check);
     else
       out.run = opt::jde([&](const double* x) { return obj.value(x); }, box, s.jde, seed, injected, nullptr, check);
+    if (out.run.termination == opt::Termination::StoppedByCheck)
+      out.run.message = "LM polish of the best stopped improving (polish_patience)";
     // The best individual in the full layout, with its objective in double (what the run
     // reports; DE selected by `de_objective`).
     x_full = to_full(out.run.x.data(), &out.run.best);
@@ -346,7 +348,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
     }
     if (best_polish.best < e_de) {
       x_full = best_polish.x;
-      out.run.stop_reason += " + lm polish (" + best_polish.stop_reason + ")";
+      out.run.message += "; then LM polish: " + best_polish.message;
     }
     if (s.polish || s.polish_every > 0)
       out.run.history.push_back({out.run.evaluations, std::min(best_polish.best, out.run.best)});
@@ -400,7 +402,7 @@ std::string csv_header(const ModelSpec& m) {
   std::string h = "texel_id,status,samples,rho_r,rho_g,rho_b";
   for (int k = 0; k < m.lobes; ++k)
     for (const char* f : {"cx", "cy", "cz", "n"}) h += ",l" + std::to_string(k) + "_" + f;
-  h += ",normal_theta_deg,normal_phi_deg,objective,rms,evaluations,iterations,seconds,stop_reason";
+  h += ",normal_theta_deg,normal_phi_deg,objective,rms,evaluations,iterations,seconds,termination,message";
   return h;
 }
 
@@ -426,7 +428,7 @@ std::string csv_row(const TexelFit& f, const ModelSpec& m) {
   num(f.rms);
   o << ',' << f.run.evaluations << ',' << f.run.iterations;
   std::snprintf(buf, sizeof buf, ",%.6f", f.run.seconds);
-  o << buf << ",\"" << f.run.stop_reason << "\"";
+  o << buf << ',' << opt::to_string(f.run.termination) << ",\"" << f.run.message << "\"";
   return o.str();
 }
 
@@ -490,18 +492,24 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   double earlier_runs_s = 0;
   if (fs::exists(manifest)) {
     json old = json::parse(std::ifstream(manifest), nullptr, false);
-    bool same = !old.is_discarded() && old.value("config_hash", "") == hex;
+    const bool readable = !old.is_discarded();
+    const int old_version = readable ? old.value("format_version", 0) : 0;
+    bool same = readable && old_version == kFitFormatVersion && old.value("config_hash", "") == hex;
     if (same && o.resume && old.contains("timings_s"))
       earlier_runs_s = old["timings_s"].value("total", 0.0) + old["timings_s"].value("earlier_runs", 0.0);
     if (!o.resume && !o.force)
       throw Error(manifest.string(), "already holds a fit; pass --resume to continue it or --force to replace it");
     if (!same && !o.force)
-      throw Error(manifest.string(), old.is_discarded() ? "is not readable JSON; use --force to replace the fit"
-                                                        : "holds a fit of other samples or settings; use --force to replace it");
+      throw Error(manifest.string(), !readable ? "is not readable JSON; use --force to replace the fit"
+                                     : old_version != kFitFormatVersion
+                                         ? "holds a fit in format_version " + std::to_string(old_version) +
+                                               " (this cider writes " + std::to_string(kFitFormatVersion) +
+                                               "); use --force to replace it"
+                                         : "holds a fit of other samples or settings; use --force to replace it");
     if (!same || !o.resume) remove_owned_files(out, is_fit_file, "a fit");  // --force: start over
   }
   fs::create_directories(out / "tiles");
-  json m = {{"format", "cider-fit"}, {"format_version", 1}, {"samples", samples_path}, {"config_hash", hex},
+  json m = {{"format", "cider-fit"}, {"format_version", kFitFormatVersion}, {"samples", samples_path}, {"config_hash", hex},
             {"settings", s.to_json()}, {"status", "running"}, {"texels", texels.size()}};
   auto write_manifest = [&] { write_file_atomic(manifest.string(), m.dump(2) + "\n"); };
   write_manifest();
@@ -638,6 +646,10 @@ SurfaceFit read_surface_fit(const std::string& dir) {
   out.info = json::parse(mf, nullptr, false);
   if (out.info.is_discarded() || out.info.value("format", "") != "cider-fit")
     throw Error(manifest.string(), "not a cider fit manifest");
+  if (out.info.value("format_version", 0) != kFitFormatVersion)
+    throw Error(manifest.string(), "format_version " + std::to_string(out.info.value("format_version", 0)) +
+                                       " is not this cider's (" + std::to_string(kFitFormatVersion) +
+                                       "): fit the samples again (cider fit --force)");
   if (out.info.value("status", "") != "complete")
     throw Error(manifest.string(), "the fit is unfinished (status \"" + out.info.value("status", "?") +
                                        "\"): finish it with cider fit --resume");
@@ -666,11 +678,11 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     ++line_no;
     if (line.empty()) continue;
     const std::string where = csv_path.string() + ":" + std::to_string(line_no);
-    // The stop reason is the last field, quoted; everything before it is plain numbers.
+    // The message is the last field, quoted; before it the termination, before that plain numbers.
     const size_t q = line.find('"'), q_end = line.rfind('"');
     if (q == std::string::npos || q_end == q || q_end + 1 != line.size())
-      throw Error(where, "the row must end with the quoted stop reason");
-    const std::string reason = line.substr(q + 1, q_end - q - 1);
+      throw Error(where, "the row must end with the quoted message");
+    const std::string message = line.substr(q + 1, q_end - q - 1);
     std::vector<std::string> f;
     for (size_t start = 0; start < q;) {
       size_t comma = line.find(',', start);
@@ -708,7 +720,8 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     t.run.evaluations = uint64_t(number(i++));
     t.run.iterations = int(number(i++));
     t.run.seconds = number(i++);
-    t.run.stop_reason = reason;
+    t.run.termination = opt::parse_termination(f.back(), where);
+    t.run.message = message;
     if (t.id != out.texels.size()) throw Error(where, "texel ids are not consecutive (expected " + std::to_string(out.texels.size()) + ")");
     out.texels.push_back(std::move(t));
   }

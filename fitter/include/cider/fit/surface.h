@@ -103,7 +103,7 @@ struct TexelFit {
   Params params;
   double objective = 0;  // eq. 7 at the result
   double rms = 0;        // sqrt(objective / (3 samples))
-  opt::RunRecord run;    // evaluations, iterations, seconds, stop reason, history
+  opt::RunRecord run;    // evaluations, iterations, seconds, termination, history
 };
 
 // Fits one texel. `base` is the CIDER case base (used and updated when method is CIDER).
@@ -141,6 +141,9 @@ bool is_fit_file(const std::string& relative_path);
 
 // Fits a samples file into out_dir (fit.json, texels.csv, tiles/): see docs/fitting.md.
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o);
+
+// fit.json's format_version (2: texels.csv holds the termination before the message).
+constexpr int kFitFormatVersion = 2;
 
 // One CSV row per texel (header from csv_header(K, normals)).
 std::string csv_header(const ModelSpec& m);

@@ -52,7 +52,7 @@ struct InjectionTrace {
 };
 
 // Called after every generation with its number (from 1), the best point and its objective;
-// returning false stops the run (stop reason "stopped_by_check"): a caller's own criterion.
+// returning false stops the run (Termination::StoppedByCheck): a caller's own criterion.
 using GenerationCheck = std::function<bool(int generation, const double* best_x, double best)>;
 
 // `injected` individuals (clamped into the bounds) replace the first ones of the random
