@@ -6,6 +6,7 @@ the indented code blocks of README.md and docs/*.md (with its continuation lines
 
 - a synopsis (placeholders such as SCENE.gltf, optional [--flags], a|b choices): checks that
   the subcommand exists and names only options its --help lists;
+- every --help text: the docs/ files it names exist;
 - a concrete command: runs it, with the same options, on a reduced rig (two turntable angles,
   three lamps, 1 spp) and reduced sizes (atlas 8, DE budgets of 5 generations, sweeps cut to
   two values per axis), in a temporary folder standing for the repository's out/ and /tmp,
@@ -179,10 +180,27 @@ class Work:
         return out
 
 
+SUBCOMMANDS = [[], ["render"], ["calibrate"], ["resample"], ["fit"], ["eval"], ["run"], ["sweep"],
+               ["samples"], ["samples", "synth"], ["bench"], ["bench", "fit"], ["bench", "render"]]
+
+
+def check_help_references():
+    """Every docs/*.md file a --help text names exists."""
+    problems = []
+    for sub in SUBCOMMANDS:
+        code, text = help_text(sub)
+        if code != 0:
+            problems.append("cider %s --help: exit %d" % (" ".join(sub), code))
+        for doc in sorted(set(re.findall(r"docs/[\w-]+\.md", text))):
+            if not os.path.exists(doc):
+                problems.append("cider %s --help names %s, which does not exist" % (" ".join(sub), doc))
+    return problems
+
+
 def main():
     work = Work()
     commands = documented_commands()
-    failures, ran, checked = [], 0, 0
+    failures, ran, checked = check_help_references(), 0, 0
     # Producers first: the other commands read out/demo (scripts/demo) and out/smooth.
     demo = "build/cider run scenes/figurine.gltf --out out/demo --methods lm,jde:fast,cider:fast,cider:fast+normals " \
            "--atlas 32 --cameras estimated --budget"

@@ -137,6 +137,36 @@ TEST(FitRecovery, LmOneLobeEasyCaseAndItsLimits) {
   RecordProperty("lm_one_lobe_on_two_lobe_glaze_relative_error", std::to_string(rel));
 }
 
+// Every registered method, by the name the command line uses: its search recovers an easy
+// one-lobe texel (noise-free), stops for a stated reason, and the names round-trip.
+TEST(FitRecovery, EveryRegisteredMethodRecoversAnEasyTexel) {
+  Params easy;
+  easy.rho_d = {0.3, 0.4, 0.5};
+  easy.lobe_count = 1;
+  const double c = std::pow(0.2 * 12 / (2 * test::kPi), 1.0 / 10);
+  easy.lobes[0] = {-c, -c, c, 10};
+  const TexelData t = synthesize(easy, rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54}));
+  ASSERT_EQ(method_names().size(), methods().size());
+  for (const MethodInfo& m : methods()) {
+    EXPECT_EQ(parse_method(m.name), m.method);
+    EXPECT_STREQ(to_string(m.method), m.name);
+    FitSettings s = preset("fast", m.method);
+    s.model.lobes = 1;
+    EXPECT_EQ(s.model.project_diffuse, m.population_based) << m.name;
+    opt::CaseBase base(size_t(s.case_capacity));
+    const TexelFit f = fit_texel(t, s, &base);
+    EXPECT_LT(brdf_error(f.params, easy).relative, 1e-4) << m.name << ": " << f.run.message;
+    EXPECT_NE(f.run.termination, opt::Termination::NotRun) << m.name;
+    EXPECT_EQ(base.size(), m.case_base ? 1u : 0u) << m.name << " keeps a case only with a case base";
+  }
+  try {
+    parse_method("simplex");
+    ADD_FAILURE() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find(name_list(method_names())), std::string::npos) << e.what();
+  }
+}
+
 TEST(FitRecovery, SurfaceFitIsIdenticalForOneAndTwoThreads) {
   SyntheticSurface s = synthetic_surface(4, 4, 2, 0.01);
   FitSettings fs = preset("fast", Method::CIDER);

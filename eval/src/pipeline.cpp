@@ -95,7 +95,7 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
   fit::FitSettings s = fit::preset(m.preset.empty() ? o.default_preset : m.preset, m.method);
   s.model.normals = m.normals;
   // LM stalls on the clamp (its Jacobian columns go flat there): the bound is for DE only.
-  s.model.peak_bound = o.peak_bound && m.method != fit::Method::LM;
+  s.model.peak_bound = o.peak_bound && fit::method_info(m.method).population_based;
   if (o.min_samples) s.min_samples = *o.min_samples;
   if (o.de_objective) s.de_objective = *o.de_objective;
   if (o.max_generations) s.jde.max_generations = *o.max_generations;

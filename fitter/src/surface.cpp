@@ -24,13 +24,45 @@ namespace cider::fit {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-Method parse_method(const std::string& name) {
-  if (name == "lm") return Method::LM;
-  if (name == "jde") return Method::JDE;
-  if (name == "cider") return Method::CIDER;
-  throw Error("--method", "unknown method \"" + name + "\" (expected lm, jde or cider)");
+namespace {
+std::vector<double> search_lm(const TexelSearch& c, opt::RunRecord& run);
+std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run);
+}  // namespace
+
+const std::vector<MethodInfo>& methods() {
+  static const std::vector<MethodInfo> registered{
+      {Method::LM, "lm", "projected Levenberg-Marquardt from a closed-form start", false, false, search_lm},
+      {Method::JDE, "jde", "self-adaptive differential evolution (Brest et al. 2006)", true, false, search_de},
+      {Method::CIDER, "cider", "jDE with cases of earlier texels injected into the population", true, true, search_de},
+  };
+  return registered;
 }
-const char* to_string(Method m) { return m == Method::LM ? "lm" : m == Method::JDE ? "jde" : "cider"; }
+
+const MethodInfo& method_info(Method m) {
+  for (const MethodInfo& info : methods())
+    if (info.method == m) return info;
+  throw Error("fit", "method " + std::to_string(int(m)) + " is not registered");
+}
+
+std::vector<std::string> method_names() {
+  std::vector<std::string> out;
+  for (const MethodInfo& m : methods()) out.push_back(m.name);
+  return out;
+}
+
+std::string name_list(const std::vector<std::string>& names) {
+  std::string out;
+  for (size_t i = 0; i < names.size(); ++i)
+    out += (i == 0 ? "" : i + 1 == names.size() ? " or " : ", ") + names[i];
+  return out;
+}
+
+Method parse_method(const std::string& name) {
+  for (const MethodInfo& m : methods())
+    if (name == m.name) return m.method;
+  throw Error("--method", "unknown method \"" + name + "\" (expected " + name_list(method_names()) + ")");
+}
+const char* to_string(Method m) { return method_info(m).name; }
 const char* to_string(TexelStatus s) {
   switch (s) {
     case TexelStatus::Ok: return "ok";
@@ -72,17 +104,18 @@ MethodChoice parse_method_choice(const std::string& text, const std::string& sou
   try {
     m.method = parse_method(s.substr(0, colon));
   } catch (const Error&) {
-    throw Error(source, "\"" + text + "\": expected method[:preset][+normals] with method lm, jde or cider");
+    throw Error(source, "\"" + text + "\": expected method[:preset][+normals] with method " + name_list(method_names()));
   }
   if (!m.preset.empty()) {
     const auto names = preset_names();
     if (std::find(names.begin(), names.end(), m.preset) == names.end())
-      throw Error(source, "\"" + text + "\": unknown preset \"" + m.preset + "\"");
+      throw Error(source, "\"" + text + "\": unknown preset \"" + m.preset + "\" (expected " + name_list(names) + ")");
   }
   return m;
 }
 
 FitSettings preset(const std::string& name, Method method) {
+  const bool de = method_info(method).population_based;
   FitSettings s;
   s.method = method;
   s.preset = name;
@@ -91,7 +124,7 @@ FitSettings preset(const std::string& name, Method method) {
     s.jde.population = ceramic ? 120 : 70;
     s.jde.max_generations = ceramic ? 2000 : 1000;
     s.jde.stall_generations = 200;
-    s.model.lobes = method == Method::LM ? 1 : (ceramic ? 2 : 1);  // the paper ran LM with 1 lobe
+    s.model.lobes = !de ? 1 : (ceramic ? 2 : 1);  // the paper ran LM with 1 lobe
     s.lm.max_iterations = 2000;
     s.case_capacity = 40;
     s.case_inject = 20;
@@ -100,18 +133,18 @@ FitSettings preset(const std::string& name, Method method) {
     s.de_objective = Precision::Double;
   } else if (name == "fast") {
     s.model.lobes = 2;
-    s.model.project_diffuse = method != Method::LM;
+    s.model.project_diffuse = de;
     s.jde.population = 60;
     s.jde.max_generations = 1000;
     s.jde.stall_generations = 100;
     s.lm.max_iterations = 2000;
     s.case_capacity = 40;
     s.case_inject = 6;  // 10%: injecting more made fits stop at the injected case (docs/fitting.md)
-    s.polish = method != Method::LM;
-    s.polish_every = method != Method::LM ? 50 : 0;  // the memetic stop (docs/fitting.md)
+    s.polish = de;
+    s.polish_every = de ? 50 : 0;  // the memetic stop (docs/fitting.md)
     s.polish_patience = 5;
   } else {
-    throw Error("--preset", "unknown preset \"" + name + "\" (expected paper-ceramic, paper-plastic or fast)");
+    throw Error("--preset", "unknown preset \"" + name + "\" (expected " + name_list(preset_names()) + ")");
   }
   s.jde.record_history = true;
   return s;
@@ -202,7 +235,8 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
 
 void FitSettings::validate(const std::string& source) const {
   if (model.lobes < 1 || model.lobes > 2) throw Error(source, "lobes must be 1 or 2");
-  if (method == Method::LM && model.project_diffuse) throw Error(source, "LM fits the full model (no projected rho_d)");
+  if (!method_info(method).population_based && model.project_diffuse)
+    throw Error(source, std::string(to_string(method)) + " fits the full model (no projected rho_d)");
   bounds.validate(source);
   jde.validate(source);
   lm.validate(source);
@@ -263,6 +297,101 @@ TexelStatus judge_fit(const Params& p, const TexelData& t, double rms, int param
   return TexelStatus::Ok;
 }
 
+// What a method's search is given: the texel and its settings, the full-layout objective
+// (rho_d, lobes, normal offset) with its box and residuals, and the texel's case base and
+// descriptor (methods with MethodInfo::case_base).
+struct TexelSearch {
+  const TexelData& t;
+  const FitSettings& s;
+  uint64_t seed;
+  const ModelSpec& full;
+  const opt::BoxBounds& full_box;
+  const Objective& full_obj;
+  opt::Residuals residuals;
+  int residual_count;
+  opt::CaseBase* base;
+  const std::vector<double>& descriptor;
+};
+
+namespace {
+
+// LM from the closed-form start (lm_initial_guess), on the full model.
+std::vector<double> search_lm(const TexelSearch& c, opt::RunRecord& run) {
+  run = opt::levenberg_marquardt(c.residuals, c.residual_count, c.full_box, lm_initial_guess(c.t, c.full), c.s.lm);
+  return run.x;
+}
+
+// jDE on the search layout (rho_d projected out with project_diffuse), with the case base's
+// nearest cases injected when there is one; the memetic stop and the final LM polish as set.
+std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run) {
+  const FitSettings& s = c.s;
+  Objective obj(c.t, s.model);
+  opt::BoxBounds box;
+  s.bounds.lower_upper(s.model, box.lo, box.hi);
+  std::vector<std::vector<double>> injected;
+  if (c.base)
+    for (const opt::Case* k : c.base->nearest(c.descriptor, size_t(s.case_inject))) injected.push_back(k->solution);
+  // A DE point in the full parameter vector (closed-form rho_d when projected); `e`, if
+  // given, receives the point's objective (double).
+  auto to_full = [&](const double* x, double* e = nullptr) {
+    Params p = unpack(s.model, x);
+    if (s.model.project_diffuse || e) {
+      const double v = obj.value(x, s.model.project_diffuse ? &p.rho_d.x : nullptr);
+      if (e) *e = v;
+    }
+    std::vector<double> xf(c.full.dim());
+    pack(c.full, p, xf.data());
+    return xf;
+  };
+  // Memetic stop: the best polish so far, and whether the latest one improved on it.
+  opt::RunRecord best_polish;
+  best_polish.best = std::numeric_limits<double>::infinity();
+  uint64_t polish_evals = 0;
+  int stale = 0;
+  // The checkpoints' polish only has to find the basin's floor roughly; the final polish
+  // (full settings) finishes from the best point found.
+  opt::LmSettings checkpoint_lm = s.lm;
+  checkpoint_lm.max_iterations = std::min(s.lm.max_iterations, 50);
+  opt::GenerationCheck check;
+  if (s.polish_every > 0)
+    check = [&](int generation, const double* best_x, double) {
+      if (generation % s.polish_every) return true;
+      opt::RunRecord pol = opt::levenberg_marquardt(c.residuals, c.residual_count, c.full_box, to_full(best_x), checkpoint_lm);
+      polish_evals += pol.evaluations;
+      const bool significant = !std::isfinite(best_polish.best) || pol.best < best_polish.best * (1 - 1e-6);
+      if (pol.best < best_polish.best) best_polish = std::move(pol);
+      stale = significant ? 0 : stale + 1;
+      return stale < s.polish_patience;
+    };
+  if (s.de_objective == Precision::Float)
+    run = opt::jde([&](const double* x) { return obj.value_f32(x); }, box, s.jde, c.seed, injected, nullptr, check);
+  else
+    run = opt::jde([&](const double* x) { return obj.value(x); }, box, s.jde, c.seed, injected, nullptr, check);
+  if (run.termination == opt::Termination::StoppedByCheck)
+    run.message = "LM polish of the best stopped improving (polish_patience)";
+  // The best individual in the full layout, with its objective in double (what the run
+  // reports; DE selected by `de_objective`).
+  std::vector<double> x_full = to_full(run.x.data(), &run.best);
+  const double e_de = c.full_obj.value(x_full.data());
+  run.evaluations += polish_evals;
+  // The final polish from the best point so far (a checkpoint's polish or DE's best).
+  if (s.polish) {
+    const bool from_checkpoint = best_polish.best < e_de;
+    opt::RunRecord pol = opt::levenberg_marquardt(c.residuals, c.residual_count, c.full_box,
+                                                  from_checkpoint ? best_polish.x : x_full, s.lm);
+    run.evaluations += pol.evaluations;
+    if (pol.best < best_polish.best) best_polish = std::move(pol);
+  }
+  if (best_polish.best < e_de) {
+    x_full = best_polish.x;
+    run.message += "; then LM polish: " + best_polish.message;
+  }
+  if (s.polish || s.polish_every > 0) run.history.push_back({run.evaluations, std::min(best_polish.best, run.best)});
+  return x_full;
+}
+
+}  // namespace
+
 TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base) {
   auto t0 = std::chrono::steady_clock::now();
   TexelFit out;
@@ -274,96 +403,31 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
     out.run.message = "too few samples (" + std::to_string(t.size()) + " < min_samples " + std::to_string(s.min_samples) + ")";
     return out;
   }
-  const uint64_t seed = hash_ids({s.seed, t.id});
+  const MethodInfo& method = method_info(s.method);
+  if (!method.case_base) base = nullptr;
   ModelSpec full = s.model;
   full.project_diffuse = false;
   opt::BoxBounds full_box;
   s.bounds.lower_upper(full, full_box.lo, full_box.hi);
-  Objective full_obj(t, full);
-  auto residuals = [&](const double* x, double* r, double* J) { full_obj.residuals(x, r, J); };
-  const int m = 3 * int(t.size());
-
-  std::vector<double> x_full(full.dim());
-  std::vector<double> desc(3);  // CIDER's case descriptor
-  if (s.method == Method::LM) {
-    out.run = opt::levenberg_marquardt(residuals, m, full_box, lm_initial_guess(t, full), s.lm);
-    x_full = out.run.x;
-  } else {
-    Objective obj(t, s.model);
-    opt::BoxBounds box;
-    s.bounds.lower_upper(s.model, box.lo, box.hi);
-    t.mean_rgb(desc.data());
-    std::vector<std::vector<double>> injected;
-    if (s.method == Method::CIDER && base)
-      for (const opt::Case* c : base->nearest(desc, size_t(s.case_inject))) injected.push_back(c->solution);
-    // A DE point in the full parameter vector (closed-form rho_d when projected); `e`, if
-    // given, receives the point's objective (double).
-    auto to_full = [&](const double* x, double* e = nullptr) {
-      Params p = unpack(s.model, x);
-      if (s.model.project_diffuse || e) {
-        const double v = obj.value(x, s.model.project_diffuse ? &p.rho_d.x : nullptr);
-        if (e) *e = v;
-      }
-      std::vector<double> xf(full.dim());
-      pack(full, p, xf.data());
-      return xf;
-    };
-    // Memetic stop: the best polish so far, and whether the latest one improved on it.
-    opt::RunRecord best_polish;
-    best_polish.best = std::numeric_limits<double>::infinity();
-    uint64_t polish_evals = 0;
-    int stale = 0;
-    // The checkpoints' polish only has to find the basin's floor roughly; the final polish
-    // (full settings) finishes from the best point found.
-    opt::LmSettings checkpoint_lm = s.lm;
-    checkpoint_lm.max_iterations = std::min(s.lm.max_iterations, 50);
-    opt::GenerationCheck check;
-    if (s.polish_every > 0)
-      check = [&](int generation, const double* best_x, double) {
-        if (generation % s.polish_every) return true;
-        opt::RunRecord pol = opt::levenberg_marquardt(residuals, m, full_box, to_full(best_x), checkpoint_lm);
-        polish_evals += pol.evaluations;
-        const bool significant = !std::isfinite(best_polish.best) || pol.best < best_polish.best * (1 - 1e-6);
-        if (pol.best < best_polish.best) best_polish = std::move(pol);
-        stale = significant ? 0 : stale + 1;
-        return stale < s.polish_patience;
-      };
-    if (s.de_objective == Precision::Float)
-      out.run = opt::jde([&](const double* x) { return obj.value_f32(x); }, box, s.jde, seed, injected, nullptr, check);
-    else
-      out.run = opt::jde([&](const double* x) { return obj.value(x); }, box, s.jde, seed, injected, nullptr, check);
-    if (out.run.termination == opt::Termination::StoppedByCheck)
-      out.run.message = "LM polish of the best stopped improving (polish_patience)";
-    // The best individual in the full layout, with its objective in double (what the run
-    // reports; DE selected by `de_objective`).
-    x_full = to_full(out.run.x.data(), &out.run.best);
-    const double e_de = full_obj.value(x_full.data());
-    out.run.evaluations += polish_evals;
-    // The final polish from the best point so far (a checkpoint's polish or DE's best).
-    if (s.polish) {
-      const bool from_checkpoint = best_polish.best < e_de;
-      opt::RunRecord pol = opt::levenberg_marquardt(residuals, m, full_box, from_checkpoint ? best_polish.x : x_full, s.lm);
-      out.run.evaluations += pol.evaluations;
-      if (pol.best < best_polish.best) best_polish = std::move(pol);
-    }
-    if (best_polish.best < e_de) {
-      x_full = best_polish.x;
-      out.run.message += "; then LM polish: " + best_polish.message;
-    }
-    if (s.polish || s.polish_every > 0)
-      out.run.history.push_back({out.run.evaluations, std::min(best_polish.best, out.run.best)});
-  }
+  const Objective full_obj(t, full);
+  std::vector<double> desc(3);  // the case descriptor: the texel's mean colour
+  t.mean_rgb(desc.data());
+  const TexelSearch search{t,        s,    hash_ids({s.seed, t.id}),
+                           full,     full_box, full_obj,
+                           [&](const double* x, double* r, double* J) { full_obj.residuals(x, r, J); },
+                           3 * int(t.size()), base, desc};
+  const std::vector<double> x_full = method.search(search, out.run);
   out.params = unpack(full, x_full.data());
   out.objective = full_obj.value(x_full.data());
-  // CIDER's case base keeps the texel's final solution (polished, if that was better), in the
+  // The case base keeps the texel's final solution (polished, if that was better), in the
   // search's layout.
-  if (s.method == Method::CIDER && base) {
+  if (base) {
     std::vector<double> x(s.model.dim());
     pack(s.model, out.params, x.data());
     base->store(desc, x, out.objective);
   }
   out.run.best = out.objective;
-  out.rms = std::sqrt(out.objective / double(m));
+  out.rms = std::sqrt(out.objective / double(search.residual_count));
   out.status = judge_fit(out.params, t, out.rms, full.dim());
   out.run.seconds = seconds_since(t0);
   return out;

@@ -19,8 +19,28 @@
 namespace cider::fit {
 
 enum class Method { LM, JDE, CIDER };
+// The registered methods, in the order lists show them: the name that --method, method
+// lists and sweep files write, what the method is (for --help and docs), and its search.
+struct TexelSearch;  // what a search is given (surface.cpp)
+struct MethodInfo {
+  Method method;
+  const char* name;
+  const char* summary;
+  // Differential evolution: the fast preset projects rho_d out of its search and polishes
+  // with LM, and `cider run` holds its lobes to the peak bound.
+  bool population_based;
+  bool case_base;  // keeps a case base per tile and is given its nearest cases
+  // The texel's best point in the full layout (rho_d, lobes, normal offset); fills `run`.
+  std::vector<double> (*search)(const TexelSearch& search, opt::RunRecord& run);
+};
+const std::vector<MethodInfo>& methods();
+const MethodInfo& method_info(Method m);
+std::vector<std::string> method_names();
+// Throws cider::Error("--method", ...) listing the registered names.
 Method parse_method(const std::string& name);
 const char* to_string(Method m);
+// "a, b or c", for help texts and messages.
+std::string name_list(const std::vector<std::string>& names);
 
 // The precision of the objective differential evolution's selection evaluates (the reported
 // objective, LM and the polish are always double): Float is objective_f32.h's 16-lane kernel.

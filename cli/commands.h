@@ -1,0 +1,33 @@
+#pragma once
+// The cider subcommands. Each add_* function adds one subcommand to its parent, binds the
+// options straight into the stage library's option structs, and returns what runs when the
+// subcommand was given; main only parses and dispatches.
+#include <CLI/CLI.hpp>
+#include <functional>
+#include <vector>
+
+namespace cider::cli {
+
+struct Command {
+  CLI::App* app = nullptr;
+  std::function<int()> run;  // returns the exit code; throws cider::Error on bad input
+};
+
+// Process-wide options, read by the commands after parsing.
+struct Globals {
+  int threads = 0;  // 0: all cores
+  int used_threads() const;
+};
+
+Command add_render(CLI::App& app);
+Command add_bench_render(CLI::App& bench, const Globals& g);
+Command add_calibrate(CLI::App& app);
+Command add_resample(CLI::App& app);
+Command add_fit(CLI::App& app);
+Command add_samples_synth(CLI::App& samples);
+Command add_bench_fit(CLI::App& bench);
+Command add_eval(CLI::App& app);
+Command add_run(CLI::App& app);
+Command add_sweep(CLI::App& app);
+
+}  // namespace cider::cli
