@@ -543,16 +543,12 @@ std::string unseal_tile(const fs::path& path, size_t tile, size_t rows, std::str
 }
 }  // namespace
 
-SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o) {
-  auto t0 = std::chrono::steady_clock::now();
-  s.validate("fit settings");
-  SamplesFile file = read_samples(samples_path);
-  std::vector<TexelData> texels(file.texels.size());
-  for (size_t i = 0; i < texels.size(); ++i) texels[i] = file.texel(i);
+namespace {
 
-  const std::string hex = fit_config_hash(s.to_json(), file.content_hash);
-
-  fs::path out(o.out_dir), manifest = out / "fit.json";
+// Checks what an existing fit.json in `out` allows (resume, or --force: its own files
+// removed) and returns the earlier runs' seconds a resume continues from.
+double prepare_fit_folder(const fs::path& out, const std::string& hex, const SurfaceFitOptions& o) {
+  const fs::path manifest = out / "fit.json";
   double earlier_runs_s = 0;
   if (fs::exists(manifest)) {
     json old = json::parse(std::ifstream(manifest), nullptr, false);
@@ -573,48 +569,59 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
     if (!same || !o.resume) remove_owned_files(out, is_fit_file, "a fit");  // --force: start over
   }
   fs::create_directories(out / "tiles");
-  json m = {{"format", "cider-fit"}, {"format_version", kFitFormatVersion}, {"samples", samples_path}, {"config_hash", hex},
-            {"settings", s.to_json()}, {"status", "running"}, {"texels", texels.size()}};
-  auto write_manifest = [&] { write_file_atomic(manifest.string(), m.dump(2) + "\n"); };
-  write_manifest();
+  return earlier_runs_s;
+}
 
-  const size_t T = size_t(s.tile_texels), tiles = (texels.size() + T - 1) / T;
-  auto tile_path = [&](size_t tile) {
+// The tiles of a fit folder: tile t holds texels [t T, min((t + 1) T, texels)).
+struct TileLayout {
+  fs::path out;
+  size_t texels, per_tile, count;
+  TileLayout(fs::path dir, size_t n, size_t T) : out(std::move(dir)), texels(n), per_tile(T), count((n + T - 1) / T) {}
+  fs::path rows_path(size_t tile) const {
     char name[32];
     std::snprintf(name, sizeof name, "tile_%06zu.csv", tile);
     return out / "tiles" / name;
-  };
-  SurfaceFitSummary sum;
-  sum.texels = texels.size();
-  auto tile_rows = [&](size_t tile) { return std::min(T, texels.size() - tile * T); };
-  auto history_path = [&](size_t tile) { return fs::path(tile_path(tile)).replace_extension(".history"); };
+  }
+  fs::path history_path(size_t tile) const { return fs::path(rows_path(tile)).replace_extension(".history"); }
+  size_t rows(size_t tile) const { return std::min(per_tile, texels - tile * per_tile); }
+};
+
+// The tiles to fit: missing, or damaged (named in sum.tiles_redone); counts the others done.
+std::vector<size_t> tiles_to_fit(const TileLayout& L, SurfaceFitSummary& sum) {
   std::vector<size_t> todo;
-  for (size_t t = 0; t < tiles; ++t) {
-    if (!fs::exists(tile_path(t))) {  // the rows are written last: a tile without them was not finished
+  for (size_t t = 0; t < L.count; ++t) {
+    if (!fs::exists(L.rows_path(t))) {  // the rows are written last: a tile without them was not finished
       todo.push_back(t);
       continue;
     }
     std::string problem;
-    if (unseal_tile(tile_path(t), t, tile_rows(t), problem).empty() && problem.empty()) problem = "empty";
+    if (unseal_tile(L.rows_path(t), t, L.rows(t), problem).empty() && problem.empty()) problem = "empty";
     std::string history_problem;
-    unseal_tile(history_path(t), t, tile_rows(t), history_problem);
+    unseal_tile(L.history_path(t), t, L.rows(t), history_problem);
     if (problem.empty() && history_problem.empty()) {
       ++sum.tiles_done_before;
       continue;
     }
-    const std::string why = !problem.empty() ? tile_path(t).filename().string() + ": " + problem
-                                             : history_path(t).filename().string() + ": " + history_problem;
+    const std::string why = !problem.empty() ? L.rows_path(t).filename().string() + ": " + problem
+                                             : L.history_path(t).filename().string() + ": " + history_problem;
     std::fprintf(stderr, "fit: tile %zu is fitted again: %s\n", t, why.c_str());
     sum.tiles_redone.push_back({t, why});
     todo.push_back(t);
   }
-  bool show = o.progress && isatty(fileno(stderr));
+  return todo;
+}
+
+// Fits the `todo` tiles in parallel, each written sealed as it finishes; counts into sum.
+void fit_tiles(const std::vector<TexelData>& texels, const std::vector<size_t>& todo, const TileLayout& L,
+               const FitSettings& s, bool progress, SurfaceFitSummary& sum) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const bool show = progress && isatty(fileno(stderr));
   std::mutex mu;
   size_t done = 0;
   std::atomic<uint64_t> evals{0};
   std::atomic<size_t> fitted{0}, too_few{0}, poor{0}, underdetermined{0}, unobserved{0};
   tbb::parallel_for(size_t(0), todo.size(), [&](size_t k) {
-    size_t tile = todo[k];
+    const size_t tile = todo[k];
     std::string rows, history;
     const std::vector<TexelFit> fits = fit_tile(texels, tile, s);
     for (const TexelFit& f : fits) {
@@ -631,40 +638,30 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
       if (f.status == TexelStatus::Underdetermined) ++underdetermined;
       if (f.status == TexelStatus::LobeUnobserved) ++unobserved;
     }
-    write_file_atomic(history_path(tile).string(), seal_tile(tile, fits.size(), history));
-    write_file_atomic(tile_path(tile).string(), seal_tile(tile, fits.size(), rows));
+    write_file_atomic(L.history_path(tile).string(), seal_tile(tile, fits.size(), history));
+    write_file_atomic(L.rows_path(tile).string(), seal_tile(tile, fits.size(), rows));
     std::lock_guard<std::mutex> lock(mu);
     ++done;
     if (show) {
       double el = seconds_since(t0);
-      std::fprintf(stderr, "\r[fit] tile %zu/%zu  %.0f s elapsed, ~%.0f s left   ", done + sum.tiles_done_before, tiles,
+      std::fprintf(stderr, "\r[fit] tile %zu/%zu  %.0f s elapsed, ~%.0f s left   ", done + sum.tiles_done_before, L.count,
                    el, el / done * double(todo.size() - done));
       std::fflush(stderr);
     }
   });
   if (show) std::fprintf(stderr, "\n");
-  // Merge in texel order.
-  std::string csv = csv_header(s.model) + "\n", history = "texel_id,evaluations,best_objective\n";
-  for (size_t t = 0; t < tiles; ++t) {
-    std::string problem;
-    csv += unseal_tile(tile_path(t), t, tile_rows(t), problem);
-    history += unseal_tile(history_path(t), t, tile_rows(t), problem);
-    if (!problem.empty())  // damaged while this run was merging: nothing to trust, say so
-      throw Error(tile_path(t).string(), problem + "; run the fit again with --resume");
-  }
-  FileLedger files;
-  files.add("texels.csv", write_file_atomic((out / "texels.csv").string(), csv));
-  files.add("history.csv", write_file_atomic((out / "history.csv").string(), history));
-  m["files"] = files.to_json();
   sum.fitted = fitted;
   sum.too_few = too_few;
   sum.poor_fit = poor;
   sum.underdetermined = underdetermined;
   sum.lobe_unobserved = unobserved;
   sum.evaluations = evals;
-  sum.seconds = seconds_since(t0);
-  // Warnings (fit.json, stderr, the report): most of the surface unfitted, or many poor fits.
-  // Counted over the whole fit (resumed tiles included), from the merged rows.
+}
+
+// Warnings over the whole fit (resumed tiles included), from the merged rows: most of the
+// surface unfitted, or many poor fits.
+std::vector<std::string> fit_warnings(const std::vector<TexelData>& texels, const std::string& csv, const FitSettings& s) {
+  std::vector<std::string> out;
   size_t all_too_few = 0, all_poor = 0, most_samples = 0;
   for (const TexelData& t : texels) most_samples = std::max(most_samples, t.size());
   std::istringstream rows(csv);
@@ -674,15 +671,54 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   }
   const size_t all_fitted = texels.size() - all_too_few;
   if (all_fitted == 0)
-    sum.warnings.push_back("no texel has enough samples to be fitted (min_samples " + std::to_string(s.min_samples) +
-                           "; the most any texel has: " + std::to_string(most_samples) + ")");
+    out.push_back("no texel has enough samples to be fitted (min_samples " + std::to_string(s.min_samples) +
+                  "; the most any texel has: " + std::to_string(most_samples) + ")");
   else if (2 * all_too_few > texels.size())
-    sum.warnings.push_back(std::to_string(all_too_few) + " of " + std::to_string(texels.size()) +
-                           " texels have fewer than min_samples (" + std::to_string(s.min_samples) + ") samples and are not fitted");
+    out.push_back(std::to_string(all_too_few) + " of " + std::to_string(texels.size()) +
+                  " texels have fewer than min_samples (" + std::to_string(s.min_samples) + ") samples and are not fitted");
   if (all_fitted && 10 * all_poor > all_fitted)
-    sum.warnings.push_back(std::to_string(all_poor) + " of " + std::to_string(all_fitted) +
-                           " fitted texels are poor fits (residual RMS above " + fmt(kPoorFitRatio) +
-                           " x the samples' RMS): the model misses what they saw (a normal not estimated, too few lobes?)");
+    out.push_back(std::to_string(all_poor) + " of " + std::to_string(all_fitted) +
+                  " fitted texels are poor fits (residual RMS above " + fmt(kPoorFitRatio) +
+                  " x the samples' RMS): the model misses what they saw (a normal not estimated, too few lobes?)");
+  return out;
+}
+
+}  // namespace
+
+SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o) {
+  auto t0 = std::chrono::steady_clock::now();
+  s.validate("fit settings");
+  SamplesFile file = read_samples(samples_path);
+  std::vector<TexelData> texels(file.texels.size());
+  for (size_t i = 0; i < texels.size(); ++i) texels[i] = file.texel(i);
+
+  const std::string hex = fit_config_hash(s.to_json(), file.content_hash);
+  const fs::path out(o.out_dir), manifest = out / "fit.json";
+  const double earlier_runs_s = prepare_fit_folder(out, hex, o);
+  json m = {{"format", "cider-fit"}, {"format_version", kFitFormatVersion}, {"samples", samples_path}, {"config_hash", hex},
+            {"settings", s.to_json()}, {"status", "running"}, {"texels", texels.size()}};
+  auto write_manifest = [&] { write_file_atomic(manifest.string(), m.dump(2) + "\n"); };
+  write_manifest();
+
+  const TileLayout tiles(out, texels.size(), size_t(s.tile_texels));
+  SurfaceFitSummary sum;
+  sum.texels = texels.size();
+  fit_tiles(texels, tiles_to_fit(tiles, sum), tiles, s, o.progress, sum);
+  // Merge in texel order.
+  std::string csv = csv_header(s.model) + "\n", history = "texel_id,evaluations,best_objective\n";
+  for (size_t t = 0; t < tiles.count; ++t) {
+    std::string problem;
+    csv += unseal_tile(tiles.rows_path(t), t, tiles.rows(t), problem);
+    history += unseal_tile(tiles.history_path(t), t, tiles.rows(t), problem);
+    if (!problem.empty())  // damaged while this run was merging: nothing to trust, say so
+      throw Error(tiles.rows_path(t).string(), problem + "; run the fit again with --resume");
+  }
+  FileLedger files;
+  files.add("texels.csv", write_file_atomic((out / "texels.csv").string(), csv));
+  files.add("history.csv", write_file_atomic((out / "history.csv").string(), history));
+  m["files"] = files.to_json();
+  sum.seconds = seconds_since(t0);
+  sum.warnings = fit_warnings(texels, csv, s);
   for (const std::string& w : sum.warnings) std::fprintf(stderr, "fit: warning: %s\n", w.c_str());
   m["warnings"] = sum.warnings;
   m["status"] = "complete";
