@@ -45,10 +45,40 @@ std::vector<T> axis(const json& grid, const char* key, T fallback, const std::st
 
 }  // namespace
 
-json run_sweep(const std::string& config_path, const SweepOptions& o) {
+namespace {
+
+// One row per (point, method): the axes, then the report's numbers.
+const char* const kAxes[] = {"point", "noise_gain", "relative_noise_at_white", "normal_noise_deg",
+                             "camera_error_deg", "camera_error_mm", "cameras", "atlas", "samples_per_texel",
+                             "max_generations", "seed", "method"};
+const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
+                                "psnr_train_reachable_db",
+                                "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
+                                "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
+                                "texels_fitted"};
+// With base.budget, each rung's PSNR (null without it).
+const char* const kBudgetRungs[] = {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras",
+                                    "as_measured"};
+
+// A sweep file read and checked: the base options and each axis's values.
+struct SweepGrid {
+  json cfg;
+  std::string rig_path;
+  PipelineOptions base;
+  std::vector<double> gains, normal_noise, camera_deg, camera_mm;
+  std::vector<std::string> cameras;
+  std::vector<int> atlases, max_samples;
+  std::vector<std::optional<int>> budgets;
+  std::vector<uint64_t> seeds;
+  std::vector<MethodSpec> methods;
+};
+
+SweepGrid read_sweep(const std::string& config_path) {
+  SweepGrid g;
   std::ifstream cf(config_path);
   if (!cf) throw Error(config_path, "cannot open the sweep file");
-  json cfg = json::parse(cf, nullptr, false);
+  g.cfg = json::parse(cf, nullptr, false);
+  const json& cfg = g.cfg;
   if (cfg.is_discarded() || !cfg.is_object()) throw Error(config_path, "not a JSON object");
   for (const auto& [k, v] : cfg.items())
     if (k != "name" && k != "scene" && k != "rig" && k != "base" && k != "grid" && k != "comment")
@@ -56,8 +86,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const fs::path here = fs::path(config_path).parent_path();
   auto rel = [&](const std::string& p) { return fs::path(p).is_absolute() ? p : (here / p).lexically_normal().string(); };
   if (!cfg.contains("scene")) throw Error(config_path, "names no scene");
-  const std::string scene = rel(cfg["scene"].get<std::string>());
-  const std::string rig_path = rel(cfg.value("rig", std::string("rig_default.json")));
+  g.rig_path = rel(cfg.value("rig", std::string("rig_default.json")));
   const json base = cfg.value("base", json::object());
   const json grid = cfg.value("grid", json::object());
   static const std::set<std::string> kGridAxes = {"noise_gain", "normal_noise_deg", "camera_error_deg", "camera_error_mm",
@@ -70,9 +99,9 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
         k != "white_level" && k != "budget" && k != "texel_filter")
       throw Error(config_path, "base: unknown key \"" + k + "\"");
 
-  PipelineOptions b;
-  b.scene = scene;
-  b.rig = rig_path;
+  PipelineOptions& b = g.base;
+  b.scene = rel(cfg["scene"].get<std::string>());
+  b.rig = g.rig_path;
   b.atlas = base.value("atlas", 32);
   b.cameras = base.value("cameras", std::string("true"));
   b.default_preset = base.value("preset", std::string("fast"));
@@ -91,101 +120,28 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     throw Error(config_path, "base.budget must be true or false, base.texel_filter a string");
   }
   parse_texel_filter(b.texel_filter, config_path + ": base.texel_filter");
-  b.progress = o.progress;
   b.plots = false;
 
-  const auto gains = axis<double>(grid, "noise_gain", 0.0, config_path);
-  const auto nnoise = axis<double>(grid, "normal_noise_deg", 0.0, config_path);
-  const auto cam_deg = axis<double>(grid, "camera_error_deg", 0.0, config_path);
-  const auto cam_mm = axis<double>(grid, "camera_error_mm", 0.0, config_path);
-  const auto cams = axis<std::string>(grid, "cameras", b.cameras, config_path);
-  const auto atlases = axis<int>(grid, "atlas", b.atlas, config_path);
-  const auto max_samples = axis<int>(grid, "samples_per_texel", 0, config_path);
-  std::vector<std::optional<int>> budgets{b.max_generations};
+  g.gains = axis<double>(grid, "noise_gain", 0.0, config_path);
+  g.normal_noise = axis<double>(grid, "normal_noise_deg", 0.0, config_path);
+  g.camera_deg = axis<double>(grid, "camera_error_deg", 0.0, config_path);
+  g.camera_mm = axis<double>(grid, "camera_error_mm", 0.0, config_path);
+  g.cameras = axis<std::string>(grid, "cameras", b.cameras, config_path);
+  g.atlases = axis<int>(grid, "atlas", b.atlas, config_path);
+  g.max_samples = axis<int>(grid, "samples_per_texel", 0, config_path);
+  g.budgets = {b.max_generations};
   if (grid.contains("max_generations")) {
-    budgets.clear();
-    for (int g : axis<int>(grid, "max_generations", 0, config_path)) budgets.push_back(g);
+    g.budgets.clear();
+    for (int n : axis<int>(grid, "max_generations", 0, config_path)) g.budgets.push_back(n);
   }
-  const auto seeds = axis<uint64_t>(grid, "seed", 1, config_path);
-  const auto method_names = axis<std::string>(grid, "methods", std::string("cider"), config_path);
-  std::vector<MethodSpec> methods;
-  for (const auto& m : method_names) methods.push_back(MethodSpec::parse(m));
+  g.seeds = axis<uint64_t>(grid, "seed", 1, config_path);
+  for (const auto& m : axis<std::string>(grid, "methods", std::string("cider"), config_path))
+    g.methods.push_back(MethodSpec::parse(m));
+  return g;
+}
 
-  // A white diffuser facing the lamp at the arm radius (the tone convention at white level 1).
-  const double white_radiance = tone_for(Rig::load(rig_path), 1.0).peak_radiance;
-
-  const fs::path out(o.out_dir);
-  fs::create_directories(out);
-  const std::string state = (out / "sweep-state.json").string();
-  json rows = json::array();
-  // One row per (point, method): the axes, then the report's numbers.
-  static const char* const kAxes[] = {"point", "noise_gain", "relative_noise_at_white", "normal_noise_deg",
-                                      "camera_error_deg", "camera_error_mm", "cameras", "atlas", "samples_per_texel",
-                                      "max_generations", "seed", "method"};
-  static const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
-                                         "psnr_train_reachable_db",
-                                         "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
-                                         "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
-                                         "texels_fitted"};
-  // With base.budget, each rung's PSNR (null without it).
-  static const char* const kBudgetRungs[] = {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras",
-                                             "as_measured"};
-  // The grid, walked as an odometer (the last axis fastest).
-  const std::vector<size_t> sizes = {gains.size(), nnoise.size(), cam_deg.size(), cam_mm.size(), cams.size(),
-                                     atlases.size(), max_samples.size(), budgets.size(), seeds.size()};
-  size_t total = 1;
-  for (size_t n : sizes) total *= n;
-  std::vector<size_t> at(sizes.size(), 0);
-  for (size_t index = 0; index < total; ++index) {
-    {
-      size_t rest = index;
-      for (size_t a = sizes.size(); a-- > 0;) at[a] = rest % sizes[a], rest /= sizes[a];
-    }
-    const double gain = gains[at[0]], nn = nnoise[at[1]], cdeg = cam_deg[at[2]], cmm = cam_mm[at[3]];
-    const std::string& cam = cams[at[4]];
-    const int atlas = atlases[at[5]], max_s = max_samples[at[6]];
-    const std::optional<int> budget = budgets[at[7]];
-    const int budget_shown = budget.value_or(0);  // folder names and rows: 0 = the presets' budget
-    const uint64_t seed = seeds[at[8]];
-    PipelineOptions p = b;
-    p.noise_gain = gain;
-    p.normal_noise_deg = nn;
-    p.camera_error_deg = cdeg;
-    p.camera_error_mm = cmm;
-    p.cameras = cam;
-    p.atlas = atlas;
-    p.max_samples = max_s;
-    p.max_generations = budget;
-    p.fit_seed = seed;
-    p.methods = methods;
-    const std::string render_key = "noise_" + tag(gain);
-    const std::string samples_key =
-        render_key + "_cam_" + cam + "_nn_" + tag(nn) +
-        (cdeg > 0 || cmm > 0 ? "_camerr_" + tag(cdeg) + "deg_" + tag(cmm) + "mm" : std::string()) + "_atlas_" +
-        std::to_string(atlas) + (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
-    const std::string point = samples_key + "_gen_" + std::to_string(budget_shown) + "_seed_" + std::to_string(seed);
-    p.capture_dir = (out / "renders" / render_key / "capture").string();
-    p.samples_path = (out / "samples" / samples_key / "samples.bin").string();
-    p.out_dir = (out / "points" / point).string();
-    p.state_file = state;
-    std::fprintf(stderr, "[sweep] point %zu/%zu: %s\n", index + 1, total, point.c_str());
-    PipelineResult r = run_pipeline(p);
-    for (const json& m : r.report.at("methods")) {
-      json row = {{"point", point}, {"noise_gain", gain},
-                  {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
-                  {"normal_noise_deg", nn}, {"camera_error_deg", cdeg}, {"camera_error_mm", cmm}, {"cameras", cam},
-                  {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget_shown}, {"seed", seed},
-                  {"method", m["name"]}};
-      for (const char* k : kMetrics) row[k] = m.value(k, json(nullptr));
-      for (const char* rung : kBudgetRungs)
-        for (const char* split : {"train", "heldout"}) {
-          const json* v = m.contains("budget") && m["budget"].contains(rung) ? &m["budget"][rung] : nullptr;
-          row[std::string("budget_") + rung + "_" + split + "_db"] =
-              v ? v->value(std::string("psnr_") + split + "_db", json(nullptr)) : json(nullptr);
-        }
-      rows.push_back(row);
-    }
-  }
+// sweep.csv: kAxes, kMetrics and the budget rungs' PSNR per row (empty cells for null).
+std::string sweep_csv(const json& rows) {
   auto cell = [](const json& v) {
     if (v.is_string()) return v.get<std::string>();
     if (!v.is_number()) return std::string();  // null: no value
@@ -210,12 +166,88 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   };
   std::string csv = line(nullptr);
   for (const json& row : rows) csv += line(row);
-  json result = {{"format", "cider-sweep"}, {"format_version", 1}, {"config", cfg}, {"config_file", config_path},
+  return csv;
+}
+
+// The report's numbers of one method at one point, after the point's axes.
+json sweep_row(json row, const json& method) {
+  row["method"] = method["name"];
+  for (const char* k : kMetrics) row[k] = method.value(k, json(nullptr));
+  for (const char* rung : kBudgetRungs)
+    for (const char* split : {"train", "heldout"}) {
+      const json* v = method.contains("budget") && method["budget"].contains(rung) ? &method["budget"][rung] : nullptr;
+      row[std::string("budget_") + rung + "_" + split + "_db"] =
+          v ? v->value(std::string("psnr_") + split + "_db", json(nullptr)) : json(nullptr);
+    }
+  return row;
+}
+
+}  // namespace
+
+json run_sweep(const std::string& config_path, const SweepOptions& o) {
+  const SweepGrid g = read_sweep(config_path);
+  PipelineOptions b = g.base;
+  b.progress = o.progress;
+  // A white diffuser facing the lamp at the arm radius (the tone convention at white level 1).
+  const double white_radiance = tone_for(Rig::load(g.rig_path), 1.0).peak_radiance;
+
+  const fs::path out(o.out_dir);
+  fs::create_directories(out);
+  const std::string state = (out / "sweep-state.json").string();
+  json rows = json::array();
+  // The grid, walked as an odometer (the last axis fastest).
+  const std::vector<size_t> sizes = {g.gains.size(),   g.normal_noise.size(), g.camera_deg.size(),
+                                     g.camera_mm.size(), g.cameras.size(),    g.atlases.size(),
+                                     g.max_samples.size(), g.budgets.size(),  g.seeds.size()};
+  size_t total = 1;
+  for (size_t n : sizes) total *= n;
+  std::vector<size_t> at(sizes.size(), 0);
+  for (size_t index = 0; index < total; ++index) {
+    {
+      size_t rest = index;
+      for (size_t a = sizes.size(); a-- > 0;) at[a] = rest % sizes[a], rest /= sizes[a];
+    }
+    const double gain = g.gains[at[0]], nn = g.normal_noise[at[1]], cdeg = g.camera_deg[at[2]], cmm = g.camera_mm[at[3]];
+    const std::string& cam = g.cameras[at[4]];
+    const int atlas = g.atlases[at[5]], max_s = g.max_samples[at[6]];
+    const std::optional<int> budget = g.budgets[at[7]];
+    const int budget_shown = budget.value_or(0);  // folder names and rows: 0 = the presets' budget
+    const uint64_t seed = g.seeds[at[8]];
+    PipelineOptions p = b;
+    p.noise_gain = gain;
+    p.normal_noise_deg = nn;
+    p.camera_error_deg = cdeg;
+    p.camera_error_mm = cmm;
+    p.cameras = cam;
+    p.atlas = atlas;
+    p.max_samples = max_s;
+    p.max_generations = budget;
+    p.fit_seed = seed;
+    p.methods = g.methods;
+    const std::string render_key = "noise_" + tag(gain);
+    const std::string samples_key =
+        render_key + "_cam_" + cam + "_nn_" + tag(nn) +
+        (cdeg > 0 || cmm > 0 ? "_camerr_" + tag(cdeg) + "deg_" + tag(cmm) + "mm" : std::string()) + "_atlas_" +
+        std::to_string(atlas) + (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
+    const std::string point = samples_key + "_gen_" + std::to_string(budget_shown) + "_seed_" + std::to_string(seed);
+    p.capture_dir = (out / "renders" / render_key / "capture").string();
+    p.samples_path = (out / "samples" / samples_key / "samples.bin").string();
+    p.out_dir = (out / "points" / point).string();
+    p.state_file = state;
+    std::fprintf(stderr, "[sweep] point %zu/%zu: %s\n", index + 1, total, point.c_str());
+    const PipelineResult r = run_pipeline(p);
+    const json axes = {{"point", point}, {"noise_gain", gain},
+                       {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
+                       {"normal_noise_deg", nn}, {"camera_error_deg", cdeg}, {"camera_error_mm", cmm}, {"cameras", cam},
+                       {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget_shown}, {"seed", seed}};
+    for (const json& m : r.report.at("methods")) rows.push_back(sweep_row(axes, m));
+  }
+  json result = {{"format", "cider-sweep"}, {"format_version", 1}, {"config", g.cfg}, {"config_file", config_path},
                  {"rows", rows},
                  {"notes", {{"relative_noise_at_white", "1/sqrt(gain * L_white): shot noise of a white diffuser facing the lamp"},
                             {"parallelism", "grid points run one after another; every stage is parallel inside (oneTBB)"}}}};
   write_file_atomic((out / "sweep.json").string(), result.dump(2) + "\n");
-  write_file_atomic((out / "sweep.csv").string(), csv);
+  write_file_atomic((out / "sweep.csv").string(), sweep_csv(rows));
   if (o.plots) {
     result["plots"] = make_plots((fs::absolute(out) / "sweep.json").string());
     write_file_atomic((out / "sweep.json").string(), result.dump(2) + "\n");
