@@ -7,6 +7,7 @@ function(cider_test name)
 endfunction()
 
 cider_test(test_lafortune)
+cider_test(test_microfacet)
 cider_test(test_render)
 cider_test(test_subsurface)
 cider_test(test_hdr)

@@ -11,7 +11,9 @@
 #include "test_util.h"
 
 using namespace cider;
+using cider::test::dir;
 using cider::test::kPi;
+using cider::test::sphere_integral;
 
 namespace {
 
@@ -32,26 +34,6 @@ Lafortune sharp_lobe_only(double n) {
   double c = std::pow((n + 2) / (2 * kPi), 1.0 / n);
   b.lobes[0] = {-c, -c, c, n};
   return b;
-}
-
-Vec3 dir(double theta, double phi) {
-  return {std::sin(theta) * std::cos(phi), std::sin(theta) * std::sin(phi), std::cos(theta)};
-}
-
-// Integrates g over the sphere in a frame around `axis`, with polar steps that crowd near
-// the axis (theta = pi t^2) so sharp lobes around it are resolved.
-template <class G>
-double sphere_integral(const Vec3& axis, G&& g, int n_theta = 3000, int n_phi = 360) {
-  Frame f = Frame::from_normal(axis);
-  double sum = 0;
-  for (int i = 0; i < n_theta; ++i) {
-    double t0 = double(i) / n_theta, t1 = double(i + 1) / n_theta, tm = 0.5 * (t0 + t1);
-    double theta = kPi * tm * tm, dtheta = kPi * (t1 * t1 - t0 * t0);
-    double ring = 0;
-    for (int j = 0; j < n_phi; ++j) ring += g(f.to_world(dir(theta, 2 * kPi * (j + 0.5) / n_phi)));
-    sum += ring * std::sin(theta) * dtheta * (2 * kPi / n_phi);
-  }
-  return sum;
 }
 
 Vec3 lobe_axis(const LafortuneLobe& l, const Vec3& wo) {
@@ -121,64 +103,14 @@ TEST(Lafortune, SamplesMatchThePdfChiSquare) {
   for (double wo_theta : {0.3, 1.3}) {
     Lafortune b = glaze();
     Vec3 wo = dir(wo_theta, 0.4);
-    Frame f = Frame::from_normal(lobe_axis(b.lobes[1], wo));
-    const int NT = 24, NP = 32, N = 1'000'000;
-    auto theta_of = [](double t) { return kPi * t * t; };
-    std::vector<double> expected(NT * NP + 1, 0.0), observed(NT * NP + 1, 0.0);
-    double upper_mass = 0;
-    for (int i = 0; i < NT; ++i)
-      for (int j = 0; j < NP; ++j) {
-        const int S = 12;
-        double sum = 0;
-        for (int a = 0; a < S; ++a)
-          for (int c = 0; c < S; ++c) {
-            double t0 = (i + double(a) / S) / NT, t1 = (i + double(a + 1) / S) / NT, tm = 0.5 * (t0 + t1);
-            double th = theta_of(tm), dth = theta_of(t1) - theta_of(t0);
-            double ph = 2 * kPi * (j + (c + 0.5) / S) / NP, dph = 2 * kPi / (NP * S);
-            Vec3 w = f.to_world(dir(th, ph));
-            if (w.z > 0) sum += b.pdf(wo, w) * std::sin(th) * dth * dph;
-          }
-        expected[i * NP + j] = sum * N;
-        upper_mass += sum;
-      }
-    expected[NT * NP] = (1.0 - upper_mass) * N;
-    std::mt19937_64 g(11);
-    std::uniform_real_distribution<double> U(0, 1);
-    for (int k = 0; k < N; ++k) {
-      auto s = b.sample(wo, U(g), U(g), U(g));
-      if (!s) {
-        observed[NT * NP] += 1;
-        continue;
-      }
-      Vec3 l = f.to_local(s->wi);
-      double th = std::acos(std::clamp(l.z, -1.0, 1.0));
-      double ph = std::atan2(l.y, l.x);
-      if (ph < 0) ph += 2 * kPi;
-      int i = std::min(NT - 1, int(std::sqrt(th / kPi) * NT)), j = std::min(NP - 1, int(ph / (2 * kPi) * NP));
-      observed[i * NP + j] += 1;
-    }
-    // Pool bins with small expectations, then compare with the chi-square quantile.
-    double chi2 = 0, pool_e = 0, pool_o = 0;
-    int dof = -1;
-    for (size_t k = 0; k < expected.size(); ++k) {
-      if (expected[k] < 5) {
-        pool_e += expected[k];
-        pool_o += observed[k];
-        continue;
-      }
-      chi2 += (observed[k] - expected[k]) * (observed[k] - expected[k]) / expected[k];
-      ++dof;
-    }
-    if (pool_e >= 5) {
-      chi2 += (pool_o - pool_e) * (pool_o - pool_e) / pool_e;
-      ++dof;
-    } else {
-      EXPECT_LT(pool_o, 20) << "samples where the density says there are none";
-    }
-    // Wilson-Hilferty quantile at significance 1e-4 (z = 3.719).
-    double k = dof, z = 3.719;
-    double crit = k * std::pow(1 - 2 / (9 * k) + z * std::sqrt(2 / (9 * k)), 3);
-    EXPECT_LT(chi2, crit) << "wo theta " << wo_theta << " dof " << dof;
+    const auto r = test::sampling_chi_square(
+        Frame::from_normal(lobe_axis(b.lobes[1], wo)), [&](const Vec3& w) { return b.pdf(wo, w); },
+        [&](double u0, double u1, double u2) {
+          auto s = b.sample(wo, u0, u1, u2);
+          return s ? std::optional<Vec3>(s->wi) : std::nullopt;
+        });
+    EXPECT_LT(r.unexpected, 20) << "samples where the density says there are none";
+    EXPECT_LT(r.chi2, r.critical) << "wo theta " << wo_theta << " dof " << r.dof;
   }
 }
 
@@ -188,19 +120,12 @@ TEST(Lafortune, SampleWeightsEstimateTheAlbedo) {
   for (double wo_theta : {0.2, 1.2}) {
     Vec3 wo = dir(wo_theta, 1.1);
     double truth = sphere_integral(lobe_axis(b.lobes[1], wo), [&](const Vec3& w) { return w.z > 0 ? b.eval(w, wo).y * w.z : 0.0; });
-    std::mt19937_64 g(5);
-    std::uniform_real_distribution<double> U(0, 1);
-    const int N = 400000;
-    double sum = 0, sum2 = 0;
-    for (int k = 0; k < N; ++k) {
-      auto s = b.sample(wo, U(g), U(g), U(g));
-      double w = s ? s->f.y * s->wi.z / s->pdf : 0.0;
-      ASSERT_TRUE(std::isfinite(w));
-      sum += w;
-      sum2 += w * w;
-    }
-    double mean = sum / N, sigma = std::sqrt((sum2 / N - mean * mean) / N);
-    EXPECT_NEAR(mean, truth, 4 * sigma + 1e-3 * truth) << "wo theta " << wo_theta;
+    const auto e = test::sampled_albedo(400000, 5, [&](double u0, double u1, double u2) {
+      auto s = b.sample(wo, u0, u1, u2);
+      return s ? s->f.y * s->wi.z / s->pdf : 0.0;
+    });
+    ASSERT_TRUE(std::isfinite(e.mean));
+    EXPECT_NEAR(e.mean, truth, 4 * e.sigma + 1e-3 * truth) << "wo theta " << wo_theta;
   }
 }
 

@@ -4,6 +4,7 @@
 
 #include <filesystem>
 #include <numbers>
+#include <optional>
 #include <random>
 #include <sstream>
 #include <string>
@@ -203,6 +204,116 @@ inline std::string without_seconds(const std::string& csv) {
     out += line.substr(0, seconds) + line.substr(termination) + "\n";
   }
   return out;
+}
+
+inline Vec3 dir(double theta, double phi) {
+  return {std::sin(theta) * std::cos(phi), std::sin(theta) * std::sin(phi), std::cos(theta)};
+}
+
+// Integrates g over the sphere in a frame around `axis`, with polar steps that crowd near
+// the axis (theta = pi t^2) so sharp lobes around it are resolved.
+template <class G>
+double sphere_integral(const Vec3& axis, G&& g, int n_theta = 3000, int n_phi = 360) {
+  Frame f = Frame::from_normal(axis);
+  double sum = 0;
+  for (int i = 0; i < n_theta; ++i) {
+    double t0 = double(i) / n_theta, t1 = double(i + 1) / n_theta, tm = 0.5 * (t0 + t1);
+    double theta = kPi * tm * tm, dtheta = kPi * (t1 * t1 - t0 * t0);
+    double ring = 0;
+    for (int j = 0; j < n_phi; ++j) ring += g(f.to_world(dir(theta, 2 * kPi * (j + 0.5) / n_phi)));
+    sum += ring * std::sin(theta) * dtheta * (2 * kPi / n_phi);
+  }
+  return sum;
+}
+
+// Chi-square test of a BRDF's sampled directions against its density (as pbrt and Mitsuba
+// do): bins in frame f (around the lobe's axis), expected counts by quadrature of pdf(w)
+// over each bin; draws that fall below the horizon (sample returns nullopt) go to one extra
+// bin. Bins expecting under 5 are pooled; `unexpected` counts draws in a pool that expects
+// none. critical: the Wilson-Hilferty quantile at significance 1e-4.
+struct ChiSquare {
+  double chi2 = 0, critical = 0, unexpected = 0;
+  int dof = 0;
+};
+template <class Pdf, class Sample>
+ChiSquare sampling_chi_square(const Frame& f, Pdf&& pdf, Sample&& sample, int N = 1'000'000, uint64_t seed = 11) {
+  const int NT = 24, NP = 32;
+  auto theta_of = [](double t) { return kPi * t * t; };
+  std::vector<double> expected(NT * NP + 1, 0.0), observed(NT * NP + 1, 0.0);
+  double upper_mass = 0;
+  for (int i = 0; i < NT; ++i)
+    for (int j = 0; j < NP; ++j) {
+      const int S = 12;
+      double sum = 0;
+      for (int a = 0; a < S; ++a)
+        for (int c = 0; c < S; ++c) {
+          double t0 = (i + double(a) / S) / NT, t1 = (i + double(a + 1) / S) / NT, tm = 0.5 * (t0 + t1);
+          double th = theta_of(tm), dth = theta_of(t1) - theta_of(t0);
+          double ph = 2 * kPi * (j + (c + 0.5) / S) / NP, dph = 2 * kPi / (NP * S);
+          Vec3 w = f.to_world(dir(th, ph));
+          if (w.z > 0) sum += pdf(w) * std::sin(th) * dth * dph;
+        }
+      expected[i * NP + j] = sum * N;
+      upper_mass += sum;
+    }
+  expected[NT * NP] = (1.0 - upper_mass) * N;
+  std::mt19937_64 g(seed);
+  std::uniform_real_distribution<double> U(0, 1);
+  for (int k = 0; k < N; ++k) {
+    const double u0 = U(g), u1 = U(g), u2 = U(g);
+    const std::optional<Vec3> wi = sample(u0, u1, u2);
+    if (!wi) {
+      observed[NT * NP] += 1;
+      continue;
+    }
+    Vec3 l = f.to_local(*wi);
+    double th = std::acos(std::clamp(l.z, -1.0, 1.0));
+    double ph = std::atan2(l.y, l.x);
+    if (ph < 0) ph += 2 * kPi;
+    int i = std::min(NT - 1, int(std::sqrt(th / kPi) * NT)), j = std::min(NP - 1, int(ph / (2 * kPi) * NP));
+    observed[i * NP + j] += 1;
+  }
+  ChiSquare r;
+  double pool_e = 0, pool_o = 0;
+  r.dof = -1;
+  for (size_t k = 0; k < expected.size(); ++k) {
+    if (expected[k] < 5) {
+      pool_e += expected[k];
+      pool_o += observed[k];
+      continue;
+    }
+    r.chi2 += (observed[k] - expected[k]) * (observed[k] - expected[k]) / expected[k];
+    ++r.dof;
+  }
+  if (pool_e >= 5) {
+    r.chi2 += (pool_o - pool_e) * (pool_o - pool_e) / pool_e;
+    ++r.dof;
+  } else {
+    r.unexpected = pool_o;
+  }
+  const double dof = r.dof, z = 3.719;
+  r.critical = dof * std::pow(1 - 2 / (9 * dof) + z * std::sqrt(2 / (9 * dof)), 3);
+  return r;
+}
+
+// Mean and standard error of N draws of weight(u0, u1, u2) (e.g. f cos / pdf of a BRDF
+// sample, whose mean is the directional albedo).
+struct Estimate {
+  double mean = 0, sigma = 0;
+};
+template <class Weight>
+Estimate sampled_albedo(int N, uint64_t seed, Weight&& weight) {
+  std::mt19937_64 g(seed);
+  std::uniform_real_distribution<double> U(0, 1);
+  double sum = 0, sum2 = 0;
+  for (int k = 0; k < N; ++k) {
+    const double u0 = U(g), u1 = U(g), u2 = U(g);
+    const double w = weight(u0, u1, u2);
+    sum += w;
+    sum2 += w * w;
+  }
+  const double mean = sum / N;
+  return {mean, std::sqrt(std::max(0.0, sum2 / N - mean * mean) / N)};
 }
 
 inline Vec3 random_hemisphere(std::mt19937_64& g) {

@@ -20,6 +20,7 @@
 #include <optional>
 #include <string>
 
+#include "cider/brdf_sample.h"
 #include "cider/frame.h"
 
 namespace cider {
@@ -28,11 +29,6 @@ struct LafortuneLobe {
   double cx = 0, cy = 0, cz = 0, n = 1;
 };
 
-struct BrdfSample {
-  Vec3 wi;       // sampled incident direction (local frame, wi.z > 0)
-  Vec3 f;        // BRDF value f_r(wi, wo) per channel
-  double pdf;    // solid-angle density of the sampling strategy at wi (> 0)
-};
 
 class Lafortune {
  public:

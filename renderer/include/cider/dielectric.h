@@ -19,6 +19,7 @@
 #include <optional>
 
 #include "cider/frame.h"
+#include "cider/trowbridge_reitz.h"
 
 namespace cider {
 
@@ -29,19 +30,17 @@ double fresnel_dielectric(double cos_i, double eta);
 
 class RoughDielectric {
  public:
-  RoughDielectric(double eta, double alpha) : eta_(eta), alpha_(alpha) {}
+  RoughDielectric(double eta, double alpha) : eta_(eta), alpha_(alpha), tr_(alpha) {}
   double eta() const { return eta_; }
   double alpha() const { return alpha_; }
   bool smooth() const { return alpha_ < 1e-4; }
 
-  // Trowbridge-Reitz pieces (isotropic).
-  double D(const Vec3& wm) const;
-  double lambda(const Vec3& w) const;
-  double G1(const Vec3& w) const { return 1.0 / (1.0 + lambda(w)); }
-  double G(const Vec3& wo, const Vec3& wi) const { return 1.0 / (1.0 + lambda(wo) + lambda(wi)); }
-  // Density of visible normals seen from w, and their sampling (u1, u2 in [0, 1)).
-  double visible_pdf(const Vec3& w, const Vec3& wm) const;
-  Vec3 sample_visible_normal(const Vec3& w, double u1, double u2) const;
+  // Trowbridge-Reitz pieces (cider/trowbridge_reitz.h).
+  double D(const Vec3& wm) const { return tr_.D(wm); }
+  double G1(const Vec3& w) const { return tr_.G1(w); }
+  double G(const Vec3& wo, const Vec3& wi) const { return tr_.G(wo, wi); }
+  double visible_pdf(const Vec3& w, const Vec3& wm) const { return tr_.visible_pdf(w, wm); }
+  Vec3 sample_visible_normal(const Vec3& w, double u1, double u2) const { return tr_.sample_visible_normal(w, u1, u2); }
 
   // f(wo, wi), radiance mode; 0 for a smooth interface.
   double eval(const Vec3& wo, const Vec3& wi) const;
@@ -61,6 +60,7 @@ class RoughDielectric {
 
  private:
   double eta_, alpha_;
+  TrowbridgeReitz tr_;
 };
 
 }  // namespace cider
