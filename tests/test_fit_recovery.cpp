@@ -462,6 +462,17 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
     }
     std::ofstream(manifest) << original;
   }
+  {  // fit.json counts the texels per termination
+    std::ifstream in(dir / "fit" / "fit.json");
+    const nlohmann::json j = nlohmann::json::parse(in);
+    int total = 0;
+    for (const auto& [name, n] : j.at("terminations").items()) {
+      EXPECT_NO_THROW(opt::parse_termination(name, "fit.json"));
+      total += n.get<int>();
+    }
+    EXPECT_EQ(total, 9);
+    EXPECT_EQ(j["terminations"].value("not_run", 0), 1);
+  }
   EXPECT_EQ(opt::parse_termination("stalled", "x"), opt::Termination::Stalled);
   try {
     opt::parse_termination("done", "texels.csv:3");

@@ -683,6 +683,23 @@ std::vector<std::string> fit_warnings(const std::vector<TexelData>& texels, cons
   return out;
 }
 
+// How many texels stopped for each reason, from the merged rows (the field before the
+// quoted message).
+json termination_counts(const std::string& csv) {
+  json counts = json::object();
+  std::istringstream rows(csv);
+  std::string line;
+  std::getline(rows, line);  // the header
+  while (std::getline(rows, line)) {
+    const size_t q = line.rfind(",\"");
+    if (q == std::string::npos || q == 0) continue;
+    const size_t c = line.rfind(',', q - 1);
+    const std::string name = line.substr(c + 1, q - c - 1);
+    counts[name] = counts.value(name, 0) + 1;
+  }
+  return counts;
+}
+
 }  // namespace
 
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o) {
@@ -721,6 +738,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   sum.warnings = fit_warnings(texels, csv, s);
   for (const std::string& w : sum.warnings) std::fprintf(stderr, "fit: warning: %s\n", w.c_str());
   m["warnings"] = sum.warnings;
+  m["terminations"] = termination_counts(csv);
   m["status"] = "complete";
   m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
   json redone = json::array();
