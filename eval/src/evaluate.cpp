@@ -369,38 +369,119 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   return evaluate_fits(capture_dir, fits, o);
 }
 
-std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vector<FitToEvaluate>& to_eval,
-                                const EvalOptions& o) {
-  const auto t_start = std::chrono::steady_clock::now();
-  if (to_eval.empty()) throw Error("eval", "no fit to evaluate");
-  const json manifest = load_manifest(capture_dir);
-  const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
-  if (manifest.value("status", "") != "complete")
-    throw Error(mpath, "the capture is incomplete: finish it with cider render --resume");
-  const Rig rig = Rig::from_json(manifest.at("rig"), mpath);
-  auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
-  const ToneConvention tone = tone_for(rig, o.white_level);
+namespace {
 
-  // Samples files, each read once with its truth and oracles.
-  std::vector<std::unique_ptr<SamplesSet>> sample_sets;
-  auto samples_set = [&](const std::string& path) -> const SamplesSet* {
-    for (const auto& s : sample_sets)
+// One evaluation of several fits against one capture: the capture and its samples read once,
+// every texel map (fits, truth at the texels, budget rungs) rendered in one geometry pass per
+// view, every score taken against the same captured pixels.
+class Evaluation {
+ public:
+  Evaluation(const std::string& capture_dir, const EvalOptions& o)
+      : capture_dir_(capture_dir), o_(o), manifest_(load_manifest(capture_dir)),
+        mpath_((fs::path(capture_dir) / "manifest.json").string()) {
+    if (manifest_.value("status", "") != "complete")
+      throw Error(mpath_, "the capture is incomplete: finish it with cider render --resume");
+    rig_ = std::make_unique<Rig>(Rig::from_json(manifest_.at("rig"), mpath_));
+    scene_ = Scene::load_gltf((fs::path(capture_dir) / manifest_.at("scene").at("file").get<std::string>()).string());
+    tone_ = tone_for(*rig_, o.white_level);
+  }
+
+  // Reads the fits and their samples (each checked against the samples it claims).
+  void load(const std::vector<FitToEvaluate>& to_eval) {
+    for (const FitToEvaluate& t : to_eval)
+      if (t.out_dir.empty()) throw Error("eval", "no output folder given for " + t.fit_dir);
+    fit::SurfaceFit first = fit::read_surface_fit(to_eval[0].fit_dir);
+    samples_path_ = o_.samples.empty() ? first.info.value("samples", "") : o_.samples;
+    if (samples_path_.empty())
+      throw Error((fs::path(to_eval[0].fit_dir) / "fit.json").string(), "names no samples file; pass one");
+    main_samples_ = samples_set(samples_path_);
+    for (size_t i = 0; i < to_eval.size(); ++i) {
+      fits_.push_back(load_fit(to_eval[i].fit_dir, main_samples_, i == 0 ? std::move(first) : fit::SurfaceFit{}));
+      fits_.back()->out_dir = to_eval[i].out_dir;
+    }
+    in_family_ = main_samples_->truth.in_family;
+    render_ceiling_ = o_.truth_ceiling && in_family_;
+  }
+
+  // Scores each fit's parameters and decides the renders and scores it needs (its ceiling,
+  // reachable and budget rungs).
+  void plan(const std::vector<FitToEvaluate>& to_eval) {
+    for (size_t i = 0; i < fits_.size(); ++i) {
+      FitEval& e = *fits_[i];
+      score_parameters(e);
+      e.render = add_render(fitted_shading(sf(), e.fit));
+      e.mask = mask_of(e.valid);
+      e.score = score_of(e.render, e.mask);
+      if (render_ceiling_) {
+        e.ceiling_score = score_of(truth_at_points(e.valid), e.mask);
+        e.reachable_score = score_of(truth_at_texels(e.valid, e.fit.model.normals)->render, e.mask);
+      }
+      if (to_eval[i].budget) plan_budget(e, *to_eval[i].budget);
+    }
+  }
+
+  // Renders every view once and scores every render against its captures.
+  void render_and_score() {
+    RenderSettings rs = rig_->render;
+    rs.ground_truth = false;
+    std::vector<const ReflectanceOverride*> maps;
+    std::vector<ViewResult*> views_out;
+    for (Render& r : renders_) {
+      maps.push_back(r.map.get());
+      views_out.push_back(&r.view);
+    }
+    const Integrator integrator(*scene_, rs, maps);
+    const bool show = o_.progress && isatty(fileno(stderr));
+    const json& views = manifest_.at("views");
+    for (size_t vi = 0; vi < views.size(); ++vi) {
+      const json& vj = views[vi];
+      const int v = vj.at("view").get<int>();
+      const PinholeCamera cam = camera_from_view(vj, mpath_);
+      auto t0 = std::chrono::steady_clock::now();
+      integrator.render_views(cam, rig_->lamps(vj.at("turntable").get<int>()), uint64_t(v), views_out);
+      render_s_ += seconds_since(t0);
+      auto ts0 = std::chrono::steady_clock::now();
+      score_view(vj, cam);
+      score_s_ += seconds_since(ts0);
+      if (show) {
+        std::fprintf(stderr, "\r[eval] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t_start_));
+        std::fflush(stderr);
+      }
+    }
+    if (show) std::fprintf(stderr, "\n");
+  }
+
+  // eval.json of every fit, written into its folder with its comparison images and texel errors.
+  std::vector<json> write_results() {
+    std::vector<json> results;
+    for (auto& fe : fits_) results.push_back(write_result(*fe));
+    return results;
+  }
+
+  double seconds_load = 0, seconds_truth = 0;
+
+ private:
+  const fit::SamplesFile& sf() const { return main_samples_->sf; }
+
+  // A samples file, read once with its truth and oracles.
+  const SamplesSet* samples_set(const std::string& path) {
+    for (const auto& s : sample_sets_)
       if (s->path == path) return s.get();
     auto s = std::make_unique<SamplesSet>();
     s->path = path;
     s->sf = fit::read_samples(path);
     if (s->sf.header.contains("capture_config_hash") &&
-        s->sf.header["capture_config_hash"].get<std::string>() != manifest.value("config_hash", ""))
-      throw Error(path, "was resampled from another capture than " + capture_dir);
-    s->truth = texel_truth(s->sf, *scene);
+        s->sf.header["capture_config_hash"].get<std::string>() != manifest_.value("config_hash", ""))
+      throw Error(path, "was resampled from another capture than " + capture_dir_);
+    s->truth = texel_truth(s->sf, *scene_);
     s->coverage = coverage(s->sf, s->truth);
     s->errors = sample_errors(s->sf, s->truth);
-    sample_sets.push_back(std::move(s));
-    return sample_sets.back().get();
-  };
-  // Fits, each checked against the samples it claims (its identity is (settings, samples bytes)).
-  std::vector<std::unique_ptr<FitEval>> fits, extra;  // evaluated fits; budget rungs' fits
-  auto load_fit = [&](const std::string& dir, const SamplesSet* s, fit::SurfaceFit read = {}) {
+    sample_sets_.push_back(std::move(s));
+    return sample_sets_.back().get();
+  }
+
+  // A fit, checked against the samples it claims (its identity is (settings, samples bytes)).
+  std::unique_ptr<FitEval> load_fit(const std::string& dir, const SamplesSet* s, fit::SurfaceFit read = {}) {
     auto e = std::make_unique<FitEval>();
     e->fit_dir = dir;
     e->fit = read.info.is_null() ? fit::read_surface_fit(dir) : std::move(read);
@@ -413,101 +494,69 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
     e->valid.resize(s->sf.texels.size());
     for (size_t i = 0; i < e->valid.size(); ++i) e->valid[i] = fit::has_fit(e->fit.texels[i].status);
     return e;
-  };
-  for (const FitToEvaluate& t : to_eval)
-    if (t.out_dir.empty()) throw Error("eval", "no output folder given for " + t.fit_dir);
-  fit::SurfaceFit first = fit::read_surface_fit(to_eval[0].fit_dir);
-  const std::string samples_path = o.samples.empty() ? first.info.value("samples", "") : o.samples;
-  if (samples_path.empty()) throw Error((fs::path(to_eval[0].fit_dir) / "fit.json").string(), "names no samples file; pass one");
-  const SamplesSet* main_samples = samples_set(samples_path);
-  const fit::SamplesFile& sf = main_samples->sf;
-  for (size_t i = 0; i < to_eval.size(); ++i) {
-    fits.push_back(load_fit(to_eval[i].fit_dir, main_samples, i == 0 ? std::move(first) : fit::SurfaceFit{}));
-    fits.back()->out_dir = to_eval[i].out_dir;
   }
-  const double seconds_load = seconds_since(t_start);
 
-  const auto t_truth = std::chrono::steady_clock::now();
-  const bool in_family = main_samples->truth.in_family;
-  const bool render_ceiling = o.truth_ceiling && in_family;
-  RenderSettings rs = rig.render;
-  rs.ground_truth = false;
-  std::vector<Render> renders;
-  std::vector<Mask> masks;
-  std::vector<Score> scores;
-  auto add_render = [&](std::vector<TexelShading> shading) {
+  int add_render(std::vector<TexelShading> shading) {
     Render r;
-    r.map = std::make_unique<TexelMap>(sf, std::move(shading), o.texel_filter);
-    renders.push_back(std::move(r));
-    return int(renders.size() - 1);
-  };
-  auto mask_of = [&](const std::vector<bool>& valid) {
-    for (size_t m = 0; m < masks.size(); ++m)
-      if (masks[m].valid == valid) return int(m);
-    masks.push_back({valid, {}, 0});
-    return int(masks.size() - 1);
-  };
-  auto score_of = [&](int render, int mask) {
-    for (size_t s = 0; s < scores.size(); ++s)
-      if (scores[s].render == render && scores[s].mask == mask) return int(s);
+    r.map = std::make_unique<TexelMap>(sf(), std::move(shading), o_.texel_filter);
+    renders_.push_back(std::move(r));
+    return int(renders_.size() - 1);
+  }
+  int mask_of(const std::vector<bool>& valid) {
+    for (size_t m = 0; m < masks_.size(); ++m)
+      if (masks_[m].valid == valid) return int(m);
+    masks_.push_back({valid, {}, 0});
+    return int(masks_.size() - 1);
+  }
+  int score_of(int render, int mask) {
+    for (size_t s = 0; s < scores_.size(); ++s)
+      if (scores_[s].render == render && scores_[s].mask == mask) return int(s);
     Score s;
     s.render = render;
     s.mask = mask;
-    scores.push_back(s);
-    return int(scores.size() - 1);
-  };
+    scores_.push_back(s);
+    return int(scores_.size() - 1);
+  }
   // Renders of the truth, shared by every fit with the same fitted texels (and model class).
-  std::vector<std::pair<std::vector<bool>, int>> at_points;
-  std::vector<std::tuple<std::vector<bool>, bool, FitEval*, int>> at_texels;
-  auto truth_at_points = [&](const std::vector<bool>& valid) {
-    for (const auto& [v, r] : at_points)
+  int truth_at_points(const std::vector<bool>& valid) {
+    for (const auto& [v, r] : at_points_)
       if (v == valid) return r;
-    std::vector<TexelShading> shading = truth_shading(sf, *scene, valid);
-    at_points.push_back({valid, add_render(std::move(shading))});
-    return at_points.back().second;
-  };
-  auto truth_at_texels = [&](const std::vector<bool>& valid, bool normals) -> const FitEval* {
-    for (const auto& [v, n, f, r] : at_texels)
+    std::vector<TexelShading> shading = truth_shading(sf(), *scene_, valid);
+    at_points_.push_back({valid, add_render(std::move(shading))});
+    return at_points_.back().second;
+  }
+  const FitEval* truth_at_texels(const std::vector<bool>& valid, bool normals) {
+    for (const auto& [v, n, f, r] : at_texels_)
       if (v == valid && n == normals) return f;
     auto e = std::make_unique<FitEval>();
-    e->samples = main_samples;
-    e->fit = truth_as_fit(*main_samples, valid, normals);
+    e->samples = main_samples_;
+    e->fit = truth_as_fit(*main_samples_, valid, normals);
     e->valid = valid;
     score_parameters(*e);
-    e->render = add_render(fitted_shading(sf, e->fit));
-    extra.push_back(std::move(e));
-    at_texels.push_back({valid, normals, extra.back().get(), extra.back()->render});
-    return extra.back().get();
-  };
+    e->render = add_render(fitted_shading(sf(), e->fit));
+    extra_.push_back(std::move(e));
+    at_texels_.push_back({valid, normals, extra_.back().get(), extra_.back()->render});
+    return extra_.back().get();
+  }
 
-  for (size_t i = 0; i < fits.size(); ++i) {
-    FitEval& e = *fits[i];
-    score_parameters(e);
-    e.render = add_render(fitted_shading(sf, e.fit));
-    e.mask = mask_of(e.valid);
-    e.score = score_of(e.render, e.mask);
-    if (render_ceiling) {
-      e.ceiling_score = score_of(truth_at_points(e.valid), e.mask);
-      e.reachable_score = score_of(truth_at_texels(e.valid, e.fit.model.normals)->render, e.mask);
-    }
-    if (!to_eval[i].budget) continue;
-    const BudgetFits& b = *to_eval[i].budget;
-    if (!in_family) {
+  // The budget's rungs of fit e: its true-camera and perfect-samples fits and the truth.
+  void plan_budget(FitEval& e, const BudgetFits& b) {
+    if (!in_family_) {
       e.budget_note = "not available: the scene's material is outside the model family (no exact samples, no true BRDF)";
-      continue;
+      return;
     }
     if (b.perfect_fit.empty() || b.perfect_samples.empty()) throw Error("eval --budget", "no perfect-samples fit given");
     FitEval* tc = nullptr;
     if (!b.true_cameras_fit.empty()) {
-      extra.push_back(load_fit(b.true_cameras_fit, samples_set(b.true_cameras_samples)));
-      tc = extra.back().get();
+      extra_.push_back(load_fit(b.true_cameras_fit, samples_set(b.true_cameras_samples)));
+      tc = extra_.back().get();
       score_parameters(*tc);
     }
-    extra.push_back(load_fit(b.perfect_fit, samples_set(b.perfect_samples)));
-    FitEval* pf = extra.back().get();
+    extra_.push_back(load_fit(b.perfect_fit, samples_set(b.perfect_samples)));
+    FitEval* pf = extra_.back().get();
     score_parameters(*pf);
-    if (pf->samples->sf.texels.size() != sf.texels.size() || (tc && tc->samples->sf.texels.size() != sf.texels.size()))
-      throw Error(b.perfect_samples, "holds other texels than " + samples_path);
+    if (pf->samples->sf.texels.size() != sf().texels.size() || (tc && tc->samples->sf.texels.size() != sf().texels.size()))
+      throw Error(b.perfect_samples, "holds other texels than " + samples_path_);
     // Every rung is scored over the texels every rung's fit fitted.
     std::vector<bool> both = e.valid;
     for (size_t t = 0; t < both.size(); ++t) both[t] = both[t] && pf->valid[t] && (!tc || tc->valid[t]);
@@ -524,58 +573,31 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
                 tc ? "" : "the as-measured samples were resampled with the true cameras: the same fit"},
                {"as_measured", score_of(e.render, e.budget_mask), &e, ""}};
   }
-  // Normal error applies where the resampler's normals are not the true ones.
-  const bool normals_noisy = sf.header.contains("true_normals");
-  const double seconds_truth = seconds_since(t_truth);
 
-  // Every view once: its truth layers and captures are read once, every map rendered once,
-  // every score taken against the same captured pixels.
-  const int n_el = int(rig.lamp_elevations.size()), per_view = rig.lamps_per_view();
-  int split_images[2] = {0, 0};
-  uint64_t object_pixels = 0;
-  const bool show = o.progress && isatty(fileno(stderr));
-  double score_s = 0;
-  const json& views = manifest.at("views");
-  std::vector<const ReflectanceOverride*> maps;
-  std::vector<ViewResult*> views_out;
-  for (Render& r : renders) {
-    maps.push_back(r.map.get());
-    views_out.push_back(&r.view);
-  }
-  const Integrator integrator(*scene, rs, maps);
-  double render_s = 0;
-  for (size_t vi = 0; vi < views.size(); ++vi) {
-    const json& vj = views[vi];
-    const int v = vj.at("view").get<int>(), t = vj.at("turntable").get<int>(), c = vj.at("camera").get<int>();
-    const PinholeCamera cam = camera_from_view(vj, mpath);
-    const std::vector<Lamp> lamps = rig.lamps(t);
-    auto t0 = std::chrono::steady_clock::now();
-    integrator.render_views(cam, lamps, uint64_t(v), views_out);
-    render_s += seconds_since(t0);
-
-    auto ts0 = std::chrono::steady_clock::now();
-    const std::string truth_path = (fs::path(capture_dir) / vj.at("truth").get<std::string>()).string();
+  // Each pixel centre's texel (-1 background, -2 object without a texel in reach) from the
+  // view's truth layers; every mask's scored pixels of this view.
+  std::vector<long> mark_scored_pixels(const json& vj, const PinholeCamera& cam) {
+    const std::string truth_path = (fs::path(capture_dir_) / vj.at("truth").get<std::string>()).string();
     const ExrImage gt = read_exr(truth_path);
     const int W = cam.K.width, H = cam.K.height;
     if (gt.width != W || gt.height != H) throw Error(truth_path, "size does not match the view's camera");
     const int cm = gt.channel("mask"), cs = gt.channel("surface_id"), cpx = gt.channel("P.X"), cnx = gt.channel("N.X");
     if (cm < 0 || cs < 0 || cpx < 0 || cnx < 0) throw Error(truth_path, "lacks the mask, surface_id, P or N layers");
     const size_t nc = gt.channels.size(), np = size_t(W) * H;
-    // Each pixel centre's texel: -1 background, -2 object without a texel in reach. (Every
-    // map holds the same texel sites, the samples file's, so any map's lookup serves.)
+    // (Every map holds the same texel sites, the samples file's, so any map's lookup serves.)
     std::vector<long> centre_texel(np, -1);
     for (size_t p = 0; p < np; ++p) {
       const float* px = &gt.pixels[p * nc];
       if (!(px[cm] > 0.5f)) continue;
-      ++object_pixels;
+      ++object_pixels_;
       Vec3 pos(px[cpx], px[cpx + 1], px[cpx + 2]), n(px[cnx], px[cnx + 1], px[cnx + 2]);
-      const long i = renders[0].map->lookup_either_side(int(px[cs]), pos, n);
+      const long i = renders_[0].map->lookup_either_side(int(px[cs]), pos, n);
       centre_texel[p] = i >= 0 ? i : -2;
     }
     // A pixel is scored when its centre's texel was fitted and so were the texels of its
     // object neighbours' centres: its jittered samples may fall on an adjacent texel, and
     // an unfitted texel renders black.
-    for (Mask& m : masks) {
+    for (Mask& m : masks_) {
       auto fitted = [&](size_t p) { return centre_texel[p] >= 0 && m.valid[size_t(centre_texel[p])]; };
       m.scored.assign(np, 0);
       for (int y = 0; y < H; ++y)
@@ -594,99 +616,107 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
           m.scored_pixels += ok;
         }
     }
-    for (Score& s : scores) s.view = ImageError{};
+    return centre_texel;
+  }
+
+  // One capture image of the view, checked and read as RGB.
+  std::vector<float> read_capture(const CaptureId& id, int W, int H) const {
+    const std::string path = (fs::path(capture_dir_) / capture_image_name(id)).string();
+    const ExrImage img = read_exr(path);
+    if (img.width != W || img.height != H) throw Error(path, "size does not match the view's camera");
+    const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
+    if (ch[0] < 0 || ch[1] < 0 || ch[2] < 0) throw Error(path, "lacks R, G or B");
+    const size_t inc = img.channels.size(), np = size_t(W) * H;
+    std::vector<float> cap(3 * np);
+    for (size_t p = 0; p < np; ++p)
+      for (int q = 0; q < 3; ++q) {
+        cap[3 * p + q] = img.pixels[p * inc + size_t(ch[q])];
+        if (!std::isfinite(cap[3 * p + q]))
+          throw Error(path, "NaN or Inf at pixel (" + std::to_string(p % W) + ", " + std::to_string(p / W) + ")");
+      }
+    return cap;
+  }
+
+  // The comparison image kept for the report: the capture of a split whose scored pixels
+  // carry the most light (highlights and texture show best); the light once per mask.
+  void keep_comparisons(int v, int k, const CaptureId& id, bool held, const std::vector<float>& cap) {
+    const size_t np = cap.size() / 3;
+    std::vector<double> light(masks_.size(), -1.0);
+    for (auto& fe : fits_) {
+      FitEval& e = *fe;
+      const std::vector<uint8_t>& scored = masks_[size_t(e.mask)].scored;
+      double& l = light[size_t(e.mask)];
+      if (l < 0) {
+        l = 0;
+        for (size_t p = 0; p < np; ++p)
+          if (scored[p])
+            for (int q = 0; q < 3; ++q) l += tone_.tone(cap[3 * p + q]);
+      }
+      Comparison& cp = e.cmp[held];
+      if (l > cp.score) {
+        const std::vector<float>& rendered = renders_[size_t(e.render)].view.images[size_t(k)].rgb;
+        cp.score = l;
+        cp.view = v;
+        cp.capture = v * rig_->lamps_per_view() + k;
+        cp.image = capture_image_name(id);
+        cp.psnr = scores_[size_t(e.score)].image.psnr_db();
+        cp.captured.resize(3 * np);
+        cp.rendered.resize(3 * np);
+        cp.mask.assign(scored.begin(), scored.end());
+        for (size_t i = 0; i < 3 * np; ++i) {
+          cp.captured[i] = float(tone_.tone(cap[i]));
+          cp.rendered[i] = float(tone_.tone(rendered[i]));
+        }
+      }
+    }
+  }
+
+  // Scores every render of the view (already rendered) against each of its captures.
+  void score_view(const json& vj, const PinholeCamera& cam) {
+    const int v = vj.at("view").get<int>(), t = vj.at("turntable").get<int>(), c = vj.at("camera").get<int>();
+    const int n_el = int(rig_->lamp_elevations.size()), per_view = rig_->lamps_per_view();
+    mark_scored_pixels(vj, cam);
+    const size_t np = size_t(cam.K.width) * cam.K.height;
+    for (Score& s : scores_) s.view = ImageError{};
     int held_images = 0;
     for (int k = 0; k < per_view; ++k) {
       const CaptureId id{t, c, k / n_el, k % n_el};
-      const bool held = rig.is_held_out(id);
+      const bool held = rig_->is_held_out(id);
       held_images += held;
-      ++split_images[held];
-      const std::string path = (fs::path(capture_dir) / capture_image_name(id)).string();
-      const ExrImage img = read_exr(path);
-      if (img.width != W || img.height != H) throw Error(path, "size does not match the view's camera");
-      const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
-      if (ch[0] < 0 || ch[1] < 0 || ch[2] < 0) throw Error(path, "lacks R, G or B");
-      const size_t inc = img.channels.size();
-      std::vector<float> cap(3 * np);
-      for (size_t p = 0; p < np; ++p)
-        for (int q = 0; q < 3; ++q) {
-          cap[3 * p + q] = img.pixels[p * inc + size_t(ch[q])];
-          if (!std::isfinite(cap[3 * p + q]))
-            throw Error(path, "NaN or Inf at pixel (" + std::to_string(p % W) + ", " + std::to_string(p / W) + ")");
-        }
-      for (Score& s : scores) {
-        const std::vector<uint8_t>& scored = masks[size_t(s.mask)].scored;
-        const std::vector<float>& rendered = renders[size_t(s.render)].view.images[size_t(k)].rgb;
+      ++split_images_[held];
+      const std::vector<float> cap = read_capture(id, cam.K.width, cam.K.height);
+      for (Score& s : scores_) {
+        const std::vector<uint8_t>& scored = masks_[size_t(s.mask)].scored;
+        const std::vector<float>& rendered = renders_[size_t(s.render)].view.images[size_t(k)].rgb;
         ImageError err;
         for (size_t p = 0; p < np; ++p)
           if (scored[p])
-            for (int q = 0; q < 3; ++q) err.add(rendered[3 * p + q], cap[3 * p + q], tone);
+            for (int q = 0; q < 3; ++q) err.add(rendered[3 * p + q], cap[3 * p + q], tone_);
         s.split[held] += err;
         s.view += err;
         s.image = err;
       }
-      // The comparison image kept for the report: the capture of a split whose scored pixels
-      // carry the most light (highlights and texture show best); the light once per mask.
-      std::vector<double> light(masks.size(), -1.0);
-      for (auto& fe : fits) {
-        FitEval& e = *fe;
-        const std::vector<uint8_t>& scored = masks[size_t(e.mask)].scored;
-        double& l = light[size_t(e.mask)];
-        if (l < 0) {
-          l = 0;
-          for (size_t p = 0; p < np; ++p)
-            if (scored[p])
-              for (int q = 0; q < 3; ++q) l += tone.tone(cap[3 * p + q]);
-        }
-        Comparison& cp = e.cmp[held];
-        if (l > cp.score) {
-          const std::vector<float>& rendered = renders[size_t(e.render)].view.images[size_t(k)].rgb;
-          cp.score = l;
-          cp.view = v;
-          cp.capture = v * per_view + k;
-          cp.image = capture_image_name(id);
-          cp.psnr = scores[size_t(e.score)].image.psnr_db();
-          cp.captured.resize(3 * np);
-          cp.rendered.resize(3 * np);
-          cp.mask.assign(scored.begin(), scored.end());
-          for (size_t i = 0; i < 3 * np; ++i) {
-            cp.captured[i] = float(tone.tone(cap[i]));
-            cp.rendered[i] = float(tone.tone(rendered[i]));
-          }
-        }
-      }
+      keep_comparisons(v, k, id, held, cap);
     }
-    score_s += seconds_since(ts0);
     const char* split = held_images == 0 ? "train" : held_images == per_view ? "heldout" : "mixed";
-    for (auto& fe : fits) {
+    for (auto& fe : fits_) {
       FitEval& e = *fe;
       e.per_view.push_back({{"view", v}, {"turntable", t}, {"camera", c}, {"split", split},
-                            {"psnr_db", num(scores[size_t(e.score)].view.psnr_db())},
+                            {"psnr_db", num(scores_[size_t(e.score)].view.psnr_db())},
                             {"psnr_truth_at_texels_db",
-                             e.ceiling_score >= 0 ? num(scores[size_t(e.ceiling_score)].view.psnr_db()) : json(nullptr)}});
-    }
-    if (show) {
-      std::fprintf(stderr, "\r[eval] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t_start));
-      std::fflush(stderr);
+                             e.ceiling_score >= 0 ? num(scores_[size_t(e.ceiling_score)].view.psnr_db()) : json(nullptr)}});
     }
   }
-  if (show) std::fprintf(stderr, "\n");
 
-  std::vector<json> results;
-  const ImageError none[2];
-  for (auto& fe : fits) {
-    FitEval& e = *fe;
-    const Mask& mk = masks[size_t(e.mask)];
-    const ImageError* ceiling = e.ceiling_score >= 0 ? scores[size_t(e.ceiling_score)].split : none;
-    const ImageError* reachable = e.reachable_score >= 0 ? scores[size_t(e.reachable_score)].split : none;
-    const Score& sc = scores[size_t(e.score)];
+  // The comparison images of fit e (views/*.npy), returned as eval.json's list.
+  json write_comparisons(const FitEval& e) const {
     fs::create_directories(fs::path(e.out_dir) / "views");
     json comparisons = json::array();
     const char* split_name[2] = {"train", "heldout"};
     for (int s = 0; s < 2; ++s) {
       const Comparison& cp = e.cmp[s];
       if (cp.view < 0) continue;
-      const size_t W = size_t(rig.intrinsics.width), H = size_t(rig.intrinsics.height);
+      const size_t W = size_t(rig_->intrinsics.width), H = size_t(rig_->intrinsics.height);
       const std::string base = std::string("views/") + split_name[s];
       write_npy((fs::path(e.out_dir) / (base + "_captured.npy")).string(), {H, W, 3}, cp.captured);
       write_npy((fs::path(e.out_dir) / (base + "_rendered.npy")).string(), {H, W, 3}, cp.rendered);
@@ -694,112 +724,164 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
       comparisons.push_back({{"split", split_name[s]}, {"view", cp.view}, {"capture", cp.capture}, {"image", cp.image},
                              {"psnr_db", num(cp.psnr)}, {"files", base + "_{captured,rendered,mask}.npy"}});
     }
-    write_file_atomic((fs::path(e.out_dir) / "texel_errors.csv").string(), e.errors_csv);
-
-    json lobes_json = json::array();
-    if (e.lobes_comparable)
-      for (int k = 0; k < e.fit.model.lobes; ++k)
-        lobes_json.push_back({{"lobe", k}, {"matched_by", "ascending n"},
-                              {"C_abs_error", Distribution::of(e.c_err[size_t(k)]).to_json()},
-                              {"abs_log_n_error", Distribution::of(e.logn_err[size_t(k)]).to_json()}});
-    const bool normals_apply = e.fit.model.normals || normals_noisy;
-    const Distribution d_rms = Distribution::of(e.brdf_rms), d_rel = Distribution::of(e.brdf_rel),
-                       d_obs = Distribution::of(e.obs_rel), d_norm = Distribution::of(e.normal_err),
-                       d_sec = Distribution::of(e.seconds), d_evals = Distribution::of(e.evals);
-    const json by_coverage = coverage_split(e);
-    const json& settings = e.fit.info.at("settings");
-    json coverage_counts = json::object();
-    if (in_family) {
-      size_t counts[3] = {0, 0, 0};
-      for (size_t i = 0; i < sf.texels.size(); ++i)
-        if (e.valid[i]) ++counts[int(main_samples->coverage[i].cls)];
-      for (int c = 0; c < 3; ++c) coverage_counts[to_string(CoverageClass(c))] = counts[c];
-    }
-    json out = {
-        {"format", "cider-eval"},
-        {"format_version", 1},
-        {"capture", capture_dir},
-        {"capture_config_hash", manifest.value("config_hash", "")},
-        {"fit", e.fit_dir},
-        {"fit_config_hash", e.fit.info.value("config_hash", "")},
-        {"samples", samples_path},
-        {"atlas_resolution", sf.header.contains("texels") ? sf.header["texels"].value("atlas_resolution", 0) : 0},
-        {"method", settings.value("method", "")},
-        {"preset", settings.value("preset", "")},
-        {"model", settings.at("model")},
-        {"convention", tone.to_json()},
-        {"texel_filter", to_string(o.texel_filter)},
-        {"psnr", {{"train", split_json(sc.split[0], ceiling[0], split_images[0])},
-                  {"heldout", split_json(sc.split[1], ceiling[1], split_images[1])}}},
-        {"psnr_reachable",
-         {{"train_db", num(reachable[0].psnr_db())}, {"heldout_db", num(reachable[1].psnr_db())},
-          {"what", "the truth_at_texels rung: true BRDF and (for models with normals) true normal per texel, through the "
-                   "fitted-map path; what a fit of this model class can reach"}}},
-        {"truth_ceiling_rendered", render_ceiling},
-        {"in_model_family", in_family},
-        {"pixels", {{"object", object_pixels}, {"scored", mk.scored_pixels},
-                    {"scored_fraction", num(object_pixels ? double(mk.scored_pixels) / double(object_pixels) : NAN)}}},
-        {"per_view", e.per_view},
-        {"comparisons", comparisons},
-        {"samples_vs_truth", main_samples->errors.summary},
-        {"truth",
-         {{"texels_scored", e.normal_err.size()},
-          {"note", in_family ? "against the scene's Lafortune parameters"
-                             : "the scene's material is outside the model family (subsurface plastic): only normals "
-                               "are scored against truth; BRDF and parameter errors are null"},
-          {"texels", sf.texels.size()},
-          {"brdf_rmse", d_rms.to_json()},
-          {"brdf_relative_rmse", d_rel.to_json()},
-          {"brdf_directions", fit::brdf_error_directions().size()},
-          {"brdf_relative_rmse_observed", d_obs.to_json()},
-          {"brdf_relative_rmse_observed_note", "at each texel's own sample directions, against the true BRDF there"},
-          {"brdf_relative_rmse_by_coverage", by_coverage},
-          {"coverage",
-           {{"texels", coverage_counts},
-            {"definition", "per true lobe, the largest value over the texel's samples as a fraction of the lobe's "
-                           "peak; observed: every lobe >= " + cider::fmt(kObservedFraction) +
-                               ", unobserved: some lobe < " + cider::fmt(kUnobservedFraction) + ", else weakly observed"}}},
-          {"rho_d_abs_error", Distribution::of(e.rho_err).to_json()},
-          {"lobes", e.lobes_comparable ? lobes_json : json("not compared: the fit has another lobe count than the truth")},
-          {"normal_error_deg", d_norm.to_json()},
-          {"normal_error_applies", normals_apply}}},
-        {"speed",
-         {{"fit_wall_s", e.fit.wall_seconds()},
-          {"texels_fitted", e.normal_err.size()},
-          {"texel_statuses", texel_status_counts(e.fit)},
-          {"evaluations_per_texel", d_evals.to_json()},
-          {"seconds_per_texel", d_sec.to_json()},
-          {"seconds_per_texel_note", "per-texel wall time inside one worker thread"}}},
-        {"summary",
-         {{"psnr_train_db", num(sc.split[0].psnr_db())},
-          {"psnr_heldout_db", num(sc.split[1].psnr_db())},
-          {"psnr_train_truth_at_texels_db", num(ceiling[0].psnr_db())},
-          {"psnr_heldout_truth_at_texels_db", num(ceiling[1].psnr_db())},
-          {"psnr_train_reachable_db", num(reachable[0].psnr_db())},
-          {"psnr_heldout_reachable_db", num(reachable[1].psnr_db())},
-          {"brdf_rmse", num(d_rms.median)},
-          {"brdf_relative_rmse", num(d_rel.median)},
-          {"brdf_relative_rmse_p90", num(d_rel.p90)},
-          {"brdf_relative_rmse_observed", num(d_obs.median)},
-          {"brdf_relative_rmse_by_coverage", by_coverage},
-          {"normal_error_deg", normals_apply ? num(d_norm.median) : json(nullptr)},
-          {"fit_wall_s", e.fit.wall_seconds()},
-          {"evals_per_texel", num(d_evals.mean)},
-          {"seconds_per_texel", num(d_sec.median)},
-          {"summary_note", "brdf_* and normal_error_deg are medians over fitted texels; evals_per_texel is the mean"}}},
-        {"timings_s",
-         {{"load", seconds_load}, {"truth_errors", seconds_truth}, {"render", render_s},
-          {"texel_maps_rendered", renders.size()}, {"score", score_s}, {"total", seconds_since(t_start)},
-          {"fits_evaluated_together", fits.size()},
-          {"note", "every stage is shared by the fits evaluated together; render: all texel maps (fits, truth "
-                   "at the texels, budget rungs) from one geometry pass per view (the same camera and shadow "
-                   "rays)"}}}};
-    if (!e.rungs.empty()) out["budget"] = budget_json(e, scores, masks);
-    else if (!e.budget_note.empty()) out["budget"] = {{"availability", e.budget_note}};
-    write_file_atomic((fs::path(e.out_dir) / "eval.json").string(), out.dump(2) + "\n");
-    results.push_back(std::move(out));
+    return comparisons;
   }
-  return results;
+
+  json write_result(FitEval& e) const;
+
+  const std::string capture_dir_;
+  const EvalOptions& o_;
+  const json manifest_;
+  const std::string mpath_;
+  std::unique_ptr<Rig> rig_;
+  std::unique_ptr<Scene> scene_;
+  ToneConvention tone_;
+  const std::chrono::steady_clock::time_point t_start_ = std::chrono::steady_clock::now();
+
+  std::string samples_path_;
+  const SamplesSet* main_samples_ = nullptr;
+  bool in_family_ = false, render_ceiling_ = false;
+  std::vector<std::unique_ptr<SamplesSet>> sample_sets_;
+  std::vector<std::unique_ptr<FitEval>> fits_, extra_;  // evaluated fits; budget rungs' and truth's fits
+  std::vector<Render> renders_;
+  std::vector<Mask> masks_;
+  std::vector<Score> scores_;
+  std::vector<std::pair<std::vector<bool>, int>> at_points_;
+  std::vector<std::tuple<std::vector<bool>, bool, FitEval*, int>> at_texels_;
+  int split_images_[2] = {0, 0};
+  uint64_t object_pixels_ = 0;
+  double render_s_ = 0, score_s_ = 0;
+};
+
+json Evaluation::write_result(FitEval& e) const {
+  const ImageError none[2];
+  // Normal error applies where the resampler's normals are not the true ones.
+  const bool normals_noisy = sf().header.contains("true_normals");
+  const Mask& mk = masks_[size_t(e.mask)];
+  const ImageError* ceiling = e.ceiling_score >= 0 ? scores_[size_t(e.ceiling_score)].split : none;
+  const ImageError* reachable = e.reachable_score >= 0 ? scores_[size_t(e.reachable_score)].split : none;
+  const Score& sc = scores_[size_t(e.score)];
+  const json comparisons = write_comparisons(e);
+  write_file_atomic((fs::path(e.out_dir) / "texel_errors.csv").string(), e.errors_csv);
+
+  json lobes_json = json::array();
+  if (e.lobes_comparable)
+    for (int k = 0; k < e.fit.model.lobes; ++k)
+      lobes_json.push_back({{"lobe", k}, {"matched_by", "ascending n"},
+                            {"C_abs_error", Distribution::of(e.c_err[size_t(k)]).to_json()},
+                            {"abs_log_n_error", Distribution::of(e.logn_err[size_t(k)]).to_json()}});
+  const bool normals_apply = e.fit.model.normals || normals_noisy;
+  const Distribution d_rms = Distribution::of(e.brdf_rms), d_rel = Distribution::of(e.brdf_rel),
+                     d_obs = Distribution::of(e.obs_rel), d_norm = Distribution::of(e.normal_err),
+                     d_sec = Distribution::of(e.seconds), d_evals = Distribution::of(e.evals);
+  const json by_coverage = coverage_split(e);
+  const json& settings = e.fit.info.at("settings");
+  json coverage_counts = json::object();
+  if (in_family_) {
+    size_t counts[3] = {0, 0, 0};
+    for (size_t i = 0; i < sf().texels.size(); ++i)
+      if (e.valid[i]) ++counts[int(main_samples_->coverage[i].cls)];
+    for (int c = 0; c < 3; ++c) coverage_counts[to_string(CoverageClass(c))] = counts[c];
+  }
+  json out = {
+      {"format", "cider-eval"},
+      {"format_version", 1},
+      {"capture", capture_dir_},
+      {"capture_config_hash", manifest_.value("config_hash", "")},
+      {"fit", e.fit_dir},
+      {"fit_config_hash", e.fit.info.value("config_hash", "")},
+      {"samples", samples_path_},
+      {"atlas_resolution", sf().header.contains("texels") ? sf().header["texels"].value("atlas_resolution", 0) : 0},
+      {"method", settings.value("method", "")},
+      {"preset", settings.value("preset", "")},
+      {"model", settings.at("model")},
+      {"convention", tone_.to_json()},
+      {"texel_filter", to_string(o_.texel_filter)},
+      {"psnr", {{"train", split_json(sc.split[0], ceiling[0], split_images_[0])},
+                {"heldout", split_json(sc.split[1], ceiling[1], split_images_[1])}}},
+      {"psnr_reachable",
+       {{"train_db", num(reachable[0].psnr_db())}, {"heldout_db", num(reachable[1].psnr_db())},
+        {"what", "the truth_at_texels rung: true BRDF and (for models with normals) true normal per texel, through the "
+                 "fitted-map path; what a fit of this model class can reach"}}},
+      {"truth_ceiling_rendered", render_ceiling_},
+      {"in_model_family", in_family_},
+      {"pixels", {{"object", object_pixels_}, {"scored", mk.scored_pixels},
+                  {"scored_fraction", num(object_pixels_ ? double(mk.scored_pixels) / double(object_pixels_) : NAN)}}},
+      {"per_view", e.per_view},
+      {"comparisons", comparisons},
+      {"samples_vs_truth", main_samples_->errors.summary},
+      {"truth",
+       {{"texels_scored", e.normal_err.size()},
+        {"note", in_family_ ? "against the scene's Lafortune parameters"
+                           : "the scene's material is outside the model family (subsurface plastic): only normals "
+                             "are scored against truth; BRDF and parameter errors are null"},
+        {"texels", sf().texels.size()},
+        {"brdf_rmse", d_rms.to_json()},
+        {"brdf_relative_rmse", d_rel.to_json()},
+        {"brdf_directions", fit::brdf_error_directions().size()},
+        {"brdf_relative_rmse_observed", d_obs.to_json()},
+        {"brdf_relative_rmse_observed_note", "at each texel's own sample directions, against the true BRDF there"},
+        {"brdf_relative_rmse_by_coverage", by_coverage},
+        {"coverage",
+         {{"texels", coverage_counts},
+          {"definition", "per true lobe, the largest value over the texel's samples as a fraction of the lobe's "
+                         "peak; observed: every lobe >= " + cider::fmt(kObservedFraction) +
+                             ", unobserved: some lobe < " + cider::fmt(kUnobservedFraction) + ", else weakly observed"}}},
+        {"rho_d_abs_error", Distribution::of(e.rho_err).to_json()},
+        {"lobes", e.lobes_comparable ? lobes_json : json("not compared: the fit has another lobe count than the truth")},
+        {"normal_error_deg", d_norm.to_json()},
+        {"normal_error_applies", normals_apply}}},
+      {"speed",
+       {{"fit_wall_s", e.fit.wall_seconds()},
+        {"texels_fitted", e.normal_err.size()},
+        {"texel_statuses", texel_status_counts(e.fit)},
+        {"evaluations_per_texel", d_evals.to_json()},
+        {"seconds_per_texel", d_sec.to_json()},
+        {"seconds_per_texel_note", "per-texel wall time inside one worker thread"}}},
+      {"summary",
+       {{"psnr_train_db", num(sc.split[0].psnr_db())},
+        {"psnr_heldout_db", num(sc.split[1].psnr_db())},
+        {"psnr_train_truth_at_texels_db", num(ceiling[0].psnr_db())},
+        {"psnr_heldout_truth_at_texels_db", num(ceiling[1].psnr_db())},
+        {"psnr_train_reachable_db", num(reachable[0].psnr_db())},
+        {"psnr_heldout_reachable_db", num(reachable[1].psnr_db())},
+        {"brdf_rmse", num(d_rms.median)},
+        {"brdf_relative_rmse", num(d_rel.median)},
+        {"brdf_relative_rmse_p90", num(d_rel.p90)},
+        {"brdf_relative_rmse_observed", num(d_obs.median)},
+        {"brdf_relative_rmse_by_coverage", by_coverage},
+        {"normal_error_deg", normals_apply ? num(d_norm.median) : json(nullptr)},
+        {"fit_wall_s", e.fit.wall_seconds()},
+        {"evals_per_texel", num(d_evals.mean)},
+        {"seconds_per_texel", num(d_sec.median)},
+        {"summary_note", "brdf_* and normal_error_deg are medians over fitted texels; evals_per_texel is the mean"}}},
+      {"timings_s",
+       {{"load", seconds_load}, {"truth_errors", seconds_truth}, {"render", render_s_},
+        {"texel_maps_rendered", renders_.size()}, {"score", score_s_}, {"total", seconds_since(t_start_)},
+        {"fits_evaluated_together", fits_.size()},
+        {"note", "every stage is shared by the fits evaluated together; render: all texel maps (fits, truth "
+                 "at the texels, budget rungs) from one geometry pass per view (the same camera and shadow "
+                 "rays)"}}}};
+  if (!e.rungs.empty()) out["budget"] = budget_json(e, scores_, masks_);
+  else if (!e.budget_note.empty()) out["budget"] = {{"availability", e.budget_note}};
+  write_file_atomic((fs::path(e.out_dir) / "eval.json").string(), out.dump(2) + "\n");
+  return out;
+}
+
+}  // namespace
+
+std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vector<FitToEvaluate>& to_eval,
+                                const EvalOptions& o) {
+  const auto t_start = std::chrono::steady_clock::now();
+  if (to_eval.empty()) throw Error("eval", "no fit to evaluate");
+  Evaluation ev(capture_dir, o);
+  ev.load(to_eval);
+  ev.seconds_load = seconds_since(t_start);
+  const auto t_truth = std::chrono::steady_clock::now();
+  ev.plan(to_eval);
+  ev.seconds_truth = seconds_since(t_truth);
+  ev.render_and_score();
+  return ev.write_results();
 }
 
 }  // namespace cider::eval
