@@ -753,6 +753,7 @@ class Evaluation {
   double render_s_ = 0, score_s_ = 0;
 };
 
+// Long because eval.json is written here as one literal, in the order docs/evaluation.md lists it.
 json Evaluation::write_result(FitEval& e) const {
   const ImageError none[2];
   // Normal error applies where the resampler's normals are not the true ones.

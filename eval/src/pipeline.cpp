@@ -195,27 +195,51 @@ BudgetFits prepare_budget(const std::string& capture_dir, const std::string& sam
   return b;
 }
 
-PipelineResult run_pipeline(const PipelineOptions& o) {
-  if (o.out_dir.empty()) throw Error("run", "no output folder");
-  o.validate("run options");  // refused before any work
-  fs::create_directories(o.out_dir);
-  const fs::path out(o.out_dir);
-  StateFile state(o.state_file.empty() ? out / "pipeline.json" : fs::path(o.state_file));
+namespace {
+
+// One fit of one method and what evaluates it.
+struct MethodRun {
+  const MethodSpec* method;
+  std::string fit_dir, eval_dir, eval_key;
+  uint64_t h_eval;
+  std::optional<BudgetFits> budget;
+};
+
+// One run of the pipeline: its options, the state file, and what each stage hands the next
+// (paths and input hashes). Each stage runs unless the state file records it done with the
+// same input hash and its outputs as it finished them.
+struct PipelineRun {
+  const PipelineOptions& o;
+  const fs::path out;
+  StateFile state;
   PipelineResult res;
-  // Runs a stage unless the state file records `key` (the stage and its output path, so a
-  // shared state file tells the stages of different sweep points apart and knows when one
-  // output serves several) done with this input hash and the outputs are there as it
-  // finished them. `work` returns a note for the report.
-  auto up_to_date = [&](const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs) {
+  const Rig rig;
+  const ResampleOptions ro;
+  std::string capture, samples, samples_true, samples_perfect;
+  uint64_t h_render = 0, h_sensor = 0, h_cal = 0, h_res = 0, h_res_true = 0, h_perfect = 0;
+  bool budget_true_cameras = false, budget_possible = false;
+  std::vector<MethodRun> runs;
+  std::vector<ReportEntry> entries;
+
+  explicit PipelineRun(const PipelineOptions& opt)
+      : o(opt), out(opt.out_dir),
+        state(opt.state_file.empty() ? fs::path(opt.out_dir) / "pipeline.json" : fs::path(opt.state_file)),
+        rig(pipeline_rig(opt)), ro(pipeline_resample_options(opt)) {}
+
+  // Whether the state file records `key` (the stage and its output path, so a shared state
+  // file tells the stages of different sweep points apart and knows when one output serves
+  // several) done with this input hash and the outputs are there as it finished them.
+  bool up_to_date(const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs) {
     return state.done(key, hex16(hash), outputs);
-  };
-  auto log = [&](const StageRun& run) {
+  }
+  void log(const StageRun& run) {
     std::fprintf(stderr, "[run] %-22s %s%s\n", run.stage.c_str(), run.ran ? cider::fmt(run.seconds).c_str() : "up to date",
                  run.ran ? " s" : "");
     res.stages.push_back(run);
-  };
-  auto stage = [&](const std::string& name, const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs,
-                   const std::function<std::string()>& work) {
+  }
+  // Runs `work` unless up to date; `work` returns a note for the report.
+  void stage(const std::string& name, const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs,
+             const std::function<std::string()>& work) {
     StageRun run{name, false, state.seconds(key), ""};
     if (!up_to_date(key, hash, outputs)) {
       const auto t0 = std::chrono::steady_clock::now();
@@ -225,12 +249,23 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       state.record(key, hex16(hash), run.seconds, outputs);
     }
     log(run);
-  };
+  }
 
+  void render_stage();
+  void calibrate_stages();
+  void resample_stage();
+  void budget_sample_stages();
+  uint64_t fit_stage(const std::string& name, const std::string& fit_dir, const std::string& from,
+                     const fit::FitSettings& settings, uint64_t h_samples);
+  void fit_stages();
+  void eval_stage();
+  void report_stage();
+};
+
+void PipelineRun::render_stage() {
   // 1. render
-  const Rig rig = pipeline_rig(o);
-  const std::string capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
-  const uint64_t h_render = hash_bytes(capture_config_hash(o.scene, rig));
+  capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
+  h_render = hash_bytes(capture_config_hash(o.scene, rig));
   stage("render", "render " + capture, h_render, {fs::path(capture) / "manifest.json"}, [&] {
     CaptureOptions co;
     co.out_dir = capture;
@@ -239,10 +274,11 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     co.progress = o.progress;
     return std::to_string(render_capture(o.scene, rig, co).images_written) + " images";
   });
+}
 
+void PipelineRun::calibrate_stages() {
   // 2. the LDR sensor's calibration: response, colour gains, merged HDR images (of the
   //    object captures and of the calibration session, which the poses then come from)
-  uint64_t h_sensor = 0;
   if (rig.ldr.enabled) {
     h_sensor = hash_bytes("calibrate sensor", h_render);
     stage("calibrate sensor", "calibrate sensor " + capture, h_sensor,
@@ -263,7 +299,7 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
 
   // 2b. calibrate the cameras' poses
   constexpr int kMinCorners = 40;
-  uint64_t h_cal = hash_bytes("true cameras");
+  h_cal = hash_bytes("true cameras");
   if (o.cameras == "estimated") {
     h_cal = hash_bytes("calibrate " + std::to_string(kMinCorners), rig.ldr.enabled ? h_sensor : h_render);
     stage("calibrate", "calibrate " + capture, h_cal, {fs::path(capture) / "calibration" / "cameras_estimated.json"}, [&] {
@@ -280,25 +316,27 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     });
   }
   if (rig.ldr.enabled) h_cal = hash_bytes("sensor calibrated", h_cal);
+}
 
+void PipelineRun::resample_stage() {
   // 3. resample
-  const ResampleOptions ro = pipeline_resample_options(o);
-  const std::string samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
-  const uint64_t h_res = hash_bytes(ro.to_json().dump(), h_render ^ h_cal);
+  samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
+  h_res = hash_bytes(ro.to_json().dump(), h_render ^ h_cal);
   stage("resample", "resample " + samples, h_res, {samples}, [&] {
     if (fs::path(samples).has_parent_path()) fs::create_directories(fs::path(samples).parent_path());
     ResampleSummary s = resample_capture(capture, samples, ro);
     return std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples";
   });
+}
 
+void PipelineRun::budget_sample_stages() {
   // 3b. the error budget's samples: resampled with the true cameras (unless the pipeline's
   //     already were), and their perfect counterpart (exact values at the texel centres)
-  std::string samples_true = samples, samples_perfect;
-  uint64_t h_res_true = h_res, h_perfect = 0;
-  bool budget_true_cameras = false;
+  samples_true = samples;
+  h_res_true = h_res;
   // A material outside the model family (subsurface plastic) has no exact samples and no
   // true Lafortune BRDF: the budget is reported as not available instead.
-  bool budget_possible = o.budget;
+  budget_possible = o.budget;
   if (o.budget) {
     auto scene = Scene::load_gltf(o.scene);
     for (const MaterialField& m : scene->materials()) budget_possible = budget_possible && !m.plastic;
@@ -330,26 +368,22 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
       return std::string("exact values at the texel centres, directions of ") + fs::path(samples_true).filename().string();
     });
   }
+}
 
+uint64_t PipelineRun::fit_stage(const std::string& name, const std::string& fit_dir, const std::string& from,
+                                const fit::FitSettings& settings, uint64_t h_samples) {
+  const uint64_t h_fit = hash_bytes(settings.to_json().dump(), h_samples);
+  stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
+    fit::SurfaceFitOptions fo{.out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress};
+    auto s = fit::fit_samples_file(from, settings, fo);
+    return std::to_string(s.fitted) + " texels fitted" +
+           (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed" : "");
+  });
+  return h_fit;
+}
+
+void PipelineRun::fit_stages() {
   // 4. fit, per method (and per budget rung)
-  struct MethodRun {
-    const MethodSpec* method;
-    std::string fit_dir, eval_dir, eval_key;
-    uint64_t h_eval;
-    std::optional<BudgetFits> budget;
-  };
-  std::vector<MethodRun> runs;
-  auto fit_stage = [&](const std::string& name, const std::string& fit_dir, const std::string& from,
-                       const fit::FitSettings& settings, uint64_t h_samples) {
-    const uint64_t h_fit = hash_bytes(settings.to_json().dump(), h_samples);
-    stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
-      fit::SurfaceFitOptions fo{.out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress};
-      auto s = fit::fit_samples_file(from, settings, fo);
-      return std::to_string(s.fitted) + " texels fitted" +
-             (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed" : "");
-    });
-    return h_fit;
-  };
   for (const MethodSpec& m : o.methods) {
     const fit::FitSettings settings = method_settings(m, o);
     const std::string fit_dir = (out / ("fit-" + m.folder())).string(), eval_dir = (out / ("eval-" + m.folder())).string();
@@ -376,37 +410,39 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
              {"budget", o.budget}}.dump(),
         h_fit ^ h_render ^ h_budget);
   }
+}
 
-  // 5. eval: every method not up to date in one pass over the capture (each image read
-  // once, the truth maps rendered once per set of fitted texels); each is recorded on its own.
-  {
-    std::vector<FitToEvaluate> to_eval;
-    std::vector<const MethodRun*> pending;
-    for (const MethodRun& r : runs)
-      if (!up_to_date(r.eval_key, r.h_eval, {fs::path(r.eval_dir) / "eval.json"})) {
-        pending.push_back(&r);
-        to_eval.push_back({r.fit_dir, r.eval_dir, r.budget});
-      }
-    double seconds = 0;
-    if (!pending.empty()) {
-      EvalOptions eo;
-      eo.samples = samples;
-      eo.white_level = o.white_level;
-      eo.texel_filter = parse_texel_filter(o.texel_filter, "--texel-filter");
-      eo.progress = o.progress;
-      const auto t0 = std::chrono::steady_clock::now();
-      evaluate_fits(capture, to_eval, eo);
-      seconds = seconds_since(t0);
-      for (const MethodRun* r : pending)
-        state.record(r->eval_key, hex16(r->h_eval), seconds, {fs::path(r->eval_dir) / "eval.json"});
+// Every method not up to date in one pass over the capture (each image read once, the truth
+// maps rendered once per set of fitted texels); each is recorded on its own.
+void PipelineRun::eval_stage() {
+  std::vector<FitToEvaluate> to_eval;
+  std::vector<const MethodRun*> pending;
+  for (const MethodRun& r : runs)
+    if (!up_to_date(r.eval_key, r.h_eval, {fs::path(r.eval_dir) / "eval.json"})) {
+      pending.push_back(&r);
+      to_eval.push_back({r.fit_dir, r.eval_dir, r.budget});
     }
-    const std::string note = pending.size() > 1 ? "one pass for " + std::to_string(pending.size()) + " methods" : "";
-    for (const MethodRun& r : runs) {
-      const bool ran = std::find(pending.begin(), pending.end(), &r) != pending.end();
-      log({"eval " + r.method->name, ran, ran ? seconds : state.seconds(r.eval_key), ran ? note : ""});
-    }
+  double seconds = 0;
+  if (!pending.empty()) {
+    EvalOptions eo;
+    eo.samples = samples;
+    eo.white_level = o.white_level;
+    eo.texel_filter = parse_texel_filter(o.texel_filter, "--texel-filter");
+    eo.progress = o.progress;
+    const auto t0 = std::chrono::steady_clock::now();
+    evaluate_fits(capture, to_eval, eo);
+    seconds = seconds_since(t0);
+    for (const MethodRun* r : pending)
+      state.record(r->eval_key, hex16(r->h_eval), seconds, {fs::path(r->eval_dir) / "eval.json"});
   }
-  std::vector<ReportEntry> entries;
+  const std::string note = pending.size() > 1 ? "one pass for " + std::to_string(pending.size()) + " methods" : "";
+  for (const MethodRun& r : runs) {
+    const bool ran = std::find(pending.begin(), pending.end(), &r) != pending.end();
+    log({"eval " + r.method->name, ran, ran ? seconds : state.seconds(r.eval_key), ran ? note : ""});
+  }
+}
+
+void PipelineRun::report_stage() {
   uint64_t h_evals = 0;
   for (const MethodRun& r : runs) {
     entries.push_back({r.method->name, "eval-" + r.method->folder(), "fit-" + r.method->folder()});
@@ -434,7 +470,23 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
     return std::string();
   });
   if (!wrote) res.report = json::parse(read_file((out / "report.json").string()));
-  return res;
+}
+
+}  // namespace
+
+PipelineResult run_pipeline(const PipelineOptions& o) {
+  if (o.out_dir.empty()) throw Error("run", "no output folder");
+  o.validate("run options");  // refused before any work
+  fs::create_directories(o.out_dir);
+  PipelineRun run(o);
+  run.render_stage();      // 1.
+  run.calibrate_stages();  // 2. the LDR sensor's response and HDR merge; the cameras' poses
+  run.resample_stage();    // 3.
+  run.budget_sample_stages();
+  run.fit_stages();        // 4. per method (and per budget rung)
+  run.eval_stage();        // 5.
+  run.report_stage();      // 6.
+  return std::move(run.res);
 }
 
 }  // namespace cider::eval

@@ -9,6 +9,8 @@
 
 namespace cider::opt {
 
+// One function on purpose: the generation loop of Brest et al. (2006) reads as the paper's
+// pseudocode, and its state (population, F, CR, fitness, stall count) is shared by every step.
 RunRecord jde(const Objective& f, const BoxBounds& bounds, const JdeSettings& s, uint64_t seed,
               const std::vector<std::vector<double>>& injected, InjectionTrace* trace,
               const GenerationCheck& check) {

@@ -145,6 +145,8 @@ void normal_equations(const Eigen::MatrixXd& J, const Eigen::VectorXd& r, Eigen:
   }
 }
 
+// One function on purpose (as MINPACK's lmder and Ceres' TinySolver): the iteration's state
+// (x, r, J, the normal equations, lambda, nu, the pinned set) is shared by every step of it.
 RunRecord levenberg_marquardt(const Residuals& f, int m, const BoxBounds& bounds, const std::vector<double>& x0,
                               const LmSettings& s) {
   bounds.validate("levenberg_marquardt");

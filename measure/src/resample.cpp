@@ -197,6 +197,159 @@ std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o) {
   return out;
 }
 
+namespace {
+
+// Each used normal is the true one tilted by an angle ~ |N(0, sigma)| in a uniform direction
+// (a scanner's normal error); the tangent frame is rebuilt around it.
+void perturb_normals(std::vector<Texel>& texels, const ResampleOptions& o) {
+  for (Texel& t : texels) {
+    Rng rng(hash_ids({o.seed, t.id, 0x6e6f726dull}));
+    const double g = rng.normal(), phi = 2 * std::numbers::pi * rng.uniform();
+    const double ang = std::abs(g) * o.normal_noise_deg * std::numbers::pi / 180;
+    Vec3 n = t.frame.to_world({std::sin(ang) * std::cos(phi), std::sin(ang) * std::sin(phi), std::cos(ang)});
+    t.frame = Frame::from_normal_tangent(glm::normalize(n), t.frame.t);
+  }
+}
+
+// The pixel value at which a sample counts as saturated: the option, else the rig sensor's
+// full well (when noise is on), else none (0).
+double saturation_level(const json& manifest, const ResampleOptions& o) {
+  double saturation = o.saturation;
+  if (saturation <= 0 && manifest.at("rig").contains("sensor")) {
+    const json& s = manifest["rig"]["sensor"];
+    if (s.value("enabled", false) && s.value("full_well_e", 0.0) > 0)
+      saturation = s["full_well_e"].get<double>() / s["gain_e_per_unit"].get<double>() * (1 - 1e-6);
+  }
+  return saturation;
+}
+
+// A texel a camera sees properly, where, and its pixel footprint's corners on the surface.
+struct Seen {
+  uint32_t texel;
+  double u, v;
+  Vec3 wo;  // local
+  std::array<Vec3, 4> corner, corner_ng;
+};
+
+// Texels this camera sees properly: in front, not grazing, inside the image with the 2 x 2
+// bilinear block, unoccluded, and not at a silhouette (the footprint's corners all land on
+// the same surface, on the texel's tangent plane).
+std::vector<Seen> seen_texels(const Scene& sc, const PinholeCamera& cam, const std::vector<Texel>& texels,
+                              const ResampleOptions& o) {
+  const Scene* scene = &sc;
+  const double eps = sc.ray_epsilon();
+  const Vec3 eye = cam.center();
+  std::vector<char> ok(texels.size(), 0);
+  std::vector<Seen> seen_all(texels.size());
+  tbb::parallel_for(size_t(0), texels.size(), [&](size_t i) {
+    const Texel& t = texels[i];
+    Vec3 d = eye - t.position;
+    double dist = glm::length(d);
+    Vec3 wo = d / dist;
+    if (glm::dot(wo, t.ng) <= 0 || glm::dot(wo, t.frame.n) < o.min_cos) return;
+    auto px = cam.project(t.position);
+    if (!px) return;
+    double u = px->x, vv = px->y;
+    int x0 = int(std::floor(u)), y0 = int(std::floor(vv));
+    if (x0 < 1 || y0 < 1 || x0 + 2 >= cam.K.width || y0 + 2 >= cam.K.height) return;
+    if (scene->occluded(t.position + t.ng * eps, wo, dist - 2 * eps)) return;
+    Seen s{uint32_t(i), u, vv, t.frame.to_local(wo), {}, {}};
+    const double tol = 3.0 * dist / cam.K.fx;  // three pixel footprints
+    const double cx[4] = {x0 - 0.5, x0 + 1.5, x0 - 0.5, x0 + 1.5}, cy[4] = {y0 - 0.5, y0 - 0.5, y0 + 1.5, y0 + 1.5};
+    for (int c = 0; c < 4; ++c) {
+      const auto sp = scene->intersect(eye, cam.ray_direction(cx[c], cy[c]));
+      if (!sp || sp->surface_id != t.surface_id || std::abs(glm::dot(sp->p - t.position, t.ng)) > tol) return;
+      s.corner[c] = sp->p;
+      s.corner_ng[c] = sp->ng;
+    }
+    seen_all[i] = s;
+    ok[i] = 1;
+  });
+  std::vector<Seen> seen;
+  for (size_t i = 0; i < texels.size(); ++i)
+    if (ok[i]) seen.push_back(seen_all[i]);
+  return seen;
+}
+
+struct Dropped {
+  size_t grazing = 0, shadow = 0, boundary = 0, saturated = 0;
+};
+
+// One sample per seen texel that the capture's lamp lights (and whose footprint corners it
+// lights, when shadow boundaries are dropped), into `samples`; returns how many.
+size_t sample_capture(const Scene& sc, const json& cap, const ExrImage& img, const std::string& image_path,
+                      double saturation, const std::vector<Seen>& seen, const std::vector<Texel>& texels,
+                      const ResampleOptions& o, std::vector<std::vector<fit::SampleRecord>>& samples, Dropped& dropped) {
+  const Scene* scene = &sc;
+  const double eps = sc.ray_epsilon();
+  Vec3 L{cap.at("lamp_position_world_m")[0].get<double>(), cap["lamp_position_world_m"][1].get<double>(),
+         cap["lamp_position_world_m"][2].get<double>()};
+  const double I = cap.at("lamp_intensity_W_per_sr").get<double>();
+  const uint32_t cap_index = cap.at("index").get<uint32_t>();
+  std::vector<char> took(seen.size(), 0);
+  std::vector<uint8_t> why(seen.size(), 0);
+  tbb::parallel_for(size_t(0), seen.size(), [&](size_t k) {
+    const Seen& s = seen[k];
+    const Texel& t = texels[s.texel];
+    Vec3 d = L - t.position;
+    double d2 = glm::dot(d, d), dist = std::sqrt(d2);
+    Vec3 wi = d / dist;
+    double cos_i = glm::dot(wi, t.frame.n);
+    if (glm::dot(wi, t.ng) <= 0 || cos_i < o.min_cos) return void(why[k] = 1);
+    if (scene->occluded(t.position + t.ng * eps, wi, dist - 2 * eps)) return void(why[k] = 2);
+    if (o.shadow_boundaries)
+      for (int c = 0; c < 4; ++c) {
+        Vec3 dc = L - s.corner[c];
+        double lc = glm::length(dc);
+        Vec3 side = s.corner_ng[c] * (glm::dot(s.corner_ng[c], dc) >= 0 ? eps : -eps);
+        if (scene->occluded(s.corner[c] + side, dc / lc, lc - 2 * eps)) return void(why[k] = 3);
+      }
+    double rgb[3];
+    if (!bilinear(img, s.u, s.v, saturation, rgb, image_path)) return void(why[k] = 4);
+    // Radiance over the lamp's irradiance at the point, I cos(theta_i) / d^2.
+    double scale = d2 / (I * cos_i);
+    Vec3 wl = t.frame.to_local(wi);
+    fit::SampleRecord r{{float(wl.x), float(wl.y), float(wl.z)},
+                        {float(s.wo.x), float(s.wo.y), float(s.wo.z)},
+                        {float(rgb[0] * scale), float(rgb[1] * scale), float(rgb[2] * scale)},
+                        cap_index};
+    samples[s.texel].push_back(r);
+    took[k] = 1;
+  });
+  size_t taken = 0;
+  for (size_t k = 0; k < seen.size(); ++k) {
+    taken += took[k];
+    dropped.grazing += why[k] == 1;
+    dropped.shadow += why[k] == 2;
+    dropped.boundary += why[k] == 3;
+    dropped.saturated += why[k] == 4;
+  }
+  return taken;
+}
+
+// With max_samples, each texel keeps a deterministic subset.
+void keep_max_samples(std::vector<std::vector<fit::SampleRecord>>& samples, const std::vector<Texel>& texels,
+                      const ResampleOptions& o) {
+  if (o.max_samples > 0)
+    for (size_t i = 0; i < texels.size(); ++i) {
+      auto& s = samples[i];
+      if (int(s.size()) <= o.max_samples) continue;
+      // Keep the max_samples with the smallest hash of (seed, texel, capture): a subset that
+      // does not depend on the order samples were found in, and nests as max_samples grows.
+      std::vector<std::pair<uint64_t, fit::SampleRecord>> keyed;
+      keyed.reserve(s.size());
+      for (const fit::SampleRecord& r : s) keyed.push_back({hash_ids({o.seed, 0x5A4Du, texels[i].id, uint64_t(r.capture)}), r});
+      std::nth_element(keyed.begin(), keyed.begin() + o.max_samples, keyed.end(),
+                       [](const auto& a, const auto& b) { return a.first < b.first; });
+      keyed.resize(size_t(o.max_samples));
+      std::sort(keyed.begin(), keyed.end(), [](const auto& a, const auto& b) { return a.second.capture < b.second.capture; });
+      s.clear();
+      for (const auto& k : keyed) s.push_back(k.second);
+    }
+}
+
+}  // namespace
+
 ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
   o.validate("resample options");
@@ -214,32 +367,16 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   if (o.cameras == "estimated") estimated = load_estimated_views(capture_dir);
   auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
   std::vector<Texel> texels = make_texels(*scene, o.texels);
-  if (o.normal_noise_deg > 0) {
-    // Each used normal is the true one tilted by an angle ~ |N(0, sigma)| in a uniform
-    // direction (a scanner's normal error); the tangent frame is rebuilt around it.
-    for (Texel& t : texels) {
-      Rng rng(hash_ids({o.seed, t.id, 0x6e6f726dull}));
-      const double g = rng.normal(), phi = 2 * std::numbers::pi * rng.uniform();
-      const double ang = std::abs(g) * o.normal_noise_deg * std::numbers::pi / 180;
-      Vec3 n = t.frame.to_world({std::sin(ang) * std::cos(phi), std::sin(ang) * std::sin(phi), std::cos(ang)});
-      t.frame = Frame::from_normal_tangent(glm::normalize(n), t.frame.t);
-    }
-  }
+  if (o.normal_noise_deg > 0) perturb_normals(texels, o);
   const bool ldr = manifest.contains("ldr") && !o.true_radiance;
-  double saturation = o.saturation;
-  if (saturation <= 0 && manifest.at("rig").contains("sensor")) {
-    const json& s = manifest["rig"]["sensor"];
-    if (s.value("enabled", false) && s.value("full_well_e", 0.0) > 0)
-      saturation = s["full_well_e"].get<double>() / s["gain_e_per_unit"].get<double>() * (1 - 1e-6);
-  }
+  const double saturation = saturation_level(manifest, o);
 
   std::vector<std::vector<fit::SampleRecord>> samples(texels.size());
-  const double eps = scene->ray_epsilon();
   const json& views = manifest.at("views");
   const json& captures = manifest.at("captures");
   bool show = o.progress && isatty(fileno(stderr));
   json per_view = json::array();
-  size_t dropped_grazing = 0, dropped_shadow = 0, dropped_boundary = 0, dropped_saturated = 0;
+  Dropped dropped;
   for (size_t vi = 0; vi < views.size(); ++vi) {
     const json& view = views[vi];
     const int v = view.at("view").get<int>();
@@ -253,46 +390,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
     }
     if (o.camera_error_deg != 0 || o.camera_error_mm != 0)
       cam = perturb_camera(cam, view.at("camera").get<int>(), o.camera_error_deg, o.camera_error_mm, o.seed);
-    const Vec3 eye = cam.center();
-    // 1. Texels this camera sees properly: in front, not grazing, inside the image with the
-    //    2 x 2 bilinear block, unoccluded, and not at a silhouette (the footprint's corners
-    //    all land on the same surface, on the texel's tangent plane).
-    struct Seen {
-      uint32_t texel;
-      double u, v;
-      Vec3 wo;  // local
-      std::array<Vec3, 4> corner, corner_ng;
-    };
-    std::vector<char> ok(texels.size(), 0);
-    std::vector<Seen> seen_all(texels.size());
-    tbb::parallel_for(size_t(0), texels.size(), [&](size_t i) {
-      const Texel& t = texels[i];
-      Vec3 d = eye - t.position;
-      double dist = glm::length(d);
-      Vec3 wo = d / dist;
-      if (glm::dot(wo, t.ng) <= 0 || glm::dot(wo, t.frame.n) < o.min_cos) return;
-      auto px = cam.project(t.position);
-      if (!px) return;
-      double u = px->x, vv = px->y;
-      int x0 = int(std::floor(u)), y0 = int(std::floor(vv));
-      if (x0 < 1 || y0 < 1 || x0 + 2 >= cam.K.width || y0 + 2 >= cam.K.height) return;
-      if (scene->occluded(t.position + t.ng * eps, wo, dist - 2 * eps)) return;
-      Seen s{uint32_t(i), u, vv, t.frame.to_local(wo), {}, {}};
-      const double tol = 3.0 * dist / cam.K.fx;  // three pixel footprints
-      const double cx[4] = {x0 - 0.5, x0 + 1.5, x0 - 0.5, x0 + 1.5}, cy[4] = {y0 - 0.5, y0 - 0.5, y0 + 1.5, y0 + 1.5};
-      for (int c = 0; c < 4; ++c) {
-        const auto sp = scene->intersect(eye, cam.ray_direction(cx[c], cy[c]));
-        if (!sp || sp->surface_id != t.surface_id || std::abs(glm::dot(sp->p - t.position, t.ng)) > tol) return;
-        s.corner[c] = sp->p;
-        s.corner_ng[c] = sp->ng;
-      }
-      seen_all[i] = s;
-      ok[i] = 1;
-    });
-    std::vector<Seen> seen;
-    for (size_t i = 0; i < texels.size(); ++i)
-      if (ok[i]) seen.push_back(seen_all[i]);
-    // 2. Each of the view's captures (not held out): one sample per seen texel that the lamp lights.
+    const std::vector<Seen> seen = seen_texels(*scene, cam, texels, o);
+    // Each of the view's captures (not held out): one sample per seen texel that the lamp lights.
     size_t view_samples = 0;
     for (const json& cap : captures) {
       if (cap.at("view").get<int>() != v) continue;
@@ -309,47 +408,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
         throw Error(image_path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) +
                                     " but the manifest's camera is " + std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
       if (img.channel("R") < 0 || img.channel("G") < 0 || img.channel("B") < 0) throw Error(image_path, "has no R, G, B channels");
-      Vec3 L{cap.at("lamp_position_world_m")[0].get<double>(), cap["lamp_position_world_m"][1].get<double>(),
-             cap["lamp_position_world_m"][2].get<double>()};
-      const double I = cap.at("lamp_intensity_W_per_sr").get<double>();
-      const uint32_t cap_index = cap.at("index").get<uint32_t>();
-      std::vector<char> took(seen.size(), 0);
-      std::vector<uint8_t> why(seen.size(), 0);
-      tbb::parallel_for(size_t(0), seen.size(), [&](size_t k) {
-        const Seen& s = seen[k];
-        const Texel& t = texels[s.texel];
-        Vec3 d = L - t.position;
-        double d2 = glm::dot(d, d), dist = std::sqrt(d2);
-        Vec3 wi = d / dist;
-        double cos_i = glm::dot(wi, t.frame.n);
-        if (glm::dot(wi, t.ng) <= 0 || cos_i < o.min_cos) return void(why[k] = 1);
-        if (scene->occluded(t.position + t.ng * eps, wi, dist - 2 * eps)) return void(why[k] = 2);
-        if (o.shadow_boundaries)
-          for (int c = 0; c < 4; ++c) {
-            Vec3 dc = L - s.corner[c];
-            double lc = glm::length(dc);
-            Vec3 side = s.corner_ng[c] * (glm::dot(s.corner_ng[c], dc) >= 0 ? eps : -eps);
-            if (scene->occluded(s.corner[c] + side, dc / lc, lc - 2 * eps)) return void(why[k] = 3);
-          }
-        double rgb[3];
-        if (!bilinear(img, s.u, s.v, saturation, rgb, image_path)) return void(why[k] = 4);
-        // Radiance over the lamp's irradiance at the point, I cos(theta_i) / d^2.
-        double scale = d2 / (I * cos_i);
-        Vec3 wl = t.frame.to_local(wi);
-        fit::SampleRecord r{{float(wl.x), float(wl.y), float(wl.z)},
-                            {float(s.wo.x), float(s.wo.y), float(s.wo.z)},
-                            {float(rgb[0] * scale), float(rgb[1] * scale), float(rgb[2] * scale)},
-                            cap_index};
-        samples[s.texel].push_back(r);
-        took[k] = 1;
-      });
-      for (size_t k = 0; k < seen.size(); ++k) {
-        view_samples += took[k];
-        dropped_grazing += why[k] == 1;
-        dropped_shadow += why[k] == 2;
-        dropped_boundary += why[k] == 3;
-        dropped_saturated += why[k] == 4;
-      }
+      view_samples += sample_capture(*scene, cap, img, image_path, saturation, seen, texels, o, samples, dropped);
     }
     per_view.push_back({{"view", v}, {"texels_seen", seen.size()}, {"samples", view_samples}});
     if (show) {
@@ -365,22 +424,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   json true_normals = json::array(), mesh_normals = json::array();
   size_t unseen = 0;  // texels without a sample
   bool truth_differs = false, mesh_differs = false;
-  if (o.max_samples > 0)
-    for (size_t i = 0; i < texels.size(); ++i) {
-      auto& s = samples[i];
-      if (int(s.size()) <= o.max_samples) continue;
-      // Keep the max_samples with the smallest hash of (seed, texel, capture): a subset that
-      // does not depend on the order samples were found in, and nests as max_samples grows.
-      std::vector<std::pair<uint64_t, fit::SampleRecord>> keyed;
-      keyed.reserve(s.size());
-      for (const fit::SampleRecord& r : s) keyed.push_back({hash_ids({o.seed, 0x5A4Du, texels[i].id, uint64_t(r.capture)}), r});
-      std::nth_element(keyed.begin(), keyed.begin() + o.max_samples, keyed.end(),
-                       [](const auto& a, const auto& b) { return a.first < b.first; });
-      keyed.resize(size_t(o.max_samples));
-      std::sort(keyed.begin(), keyed.end(), [](const auto& a, const auto& b) { return a.second.capture < b.second.capture; });
-      s.clear();
-      for (const auto& k : keyed) s.push_back(k.second);
-    }
+  if (o.max_samples > 0) keep_max_samples(samples, texels, o);
   for (size_t i = 0; i < texels.size(); ++i) {
     const Texel& t = texels[i];
     fit::TexelRecord r;
@@ -419,8 +463,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
                {"texels_with_fewer_than_20_samples", sum.texels_below_min},
                {"histogram_bin_width", 25},
                {"histogram", sum.histogram},
-               {"dropped", {{"grazing_or_below_horizon", dropped_grazing}, {"shadowed", dropped_shadow},
-                            {"shadow_boundary", dropped_boundary}, {"saturated", dropped_saturated}}},
+               {"dropped", {{"grazing_or_below_horizon", dropped.grazing}, {"shadowed", dropped.shadow},
+                            {"shadow_boundary", dropped.boundary}, {"saturated", dropped.saturated}}},
                {"per_view", per_view}};
   f.header = {{"source", "cider resample"},
               {"capture", capture_dir},

@@ -341,27 +341,13 @@ std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
   return hex16(hash_bytes(rig.to_json().dump(), h));
 }
 
-CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt) {
-  auto t_start = std::chrono::steady_clock::now();
-  CaptureSummary sum;
-  fs::path out(opt.out_dir);
-  fs::path manifest_path = out / "manifest.json";
-  sum.manifest_path = manifest_path.string();
+namespace {
 
-  // A rig changed in code is checked as a rig file would be: the manifest must read back
-  // (a held-out rule naming a camera the rig no longer has was written, then refused on load).
-  Rig::from_json(rig.to_json(), rig.source.empty() ? "the rig" : rig.source);
-  std::unique_ptr<Scene> scene = Scene::load_gltf(scene_path);
-  // Refuses a setup that cannot give a result before anything is written; names poor ones.
-  const std::vector<std::string> warnings = preflight(*scene, rig, scene_path);
-  for (const std::string& w : warnings) std::fprintf(stderr, "render: warning: %s\n", w.c_str());
-  sum.warnings = warnings;
-  sum.seconds_load = seconds_since(t_start);
-
-  json rig_json = rig.to_json();
-  const std::string hash_hex = capture_config_hash(scene_path, rig);
-
-  FileLedger ledger;  // the finished files, kept from an earlier run of the same capture
+// What an existing manifest in `out` allows (resume, or --force: its own files removed);
+// returns the finished files an earlier run of the same capture recorded.
+FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_hex, const CaptureOptions& opt) {
+  const fs::path manifest_path = out / "manifest.json";
+  FileLedger ledger;
   if (fs::exists(manifest_path)) {
     json old = load_manifest(out.string());
     bool same = old.value("config_hash", "") == hash_hex;
@@ -373,10 +359,15 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     if (same && old.contains("files")) ledger = FileLedger::from_json(old["files"], manifest_path.string());
     if (opt.force && !same) remove_owned_files(out, is_capture_file, "a capture");
   }
-  fs::create_directories(out / "images");
-  fs::create_directories(out / "truth");
-  std::string scene_file = copy_scene(scene_path, out / "scene", "scene/", ledger);
+  return ledger;
+}
 
+// The manifest's parts that do not change while the capture renders: format, scene, rig,
+// image formats, and every view, lamp and capture.
+json static_manifest(const Scene& scene, const std::string& scene_path, const std::string& scene_file, const Rig& rig,
+                     const std::string& hash_hex, const std::vector<std::string>& warnings) {
+  const Scene* sc = &scene;
+  const json rig_json = rig.to_json();
   // Static manifest parts.
   json manifest;
   manifest["format"] = "cider-capture";
@@ -388,16 +379,16 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   manifest["files"] = json::object();
   manifest["conventions"] = conventions();
   json surfaces = json::array();
-  for (size_t i = 0; i < scene->meshes().size(); ++i) {
-    const Mesh& m = scene->meshes()[i];
-    surfaces.push_back({{"id", i}, {"name", m.name}, {"material", scene->materials()[m.material].name},
+  for (size_t i = 0; i < sc->meshes().size(); ++i) {
+    const Mesh& m = sc->meshes()[i];
+    surfaces.push_back({{"id", i}, {"name", m.name}, {"material", sc->materials()[m.material].name},
                         {"triangles", m.triangle_count()}, {"has_uv", !m.uvs.empty()}, {"has_tangents", !m.tangents.empty()}});
   }
   json materials = json::array();
-  for (const MaterialField& f : scene->materials())
+  for (const MaterialField& f : sc->materials())
     materials.push_back({{"name", f.name}, {f.plastic ? "CIDER_plastic" : "CIDER_lafortune", f.to_json()}});
-  manifest["scene"] = {{"file", "scene/" + scene_file}, {"source", scene_path}, {"triangles", scene->triangle_count()},
-                       {"bounds_min_m", vec3_json(scene->bounds_min())}, {"bounds_max_m", vec3_json(scene->bounds_max())},
+  manifest["scene"] = {{"file", "scene/" + scene_file}, {"source", scene_path}, {"triangles", sc->triangle_count()},
+                       {"bounds_min_m", vec3_json(sc->bounds_min())}, {"bounds_max_m", vec3_json(sc->bounds_max())},
                        {"surfaces", surfaces}, {"materials", materials},
                        {"ground_truth_brdf", "evaluate the scene's CIDER_lafortune material of surface_id at the uv of a "
                                              "point (truth layers or resampled texels): cider::MaterialField::at(uv)"}};
@@ -446,17 +437,15 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   manifest["lamps"] = lamps_json;
   manifest["captures"] = captures;
   if (rig.ldr.enabled) {
-    fs::create_directories(out / "ldr");
     manifest["ldr"] = rig.ldr.to_json();
     manifest["ldr"]["note"] = "images/ hold the true linear radiance; ldr/ what the cameras recorded (PNG codes, "
                               "12-bit codes stored as 16-bit values 0..4095); the calibration stage merges them into hdr/";
   }
-  auto write_manifest = [&] {
-    manifest["files"] = ledger.to_json();
-    write_json_atomic(manifest_path.string(), manifest);
-  };
-  write_manifest();
+  return manifest;
+}
 
+// The views to render: all, or the ones asked for (checked).
+std::vector<int> views_to_render(const CaptureOptions& opt, int n_views) {
   std::vector<int> todo;
   if (opt.only_views.empty()) {
     for (int v = 0; v < n_views; ++v) todo.push_back(v);
@@ -466,6 +455,81 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
       todo.push_back(v);
     }
   }
+  return todo;
+}
+
+// A rendered view's files, each written atomically and recorded: truth first, images after
+// (with the sensor's noise and, with the LDR sensor, the brackets).
+void write_view(const fs::path& out, const Rig& rig, int v, ViewResult& res, FileLedger& ledger) {
+  const int n_cams = int(rig.camera_elevations.size()), per_view = rig.lamps_per_view();
+  const int t = v / n_cams, c = v % n_cams;
+  const GroundTruth& g = res.truth;
+  size_t np = size_t(g.width) * g.height;
+  std::vector<float> layers(np * 13);
+  for (size_t p = 0; p < np; ++p) {
+    float* o = &layers[13 * p];
+    o[0] = g.z[p]; o[1] = g.distance[p];
+    o[2] = g.position[3 * p]; o[3] = g.position[3 * p + 1]; o[4] = g.position[3 * p + 2];
+    o[5] = g.normal[3 * p]; o[6] = g.normal[3 * p + 1]; o[7] = g.normal[3 * p + 2];
+    o[8] = g.mask[p]; o[9] = g.surface_id[p]; o[10] = g.prim_id[p]; o[11] = g.uv[2 * p]; o[12] = g.uv[2 * p + 1];
+  }
+  ledger.add(view_truth_name(v),
+             write_exr((out / view_truth_name(v)).string(), g.width, g.height,
+                       {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"},
+                       layers, false, rig.exr_compression));
+  // Noise and EXR compression are per image and independent: run them in parallel.
+  tbb::parallel_for(0, per_view, [&](int k) {
+    CaptureId id{t, c, k / int(rig.lamp_elevations.size()), k % int(rig.lamp_elevations.size())};
+    Image& img = res.images[k];
+    rig.sensor.apply(img.rgb, uint64_t(v) * per_view + k);
+    if (rig.ldr.enabled)
+      for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) {
+        const std::string name = bracket_name(capture_image_name(id), int(e));
+        ledger.add(name, write_png_codes((out / name).string(), img.width, img.height,
+                                         rig.ldr.expose(img.rgb, c, int(e), uint64_t(v) * per_view + k), rig.ldr.bits));
+      }
+    ledger.add(capture_image_name(id), write_exr((out / capture_image_name(id)).string(), img.width, img.height,
+                                                 {"R", "G", "B"}, img.rgb, rig.half_float, rig.exr_compression));
+  });
+}
+
+}  // namespace
+
+CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt) {
+  auto t_start = std::chrono::steady_clock::now();
+  CaptureSummary sum;
+  fs::path out(opt.out_dir);
+  fs::path manifest_path = out / "manifest.json";
+  sum.manifest_path = manifest_path.string();
+
+  // A rig changed in code is checked as a rig file would be: the manifest must read back
+  // (a held-out rule naming a camera the rig no longer has was written, then refused on load).
+  Rig::from_json(rig.to_json(), rig.source.empty() ? "the rig" : rig.source);
+  std::unique_ptr<Scene> scene = Scene::load_gltf(scene_path);
+  // Refuses a setup that cannot give a result before anything is written; names poor ones.
+  const std::vector<std::string> warnings = preflight(*scene, rig, scene_path);
+  for (const std::string& w : warnings) std::fprintf(stderr, "render: warning: %s\n", w.c_str());
+  sum.warnings = warnings;
+  sum.seconds_load = seconds_since(t_start);
+
+  const std::string hash_hex = capture_config_hash(scene_path, rig);
+
+  FileLedger ledger = prepare_capture_folder(out, hash_hex, opt);  // the finished files of an earlier run
+  fs::create_directories(out / "images");
+  fs::create_directories(out / "truth");
+  std::string scene_file = copy_scene(scene_path, out / "scene", "scene/", ledger);
+
+  json manifest = static_manifest(*scene, scene_path, scene_file, rig, hash_hex, warnings);
+  const int n_views = rig.view_count(), per_view = rig.lamps_per_view();
+  const int n_cams = int(rig.camera_elevations.size());
+  if (rig.ldr.enabled) fs::create_directories(out / "ldr");
+  auto write_manifest = [&] {
+    manifest["files"] = ledger.to_json();
+    write_json_atomic(manifest_path.string(), manifest);
+  };
+  write_manifest();
+
+  const std::vector<int> todo = views_to_render(opt, n_views);
 
   Integrator integrator(*scene, rig.render);
   bool show = opt.progress && isatty(fileno(stderr));
@@ -515,35 +579,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     integrator.render_view(rig.camera(t, c), lamps, uint64_t(v), res, nullptr, progress);
     double render_s = seconds_since(t0);
     auto t1 = std::chrono::steady_clock::now();
-    // Truth first, images after: a view counts as done only when its last image exists.
-    const GroundTruth& g = res.truth;
-    size_t np = size_t(g.width) * g.height;
-    std::vector<float> layers(np * 13);
-    for (size_t p = 0; p < np; ++p) {
-      float* o = &layers[13 * p];
-      o[0] = g.z[p]; o[1] = g.distance[p];
-      o[2] = g.position[3 * p]; o[3] = g.position[3 * p + 1]; o[4] = g.position[3 * p + 2];
-      o[5] = g.normal[3 * p]; o[6] = g.normal[3 * p + 1]; o[7] = g.normal[3 * p + 2];
-      o[8] = g.mask[p]; o[9] = g.surface_id[p]; o[10] = g.prim_id[p]; o[11] = g.uv[2 * p]; o[12] = g.uv[2 * p + 1];
-    }
-    ledger.add(view_truth_name(v),
-               write_exr((out / view_truth_name(v)).string(), g.width, g.height,
-                         {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"},
-                         layers, false, rig.exr_compression));
-    // Noise and EXR compression are per image and independent: run them in parallel.
-    tbb::parallel_for(0, per_view, [&](int k) {
-      CaptureId id{t, c, k / int(rig.lamp_elevations.size()), k % int(rig.lamp_elevations.size())};
-      Image& img = res.images[k];
-      rig.sensor.apply(img.rgb, uint64_t(v) * per_view + k);
-      if (rig.ldr.enabled)
-        for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) {
-          const std::string name = bracket_name(capture_image_name(id), int(e));
-          ledger.add(name, write_png_codes((out / name).string(), img.width, img.height,
-                                           rig.ldr.expose(img.rgb, c, int(e), uint64_t(v) * per_view + k), rig.ldr.bits));
-        }
-      ledger.add(capture_image_name(id), write_exr((out / capture_image_name(id)).string(), img.width, img.height,
-                                                   {"R", "G", "B"}, img.rgb, rig.half_float, rig.exr_compression));
-    });
+    write_view(out, rig, v, res, ledger);
     write_manifest();  // the view counts as finished once its records are on disk
     double write_s = seconds_since(t1);
     sum.seconds_render += render_s;
