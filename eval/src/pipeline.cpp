@@ -372,7 +372,9 @@ void PipelineRun::budget_sample_stages() {
 
 uint64_t PipelineRun::fit_stage(const std::string& name, const std::string& fit_dir, const std::string& from,
                                 const fit::FitSettings& settings, uint64_t h_samples) {
-  const uint64_t h_fit = hash_bytes(settings.to_json().dump(), h_samples);
+  // The fit folder's format is part of its input: a folder another format wrote is fitted again.
+  const uint64_t h_fit =
+      hash_bytes(settings.to_json().dump() + " fit format " + std::to_string(fit::kFitFormatVersion), h_samples);
   stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
     fit::SurfaceFitOptions fo{.out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress};
     auto s = fit::fit_samples_file(from, settings, fo);
