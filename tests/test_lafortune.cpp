@@ -204,12 +204,13 @@ TEST(Lafortune, PowersAreCappedAlike) {
   b.lobes[0] = {0, 0, 1.5, 1000};  // 1.5^1000 = e^405
   const Vec3 up{0, 0, 1};
   const double cap = std::exp(Lafortune::kLogCap);
+  EXPECT_DOUBLE_EQ(Lafortune::kCapValue, cap);
   EXPECT_DOUBLE_EQ(Lafortune::lobe_power(1.5, 1000), cap);
   EXPECT_DOUBLE_EQ(Lafortune::lobe_value(b.lobes[0], up, up), cap);
   EXPECT_DOUBLE_EQ(b.eval(up, up).x, cap);
   EXPECT_DOUBLE_EQ(Lafortune::lobe_peak(b.lobes[0]), cap);
-  // Below the cap: exp(n ln base) carries n times ln's rounding, ~1e-13 relative at n = 1000.
-  EXPECT_NEAR(Lafortune::lobe_power(0.99, 1000), std::pow(0.99, 1000), 1e-12 * std::pow(0.99, 1000));
+  // Below the cap: the formula.
+  EXPECT_DOUBLE_EQ(Lafortune::lobe_power(0.99, 1000), std::pow(0.99, 1000));
   b.lobes[0].n = 20;  // 1.5^20 = e^8.1
   const Vec3 wi = glm::normalize(Vec3(0.1, 0.0, 1.0));
   EXPECT_NEAR(b.eval(wi, up).x, std::pow(1.5 * wi.z, 20), 1e-13 * std::pow(1.5 * wi.z, 20));

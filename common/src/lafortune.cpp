@@ -11,7 +11,6 @@ namespace cider {
 namespace {
 constexpr double kPi = std::numbers::pi;
 constexpr double kInvPi = 1.0 / std::numbers::pi;
-const double kCapValue = std::exp(Lafortune::kLogCap);
 
 // cos^n lobe density around a unit axis: (n + 1) / (2 pi) * max(0, cos)^n.
 double cosine_power_pdf(double cos_alpha, double n) {
@@ -26,7 +25,6 @@ Lafortune::LobeAxes Lafortune::axes(const Vec3& wo) const {
     a.s[k] = {lobes[k].cx * wo.x, lobes[k].cy * wo.y, lobes[k].cz * wo.z};
     // 1 - x <= exp(-x): skipping below 1 - 50/n is conservative and needs no exp.
     a.min_base[k] = std::max(0.0, 1.0 - kNegligibleLog / lobes[k].n);
-    a.cap_base[k] = std::exp(kLogCap / lobes[k].n);
   }
   return a;
 }
@@ -36,7 +34,7 @@ Vec3 Lafortune::eval(const Vec3& wi, const Vec3& wo, const LobeAxes& a) const {
   double spec = 0;
   for (int k = 0; k < lobe_count; ++k) {
     double base = glm::dot(a.s[k], wi);
-    if (base > a.min_base[k]) spec += base < a.cap_base[k] ? std::pow(base, lobes[k].n) : kCapValue;
+    if (base > a.min_base[k]) spec += lobe_power(base, lobes[k].n);
   }
   return rho_d * kInvPi + Vec3(spec);
 }

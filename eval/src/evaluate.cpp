@@ -576,7 +576,7 @@ class Evaluation {
 
   // Each pixel centre's texel (-1 background, -2 object without a texel in reach) from the
   // view's truth layers; every mask's scored pixels of this view.
-  std::vector<long> mark_scored_pixels(const json& vj, const PinholeCamera& cam) {
+  void mark_scored_pixels(const json& vj, const PinholeCamera& cam) {
     const std::string truth_path = (fs::path(capture_dir_) / vj.at("truth").get<std::string>()).string();
     const ExrImage gt = read_exr(truth_path);
     const int W = cam.K.width, H = cam.K.height;
@@ -616,7 +616,6 @@ class Evaluation {
           m.scored_pixels += ok;
         }
     }
-    return centre_texel;
   }
 
   // One capture image of the view, checked and read as RGB.

@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <map>
 #include <mutex>
 #include <numbers>
 #include <sstream>
@@ -75,11 +76,13 @@ const char* to_string(TexelStatus s) {
 }
 
 TexelStatus parse_texel_status(const std::string& name, const std::string& source) {
-  for (TexelStatus s : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::TooFewSamples,
-                        TexelStatus::LobeUnobserved})
+  std::vector<std::string> names;
+  for (TexelStatus s : {TexelStatus::Ok, TexelStatus::PoorFit, TexelStatus::Underdetermined, TexelStatus::LobeUnobserved,
+                        TexelStatus::TooFewSamples}) {
     if (name == to_string(s)) return s;
-  throw Error(source, "unknown status \"" + name +
-                          "\" (expected ok, poor_fit, underdetermined, lobe_unobserved or too_few_samples)");
+    names.push_back(to_string(s));
+  }
+  throw Error(source, "unknown status \"" + name + "\" (expected " + name_list(names) + ")");
 }
 
 Precision parse_precision(const std::string& name, const std::string& source) {
@@ -307,17 +310,21 @@ struct TexelSearch {
   const ModelSpec& full;
   const opt::BoxBounds& full_box;
   const Objective& full_obj;
-  opt::Residuals residuals;
-  int residual_count;
   opt::CaseBase* base;
   const std::vector<double>& descriptor;
+
+  // The full objective's residuals r = I - f (3 per sample), for LM.
+  opt::Residuals residuals() const {
+    return [this](const double* x, double* r, double* J) { full_obj.residuals(x, r, J); };
+  }
+  int residual_count() const { return 3 * int(t.size()); }
 };
 
 namespace {
 
 // LM from the closed-form start (lm_initial_guess), on the full model.
 std::vector<double> search_lm(const TexelSearch& c, opt::RunRecord& run) {
-  run = opt::levenberg_marquardt(c.residuals, c.residual_count, c.full_box, lm_initial_guess(c.t, c.full), c.s.lm);
+  run = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, lm_initial_guess(c.t, c.full), c.s.lm);
   return run.x;
 }
 
@@ -356,7 +363,7 @@ std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run) {
   if (s.polish_every > 0)
     check = [&](int generation, const double* best_x, double) {
       if (generation % s.polish_every) return true;
-      opt::RunRecord pol = opt::levenberg_marquardt(c.residuals, c.residual_count, c.full_box, to_full(best_x), checkpoint_lm);
+      opt::RunRecord pol = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, to_full(best_x), checkpoint_lm);
       polish_evals += pol.evaluations;
       const bool significant = !std::isfinite(best_polish.best) || pol.best < best_polish.best * (1 - 1e-6);
       if (pol.best < best_polish.best) best_polish = std::move(pol);
@@ -377,7 +384,7 @@ std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run) {
   // The final polish from the best point so far (a checkpoint's polish or DE's best).
   if (s.polish) {
     const bool from_checkpoint = best_polish.best < e_de;
-    opt::RunRecord pol = opt::levenberg_marquardt(c.residuals, c.residual_count, c.full_box,
+    opt::RunRecord pol = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box,
                                                   from_checkpoint ? best_polish.x : x_full, s.lm);
     run.evaluations += pol.evaluations;
     if (pol.best < best_polish.best) best_polish = std::move(pol);
@@ -412,10 +419,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   const Objective full_obj(t, full);
   std::vector<double> desc(3);  // the case descriptor: the texel's mean colour
   t.mean_rgb(desc.data());
-  const TexelSearch search{t,        s,    hash_ids({s.seed, t.id}),
-                           full,     full_box, full_obj,
-                           [&](const double* x, double* r, double* J) { full_obj.residuals(x, r, J); },
-                           3 * int(t.size()), base, desc};
+  const TexelSearch search{t, s, hash_ids({s.seed, t.id}), full, full_box, full_obj, base, desc};
   const std::vector<double> x_full = method.search(search, out.run);
   out.params = unpack(full, x_full.data());
   out.objective = full_obj.value(x_full.data());
@@ -427,7 +431,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
     base->store(desc, x, out.objective);
   }
   out.run.best = out.objective;
-  out.rms = std::sqrt(out.objective / double(search.residual_count));
+  out.rms = std::sqrt(out.objective / double(search.residual_count()));
   out.status = judge_fit(out.params, t, out.rms, full.dim());
   out.run.seconds = seconds_since(t0);
   return out;
@@ -658,17 +662,38 @@ void fit_tiles(const std::vector<TexelData>& texels, const std::vector<size_t>& 
   sum.evaluations = evals;
 }
 
-// Warnings over the whole fit (resumed tiles included), from the merged rows: most of the
-// surface unfitted, or many poor fits.
-std::vector<std::string> fit_warnings(const std::vector<TexelData>& texels, const std::string& csv, const FitSettings& s) {
-  std::vector<std::string> out;
-  size_t all_too_few = 0, all_poor = 0, most_samples = 0;
-  for (const TexelData& t : texels) most_samples = std::max(most_samples, t.size());
+// Texels per status and per termination over the whole fit (resumed tiles included), from
+// the merged rows: the status is the second field, the termination the one before the
+// quoted message.
+struct RowCounts {
+  std::map<std::string, size_t> status, termination;
+};
+RowCounts count_rows(const std::string& csv) {
+  RowCounts out;
   std::istringstream rows(csv);
-  for (std::string line; std::getline(rows, line);) {
-    all_too_few += line.find(",too_few_samples,") != std::string::npos;
-    all_poor += line.find(",poor_fit,") != std::string::npos;
+  std::string line;
+  std::getline(rows, line);  // the header
+  while (std::getline(rows, line)) {
+    const size_t a = line.find(','), b = a == std::string::npos ? a : line.find(',', a + 1);
+    const size_t q = line.rfind(",\"");
+    if (b == std::string::npos || q == std::string::npos || q <= b) continue;
+    const size_t c = line.rfind(',', q - 1);
+    ++out.status[line.substr(a + 1, b - a - 1)];
+    ++out.termination[line.substr(c + 1, q - c - 1)];
   }
+  return out;
+}
+
+// Warnings over the whole fit: most of the surface unfitted, or many poor fits.
+std::vector<std::string> fit_warnings(const std::vector<TexelData>& texels, const RowCounts& counts, const FitSettings& s) {
+  std::vector<std::string> out;
+  size_t most_samples = 0;
+  for (const TexelData& t : texels) most_samples = std::max(most_samples, t.size());
+  auto count = [&](TexelStatus st) {
+    const auto it = counts.status.find(to_string(st));
+    return it == counts.status.end() ? size_t(0) : it->second;
+  };
+  const size_t all_too_few = count(TexelStatus::TooFewSamples), all_poor = count(TexelStatus::PoorFit);
   const size_t all_fitted = texels.size() - all_too_few;
   if (all_fitted == 0)
     out.push_back("no texel has enough samples to be fitted (min_samples " + std::to_string(s.min_samples) +
@@ -681,23 +706,6 @@ std::vector<std::string> fit_warnings(const std::vector<TexelData>& texels, cons
                   " fitted texels are poor fits (residual RMS above " + fmt(kPoorFitRatio) +
                   " x the samples' RMS): the model misses what they saw (a normal not estimated, too few lobes?)");
   return out;
-}
-
-// How many texels stopped for each reason, from the merged rows (the field before the
-// quoted message).
-json termination_counts(const std::string& csv) {
-  json counts = json::object();
-  std::istringstream rows(csv);
-  std::string line;
-  std::getline(rows, line);  // the header
-  while (std::getline(rows, line)) {
-    const size_t q = line.rfind(",\"");
-    if (q == std::string::npos || q == 0) continue;
-    const size_t c = line.rfind(',', q - 1);
-    const std::string name = line.substr(c + 1, q - c - 1);
-    counts[name] = counts.value(name, 0) + 1;
-  }
-  return counts;
 }
 
 }  // namespace
@@ -735,10 +743,11 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   files.add("history.csv", write_file_atomic((out / "history.csv").string(), history));
   m["files"] = files.to_json();
   sum.seconds = seconds_since(t0);
-  sum.warnings = fit_warnings(texels, csv, s);
+  const RowCounts counts = count_rows(csv);
+  sum.warnings = fit_warnings(texels, counts, s);
   for (const std::string& w : sum.warnings) std::fprintf(stderr, "fit: warning: %s\n", w.c_str());
   m["warnings"] = sum.warnings;
-  m["terminations"] = termination_counts(csv);
+  m["terminations"] = counts.termination;
   m["status"] = "complete";
   m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
   json redone = json::array();

@@ -236,7 +236,6 @@ struct Seen {
 // the same surface, on the texel's tangent plane).
 std::vector<Seen> seen_texels(const Scene& sc, const PinholeCamera& cam, const std::vector<Texel>& texels,
                               const ResampleOptions& o) {
-  const Scene* scene = &sc;
   const double eps = sc.ray_epsilon();
   const Vec3 eye = cam.center();
   std::vector<char> ok(texels.size(), 0);
@@ -252,12 +251,12 @@ std::vector<Seen> seen_texels(const Scene& sc, const PinholeCamera& cam, const s
     double u = px->x, vv = px->y;
     int x0 = int(std::floor(u)), y0 = int(std::floor(vv));
     if (x0 < 1 || y0 < 1 || x0 + 2 >= cam.K.width || y0 + 2 >= cam.K.height) return;
-    if (scene->occluded(t.position + t.ng * eps, wo, dist - 2 * eps)) return;
+    if (sc.occluded(t.position + t.ng * eps, wo, dist - 2 * eps)) return;
     Seen s{uint32_t(i), u, vv, t.frame.to_local(wo), {}, {}};
     const double tol = 3.0 * dist / cam.K.fx;  // three pixel footprints
     const double cx[4] = {x0 - 0.5, x0 + 1.5, x0 - 0.5, x0 + 1.5}, cy[4] = {y0 - 0.5, y0 - 0.5, y0 + 1.5, y0 + 1.5};
     for (int c = 0; c < 4; ++c) {
-      const auto sp = scene->intersect(eye, cam.ray_direction(cx[c], cy[c]));
+      const auto sp = sc.intersect(eye, cam.ray_direction(cx[c], cy[c]));
       if (!sp || sp->surface_id != t.surface_id || std::abs(glm::dot(sp->p - t.position, t.ng)) > tol) return;
       s.corner[c] = sp->p;
       s.corner_ng[c] = sp->ng;
@@ -280,7 +279,6 @@ struct Dropped {
 size_t sample_capture(const Scene& sc, const json& cap, const ExrImage& img, const std::string& image_path,
                       double saturation, const std::vector<Seen>& seen, const std::vector<Texel>& texels,
                       const ResampleOptions& o, std::vector<std::vector<fit::SampleRecord>>& samples, Dropped& dropped) {
-  const Scene* scene = &sc;
   const double eps = sc.ray_epsilon();
   Vec3 L{cap.at("lamp_position_world_m")[0].get<double>(), cap["lamp_position_world_m"][1].get<double>(),
          cap["lamp_position_world_m"][2].get<double>()};
@@ -296,13 +294,13 @@ size_t sample_capture(const Scene& sc, const json& cap, const ExrImage& img, con
     Vec3 wi = d / dist;
     double cos_i = glm::dot(wi, t.frame.n);
     if (glm::dot(wi, t.ng) <= 0 || cos_i < o.min_cos) return void(why[k] = 1);
-    if (scene->occluded(t.position + t.ng * eps, wi, dist - 2 * eps)) return void(why[k] = 2);
+    if (sc.occluded(t.position + t.ng * eps, wi, dist - 2 * eps)) return void(why[k] = 2);
     if (o.shadow_boundaries)
       for (int c = 0; c < 4; ++c) {
         Vec3 dc = L - s.corner[c];
         double lc = glm::length(dc);
         Vec3 side = s.corner_ng[c] * (glm::dot(s.corner_ng[c], dc) >= 0 ? eps : -eps);
-        if (scene->occluded(s.corner[c] + side, dc / lc, lc - 2 * eps)) return void(why[k] = 3);
+        if (sc.occluded(s.corner[c] + side, dc / lc, lc - 2 * eps)) return void(why[k] = 3);
       }
     double rgb[3];
     if (!bilinear(img, s.u, s.v, saturation, rgb, image_path)) return void(why[k] = 4);

@@ -366,7 +366,6 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
 // image formats, and every view, lamp and capture.
 json static_manifest(const Scene& scene, const std::string& scene_path, const std::string& scene_file, const Rig& rig,
                      const std::string& hash_hex, const std::vector<std::string>& warnings) {
-  const Scene* sc = &scene;
   const json rig_json = rig.to_json();
   // Static manifest parts.
   json manifest;
@@ -379,16 +378,16 @@ json static_manifest(const Scene& scene, const std::string& scene_path, const st
   manifest["files"] = json::object();
   manifest["conventions"] = conventions();
   json surfaces = json::array();
-  for (size_t i = 0; i < sc->meshes().size(); ++i) {
-    const Mesh& m = sc->meshes()[i];
-    surfaces.push_back({{"id", i}, {"name", m.name}, {"material", sc->materials()[m.material].name},
+  for (size_t i = 0; i < scene.meshes().size(); ++i) {
+    const Mesh& m = scene.meshes()[i];
+    surfaces.push_back({{"id", i}, {"name", m.name}, {"material", scene.materials()[m.material].name},
                         {"triangles", m.triangle_count()}, {"has_uv", !m.uvs.empty()}, {"has_tangents", !m.tangents.empty()}});
   }
   json materials = json::array();
-  for (const MaterialField& f : sc->materials())
+  for (const MaterialField& f : scene.materials())
     materials.push_back({{"name", f.name}, {f.plastic ? "CIDER_plastic" : "CIDER_lafortune", f.to_json()}});
-  manifest["scene"] = {{"file", "scene/" + scene_file}, {"source", scene_path}, {"triangles", sc->triangle_count()},
-                       {"bounds_min_m", vec3_json(sc->bounds_min())}, {"bounds_max_m", vec3_json(sc->bounds_max())},
+  manifest["scene"] = {{"file", "scene/" + scene_file}, {"source", scene_path}, {"triangles", scene.triangle_count()},
+                       {"bounds_min_m", vec3_json(scene.bounds_min())}, {"bounds_max_m", vec3_json(scene.bounds_max())},
                        {"surfaces", surfaces}, {"materials", materials},
                        {"ground_truth_brdf", "evaluate the scene's CIDER_lafortune material of surface_id at the uv of a "
                                              "point (truth layers or resampled texels): cider::MaterialField::at(uv)"}};
@@ -401,7 +400,7 @@ json static_manifest(const Scene& scene, const std::string& scene_path, const st
                               {"channels", {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"}}};
 
   json views = json::array(), captures = json::array(), lamps_json = json::array();
-  int n_views = rig.view_count(), per_view = rig.lamps_per_view();
+  const int n_views = rig.view_count();
   int n_cams = int(rig.camera_elevations.size());
   for (int t = 0; t < int(rig.turntable_angles.size()); ++t)
     for (int a = 0; a < int(rig.arm_angles.size()); ++a)

@@ -37,6 +37,7 @@ class Lafortune {
   static constexpr int kMaxLobes = 8;
   static constexpr int kMaxModelLobes = 3;
   static constexpr double kLogCap = 30.0;
+  static constexpr double kCapValue = 10686474581524.463;  // e^kLogCap (tested)
 
   Vec3 rho_d{0.0};
   int lobe_count = 0;
@@ -48,19 +49,16 @@ class Lafortune {
   // Bases below min_base = max(0, 1 - 50/n) contribute less than exp(-kNegligibleLog) ~ 2e-22
   // and are skipped without a log/exp (most lamp directions are far outside a sharp lobe).
   static constexpr double kNegligibleLog = 50.0;
-  // Bases at or above cap_base = e^(kLogCap / n) take the capped value without a log.
   struct LobeAxes {
     std::array<Vec3, kMaxLobes> s{};
     std::array<double, kMaxLobes> min_base{};
-    std::array<double, kMaxLobes> cap_base{};
   };
   LobeAxes axes(const Vec3& wo) const;
   Vec3 eval(const Vec3& wi, const Vec3& wo, const LobeAxes& axes) const;
 
-  // max(0, base)^n in log space, n ln base capped at kLogCap: every lobe's value is this.
-  static double lobe_power(double base, double n) {
-    return base > 0 ? std::exp(std::min(n * std::log(base), kLogCap)) : 0.0;
-  }
+  // min(max(0, base)^n, e^kLogCap): every lobe's value is this (pow overflows to inf, which
+  // the cap takes; the vectorised kernels compute it as exp(min(n ln base, kLogCap))).
+  static double lobe_power(double base, double n) { return base > 0 ? std::min(std::pow(base, n), kCapValue) : 0.0; }
   // One lobe's value at a direction pair.
   static double lobe_value(const LafortuneLobe& l, const Vec3& wi, const Vec3& wo) {
     return lobe_power(l.cx * wi.x * wo.x + l.cy * wi.y * wo.y + l.cz * wi.z * wo.z, l.n);
