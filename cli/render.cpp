@@ -66,7 +66,7 @@ Command add_render(CLI::App& app) {
   };
   auto a = std::make_shared<Args>();
   CLI::App* c = app.add_subcommand("render", "render every capture of a rig into a capture folder");
-  c->add_option("scene", a->scene, "object scene (glTF 2.0 with the CIDER_lafortune extension)")->required()->check(CLI::ExistingFile);
+  c->add_option("scene", a->scene, "object scene (glTF 2.0; materials with CIDER_lafortune, CIDER_microfacet or CIDER_plastic, docs/scene-format.md)")->required()->check(CLI::ExistingFile);
   c->add_option("--rig", a->rig, "rig description (JSON)")->capture_default_str()->check(CLI::ExistingFile);
   c->add_option("--out", a->capture.out_dir, "capture folder to write")->required();
   c->add_flag("--resume", a->capture.resume, "continue an interrupted capture with the same scene and rig");

@@ -1,7 +1,8 @@
 # What every stage shares: the error type, the counter-based RNG (header-only), the checked
-# file layer (files.cpp), shading frames, the reflectance family (lafortune.cpp) and the
-# Trowbridge-Reitz microfacet distribution: one definition each for every stage.
-add_library(cider_common STATIC src/files.cpp src/lafortune.cpp src/trowbridge_reitz.cpp src/microfacet.cpp)
+# file layer (files.cpp), shading frames, the Lafortune family (lafortune.cpp), the
+# microfacet family with its Trowbridge-Reitz distribution, and the tag that selects a family
+# (reflectance.cpp): one definition each for every stage.
+add_library(cider_common STATIC src/files.cpp src/lafortune.cpp src/trowbridge_reitz.cpp src/microfacet.cpp src/reflectance.cpp)
 target_include_directories(cider_common PUBLIC include)
 target_link_libraries(cider_common PUBLIC glm::glm nlohmann_json::nlohmann_json)
 set_target_properties(cider_common PROPERTIES POSITION_INDEPENDENT_CODE ON)

@@ -101,7 +101,7 @@ void write_truth_fit(const std::string& dir, const std::string& samples_path, do
     t.id = r.id;
     t.samples = r.count;
     t.status = int(r.count) >= s.min_samples ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
-    t.params = fit::Params{scene->materials()[0].at(Vec2(r.uv[0], r.uv[1]))};
+    t.params = fit::Params{scene->materials()[0].at(Vec2(r.uv[0], r.uv[1])).lafortune};
     t.params.rho_d *= rho_scale;
     t.run.message = "written by the test";
     csv += fit::csv_row(t, s.model) + "\n";
@@ -120,7 +120,7 @@ void expect_same_psnr(const json& a, const json& b, const char* what) {
 
 // A blended BRDF against the weighted sum of the texels' own BRDFs (weights w, normalised) at
 // random direction pairs.
-void expect_weighted_sum(const Lafortune& b, const std::vector<TexelShading>& shading, const std::vector<double>& w,
+void expect_weighted_sum(const Reflectance& b, const std::vector<TexelShading>& shading, const std::vector<double>& w,
                          uint64_t seed, int trials) {
   double total = 0;
   for (double v : w) total += v;
@@ -215,7 +215,7 @@ TEST(Budget, PerfectSamplesAreExactAndIdempotent) {
   auto sc = Scene::load_gltf(ball().scene);
   const TexelTruth t = texel_truth(p, *sc);
   // The exact value of a texel facing its true normal is the BRDF itself (no irradiance ratio).
-  const Lafortune truth = sc->materials()[0].at(Vec2(p.texels[10].uv[0], p.texels[10].uv[1]));
+  const Lafortune truth = sc->materials()[0].at(Vec2(p.texels[10].uv[0], p.texels[10].uv[1])).lafortune;
   for (uint64_t j = p.texels[10].first; j < p.texels[10].first + p.texels[10].count; ++j) {
     const fit::SampleRecord& s = p.samples[j];
     const Vec3 v = truth.eval({s.wi[0], s.wi[1], s.wi[2]}, {s.wo[0], s.wo[1], s.wo[2]});
@@ -374,16 +374,16 @@ TEST(TexelFilter, BilinearBlendIsTheWeightedSumOfTheTexelsBrdfValues) {
       f.add(r, {});
       TexelShading t;
       t.valid = true;
-      t.brdf.rho_d = {0.1 + 0.2 * i, 0.3, 0.2 + 0.1 * j};
-      t.brdf.lobe_count = 1 + (i + j) % 2;
-      t.brdf.lobes[0] = lobe(0.9 + 0.05 * i, 10 + 20 * j);
-      t.brdf.lobes[1] = lobe(1.0, 200);
+      t.brdf.lafortune.rho_d = {0.1 + 0.2 * i, 0.3, 0.2 + 0.1 * j};
+      t.brdf.lafortune.lobe_count = 1 + (i + j) % 2;
+      t.brdf.lafortune.lobes[0] = lobe(0.9 + 0.05 * i, 10 + 20 * j);
+      t.brdf.lafortune.lobes[1] = lobe(1.0, 200);
       shading.push_back(t);
     }
   shading[3].valid = false;  // renormalised away
   const TexelMap map(f, shading, TexelFilter::Bilinear);
   const Vec2 uv(0.4, 0.6);  // x = 0.3, y = 0.7 in texel units from texel (0, 0)
-  Lafortune b;
+  Reflectance b;
   glm::dmat3 rot(1.0);
   bool scene_frame = true;
   const Vec3 p(0.003, 0, 0.007), up(0, 1, 0);  // on the plate, between the texel sites
@@ -392,7 +392,7 @@ TEST(TexelFilter, BilinearBlendIsTheWeightedSumOfTheTexelsBrdfValues) {
   expect_weighted_sum(b, shading, {0.7 * 0.3, 0.3 * 0.3, 0.7 * 0.7}, 5, 200);  // texels 0, 1, 2 (3 is invalid)
   // At a texel centre the blend is that texel, exactly; the nearest filter never blends.
   ASSERT_TRUE(map.blend(0, Vec2(0.25, 0.25), Vec3(0.0), up, b, rot, scene_frame));
-  EXPECT_EQ(b.rho_d, shading[0].brdf.rho_d);
+  EXPECT_EQ(b.lafortune.rho_d, shading[0].brdf.lafortune.rho_d);
   EXPECT_EQ(parse_texel_filter("nearest", "test"), TexelFilter::Nearest);
   EXPECT_THROW(parse_texel_filter("trilinear", "test"), Error);
   const TexelMap nearest(f, shading, TexelFilter::Nearest);
@@ -476,25 +476,25 @@ TEST(TexelFilter, PatchTexelsBlendTheirNeighboursWithinOneSpacing) {
     f.add(r, {});
     TexelShading t;
     t.valid = true;
-    t.brdf.rho_d = {0.2 + 0.3 * i, 0.4, 0.1};
-    t.brdf.lobe_count = 1;
-    t.brdf.lobes[0] = {-0.95, -0.95, 0.95, 20.0 + 40 * i};
+    t.brdf.lafortune.rho_d = {0.2 + 0.3 * i, 0.4, 0.1};
+    t.brdf.lafortune.lobe_count = 1;
+    t.brdf.lafortune.lobes[0] = {-0.95, -0.95, 0.95, 20.0 + 40 * i};
     shading.push_back(t);
   }
   const TexelMap map(f, shading, TexelFilter::Bilinear);
   ASSERT_NEAR(map.cell_size(), s, 1e-6);
   const Vec3 up(0, 1, 0);
-  Lafortune b;
+  Reflectance b;
   glm::dmat3 rot(1.0);
   bool scene_frame = true;
   // At a site: that texel alone (its neighbours are one spacing away, weight 0).
   ASSERT_TRUE(map.patch_blend(0, site[1], up, b, rot, scene_frame));
-  EXPECT_EQ(b.lobe_count, 1);
-  EXPECT_EQ(b.rho_d, shading[1].brdf.rho_d);
+  EXPECT_EQ(b.lafortune.lobe_count, 1);
+  EXPECT_EQ(b.lafortune.rho_d, shading[1].brdf.lafortune.rho_d);
   // Near the centroid: the three, weighted (1 - d / h)^2 (d from the stored float32 sites).
   const Vec3 c = (site[0] + site[1] + site[2]) / 3.0 + Vec3(0.001, 0, 0);
   ASSERT_TRUE(map.patch_blend(0, c, up, b, rot, scene_frame));
-  EXPECT_EQ(b.lobe_count, 3);
+  EXPECT_EQ(b.lafortune.lobe_count, 3);
   double w[3], total = 0;
   for (int i = 0; i < 3; ++i) {
     const Vec3 stored(f.texels[size_t(i)].position[0], f.texels[size_t(i)].position[1], f.texels[size_t(i)].position[2]);

@@ -8,6 +8,8 @@
 #include <cstdlib>
 #include <cstring>
 
+#include <nlohmann/json.hpp>
+
 #include "cider/integrator.h"
 #include "cider/rig.h"
 #include "test_util.h"
@@ -87,6 +89,51 @@ TEST(Radiometry, LambertPlaneUnderPointLamp) {
   ASSERT_GT(n, 6000);
   EXPECT_LT(max_rel, 5e-3);
   EXPECT_LT(sum_rel / n, 5e-4);
+}
+
+// The microfacet family (glTF's pbrMetallicRoughness as CIDER_microfacet) on the same plane:
+// radiance f_r(wi, wo) I cos(theta_i) / d^2, with f_r from cider::Microfacet's formula, within
+// 0.5% at every pixel, a highlight in view; the direct-light path (max_depth 1) and the
+// general path agree with it.
+TEST(Radiometry, MicrofacetPlaneUnderPointLamp) {
+  const Microfacet mf{Vec3(0.3, 0.2, 0.1), Vec3(0.04, 0.5, 0.9), 0.3};
+  auto scene = test::single_mesh_scene(test::plane_mesh(2.0),
+                                       MaterialField::from_microfacet_json(nlohmann::json::object(), mf, "test"));
+  PinholeCamera cam = PinholeCamera::look_at(small_intrinsics(64, 48, 200), {0, 0.6, 0.3}, {0, 0, 0});
+  Lamp lamp{{0.05, 0.4, -0.25}, 2.0, 0.0};
+  const Frame frame = Frame::from_normal({0, 1, 0});
+  auto radiance = [&](int c) {
+    return [&, c](double px, double py, double& v) {
+      Vec3 eye = cam.center(), d = cam.ray_direction(px, py);
+      Vec3 p = eye + (-eye.y / d.y) * d;
+      if (std::abs(p.x) > 0.95 || std::abs(p.z) > 0.95) return false;
+      Vec3 to_lamp = lamp.position - p;
+      const double d2 = glm::dot(to_lamp, to_lamp);
+      const Vec3 wi = frame.to_local(to_lamp / std::sqrt(d2)), wo = frame.to_local(glm::normalize(eye - p));
+      v = mf.eval(wi, wo)[c] * lamp.intensity * wi.z / d2;
+      return true;
+    };
+  };
+  for (int depth : {1, 3}) {
+    ViewResult r = render(*scene, cam, lamp, {.spp = 64, .max_depth = depth, .seed = 3});
+    double max_rel = 0, sum_rel = 0, peak = 0, low = 1e300;
+    int n = 0;
+    for (int y = 0; y < 48; ++y)
+      for (int x = 0; x < 64; ++x)
+        for (int c = 0; c < 3; ++c) {
+          double expected;
+          if (!box_average(x, y, radiance(c), expected)) continue;
+          const double rel = std::abs(r.images[0].rgb[3 * (y * 64 + x) + c] - expected) / expected;
+          max_rel = std::max(max_rel, rel);
+          sum_rel += rel;
+          ++n;
+          if (c == 2) peak = std::max(peak, expected), low = std::min(low, expected);
+        }
+    ASSERT_GT(n, 6000);
+    EXPECT_GT(peak, 4 * low) << "the highlight is in view";
+    EXPECT_LT(max_rel, 5e-3) << "max_depth " << depth;
+    EXPECT_LT(sum_rel / n, 5e-4) << "max_depth " << depth;
+  }
 }
 
 // A lamp with a radius is a sphere of uniform radiance I/(pi r^2). A uniform sphere fully
@@ -328,10 +375,14 @@ namespace {
 // what the evaluation's texel maps do.
 struct TestOverride : ReflectanceOverride {
   double scale = 1, tilt = 0;
-  void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const override {
+  bool microfacet = false;
+  void shade(const SurfacePoint& sp, Reflectance& out, Frame& shading) const override {
+    Lafortune brdf;
     brdf.rho_d = Vec3(0.2 + 0.1 * std::sin(40 * sp.p.x), 0.3, 0.4) * scale;
     brdf.lobe_count = 1;
     brdf.lobes[0] = {-0.9 * scale, -0.9 * scale, 0.9, 20.0 * scale};
+    out = Reflectance::of(brdf);
+    if (microfacet) out = Reflectance::of(Microfacet{brdf.rho_d, Vec3(0.04, 0.05, 0.06), 0.2 * scale});
     if (tilt != 0) shading = Frame::from_normal(glm::normalize(shading.n + tilt * shading.t));
   }
 };
@@ -345,10 +396,11 @@ TEST(Determinism, SharedRaysRenderEachReflectanceAsAlone) {
   Rig rig = Rig::load("scenes/rig_default.json");
   PinholeCamera cam = rig.camera(0, 1);
   cam.K = {80, 60, 212.5, 212.5, 39.5, 29.5};
-  TestOverride a, b, c;
+  TestOverride a, b, c, d;
   b.scale = 0.7;
   c.tilt = 0.3;
-  std::vector<const ReflectanceOverride*> maps{&a, &b, &c};
+  d.microfacet = true;  // shaded outside the vectorised Lafortune kernel
+  std::vector<const ReflectanceOverride*> maps{&a, &b, &c, &d};
   for (bool general : {false, true}) {
     std::vector<Lamp> lamps = rig.lamps(0);
     lamps.resize(4);
@@ -357,8 +409,8 @@ TEST(Determinism, SharedRaysRenderEachReflectanceAsAlone) {
       for (Lamp& l : lamps) l.radius = 0.01;
       rs.max_depth = 3;
     }
-    std::vector<ViewResult> shared(3);
-    std::vector<ViewResult*> outs{&shared[0], &shared[1], &shared[2]};
+    std::vector<ViewResult> shared(4);
+    std::vector<ViewResult*> outs{&shared[0], &shared[1], &shared[2], &shared[3]};
     Integrator(*scene, rs, maps).render_views(cam, lamps, 3, outs);
     uint64_t separate_rays = 0;
     for (size_t m = 0; m < maps.size(); ++m) {

@@ -99,7 +99,7 @@ std::vector<double> reflectance_errors(const std::string& samples_path, double* 
     const fit::TexelRecord& t = f.texels[i];
     if (t.surface_id != 0 || t.uv[1] < 0.1 || t.uv[1] > 0.9) continue;
     const MaterialField& m = scene->materials()[scene->meshes()[0].material];
-    Lafortune brdf = m.at({t.uv[0], t.uv[1]});
+    Lafortune brdf = m.at({t.uv[0], t.uv[1]}).lafortune;
     for (uint64_t k = t.first; k < t.first + t.count; ++k) {
       const fit::SampleRecord& s = f.samples[k];
       Vec3 wi{s.wi[0], s.wi[1], s.wi[2]}, wo{s.wo[0], s.wo[1], s.wo[2]};

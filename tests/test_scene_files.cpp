@@ -25,7 +25,9 @@ std::string slurp(const fs::path& p) {
 }
 
 // A one-triangle glTF with an external .bin; `attrs` chooses the vertex attributes.
-json triangle_gltf(const fs::path& dir, const std::string& name, bool uv, bool tangent, const json& material_ext) {
+// `material` (if given) replaces the material object.
+json triangle_gltf(const fs::path& dir, const std::string& name, bool uv, bool tangent, const json& material_ext,
+                   const json& material = nullptr) {
   std::vector<float> data = {0, 0, 0, 1, 0, 0, 0, 1, 0};  // positions
   std::vector<float> nrm = {0, 0, 1, 0, 0, 1, 0, 0, 1}, tex = {0, 0, 1, 0, 0, 1}, tan = {1, 0, 0, 1, 1, 0, 0, 1, 1, 0, 0, 1};
   std::vector<float> all = data;
@@ -49,6 +51,7 @@ json triangle_gltf(const fs::path& dir, const std::string& name, bool uv, bool t
   std::ofstream(dir / (name + ".bin"), std::ios::binary).write(reinterpret_cast<const char*>(all.data()), all.size() * 4);
   json mat = {{"name", "m"}};
   if (!material_ext.is_null()) mat["extensions"] = {{"CIDER_lafortune", material_ext}};
+  if (!material.is_null()) mat = material;
   json g = {{"asset", {{"version", "2.0"}}},
             {"scene", 0},
             {"scenes", {{{"nodes", {0}}}}},
@@ -91,7 +94,7 @@ TEST(SceneFiles, BundledScenesLoad) {
   EXPECT_EQ(glaze.base.lobe_count, 2);  // broad lobe + sharp highlight
   EXPECT_LT(glaze.base.lobes[0].n, glaze.base.lobes[1].n);
   // Spatially varying: the diffuse colour differs across the surface.
-  EXPECT_GT(glm::length(glaze.at({0.0833, 0.125}).rho_d - glaze.at({0.25, 0.125}).rho_d), 0.1);
+  EXPECT_GT(glm::length(glaze.at({0.0833, 0.125}).diffuse() - glaze.at({0.25, 0.125}).diffuse()), 0.1);
   // About 10 cm tall, standing on the turntable.
   EXPECT_NEAR(fig->bounds_min().y, 0.0, 1e-6);
   EXPECT_NEAR(fig->bounds_max().y, 0.10, 1e-6);
@@ -190,6 +193,57 @@ TEST(SceneFiles, MeshesWithAndWithoutUvAndTangentsLoad) {
   triangle_gltf(dir, "plain", false, false, nullptr);
   auto s = Scene::load_gltf((dir / "plain.gltf").string());
   EXPECT_EQ(s->materials()[0].base.lobe_count, 0);
+}
+
+// A standard pbrMetallicRoughness material marked CIDER_microfacet is the microfacet family
+// (glTF's mapping: rho_d = b (1 - m), F0 = 0.04 (1 - m) + b m, alpha = r^2), with a field
+// whose alt holds the same factors; what it cannot use is refused by name.
+TEST(SceneFiles, MicrofacetMaterialFromMetallicRoughness) {
+  const fs::path dir = test::temp_dir("microfacet_gltf");
+  const json pbr = {{"baseColorFactor", {0.8, 0.5, 0.2, 1.0}}, {"metallicFactor", 0.25}, {"roughnessFactor", 0.5}};
+  auto material = [&](const json& ext, const json& factors) {
+    return json{{"name", "m"}, {"pbrMetallicRoughness", factors}, {"extensions", {{"CIDER_microfacet", ext}}}};
+  };
+  triangle_gltf(dir, "plain", true, false, nullptr, material(json::object(), pbr));
+  auto s = Scene::load_gltf((dir / "plain.gltf").string());
+  const Reflectance r = s->materials()[0].at({0.3, 0.3});
+  ASSERT_EQ(r.family, Family::Microfacet);
+  EXPECT_NEAR(r.microfacet.rho_d.x, 0.8 * 0.75, 1e-15);
+  EXPECT_NEAR(r.microfacet.rho_d.z, 0.2 * 0.75, 1e-15);
+  EXPECT_NEAR(r.microfacet.f0.y, 0.04 * 0.75 + 0.5 * 0.25, 1e-15);
+  EXPECT_NEAR(r.microfacet.alpha, 0.25, 1e-15);
+  EXPECT_STREQ(s->materials()[0].extension(), "CIDER_microfacet");
+
+  const json alt = {{"baseColorFactor", {0.1, 0.2, 0.3}}, {"metallicFactor", 1.0}, {"roughnessFactor", 0.2}};
+  const json field = {{"field", {{"type", "checker"}, {"squares", {2, 2}}, {"alt", alt}}}};
+  triangle_gltf(dir, "field", true, false, nullptr, material(field, pbr));
+  auto f = Scene::load_gltf((dir / "field.gltf").string());
+  const Reflectance square00 = f->materials()[0].at({0.1, 0.1}), square10 = f->materials()[0].at({0.7, 0.1});
+  EXPECT_NEAR(square00.microfacet.alpha, 0.04, 1e-15);  // square (0, 0) is the alt: a metal
+  EXPECT_EQ(square00.microfacet.rho_d, Vec3(0.0));
+  EXPECT_NEAR(square00.microfacet.f0.z, 0.3, 1e-15);
+  EXPECT_NEAR(square10.microfacet.alpha, 0.25, 1e-15);
+  EXPECT_EQ(f->materials()[0].to_json()["field"]["alt"]["alpha"].get<double>(), square00.microfacet.alpha);
+
+  json mirror = pbr;
+  mirror["roughnessFactor"] = 0.0;
+  triangle_gltf(dir, "mirror", false, false, nullptr, material(json::object(), mirror));
+  expect_error([&] { Scene::load_gltf((dir / "mirror.gltf").string()); }, {"mirror.gltf", "CIDER_microfacet", "alpha"});
+  json both = material(json::object(), pbr);
+  both["extensions"]["CIDER_lafortune"] = good_ext();
+  triangle_gltf(dir, "both", false, false, nullptr, both);
+  expect_error([&] { Scene::load_gltf((dir / "both.gltf").string()); }, {"both.gltf", "more than one", "choose one"});
+  json textured = pbr;
+  textured["baseColorTexture"] = {{"index", 0}};
+  triangle_gltf(dir, "textured", false, false, nullptr, material(json::object(), textured));
+  expect_error([&] { Scene::load_gltf((dir / "textured.gltf").string()); }, {"textured.gltf", "baseColorTexture"});
+  triangle_gltf(dir, "unknown", false, false, nullptr, material({{"rho_d", {0.1, 0.1, 0.1}}}, pbr));
+  expect_error([&] { Scene::load_gltf((dir / "unknown.gltf").string()); }, {"unknown.gltf", "CIDER_microfacet", "rho_d"});
+  json half = alt;
+  half.erase("metallicFactor");
+  triangle_gltf(dir, "half", false, false, nullptr,
+                material({{"field", {{"type", "checker"}, {"squares", {2, 2}}, {"alt", half}}}}, pbr));
+  expect_error([&] { Scene::load_gltf((dir / "half.gltf").string()); }, {"half.gltf", "alt", "metallicFactor"});
 }
 
 TEST(SceneFiles, MalformedSceneFilesNameFileAndField) {

@@ -24,8 +24,9 @@ TexelTruth texel_truth(const fit::SamplesFile& f, const Scene& scene) {
       throw Error("samples file", "texel " + std::to_string(r.id) + " names surface " + std::to_string(r.surface_id) +
                                       ", which the capture's scene does not have");
     const MaterialField& m = scene.materials()[size_t(scene.meshes()[size_t(r.surface_id)].material)];
-    if (m.plastic) t.in_family = false;
-    else t.brdf[i] = m.at(Vec2(r.uv[0], r.uv[1]));
+    const Reflectance truth = m.at(Vec2(r.uv[0], r.uv[1]));
+    if (m.plastic || truth.family != Family::Lafortune) t.in_family = false;
+    else t.brdf[i] = truth.lafortune;
   }
   return t;
 }

@@ -55,7 +55,7 @@ std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::S
     const fit::TexelFit& t = fit.texels[i];
     if (!fit::has_fit(t.status)) continue;
     out[i].valid = true;
-    out[i].brdf = t.params;  // the BRDF part of the fitted parameters
+    out[i].brdf = Reflectance::of(static_cast<const Lafortune&>(t.params));  // the BRDF part of the fitted parameters
     Vec3 used = fitted_normal(f.texels[i], t.params);
     // The minimal rotation from the mesh normal to the used one (identity when they agree).
     out[i].rotation = glm::mat3_cast(glm::rotation(mesh[i], used));
@@ -174,7 +174,7 @@ long TexelMap::lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) 
   return i >= 0 ? i : lookup(surface_id, p, -n);
 }
 
-bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& normal, Lafortune& brdf,
+bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& normal, Reflectance& brdf,
                      glm::dmat3& rotation, bool& scene_frame) const {
   if (atlas_cell_.empty()) return false;
   // Neighbours in uv must be neighbours on the surface: an atlas packs charts side by side, and
@@ -201,7 +201,7 @@ bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& 
   return mix(idx, w, n, brdf, rotation, scene_frame);
 }
 
-bool TexelMap::patch_blend(int surface_id, const Vec3& p, const Vec3& normal, Lafortune& brdf, glm::dmat3& rotation,
+bool TexelMap::patch_blend(int surface_id, const Vec3& p, const Vec3& normal, Reflectance& brdf, glm::dmat3& rotation,
                            bool& scene_frame) const {
   // The patch's neighbours: every valid texel of the surface within one texel spacing h of the
   // point (normal not perpendicular), weighted (1 - d / h)^2, which is 1 at a texel's own site
@@ -239,19 +239,21 @@ bool TexelMap::patch_blend(int surface_id, const Vec3& p, const Vec3& normal, La
   return mix(idx, w, n, brdf, rotation, scene_frame);
 }
 
-bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Lafortune& brdf, glm::dmat3& rotation,
+bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out, glm::dmat3& rotation,
                     bool& scene_frame) const {
   double total = 0;
   for (int k = 0; k < n; ++k) total += w[k];
   if (n == 0 || !(total > 0)) return false;
   const TexelShading& first = shading_[idx[0]];
-  for (int k = 1; k < n; ++k)
-    if (shading_[idx[k]].scene_frame != first.scene_frame) return false;
+  for (int k = 0; k < n; ++k)
+    if (shading_[idx[k]].scene_frame != first.scene_frame || shading_[idx[k]].brdf.family != Family::Lafortune)
+      return false;  // only Lafortune BRDFs blend into one of their family
   // Texels that agree give exactly their own values (a constant material stays bit-exact).
   auto same = [&](const TexelShading& a, const TexelShading& b) {
-    if (a.brdf.rho_d != b.brdf.rho_d || a.rotation != b.rotation) return false;
-    for (int l = 0; l < a.brdf.lobe_count; ++l) {
-      const LafortuneLobe &p = a.brdf.lobes[l], &r = b.brdf.lobes[l];
+    const Lafortune &la = a.brdf.lafortune, &lb = b.brdf.lafortune;
+    if (la.rho_d != lb.rho_d || a.rotation != b.rotation) return false;
+    for (int l = 0; l < la.lobe_count; ++l) {
+      const LafortuneLobe &p = la.lobes[l], &r = lb.lobes[l];
       if (p.cx != r.cx || p.cy != r.cy || p.cz != r.cz || p.n != r.n) return false;
     }
     return true;
@@ -259,7 +261,7 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Lafortune& brdf,
   bool all_same = true;
   for (int k = 1; k < n && all_same; ++k) all_same = same(first, shading_[idx[k]]);
   if (all_same) {
-    brdf = first.brdf;
+    out = first.brdf;
     rotation = first.rotation;
     scene_frame = first.scene_frame;
     return true;
@@ -269,16 +271,18 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Lafortune& brdf,
   // BRDF again, whatever the lobes' order or count (blending parameters would pair unrelated
   // lobes of different texels).
   int lobes = 0;
-  for (int k = 0; k < n; ++k) lobes += shading_[idx[k]].brdf.lobe_count;
+  for (int k = 0; k < n; ++k) lobes += shading_[idx[k]].brdf.lafortune.lobe_count;
   if (lobes > Lafortune::kMaxLobes) return false;
-  brdf = Lafortune{};
+  out = Reflectance::of(Lafortune{});
+  Lafortune& brdf = out.lafortune;
   glm::dquat q(0, 0, 0, 0);
   for (int k = 0; k < n; ++k) {
     const TexelShading& t = shading_[idx[k]];
+    const Lafortune& tb = t.brdf.lafortune;
     const double wk = w[k] / total;
-    brdf.rho_d += wk * t.brdf.rho_d;
-    for (int l = 0; l < t.brdf.lobe_count; ++l) {
-      const LafortuneLobe& src = t.brdf.lobes[l];
+    brdf.rho_d += wk * tb.rho_d;
+    for (int l = 0; l < tb.lobe_count; ++l) {
+      const LafortuneLobe& src = tb.lobes[l];
       const double scale = std::exp(std::log(wk) / src.n);
       brdf.lobes[brdf.lobe_count++] = {scale * src.cx, scale * src.cy, scale * src.cz, src.n};
     }
@@ -290,7 +294,7 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Lafortune& brdf,
   return true;
 }
 
-void TexelMap::shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const {
+void TexelMap::shade(const SurfacePoint& sp, Reflectance& brdf, Frame& shading) const {
   if (filter_ == TexelFilter::Bilinear) {
     glm::dmat3 rotation(1.0);
     bool scene_frame = false;
@@ -306,7 +310,7 @@ void TexelMap::shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) co
   }
   const long i = lookup_either_side(sp.surface_id, sp.p, sp.shading.n);
   if (i < 0 || !shading_[size_t(i)].valid) {
-    brdf = Lafortune{};  // black: such pixels are not scored
+    brdf = Reflectance::of(Lafortune{});  // black: such pixels are not scored
     return;
   }
   const TexelShading& t = shading_[size_t(i)];

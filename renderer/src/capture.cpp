@@ -385,11 +385,11 @@ json static_manifest(const Scene& scene, const std::string& scene_path, const st
   }
   json materials = json::array();
   for (const MaterialField& f : scene.materials())
-    materials.push_back({{"name", f.name}, {f.plastic ? "CIDER_plastic" : "CIDER_lafortune", f.to_json()}});
+    materials.push_back({{"name", f.name}, {f.extension(), f.to_json()}});
   manifest["scene"] = {{"file", "scene/" + scene_file}, {"source", scene_path}, {"triangles", scene.triangle_count()},
                        {"bounds_min_m", vec3_json(scene.bounds_min())}, {"bounds_max_m", vec3_json(scene.bounds_max())},
                        {"surfaces", surfaces}, {"materials", materials},
-                       {"ground_truth_brdf", "evaluate the scene's CIDER_lafortune material of surface_id at the uv of a "
+                       {"ground_truth_brdf", "evaluate the scene's material (CIDER_lafortune or CIDER_microfacet) of surface_id at the uv of a "
                                              "point (truth layers or resampled texels): cider::MaterialField::at(uv)"}};
   manifest["rig"] = rig_json;
   manifest["image_format"] = {{"container", std::string("OpenEXR, ") + to_string(rig.exr_compression) + " compression"},

@@ -70,9 +70,11 @@ class Tracer {
 // shading one primary hit under many lamps repeats only the lamp-dependent work.
 struct Vertex {
   SurfacePoint sp;
-  Lafortune brdf;
+  Reflectance brdf;
   Vec3 wo_world;  // towards the previous vertex
   Vec3 wo;        // the same in the shading frame
+  // A Lafortune BRDF's lamp-independent parts (for the vectorised kernel and sampling);
+  // the microfacet family evaluates directly.
   Lafortune::LobeAxes axes;
   Lafortune::Strategy strategy;  // BRDF sampling, which depends on wo only
   const PlasticMedium* plastic = nullptr;  // shaded by the subsurface walk instead of brdf
@@ -98,8 +100,15 @@ struct Vertex {
     if (sp.material->plastic && !ov) plastic = &*sp.material->plastic;
     if (ov) ov->shade(sp, brdf, sp.shading);
     wo = sp.shading.to_local(wo_world);
-    axes = brdf.axes(wo);
-    if (sampling) strategy = brdf.strategy(wo);
+    if (!lafortune()) return;
+    axes = brdf.lafortune.axes(wo);
+    if (sampling) strategy = brdf.lafortune.strategy(wo);
+  }
+  bool lafortune() const { return brdf.family == Family::Lafortune; }
+  Vec3 f(const Vec3& wi) const { return lafortune() ? brdf.lafortune.eval(wi, wo, axes) : brdf.eval(wi, wo); }
+  double pdf(const Vec3& wi) const { return lafortune() ? brdf.lafortune.pdf(strategy, wi) : brdf.pdf(wo, wi); }
+  std::optional<BrdfSample> sample(double us, double u1, double u2) const {
+    return lafortune() ? brdf.lafortune.sample(strategy, wo, us, u1, u2) : brdf.sample(wo, us, u1, u2);
   }
 };
 
@@ -200,8 +209,8 @@ class PathShader {
   // BRDF-sampled hits of the lamp add the complementary weight).
   Vec3 direct(const Vertex& v, const Lamp& lamp, Rng* rng) {
     return direct_at(v.sp.p, v.sp.shading, v.sp.ng, lamp, rng, [&](const Vec3& wi, double cone_pdf) {
-      Vec3 f = v.brdf.eval(wi, v.wo, v.axes);
-      if (lamp.radius > 0) f *= power_heuristic(cone_pdf, v.brdf.pdf(v.strategy, wi));
+      Vec3 f = v.f(wi);
+      if (lamp.radius > 0) f *= power_heuristic(cone_pdf, v.pdf(wi));
       return f;
     });
   }
@@ -260,7 +269,7 @@ class PathShader {
       bool last = depth >= rs_.max_depth;
       if (last && lamp.radius <= 0) break;  // no emission for a BRDF-sampled ray to find
       double us = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
-      auto bs = v->brdf.sample(v->strategy, v->wo, us, u1, u2);
+      auto bs = v->sample(us, u1, u2);
       if (!bs) break;
       Vec3 wi_world = v->sp.shading.to_world(bs->wi);
       if (glm::dot(wi_world, v->sp.ng) <= 0) break;
@@ -305,7 +314,8 @@ kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double
   const size_t n = hits.size();
   kernels::HitBatch b;
   b.count = n;
-  for (const Vertex& v : hits) b.lobes = std::max(b.lobes, v.brdf.lobe_count);
+  for (const Vertex& v : hits)
+    if (v.lafortune()) b.lobes = std::max(b.lobes, v.brdf.lafortune.lobe_count);
   // Columns only for the lobes this batch uses (a blended texel map holds up to K).
   const int columns = 18 + 5 * b.lobes;
   storage.resize(size_t(columns) * n);  // every column is written below
@@ -317,19 +327,22 @@ kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double
     const Frame& f = v.sp.shading;
     // The BRDF is zero when the viewer is below the shading horizon (shading and geometric
     // normals disagree at silhouettes); a zero geometric normal makes the kernel skip the hit.
-    // Plastic hits are shaded by the subsurface walk, not by this kernel.
-    const Vec3 ng = v.wo.z > 0 && !v.plastic ? v.sp.ng : Vec3(0.0);
-    const Vec3 vals[6] = {v.sp.p, ng, f.t, f.b, f.n, v.brdf.rho_d / std::numbers::pi};
+    // Plastic hits are shaded by the subsurface walk, microfacet hits by the path shader,
+    // not by this kernel.
+    const Lafortune& brdf = v.brdf.lafortune;
+    const int lobes = v.lafortune() ? brdf.lobe_count : 0;
+    const Vec3 ng = v.wo.z > 0 && !v.plastic && v.lafortune() ? v.sp.ng : Vec3(0.0);
+    const Vec3 vals[6] = {v.sp.p, ng, f.t, f.b, f.n, brdf.rho_d / std::numbers::pi};
     for (int a = 0; a < 6; ++a)
       for (int d = 0; d < 3; ++d) c[3 * a + d][i] = vals[a][d];
-    for (int k = 0; k < v.brdf.lobe_count; ++k) {
+    for (int k = 0; k < lobes; ++k) {
       c[18 + 5 * k][i] = v.axes.s[k].x;
       c[19 + 5 * k][i] = v.axes.s[k].y;
       c[20 + 5 * k][i] = v.axes.s[k].z;
-      c[21 + 5 * k][i] = v.brdf.lobes[k].n;
+      c[21 + 5 * k][i] = brdf.lobes[k].n;
       c[22 + 5 * k][i] = v.axes.min_base[k];
     }
-    for (int k = v.brdf.lobe_count; k < b.lobes; ++k) {
+    for (int k = lobes; k < b.lobes; ++k) {
       c[18 + 5 * k][i] = c[19 + 5 * k][i] = c[20 + 5 * k][i] = 0.0;  // s = 0: base 0 never exceeds min_base
       c[21 + 5 * k][i] = 1.0;
       c[22 + 5 * k][i] = 1.0;
@@ -518,7 +531,11 @@ void Integrator::render_views(const PinholeCamera& cam, std::span<const Lamp> la
     // One reflectance shades the base hits in place; several shade copies.
     std::vector<Vertex>& hits = n_refl == 1 ? hits_base : scratch.hits;
     if (n_refl > 1) hits = hits_base;
-    for (Vertex& v : hits) v.shade(override, needs_sampling);
+    bool any_microfacet = false;  // hits the vectorised Lafortune kernel does not shade
+    for (Vertex& v : hits) {
+      v.shade(override, needs_sampling);
+      any_microfacet = any_microfacet || !v.lafortune();
+    }
     kernels::HitBatch batch;
     if (fast_direct) batch = make_batch(hits, scratch.soa);
     std::vector<Vec3>& accum = scratch.accum;
@@ -566,6 +583,12 @@ void Integrator::render_views(const PinholeCamera& cam, std::span<const Lamp> la
           int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
           accum[(py - y0) * (x1 - x0) + (px - x0)] += Vec3{lit.r[j], lit.g[j], lit.b[j]};
         }
+        if (any_microfacet)
+          for (size_t h = 0; h < hits.size(); ++h) {
+            if (hits[h].lafortune() || hits[h].plastic) continue;
+            int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
+            accum[(py - y0) * (x1 - x0) + (px - x0)] += shader.direct(hits[h], lamp, nullptr);
+          }
       } else {
         for (size_t h = 0; h < hits.size(); ++h) {
           if (hits[h].plastic) continue;  // added below

@@ -100,19 +100,28 @@ double MaterialField::weight(const Vec2& uv) const {
   return 0.0;
 }
 
-Lafortune MaterialField::at(const Vec2& uv) const {
-  if (type == FieldType::Constant) return base;
-  double w = weight(uv);
-  if (w <= 0.0) return base;
-  if (w >= 1.0) return alt;
+Reflectance MaterialField::at(const Vec2& uv) const {
+  const double w = type == FieldType::Constant ? 0.0 : weight(uv);
+  auto mix = [w](double a, double b) { return (1 - w) * a + w * b; };
+  auto mix_log = [w](double a, double b) { return std::exp((1 - w) * std::log(a) + w * std::log(b)); };
+  if (family == Family::Microfacet) {
+    if (w <= 0.0) return Reflectance::of(microfacet);
+    if (w >= 1.0) return Reflectance::of(microfacet_alt);
+    Microfacet m;
+    m.rho_d = (1.0 - w) * microfacet.rho_d + w * microfacet_alt.rho_d;
+    m.f0 = (1.0 - w) * microfacet.f0 + w * microfacet_alt.f0;
+    m.alpha = mix_log(microfacet.alpha, microfacet_alt.alpha);
+    return Reflectance::of(m);
+  }
+  if (w <= 0.0) return Reflectance::of(base);
+  if (w >= 1.0) return Reflectance::of(alt);
   Lafortune b = base;
   b.rho_d = (1.0 - w) * base.rho_d + w * alt.rho_d;
   for (int k = 0; k < b.lobe_count; ++k) {
     const LafortuneLobe &p = base.lobes[k], &q = alt.lobes[k];
-    b.lobes[k] = {(1 - w) * p.cx + w * q.cx, (1 - w) * p.cy + w * q.cy, (1 - w) * p.cz + w * q.cz,
-                  std::exp((1 - w) * std::log(p.n) + w * std::log(q.n))};
+    b.lobes[k] = {mix(p.cx, q.cx), mix(p.cy, q.cy), mix(p.cz, q.cz), mix_log(p.n, q.n)};
   }
-  return b;
+  return Reflectance::of(b);
 }
 
 MaterialField MaterialField::lambert(const Vec3& albedo, const std::string& name) {
@@ -123,21 +132,13 @@ MaterialField MaterialField::lambert(const Vec3& albedo, const std::string& name
   return m;
 }
 
-MaterialField MaterialField::from_json(const json& ext, const std::string& source) {
-  MaterialField m;
-  m.base = parse_brdf(ext, source, {"field"});
-  m.alt = m.base;
-  if (!ext.contains("field")) return m;
-  const json& f = ext["field"];
-  std::string fw = source + " field";
+namespace {
+// The field object's shape (everything but its "alt", which the family parses).
+void parse_field(const json& f, const std::string& fw, MaterialField& m) {
   if (!f.is_object() || !f.contains("type") || !f["type"].is_string())
     throw Error(fw, "\"field\" must be an object with a string \"type\"");
   std::string type = f["type"].get<std::string>();
   if (!f.contains("alt")) throw Error(fw, "missing field \"alt\"");
-  m.alt = parse_brdf(f["alt"], fw + " alt", {});
-  if (m.alt.lobe_count != m.base.lobe_count)
-    throw Error(fw + " alt", "has " + std::to_string(m.alt.lobe_count) + " lobes but the base has " +
-                                 std::to_string(m.base.lobe_count));
   if (type == "uv_waves") {
     check_keys(f, {"type", "alt", "frequency", "phase", "sharpness"}, fw);
     m.type = FieldType::UvWaves;
@@ -158,15 +159,73 @@ MaterialField MaterialField::from_json(const json& ext, const std::string& sourc
   } else {
     throw Error(fw, "unknown field type \"" + type + "\" (expected uv_waves or checker)");
   }
+}
+
+// The alt of a microfacet field: glTF's pbrMetallicRoughness factors (baseColorFactor may
+// carry an alpha, which shading ignores).
+Microfacet parse_metallic_roughness(const json& j, const std::string& where) {
+  check_keys(j, {"baseColorFactor", "metallicFactor", "roughnessFactor"}, where);
+  if (!j.contains("baseColorFactor") || !j["baseColorFactor"].is_array() ||
+      (j["baseColorFactor"].size() != 3 && j["baseColorFactor"].size() != 4))
+    throw Error(where, "field \"baseColorFactor\" must be an array of 3 or 4 numbers");
+  Vec3 c;
+  for (int i = 0; i < 3; ++i) {
+    if (!j["baseColorFactor"][i].is_number()) throw Error(where, "field \"baseColorFactor\" must hold numbers");
+    c[i] = j["baseColorFactor"][i].get<double>();
+  }
+  const double metallic = number(j, "metallicFactor", where), roughness = number(j, "roughnessFactor", where);
+  if (!(metallic >= 0 && metallic <= 1)) throw Error(where, "\"metallicFactor\" must be in [0, 1]");
+  if (!(roughness >= 0 && roughness <= 1)) throw Error(where, "\"roughnessFactor\" must be in [0, 1]");
+  Microfacet m = Microfacet::from_metallic_roughness(c, metallic, roughness);
+  m.validate(where);
   return m;
+}
+
+json microfacet_json(const Microfacet& m) {
+  return {{"rho_d", {m.rho_d.x, m.rho_d.y, m.rho_d.z}}, {"f0", {m.f0.x, m.f0.y, m.f0.z}}, {"alpha", m.alpha}};
+}
+}  // namespace
+
+MaterialField MaterialField::from_json(const json& ext, const std::string& source) {
+  MaterialField m;
+  m.base = parse_brdf(ext, source, {"field"});
+  m.alt = m.base;
+  if (!ext.contains("field")) return m;
+  const json& f = ext["field"];
+  const std::string fw = source + " field";
+  parse_field(f, fw, m);
+  m.alt = parse_brdf(f["alt"], fw + " alt", {});
+  if (m.alt.lobe_count != m.base.lobe_count)
+    throw Error(fw + " alt", "has " + std::to_string(m.alt.lobe_count) + " lobes but the base has " +
+                                 std::to_string(m.base.lobe_count));
+  return m;
+}
+
+MaterialField MaterialField::from_microfacet_json(const json& ext, const Microfacet& base, const std::string& source) {
+  MaterialField m;
+  m.family = Family::Microfacet;
+  base.validate(source + " pbrMetallicRoughness");
+  m.microfacet = m.microfacet_alt = base;
+  check_keys(ext, {"field"}, source);
+  if (!ext.contains("field")) return m;
+  const std::string fw = source + " field";
+  parse_field(ext["field"], fw, m);
+  m.microfacet_alt = parse_metallic_roughness(ext["field"]["alt"], fw + " alt");
+  return m;
+}
+
+const char* MaterialField::extension() const {
+  if (plastic) return "CIDER_plastic";
+  return family == Family::Microfacet ? "CIDER_microfacet" : "CIDER_lafortune";
 }
 
 json MaterialField::to_json() const {
   if (plastic) return plastic->to_json();  // the CIDER_plastic object
-  json j = brdf_json(base);
+  const bool mf = family == Family::Microfacet;
+  json j = mf ? microfacet_json(microfacet) : brdf_json(base);
   if (type == FieldType::Constant) return j;
   json f;
-  f["alt"] = brdf_json(alt);
+  f["alt"] = mf ? microfacet_json(microfacet_alt) : brdf_json(alt);
   if (type == FieldType::UvWaves) {
     f["type"] = "uv_waves";
     f["frequency"] = {frequency.x, frequency.y};

@@ -19,6 +19,7 @@ namespace {
 
 constexpr const char* kExtension = "CIDER_lafortune";
 constexpr const char* kPlasticExtension = "CIDER_plastic";
+constexpr const char* kMicrofacetExtension = "CIDER_microfacet";
 
 nlohmann::json to_json(const tinygltf::Value& v) {
   using nlohmann::json;
@@ -261,11 +262,11 @@ std::unique_ptr<Scene> Scene::load_gltf(const std::string& path) {
     throw Error(path, "cannot read glTF: " + (err.empty() ? std::string("unknown error") : err));
   }
   // The glTF specification: a loader must refuse an asset that requires an extension it does
-  // not implement. cider implements its own two; texture transforms and the like it does not.
+  // not implement. cider implements its own three; texture transforms and the like it does not.
   for (const std::string& ext : model.extensionsRequired)
-    if (ext != kExtension && ext != kPlasticExtension)
+    if (ext != kExtension && ext != kPlasticExtension && ext != kMicrofacetExtension)
       throw Error(path, "requires the glTF extension \"" + ext +
-                            "\" (extensionsRequired), which cider does not implement (it knows CIDER_lafortune and CIDER_plastic)");
+                            "\" (extensionsRequired), which cider does not implement (it knows CIDER_lafortune, CIDER_microfacet and CIDER_plastic)");
   std::vector<Mesh> meshes;
   int scene_index = model.defaultScene >= 0 ? model.defaultScene : 0;
   if (!model.scenes.empty()) {
@@ -282,14 +283,28 @@ std::unique_ptr<Scene> Scene::load_gltf(const std::string& path) {
     std::string where = path + ": material \"" + gm.name + "\" (" + std::to_string(i) + ")";
     auto it = gm.extensions.find(kExtension);
     auto plastic = gm.extensions.find(kPlasticExtension);
+    auto microfacet = gm.extensions.find(kMicrofacetExtension);
+    const int reflectance_extensions =
+        int(it != gm.extensions.end()) + int(plastic != gm.extensions.end()) + int(microfacet != gm.extensions.end());
+    if (reflectance_extensions > 1)
+      throw Error(where, std::string("has more than one of ") + kExtension + ", " + kMicrofacetExtension + " and " +
+                             kPlasticExtension + "; choose one");
     MaterialField f;
     if (plastic != gm.extensions.end()) {
-      if (it != gm.extensions.end())
-        throw Error(where, std::string("has both ") + kExtension + " and " + kPlasticExtension + "; choose one");
       f = MaterialField::lambert(Vec3(0.0), gm.name);
       f.plastic = PlasticMedium::from_json(to_json(plastic->second), where + " extension " + kPlasticExtension);
     } else if (it != gm.extensions.end()) {
       f = MaterialField::from_json(to_json(it->second), where + " extension " + kExtension);
+    } else if (microfacet != gm.extensions.end()) {
+      // The standard pbrMetallicRoughness factors, shaded as the microfacet family.
+      const auto& pbr = gm.pbrMetallicRoughness;
+      if (pbr.baseColorTexture.index >= 0 || pbr.metallicRoughnessTexture.index >= 0)
+        throw Error(where, std::string(kMicrofacetExtension) +
+                               ": baseColorTexture and metallicRoughnessTexture are not read; give the factors "
+                               "(and a \"field\" for spatial variation)");
+      const auto& c = pbr.baseColorFactor;
+      const Microfacet base = Microfacet::from_metallic_roughness({c[0], c[1], c[2]}, pbr.metallicFactor, pbr.roughnessFactor);
+      f = MaterialField::from_microfacet_json(to_json(microfacet->second), base, where + " extension " + kMicrofacetExtension);
     } else {
       // No reflectance extension: Lambertian with the glTF base colour as albedo.
       const auto& c = gm.pbrMetallicRoughness.baseColorFactor;

@@ -94,7 +94,7 @@ struct ViewResult {
 class ReflectanceOverride {
  public:
   virtual ~ReflectanceOverride() = default;
-  virtual void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const = 0;
+  virtual void shade(const SurfacePoint& sp, Reflectance& brdf, Frame& shading) const = 0;
 };
 
 class Integrator {

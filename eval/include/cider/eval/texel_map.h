@@ -10,7 +10,8 @@
 // surface (within 3 texel spacings, normal not perpendicular: no blending across charts): the BRDF values (rho_d
 // linearly, and every texel's lobes with C scaled by w^(1/n), which is w times the lobe: a
 // Lafortune BRDF with up to 8 lobes) and the texels' normal rotations as a normalised
-// quaternion sum. Per-triangle patches (no atlas grid) blend the same way over the texels
+// quaternion sum; texels of another family (microfacet) do not blend into one BRDF of theirs
+// and are looked up nearest. Per-triangle patches (no atlas grid) blend the same way over the texels
 // within one texel spacing of the point, weighted (1 - d / spacing)^2; a point with no texel
 // in reach takes the nearest texel.
 // Frame: the point's own interpolated mesh frame (SurfacePoint::mesh_frame, without the
@@ -29,14 +30,14 @@
 #include "cider/fit/samples_file.h"
 #include "cider/fit/surface.h"
 #include "cider/integrator.h"
-#include "cider/lafortune.h"
+#include "cider/reflectance.h"
 #include "cider/scene.h"
 
 namespace cider::eval {
 
 struct TexelShading {
   bool valid = false;        // no fit here: renders black and is not scored
-  Lafortune brdf;
+  Reflectance brdf;
   glm::dmat3 rotation{1.0};  // world rotation applied to the point's mesh frame
   bool scene_frame = false;  // keep the scene's shading frame instead (the truth map)
 };
@@ -56,15 +57,15 @@ class TexelMap final : public ReflectanceOverride {
   // The same for a point whose normal may face either way (a hit's shading normal faces
   // the ray; texels face out): the texel on the side of n, else on the other side.
   long lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) const;
-  void shade(const SurfacePoint& sp, Lafortune& brdf, Frame& shading) const override;
+  void shade(const SurfacePoint& sp, Reflectance& brdf, Frame& shading) const override;
   // The bilinear blend at (surface, uv) of a point p with shading normal n; false where it does
   // not apply (no valid atlas texel among the four within 3 texel spacings of p whose normal
   // is not perpendicular to n, or more lobes than a BRDF holds).
-  bool blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& n, Lafortune& brdf, glm::dmat3& rotation,
+  bool blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& n, Reflectance& brdf, glm::dmat3& rotation,
              bool& scene_frame) const;
   // For texels without an atlas grid (per-triangle patches): the blend of the texels within one
   // texel spacing of p, weighted (1 - d / spacing)^2 (at most four); false when none is in reach.
-  bool patch_blend(int surface_id, const Vec3& p, const Vec3& n, Lafortune& brdf, glm::dmat3& rotation,
+  bool patch_blend(int surface_id, const Vec3& p, const Vec3& n, Reflectance& brdf, glm::dmat3& rotation,
                    bool& scene_frame) const;
   const std::vector<TexelShading>& texels() const { return shading_; }
   double cell_size() const { return cell_; }
@@ -76,7 +77,7 @@ class TexelMap final : public ReflectanceOverride {
   };
   uint64_t key(int surface, long ix, long iy, long iz) const;
   // The value blend of texels idx[0..n) with weights w (normalised here).
-  bool mix(const uint32_t* idx, const double* w, int n, Lafortune& brdf, glm::dmat3& rotation, bool& scene_frame) const;
+  bool mix(const uint32_t* idx, const double* w, int n, Reflectance& brdf, glm::dmat3& rotation, bool& scene_frame) const;
   std::vector<Site> sites_;
   std::vector<TexelShading> shading_;
   std::unordered_map<uint64_t, std::vector<uint32_t>> grid_;
