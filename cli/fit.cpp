@@ -16,11 +16,13 @@ namespace {
 struct FitOverrides {
   std::optional<int> lobes, population, generations, stall, polish_every, polish_patience, min_samples, tile;
   std::optional<long long> seed;
-  std::string de_objective;
+  std::string de_objective, family;
   bool normals = false, polish = false, peak_bound = false;
 
   void add_to(CLI::App* c) {
-    c->add_option("--lobes", lobes, "number of Lafortune lobes, 1 or 2 (default: the preset's)")->check(CLI::Range(1, 2));
+    c->add_option("--family", family, "reflectance family to fit: " + family_names() + " (default lafortune; docs/fitting.md)")
+        ->check(CLI::IsMember({to_string(Family::Lafortune), to_string(Family::Microfacet)}));
+    c->add_option("--lobes", lobes, "number of Lafortune lobes, 1 or 2 (default: the preset's; microfacet: 1)")->check(CLI::Range(1, 2));
     c->add_flag("--normals", normals, "co-estimate each texel's normal (theta, phi)");
     c->add_option("--population", population, "override the jDE population");
     c->add_option("--max-generations", generations, "override the jDE generation limit");
@@ -46,6 +48,11 @@ struct FitOverrides {
       field = *v;
       given += std::string(given.empty() ? "" : " ") + option + " " + std::to_string(*v);
     };
+    if (!family.empty()) {
+      fs.model.family = parse_family(family, "--family");
+      if (fs.model.family == Family::Microfacet) fs.model.lobes = 1;  // its one specular lobe
+      given += "--family " + family;
+    }
     take(lobes, fs.model.lobes, "--lobes");
     take(population, fs.jde.population, "--population");
     take(generations, fs.jde.max_generations, "--max-generations");

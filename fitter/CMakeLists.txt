@@ -5,6 +5,7 @@ add_library(cider_fitter
   src/lm.cpp
   src/texel.cpp
   src/model.cpp
+  src/microfacet_model.cpp
   src/synthetic.cpp
   src/samples_file.cpp
   src/surface.cpp

@@ -273,6 +273,24 @@ int main(int argc, char** argv) {
              "(the mesh normals are the true ones)",
              json::object(), "figurine.bin");
 
+  // The same smooth figurine glazed in the microfacet family (glTF's pbrMetallicRoughness:
+  // Lambert + GGX with Schlick's Fresnel), the two glazes blended by the same field: the
+  // capture a Lafortune fit meets in the model-mismatch study (scenes/sweeps/model_mismatch.json).
+  json microfacet_glaze = {
+      {"name", "glaze"},
+      {"pbrMetallicRoughness", {{"baseColorFactor", {0.42, 0.55, 0.45, 1.0}}, {"metallicFactor", 0.0}, {"roughnessFactor", 0.3}}},
+      {"extensions",
+       {{"CIDER_microfacet",
+         {{"field", {{"type", "uv_waves"},
+                     {"alt", {{"baseColorFactor", {0.35, 0.20, 0.10}}, {"metallicFactor", 0.2}, {"roughnessFactor", 0.45}}},
+                     {"frequency", {3.0, 2.0}}, {"phase", {0.0, 0.1}}, {"sharpness", 0.35}}}}}}}};
+  write_gltf(out / "figurine_microfacet.gltf", {make_uv_surface(128, 96, figurine_point)}, {"figurine"}, {0},
+             json::array({microfacet_glaze}),
+             "Figurine of figurine_smooth.gltf glazed in the microfacet family (CIDER_microfacet: Lambert + GGX, "
+             "Schlick Fresnel), a dielectric celadon (roughness 0.3) blended with a slightly metallic iron-brown "
+             "(roughness 0.45)",
+             {{"extensionsUsed", {"CIDER_microfacet"}}}, "figurine.bin");
+
   // Plastic: a glossy, translucent red-orange (single-scattering albedo high in red), mean
   // free path 0.5 mm, smooth-ish interface. Outside the fitter's model, as in the paper.
   json plastic_material = {{"name", "plastic"},

@@ -154,7 +154,7 @@ TEST(Budget, CoverageSplitsObservedWeakAndUnobservedLobes) {
     for (const auto& [wi, wo] : dirs)
       s.push_back({{float(wi.x), float(wi.y), float(wi.z)}, {float(wo.x), float(wo.y), float(wo.z)}, {0.1f, 0.1f, 0.1f}, 0});
     f.add(r, s);
-    t.brdf.push_back(brdf);
+    t.brdf.push_back(Reflectance::of(brdf));
     t.normal.push_back({0, 0, 1});
   };
   const Vec3 wi = unit({0.5, 0, 1});
@@ -455,7 +455,7 @@ TEST(Budget, OutsideTheModelFamilyTheBudgetSaysItIsNotAvailable) {
   EXPECT_FALSE(ev["in_model_family"].get<bool>());
   ASSERT_TRUE(ev.contains("budget"));
   EXPECT_FALSE(ev["budget"].contains("rungs"));
-  EXPECT_NE(ev["budget"].value("availability", "").find("outside the model family"), std::string::npos) << ev["budget"];
+  EXPECT_NE(ev["budget"].value("availability", "").find("subsurface plastic"), std::string::npos) << ev["budget"];
   EXPECT_FALSE(fs::exists(dir / "run" / "samples-perfect.bin"));
   EXPECT_FALSE(r.report["methods"][0].contains("budget"));
   EXPECT_NE(read_file((dir / "run" / "report.md").string()).find("Error budget of lm: not available"), std::string::npos);

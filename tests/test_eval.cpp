@@ -7,6 +7,7 @@
 #include <OpenImageIO/imageio.h>
 
 #include <cmath>
+#include <tuple>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -392,7 +393,8 @@ TinySweep tiny_sweep(const std::string& name, const json& grid, const json& base
   t.dir = test::temp_dir(name);
   json base = {{"atlas", 8}, {"cameras", "true"}, {"preset", "fast"}};
   base.update(base_extra);
-  const json cfg = {{"name", name}, {"scene", tiny().scene}, {"rig", tiny().rig}, {"base", base}, {"grid", grid}};
+  json cfg = {{"name", name}, {"scene", tiny().scene}, {"rig", tiny().rig}, {"base", base}, {"grid", grid}};
+  if (grid.contains("scene")) cfg.erase("scene");
   t.cfg_path = (t.dir / "sweep.json").string();
   std::ofstream(t.cfg_path) << cfg.dump(2);
   t.so.out_dir = (t.dir / "out").string();
@@ -445,6 +447,49 @@ TEST(Sweep, RunsTheGridSharesStagesAndResumes) {
     FAIL() << "empty axis accepted";
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("grid.atlas"), std::string::npos) << e.what();
+  }
+}
+
+// The model-mismatch study: a scene axis over the tiny ball glazed in each family, both
+// families fitted to both captures by LM. A family fitted to a capture of its own recovers
+// the BRDF where the samples saw it; fitted to the other family it cannot. (PSNR is compared
+// on the microfacet capture only: LM's Lafortune lobes, without the peak bound, extrapolate
+// to directions no sample saw and re-render below the normalised microfacet fit even on
+// their own capture.)
+TEST(Sweep, SceneAxisFitsEachFamilyToBoth) {
+  const fs::path mf_scene = tiny().dir / "ball_microfacet.gltf";
+  {
+    json g = json::parse(std::ifstream(tiny().scene));
+    g["extensionsUsed"] = {"CIDER_microfacet"};
+    g["materials"][0] = {{"name", "glaze"},
+                         {"pbrMetallicRoughness", {{"baseColorFactor", {0.55, 0.35, 0.2, 1.0}}, {"metallicFactor", 0.1},
+                                                   {"roughnessFactor", 0.5}}},
+                         {"extensions", {{"CIDER_microfacet", json::object()}}}};
+    std::ofstream(mf_scene) << g.dump(1);
+  }
+  const TinySweep t = tiny_sweep("sweep_family", {{"scene", {tiny().scene, mf_scene.string()}},
+                                                  {"methods", {"lm:fast", "lm:fast@microfacet"}}});
+  ASSERT_EQ(t.result["rows"].size(), 4u);
+  EXPECT_EQ(t.renders, 2);  // one per scene
+  auto at = [&](const std::string& scene, const std::string& method) {
+    for (const json& row : t.result["rows"])
+      if (row["scene"] == scene && row["method"] == method) return row;
+    ADD_FAILURE() << "no row " << scene << " " << method;
+    return json();
+  };
+  for (const auto& [scene, own, other] : {std::tuple{"ball", "lm:fast", "lm:fast@microfacet"},
+                                          std::tuple{"ball_microfacet", "lm:fast@microfacet", "lm:fast"}}) {
+    const json o = at(scene, own), x = at(scene, other);
+    EXPECT_LT(o["brdf_relative_rmse_observed"].get<double>(), 0.05) << scene;
+    EXPECT_GT(x["brdf_relative_rmse_observed"].get<double>(), 1.5 * o["brdf_relative_rmse_observed"].get<double>()) << scene;
+    if (std::string(scene) == "ball_microfacet") {
+      EXPECT_GT(o["psnr_train_db"].get<double>(), x["psnr_train_db"].get<double>() + 10) << scene;
+      EXPECT_GT(o["psnr_train_db"].get<double>(), 40.0) << scene;
+    }
+    std::printf("%s: own %s %.2f dB (ceiling %.2f, BRDF obs %.4f), other %s %.2f dB (BRDF obs %.4f)\n", scene, own,
+                o["psnr_train_db"].get<double>(), o["psnr_train_truth_at_texels_db"].get<double>(),
+                o["brdf_relative_rmse_observed"].get<double>(), other, x["psnr_train_db"].get<double>(),
+                x["brdf_relative_rmse_observed"].get<double>());
   }
 }
 

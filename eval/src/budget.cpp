@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <numbers>
 
 #include <filesystem>
 
@@ -24,9 +25,8 @@ TexelTruth texel_truth(const fit::SamplesFile& f, const Scene& scene) {
       throw Error("samples file", "texel " + std::to_string(r.id) + " names surface " + std::to_string(r.surface_id) +
                                       ", which the capture's scene does not have");
     const MaterialField& m = scene.materials()[size_t(scene.meshes()[size_t(r.surface_id)].material)];
-    const Reflectance truth = m.at(Vec2(r.uv[0], r.uv[1]));
-    if (m.plastic || truth.family != Family::Lafortune) t.in_family = false;
-    else t.brdf[i] = truth.lafortune;
+    if (m.plastic) t.has_brdf = false;
+    else t.brdf[i] = m.at(Vec2(r.uv[0], r.uv[1]));
   }
   return t;
 }
@@ -34,7 +34,7 @@ TexelTruth texel_truth(const fit::SamplesFile& f, const Scene& scene) {
 TexelFrames::TexelFrames(const fit::SamplesFile& f, const TexelTruth& t, size_t texel)
     : used(texel_frame(f.texels[texel])), truth(Frame::from_normal_tangent(t.normal[texel], used.t)) {}
 
-Vec3 exact_sample(const Lafortune& brdf, const Vec3& wi, const Vec3& wi_t, const Vec3& wo_t) {
+Vec3 exact_sample(const Reflectance& brdf, const Vec3& wi, const Vec3& wi_t, const Vec3& wo_t) {
   if (!(wi.z > 0) || !(wi_t.z > 0)) return Vec3(0.0);
   return brdf.eval(wi_t, wo_t) * (wi_t.z / wi.z);
 }
@@ -44,7 +44,7 @@ Vec3 dir(const float v[3]) { return {v[0], v[1], v[2]}; }
 }  // namespace
 
 fit::SamplesFile perfect_samples(const fit::SamplesFile& f, const TexelTruth& t, const std::string& source) {
-  if (!t.in_family) throw Error(source, "perfect samples need a Lafortune truth; the scene has a subsurface plastic");
+  if (!t.has_brdf) throw Error(source, "perfect samples need a BRDF truth; the scene has a subsurface plastic");
   fit::SamplesFile out = f;
   for (size_t i = 0; i < f.texels.size(); ++i) {
     const fit::TexelRecord& r = f.texels[i];
@@ -75,30 +75,57 @@ const char* to_string(CoverageClass c) {
 }
 
 namespace {
-// Lobe indices of a BRDF in ascending n (the order lobes are matched and reported in).
-std::vector<int> ascending_n(const Lafortune& b) {
-  std::vector<int> ix(size_t(b.lobe_count));
-  for (int k = 0; k < b.lobe_count; ++k) ix[size_t(k)] = k;
-  std::stable_sort(ix.begin(), ix.end(), [&](int a, int c) { return b.lobes[a].n < b.lobes[c].n; });
-  return ix;
-}
+// The specular lobes of a true BRDF in ascending sharpness (the order lobes are matched and
+// reported in), each with its value at a direction pair (true frame) and its peak: a
+// Lafortune BRDF's lobes in ascending n; the microfacet family's specular term, whose
+// reference peak is its value at normal incidence (budget.h).
+class TrueLobes {
+ public:
+  explicit TrueLobes(const Reflectance& b) : b_(b) {
+    if (b.family == Family::Lafortune) {
+      const Lafortune& l = b.lafortune;
+      for (int k = 0; k < l.lobe_count; ++k) order_.push_back(k);
+      std::stable_sort(order_.begin(), order_.end(), [&](int a, int c) { return l.lobes[a].n < l.lobes[c].n; });
+    } else {
+      order_.push_back(0);
+    }
+  }
+  size_t size() const { return order_.size(); }
+  double peak(size_t i) const {
+    if (b_.family == Family::Lafortune) return Lafortune::lobe_peak(b_.lafortune.lobes[order_[i]]);
+    const Vec3 n(0, 0, 1);
+    return specular(n, n);
+  }
+  double value(size_t i, const Vec3& wi, const Vec3& wo) const {
+    if (b_.family == Family::Lafortune) return Lafortune::lobe_value(b_.lafortune.lobes[order_[i]], wi, wo);
+    return specular(wi, wo);
+  }
+
+ private:
+  double specular(const Vec3& wi, const Vec3& wo) const {
+    const Vec3 s = b_.microfacet.eval(wi, wo) - b_.microfacet.rho_d / std::numbers::pi;
+    return (s.x + s.y + s.z) / 3;
+  }
+  const Reflectance& b_;
+  std::vector<int> order_;
+};
 }  // namespace
 
 std::vector<TexelCoverage> coverage(const fit::SamplesFile& f, const TexelTruth& t) {
   std::vector<TexelCoverage> out(f.texels.size());
-  if (!t.in_family) return out;
+  if (!t.has_brdf) return out;
   for (size_t i = 0; i < f.texels.size(); ++i) {
     const fit::TexelRecord& r = f.texels[i];
-    const Lafortune& b = t.brdf[i];
+    const TrueLobes lobes(t.brdf[i]);
     const TexelFrames frames(f, t, i);
     TexelCoverage& c = out[i];
-    for (int k : ascending_n(b)) {
-      const double peak = Lafortune::lobe_peak(b.lobes[k]);
+    for (size_t k = 0; k < lobes.size(); ++k) {
+      const double peak = lobes.peak(k);
       double best = 0;
       for (uint64_t j = r.first; j < r.first + r.count; ++j) {
         const fit::SampleRecord& s = f.samples[j];
         const Vec3 wi = frames.to_true(dir(s.wi)), wo = frames.to_true(dir(s.wo));
-        if (wi.z > 0 && wo.z > 0) best = std::max(best, Lafortune::lobe_value(b.lobes[k], wi, wo));
+        if (wi.z > 0 && wo.z > 0) best = std::max(best, lobes.value(k, wi, wo));
       }
       c.lobe.push_back(peak > 0 ? std::min(1.0, best / peak) : 1.0);
       c.min_fraction = std::min(c.min_fraction, c.lobe.back());
@@ -113,8 +140,8 @@ std::vector<TexelCoverage> coverage(const fit::SamplesFile& f, const TexelTruth&
 SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
   SampleErrors out;
   out.texel_relative_rmse.assign(f.texels.size(), std::nan(""));
-  if (!t.in_family) {
-    out.summary = {{"scored", false}, {"note", "the scene's material is outside the model family: no exact samples"}};
+  if (!t.has_brdf) {
+    out.summary = {{"scored", false}, {"note", "the scene's material is a subsurface plastic, not a BRDF: no exact samples"}};
     return out;
   }
   std::vector<double> rel_all, rel_high;
@@ -123,12 +150,12 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
   for (size_t i = 0; i < f.texels.size(); ++i) {
     const fit::TexelRecord& r = f.texels[i];
     if (r.count == 0) continue;
-    const Lafortune& b = t.brdf[i];
+    const Reflectance& b = t.brdf[i];
+    const TrueLobes lobes(b);
     const TexelFrames frames(f, t, i);
-    int sharp = -1;
-    for (int k = 0; k < b.lobe_count; ++k)
-      if (sharp < 0 || b.lobes[k].n > b.lobes[sharp].n) sharp = k;
-    const double half_peak = sharp >= 0 ? 0.5 * Lafortune::lobe_peak(b.lobes[sharp]) : 0.0;
+    const bool has_lobe = lobes.size() > 0;
+    const size_t sharp = has_lobe ? lobes.size() - 1 : 0;  // the sharpest
+    const double half_peak = has_lobe ? 0.5 * lobes.peak(sharp) : 0.0;
     double se = 0, ref = 0;
     for (uint64_t j = r.first; j < r.first + r.count; ++j) {
       const fit::SampleRecord& s = f.samples[j];
@@ -139,8 +166,7 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
       se += e2;
       ref += r2;
       ++n_all;
-      const bool high = sharp >= 0 && half_peak > 0 && wi_t.z > 0 && wo_t.z > 0 &&
-                        Lafortune::lobe_value(b.lobes[sharp], wi_t, wo_t) >= half_peak;
+      const bool high = has_lobe && half_peak > 0 && wi_t.z > 0 && wo_t.z > 0 && lobes.value(sharp, wi_t, wo_t) >= half_peak;
       if (high) {
         ++n_high;
         se_high += e2;

@@ -130,6 +130,7 @@ struct FitEval {
   std::vector<double> rel_by_coverage[3];  // brdf_rel split by the texel's CoverageClass
   std::vector<std::vector<double>> c_err, logn_err;
   bool lobes_comparable = true;
+  bool in_model_family = true;  // every scored texel's truth is of the fit's family
   std::string errors_csv;
   int render = -1, mask = -1, score = -1, ceiling_score = -1, reachable_score = -1;
   Comparison cmp[2];
@@ -148,12 +149,13 @@ struct FitEval {
 };
 
 // Parameters against the truth at every fitted texel (eval.json "truth", texel_errors.csv).
-// Outside the model family (no Lafortune truth) only the normal error and the speed are
-// scored; the BRDF columns stay empty.
+// Without a BRDF truth (a subsurface plastic) only the normal error and the speed are scored;
+// the BRDF columns stay empty. A truth of another family than the fit's (model mismatch) is
+// scored by BRDF values; parameters compare only within one family.
 void score_parameters(FitEval& e) {
   const fit::SamplesFile& sf = e.samples->sf;
   const TexelTruth& tt = e.samples->truth;
-  const bool in_family = tt.in_family;
+  const bool has_brdf = tt.has_brdf;
   e.c_err.assign(size_t(e.fit.model.lobes), {});
   e.logn_err.assign(size_t(e.fit.model.lobes), {});
   e.errors_csv =
@@ -162,8 +164,8 @@ void score_parameters(FitEval& e) {
   for (size_t i = 0; i < sf.texels.size(); ++i) {
     const fit::TexelRecord& r = sf.texels[i];
     const fit::TexelFit& f = e.fit.texels[i];
-    char oracle[96] = ",,";  // sample error, coverage: known wherever the truth is a Lafortune BRDF
-    if (in_family) {
+    char oracle[96] = ",,";  // sample error, coverage: known wherever the truth is a BRDF
+    if (has_brdf) {
       const double se = e.samples->errors.texel_relative_rmse[i];
       const TexelCoverage& c = e.samples->coverage[i];
       std::snprintf(oracle, sizeof oracle, "%s,%.6g,%s", std::isfinite(se) ? cider::fmt(se).c_str() : "", c.min_fraction,
@@ -180,14 +182,15 @@ void score_parameters(FitEval& e) {
     e.normal_err.push_back(ne);
     e.seconds.push_back(f.run.seconds);
     e.evals.push_back(double(f.run.evaluations));
-    if (!in_family) {
+    if (!has_brdf) {
       e.lobes_comparable = false;
       std::snprintf(row, sizeof row, "%llu,%d,%.6f,%.6f,ok,%zu,,,,,%.9g,%s\n", (unsigned long long)r.id, r.surface_id,
                     r.uv[0], r.uv[1], f.samples, ne, oracle);
       e.errors_csv += row;
       continue;
     }
-    const fit::Params truth{tt.brdf[i]};
+    const fit::Params truth = fit::Params::of(tt.brdf[i]);
+    if (truth.family != f.params.family) e.in_model_family = false;
     fit::BrdfError be = fit::brdf_error(f.params, truth);
     double re = 0;
     for (int c = 0; c < 3; ++c) re += std::abs(f.params.rho_d[c] - truth.rho_d[c]) / 3;
@@ -216,8 +219,11 @@ void score_parameters(FitEval& e) {
     e.brdf_rel.push_back(be.relative);
     e.rel_by_coverage[int(e.samples->coverage[i].cls)].push_back(be.relative);
     e.rho_err.push_back(re);
-    if (truth.lobe_count != f.params.lobe_count) {
+    if (truth.family != f.params.family || truth.lobe_count != f.params.lobe_count) {
       e.lobes_comparable = false;
+    } else if (truth.family == Family::Microfacet) {
+      e.c_err[0].push_back(glm::length(f.params.f0 - truth.f0));  // the specular lobe: F0 and alpha
+      e.logn_err[0].push_back(std::abs(std::log(f.params.alpha / truth.alpha)));
     } else {
       // Lobes are matched by sharpness (ascending n): the model is symmetric in lobe order.
       auto order = [](const fit::Params& p) {
@@ -255,8 +261,9 @@ fit::SurfaceFit truth_as_fit(const SamplesSet& s, const std::vector<bool>& valid
     t.id = r.id;
     t.samples = r.count;
     t.status = valid[i] ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
-    t.params = fit::Params{s.truth.brdf[i]};
+    t.params = fit::Params::of(s.truth.brdf[i]);
     f.model.lobes = std::max(f.model.lobes, t.params.lobe_count);
+    if (i == 0) f.model.family = t.params.family;
     // Without normal noise the record's normal is the mesh normal: a zero offset, as a fit has.
     if (normals || mesh_differs) {
       const Vec3 l = texel_frame(r).to_local(normals ? s.truth.normal[i] : mesh[i]);
@@ -399,8 +406,8 @@ class Evaluation {
       fits_.push_back(load_fit(to_eval[i].fit_dir, main_samples_, i == 0 ? std::move(first) : fit::SurfaceFit{}));
       fits_.back()->out_dir = to_eval[i].out_dir;
     }
-    in_family_ = main_samples_->truth.in_family;
-    render_ceiling_ = o_.truth_ceiling && in_family_;
+    has_brdf_ = main_samples_->truth.has_brdf;
+    render_ceiling_ = o_.truth_ceiling && has_brdf_;
   }
 
   // Scores each fit's parameters and decides the renders and scores it needs (its ceiling,
@@ -541,8 +548,8 @@ class Evaluation {
 
   // The budget's rungs of fit e: its true-camera and perfect-samples fits and the truth.
   void plan_budget(FitEval& e, const BudgetFits& b) {
-    if (!in_family_) {
-      e.budget_note = "not available: the scene's material is outside the model family (no exact samples, no true BRDF)";
+    if (!has_brdf_) {
+      e.budget_note = "not available: the scene's material is a subsurface plastic (no exact samples, no true BRDF)";
       return;
     }
     if (b.perfect_fit.empty() || b.perfect_samples.empty()) throw Error("eval --budget", "no perfect-samples fit given");
@@ -739,7 +746,7 @@ class Evaluation {
 
   std::string samples_path_;
   const SamplesSet* main_samples_ = nullptr;
-  bool in_family_ = false, render_ceiling_ = false;
+  bool has_brdf_ = false, render_ceiling_ = false;
   std::vector<std::unique_ptr<SamplesSet>> sample_sets_;
   std::vector<std::unique_ptr<FitEval>> fits_, extra_;  // evaluated fits; budget rungs' and truth's fits
   std::vector<Render> renders_;
@@ -765,7 +772,11 @@ json Evaluation::write_result(FitEval& e) const {
   write_file_atomic((fs::path(e.out_dir) / "texel_errors.csv").string(), e.errors_csv);
 
   json lobes_json = json::array();
-  if (e.lobes_comparable)
+  if (e.lobes_comparable && e.fit.model.family == Family::Microfacet)
+    lobes_json.push_back({{"lobe", 0}, {"matched_by", "the microfacet specular lobe"},
+                          {"F0_abs_error", Distribution::of(e.c_err[0]).to_json()},
+                          {"abs_log_alpha_error", Distribution::of(e.logn_err[0]).to_json()}});
+  else if (e.lobes_comparable)
     for (int k = 0; k < e.fit.model.lobes; ++k)
       lobes_json.push_back({{"lobe", k}, {"matched_by", "ascending n"},
                             {"C_abs_error", Distribution::of(e.c_err[size_t(k)]).to_json()},
@@ -777,7 +788,7 @@ json Evaluation::write_result(FitEval& e) const {
   const json by_coverage = coverage_split(e);
   const json& settings = e.fit.info.at("settings");
   json coverage_counts = json::object();
-  if (in_family_) {
+  if (has_brdf_) {
     size_t counts[3] = {0, 0, 0};
     for (size_t i = 0; i < sf().texels.size(); ++i)
       if (e.valid[i]) ++counts[int(main_samples_->coverage[i].cls)];
@@ -804,7 +815,7 @@ json Evaluation::write_result(FitEval& e) const {
         {"what", "the truth_at_texels rung: true BRDF and (for models with normals) true normal per texel, through the "
                  "fitted-map path; what a fit of this model class can reach"}}},
       {"truth_ceiling_rendered", render_ceiling_},
-      {"in_model_family", in_family_},
+      {"in_model_family", has_brdf_ && e.in_model_family},
       {"pixels", {{"object", object_pixels_}, {"scored", mk.scored_pixels},
                   {"scored_fraction", num(object_pixels_ ? double(mk.scored_pixels) / double(object_pixels_) : NAN)}}},
       {"per_view", e.per_view},
@@ -812,8 +823,10 @@ json Evaluation::write_result(FitEval& e) const {
       {"samples_vs_truth", main_samples_->errors.summary},
       {"truth",
        {{"texels_scored", e.normal_err.size()},
-        {"note", in_family_ ? "against the scene's Lafortune parameters"
-                           : "the scene's material is outside the model family (subsurface plastic): only normals "
+        {"note", has_brdf_ ? (e.in_model_family ? "against the scene's BRDF parameters"
+                                                  : "against the scene's BRDF, of another family than the fit's "
+                                                    "(model mismatch): BRDF errors only, no parameter errors")
+                           : "the scene's material is a subsurface plastic, not a BRDF: only normals "
                              "are scored against truth; BRDF and parameter errors are null"},
         {"texels", sf().texels.size()},
         {"brdf_rmse", d_rms.to_json()},
@@ -828,7 +841,8 @@ json Evaluation::write_result(FitEval& e) const {
                          "peak; observed: every lobe >= " + cider::fmt(kObservedFraction) +
                              ", unobserved: some lobe < " + cider::fmt(kUnobservedFraction) + ", else weakly observed"}}},
         {"rho_d_abs_error", Distribution::of(e.rho_err).to_json()},
-        {"lobes", e.lobes_comparable ? lobes_json : json("not compared: the fit has another lobe count than the truth")},
+        {"lobes", e.lobes_comparable ? lobes_json
+                                     : json("not compared: the fit has another family or lobe count than the truth")},
         {"normal_error_deg", d_norm.to_json()},
         {"normal_error_applies", normals_apply}}},
       {"speed",

@@ -81,6 +81,7 @@ MethodSpec MethodSpec::parse(const std::string& text) {
   m.method = c.method;
   m.preset = c.preset;
   m.normals = c.normals;
+  m.family = c.family;
   return m;
 }
 
@@ -94,6 +95,10 @@ std::string MethodSpec::folder() const {
 fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) {
   fit::FitSettings s = fit::preset(m.preset.empty() ? o.default_preset : m.preset, m.method);
   s.model.normals = m.normals;
+  if (m.family != Family::Lafortune) {
+    s.model.family = m.family;
+    s.model.lobes = 1;  // the microfacet family's one specular lobe
+  }
   // LM stalls on the clamp (its Jacobian columns go flat there): the bound is for DE only.
   s.model.peak_bound = o.peak_bound && fit::method_info(m.method).population_based;
   if (o.min_samples) s.min_samples = *o.min_samples;

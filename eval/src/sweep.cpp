@@ -48,7 +48,7 @@ std::vector<T> axis(const json& grid, const char* key, T fallback, const std::st
 namespace {
 
 // One row per (point, method): the axes, then the report's numbers.
-const char* const kAxes[] = {"point", "noise_gain", "relative_noise_at_white", "normal_noise_deg",
+const char* const kAxes[] = {"point", "scene", "noise_gain", "relative_noise_at_white", "normal_noise_deg",
                              "camera_error_deg", "camera_error_mm", "cameras", "atlas", "samples_per_texel",
                              "max_generations", "seed", "method"};
 const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
@@ -71,6 +71,8 @@ struct SweepGrid {
   std::vector<std::optional<int>> budgets;
   std::vector<uint64_t> seeds;
   std::vector<MethodSpec> methods;
+  std::vector<std::string> scenes;  // resolved paths; one unless the grid has a "scene" axis
+  bool scene_axis = false;
 };
 
 SweepGrid read_sweep(const std::string& config_path) {
@@ -85,13 +87,16 @@ SweepGrid read_sweep(const std::string& config_path) {
       throw Error(config_path, "unknown key \"" + k + "\"");
   const fs::path here = fs::path(config_path).parent_path();
   auto rel = [&](const std::string& p) { return fs::path(p).is_absolute() ? p : (here / p).lexically_normal().string(); };
-  if (!cfg.contains("scene")) throw Error(config_path, "names no scene");
+  const json grid_in = cfg.value("grid", json::object());
+  g.scene_axis = grid_in.is_object() && grid_in.contains("scene");
+  if (!cfg.contains("scene") && !g.scene_axis) throw Error(config_path, "names no scene (a \"scene\" or a grid axis \"scene\")");
+  if (cfg.contains("scene") && g.scene_axis) throw Error(config_path, "names a \"scene\" and a grid axis \"scene\"; choose one");
   g.rig_path = rel(cfg.value("rig", std::string("rig_default.json")));
   const json base = cfg.value("base", json::object());
   const json grid = cfg.value("grid", json::object());
   static const std::set<std::string> kGridAxes = {"noise_gain", "normal_noise_deg", "camera_error_deg", "camera_error_mm",
                                                    "cameras", "atlas", "methods", "max_generations", "seed",
-                                                   "samples_per_texel"};
+                                                   "samples_per_texel", "scene"};
   for (const auto& [k, v] : grid.items())
     if (!kGridAxes.count(k)) throw Error(config_path, "grid: unknown axis \"" + k + "\"");
   for (const auto& [k, v] : base.items())
@@ -100,7 +105,14 @@ SweepGrid read_sweep(const std::string& config_path) {
       throw Error(config_path, "base: unknown key \"" + k + "\"");
 
   PipelineOptions& b = g.base;
-  b.scene = rel(cfg["scene"].get<std::string>());
+  for (const std::string& sc : g.scene_axis ? axis<std::string>(grid, "scene", "", config_path)
+                                            : std::vector<std::string>{cfg["scene"].get<std::string>()})
+    g.scenes.push_back(rel(sc));
+  for (size_t i = 0; i < g.scenes.size(); ++i)
+    for (size_t j = 0; j < i; ++j)
+      if (fs::path(g.scenes[i]).stem() == fs::path(g.scenes[j]).stem())
+        throw Error(config_path, "grid.scene: two scenes named \"" + fs::path(g.scenes[i]).stem().string() + "\"");
+  b.scene = g.scenes[0];
   b.rig = g.rig_path;
   b.atlas = base.value("atlas", 32);
   b.cameras = base.value("cameras", std::string("true"));
@@ -198,7 +210,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   // The grid, walked as an odometer (the last axis fastest).
   const std::vector<size_t> sizes = {g.gains.size(),   g.normal_noise.size(), g.camera_deg.size(),
                                      g.camera_mm.size(), g.cameras.size(),    g.atlases.size(),
-                                     g.max_samples.size(), g.budgets.size(),  g.seeds.size()};
+                                     g.max_samples.size(), g.budgets.size(),  g.seeds.size(), g.scenes.size()};
   size_t total = 1;
   for (size_t n : sizes) total *= n;
   std::vector<size_t> at(sizes.size(), 0);
@@ -213,7 +225,10 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     const std::optional<int> budget = g.budgets[at[7]];
     const int budget_shown = budget.value_or(0);  // folder names and rows: 0 = the presets' budget
     const uint64_t seed = g.seeds[at[8]];
+    const std::string& scene = g.scenes[at[9]];
+    const std::string scene_name = fs::path(scene).stem().string();
     PipelineOptions p = b;
+    p.scene = scene;
     p.noise_gain = gain;
     p.normal_noise_deg = nn;
     p.camera_error_deg = cdeg;
@@ -224,7 +239,8 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     p.max_generations = budget;
     p.fit_seed = seed;
     p.methods = g.methods;
-    const std::string render_key = "noise_" + tag(gain);
+    // With a scene axis every folder starts with the scene's name.
+    const std::string render_key = (g.scene_axis ? scene_name + "_" : std::string()) + "noise_" + tag(gain);
     const std::string samples_key =
         render_key + "_cam_" + cam + "_nn_" + tag(nn) +
         (cdeg > 0 || cmm > 0 ? "_camerr_" + tag(cdeg) + "deg_" + tag(cmm) + "mm" : std::string()) + "_atlas_" +
@@ -236,7 +252,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     p.state_file = state;
     std::fprintf(stderr, "[sweep] point %zu/%zu: %s\n", index + 1, total, point.c_str());
     const PipelineResult r = run_pipeline(p);
-    const json axes = {{"point", point}, {"noise_gain", gain},
+    const json axes = {{"point", point}, {"scene", scene_name}, {"noise_gain", gain},
                        {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
                        {"normal_noise_deg", nn}, {"camera_error_deg", cdeg}, {"camera_error_mm", cmm}, {"cameras", cam},
                        {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget_shown}, {"seed", seed}};

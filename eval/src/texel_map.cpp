@@ -55,7 +55,7 @@ std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::S
     const fit::TexelFit& t = fit.texels[i];
     if (!fit::has_fit(t.status)) continue;
     out[i].valid = true;
-    out[i].brdf = Reflectance::of(static_cast<const Lafortune&>(t.params));  // the BRDF part of the fitted parameters
+    out[i].brdf = t.params.reflectance();  // the BRDF part of the fitted parameters
     Vec3 used = fitted_normal(f.texels[i], t.params);
     // The minimal rotation from the mesh normal to the used one (identity when they agree).
     out[i].rotation = glm::mat3_cast(glm::rotation(mesh[i], used));

@@ -7,14 +7,15 @@
 
 #include "cider/error.h"
 #include "objective_f32.h"
+#include "microfacet_model.h"
 #include "objective_kernels.h"
 
 namespace cider::fit {
 namespace {
 constexpr double kPi = std::numbers::pi;
 constexpr double kInvPi = 1.0 / std::numbers::pi;
+}  // namespace
 
-// Frame (rows t', b', n') of the normal n' = normalize(a, b, 1) in the texel's tangent frame.
 void rotated_frame(double a, double b, double f[9]) {
   double inv = 1.0 / std::sqrt(a * a + b * b + 1.0);
   double nx = a * inv, ny = b * inv, nz = inv;
@@ -26,6 +27,8 @@ void rotated_frame(double a, double b, double f[9]) {
   const double v[9] = {tx, ty, tz, bx, by, bz, nx, ny, nz};
   std::copy(v, v + 9, f);
 }
+
+namespace {
 
 // d f / d a and d f / d b of rotated_frame (same layout), analytically: with
 // s = |(a, b, 1)|, dn'/da = (e_x - n'_x n') / s, dn'/db = (e_y - n'_y n') / s; for
@@ -74,6 +77,8 @@ kernels::Lobes kernel_lobes(const Params& p) {
 }  // namespace
 
 std::string ModelSpec::describe() const {
+  if (family == Family::Microfacet)
+    return std::string("microfacet (GGX)") + (normals ? " + normal" : "") + (project_diffuse ? ", rho_d projected" : "");
   return std::to_string(lobes) + (lobes == 1 ? " lobe" : " lobes") + (normals ? " + normal" : "") +
          (project_diffuse ? ", rho_d projected" : "");
 }
@@ -86,14 +91,16 @@ void Bounds::lower_upper(const ModelSpec& m, std::vector<double>& lo, std::vecto
       lo.push_back(rho_lo);
       hi.push_back(rho_hi);
     }
-  for (int k = 0; k < m.lobes; ++k) {
-    for (int c = 0; c < 3; ++c) {
-      lo.push_back(c_lo);
-      hi.push_back(c_hi);
+  if (m.family == Family::Microfacet) microfacet_model::bounds(*this, lo, hi);
+  else
+    for (int k = 0; k < m.lobes; ++k) {
+      for (int c = 0; c < 3; ++c) {
+        lo.push_back(c_lo);
+        hi.push_back(c_hi);
+      }
+      lo.push_back(std::log(n_lo));
+      hi.push_back(std::log(n_hi));
     }
-    lo.push_back(std::log(n_lo));
-    hi.push_back(std::log(n_hi));
-  }
   if (m.normals) {
     double t = std::tan(normal_max_deg * kPi / 180.0);
     for (int c = 0; c < 2; ++c) {
@@ -108,6 +115,9 @@ void Bounds::validate(const std::string& source) const {
   if (!(c_lo <= c_hi) || !std::isfinite(c_lo) || !std::isfinite(c_hi)) throw Error(source, "C bounds must be finite with lo <= hi");
   if (!(n_lo >= 0.5 && n_lo <= n_hi && n_hi <= 1e5)) throw Error(source, "n bounds must satisfy 0.5 <= lo <= hi <= 1e5");
   if (!(normal_max_deg >= 0 && normal_max_deg < 80)) throw Error(source, "normal_max_deg must be in [0, 80)");
+  if (!(f0_lo >= 0 && f0_lo <= f0_hi && f0_hi <= 1)) throw Error(source, "F0 bounds must satisfy 0 <= lo <= hi <= 1");
+  if (!(alpha_lo >= Microfacet::kMinAlpha && alpha_lo <= alpha_hi && alpha_hi <= 1))
+    throw Error(source, "alpha bounds must satisfy " + std::to_string(Microfacet::kMinAlpha) + " <= lo <= hi <= 1");
 }
 
 double Params::normal_theta() const { return std::atan(std::sqrt(normal_a * normal_a + normal_b * normal_b)); }
@@ -122,7 +132,7 @@ double peak_log_limit(double n) { return std::log((n + 2) / (2 * kPi)) / n; }
 
 // Is lobe k of x beyond the peak bound (so unpack scales it)?
 bool beyond_peak(const ModelSpec& m, const double* x, int k) {
-  if (!m.peak_bound) return false;
+  if (!m.peak_bound || m.family != Family::Lafortune) return false;
   const double* l = x + m.lobe_offset(k);
   double mx = std::max({std::abs(l[0]), std::abs(l[1]), std::abs(l[2])});
   return mx > 0 && std::log(mx) > peak_log_limit(std::exp(l[3]));
@@ -133,7 +143,8 @@ Params unpack(const ModelSpec& m, const double* x) {
   p.lobe_count = m.lobes;
   if (!m.project_diffuse)
     for (int c = 0; c < 3; ++c) p.rho_d[c] = x[c];
-  for (int k = 0; k < m.lobes; ++k) {
+  if (m.family == Family::Microfacet) microfacet_model::unpack(x + m.lobe_offset(0), p);
+  else for (int k = 0; k < m.lobes; ++k) {
     const double* l = x + m.lobe_offset(k);
     p.lobes[k] = {l[0], l[1], l[2], std::exp(l[3])};
     if (beyond_peak(m, x, k)) {
@@ -158,7 +169,8 @@ Params unpack(const ModelSpec& m, const double* x) {
 void pack(const ModelSpec& m, const Params& p, double* x) {
   if (!m.project_diffuse)
     for (int c = 0; c < 3; ++c) x[c] = p.rho_d[c];
-  for (int k = 0; k < m.lobes; ++k) {
+  if (m.family == Family::Microfacet) microfacet_model::pack(p, x + m.lobe_offset(0));
+  else for (int k = 0; k < m.lobes; ++k) {
     double* l = x + m.lobe_offset(k);
     const LafortuneLobe& q = k < p.lobe_count ? p.lobes[k] : LafortuneLobe{};
     l[0] = q.cx;
@@ -182,7 +194,7 @@ std::array<double, 3> eval_brdf(const Params& p, const double wi_in[3], const do
       wo[r] = f[3 * r] * wo_in[0] + f[3 * r + 1] * wo_in[1] + f[3 * r + 2] * wo_in[2];
     }
   }
-  const Vec3 v = p.eval(wi, wo);
+  const Vec3 v = p.eval_local(wi, wo);
   return {v.x, v.y, v.z};
 }
 
@@ -222,6 +234,7 @@ Objective::Objective(const TexelData& t, ModelSpec m) : spec_(m), n_(t.size()), 
   }
   spec_buf_.resize(n_);
   valid_buf_.resize(n_);
+  if (m.family == Family::Microfacet) microfacet_ = std::make_unique<MicrofacetObjective>(t, m);
 }
 
 const double* Objective::lobe_terms(const Params& p, double* d) const {
@@ -256,6 +269,7 @@ void Objective::project_rho(const double* w, double rho_pi[3]) const {
 
 double Objective::value(const double* x, double* rho_out) const {
   ++evals_;
+  if (microfacet_) return microfacet_->value(x, rho_out);
   const Params p = unpack(spec_, x);
   const double* w = lobe_terms(p, nullptr);
   double rho_pi[3] = {p.rho_d[0] * kInvPi, p.rho_d[1] * kInvPi, p.rho_d[2] * kInvPi};
@@ -271,6 +285,7 @@ Objective::~Objective() = default;
 
 double Objective::value_f32(const double* x, double* rho_out) const {
   ++evals_;
+  if (microfacet_) return microfacet_->value(x, rho_out);  // no single-precision kernel
   if (!f32_) f32_ = std::make_unique<kernels::SamplesF32>(t_);
   const Params p = unpack(spec_, x);
   double frame[9];
@@ -285,6 +300,7 @@ double Objective::value_f32(const double* x, double* rho_out) const {
 
 void Objective::residuals(const double* x, double* r, double* jac) const {
   ++evals_;
+  if (microfacet_) return microfacet_->residuals(x, r, jac);
   const int D = spec_.dim();
   const Params p = unpack(spec_, x);
   const size_t n = n_;

@@ -20,6 +20,7 @@
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/rng.h"
+#include "microfacet_model.h"
 
 namespace cider::fit {
 namespace fs = std::filesystem;
@@ -97,6 +98,11 @@ std::vector<std::string> preset_names() { return {"paper-ceramic", "paper-plasti
 MethodChoice parse_method_choice(const std::string& text, const std::string& source) {
   MethodChoice m;
   std::string s = text;
+  const size_t at = s.find('@');
+  if (at != std::string::npos) {
+    m.family = parse_family(s.substr(at + 1), source + ": \"" + text + "\"");
+    s.resize(at);
+  }
   const std::string plus = "+normals";
   if (s.size() > plus.size() && s.compare(s.size() - plus.size(), plus.size(), plus) == 0) {
     m.normals = true;
@@ -107,7 +113,8 @@ MethodChoice parse_method_choice(const std::string& text, const std::string& sou
   try {
     m.method = parse_method(s.substr(0, colon));
   } catch (const Error&) {
-    throw Error(source, "\"" + text + "\": expected method[:preset][+normals] with method " + name_list(method_names()));
+    throw Error(source, "\"" + text + "\": expected method[:preset][+normals][@family] with method " +
+                            name_list(method_names()));
   }
   if (!m.preset.empty()) {
     const auto names = preset_names();
@@ -156,10 +163,11 @@ FitSettings preset(const std::string& name, Method method) {
 json FitSettings::to_json() const {
   return {{"method", to_string(method)},
           {"preset", preset},
-          {"model", {{"lobes", model.lobes}, {"normals", model.normals}, {"project_diffuse", model.project_diffuse},
-                     {"peak_bound", model.peak_bound}}},
+          {"model", {{"family", cider::to_string(model.family)}, {"lobes", model.lobes}, {"normals", model.normals},
+                     {"project_diffuse", model.project_diffuse}, {"peak_bound", model.peak_bound}}},
           {"bounds",
            {{"rho", {bounds.rho_lo, bounds.rho_hi}}, {"C", {bounds.c_lo, bounds.c_hi}}, {"n", {bounds.n_lo, bounds.n_hi}},
+            {"F0", {bounds.f0_lo, bounds.f0_hi}}, {"alpha", {bounds.alpha_lo, bounds.alpha_hi}},
             {"normal_max_deg", bounds.normal_max_deg}}},
           {"jde",
            {{"population", jde.population}, {"max_generations", jde.max_generations},
@@ -188,6 +196,7 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     s.method = parse_method(get(j, "method").get<std::string>());
     s.preset = get(j, "preset").get<std::string>();
     const json& m = get(j, "model");
+    s.model.family = parse_family(get(m, "family").get<std::string>(), source + ": settings.model.family");
     s.model.lobes = get(m, "lobes").get<int>();
     s.model.normals = get(m, "normals").get<bool>();
     s.model.project_diffuse = get(m, "project_diffuse").get<bool>();
@@ -199,6 +208,10 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     s.bounds.c_hi = b["C"].at(1).get<double>();
     s.bounds.n_lo = get(b, "n").at(0).get<double>();
     s.bounds.n_hi = b["n"].at(1).get<double>();
+    s.bounds.f0_lo = get(b, "F0").at(0).get<double>();
+    s.bounds.f0_hi = b["F0"].at(1).get<double>();
+    s.bounds.alpha_lo = get(b, "alpha").at(0).get<double>();
+    s.bounds.alpha_hi = b["alpha"].at(1).get<double>();
     s.bounds.normal_max_deg = get(b, "normal_max_deg").get<double>();
     const json& d = get(j, "jde");
     s.jde.population = get(d, "population").get<int>();
@@ -238,6 +251,8 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
 
 void FitSettings::validate(const std::string& source) const {
   if (model.lobes < 1 || model.lobes > 2) throw Error(source, "lobes must be 1 or 2");
+  if (model.family == Family::Microfacet && model.lobes != 1)
+    throw Error(source, "the microfacet family has one specular lobe (lobes must be 1, not " + std::to_string(model.lobes) + ")");
   if (!method_info(method).population_based && model.project_diffuse)
     throw Error(source, std::string(to_string(method)) + " fits the full model (no projected rho_d)");
   bounds.validate(source);
@@ -262,6 +277,12 @@ std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
     size_t q = v.size() / 5;  // 20th percentile: samples without highlight
     if (!v.empty()) std::nth_element(v.begin(), v.begin() + q, v.end());
     p.rho_d[c] = v.empty() ? 0.0 : std::clamp(v[q] * std::numbers::pi, 0.0, 1.0);
+  }
+  if (m.family == Family::Microfacet) {
+    microfacet_model::initial_guess(t, p);
+    std::vector<double> x(full.dim());
+    pack(full, p, x.data());
+    return x;
   }
   double peak = 0, peak_v = 0;
   for (size_t j = 0; j < n; ++j) {
@@ -405,6 +426,10 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   out.id = t.id;
   out.samples = t.size();
   out.params.lobe_count = s.model.lobes;
+  if (s.model.family != Family::Lafortune) {
+    out.params.family = s.model.family;
+    out.params.lobe_count = 0;
+  }
   if (int(t.size()) < s.min_samples) {
     out.status = TexelStatus::TooFewSamples;
     out.run.message = "too few samples (" + std::to_string(t.size()) + " < min_samples " + std::to_string(s.min_samples) + ")";
@@ -468,8 +493,11 @@ std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const Fit
 
 std::string csv_header(const ModelSpec& m) {
   std::string h = "texel_id,status,samples,rho_r,rho_g,rho_b";
-  for (int k = 0; k < m.lobes; ++k)
-    for (const char* f : {"cx", "cy", "cz", "n"}) h += ",l" + std::to_string(k) + "_" + f;
+  if (m.family == Family::Microfacet)
+    for (const std::string& c : microfacet_model::columns()) h += "," + c;
+  else
+    for (int k = 0; k < m.lobes; ++k)
+      for (const char* f : {"cx", "cy", "cz", "n"}) h += ",l" + std::to_string(k) + "_" + f;
   h += ",normal_theta_deg,normal_phi_deg,objective,rms,evaluations,iterations,seconds,termination,message";
   return h;
 }
@@ -483,7 +511,9 @@ std::string csv_row(const TexelFit& f, const ModelSpec& m) {
   };
   o << f.id << ',' << to_string(f.status) << ',' << f.samples;
   for (int c = 0; c < 3; ++c) num(f.params.rho_d[c]);
-  for (int k = 0; k < m.lobes; ++k) {
+  if (m.family == Family::Microfacet)
+    for (double v : microfacet_model::values(f.params)) num(v);
+  else for (int k = 0; k < m.lobes; ++k) {
     const LafortuneLobe& l = f.params.lobes[k];
     num(l.cx);
     num(l.cy);
@@ -782,6 +812,7 @@ SurfaceFit read_surface_fit(const std::string& dir) {
                                        "\"): finish it with cider fit --resume");
   try {
     const json& m = out.info.at("settings").at("model");
+    out.model.family = parse_family(m.at("family").get<std::string>(), manifest.string() + ": settings.model.family");
     out.model.lobes = m.at("lobes").get<int>();
     out.model.normals = m.at("normals").get<bool>();
     out.model.project_diffuse = m.at("project_diffuse").get<bool>();
@@ -832,7 +863,11 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     size_t i = 3;
     for (int c = 0; c < 3; ++c) t.params.rho_d[c] = number(i++);
     t.params.lobe_count = out.model.lobes;
-    for (int k = 0; k < out.model.lobes; ++k) {
+    if (out.model.family == Family::Microfacet) {
+      double v[microfacet_model::kSlot];
+      for (double& x : v) x = number(i++);
+      microfacet_model::set_values(v, t.params);
+    } else for (int k = 0; k < out.model.lobes; ++k) {
       LafortuneLobe& l = t.params.lobes[k];
       l.cx = number(i++);
       l.cy = number(i++);

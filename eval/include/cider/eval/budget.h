@@ -17,15 +17,15 @@
 #include <vector>
 
 #include "cider/fit/samples_file.h"
-#include "cider/lafortune.h"
+#include "cider/reflectance.h"
 #include "cider/scene.h"
 
 namespace cider::eval {
 
 // The truth at each texel of a samples file.
 struct TexelTruth {
-  bool in_family = true;        // every texel's material is a Lafortune BRDF (no plastic)
-  std::vector<Lafortune> brdf;  // the scene's material at the texel's uv
+  bool has_brdf = true;           // every texel's material is a BRDF of a family (no plastic)
+  std::vector<Reflectance> brdf;  // the scene's material at the texel's uv
   std::vector<Vec3> normal;     // the true shading normal (world), eval::true_normals
 };
 // Throws cider::Error when a texel names a surface the scene does not have.
@@ -41,7 +41,7 @@ struct TexelFrames {
 
 // The exact sample (formula above) of a texel with true BRDF `brdf`: wi is the incident
 // direction in the used frame, wi_t and wo_t both directions in the true frame.
-Vec3 exact_sample(const Lafortune& brdf, const Vec3& wi, const Vec3& wi_t, const Vec3& wo_t);
+Vec3 exact_sample(const Reflectance& brdf, const Vec3& wi, const Vec3& wi_t, const Vec3& wo_t);
 
 // `f` with every sample's reflectance replaced by its exact value (same directions, texels
 // and captures): the perfect_samples rung's input. Refuses a scene outside the model family.
@@ -51,7 +51,9 @@ fit::SamplesFile perfect_samples(const fit::SamplesFile& f, const TexelTruth& t,
 void write_perfect_samples(const std::string& capture_dir, const std::string& samples_in, const std::string& samples_out);
 
 // Per texel, for each true lobe in ascending n: the largest value the lobe takes over the
-// texel's samples (true frame) as a fraction of its peak (Lafortune::lobe_peak). A texel is "observed" when every
+// texel's samples (true frame) as a fraction of its peak (Lafortune::lobe_peak; the microfacet
+// family's one specular lobe: its value at normal incidence, F0 D(n) / 4, mean over
+// channels). A texel is "observed" when every
 // lobe reached kObservedFraction of its peak, "unobserved" when some lobe stayed below
 // kUnobservedFraction, "weakly observed" otherwise.
 inline constexpr double kObservedFraction = 0.5, kUnobservedFraction = 0.1;

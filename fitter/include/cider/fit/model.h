@@ -14,6 +14,9 @@
 // of n'): the samples were divided by the irradiance at the given normal (predict_sample).
 // Numerics: n ln base is capped at Lafortune::kLogCap, so no point inside the bounds
 // overflows; no NaN for any finite x.
+//
+// The microfacet family (ModelSpec::family, cider/microfacet.h) fills the one lobe's slot
+// with its specular part: F0 r, g, b and ln alpha (microfacet_model.cpp).
 #include <array>
 #include <memory>
 #include <string>
@@ -21,17 +24,20 @@
 
 #include "cider/fit/texel.h"
 #include "cider/lafortune.h"
+#include "cider/reflectance.h"
 
 namespace cider::fit {
 namespace kernels {
 class SamplesF32;
 }
+class MicrofacetObjective;
 
 struct ModelSpec {
+  Family family = Family::Lafortune;  // microfacet: one specular lobe (lobes = 1)
   int lobes = 2;                 // K = 1 or 2 (up to Lafortune::kMaxModelLobes)
   bool normals = false;          // co-estimate the normal (2 extra parameters)
   bool project_diffuse = false;  // solve rho_d in closed form given the lobes (variable projection)
-  // Plausible lobes: each lobe's peak max(|Cx|,|Cy|,|Cz|)^n is held at most (n + 2) / (2 pi),
+  // Plausible lobes (Lafortune; the microfacet lobe is normalised and needs no bound): each lobe's peak max(|Cx|,|Cy|,|Cz|)^n is held at most (n + 2) / (2 pi),
   // the peak of a normalised cosine lobe of albedo 1, by clamping each |C| component to
   // ((n + 2) / (2 pi))^(1/n) (in unpack). Without
   // it a lobe can grow without bound towards directions no sample constrains (|Cx| > Cz
@@ -51,14 +57,38 @@ struct Bounds {
   double c_lo = -1.5, c_hi = 1.5;
   double n_lo = 1.0, n_hi = 1e4;       // searched as ln n
   double normal_max_deg = 20.0;        // |a|, |b| <= tan(normal_max_deg)
+  double f0_lo = 0.0, f0_hi = 1.0;     // microfacet: Fresnel reflectance at normal incidence
+  double alpha_lo = Microfacet::kMinAlpha, alpha_hi = 1.0;  // microfacet: GGX alpha, searched as ln alpha
   void lower_upper(const ModelSpec& m, std::vector<double>& lo, std::vector<double>& hi) const;
   void validate(const std::string& source) const;
 };
 
-// Physical parameters of one texel: its BRDF (rho_d, lobe_count lobes) and the offset of its
-// normal.
+// Physical parameters of one texel: its BRDF (rho_d and, for the Lafortune family,
+// lobe_count lobes; for the microfacet family f0 and alpha) and the offset of its normal.
 struct Params : Lafortune {
+  Family family = Family::Lafortune;
+  Vec3 f0{0.0};       // microfacet only
+  double alpha = 1;   // microfacet only
   double normal_a = 0, normal_b = 0;  // tangent-plane offset of the normal (0 = given normal)
+  Microfacet microfacet() const { return {rho_d, f0, alpha}; }
+  // The parameters of a BRDF of either family (no normal offset).
+  static Params of(const Reflectance& r) {
+    Params p;
+    p.family = r.family;
+    if (r.family == Family::Lafortune) {
+      static_cast<Lafortune&>(p) = r.lafortune;
+    } else {
+      p.rho_d = r.microfacet.rho_d;
+      p.f0 = r.microfacet.f0;
+      p.alpha = r.microfacet.alpha;
+    }
+    return p;
+  }
+  Reflectance reflectance() const { return family == Family::Lafortune ? Reflectance::of(Lafortune(*this)) : Reflectance::of(microfacet()); }
+  // f_r in the fitted frame (local directions of that frame).
+  Vec3 eval_local(const Vec3& wi, const Vec3& wo) const {
+    return family == Family::Lafortune ? eval(wi, wo) : microfacet().eval(wi, wo);
+  }
   double normal_theta() const;        // polar angle of the fitted normal from the given one, rad
   double normal_phi() const;          // its azimuth in the tangent frame, rad
   std::array<double, 3> normal_local() const;  // the fitted normal in the given tangent frame
@@ -103,6 +133,8 @@ class Objective {
   uint64_t evaluations() const { return evals_; }
 
  private:
+  // The microfacet family's objective (microfacet_model.cpp), null for Lafortune.
+  std::unique_ptr<MicrofacetObjective> microfacet_;
   // The lobe sum into spec_buf_ (with the derivative arrays into d when not null) and, with
   // normals, the per-sample factor into valid_buf_; returns the factor, or null (all 1).
   const double* lobe_terms(const Params& p, double* d) const;

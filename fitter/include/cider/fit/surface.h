@@ -87,13 +87,15 @@ struct FitSettings {
 FitSettings preset(const std::string& name, Method method);
 std::vector<std::string> preset_names();
 
-// A method as the command lines and sweeps write it, method[:preset][+normals] (e.g. "lm",
-// "cider:fast", "cider+normals"); `preset` is empty when not written. An unknown method or
-// preset throws cider::Error(source, ...) quoting `text`.
+// A method as the command lines and sweeps write it, method[:preset][+normals][@family] (e.g.
+// "lm", "cider:fast", "cider+normals", "lm:fast@microfacet"); `preset` is empty when not
+// written, the family Lafortune. An unknown method, preset or family throws
+// cider::Error(source, ...) quoting `text`.
 struct MethodChoice {
   Method method = Method::CIDER;
   std::string preset;
   bool normals = false;
+  Family family = Family::Lafortune;
 };
 MethodChoice parse_method_choice(const std::string& text, const std::string& source);
 
@@ -162,8 +164,9 @@ bool is_fit_file(const std::string& relative_path);
 // Fits a samples file into out_dir (fit.json, texels.csv, tiles/): see docs/fitting.md.
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o);
 
-// fit.json's format_version (2: texels.csv holds the termination before the message).
-constexpr int kFitFormatVersion = 2;
+// fit.json's format_version (3: the settings name the model's family; texels.csv holds that
+// family's specular columns and the termination before the message).
+constexpr int kFitFormatVersion = 3;
 
 // One CSV row per texel (header from csv_header(K, normals)).
 std::string csv_header(const ModelSpec& m);

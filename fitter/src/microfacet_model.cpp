@@ -1,0 +1,163 @@
+#include "microfacet_model.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+
+#include "cider/trowbridge_reitz.h"
+
+namespace cider::fit {
+namespace {
+constexpr double kPi = std::numbers::pi;
+constexpr double kInvPi = 1.0 / std::numbers::pi;
+}  // namespace
+
+namespace microfacet_model {
+
+void bounds(const Bounds& b, std::vector<double>& lo, std::vector<double>& hi) {
+  for (int c = 0; c < 3; ++c) {
+    lo.push_back(b.f0_lo);
+    hi.push_back(b.f0_hi);
+  }
+  lo.push_back(std::log(b.alpha_lo));
+  hi.push_back(std::log(b.alpha_hi));
+}
+
+void unpack(const double* slot, Params& p) {
+  p.family = Family::Microfacet;
+  p.lobe_count = 0;
+  p.f0 = {slot[0], slot[1], slot[2]};
+  p.alpha = std::exp(slot[3]);
+}
+
+void pack(const Params& p, double* slot) {
+  for (int c = 0; c < 3; ++c) slot[c] = p.f0[c];
+  slot[3] = std::log(p.alpha);
+}
+
+std::vector<std::string> columns() { return {"f0_r", "f0_g", "f0_b", "alpha"}; }
+std::vector<double> values(const Params& p) { return {p.f0.x, p.f0.y, p.f0.z, p.alpha}; }
+void set_values(const double* v, Params& p) {
+  p.family = Family::Microfacet;
+  p.lobe_count = 0;
+  p.f0 = {v[0], v[1], v[2]};
+  p.alpha = v[3];
+}
+
+void initial_guess(const TexelData& t, Params& p) {
+  p.family = Family::Microfacet;
+  p.lobe_count = 0;
+  p.alpha = 0.3;
+  const TrowbridgeReitz tr(p.alpha);
+  double f0 = 0.04;
+  double best = 0;
+  for (size_t j = 0; j < t.size(); ++j) {
+    const Vec3 wi{t.wix[j], t.wiy[j], t.wiz[j]}, wo{t.wox[j], t.woy[j], t.woz[j]};
+    const double excess = (t.r[j] + t.g[j] + t.b[j]) / 3 - (p.rho_d.x + p.rho_d.y + p.rho_d.z) / (3 * kPi);
+    if (!(excess > best) || !(wi.z > 0) || !(wo.z > 0)) continue;
+    const Vec3 wm = glm::normalize(wi + wo);
+    const double g = tr.D(wm) * tr.G(wo, wi) / (4 * wi.z * wo.z);
+    if (!(g > 0)) continue;
+    best = excess;
+    f0 = excess / g;
+  }
+  p.f0 = Vec3(std::clamp(f0, 0.01, 1.0));
+}
+
+}  // namespace microfacet_model
+
+void MicrofacetObjective::terms(const Params& p) const {
+  const size_t n = t_.size();
+  g_.resize(n);
+  gx5_.resize(n);
+  w_.resize(n);
+  double f[9];
+  const bool rotate = spec_.normals;
+  if (rotate) rotated_frame(p.normal_a, p.normal_b, f);
+  const TrowbridgeReitz tr(p.alpha);
+  for (size_t j = 0; j < n; ++j) {
+    Vec3 wi{t_.wix[j], t_.wiy[j], t_.wiz[j]}, wo{t_.wox[j], t_.woy[j], t_.woz[j]};
+    const double wi_z = wi.z;
+    if (rotate) {
+      const Vec3 a = wi, b = wo;
+      for (int r = 0; r < 3; ++r) {
+        wi[r] = f[3 * r] * a.x + f[3 * r + 1] * a.y + f[3 * r + 2] * a.z;
+        wo[r] = f[3 * r] * b.x + f[3 * r + 1] * b.y + f[3 * r + 2] * b.z;
+      }
+    }
+    g_[j] = gx5_[j] = w_[j] = 0.0;
+    if (!(wi.z > 0) || !(wo.z > 0)) continue;  // below the fitted horizon: f_r = 0
+    w_[j] = rotate ? wi.z / wi_z : 1.0;         // (n' . wi) / wi.z
+    Vec3 wm = wi + wo;
+    const double len2 = glm::dot(wm, wm);
+    if (!(len2 > 0)) continue;
+    wm /= std::sqrt(len2);
+    const double g = tr.D(wm) * tr.G(wo, wi) / (4.0 * wi.z * wo.z);
+    const double x = std::clamp(1.0 - glm::dot(wo, wm), 0.0, 1.0), x2 = x * x;
+    g_[j] = g;
+    gx5_[j] = g * (x2 * x2 * x);
+  }
+}
+
+void MicrofacetObjective::project_rho(const Vec3& f0, double rho_pi[3]) const {
+  const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
+  double ww = 0, wr[3] = {0, 0, 0};
+  for (size_t j = 0; j < t_.size(); ++j) {
+    ww += w_[j] * w_[j];
+    for (int c = 0; c < 3; ++c) wr[c] += w_[j] * (I[c][j] - w_[j] * (gx5_[j] + f0[c] * (g_[j] - gx5_[j])));
+  }
+  for (int c = 0; c < 3; ++c) rho_pi[c] = ww > 0 ? std::clamp(wr[c] / ww, 0.0, kInvPi) : 0.0;
+}
+
+void MicrofacetObjective::residuals_at(const double* x, double* r) const {
+  const Params p = unpack(spec_, x);
+  terms(p);
+  double rho_pi[3] = {p.rho_d.x * kInvPi, p.rho_d.y * kInvPi, p.rho_d.z * kInvPi};
+  if (spec_.project_diffuse) project_rho(p.f0, rho_pi);
+  const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
+  for (size_t j = 0; j < t_.size(); ++j)
+    for (int c = 0; c < 3; ++c)
+      r[3 * j + c] = I[c][j] - w_[j] * (rho_pi[c] + gx5_[j] + p.f0[c] * (g_[j] - gx5_[j]));
+}
+
+double MicrofacetObjective::value(const double* x, double* rho_out) const {
+  std::vector<double> r(3 * t_.size());
+  residuals_at(x, r.data());
+  if (spec_.project_diffuse && rho_out) {
+    double rho_pi[3];
+    project_rho(unpack(spec_, x).f0, rho_pi);  // terms() of x are current
+    for (int c = 0; c < 3; ++c) rho_out[c] = rho_pi[c] * kPi;
+  }
+  double e = 0;
+  for (double v : r) e += v * v;
+  return e;
+}
+
+void MicrofacetObjective::residuals(const double* x, double* r, double* jac) const {
+  residuals_at(x, r);
+  if (!jac) return;
+  const int D = spec_.dim();
+  const size_t n = t_.size(), M = 3 * n;
+  std::fill(jac, jac + M * size_t(D), 0.0);
+  // terms() hold x's values (residuals_at just computed them).
+  if (!spec_.project_diffuse)
+    for (int c = 0; c < 3; ++c)
+      for (size_t j = 0; j < n; ++j) jac[c * M + 3 * j + c] = -w_[j] * kInvPi;
+  const int slot = spec_.lobe_offset(0);
+  for (int c = 0; c < 3; ++c)
+    for (size_t j = 0; j < n; ++j) jac[size_t(slot + c) * M + 3 * j + c] = -w_[j] * (g_[j] - gx5_[j]);
+  std::vector<int> fd_cols = {slot + 3};  // ln alpha
+  if (spec_.normals) fd_cols.insert(fd_cols.end(), {spec_.normal_offset(), spec_.normal_offset() + 1});
+  std::vector<double> xp(x, x + D), rp(M), rm(M);
+  for (int col : fd_cols) {
+    const double h = 1e-6;
+    xp[size_t(col)] = x[col] + h;
+    residuals_at(xp.data(), rp.data());
+    xp[size_t(col)] = x[col] - h;
+    residuals_at(xp.data(), rm.data());
+    xp[size_t(col)] = x[col];
+    for (size_t i = 0; i < M; ++i) jac[size_t(col) * M + i] = (rp[i] - rm[i]) / (2 * h);
+  }
+}
+
+}  // namespace cider::fit
