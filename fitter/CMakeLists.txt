@@ -6,6 +6,8 @@ add_library(cider_fitter
   src/texel.cpp
   src/model.cpp
   src/microfacet_model.cpp
+  src/lafortune_model.cpp
+  src/families.cpp
   src/synthetic.cpp
   src/samples_file.cpp
   src/surface.cpp

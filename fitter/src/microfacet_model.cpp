@@ -4,6 +4,7 @@
 #include <cmath>
 #include <numbers>
 
+#include "cider/error.h"
 #include "cider/trowbridge_reitz.h"
 
 namespace cider::fit {
@@ -14,7 +15,14 @@ constexpr double kInvPi = 1.0 / std::numbers::pi;
 
 namespace microfacet_model {
 
-void bounds(const Bounds& b, std::vector<double>& lo, std::vector<double>& hi) {
+std::string describe(const ModelSpec&) { return "microfacet (GGX)"; }
+
+void validate(const ModelSpec& m, const std::string& source) {
+  if (m.lobes != 1)
+    throw Error(source, "the microfacet family has one specular lobe (lobes must be 1, not " + std::to_string(m.lobes) + ")");
+}
+
+void bounds(const ModelSpec&, const Bounds& b, std::vector<double>& lo, std::vector<double>& hi) {
   for (int c = 0; c < 3; ++c) {
     lo.push_back(b.f0_lo);
     hi.push_back(b.f0_hi);
@@ -23,28 +31,30 @@ void bounds(const Bounds& b, std::vector<double>& lo, std::vector<double>& hi) {
   hi.push_back(std::log(b.alpha_hi));
 }
 
-void unpack(const double* slot, Params& p) {
+void unpack(const ModelSpec& m, const double* x, Params& p) {
+  const double* slot = x + m.lobe_offset(0);
   p.family = Family::Microfacet;
   p.lobe_count = 0;
   p.f0 = {slot[0], slot[1], slot[2]};
   p.alpha = std::exp(slot[3]);
 }
 
-void pack(const Params& p, double* slot) {
+void pack(const ModelSpec& m, const Params& p, double* x) {
+  double* slot = x + m.lobe_offset(0);
   for (int c = 0; c < 3; ++c) slot[c] = p.f0[c];
   slot[3] = std::log(p.alpha);
 }
 
-std::vector<std::string> columns() { return {"f0_r", "f0_g", "f0_b", "alpha"}; }
-std::vector<double> values(const Params& p) { return {p.f0.x, p.f0.y, p.f0.z, p.alpha}; }
-void set_values(const double* v, Params& p) {
+std::vector<std::string> columns(const ModelSpec&) { return {"f0_r", "f0_g", "f0_b", "alpha"}; }
+std::vector<double> values(const ModelSpec&, const Params& p) { return {p.f0.x, p.f0.y, p.f0.z, p.alpha}; }
+void set_values(const ModelSpec&, const double* v, Params& p) {
   p.family = Family::Microfacet;
   p.lobe_count = 0;
   p.f0 = {v[0], v[1], v[2]};
   p.alpha = v[3];
 }
 
-void initial_guess(const TexelData& t, Params& p) {
+void initial_guess(const TexelData& t, const ModelSpec&, Params& p) {
   p.family = Family::Microfacet;
   p.lobe_count = 0;
   p.alpha = 0.3;

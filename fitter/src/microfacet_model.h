@@ -1,9 +1,6 @@
 #pragma once
-// The fitter's view of the microfacet family (cider/microfacet.h): what fills the specular
-// slot of the search vector (F0 r, g, b, ln alpha), its box, initial guess and texels.csv
-// columns, and its objective. rho_d and the normal offset are laid out as for every family
-// (model.h).
-#include <string>
+// The microfacet family's objective (cider/microfacet.h). Its row of the family table
+// (family_model.h: F0 r, g, b and ln alpha in the one lobe's slot) is microfacet_model.cpp.
 #include <vector>
 
 #include "cider/fit/model.h"
@@ -13,20 +10,6 @@ namespace cider::fit {
 // Rows t', b', n' of the frame of the normal n' = normalize(a, b, 1) in the texel's tangent
 // frame (model.cpp).
 void rotated_frame(double a, double b, double f[9]);
-
-namespace microfacet_model {
-constexpr int kSlot = 4;  // search variables of the specular part
-void bounds(const Bounds& b, std::vector<double>& lo, std::vector<double>& hi);
-void unpack(const double* slot, Params& p);
-void pack(const Params& p, double* slot);
-// texels.csv columns of the specular part and their values (physical: alpha, not ln alpha).
-std::vector<std::string> columns();
-std::vector<double> values(const Params& p);
-void set_values(const double* v, Params& p);
-// F0 and alpha to start LM from, given the texel's samples and p.rho_d: alpha 0.3 and the
-// F0 that puts the specular term through the brightest sample above the diffuse level.
-void initial_guess(const TexelData& t, Params& p);
-}  // namespace microfacet_model
 
 // E(x) and the residuals for the microfacet family, in double precision (no single-precision
 // kernel: DE selects by this too). The model of sample j is w_j (rho_d / pi + s_c(j)) with

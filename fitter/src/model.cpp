@@ -7,6 +7,7 @@
 
 #include "cider/error.h"
 #include "objective_f32.h"
+#include "family_model.h"
 #include "microfacet_model.h"
 #include "objective_kernels.h"
 
@@ -77,10 +78,7 @@ kernels::Lobes kernel_lobes(const Params& p) {
 }  // namespace
 
 std::string ModelSpec::describe() const {
-  if (family == Family::Microfacet)
-    return std::string("microfacet (GGX)") + (normals ? " + normal" : "") + (project_diffuse ? ", rho_d projected" : "");
-  return std::to_string(lobes) + (lobes == 1 ? " lobe" : " lobes") + (normals ? " + normal" : "") +
-         (project_diffuse ? ", rho_d projected" : "");
+  return family_model(family).describe(*this) + (normals ? " + normal" : "") + (project_diffuse ? ", rho_d projected" : "");
 }
 
 void Bounds::lower_upper(const ModelSpec& m, std::vector<double>& lo, std::vector<double>& hi) const {
@@ -91,16 +89,7 @@ void Bounds::lower_upper(const ModelSpec& m, std::vector<double>& lo, std::vecto
       lo.push_back(rho_lo);
       hi.push_back(rho_hi);
     }
-  if (m.family == Family::Microfacet) microfacet_model::bounds(*this, lo, hi);
-  else
-    for (int k = 0; k < m.lobes; ++k) {
-      for (int c = 0; c < 3; ++c) {
-        lo.push_back(c_lo);
-        hi.push_back(c_hi);
-      }
-      lo.push_back(std::log(n_lo));
-      hi.push_back(std::log(n_hi));
-    }
+  family_model(m.family).bounds(m, *this, lo, hi);
   if (m.normals) {
     double t = std::tan(normal_max_deg * kPi / 180.0);
     for (int c = 0; c < 2; ++c) {
@@ -127,38 +116,11 @@ std::array<double, 3> Params::normal_local() const {
   return {normal_a * inv, normal_b * inv, inv};
 }
 
-// ln of the largest |C| component a lobe of exponent n may have: ln((n + 2) / (2 pi)) / n.
-double peak_log_limit(double n) { return std::log((n + 2) / (2 * kPi)) / n; }
-
-// Is lobe k of x beyond the peak bound (so unpack scales it)?
-bool beyond_peak(const ModelSpec& m, const double* x, int k) {
-  if (!m.peak_bound || m.family != Family::Lafortune) return false;
-  const double* l = x + m.lobe_offset(k);
-  double mx = std::max({std::abs(l[0]), std::abs(l[1]), std::abs(l[2])});
-  return mx > 0 && std::log(mx) > peak_log_limit(std::exp(l[3]));
-}
-
 Params unpack(const ModelSpec& m, const double* x) {
   Params p;
-  p.lobe_count = m.lobes;
   if (!m.project_diffuse)
     for (int c = 0; c < 3; ++c) p.rho_d[c] = x[c];
-  if (m.family == Family::Microfacet) microfacet_model::unpack(x + m.lobe_offset(0), p);
-  else for (int k = 0; k < m.lobes; ++k) {
-    const double* l = x + m.lobe_offset(k);
-    p.lobes[k] = {l[0], l[1], l[2], std::exp(l[3])};
-    if (beyond_peak(m, x, k)) {
-      // Each component is clamped to the bound on its own (not C scaled as a whole): the
-      // map stays separable, flat only along the clamped components, like a box bound,
-      // which differential evolution handles well (scaling C as a whole bent the valley of
-      // sharp lobes and stalled jDE at the bound).
-      LafortuneLobe& q = p.lobes[k];
-      const double lim = std::exp(peak_log_limit(q.n));
-      q.cx = std::clamp(q.cx, -lim, lim);
-      q.cy = std::clamp(q.cy, -lim, lim);
-      q.cz = std::clamp(q.cz, -lim, lim);
-    }
-  }
+  family_model(m.family).unpack(m, x, p);
   if (m.normals) {
     p.normal_a = x[m.normal_offset()];
     p.normal_b = x[m.normal_offset() + 1];
@@ -169,15 +131,7 @@ Params unpack(const ModelSpec& m, const double* x) {
 void pack(const ModelSpec& m, const Params& p, double* x) {
   if (!m.project_diffuse)
     for (int c = 0; c < 3; ++c) x[c] = p.rho_d[c];
-  if (m.family == Family::Microfacet) microfacet_model::pack(p, x + m.lobe_offset(0));
-  else for (int k = 0; k < m.lobes; ++k) {
-    double* l = x + m.lobe_offset(k);
-    const LafortuneLobe& q = k < p.lobe_count ? p.lobes[k] : LafortuneLobe{};
-    l[0] = q.cx;
-    l[1] = q.cy;
-    l[2] = q.cz;
-    l[3] = std::log(q.n);
-  }
+  family_model(m.family).pack(m, p, x);
   if (m.normals) {
     x[m.normal_offset()] = p.normal_a;
     x[m.normal_offset() + 1] = p.normal_b;
@@ -354,7 +308,7 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
   std::vector<int> fd_cols;
   if (jac)
     for (int k = 0; k < spec_.lobes; ++k)
-      if (beyond_peak(spec_, x, k))
+      if (lafortune_model::beyond_peak(spec_, x + spec_.lobe_offset(k)))
         for (int q = 0; q < 4; ++q) fd_cols.push_back(spec_.lobe_offset(k) + q);
   if (!fd_cols.empty()) {
     std::vector<double> xp(x, x + D), rp(3 * n_), rm(3 * n_);

@@ -20,7 +20,7 @@
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/rng.h"
-#include "microfacet_model.h"
+#include "family_model.h"
 
 namespace cider::fit {
 namespace fs = std::filesystem;
@@ -251,8 +251,7 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
 
 void FitSettings::validate(const std::string& source) const {
   if (model.lobes < 1 || model.lobes > 2) throw Error(source, "lobes must be 1 or 2");
-  if (model.family == Family::Microfacet && model.lobes != 1)
-    throw Error(source, "the microfacet family has one specular lobe (lobes must be 1, not " + std::to_string(model.lobes) + ")");
+  family_model(model.family).validate(model, source);
   if (!method_info(method).population_based && model.project_diffuse)
     throw Error(source, std::string(to_string(method)) + " fits the full model (no projected rho_d)");
   bounds.validate(source);
@@ -269,8 +268,6 @@ std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
   ModelSpec full = m;
   full.project_diffuse = false;
   Params p;
-  p.lobe_count = m.lobes;
-  const size_t n = t.size();
   const std::vector<double>* ch[3] = {&t.r, &t.g, &t.b};
   for (int c = 0; c < 3; ++c) {
     std::vector<double> v(*ch[c]);
@@ -278,29 +275,7 @@ std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
     if (!v.empty()) std::nth_element(v.begin(), v.begin() + q, v.end());
     p.rho_d[c] = v.empty() ? 0.0 : std::clamp(v[q] * std::numbers::pi, 0.0, 1.0);
   }
-  if (m.family == Family::Microfacet) {
-    microfacet_model::initial_guess(t, p);
-    std::vector<double> x(full.dim());
-    pack(full, p, x.data());
-    return x;
-  }
-  double peak = 0, peak_v = 0;
-  for (size_t j = 0; j < n; ++j) {
-    double res = (t.r[j] + t.g[j] + t.b[j]) / 3 - (p.rho_d[0] + p.rho_d[1] + p.rho_d[2]) / (3 * std::numbers::pi);
-    double v = -t.wix[j] * t.wox[j] - t.wiy[j] * t.woy[j] + t.wiz[j] * t.woz[j];  // Phong-like base for C = 1
-    if (res > peak && v > 0.05) {
-      peak = res;
-      peak_v = v;
-    }
-  }
-  const double exps[2] = {20.0, 5.0}, share[2] = {1.0, 0.3};
-  for (int k = 0; k < m.lobes; ++k) {
-    double e = exps[k % 2], c;
-    if (peak > 0 && peak_v > 0) c = std::pow(share[k % 2] * peak, 1.0 / e) / peak_v;
-    else c = std::pow(0.1 * (e + 2) / (2 * std::numbers::pi), 1.0 / e);
-    c = std::clamp(c, 0.05, 1.45);
-    p.lobes[k] = {-c, -c, c, e};
-  }
+  family_model(m.family).initial_guess(t, m, p);
   std::vector<double> x(full.dim());
   pack(full, p, x.data());
   return x;
@@ -425,10 +400,10 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   TexelFit out;
   out.id = t.id;
   out.samples = t.size();
-  out.params.lobe_count = s.model.lobes;
-  if (s.model.family != Family::Lafortune) {
-    out.params.family = s.model.family;
-    out.params.lobe_count = 0;
+  {  // no fit yet: the family's default parameters (what a texel without a fit reports)
+    std::vector<double> x(size_t(s.model.dim()));
+    pack(s.model, Params{}, x.data());
+    out.params = unpack(s.model, x.data());
   }
   if (int(t.size()) < s.min_samples) {
     out.status = TexelStatus::TooFewSamples;
@@ -493,11 +468,7 @@ std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const Fit
 
 std::string csv_header(const ModelSpec& m) {
   std::string h = "texel_id,status,samples,rho_r,rho_g,rho_b";
-  if (m.family == Family::Microfacet)
-    for (const std::string& c : microfacet_model::columns()) h += "," + c;
-  else
-    for (int k = 0; k < m.lobes; ++k)
-      for (const char* f : {"cx", "cy", "cz", "n"}) h += ",l" + std::to_string(k) + "_" + f;
+  for (const std::string& c : family_model(m.family).columns(m)) h += "," + c;
   h += ",normal_theta_deg,normal_phi_deg,objective,rms,evaluations,iterations,seconds,termination,message";
   return h;
 }
@@ -511,15 +482,7 @@ std::string csv_row(const TexelFit& f, const ModelSpec& m) {
   };
   o << f.id << ',' << to_string(f.status) << ',' << f.samples;
   for (int c = 0; c < 3; ++c) num(f.params.rho_d[c]);
-  if (m.family == Family::Microfacet)
-    for (double v : microfacet_model::values(f.params)) num(v);
-  else for (int k = 0; k < m.lobes; ++k) {
-    const LafortuneLobe& l = f.params.lobes[k];
-    num(l.cx);
-    num(l.cy);
-    num(l.cz);
-    num(l.n);
-  }
+  for (double v : family_model(m.family).values(m, f.params)) num(v);
   num(f.params.normal_theta() * 180 / std::numbers::pi);
   num(f.params.normal_phi() * 180 / std::numbers::pi);
   num(f.objective);
@@ -862,17 +825,11 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     t.samples = size_t(number(2));
     size_t i = 3;
     for (int c = 0; c < 3; ++c) t.params.rho_d[c] = number(i++);
-    t.params.lobe_count = out.model.lobes;
-    if (out.model.family == Family::Microfacet) {
-      double v[microfacet_model::kSlot];
+    {
+      const FamilyModel& fm = family_model(out.model.family);
+      std::vector<double> v(fm.columns(out.model).size());
       for (double& x : v) x = number(i++);
-      microfacet_model::set_values(v, t.params);
-    } else for (int k = 0; k < out.model.lobes; ++k) {
-      LafortuneLobe& l = t.params.lobes[k];
-      l.cx = number(i++);
-      l.cy = number(i++);
-      l.cz = number(i++);
-      l.n = number(i++);
+      fm.set_values(out.model, v.data(), t.params);
     }
     double theta = number(i++) * std::numbers::pi / 180, phi = number(i++) * std::numbers::pi / 180;
     t.params.normal_a = std::tan(theta) * std::cos(phi);
