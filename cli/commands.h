@@ -24,6 +24,7 @@ Command add_bench_render(CLI::App& bench, const Globals& g);
 Command add_calibrate(CLI::App& app);
 Command add_resample(CLI::App& app);
 Command add_fit(CLI::App& app);
+Command add_methods(CLI::App& app);
 Command add_samples_synth(CLI::App& samples);
 Command add_bench_fit(CLI::App& bench);
 Command add_eval(CLI::App& app);

@@ -12,6 +12,12 @@
 namespace cider::cli {
 namespace {
 
+std::vector<std::string> family_list() {
+  std::vector<std::string> out;
+  for (Family f : families()) out.push_back(to_string(f));
+  return out;
+}
+
 // The fit options that replace one field of a preset's settings (unset: the preset's).
 struct FitOverrides {
   std::optional<int> lobes, population, generations, stall, polish_every, polish_patience, min_samples, tile;
@@ -21,7 +27,7 @@ struct FitOverrides {
 
   void add_to(CLI::App* c) {
     c->add_option("--family", family, "reflectance family to fit: " + family_names() + " (default lafortune; docs/fitting.md)")
-        ->check(CLI::IsMember({to_string(Family::Lafortune), to_string(Family::Microfacet)}));
+        ->check(CLI::IsMember(family_list()));
     c->add_option("--lobes", lobes, "number of Lafortune lobes, 1 or 2 (default: the preset's; microfacet: 1)")->check(CLI::Range(1, 2));
     c->add_flag("--normals", normals, "co-estimate each texel's normal (theta, phi)");
     c->add_option("--population", population, "override the jDE population");
@@ -110,6 +116,24 @@ Command add_fit(CLI::App& app) {
             print_fit_summary(fit::fit_samples_file(a->samples, fs, a->o), fs, a->o.out_dir);
             return 0;
           }};
+}
+
+// The registries as markdown tables: docs/fitting.md holds this output (checked by
+// tests/docs_commands.py).
+Command add_methods(CLI::App& app) {
+  CLI::App* c = app.add_subcommand("methods", "list the registered fitting methods, presets and reflectance families");
+  return {c, [] {
+    std::printf("| method | what it is | population-based | case base |\n|---|---|---|---|\n");
+    for (const fit::MethodInfo& m : fit::methods())
+      std::printf("| `%s` | %s | %s | %s |\n", m.name, m.summary, m.population_based ? "yes" : "no", m.case_base ? "yes" : "no");
+    std::printf("\n| preset | lobes (LM / DE) |\n|---|---|\n");
+    for (const std::string& p : fit::preset_names())
+      std::printf("| `%s` | %d / %d |\n", p.c_str(), fit::preset(p, fit::Method::LM).model.lobes,
+                  fit::preset(p, fit::Method::JDE).model.lobes);
+    std::printf("\n| family | model |\n|---|---|\n");
+    for (Family f : families()) std::printf("| `%s` | %s |\n", to_string(f), family_summary(f));
+    return 0;
+  }};
 }
 
 Command add_samples_synth(CLI::App& samples) {

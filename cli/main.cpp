@@ -24,7 +24,7 @@ int main(int argc, char** argv) {
   app.add_option("--threads", globals.threads, "worker threads (default: all cores); results do not depend on it");
 
   std::vector<Command> commands{add_render(app), add_calibrate(app), add_resample(app), add_fit(app),
-                                add_eval(app),   add_run(app),       add_sweep(app)};
+                                add_methods(app), add_eval(app),     add_run(app),      add_sweep(app)};
   CLI::App* samples = app.add_subcommand("samples", "samples-file tools");
   samples->require_subcommand(1);
   commands.push_back(add_samples_synth(*samples));

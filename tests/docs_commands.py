@@ -7,6 +7,7 @@ the indented code blocks of README.md and docs/*.md (with its continuation lines
 - a synopsis (placeholders such as SCENE.gltf, optional [--flags], a|b choices): checks that
   the subcommand exists and names only options its --help lists;
 - every --help text: the docs/ files it names exist;
+- the registry tables of docs/fitting.md are `cider methods`' output;
 - a concrete command: runs it, with the same options, on a reduced rig (two turntable angles,
   three lamps, 1 spp) and reduced sizes (atlas 8, DE budgets of 5 generations, sweeps cut to
   two values per axis), in a temporary folder standing for the repository's out/ and /tmp,
@@ -115,11 +116,14 @@ class Work:
     def sweep_file(self, path):
         cfg = json.load(open(path))
         here = os.path.dirname(os.path.abspath(path))
-        cfg["scene"] = os.path.normpath(os.path.join(here, cfg["scene"]))
+        if "scene" in cfg:
+            cfg["scene"] = os.path.normpath(os.path.join(here, cfg["scene"]))
         cfg["rig"] = self.rig
         cfg["base"]["atlas"] = 8
         cfg["base"]["max_generations"] = 5
         cfg["grid"] = {k: v[:2] for k, v in cfg["grid"].items()}
+        if "scene" in cfg["grid"]:  # a scene axis
+            cfg["grid"]["scene"] = [os.path.normpath(os.path.join(here, p)) for p in cfg["grid"]["scene"]]
         out = os.path.join(self.dir, "sweep_" + os.path.basename(path))
         json.dump(cfg, open(out, "w"), indent=1)
         return out
@@ -180,7 +184,7 @@ class Work:
         return out
 
 
-SUBCOMMANDS = [[], ["render"], ["calibrate"], ["resample"], ["fit"], ["eval"], ["run"], ["sweep"],
+SUBCOMMANDS = [[], ["render"], ["calibrate"], ["resample"], ["fit"], ["methods"], ["eval"], ["run"], ["sweep"],
                ["samples"], ["samples", "synth"], ["bench"], ["bench", "fit"], ["bench", "render"]]
 
 
@@ -197,10 +201,20 @@ def check_help_references():
     return problems
 
 
+def check_registry_tables():
+    """docs/fitting.md shows the registered methods, presets and families as `cider methods` prints them."""
+    r = subprocess.run([CIDER, "methods"], capture_output=True, text=True, cwd=ROOT)
+    if r.returncode != 0:
+        return ["cider methods: exit %d" % r.returncode]
+    if r.stdout.strip() not in open("docs/fitting.md").read():
+        return ["docs/fitting.md does not hold the output of `cider methods` (the registries changed?):\n" + r.stdout]
+    return []
+
+
 def main():
     work = Work()
     commands = documented_commands()
-    failures, ran, checked = check_help_references(), 0, 0
+    failures, ran, checked = check_help_references() + check_registry_tables(), 0, 0
     # Producers first: the other commands read out/demo (scripts/demo) and out/smooth.
     demo = "build/cider run scenes/figurine.gltf --out out/demo --methods lm,jde:fast,cider:fast,cider:fast+normals " \
            "--atlas 32 --cameras estimated --budget"

@@ -12,10 +12,27 @@ const char* to_string(Family f) {
   return "?";
 }
 
-std::string family_names() { return "lafortune, microfacet"; }
+const std::vector<Family>& families() {
+  static const std::vector<Family> all = {Family::Lafortune, Family::Microfacet};
+  return all;
+}
+
+std::string family_names() {
+  std::string out;
+  for (Family f : families()) out += std::string(out.empty() ? "" : ", ") + to_string(f);
+  return out;
+}
+
+const char* family_summary(Family f) {
+  switch (f) {
+    case Family::Lafortune: return "Lambert + 1 or 2 Lafortune lobes (glazed ceramic; the paper's model)";
+    case Family::Microfacet: return "Lambert + one GGX lobe with Schlick's Fresnel (glTF's metallic-roughness)";
+  }
+  return "?";
+}
 
 Family parse_family(const std::string& name, const std::string& source) {
-  for (Family f : {Family::Lafortune, Family::Microfacet})
+  for (Family f : families())
     if (name == to_string(f)) return f;
   throw Error(source, "unknown reflectance family \"" + name + "\" (expected one of: " + family_names() + ")");
 }

@@ -26,33 +26,13 @@ struct FamilyModel {
 };
 const FamilyModel& family_model(Family f);
 
-// Each family's rows (lafortune_model.cpp, microfacet_model.cpp).
+// Each family's row, built in its own file (lafortune_model.cpp, microfacet_model.cpp).
+const FamilyModel& lafortune_family();
+const FamilyModel& microfacet_family();
+
 namespace lafortune_model {
-std::string describe(const ModelSpec& m);
-void validate(const ModelSpec& m, const std::string& source);
-void bounds(const ModelSpec& m, const Bounds& b, std::vector<double>& lo, std::vector<double>& hi);
-void unpack(const ModelSpec& m, const double* x, Params& p);
-void pack(const ModelSpec& m, const Params& p, double* x);
-std::vector<std::string> columns(const ModelSpec& m);
-std::vector<double> values(const ModelSpec& m, const Params& p);
-void set_values(const ModelSpec& m, const double* v, Params& p);
-void initial_guess(const TexelData& t, const ModelSpec& m, Params& p);
 // Is the lobe at l (Cx, Cy, Cz, ln n) beyond the peak bound, so that unpack clamps it?
 bool beyond_peak(const ModelSpec& m, const double* l);
 }  // namespace lafortune_model
-
-namespace microfacet_model {
-std::string describe(const ModelSpec& m);
-void validate(const ModelSpec& m, const std::string& source);
-void bounds(const ModelSpec& m, const Bounds& b, std::vector<double>& lo, std::vector<double>& hi);
-void unpack(const ModelSpec& m, const double* x, Params& p);
-void pack(const ModelSpec& m, const Params& p, double* x);
-std::vector<std::string> columns(const ModelSpec& m);
-std::vector<double> values(const ModelSpec& m, const Params& p);
-void set_values(const ModelSpec& m, const double* v, Params& p);
-// alpha 0.3 and the F0 that puts the specular term through the brightest sample above the
-// diffuse level.
-void initial_guess(const TexelData& t, const ModelSpec& m, Params& p);
-}  // namespace microfacet_model
 
 }  // namespace cider::fit

@@ -7,13 +7,21 @@
 
 #include "family_model.h"
 
-namespace cider::fit::lafortune_model {
+namespace cider::fit {
+namespace lafortune_model {
 namespace {
 constexpr double kPi = std::numbers::pi;
 // ln of the largest |C| component a lobe of exponent n may have: ln((n + 2) / (2 pi)) / n.
 double peak_log_limit(double n) { return std::log((n + 2) / (2 * kPi)) / n; }
 }  // namespace
 
+bool beyond_peak(const ModelSpec& m, const double* l) {
+  if (!m.peak_bound) return false;
+  double mx = std::max({std::abs(l[0]), std::abs(l[1]), std::abs(l[2])});
+  return mx > 0 && std::log(mx) > peak_log_limit(std::exp(l[3]));
+}
+
+namespace {
 std::string describe(const ModelSpec& m) { return std::to_string(m.lobes) + (m.lobes == 1 ? " lobe" : " lobes"); }
 
 void validate(const ModelSpec&, const std::string&) {}  // FitSettings::validate checks 1 or 2 lobes
@@ -27,12 +35,6 @@ void bounds(const ModelSpec& m, const Bounds& b, std::vector<double>& lo, std::v
     lo.push_back(std::log(b.n_lo));
     hi.push_back(std::log(b.n_hi));
   }
-}
-
-bool beyond_peak(const ModelSpec& m, const double* l) {
-  if (!m.peak_bound) return false;
-  double mx = std::max({std::abs(l[0]), std::abs(l[1]), std::abs(l[2])});
-  return mx > 0 && std::log(mx) > peak_log_limit(std::exp(l[3]));
 }
 
 void unpack(const ModelSpec& m, const double* x, Params& p) {
@@ -110,4 +112,14 @@ void initial_guess(const TexelData& t, const ModelSpec& m, Params& p) {
   }
 }
 
-}  // namespace cider::fit::lafortune_model
+}  // namespace
+}  // namespace lafortune_model
+
+const FamilyModel& lafortune_family() {
+  namespace m = lafortune_model;
+  static const FamilyModel row{Family::Lafortune, m::describe, m::validate, m::bounds,     m::unpack,
+                               m::pack,     m::columns,  m::values,   m::set_values, m::initial_guess};
+  return row;
+}
+
+}  // namespace cider::fit

@@ -6,6 +6,7 @@
 
 #include "cider/error.h"
 #include "cider/trowbridge_reitz.h"
+#include "family_model.h"
 
 namespace cider::fit {
 namespace {
@@ -14,6 +15,7 @@ constexpr double kInvPi = 1.0 / std::numbers::pi;
 }  // namespace
 
 namespace microfacet_model {
+namespace {
 
 std::string describe(const ModelSpec&) { return "microfacet (GGX)"; }
 
@@ -54,6 +56,8 @@ void set_values(const ModelSpec&, const double* v, Params& p) {
   p.alpha = v[3];
 }
 
+// alpha 0.3 and the F0 that puts the specular term through the brightest sample above the
+// diffuse level (p.rho_d is given).
 void initial_guess(const TexelData& t, const ModelSpec&, Params& p) {
   p.family = Family::Microfacet;
   p.lobe_count = 0;
@@ -74,7 +78,15 @@ void initial_guess(const TexelData& t, const ModelSpec&, Params& p) {
   p.f0 = Vec3(std::clamp(f0, 0.01, 1.0));
 }
 
+}  // namespace
 }  // namespace microfacet_model
+
+const FamilyModel& microfacet_family() {
+  namespace m = microfacet_model;
+  static const FamilyModel row{Family::Microfacet, m::describe, m::validate, m::bounds,     m::unpack,
+                               m::pack,     m::columns,  m::values,   m::set_values, m::initial_guess};
+  return row;
+}
 
 void MicrofacetObjective::terms(const Params& p) const {
   const size_t n = t_.size();

@@ -373,6 +373,187 @@ struct TileScratch {
   std::vector<Vec3> subsurface;  // per plastic hit, per lamp
 };
 
+struct TileRect {
+  int x0, y0, x1, y1;  // [x0, x1) x [y0, y1)
+  size_t index(int pixel_x, int pixel_y) const { return size_t(pixel_y - y0) * size_t(x1 - x0) + size_t(pixel_x - x0); }
+};
+
+// One view's tiles: what every tile shares (settings, camera, lamps, reflectances, outputs),
+// and a tile's work in its stages. Each tile writes only its own pixels.
+struct TileRenderer {
+  const Scene& scene;
+  const RenderSettings& settings;
+  const PinholeCamera& cam;
+  std::span<const Lamp> lamps;
+  uint64_t view_key;
+  const std::vector<const ReflectanceOverride*>& overrides;
+  std::span<ViewResult* const> outs;  // outs[0] also receives the ground truth layers
+  bool scene_has_plastic, needs_sampling;
+
+  void render(const TileRect& r, TileScratch& scratch, Tracer& tracer, RayCounts& rays) const {
+    primary_hits(r, scratch, tracer, rays);
+    // Shade every primary hit under every lamp, for each reflectance; shadow rays of point
+    // lamps are traced once for all reflectances (they depend only on the hit and the lamp).
+    if (overrides.size() > 1) scratch.visible.assign(lamps.size() * scratch.hits_base.size(), int8_t(-1));
+    for (size_t m = 0; m < overrides.size(); ++m) shade(r, m, scratch, tracer, rays);
+  }
+
+  // 1. Camera rays and primary hits, once for all lamps and reflectances; the truth layers
+  //    from the pixel-centre rays.
+  void primary_hits(const TileRect& r, TileScratch& scratch, Tracer& tracer, RayCounts& rays) const {
+    const int W = cam.K.width, spp = settings.spp;
+    const int strata = static_cast<int>(std::lround(std::sqrt(double(spp))));
+    const bool stratified = strata * strata == spp;
+    const Vec3 eye = cam.center();
+    GroundTruth& gt = outs[0]->truth;
+    scratch.hits_base.clear();
+    scratch.hit_pixel.clear();
+    scratch.hit_sample.clear();
+    for (int y = r.y0; y < r.y1; ++y)
+      for (int x = r.x0; x < r.x1; ++x) {
+        uint64_t pixel = uint64_t(y) * W + x;
+        for (int s = 0; s < spp; ++s) {
+          Rng rng(hash_ids({settings.seed, view_key, pixel, uint64_t(s), 0}));
+          double jx = rng.uniform(), jy = rng.uniform();
+          if (stratified) {
+            jx = ((s % strata) + jx) / strata;
+            jy = ((s / strata) + jy) / strata;
+          }
+          Vec3 dir = cam.ray_direction(x - 0.5 + jx, y - 0.5 + jy);
+          RTCRayHit rh;
+          ++rays.camera;
+          if (!tracer.intersect(eye, dir, rh)) continue;
+          scratch.hits_base.push_back(Vertex::hit(scene, rh, dir));
+          scratch.hit_pixel.push_back(int(pixel));
+          scratch.hit_sample.push_back(s);
+        }
+        if (!settings.ground_truth) continue;
+        Vec3 dir = cam.ray_direction(x, y);
+        RTCRayHit rh;
+        ++rays.ground_truth;
+        if (tracer.intersect(eye, dir, rh)) {
+          SurfacePoint sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
+          gt.z[pixel] = float(cam.depth_z(sp.p));
+          gt.distance[pixel] = float(glm::length(sp.p - eye));
+          gt.mask[pixel] = 1.f;
+          for (int c = 0; c < 3; ++c) {
+            gt.position[3 * pixel + c] = float(sp.p[c]);
+            gt.normal[3 * pixel + c] = float(sp.shading.n[c]);
+          }
+          gt.surface_id[pixel] = float(sp.surface_id);
+          gt.prim_id[pixel] = float(sp.prim_id);
+          gt.uv[2 * pixel] = float(sp.uv.x);
+          gt.uv[2 * pixel + 1] = float(sp.uv.y);
+        }
+      }
+    rays.camera_saved += rays.camera * (lamps.size() > 0 ? lamps.size() - 1 : 0);
+  }
+
+  // The random stream of hit h for stream `k` (0x55: its subsurface walk, l + 1: lamp l's path).
+  uint64_t stream(const TileScratch& scratch, size_t h, uint64_t k) const {
+    return hash_ids({settings.seed, view_key, uint64_t(scratch.hit_pixel[h]), uint64_t(scratch.hit_sample[h]), k});
+  }
+
+  // 2. Reflectance m at every primary hit under every lamp into outs[m]'s images. Direct
+  //    light from a point lamp (the default rig) goes through the vectorised kernel, then one
+  //    shadow ray per lit hit; everything else (area lamps, indirect bounces, microfacet
+  //    hits) through the general path shader; plastic hits through one random walk per hit
+  //    that serves every lamp.
+  void shade(const TileRect& r, size_t m, TileScratch& scratch, Tracer& tracer, RayCounts& rays) const {
+    const size_t n_refl = overrides.size();
+    const ReflectanceOverride* override = overrides[m];
+    PathShader shader(scene, settings, override, tracer, rays);
+    // One reflectance shades the base hits in place; several shade copies.
+    std::vector<Vertex>& hits = n_refl == 1 ? scratch.hits_base : scratch.hits;
+    if (n_refl > 1) hits = scratch.hits_base;
+    bool any_microfacet = false;  // hits the vectorised Lafortune kernel does not shade
+    for (Vertex& v : hits) {
+      v.shade(override, needs_sampling);
+      any_microfacet = any_microfacet || !v.lafortune();
+    }
+    const bool fast_direct = settings.max_depth <= 1;
+    kernels::HitBatch batch;
+    if (fast_direct) batch = make_batch(hits, scratch.soa);
+    std::vector<Vec3>& accum = scratch.accum;
+    accum.resize(size_t(r.x1 - r.x0) * size_t(r.y1 - r.y0));
+    std::vector<Vec3>& sss = scratch.subsurface;
+    sss.clear();
+    if (scene_has_plastic)  // only scenes with a plastic pay for this loop's test
+      for (size_t h = 0; h < hits.size(); ++h) {
+        if (!hits[h].plastic) continue;
+        if (sss.empty()) sss.resize(hits.size() * lamps.size());
+        shader.subsurface(hits[h], lamps, [&] { return stream(scratch, h, 0x55u); }, &sss[h * lamps.size()]);
+      }
+    const int W = cam.K.width;
+    auto at = [&](size_t h) -> Vec3& { return accum[r.index(scratch.hit_pixel[h] % W, scratch.hit_pixel[h] / W)]; };
+    for (size_t l = 0; l < lamps.size(); ++l) {
+      std::fill(accum.begin(), accum.end(), Vec3(0.0));
+      const Lamp& lamp = lamps[l];
+      if (fast_direct && lamp.radius <= 0) {
+        point_lamp(batch, hits, l, scratch, tracer, rays, at);
+        if (any_microfacet)
+          for (size_t h = 0; h < hits.size(); ++h)
+            if (!hits[h].lafortune() && !hits[h].plastic) at(h) += shader.direct(hits[h], lamp, nullptr);
+      } else {
+        for (size_t h = 0; h < hits.size(); ++h)
+          if (!hits[h].plastic)  // added below
+            at(h) += shader.radiance(hits[h], lamp, [&] { return stream(scratch, h, l + 1); });
+      }
+      if (!sss.empty())
+        for (size_t h = 0; h < hits.size(); ++h)
+          if (hits[h].plastic) at(h) += sss[h * lamps.size() + l];
+      write_pixels(r, accum, outs[m]->images[l]);
+    }
+  }
+
+  // Lamp l (a point lamp) at the kernel's hits, with one shadow ray per lit hit (shared by
+  // the reflectances through scratch.visible when there are several).
+  template <class At>
+  void point_lamp(const kernels::HitBatch& batch, const std::vector<Vertex>& hits, size_t l, TileScratch& scratch,
+                  Tracer& tracer, RayCounts& rays, At&& at) const {
+    const Lamp& lamp = lamps[l];
+    const size_t n = hits.size();
+    scratch.lit.resize(13 * n);
+    scratch.lit_index.resize(2 * n);
+    double* o = scratch.lit.data();
+    uint32_t* ix = scratch.lit_index.data();
+    kernels::PointLampOut lit{o,         o + n,      o + 2 * n,  o + 3 * n,  o + 4 * n,  o + 5 * n, o + 6 * n,
+                              o + 7 * n, ix,         o + 8 * n,  o + 9 * n,  o + 10 * n, o + 11 * n, o + 12 * n,
+                              ix + n};
+    const size_t lit_count =
+        kernels::direct_point_lamp(batch, lamp.position.x, lamp.position.y, lamp.position.z, lamp.intensity, lit);
+    for (size_t j = 0; j < lit_count; ++j) {
+      const uint32_t h = lit.lit[j];
+      const SurfacePoint& sp = hits[h].sp;
+      int8_t* seen = overrides.size() > 1 ? &scratch.visible[l * n + h] : nullptr;
+      if (!seen || *seen < 0) {
+        Vec3 dir{lit.dx[h], lit.dy[h], lit.dz[h]};
+        ++rays.shadow;
+        float tfar = float((lit.dist[h] - scene.ray_epsilon()) * (1.0 - 1e-6));
+        const bool blocked = tracer.occluded(sp.p + sp.ng * scene.ray_epsilon(), dir, tfar);
+        if (seen) *seen = blocked ? 0 : 1;
+        if (blocked) continue;
+      } else if (*seen == 0) {
+        continue;
+      }
+      at(h) += Vec3{lit.r[j], lit.g[j], lit.b[j]};
+    }
+  }
+
+  // The tile's pixels of one image: the mean over the pixel's samples.
+  void write_pixels(const TileRect& r, const std::vector<Vec3>& accum, Image& img) const {
+    const int W = cam.K.width;
+    for (int y = r.y0; y < r.y1; ++y)
+      for (int x = r.x0; x < r.x1; ++x) {
+        Vec3 v = accum[r.index(x, y)] / double(settings.spp);
+        size_t i = 3 * (size_t(y) * W + x);
+        img.rgb[i] = float(v.x);
+        img.rgb[i + 1] = float(v.y);
+        img.rgb[i + 2] = float(v.z);
+      }
+  }
+};
+
 }  // namespace
 
 struct Integrator::Scratch {
@@ -428,13 +609,8 @@ void Integrator::render_views(const PinholeCamera& cam, std::span<const Lamp> la
                               std::span<ViewResult* const> outs, RayLog* log,
                               const std::function<void(int, int)>& progress) const {
   if (outs.size() != overrides_.size()) throw std::invalid_argument("Integrator::render_views: one result per reflectance");
-  const size_t n_refl = overrides_.size();
   const int W = cam.K.width, H = cam.K.height, T = settings_.tile_size;
   const int tiles_x = (W + T - 1) / T, tiles_y = (H + T - 1) / T, n_tiles = tiles_x * tiles_y;
-  const int spp = settings_.spp;
-  const int strata = static_cast<int>(std::lround(std::sqrt(double(spp))));
-  const bool stratified = strata * strata == spp;
-
   // Every pixel of every image is written below, so reused images need no clearing.
   for (ViewResult* o : outs) {
     o->images.resize(lamps.size());
@@ -458,164 +634,16 @@ void Integrator::render_views(const PinholeCamera& cam, std::span<const Lamp> la
   std::vector<RayCounts> tile_rays(n_tiles);
   std::mutex progress_mutex;
   int tiles_done = 0;
-  const Vec3 eye = cam.center();
   bool needs_sampling = settings_.max_depth > 1;
   for (const Lamp& l : lamps) needs_sampling = needs_sampling || l.radius > 0;
 
+  const TileRenderer tiles{scene_, settings_, cam, lamps, view_key, overrides_, outs, scene_has_plastic_, needs_sampling};
   auto& scratch_pool = scratch_->pool;
   tbb::parallel_for(0, n_tiles, [&](int tile) {
     set_flush_to_zero();
     Tracer tracer(scene_, log ? &log->tiles[tile] : nullptr);
-    RayCounts& rays = tile_rays[tile];
     const int x0 = (tile % tiles_x) * T, y0 = (tile / tiles_x) * T;
-    const int x1 = std::min(W, x0 + T), y1 = std::min(H, y0 + T);
-
-    // 1. Camera rays and primary hits, once for all lamps.
-    TileScratch& scratch = scratch_pool.local();
-    std::vector<Vertex>& hits_base = scratch.hits_base;
-    std::vector<int>& hit_pixel = scratch.hit_pixel;
-    std::vector<int>& hit_sample = scratch.hit_sample;
-    hits_base.clear();
-    hit_pixel.clear();
-    hit_sample.clear();
-    for (int y = y0; y < y1; ++y)
-      for (int x = x0; x < x1; ++x) {
-        uint64_t pixel = uint64_t(y) * W + x;
-        for (int s = 0; s < spp; ++s) {
-          Rng rng(hash_ids({settings_.seed, view_key, pixel, uint64_t(s), 0}));
-          double jx = rng.uniform(), jy = rng.uniform();
-          if (stratified) {
-            jx = ((s % strata) + jx) / strata;
-            jy = ((s / strata) + jy) / strata;
-          }
-          Vec3 dir = cam.ray_direction(x - 0.5 + jx, y - 0.5 + jy);
-          RTCRayHit rh;
-          ++rays.camera;
-          if (!tracer.intersect(eye, dir, rh)) continue;
-          hits_base.push_back(Vertex::hit(scene_, rh, dir));
-          hit_pixel.push_back(int(pixel));
-          hit_sample.push_back(s);
-        }
-        // Ground-truth layers from the pixel-centre ray.
-        if (!settings_.ground_truth) continue;
-        Vec3 dir = cam.ray_direction(x, y);
-        RTCRayHit rh;
-        ++rays.ground_truth;
-        if (tracer.intersect(eye, dir, rh)) {
-          SurfacePoint sp = scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
-          gt.z[pixel] = float(cam.depth_z(sp.p));
-          gt.distance[pixel] = float(glm::length(sp.p - eye));
-          gt.mask[pixel] = 1.f;
-          for (int c = 0; c < 3; ++c) {
-            gt.position[3 * pixel + c] = float(sp.p[c]);
-            gt.normal[3 * pixel + c] = float(sp.shading.n[c]);
-          }
-          gt.surface_id[pixel] = float(sp.surface_id);
-          gt.prim_id[pixel] = float(sp.prim_id);
-          gt.uv[2 * pixel] = float(sp.uv.x);
-          gt.uv[2 * pixel + 1] = float(sp.uv.y);
-        }
-      }
-    rays.camera_saved += rays.camera * (lamps.size() > 0 ? lamps.size() - 1 : 0);
-
-    // 2. Shade every primary hit under every lamp, for each reflectance. Direct light from a
-    //    point lamp (the default rig) goes through the vectorised kernel, then one shadow ray
-    //    per lit hit, traced once for all reflectances (it depends only on the hit and the
-    //    lamp); everything else (area lamps, indirect bounces) through the general path shader.
-    const bool fast_direct = settings_.max_depth <= 1;
-    std::vector<int8_t>& visible = scratch.visible;
-    if (n_refl > 1) visible.assign(lamps.size() * hits_base.size(), int8_t(-1));
-    for (size_t m = 0; m < n_refl; ++m) {
-    const ReflectanceOverride* override = overrides_[m];
-    PathShader shader(scene_, settings_, override, tracer, rays);
-    // One reflectance shades the base hits in place; several shade copies.
-    std::vector<Vertex>& hits = n_refl == 1 ? hits_base : scratch.hits;
-    if (n_refl > 1) hits = hits_base;
-    bool any_microfacet = false;  // hits the vectorised Lafortune kernel does not shade
-    for (Vertex& v : hits) {
-      v.shade(override, needs_sampling);
-      any_microfacet = any_microfacet || !v.lafortune();
-    }
-    kernels::HitBatch batch;
-    if (fast_direct) batch = make_batch(hits, scratch.soa);
-    std::vector<Vec3>& accum = scratch.accum;
-    accum.resize((x1 - x0) * (y1 - y0));
-    // Plastic hits: one random walk per hit serves every lamp (only scenes with a plastic
-    // pay for this loop's test).
-    std::vector<Vec3>& sss = scratch.subsurface;
-    sss.clear();
-    if (scene_has_plastic_)
-      for (size_t h = 0; h < hits.size(); ++h) {
-        if (!hits[h].plastic) continue;
-        if (sss.empty()) sss.resize(hits.size() * lamps.size());
-        shader.subsurface(hits[h], lamps, [&] {
-          return hash_ids({settings_.seed, view_key, uint64_t(hit_pixel[h]), uint64_t(hit_sample[h]), 0x55u});
-        }, &sss[h * lamps.size()]);
-      }
-    for (size_t l = 0; l < lamps.size(); ++l) {
-      std::fill(accum.begin(), accum.end(), Vec3(0.0));
-      const Lamp& lamp = lamps[l];
-      if (fast_direct && lamp.radius <= 0) {
-        const size_t n = hits.size();
-        scratch.lit.resize(13 * n);
-        scratch.lit_index.resize(2 * n);
-        double* o = scratch.lit.data();
-        uint32_t* ix = scratch.lit_index.data();
-        kernels::PointLampOut lit{o,         o + n,      o + 2 * n,  o + 3 * n,  o + 4 * n,  o + 5 * n, o + 6 * n,
-                                  o + 7 * n, ix,         o + 8 * n,  o + 9 * n,  o + 10 * n, o + 11 * n, o + 12 * n,
-                                  ix + n};
-        size_t m = kernels::direct_point_lamp(batch, lamp.position.x, lamp.position.y, lamp.position.z,
-                                              lamp.intensity, lit);
-        for (size_t j = 0; j < m; ++j) {
-          const uint32_t h = lit.lit[j];
-          const SurfacePoint& sp = hits[h].sp;
-          int8_t* seen = n_refl > 1 ? &visible[l * hits.size() + h] : nullptr;
-          if (!seen || *seen < 0) {
-            Vec3 dir{lit.dx[h], lit.dy[h], lit.dz[h]};
-            ++rays.shadow;
-            float tfar = float((lit.dist[h] - scene_.ray_epsilon()) * (1.0 - 1e-6));
-            const bool blocked = tracer.occluded(sp.p + sp.ng * scene_.ray_epsilon(), dir, tfar);
-            if (seen) *seen = blocked ? 0 : 1;
-            if (blocked) continue;
-          } else if (*seen == 0) {
-            continue;
-          }
-          int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
-          accum[(py - y0) * (x1 - x0) + (px - x0)] += Vec3{lit.r[j], lit.g[j], lit.b[j]};
-        }
-        if (any_microfacet)
-          for (size_t h = 0; h < hits.size(); ++h) {
-            if (hits[h].lafortune() || hits[h].plastic) continue;
-            int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
-            accum[(py - y0) * (x1 - x0) + (px - x0)] += shader.direct(hits[h], lamp, nullptr);
-          }
-      } else {
-        for (size_t h = 0; h < hits.size(); ++h) {
-          if (hits[h].plastic) continue;  // added below
-          Vec3 L = shader.radiance(hits[h], lamp, [&] {
-            return hash_ids({settings_.seed, view_key, uint64_t(hit_pixel[h]), uint64_t(hit_sample[h]), l + 1});
-          });
-          int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
-          accum[(py - y0) * (x1 - x0) + (px - x0)] += L;
-        }
-      }
-      if (!sss.empty())
-        for (size_t h = 0; h < hits.size(); ++h) {
-          if (!hits[h].plastic) continue;
-          int px = hit_pixel[h] % W, py = hit_pixel[h] / W;
-          accum[(py - y0) * (x1 - x0) + (px - x0)] += sss[h * lamps.size() + l];
-        }
-      Image& img = outs[m]->images[l];
-      for (int y = y0; y < y1; ++y)
-        for (int x = x0; x < x1; ++x) {
-          Vec3 v = accum[(y - y0) * (x1 - x0) + (x - x0)] / double(spp);
-          size_t i = 3 * (size_t(y) * W + x);
-          img.rgb[i] = float(v.x);
-          img.rgb[i + 1] = float(v.y);
-          img.rgb[i + 2] = float(v.z);
-        }
-    }
-    }  // reflectances
+    tiles.render({x0, y0, std::min(W, x0 + T), std::min(H, y0 + T)}, scratch_pool.local(), tracer, tile_rays[tile]);
     if (progress) {
       std::lock_guard<std::mutex> lock(progress_mutex);
       progress(++tiles_done, n_tiles);

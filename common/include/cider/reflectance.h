@@ -6,6 +6,7 @@
 // reflectance.cpp (docs/architecture.md, "Adding a reflectance family").
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "cider/lafortune.h"
 #include "cider/microfacet.h"
@@ -13,10 +14,12 @@
 namespace cider {
 
 enum class Family { Lafortune, Microfacet };
+const std::vector<Family>& families();  // every family, in this order
 const char* to_string(Family f);
 // Throws cider::Error(source, ...) listing the family names.
 Family parse_family(const std::string& name, const std::string& source);
 std::string family_names();  // "lafortune, microfacet"
+const char* family_summary(Family f);  // one line, for `cider methods`
 
 struct Reflectance {
   Family family = Family::Lafortune;
