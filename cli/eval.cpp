@@ -93,8 +93,10 @@ Command add_run(CLI::App& app) {
   c->add_option("scene", po.scene, "object scene (glTF 2.0 with the CIDER_lafortune extension)")->required()->check(CLI::ExistingFile);
   c->add_option("--rig", po.rig, "rig description (JSON)")->capture_default_str()->check(CLI::ExistingFile);
   c->add_option("--out", po.out_dir, "output folder (every stage's files, report.md)")->required();
-  c->add_option("--methods", a->methods, "comma list of method[:preset][+normals], method " + fit::name_list(fit::method_names()) +
-                                             ", e.g. lm,jde,cider,cider+normals")->capture_default_str();
+  c->add_option("--methods", a->methods, "comma list of method[:preset][+normals][@family], method " +
+                                             fit::name_list(fit::method_names()) + ", family " + family_names() +
+                                             " (default lafortune), e.g. lm,jde,cider,cider+normals,lm@microfacet")
+      ->capture_default_str();
   c->add_option("--preset", po.default_preset, "preset of methods that name none (" + fit::name_list(presets) + ")")
       ->capture_default_str()->check(CLI::IsMember(presets));
   c->add_option("--cameras", po.cameras, "resample with the true cameras or the calibrated ones")->capture_default_str()

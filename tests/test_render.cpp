@@ -60,6 +60,29 @@ auto plane_truth(const PinholeCamera& cam, const Lamp& lamp, double rho) {
   };
 }
 
+// Relative error of an image against a closed form per pixel and channel, box-filtered
+// (radiance(c) is box_average's function for channel c); pixels it skips do not count.
+struct RelativeError {
+  double max = 0, sum = 0;
+  int n = 0;
+  double mean() const { return n ? sum / n : 0; }
+};
+template <class Radiance>
+RelativeError relative_error(const Image& img, Radiance&& radiance) {
+  RelativeError e;
+  for (int y = 0; y < img.height; ++y)
+    for (int x = 0; x < img.width; ++x)
+      for (int c = 0; c < 3; ++c) {
+        double expected;
+        if (!box_average(x, y, radiance(c), expected)) continue;
+        const double rel = std::abs(img.rgb[3 * (size_t(y) * img.width + x) + c] - expected) / expected;
+        e.max = std::max(e.max, rel);
+        e.sum += rel;
+        ++e.n;
+      }
+  return e;
+}
+
 }  // namespace
 
 // A Lambertian plane of albedo rho under a point lamp of intensity I has radiance
@@ -72,23 +95,11 @@ TEST(Radiometry, LambertPlaneUnderPointLamp) {
   PinholeCamera cam = PinholeCamera::look_at(small_intrinsics(64, 48, 200), {0, 0.6, 0.3}, {0, 0, 0});
   Lamp lamp{{0.1, 0.4, -0.05}, 2.0, 0.0};
   ViewResult r = render(*scene, cam, lamp, {.spp = 16, .max_depth = 4, .seed = 3});
-  double max_rel = 0, sum_rel = 0;
-  int n = 0;
   auto radiance = plane_truth(cam, lamp, rho);
-  for (int y = 0; y < 48; ++y)
-    for (int x = 0; x < 64; ++x) {
-      double expected;
-      if (!box_average(x, y, radiance, expected)) continue;
-      for (int c = 0; c < 3; ++c) {
-        double rel = std::abs(r.images[0].rgb[3 * (y * 64 + x) + c] - expected) / expected;
-        max_rel = std::max(max_rel, rel);
-        sum_rel += rel;
-        ++n;
-      }
-    }
-  ASSERT_GT(n, 6000);
-  EXPECT_LT(max_rel, 5e-3);
-  EXPECT_LT(sum_rel / n, 5e-4);
+  const RelativeError e = relative_error(r.images[0], [&](int) { return radiance; });
+  ASSERT_GT(e.n, 6000);
+  EXPECT_LT(e.max, 5e-3);
+  EXPECT_LT(e.mean(), 5e-4);
 }
 
 // The microfacet family (glTF's pbrMetallicRoughness as CIDER_microfacet) on the same plane:
@@ -114,25 +125,23 @@ TEST(Radiometry, MicrofacetPlaneUnderPointLamp) {
       return true;
     };
   };
+  {  // the highlight is in view: the blue channel's closed form varies 4x or more over the image
+    double peak = 0, low = 1e300;
+    for (int y = 0; y < 48; ++y)
+      for (int x = 0; x < 64; ++x) {
+        double v;
+        if (!box_average(x, y, radiance(2), v)) continue;
+        peak = std::max(peak, v);
+        low = std::min(low, v);
+      }
+    EXPECT_GT(peak, 4 * low);
+  }
   for (int depth : {1, 3}) {
     ViewResult r = render(*scene, cam, lamp, {.spp = 64, .max_depth = depth, .seed = 3});
-    double max_rel = 0, sum_rel = 0, peak = 0, low = 1e300;
-    int n = 0;
-    for (int y = 0; y < 48; ++y)
-      for (int x = 0; x < 64; ++x)
-        for (int c = 0; c < 3; ++c) {
-          double expected;
-          if (!box_average(x, y, radiance(c), expected)) continue;
-          const double rel = std::abs(r.images[0].rgb[3 * (y * 64 + x) + c] - expected) / expected;
-          max_rel = std::max(max_rel, rel);
-          sum_rel += rel;
-          ++n;
-          if (c == 2) peak = std::max(peak, expected), low = std::min(low, expected);
-        }
-    ASSERT_GT(n, 6000);
-    EXPECT_GT(peak, 4 * low) << "the highlight is in view";
-    EXPECT_LT(max_rel, 5e-3) << "max_depth " << depth;
-    EXPECT_LT(sum_rel / n, 5e-4) << "max_depth " << depth;
+    const RelativeError e = relative_error(r.images[0], radiance);
+    ASSERT_GT(e.n, 3 * 2000);
+    EXPECT_LT(e.max, 5e-3) << "max_depth " << depth;
+    EXPECT_LT(e.mean(), 5e-4) << "max_depth " << depth;
   }
 }
 

@@ -146,6 +146,108 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
         "peak of the kernel's precision; see docs/performance.md)\n";
 }
 
+// The probe: every residual-only evaluation (a trial point) with its time since the fit
+// began, to find afterwards when a fit first came within 1e-4 of the best.
+struct LmProbe {
+  Clock::time_point start;
+  std::vector<std::pair<double, double>> trials;  // (seconds, objective)
+  void see(const double* r, int m_) {
+    double e = 0;
+    for (int i = 0; i < m_; ++i) e += r[i] * r[i];
+    trials.push_back({seconds_since(start), e});
+  }
+};
+
+// One solver's fits from every start of a case.
+struct LmRow {
+  std::string name;
+  std::vector<double> times, its, best;
+  std::vector<std::vector<std::pair<double, double>>> trials;
+};
+
+#if CIDER_HAVE_TINY_SOLVER
+// Ceres' TinySolver from x0 (unbounded; tolerances matched to ours): its iterations and the
+// objective at its result, +inf when that lies outside the box.
+std::pair<double, double> tiny_solver_fit(const Objective& obj, const opt::BoxBounds& box, const std::vector<double>& x0, int M,
+                                          LmProbe& probe, const std::function<void()>& begin) {
+  struct Functor {
+    typedef double Scalar;
+    enum { NUM_RESIDUALS = Eigen::Dynamic, NUM_PARAMETERS = 11 };
+    const Objective* obj;
+    LmProbe* probe;
+    int m;
+    int NumResiduals() const { return m; }
+    bool operator()(const double* x, double* r, double* J) const {
+      obj->residuals(x, r, J);  // column-major, as TinySolver wants it
+      if (!J) probe->see(r, m);
+      return true;
+    }
+  };
+  Functor f{&obj, &probe, M};
+  Eigen::Matrix<double, 11, 1> x;
+  for (int j = 0; j < 11; ++j) x[j] = x0[j];
+  ceres::TinySolver<Functor> solver;
+  solver.options.max_num_iterations = 2000;
+  // TinySolver's function tolerance is an absolute change of cost (= E/2); match our
+  // relative 1.49e-8 at the start's cost, and our step tolerance.
+  {
+    std::vector<double> r0(M);
+    obj.residuals(x0.data(), r0.data());
+    double cost0 = 0;
+    for (double v : r0) cost0 += 0.5 * v * v;
+    solver.options.function_tolerance = 1.49e-8 * cost0;
+    solver.options.parameter_tolerance = 1.49e-8;
+  }
+  begin();
+  auto summary = solver.Solve(f, &x);
+  // Unbounded: a result outside the box is not a solution of the bounded problem.
+  bool inside = true;
+  for (int j = 0; j < 11; ++j) inside = inside && x[j] >= box.lo[j] && x[j] <= box.hi[j];
+  return {double(summary.iterations), inside ? obj.value(x.data()) : INFINITY};
+}
+#endif
+
+// The case's table rows: per solver, the median time and iterations, how many fits reached
+// the best any solver found, and the median time to within 1e-4 of the start's best.
+void lm_rows_table(std::ostream& os, const std::vector<LmRow>& rows, double spread, int fits, double e_best) {
+  char buf[320];
+  for (const LmRow& r : rows)
+    for (double b : r.best) e_best = std::min(e_best, b);
+  for (const LmRow& r : rows) {
+    if (r.times.empty()) {
+      os << "| | " << r.name << " | not built (libceres-dev missing) | | | |\n";
+      continue;
+    }
+    int ok = 0;
+    for (double b : r.best) ok += b <= e_best * (1 + 1e-4);
+    // Per start: the first trial within 1e-4 of the lowest objective any solver reached
+    // from that start (local convergence speed; the global best is in another basin from
+    // most starts of the first case).
+    std::vector<double> to_target;
+    for (size_t f = 0; f < r.trials.size(); ++f) {
+      double e_start = INFINITY;
+      for (const LmRow& other : rows)
+        if (f < other.best.size()) e_start = std::min(e_start, other.best[f]);
+      double when = INFINITY;
+      for (const auto& [sec, e] : r.trials[f])
+        if (e <= e_start * (1 + 1e-4)) {
+          when = sec;
+          break;
+        }
+      to_target.push_back(when);
+    }
+    double tt = median(to_target);
+    char ttbuf[64];
+    if (std::isfinite(tt))
+      std::snprintf(ttbuf, sizeof ttbuf, "%.0f", tt * 1e6);
+    else
+      std::snprintf(ttbuf, sizeof ttbuf, "not reached in most fits");
+    std::snprintf(buf, sizeof buf, "| +-%.0f%% | %s | %.0f | %.0f | %d/%d | %s |\n", spread * 100, r.name.c_str(),
+                  median(r.times) * 1e6, median(r.its), ok, fits, ttbuf);
+    os << buf;
+  }
+}
+
 // One LM comparison: 200 starts at +-spread around the truth; a fit counts as converged when
 // it is within 1e-4 (relative) of the best objective any solver found from any start (the
 // problem is ill-conditioned: C and n of the sharp lobe trade off, so solvers stop at
@@ -154,7 +256,6 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
 // 1e-4 of the lowest objective any solver reached from the same start (every solver's trial
 // points pass through the same probe).
 void lm_case(std::ostream& os, const char* title, const std::vector<std::array<double, 6>>& dirs) {
-  char buf[320];
   os << "\n" << title << "\n\n";
   os << "| start | solver | median time to stop (us) | median iterations | converged | median time to within 1e-4 of the start's best (us) |\n"
         "|---|---|---|---|---|---|\n";
@@ -169,17 +270,7 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
   const int M = 3 * int(t.size());
   auto plain = [&](const double* x, double* r_, double* J) { obj.residuals(x, r_, J); };
   double e_best = opt::levenberg_marquardt(plain, M, box, xt, {.max_iterations = 20000, .ftol = 0, .xtol = 0}).best;
-  // The probe: every residual-only evaluation (a trial point) with its time since the fit
-  // began, to find afterwards when a fit first came within 1e-4 of the best.
-  struct Probe {
-    Clock::time_point start;
-    std::vector<std::pair<double, double>> trials;  // (seconds, objective)
-    void see(const double* r, int m_) {
-      double e = 0;
-      for (int i = 0; i < m_; ++i) e += r[i] * r[i];
-      trials.push_back({seconds_since(start), e});
-    }
-  } probe;
+  LmProbe probe;
   auto res = [&](const double* x, double* r_, double* J) {
     obj.residuals(x, r_, J);
     if (!J) probe.see(r_, M);
@@ -195,17 +286,12 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
       for (int j = 0; j < m.dim(); ++j) x[j] = std::clamp(x[j], box.lo[j], box.hi[j]);
       starts.push_back(x);
     }
-    struct Row {
-      std::string name;
-      std::vector<double> times, its, best;
-      std::vector<std::vector<std::pair<double, double>>> trials;
-    };
-    std::vector<Row> rows(4);
+    std::vector<LmRow> rows(4);
     rows[0].name = "ours (projected LM, normal equations)";
     rows[3].name = "ours, stopping at TinySolver's function tolerance (1e-6)";
     rows[1].name = "Eigen LevenbergMarquardt (MINPACK), bounds by sin transform";
     rows[2].name = "Ceres TinySolver (unbounded; tolerances matched to ours)";
-    auto record = [&](Row& row, double iterations, double best) {
+    auto record = [&](LmRow& row, double iterations, double best) {
       row.times.push_back(seconds_since(probe.start));
       row.its.push_back(iterations);
       row.best.push_back(best);
@@ -226,77 +312,11 @@ void lm_case(std::ostream& os, const char* title, const std::vector<std::array<d
       opt::RunRecord b = opt::levenberg_marquardt_eigen(res, M, box, x0, {});
       record(rows[1], b.iterations, b.best);
 #if CIDER_HAVE_TINY_SOLVER
-      struct Functor {
-        typedef double Scalar;
-        enum { NUM_RESIDUALS = Eigen::Dynamic, NUM_PARAMETERS = 11 };
-        const Objective* obj;
-        Probe* probe;
-        int m;
-        int NumResiduals() const { return m; }
-        bool operator()(const double* x, double* r, double* J) const {
-          obj->residuals(x, r, J);  // column-major, as TinySolver wants it
-          if (!J) probe->see(r, m);
-          return true;
-        }
-      };
-      Functor f{&obj, &probe, M};
-      Eigen::Matrix<double, 11, 1> x;
-      for (int j = 0; j < 11; ++j) x[j] = x0[j];
-      ceres::TinySolver<Functor> solver;
-      solver.options.max_num_iterations = 2000;
-      // TinySolver's function tolerance is an absolute change of cost (= E/2); match our
-      // relative 1.49e-8 at the start's cost, and our step tolerance.
-      {
-        std::vector<double> r0(M);
-        obj.residuals(x0.data(), r0.data());
-        double cost0 = 0;
-        for (double v : r0) cost0 += 0.5 * v * v;
-        solver.options.function_tolerance = 1.49e-8 * cost0;
-        solver.options.parameter_tolerance = 1.49e-8;
-      }
-      begin();
-      auto summary = solver.Solve(f, &x);
-      // Unbounded: a result outside the box is not a solution of the bounded problem.
-      bool inside = true;
-      for (int j = 0; j < 11; ++j) inside = inside && x[j] >= box.lo[j] && x[j] <= box.hi[j];
-      record(rows[2], summary.iterations, inside ? obj.value(x.data()) : INFINITY);
+      const auto [iterations, best] = tiny_solver_fit(obj, box, x0, M, probe, begin);
+      record(rows[2], iterations, best);
 #endif
     }
-    for (const Row& r : rows)
-      for (double b : r.best) e_best = std::min(e_best, b);
-    for (const Row& r : rows) {
-      if (r.times.empty()) {
-        os << "| | " << r.name << " | not built (libceres-dev missing) | | | |\n";
-        continue;
-      }
-      int ok = 0;
-      for (double b : r.best) ok += b <= e_best * (1 + 1e-4);
-      // Per start: the first trial within 1e-4 of the lowest objective any solver reached
-      // from that start (local convergence speed; the global best is in another basin from
-      // most starts of the first case).
-      std::vector<double> to_target;
-      for (size_t f = 0; f < r.trials.size(); ++f) {
-        double e_start = INFINITY;
-        for (const Row& other : rows)
-          if (f < other.best.size()) e_start = std::min(e_start, other.best[f]);
-        double when = INFINITY;
-        for (const auto& [sec, e] : r.trials[f])
-          if (e <= e_start * (1 + 1e-4)) {
-            when = sec;
-            break;
-          }
-        to_target.push_back(when);
-      }
-      double tt = median(to_target);
-      char ttbuf[64];
-      if (std::isfinite(tt))
-        std::snprintf(ttbuf, sizeof ttbuf, "%.0f", tt * 1e6);
-      else
-        std::snprintf(ttbuf, sizeof ttbuf, "not reached in most fits");
-      std::snprintf(buf, sizeof buf, "| +-%.0f%% | %s | %.0f | %.0f | %d/%d | %s |\n", spread * 100, r.name.c_str(),
-                    median(r.times) * 1e6, median(r.its), ok, fits, ttbuf);
-      os << buf;
-    }
+    lm_rows_table(os, rows, spread, fits, e_best);
   }
 }
 
@@ -412,32 +432,18 @@ void surface(std::ostream& os, const FitBenchOptions& o) {
   }
 }
 
-// CIDER against jDE, texel by texel in tile order (each tile its own case base, as fit_texels):
-// the injected cases' objective on the texel against the random individuals', how often the
-// best descends from a case, when the last significant improvement came, and the evaluations
-// each needs to come within 1e-6 (relative) of jDE's final objective. DE only (no polish).
-void cider_cases(std::ostream& os, const FitBenchOptions& o) {
-  std::vector<TexelData> texels;
-  std::string source;
-  if (o.samples.empty()) {
-    texels = synthetic_surface(o.grid, o.grid, 2, 0.01).texels;
-    source = "the synthetic surface (" + std::to_string(o.grid) + " x " + std::to_string(o.grid) + ", 1% noise)";
-  } else {
-    const SamplesFile f = read_samples(o.samples);
-    for (size_t i = 0; i < f.texels.size(); ++i) texels.push_back(f.texel(i));
-    source = o.samples;
-  }
-  FitSettings cs = preset("fast", Method::CIDER);
-  cs.model.normals = o.normals;
-  cs.model.peak_bound = true;
-  struct Row {
-    bool fitted = false;
-    opt::RunRecord jde, cider;
-    opt::InjectionTrace trace, jde_trace;
-  };
-  std::vector<Row> rows(texels.size());
+// One texel fitted by jDE and by CIDER from the same seed, with their injection traces.
+struct CaseRow {
+  bool fitted = false;
+  opt::RunRecord jde, cider;
+  opt::InjectionTrace trace, jde_trace;
+};
+
+// Every texel of the benchmark's texels fitted both ways, tile by tile (each tile its own
+// case base, as fit_texels).
+std::vector<CaseRow> jde_and_cider(const std::vector<TexelData>& texels, const FitSettings& cs) {
+  std::vector<CaseRow> rows(texels.size());
   const size_t T = size_t(cs.tile_texels), tiles = (texels.size() + T - 1) / T;
-  auto t0 = Clock::now();
   tbb::parallel_for(size_t(0), tiles, [&](size_t tile) {
     opt::CaseBase base(size_t(cs.case_capacity));
     for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) {
@@ -452,13 +458,41 @@ void cider_cases(std::ostream& os, const FitBenchOptions& o) {
       t.mean_rgb(desc.data());
       std::vector<std::vector<double>> injected;
       for (const opt::Case* c : base.nearest(desc, size_t(cs.case_inject))) injected.push_back(c->solution);
-      Row& r = rows[i];
+      CaseRow& r = rows[i];
       r.fitted = true;
       r.jde = opt::jde(f, box, cs.jde, seed, {}, &r.jde_trace);
       r.cider = opt::jde(f, box, cs.jde, seed, injected, &r.trace);
       base.store(desc, r.cider.x, r.cider.best);
     }
   });
+  return rows;
+}
+
+// The benchmark's texels: the samples file's, or the synthetic surface; `source` names them.
+std::vector<TexelData> bench_texels(const FitBenchOptions& o, std::string& source) {
+  std::vector<TexelData> texels;
+  if (o.samples.empty()) {
+    source = "the synthetic surface (" + std::to_string(o.grid) + " x " + std::to_string(o.grid) + ", 1% noise)";
+    return synthetic_surface(o.grid, o.grid, 2, 0.01).texels;
+  }
+  const SamplesFile f = read_samples(o.samples);
+  for (size_t i = 0; i < f.texels.size(); ++i) texels.push_back(f.texel(i));
+  source = o.samples;
+  return texels;
+}
+
+// CIDER against jDE, texel by texel in tile order (each tile its own case base, as fit_texels):
+// the injected cases' objective on the texel against the random individuals', how often the
+// best descends from a case, when the last significant improvement came, and the evaluations
+// each needs to come within 1e-6 (relative) of jDE's final objective. DE only (no polish).
+void cider_cases(std::ostream& os, const FitBenchOptions& o) {
+  std::string source;
+  const std::vector<TexelData> texels = bench_texels(o, source);
+  FitSettings cs = preset("fast", Method::CIDER);
+  cs.model.normals = o.normals;
+  cs.model.peak_bound = true;
+  auto t0 = Clock::now();
+  const std::vector<CaseRow> rows = jde_and_cider(texels, cs);
   const double wall = seconds_since(t0);
   auto reach = [](const opt::RunRecord& r, double target) -> std::optional<uint64_t> {
     for (const auto& [e, v] : r.history)
@@ -469,7 +503,7 @@ void cider_cases(std::ostream& os, const FitBenchOptions& o) {
          reached = 0;
   double sum_from_case_share = 0, sum_jde_reach = 0, sum_cider_reach = 0, sum_jde_evals = 0, sum_cider_evals = 0;
   std::vector<double> case_over_median, sig_j, sig_c, stop_j, stop_c;
-  for (const Row& r : rows) {
+  for (const CaseRow& r : rows) {
     if (!r.fitted) continue;
     ++fitted;
     sum_jde_evals += double(r.jde.evaluations);

@@ -109,6 +109,23 @@ void Bounds::validate(const std::string& source) const {
     throw Error(source, "alpha bounds must satisfy " + std::to_string(Microfacet::kMinAlpha) + " <= lo <= hi <= 1");
 }
 
+Params Params::of(const Reflectance& r) {
+  Params p;
+  p.family = r.family;
+  if (r.family == Family::Lafortune) {
+    static_cast<Lafortune&>(p) = r.lafortune;
+  } else {
+    p.rho_d = r.microfacet.rho_d;
+    p.f0 = r.microfacet.f0;
+    p.alpha = r.microfacet.alpha;
+  }
+  return p;
+}
+
+Reflectance Params::reflectance() const {
+  return family == Family::Lafortune ? Reflectance::of(Lafortune(*this)) : Reflectance::of(microfacet());
+}
+
 double Params::normal_theta() const { return std::atan(std::sqrt(normal_a * normal_a + normal_b * normal_b)); }
 double Params::normal_phi() const { return std::atan2(normal_b, normal_a); }
 std::array<double, 3> Params::normal_local() const {

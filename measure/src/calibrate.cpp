@@ -194,195 +194,204 @@ struct Observation {
 
 }  // namespace
 
-CalibrationReport calibrate_capture(const std::string& capture_dir, int min_points) {
-  auto t0 = std::chrono::steady_clock::now();
-  json m = load_manifest(capture_dir);
-  std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
-  if (!m.contains("calibration")) throw Error(mpath, "has no calibration session (render it with a rig that has calibration_target)");
-  const json& cal = m["calibration"];
-  auto cube = Scene::load_gltf((fs::path(capture_dir) / cal.at("scene").get<std::string>()).string());
-  std::vector<Board> boards = boards_of(*cube, cube->source());
-  Rig rig = Rig::from_json(m.at("rig"), mpath);
-  const Intrinsics& K = rig.intrinsics;
-  cv::Matx33d Kcv(K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1);
-  const int n_cams = int(rig.camera_elevations.size());
+namespace {
 
-  CalibrationReport report;
-  report.cameras.resize(n_cams);
-  tbb::parallel_for(0, n_cams, [&](int cam) {
-    CameraCalibration& cc = report.cameras[cam];
-    cc.camera = cam;
-    std::vector<Observation> obs;
-    for (const json& im : cal.at("images")) {
-      if (im.at("camera").get<int>() != cam) continue;
-      // An LDR camera recorded brackets: the poses come from their merge (calibration/hdr/,
-      // written by the sensor calibration), not from the true radiance in `image`.
-      const bool ldr = im.contains("brackets");
-      const std::string path =
-          (fs::path(capture_dir) / (ldr ? calibration_hdr_name(im.at("image").get<std::string>())
-                                        : im.at("image").get<std::string>())).string();
-      if (ldr && !fs::exists(path))
-        throw Error(path, "missing: this LDR capture's calibration images must be merged first (the sensor "
-                          "calibration; cider calibrate runs it)");
-      ExrImage img = read_exr(path);
-      if (img.width != K.width || img.height != K.height) throw Error(path, "size does not match the rig's intrinsics");
-      const cv::Mat gray = to_gray(img, path), g = to_gray8(gray);
-      double angle = im.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
-      bool any = false;
-      for (size_t b = 0; b < boards.size(); ++b) {
-        std::vector<cv::Point2f> corners;
-        const auto t_detect = std::chrono::steady_clock::now();
-        // Without CALIB_CB_ACCURACY (its upsampled sub-pixel pass): the grid lines replace the
-        // detector's positions, and it took half the time (11 -> 5 s on the default rig) for the
-        // same accuracy. CALIB_CB_EXHAUSTIVE finds the foreshortened boards.
-        const bool found = cv::findChessboardCornersSB(g, cv::Size(boards[b].cols - 1, boards[b].rows - 1), corners,
-                                                       cv::CALIB_CB_EXHAUSTIVE);
-        cc.seconds_detect += seconds_since(t_detect);
-        if (!found) continue;
-        if (!is_whole_board(g, corners, boards[b].cols, boards[b].rows)) continue;
-        const int nc = boards[b].cols - 1, nr = boards[b].rows - 1;
-        const bool foreshortened = min_corner_spacing(corners, nc, nr) < kMinSquarePx;
-        const bool known = orient(corners, g, boards[b].cols, boards[b].rows, boards[b].half_turn_symmetric);
-        const auto t_refine = std::chrono::steady_clock::now();
-        std::vector<cv::Point2f> lattice = extend_lattice(corners, nc, nr);
-        const std::vector<CornerSource> source =
-            refine_by_grid_lines(gray, lattice, nc + 2, nr + 2, boards[b].margin_u, boards[b].margin_v);
-        cc.seconds_refine += seconds_since(t_refine);
-        Observation o{int(b), angle, {}, {}, !known, foreshortened};
-        for (size_t k = 0; k < lattice.size(); ++k)
-          if (source[k] != CornerSource::guess) {
-            o.image.push_back(lattice[k]);
-            o.lattice_index.push_back(int(k));
-          }
-        obs.push_back(std::move(o));
-        any = true;
-      }
-      cc.images_used += any;
-    }
-    const auto t_pose = std::chrono::steady_clock::now();
-    {
-      size_t sharp_points = 0;
-      for (const Observation& o : obs)
-        if (!o.foreshortened) sharp_points += o.image.size();
-      if (int(sharp_points) >= min_points)
-        std::erase_if(obs, [](const Observation& o) { return o.foreshortened; });
-    }
-    // The lattice seen after a half turn: index k becomes n - 1 - k (row-major order reversed).
-    auto half_turn = [&](const Observation& o, int k) { return int(boards[o.board].corners.size()) - 1 - k; };
-    auto object_points = [&](const Observation& o, bool reversed = false) {
-      std::vector<cv::Point3d> pts;
-      for (int k : o.lattice_index) {
-        const Vec3 q = turntable_rotation(o.angle) * boards[o.board].corners[size_t(reversed ? half_turn(o, k) : k)];
-        pts.push_back({q.x, q.y, q.z});
-      }
-      return pts;
-    };
-    auto board_rms = [&](const Observation& o, const cv::Vec3d& r, const cv::Vec3d& t, bool reversed) {
-      std::vector<cv::Point2d> proj;
-      cv::projectPoints(object_points(o, reversed), r, t, Kcv, cv::noArray(), proj);
-      double se = 0;
-      for (size_t k = 0; k < proj.size(); ++k) se += std::pow(cv::norm(cv::Point2d(o.image[k]) - proj[k]), 2);
-      return std::sqrt(se / double(proj.size()));
-    };
-    // A board that agrees with a pose reprojects within this (clean corners: 0.01-0.05 px).
-    constexpr double kInlierPx = 1.0;
-    // 1. A robust initial pose: PnP from each orientable board alone, keeping the pose most
-    //    other orientable boards agree with (a board matched or oriented wrongly would
-    //    otherwise pull the joint fit tens of degrees off, silently).
-    cv::Vec3d rvec, tvec;
-    int best_inliers = -1;
-    double best_rms = 1e300;
-    for (const Observation& o : obs) {
-      if (o.ambiguous) continue;
-      cv::Vec3d r, t;
-      std::vector<cv::Point2d> img(o.image.begin(), o.image.end());
-      if (!cv::solvePnP(object_points(o), img, Kcv, cv::noArray(), r, t, false, cv::SOLVEPNP_IPPE)) continue;
-      int inliers = 0;
-      double rms_sum = 0;
-      for (const Observation& q : obs)
-        if (!q.ambiguous) {
-          const double e = board_rms(q, r, t, false);
-          if (e < kInlierPx) {
-            ++inliers;
-            rms_sum += e;
-          }
+// Every board the camera's calibration images show, with its corners refined (times into cc).
+std::vector<Observation> detect_boards(const json& cal, int cam, const std::string& capture_dir, const Intrinsics& K,
+                                       const std::vector<Board>& boards, CameraCalibration& cc) {
+  std::vector<Observation> obs;
+  for (const json& im : cal.at("images")) {
+    if (im.at("camera").get<int>() != cam) continue;
+    // An LDR camera recorded brackets: the poses come from their merge (calibration/hdr/,
+    // written by the sensor calibration), not from the true radiance in `image`.
+    const bool ldr = im.contains("brackets");
+    const std::string path =
+        (fs::path(capture_dir) / (ldr ? calibration_hdr_name(im.at("image").get<std::string>())
+                                      : im.at("image").get<std::string>())).string();
+    if (ldr && !fs::exists(path))
+      throw Error(path, "missing: this LDR capture's calibration images must be merged first (the sensor "
+                        "calibration; cider calibrate runs it)");
+    ExrImage img = read_exr(path);
+    if (img.width != K.width || img.height != K.height) throw Error(path, "size does not match the rig's intrinsics");
+    const cv::Mat gray = to_gray(img, path), g = to_gray8(gray);
+    double angle = im.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
+    bool any = false;
+    for (size_t b = 0; b < boards.size(); ++b) {
+      std::vector<cv::Point2f> corners;
+      const auto t_detect = std::chrono::steady_clock::now();
+      // Without CALIB_CB_ACCURACY (its upsampled sub-pixel pass): the grid lines replace the
+      // detector's positions, and it took half the time (11 -> 5 s on the default rig) for the
+      // same accuracy. CALIB_CB_EXHAUSTIVE finds the foreshortened boards.
+      const bool found = cv::findChessboardCornersSB(g, cv::Size(boards[b].cols - 1, boards[b].rows - 1), corners,
+                                                     cv::CALIB_CB_EXHAUSTIVE);
+      cc.seconds_detect += seconds_since(t_detect);
+      if (!found) continue;
+      if (!is_whole_board(g, corners, boards[b].cols, boards[b].rows)) continue;
+      const int nc = boards[b].cols - 1, nr = boards[b].rows - 1;
+      const bool foreshortened = min_corner_spacing(corners, nc, nr) < kMinSquarePx;
+      const bool known = orient(corners, g, boards[b].cols, boards[b].rows, boards[b].half_turn_symmetric);
+      const auto t_refine = std::chrono::steady_clock::now();
+      std::vector<cv::Point2f> lattice = extend_lattice(corners, nc, nr);
+      const std::vector<CornerSource> source =
+          refine_by_grid_lines(gray, lattice, nc + 2, nr + 2, boards[b].margin_u, boards[b].margin_v);
+      cc.seconds_refine += seconds_since(t_refine);
+      Observation o{int(b), angle, {}, {}, !known, foreshortened};
+      for (size_t k = 0; k < lattice.size(); ++k)
+        if (source[k] != CornerSource::guess) {
+          o.image.push_back(lattice[k]);
+          o.lattice_index.push_back(int(k));
         }
-      if (inliers > best_inliers || (inliers == best_inliers && rms_sum < best_rms)) {
-        best_inliers = inliers;
-        best_rms = rms_sum;
-        rvec = r;
-        tvec = t;
-      }
+      obs.push_back(std::move(o));
+      any = true;
     }
-    // 2. Every board that agrees with it (half-turn-symmetric ones in the order that does),
-    //    jointly refined; then once more without any board the refinement left outside.
-    std::vector<cv::Point3d> X;
-    std::vector<cv::Point2d> x;
-    int rejected = 0;
-    for (int pass = 0; pass < 2; ++pass) {
-      X.clear();
-      x.clear();
-      rejected = 0;
-      int accepted = 0;
-      for (Observation& o : obs) {
-        const double fwd = board_rms(o, rvec, tvec, false);
-        const double rev = o.ambiguous ? board_rms(o, rvec, tvec, true) : 1e300;
-        if (std::min(fwd, rev) >= kInlierPx) {
-          ++rejected;
-          continue;
-        }
-        if (rev < fwd)
-          for (int& k : o.lattice_index) k = half_turn(o, k);
-        o.ambiguous = false;
-        auto P = object_points(o);
-        X.insert(X.end(), P.begin(), P.end());
-        for (auto& p : o.image) x.push_back(p);
-        ++accepted;
-      }
-      cc.boards = accepted;
-      if (int(X.size()) < min_points) break;
-      cv::solvePnPRefineLM(X, x, Kcv, cv::noArray(), rvec, tvec,
-                           cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 200, 1e-12));
+    cc.images_used += any;
+  }
+  return obs;
+}
+
+// A camera's pose (OpenCV, lab to camera) and the corners it was fitted to.
+struct PoseFit {
+  cv::Vec3d rvec, tvec;
+  std::vector<cv::Point3d> X;  // the corners used, lab frame
+  std::vector<cv::Point2d> x;  // and their image positions
+};
+
+// The camera's pose from its boards: PnP from each orientable board alone, the pose most
+// others agree with, then every agreeing board refined jointly. false when fewer than
+// min_points corners agree (cc.problem says why).
+bool fit_pose(std::vector<Observation>& obs, const std::vector<Board>& boards, const cv::Matx33d& Kcv, int min_points,
+              int cam, CameraCalibration& cc, PoseFit& fit) {
+  cv::Vec3d& rvec = fit.rvec;
+  cv::Vec3d& tvec = fit.tvec;
+  std::vector<cv::Point3d>& X = fit.X;
+  std::vector<cv::Point2d>& x = fit.x;
+  const auto t_pose = std::chrono::steady_clock::now();
+  {
+    size_t sharp_points = 0;
+    for (const Observation& o : obs)
+      if (!o.foreshortened) sharp_points += o.image.size();
+    if (int(sharp_points) >= min_points)
+      std::erase_if(obs, [](const Observation& o) { return o.foreshortened; });
+  }
+  // The lattice seen after a half turn: index k becomes n - 1 - k (row-major order reversed).
+  auto half_turn = [&](const Observation& o, int k) { return int(boards[o.board].corners.size()) - 1 - k; };
+  auto object_points = [&](const Observation& o, bool reversed = false) {
+    std::vector<cv::Point3d> pts;
+    for (int k : o.lattice_index) {
+      const Vec3 q = turntable_rotation(o.angle) * boards[o.board].corners[size_t(reversed ? half_turn(o, k) : k)];
+      pts.push_back({q.x, q.y, q.z});
     }
-    cc.seconds_pose = seconds_since(t_pose);
-    if (int(X.size()) < min_points) {
-      cc.problem = "camera " + std::to_string(cam) + ": only " + std::to_string(X.size()) +
-                   " corners of boards that agree on one pose (need " + std::to_string(min_points) + "; " +
-                   std::to_string(rejected) + " boards disagreed): the target is not seen well enough";
-      return;
-    }
-    cc.boards_rejected = rejected;
-    // The truth: the rig's camera with the turntable at 0 (world = lab frame).
-    const PinholeCamera truth = rig.camera_at(0.0, cam);
-    {  // The corners against the true projections (the reprojection RMS understates them).
-      double se_true = 0;
-      for (size_t k = 0; k < X.size(); ++k) {
-        auto p = truth.project(Vec3(X[k].x, X[k].y, X[k].z));
-        if (p) se_true += std::pow(p->x - x[k].x, 2) + std::pow(p->y - x[k].y, 2);
-      }
-      cc.corner_error_true_px = std::sqrt(se_true / double(X.size()));
-    }
+    return pts;
+  };
+  auto board_rms = [&](const Observation& o, const cv::Vec3d& r, const cv::Vec3d& t, bool reversed) {
     std::vector<cv::Point2d> proj;
-    cv::projectPoints(X, rvec, tvec, Kcv, cv::noArray(), proj);
+    cv::projectPoints(object_points(o, reversed), r, t, Kcv, cv::noArray(), proj);
     double se = 0;
-    for (size_t k = 0; k < proj.size(); ++k) se += std::pow(cv::norm(x[k] - proj[k]), 2);
-    cc.reprojection_rms_px = std::sqrt(se / proj.size());
-    cc.points = int(X.size());
-    cv::Matx33d R;
-    cv::Rodrigues(rvec, R);
-    for (int r = 0; r < 3; ++r) {
-      for (int c = 0; c < 3; ++c) cc.R_lab[c][r] = R(r, c);
-      cc.t_lab[r] = tvec[r];
+    for (size_t k = 0; k < proj.size(); ++k) se += std::pow(cv::norm(cv::Point2d(o.image[k]) - proj[k]), 2);
+    return std::sqrt(se / double(proj.size()));
+  };
+  // A board that agrees with a pose reprojects within this (clean corners: 0.01-0.05 px).
+  constexpr double kInlierPx = 1.0;
+  // 1. A robust initial pose: PnP from each orientable board alone, keeping the pose most
+  //    other orientable boards agree with (a board matched or oriented wrongly would
+  //    otherwise pull the joint fit tens of degrees off, silently).
+  int best_inliers = -1;
+  double best_rms = 1e300;
+  for (const Observation& o : obs) {
+    if (o.ambiguous) continue;
+    cv::Vec3d r, t;
+    std::vector<cv::Point2d> img(o.image.begin(), o.image.end());
+    if (!cv::solvePnP(object_points(o), img, Kcv, cv::noArray(), r, t, false, cv::SOLVEPNP_IPPE)) continue;
+    int inliers = 0;
+    double rms_sum = 0;
+    for (const Observation& q : obs)
+      if (!q.ambiguous) {
+        const double e = board_rms(q, r, t, false);
+        if (e < kInlierPx) {
+          ++inliers;
+          rms_sum += e;
+        }
+      }
+    if (inliers > best_inliers || (inliers == best_inliers && rms_sum < best_rms)) {
+      best_inliers = inliers;
+      best_rms = rms_sum;
+      rvec = r;
+      tvec = t;
     }
-    glm::dmat3 dR = cc.R_lab * glm::transpose(truth.R);
-    double tr = (dR[0][0] + dR[1][1] + dR[2][2] - 1) / 2;
-    cc.rotation_error_deg = std::acos(std::clamp(tr, -1.0, 1.0)) * 180 / std::numbers::pi;
-    cc.translation_error_mm = glm::length(cc.t_lab - truth.t) * 1e3;
-    cc.center_error_mm = glm::length(-glm::transpose(cc.R_lab) * cc.t_lab - truth.center()) * 1e3;
-    cc.ok = true;
-  });
+  }
+  // 2. Every board that agrees with it (half-turn-symmetric ones in the order that does),
+  //    jointly refined; then once more without any board the refinement left outside.
+  int rejected = 0;
+  for (int pass = 0; pass < 2; ++pass) {
+    X.clear();
+    x.clear();
+    rejected = 0;
+    int accepted = 0;
+    for (Observation& o : obs) {
+      const double fwd = board_rms(o, rvec, tvec, false);
+      const double rev = o.ambiguous ? board_rms(o, rvec, tvec, true) : 1e300;
+      if (std::min(fwd, rev) >= kInlierPx) {
+        ++rejected;
+        continue;
+      }
+      if (rev < fwd)
+        for (int& k : o.lattice_index) k = half_turn(o, k);
+      o.ambiguous = false;
+      auto P = object_points(o);
+      X.insert(X.end(), P.begin(), P.end());
+      for (auto& p : o.image) x.push_back(p);
+      ++accepted;
+    }
+    cc.boards = accepted;
+    if (int(X.size()) < min_points) break;
+    cv::solvePnPRefineLM(X, x, Kcv, cv::noArray(), rvec, tvec,
+                         cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 200, 1e-12));
+  }
+  cc.seconds_pose = seconds_since(t_pose);
+  if (int(X.size()) < min_points) {
+    cc.problem = "camera " + std::to_string(cam) + ": only " + std::to_string(X.size()) +
+                 " corners of boards that agree on one pose (need " + std::to_string(min_points) + "; " +
+                 std::to_string(rejected) + " boards disagreed): the target is not seen well enough";
+    return false;
+  }
+  cc.boards_rejected = rejected;
+  return true;
+}
 
-  // Write the estimates, with per-view world poses for the resampler.
+// The pose's errors against the true camera, and the pose itself, into cc.
+void score_pose(const PoseFit& fit, const PinholeCamera& truth, const cv::Matx33d& Kcv, CameraCalibration& cc) {
+  const std::vector<cv::Point3d>& X = fit.X;
+  const std::vector<cv::Point2d>& x = fit.x;
+  {  // The corners against the true projections (the reprojection RMS understates them).
+    double se_true = 0;
+    for (size_t k = 0; k < X.size(); ++k) {
+      auto p = truth.project(Vec3(X[k].x, X[k].y, X[k].z));
+      if (p) se_true += std::pow(p->x - x[k].x, 2) + std::pow(p->y - x[k].y, 2);
+    }
+    cc.corner_error_true_px = std::sqrt(se_true / double(X.size()));
+  }
+  std::vector<cv::Point2d> proj;
+  cv::projectPoints(X, fit.rvec, fit.tvec, Kcv, cv::noArray(), proj);
+  double se = 0;
+  for (size_t k = 0; k < proj.size(); ++k) se += std::pow(cv::norm(x[k] - proj[k]), 2);
+  cc.reprojection_rms_px = std::sqrt(se / proj.size());
+  cc.points = int(X.size());
+  cv::Matx33d R;
+  cv::Rodrigues(fit.rvec, R);
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) cc.R_lab[c][r] = R(r, c);
+    cc.t_lab[r] = fit.tvec[r];
+  }
+  glm::dmat3 dR = cc.R_lab * glm::transpose(truth.R);
+  double tr = (dR[0][0] + dR[1][1] + dR[2][2] - 1) / 2;
+  cc.rotation_error_deg = std::acos(std::clamp(tr, -1.0, 1.0)) * 180 / std::numbers::pi;
+  cc.translation_error_mm = glm::length(cc.t_lab - truth.t) * 1e3;
+  cc.center_error_mm = glm::length(-glm::transpose(cc.R_lab) * cc.t_lab - truth.center()) * 1e3;
+  cc.ok = true;
+}
+
+// cameras_estimated.json: the estimates, with per-view world poses for the resampler.
+void write_estimates(CalibrationReport& report, const json& m) {
   json cams = json::array(), views = json::array();
   for (const CameraCalibration& c : report.cameras) {
     json R = json::array();
@@ -409,13 +418,11 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
     ve["camera_center_world_m"] = {centre.x, centre.y, centre.z};
     views.push_back(ve);
   }
-  report.seconds = seconds_since(t0);
   for (const CameraCalibration& c : report.cameras) {
     report.seconds_detect += c.seconds_detect;
     report.seconds_refine += c.seconds_refine;
     report.seconds_pose += c.seconds_pose;
   }
-  report.path = (fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string();
   json outj = {{"format", "cider-cameras"}, {"format_version", 1},
                {"method", "findChessboardCornersSB (exhaustive) per face board; corners refined as intersections of grid "
                           "lines fitted to area-rule edge points (flat-fielded; outer ring against the margin "
@@ -426,6 +433,36 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
                {"thread_seconds", {{"detector", report.seconds_detect}, {"grid_lines", report.seconds_refine},
                                    {"poses", report.seconds_pose}}}};
   write_file_atomic(report.path, outj.dump(2) + "\n");
+}
+
+}  // namespace
+
+CalibrationReport calibrate_capture(const std::string& capture_dir, int min_points) {
+  auto t0 = std::chrono::steady_clock::now();
+  json m = load_manifest(capture_dir);
+  std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
+  if (!m.contains("calibration")) throw Error(mpath, "has no calibration session (render it with a rig that has calibration_target)");
+  const json& cal = m["calibration"];
+  auto cube = Scene::load_gltf((fs::path(capture_dir) / cal.at("scene").get<std::string>()).string());
+  std::vector<Board> boards = boards_of(*cube, cube->source());
+  Rig rig = Rig::from_json(m.at("rig"), mpath);
+  const Intrinsics& K = rig.intrinsics;
+  cv::Matx33d Kcv(K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1);
+  const int n_cams = int(rig.camera_elevations.size());
+
+  CalibrationReport report;
+  report.cameras.resize(n_cams);
+  tbb::parallel_for(0, n_cams, [&](int cam) {
+    CameraCalibration& cc = report.cameras[cam];
+    cc.camera = cam;
+    std::vector<Observation> obs = detect_boards(cal, cam, capture_dir, K, boards, cc);
+    PoseFit fit;
+    // The truth: the rig's camera with the turntable at 0 (world = lab frame).
+    if (fit_pose(obs, boards, Kcv, min_points, cam, cc, fit)) score_pose(fit, rig.camera_at(0.0, cam), Kcv, cc);
+  });
+  report.seconds = seconds_since(t0);
+  report.path = (fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string();
+  write_estimates(report, m);
   return report;
 }
 

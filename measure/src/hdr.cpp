@@ -184,6 +184,172 @@ std::vector<std::vector<uint16_t>> read_brackets(const fs::path& dir, const json
 }
 }  // namespace
 
+namespace {
+// The merged HDR images of a capture (hdr/, calibration/hdr/): which an earlier run finished
+// (sensor_calibration.json's "files", checked before they are kept: a damaged one is merged
+// again), and the writing of new ones with their records.
+class HdrImages {
+ public:
+  explicit HdrImages(const fs::path& dir) : dir_(dir) {
+    const fs::path report_path = dir / "calibration" / "sensor_calibration.json";
+    if (fs::exists(report_path)) {
+      const json old = json::parse(read_file(report_path.string()), nullptr, false);
+      if (old.is_object() && old.contains("files")) ledger_ = FileLedger::from_json(old["files"], report_path.string());
+    }
+  }
+  bool finished(const std::string& name) {
+    const std::string problem = ledger_.problem(dir_, {name});
+    if (!problem.empty() && fs::exists(dir_ / name) && merged_again_++ == 0) first_again_ = problem;
+    return problem.empty();
+  }
+  // A merged image: radiance and the mask of pixels saturated in every exposure.
+  void write(const std::string& name, const MergedImage& m, int bw, int bh) {
+    std::vector<float> px(size_t(bw) * bh * 4);
+    for (size_t p = 0; p < size_t(bw) * bh; ++p) {
+      for (int q = 0; q < 3; ++q) px[4 * p + q] = m.rgb[3 * p + q];
+      px[4 * p + 3] = m.saturated_mask[p];
+    }
+    ledger_.add(name, write_exr((dir_ / name).string(), bw, bh, {"R", "G", "B", "saturated"}, px));
+  }
+  // One line, not one per image: a capture merged by an older cider has no records at all.
+  void report_merged_again() const {
+    if (merged_again_)
+      std::fprintf(stderr, "calibrate: merging again %zu HDR image(s) that did not match their record (first: %s)\n",
+                   merged_again_, first_again_.c_str());
+  }
+  json files() const { return ledger_.to_json(); }
+
+ private:
+  fs::path dir_;
+  FileLedger ledger_;
+  size_t merged_again_ = 0;  // images on disk that did not match their record
+  std::string first_again_;
+};
+
+// 1. Camera c's response, from its chart brackets and the object captures of its first view.
+template <class Rendered>
+RecoveredResponse camera_response(const fs::path& dir, const json& captures, const std::vector<std::vector<uint16_t>>& chart_br,
+                                  int c, const LdrSensor& truth, Rendered&& rendered, const std::string& mpath) {
+  std::vector<std::vector<uint16_t>> samples(truth.exposures.size());
+  auto take = [&](const std::vector<std::vector<uint16_t>>& br, size_t stride) {
+    for (size_t i = 0; i < br[0].size(); i += stride) {
+      bool any = false;
+      for (const auto& e : br) any = any || e[i] > 0;
+      if (!any) continue;  // black in every exposure: no information
+      for (size_t j = 0; j < br.size(); ++j) samples[j].push_back(br[j][i]);
+    }
+  };
+  take(chart_br, 7);
+  int object_images = 0;
+  for (const json& cap : captures) {
+    if (cap.at("camera").get<int>() != c || cap.at("turntable").get<int>() != 0) continue;
+    if (!rendered(cap)) continue;
+    if (object_images++ % 4 != 0) continue;  // every fourth lamp of the view
+    int ow = 0, oh = 0;
+    take(read_brackets(dir, cap.at("brackets"), ow, oh), 13);
+  }
+  if (samples[0].size() < 200)
+    throw Error(mpath, "camera " + std::to_string(c) + ": too few exposed pixels (" + std::to_string(samples[0].size()) +
+                           ") to recover its response");
+  return recover_response(samples, truth.exposures, truth.bits);
+}
+
+// 2. Camera c's colour gains: the chart's patches in the merged chart image cm (w x h)
+//    against their expected radiance.
+Vec3 camera_gains(const json& chart, const json& views, const MergedImage& cm, int w, int h, int c, const std::string& mpath) {
+  const PinholeCamera cam = camera_from_view(views.at(size_t(chart.at("view").get<int>())), mpath);
+  const Vec3 lamp = vec3(chart.at("lamp_position_world_m"));
+  const double I = chart.at("lamp_intensity_W_per_sr").get<double>();
+  std::vector<Vec3> measured, expected;
+  for (const json& p : chart.at("patches")) {
+    const Vec3 centre = vec3(p.at("center_world_m")), n = vec3(p.at("normal_world")), rho = vec3(p.at("reflectance"));
+    const auto px = cam.project(centre);
+    if (!px) continue;
+    const int cx = int(std::lround(px->x)), cy = int(std::lround(px->y));
+    Vec3 sum(0.0);
+    int count = 0;
+    for (int dy = -3; dy <= 3; ++dy)
+      for (int dx = -3; dx <= 3; ++dx) {
+        const int x = cx + dx, y = cy + dy;
+        if (x < 0 || y < 0 || x >= w || y >= h) continue;
+        for (int q = 0; q < 3; ++q) sum[q] += cm.rgb[3 * (size_t(y) * w + x) + q];
+        ++count;
+      }
+    if (count == 0) continue;
+    const Vec3 d = lamp - centre;
+    const double dist2 = glm::dot(d, d), cos_l = std::max(0.0, glm::dot(n, d) / std::sqrt(dist2));
+    measured.push_back(sum / double(count));
+    expected.push_back(rho * (I * cos_l / dist2 / std::numbers::pi));
+  }
+  if (measured.size() < 6) throw Error(mpath, "camera " + std::to_string(c) + ": the colour chart is not in view");
+  return chart_gains(measured, expected);
+}
+// 3. Every capture of camera c: merged, divided by its gains, into hdr/ (and 4. its
+//    calibration-session images into calibration/hdr/). Returns the merge's median relative
+//    error against the true radiance (NaN when no image was merged now).
+template <class Rendered>
+double merge_camera(const fs::path& dir, const json& manifest, int c, const std::array<RecoveredResponse, 3>& rs,
+                    const LdrSensor& truth, Rendered&& rendered, bool show, HdrImages& hdr, SensorCalibration& out,
+                    SensorCalibration::Camera& cc) {
+  const std::vector<double>& times = truth.exposures;
+  const json& captures = manifest.at("captures");
+  auto merge_to_radiance = [&](const json& brackets, int& bw, int& bh) {
+    const auto br = read_brackets(dir, brackets, bw, bh);
+    MergedImage m = merge_brackets(br, times, rs, bw, bh);
+    for (size_t i = 0; i < m.rgb.size(); ++i) m.rgb[i] = float(m.rgb[i] / cc.gains[int(i % 3)]);
+    return m;
+  };
+  std::vector<double> rel;
+  for (const json& cap : captures) {
+    if (cap.at("camera").get<int>() != c || !rendered(cap)) continue;
+    const std::string image = cap.at("image").get<std::string>();
+    const std::string target = hdr_image_name(image);
+    if (hdr.finished(target)) {
+      ++out.kept;
+      continue;
+    }
+    int bw = 0, bh = 0;
+    MergedImage m = merge_to_radiance(cap.at("brackets"), bw, bh);
+    cc.saturated += m.saturated;
+    // The error against the true radiance, on pixels well inside the bracket.
+    if (rel.size() < 200000) {
+      const ExrImage t = read_exr((dir / image).string());
+      const Vec3 tg = truth.gains(c);
+      for (size_t i = 0; i < m.rgb.size(); i += 5) {
+        const double L = t.pixels[i];
+        const double x = L * tg[int(i % 3)] / truth.white_radiance;
+        if (x * times.back() < 0.05 || x * times.front() > 0.9) continue;
+        rel.push_back(std::abs(m.rgb[i] / L - 1));
+      }
+    }
+    hdr.write(target, m, bw, bh);
+    ++out.merged;
+    if (show) {
+      std::fprintf(stderr, "\r[calibrate] camera %d: %d HDR images merged   ", c, out.merged);
+      std::fflush(stderr);
+    }
+  }
+  // 4. This camera's calibration-session images, for the pose calibration (LDR captures
+  //    record the checker cube as brackets too).
+  if (manifest.contains("calibration"))
+    for (const json& im : manifest["calibration"].at("images")) {
+      if (im.at("camera").get<int>() != c || !im.contains("brackets")) continue;
+      const std::string target = calibration_hdr_name(im.at("image").get<std::string>());
+      if (hdr.finished(target)) {
+        ++out.kept;
+        continue;
+      }
+      int bw = 0, bh = 0;
+      const MergedImage m = merge_to_radiance(im.at("brackets"), bw, bh);  // sets bw, bh
+      hdr.write(target, m, bw, bh);
+      ++out.merged;
+    }
+  if (rel.empty()) return std::nan("");
+  std::nth_element(rel.begin(), rel.begin() + long(rel.size() / 2), rel.end());
+  return rel[rel.size() / 2];
+}
+}  // namespace
+
 SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress) {
   const auto t0 = std::chrono::steady_clock::now();
   const fs::path dir(capture_dir);
@@ -196,30 +362,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
   const bool show = progress && isatty(fileno(stderr));
   fs::create_directories(dir / "hdr");
   if (manifest.contains("calibration")) fs::create_directories(dir / "calibration" / "hdr");
-  // A merged image: radiance and the mask of pixels saturated in every exposure.
-  // The merged images an earlier run finished (sensor_calibration.json "files"), checked
-  // before they are kept: a damaged one is merged again.
-  FileLedger ledger;
-  const fs::path report_path = dir / "calibration" / "sensor_calibration.json";
-  if (fs::exists(report_path)) {
-    const json old = json::parse(read_file(report_path.string()), nullptr, false);
-    if (old.is_object() && old.contains("files")) ledger = FileLedger::from_json(old["files"], report_path.string());
-  }
-  size_t merged_again = 0;  // images on disk that did not match their record
-  std::string first_again;
-  auto finished = [&](const std::string& name) {
-    const std::string problem = ledger.problem(dir, {name});
-    if (!problem.empty() && fs::exists(dir / name) && merged_again++ == 0) first_again = problem;
-    return problem.empty();
-  };
-  auto write_merged = [&](const std::string& name, const MergedImage& m, int bw, int bh) {
-    std::vector<float> px(size_t(bw) * bh * 4);
-    for (size_t p = 0; p < size_t(bw) * bh; ++p) {
-      for (int q = 0; q < 3; ++q) px[4 * p + q] = m.rgb[3 * p + q];
-      px[4 * p + 3] = m.saturated_mask[p];
-    }
-    ledger.add(name, write_exr((dir / name).string(), bw, bh, {"R", "G", "B", "saturated"}, px));
-  };
+  HdrImages hdr(dir);
   SensorCalibration out;
   const json& views = manifest.at("views");
   const json& captures = manifest.at("captures");
@@ -233,126 +376,20 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     const int c = chart.at("camera").get<int>();
     SensorCalibration::Camera cc;
     cc.camera = c;
-    // 1. The response, from the chart and from the object captures of this camera's first view.
     int w = 0, h = 0;
     const auto chart_br = read_brackets(dir, chart.at("brackets"), w, h);
-    std::vector<std::vector<uint16_t>> samples(times.size());
-    auto take = [&](const std::vector<std::vector<uint16_t>>& br, size_t stride) {
-      for (size_t i = 0; i < br[0].size(); i += stride) {
-        bool any = false;
-        for (const auto& e : br) any = any || e[i] > 0;
-        if (!any) continue;  // black in every exposure: no information
-        for (size_t j = 0; j < br.size(); ++j) samples[j].push_back(br[j][i]);
-      }
-    };
-    take(chart_br, 7);
-    int object_images = 0;
-    for (const json& cap : captures) {
-      if (cap.at("camera").get<int>() != c || cap.at("turntable").get<int>() != 0) continue;
-      if (!rendered(cap)) continue;
-      if (object_images++ % 4 != 0) continue;  // every fourth lamp of the view
-      int ow = 0, oh = 0;
-      take(read_brackets(dir, cap.at("brackets"), ow, oh), 13);
-    }
-    if (samples[0].size() < 200)
-      throw Error(mpath, "camera " + std::to_string(c) + ": too few exposed pixels (" + std::to_string(samples[0].size()) +
-                             ") to recover its response");
-    const RecoveredResponse r = recover_response(samples, times, truth.bits);
+    const RecoveredResponse r = camera_response(dir, captures, chart_br, c, truth, rendered, mpath);
     const std::array<RecoveredResponse, 3> rs{r, r, r};
     {  // The recovered shape against the true curve.
       const std::vector<double> err = response_shape_errors(r, truth.response);
       cc.response_median_error = err.empty() ? 0 : err[err.size() / 2];
       cc.response_worst_error = err.empty() ? 0 : err.back();
     }
-    // 2. Gains: the chart's patches, merged, against their expected radiance.
-    const MergedImage cm = merge_brackets(chart_br, times, rs, w, h);
-    const PinholeCamera cam = camera_from_view(views.at(size_t(chart.at("view").get<int>())), mpath);
-    const Vec3 lamp = vec3(chart.at("lamp_position_world_m"));
-    const double I = chart.at("lamp_intensity_W_per_sr").get<double>();
-    std::vector<Vec3> measured, expected;
-    for (const json& p : chart.at("patches")) {
-      const Vec3 centre = vec3(p.at("center_world_m")), n = vec3(p.at("normal_world")), rho = vec3(p.at("reflectance"));
-      const auto px = cam.project(centre);
-      if (!px) continue;
-      const int cx = int(std::lround(px->x)), cy = int(std::lround(px->y));
-      Vec3 sum(0.0);
-      int count = 0;
-      for (int dy = -3; dy <= 3; ++dy)
-        for (int dx = -3; dx <= 3; ++dx) {
-          const int x = cx + dx, y = cy + dy;
-          if (x < 0 || y < 0 || x >= w || y >= h) continue;
-          for (int q = 0; q < 3; ++q) sum[q] += cm.rgb[3 * (size_t(y) * w + x) + q];
-          ++count;
-        }
-      if (count == 0) continue;
-      const Vec3 d = lamp - centre;
-      const double dist2 = glm::dot(d, d), cos_l = std::max(0.0, glm::dot(n, d) / std::sqrt(dist2));
-      measured.push_back(sum / double(count));
-      expected.push_back(rho * (I * cos_l / dist2 / std::numbers::pi));
-    }
-    if (measured.size() < 6) throw Error(mpath, "camera " + std::to_string(c) + ": the colour chart is not in view");
-    cc.gains = chart_gains(measured, expected);
+    cc.gains = camera_gains(chart, views, merge_brackets(chart_br, times, rs, w, h), w, h, c, mpath);
     const Vec3 g = truth.gains(c);
     cc.gain_ratio_error = std::max(std::abs((cc.gains.x / cc.gains.y) / (g.x / g.y) - 1),
                                    std::abs((cc.gains.z / cc.gains.y) / (g.z / g.y) - 1));
-    // 3. Every capture of this camera: merged, divided by the gains, into hdr/.
-    auto merge_to_radiance = [&](const json& brackets, int& bw, int& bh) {
-      const auto br = read_brackets(dir, brackets, bw, bh);
-      MergedImage m = merge_brackets(br, times, rs, bw, bh);
-      for (size_t i = 0; i < m.rgb.size(); ++i) m.rgb[i] = float(m.rgb[i] / cc.gains[int(i % 3)]);
-      return m;
-    };
-    std::vector<double> rel;
-    for (const json& cap : captures) {
-      if (cap.at("camera").get<int>() != c || !rendered(cap)) continue;
-      const std::string image = cap.at("image").get<std::string>();
-      const std::string target = hdr_image_name(image);
-      if (finished(target)) {
-        ++out.kept;
-        continue;
-      }
-      int bw = 0, bh = 0;
-      MergedImage m = merge_to_radiance(cap.at("brackets"), bw, bh);
-      cc.saturated += m.saturated;
-      // The error against the true radiance, on pixels well inside the bracket.
-      if (rel.size() < 200000) {
-        const ExrImage t = read_exr((dir / image).string());
-        const Vec3 tg = truth.gains(c);
-        for (size_t i = 0; i < m.rgb.size(); i += 5) {
-          const double L = t.pixels[i];
-          const double x = L * tg[int(i % 3)] / truth.white_radiance;
-          if (x * times.back() < 0.05 || x * times.front() > 0.9) continue;
-          rel.push_back(std::abs(m.rgb[i] / L - 1));
-        }
-      }
-      write_merged(target, m, bw, bh);
-      ++out.merged;
-      if (show) {
-        std::fprintf(stderr, "\r[calibrate] camera %d: %d HDR images merged   ", c, out.merged);
-        std::fflush(stderr);
-      }
-    }
-    // 4. This camera's calibration-session images, for the pose calibration (LDR captures
-    //    record the checker cube as brackets too).
-    if (manifest.contains("calibration"))
-      for (const json& im : manifest["calibration"].at("images")) {
-        if (im.at("camera").get<int>() != c || !im.contains("brackets")) continue;
-        const std::string target = calibration_hdr_name(im.at("image").get<std::string>());
-        if (finished(target)) {
-          ++out.kept;
-          continue;
-        }
-        int bw = 0, bh = 0;
-        const MergedImage m = merge_to_radiance(im.at("brackets"), bw, bh);  // sets bw, bh
-        write_merged(target, m, bw, bh);
-        ++out.merged;
-      }
-    if (!rel.empty()) {
-      std::nth_element(rel.begin(), rel.begin() + long(rel.size() / 2), rel.end());
-      cc.radiance_median_error = rel[rel.size() / 2];
-    } else {
-      cc.radiance_median_error = std::nan("");
-    }
+    cc.radiance_median_error = merge_camera(dir, manifest, c, rs, truth, rendered, show, hdr, out, cc);
     cams_json.push_back({{"camera", c},
                          {"response_shape_error", {{"median", cc.response_median_error}, {"worst", cc.response_worst_error},
                                                    {"range", "codes whose true exposure x is in [0.01, 0.95]"}}},
@@ -364,10 +401,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     out.cameras.push_back(cc);
   }
   if (show) std::fprintf(stderr, "\n");
-  // One line, not one per image: a capture merged by an older cider has no records at all.
-  if (merged_again)
-    std::fprintf(stderr, "calibrate: merging again %zu HDR image(s) that did not match their record (first: %s)\n",
-                 merged_again, first_again.c_str());
+  hdr.report_merged_again();
   out.seconds = seconds_since(t0);
   out.path = (dir / "calibration" / "sensor_calibration.json").string();
   fs::create_directories(dir / "calibration");
@@ -378,7 +412,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
                        {"hdr_images_merged", out.merged},
                        {"hdr_images_kept", out.kept},
                        {"seconds", out.seconds},
-                       {"files", ledger.to_json()}};
+                       {"files", hdr.files()}};
   write_file_atomic(out.path, report.dump(2) + "\n");
   return out;
 }

@@ -348,81 +348,52 @@ void keep_max_samples(std::vector<std::vector<fit::SampleRecord>>& samples, cons
 
 }  // namespace
 
-ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o) {
-  auto t0 = std::chrono::steady_clock::now();
-  o.validate("resample options");
-  const json manifest = load_manifest(capture_dir);
-  const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
-  if (manifest.value("status", "") != "complete")
-    throw Error(mpath, "the capture is incomplete (status \"" + manifest.value("status", "?") + "\"): finish it with cider render --resume");
-  if (!(o.camera_error_deg >= 0 && o.camera_error_deg <= 90))
-    throw Error("--camera-error-deg", "expected an angle in [0, 90] degrees, got " + std::to_string(o.camera_error_deg));
-  if (!(o.camera_error_mm >= 0 && o.camera_error_mm <= 1000))
-    throw Error("--camera-error-mm", "expected a distance in [0, 1000] mm, got " + std::to_string(o.camera_error_mm));
-  if (o.cameras != "true" && o.cameras != "estimated")
-    throw Error("--cameras", "expected true or estimated, got \"" + o.cameras + "\"");
-  std::map<int, PinholeCamera> estimated;
-  if (o.cameras == "estimated") estimated = load_estimated_views(capture_dir);
-  auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
-  std::vector<Texel> texels = make_texels(*scene, o.texels);
-  if (o.normal_noise_deg > 0) perturb_normals(texels, o);
-  const bool ldr = manifest.contains("ldr") && !o.true_radiance;
-  const double saturation = saturation_level(manifest, o);
-
-  std::vector<std::vector<fit::SampleRecord>> samples(texels.size());
-  const json& views = manifest.at("views");
-  const json& captures = manifest.at("captures");
-  bool show = o.progress && isatty(fileno(stderr));
-  json per_view = json::array();
-  Dropped dropped;
-  for (size_t vi = 0; vi < views.size(); ++vi) {
-    const json& view = views[vi];
-    const int v = view.at("view").get<int>();
-    PinholeCamera cam = camera_from_view(view, mpath);
-    if (o.cameras == "estimated") {
-      auto it = estimated.find(v);
-      if (it == estimated.end())
-        throw Error((fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string(),
-                    "has no estimate for view " + std::to_string(v) + " (its camera failed to calibrate)");
-      cam = it->second;
-    }
-    if (o.camera_error_deg != 0 || o.camera_error_mm != 0)
-      cam = perturb_camera(cam, view.at("camera").get<int>(), o.camera_error_deg, o.camera_error_mm, o.seed);
-    const std::vector<Seen> seen = seen_texels(*scene, cam, texels, o);
-    // Each of the view's captures (not held out): one sample per seen texel that the lamp lights.
-    size_t view_samples = 0;
-    for (const json& cap : captures) {
-      if (cap.at("view").get<int>() != v) continue;
-      if (cap.value("held_out", false) && !o.include_held_out) continue;
-      // With the LDR sensor the measured image is the calibration stage's merge, not the
-      // true radiance in images/.
-      const std::string image_name = cap.at("image").get<std::string>();
-      const std::string image_path =
-          (fs::path(capture_dir) / (ldr ? hdr_image_name(image_name) : image_name)).string();
-      if (ldr && !fs::exists(image_path))
-        throw Error(image_path, "missing: the capture has LDR brackets; run cider calibrate first (it merges them into hdr/)");
-      ExrImage img = read_exr(image_path);
-      if (img.width != cam.K.width || img.height != cam.K.height)
-        throw Error(image_path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) +
-                                    " but the manifest's camera is " + std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
-      if (img.channel("R") < 0 || img.channel("G") < 0 || img.channel("B") < 0) throw Error(image_path, "has no R, G, B channels");
-      view_samples += sample_capture(*scene, cap, img, image_path, saturation, seen, texels, o, samples, dropped);
-    }
-    per_view.push_back({{"view", v}, {"texels_seen", seen.size()}, {"samples", view_samples}});
-    if (show) {
-      std::fprintf(stderr, "\r[resample] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t0));
-      std::fflush(stderr);
-    }
+namespace {
+// The camera a view's samples are projected with: the manifest's (true) or the calibration's
+// estimate, turned and moved by the requested camera error.
+PinholeCamera resampling_camera(const json& view, const std::map<int, PinholeCamera>& estimated, const ResampleOptions& o,
+                                const std::string& capture_dir, const std::string& mpath) {
+  const int v = view.at("view").get<int>();
+  PinholeCamera cam = camera_from_view(view, mpath);
+  if (o.cameras == "estimated") {
+    auto it = estimated.find(v);
+    if (it == estimated.end())
+      throw Error((fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string(),
+                  "has no estimate for view " + std::to_string(v) + " (its camera failed to calibrate)");
+    cam = it->second;
   }
-  if (show) std::fprintf(stderr, "\n");
+  if (o.camera_error_deg != 0 || o.camera_error_mm != 0)
+    cam = perturb_camera(cam, view.at("camera").get<int>(), o.camera_error_deg, o.camera_error_mm, o.seed);
+  return cam;
+}
 
+// A capture's measured image: with the LDR sensor the calibration stage's merge, not the true
+// radiance in images/. Checked against the camera's size; its path into image_path.
+ExrImage read_measured_image(const std::string& capture_dir, const json& cap, bool ldr, const PinholeCamera& cam,
+                             std::string& image_path) {
+  const std::string image_name = cap.at("image").get<std::string>();
+  image_path = (fs::path(capture_dir) / (ldr ? hdr_image_name(image_name) : image_name)).string();
+  if (ldr && !fs::exists(image_path))
+    throw Error(image_path, "missing: the capture has LDR brackets; run cider calibrate first (it merges them into hdr/)");
+  ExrImage img = read_exr(image_path);
+  if (img.width != cam.K.width || img.height != cam.K.height)
+    throw Error(image_path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) +
+                                " but the manifest's camera is " + std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
+  if (img.channel("R") < 0 || img.channel("G") < 0 || img.channel("B") < 0) throw Error(image_path, "has no R, G, B channels");
+  return img;
+}
+
+// The samples file of the texels and their samples, its header and the summary's counts,
+// histogram, warnings and stats (with what was dropped and each view's counts).
+fit::SamplesFile samples_file(const std::vector<Texel>& texels, const std::vector<std::vector<fit::SampleRecord>>& samples,
+                              const Dropped& dropped, const json& per_view, ResampleSummary& sum,
+                              const std::string& capture_dir, const json& manifest, const ResampleOptions& o,
+                              double saturation, bool ldr) {
   fit::SamplesFile f;
-  ResampleSummary sum;
   sum.histogram.assign(41, 0);
   json true_normals = json::array(), mesh_normals = json::array();
   size_t unseen = 0;  // texels without a sample
   bool truth_differs = false, mesh_differs = false;
-  if (o.max_samples > 0) keep_max_samples(samples, texels, o);
   for (size_t i = 0; i < texels.size(); ++i) {
     const Texel& t = texels[i];
     fit::TexelRecord r;
@@ -484,6 +455,62 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
               {"warnings", sum.warnings}};
   if (truth_differs) f.header["true_normals"] = true_normals;
   if (mesh_differs) f.header["mesh_normals"] = mesh_normals;
+  return f;
+}
+}  // namespace
+
+ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o) {
+  auto t0 = std::chrono::steady_clock::now();
+  o.validate("resample options");
+  const json manifest = load_manifest(capture_dir);
+  const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
+  if (manifest.value("status", "") != "complete")
+    throw Error(mpath, "the capture is incomplete (status \"" + manifest.value("status", "?") + "\"): finish it with cider render --resume");
+  if (!(o.camera_error_deg >= 0 && o.camera_error_deg <= 90))
+    throw Error("--camera-error-deg", "expected an angle in [0, 90] degrees, got " + std::to_string(o.camera_error_deg));
+  if (!(o.camera_error_mm >= 0 && o.camera_error_mm <= 1000))
+    throw Error("--camera-error-mm", "expected a distance in [0, 1000] mm, got " + std::to_string(o.camera_error_mm));
+  if (o.cameras != "true" && o.cameras != "estimated")
+    throw Error("--cameras", "expected true or estimated, got \"" + o.cameras + "\"");
+  std::map<int, PinholeCamera> estimated;
+  if (o.cameras == "estimated") estimated = load_estimated_views(capture_dir);
+  auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
+  std::vector<Texel> texels = make_texels(*scene, o.texels);
+  if (o.normal_noise_deg > 0) perturb_normals(texels, o);
+  const bool ldr = manifest.contains("ldr") && !o.true_radiance;
+  const double saturation = saturation_level(manifest, o);
+
+  std::vector<std::vector<fit::SampleRecord>> samples(texels.size());
+  const json& views = manifest.at("views");
+  const json& captures = manifest.at("captures");
+  bool show = o.progress && isatty(fileno(stderr));
+  json per_view = json::array();
+  Dropped dropped;
+  for (size_t vi = 0; vi < views.size(); ++vi) {
+    const json& view = views[vi];
+    const int v = view.at("view").get<int>();
+    const PinholeCamera cam = resampling_camera(view, estimated, o, capture_dir, mpath);
+    const std::vector<Seen> seen = seen_texels(*scene, cam, texels, o);
+    // Each of the view's captures (not held out): one sample per seen texel that the lamp lights.
+    size_t view_samples = 0;
+    for (const json& cap : captures) {
+      if (cap.at("view").get<int>() != v) continue;
+      if (cap.value("held_out", false) && !o.include_held_out) continue;
+      std::string image_path;
+      const ExrImage img = read_measured_image(capture_dir, cap, ldr, cam, image_path);
+      view_samples += sample_capture(*scene, cap, img, image_path, saturation, seen, texels, o, samples, dropped);
+    }
+    per_view.push_back({{"view", v}, {"texels_seen", seen.size()}, {"samples", view_samples}});
+    if (show) {
+      std::fprintf(stderr, "\r[resample] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t0));
+      std::fflush(stderr);
+    }
+  }
+  if (show) std::fprintf(stderr, "\n");
+
+  ResampleSummary sum;
+  if (o.max_samples > 0) keep_max_samples(samples, texels, o);
+  const fit::SamplesFile f = samples_file(texels, samples, dropped, per_view, sum, capture_dir, manifest, o, saturation, ldr);
   fit::write_samples(samples_path, f);
   sum.seconds = seconds_since(t0);
   return sum;

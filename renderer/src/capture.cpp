@@ -494,6 +494,37 @@ void write_view(const fs::path& out, const Rig& rig, int v, ViewResult& res, Fil
 
 }  // namespace
 
+namespace {
+// Every file view v writes: its truth layers, and per lamp its image (after its LDR brackets).
+std::vector<std::string> view_file_names(const Rig& rig, int v) {
+  const int n_cams = int(rig.camera_elevations.size()), n_lamps = int(rig.lamp_elevations.size());
+  std::vector<std::string> names{view_truth_name(v)};
+  for (int k = 0; k < rig.lamps_per_view(); ++k) {
+    const std::string image = capture_image_name({v / n_cams, v % n_cams, k / n_lamps, k % n_lamps});
+    if (rig.ldr.enabled)
+      for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) names.push_back(bracket_name(image, int(e)));
+    names.push_back(image);
+  }
+  return names;
+}
+
+// The manifest's timings_s and rays, from the summary.
+void record_timings(json& manifest, const CaptureSummary& sum, const json& per_view_times) {
+  std::time_t now = std::time(nullptr);
+  char date[32];
+  std::strftime(date, sizeof date, "%Y-%m-%dT%H:%M:%SZ", std::gmtime(&now));
+  manifest["timings_s"] = {{"finished_utc", date},        {"load", sum.seconds_load},
+                           {"render", sum.seconds_render}, {"write", sum.seconds_write},
+                           {"total", sum.seconds_total},  {"views_rendered", sum.views_rendered},
+                           {"views_skipped_as_done", sum.views_skipped}, {"per_view", per_view_times}};
+  json redone = json::array();
+  for (const auto& [v, why] : sum.views_redone) redone.push_back({{"view", v}, {"why", why}});
+  manifest["timings_s"]["views_rendered_again"] = redone;
+  manifest["rays"] = {{"camera", sum.rays.camera}, {"shadow", sum.rays.shadow}, {"bounce", sum.rays.bounce},
+                      {"ground_truth", sum.rays.ground_truth}, {"camera_saved_by_sharing", sum.rays.camera_saved}};
+}
+}  // namespace
+
 CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, const CaptureOptions& opt) {
   auto t_start = std::chrono::steady_clock::now();
   CaptureSummary sum;
@@ -535,17 +566,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   json per_view_times = json::array();
   int images_total = int(todo.size()) * per_view, images_done = 0;
   ViewResult res;  // reused across views
-  const int n_lamps = int(rig.lamp_elevations.size());
-  auto view_files = [&](int v) {
-    std::vector<std::string> names{view_truth_name(v)};
-    for (int k = 0; k < per_view; ++k) {
-      const std::string image = capture_image_name({v / n_cams, v % n_cams, k / n_lamps, k % n_lamps});
-      if (rig.ldr.enabled)
-        for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) names.push_back(bracket_name(image, int(e)));
-      names.push_back(image);
-    }
-    return names;
-  };
+  auto view_files = [&](int v) { return view_file_names(rig, v); };
   for (size_t vi = 0; vi < todo.size(); ++vi) {
     int v = todo[vi], t = v / n_cams, c = v % n_cams;
     const std::vector<std::string> names = view_files(v);
@@ -604,18 +625,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     for (const std::string& n : view_files(v)) all_done = all_done && ledger.has(n);
   sum.seconds_total = seconds_since(t_start);
   manifest["status"] = all_done ? "complete" : "incomplete";
-  std::time_t now = std::time(nullptr);
-  char date[32];
-  std::strftime(date, sizeof date, "%Y-%m-%dT%H:%M:%SZ", std::gmtime(&now));
-  manifest["timings_s"] = {{"finished_utc", date},        {"load", sum.seconds_load},
-                           {"render", sum.seconds_render}, {"write", sum.seconds_write},
-                           {"total", sum.seconds_total},  {"views_rendered", sum.views_rendered},
-                           {"views_skipped_as_done", sum.views_skipped}, {"per_view", per_view_times}};
-  json redone = json::array();
-  for (const auto& [v, why] : sum.views_redone) redone.push_back({{"view", v}, {"why", why}});
-  manifest["timings_s"]["views_rendered_again"] = redone;
-  manifest["rays"] = {{"camera", sum.rays.camera}, {"shadow", sum.rays.shadow}, {"bounce", sum.rays.bounce},
-                      {"ground_truth", sum.rays.ground_truth}, {"camera_saved_by_sharing", sum.rays.camera_saved}};
+  record_timings(manifest, sum, per_view_times);
   write_manifest();
   return sum;
 }

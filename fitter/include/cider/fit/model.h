@@ -37,7 +37,8 @@ struct ModelSpec {
   int lobes = 2;                 // K = 1 or 2 (up to Lafortune::kMaxModelLobes)
   bool normals = false;          // co-estimate the normal (2 extra parameters)
   bool project_diffuse = false;  // solve rho_d in closed form given the lobes (variable projection)
-  // Plausible lobes (Lafortune; the microfacet lobe is normalised and needs no bound): each lobe's peak max(|Cx|,|Cy|,|Cz|)^n is held at most (n + 2) / (2 pi),
+  // Plausible lobes (Lafortune; the microfacet lobe is normalised and needs no bound): each
+  // lobe's peak max(|Cx|,|Cy|,|Cz|)^n is held at most (n + 2) / (2 pi),
   // the peak of a normalised cosine lobe of albedo 1, by clamping each |C| component to
   // ((n + 2) / (2 pi))^(1/n) (in unpack). Without
   // it a lobe can grow without bound towards directions no sample constrains (|Cx| > Cz
@@ -71,20 +72,9 @@ struct Params : Lafortune {
   double alpha = 1;   // microfacet only
   double normal_a = 0, normal_b = 0;  // tangent-plane offset of the normal (0 = given normal)
   Microfacet microfacet() const { return {rho_d, f0, alpha}; }
-  // The parameters of a BRDF of either family (no normal offset).
-  static Params of(const Reflectance& r) {
-    Params p;
-    p.family = r.family;
-    if (r.family == Family::Lafortune) {
-      static_cast<Lafortune&>(p) = r.lafortune;
-    } else {
-      p.rho_d = r.microfacet.rho_d;
-      p.f0 = r.microfacet.f0;
-      p.alpha = r.microfacet.alpha;
-    }
-    return p;
-  }
-  Reflectance reflectance() const { return family == Family::Lafortune ? Reflectance::of(Lafortune(*this)) : Reflectance::of(microfacet()); }
+  // The parameters of a BRDF of either family (no normal offset), and back.
+  static Params of(const Reflectance& r);
+  Reflectance reflectance() const;
   // f_r in the fitted frame (local directions of that frame).
   Vec3 eval_local(const Vec3& wi, const Vec3& wo) const {
     return family == Family::Lafortune ? eval(wi, wo) : microfacet().eval(wi, wo);
