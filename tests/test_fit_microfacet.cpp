@@ -81,6 +81,8 @@ TEST(FitMicrofacet, ObjectiveIsMicrofacetEval) {
   }
 }
 
+// The rho_d and F0 columns are analytic; the ln alpha and normal columns are the objective's
+// own central differences (step 1e-6), so against them this checks their placement and step.
 TEST(FitMicrofacet, JacobianMatchesFiniteDifferences) {
   const TexelData t = rig_texel(microfacet_truth({0.3, 0.2, 0.1}, {0.05, 0.4, 0.9}, 0.2, 0.05, -0.03));
   std::mt19937_64 g(11);

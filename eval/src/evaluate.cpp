@@ -219,7 +219,8 @@ void score_parameters(FitEval& e) {
     e.brdf_rel.push_back(be.relative);
     e.rel_by_coverage[int(e.samples->coverage[i].cls)].push_back(be.relative);
     e.rho_err.push_back(re);
-    if (truth.family != f.params.family || truth.lobe_count != f.params.lobe_count) {
+    if (truth.family != f.params.family || f.params.family != e.fit.model.family ||
+        truth.lobe_count != f.params.lobe_count) {
       e.lobes_comparable = false;
     } else if (truth.family == Family::Microfacet) {
       e.c_err[0].push_back(glm::length(f.params.f0 - truth.f0));  // the specular lobe: F0 and alpha

@@ -101,11 +101,8 @@ void MicrofacetObjective::terms(const Params& p) const {
     Vec3 wi{t_.wix[j], t_.wiy[j], t_.wiz[j]}, wo{t_.wox[j], t_.woy[j], t_.woz[j]};
     const double wi_z = wi.z;
     if (rotate) {
-      const Vec3 a = wi, b = wo;
-      for (int r = 0; r < 3; ++r) {
-        wi[r] = f[3 * r] * a.x + f[3 * r + 1] * a.y + f[3 * r + 2] * a.z;
-        wo[r] = f[3 * r] * b.x + f[3 * r + 1] * b.y + f[3 * r + 2] * b.z;
-      }
+      wi = in_frame(f, wi);
+      wo = in_frame(f, wo);
     }
     g_[j] = gx5_[j] = w_[j] = 0.0;
     if (!(wi.z > 0) || !(wo.z > 0)) continue;  // below the fitted horizon: f_r = 0
@@ -131,10 +128,10 @@ void MicrofacetObjective::project_rho(const Vec3& f0, double rho_pi[3]) const {
   for (int c = 0; c < 3; ++c) rho_pi[c] = ww > 0 ? std::clamp(wr[c] / ww, 0.0, kInvPi) : 0.0;
 }
 
-void MicrofacetObjective::residuals_at(const double* x, double* r) const {
+void MicrofacetObjective::residuals_at(const double* x, double* r, double rho_pi[3]) const {
   const Params p = unpack(spec_, x);
   terms(p);
-  double rho_pi[3] = {p.rho_d.x * kInvPi, p.rho_d.y * kInvPi, p.rho_d.z * kInvPi};
+  for (int c = 0; c < 3; ++c) rho_pi[c] = p.rho_d[c] * kInvPi;
   if (spec_.project_diffuse) project_rho(p.f0, rho_pi);
   const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
   for (size_t j = 0; j < t_.size(); ++j)
@@ -143,20 +140,19 @@ void MicrofacetObjective::residuals_at(const double* x, double* r) const {
 }
 
 double MicrofacetObjective::value(const double* x, double* rho_out) const {
-  std::vector<double> r(3 * t_.size());
-  residuals_at(x, r.data());
-  if (spec_.project_diffuse && rho_out) {
-    double rho_pi[3];
-    project_rho(unpack(spec_, x).f0, rho_pi);  // terms() of x are current
+  r_.resize(3 * t_.size());
+  double rho_pi[3];
+  residuals_at(x, r_.data(), rho_pi);
+  if (spec_.project_diffuse && rho_out)
     for (int c = 0; c < 3; ++c) rho_out[c] = rho_pi[c] * kPi;
-  }
   double e = 0;
-  for (double v : r) e += v * v;
+  for (double v : r_) e += v * v;
   return e;
 }
 
 void MicrofacetObjective::residuals(const double* x, double* r, double* jac) const {
-  residuals_at(x, r);
+  double rho_pi[3];
+  residuals_at(x, r, rho_pi);
   if (!jac) return;
   const int D = spec_.dim();
   const size_t n = t_.size(), M = 3 * n;
@@ -174,9 +170,9 @@ void MicrofacetObjective::residuals(const double* x, double* r, double* jac) con
   for (int col : fd_cols) {
     const double h = 1e-6;
     xp[size_t(col)] = x[col] + h;
-    residuals_at(xp.data(), rp.data());
+    residuals_at(xp.data(), rp.data(), rho_pi);
     xp[size_t(col)] = x[col] - h;
-    residuals_at(xp.data(), rm.data());
+    residuals_at(xp.data(), rm.data(), rho_pi);
     xp[size_t(col)] = x[col];
     for (size_t i = 0; i < M; ++i) jac[size_t(col) * M + i] = (rp[i] - rm[i]) / (2 * h);
   }

@@ -10,6 +10,10 @@ namespace cider::fit {
 // Rows t', b', n' of the frame of the normal n' = normalize(a, b, 1) in the texel's tangent
 // frame (model.cpp).
 void rotated_frame(double a, double b, double f[9]);
+// v in that frame (f: its rows).
+inline Vec3 in_frame(const double f[9], const Vec3& v) {
+  return {f[0] * v.x + f[1] * v.y + f[2] * v.z, f[3] * v.x + f[4] * v.y + f[5] * v.z, f[6] * v.x + f[7] * v.y + f[8] * v.z};
+}
 
 // E(x) and the residuals for the microfacet family, in double precision (no single-precision
 // kernel: DE selects by this too). The model of sample j is w_j (rho_d / pi + s_c(j)) with
@@ -29,12 +33,12 @@ class MicrofacetObjective {
   // and F0, in [0, 1 / pi].
   void terms(const Params& p) const;
   void project_rho(const Vec3& f0, double rho_pi[3]) const;
-  // Residuals at x (rho_d projected if the spec says so).
-  void residuals_at(const double* x, double* r) const;
+  // Residuals at x (rho_d projected if the spec says so); rho_pi receives the rho_d / pi used.
+  void residuals_at(const double* x, double* r, double rho_pi[3]) const;
 
   const TexelData& t_;
   ModelSpec spec_;
-  mutable std::vector<double> g_, gx5_, w_;
+  mutable std::vector<double> g_, gx5_, w_, r_;  // r_: value()'s residuals, kept across calls
 };
 
 }  // namespace cider::fit

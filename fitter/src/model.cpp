@@ -160,10 +160,8 @@ std::array<double, 3> eval_brdf(const Params& p, const double wi_in[3], const do
   if (p.normal_a != 0 || p.normal_b != 0) {
     double f[9];
     rotated_frame(p.normal_a, p.normal_b, f);
-    for (int r = 0; r < 3; ++r) {
-      wi[r] = f[3 * r] * wi_in[0] + f[3 * r + 1] * wi_in[1] + f[3 * r + 2] * wi_in[2];
-      wo[r] = f[3 * r] * wo_in[0] + f[3 * r + 1] * wo_in[1] + f[3 * r + 2] * wo_in[2];
-    }
+    wi = in_frame(f, wi);
+    wo = in_frame(f, wo);
   }
   const Vec3 v = p.eval_local(wi, wo);
   return {v.x, v.y, v.z};
@@ -195,6 +193,10 @@ std::array<double, 3> predict_sample(const Params& p, const double wi[3], const 
 }
 
 Objective::Objective(const TexelData& t, ModelSpec m) : spec_(m), n_(t.size()), t_(t) {
+  if (m.family == Family::Microfacet) {  // its own objective; nothing below is used
+    microfacet_ = std::make_unique<MicrofacetObjective>(t, m);
+    return;
+  }
   px_.resize(n_);
   py_.resize(n_);
   pz_.resize(n_);
@@ -205,7 +207,6 @@ Objective::Objective(const TexelData& t, ModelSpec m) : spec_(m), n_(t.size()), 
   }
   spec_buf_.resize(n_);
   valid_buf_.resize(n_);
-  if (m.family == Family::Microfacet) microfacet_ = std::make_unique<MicrofacetObjective>(t, m);
 }
 
 const double* Objective::lobe_terms(const Params& p, double* d) const {

@@ -794,6 +794,8 @@ SurfaceFit read_surface_fit(const std::string& dir) {
   std::getline(in, line);
   if (line != csv_header(out.model)) throw Error(csv_path.string(), "header does not match fit.json's model");
   const size_t expect_fields = size_t(std::count(line.begin(), line.end(), ',')) + 1;  // the header's
+  const FamilyModel& family = family_model(out.model.family);
+  std::vector<double> specular(family.columns(out.model).size());  // one row's specular parameters
   size_t line_no = 1;
   while (std::getline(in, line)) {
     ++line_no;
@@ -825,12 +827,8 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     t.samples = size_t(number(2));
     size_t i = 3;
     for (int c = 0; c < 3; ++c) t.params.rho_d[c] = number(i++);
-    {
-      const FamilyModel& fm = family_model(out.model.family);
-      std::vector<double> v(fm.columns(out.model).size());
-      for (double& x : v) x = number(i++);
-      fm.set_values(out.model, v.data(), t.params);
-    }
+    for (double& x : specular) x = number(i++);
+    family.set_values(out.model, specular.data(), t.params);
     double theta = number(i++) * std::numbers::pi / 180, phi = number(i++) * std::numbers::pi / 180;
     t.params.normal_a = std::tan(theta) * std::cos(phi);
     t.params.normal_b = std::tan(theta) * std::sin(phi);

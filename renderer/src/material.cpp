@@ -102,21 +102,21 @@ double MaterialField::weight(const Vec2& uv) const {
 
 Reflectance MaterialField::at(const Vec2& uv) const {
   const double w = type == FieldType::Constant ? 0.0 : weight(uv);
-  auto mix = [w](double a, double b) { return (1 - w) * a + w * b; };
+  auto mix = [w](const auto& a, const auto& b) { return (1 - w) * a + w * b; };
   auto mix_log = [w](double a, double b) { return std::exp((1 - w) * std::log(a) + w * std::log(b)); };
   if (family == Family::Microfacet) {
     if (w <= 0.0) return Reflectance::of(microfacet);
     if (w >= 1.0) return Reflectance::of(microfacet_alt);
     Microfacet m;
-    m.rho_d = (1.0 - w) * microfacet.rho_d + w * microfacet_alt.rho_d;
-    m.f0 = (1.0 - w) * microfacet.f0 + w * microfacet_alt.f0;
+    m.rho_d = mix(microfacet.rho_d, microfacet_alt.rho_d);
+    m.f0 = mix(microfacet.f0, microfacet_alt.f0);
     m.alpha = mix_log(microfacet.alpha, microfacet_alt.alpha);
     return Reflectance::of(m);
   }
   if (w <= 0.0) return Reflectance::of(base);
   if (w >= 1.0) return Reflectance::of(alt);
   Lafortune b = base;
-  b.rho_d = (1.0 - w) * base.rho_d + w * alt.rho_d;
+  b.rho_d = mix(base.rho_d, alt.rho_d);
   for (int k = 0; k < b.lobe_count; ++k) {
     const LafortuneLobe &p = base.lobes[k], &q = alt.lobes[k];
     b.lobes[k] = {mix(p.cx, q.cx), mix(p.cy, q.cy), mix(p.cz, q.cz), mix_log(p.n, q.n)};
