@@ -93,7 +93,7 @@ Command add_run(CLI::App& app) {
   c->add_option("scene", po.scene, "object scene (glTF 2.0 with the CIDER_lafortune extension)")->required()->check(CLI::ExistingFile);
   c->add_option("--rig", po.rig, "rig description (JSON)")->capture_default_str()->check(CLI::ExistingFile);
   c->add_option("--out", po.out_dir, "output folder (every stage's files, report.md)")->required();
-  c->add_option("--methods", a->methods, "comma list of method[:preset][+normals][@family], method " +
+  c->add_option("--methods", a->methods, "comma list of method[:preset][+normals|+auto][@family], method " +
                                              fit::name_list(fit::method_names()) + ", family " + family_names() +
                                              " (default lafortune), e.g. lm,jde,cider,cider+normals,lm@microfacet")
       ->capture_default_str();

@@ -23,13 +23,16 @@ struct FitOverrides {
   std::optional<int> lobes, population, generations, stall, polish_every, polish_patience, min_samples, tile;
   std::optional<long long> seed;
   std::string de_objective, family;
-  bool normals = false, polish = false, peak_bound = false;
+  bool normals = false, polish = false, peak_bound = false, select_model = false;
 
   void add_to(CLI::App* c) {
     c->add_option("--family", family, "reflectance family to fit: " + family_names() + " (default lafortune; docs/fitting.md)")
         ->check(CLI::IsMember(family_list()));
     c->add_option("--lobes", lobes, "number of Lafortune lobes, 1 or 2 (default: the preset's; microfacet: 1)")->check(CLI::Range(1, 2));
     c->add_flag("--normals", normals, "co-estimate each texel's normal (theta, phi)");
+    c->add_flag("--select-model", select_model,
+                "choose per texel 0 .. --lobes lobes and (with --normals) whether to estimate the normal, by "
+                "cross-validation over its samples (docs/fitting.md)");
     c->add_option("--population", population, "override the jDE population");
     c->add_option("--max-generations", generations, "override the jDE generation limit");
     c->add_option("--stall", stall, "override the generations without improvement before stopping (0 = never)");
@@ -68,6 +71,7 @@ struct FitOverrides {
     take(min_samples, fs.min_samples, "--min-samples");
     take(tile, fs.tile_texels, "--tile");
     fs.model.normals = normals;
+    fs.select_model = select_model;
     if (seed) fs.seed = uint64_t(*seed);
     if (polish) fs.polish = true;
     if (!de_objective.empty()) fs.de_objective = fit::parse_precision(de_objective, "--de-objective");
@@ -130,6 +134,8 @@ Command add_methods(CLI::App& app) {
     for (const std::string& p : fit::preset_names())
       std::printf("| `%s` | %d / %d |\n", p.c_str(), fit::preset(p, fit::Method::LM).model.lobes,
                   fit::preset(p, fit::Method::JDE).model.lobes);
+    std::printf("\n| suffix | what it does |\n|---|---|\n");
+    for (const fit::MethodSuffix& x : fit::method_suffixes()) std::printf("| `%s` | %s |\n", x.text, x.summary);
     std::printf("\n| family | model |\n|---|---|\n");
     for (Family f : families()) std::printf("| `%s` | %s |\n", to_string(f), family_summary(f));
     return 0;

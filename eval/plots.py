@@ -254,6 +254,46 @@ def atlas_maps(methods, base, outdir):
     return files
 
 
+MODEL_NAMES = ["0 lobes", "0 lobes + normal", "1 lobe", "1 lobe + normal", "2 lobes", "2 lobes + normal"]
+
+
+def model_maps(methods, base, outdir):
+    """The model each texel chose (fits with model selection, +auto) on the atlas."""
+    files = []
+    for m in methods:
+        fit_dir = resolve(base, m["fit"])
+        info = json.load(open(os.path.join(fit_dir, "fit.json")))
+        if not info.get("settings", {}).get("selection", {}).get("enabled", False):
+            continue
+        ev = resolve(base, m["eval"])
+        res = json.load(open(os.path.join(ev, "eval.json"))).get("atlas_resolution", 0)
+        uv = {int(r["texel_id"]): (float(r["u"]), float(r["v"])) for r in read_csv(os.path.join(ev, "texel_errors.csv"))}
+        rows = read_csv(os.path.join(fit_dir, "texels.csv"))
+        if res <= 0 or not rows or not has_atlas([{"u": u, "v": v} for u, v in uv.values()]):
+            continue
+        img = np.full((res, res), np.nan)
+        counts = [0] * len(MODEL_NAMES)
+        for r in rows:
+            tid = int(r["texel_id"])
+            if r["status"] == "too_few_samples" or tid not in uv:
+                continue
+            k = 2 * int(r["lobes"]) + int(r["normal_fitted"])
+            counts[k] += 1
+            u, v = uv[tid]
+            img[min(res - 1, int(v * res)), min(res - 1, int(u * res))] = k
+        fig, ax = plt.subplots(figsize=(5.6, 4.4))
+        cmap = matplotlib.colors.ListedColormap(plt.get_cmap("tab10").colors[: len(MODEL_NAMES)])
+        cmap.set_bad("0.85")
+        im = ax.imshow(img, origin="lower", cmap=cmap, vmin=-0.5, vmax=len(MODEL_NAMES) - 0.5, extent=(0, 1, 0, 1))
+        bar = fig.colorbar(im, ax=ax, ticks=range(len(MODEL_NAMES)))
+        bar.ax.set_yticklabels([f"{n} ({c})" for n, c in zip(MODEL_NAMES, counts)], fontsize=8)
+        ax.set_xlabel("u")
+        ax.set_ylabel("v")
+        ax.set_title(f"{m['name']}: the model each texel chose (grey: not fitted)", fontsize=9)
+        files.append(save(fig, os.path.join(outdir, f"model_{file_stem(m)}.png")))
+    return files
+
+
 def view_figures(methods, base, outdir):
     """Capture, re-render and difference for each method's comparison images; the
     difference uses one colour scale across methods and splits so the figures compare."""
@@ -366,6 +406,7 @@ def main():
     made += [os.path.relpath(f, base) for f in budget_plots(methods, outdir)]
     made += [os.path.relpath(f, base) for f in sample_error_map(methods, base, outdir)]
     made += [os.path.relpath(f, base) for f in atlas_maps(methods, base, outdir)]
+    made += [os.path.relpath(f, base) for f in model_maps(methods, base, outdir)]
     made += [os.path.relpath(f, base) for f in view_figures(methods, base, outdir)]
     print("\n".join(made))
 

@@ -5,6 +5,7 @@ add_library(cider_fitter
   src/lm.cpp
   src/texel.cpp
   src/model.cpp
+  src/model_selection.cpp
   src/microfacet_model.cpp
   src/lafortune_model.cpp
   src/families.cpp

@@ -103,6 +103,7 @@ void write_truth_fit(const std::string& dir, const std::string& samples_path, do
     t.status = int(r.count) >= s.min_samples ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
     t.params = fit::Params{scene->materials()[0].at(Vec2(r.uv[0], r.uv[1])).lafortune};
     t.params.rho_d *= rho_scale;
+    t.lobes = s.model.lobes;
     t.run.message = "written by the test";
     csv += fit::csv_row(t, s.model) + "\n";
   }

@@ -81,6 +81,7 @@ MethodSpec MethodSpec::parse(const std::string& text) {
   m.method = c.method;
   m.preset = c.preset;
   m.normals = c.normals;
+  m.select = c.select;
   m.family = c.family;
   return m;
 }
@@ -95,6 +96,7 @@ std::string MethodSpec::folder() const {
 fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) {
   fit::FitSettings s = fit::preset(m.preset.empty() ? o.default_preset : m.preset, m.method);
   s.model.normals = m.normals;
+  s.select_model = m.select;
   if (m.family != Family::Lafortune) {
     s.model.family = m.family;
     s.model.lobes = 1;  // the microfacet family's one specular lobe

@@ -19,6 +19,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/fit/model_selection.h"
 #include "cider/rng.h"
 #include "family_model.h"
 
@@ -95,6 +96,16 @@ const char* to_string(Precision p) { return p == Precision::Float ? "float" : "d
 
 std::vector<std::string> preset_names() { return {"paper-ceramic", "paper-plastic", "fast"}; }
 
+const std::vector<MethodSuffix>& method_suffixes() {
+  static const std::vector<MethodSuffix> registered{
+      {"+normals", "co-estimate each texel's normal (2 more parameters)"},
+      {"+auto", "choose per texel 0 .. the preset's lobes and whether to estimate the normal, by cross-validation over "
+                "its samples"},
+      {"@family", "fit that reflectance family (default lafortune)"},
+  };
+  return registered;
+}
+
 MethodChoice parse_method_choice(const std::string& text, const std::string& source) {
   MethodChoice m;
   std::string s = text;
@@ -103,17 +114,21 @@ MethodChoice parse_method_choice(const std::string& text, const std::string& sou
     m.family = parse_family(s.substr(at + 1), source + ": \"" + text + "\"");
     s.resize(at);
   }
-  const std::string plus = "+normals";
-  if (s.size() > plus.size() && s.compare(s.size() - plus.size(), plus.size(), plus) == 0) {
-    m.normals = true;
-    s.resize(s.size() - plus.size());
-  }
+  auto take_suffix = [&](const std::string& suffix) {
+    if (s.size() <= suffix.size() || s.compare(s.size() - suffix.size(), suffix.size(), suffix) != 0) return false;
+    s.resize(s.size() - suffix.size());
+    return true;
+  };
+  m.select = take_suffix("+auto");
+  if (m.select && s.ends_with("+normals"))
+    throw Error(source, "\"" + text + "\": +auto already chooses whether to estimate the normal (drop +normals)");
+  m.normals = m.select || take_suffix("+normals");
   const size_t colon = s.find(':');
   if (colon != std::string::npos) m.preset = s.substr(colon + 1);
   try {
     m.method = parse_method(s.substr(0, colon));
   } catch (const Error&) {
-    throw Error(source, "\"" + text + "\": expected method[:preset][+normals][@family] with method " +
+    throw Error(source, "\"" + text + "\": expected method[:preset][+normals|+auto][@family] with method " +
                             name_list(method_names()));
   }
   if (!m.preset.empty()) {
@@ -165,6 +180,9 @@ json FitSettings::to_json() const {
           {"preset", preset},
           {"model", {{"family", cider::to_string(model.family)}, {"lobes", model.lobes}, {"normals", model.normals},
                      {"project_diffuse", model.project_diffuse}, {"peak_bound", model.peak_bound}}},
+          {"selection",
+           {{"enabled", select_model}, {"folds", selection_folds}, {"margin", selection_margin},
+            {"lm_iterations", selection_lm_iterations}}},
           {"bounds",
            {{"rho", {bounds.rho_lo, bounds.rho_hi}}, {"C", {bounds.c_lo, bounds.c_hi}}, {"n", {bounds.n_lo, bounds.n_hi}},
             {"F0", {bounds.f0_lo, bounds.f0_hi}}, {"alpha", {bounds.alpha_lo, bounds.alpha_hi}},
@@ -201,6 +219,11 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     s.model.normals = get(m, "normals").get<bool>();
     s.model.project_diffuse = get(m, "project_diffuse").get<bool>();
     s.model.peak_bound = get(m, "peak_bound").get<bool>();
+    const json& sel = get(j, "selection");
+    s.select_model = get(sel, "enabled").get<bool>();
+    s.selection_folds = get(sel, "folds").get<int>();
+    s.selection_margin = get(sel, "margin").get<double>();
+    s.selection_lm_iterations = get(sel, "lm_iterations").get<int>();
     const json& b = get(j, "bounds");
     s.bounds.rho_lo = get(b, "rho").at(0).get<double>();
     s.bounds.rho_hi = b["rho"].at(1).get<double>();
@@ -262,6 +285,14 @@ void FitSettings::validate(const std::string& source) const {
   if (min_samples < 1) throw Error(source, "min_samples must be >= 1");
   if (polish_every < 0 || polish_patience < 1) throw Error(source, "polish_every must be >= 0 and polish_patience >= 1");
   if (tile_texels < 1) throw Error(source, "tile_texels must be >= 1");
+  if (select_model) {
+    if (model.family != Family::Lafortune)
+      throw Error(source, "model selection chooses among Lafortune models (0, 1, 2 lobes): not for the " +
+                              std::string(cider::to_string(model.family)) + " family");
+    if (selection_folds < 2 || selection_folds > 20) throw Error(source, "selection folds must be in [2, 20]");
+    if (!(selection_margin >= 0 && selection_margin < 1)) throw Error(source, "selection margin must be in [0, 1)");
+    if (selection_lm_iterations < 1) throw Error(source, "selection lm_iterations must be >= 1");
+  }
 }
 
 std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
@@ -308,6 +339,9 @@ struct TexelSearch {
   const Objective& full_obj;
   opt::CaseBase* base;
   const std::vector<double>& descriptor;
+  // Points to start from besides the method's own (full layout): with model selection, the
+  // simpler candidates' fits embedded in this model.
+  const std::vector<std::vector<double>>& starts;
 
   // The full objective's residuals r = I - f (3 per sample), for LM.
   opt::Residuals residuals() const {
@@ -321,6 +355,12 @@ namespace {
 // LM from the closed-form start (lm_initial_guess), on the full model.
 std::vector<double> search_lm(const TexelSearch& c, opt::RunRecord& run) {
   run = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, lm_initial_guess(c.t, c.full), c.s.lm);
+  for (const std::vector<double>& start : c.starts) {  // the best of the runs, all counted
+    opt::RunRecord other = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, start, c.s.lm);
+    other.evaluations += run.evaluations;
+    if (other.best < run.best) std::swap(run, other);
+    run.evaluations = other.evaluations;
+  }
   return run.x;
 }
 
@@ -334,6 +374,11 @@ std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run) {
   std::vector<std::vector<double>> injected;
   if (c.base)
     for (const opt::Case* k : c.base->nearest(c.descriptor, size_t(s.case_inject))) injected.push_back(k->solution);
+  for (const std::vector<double>& start : c.starts) {  // in the search layout
+    std::vector<double> x(size_t(s.model.dim()));
+    pack(s.model, unpack(c.full, start.data()), x.data());
+    injected.push_back(std::move(x));
+  }
   // A DE point in the full parameter vector (closed-form rho_d when projected); `e`, if
   // given, receives the point's objective (double).
   auto to_full = [&](const double* x, double* e = nullptr) {
@@ -395,11 +440,16 @@ std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run) {
 
 }  // namespace
 
-TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base) {
+namespace {
+// One texel with the settings' model; `starts` as TexelSearch's.
+TexelFit fit_model(const TexelData& t, const FitSettings& s, opt::CaseBase* base,
+                   const std::vector<std::vector<double>>& starts) {
   auto t0 = std::chrono::steady_clock::now();
   TexelFit out;
   out.id = t.id;
   out.samples = t.size();
+  out.lobes = s.model.lobes;
+  out.normals = s.model.normals;
   {  // no fit yet: the family's default parameters (what a texel without a fit reports)
     std::vector<double> x(size_t(s.model.dim()));
     pack(s.model, Params{}, x.data());
@@ -419,7 +469,7 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   const Objective full_obj(t, full);
   std::vector<double> desc(3);  // the case descriptor: the texel's mean colour
   t.mean_rgb(desc.data());
-  const TexelSearch search{t, s, hash_ids({s.seed, t.id}), full, full_box, full_obj, base, desc};
+  const TexelSearch search{t, s, hash_ids({s.seed, t.id}), full, full_box, full_obj, base, desc, starts};
   const std::vector<double> x_full = method.search(search, out.run);
   out.params = unpack(full, x_full.data());
   out.objective = full_obj.value(x_full.data());
@@ -436,14 +486,141 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base
   out.run.seconds = seconds_since(t0);
   return out;
 }
+}  // namespace
+
+TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base) {
+  if (s.select_model) throw Error("fit", "model selection keeps a case base per candidate model: pass CaseBases");
+  return fit_model(t, s, base, {});
+}
+
+opt::CaseBase& CaseBases::of(const ModelSpec& m) {
+  const std::pair<int, bool> key{m.lobes, m.normals};
+  for (auto& [k, base] : bases_)
+    if (k == key) return base;
+  bases_.emplace_back(key, opt::CaseBase(capacity_));
+  return bases_.back().second;
+}
 
 namespace {
-// One tile: its own case base, its texels in order (what makes results thread-independent).
+// The settings of one candidate of model selection: the model with `lobes` lobes and the
+// normal or not. A Lambertian candidate (0 lobes) is linear in rho_d (and nearly so in the
+// normal offset): LM from the closed-form start, whatever the method.
+// A simpler model's parameters as a point of model m (full layout): its rho_d, lobes and
+// normal, and for the lobes it lacks the LM start's.
+std::vector<double> embed(const TexelData& t, const ModelSpec& m, const Params& simpler) {
+  std::vector<double> x = lm_initial_guess(t, m);
+  Params p = unpack(m, x.data());
+  p.rho_d = simpler.rho_d;
+  for (int k = 0; k < simpler.lobe_count && k < p.lobe_count; ++k) p.lobes[k] = simpler.lobes[k];
+  if (m.normals) {
+    p.normal_a = simpler.normal_a;
+    p.normal_b = simpler.normal_b;
+  }
+  pack(m, p, x.data());
+  return x;
+}
+
+FitSettings candidate_settings(const FitSettings& s, int lobes, bool normals) {
+  FitSettings c = s;
+  c.select_model = false;
+  c.model.lobes = lobes;
+  c.model.normals = normals;
+  if (lobes == 0) {
+    c.method = Method::LM;
+    c.model.project_diffuse = false;
+    c.polish = false;
+    c.polish_every = 0;
+  }
+  return c;
+}
+}  // namespace
+
+TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases) {
+  if (!s.select_model) return fit_model(t, s, &bases.of(s.model), {});
+  const auto t0 = std::chrono::steady_clock::now();
+  if (int(t.size()) < s.min_samples) return fit_model(t, candidate_settings(s, s.model.lobes, s.model.normals), nullptr, {});
+  const SampleFolds folds = SampleFolds::make(t, s.selection_folds, hash_ids({s.seed, t.id, 0x5e1ec7ull}));
+  opt::LmSettings fold_lm = s.lm;
+  fold_lm.max_iterations = s.selection_lm_iterations;
+  // The ladder, cheapest first: per lobe count the model without the normal, then with it;
+  // a richer candidate is kept only when it predicts the held-out samples better, and more
+  // lobes are tried only while a lobe count improved on the one before. Each candidate also
+  // starts from the fits of those before it (a simpler fit is a point of the richer model).
+  TexelFit chosen;
+  std::vector<double> chosen_losses;
+  std::vector<Params> earlier;
+  bool have = false;
+  uint64_t evaluations = 0, evaluations_before_chosen = 0;
+  int tried = 0, refined = 0;
+  for (int lobes = 0; lobes <= s.model.lobes; ++lobes) {
+    bool improved = false;
+    for (const bool normals : {false, true}) {
+      if (normals && !s.model.normals) continue;
+      const FitSettings c = candidate_settings(s, lobes, normals);
+      const uint64_t before = evaluations;
+      ModelSpec full = c.model;
+      full.project_diffuse = false;
+      auto held_out = [&](const TexelFit& f) {
+        std::vector<double> x(size_t(full.dim()));
+        pack(full, f.params, x.data());
+        return held_out_losses(folds, full, s.bounds, x, fold_lm, evaluations);
+      };
+      std::vector<std::vector<double>> starts;
+      for (const Params& e : earlier) starts.push_back(embed(t, full, e));
+      // Screened by LM first (from the simpler fits and the closed-form start); the method's
+      // own search runs only where the screen says the candidate predicts better.
+      FitSettings screen = c;
+      screen.method = Method::LM;
+      screen.model.project_diffuse = false;
+      screen.polish = false;
+      screen.polish_every = 0;
+      TexelFit f = fit_model(t, screen, nullptr, starts);
+      ++tried;
+      evaluations += f.run.evaluations;
+      std::vector<double> losses = held_out(f);
+      bool better = !have || predicts_better(losses, chosen_losses, s.selection_margin);
+      if (better && c.method != Method::LM) {
+        std::vector<double> x(size_t(full.dim()));
+        pack(full, f.params, x.data());
+        starts.push_back(std::move(x));
+        TexelFit g = fit_model(t, c, &bases.of(c.model), starts);
+        ++refined;
+        evaluations += g.run.evaluations;
+        if (g.objective < f.objective) {
+          f = std::move(g);
+          losses = held_out(f);
+          better = !have || predicts_better(losses, chosen_losses, s.selection_margin);
+        }
+      }
+      earlier.push_back(f.params);
+      if (better) {
+        chosen = std::move(f);
+        chosen_losses = std::move(losses);
+        evaluations_before_chosen = before;
+        have = improved = true;
+      }
+    }
+    if (lobes >= 1 && !improved) break;
+  }
+  // The chosen fit's history on the selection's evaluation count, ending at the total.
+  for (auto& h : chosen.run.history) h.first += evaluations_before_chosen;
+  chosen.run.history.push_back({evaluations, chosen.objective});
+  chosen.run.evaluations = evaluations;
+  chosen.run.message = "chose " + std::to_string(chosen.lobes) + (chosen.lobes == 1 ? " lobe" : " lobes") +
+                       (chosen.normals ? " + normal" : "") + " of " + std::to_string(tried) + " candidates (" +
+                       std::to_string(s.selection_folds) + "-fold CV; " + std::to_string(refined) + " searched by " +
+                       to_string(s.method) + " after LM); " + chosen.run.message;
+  chosen.run.seconds = seconds_since(t0);
+  return chosen;
+}
+
+namespace {
+// One tile: its own case bases, its texels in order (what makes results thread-independent).
 std::vector<TexelFit> fit_tile(const std::vector<TexelData>& texels, size_t tile, const FitSettings& s) {
   const size_t T = size_t(s.tile_texels);
-  opt::CaseBase base(size_t(s.case_capacity));
+  CaseBases bases(size_t(s.case_capacity));
   std::vector<TexelFit> out;
-  for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) out.push_back(fit_texel(texels[i], s, &base));
+  for (size_t i = tile * T; i < std::min(texels.size(), (tile + 1) * T); ++i) out.push_back(fit_texel(texels[i], s, bases));
   return out;
 }
 }  // namespace
@@ -467,7 +644,7 @@ std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const Fit
 }
 
 std::string csv_header(const ModelSpec& m) {
-  std::string h = "texel_id,status,samples,rho_r,rho_g,rho_b";
+  std::string h = "texel_id,status,samples,lobes,normal_fitted,rho_r,rho_g,rho_b";
   for (const std::string& c : family_model(m.family).columns(m)) h += "," + c;
   h += ",normal_theta_deg,normal_phi_deg,objective,rms,evaluations,iterations,seconds,termination,message";
   return h;
@@ -480,7 +657,7 @@ std::string csv_row(const TexelFit& f, const ModelSpec& m) {
     std::snprintf(buf, sizeof buf, "%.17g", v);
     o << ',' << buf;
   };
-  o << f.id << ',' << to_string(f.status) << ',' << f.samples;
+  o << f.id << ',' << to_string(f.status) << ',' << f.samples << ',' << f.lobes << ',' << (f.normals ? 1 : 0);
   for (int c = 0; c < 3; ++c) num(f.params.rho_d[c]);
   for (double v : family_model(m.family).values(m, f.params)) num(v);
   num(f.params.normal_theta() * 180 / std::numbers::pi);
@@ -660,6 +837,7 @@ void fit_tiles(const std::vector<TexelData>& texels, const std::vector<size_t>& 
 // quoted message.
 struct RowCounts {
   std::map<std::string, size_t> status, termination;
+  std::map<std::string, size_t> models;  // fitted texels per model ("2 lobes + normal")
 };
 RowCounts count_rows(const std::string& csv) {
   RowCounts out;
@@ -671,8 +849,15 @@ RowCounts count_rows(const std::string& csv) {
     const size_t q = line.rfind(",\"");
     if (b == std::string::npos || q == std::string::npos || q <= b) continue;
     const size_t c = line.rfind(',', q - 1);
-    ++out.status[line.substr(a + 1, b - a - 1)];
+    const std::string status = line.substr(a + 1, b - a - 1);
+    ++out.status[status];
     ++out.termination[line.substr(c + 1, q - c - 1)];
+    // samples, lobes, normal_fitted follow the status
+    const size_t d = line.find(',', b + 1), e = d == std::string::npos ? d : line.find(',', d + 1),
+                 g = e == std::string::npos ? e : line.find(',', e + 1);
+    if (g == std::string::npos || status == to_string(TexelStatus::TooFewSamples)) continue;
+    const std::string lobes = line.substr(d + 1, e - d - 1);
+    ++out.models[lobes + (lobes == "1" ? " lobe" : " lobes") + (line.substr(e + 1, g - e - 1) == "1" ? " + normal" : "")];
   }
   return out;
 }
@@ -741,6 +926,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   for (const std::string& w : sum.warnings) std::fprintf(stderr, "fit: warning: %s\n", w.c_str());
   m["warnings"] = sum.warnings;
   m["terminations"] = counts.termination;
+  m["models"] = counts.models;
   m["status"] = "complete";
   m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
   json redone = json::array();
@@ -825,10 +1011,16 @@ SurfaceFit read_surface_fit(const std::string& dir) {
     t.id = uint64_t(number(0));
     t.status = parse_texel_status(f[1], where);
     t.samples = size_t(number(2));
-    size_t i = 3;
+    t.lobes = int(number(3));
+    t.normals = number(4) != 0;
+    if (t.lobes < 0 || t.lobes > out.model.lobes || (t.normals && !out.model.normals) || (f[4] != "0" && f[4] != "1"))
+      throw Error(where, "lobes " + f[3] + " and normal_fitted " + f[4] + " are not a sub-model of fit.json's model (" +
+                             out.model.describe() + ")");
+    size_t i = 5;
     for (int c = 0; c < 3; ++c) t.params.rho_d[c] = number(i++);
     for (double& x : specular) x = number(i++);
     family.set_values(out.model, specular.data(), t.params);
+    if (t.params.family == Family::Lafortune) t.params.lobe_count = t.lobes;
     double theta = number(i++) * std::numbers::pi / 180, phi = number(i++) * std::numbers::pi / 180;
     t.params.normal_a = std::tan(theta) * std::cos(phi);
     t.params.normal_b = std::tan(theta) * std::sin(phi);

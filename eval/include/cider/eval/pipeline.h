@@ -28,14 +28,16 @@
 
 namespace cider::eval {
 
-// A method of the comparison, written method[:preset][+normals][@family], e.g. "lm", "jde",
-// "cider:fast", "cider+normals", "lm:fast@microfacet". The lobe count is the preset's (paper
-// presets: LM 1 lobe, jDE and CIDER 2; the microfacet family has one specular lobe).
+// A method of the comparison, written method[:preset][+normals|+auto][@family], e.g. "lm",
+// "jde", "cider:fast", "cider+normals", "cider:fast+auto", "lm:fast@microfacet". The lobe count
+// is the preset's (paper presets: LM 1 lobe, jDE and CIDER 2; the microfacet family has one
+// specular lobe); +auto chooses per texel up to it, and whether to estimate the normal.
 struct MethodSpec {
   std::string name;  // as written (also the folder suffix, with ':' and '+' kept readable)
   fit::Method method = fit::Method::CIDER;
   std::string preset;  // empty: the pipeline's default preset
   bool normals = false;
+  bool select = false;  // +auto: model selection per texel (normals is then true)
   Family family = Family::Lafortune;
   static MethodSpec parse(const std::string& text);
   std::string folder() const;  // "fit-" / "eval-" suffix

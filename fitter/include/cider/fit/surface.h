@@ -64,6 +64,13 @@ struct FitSettings {
   int polish_every = 0;
   int polish_patience = 5;
   Precision de_objective = Precision::Float;  // jDE / CIDER selection
+  // Model selection per texel (model_selection.h): `model` is the richest model a texel may
+  // get; each texel is fitted with 0 .. model.lobes lobes, with and (if model.normals)
+  // without the normal, cheapest first, and keeps the one its held-out samples support.
+  bool select_model = false;
+  int selection_folds = 5;      // K of the K-fold cross-validation over a texel's samples
+  double selection_margin = 0.02;  // a richer model's held-out loss must be this fraction lower
+  int selection_lm_iterations = 200;  // LM iterations of each fold's refit (from the full-data fit)
   int min_samples = 20;     // fewer: status too_few_samples, no fit
   int tile_texels = 64;
   uint64_t seed = 1;
@@ -87,17 +94,26 @@ struct FitSettings {
 FitSettings preset(const std::string& name, Method method);
 std::vector<std::string> preset_names();
 
-// A method as the command lines and sweeps write it, method[:preset][+normals][@family] (e.g.
-// "lm", "cider:fast", "cider+normals", "lm:fast@microfacet"); `preset` is empty when not
-// written, the family Lafortune. An unknown method, preset or family throws
-// cider::Error(source, ...) quoting `text`.
+// A method as the command lines and sweeps write it, method[:preset][+normals|+auto][@family]
+// (e.g. "lm", "cider:fast", "cider+normals", "cider:fast+auto", "lm:fast@microfacet"); `preset`
+// is empty when not written, the family Lafortune. +auto: each texel's lobes (0 .. the
+// preset's) and normal chosen from its samples (FitSettings::select_model). An unknown method,
+// preset or family throws cider::Error(source, ...) quoting `text`.
 struct MethodChoice {
   Method method = Method::CIDER;
   std::string preset;
   bool normals = false;
+  bool select = false;  // +auto (normals is then true: the normal is a candidate)
   Family family = Family::Lafortune;
 };
 MethodChoice parse_method_choice(const std::string& text, const std::string& source);
+// The suffixes a method choice may carry after its preset, with what each does (for
+// `cider methods` and docs).
+struct MethodSuffix {
+  const char* text;
+  const char* summary;
+};
+const std::vector<MethodSuffix>& method_suffixes();
 
 // What a texel's fit can be trusted for (docs/fitting.md). Every status but too_few_samples
 // has fitted parameters.
@@ -122,14 +138,31 @@ struct TexelFit {
   uint64_t id = 0;
   TexelStatus status = TexelStatus::Ok;
   size_t samples = 0;
+  int lobes = 0;         // the model fitted: its lobes and whether the normal was estimated
+  bool normals = false;  // (the settings' model, or with select_model the texel's choice)
   Params params;
   double objective = 0;  // eq. 7 at the result
   double rms = 0;        // sqrt(objective / (3 samples))
   opt::RunRecord run;    // evaluations, iterations, seconds, termination, history
 };
 
-// Fits one texel. `base` is the CIDER case base (used and updated when method is CIDER).
+// A tile's case bases: one per model its texels are fitted with (with select_model, one per
+// candidate: a case is a solution in its model's layout).
+class CaseBases {
+ public:
+  explicit CaseBases(size_t capacity) : capacity_(capacity) {}
+  opt::CaseBase& of(const ModelSpec& m);
+
+ private:
+  size_t capacity_;
+  std::vector<std::pair<std::pair<int, bool>, opt::CaseBase>> bases_;
+};
+
+// Fits one texel. `base` is the CIDER case base (used and updated when method is CIDER);
+// with select_model, each candidate's base in `bases`. The first form takes a fixed model
+// (select_model throws).
 TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base);
+TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases);
 // The LM starting point from a simple model: rho_d from the darker half of the samples,
 // one Phong-like lobe (n = 20) scaled to the brightest residual, further lobes broader.
 std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m);
@@ -164,9 +197,9 @@ bool is_fit_file(const std::string& relative_path);
 // Fits a samples file into out_dir (fit.json, texels.csv, tiles/): see docs/fitting.md.
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o);
 
-// fit.json's format_version (3: the settings name the model's family; texels.csv holds that
-// family's specular columns and the termination before the message).
-constexpr int kFitFormatVersion = 3;
+// fit.json's format_version (4: texels.csv names each texel's fitted lobes and normal; the
+// settings hold model selection's).
+constexpr int kFitFormatVersion = 4;
 
 // One CSV row per texel (header from csv_header(K, normals)).
 std::string csv_header(const ModelSpec& m);

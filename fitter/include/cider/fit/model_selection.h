@@ -1,0 +1,34 @@
+#pragma once
+// Choosing each texel's model from its own samples (docs/fitting.md, "Choosing the model per
+// texel"; the criterion's reasons in docs/decisions.md): K-fold cross-validation over the
+// texel's samples. Each candidate is fitted to all samples by the method; its folds are
+// refitted by LM from that fit, each without its held-out samples, and predict them. A richer
+// candidate replaces the current choice only when its summed held-out loss is lower by more
+// than a relative margin.
+#include <cstdint>
+#include <vector>
+
+#include "cider/fit/model.h"
+#include "cider/opt/lm.h"
+
+namespace cider::fit {
+
+// A texel's samples split into folds by a seeded shuffle (balanced: fold sizes differ by at
+// most one). test[k] holds fold k's samples, train[k] all the others.
+struct SampleFolds {
+  std::vector<TexelData> train, test;
+  double floor = 0;  // 0.1 x the median sample level: held_out_losses' relative-error floor
+  static SampleFolds make(const TexelData& t, int folds, uint64_t seed);
+};
+
+// Per held-out sample (fold 0's test samples, then fold 1's, ...): the squared error summed
+// over the channels of model `m` (full layout: rho_d not projected) refitted by LM on the
+// fold's training samples from `x`. Adds LM's evaluations to `evaluations`.
+std::vector<double> held_out_losses(const SampleFolds& folds, const ModelSpec& m, const Bounds& b,
+                                    const std::vector<double>& x, const opt::LmSettings& lm, uint64_t& evaluations);
+
+// Whether `rich` predicts the held-out samples better than `simple` (losses of the same
+// samples): its summed loss is below (1 - margin) times the simpler one's.
+bool predicts_better(const std::vector<double>& rich, const std::vector<double>& simple, double margin);
+
+}  // namespace cider::fit
