@@ -289,7 +289,7 @@ def model_maps(methods, base, outdir):
         bar.ax.set_yticklabels([f"{n} ({c})" for n, c in zip(MODEL_NAMES, counts)], fontsize=8)
         ax.set_xlabel("u")
         ax.set_ylabel("v")
-        ax.set_title(f"{m['name']}: the model each texel chose (grey: not fitted)", fontsize=9)
+        ax.set_title(f"{m['name']}: model chosen per texel (grey: not fitted)", fontsize=9)
         files.append(save(fig, os.path.join(outdir, f"model_{file_stem(m)}.png")))
     return files
 
@@ -335,6 +335,42 @@ def view_figures(methods, base, outdir):
     return files
 
 
+RUNGS = ["truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras", "as_measured"]
+
+
+def rig_variant_plots(sweep, rows, methods, outdir):
+    """A rig axis: per variant and method, the budget rungs' held-out PSNR, and the capture cost."""
+    variants = list(dict.fromkeys(r.get("rig", "") for r in rows))
+    if len(variants) < 2:
+        return []
+    made = []
+    for m in methods:
+        fig, ax = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 1.3]})
+        width = 0.8 / len(RUNGS)
+        for k, rung in enumerate(RUNGS):
+            ys = []
+            for v in variants:
+                q = [r for r in rows if r["method"] == m and r.get("rig") == v]
+                val = q[0].get(f"budget_{rung}_heldout_db") if q else None
+                ys.append(np.nan if val is None else val)
+            ax[0].bar(np.arange(len(variants)) + (k - (len(RUNGS) - 1) / 2) * width, ys, width, label=rung)
+        ax[0].set_xticks(range(len(variants)), variants, fontsize=8)
+        ax[0].set_ylabel("PSNR held-out (dB)")
+        ax[0].legend(fontsize=7, ncol=3)
+        ax[0].grid(True, axis="y", alpha=0.3)
+        caps = [next((r.get("captures") or 0 for r in rows if r.get("rig") == v), 0) for v in variants]
+        secs = [next((r.get("render_s") or 0 for r in rows if r.get("rig") == v), 0) for v in variants]
+        ax[1].bar(range(len(variants)), caps, color="0.6")
+        ax[1].set_xticks(range(len(variants)), variants, fontsize=8, rotation=30)
+        ax[1].set_ylabel("captures (images)")
+        for i, t in enumerate(secs):
+            ax[1].annotate(f"{t:.0f} s", (i, caps[i]), ha="center", va="bottom", fontsize=8)
+        ax[1].set_title("capture cost (render time above)", fontsize=9)
+        fig.suptitle(f"{sweep['config'].get('name', 'sweep')}: {m}, error budget per rig variant", fontsize=10)
+        made.append(save(fig, os.path.join(outdir, f"sweep_rig_{m.replace(':', '-').replace('+', '_')}.png")))
+    return made
+
+
 def sweep_plots(sweep, outdir):
     """Error against each study axis that varies, and error against time, one line per method."""
     rows = sweep["rows"]
@@ -369,6 +405,7 @@ def sweep_plots(sweep, outdir):
             a.legend(fontsize=8)
         fig.suptitle(f"{sweep['config'].get('name', 'sweep')}: error against {label}", fontsize=10)
         made.append(save(fig, os.path.join(outdir, f"sweep_{axis}.png")))
+    made += rig_variant_plots(sweep, rows, methods, outdir)
     fig, ax = plt.subplots(figsize=(6, 4))
     for m in methods:
         pts = [r for r in rows if r["method"] == m and r["seconds_per_texel"]]

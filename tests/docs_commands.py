@@ -216,7 +216,7 @@ def main():
     commands = documented_commands()
     failures, ran, checked = check_help_references() + check_registry_tables(), 0, 0
     # Producers first: the other commands read out/demo (scripts/demo) and out/smooth.
-    demo = "build/cider run scenes/figurine.gltf --out out/demo --methods lm,jde:fast,cider:fast,cider:fast+normals " \
+    demo = "build/cider run scenes/figurine.gltf --out out/demo --methods lm,jde:fast,cider:fast,cider:fast+normals,cider:fast+auto " \
            "--atlas 32 --cameras estimated --budget"
     ordered = [("scripts/demo", 0, demo)] + sorted(
         commands, key=lambda c: 0 if " run " in c[2] else 1 if " sweep " in c[2] else 2)

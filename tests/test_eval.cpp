@@ -493,6 +493,46 @@ TEST(Sweep, SceneAxisFitsEachFamilyToBoth) {
   }
 }
 
+// The rig axis: one render per variant, each with its patch (more lamps: more captures and
+// more samples per texel), the rows name the variant and the capture cost; a variant the rig
+// file may not hold is refused, naming it, before any point runs.
+TEST(Sweep, RigAxisRendersEachVariant) {
+  const Rig rig = Rig::load(tiny().rig);
+  const json more_lamps = {{"lamps", {{"elevations_deg", {5, 15, 25, 35, 45, 55, 65, 75, 85}},
+                                      {"intensity_W_per_sr", std::vector<double>(9, rig.lamp_intensities[0])}}}};
+  const TinySweep t = tiny_sweep("sweep_rig", {{"rig", {{{"name", "base"}, {"patch", json::object()}},
+                                                        {{"name", "more_lamps"}, {"patch", more_lamps}}}},
+                                               {"methods", {"lm"}}});
+  ASSERT_EQ(t.result["rows"].size(), 2u);
+  EXPECT_EQ(t.renders, 2);
+  const json& a = t.result["rows"][0];
+  const json& b = t.result["rows"][1];
+  EXPECT_EQ(a["rig"], "base");
+  EXPECT_EQ(b["rig"], "more_lamps");
+  EXPECT_EQ(a["captures"].get<size_t>(), size_t(rig.capture_count()));
+  EXPECT_EQ(b["captures"].get<size_t>(), size_t(rig.view_count()) * rig.arm_angles.size() * 9);
+  EXPECT_GT(a["render_s"].get<double>(), 0.0);
+  EXPECT_GT(b["render_s"].get<double>(), 0.0);
+  EXPECT_NE(a["point"], b["point"]);
+  EXPECT_TRUE(fs::exists(t.dir / "out" / "renders" / "rig_more_lamps_noise_0" / "capture" / "manifest.json"));
+  // The variant's rig is in its capture's manifest: 9 lamps on the arm.
+  const json m = json::parse(std::ifstream(t.dir / "out" / "renders" / "rig_more_lamps_noise_0" / "capture" / "manifest.json"));
+  EXPECT_EQ(m["rig"]["lamps"]["elevations_deg"].size(), 9u);
+  // A bad variant: refused by name before rendering.
+  json cfg = json::parse(std::ifstream(t.cfg_path));
+  cfg["grid"]["rig"][1]["patch"] = {{"lamps", {{"elevations_deg", "many"}}}};
+  std::ofstream(t.cfg_path) << cfg.dump(2);
+  try {
+    run_sweep(t.cfg_path, t.so);
+    ADD_FAILURE() << "a bad rig variant was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("more_lamps"), std::string::npos) << e.what();
+  }
+  cfg["grid"]["rig"][1] = {{"name", "base"}, {"patch", json::object()}};
+  std::ofstream(t.cfg_path) << cfg.dump(2);
+  EXPECT_THROW(run_sweep(t.cfg_path, t.so), Error);  // two variants of one name
+}
+
 // The calibration-error axis: one render, one samples file per camera error, and a pose
 // error lowers the PSNR (the samples are misregistered; the evaluation renders with the
 // true cameras).

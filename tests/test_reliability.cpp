@@ -458,7 +458,7 @@ TEST(Reliability, SweepKilledAtRandomPointsResumesIdentically) {
     std::getline(in, header);
     std::vector<bool> timing;
     for (std::istringstream h(header); std::getline(h, header, ',');)
-      timing.push_back(header == "fit_wall_s" || header == "seconds_per_texel");
+      timing.push_back(header == "fit_wall_s" || header == "seconds_per_texel" || header == "render_s");
     for (std::string line; std::getline(in, line);) {
       std::istringstream f(line);
       size_t k = 0;

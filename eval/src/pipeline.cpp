@@ -113,6 +113,7 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
 
 Rig pipeline_rig(const PipelineOptions& o) {
   Rig rig = Rig::load(o.rig);
+  if (!o.rig_patch.is_null()) rig = rig.with(o.rig_patch, o.rig + ": rig variant \"" + o.rig_variant + "\"");
   if (o.spp) rig = rig.with({{"render", {{"spp", *o.spp}}}}, "--spp " + std::to_string(*o.spp));
   if (!(o.noise_gain >= 0 && std::isfinite(o.noise_gain)))
     throw Error("--noise-gain", "noise gain = " + fmt(o.noise_gain) + ": must be a finite number >= 0 (0 = off)");
@@ -281,6 +282,8 @@ void PipelineRun::render_stage() {
     co.progress = o.progress;
     return std::to_string(render_capture(o.scene, rig, co).images_written) + " images";
   });
+  res.captures = size_t(rig.capture_count());
+  res.render_seconds = state.seconds("render " + capture);
 }
 
 void PipelineRun::calibrate_stages() {

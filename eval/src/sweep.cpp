@@ -48,14 +48,14 @@ std::vector<T> axis(const json& grid, const char* key, T fallback, const std::st
 namespace {
 
 // One row per (point, method): the axes, then the report's numbers.
-const char* const kAxes[] = {"point", "scene", "noise_gain", "relative_noise_at_white", "normal_noise_deg",
+const char* const kAxes[] = {"point", "scene", "rig", "noise_gain", "relative_noise_at_white", "normal_noise_deg",
                              "camera_error_deg", "camera_error_mm", "cameras", "atlas", "samples_per_texel",
                              "max_generations", "seed", "method"};
 const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
                                 "psnr_train_reachable_db",
                                 "brdf_relative_rmse", "brdf_relative_rmse_observed", "rho_d_abs_error",
                                 "normal_error_deg", "fit_wall_s", "evals_per_texel", "seconds_per_texel",
-                                "texels_fitted"};
+                                "texels_fitted", "captures", "render_s"};
 // With base.budget, each rung's PSNR (null without it).
 const char* const kBudgetRungs[] = {"truth_at_points", "truth_at_texels", "perfect_samples", "true_cameras",
                                     "as_measured"};
@@ -73,7 +73,33 @@ struct SweepGrid {
   std::vector<MethodSpec> methods;
   std::vector<std::string> scenes;  // resolved paths; one unless the grid has a "scene" axis
   bool scene_axis = false;
+  struct RigVariant {
+    std::string name;
+    json patch;  // null: the rig file as it is
+  };
+  std::vector<RigVariant> rigs;  // one (the file's) unless the grid has a "rig" axis
+  bool rig_axis = false;
 };
+
+// The grid's "rig" axis: [{"name": "...", "patch": {...}}, ...], each patch a JSON merge patch
+// on the rig file (checked when the sweep starts), names unique and usable in folder names.
+std::vector<SweepGrid::RigVariant> rig_variants(const json& axis, const std::string& src) {
+  if (!axis.is_array() || axis.empty()) throw Error(src, "grid.rig: expected a non-empty array of {\"name\", \"patch\"}");
+  std::vector<SweepGrid::RigVariant> out;
+  for (const json& v : axis) {
+    if (!v.is_object() || !v.contains("name") || !v["name"].is_string() || !v.contains("patch") || !v["patch"].is_object())
+      throw Error(src, "grid.rig: each variant is {\"name\": string, \"patch\": object}, found " + v.dump());
+    for (const auto& [k, _] : v.items())
+      if (k != "name" && k != "patch" && k != "comment") throw Error(src, "grid.rig: unknown key \"" + k + "\"");
+    const std::string name = v["name"].get<std::string>();
+    if (name.empty() || name.find_first_not_of("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-") != std::string::npos)
+      throw Error(src, "grid.rig: variant name \"" + name + "\" must be letters, digits, '_' or '-'");
+    for (const auto& o : out)
+      if (o.name == name) throw Error(src, "grid.rig: two variants named \"" + name + "\"");
+    out.push_back({name, v["patch"].empty() ? json(nullptr) : v["patch"]});
+  }
+  return out;
+}
 
 SweepGrid read_sweep(const std::string& config_path) {
   SweepGrid g;
@@ -96,7 +122,7 @@ SweepGrid read_sweep(const std::string& config_path) {
   const json grid = cfg.value("grid", json::object());
   static const std::set<std::string> kGridAxes = {"noise_gain", "normal_noise_deg", "camera_error_deg", "camera_error_mm",
                                                    "cameras", "atlas", "methods", "max_generations", "seed",
-                                                   "samples_per_texel", "scene"};
+                                                   "samples_per_texel", "scene", "rig"};
   for (const auto& [k, v] : grid.items())
     if (!kGridAxes.count(k)) throw Error(config_path, "grid: unknown axis \"" + k + "\"");
   for (const auto& [k, v] : base.items())
@@ -149,6 +175,16 @@ SweepGrid read_sweep(const std::string& config_path) {
   g.seeds = axis<uint64_t>(grid, "seed", 1, config_path);
   for (const auto& m : axis<std::string>(grid, "methods", std::string("cider"), config_path))
     g.methods.push_back(MethodSpec::parse(m));
+  g.rig_axis = grid.contains("rig");
+  g.rigs = g.rig_axis ? rig_variants(grid["rig"], config_path)
+                      : std::vector<SweepGrid::RigVariant>{{fs::path(g.rig_path).stem().string(), nullptr}};
+  if (g.rig_axis)
+    for (const auto& v : g.rigs) {  // refused before any point runs
+      PipelineOptions check = b;
+      check.rig_patch = v.patch;
+      check.rig_variant = v.name;
+      pipeline_rig(check);
+    }
   return g;
 }
 
@@ -210,7 +246,8 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   // The grid, walked as an odometer (the last axis fastest).
   const std::vector<size_t> sizes = {g.gains.size(),   g.normal_noise.size(), g.camera_deg.size(),
                                      g.camera_mm.size(), g.cameras.size(),    g.atlases.size(),
-                                     g.max_samples.size(), g.budgets.size(),  g.seeds.size(), g.scenes.size()};
+                                     g.max_samples.size(), g.budgets.size(),  g.seeds.size(), g.scenes.size(),
+                                     g.rigs.size()};
   size_t total = 1;
   for (size_t n : sizes) total *= n;
   std::vector<size_t> at(sizes.size(), 0);
@@ -227,8 +264,11 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     const uint64_t seed = g.seeds[at[8]];
     const std::string& scene = g.scenes[at[9]];
     const std::string scene_name = fs::path(scene).stem().string();
+    const SweepGrid::RigVariant& rig = g.rigs[at[10]];
     PipelineOptions p = b;
     p.scene = scene;
+    p.rig_patch = rig.patch;
+    p.rig_variant = rig.name;
     p.noise_gain = gain;
     p.normal_noise_deg = nn;
     p.camera_error_deg = cdeg;
@@ -239,8 +279,9 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     p.max_generations = budget;
     p.fit_seed = seed;
     p.methods = g.methods;
-    // With a scene axis every folder starts with the scene's name.
-    const std::string render_key = (g.scene_axis ? scene_name + "_" : std::string()) + "noise_" + tag(gain);
+    // With a scene (rig) axis every folder starts with the scene's (variant's) name.
+    const std::string render_key = (g.scene_axis ? scene_name + "_" : std::string()) +
+                                   (g.rig_axis ? "rig_" + rig.name + "_" : std::string()) + "noise_" + tag(gain);
     const std::string samples_key =
         render_key + "_cam_" + cam + "_nn_" + tag(nn) +
         (cdeg > 0 || cmm > 0 ? "_camerr_" + tag(cdeg) + "deg_" + tag(cmm) + "mm" : std::string()) + "_atlas_" +
@@ -252,11 +293,16 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     p.state_file = state;
     std::fprintf(stderr, "[sweep] point %zu/%zu: %s\n", index + 1, total, point.c_str());
     const PipelineResult r = run_pipeline(p);
-    const json axes = {{"point", point}, {"scene", scene_name}, {"noise_gain", gain},
+    const json axes = {{"point", point}, {"scene", scene_name}, {"rig", rig.name}, {"noise_gain", gain},
                        {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
                        {"normal_noise_deg", nn}, {"camera_error_deg", cdeg}, {"camera_error_mm", cmm}, {"cameras", cam},
                        {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget_shown}, {"seed", seed}};
-    for (const json& m : r.report.at("methods")) rows.push_back(sweep_row(axes, m));
+    for (const json& m : r.report.at("methods")) {
+      json row = sweep_row(axes, m);
+      row["captures"] = r.captures;
+      row["render_s"] = r.render_seconds;
+      rows.push_back(std::move(row));
+    }
   }
   json result = {{"format", "cider-sweep"}, {"format_version", 1}, {"config", g.cfg}, {"config_file", config_path},
                  {"rows", rows},

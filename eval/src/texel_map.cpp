@@ -251,7 +251,7 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out
   // Texels that agree give exactly their own values (a constant material stays bit-exact).
   auto same = [&](const TexelShading& a, const TexelShading& b) {
     const Lafortune &la = a.brdf.lafortune, &lb = b.brdf.lafortune;
-    if (la.rho_d != lb.rho_d || a.rotation != b.rotation) return false;
+    if (la.rho_d != lb.rho_d || la.lobe_count != lb.lobe_count || a.rotation != b.rotation) return false;
     for (int l = 0; l < la.lobe_count; ++l) {
       const LafortuneLobe &p = la.lobes[l], &r = lb.lobes[l];
       if (p.cx != r.cx || p.cy != r.cy || p.cz != r.cz || p.n != r.n) return false;

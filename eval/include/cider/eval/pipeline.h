@@ -45,6 +45,10 @@ struct MethodSpec {
 
 struct PipelineOptions {
   std::string scene, rig = "scenes/rig_default.json", out_dir;
+  // A rig variant (cider sweep's rig axis): a JSON merge patch on the rig file, checked as the
+  // file is; null: the file as it is. rig_variant names it in messages.
+  nlohmann::json rig_patch;
+  std::string rig_variant;
   std::vector<MethodSpec> methods;
   std::string default_preset = "paper-ceramic";
   std::string cameras = "estimated";  // true | estimated (from the calibration session)
@@ -91,6 +95,10 @@ struct StageRun {
 
 struct PipelineResult {
   std::vector<StageRun> stages;
+  // What the capture cost: its images and the render stage's seconds when it ran (a shared
+  // capture's first run, from the state file).
+  size_t captures = 0;
+  double render_seconds = 0;
   nlohmann::json report;
   std::string report_md_path;
 };
