@@ -355,6 +355,10 @@ def rig_variant_plots(sweep, rows, methods, outdir):
                 ys.append(np.nan if val is None else val)
             ax[0].bar(np.arange(len(variants)) + (k - (len(RUNGS) - 1) / 2) * width, ys, width, label=rung)
         ax[0].set_xticks(range(len(variants)), variants, fontsize=8)
+        shown = [r.get(f"budget_{k}_heldout_db") for r in rows for k in RUNGS if r["method"] == m]
+        shown = [v for v in shown if v is not None]
+        if shown:
+            ax[0].set_ylim(max(0.0, min(shown) - 3), max(shown) + 2)
         ax[0].set_ylabel("PSNR held-out (dB)")
         ax[0].legend(fontsize=7, ncol=3)
         ax[0].grid(True, axis="y", alpha=0.3)
