@@ -255,3 +255,45 @@ TEST(ModelSelection, SurfaceFitRecordsEachTexelsModel) {
     EXPECT_EQ(a[i].objective, b[i].objective);
   }
 }
+
+// A very sharp lobe seen by 1-4 samples: LM's screens miss it, one lobe alone can fit worse
+// than none, and a fold without those samples extrapolates the lobe wildly at them. The
+// selection still must not settle on a poor fit where the fixed two-lobe fit explains the
+// samples: a poor choice calls for the next lobe count and for the method's search, and a
+// held-out sample's loss is capped (kMaxHeldOutLoss). Noise-free texels, lobes n = 8 and 1500.
+TEST(ModelSelection, NoPoorChoiceWhereTwoLobesExplainTheSamples) {
+  FitSettings fixed = preset("fast", Method::CIDER);
+  FitSettings chooser = auto_settings(Method::CIDER);
+  size_t compared = 0;
+  for (int i = 0; i < 60 && compared < 12; ++i) {
+    const double az = 2 * kPi * (i % 12 + 0.5) / 12, el = (15 + 50 * (i / 12) / 5.0) * kPi / 180;
+    const std::array<double, 3> n = {std::sin(az) * std::cos(el), std::sin(el), std::cos(az) * std::cos(el)};
+    std::array<double, 3> t = {n[2], 0, -n[0]};
+    const double tl = std::hypot(t[0], t[2]);
+    t = {t[0] / tl, 0, t[2] / tl};
+    Params p;
+    p.rho_d = Vec3(0.3, 0.25, 0.2);
+    p.lobe_count = 2;
+    p.lobes[0] = phong_like(0.08, 8);
+    p.lobes[1] = phong_like(0.3, 1500);
+    const TexelData texel = synthesize(p, rig_like_directions({0.03 * n[0], 0.05 + 0.03 * n[1], 0.03 * n[2]}, n, t), 0, 1, uint64_t(i));
+    if (!well_observed(p, 0, texel)) continue;
+    int sharp_seen = 0;  // samples at half the sharp lobe's peak: a few, not none
+    Params sharp = p;
+    sharp.lobe_count = 1;
+    sharp.lobes[0] = p.lobes[1];
+    sharp.rho_d = Vec3(0.0);
+    for (size_t j = 0; j < texel.size(); ++j) {
+      const double wi[3] = {texel.wix[j], texel.wiy[j], texel.wiz[j]}, wo[3] = {texel.wox[j], texel.woy[j], texel.woz[j]};
+      sharp_seen += eval_brdf(sharp, wi, wo)[0] >= 0.5 * Lafortune::lobe_peak(p.lobes[1]);
+    }
+    if (sharp_seen < 1 || sharp_seen > 4) continue;
+    const TexelFit two = fit_texel(texel, fixed, nullptr);
+    if (two.status == TexelStatus::PoorFit) continue;
+    CaseBases bases(40);
+    const TexelFit chosen = fit_texel(texel, chooser, bases);
+    EXPECT_NE(chosen.status, TexelStatus::PoorFit) << "texel " << i << ": " << chosen.run.message;
+    ++compared;
+  }
+  EXPECT_GE(compared, 5u);
+}

@@ -459,6 +459,9 @@ void PipelineRun::report_stage() {
   for (const MethodRun& r : runs) {
     entries.push_back({r.method->name, "eval-" + r.method->folder(), "fit-" + r.method->folder()});
     h_evals = hash_bytes(r.method->name, h_evals ^ r.h_eval);
+    // The evals' own bytes too: an eval made again (its folder was removed) is reported again.
+    const fs::path eval_json = out / ("eval-" + r.method->folder()) / "eval.json";
+    if (fs::exists(eval_json)) h_evals = hash_bytes(read_file(eval_json.string()), h_evals);
   }
 
   // 6. report

@@ -54,7 +54,8 @@ std::vector<double> held_out_losses(const SampleFolds& folds, const ModelSpec& m
     const TexelData& h = folds.test[k];
     for (size_t j = 0; j < test.samples(); ++j) {
       const double level = (std::abs(h.r[j]) + std::abs(h.g[j]) + std::abs(h.b[j])) / 3 + folds.floor;
-      out.push_back((r[3 * j] * r[3 * j] + r[3 * j + 1] * r[3 * j + 1] + r[3 * j + 2] * r[3 * j + 2]) / (level * level));
+      const double loss = (r[3 * j] * r[3 * j] + r[3 * j + 1] * r[3 * j + 1] + r[3 * j + 2] * r[3 * j + 2]) / (level * level);
+      out.push_back(std::min(loss, kMaxHeldOutLoss));
     }
   }
   return out;

@@ -544,7 +544,8 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases) {
   fold_lm.max_iterations = s.selection_lm_iterations;
   // The ladder, cheapest first: per lobe count the model without the normal, then with it;
   // a richer candidate is kept only when it predicts the held-out samples better, and more
-  // lobes are tried only while a lobe count improved on the one before. Each candidate also
+  // lobes are tried only while a lobe count improved on the one before or the choice is a
+  // poor fit. Each candidate also
   // starts from the fits of those before it (a simpler fit is a point of the richer model).
   TexelFit chosen;
   std::vector<double> chosen_losses;
@@ -568,7 +569,8 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases) {
       std::vector<std::vector<double>> starts;
       for (const Params& e : earlier) starts.push_back(embed(t, full, e));
       // Screened by LM first (from the simpler fits and the closed-form start); the method's
-      // own search runs only where the screen says the candidate predicts better.
+      // own search runs only where the screen says the candidate predicts better, or where the
+      // choice so far is a poor fit (LM may miss a lobe that a few samples saw).
       FitSettings screen = c;
       screen.method = Method::LM;
       screen.model.project_diffuse = false;
@@ -579,7 +581,8 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases) {
       evaluations += f.run.evaluations;
       std::vector<double> losses = held_out(f);
       bool better = !have || predicts_better(losses, chosen_losses, s.selection_margin);
-      if (better && c.method != Method::LM) {
+      const bool poor = have && chosen.status == TexelStatus::PoorFit;
+      if ((better || (poor && lobes > 0)) && c.method != Method::LM) {
         std::vector<double> x(size_t(full.dim()));
         pack(full, f.params, x.data());
         starts.push_back(std::move(x));
@@ -600,7 +603,9 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases) {
         have = improved = true;
       }
     }
-    if (lobes >= 1 && !improved) break;
+    // (A choice that still explains little of its samples, a poor fit, calls for the next
+    // lobe count even so: one lobe can fit a texel worse than none where two are needed.)
+    if (lobes >= 1 && !improved && chosen.status != TexelStatus::PoorFit) break;
   }
   // The chosen fit's history on the selection's evaluation count, ending at the total.
   for (auto& h : chosen.run.history) h.first += evaluations_before_chosen;

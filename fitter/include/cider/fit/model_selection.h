@@ -21,9 +21,15 @@ struct SampleFolds {
   static SampleFolds make(const TexelData& t, int folds, uint64_t seed);
 };
 
+// A held-out sample's loss is at most this: a prediction off by twice the sample's level is a
+// miss, however far off, so one wild extrapolation (a lobe no training sample of the fold
+// constrains) cannot outweigh every other sample.
+inline constexpr double kMaxHeldOutLoss = 4.0;
+
 // Per held-out sample (fold 0's test samples, then fold 1's, ...): the squared error summed
 // over the channels of model `m` (full layout: rho_d not projected) refitted by LM on the
-// fold's training samples from `x`. Adds LM's evaluations to `evaluations`.
+// fold's training samples from `x`, over the squared level (mean |I| + floor), capped at
+// kMaxHeldOutLoss. Adds LM's evaluations to `evaluations`.
 std::vector<double> held_out_losses(const SampleFolds& folds, const ModelSpec& m, const Bounds& b,
                                     const std::vector<double>& x, const opt::LmSettings& lm, uint64_t& evaluations);
 
