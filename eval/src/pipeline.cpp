@@ -62,6 +62,12 @@ class StateFile {
     state_["stages"][stage] = entry;
     write_file_atomic(path_.string(), state_.dump(2) + "\n");
   }
+  // What a stage made: its input hash with the records of the outputs it finished, so that a
+  // stage downstream runs again when an output was made again, even from the same inputs.
+  uint64_t made(const std::string& stage, uint64_t hash) const {
+    const json& s = state_["stages"];
+    return hash_bytes(s.contains(stage) ? s[stage].value("outputs", json::object()).dump() : std::string(), hash);
+  }
   double seconds(const std::string& stage) const {
     const json& s = state_["stages"];
     return s.contains(stage) ? s[stage].value("seconds", 0.0) : 0.0;
@@ -245,9 +251,10 @@ struct PipelineRun {
                  run.ran ? " s" : "");
     res.stages.push_back(run);
   }
-  // Runs `work` unless up to date; `work` returns a note for the report.
-  void stage(const std::string& name, const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs,
-             const std::function<std::string()>& work) {
+  // Runs `work` unless up to date; `work` returns a note for the report. Returns what the stage
+  // made (StateFile::made), the hash its downstream stages build on.
+  uint64_t stage(const std::string& name, const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs,
+                 const std::function<std::string()>& work) {
     StageRun run{name, false, state.seconds(key), ""};
     if (!up_to_date(key, hash, outputs)) {
       const auto t0 = std::chrono::steady_clock::now();
@@ -257,6 +264,7 @@ struct PipelineRun {
       state.record(key, hex16(hash), run.seconds, outputs);
     }
     log(run);
+    return state.made(key, hash);
   }
 
   void render_stage();
@@ -273,8 +281,8 @@ struct PipelineRun {
 void PipelineRun::render_stage() {
   // 1. render
   capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
-  h_render = hash_bytes(capture_config_hash(o.scene, rig));
-  stage("render", "render " + capture, h_render, {fs::path(capture) / "manifest.json"}, [&] {
+  h_render = stage("render", "render " + capture, hash_bytes(capture_config_hash(o.scene, rig)),
+                   {fs::path(capture) / "manifest.json"}, [&] {
     CaptureOptions co;
     co.out_dir = capture;
     co.resume = true;
@@ -290,8 +298,7 @@ void PipelineRun::calibrate_stages() {
   // 2. the LDR sensor's calibration: response, colour gains, merged HDR images (of the
   //    object captures and of the calibration session, which the poses then come from)
   if (rig.ldr.enabled) {
-    h_sensor = hash_bytes("calibrate sensor", h_render);
-    stage("calibrate sensor", "calibrate sensor " + capture, h_sensor,
+    h_sensor = stage("calibrate sensor", "calibrate sensor " + capture, hash_bytes("calibrate sensor", h_render),
           {fs::path(capture) / "calibration" / "sensor_calibration.json"}, [&] {
             SensorCalibration s = calibrate_sensor(capture, o.progress);
             double resp = 0, gain = 0, rad = -1;
@@ -311,8 +318,9 @@ void PipelineRun::calibrate_stages() {
   constexpr int kMinCorners = 40;
   h_cal = hash_bytes("true cameras");
   if (o.cameras == "estimated") {
-    h_cal = hash_bytes("calibrate " + std::to_string(kMinCorners), rig.ldr.enabled ? h_sensor : h_render);
-    stage("calibrate", "calibrate " + capture, h_cal, {fs::path(capture) / "calibration" / "cameras_estimated.json"}, [&] {
+    h_cal = stage("calibrate", "calibrate " + capture,
+                  hash_bytes("calibrate " + std::to_string(kMinCorners), rig.ldr.enabled ? h_sensor : h_render),
+                  {fs::path(capture) / "calibration" / "cameras_estimated.json"}, [&] {
       CalibrationReport r = calibrate_capture(capture, kMinCorners);
       double worst_rot = 0, worst_mm = 0, worst_centre = 0;
       for (const auto& c : r.cameras) {
@@ -331,8 +339,7 @@ void PipelineRun::calibrate_stages() {
 void PipelineRun::resample_stage() {
   // 3. resample
   samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
-  h_res = hash_bytes(ro.to_json().dump(), h_render ^ h_cal);
-  stage("resample", "resample " + samples, h_res, {samples}, [&] {
+  h_res = stage("resample", "resample " + samples, hash_bytes(ro.to_json().dump(), h_render ^ h_cal), {samples}, [&] {
     if (fs::path(samples).has_parent_path()) fs::create_directories(fs::path(samples).parent_path());
     ResampleSummary s = resample_capture(capture, samples, ro);
     return std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples";
@@ -365,15 +372,15 @@ void PipelineRun::budget_sample_stages() {
       samples_true = beside("true-cameras");
       const uint64_t h_cal_true =
           rig.ldr.enabled ? hash_bytes("sensor calibrated", hash_bytes("true cameras", h_sensor)) : hash_bytes("true cameras");
-      h_res_true = hash_bytes(rt.to_json().dump(), h_render ^ h_cal_true);
-      stage("resample (true cameras)", "resample " + samples_true, h_res_true, {samples_true}, [&] {
+      h_res_true = stage("resample (true cameras)", "resample " + samples_true,
+                         hash_bytes(rt.to_json().dump(), h_render ^ h_cal_true), {samples_true}, [&] {
         ResampleSummary s = resample_capture(capture, samples_true, rt);
         return std::to_string(s.samples) + " samples";
       });
     }
     samples_perfect = beside("perfect");
-    h_perfect = hash_bytes("perfect samples", h_res_true);
-    stage("perfect samples", "perfect samples " + samples_perfect, h_perfect, {samples_perfect}, [&] {
+    h_perfect = stage("perfect samples", "perfect samples " + samples_perfect, hash_bytes("perfect samples", h_res_true),
+                      {samples_perfect}, [&] {
       write_perfect_samples(capture, samples_true, samples_perfect);
       return std::string("exact values at the texel centres, directions of ") + fs::path(samples_true).filename().string();
     });
@@ -385,13 +392,12 @@ uint64_t PipelineRun::fit_stage(const std::string& name, const std::string& fit_
   // The fit folder's format is part of its input: a folder another format wrote is fitted again.
   const uint64_t h_fit =
       hash_bytes(settings.to_json().dump() + " fit format " + std::to_string(fit::kFitFormatVersion), h_samples);
-  stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
+  return stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
     fit::SurfaceFitOptions fo{.out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress};
     auto s = fit::fit_samples_file(from, settings, fo);
     return std::to_string(s.fitted) + " texels fitted" +
            (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed" : "");
   });
-  return h_fit;
 }
 
 void PipelineRun::fit_stages() {
@@ -458,10 +464,7 @@ void PipelineRun::report_stage() {
   uint64_t h_evals = 0;
   for (const MethodRun& r : runs) {
     entries.push_back({r.method->name, "eval-" + r.method->folder(), "fit-" + r.method->folder()});
-    h_evals = hash_bytes(r.method->name, h_evals ^ r.h_eval);
-    // The evals' own bytes too: an eval made again (its folder was removed) is reported again.
-    const fs::path eval_json = out / ("eval-" + r.method->folder()) / "eval.json";
-    if (fs::exists(eval_json)) h_evals = hash_bytes(read_file(eval_json.string()), h_evals);
+    h_evals = hash_bytes(r.method->name, h_evals ^ state.made(r.eval_key, r.h_eval));
   }
 
   // 6. report

@@ -18,21 +18,23 @@ SampleFolds SampleFolds::make(const TexelData& t, int folds, uint64_t seed) {
   for (size_t i = n; i > 1; --i) std::swap(order[i - 1], order[std::min(i - 1, size_t(rng.uniform() * double(i)))]);
   std::vector<int> fold_of(n);
   for (size_t i = 0; i < n; ++i) fold_of[order[i]] = int(i % size_t(folds));
-  SampleFolds out;
-  std::vector<double> level(n);
+  // Each sample's level, mean |I| over the channels, plus 0.1 x the texel's median level.
+  std::vector<double> level(n), sorted;
   for (size_t j = 0; j < n; ++j) level[j] = (std::abs(t.r[j]) + std::abs(t.g[j]) + std::abs(t.b[j])) / 3;
-  if (n) {
-    std::nth_element(level.begin(), level.begin() + n / 2, level.end());
-    out.floor = 0.1 * level[n / 2] + 1e-12;
-  }
+  sorted = level;
+  if (n) std::nth_element(sorted.begin(), sorted.begin() + n / 2, sorted.end());
+  const double floor = n ? 0.1 * sorted[n / 2] + 1e-12 : 1e-12;
+  SampleFolds out;
   out.train.resize(size_t(folds));
   out.test.resize(size_t(folds));
+  out.test_level.resize(size_t(folds));
   for (int k = 0; k < folds; ++k) {
     out.train[size_t(k)].id = out.test[size_t(k)].id = t.id;
     for (size_t j = 0; j < n; ++j) {
       const double wi[3] = {t.wix[j], t.wiy[j], t.wiz[j]}, wo[3] = {t.wox[j], t.woy[j], t.woz[j]};
       const double rgb[3] = {t.r[j], t.g[j], t.b[j]};
       (fold_of[j] == k ? out.test : out.train)[size_t(k)].add(wi, wo, rgb);
+      if (fold_of[j] == k) out.test_level[size_t(k)].push_back(level[j] + floor);
     }
   }
   return out;
@@ -51,9 +53,8 @@ std::vector<double> held_out_losses(const SampleFolds& folds, const ModelSpec& m
     evaluations += fit.evaluations;
     r.resize(3 * test.samples());
     test.residuals(fit.x.data(), r.data());
-    const TexelData& h = folds.test[k];
     for (size_t j = 0; j < test.samples(); ++j) {
-      const double level = (std::abs(h.r[j]) + std::abs(h.g[j]) + std::abs(h.b[j])) / 3 + folds.floor;
+      const double level = folds.test_level[k][j];
       const double loss = (r[3 * j] * r[3 * j] + r[3 * j + 1] * r[3 * j + 1] + r[3 * j + 2] * r[3 * j + 2]) / (level * level);
       out.push_back(std::min(loss, kMaxHeldOutLoss));
     }

@@ -355,12 +355,13 @@ namespace {
 // LM from the closed-form start (lm_initial_guess), on the full model.
 std::vector<double> search_lm(const TexelSearch& c, opt::RunRecord& run) {
   run = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, lm_initial_guess(c.t, c.full), c.s.lm);
-  for (const std::vector<double>& start : c.starts) {  // the best of the runs, all counted
+  uint64_t evaluations = run.evaluations;  // the best of the runs, every run counted
+  for (const std::vector<double>& start : c.starts) {
     opt::RunRecord other = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, start, c.s.lm);
-    other.evaluations += run.evaluations;
-    if (other.best < run.best) std::swap(run, other);
-    run.evaluations = other.evaluations;
+    evaluations += other.evaluations;
+    if (other.best < run.best) run = std::move(other);
   }
+  run.evaluations = evaluations;
   return run.x;
 }
 
@@ -502,9 +503,6 @@ opt::CaseBase& CaseBases::of(const ModelSpec& m) {
 }
 
 namespace {
-// The settings of one candidate of model selection: the model with `lobes` lobes and the
-// normal or not. A Lambertian candidate (0 lobes) is linear in rho_d (and nearly so in the
-// normal offset): LM from the closed-form start, whatever the method.
 // A simpler model's parameters as a point of model m (full layout): its rho_d, lobes and
 // normal, and for the lobes it lacks the LM start's.
 std::vector<double> embed(const TexelData& t, const ModelSpec& m, const Params& simpler) {
@@ -520,18 +518,24 @@ std::vector<double> embed(const TexelData& t, const ModelSpec& m, const Params& 
   return x;
 }
 
+// The settings with LM as the method (the full model: LM does not project rho_d or polish).
+FitSettings with_lm(FitSettings s) {
+  s.method = Method::LM;
+  s.model.project_diffuse = false;
+  s.polish = false;
+  s.polish_every = 0;
+  return s;
+}
+
+// The settings of one candidate of model selection: the model with `lobes` lobes and the
+// normal or not. A Lambertian candidate (0 lobes) is linear in rho_d (and nearly so in the
+// normal offset): LM from the closed-form start, whatever the method.
 FitSettings candidate_settings(const FitSettings& s, int lobes, bool normals) {
   FitSettings c = s;
   c.select_model = false;
   c.model.lobes = lobes;
   c.model.normals = normals;
-  if (lobes == 0) {
-    c.method = Method::LM;
-    c.model.project_diffuse = false;
-    c.polish = false;
-    c.polish_every = 0;
-  }
-  return c;
+  return lobes == 0 ? with_lm(c) : c;
 }
 }  // namespace
 
@@ -545,8 +549,8 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases) {
   // The ladder, cheapest first: per lobe count the model without the normal, then with it;
   // a richer candidate is kept only when it predicts the held-out samples better, and more
   // lobes are tried only while a lobe count improved on the one before or the choice is a
-  // poor fit. Each candidate also
-  // starts from the fits of those before it (a simpler fit is a point of the richer model).
+  // poor fit. Each candidate also starts from the fits of those before it (a simpler fit is
+  // a point of the richer model).
   TexelFit chosen;
   std::vector<double> chosen_losses;
   std::vector<Params> earlier;
@@ -561,31 +565,25 @@ TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases) {
       const uint64_t before = evaluations;
       ModelSpec full = c.model;
       full.project_diffuse = false;
-      auto held_out = [&](const TexelFit& f) {
+      auto point = [&](const TexelFit& f) {
         std::vector<double> x(size_t(full.dim()));
         pack(full, f.params, x.data());
-        return held_out_losses(folds, full, s.bounds, x, fold_lm, evaluations);
+        return x;
       };
+      auto held_out = [&](const TexelFit& f) { return held_out_losses(folds, full, s.bounds, point(f), fold_lm, evaluations); };
       std::vector<std::vector<double>> starts;
       for (const Params& e : earlier) starts.push_back(embed(t, full, e));
       // Screened by LM first (from the simpler fits and the closed-form start); the method's
       // own search runs only where the screen says the candidate predicts better, or where the
       // choice so far is a poor fit (LM may miss a lobe that a few samples saw).
-      FitSettings screen = c;
-      screen.method = Method::LM;
-      screen.model.project_diffuse = false;
-      screen.polish = false;
-      screen.polish_every = 0;
-      TexelFit f = fit_model(t, screen, nullptr, starts);
+      TexelFit f = fit_model(t, with_lm(c), nullptr, starts);
       ++tried;
       evaluations += f.run.evaluations;
       std::vector<double> losses = held_out(f);
       bool better = !have || predicts_better(losses, chosen_losses, s.selection_margin);
       const bool poor = have && chosen.status == TexelStatus::PoorFit;
       if ((better || (poor && lobes > 0)) && c.method != Method::LM) {
-        std::vector<double> x(size_t(full.dim()));
-        pack(full, f.params, x.data());
-        starts.push_back(std::move(x));
+        starts.push_back(point(f));
         TexelFit g = fit_model(t, c, &bases.of(c.model), starts);
         ++refined;
         evaluations += g.run.evaluations;

@@ -14,10 +14,12 @@
 namespace cider::fit {
 
 // A texel's samples split into folds by a seeded shuffle (balanced: fold sizes differ by at
-// most one). test[k] holds fold k's samples, train[k] all the others.
+// most one). test[k] holds fold k's samples, train[k] all the others; test_level[k] each test
+// sample's level, the scale of its held-out loss: mean |I| over the channels plus 0.1 x the
+// texel's median of it (a floor for samples near zero).
 struct SampleFolds {
   std::vector<TexelData> train, test;
-  double floor = 0;  // 0.1 x the median sample level: held_out_losses' relative-error floor
+  std::vector<std::vector<double>> test_level;
   static SampleFolds make(const TexelData& t, int folds, uint64_t seed);
 };
 
@@ -28,7 +30,7 @@ inline constexpr double kMaxHeldOutLoss = 4.0;
 
 // Per held-out sample (fold 0's test samples, then fold 1's, ...): the squared error summed
 // over the channels of model `m` (full layout: rho_d not projected) refitted by LM on the
-// fold's training samples from `x`, over the squared level (mean |I| + floor), capped at
+// fold's training samples from `x`, over the squared test level, capped at
 // kMaxHeldOutLoss. Adds LM's evaluations to `evaluations`.
 std::vector<double> held_out_losses(const SampleFolds& folds, const ModelSpec& m, const Bounds& b,
                                     const std::vector<double>& x, const opt::LmSettings& lm, uint64_t& evaluations);
