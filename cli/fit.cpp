@@ -22,7 +22,8 @@ std::vector<std::string> family_list() {
 struct FitOverrides {
   std::optional<int> lobes, population, generations, stall, polish_every, polish_patience, min_samples, tile;
   std::optional<long long> seed;
-  std::string de_objective, family;
+  std::optional<double> weight_relative;
+  std::string de_objective, family, sample_weights;
   bool normals = false, polish = false, peak_bound = false, select_model = false;
 
   void add_to(CLI::App* c) {
@@ -43,6 +44,12 @@ struct FitOverrides {
     c->add_option("--de-objective", de_objective, "precision of the objective DE selects by: float or double (default: the preset's)")
         ->check(CLI::IsMember({"float", "double"}));
     c->add_flag("--peak-bound", peak_bound, "hold each lobe's peak at most (n + 2) / (2 pi) (docs/fitting.md)");
+    c->add_option("--sample-weights", sample_weights,
+                  "none, or sigma: weight each sample by 1 / (sigma^2 + (relative x level)^2), sigma from the "
+                  "samples file (docs/fitting.md; default: the preset's)")
+        ->check(CLI::IsMember({"none", "sigma"}));
+    c->add_option("--weight-relative", weight_relative,
+                  "the part of each sample's uncertainty its sigma cannot see, relative to its level (default 0.1)");
     c->add_option("--min-samples", min_samples, "texels with fewer samples are not fitted (default 20)");
     c->add_option("--tile", tile, "texels per tile (one CIDER case base per tile; default 64)");
     c->add_option("--seed", seed, "seed of every random choice (default 1)")->check(CLI::NonNegativeNumber);
@@ -76,6 +83,8 @@ struct FitOverrides {
     if (polish) fs.polish = true;
     if (!de_objective.empty()) fs.de_objective = fit::parse_precision(de_objective, "--de-objective");
     if (peak_bound) fs.model.peak_bound = true;
+    if (!sample_weights.empty()) fs.sample_weights.mode = fit::parse_sample_weighting(sample_weights, "--sample-weights");
+    if (weight_relative) fs.sample_weights.relative = *weight_relative;
     fs.validate(given.empty() ? "fit preset " + preset : given);
     return fs;
   }

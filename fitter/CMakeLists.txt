@@ -10,6 +10,7 @@ add_library(cider_fitter
   src/lafortune_model.cpp
   src/families.cpp
   src/synthetic.cpp
+  src/sample_weights.cpp
   src/samples_file.cpp
   src/surface.cpp
   src/synthetic_file.cpp

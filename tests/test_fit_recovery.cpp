@@ -5,6 +5,7 @@
 #include <tbb/task_arena.h>
 
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -256,6 +257,7 @@ TEST(FitRecovery, StatusesSayWhatAFitCanBeTrustedFor) {
   for (size_t j = 0; j < dirs.size(); ++j) {
     const double v = splitmix64(j) % 10 == 0 ? 10.0 : 0.0, rgb[3] = {v, v, v};
     spikes.add(&dirs[j][0], &dirs[j][3], rgb);
+    spikes.sigma.push_back(0);  // exact values: the fast preset weighs samples by sigma
   }
   const TexelFit poor = fit_texel(spikes, s, nullptr);
   EXPECT_EQ(poor.status, TexelStatus::PoorFit) << "rms " << poor.rms;
@@ -330,7 +332,7 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   auto dir = test::temp_dir("samples");
   SamplesFile f;
   f.header = {{"source", "test"}};
-  SyntheticSurface s = synthetic_surface(3, 2, 2);
+  SyntheticSurface s = synthetic_surface(3, 2, 2, 0.02);
   for (size_t i = 0; i < s.texels.size(); ++i) {
     TexelRecord tr;
     tr.id = s.texels[i].id;
@@ -343,6 +345,52 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   ASSERT_EQ(g.texels.size(), 6u);
   EXPECT_EQ(g.texel(4).size(), s.texels[4].size());
   EXPECT_NEAR(g.texel(4).g[10], s.texels[4].g[10], 1e-6 * s.texels[4].g[10]);
+  // Version 3: each sample's sigma (here the synthetic noise's) comes back.
+  EXPECT_TRUE(g.has_sigma);
+  ASSERT_EQ(g.texel(4).sigma.size(), s.texels[4].size());
+  EXPECT_NEAR(g.texel(4).sigma[10], s.texels[4].sigma[10], 1e-6 * s.texels[4].sigma[10]);
+  EXPECT_GT(s.texels[4].sigma[10], 0.0);
+  // A version 2 file (40-byte samples, no sigma) is still read, without sigmas.
+  {
+    const std::string v3 = read_file(path);
+    uint32_t head_bytes;
+    uint64_t nt, ns;
+    std::memcpy(&head_bytes, v3.data() + 12, 4);
+    std::memcpy(&nt, v3.data() + 16, 8);
+    std::memcpy(&ns, v3.data() + 24, 8);
+    const size_t samples_at = 32 + head_bytes + 68 * nt;
+    std::string v2 = v3.substr(0, samples_at);
+    const uint32_t two = 2;
+    std::memcpy(v2.data() + 8, &two, 4);
+    for (uint64_t k = 0; k < ns; ++k) v2 += v3.substr(samples_at + 44 * k, 40);
+    const uint64_t sum = hash_bytes(v2);
+    v2.append(reinterpret_cast<const char*>(&sum), 8);
+    std::ofstream(dir / "v2.bin", std::ios::binary) << v2;
+    const SamplesFile old = read_samples((dir / "v2.bin").string());
+    EXPECT_FALSE(old.has_sigma);
+    EXPECT_EQ(old.version, 2u);
+    EXPECT_TRUE(old.texel(4).sigma.empty());
+    EXPECT_EQ(old.texel(4).g[10], g.texel(4).g[10]);
+    // Sigma weights need sigmas: the fit names the file and what to do.
+    try {
+      fit_samples_file((dir / "v2.bin").string(), preset("fast", Method::LM), {.out_dir = (dir / "f2").string(), .progress = false});
+      FAIL() << "a version 2 file was fitted with sigma weights";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("v2.bin: is a samples file of version 2"), std::string::npos) << e.what();
+    }
+  }
+  // A negative sigma is refused, naming the texel and sample.
+  {
+    SamplesFile bad = f;
+    bad.samples[bad.texels[1].first + 2].sigma = -1;
+    write_samples((dir / "neg.bin").string(), bad);
+    try {
+      read_samples((dir / "neg.bin").string());
+      FAIL();
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("sample 2: sigma"), std::string::npos) << e.what();
+    }
+  }
   // Truncated.
   std::filesystem::copy_file(path, dir / "t.bin");
   std::filesystem::resize_file(dir / "t.bin", std::filesystem::file_size(path) - 7);
@@ -355,7 +403,7 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   // One bit flipped in a sample value (still a finite number): the checksum finds it.
   {
     std::string bytes = read_file(path);
-    bytes[bytes.size() - 8 - 40 * 5 + 26] ^= 0x01;  // reflectance[1] of the fifth sample from the end
+    bytes[bytes.size() - 8 - 44 * 5 + 26] ^= 0x01;  // reflectance[1] of the fifth sample from the end
     std::ofstream(dir / "flip.bin", std::ios::binary) << bytes;
     try {
       read_samples((dir / "flip.bin").string());

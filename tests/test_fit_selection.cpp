@@ -264,9 +264,9 @@ TEST(ModelSelection, SurfaceFitRecordsEachTexelsModel) {
 TEST(ModelSelection, NoPoorChoiceWhereTwoLobesExplainTheSamples) {
   FitSettings fixed = preset("fast", Method::CIDER);
   FitSettings chooser = auto_settings(Method::CIDER);
-  size_t compared = 0;
-  for (int i = 0; i < 60 && compared < 12; ++i) {
-    const double az = 2 * kPi * (i % 12 + 0.5) / 12, el = (15 + 50 * (i / 12) / 5.0) * kPi / 180;
+  size_t compared = 0, fixed_poor = 0;
+  for (int i = 0; i < 120 && compared < 12; ++i) {
+    const double az = 2 * kPi * (i % 12 + 0.5) / 12, el = (15 + 50 * (i / 12) / 10.0) * kPi / 180;
     const std::array<double, 3> n = {std::sin(az) * std::cos(el), std::sin(el), std::cos(az) * std::cos(el)};
     std::array<double, 3> t = {n[2], 0, -n[0]};
     const double tl = std::hypot(t[0], t[2]);
@@ -289,11 +289,15 @@ TEST(ModelSelection, NoPoorChoiceWhereTwoLobesExplainTheSamples) {
     }
     if (sharp_seen < 1 || sharp_seen > 4) continue;
     const TexelFit two = fit_texel(texel, fixed, nullptr);
-    if (two.status == TexelStatus::PoorFit) continue;
+    if (two.status == TexelStatus::PoorFit) {  // (sample weights: the few highlight samples weigh little)
+      ++fixed_poor;
+      continue;
+    }
     CaseBases bases(40);
     const TexelFit chosen = fit_texel(texel, chooser, bases);
     EXPECT_NE(chosen.status, TexelStatus::PoorFit) << "texel " << i << ": " << chosen.run.message;
     ++compared;
   }
-  EXPECT_GE(compared, 5u);
+  RecordProperty("fixed_two_lobe_poor_fits", int(fixed_poor));
+  EXPECT_GE(compared, 5u) << fixed_poor << " texels skipped: the fixed two-lobe fit was poor";
 }

@@ -317,3 +317,65 @@ TEST(Resample, NormalNoisePerturbsTheUsedNormalsAndKeepsTheTruth) {
   // E|N(0, sigma)| = sigma sqrt(2/pi) = 3.99 deg for sigma = 5.
   EXPECT_NEAR(sum / f.texels.size(), 5.0 * std::sqrt(2 / test::kPi), 0.4);
 }
+
+// Each sample's sigma (the 4 x 4 pixels' residual from a quadratic) predicts its error against
+// the true BRDF: on a glossy ball (a lobe of n = 300, whose highlight spans a few pixels) under
+// point lamps at 4 samples per pixel, the samples in bins of their sigma's quantile have RMS
+// error / RMS sigma within a factor of 3 of 1 in every bin, and the largest sigmas mark the
+// largest errors.
+TEST(Resample, SigmaPredictsTheSampleError) {
+  const fs::path dir = test::temp_dir("resample_sigma");
+  const double c = std::pow(0.4 * 302 / (2 * test::kPi), 1.0 / 300);
+  const json glossy = {{"rho_d", {0.3, 0.25, 0.2}}, {"lobes", {{{"C", {-c, -c, c}}, {"n", 300.0}}}}};
+  const std::string scene = (dir / "glossy.gltf").string();
+  test::write_gltf(scene, {test::uv_sphere_mesh(kCentre, kRadius, 96, 192)}, {glossy});
+  json j = test::default_rig_json();
+  j["turntable"]["angles_deg"] = {0, 90, 180, 270};
+  j["cameras"]["elevations_deg"] = {20, 50};
+  j["cameras"]["intrinsics"] = {{"width", 400}, {"height", 300}, {"fx", 1400}, {"fy", 1400}, {"cx", 199.5}, {"cy", 149.5}};
+  j["lamps"]["arm_angles_deg"] = {45, 225};
+  j["lamps"]["elevations_deg"] = {10, 30, 50, 70};
+  j["held_out"] = json::array();
+  j["render"]["spp"] = 4;
+  CaptureOptions co;
+  co.out_dir = (dir / "capture").string();
+  co.progress = false;
+  render_capture(scene, Rig::from_json(j, "scenes/rig_default.json"), co);
+  ResampleOptions o;
+  o.progress = false;
+  o.texels.atlas_resolution = 64;
+  const std::string out = (dir / "samples.bin").string();
+  resample_capture(co.out_dir, out, o);
+  const fit::SamplesFile f = fit::read_samples(out);
+  ASSERT_TRUE(f.has_sigma);
+  auto sc = Scene::load_gltf(scene);
+  const Lafortune brdf = sc->materials()[0].at({0.5, 0.5}).lafortune;
+  std::vector<std::pair<double, double>> sigma_error;  // (sigma, error of the channels' mean)
+  for (const fit::TexelRecord& t : f.texels) {
+    if (t.uv[1] < 0.1 || t.uv[1] > 0.9) continue;  // the UV poles (see reflectance_errors)
+    for (uint64_t k = t.first; k < t.first + t.count; ++k) {
+      const fit::SampleRecord& s = f.samples[k];
+      ASSERT_TRUE(std::isfinite(s.sigma) && s.sigma >= 0);
+      const Vec3 truth = brdf.eval(glm::normalize(Vec3(s.wi[0], s.wi[1], s.wi[2])), glm::normalize(Vec3(s.wo[0], s.wo[1], s.wo[2])));
+      sigma_error.push_back({s.sigma, (s.rgb[0] + s.rgb[1] + s.rgb[2] - truth.x - truth.y - truth.z) / 3});
+    }
+  }
+  ASSERT_GT(sigma_error.size(), 5000u);
+  std::sort(sigma_error.begin(), sigma_error.end());
+  const double edges[] = {0, 0.5, 0.9, 0.99, 1};
+  std::vector<double> rms_error;
+  for (int b = 0; b < 4; ++b) {
+    const size_t lo = size_t(edges[b] * double(sigma_error.size())), hi = size_t(edges[b + 1] * double(sigma_error.size()));
+    double ss = 0, se = 0;
+    for (size_t k = lo; k < hi; ++k) {
+      ss += sigma_error[k].first * sigma_error[k].first;
+      se += sigma_error[k].second * sigma_error[k].second;
+    }
+    const double ratio = std::sqrt(se / ss);
+    RecordProperty("ratio_bin_" + std::to_string(b), std::to_string(ratio));
+    EXPECT_GT(ratio, 1.0 / 3) << "sigma quantiles " << edges[b] << "-" << edges[b + 1];
+    EXPECT_LT(ratio, 3.0) << "sigma quantiles " << edges[b] << "-" << edges[b + 1];
+    rms_error.push_back(std::sqrt(se / double(hi - lo)));
+  }
+  EXPECT_GT(rms_error[3], 10 * rms_error[0]) << "the largest sigmas do not mark the largest errors";
+}

@@ -53,9 +53,12 @@ fit::SamplesFile perfect_samples(const fit::SamplesFile& f, const TexelTruth& t,
       fit::SampleRecord& s = out.samples[j];
       const Vec3 v = exact_sample(t.brdf[i], dir(s.wi), frames.to_true(dir(s.wi)), frames.to_true(dir(s.wo)));
       for (int c = 0; c < 3; ++c) s.rgb[c] = float(v[c]);
+      s.sigma = 0;  // exact
     }
   }
+  out.has_sigma = true;
   out.header["source"] = "cider perfect samples";
+  out.header["sigma"] = "0: exact values";
   out.header["reflectance"] =
       "exact: f_true(wi', wo') max(wi'.z, 0) / wi.z at the texel centre (wi', wo' in the true shading frame)";
   out.header["perfect_samples_of"] = source;
@@ -137,6 +140,32 @@ std::vector<TexelCoverage> coverage(const fit::SamplesFile& f, const TexelTruth&
   return out;
 }
 
+namespace {
+// The (sigma, error) pairs in bins of sigma's quantile: per bin the RMS error against the RMS
+// sigma. The bins split off the largest sigmas finely: the highlight samples live there.
+json sigma_calibration(std::vector<std::pair<double, double>> v) {
+  std::sort(v.begin(), v.end());
+  const double edges[] = {0, 0.5, 0.9, 0.99, 1};
+  json bins = json::array();
+  for (int b = 0; b < 4; ++b) {
+    const size_t lo = size_t(edges[b] * double(v.size())), hi = size_t(edges[b + 1] * double(v.size()));
+    double ss = 0, se = 0;
+    for (size_t k = lo; k < hi; ++k) {
+      ss += v[k].first * v[k].first;
+      se += v[k].second * v[k].second;
+    }
+    const double n = double(hi - lo);
+    json bin = {{"quantiles", {edges[b], edges[b + 1]}}, {"samples", hi - lo}};
+    bin["rms_sigma"] = hi > lo ? json(std::sqrt(ss / n)) : json(nullptr);
+    bin["rms_error"] = hi > lo ? json(std::sqrt(se / n)) : json(nullptr);
+    bin["ratio"] = hi > lo && ss > 0 ? json(std::sqrt(se / ss)) : json(nullptr);
+    bins.push_back(bin);
+  }
+  return {{"definition", "samples in bins of their sigma's quantile; per bin RMS error of the channels' mean / RMS sigma"},
+          {"bins", bins}};
+}
+}  // namespace
+
 SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
   SampleErrors out;
   out.texel_relative_rmse.assign(f.texels.size(), std::nan(""));
@@ -145,6 +174,7 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
     return out;
   }
   std::vector<double> rel_all, rel_high;
+  std::vector<std::pair<double, double>> sigma_error;  // (sigma, error of the channels' mean)
   double se_all = 0, se_high = 0, ref_all = 0;
   size_t n_all = 0, n_high = 0, n_zero = 0;
   for (size_t i = 0; i < f.texels.size(); ++i) {
@@ -163,6 +193,7 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
       const Vec3 exact = exact_sample(b, wi, wi_t, wo_t);
       const Vec3 d = Vec3(s.rgb[0], s.rgb[1], s.rgb[2]) - exact;
       const double e2 = glm::dot(d, d), r2 = glm::dot(exact, exact);
+      if (f.has_sigma) sigma_error.push_back({s.sigma, (d.x + d.y + d.z) / 3});
       se += e2;
       ref += r2;
       ++n_all;
@@ -205,6 +236,7 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
         {"share_of_samples", n_all ? json(double(n_high) / double(n_all)) : json(nullptr)},
         {"share_of_squared_error", se_all > 0 ? json(se_high / se_all) : json(nullptr)},
         {"relative_error", dist(rel_high)}}}};
+  if (f.has_sigma) out.summary["sigma_calibration"] = sigma_calibration(std::move(sigma_error));
   return out;
 }
 

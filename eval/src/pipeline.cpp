@@ -190,7 +190,7 @@ BudgetFits prepare_budget(const std::string& capture_dir, const std::string& sam
     bool reuse = false;
     if (fs::exists(samples_true)) {
       const fit::SamplesFile old = fit::read_samples(samples_true);
-      reuse = old.header.value("resample_options", json()) == rt.to_json() &&
+      reuse = old.version == fit::kSamplesFormatVersion && old.header.value("resample_options", json()) == rt.to_json() &&
               old.header.value("capture_config_hash", "") == sf.header.value("capture_config_hash", "");
     }
     if (!reuse) resample_capture(capture_dir, samples_true, rt);
@@ -336,10 +336,18 @@ void PipelineRun::calibrate_stages() {
   if (rig.ldr.enabled) h_cal = hash_bytes("sensor calibrated", h_cal);
 }
 
+namespace {
+// What a resampling's samples file depends on besides its inputs: the options and the file
+// format (a file another format wrote is made again).
+std::string samples_format(const ResampleOptions& ro) {
+  return ro.to_json().dump() + " samples format " + std::to_string(fit::kSamplesFormatVersion);
+}
+}  // namespace
+
 void PipelineRun::resample_stage() {
   // 3. resample
   samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
-  h_res = stage("resample", "resample " + samples, hash_bytes(ro.to_json().dump(), h_render ^ h_cal), {samples}, [&] {
+  h_res = stage("resample", "resample " + samples, hash_bytes(samples_format(ro), h_render ^ h_cal), {samples}, [&] {
     if (fs::path(samples).has_parent_path()) fs::create_directories(fs::path(samples).parent_path());
     ResampleSummary s = resample_capture(capture, samples, ro);
     return std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples";
@@ -373,7 +381,7 @@ void PipelineRun::budget_sample_stages() {
       const uint64_t h_cal_true =
           rig.ldr.enabled ? hash_bytes("sensor calibrated", hash_bytes("true cameras", h_sensor)) : hash_bytes("true cameras");
       h_res_true = stage("resample (true cameras)", "resample " + samples_true,
-                         hash_bytes(rt.to_json().dump(), h_render ^ h_cal_true), {samples_true}, [&] {
+                         hash_bytes(samples_format(rt), h_render ^ h_cal_true), {samples_true}, [&] {
         ResampleSummary s = resample_capture(capture, samples_true, rt);
         return std::to_string(s.samples) + " samples";
       });

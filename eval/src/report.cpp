@@ -128,6 +128,17 @@ static std::string sample_error_text(const json& s) {
     << "): " << h.value("samples", 0) << " (" << cell(h["share_of_samples"], "%.1f%%", 100) << " of all), carrying "
     << cell(h["share_of_squared_error"], "%.1f%%", 100) << " of the squared error; their relative error median "
     << cell(h["relative_error"]["median"], "%.3g") << ".\n\n";
+  if (s.contains("sigma_calibration")) {
+    o << "How well each sample's sigma (docs/fitting.md, \"Sample weights\") predicts its error: RMS error / RMS sigma by "
+         "sigma quantile (1 = calibrated):";
+    const char* sep = " ";
+    for (const json& b : s["sigma_calibration"]["bins"]) {
+      o << sep << cell(b["quantiles"][0], "%.0f", 100) << "-" << cell(b["quantiles"][1], "%.0f%%", 100) << ": "
+        << cell(b["ratio"], "%.2f") << " (RMS sigma " << cell(b["rms_sigma"], "%.2g") << ")";
+      sep = "; ";
+    }
+    o << ".\n\n";
+  }
   return o.str();
 }
 

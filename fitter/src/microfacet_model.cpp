@@ -88,6 +88,19 @@ const FamilyModel& microfacet_family() {
   return row;
 }
 
+MicrofacetObjective::MicrofacetObjective(const TexelData& t, const ModelSpec& m) : t_(t), spec_(m) {
+  I_ = {t.r.data(), t.g.data(), t.b.data()};
+  if (t.weight.empty()) return;
+  const size_t n = t.size();
+  weighted_I_.resize(3 * n);
+  for (size_t j = 0; j < n; ++j) {
+    weighted_I_[j] = t.weight[j] * t.r[j];
+    weighted_I_[n + j] = t.weight[j] * t.g[j];
+    weighted_I_[2 * n + j] = t.weight[j] * t.b[j];
+  }
+  I_ = {weighted_I_.data(), weighted_I_.data() + n, weighted_I_.data() + 2 * n};
+}
+
 void MicrofacetObjective::terms(const Params& p) const {
   const size_t n = t_.size();
   g_.resize(n);
@@ -106,7 +119,7 @@ void MicrofacetObjective::terms(const Params& p) const {
     }
     g_[j] = gx5_[j] = w_[j] = 0.0;
     if (!(wi.z > 0) || !(wo.z > 0)) continue;  // below the fitted horizon: f_r = 0
-    w_[j] = rotate ? wi.z / wi_z : 1.0;         // (n' . wi) / wi.z
+    w_[j] = (rotate ? wi.z / wi_z : 1.0) * (t_.weight.empty() ? 1.0 : t_.weight[j]);  // (n' . wi) / wi.z
     Vec3 wm = wi + wo;
     const double len2 = glm::dot(wm, wm);
     if (!(len2 > 0)) continue;
@@ -119,7 +132,7 @@ void MicrofacetObjective::terms(const Params& p) const {
 }
 
 void MicrofacetObjective::project_rho(const Vec3& f0, double rho_pi[3]) const {
-  const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
+  const auto& I = I_;
   double ww = 0, wr[3] = {0, 0, 0};
   for (size_t j = 0; j < t_.size(); ++j) {
     ww += w_[j] * w_[j];
@@ -133,7 +146,7 @@ void MicrofacetObjective::residuals_at(const double* x, double* r, double rho_pi
   terms(p);
   for (int c = 0; c < 3; ++c) rho_pi[c] = p.rho_d[c] * kInvPi;
   if (spec_.project_diffuse) project_rho(p.f0, rho_pi);
-  const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
+  const auto& I = I_;
   for (size_t j = 0; j < t_.size(); ++j)
     for (int c = 0; c < 3; ++c)
       r[3 * j + c] = I[c][j] - w_[j] * (rho_pi[c] + gx5_[j] + p.f0[c] * (g_[j] - gx5_[j]));

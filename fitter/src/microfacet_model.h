@@ -1,6 +1,7 @@
 #pragma once
 // The microfacet family's objective (cider/microfacet.h). Its row of the family table
 // (family_model.h: F0 r, g, b and ln alpha in the one lobe's slot) is microfacet_model.cpp.
+#include <array>
 #include <vector>
 
 #include "cider/fit/model.h"
@@ -22,7 +23,8 @@ inline Vec3 in_frame(const double f[9], const Vec3& v) {
 // that rho_d and F0 enter linearly.
 class MicrofacetObjective {
  public:
-  MicrofacetObjective(const TexelData& t, const ModelSpec& m) : t_(t), spec_(m) {}
+  // With sample weights (TexelData::weight) every residual is scaled by the sample's weight.
+  MicrofacetObjective(const TexelData& t, const ModelSpec& m);
   double value(const double* x, double* rho_out) const;
   // Analytic columns for rho_d and F0, central differences (step 1e-6) for ln alpha and the
   // normal offset.
@@ -39,6 +41,8 @@ class MicrofacetObjective {
   const TexelData& t_;
   ModelSpec spec_;
   mutable std::vector<double> g_, gx5_, w_, r_;  // r_: value()'s residuals, kept across calls
+  std::array<const double*, 3> I_{};  // the observations, weighted (weighted_I_) or t_'s
+  std::vector<double> weighted_I_;
 };
 
 }  // namespace cider::fit

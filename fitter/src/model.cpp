@@ -207,6 +207,16 @@ Objective::Objective(const TexelData& t, ModelSpec m) : spec_(m), n_(t.size()), 
   }
   spec_buf_.resize(n_);
   valid_buf_.resize(n_);
+  I_ = {t.r.data(), t.g.data(), t.b.data()};
+  if (!t.weight.empty()) {  // residuals s_j (I_j - f_j): the data scaled here, the model by the factor
+    weighted_I_.resize(3 * n_);
+    for (size_t j = 0; j < n_; ++j) {
+      weighted_I_[j] = t.weight[j] * t.r[j];
+      weighted_I_[n_ + j] = t.weight[j] * t.g[j];
+      weighted_I_[2 * n_ + j] = t.weight[j] * t.b[j];
+    }
+    I_ = {weighted_I_.data(), weighted_I_.data() + n_, weighted_I_.data() + 2 * n_};
+  }
 }
 
 const double* Objective::lobe_terms(const Params& p, double* d) const {
@@ -217,7 +227,7 @@ const double* Objective::lobe_terms(const Params& p, double* d) const {
       kernels::lobe_sum_jacobian(n_, px_.data(), py_.data(), pz_.data(), l, Lafortune::kLogCap, spec, d);
     else
       kernels::lobe_sum(n_, px_.data(), py_.data(), pz_.data(), l, Lafortune::kLogCap, spec);
-    return nullptr;
+    return t_.weight.empty() ? nullptr : t_.weight.data();
   }
   double f[9];
   rotated_frame(p.normal_a, p.normal_b, f);
@@ -231,11 +241,20 @@ const double* Objective::lobe_terms(const Params& p, double* d) const {
     kernels::lobe_sum_rotated(n_, t_.wix.data(), t_.wiy.data(), t_.wiz.data(), t_.wox.data(), t_.woy.data(),
                               t_.woz.data(), f, l, Lafortune::kLogCap, spec, w);
   }
+  if (!t_.weight.empty()) {  // the sample weight times the irradiance ratio, and its derivatives
+    const double* s = t_.weight.data();
+    for (size_t j = 0; j < n_; ++j) w[j] *= s[j];
+    if (d)
+      for (int e = 0; e < 2; ++e) {
+        double* dw = d + (4 * size_t(p.lobe_count) + 2 + size_t(e)) * n_;
+        for (size_t j = 0; j < n_; ++j) dw[j] *= s[j];
+      }
+  }
   return w;
 }
 
 void Objective::project_rho(const double* w, double rho_pi[3]) const {
-  kernels::diffuse_projection(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), w, rho_pi);
+  kernels::diffuse_projection(n_, I_[0], I_[1], I_[2], spec_buf_.data(), w, rho_pi);
   for (int c = 0; c < 3; ++c) rho_pi[c] = std::clamp(rho_pi[c], 0.0, kInvPi);  // rho_d in [0, 1]
 }
 
@@ -250,7 +269,7 @@ double Objective::value(const double* x, double* rho_out) const {
     if (rho_out)
       for (int c = 0; c < 3; ++c) rho_out[c] = rho_pi[c] * kPi;
   }
-  return kernels::squared_error(n_, t_.r.data(), t_.g.data(), t_.b.data(), spec_buf_.data(), w, rho_pi);
+  return kernels::squared_error(n_, I_[0], I_[1], I_[2], spec_buf_.data(), w, rho_pi);
 }
 
 Objective::~Objective() = default;
@@ -285,10 +304,9 @@ void Objective::residuals(const double* x, double* r, double* jac) const {
   const double* spec = spec_buf_.data();
   double rho_pi[3] = {p.rho_d[0] * kInvPi, p.rho_d[1] * kInvPi, p.rho_d[2] * kInvPi};
   if (spec_.project_diffuse) project_rho(w, rho_pi);  // residuals at the closed-form rho_d
-  const double* I[3] = {t_.r.data(), t_.g.data(), t_.b.data()};
   for (size_t j = 0; j < n; ++j) {
     const double v = w ? w[j] : 1.0;
-    for (int c = 0; c < 3; ++c) r[3 * j + c] = I[c][j] - v * (rho_pi[c] + spec[j]);
+    for (int c = 0; c < 3; ++c) r[3 * j + c] = I_[c][j] - v * (rho_pi[c] + spec[j]);
   }
   if (jac) {
     // Column-major (3N x D). The three channels' rows share the lobe columns (grey lobes);

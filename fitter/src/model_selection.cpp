@@ -4,6 +4,7 @@
 #include <cmath>
 #include <numeric>
 
+#include "cider/fit/sample_weights.h"
 #include "cider/rng.h"
 
 namespace cider::fit {
@@ -18,12 +19,7 @@ SampleFolds SampleFolds::make(const TexelData& t, int folds, uint64_t seed) {
   for (size_t i = n; i > 1; --i) std::swap(order[i - 1], order[std::min(i - 1, size_t(rng.uniform() * double(i)))]);
   std::vector<int> fold_of(n);
   for (size_t i = 0; i < n; ++i) fold_of[order[i]] = int(i % size_t(folds));
-  // Each sample's level, mean |I| over the channels, plus 0.1 x the texel's median level.
-  std::vector<double> level(n), sorted;
-  for (size_t j = 0; j < n; ++j) level[j] = (std::abs(t.r[j]) + std::abs(t.g[j]) + std::abs(t.b[j])) / 3;
-  sorted = level;
-  if (n) std::nth_element(sorted.begin(), sorted.begin() + n / 2, sorted.end());
-  const double floor = n ? 0.1 * sorted[n / 2] + 1e-12 : 1e-12;
+  const std::vector<double> level = sample_levels(t);
   SampleFolds out;
   out.train.resize(size_t(folds));
   out.test.resize(size_t(folds));
@@ -33,8 +29,11 @@ SampleFolds SampleFolds::make(const TexelData& t, int folds, uint64_t seed) {
     for (size_t j = 0; j < n; ++j) {
       const double wi[3] = {t.wix[j], t.wiy[j], t.wiz[j]}, wo[3] = {t.wox[j], t.woy[j], t.woz[j]};
       const double rgb[3] = {t.r[j], t.g[j], t.b[j]};
-      (fold_of[j] == k ? out.test : out.train)[size_t(k)].add(wi, wo, rgb);
-      if (fold_of[j] == k) out.test_level[size_t(k)].push_back(level[j] + floor);
+      TexelData& part = (fold_of[j] == k ? out.test : out.train)[size_t(k)];
+      part.add(wi, wo, rgb);
+      if (!t.sigma.empty()) part.sigma.push_back(t.sigma[j]);
+      if (!t.weight.empty() && fold_of[j] != k) part.weight.push_back(t.weight[j]);
+      if (fold_of[j] == k) out.test_level[size_t(k)].push_back(level[j]);
     }
   }
   return out;

@@ -32,11 +32,14 @@ SamplesF32::SamplesF32(const TexelData& t) : n_(t.size()), padded_((t.size() + k
     scratch(Wox)[j] = float(t.wox[j]);
     scratch(Woy)[j] = float(t.woy[j]);
     scratch(Woz)[j] = float(t.woz[j]);
-    scratch(InvWiz)[j] = float(1.0 / t.wiz[j]);  // wi.z > 0 in every sample (TexelData::validate)
-    scratch(R)[j] = float(t.r[j]);
-    scratch(G)[j] = float(t.g[j]);
-    scratch(B)[j] = float(t.b[j]);
-    scratch(Mask)[j] = 1.0f;
+    // With sample weights s_j the data are scaled by s_j and the model's factor (Mask, or the
+    // irradiance ratio through InvWiz) carries s_j: residuals s_j (I - f), as Objective.
+    const double s = t.weight.empty() ? 1.0 : t.weight[j];
+    scratch(InvWiz)[j] = float(s / t.wiz[j]);  // wi.z > 0 in every sample (TexelData::validate)
+    scratch(R)[j] = float(s * t.r[j]);
+    scratch(G)[j] = float(s * t.g[j]);
+    scratch(B)[j] = float(s * t.b[j]);
+    scratch(Mask)[j] = float(s);
   }
 }
 

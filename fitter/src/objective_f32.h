@@ -41,7 +41,7 @@ class SamplesF32 {
 
 // E = sum_j sum_c (I_c - w_j (rho_c/pi + spec_j))^2 over the texel's samples, w_j the irradiance
 // ratio with a normal offset (`frame`, 9 numbers as lobe_sum_rotated; null: the given normal,
-// w = 1). With `project`, rho_over_pi is solved in closed form (diffuse_projection, clamped to
+// w = 1), times the sample weight s_j where the texel has weights (I_c then holds s_j I_c). With `project`, rho_over_pi is solved in closed form (diffuse_projection, clamped to
 // [0, 1/pi]) and written back; else it is read.
 double objective_f32(const SamplesF32& s, const Lobes& l, const double* frame, double log_cap, bool project,
                      double rho_over_pi[3]);

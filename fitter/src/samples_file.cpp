@@ -12,10 +12,11 @@
 namespace cider::fit {
 namespace {
 constexpr char kMagic[8] = {'C', 'I', 'D', 'E', 'R', 'S', 'M', 'P'};
-// 2: the file ends with a checksum (hash_bytes of every byte before it). Version 1 files
-// (no checksum) are still read.
-constexpr uint32_t kVersion = 2;
-constexpr size_t kTexelBytes = 68, kSampleBytes = 40;
+// 2: the file ends with a checksum (hash_bytes of every byte before it); 3: each sample
+// carries its sigma. Versions 1 (no checksum) and 2 (no sigma) are still read.
+constexpr uint32_t kVersion = kSamplesFormatVersion;
+constexpr size_t kTexelBytes = 68;
+size_t sample_bytes(uint32_t version) { return version >= 3 ? 44 : 40; }
 
 template <class T>
 void put(std::string& out, const T& v) {
@@ -47,6 +48,7 @@ TexelData SamplesFile::texel(size_t i) const {
     }
     double rgb[3] = {s.rgb[0], s.rgb[1], s.rgb[2]};
     d.add(wi, wo, rgb);
+    if (has_sigma) d.sigma.push_back(s.sigma);
   }
   return d;
 }
@@ -58,7 +60,8 @@ std::vector<SampleRecord> to_records(const TexelData& t) {
     recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])},
                     {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
                     {float(t.r[j]), float(t.g[j]), float(t.b[j])},
-                    uint32_t(j)});
+                    uint32_t(j),
+                    t.sigma.empty() ? 0.0f : float(t.sigma[j])});
   return recs;
 }
 
@@ -72,7 +75,7 @@ void SamplesFile::add(TexelRecord t, const std::vector<SampleRecord>& s) {
 void write_samples(const std::string& path, const SamplesFile& f) {
   std::string head = f.header.dump();
   std::string out;
-  out.reserve(32 + head.size() + f.texels.size() * kTexelBytes + f.samples.size() * kSampleBytes);
+  out.reserve(32 + head.size() + f.texels.size() * kTexelBytes + f.samples.size() * sample_bytes(kVersion) + 8);
   out.append(kMagic, 8);
   put(out, kVersion);
   put(out, uint32_t(head.size()));
@@ -94,6 +97,7 @@ void write_samples(const std::string& path, const SamplesFile& f) {
     for (float v : s.wo) put(out, v);
     for (float v : s.rgb) put(out, v);
     put(out, s.capture);
+    put(out, s.sigma);
   }
   put(out, hash_bytes(out));
   write_file_atomic(path, out);
@@ -123,9 +127,10 @@ SamplesFile read_samples(const std::string& path) {
   const char* p = buf.data() + 8;
   uint32_t version = get<uint32_t>(p), head_bytes = get<uint32_t>(p);
   uint64_t nt = get<uint64_t>(p), ns = get<uint64_t>(p);
-  if (version != 1 && version != kVersion)
-    throw Error(path, "unsupported samples file version " + std::to_string(version) + " (this cider reads 1 and 2)");
+  if (version < 1 || version > kVersion)
+    throw Error(path, "unsupported samples file version " + std::to_string(version) + " (this cider reads 1 to 3)");
   const uint64_t checksum_bytes = version >= 2 ? 8 : 0;
+  const uint64_t kSampleBytes = sample_bytes(version);
   // Overflow-safe size check before trusting the counts.
   if (nt > buf.size() / kTexelBytes || ns > buf.size() / kSampleBytes ||
       32 + uint64_t(head_bytes) + nt * kTexelBytes + ns * kSampleBytes + checksum_bytes != buf.size())
@@ -139,6 +144,8 @@ SamplesFile read_samples(const std::string& path) {
   }
   SamplesFile f;
   f.content_hash = hash_bytes(buf);
+  f.version = version;
+  f.has_sigma = version >= 3;
   try {
     f.header = nlohmann::json::parse(std::string(p, head_bytes));
   } catch (const nlohmann::json::exception& e) {
@@ -164,6 +171,7 @@ SamplesFile read_samples(const std::string& path) {
     for (float& v : s.wo) v = get<float>(p);
     for (float& v : s.rgb) v = get<float>(p);
     s.capture = get<uint32_t>(p);
+    if (f.has_sigma) s.sigma = get<float>(p);
   }
   for (const TexelRecord& t : f.texels)
     for (uint64_t k = t.first; k < t.first + t.count; ++k) {
@@ -172,6 +180,9 @@ SamplesFile read_samples(const std::string& path) {
       for (int i = 0; i < 9; ++i)
         if (!std::isfinite(v[i]))
           throw Error(path, "texel " + std::to_string(t.id) + " sample " + std::to_string(k - t.first) + " holds NaN or Inf");
+      if (!(std::isfinite(s.sigma) && s.sigma >= 0))
+        throw Error(path, "texel " + std::to_string(t.id) + " sample " + std::to_string(k - t.first) + ": sigma " +
+                              std::to_string(s.sigma) + " is not a finite value >= 0");
       double li = std::sqrt(double(s.wi[0]) * s.wi[0] + double(s.wi[1]) * s.wi[1] + double(s.wi[2]) * s.wi[2]);
       double lo = std::sqrt(double(s.wo[0]) * s.wo[0] + double(s.wo[1]) * s.wo[1] + double(s.wo[2]) * s.wo[2]);
       if (std::abs(li - 1) > 1e-3 || std::abs(lo - 1) > 1e-3)

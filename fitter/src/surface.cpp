@@ -168,6 +168,7 @@ FitSettings preset(const std::string& name, Method method) {
     s.polish = de;
     s.polish_every = de ? 50 : 0;  // the memetic stop (docs/fitting.md)
     s.polish_patience = 5;
+    s.sample_weights.mode = SampleWeighting::Sigma;  // docs/fitting.md, "Sample weights"
   } else {
     throw Error("--preset", "unknown preset \"" + name + "\" (expected " + name_list(preset_names()) + ")");
   }
@@ -197,6 +198,7 @@ json FitSettings::to_json() const {
           {"polish_every", polish_every},
           {"polish_patience", polish_patience},
           {"de_objective", to_string(de_objective)},
+          {"sample_weights", {{"mode", to_string(sample_weights.mode)}, {"relative", sample_weights.relative}}},
           {"min_samples", min_samples},
           {"tile_texels", tile_texels},
           {"seed", seed}};
@@ -204,7 +206,7 @@ json FitSettings::to_json() const {
 
 FitSettings FitSettings::from_json(const json& j, const std::string& source) {
   FitSettings s;
-  std::string de_objective;
+  std::string de_objective, weights;
   const char* field = "";
   try {
     auto get = [&](const json& o, const char* key) -> const json& {
@@ -259,6 +261,9 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     s.polish_every = get(j, "polish_every").get<int>();
     s.polish_patience = get(j, "polish_patience").get<int>();
     de_objective = get(j, "de_objective").get<std::string>();
+    const json& w = get(j, "sample_weights");
+    weights = get(w, "mode").get<std::string>();
+    s.sample_weights.relative = get(w, "relative").get<double>();
     s.min_samples = get(j, "min_samples").get<int>();
     s.tile_texels = get(j, "tile_texels").get<int>();
     s.seed = get(j, "seed").get<uint64_t>();
@@ -268,6 +273,7 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     throw Error(source, std::string("settings.method: ") + e.what());
   }
   s.de_objective = parse_precision(de_objective, source + ": settings.de_objective");
+  s.sample_weights.mode = parse_sample_weighting(weights, source + ": settings.sample_weights.mode");
   s.validate(source);
   return s;
 }
@@ -285,6 +291,7 @@ void FitSettings::validate(const std::string& source) const {
   if (min_samples < 1) throw Error(source, "min_samples must be >= 1");
   if (polish_every < 0 || polish_patience < 1) throw Error(source, "polish_every must be >= 0 and polish_patience >= 1");
   if (tile_texels < 1) throw Error(source, "tile_texels must be >= 1");
+  sample_weights.validate(source);
   if (select_model) {
     if (model.family != Family::Lafortune)
       throw Error(source, "model selection chooses among Lafortune models (0, 1, 2 lobes): not for the " +
@@ -310,6 +317,18 @@ std::vector<double> lm_initial_guess(const TexelData& t, const ModelSpec& m) {
   std::vector<double> x(full.dim());
   pack(full, p, x.data());
   return x;
+}
+
+// The RMS of the residuals I - f over the samples and channels, without sample weights.
+double unweighted_rms(const Params& p, const TexelData& t) {
+  double ss = 0;
+  for (size_t j = 0; j < t.size(); ++j) {
+    const double wi[3] = {t.wix[j], t.wiy[j], t.wiz[j]}, wo[3] = {t.wox[j], t.woy[j], t.woz[j]};
+    const auto f = predict_sample(p, wi, wo);
+    const double d[3] = {t.r[j] - f[0], t.g[j] - f[1], t.b[j] - f[2]};
+    ss += d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+  }
+  return t.size() ? std::sqrt(ss / double(3 * t.size())) : 0.0;
 }
 
 TexelStatus judge_fit(const Params& p, const TexelData& t, double rms, int parameters) {
@@ -482,16 +501,26 @@ TexelFit fit_model(const TexelData& t, const FitSettings& s, opt::CaseBase* base
     base->store(desc, x, out.objective);
   }
   out.run.best = out.objective;
-  out.rms = std::sqrt(out.objective / double(search.residual_count()));
+  out.rms = t.weight.empty() ? std::sqrt(out.objective / double(search.residual_count())) : unweighted_rms(out.params, t);
   out.status = judge_fit(out.params, t, out.rms, full.dim());
   out.run.seconds = seconds_since(t0);
   return out;
 }
+
+// The texel weighted as the settings say: t itself where its weights already are none, else
+// a copy in `store` with the weights set (throws where sigma weights meet a texel without sigmas).
+const TexelData& weighted(const TexelData& t, const FitSettings& s, TexelData& store) {
+  if (s.sample_weights.mode == SampleWeighting::None && t.weight.empty()) return t;
+  store = t;
+  set_sample_weights(store, s.sample_weights, "fit: texel " + std::to_string(t.id));
+  return store;
+}
 }  // namespace
 
-TexelFit fit_texel(const TexelData& t, const FitSettings& s, opt::CaseBase* base) {
+TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, opt::CaseBase* base) {
   if (s.select_model) throw Error("fit", "model selection keeps a case base per candidate model: pass CaseBases");
-  return fit_model(t, s, base, {});
+  TexelData store;
+  return fit_model(weighted(t_in, s, store), s, base, {});
 }
 
 opt::CaseBase& CaseBases::of(const ModelSpec& m) {
@@ -539,7 +568,9 @@ FitSettings candidate_settings(const FitSettings& s, int lobes, bool normals) {
 }
 }  // namespace
 
-TexelFit fit_texel(const TexelData& t, const FitSettings& s, CaseBases& bases) {
+TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases) {
+  TexelData store;
+  const TexelData& t = weighted(t_in, s, store);
   if (!s.select_model) return fit_model(t, s, &bases.of(s.model), {});
   const auto t0 = std::chrono::steady_clock::now();
   if (int(t.size()) < s.min_samples) return fit_model(t, candidate_settings(s, s.model.lobes, s.model.normals), nullptr, {});
@@ -896,6 +927,10 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   s.validate("fit settings");
   SamplesFile file = read_samples(samples_path);
   std::vector<TexelData> texels(file.texels.size());
+  if (s.sample_weights.mode == SampleWeighting::Sigma && !file.has_sigma)
+    throw Error(samples_path, "is a samples file of version " + std::to_string(file.version) +
+                                  ", without a sigma per sample, but the fit weighs samples by sigma: resample the "
+                                  "capture again (cider resample), or fit with --sample-weights none");
   for (size_t i = 0; i < texels.size(); ++i) texels[i] = file.texel(i);
 
   const std::string hex = fit_config_hash(s.to_json(), file.content_hash);

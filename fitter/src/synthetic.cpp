@@ -70,6 +70,7 @@ TexelData synthesize(const Params& truth, const std::vector<std::array<double, 6
       rgb[c] = f[c] * (1 + noise_sigma * noise);
     }
     t.add(&d[0], &d[3], rgb);
+    t.sigma.push_back(noise_sigma * (std::abs(f[0]) + std::abs(f[1]) + std::abs(f[2])) / 3);  // the noise's, per channel mean
   }
   return t;
 }

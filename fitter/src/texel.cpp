@@ -28,6 +28,12 @@ void TexelData::mean_rgb(double out[3]) const {
 }
 
 void TexelData::validate(const std::string& source) const {
+  if (!sigma.empty() && sigma.size() != size())
+    throw Error(source, "texel " + std::to_string(id) + ": " + std::to_string(sigma.size()) + " sigmas for " +
+                            std::to_string(size()) + " samples");
+  if (!weight.empty() && weight.size() != size())
+    throw Error(source, "texel " + std::to_string(id) + ": " + std::to_string(weight.size()) + " weights for " +
+                            std::to_string(size()) + " samples");
   for (size_t j = 0; j < size(); ++j) {
     auto where = [&] { return "texel " + std::to_string(id) + " sample " + std::to_string(j) + ": "; };
     const double v[9] = {wix[j], wiy[j], wiz[j], wox[j], woy[j], woz[j], r[j], g[j], b[j]};
@@ -37,6 +43,10 @@ void TexelData::validate(const std::string& source) const {
     double lo = std::sqrt(v[3] * v[3] + v[4] * v[4] + v[5] * v[5]);
     if (std::abs(li - 1) > 1e-3 || std::abs(lo - 1) > 1e-3)
       throw Error(source, where() + "direction is not a unit vector (|wi| = " + fmt(li) + ", |wo| = " + fmt(lo) + ")");
+    if (!sigma.empty() && !(std::isfinite(sigma[j]) && sigma[j] >= 0))
+      throw Error(source, where() + "sigma " + fmt(sigma[j]) + " is not a finite value >= 0");
+    if (!weight.empty() && !(std::isfinite(weight[j]) && weight[j] >= 0))
+      throw Error(source, where() + "weight " + fmt(weight[j]) + " is not a finite value >= 0");
   }
 }
 

@@ -1,5 +1,6 @@
 #include "cider/resample.h"
 
+#include <Eigen/Dense>
 #include <tbb/parallel_for.h>
 #include <unistd.h>
 
@@ -70,6 +71,33 @@ bool bilinear(const ExrImage& img, double u, double v, double saturation, double
       }
     }
   return true;
+}
+
+// The standard uncertainty of a sample's bilinear value at (u, v), in pixel units: the RMS
+// residual (10 degrees of freedom) of the least-squares quadratic in x, y through the 4 x 4
+// pixels around it (the mean of R, G, B). What a quadratic cannot follow within two pixels
+// (render noise, sub-pixel highlights, texture) is what the interpolation gets wrong; measured
+// against exact samples in docs/fitting.md ("Sample weights").
+double block_sigma(const ExrImage& img, double u, double v) {
+  // P = I - A (A^T A)^-1 A^T for the fixed 4 x 4 grid, A's columns 1, x, y, x^2, xy, y^2.
+  static const Eigen::Matrix<double, 16, 16> P = [] {
+    Eigen::Matrix<double, 16, 6> A;
+    for (int k = 0; k < 16; ++k) {
+      const double x = k % 4 - 1.5, y = k / 4 - 1.5;
+      A.row(k) << 1, x, y, x * x, x * y, y * y;
+    }
+    const Eigen::Matrix<double, 6, 6> AtA = A.transpose() * A;
+    return Eigen::Matrix<double, 16, 16>(Eigen::Matrix<double, 16, 16>::Identity() - A * AtA.inverse() * A.transpose());
+  }();
+  const int x0 = int(std::floor(u)), y0 = int(std::floor(v));
+  const int nc = int(img.channels.size());
+  const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
+  Eigen::Matrix<double, 16, 1> b;
+  for (int k = 0; k < 16; ++k) {
+    const float* px = &img.pixels[(size_t(y0 - 1 + k / 4) * img.width + size_t(x0 - 1 + k % 4)) * nc];
+    b(k) = (double(px[ch[0]]) + px[ch[1]] + px[ch[2]]) / 3;
+  }
+  return std::sqrt((P * b).squaredNorm() / 10);
 }
 
 }  // namespace
@@ -231,9 +259,9 @@ struct Seen {
   std::array<Vec3, 4> corner, corner_ng;
 };
 
-// Texels this camera sees properly: in front, not grazing, inside the image with the 2 x 2
-// bilinear block, unoccluded, and not at a silhouette (the footprint's corners all land on
-// the same surface, on the texel's tangent plane).
+// Texels this camera sees properly: in front, not grazing, inside the image with the 4 x 4
+// block around the 2 x 2 bilinear one (block_sigma), unoccluded, and not at a silhouette (the
+// footprint's corners all land on the same surface, on the texel's tangent plane).
 std::vector<Seen> seen_texels(const Scene& sc, const PinholeCamera& cam, const std::vector<Texel>& texels,
                               const ResampleOptions& o) {
   const double eps = sc.ray_epsilon();
@@ -310,7 +338,8 @@ size_t sample_capture(const Scene& sc, const json& cap, const ExrImage& img, con
     fit::SampleRecord r{{float(wl.x), float(wl.y), float(wl.z)},
                         {float(s.wo.x), float(s.wo.y), float(s.wo.z)},
                         {float(rgb[0] * scale), float(rgb[1] * scale), float(rgb[2] * scale)},
-                        cap_index};
+                        cap_index,
+                        float(block_sigma(img, s.u, s.v) * scale)};
     samples[s.texel].push_back(r);
     took[k] = 1;
   });
@@ -441,6 +470,7 @@ fit::SamplesFile samples_file(const std::vector<Texel>& texels, const std::vecto
               {"cameras", o.cameras},
               {"frame", "texel tangent frame (x tangent, y bitangent, z normal) of the mesh normal the resampler used"},
               {"reflectance", "bilinear pixel value (radiance) / (I cos(theta_i) / d^2), 1/sr"},
+              {"sigma", "RMS residual of a quadratic through the 4 x 4 pixels around the sample, same scale, 1/sr"},
               {"min_cos", o.min_cos},
               {"saturation", saturation},
               {"shadow_boundaries_dropped", o.shadow_boundaries},

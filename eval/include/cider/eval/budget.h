@@ -69,6 +69,9 @@ std::vector<TexelCoverage> coverage(const fit::SamplesFile& f, const TexelTruth&
 // Measured samples against their exact values. A sample's relative error is
 // |s - exact| / |exact| over RGB (samples whose exact value is 0 count in the squared error
 // only). A highlight sample is one where the sharpest true lobe is at least half its peak.
+// With sigmas (samples format 3), how well they predict the errors: the samples in bins of
+// their sigma's quantile, per bin the RMS of the error of the channels' mean against the RMS
+// of sigma (1 where sigma is a calibrated standard uncertainty).
 struct SampleErrors {
   std::vector<double> texel_relative_rmse;  // sqrt(sum |s - exact|^2 / sum |exact|^2), NaN without samples
   nlohmann::json summary;                   // distributions, highlight share (eval.json "samples_vs_truth")

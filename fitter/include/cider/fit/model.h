@@ -103,6 +103,9 @@ std::vector<double> lobe_coverage(const Params& p, const TexelData& t);
 std::array<double, 3> predict_sample(const Params& p, const double wi[3], const double wo[3]);
 
 // The objective over one texel's samples. Evaluation is vectorised (objective_kernels.cpp).
+// With sample weights (TexelData::weight, s_j) every residual is s_j (I_c(j) - f_c(j)), so E
+// is the weighted least-squares sum_j s_j^2 |I(j) - f(j)|^2 and the projected rho_d its
+// weighted solution.
 class Objective {
  public:
   Objective(const TexelData& t, ModelSpec m);
@@ -135,6 +138,9 @@ class Objective {
   size_t n_;
   const TexelData& t_;
   std::vector<double> px_, py_, pz_;  // wi * wo per axis, precomputed for the given normal
+  // The observations the residuals use: t_'s, or with sample weights s_j I_c(j) (weighted_I_).
+  std::array<const double*, 3> I_{};
+  std::vector<double> weighted_I_;
   mutable std::vector<double> spec_buf_, valid_buf_, grad_buf_;
   mutable std::unique_ptr<kernels::SamplesF32> f32_;  // built on the first value_f32
   mutable uint64_t evals_ = 0;

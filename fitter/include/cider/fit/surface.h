@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "cider/fit/model.h"
+#include "cider/fit/sample_weights.h"
 #include "cider/fit/samples_file.h"
 #include "cider/opt/case_base.h"
 #include "cider/opt/jde.h"
@@ -71,6 +72,8 @@ struct FitSettings {
   int selection_folds = 5;      // K of the K-fold cross-validation over a texel's samples
   double selection_margin = 0.02;  // a richer model's held-out loss must be this fraction lower
   int selection_lm_iterations = 200;  // LM iterations of each fold's refit (from the full-data fit)
+  // Each sample's least-squares weight from its sigma (sample_weights.h; none: all equal).
+  SampleWeightSettings sample_weights;
   int min_samples = 20;     // fewer: status too_few_samples, no fit
   int tile_texels = 64;
   uint64_t seed = 1;
@@ -141,8 +144,8 @@ struct TexelFit {
   int lobes = 0;         // the model fitted: its lobes and whether the normal was estimated
   bool normals = false;  // (the settings' model, or with select_model the texel's choice)
   Params params;
-  double objective = 0;  // eq. 7 at the result
-  double rms = 0;        // sqrt(objective / (3 samples))
+  double objective = 0;  // eq. 7 at the result (with sample weights: their weighted sum)
+  double rms = 0;        // RMS of the residuals I - f over samples and channels (unweighted)
   opt::RunRecord run;    // evaluations, iterations, seconds, termination, history
 };
 
@@ -199,7 +202,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
 
 // fit.json's format_version (4: texels.csv names each texel's fitted lobes and normal; the
 // settings hold model selection's).
-constexpr int kFitFormatVersion = 4;
+constexpr int kFitFormatVersion = 5;
 
 // One CSV row per texel (header from csv_header(K, normals)).
 std::string csv_header(const ModelSpec& m);

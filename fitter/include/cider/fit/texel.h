@@ -13,6 +13,12 @@ struct TexelData {
   uint64_t id = 0;
   std::vector<double> wix, wiy, wiz, wox, woy, woz;  // directions
   std::vector<double> r, g, b;                        // observed reflectance, 1/sr
+  // Per sample: the standard uncertainty of its reflectance (1/sr, every channel) as the
+  // resampler estimated it (samples format 3); empty when the samples carry none.
+  std::vector<double> sigma;
+  // Per sample: the objective's factor on its residual, the square root of its least-squares
+  // weight (sample_weights.h); empty = 1 for every sample.
+  std::vector<double> weight;
   size_t size() const { return wix.size(); }
   void reserve(size_t n);
   void add(const double wi[3], const double wo[3], const double rgb[3]);
@@ -21,8 +27,9 @@ struct TexelData {
   // is Euclidean distance in RGB space).
   void mean_rgb(double out[3]) const;
 
-  // Throws cider::Error(source, ...) naming the texel and sample on NaN/Inf or a direction
-  // that is not a unit vector. (Negative reflectance is legal: sensor noise makes it.)
+  // Throws cider::Error(source, ...) naming the texel and sample on NaN/Inf, a direction
+  // that is not a unit vector, a negative or non-finite sigma or weight, or a sigma / weight
+  // array of another length. (Negative reflectance is legal: sensor noise makes it.)
   void validate(const std::string& source) const;
 };
 
