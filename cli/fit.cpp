@@ -23,8 +23,9 @@ struct FitOverrides {
   std::optional<int> lobes, population, generations, stall, polish_every, polish_patience, min_samples, tile;
   std::optional<long long> seed;
   std::optional<double> weight_relative;
+  std::optional<int> share_neighbours;
   std::string de_objective, family, sample_weights;
-  bool normals = false, polish = false, peak_bound = false, select_model = false;
+  bool normals = false, polish = false, peak_bound = false, select_model = false, share_lobes = false;
 
   void add_to(CLI::App* c) {
     c->add_option("--family", family, "reflectance family to fit: " + family_names() + " (default lafortune; docs/fitting.md)")
@@ -34,6 +35,10 @@ struct FitOverrides {
     c->add_flag("--select-model", select_model,
                 "choose per texel 0 .. --lobes lobes and (with --normals) whether to estimate the normal, by "
                 "cross-validation over its samples (docs/fitting.md)");
+    c->add_flag("--share-lobes", share_lobes,
+                "after the per-texel fits, give each texel's unseen lobe the shape its nearest texels in rho_d saw "
+                "(docs/fitting.md)");
+    c->add_option("--share-neighbours", share_neighbours, "texels a shared lobe is the mean of (default 8)");
     c->add_option("--population", population, "override the jDE population");
     c->add_option("--max-generations", generations, "override the jDE generation limit");
     c->add_option("--stall", stall, "override the generations without improvement before stopping (0 = never)");
@@ -79,6 +84,8 @@ struct FitOverrides {
     take(tile, fs.tile_texels, "--tile");
     fs.model.normals = normals;
     fs.select_model = select_model;
+    fs.share_lobes = share_lobes;
+    if (share_neighbours) fs.share_neighbours = *share_neighbours;
     if (seed) fs.seed = uint64_t(*seed);
     if (polish) fs.polish = true;
     if (!de_objective.empty()) fs.de_objective = fit::parse_precision(de_objective, "--de-objective");

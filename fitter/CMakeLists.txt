@@ -11,6 +11,7 @@ add_library(cider_fitter
   src/families.cpp
   src/synthetic.cpp
   src/sample_weights.cpp
+  src/shared_lobes.cpp
   src/samples_file.cpp
   src/surface.cpp
   src/synthetic_file.cpp

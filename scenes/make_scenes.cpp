@@ -22,6 +22,7 @@ constexpr double kPi = std::numbers::pi;
 
 struct V3 { double x, y, z; };
 V3 operator-(V3 a, V3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+V3 operator*(V3 a, double s) { return {a.x * s, a.y * s, a.z * s}; }
 V3 cross(V3 a, V3 b) { return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x}; }
 double dot(V3 a, V3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 V3 normalize(V3 a) { double l = std::sqrt(dot(a, a)); return {a.x / l, a.y / l, a.z / l}; }
@@ -83,6 +84,26 @@ MeshData make_uv_surface(int nu, int nv, PointFn&& point) {
     }
   for (int i = 0; i < nu; ++i) m.idx.insert(m.idx.end(), {ring(nv - 1, i), ring(nv - 1, i + 1), top + i});
   return m;
+}
+
+// The mesh flat-shaded: every triangle its own three vertices with the face normal (as a
+// scanned mesh shown without smoothing), UVs kept, tangents projected onto the face. Its
+// normals are exact for the surface it describes, and jump at every edge.
+MeshData flat_shaded(const MeshData& m) {
+  MeshData f;
+  auto at = [&](const std::vector<float>& a, uint32_t i, int k) { return V3{a[k * i], a[k * i + 1], a[k * i + 2]}; };
+  for (size_t t = 0; t + 2 < m.idx.size(); t += 3) {
+    const uint32_t v[3] = {m.idx[t], m.idx[t + 1], m.idx[t + 2]};
+    const V3 p0 = at(m.pos, v[0], 3), p1 = at(m.pos, v[1], 3), p2 = at(m.pos, v[2], 3);
+    const V3 n = normalize(cross(p1 - p0, p2 - p0));
+    for (uint32_t i : v) {
+      V3 tg = at(m.tan, i, 4);
+      tg = normalize(tg - n * dot(tg, n));
+      f.vertex(at(m.pos, i, 3), n, m.uv[2 * i], m.uv[2 * i + 1], tg);
+    }
+    f.idx.insert(f.idx.end(), {uint32_t(t), uint32_t(t + 1), uint32_t(t + 2)});
+  }
+  return f;
 }
 
 // The plastic figurine: a toy mushroom 9 cm tall, a surface of revolution closed at both
@@ -272,6 +293,14 @@ int main(int argc, char** argv) {
              "Glazed-ceramic figurine without its normal map: the geometry and glaze of figurine.gltf, smooth "
              "(the mesh normals are the true ones)",
              json::object(), "figurine.bin");
+
+  // The figurine faceted: a coarser mesh (48 x 32), flat-shaded, the smooth glaze. The mesh
+  // normals are the true ones, as on a flat-shaded scan, so co-estimating normals can only
+  // overfit (the case model selection must not lose on).
+  write_gltf(out / "figurine_flat.gltf", {flat_shaded(make_uv_surface(48, 32, figurine_point))}, {"figurine"}, {0},
+             json::array({smooth_material}),
+             "Glazed-ceramic figurine, faceted: the figurine's shape on a 48 x 32 mesh, flat-shaded (face normals, "
+             "exact), the smooth glaze of figurine_smooth.gltf");
 
   // The same smooth figurine glazed in the microfacet family (glTF's pbrMetallicRoughness:
   // Lambert + GGX with Schlick's Fresnel), the two glazes blended by the same field: the

@@ -88,6 +88,7 @@ MethodSpec MethodSpec::parse(const std::string& text) {
   m.preset = c.preset;
   m.normals = c.normals;
   m.select = c.select;
+  m.share = c.share;
   m.family = c.family;
   return m;
 }
@@ -103,6 +104,7 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
   fit::FitSettings s = fit::preset(m.preset.empty() ? o.default_preset : m.preset, m.method);
   s.model.normals = m.normals;
   s.select_model = m.select;
+  s.share_lobes = m.share;
   if (m.family != Family::Lafortune) {
     s.model.family = m.family;
     s.model.lobes = 1;  // the microfacet family's one specular lobe

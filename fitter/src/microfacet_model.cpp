@@ -5,6 +5,7 @@
 #include <numbers>
 
 #include "cider/error.h"
+#include "cider/fit/sample_weights.h"
 #include "cider/trowbridge_reitz.h"
 #include "family_model.h"
 
@@ -92,12 +93,7 @@ MicrofacetObjective::MicrofacetObjective(const TexelData& t, const ModelSpec& m)
   I_ = {t.r.data(), t.g.data(), t.b.data()};
   if (t.weight.empty()) return;
   const size_t n = t.size();
-  weighted_I_.resize(3 * n);
-  for (size_t j = 0; j < n; ++j) {
-    weighted_I_[j] = t.weight[j] * t.r[j];
-    weighted_I_[n + j] = t.weight[j] * t.g[j];
-    weighted_I_[2 * n + j] = t.weight[j] * t.b[j];
-  }
+  weighted_I_ = weighted_observations(t);
   I_ = {weighted_I_.data(), weighted_I_.data() + n, weighted_I_.data() + 2 * n};
 }
 

@@ -6,6 +6,7 @@
 #include <random>
 
 #include "cider/error.h"
+#include "cider/fit/sample_weights.h"
 #include "objective_f32.h"
 #include "family_model.h"
 #include "microfacet_model.h"
@@ -209,12 +210,7 @@ Objective::Objective(const TexelData& t, ModelSpec m) : spec_(m), n_(t.size()), 
   valid_buf_.resize(n_);
   I_ = {t.r.data(), t.g.data(), t.b.data()};
   if (!t.weight.empty()) {  // residuals s_j (I_j - f_j): the data scaled here, the model by the factor
-    weighted_I_.resize(3 * n_);
-    for (size_t j = 0; j < n_; ++j) {
-      weighted_I_[j] = t.weight[j] * t.r[j];
-      weighted_I_[n_ + j] = t.weight[j] * t.g[j];
-      weighted_I_[2 * n_ + j] = t.weight[j] * t.b[j];
-    }
+    weighted_I_ = weighted_observations(t);
     I_ = {weighted_I_.data(), weighted_I_.data() + n_, weighted_I_.data() + 2 * n_};
   }
 }

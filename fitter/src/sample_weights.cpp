@@ -35,6 +35,17 @@ std::vector<double> sample_levels(const TexelData& t) {
   return level;
 }
 
+std::vector<double> weighted_observations(const TexelData& t) {
+  const size_t n = t.size();
+  std::vector<double> out(3 * n);
+  for (size_t j = 0; j < n; ++j) {
+    out[j] = t.weight[j] * t.r[j];
+    out[n + j] = t.weight[j] * t.g[j];
+    out[2 * n + j] = t.weight[j] * t.b[j];
+  }
+  return out;
+}
+
 void set_sample_weights(TexelData& t, const SampleWeightSettings& s, const std::string& source) {
   t.weight.clear();
   if (s.mode == SampleWeighting::None || t.size() == 0) return;

@@ -20,6 +20,7 @@
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/fit/model_selection.h"
+#include "cider/fit/shared_lobes.h"
 #include "cider/rng.h"
 #include "family_model.h"
 
@@ -101,6 +102,7 @@ const std::vector<MethodSuffix>& method_suffixes() {
       {"+normals", "co-estimate each texel's normal (2 more parameters)"},
       {"+auto", "choose per texel 0 .. the preset's lobes and whether to estimate the normal, by cross-validation over "
                 "its samples"},
+      {"+share", "give a texel's unseen lobe the shape its nearest texels in rho_d saw, then refit the rest"},
       {"@family", "fit that reflectance family (default lafortune)"},
   };
   return registered;
@@ -119,6 +121,7 @@ MethodChoice parse_method_choice(const std::string& text, const std::string& sou
     s.resize(s.size() - suffix.size());
     return true;
   };
+  m.share = take_suffix("+share");
   m.select = take_suffix("+auto");
   if (m.select && s.ends_with("+normals"))
     throw Error(source, "\"" + text + "\": +auto already chooses whether to estimate the normal (drop +normals)");
@@ -128,7 +131,7 @@ MethodChoice parse_method_choice(const std::string& text, const std::string& sou
   try {
     m.method = parse_method(s.substr(0, colon));
   } catch (const Error&) {
-    throw Error(source, "\"" + text + "\": expected method[:preset][+normals|+auto][@family] with method " +
+    throw Error(source, "\"" + text + "\": expected method[:preset][+normals|+auto][+share][@family] with method " +
                             name_list(method_names()));
   }
   if (!m.preset.empty()) {
@@ -184,6 +187,7 @@ json FitSettings::to_json() const {
           {"selection",
            {{"enabled", select_model}, {"folds", selection_folds}, {"margin", selection_margin},
             {"lm_iterations", selection_lm_iterations}}},
+          {"sharing", {{"enabled", share_lobes}, {"neighbours", share_neighbours}}},
           {"bounds",
            {{"rho", {bounds.rho_lo, bounds.rho_hi}}, {"C", {bounds.c_lo, bounds.c_hi}}, {"n", {bounds.n_lo, bounds.n_hi}},
             {"F0", {bounds.f0_lo, bounds.f0_hi}}, {"alpha", {bounds.alpha_lo, bounds.alpha_hi}},
@@ -226,6 +230,9 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     s.selection_folds = get(sel, "folds").get<int>();
     s.selection_margin = get(sel, "margin").get<double>();
     s.selection_lm_iterations = get(sel, "lm_iterations").get<int>();
+    const json& sh = get(j, "sharing");
+    s.share_lobes = get(sh, "enabled").get<bool>();
+    s.share_neighbours = get(sh, "neighbours").get<int>();
     const json& b = get(j, "bounds");
     s.bounds.rho_lo = get(b, "rho").at(0).get<double>();
     s.bounds.rho_hi = b["rho"].at(1).get<double>();
@@ -292,6 +299,12 @@ void FitSettings::validate(const std::string& source) const {
   if (polish_every < 0 || polish_patience < 1) throw Error(source, "polish_every must be >= 0 and polish_patience >= 1");
   if (tile_texels < 1) throw Error(source, "tile_texels must be >= 1");
   sample_weights.validate(source);
+  if (share_lobes) {
+    if (model.family != Family::Lafortune)
+      throw Error(source, "shared lobes are Lafortune lobes: not for the " + std::string(cider::to_string(model.family)) +
+                              " family");
+    if (share_neighbours < 1) throw Error(source, "sharing neighbours must be >= 1");
+  }
   if (select_model) {
     if (model.family != Family::Lafortune)
       throw Error(source, "model selection chooses among Lafortune models (0, 1, 2 lobes): not for the " +
@@ -674,6 +687,7 @@ std::vector<TexelFit> fit_texels(const std::vector<TexelData>& texels, const Fit
       progress(++done, tiles);
     }
   });
+  if (s.share_lobes) share_lobes(texels, out, s);
   return out;
 }
 
@@ -954,6 +968,22 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
     if (!problem.empty())  // damaged while this run was merging: nothing to trust, say so
       throw Error(tiles.rows_path(t).string(), problem + "; run the fit again with --resume");
   }
+  if (s.share_lobes) {  // after every tile: the pass needs all texels' fits (deterministic, so not resumed)
+    std::istringstream in(csv);
+    std::vector<std::string> rows;
+    std::vector<TexelFit> fits;
+    for (std::string line; std::getline(in, line);) rows.push_back(line);
+    for (size_t i = 1; i < rows.size(); ++i) fits.push_back(parse_csv_row(rows[i], s.model, (out / "tiles").string()));
+    const ShareSummary share = share_lobes(texels, fits, s);
+    for (size_t i : share.changed) rows[i + 1] = csv_row(fits[i], s.model);
+    csv.clear();
+    for (const std::string& r : rows) csv += r + "\n";
+    sum.evaluations += share.evaluations;
+    m["sharing"] = {{"donors", share.donors}, {"receivers", share.receivers}, {"shared", share.shared},
+                    {"evaluations", share.evaluations}};
+    std::fprintf(stderr, "fit: shared lobes: %zu of %zu texels with an unseen lobe took one from %zu texels that saw theirs\n",
+                 share.shared, share.receivers, share.donors);
+  }
   FileLedger files;
   files.add("texels.csv", write_file_atomic((out / "texels.csv").string(), csv));
   files.add("history.csv", write_file_atomic((out / "history.csv").string(), history));
@@ -980,6 +1010,58 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
 double SurfaceFit::wall_seconds() const {
   if (!info.contains("timings_s")) return 0;
   return info["timings_s"].value("total", 0.0) + info["timings_s"].value("earlier_runs", 0.0);
+}
+
+TexelFit parse_csv_row(const std::string& line, const ModelSpec& model, const std::string& where) {
+  const std::string header = csv_header(model);
+  const size_t expect_fields = size_t(std::count(header.begin(), header.end(), ',')) + 1;
+  const FamilyModel& family = family_model(model.family);
+  std::vector<double> specular(family.columns(model).size());  // the row's specular parameters
+  // The message is the last field, quoted; before it the termination, before that plain numbers.
+  const size_t q = line.find('"'), q_end = line.rfind('"');
+  if (q == std::string::npos || q_end == q || q_end + 1 != line.size())
+    throw Error(where, "the row must end with the quoted message");
+  const std::string message = line.substr(q + 1, q_end - q - 1);
+  std::vector<std::string> f;
+  for (size_t start = 0; start < q;) {
+    size_t comma = line.find(',', start);
+    if (comma == std::string::npos || comma >= q) throw Error(where, "malformed row");
+    f.push_back(line.substr(start, comma - start));
+    start = comma + 1;
+  }
+  if (f.size() + 1 != expect_fields)
+    throw Error(where, "expected " + std::to_string(expect_fields) + " fields, found " + std::to_string(f.size() + 1));
+  auto number = [&](size_t i) {
+    char* end = nullptr;
+    double v = std::strtod(f[i].c_str(), &end);
+    if (f[i].empty() || *end != '\0' || !std::isfinite(v)) throw Error(where, "field " + std::to_string(i + 1) + " is not a finite number: \"" + f[i] + "\"");
+    return v;
+  };
+  TexelFit t;
+  t.id = uint64_t(number(0));
+  t.status = parse_texel_status(f[1], where);
+  t.samples = size_t(number(2));
+  t.lobes = int(number(3));
+  t.normals = number(4) != 0;
+  if (t.lobes < 0 || t.lobes > model.lobes || (t.normals && !model.normals) || (f[4] != "0" && f[4] != "1"))
+    throw Error(where, "lobes " + f[3] + " and normal_fitted " + f[4] + " are not a sub-model of fit.json's model (" +
+                           model.describe() + ")");
+  size_t i = 5;
+  for (int c = 0; c < 3; ++c) t.params.rho_d[c] = number(i++);
+  for (double& x : specular) x = number(i++);
+  family.set_values(model, specular.data(), t.params);
+  if (t.params.family == Family::Lafortune) t.params.lobe_count = t.lobes;
+  double theta = number(i++) * std::numbers::pi / 180, phi = number(i++) * std::numbers::pi / 180;
+  t.params.normal_a = std::tan(theta) * std::cos(phi);
+  t.params.normal_b = std::tan(theta) * std::sin(phi);
+  t.objective = number(i++);
+  t.rms = number(i++);
+  t.run.evaluations = uint64_t(number(i++));
+  t.run.iterations = int(number(i++));
+  t.run.seconds = number(i++);
+  t.run.termination = opt::parse_termination(f.back(), where);
+  t.run.message = message;
+  return t;
 }
 
 SurfaceFit read_surface_fit(const std::string& dir) {
@@ -1017,58 +1099,12 @@ SurfaceFit read_surface_fit(const std::string& dir) {
   std::string line;
   std::getline(in, line);
   if (line != csv_header(out.model)) throw Error(csv_path.string(), "header does not match fit.json's model");
-  const size_t expect_fields = size_t(std::count(line.begin(), line.end(), ',')) + 1;  // the header's
-  const FamilyModel& family = family_model(out.model.family);
-  std::vector<double> specular(family.columns(out.model).size());  // one row's specular parameters
   size_t line_no = 1;
   while (std::getline(in, line)) {
     ++line_no;
     if (line.empty()) continue;
     const std::string where = csv_path.string() + ":" + std::to_string(line_no);
-    // The message is the last field, quoted; before it the termination, before that plain numbers.
-    const size_t q = line.find('"'), q_end = line.rfind('"');
-    if (q == std::string::npos || q_end == q || q_end + 1 != line.size())
-      throw Error(where, "the row must end with the quoted message");
-    const std::string message = line.substr(q + 1, q_end - q - 1);
-    std::vector<std::string> f;
-    for (size_t start = 0; start < q;) {
-      size_t comma = line.find(',', start);
-      if (comma == std::string::npos || comma >= q) throw Error(where, "malformed row");
-      f.push_back(line.substr(start, comma - start));
-      start = comma + 1;
-    }
-    if (f.size() + 1 != expect_fields)
-      throw Error(where, "expected " + std::to_string(expect_fields) + " fields, found " + std::to_string(f.size() + 1));
-    auto number = [&](size_t i) {
-      char* end = nullptr;
-      double v = std::strtod(f[i].c_str(), &end);
-      if (f[i].empty() || *end != '\0' || !std::isfinite(v)) throw Error(where, "field " + std::to_string(i + 1) + " is not a finite number: \"" + f[i] + "\"");
-      return v;
-    };
-    TexelFit t;
-    t.id = uint64_t(number(0));
-    t.status = parse_texel_status(f[1], where);
-    t.samples = size_t(number(2));
-    t.lobes = int(number(3));
-    t.normals = number(4) != 0;
-    if (t.lobes < 0 || t.lobes > out.model.lobes || (t.normals && !out.model.normals) || (f[4] != "0" && f[4] != "1"))
-      throw Error(where, "lobes " + f[3] + " and normal_fitted " + f[4] + " are not a sub-model of fit.json's model (" +
-                             out.model.describe() + ")");
-    size_t i = 5;
-    for (int c = 0; c < 3; ++c) t.params.rho_d[c] = number(i++);
-    for (double& x : specular) x = number(i++);
-    family.set_values(out.model, specular.data(), t.params);
-    if (t.params.family == Family::Lafortune) t.params.lobe_count = t.lobes;
-    double theta = number(i++) * std::numbers::pi / 180, phi = number(i++) * std::numbers::pi / 180;
-    t.params.normal_a = std::tan(theta) * std::cos(phi);
-    t.params.normal_b = std::tan(theta) * std::sin(phi);
-    t.objective = number(i++);
-    t.rms = number(i++);
-    t.run.evaluations = uint64_t(number(i++));
-    t.run.iterations = int(number(i++));
-    t.run.seconds = number(i++);
-    t.run.termination = opt::parse_termination(f.back(), where);
-    t.run.message = message;
+    TexelFit t = parse_csv_row(line, out.model, where);
     if (t.id != out.texels.size()) throw Error(where, "texel ids are not consecutive (expected " + std::to_string(out.texels.size()) + ")");
     out.texels.push_back(std::move(t));
   }

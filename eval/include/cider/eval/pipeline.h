@@ -38,6 +38,7 @@ struct MethodSpec {
   std::string preset;  // empty: the pipeline's default preset
   bool normals = false;
   bool select = false;  // +auto: model selection per texel (normals is then true)
+  bool share = false;   // +share: shared lobes after the per-texel fits
   Family family = Family::Lafortune;
   static MethodSpec parse(const std::string& text);
   std::string folder() const;  // "fit-" / "eval-" suffix

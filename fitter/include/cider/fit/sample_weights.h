@@ -27,6 +27,10 @@ struct SampleWeightSettings {
 // (at least 0.01 x their mean): the scale model selection's held-out losses are relative to.
 std::vector<double> sample_levels(const TexelData& t);
 
+// The observations as the weighted objective sees them: s_j I_c(j) for c = r, g, b, one
+// channel after another (3 x t.size() values); t.weight must hold a weight per sample.
+std::vector<double> weighted_observations(const TexelData& t);
+
 // Sets t.weight (the square root of each sample's weight, normalised to a mean square of 1, so
 // that the objective keeps the scale of the unweighted one) from t.sigma; clears it for mode
 // None. Throws cider::Error(source, ...) when the mode needs sigmas the texel does not have

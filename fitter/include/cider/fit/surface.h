@@ -72,6 +72,10 @@ struct FitSettings {
   int selection_folds = 5;      // K of the K-fold cross-validation over a texel's samples
   double selection_margin = 0.02;  // a richer model's held-out loss must be this fraction lower
   int selection_lm_iterations = 200;  // LM iterations of each fold's refit (from the full-data fit)
+  // Shared lobes after the per-texel fits (shared_lobes.h): a texel's unseen lobe takes the
+  // mean shape of its share_neighbours nearest texels in rho_d that saw theirs.
+  bool share_lobes = false;
+  int share_neighbours = 8;
   // Each sample's least-squares weight from its sigma (sample_weights.h; none: all equal).
   SampleWeightSettings sample_weights;
   int min_samples = 20;     // fewer: status too_few_samples, no fit
@@ -97,7 +101,7 @@ struct FitSettings {
 FitSettings preset(const std::string& name, Method method);
 std::vector<std::string> preset_names();
 
-// A method as the command lines and sweeps write it, method[:preset][+normals|+auto][@family]
+// A method as the command lines and sweeps write it, method[:preset][+normals|+auto][+share][@family]
 // (e.g. "lm", "cider:fast", "cider+normals", "cider:fast+auto", "lm:fast@microfacet"); `preset`
 // is empty when not written, the family Lafortune. +auto: each texel's lobes (0 .. the
 // preset's) and normal chosen from its samples (FitSettings::select_model). An unknown method,
@@ -107,6 +111,7 @@ struct MethodChoice {
   std::string preset;
   bool normals = false;
   bool select = false;  // +auto (normals is then true: the normal is a candidate)
+  bool share = false;   // +share: shared lobes after the per-texel fits (FitSettings::share_lobes)
   Family family = Family::Lafortune;
 };
 MethodChoice parse_method_choice(const std::string& text, const std::string& source);
@@ -134,6 +139,8 @@ inline constexpr double kUnseenLobe = 0.1, kLobeMatters = 0.1;
 const char* to_string(TexelStatus s);
 TexelStatus parse_texel_status(const std::string& name, const std::string& source);
 inline bool has_fit(TexelStatus s) { return s != TexelStatus::TooFewSamples; }
+// The RMS of the residuals I - f of p over t's samples and channels, without sample weights.
+double unweighted_rms(const Params& p, const TexelData& t);
 // The status of a fit with parameters p and residual RMS rms to texel t (`parameters` free).
 TexelStatus judge_fit(const Params& p, const TexelData& t, double rms, int parameters);
 
@@ -207,6 +214,8 @@ constexpr int kFitFormatVersion = 5;
 // One CSV row per texel (header from csv_header(K, normals)).
 std::string csv_header(const ModelSpec& m);
 std::string csv_row(const TexelFit& f, const ModelSpec& m);
+// The inverse of csv_row (run.history is not in it); throws cider::Error(where, ...) naming the field.
+TexelFit parse_csv_row(const std::string& line, const ModelSpec& m, const std::string& where);
 
 // A finished fit folder read back (the evaluation stage's input): fit.json and one TexelFit
 // per texel from texels.csv (run.history is not read; it is in history.csv). Throws

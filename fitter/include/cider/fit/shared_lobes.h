@@ -1,0 +1,30 @@
+#pragma once
+// Shared lobes (docs/fitting.md, "Shared lobes"; the `+share` suffix): texels of one material
+// share lobe shapes even where only some of them saw a lobe. After the per-texel fits, a texel
+// whose samples missed a lobe (its fitted lobe's coverage below kShareCoverage) takes that
+// lobe's shape (C, n: the same sharpness rank) as the mean of its `neighbours` nearest donors
+// in fitted rho_d (texels whose every lobe was seen: the same material has the same colour),
+// and is refitted by LM with that lobe fixed; the refit is kept unless it makes the texel a
+// poor fit. Texels that saw their lobes are not changed, so real spatial variation stays; a
+// sharp material boundary stays sharp where the colours differ.
+#include <string>
+#include <vector>
+
+#include "cider/fit/surface.h"
+
+namespace cider::fit {
+
+// A lobe counts as seen when some sample reached this fraction of its peak (lobe_coverage).
+inline constexpr double kShareCoverage = 0.5;
+
+struct ShareSummary {
+  size_t donors = 0, receivers = 0, shared = 0;  // shared: receivers whose refit was kept
+  std::vector<size_t> changed;                    // their indices, ascending
+  uint64_t evaluations = 0;
+};
+
+// `texels` the samples (weighted here as the settings say), `fits` their fits in the same
+// order, changed in place. Deterministic (independent of the thread count).
+ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<TexelFit>& fits, const FitSettings& s);
+
+}  // namespace cider::fit

@@ -1,0 +1,133 @@
+// Shared lobes (docs/fitting.md, "Shared lobes"): on synthetic rig-like surfaces of known
+// parameters where the rig's directions miss the sharp lobe at some texels, those texels take
+// the lobe from texels of the same glaze that saw it. Where the glaze blends smoothly across
+// the surface their BRDF error over all directions falls; across a sharp boundary between two
+// glazes each side keeps its own lobe; texels that saw their lobes are not touched.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <numbers>
+
+#include "cider/error.h"
+#include "cider/fit/shared_lobes.h"
+#include "cider/fit/surface.h"
+#include "cider/fit/synthetic.h"
+
+using namespace cider;
+using namespace cider::fit;
+
+namespace {
+constexpr double kPi = std::numbers::pi;
+
+// An nx x ny grid (as synthetic_surface: normals sweep azimuth 0..360 deg and elevation
+// 10..70 deg), the glaze blend w(u, v) given, 1% noise.
+SyntheticSurface surface(int nx, int ny, const std::function<double(double, double)>& blend) {
+  SyntheticSurface s;
+  for (int y = 0; y < ny; ++y)
+    for (int x = 0; x < nx; ++x) {
+      const double u = (x + 0.5) / nx, v = (y + 0.5) / ny;
+      const double az = 2 * kPi * u, el = (10 + 60 * v) * kPi / 180;
+      const std::array<double, 3> n = {std::sin(az) * std::cos(el), std::sin(el), std::cos(az) * std::cos(el)};
+      std::array<double, 3> t = {n[2], 0, -n[0]};
+      const double tl = std::hypot(t[0], t[2]);
+      t = {t[0] / tl, 0, t[2] / tl};
+      const Params truth = ceramic_truth(blend(u, v));
+      const uint64_t id = uint64_t(y) * uint64_t(nx) + uint64_t(x);
+      s.texels.push_back(synthesize(truth, rig_like_directions({0.03 * n[0], 0.05 + 0.03 * n[1], 0.03 * n[2]}, n, t), 0.01, 7, id));
+      s.truth.push_back(truth);
+    }
+  return s;
+}
+
+// The truth's sharp lobe (the second of ceramic_truth) reached less than a tenth of its peak.
+bool sharp_unseen(const SyntheticSurface& s, size_t i) {
+  Params sharp = s.truth[i];
+  sharp.lobe_count = 1;
+  sharp.lobes[0] = s.truth[i].lobes[1];
+  return lobe_coverage(sharp, s.texels[i])[0] < kUnseenLobe;
+}
+
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? NAN : v[v.size() / 2];
+}
+
+struct Compared {
+  std::vector<double> before, after;  // all-direction BRDF error of the texels whose sharp lobe was unseen
+  size_t unseen = 0, changed_seen = 0;
+};
+
+Compared fit_with_and_without(const SyntheticSurface& s) {
+  FitSettings plain = preset("fast", Method::CIDER), share = plain;
+  share.share_lobes = true;
+  const std::vector<TexelFit> a = fit_texels(s.texels, plain), b = fit_texels(s.texels, share);
+  Compared c;
+  for (size_t i = 0; i < s.texels.size(); ++i) {
+    if (sharp_unseen(s, i)) {
+      ++c.unseen;
+      c.before.push_back(brdf_error(a[i].params, s.truth[i]).relative);
+      c.after.push_back(brdf_error(b[i].params, s.truth[i]).relative);
+    } else if (a[i].objective != b[i].objective || a[i].params.lobes[1].n != b[i].params.lobes[1].n) {
+      const std::vector<double> cov = lobe_coverage(a[i].params, s.texels[i]);
+      // A texel that saw its lobes (by its own fit) is never a receiver.
+      if (*std::min_element(cov.begin(), cov.end()) >= kShareCoverage) ++c.changed_seen;
+    }
+  }
+  return c;
+}
+
+}  // namespace
+
+TEST(SharedLobes, SmoothBlendUnseenLobesComeFromTheSameGlaze) {
+  const SyntheticSurface s = surface(12, 8, [](double u, double v) { return 0.5 + 0.5 * std::sin(2 * kPi * u) * std::sin(kPi * v); });
+  const Compared c = fit_with_and_without(s);
+  ASSERT_GE(c.unseen, 8u) << "the rig's directions should miss the sharp lobe at some texels";
+  RecordProperty("unseen_texels", int(c.unseen));
+  RecordProperty("brdf_error_all_dirs_median_before", std::to_string(median(c.before)));
+  RecordProperty("brdf_error_all_dirs_median_after", std::to_string(median(c.after)));
+  EXPECT_LT(median(c.after), 0.5 * median(c.before)) << "before " << median(c.before) << ", after " << median(c.after);
+  EXPECT_EQ(c.changed_seen, 0u);
+}
+
+TEST(SharedLobes, SharpBoundaryKeepsEachGlazesLobe) {
+  // Celadon (w = 0: sharp lobe n = 300) on the left, iron brown (w = 1: n = 150) on the right.
+  const SyntheticSurface s = surface(12, 8, [](double u, double) { return u < 0.5 ? 0.0 : 1.0; });
+  FitSettings share = preset("fast", Method::CIDER);
+  share.share_lobes = true;
+  const std::vector<TexelFit> fits = fit_texels(s.texels, share);
+  size_t checked = 0;
+  std::vector<double> errors;
+  for (size_t i = 0; i < s.texels.size(); ++i) {
+    if (!sharp_unseen(s, i) || fits[i].run.message.find("shared") == std::string::npos) continue;
+    const Params& p = fits[i].params;
+    const double n_sharp = std::max(p.lobes[0].n, p.lobes[1].n), n_true = s.truth[i].lobes[1].n;
+    // The other glaze's lobe is a factor 2 off in n; its own within 30%.
+    EXPECT_LT(std::abs(std::log(n_sharp / n_true)), std::log(1.3)) << "texel " << i << " n " << n_sharp << " truth " << n_true;
+    errors.push_back(brdf_error(p, s.truth[i]).relative);
+    ++checked;
+  }
+  ASSERT_GE(checked, 6u);
+  RecordProperty("shared_texels", int(checked));
+  RecordProperty("brdf_error_all_dirs_median", std::to_string(median(errors)));
+  EXPECT_LT(median(errors), 0.2);
+}
+
+TEST(SharedLobes, SettingsRoundTripAndAreChecked) {
+  FitSettings s = preset("fast", Method::CIDER);
+  s.share_lobes = true;
+  s.share_neighbours = 5;
+  const FitSettings back = FitSettings::from_json(s.to_json(), "test");
+  EXPECT_TRUE(back.share_lobes);
+  EXPECT_EQ(back.share_neighbours, 5);
+  EXPECT_TRUE(parse_method_choice("cider:fast+share", "test").share);
+  EXPECT_TRUE(parse_method_choice("cider:fast+auto+share", "test").select);
+  s.share_neighbours = 0;
+  EXPECT_THROW(s.validate("test"), Error);
+  FitSettings m = preset("fast", Method::CIDER);
+  m.share_lobes = true;
+  m.model.family = Family::Microfacet;
+  m.model.lobes = 1;
+  EXPECT_THROW(m.validate("test"), Error);
+}
