@@ -108,7 +108,8 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
     full.lobes = start.lobe_count;
     full.normals = own.normals;
     full.project_diffuse = false;
-    full.peak_bound = false;  // the donors' lobes are taken as they are
+    // The method's own peak bound holds in the refit too: without it the free lobes, refitted
+    // by LM, run off towards grazing directions no sample constrains (docs/decisions.md).
     opt::BoxBounds box;
     s.bounds.lower_upper(full, box.lo, box.hi);
     std::vector<double> x(size_t(full.dim()));
