@@ -346,7 +346,7 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   EXPECT_EQ(g.texel(4).size(), s.texels[4].size());
   EXPECT_NEAR(g.texel(4).g[10], s.texels[4].g[10], 1e-6 * s.texels[4].g[10]);
   // Version 3: each sample's sigma (here the synthetic noise's) comes back.
-  EXPECT_TRUE(g.has_sigma);
+  EXPECT_TRUE(g.has_sigma());
   ASSERT_EQ(g.texel(4).sigma.size(), s.texels[4].size());
   EXPECT_NEAR(g.texel(4).sigma[10], s.texels[4].sigma[10], 1e-6 * s.texels[4].sigma[10]);
   EXPECT_GT(s.texels[4].sigma[10], 0.0);
@@ -367,7 +367,7 @@ TEST(SamplesFile, RoundTripAndBadInput) {
     v2.append(reinterpret_cast<const char*>(&sum), 8);
     std::ofstream(dir / "v2.bin", std::ios::binary) << v2;
     const SamplesFile old = read_samples((dir / "v2.bin").string());
-    EXPECT_FALSE(old.has_sigma);
+    EXPECT_FALSE(old.has_sigma());
     EXPECT_EQ(old.version, 2u);
     EXPECT_TRUE(old.texel(4).sigma.empty());
     EXPECT_EQ(old.texel(4).g[10], g.texel(4).g[10]);

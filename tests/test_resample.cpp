@@ -347,7 +347,7 @@ TEST(Resample, SigmaPredictsTheSampleError) {
   const std::string out = (dir / "samples.bin").string();
   resample_capture(co.out_dir, out, o);
   const fit::SamplesFile f = fit::read_samples(out);
-  ASSERT_TRUE(f.has_sigma);
+  ASSERT_TRUE(f.has_sigma());
   auto sc = Scene::load_gltf(scene);
   const Lafortune brdf = sc->materials()[0].at({0.5, 0.5}).lafortune;
   std::vector<std::pair<double, double>> sigma_error;  // (sigma, error of the channels' mean)

@@ -56,7 +56,7 @@ fit::SamplesFile perfect_samples(const fit::SamplesFile& f, const TexelTruth& t,
       s.sigma = 0;  // exact
     }
   }
-  out.has_sigma = true;
+  out.version = fit::kSamplesFormatVersion;  // as written: with the sigmas (0)
   out.header["source"] = "cider perfect samples";
   out.header["sigma"] = "0: exact values";
   out.header["reflectance"] =
@@ -193,7 +193,7 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
       const Vec3 exact = exact_sample(b, wi, wi_t, wo_t);
       const Vec3 d = Vec3(s.rgb[0], s.rgb[1], s.rgb[2]) - exact;
       const double e2 = glm::dot(d, d), r2 = glm::dot(exact, exact);
-      if (f.has_sigma) sigma_error.push_back({s.sigma, (d.x + d.y + d.z) / 3});
+      if (f.has_sigma()) sigma_error.push_back({s.sigma, (d.x + d.y + d.z) / 3});
       se += e2;
       ref += r2;
       ++n_all;
@@ -236,7 +236,7 @@ SampleErrors sample_errors(const fit::SamplesFile& f, const TexelTruth& t) {
         {"share_of_samples", n_all ? json(double(n_high) / double(n_all)) : json(nullptr)},
         {"share_of_squared_error", se_all > 0 ? json(se_high / se_all) : json(nullptr)},
         {"relative_error", dist(rel_high)}}}};
-  if (f.has_sigma) out.summary["sigma_calibration"] = sigma_calibration(std::move(sigma_error));
+  if (f.has_sigma()) out.summary["sigma_calibration"] = sigma_calibration(std::move(sigma_error));
   return out;
 }
 

@@ -31,7 +31,6 @@ SampleFolds SampleFolds::make(const TexelData& t, int folds, uint64_t seed) {
       const double rgb[3] = {t.r[j], t.g[j], t.b[j]};
       TexelData& part = (fold_of[j] == k ? out.test : out.train)[size_t(k)];
       part.add(wi, wo, rgb);
-      if (!t.sigma.empty()) part.sigma.push_back(t.sigma[j]);
       if (!t.weight.empty() && fold_of[j] != k) part.weight.push_back(t.weight[j]);
       if (fold_of[j] == k) out.test_level[size_t(k)].push_back(level[j]);
     }

@@ -48,7 +48,7 @@ TexelData SamplesFile::texel(size_t i) const {
     }
     double rgb[3] = {s.rgb[0], s.rgb[1], s.rgb[2]};
     d.add(wi, wo, rgb);
-    if (has_sigma) d.sigma.push_back(s.sigma);
+    if (has_sigma()) d.sigma.push_back(s.sigma);
   }
   return d;
 }
@@ -145,7 +145,6 @@ SamplesFile read_samples(const std::string& path) {
   SamplesFile f;
   f.content_hash = hash_bytes(buf);
   f.version = version;
-  f.has_sigma = version >= 3;
   try {
     f.header = nlohmann::json::parse(std::string(p, head_bytes));
   } catch (const nlohmann::json::exception& e) {
@@ -171,7 +170,7 @@ SamplesFile read_samples(const std::string& path) {
     for (float& v : s.wo) v = get<float>(p);
     for (float& v : s.rgb) v = get<float>(p);
     s.capture = get<uint32_t>(p);
-    if (f.has_sigma) s.sigma = get<float>(p);
+    if (f.has_sigma()) s.sigma = get<float>(p);
   }
   for (const TexelRecord& t : f.texels)
     for (uint64_t k = t.first; k < t.first + t.count; ++k) {

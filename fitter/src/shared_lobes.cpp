@@ -6,6 +6,7 @@
 #include <array>
 #include <cmath>
 #include <numeric>
+#include <optional>
 
 namespace cider::fit {
 namespace {
@@ -34,12 +35,15 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
   ShareSummary sum;
   const size_t n = fits.size();
   const int K = s.model.lobes;
-  // Each fitted texel's lobe coverage on its own samples, by sharpness rank.
+  // Each fitted texel's lobes in sharpness order (indices) and their coverage on its own
+  // samples, in that order.
+  std::vector<std::vector<int>> rank(n);
   std::vector<std::vector<double>> coverage(n);
   tbb::parallel_for(size_t(0), n, [&](size_t i) {
     if (!lafortune_fit(fits[i])) return;
     const std::vector<double> c = lobe_coverage(fits[i].params, texels[i]);
-    for (int k : by_sharpness(fits[i].params)) coverage[i].push_back(c[size_t(k)]);
+    rank[i] = by_sharpness(fits[i].params);
+    for (int k : rank[i]) coverage[i].push_back(c[size_t(k)]);
   });
   // Donors: every lobe of the full model seen, a good fit. Receivers: a lobe unseen, or fewer
   // lobes than the model (model selection gave none where the samples could not see one).
@@ -55,9 +59,8 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
   sum.receivers = receivers.size();
   if (donors.empty() || receivers.empty()) return sum;
 
-  std::vector<char> kept(receivers.size(), 0);
   std::vector<uint64_t> evals(receivers.size(), 0);
-  std::vector<TexelFit> refits(receivers.size());
+  std::vector<std::optional<TexelFit>> refits(receivers.size());
   tbb::parallel_for(size_t(0), receivers.size(), [&](size_t r) {
     const size_t i = receivers[r];
     const TexelFit& own = fits[i];
@@ -77,8 +80,8 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
     for (int q = 0; q < K; ++q) {
       std::array<double, 4> mean{0, 0, 0, 0};
       for (size_t m = 0; m < k; ++m) {
-        const Params& dp = fits[near[m].second].params;
-        const LafortuneLobe& l = dp.lobes[by_sharpness(dp)[size_t(q)]];
+        const size_t d = near[m].second;
+        const LafortuneLobe& l = fits[d].params.lobes[rank[d][size_t(q)]];
         mean[0] += l.cx;
         mean[1] += l.cy;
         mean[2] += l.cz;
@@ -92,11 +95,10 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
     // shared ones its samples do not see either. The rest is refitted by LM with those fixed.
     Params start = own.params;
     std::vector<int> fixed;
-    const std::vector<int> rank = by_sharpness(own.params);
-    for (size_t q = 0; q < rank.size(); ++q)
+    for (size_t q = 0; q < rank[i].size(); ++q)
       if (coverage[i][q] < kShareCoverage) {
-        start.lobes[rank[q]] = shared[q];
-        fixed.push_back(rank[q]);
+        start.lobes[rank[i][q]] = shared[q];
+        fixed.push_back(rank[i][q]);
       }
     for (int q = own.lobes; q < K; ++q)
       if (coverage_of(shared[size_t(q)], own.params, t) < kShareCoverage) {
@@ -104,23 +106,23 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
         fixed.push_back(start.lobe_count++);
       }
     if (fixed.empty()) return;
+    // The texel's model, under the method's own peak bound (s.model's): without it the free
+    // lobes, refitted by LM, run off towards grazing directions no sample constrains
+    // (docs/decisions.md).
     ModelSpec full = s.model;
     full.lobes = start.lobe_count;
     full.normals = own.normals;
     full.project_diffuse = false;
-    // The method's own peak bound holds in the refit too: without it the free lobes, refitted
-    // by LM, run off towards grazing directions no sample constrains (docs/decisions.md).
     opt::BoxBounds box;
     s.bounds.lower_upper(full, box.lo, box.hi);
     std::vector<double> x(size_t(full.dim()));
     pack(full, start, x.data());
+    for (size_t j = 0; j < x.size(); ++j) x[j] = std::clamp(x[j], box.lo[j], box.hi[j]);
     for (int l : fixed)
       for (int c = 0; c < 4; ++c) {
         const size_t at = size_t(full.lobe_offset(l) + c);
-        x[at] = std::clamp(x[at], box.lo[at], box.hi[at]);
         box.lo[at] = box.hi[at] = x[at];
       }
-    for (size_t j = 0; j < x.size(); ++j) x[j] = std::clamp(x[j], box.lo[j], box.hi[j]);
     const Objective obj(t, full);
     const opt::RunRecord run = opt::levenberg_marquardt(
         [&](const double* p, double* res, double* jac) { obj.residuals(p, res, jac); }, 3 * int(t.size()), box, x, s.lm);
@@ -138,14 +140,12 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
     f.run.message = std::to_string(fixed.size()) + (fixed.size() == 1 ? " lobe" : " lobes") + " shared from the " +
                     std::to_string(k) + " nearest texels in rho_d that saw theirs; " + own.run.message;
     refits[r] = std::move(f);
-    kept[r] = 1;
   });
   for (size_t r = 0; r < receivers.size(); ++r) {
     sum.evaluations += evals[r];
-    if (!kept[r]) continue;
-    fits[receivers[r]] = std::move(refits[r]);
+    if (!refits[r]) continue;
+    fits[receivers[r]] = std::move(*refits[r]);
     sum.changed.push_back(receivers[r]);
-    ++sum.shared;
   }
   return sum;
 }

@@ -941,7 +941,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   s.validate("fit settings");
   SamplesFile file = read_samples(samples_path);
   std::vector<TexelData> texels(file.texels.size());
-  if (s.sample_weights.mode == SampleWeighting::Sigma && !file.has_sigma)
+  if (s.sample_weights.mode == SampleWeighting::Sigma && !file.has_sigma())
     throw Error(samples_path, "is a samples file of version " + std::to_string(file.version) +
                                   ", without a sigma per sample, but the fit weighs samples by sigma: resample the "
                                   "capture again (cider resample), or fit with --sample-weights none");
@@ -979,10 +979,10 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
     csv.clear();
     for (const std::string& r : rows) csv += r + "\n";
     sum.evaluations += share.evaluations;
-    m["sharing"] = {{"donors", share.donors}, {"receivers", share.receivers}, {"shared", share.shared},
+    m["sharing"] = {{"donors", share.donors}, {"receivers", share.receivers}, {"shared", share.changed.size()},
                     {"evaluations", share.evaluations}};
     std::fprintf(stderr, "fit: shared lobes: %zu of %zu texels with an unseen lobe took one from %zu texels that saw theirs\n",
-                 share.shared, share.receivers, share.donors);
+                 share.changed.size(), share.receivers, share.donors);
   }
   FileLedger files;
   files.add("texels.csv", write_file_atomic((out / "texels.csv").string(), csv));

@@ -45,7 +45,7 @@ struct SamplesFile {
   std::vector<SampleRecord> samples;
   uint64_t content_hash = 0;  // hash of the file's bytes (set by read_samples)
   uint32_t version = kSamplesFormatVersion;  // the file's (set by read_samples)
-  bool has_sigma = true;      // false for files of versions 1 and 2 (no sigma per sample)
+  bool has_sigma() const { return version >= 3; }  // versions 1 and 2 hold no sigma per sample
 
   // Texel i's samples as the fitter's SoA (with TexelData::sigma when has_sigma).
   TexelData texel(size_t i) const;

@@ -18,8 +18,9 @@ namespace cider::fit {
 inline constexpr double kShareCoverage = 0.5;
 
 struct ShareSummary {
-  size_t donors = 0, receivers = 0, shared = 0;  // shared: receivers whose refit was kept
-  std::vector<size_t> changed;                    // their indices, ascending
+  size_t donors = 0, receivers = 0;
+  std::vector<size_t> changed;  // the receivers whose refit was kept, ascending
+
   uint64_t evaluations = 0;
 };
 
