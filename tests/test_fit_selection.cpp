@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <array>
 #include <map>
 #include <numbers>
 #include <set>
@@ -135,6 +136,45 @@ TEST(ModelSelection, FoldsPartitionTheSamples) {
   // A fixed permutation per seed; another seed, other folds.
   EXPECT_EQ(SampleFolds::make(t, 5, 11).test[2].r, f.test[2].r);
   EXPECT_NE(SampleFolds::make(t, 5, 12).test[2].r, f.test[2].r);
+}
+
+TEST(ModelSelection, ViewFoldsHoldOutWholeViews) {
+  const auto dirs = rig_like_directions({0, 0.05, 0.03}, {0, 0, 1}, {1, 0, 0});
+  Params p;
+  p.rho_d = Vec3(0.3);
+  const TexelData t = synthesize(p, dirs, 0.01, 1, 3);
+  std::set<std::array<double, 3>> views;
+  for (size_t j = 0; j < t.size(); ++j) views.insert({t.wox[j], t.woy[j], t.woz[j]});
+  ASSERT_GE(views.size(), 5u);
+  const SampleFolds f = SampleFolds::by_view(t, 5, 11);
+  ASSERT_EQ(f.test.size(), 5u);
+  std::set<std::array<double, 3>> held;
+  size_t held_out = 0;
+  for (int k = 0; k < 5; ++k) {
+    EXPECT_EQ(f.test[k].size() + f.train[k].size(), t.size());
+    EXPECT_GT(f.test[k].size(), 0u);
+    std::set<std::array<double, 3>> test_views, train_views;
+    for (size_t j = 0; j < f.test[k].size(); ++j) test_views.insert({f.test[k].wox[j], f.test[k].woy[j], f.test[k].woz[j]});
+    for (size_t j = 0; j < f.train[k].size(); ++j)
+      train_views.insert({f.train[k].wox[j], f.train[k].woy[j], f.train[k].woz[j]});
+    for (const auto& v : test_views) {
+      EXPECT_EQ(train_views.count(v), 0u) << "a view in both halves of fold " << k;
+      EXPECT_TRUE(held.insert(v).second) << "a view held out twice";
+    }
+    held_out += f.test[k].size();
+  }
+  EXPECT_EQ(held, views);
+  EXPECT_EQ(held_out, t.size());
+  // A texel seen from one view has no view folds.
+  TexelData one;
+  for (size_t j = 0; j < t.size(); ++j)
+    if (t.wox[j] == t.wox[0] && t.woy[j] == t.woy[0] && t.woz[j] == t.woz[0]) {
+      const double wi[3] = {t.wix[j], t.wiy[j], t.wiz[j]}, wo[3] = {t.wox[j], t.woy[j], t.woz[j]};
+      const double rgb[3] = {t.r[j], t.g[j], t.b[j]};
+      one.add(wi, wo, rgb);
+    }
+  ASSERT_GT(one.size(), 1u);
+  EXPECT_TRUE(SampleFolds::by_view(one, 5, 11).test.empty());
 }
 
 TEST(ModelSelection, CriterionComparesSummedHeldOutLoss) {

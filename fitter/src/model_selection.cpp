@@ -1,6 +1,7 @@
 #include "cider/fit/model_selection.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numeric>
 
@@ -9,16 +10,10 @@
 
 namespace cider::fit {
 
-SampleFolds SampleFolds::make(const TexelData& t, int folds, uint64_t seed) {
+namespace {
+// The folds of `t` given each sample's fold.
+SampleFolds split(const TexelData& t, const std::vector<int>& fold_of, int folds) {
   const size_t n = t.size();
-  // Fisher-Yates by the sample's key: a fixed permutation per (seed, texel), so neighbouring
-  // samples (the same view, adjacent lamps) land in different folds.
-  std::vector<size_t> order(n);
-  std::iota(order.begin(), order.end(), size_t(0));
-  Rng rng(seed);
-  for (size_t i = n; i > 1; --i) std::swap(order[i - 1], order[std::min(i - 1, size_t(rng.uniform() * double(i)))]);
-  std::vector<int> fold_of(n);
-  for (size_t i = 0; i < n; ++i) fold_of[order[i]] = int(i % size_t(folds));
   const std::vector<double> level = sample_levels(t);
   SampleFolds out;
   out.train.resize(size_t(folds));
@@ -36,6 +31,49 @@ SampleFolds SampleFolds::make(const TexelData& t, int folds, uint64_t seed) {
     }
   }
   return out;
+}
+
+// A seeded Fisher-Yates permutation of 0 .. n-1.
+std::vector<size_t> shuffled(size_t n, uint64_t seed) {
+  std::vector<size_t> order(n);
+  std::iota(order.begin(), order.end(), size_t(0));
+  Rng rng(seed);
+  for (size_t i = n; i > 1; --i) std::swap(order[i - 1], order[std::min(i - 1, size_t(rng.uniform() * double(i)))]);
+  return order;
+}
+}  // namespace
+
+SampleFolds SampleFolds::make(const TexelData& t, int folds, uint64_t seed) {
+  // A fixed permutation per (seed, texel), so neighbouring samples (the same view, adjacent
+  // lamps) land in different folds.
+  const std::vector<size_t> order = shuffled(t.size(), seed);
+  std::vector<int> fold_of(t.size());
+  for (size_t i = 0; i < order.size(); ++i) fold_of[order[i]] = int(i % size_t(folds));
+  return split(t, fold_of, folds);
+}
+
+SampleFolds SampleFolds::by_view(const TexelData& t, int folds, uint64_t seed) {
+  // A view is a viewing direction: every sample of one texel seen from one camera pose shares
+  // wo exactly (the resampler writes it per texel and view).
+  std::vector<std::array<double, 3>> views;
+  std::vector<size_t> view_of(t.size());
+  for (size_t j = 0; j < t.size(); ++j) {
+    const std::array<double, 3> wo{t.wox[j], t.woy[j], t.woz[j]};
+    size_t v = 0;
+    while (v < views.size() && !(std::abs(views[v][0] - wo[0]) < 1e-6 && std::abs(views[v][1] - wo[1]) < 1e-6 &&
+                                 std::abs(views[v][2] - wo[2]) < 1e-6))
+      ++v;
+    if (v == views.size()) views.push_back(wo);
+    view_of[j] = v;
+  }
+  const int k = std::min<int>(folds, int(views.size()));
+  if (k < 2) return {};  // one view: nothing to hold out
+  const std::vector<size_t> order = shuffled(views.size(), seed);
+  std::vector<int> fold_of_view(views.size());
+  for (size_t i = 0; i < order.size(); ++i) fold_of_view[order[i]] = int(i % size_t(k));
+  std::vector<int> fold_of(t.size());
+  for (size_t j = 0; j < t.size(); ++j) fold_of[j] = fold_of_view[view_of[j]];
+  return split(t, fold_of, k);
 }
 
 std::vector<double> held_out_losses(const SampleFolds& folds, const ModelSpec& m, const Bounds& b,

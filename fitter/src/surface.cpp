@@ -588,6 +588,8 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
   const auto t0 = std::chrono::steady_clock::now();
   if (int(t.size()) < s.min_samples) return fit_model(t, candidate_settings(s, s.model.lobes, s.model.normals), nullptr, {});
   const SampleFolds folds = SampleFolds::make(t, s.selection_folds, hash_ids({s.seed, t.id, 0x5e1ec7ull}));
+  const SampleFolds view_folds = s.model.normals ? SampleFolds::by_view(t, s.selection_folds, hash_ids({s.seed, t.id, 0x71e3ull}))
+                                                 : SampleFolds{};
   opt::LmSettings fold_lm = s.lm;
   fold_lm.max_iterations = s.selection_lm_iterations;
   // The ladder, cheapest first: per lobe count the model without the normal, then with it;
@@ -596,7 +598,8 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
   // poor fit. Each candidate also starts from the fits of those before it (a simpler fit is
   // a point of the richer model).
   TexelFit chosen;
-  std::vector<double> chosen_losses;
+  std::vector<double> chosen_losses, chosen_view_losses;  // the latter computed when needed
+  ModelSpec chosen_full;
   std::vector<Params> earlier;
   bool have = false;
   uint64_t evaluations = 0, evaluations_before_chosen = 0;
@@ -614,7 +617,11 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
         pack(full, f.params, x.data());
         return x;
       };
-      auto held_out = [&](const TexelFit& f) { return held_out_losses(folds, full, s.bounds, point(f), fold_lm, evaluations); };
+      auto losses_of = [&](const SampleFolds& fo, const ModelSpec& m, const Params& p) {
+        std::vector<double> x(size_t(m.dim()));
+        pack(m, p, x.data());
+        return held_out_losses(fo, m, s.bounds, x, fold_lm, evaluations);
+      };
       std::vector<std::vector<double>> starts;
       for (const Params& e : earlier) starts.push_back(embed(t, full, e));
       // Screened by LM first (from the simpler fits and the closed-form start); the method's
@@ -623,9 +630,22 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
       TexelFit f = fit_model(t, with_lm(c), nullptr, starts);
       ++tried;
       evaluations += f.run.evaluations;
-      std::vector<double> losses = held_out(f);
-      bool better = !have || predicts_better(losses, chosen_losses, s.selection_margin);
+      // Whether fit g (of model m, losses l) replaces the choice. A candidate that explains its
+      // samples replaces a poor fit whatever the folds say: a highlight seen by a few samples
+      // cannot be validated by folds that hold them out, but a fit that misses it is known to
+      // be wrong. A normal offset must also predict whole held-out views better than a choice
+      // without one: resampling error is structured per view, and folds of single samples let
+      // a tilt fitted to it pass as a surface property.
+      auto wins = [&](const TexelFit& g, const ModelSpec& m, const std::vector<double>& l) {
+        if (!have || (chosen.status == TexelStatus::PoorFit && g.status != TexelStatus::PoorFit)) return true;
+        if (!predicts_better(l, chosen_losses, s.selection_margin)) return false;
+        if (!m.normals || chosen.normals || view_folds.test.empty()) return true;
+        if (chosen_view_losses.empty()) chosen_view_losses = losses_of(view_folds, chosen_full, chosen.params);
+        return predicts_better(losses_of(view_folds, m, g.params), chosen_view_losses, s.selection_margin);
+      };
       const bool poor = have && chosen.status == TexelStatus::PoorFit;
+      std::vector<double> losses = losses_of(folds, full, f.params);
+      bool better = wins(f, full, losses);
       if ((better || (poor && lobes > 0)) && c.method != Method::LM) {
         starts.push_back(point(f));
         TexelFit g = fit_model(t, c, &bases.of(c.model), starts);
@@ -633,14 +653,16 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
         evaluations += g.run.evaluations;
         if (g.objective < f.objective) {
           f = std::move(g);
-          losses = held_out(f);
-          better = !have || predicts_better(losses, chosen_losses, s.selection_margin);
+          losses = losses_of(folds, full, f.params);
+          better = wins(f, full, losses);
         }
       }
       earlier.push_back(f.params);
       if (better) {
         chosen = std::move(f);
         chosen_losses = std::move(losses);
+        chosen_view_losses.clear();
+        chosen_full = full;
         evaluations_before_chosen = before;
         have = improved = true;
       }

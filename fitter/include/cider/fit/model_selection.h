@@ -21,6 +21,9 @@ struct SampleFolds {
   std::vector<TexelData> train, test;
   std::vector<std::vector<double>> test_level;
   static SampleFolds make(const TexelData& t, int folds, uint64_t seed);
+  // Folds of whole views instead (samples sharing wo: one camera pose), min(folds, views)
+  // of them, none when the texel was seen from one view: what a held-out view asks of a model.
+  static SampleFolds by_view(const TexelData& t, int folds, uint64_t seed);
 };
 
 // A held-out sample's loss is at most this: a prediction off by twice the sample's level is a
