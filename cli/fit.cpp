@@ -143,10 +143,12 @@ Command add_fit(CLI::App& app) {
 Command add_methods(CLI::App& app) {
   CLI::App* c = app.add_subcommand("methods", "list the registered fitting methods, presets and reflectance families");
   return {c, [] {
-    std::printf("| method | what it is | population-based | case base |\n|---|---|---|---|\n");
+    std::printf("| method | what it is | population-based | case base | peak bound in `cider run` |\n|---|---|---|---|---|\n");
+    auto yes = [](bool b) { return b ? "yes" : "no"; };
     for (const fit::MethodInfo& m : fit::methods())
-      std::printf("| `%s` | %s | %s | %s |\n", m.name, m.summary, m.population_based ? "yes" : "no", m.case_base ? "yes" : "no");
-    std::printf("\n| preset | lobes (LM / DE) |\n|---|---|\n");
+      std::printf("| `%s` | %s | %s | %s | %s |\n", m.name, m.summary, yes(m.population_based), yes(m.case_base),
+                  yes(m.peak_bound));
+    std::printf("\n| preset | lobes (LM / others) |\n|---|---|\n");
     for (const std::string& p : fit::preset_names())
       std::printf("| `%s` | %d / %d |\n", p.c_str(), fit::preset(p, fit::Method::LM).model.lobes,
                   fit::preset(p, fit::Method::JDE).model.lobes);

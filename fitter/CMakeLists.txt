@@ -12,6 +12,7 @@ add_library(cider_fitter
   src/synthetic.cpp
   src/sample_weights.cpp
   src/shared_lobes.cpp
+  src/grid_starts.cpp
   src/samples_file.cpp
   src/surface.cpp
   src/synthetic_file.cpp

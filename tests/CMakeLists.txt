@@ -22,6 +22,7 @@ cider_test(test_fit_microfacet)
 cider_test(test_fit_selection)
 cider_test(test_sample_weights)
 cider_test(test_shared_lobes)
+cider_test(test_multistart)
 cider_test(test_resample)
 
 # The hot loops must stay vectorised: their objects must call libmvec's SIMD exp/log

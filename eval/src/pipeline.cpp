@@ -110,7 +110,7 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
     s.model.lobes = 1;  // the microfacet family's one specular lobe
   }
   // LM stalls on the clamp (its Jacobian columns go flat there): the bound is for DE only.
-  s.model.peak_bound = o.peak_bound && fit::method_info(m.method).population_based;
+  s.model.peak_bound = o.peak_bound && fit::method_info(m.method).peak_bound;
   if (o.min_samples) s.min_samples = *o.min_samples;
   if (o.de_objective) s.de_objective = *o.de_objective;
   if (o.max_generations) s.jde.max_generations = *o.max_generations;

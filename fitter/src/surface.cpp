@@ -19,6 +19,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/fit/grid_starts.h"
 #include "cider/fit/model_selection.h"
 #include "cider/fit/shared_lobes.h"
 #include "cider/rng.h"
@@ -31,13 +32,17 @@ using nlohmann::json;
 namespace {
 std::vector<double> search_lm(const TexelSearch& c, opt::RunRecord& run);
 std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run);
+std::vector<double> search_multistart(const TexelSearch& c, opt::RunRecord& run);
 }  // namespace
 
 const std::vector<MethodInfo>& methods() {
   static const std::vector<MethodInfo> registered{
-      {Method::LM, "lm", "projected Levenberg-Marquardt from a closed-form start", false, false, search_lm},
-      {Method::JDE, "jde", "self-adaptive differential evolution (Brest et al. 2006)", true, false, search_de},
-      {Method::CIDER, "cider", "jDE with cases of earlier texels injected into the population", true, true, search_de},
+      {Method::LM, "lm", "projected Levenberg-Marquardt from a closed-form start", false, false, false, search_lm},
+      {Method::JDE, "jde", "self-adaptive differential evolution (Brest et al. 2006)", true, false, true, search_de},
+      {Method::CIDER, "cider", "jDE with cases of earlier texels injected into the population", true, true, true,
+       search_de},
+      {Method::MultiStartLM, "mslm", "LM from the best points of an exponent grid and of earlier texels' cases", false,
+       true, true, search_multistart},
   };
   return registered;
 }
@@ -152,7 +157,7 @@ FitSettings preset(const std::string& name, Method method) {
     s.jde.population = ceramic ? 120 : 70;
     s.jde.max_generations = ceramic ? 2000 : 1000;
     s.jde.stall_generations = 200;
-    s.model.lobes = !de ? 1 : (ceramic ? 2 : 1);  // the paper ran LM with 1 lobe
+    s.model.lobes = method == Method::LM ? 1 : (ceramic ? 2 : 1);  // the paper ran LM with 1 lobe
     s.lm.max_iterations = 2000;
     s.case_capacity = 40;
     s.case_inject = 20;
@@ -198,6 +203,10 @@ json FitSettings::to_json() const {
             {"F_l", jde.f_lower}, {"F_u", jde.f_upper}, {"F_init", jde.f_init}, {"CR_init", jde.cr_init}}},
           {"lm", {{"max_iterations", lm.max_iterations}, {"ftol", lm.ftol}, {"xtol", lm.xtol}, {"gtol", lm.gtol}}},
           {"case_base", {{"capacity", case_capacity}, {"inject", case_inject}, {"descriptor", "mean observed RGB reflectance"}}},
+          {"multistart",
+           {{"grid_starts", multistart.grid_starts}, {"case_starts", multistart.case_starts},
+            {"first_iterations", multistart.first_iterations}, {"case_tie", multistart.case_tie},
+            {"unseen_lobe_tie", multistart.unseen_lobe_tie}}},
           {"polish", polish},
           {"polish_every", polish_every},
           {"polish_patience", polish_patience},
@@ -264,6 +273,12 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     const json& c = get(j, "case_base");
     s.case_capacity = get(c, "capacity").get<int>();
     s.case_inject = get(c, "inject").get<int>();
+    const json& msj = get(j, "multistart");
+    s.multistart.grid_starts = get(msj, "grid_starts").get<int>();
+    s.multistart.case_starts = get(msj, "case_starts").get<int>();
+    s.multistart.first_iterations = get(msj, "first_iterations").get<int>();
+    s.multistart.case_tie = get(msj, "case_tie").get<double>();
+    s.multistart.unseen_lobe_tie = get(msj, "unseen_lobe_tie").get<double>();
     s.polish = get(j, "polish").get<bool>();
     s.polish_every = get(j, "polish_every").get<int>();
     s.polish_patience = get(j, "polish_patience").get<int>();
@@ -295,6 +310,12 @@ void FitSettings::validate(const std::string& source) const {
   lm.validate(source);
   if (case_capacity < 0 || case_inject < 0 || case_inject > jde.population)
     throw Error(source, "case base: capacity >= 0 and 0 <= inject <= population");
+  if (multistart.grid_starts < 0 || multistart.case_starts < 0 || multistart.grid_starts + multistart.case_starts < 1 ||
+      multistart.first_iterations < 1 || !(multistart.case_tie >= 0 && multistart.case_tie < 1) ||
+      !(multistart.unseen_lobe_tie >= 0 && multistart.unseen_lobe_tie < 1))
+    throw Error(source,
+                "multistart: grid_starts and case_starts >= 0, at least one start, first_iterations >= 1, case_tie and "
+                "unseen_lobe_tie in [0, 1)");
   if (min_samples < 1) throw Error(source, "min_samples must be >= 1");
   if (polish_every < 0 || polish_patience < 1) throw Error(source, "polish_every must be >= 0 and polish_patience >= 1");
   if (tile_texels < 1) throw Error(source, "tile_texels must be >= 1");
@@ -469,6 +490,98 @@ std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run) {
   }
   if (s.polish || s.polish_every > 0) run.history.push_back({run.evaluations, std::min(best_polish.best, run.best)});
   return x_full;
+}
+
+// Multi-start LM (docs/fitting.md, "mslm"): LM from the best points of the exponent grid
+// (Lafortune; the closed-form start for other families), from the given starts and from the
+// case base's best-screened cases, each for at most first_iterations. A case's run within
+// case_tie of the best wins (the samples cannot tell them apart; the neighbour's lobes are the
+// better guess where they did not look); the chosen run continues with the full settings.
+std::vector<double> search_multistart(const TexelSearch& c, opt::RunRecord& run) {
+  const FitSettings::MultiStart& ms = c.s.multistart;
+  uint64_t evaluations = 0;
+  std::vector<std::vector<double>> lm_from;
+  if (c.full.family == Family::Lafortune) {
+    for (const GridStart& g : phong_grid_starts(c.t, c.full, c.s.bounds, size_t(ms.grid_starts))) {
+      std::vector<double> x(size_t(c.full.dim()));
+      pack(c.full, g.params, x.data());
+      lm_from.push_back(std::move(x));
+    }
+  } else {
+    lm_from.push_back(lm_initial_guess(c.t, c.full));
+  }
+  for (const std::vector<double>& st : c.starts) lm_from.push_back(st);
+  const size_t first_case = lm_from.size();
+  if (c.base && ms.case_starts > 0) {
+    // Screened by their (float) objective on this texel's samples with rho_d in closed form.
+    ModelSpec proj = c.full;
+    proj.project_diffuse = true;
+    const Objective screen(c.t, proj);
+    std::vector<std::pair<double, std::vector<double>>> cases;
+    std::vector<double> xs(size_t(proj.dim()));
+    for (const opt::Case* k : c.base->nearest(c.descriptor, size_t(c.s.case_inject))) {
+      Params p = unpack(c.full, k->solution.data());
+      pack(proj, p, xs.data());
+      double rho[3];
+      const double e = screen.value_f32(xs.data(), rho);
+      ++evaluations;
+      p.rho_d = Vec3(rho[0], rho[1], rho[2]);
+      std::vector<double> x(size_t(c.full.dim()));
+      pack(c.full, p, x.data());
+      cases.push_back({std::isfinite(e) ? e : std::numeric_limits<double>::infinity(), std::move(x)});
+    }
+    std::stable_sort(cases.begin(), cases.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+    for (size_t i = 0; i < size_t(ms.case_starts) && i < cases.size(); ++i) lm_from.push_back(std::move(cases[i].second));
+  }
+  opt::LmSettings first = c.s.lm;
+  first.max_iterations = std::min(first.max_iterations, ms.first_iterations);
+  std::vector<opt::RunRecord> runs;
+  for (const std::vector<double>& x : lm_from) {
+    runs.push_back(opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, x, first));
+    evaluations += runs.back().evaluations;
+  }
+  size_t chosen = 0;
+  for (size_t i = 1; i < runs.size(); ++i)
+    if (runs[i].best < runs[chosen].best) chosen = i;
+  for (size_t i = first_case; i < runs.size(); ++i)
+    if (runs[i].best <= runs[chosen].best * (1 + ms.case_tie)) {
+      chosen = i;
+      break;
+    }
+  const bool from_case = chosen >= first_case;
+  run = std::move(runs[chosen]);
+  if (run.termination == opt::Termination::MaxIterations && first.max_iterations < c.s.lm.max_iterations) {
+    opt::RunRecord r = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, run.x, c.s.lm);
+    evaluations += r.evaluations;
+    if (r.best <= run.best) run = std::move(r);
+  }
+  // A lobe no sample saw (coverage below kUnseenLobe) is dropped where the samples do not
+  // need it: its shape there is whatever the start left, and it shines into other views.
+  bool dropped = false;
+  if (c.full.family == Family::Lafortune) {
+    Params p = unpack(c.full, run.x.data());
+    const std::vector<double> seen = lobe_coverage(p, c.t);
+    bool any = false;
+    for (int k = 0; k < p.lobe_count; ++k)
+      if (seen[size_t(k)] < kUnseenLobe) {
+        p.lobes[k] = {0, 0, 0, 1};
+        any = true;
+      }
+    if (any) {
+      std::vector<double> x(size_t(c.full.dim()));
+      pack(c.full, p, x.data());
+      opt::RunRecord r = opt::levenberg_marquardt(c.residuals(), c.residual_count(), c.full_box, x, first);
+      evaluations += r.evaluations;
+      if (r.best <= run.best * (1 + ms.unseen_lobe_tie)) {
+        run = std::move(r);
+        dropped = true;
+      }
+    }
+  }
+  run.evaluations = evaluations;
+  run.message = "best of " + std::to_string(runs.size()) + " LM starts (" + (from_case ? "a case's" : "the grid's") +
+                (dropped ? "; an unseen lobe dropped" : "") + "); " + run.message;
+  return run.x;
 }
 
 }  // namespace

@@ -19,7 +19,7 @@
 
 namespace cider::fit {
 
-enum class Method { LM, JDE, CIDER };
+enum class Method { LM, JDE, CIDER, MultiStartLM };
 // The registered methods, in the order lists show them: the name that --method, method
 // lists and sweep files write, what the method is (for --help and docs), and its search.
 struct TexelSearch;  // what a search is given (surface.cpp)
@@ -28,9 +28,10 @@ struct MethodInfo {
   const char* name;
   const char* summary;
   // Differential evolution: the fast preset projects rho_d out of its search and polishes
-  // with LM, and `cider run` holds its lobes to the peak bound.
+  // with LM.
   bool population_based;
-  bool case_base;  // keeps a case base per tile and is given its nearest cases
+  bool case_base;   // keeps a case base per tile and is given its nearest cases
+  bool peak_bound;  // `cider run` holds its lobes to the peak bound (a global search's lobes)
   // The texel's best point in the full layout (rho_d, lobes, normal offset); fills `run`.
   std::vector<double> (*search)(const TexelSearch& search, opt::RunRecord& run);
 };
@@ -56,8 +57,17 @@ struct FitSettings {
   Bounds bounds;
   opt::JdeSettings jde;
   opt::LmSettings lm;
-  int case_capacity = 40;   // CIDER
-  int case_inject = 20;     // CIDER
+  int case_capacity = 40;   // methods with a case base
+  int case_inject = 20;     // CIDER: cases injected; mslm: cases screened
+  // mslm (multi-start LM, docs/fitting.md): LM runs from the grid_starts best points of the
+  // exponent grid (grid_starts.h) and the case_starts best-screened cases, each for at most
+  // first_iterations; a case's run within case_tie (relative) of the best run is preferred;
+  // the chosen run continues with the full LM settings; a lobe its samples did not see is
+  // dropped where the fit without it is within unseen_lobe_tie of the objective.
+  struct MultiStart {
+    int grid_starts = 2, case_starts = 1, first_iterations = 25;
+    double case_tie = 0.05, unseen_lobe_tie = 0.1;
+  } multistart;
   bool polish = false;      // LM from the best DE individual (beyond the paper)
   // Memetic stop: every polish_every generations LM polishes the DE's best; DE stops after
   // polish_patience polishes in a row that improve on the best polish by no more than 1e-6
@@ -209,7 +219,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
 
 // fit.json's format_version (4: texels.csv names each texel's fitted lobes and normal; the
 // settings hold model selection's).
-constexpr int kFitFormatVersion = 5;
+constexpr int kFitFormatVersion = 6;
 
 // One CSV row per texel (header from csv_header(K, normals)).
 std::string csv_header(const ModelSpec& m);
