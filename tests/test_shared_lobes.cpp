@@ -9,11 +9,15 @@
 #include <cmath>
 #include <functional>
 #include <numbers>
+#include <sstream>
 
 #include "cider/error.h"
 #include "cider/fit/shared_lobes.h"
 #include "cider/fit/surface.h"
+#include "cider/files.h"
+#include "cider/fit/samples_file.h"
 #include "cider/fit/synthetic.h"
+#include "test_util.h"
 
 using namespace cider;
 using namespace cider::fit;
@@ -130,4 +134,77 @@ TEST(SharedLobes, SettingsRoundTripAndAreChecked) {
   m.model.family = Family::Microfacet;
   m.model.lobes = 1;
   EXPECT_THROW(m.validate("test"), Error);
+}
+
+// A fit with shared lobes made from another fit's per-texel tiles (what `cider run` does for
+// X+share beside X) is the fit made from scratch, row for row (the seconds column aside: the
+// copied rows keep the source's timings); a source of other settings or an unfinished one is
+// an error naming it.
+TEST(SharedLobes, FromAnotherFitsTilesIsTheFitFromScratch) {
+  const auto dir = test::temp_dir("share_tiles");
+  const std::string samples = (dir / "s.bin").string();
+  {  // the smooth blend's surface, where the rig misses some texels' sharp lobe
+    const SyntheticSurface surf = surface(12, 8, [](double u, double) { return u; });
+    SamplesFile f;
+    for (size_t i = 0; i < surf.texels.size(); ++i) {
+      const TexelData& t = surf.texels[i];
+      TexelRecord r;
+      r.id = i;
+      r.surface_id = 0;
+      std::vector<SampleRecord> recs;
+      for (size_t j = 0; j < t.size(); ++j)
+        recs.push_back({{float(t.wix[j]), float(t.wiy[j]), float(t.wiz[j])},
+                        {float(t.wox[j]), float(t.woy[j]), float(t.woz[j])},
+                        {float(t.r[j]), float(t.g[j]), float(t.b[j])},
+                        uint32_t(j),
+                        float(0.01 * (t.r[j] + t.g[j] + t.b[j]) / 3)});
+      f.add(r, recs);
+    }
+    write_samples(samples, f);
+  }
+  FitSettings plain = preset("fast", Method::LM), share = plain;
+  share.share_lobes = true;
+  const auto out = [&](const char* name) { return (dir / name).string(); };
+  fit_samples_file(samples, plain, {.out_dir = out("plain"), .progress = false});
+  fit_samples_file(samples, share, {.out_dir = out("scratch"), .progress = false});
+  const SurfaceFitSummary copied =
+      fit_samples_file(samples, share, {.out_dir = out("copied"), .progress = false, .tiles_from = out("plain")});
+  EXPECT_EQ(copied.tiles_done_before, (96u + 63) / 64);
+  // The rows split at commas before the quoted message, without the "seconds" column.
+  auto without_seconds = [](const std::string& csv) {
+    std::vector<std::vector<std::string>> rows;
+    std::istringstream in(csv);
+    size_t seconds = 0;
+    for (std::string line; std::getline(in, line);) {
+      const size_t quote = std::min(line.size(), line.find('"'));
+      std::vector<std::string> f;
+      std::string cell;
+      std::istringstream l(line.substr(0, quote));
+      while (std::getline(l, cell, ',')) f.push_back(cell);
+      if (rows.empty()) seconds = size_t(std::find(f.begin(), f.end(), "seconds") - f.begin());
+      if (seconds < f.size()) f.erase(f.begin() + long(seconds));
+      f.push_back(line.substr(quote));
+      rows.push_back(f);
+    }
+    return rows;
+  };
+  const auto scratch = without_seconds(read_file(out("scratch") + "/texels.csv"));
+  ASSERT_EQ(scratch.size(), 97u);
+  EXPECT_EQ(std::count(scratch[0].begin(), scratch[0].end(), "seconds"), 0);
+  EXPECT_EQ(scratch, without_seconds(read_file(out("copied") + "/texels.csv")));
+  const SurfaceFit made = read_surface_fit(out("copied"));
+  EXPECT_GT(made.info.value("sharing", nlohmann::json::object()).value("shared", 0), 0) << "nothing was shared";
+  EXPECT_GE(made.wall_seconds(), read_surface_fit(out("plain")).wall_seconds());  // the source's wall counted
+
+  FitSettings other = share;
+  other.model.lobes = 1;
+  try {
+    fit_samples_file(samples, other, {.out_dir = out("other"), .progress = false, .tiles_from = out("plain")});
+    ADD_FAILURE() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("differ in more than sharing"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("plain"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(
+      fit_samples_file(samples, share, {.out_dir = out("none"), .progress = false, .tiles_from = out("missing")}), Error);
 }

@@ -273,8 +273,9 @@ struct PipelineRun {
   void calibrate_stages();
   void resample_stage();
   void budget_sample_stages();
+  // `tiles_from`: an earlier fit of the same samples whose settings differ only in sharing.
   uint64_t fit_stage(const std::string& name, const std::string& fit_dir, const std::string& from,
-                     const fit::FitSettings& settings, uint64_t h_samples);
+                     const fit::FitSettings& settings, uint64_t h_samples, const std::string& tiles_from = "");
   void fit_stages();
   void eval_stage();
   void report_stage();
@@ -398,24 +399,38 @@ void PipelineRun::budget_sample_stages() {
 }
 
 uint64_t PipelineRun::fit_stage(const std::string& name, const std::string& fit_dir, const std::string& from,
-                                const fit::FitSettings& settings, uint64_t h_samples) {
+                                const fit::FitSettings& settings, uint64_t h_samples, const std::string& tiles_from) {
   // The fit folder's format is part of its input: a folder another format wrote is fitted again.
   const uint64_t h_fit =
       hash_bytes(settings.to_json().dump() + " fit format " + std::to_string(fit::kFitFormatVersion), h_samples);
   return stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
-    fit::SurfaceFitOptions fo{.out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress};
+    fit::SurfaceFitOptions fo{
+        .out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress, .tiles_from = tiles_from};
     auto s = fit::fit_samples_file(from, settings, fo);
+    if (!tiles_from.empty() && s.fitted == 0)
+      return "per-texel fits from " + fs::path(tiles_from).filename().string() + ", then the sharing pass";
     return std::to_string(s.fitted) + " texels fitted" +
-           (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed" : "");
+           (s.tiles_done_before ? ", " + std::to_string(s.tiles_done_before) + " tiles resumed or copied" : "");
   });
 }
 
 void PipelineRun::fit_stages() {
-  // 4. fit, per method (and per budget rung)
+  // 4. fit, per method (and per budget rung). A method with shared lobes starts from the
+  // per-texel fits of an earlier method that differs from it only in sharing.
+  auto without_sharing = [](fit::FitSettings s) {
+    s.share_lobes = false;
+    s.share_neighbours = 0;
+    return s.to_json();
+  };
+  std::vector<std::pair<nlohmann::json, size_t>> unshared;  // (settings without sharing, index in runs)
   for (const MethodSpec& m : o.methods) {
     const fit::FitSettings settings = method_settings(m, o);
     const std::string fit_dir = (out / ("fit-" + m.folder())).string(), eval_dir = (out / ("eval-" + m.folder())).string();
-    const uint64_t h_fit = fit_stage("fit " + m.name, fit_dir, samples, settings, h_res);
+    std::optional<MethodRun> base;  // a copy: runs grows below
+    if (settings.share_lobes)
+      for (const auto& [j, i] : unshared)
+        if (j == without_sharing(settings)) base = runs[i];
+    const uint64_t h_fit = fit_stage("fit " + m.name, fit_dir, samples, settings, h_res, base ? base->fit_dir : "");
     runs.push_back({&m, fit_dir, eval_dir, "eval " + eval_dir, 0, std::nullopt});
     uint64_t h_budget = 0;
     if (o.budget && !budget_possible) runs.back().budget = BudgetFits{};  // eval.json says why there is none
@@ -425,14 +440,17 @@ void PipelineRun::fit_stages() {
       if (budget_true_cameras) {
         b.true_cameras_fit = (bdir / ("fit-" + m.folder() + "-true-cameras")).string();
         b.true_cameras_samples = samples_true;
-        h_budget = fit_stage("fit " + m.name + " (true cameras)", b.true_cameras_fit, samples_true, settings, h_res_true);
+        h_budget = fit_stage("fit " + m.name + " (true cameras)", b.true_cameras_fit, samples_true, settings, h_res_true,
+                             base && base->budget ? base->budget->true_cameras_fit : "");
       }
       b.perfect_fit = (bdir / ("fit-" + m.folder() + "-perfect-samples")).string();
       b.perfect_samples = samples_perfect;
       h_budget = hash_bytes("budget", h_budget ^ fit_stage("fit " + m.name + " (perfect samples)", b.perfect_fit,
-                                                           samples_perfect, settings, h_perfect));
+                                                           samples_perfect, settings, h_perfect,
+                                                           base && base->budget ? base->budget->perfect_fit : ""));
       runs.back().budget = b;
     }
+    if (!settings.share_lobes) unshared.push_back({without_sharing(settings), runs.size() - 1});
     runs.back().h_eval = hash_bytes(
         json{{"white_level", o.white_level}, {"truth_ceiling", true}, {"texel_filter", o.texel_filter},
              {"budget", o.budget}}.dump(),

@@ -913,7 +913,8 @@ double prepare_fit_folder(const fs::path& out, const std::string& hex, const Sur
     const int old_version = readable ? old.value("format_version", 0) : 0;
     bool same = readable && old_version == kFitFormatVersion && old.value("config_hash", "") == hex;
     if (same && o.resume && old.contains("timings_s"))
-      earlier_runs_s = old["timings_s"].value("total", 0.0) + old["timings_s"].value("earlier_runs", 0.0);
+      earlier_runs_s = old["timings_s"].value("total", 0.0) + old["timings_s"].value("earlier_runs", 0.0) +
+                       old["timings_s"].value("tiles_from_s", 0.0);
     if (!o.resume && !o.force)
       throw Error(manifest.string(), "already holds a fit; pass --resume to continue it or --force to replace it");
     if (!same && !o.force)
@@ -1045,6 +1046,36 @@ RowCounts count_rows(const std::string& csv) {
   return out;
 }
 
+// The tiles of the complete fit in `from` into L's folder where L has none yet, after checking
+// that `from` fitted the same samples with settings that differ from s at most in sharing.
+// Returns the source fit's wall seconds if any tile was copied (they are this fit's too).
+double copy_tiles(const std::string& from, const FitSettings& s, uint64_t samples_hash, const TileLayout& L) {
+  const fs::path src(from), manifest = src / "fit.json";
+  const json info = json::parse(read_file(manifest.string()), nullptr, false);
+  if (info.is_discarded()) throw Error(manifest.string(), "is not readable JSON (the fit to copy tiles from)");
+  if (info.value("format_version", 0) != kFitFormatVersion || info.value("status", "") != "complete")
+    throw Error(manifest.string(), "is not a complete fit of this cider's format: its tiles cannot be reused");
+  const json settings = info.value("settings", json());
+  if (info.value("config_hash", "") != fit_config_hash(settings, samples_hash))
+    throw Error(manifest.string(), "fitted other samples: its tiles cannot be reused");
+  FitSettings theirs = FitSettings::from_json(settings, manifest.string()), ours = s;
+  theirs.share_lobes = ours.share_lobes = false;
+  theirs.share_neighbours = ours.share_neighbours;
+  if (theirs.to_json() != ours.to_json())
+    throw Error(manifest.string(), "has settings that differ in more than sharing: its tiles cannot be reused");
+  const TileLayout theirs_layout(src, L.texels, L.per_tile);
+  bool copied = false;
+  for (size_t t = 0; t < L.count; ++t) {
+    if (fs::exists(L.rows_path(t))) continue;
+    // History first, rows last: a tile without its rows counts as unfinished.
+    write_file_atomic(L.history_path(t).string(), read_file(theirs_layout.history_path(t).string()));
+    write_file_atomic(L.rows_path(t).string(), read_file(theirs_layout.rows_path(t).string()));
+    copied = true;
+  }
+  const json timings = info.value("timings_s", json::object());
+  return copied ? timings.value("total", 0.0) + timings.value("earlier_runs", 0.0) : 0.0;
+}
+
 // Warnings over the whole fit: most of the surface unfitted, or many poor fits.
 std::vector<std::string> fit_warnings(const std::vector<TexelData>& texels, const RowCounts& counts, const FitSettings& s) {
   std::vector<std::string> out;
@@ -1091,6 +1122,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   write_manifest();
 
   const TileLayout tiles(out, texels.size(), size_t(s.tile_texels));
+  const double tiles_from_s = o.tiles_from.empty() ? 0.0 : copy_tiles(o.tiles_from, s, file.content_hash, tiles);
   SurfaceFitSummary sum;
   sum.texels = texels.size();
   fit_tiles(texels, tiles_to_fit(tiles, sum), tiles, s, o.progress, sum);
@@ -1132,6 +1164,10 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   m["models"] = counts.models;
   m["status"] = "complete";
   m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
+  if (tiles_from_s > 0) {
+    m["timings_s"]["tiles_from"] = o.tiles_from;  // the per-texel fits, and their wall time
+    m["timings_s"]["tiles_from_s"] = tiles_from_s;
+  }
   json redone = json::array();
   for (const auto& [t, why] : sum.tiles_redone) redone.push_back({{"tile", t}, {"why", why}});
   m["tiles_fitted_again"] = redone;
@@ -1144,7 +1180,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
 
 double SurfaceFit::wall_seconds() const {
   if (!info.contains("timings_s")) return 0;
-  return info["timings_s"].value("total", 0.0) + info["timings_s"].value("earlier_runs", 0.0);
+  return info["timings_s"].value("total", 0.0) + info["timings_s"].value("earlier_runs", 0.0) +
+         info["timings_s"].value("tiles_from_s", 0.0);
 }
 
 TexelFit parse_csv_row(const std::string& line, const ModelSpec& model, const std::string& where) {

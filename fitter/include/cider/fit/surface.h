@@ -196,6 +196,11 @@ struct SurfaceFitOptions {
   bool resume = false;   // keep finished tiles of an interrupted run with the same settings
   bool force = false;    // replace a fit of other samples or settings
   bool progress = true;  // stderr progress line when it is a terminal
+  // A complete fit folder of the same samples whose settings differ from these at most in
+  // sharing: its tiles are copied instead of fitted (sharing runs after the per-texel fits,
+  // which it does not change), so `X+share` costs X's fit plus the sharing pass. Anything
+  // else in that folder is an error naming it.
+  std::string tiles_from = "";
 };
 struct SurfaceFitSummary {
   size_t texels = 0, fitted = 0, too_few = 0, tiles_done_before = 0;
@@ -234,7 +239,8 @@ struct SurfaceFit {
   nlohmann::json info;  // fit.json
   ModelSpec model;
   std::vector<TexelFit> texels;  // in texel order
-  // Wall time of the fit over every run that made it (a resumed fit adds its earlier runs).
+  // Wall time of the fit over every run that made it (a resumed fit adds its earlier runs,
+  // one made from another fit's tiles that fit's).
   double wall_seconds() const;
 };
 SurfaceFit read_surface_fit(const std::string& dir);
