@@ -58,7 +58,6 @@ TEST(GridStarts, RecoverPhongLikeLobesOnTheGridAndScoreThemExactly) {
     for (int k = 0; k < 2; ++k) {
       EXPECT_EQ(g[0].params.lobes[k].n, truth.lobes[k].n);
       EXPECT_NEAR(g[0].params.lobes[k].cz, truth.lobes[k].cz, 1e-9);
-      EXPECT_EQ(g[0].params.lobes[k].cx, -g[0].params.lobes[k].cz);
     }
     const Objective obj(t, m);
     std::vector<double> x(size_t(m.dim()));

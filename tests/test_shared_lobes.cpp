@@ -194,7 +194,10 @@ TEST(SharedLobes, FromAnotherFitsTilesIsTheFitFromScratch) {
   EXPECT_EQ(scratch, without_seconds(read_file(out("copied") + "/texels.csv")));
   const SurfaceFit made = read_surface_fit(out("copied"));
   EXPECT_GT(made.info.value("sharing", nlohmann::json::object()).value("shared", 0), 0) << "nothing was shared";
-  EXPECT_GE(made.wall_seconds(), read_surface_fit(out("plain")).wall_seconds());  // the source's wall counted
+  // The copied fit's wall time is counted: this run's and the source's.
+  const double source_wall = read_surface_fit(out("plain")).wall_seconds();
+  EXPECT_EQ(made.info["timings_s"].value("tiles_from_s", -1.0), source_wall);
+  EXPECT_DOUBLE_EQ(made.wall_seconds(), made.info["timings_s"].value("total", 0.0) + source_wall);
 
   FitSettings other = share;
   other.model.lobes = 1;

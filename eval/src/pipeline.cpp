@@ -417,19 +417,14 @@ uint64_t PipelineRun::fit_stage(const std::string& name, const std::string& fit_
 void PipelineRun::fit_stages() {
   // 4. fit, per method (and per budget rung). A method with shared lobes starts from the
   // per-texel fits of an earlier method that differs from it only in sharing.
-  auto without_sharing = [](fit::FitSettings s) {
-    s.share_lobes = false;
-    s.share_neighbours = 0;
-    return s.to_json();
-  };
-  std::vector<std::pair<nlohmann::json, size_t>> unshared;  // (settings without sharing, index in runs)
+  std::vector<std::pair<fit::FitSettings, size_t>> unshared;  // (settings, index in runs) of methods without sharing
   for (const MethodSpec& m : o.methods) {
     const fit::FitSettings settings = method_settings(m, o);
     const std::string fit_dir = (out / ("fit-" + m.folder())).string(), eval_dir = (out / ("eval-" + m.folder())).string();
     std::optional<MethodRun> base;  // a copy: runs grows below
     if (settings.share_lobes)
-      for (const auto& [j, i] : unshared)
-        if (j == without_sharing(settings)) base = runs[i];
+      for (const auto& [other, i] : unshared)
+        if (fit::differ_only_in_sharing(other, settings)) base = runs[i];
     const uint64_t h_fit = fit_stage("fit " + m.name, fit_dir, samples, settings, h_res, base ? base->fit_dir : "");
     runs.push_back({&m, fit_dir, eval_dir, "eval " + eval_dir, 0, std::nullopt});
     uint64_t h_budget = 0;
@@ -450,7 +445,7 @@ void PipelineRun::fit_stages() {
                                                            base && base->budget ? base->budget->perfect_fit : ""));
       runs.back().budget = b;
     }
-    if (!settings.share_lobes) unshared.push_back({without_sharing(settings), runs.size() - 1});
+    if (!settings.share_lobes) unshared.push_back({settings, runs.size() - 1});
     runs.back().h_eval = hash_bytes(
         json{{"white_level", o.white_level}, {"truth_ceiling", true}, {"texel_filter", o.texel_filter},
              {"budget", o.budget}}.dump(),

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <optional>
 #include <cstring>
 #include <cmath>
 #include <cstdio>
@@ -182,6 +183,13 @@ FitSettings preset(const std::string& name, Method method) {
   }
   s.jde.record_history = true;
   return s;
+}
+
+bool differ_only_in_sharing(const FitSettings& a, const FitSettings& b) {
+  FitSettings x = a, y = b;
+  x.share_lobes = y.share_lobes = false;
+  x.share_neighbours = y.share_neighbours = 0;
+  return x.to_json() == y.to_json();
 }
 
 json FitSettings::to_json() const {
@@ -701,8 +709,18 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
   const auto t0 = std::chrono::steady_clock::now();
   if (int(t.size()) < s.min_samples) return fit_model(t, candidate_settings(s, s.model.lobes, s.model.normals), nullptr, {});
   const SampleFolds folds = SampleFolds::make(t, s.selection_folds, hash_ids({s.seed, t.id, 0x5e1ec7ull}));
-  const SampleFolds view_folds = s.model.normals ? SampleFolds::by_view(t, s.selection_folds, hash_ids({s.seed, t.id, 0x71e3ull}))
-                                                 : SampleFolds{};
+  // Folds of whole views, made the first time a normal candidate needs them.
+  std::optional<SampleFolds> view_folds;
+  auto views = [&]() -> const SampleFolds& {
+    if (!view_folds) view_folds = SampleFolds::by_view(t, s.selection_folds, hash_ids({s.seed, t.id, 0x71e3ull}));
+    return *view_folds;
+  };
+  // A candidate's model in the full layout (rho_d not projected), as held_out_losses takes it.
+  auto full_model = [&](int lobes, bool normals) {
+    ModelSpec m = candidate_settings(s, lobes, normals).model;
+    m.project_diffuse = false;
+    return m;
+  };
   opt::LmSettings fold_lm = s.lm;
   fold_lm.max_iterations = s.selection_lm_iterations;
   // The ladder, cheapest first: per lobe count the model without the normal, then with it;
@@ -712,7 +730,6 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
   // a point of the richer model).
   TexelFit chosen;
   std::vector<double> chosen_losses, chosen_view_losses;  // the latter computed when needed
-  ModelSpec chosen_full;
   std::vector<Params> earlier;
   bool have = false;
   uint64_t evaluations = 0, evaluations_before_chosen = 0;
@@ -723,8 +740,7 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
       if (normals && !s.model.normals) continue;
       const FitSettings c = candidate_settings(s, lobes, normals);
       const uint64_t before = evaluations;
-      ModelSpec full = c.model;
-      full.project_diffuse = false;
+      const ModelSpec full = full_model(lobes, normals);
       auto point = [&](const TexelFit& f) {
         std::vector<double> x(size_t(full.dim()));
         pack(full, f.params, x.data());
@@ -752,9 +768,10 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
       auto wins = [&](const TexelFit& g, const ModelSpec& m, const std::vector<double>& l) {
         if (!have || (chosen.status == TexelStatus::PoorFit && g.status != TexelStatus::PoorFit)) return true;
         if (!predicts_better(l, chosen_losses, s.selection_margin)) return false;
-        if (!m.normals || chosen.normals || view_folds.test.empty()) return true;
-        if (chosen_view_losses.empty()) chosen_view_losses = losses_of(view_folds, chosen_full, chosen.params);
-        return predicts_better(losses_of(view_folds, m, g.params), chosen_view_losses, s.selection_margin);
+        if (!m.normals || chosen.normals || views().test.empty()) return true;
+        if (chosen_view_losses.empty())
+          chosen_view_losses = losses_of(views(), full_model(chosen.lobes, chosen.normals), chosen.params);
+        return predicts_better(losses_of(views(), m, g.params), chosen_view_losses, s.selection_margin);
       };
       const bool poor = have && chosen.status == TexelStatus::PoorFit;
       std::vector<double> losses = losses_of(folds, full, f.params);
@@ -775,7 +792,6 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
         chosen = std::move(f);
         chosen_losses = std::move(losses);
         chosen_view_losses.clear();
-        chosen_full = full;
         evaluations_before_chosen = before;
         have = improved = true;
       }
@@ -902,6 +918,12 @@ std::string unseal_tile(const fs::path& path, size_t tile, size_t rows, std::str
 
 namespace {
 
+// A fit's wall time from its fit.json timings_s: this run, the earlier runs a resume
+// continued, and the fit whose tiles it copied.
+double wall_of(const json& timings) {
+  return timings.value("total", 0.0) + timings.value("earlier_runs", 0.0) + timings.value("tiles_from_s", 0.0);
+}
+
 // Checks what an existing fit.json in `out` allows (resume, or --force: its own files
 // removed) and returns the earlier runs' seconds a resume continues from.
 double prepare_fit_folder(const fs::path& out, const std::string& hex, const SurfaceFitOptions& o) {
@@ -913,8 +935,7 @@ double prepare_fit_folder(const fs::path& out, const std::string& hex, const Sur
     const int old_version = readable ? old.value("format_version", 0) : 0;
     bool same = readable && old_version == kFitFormatVersion && old.value("config_hash", "") == hex;
     if (same && o.resume && old.contains("timings_s"))
-      earlier_runs_s = old["timings_s"].value("total", 0.0) + old["timings_s"].value("earlier_runs", 0.0) +
-                       old["timings_s"].value("tiles_from_s", 0.0);
+      earlier_runs_s = wall_of(old["timings_s"]);
     if (!o.resume && !o.force)
       throw Error(manifest.string(), "already holds a fit; pass --resume to continue it or --force to replace it");
     if (!same && !o.force)
@@ -1051,17 +1072,11 @@ RowCounts count_rows(const std::string& csv) {
 // Returns the source fit's wall seconds if any tile was copied (they are this fit's too).
 double copy_tiles(const std::string& from, const FitSettings& s, uint64_t samples_hash, const TileLayout& L) {
   const fs::path src(from), manifest = src / "fit.json";
-  const json info = json::parse(read_file(manifest.string()), nullptr, false);
-  if (info.is_discarded()) throw Error(manifest.string(), "is not readable JSON (the fit to copy tiles from)");
-  if (info.value("format_version", 0) != kFitFormatVersion || info.value("status", "") != "complete")
-    throw Error(manifest.string(), "is not a complete fit of this cider's format: its tiles cannot be reused");
-  const json settings = info.value("settings", json());
-  if (info.value("config_hash", "") != fit_config_hash(settings, samples_hash))
+  const SurfaceFit source = read_surface_fit(from);  // complete, of this format, its files verified
+  const json settings = source.info.value("settings", json());
+  if (source.info.value("config_hash", "") != fit_config_hash(settings, samples_hash))
     throw Error(manifest.string(), "fitted other samples: its tiles cannot be reused");
-  FitSettings theirs = FitSettings::from_json(settings, manifest.string()), ours = s;
-  theirs.share_lobes = ours.share_lobes = false;
-  theirs.share_neighbours = ours.share_neighbours;
-  if (theirs.to_json() != ours.to_json())
+  if (!differ_only_in_sharing(FitSettings::from_json(settings, manifest.string()), s))
     throw Error(manifest.string(), "has settings that differ in more than sharing: its tiles cannot be reused");
   const TileLayout theirs_layout(src, L.texels, L.per_tile);
   bool copied = false;
@@ -1072,8 +1087,7 @@ double copy_tiles(const std::string& from, const FitSettings& s, uint64_t sample
     write_file_atomic(L.rows_path(t).string(), read_file(theirs_layout.rows_path(t).string()));
     copied = true;
   }
-  const json timings = info.value("timings_s", json::object());
-  return copied ? timings.value("total", 0.0) + timings.value("earlier_runs", 0.0) : 0.0;
+  return copied ? source.wall_seconds() : 0.0;
 }
 
 // Warnings over the whole fit: most of the surface unfitted, or many poor fits.
@@ -1178,11 +1192,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   return sum;
 }
 
-double SurfaceFit::wall_seconds() const {
-  if (!info.contains("timings_s")) return 0;
-  return info["timings_s"].value("total", 0.0) + info["timings_s"].value("earlier_runs", 0.0) +
-         info["timings_s"].value("tiles_from_s", 0.0);
-}
+double SurfaceFit::wall_seconds() const { return info.contains("timings_s") ? wall_of(info["timings_s"]) : 0.0; }
 
 TexelFit parse_csv_row(const std::string& line, const ModelSpec& model, const std::string& where) {
   const std::string header = csv_header(model);

@@ -1,6 +1,6 @@
 #pragma once
 // Global starting points for a Lafortune fit by variable projection over a grid of exponents
-// (docs/fitting.md, "Multi-start LM"). With every lobe Phong-like (C = (-c, -c, c), the lobe
+// (docs/fitting.md, "mslm"). With every lobe Phong-like (C = (-c, -c, c), the lobe
 // c^n (-wi_x wo_x - wi_y wo_y + wi_z wo_z)^n) and its exponent fixed, the model is linear in
 // rho_d / pi (per channel) and in each lobe's amplitude a = c^n: weighted least squares gives
 // them in closed form from the samples' moments, so every exponent combination of the grid

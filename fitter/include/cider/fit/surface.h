@@ -109,6 +109,9 @@ struct FitSettings {
 //                  <= 1000 generations, stall 100, case base 40, inject 6, LM polish;
 //                  2 lobes for every method
 FitSettings preset(const std::string& name, Method method);
+// Whether a and b are the same settings but for sharing (share_lobes, share_neighbours): the
+// per-texel fits of one are the other's (sharing runs after them; SurfaceFitOptions::tiles_from).
+bool differ_only_in_sharing(const FitSettings& a, const FitSettings& b);
 std::vector<std::string> preset_names();
 
 // A method as the command lines and sweeps write it, method[:preset][+normals|+auto][+share][@family]
