@@ -9,6 +9,9 @@ endfunction()
 cider_test(test_lafortune)
 cider_test(test_microfacet)
 cider_test(test_render)
+# The general path's kernels are internal to the renderer (renderer/src/shading_kernels.h).
+cider_test(test_path_kernels)
+target_include_directories(test_path_kernels PRIVATE ${PROJECT_SOURCE_DIR}/renderer/src)
 cider_test(test_subsurface)
 cider_test(test_hdr)
 cider_test(test_scene_files)
@@ -31,6 +34,10 @@ foreach(kernels cider_shading_kernels cider_fit_kernels)
   add_test(NAME ${kernels}_vectorised
            COMMAND sh -c "nm $<TARGET_OBJECTS:${kernels}> | grep -q '_ZGV.*_exp' && nm $<TARGET_OBJECTS:${kernels}> | grep -q '_ZGV.*_log'")
 endforeach()
+# The sphere-lamp kernel's azimuth: sin and cos in separate loops (GCC fuses one loop's pair
+# into a sincos it cannot vectorise).
+add_test(NAME cider_shading_kernels_sincos_vectorised
+         COMMAND sh -c "nm $<TARGET_OBJECTS:cider_shading_kernels> | grep -q '_ZGV.*_sinf' && nm $<TARGET_OBJECTS:cider_shading_kernels> | grep -q '_ZGV.*_cosf'")
 cider_test(test_calibrate)
 cider_test(test_eval cider_eval PkgConfig::OIIO)
 cider_test(test_budget cider_eval)

@@ -236,6 +236,31 @@ TEST(Radiometry, InterreflectionInsideASphere) {
   }
 }
 
+// Two sphere lamps at the centre of a closed Lambertian sphere (radius R, albedo rho), each
+// in its own image: the wall's radiance is rho/pi I/R^2 (a sphere lamp above the horizon
+// irradiates like a point) times sum_{k<d} (rho (1 - a^2/R^2))^k, since a fraction a^2/R^2
+// of the cosine-weighted directions from the wall reaches the lamp of radius a (its emission,
+// MIS-weighted, instead of the wall behind it). The lamps share their paths: a ray that hits
+// the large lamp ends that lamp's estimate only, the small lamp's goes on to the wall.
+TEST(Radiometry, InterreflectionAroundSphereLamps) {
+  const double rho = 0.5, R = 1.0;
+  auto scene = test::single_mesh_scene(test::sphere_mesh(Vec3(0.0), R, 128, 256), MaterialField::lambert(Vec3(rho), "l"));
+  PinholeCamera cam = PinholeCamera::look_at(small_intrinsics(48, 48, 30), {0, 0, -0.6}, {0, 0.1, 1});
+  const std::vector<Lamp> lamps{{{0, 0, 0}, 1.0, 0.25}, {{0, 0, 0}, 1.0, 0.05}};
+  const double direct = rho / kPi * 1.0 / (R * R);
+  for (int depth : {3, 200}) {
+    const ViewResult r =
+        Integrator(*scene, {.spp = 32, .max_depth = depth, .rr_start_depth = 3, .seed = 7}).render_view(cam, lamps, 0);
+    for (size_t l = 0; l < lamps.size(); ++l) {
+      const double q = rho * (1 - lamps[l].radius * lamps[l].radius / (R * R));
+      const double expected = direct * (depth == 200 ? 1 / (1 - q) : (1 - std::pow(q, depth)) / (1 - q));
+      double sum = 0;
+      for (float v : r.images[l].rgb) sum += v;
+      EXPECT_NEAR(sum / r.images[l].rgb.size() / expected, 1.0, 1e-2) << "max_depth " << depth << " lamp " << l;
+    }
+  }
+}
+
 // Every rig camera looks at the rig centre, which therefore projects onto the principal
 // point; ray_direction inverts project.
 TEST(Projection, RigCamerasProjectKnownPoints) {
@@ -377,6 +402,34 @@ TEST(Determinism, ImagesIdenticalForOneAndTwoThreads) {
   rs2.seed = 43;
   ViewResult c = Integrator(*scene, rs2).render_view(cam, lamps, 5);
   EXPECT_NE(0, std::memcmp(a.images[0].rgb.data(), c.images[0].rgb.data(), a.images[0].rgb.size() * sizeof(float)));
+}
+
+// The general path serves every lamp from one path per pixel sample; each (path, lamp) pair
+// draws from its own stream. So moving lamps 0 and 1 leaves the images of lamps 2 and 3 bit
+// for bit as they were (InterreflectionAroundSphereLamps checks that one lamp's estimate
+// ending leaves the others').
+TEST(Determinism, GeneralPathLampImagesDoNotDependOnTheOtherLamps) {
+  auto scene = Scene::load_gltf("scenes/figurine.gltf");
+  Rig rig = Rig::load("scenes/rig_default.json");
+  PinholeCamera cam = rig.camera(0, 2);
+  cam.K = {80, 60, 212.5, 212.5, 39.5, 29.5};
+  std::vector<Lamp> lamps = rig.lamps(0);
+  lamps.resize(4);
+  for (Lamp& l : lamps) l.radius = 0.2;
+  RenderSettings rs{.spp = 4, .max_depth = 3, .rr_start_depth = 2, .seed = 9, .tile_size = 8};
+  Integrator integ(*scene, rs);
+  const ViewResult a = integ.render_view(cam, lamps, 4);
+  std::vector<Lamp> moved = lamps;
+  moved[0].position += Vec3(0.05, 0.1, 0.0);
+  moved[1].radius = 0.1;
+  const ViewResult b = integ.render_view(cam, moved, 4);
+  for (size_t l = 2; l < 4; ++l)
+    EXPECT_EQ(0, std::memcmp(a.images[l].rgb.data(), b.images[l].rgb.data(), a.images[l].rgb.size() * sizeof(float)))
+        << "lamp " << l;
+  EXPECT_NE(0, std::memcmp(a.images[0].rgb.data(), b.images[0].rgb.data(), a.images[0].rgb.size() * sizeof(float)));
+  double energy = 0;
+  for (float v : a.images[2].rgb) energy += v;
+  EXPECT_GT(energy, 0.0);
 }
 
 namespace {

@@ -89,15 +89,18 @@ struct Vertex {
   // The surface point and the scene's own material: what every reflectance shares.
   static Vertex hit(const Scene& scene, const RTCRayHit& rh, const Vec3& dir) {
     Vertex v;
-    v.sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
-    v.brdf = v.sp.material->at(v.sp.uv);
-    v.wo_world = -dir;
+    v.set_hit(scene, rh, dir);
     return v;
+  }
+  void set_hit(const Scene& scene, const RTCRayHit& rh, const Vec3& dir) {
+    sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
+    brdf = sp.material->at(sp.uv);
+    wo_world = -dir;
   }
   // The reflectance (the scene's, or an override's) and what depends on it.
   void shade(const ReflectanceOverride* ov, bool sampling) {
     // An override replaces the reflectance, plastic included (eval re-renders fitted maps).
-    if (sp.material->plastic && !ov) plastic = &*sp.material->plastic;
+    plastic = sp.material->plastic && !ov ? &*sp.material->plastic : nullptr;
     if (ov) ov->shade(sp, brdf, sp.shading);
     wo = sp.shading.to_local(wo_world);
     if (!lafortune()) return;
@@ -134,23 +137,11 @@ LampCone lamp_cone(const Lamp& lamp, const Vec3& p) {
   return c;
 }
 
-// Distance from p (outside) along unit dir to the lamp sphere, or +inf. The distance of
-// the centre from the ray is taken as |oc - tc dir| rather than |oc|^2 - tc^2, which cancels
-// catastrophically for a lamp much smaller than its distance.
-double hit_lamp(const Lamp& lamp, const Vec3& p, const Vec3& dir) {
-  Vec3 oc = lamp.position - p;
-  double tc = glm::dot(oc, dir);
-  Vec3 perp = oc - tc * dir;
-  double d2 = glm::dot(perp, perp);
-  double r2 = lamp.radius * lamp.radius;
-  if (tc <= 0 || d2 > r2) return std::numeric_limits<double>::infinity();
-  return tc - std::sqrt(r2 - d2);
-}
-
 // A direction towards the lamp from p: for a point lamp the lamp itself (intensity / d^2),
 // for a sphere a uniform direction in the cone it subtends (radiance / pdf). False when p
 // is inside the lamp. `rng` may be null for a point lamp (it draws nothing).
-bool lamp_sample(const Lamp& lamp, const Vec3& p, Rng* rng, Vec3& wi_world, double& emitted_over_pdf,
+template <class Stream>
+bool lamp_sample(const Lamp& lamp, const Vec3& p, Stream* rng, Vec3& wi_world, double& emitted_over_pdf,
                  double& dist_limit, double* cone_pdf = nullptr) {
   if (lamp.radius <= 0) {
     const Vec3 d = lamp.position - p;
@@ -189,8 +180,8 @@ class PathShader {
   // weight) at the local direction wi of `frame` (z out, `ng_out` the outward geometric
   // normal; cone_pdf the lamp sampling density, 0 for a point lamp). `rng` may be null for a
   // point lamp (nothing is random then).
-  template <class F>
-  Vec3 direct_at(const Vec3& p, const Frame& frame, const Vec3& ng_out, const Lamp& lamp, Rng* rng, F&& f) {
+  template <class Stream, class F>
+  Vec3 direct_at(const Vec3& p, const Frame& frame, const Vec3& ng_out, const Lamp& lamp, Stream* rng, F&& f) {
     Vec3 wi_world;
     double emitted_over_pdf, dist_limit, cone_pdf = 0;
     if (!lamp_sample(lamp, p, rng, wi_world, emitted_over_pdf, dist_limit, &cone_pdf)) return Vec3(0.0);
@@ -207,7 +198,8 @@ class PathShader {
 
   // The lamp's direct contribution at v, MIS-weighted when the lamp has area (so that the
   // BRDF-sampled hits of the lamp add the complementary weight).
-  Vec3 direct(const Vertex& v, const Lamp& lamp, Rng* rng) {
+  template <class Stream = Rng>
+  Vec3 direct(const Vertex& v, const Lamp& lamp, Stream* rng) {
     return direct_at(v.sp.p, v.sp.shading, v.sp.ng, lamp, rng, [&](const Vec3& wi, double cone_pdf) {
       Vec3 f = v.f(wi);
       if (lamp.radius > 0) f *= power_heuristic(cone_pdf, v.pdf(wi));
@@ -254,52 +246,6 @@ class PathShader {
     if (w.end == WalkResult::End::Truncated) ++rays_.walks_truncated;
   }
 
-  // Radiance towards the camera from the primary hit `first` under `lamp`. The random
-  // stream is created only when the path needs one: a point lamp with direct lighting only
-  // is a deterministic evaluation.
-  template <class Key>
-  Vec3 radiance(const Vertex& first, const Lamp& lamp, Key&& rng_key) {
-    if (lamp.radius <= 0 && rs_.max_depth <= 1) return direct(first, lamp, nullptr);
-    Rng rng(rng_key());
-    Vertex v_storage;
-    const Vertex* v = &first;
-    Vec3 L(0.0), beta(1.0);
-    for (int depth = 1;; ++depth) {
-      L += beta * direct(*v, lamp, &rng);
-      bool last = depth >= rs_.max_depth;
-      if (last && lamp.radius <= 0) break;  // no emission for a BRDF-sampled ray to find
-      double us = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
-      auto bs = v->sample(us, u1, u2);
-      if (!bs) break;
-      Vec3 wi_world = v->sp.shading.to_world(bs->wi);
-      if (glm::dot(wi_world, v->sp.ng) <= 0) break;
-      Vec3 beta_next = beta * bs->f * (bs->wi.z / bs->pdf);
-      Vec3 org = origin_toward(v->sp, wi_world);
-      RTCRayHit rh;
-      ++rays_.bounce;
-      bool hit = tracer_.intersect(org, wi_world, rh);
-      if (lamp.radius > 0) {
-        double t_lamp = hit_lamp(lamp, org, wi_world);
-        if (std::isfinite(t_lamp) && (!hit || t_lamp < rh.ray.tfar)) {
-          LampCone c = lamp_cone(lamp, v->sp.p);
-          double w = c.valid ? power_heuristic(bs->pdf, c.pdf) : 1.0;
-          L += beta_next * (lamp.intensity / (kPi * lamp.radius * lamp.radius) * w);
-          break;
-        }
-      }
-      if (last || !hit) break;
-      if (depth >= rs_.rr_start_depth) {
-        double q = std::min(1.0, max_component(beta_next));
-        if (rng.uniform() >= q) break;
-        beta_next /= q;
-      }
-      beta = beta_next;
-      v_storage = Vertex::at(scene_, override_, rh, wi_world);
-      v = &v_storage;
-    }
-    return L;
-  }
-
  private:
   const Scene& scene_;
   const RenderSettings& rs_;
@@ -308,8 +254,326 @@ class PathShader {
   RayCounts& rays_;
 };
 
+// A tile's paths (one per primary hit sample, serving every lamp at once), advanced one depth
+// at a time over all of them, so that each lamp's next-event estimates at one depth are one
+// long vectorised loop (kernels::direct_sphere_lamp). The directions sampled at a vertex
+// depend on the vertex only (the path's stream), so the material is evaluated once per
+// vertex; each lamp's estimates draw from the (path, lamp) stream, so a lamp's image does
+// not depend on which other lamps are rendered with it. Each image holds one lamp: lamp j's
+// estimate on a path ends where a sampled ray hits lamp j (its emission, MIS-weighted), the
+// others' go on.
+class PathWave {
+ public:
+  struct Scratch {
+    // Per path.
+    std::vector<const Vertex*> vertex;  // at this depth
+    std::vector<Vec3> beta;
+    std::vector<Rng> rng;               // the sampled directions' stream
+    std::vector<uint64_t> prefix;       // the (path, lamp) streams' prefix
+    std::vector<uint32_t> pixel;        // its pixel in the tile
+    std::vector<uint32_t> carried;      // lamps whose estimate it still carries
+    std::vector<uint32_t> carried_area;
+    std::vector<uint8_t> ended;         // per lamp and path: its estimate has ended
+    std::vector<uint32_t> active, next_active;
+    std::vector<Vertex> vertices[2];    // secondary vertices, this depth's and the next's
+    // One depth's Lafortune vertices as a kernels::VertexBatch, and the kernels' buffers.
+    std::vector<uint32_t> batch_path;
+    std::vector<double> columns;
+    std::vector<uint64_t> batch_stream;
+    std::vector<uint8_t> batch_skip;
+    std::vector<double> out;
+    std::vector<uint32_t> lit, sel;
+    std::vector<float> azimuth, cos_azimuth;
+    // One depth's sampled rays.
+    std::vector<uint32_t> ray_path;
+    std::vector<double> ray;  // columns: origin, direction, hit distance, lamp distance, BRDF pdf
+    std::vector<Vec3> ray_beta;
+    std::vector<RTCRayHit> ray_hit;
+  };
+
+  PathWave(const Scene& s, const RenderSettings& rs, const ReflectanceOverride* ov, PathShader& shader, Tracer& tr,
+           RayCounts& rc)
+      : scene_(s), rs_(rs), override_(ov), shader_(shader), tracer_(tr), rays_(rc) {}
+
+  // The paths from hits[first[p]] (pixel[p], stream prefix prefix[p]) under lamps[j], j <
+  // lamps.size() (lamp_id[j] its index in the view), added to accum[lamp_id[j] * stride + pixel].
+  void run(std::span<const Vertex> hits, std::span<const uint32_t> first, std::span<const uint32_t> pixel,
+           std::span<const uint64_t> prefix, std::span<const Lamp* const> lamps, std::span<const size_t> lamp_id,
+           Vec3* accum, size_t stride, Scratch& w) {
+    const size_t P = first.size(), L = lamps.size();
+    size_t n_area = 0;
+    for (const Lamp* l : lamps) n_area += l->radius > 0;
+    w.vertex.resize(P);
+    w.beta.assign(P, Vec3(1.0));
+    w.rng.clear();
+    w.prefix.assign(prefix.begin(), prefix.end());
+    w.pixel.assign(pixel.begin(), pixel.end());
+    w.carried.assign(P, uint32_t(L));
+    w.carried_area.assign(P, uint32_t(n_area));
+    w.ended.assign(L * P, 0);
+    w.active.clear();
+    for (size_t p = 0; p < P; ++p) {
+      w.vertex[p] = &hits[first[p]];
+      w.rng.emplace_back(hash_ids_extend(prefix[p], kPathStream));
+      w.active.push_back(uint32_t(p));
+    }
+    auto add = [&](size_t j, uint32_t p, const Vec3& value) { accum[lamp_id[j] * stride + w.pixel[p]] += value; };
+    int next_buffer = 0;
+    for (int depth = 1; !w.active.empty(); ++depth) {
+      estimate_lamps(depth, lamps, lamp_id, add, w);
+      const bool last = depth >= rs_.max_depth;
+      sample_rays(last, w);
+      hit_lamps(lamps, add, w);
+      if (last) break;
+      next_vertices(depth, w.vertices[next_buffer], w);
+      next_buffer ^= 1;
+    }
+  }
+
+  // The (path, lamp) streams and the path streams are hash_ids_extend(prefix, k): k = l + 1
+  // for lamp l, kPathStream for the sampled directions.
+  static constexpr uint64_t kPathStream = uint64_t(1) << 32;
+
+ private:
+  // Every active path's vertex towards every lamp it carries.
+  template <class Add>
+  void estimate_lamps(int depth, std::span<const Lamp* const> lamps, std::span<const size_t> lamp_id, Add&& add,
+                      Scratch& w) {
+    const size_t P = w.vertex.size();
+    const uint64_t draw = 2 * uint64_t(depth - 1);  // each depth draws two numbers per (path, lamp)
+    // Lafortune vertices seen from above go through the kernel; the rest (microfacet) are
+    // estimated one by one, and a BRDF seen from below is 0.
+    w.batch_path.clear();
+    for (uint32_t p : w.active) {
+      const Vertex& v = *w.vertex[p];
+      if (v.lafortune()) {
+        if (v.wo.z > 0) w.batch_path.push_back(p);
+        continue;
+      }
+      for (size_t j = 0; j < lamps.size(); ++j) {
+        if (w.ended[j * P + p]) continue;
+        SplitMixStream stream{hash_ids_extend(w.prefix[p], lamp_id[j] + 1), draw};
+        add(j, p, w.beta[p] * shader_.direct(v, *lamps[j], &stream));
+      }
+    }
+    if (w.batch_path.empty()) return;
+    const kernels::VertexBatch whole = make_vertex_batch(w);
+    // Chunks of the batch, each under every lamp in turn: their buffers stay in cache beside
+    // the ray tracer's.
+    const size_t n = std::min(whole.count, kChunk);
+    w.out.resize(17 * n);
+    w.lit.resize(n);
+    w.sel.resize(n);
+    w.azimuth.resize(n);
+    w.cos_azimuth.resize(n);
+    double* o = w.out.data();
+    const kernels::SphereLampOut out{o,          o + n,      o + 2 * n,  o + 3 * n,  w.lit.data(),
+                                     o + 4 * n,  o + 5 * n,  o + 6 * n,  o + 7 * n,  o + 8 * n,
+                                     o + 9 * n,  o + 10 * n, o + 11 * n, o + 12 * n, o + 13 * n,
+                                     o + 14 * n, o + 15 * n, o + 16 * n, w.sel.data(),
+                                     w.azimuth.data(), w.cos_azimuth.data()};
+    const double eps = scene_.ray_epsilon();
+    const size_t real = w.batch_path.size();
+    bool any_ended = false;
+    for (uint32_t p : w.batch_path) any_ended = any_ended || w.carried[p] < lamps.size();
+    for (size_t c0 = 0; c0 < whole.count; c0 += kChunk) {
+      const kernels::VertexBatch batch = kernels::chunk(whole, c0, std::min(kChunk, whole.count - c0));
+      const size_t m = batch.count;
+      const uint32_t* path = w.batch_path.data() + c0;
+      const size_t m_real = c0 < real ? std::min(m, real - c0) : 0;
+      // The skip column: the padding, and the paths whose estimate of the lamp has ended
+      // (rare: where a sampled ray hit the lamp); rebuilt only when some estimate has ended.
+      uint8_t* skip = w.batch_skip.data() + c0;
+      for (size_t i = 0; i < m; ++i) skip[i] = i >= m_real;
+      for (size_t j = 0; j < lamps.size(); ++j) {
+        const Lamp& lamp = *lamps[j];
+        if (any_ended)
+          for (size_t i = 0; i < m_real; ++i) skip[i] = w.ended[j * P + path[i]];
+        if (lamp.radius <= 0) {  // a point lamp draws nothing and needs no MIS
+          for (size_t i = 0; i < m_real; ++i)
+            if (!skip[i])
+              add(j, path[i], w.beta[path[i]] * shader_.direct(*w.vertex[path[i]], lamp, static_cast<SplitMixStream*>(nullptr)));
+          continue;
+        }
+        const kernels::SphereLamp sl{lamp.position.x, lamp.position.y, lamp.position.z, lamp.radius * lamp.radius,
+                                     lamp.intensity / (kPi * lamp.radius * lamp.radius),
+                                     splitmix64(uint64_t(lamp_id[j] + 1)), draw};
+        const size_t n_lit = kernels::direct_sphere_lamp(batch, sl, out);
+        for (size_t t = 0; t < n_lit; ++t) {
+          if (!(std::max({out.r[t], out.g[t], out.b[t]}) > 0)) continue;
+          const uint32_t i = out.lit[t], p = path[i];
+          const Vec3 origin{batch.px[i] + batch.ngx[i] * eps, batch.py[i] + batch.ngy[i] * eps,
+                            batch.pz[i] + batch.ngz[i] * eps};
+          ++rays_.shadow;
+          const float tfar = float((out.dist[i] - eps) * (1.0 - 1e-6));
+          if (tracer_.occluded(origin, {out.dx[i], out.dy[i], out.dz[i]}, tfar)) continue;
+          add(j, p, w.beta[p] * Vec3{out.r[t], out.g[t], out.b[t]});
+        }
+      }
+    }
+  }
+
+  static constexpr size_t kChunk = 256;  // a multiple of kernels::kLanes
+
+  // The batch's vertices as columns, padded to whole vectors (the padding is skipped).
+  kernels::VertexBatch make_vertex_batch(Scratch& w) const {
+    const size_t real = w.batch_path.size();
+    const size_t n = (real + kernels::kLanes - 1) / kernels::kLanes * kernels::kLanes;
+    kernels::VertexBatch b;
+    b.count = n;
+    for (uint32_t p : w.batch_path) b.lobes = std::max(b.lobes, w.vertex[p]->brdf.lafortune.lobe_count);
+    constexpr int kFixed = 19, kPerLobe = 10;  // 6 set here, 4 by kernels::prepare_vertex_batch
+    const int columns = kFixed + kPerLobe * b.lobes;
+    w.columns.resize(size_t(columns) * n);
+    w.batch_stream.resize(n);
+    w.batch_skip.resize(n);
+    auto col = [&](int c) { return w.columns.data() + size_t(c) * n; };
+    for (size_t i = 0; i < n; ++i) {
+      const uint32_t p = w.batch_path[std::min(i, real - 1)];
+      const Vertex& v = *w.vertex[p];
+      const SurfacePoint& sp = v.sp;
+      const Lafortune& brdf = v.brdf.lafortune;
+      const Vec3 fixed[6] = {sp.p, sp.ng, sp.shading.t, sp.shading.b, sp.shading.n, brdf.rho_d / kPi};
+      for (int a = 0; a < 6; ++a)
+        for (int d = 0; d < 3; ++d) col(3 * a + d)[i] = fixed[a][d];
+      col(18)[i] = v.strategy.prob[0];
+      w.batch_stream[i] = w.prefix[p];
+      for (int k = 0; k < b.lobes; ++k) {
+        const bool has = k < brdf.lobe_count;
+        const Vec3 axis = has ? v.axes.s[k] : Vec3(0.0);
+        double* c = col(kFixed + kPerLobe * k);
+        c[i] = axis.x;
+        c[n + i] = axis.y;
+        c[2 * n + i] = axis.z;
+        c[3 * n + i] = has ? brdf.lobes[k].n : 1.0;
+        c[4 * n + i] = has ? v.axes.min_base[k] : 1.0;
+        c[5 * n + i] = has ? v.strategy.prob[1 + k] : 0.0;
+      }
+    }
+    b.px = col(0); b.py = col(1); b.pz = col(2);
+    b.ngx = col(3); b.ngy = col(4); b.ngz = col(5);
+    b.tx = col(6); b.ty = col(7); b.tz = col(8);
+    b.bx = col(9); b.by = col(10); b.bz = col(11);
+    b.nx = col(12); b.ny = col(13); b.nz = col(14);
+    b.rho_r = col(15); b.rho_g = col(16); b.rho_b = col(17);
+    b.prob_diffuse = col(18);
+    for (int k = 0; k < b.lobes; ++k) {
+      const int c = kFixed + kPerLobe * k;
+      b.sx[k] = col(c); b.sy[k] = col(c + 1); b.sz[k] = col(c + 2);
+      b.n[k] = col(c + 3); b.min_base[k] = col(c + 4); b.prob[k] = col(c + 5);
+    }
+    kernels::VertexBatchLobes prepared;
+    for (int k = 0; k < b.lobes; ++k) {
+      const int c = kFixed + kPerLobe * k;
+      b.inv_length[k] = prepared.inv_length[k] = col(c + 6);
+      b.min_ca[k] = prepared.min_ca[k] = col(c + 7);
+      b.n_log_length[k] = prepared.n_log_length[k] = col(c + 8);
+      b.peak[k] = prepared.peak[k] = col(c + 9);
+    }
+    b.stream = w.batch_stream.data();
+    b.skip = w.batch_skip.data();
+    b.peak_representable = kernels::prepare_vertex_batch(b, prepared);
+    return b;
+  }
+
+  // A BRDF-sampled ray from every active path's vertex; a path that cannot go on (no lamp
+  // left for the ray to find at the last depth, a failed sample, a direction below the
+  // geometric horizon) ends.
+  void sample_rays(bool last, Scratch& w) {
+    w.ray_path.clear();
+    w.ray_beta.clear();
+    w.ray_hit.clear();
+    std::vector<double>& r = w.ray;
+    r.clear();
+    for (uint32_t p : w.active) {
+      if (last && w.carried_area[p] == 0) continue;  // no emission left for a sampled ray to find
+      const Vertex& v = *w.vertex[p];
+      Rng& rng = w.rng[p];
+      const double us = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
+      const auto bs = v.sample(us, u1, u2);
+      if (!bs) continue;
+      const Vec3 wi_world = v.sp.shading.to_world(bs->wi);
+      if (glm::dot(wi_world, v.sp.ng) <= 0) continue;
+      const Vec3 org = shader_.origin_toward(v.sp, wi_world);
+      RTCRayHit rh;
+      ++rays_.bounce;
+      const bool hit = tracer_.intersect(org, wi_world, rh);
+      w.ray_path.push_back(p);
+      w.ray_beta.push_back(w.beta[p] * bs->f * (bs->wi.z / bs->pdf));
+      w.ray_hit.push_back(rh);
+      const double values[9] = {org.x, org.y, org.z, wi_world.x, wi_world.y, wi_world.z,
+                                hit ? double(rh.ray.tfar) : kernels::kNoHit, 0.0, bs->pdf};
+      r.insert(r.end(), values, values + 9);
+    }
+  }
+
+  // Where a sampled ray reaches a lamp its path still carries before any surface, that
+  // lamp's emission, MIS-weighted against its next-event estimate; its estimate ends there.
+  template <class Add>
+  void hit_lamps(std::span<const Lamp* const> lamps, Add&& add, Scratch& w) {
+    const size_t P = w.vertex.size(), n = w.ray_path.size();
+    if (n == 0) return;
+    // Columns from the rows of w.ray.
+    w.out.resize(8 * n);
+    double* c = w.out.data();
+    for (size_t i = 0; i < n; ++i)
+      for (int q = 0; q < 7; ++q) c[q * n + i] = w.ray[9 * i + q];
+    double* t = c + 7 * n;
+    for (size_t j = 0; j < lamps.size(); ++j) {
+      const Lamp& lamp = *lamps[j];
+      if (lamp.radius <= 0) continue;
+      const kernels::SphereLamp sl{lamp.position.x, lamp.position.y, lamp.position.z, lamp.radius * lamp.radius,
+                                   0.0, 0, 0};
+      kernels::sphere_lamp_hits(sl, n, c, c + n, c + 2 * n, c + 3 * n, c + 4 * n, c + 5 * n, t);
+      for (size_t i = 0; i < n; ++i) {
+        const uint32_t p = w.ray_path[i];
+        if (!(t[i] < c[6 * n + i]) || w.ended[j * P + p]) continue;  // misses the lamp, or a surface is nearer
+        const LampCone cone = lamp_cone(lamp, w.vertex[p]->sp.p);
+        const double mis = cone.valid ? power_heuristic(w.ray[9 * i + 8], cone.pdf) : 1.0;
+        add(j, p, w.ray_beta[i] * (lamp.intensity / (kPi * lamp.radius * lamp.radius) * mis));
+        w.ended[j * P + p] = 1;
+        --w.carried[p];
+        --w.carried_area[p];
+      }
+    }
+  }
+
+  // The vertices the sampled rays found, after Russian roulette, into `store`: the next
+  // depth's active paths.
+  void next_vertices(int depth, std::vector<Vertex>& store, Scratch& w) {
+    store.clear();
+    store.reserve(w.ray_path.size());  // w.vertex points into it: no reallocation below
+    w.next_active.clear();
+    for (size_t i = 0; i < w.ray_path.size(); ++i) {
+      const uint32_t p = w.ray_path[i];
+      if (!(w.ray[9 * i + 6] < kernels::kNoHit) || w.carried[p] == 0) continue;
+      Vec3 beta = w.ray_beta[i];
+      if (depth >= rs_.rr_start_depth) {
+        const double q = std::min(1.0, max_component(beta));
+        if (w.rng[p].uniform() >= q) continue;
+        beta /= q;
+      }
+      w.beta[p] = beta;
+      const Vec3 dir{w.ray[9 * i + 3], w.ray[9 * i + 4], w.ray[9 * i + 5]};
+      Vertex& v = store.emplace_back();  // in place: a Vertex is about 1 KB
+      v.set_hit(scene_, w.ray_hit[i], dir);
+      v.shade(override_, true);
+      w.vertex[p] = &store.back();
+      w.next_active.push_back(p);
+    }
+    std::swap(w.active, w.next_active);
+  }
+
+  const Scene& scene_;
+  const RenderSettings& rs_;
+  const ReflectanceOverride* override_;
+  PathShader& shader_;
+  Tracer& tracer_;
+  RayCounts& rays_;
+};
+
 // Lays the hits out as a kernels::HitBatch (columns of `storage`).
-kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double>& storage) {
+kernels::HitBatch make_batch(std::span<const Vertex> hits, std::vector<double>& storage) {
   constexpr int K = kernels::kMaxLobes;
   const size_t n = hits.size();
   kernels::HitBatch b;
@@ -364,13 +628,21 @@ kernels::HitBatch make_batch(const std::vector<Vertex>& hits, std::vector<double
 // Per-thread scratch reused across tiles and views: a tile's primary hits (~0.4 MB) would
 // otherwise be a fresh mmap and a round of page faults per tile.
 struct TileScratch {
-  std::vector<Vertex> hits, hits_base;
+  std::vector<Vertex> hits, hits_base;  // the tile's primary hits, and their copies for several reflectances
   std::vector<int8_t> visible;  // per lamp and hit: shadow ray result shared by the reflectances (-1: not traced)
-  std::vector<int> hit_pixel, hit_sample;
-  std::vector<Vec3> accum;
+  std::vector<int> hit_pixel;
+  std::vector<uint64_t> hit_stream;  // the hit's random streams' prefix: hash_ids of seed, view, pixel, sample
+  std::vector<uint32_t> hit_tile_pixel;  // the hit's pixel in the tile (its accumulator)
+  std::vector<Vec3> accum;  // per lamp and tile pixel
+  bool accum_zero = true;
   std::vector<double> soa, lit;  // the hits as a kernels::HitBatch, and a kernel's output
   std::vector<uint32_t> lit_index;
   std::vector<Vec3> subsurface;  // per plastic hit, per lamp
+  std::vector<const Lamp*> path_lamps;  // the lamps shaded by paths, and their indices
+  std::vector<size_t> path_lamp_index;
+  std::vector<uint32_t> path_first, path_pixel;  // per path: its primary hit, its pixel
+  std::vector<uint64_t> path_prefix;
+  PathWave::Scratch wave;
 };
 
 struct TileRect {
@@ -408,12 +680,16 @@ struct TileRenderer {
     GroundTruth& gt = outs[0]->truth;
     scratch.hits_base.clear();
     scratch.hit_pixel.clear();
-    scratch.hit_sample.clear();
+    scratch.hit_tile_pixel.clear();
+    scratch.hit_stream.clear();
     for (int y = r.y0; y < r.y1; ++y)
       for (int x = r.x0; x < r.x1; ++x) {
         uint64_t pixel = uint64_t(y) * W + x;
+        const uint64_t pixel_prefix = hash_ids({settings.seed, view_key, pixel});
         for (int s = 0; s < spp; ++s) {
-          Rng rng(hash_ids({settings.seed, view_key, pixel, uint64_t(s), 0}));
+          // hash_ids({seed, view_key, pixel, s}), and the camera sample's stream k = 0 of it.
+          const uint64_t prefix = hash_ids_extend(pixel_prefix, uint64_t(s));
+          Rng rng(hash_ids_extend(prefix, 0));
           double jx = rng.uniform(), jy = rng.uniform();
           if (stratified) {
             jx = ((s % strata) + jx) / strata;
@@ -423,9 +699,10 @@ struct TileRenderer {
           RTCRayHit rh;
           ++rays.camera;
           if (!tracer.intersect(eye, dir, rh)) continue;
-          scratch.hits_base.push_back(Vertex::hit(scene, rh, dir));
+          scratch.hits_base.emplace_back().set_hit(scene, rh, dir);
           scratch.hit_pixel.push_back(int(pixel));
-          scratch.hit_sample.push_back(s);
+          scratch.hit_tile_pixel.push_back(uint32_t(r.index(x, y)));
+          scratch.hit_stream.push_back(prefix);
         }
         if (!settings.ground_truth) continue;
         Vec3 dir = cam.ray_direction(x, y);
@@ -444,14 +721,23 @@ struct TileRenderer {
           gt.prim_id[pixel] = float(sp.prim_id);
           gt.uv[2 * pixel] = float(sp.uv.x);
           gt.uv[2 * pixel + 1] = float(sp.uv.y);
+        } else {  // background
+          gt.z[pixel] = gt.distance[pixel] = gt.mask[pixel] = 0.f;
+          for (int c = 0; c < 3; ++c) gt.position[3 * pixel + c] = gt.normal[3 * pixel + c] = 0.f;
+          gt.surface_id[pixel] = gt.prim_id[pixel] = -1.f;
+          gt.uv[2 * pixel] = gt.uv[2 * pixel + 1] = 0.f;
         }
       }
     rays.camera_saved += rays.camera * (lamps.size() > 0 ? lamps.size() - 1 : 0);
   }
 
-  // The random stream of hit h for stream `k` (0x55: its subsurface walk, l + 1: lamp l's path).
+  // The random stream of hit h for stream `k` (0x55: its subsurface walk; its path's streams
+  // are PathWave's).
   uint64_t stream(const TileScratch& scratch, size_t h, uint64_t k) const {
-    return hash_ids({settings.seed, view_key, uint64_t(scratch.hit_pixel[h]), uint64_t(scratch.hit_sample[h]), k});
+    return hash_ids_extend(stream_prefix(scratch, h), k);
+  }
+  uint64_t stream_prefix(const TileScratch& scratch, size_t h) const {
+    return scratch.hit_stream[h];
   }
 
   // 2. Reflectance m at every primary hit under every lamp into outs[m]'s images. Direct
@@ -464,8 +750,8 @@ struct TileRenderer {
     const ReflectanceOverride* override = overrides[m];
     PathShader shader(scene, settings, override, tracer, rays);
     // One reflectance shades the base hits in place; several shade copies.
-    std::vector<Vertex>& hits = n_refl == 1 ? scratch.hits_base : scratch.hits;
-    if (n_refl > 1) hits = scratch.hits_base;
+    if (n_refl > 1) scratch.hits = scratch.hits_base;
+    const std::span<Vertex> hits(n_refl == 1 ? scratch.hits_base : scratch.hits);
     bool any_microfacet = false;  // hits the vectorised Lafortune kernel does not shade
     for (Vertex& v : hits) {
       v.shade(override, needs_sampling);
@@ -474,8 +760,13 @@ struct TileRenderer {
     const bool fast_direct = settings.max_depth <= 1;
     kernels::HitBatch batch;
     if (fast_direct) batch = make_batch(hits, scratch.soa);
+    // One accumulator per lamp and tile pixel: the paths add to every lamp's image at once.
+    const size_t tile_pixels = size_t(r.x1 - r.x0) * size_t(r.y1 - r.y0);
+    // write_pixels zeroes what it reads, so the buffer is zero between tiles; a tile left
+    // unfinished (an exception) is cleared by the next.
     std::vector<Vec3>& accum = scratch.accum;
-    accum.resize(size_t(r.x1 - r.x0) * size_t(r.y1 - r.y0));
+    accum.assign(tile_pixels * lamps.size(), Vec3(0.0));
+    scratch.accum_zero = false;
     std::vector<Vec3>& sss = scratch.subsurface;
     sss.clear();
     if (scene_has_plastic)  // only scenes with a plastic pay for this loop's test
@@ -484,32 +775,50 @@ struct TileRenderer {
         if (sss.empty()) sss.resize(hits.size() * lamps.size());
         shader.subsurface(hits[h], lamps, [&] { return stream(scratch, h, 0x55u); }, &sss[h * lamps.size()]);
       }
-    const int W = cam.K.width;
-    auto at = [&](size_t h) -> Vec3& { return accum[r.index(scratch.hit_pixel[h] % W, scratch.hit_pixel[h] / W)]; };
+    // Lamps the vectorised kernel does not shade go through one path per hit that serves them all.
+    scratch.path_lamps.clear();
+    scratch.path_lamp_index.clear();
+    for (size_t l = 0; l < lamps.size(); ++l)
+      if (!(fast_direct && lamps[l].radius <= 0)) {
+        scratch.path_lamps.push_back(&lamps[l]);
+        scratch.path_lamp_index.push_back(l);
+      }
+    if (!scratch.path_lamps.empty()) {
+      scratch.path_first.clear();
+      scratch.path_pixel.clear();
+      scratch.path_prefix.clear();
+      for (size_t h = 0; h < hits.size(); ++h) {
+        if (hits[h].plastic) continue;  // shaded by its walk above
+        scratch.path_first.push_back(uint32_t(h));
+        scratch.path_pixel.push_back(scratch.hit_tile_pixel[h]);
+        scratch.path_prefix.push_back(stream_prefix(scratch, h));
+      }
+      PathWave(scene, settings, override, shader, tracer, rays)
+          .run(hits, scratch.path_first, scratch.path_pixel, scratch.path_prefix, scratch.path_lamps,
+               scratch.path_lamp_index, accum.data(), tile_pixels, scratch.wave);
+    }
     for (size_t l = 0; l < lamps.size(); ++l) {
-      std::fill(accum.begin(), accum.end(), Vec3(0.0));
+      Vec3* lamp_accum = &accum[l * tile_pixels];
+      auto at = [&](size_t h) -> Vec3& { return lamp_accum[scratch.hit_tile_pixel[h]]; };
       const Lamp& lamp = lamps[l];
-      if (fast_direct && lamp.radius <= 0) {
+      if (fast_direct && lamp.radius <= 0) {  // the other lamps were added by the paths above
         point_lamp(batch, hits, l, scratch, tracer, rays, at);
         if (any_microfacet)
           for (size_t h = 0; h < hits.size(); ++h)
-            if (!hits[h].lafortune() && !hits[h].plastic) at(h) += shader.direct(hits[h], lamp, nullptr);
-      } else {
-        for (size_t h = 0; h < hits.size(); ++h)
-          if (!hits[h].plastic)  // added below
-            at(h) += shader.radiance(hits[h], lamp, [&] { return stream(scratch, h, l + 1); });
+            if (!hits[h].lafortune() && !hits[h].plastic) at(h) += shader.direct(hits[h], lamp, static_cast<Rng*>(nullptr));
       }
       if (!sss.empty())
         for (size_t h = 0; h < hits.size(); ++h)
           if (hits[h].plastic) at(h) += sss[h * lamps.size() + l];
-      write_pixels(r, accum, outs[m]->images[l]);
+      write_pixels(r, lamp_accum, outs[m]->images[l]);
     }
+    scratch.accum_zero = true;
   }
 
   // Lamp l (a point lamp) at the kernel's hits, with one shadow ray per lit hit (shared by
   // the reflectances through scratch.visible when there are several).
   template <class At>
-  void point_lamp(const kernels::HitBatch& batch, const std::vector<Vertex>& hits, size_t l, TileScratch& scratch,
+  void point_lamp(const kernels::HitBatch& batch, std::span<const Vertex> hits, size_t l, TileScratch& scratch,
                   Tracer& tracer, RayCounts& rays, At&& at) const {
     const Lamp& lamp = lamps[l];
     const size_t n = hits.size();
@@ -540,8 +849,8 @@ struct TileRenderer {
     }
   }
 
-  // The tile's pixels of one image: the mean over the pixel's samples.
-  void write_pixels(const TileRect& r, const std::vector<Vec3>& accum, Image& img) const {
+  // The tile's pixels of one image: the mean over the pixel's samples. Zeroes the accumulators.
+  void write_pixels(const TileRect& r, Vec3* accum, Image& img) const {
     const int W = cam.K.width;
     for (int y = r.y0; y < r.y1; ++y)
       for (int x = r.x0; x < r.x1; ++x) {
@@ -626,9 +935,16 @@ void Integrator::render_views(const PinholeCamera& cam, std::span<const Lamp> la
   gt.width = W;
   gt.height = H;
   size_t np = size_t(W) * H;
-  gt.z.assign(np, 0.f); gt.distance.assign(np, 0.f); gt.mask.assign(np, 0.f);
-  gt.position.assign(3 * np, 0.f); gt.normal.assign(3 * np, 0.f); gt.uv.assign(2 * np, 0.f);
-  gt.surface_id.assign(np, -1.f); gt.prim_id.assign(np, -1.f);
+  // With truth layers on, every pixel is written by its tile (hit or background), like the images.
+  if (settings_.ground_truth) {
+    gt.z.resize(np); gt.distance.resize(np); gt.mask.resize(np);
+    gt.position.resize(3 * np); gt.normal.resize(3 * np); gt.uv.resize(2 * np);
+    gt.surface_id.resize(np); gt.prim_id.resize(np);
+  } else {
+    gt.z.assign(np, 0.f); gt.distance.assign(np, 0.f); gt.mask.assign(np, 0.f);
+    gt.position.assign(3 * np, 0.f); gt.normal.assign(3 * np, 0.f); gt.uv.assign(2 * np, 0.f);
+    gt.surface_id.assign(np, -1.f); gt.prim_id.assign(np, -1.f);
+  }
   if (log) log->tiles.assign(n_tiles, {});
 
   std::vector<RayCounts> tile_rays(n_tiles);

@@ -25,6 +25,9 @@ inline uint64_t hash_ids(std::initializer_list<uint64_t> ids) {
   return h;
 }
 
+// hash_ids({ids..., id}) from h = hash_ids({ids...}): a prefix shared by many streams is hashed once.
+inline uint64_t hash_ids_extend(uint64_t h, uint64_t id) { return splitmix64(h ^ splitmix64(id)); }
+
 // Hashes bytes (file contents, settings text) into 64 bits: the identity of a capture or a
 // fit, so that --resume refuses to mix different inputs.
 inline uint64_t hash_bytes(std::string_view s, uint64_t h = 0) {
@@ -70,6 +73,15 @@ class Rng {
 
  private:
   uint64_t state_, inc_;
+};
+
+// SplitMix64 as a counter-based stream: the i-th number is splitmix64(key + i), so a batch of
+// streams can be drawn from in vectorised code (the renderer's next-event estimates do).
+struct SplitMixStream {
+  uint64_t key = 0, count = 0;
+  static double unit(uint64_t bits) { return static_cast<double>(bits >> 11) * 0x1.0p-53; }
+  // Uniform in [0, 1) with 53 random bits.
+  double uniform() { return unit(splitmix64(key + count++)); }
 };
 
 }  // namespace cider
