@@ -98,6 +98,10 @@ struct FitOverrides {
 };
 
 void print_fit_summary(const fit::SurfaceFitSummary& s, const fit::FitSettings& fs, const std::string& out) {
+  if (!s.merged) {
+    std::printf("fit: shard: %zu texels fitted now -> %s (not merged)\n", s.fitted, out.c_str());
+    return;
+  }
   std::printf("fit: %zu texels (%zu fitted now, %zu with too few samples, %zu tiles were already done) -> %s\n", s.texels,
               s.fitted, s.too_few, s.tiles_done_before, out.c_str());
   if (s.poor_fit || s.underdetermined || s.lobe_unobserved)
@@ -117,6 +121,7 @@ Command add_fit(CLI::App& app) {
     FitOverrides overrides;
     fit::SurfaceFitOptions o;
     bool quiet = false;
+    std::string shard;
   };
   auto a = std::make_shared<Args>();
   const auto methods = fit::method_names(), presets = fit::preset_names();
@@ -130,8 +135,12 @@ Command add_fit(CLI::App& app) {
   c->add_flag("--resume", a->o.resume, "continue an interrupted fit with the same samples and settings");
   c->add_flag("--force", a->o.force, "replace a fit of other samples or settings (with --resume: only then)");
   c->add_flag("--quiet", a->quiet, "no progress line");
+  c->add_option("--shard", a->shard,
+                "I/N: fit only tile t with t mod N = I, beside the other shards' processes; a fit with --resume and "
+                "no --shard then merges them (docs/pipeline.md)");
   return {c, [a] {
             const fit::FitSettings fs = a->overrides.apply(a->preset, fit::parse_method(a->method));
+            if (!a->shard.empty()) a->o.shard = Shard::parse(a->shard, "--shard");
             a->o.progress = !a->quiet;
             print_fit_summary(fit::fit_samples_file(a->samples, fs, a->o), fs, a->o.out_dir);
             return 0;

@@ -427,6 +427,61 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   EXPECT_THROW(read_samples((dir / "missing.bin").string()), Error);
 }
 
+// A fit split into shards, run in any order, then merged by a fit with --resume and no shard,
+// equals the fit made in one process: texels.csv row for row but for the seconds column,
+// history.csv byte for byte (CIDER: each tile has its own case base, so a tile's result does
+// not depend on which process fitted it). A shard never touches the others' files and
+// refuses --force; the merge records every shard's time.
+TEST(SamplesFile, ShardedFitMergedEqualsTheFitInOneProcess) {
+  auto dir = test::temp_dir("shardedfit");
+  SamplesFile f;
+  SyntheticSurface s = synthetic_surface(4, 3, 2);
+  for (const TexelData& t : s.texels) {
+    TexelRecord tr;
+    tr.id = t.id;
+    f.add(tr, to_records(t));
+  }
+  const std::string path = (dir / "s.bin").string();
+  write_samples(path, f);
+  FitSettings fs = preset("fast", Method::CIDER);
+  fs.jde.max_generations = 60;
+  fs.tile_texels = 2;  // 6 tiles
+  auto slurp = [](const std::filesystem::path& p) {
+    std::ifstream in(p);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  fit_samples_file(path, fs, {.out_dir = (dir / "one").string(), .progress = false});
+  const std::string sharded = (dir / "sharded").string();
+  EXPECT_THROW(fit_samples_file(path, fs, {.out_dir = sharded, .force = true, .progress = false, .shard = {0, 3}}),
+               Error);
+  size_t fitted = 0;
+  for (size_t i : {2, 0, 1}) {
+    const SurfaceFitSummary r = fit_samples_file(path, fs, {.out_dir = sharded, .progress = false, .shard = {i, 3}});
+    EXPECT_FALSE(r.merged);
+    fitted += r.fitted;
+    EXPECT_FALSE(std::filesystem::exists(dir / "sharded" / "texels.csv")) << "a shard does not merge";
+    EXPECT_TRUE(std::filesystem::exists(dir / "sharded" / "tiles" / ("shard_" + std::to_string(i) + "_of_3.json")));
+  }
+  EXPECT_EQ(fitted, s.texels.size());
+  // A shard of other settings is refused by name.
+  FitSettings other = fs;
+  other.jde.max_generations = 61;
+  EXPECT_THROW(fit_samples_file(path, other, {.out_dir = sharded, .progress = false, .shard = {0, 3}}), Error);
+  const SurfaceFitSummary merged = fit_samples_file(path, fs, {.out_dir = sharded, .resume = true, .progress = false});
+  EXPECT_TRUE(merged.merged);
+  EXPECT_EQ(merged.fitted, 0u);
+  EXPECT_EQ(merged.tiles_done_before, 6u);
+  EXPECT_EQ(test::without_seconds(slurp(dir / "one" / "texels.csv")), test::without_seconds(slurp(dir / "sharded" / "texels.csv")));
+  EXPECT_EQ(slurp(dir / "one" / "history.csv"), slurp(dir / "sharded" / "history.csv"));
+  const SurfaceFit read = read_surface_fit(sharded);
+  ASSERT_TRUE(read.info["timings_s"].contains("shards"));
+  EXPECT_EQ(read.info["timings_s"]["shards"].size(), 3u);
+  EXPECT_GT(read.info["timings_s"]["shards_s"].get<double>(), 0.0);
+  // A shard of a complete fit has nothing to do.
+  EXPECT_EQ(fit_samples_file(path, fs, {.out_dir = sharded, .progress = false, .shard = {1, 3}}).fitted, 0u);
+  std::filesystem::remove_all(dir);
+}
+
 TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
   auto dir = test::temp_dir("surfacefit");
   SamplesFile f;

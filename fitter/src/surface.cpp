@@ -875,6 +875,7 @@ std::string fit_config_hash(const nlohmann::json& settings, uint64_t samples_has
 
 bool is_fit_file(const std::string& rel) {
   if (rel == "fit.json" || rel == "texels.csv" || rel == "history.csv") return true;
+  if (rel.starts_with("tiles/shard_") && rel.ends_with(".json")) return true;  // tiles/shard_I_of_N.json
   // tiles/tile_NNNNNN.csv, .history
   if (!rel.starts_with("tiles/tile_")) return false;
   const size_t dot = rel.find('.', 11);
@@ -1116,6 +1117,71 @@ std::vector<std::string> fit_warnings(const std::vector<TexelData>& texels, cons
 
 }  // namespace
 
+namespace {
+fs::path shard_record_path(const fs::path& out, const Shard& sh) {
+  return out / "tiles" / ("shard_" + std::to_string(sh.index) + "_of_" + std::to_string(sh.count) + ".json");
+}
+
+// The shard records a merge finds (tiles/shard_I_of_N.json), in name order.
+json shard_records(const TileLayout& L) {
+  std::vector<fs::path> paths;
+  for (const auto& e : fs::directory_iterator(L.out / "tiles")) {
+    const std::string name = e.path().filename().string();
+    if (name.starts_with("shard_") && name.ends_with(".json")) paths.push_back(e.path());
+  }
+  std::sort(paths.begin(), paths.end());
+  json out = json::array();
+  for (const fs::path& p : paths) {
+    json r = json::parse(std::ifstream(p), nullptr, false);
+    if (r.is_discarded() || !r.is_object()) throw Error(p.string(), "is not a shard record (JSON object); delete it and fit that shard again");
+    out.push_back(r);
+  }
+  return out;
+}
+
+// One shard's tiles (SurfaceFitOptions::shard): as a resume of the same fit, never touching
+// another shard's files; fit.json is written only where there is none (its content is the
+// same for every shard), and a complete fit is left as it is.
+SurfaceFitSummary fit_shard(const std::vector<TexelData>& texels, const FitSettings& s, const SurfaceFitOptions& o,
+                            const std::string& hex, const json& m, const TileLayout& tiles,
+                            std::chrono::steady_clock::time_point t0) {
+  const fs::path out(o.out_dir), manifest = out / "fit.json";
+  if (o.force)
+    throw Error("--shard", "cannot be combined with --force (it would delete the other shards' tiles); remove the fit "
+                           "folder's files with a fit without --shard and --force, then start the shards");
+  if (!o.tiles_from.empty()) throw Error("--shard", "cannot be combined with copying another fit's tiles");
+  SurfaceFitSummary sum;
+  sum.texels = texels.size();
+  sum.merged = false;
+  if (fs::exists(manifest)) {
+    json old = json::parse(std::ifstream(manifest), nullptr, false);
+    if (old.is_discarded() || old.value("format_version", 0) != kFitFormatVersion || old.value("config_hash", "") != hex)
+      throw Error(manifest.string(), "holds another fit (other samples, settings or format); a shard continues only "
+                                     "its own fit: remove it with a fit without --shard and --force");
+    if (old.value("status", "") == "complete") {
+      std::fprintf(stderr, "fit: shard %s: the fit is already complete\n", o.shard.to_string().c_str());
+      return sum;
+    }
+  } else {
+    fs::create_directories(out / "tiles");
+    write_file_atomic(manifest.string(), m.dump(2) + "\n");
+  }
+  fs::create_directories(out / "tiles");
+  std::vector<size_t> mine;
+  for (size_t t : tiles_to_fit(tiles, sum))
+    if (o.shard.covers(t)) mine.push_back(t);
+  fit_tiles(texels, mine, tiles, s, o.progress, sum);
+  sum.seconds = seconds_since(t0);
+  const json record = {{"shard", o.shard.to_string()}, {"tiles_fitted", mine.size()}, {"texels_fitted", sum.fitted},
+                       {"evaluations", sum.evaluations}, {"seconds", sum.seconds}};
+  write_file_atomic(shard_record_path(out, o.shard).string(), record.dump(2) + "\n");
+  std::fprintf(stderr, "fit: shard %s: %zu tiles fitted in %.1f s; fit again without --shard (with --resume) to merge "
+                       "once every shard has finished\n",
+               o.shard.to_string().c_str(), mine.size(), sum.seconds);
+  return sum;
+}
+}  // namespace
+
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
   s.validate("fit settings");
@@ -1129,17 +1195,19 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
 
   const std::string hex = fit_config_hash(s.to_json(), file.content_hash);
   const fs::path out(o.out_dir), manifest = out / "fit.json";
-  const double earlier_runs_s = prepare_fit_folder(out, hex, o);
   json m = {{"format", "cider-fit"}, {"format_version", kFitFormatVersion}, {"samples", samples_path}, {"config_hash", hex},
             {"settings", s.to_json()}, {"status", "running"}, {"texels", texels.size()}};
   auto write_manifest = [&] { write_file_atomic(manifest.string(), m.dump(2) + "\n"); };
+  const TileLayout tiles(out, texels.size(), size_t(s.tile_texels));
+  if (!o.shard.whole()) return fit_shard(texels, s, o, hex, m, tiles, t0);
+  const double earlier_runs_s = prepare_fit_folder(out, hex, o);
   write_manifest();
 
-  const TileLayout tiles(out, texels.size(), size_t(s.tile_texels));
   const double tiles_from_s = o.tiles_from.empty() ? 0.0 : copy_tiles(o.tiles_from, s, file.content_hash, tiles);
   SurfaceFitSummary sum;
   sum.texels = texels.size();
   fit_tiles(texels, tiles_to_fit(tiles, sum), tiles, s, o.progress, sum);
+  const json shards = shard_records(tiles);
   // Merge in texel order.
   std::string csv = csv_header(s.model) + "\n", history = "texel_id,evaluations,best_objective\n";
   for (size_t t = 0; t < tiles.count; ++t) {
@@ -1178,6 +1246,12 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   m["models"] = counts.models;
   m["status"] = "complete";
   m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
+  if (!shards.empty()) {  // the shards' own wall times: the fit's cost, not its elapsed time
+    m["timings_s"]["shards"] = shards;
+    double shards_s = 0;
+    for (const json& r : shards) shards_s += r.value("seconds", 0.0);
+    m["timings_s"]["shards_s"] = shards_s;
+  }
   if (tiles_from_s > 0) {
     m["timings_s"]["tiles_from"] = o.tiles_from;  // the per-texel fits, and their wall time
     m["timings_s"]["tiles_from_s"] = tiles_from_s;

@@ -16,6 +16,7 @@
 #include "cider/opt/case_base.h"
 #include "cider/opt/jde.h"
 #include "cider/opt/lm.h"
+#include "cider/shard.h"
 
 namespace cider::fit {
 
@@ -65,7 +66,7 @@ struct FitSettings {
   // the chosen run continues with the full LM settings; a lobe its samples did not see is
   // dropped where the fit without it is within unseen_lobe_tie of the objective.
   struct MultiStart {
-    int grid_starts = 2, case_starts = 1, first_iterations = 25;
+    int grid_starts = 2, case_starts = 1, first_iterations = 12;
     double case_tie = 0.05, unseen_lobe_tie = 0.1;
   } multistart;
   bool polish = false;      // LM from the best DE individual (beyond the paper)
@@ -204,9 +205,15 @@ struct SurfaceFitOptions {
   // which it does not change), so `X+share` costs X's fit plus the sharing pass. Anything
   // else in that folder is an error naming it.
   std::string tiles_from = "";
+  // Fit only the tiles of this shard (tile t when t mod N = I) into out_dir, beside the other
+  // shards' (each process writes only its own tile files and tiles/shard_I_of_N.json, and a
+  // shard continues whatever tiles of the same fit are there, as --resume does); a fit run
+  // without a shard (with resume) afterwards merges them, fitting any tile still missing.
+  Shard shard = {};
 };
 struct SurfaceFitSummary {
   size_t texels = 0, fitted = 0, too_few = 0, tiles_done_before = 0;
+  bool merged = true;  // false for a shard: texels.csv and a complete fit.json are the merge's
   size_t poor_fit = 0, underdetermined = 0, lobe_unobserved = 0;  // of `fitted`
   std::vector<std::string> warnings;         // also in fit.json: most texels unfitted, many poor fits
   // Tiles found damaged (their seal did not match) and fitted again, and why.

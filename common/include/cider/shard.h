@@ -1,0 +1,18 @@
+#pragma once
+// One of N shards of a stage's work items (tiles, views, grid points): item i belongs to
+// shard i mod N. Written "I/N" on the command line (0 <= I < N, as Slurm's array task ids).
+#include <cstddef>
+#include <string>
+
+namespace cider {
+
+struct Shard {
+  size_t index = 0, count = 1;
+  bool whole() const { return count == 1; }
+  bool covers(size_t item) const { return item % count == index; }
+  std::string to_string() const { return std::to_string(index) + "/" + std::to_string(count); }
+  // Throws cider::Error(source, ...) unless text is "I/N" with 0 <= I < N.
+  static Shard parse(const std::string& text, const std::string& source);
+};
+
+}  // namespace cider

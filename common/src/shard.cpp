@@ -1,0 +1,23 @@
+#include "cider/shard.h"
+
+#include <charconv>
+
+#include "cider/error.h"
+
+namespace cider {
+
+Shard Shard::parse(const std::string& text, const std::string& source) {
+  const size_t slash = text.find('/');
+  Shard s;
+  auto number = [&](const std::string& part, size_t& out) {
+    const char* end = part.data() + part.size();
+    auto [p, ec] = std::from_chars(part.data(), end, out);
+    return !part.empty() && ec == std::errc() && p == end;
+  };
+  if (slash == std::string::npos || !number(text.substr(0, slash), s.index) || !number(text.substr(slash + 1), s.count) ||
+      s.count < 1 || s.index >= s.count)
+    throw Error(source, "\"" + text + "\" is not a shard I/N with 0 <= I < N (e.g. 0/4 for the first of four)");
+  return s;
+}
+
+}  // namespace cider
