@@ -427,6 +427,17 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   EXPECT_THROW(read_samples((dir / "missing.bin").string()), Error);
 }
 
+namespace {
+// The surface's texels as records of a samples file.
+void add_texels(SamplesFile& f, const SyntheticSurface& s) {
+  for (const TexelData& t : s.texels) {
+    TexelRecord tr;
+    tr.id = t.id;
+    f.add(tr, to_records(t));
+  }
+}
+}  // namespace
+
 // A fit split into shards, run in any order, then merged by a fit with --resume and no shard,
 // equals the fit made in one process: texels.csv row for row but for the seconds column,
 // history.csv byte for byte (CIDER: each tile has its own case base, so a tile's result does
@@ -436,11 +447,7 @@ TEST(SamplesFile, ShardedFitMergedEqualsTheFitInOneProcess) {
   auto dir = test::temp_dir("shardedfit");
   SamplesFile f;
   SyntheticSurface s = synthetic_surface(4, 3, 2);
-  for (const TexelData& t : s.texels) {
-    TexelRecord tr;
-    tr.id = t.id;
-    f.add(tr, to_records(t));
-  }
+  add_texels(f, s);
   const std::string path = (dir / "s.bin").string();
   write_samples(path, f);
   FitSettings fs = preset("fast", Method::CIDER);
@@ -486,11 +493,7 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
   auto dir = test::temp_dir("surfacefit");
   SamplesFile f;
   SyntheticSurface s = synthetic_surface(4, 2, 2);
-  for (const TexelData& t : s.texels) {
-    TexelRecord tr;
-    tr.id = t.id;
-    f.add(tr, to_records(t));
-  }
+  add_texels(f, s);
   f.add(TexelRecord{.id = 8}, {});  // a texel without samples (ids 0-7 are the surface's)
   std::string path = (dir / "s.bin").string();
   write_samples(path, f);

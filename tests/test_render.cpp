@@ -374,15 +374,29 @@ TEST(Determinism, DirectLightingKernelIsThreadIndependentAndMatchesTheGeneralPat
   EXPECT_LE(differ, compared / 1000);
 }
 
+namespace {
+// The figurine seen by rig camera (0, camera) at 80 x 60, under turntable 0's first n lamps,
+// each a sphere of `radius`.
+struct SmallView {
+  std::unique_ptr<Scene> scene;
+  PinholeCamera cam;
+  std::vector<Lamp> lamps;
+};
+SmallView small_figurine_view(int camera, size_t n_lamps, double radius) {
+  SmallView v{Scene::load_gltf("scenes/figurine.gltf"), {}, {}};
+  const Rig rig = Rig::load("scenes/rig_default.json");
+  v.cam = rig.camera(0, camera);
+  v.cam.K = {80, 60, 212.5, 212.5, 39.5, 29.5};
+  v.lamps = rig.lamps(0);
+  v.lamps.resize(n_lamps);
+  for (Lamp& l : v.lamps) l.radius = radius;
+  return v;
+}
+}  // namespace
+
 // Same seed, different thread counts: bit-identical images (all estimator paths on).
 TEST(Determinism, ImagesIdenticalForOneAndTwoThreads) {
-  auto scene = Scene::load_gltf("scenes/figurine.gltf");
-  Rig rig = Rig::load("scenes/rig_default.json");
-  PinholeCamera cam = rig.camera(0, 2);
-  cam.K = {80, 60, 212.5, 212.5, 39.5, 29.5};
-  std::vector<Lamp> lamps = rig.lamps(0);
-  lamps.resize(3);
-  for (Lamp& l : lamps) l.radius = 0.01;
+  auto [scene, cam, lamps] = small_figurine_view(2, 3, 0.01);
   RenderSettings rs{.spp = 4, .max_depth = 4, .rr_start_depth = 2, .seed = 42, .tile_size = 8};
   Integrator integ(*scene, rs);
   ViewResult a, b;
@@ -409,13 +423,7 @@ TEST(Determinism, ImagesIdenticalForOneAndTwoThreads) {
 // for bit as they were (InterreflectionAroundSphereLamps checks that one lamp's estimate
 // ending leaves the others').
 TEST(Determinism, GeneralPathLampImagesDoNotDependOnTheOtherLamps) {
-  auto scene = Scene::load_gltf("scenes/figurine.gltf");
-  Rig rig = Rig::load("scenes/rig_default.json");
-  PinholeCamera cam = rig.camera(0, 2);
-  cam.K = {80, 60, 212.5, 212.5, 39.5, 29.5};
-  std::vector<Lamp> lamps = rig.lamps(0);
-  lamps.resize(4);
-  for (Lamp& l : lamps) l.radius = 0.2;
+  auto [scene, cam, lamps] = small_figurine_view(2, 4, 0.2);
   RenderSettings rs{.spp = 4, .max_depth = 3, .rr_start_depth = 2, .seed = 9, .tile_size = 8};
   Integrator integ(*scene, rs);
   const ViewResult a = integ.render_view(cam, lamps, 4);

@@ -79,25 +79,15 @@ struct Vertex {
   Lafortune::Strategy strategy;  // BRDF sampling, which depends on wo only
   const PlasticMedium* plastic = nullptr;  // shaded by the subsurface walk instead of brdf
 
-  // `sampling`: also prepare BRDF sampling (not needed for point lamps with direct light only).
-  static Vertex at(const Scene& scene, const ReflectanceOverride* ov, const RTCRayHit& rh, const Vec3& dir,
-                   bool sampling = true) {
-    Vertex v = hit(scene, rh, dir);
-    v.shade(ov, sampling);
-    return v;
-  }
-  // The surface point and the scene's own material: what every reflectance shares.
-  static Vertex hit(const Scene& scene, const RTCRayHit& rh, const Vec3& dir) {
-    Vertex v;
-    v.set_hit(scene, rh, dir);
-    return v;
-  }
+  // The surface point and the scene's own material: what every reflectance shares. Set in
+  // place (a Vertex is about 1 KB).
   void set_hit(const Scene& scene, const RTCRayHit& rh, const Vec3& dir) {
     sp = scene.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, dir);
     brdf = sp.material->at(sp.uv);
     wo_world = -dir;
   }
-  // The reflectance (the scene's, or an override's) and what depends on it.
+  // The reflectance (the scene's, or an override's) and what depends on it; `sampling`: also
+  // prepare BRDF sampling (not needed for point lamps with direct light only).
   void shade(const ReflectanceOverride* ov, bool sampling) {
     // An override replaces the reflectance, plastic included (eval re-renders fitted maps).
     plastic = sp.material->plastic && !ov ? &*sp.material->plastic : nullptr;
@@ -555,7 +545,7 @@ class PathWave {
       }
       w.beta[p] = beta;
       const Vec3 dir{w.ray[9 * i + 3], w.ray[9 * i + 4], w.ray[9 * i + 5]};
-      Vertex& v = store.emplace_back();  // in place: a Vertex is about 1 KB
+      Vertex& v = store.emplace_back();
       v.set_hit(scene_, w.ray_hit[i], dir);
       v.shade(override_, true);
       w.vertex[p] = &store.back();
