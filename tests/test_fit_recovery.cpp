@@ -15,6 +15,7 @@
 #include "cider/rng.h"
 #include "cider/fit/samples_file.h"
 #include "cider/fit/surface.h"
+#include "cider/fit/synthetic_file.h"
 #include "cider/fit/synthetic.h"
 #include "test_util.h"
 
@@ -427,17 +428,6 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   EXPECT_THROW(read_samples((dir / "missing.bin").string()), Error);
 }
 
-namespace {
-// The surface's texels as records of a samples file.
-void add_texels(SamplesFile& f, const SyntheticSurface& s) {
-  for (const TexelData& t : s.texels) {
-    TexelRecord tr;
-    tr.id = t.id;
-    f.add(tr, to_records(t));
-  }
-}
-}  // namespace
-
 // A fit split into shards, run in any order, then merged by a fit with --resume and no shard,
 // equals the fit made in one process: texels.csv row for row but for the seconds column,
 // history.csv byte for byte (CIDER: each tile has its own case base, so a tile's result does
@@ -445,9 +435,7 @@ void add_texels(SamplesFile& f, const SyntheticSurface& s) {
 // refuses --force; the merge records every shard's time.
 TEST(SamplesFile, ShardedFitMergedEqualsTheFitInOneProcess) {
   auto dir = test::temp_dir("shardedfit");
-  SamplesFile f;
-  SyntheticSurface s = synthetic_surface(4, 3, 2);
-  add_texels(f, s);
+  const SamplesFile f = synthetic_samples_file(4, 3, 2, 0.0, 1);
   const std::string path = (dir / "s.bin").string();
   write_samples(path, f);
   FitSettings fs = preset("fast", Method::CIDER);
@@ -469,7 +457,7 @@ TEST(SamplesFile, ShardedFitMergedEqualsTheFitInOneProcess) {
     EXPECT_FALSE(std::filesystem::exists(dir / "sharded" / "texels.csv")) << "a shard does not merge";
     EXPECT_TRUE(std::filesystem::exists(dir / "sharded" / "tiles" / ("shard_" + std::to_string(i) + "_of_3.json")));
   }
-  EXPECT_EQ(fitted, s.texels.size());
+  EXPECT_EQ(fitted, f.texels.size());
   // A shard of other settings is refused by name.
   FitSettings other = fs;
   other.jde.max_generations = 61;
@@ -493,7 +481,11 @@ TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {
   auto dir = test::temp_dir("surfacefit");
   SamplesFile f;
   SyntheticSurface s = synthetic_surface(4, 2, 2);
-  add_texels(f, s);
+  for (const TexelData& t : s.texels) {
+    TexelRecord tr;
+    tr.id = t.id;
+    f.add(tr, to_records(t));
+  }
   f.add(TexelRecord{.id = 8}, {});  // a texel without samples (ids 0-7 are the surface's)
   std::string path = (dir / "s.bin").string();
   write_samples(path, f);

@@ -27,61 +27,15 @@ struct TestVertex {
   uint64_t stream;
 };
 
-// Columns laid out as the integrator's make_vertex_batch does (the kernel's interface).
-struct Columns {
-  std::vector<std::vector<double>> col;
-  std::vector<uint64_t> stream;
-  std::vector<uint8_t> skip;
-  kernels::VertexBatch batch;
-};
-
-void fill(const std::vector<TestVertex>& vs, int lobes, Columns& c) {
-  const size_t n = vs.size();
-  c.col.assign(19 + 10 * lobes, std::vector<double>(n));
-  c.stream.resize(n);
-  c.skip.assign(n, 0);
-  for (size_t i = 0; i < n; ++i) {
+// The vertices' batch, as the integrator lays it out (kernels::VertexColumns).
+kernels::VertexColumns columns(const std::vector<TestVertex>& vs, int lobes) {
+  kernels::VertexColumns c;
+  c.resize(vs.size(), lobes);
+  for (size_t i = 0; i < vs.size(); ++i) {
     const TestVertex& v = vs[i];
-    const Vec3 fixed[6] = {v.p, v.ng, v.frame.t, v.frame.b, v.frame.n, v.brdf.rho_d / kPi};
-    for (int a = 0; a < 6; ++a)
-      for (int d = 0; d < 3; ++d) c.col[3 * a + d][i] = fixed[a][d];
-    c.col[18][i] = v.strategy.prob[0];
-    c.stream[i] = v.stream;
-    for (int k = 0; k < lobes; ++k) {
-      const bool has = k < v.brdf.lobe_count;
-      const Vec3 s = has ? v.axes.s[k] : Vec3(0.0);
-      const int b = 19 + 10 * k;
-      c.col[b][i] = s.x;
-      c.col[b + 1][i] = s.y;
-      c.col[b + 2][i] = s.z;
-      c.col[b + 3][i] = has ? v.brdf.lobes[k].n : 1.0;
-      c.col[b + 4][i] = has ? v.axes.min_base[k] : 1.0;
-      c.col[b + 5][i] = has ? v.strategy.prob[1 + k] : 0.0;
-    }
+    c.set(i, v.p, v.ng, v.frame, v.brdf, v.axes, v.strategy, v.stream);
   }
-  kernels::VertexBatch& b = c.batch;
-  b.count = n;
-  b.lobes = lobes;
-  const double** fixed_cols[19] = {&b.px, &b.py, &b.pz, &b.ngx, &b.ngy, &b.ngz, &b.tx, &b.ty, &b.tz, &b.bx,
-                                   &b.by, &b.bz, &b.nx, &b.ny, &b.nz, &b.rho_r, &b.rho_g, &b.rho_b, &b.prob_diffuse};
-  for (int q = 0; q < 19; ++q) *fixed_cols[q] = c.col[q].data();
-  kernels::VertexBatchLobes prepared;
-  for (int k = 0; k < lobes; ++k) {
-    const int base = 19 + 10 * k;
-    b.sx[k] = c.col[base].data();
-    b.sy[k] = c.col[base + 1].data();
-    b.sz[k] = c.col[base + 2].data();
-    b.n[k] = c.col[base + 3].data();
-    b.min_base[k] = c.col[base + 4].data();
-    b.prob[k] = c.col[base + 5].data();
-    b.inv_length[k] = prepared.inv_length[k] = c.col[base + 6].data();
-    b.min_ca[k] = prepared.min_ca[k] = c.col[base + 7].data();
-    b.n_log_length[k] = prepared.n_log_length[k] = c.col[base + 8].data();
-    b.peak[k] = prepared.peak[k] = c.col[base + 9].data();
-  }
-  b.stream = c.stream.data();
-  b.skip = c.skip.data();
-  b.peak_representable = kernels::prepare_vertex_batch(b, prepared);
+  return c;
 }
 
 Vec3 unit(std::mt19937_64& g, double z_min = -1.0) {
@@ -127,7 +81,7 @@ struct ConeSample {
 ConeSample cone_sample(const TestVertex& v, const kernels::SphereLamp& lamp, const Vec3& centre, double radius) {
   ConeSample c;
   const uint64_t key = splitmix64(v.stream ^ lamp.stream_hash) + lamp.draw;
-  const double u1 = SplitMixStream::unit(splitmix64(key)), u2 = SplitMixStream::unit(splitmix64(key + 1));
+  const double u1 = unit_double(splitmix64(key)), u2 = unit_double(splitmix64(key + 1));
   const Vec3 d = centre - v.p;
   const double dist = glm::length(d), sin2 = radius * radius / (dist * dist);
   const double cos_max = std::sqrt(1 - sin2), one_minus_cos = 1 - cos_max;
@@ -159,19 +113,6 @@ Estimate estimate(const TestVertex& v, const Vec3& dir, double pdf_cone, double 
   return e;
 }
 
-struct Buffers {
-  std::vector<double> d;
-  std::vector<uint32_t> lit, sel;
-  std::vector<float> fa, fb;
-  kernels::SphereLampOut out;
-  explicit Buffers(size_t n) : d(17 * n), lit(n), sel(n), fa(n), fb(n) {
-    double* o = d.data();
-    out = {o,          o + n,      o + 2 * n,  o + 3 * n,  lit.data(), o + 4 * n,  o + 5 * n,
-           o + 6 * n,  o + 7 * n,  o + 8 * n,  o + 9 * n,  o + 10 * n, o + 11 * n, o + 12 * n,
-           o + 13 * n, o + 14 * n, o + 15 * n, o + 16 * n, sel.data(), fa.data(),  fb.data()};
-  }
-};
-
 // The kernel's cone sample within its documented distance of the double-precision one
 // (5e-7 sin_t: its azimuth, sin and cos are single precision), its distance within 1e-9;
 // its estimate in that direction within 1e-5 of the scalar definition (the lobe powers are
@@ -182,11 +123,14 @@ TEST(PathKernels, SphereLampEstimatesMatchTheScalarDefinition) {
   std::mt19937_64 g(11);
   for (bool huge : {false, true}) {
     const std::vector<TestVertex> vs = vertices(g, 512, huge);
-    Columns c;
-    fill(vs, 2, c);
-    ASSERT_EQ(c.batch.peak_representable, !huge);
-    for (size_t i = 0; i < vs.size(); i += 7) c.skip[i] = 1;
-    Buffers buf(vs.size());
+    kernels::VertexColumns c = columns(vs, 2);
+    uint8_t* skip = c.skip();
+    for (size_t i = 0; i < vs.size(); i += 7) skip[i] = 1;
+    const kernels::VertexBatch batch = c.batch();
+    ASSERT_EQ(batch.peak_representable, !huge);
+    kernels::SphereLampBuffers buffers;
+    buffers.resize(vs.size());
+    const kernels::SphereLampOut out = buffers.out();
     size_t lit_total = 0, worst_at = 0, mis_below_09 = 0;
     double worst = 0, worst_dir = 0;
     for (int l = 0; l < 12; ++l) {
@@ -195,15 +139,15 @@ TEST(PathKernels, SphereLampEstimatesMatchTheScalarDefinition) {
       const double radius = l % 2 == 0 ? 0.25 : 0.005;
       const kernels::SphereLamp lamp{centre.x, centre.y, centre.z, radius * radius, 4.0 / (kPi * radius * radius),
                                      splitmix64(uint64_t(l + 1)), uint64_t(2 * (l % 3))};
-      const size_t n_lit = kernels::direct_sphere_lamp(c.batch, lamp, buf.out);
+      const size_t n_lit = kernels::direct_sphere_lamp(batch, lamp, out);
       std::vector<int> slot(vs.size(), -1);
-      for (size_t t = 0; t < n_lit; ++t) slot[buf.out.lit[t]] = int(t);
+      for (size_t t = 0; t < n_lit; ++t) slot[out.lit[t]] = int(t);
       for (size_t i = 0; i < vs.size(); ++i) {
         const ConeSample ref = cone_sample(vs[i], lamp, centre, radius);
-        const Vec3 dir{buf.out.dx[i], buf.out.dy[i], buf.out.dz[i]};
+        const Vec3 dir{out.dx[i], out.dy[i], out.dz[i]};
         worst_dir = std::max(worst_dir, glm::length(dir - ref.dir) / (5e-7 * ref.sin_t + 1e-12));
-        EXPECT_NEAR(buf.out.dist[i], ref.dist, 1e-9);
-        if (c.skip[i]) {
+        EXPECT_NEAR(out.dist[i], ref.dist, 1e-9);
+        if (skip[i]) {
           EXPECT_EQ(slot[i], -1) << "a skipped vertex was estimated";
           continue;
         }
@@ -214,7 +158,7 @@ TEST(PathKernels, SphereLampEstimatesMatchTheScalarDefinition) {
         ++lit_total;
         const double pdf_brdf = vs[i].brdf.pdf(vs[i].strategy, vs[i].frame.to_local(dir));
         mis_below_09 += ref.pdf * ref.pdf / (ref.pdf * ref.pdf + pdf_brdf * pdf_brdf) < 0.9;
-        const Vec3 got{buf.out.r[slot[i]], buf.out.g[slot[i]], buf.out.b[slot[i]]};
+        const Vec3 got{out.r[slot[i]], out.g[slot[i]], out.b[slot[i]]};
         for (int ch = 0; ch < 3; ++ch) {
           const double rel = std::abs(got[ch] - e.value[ch]) / std::max(e.value[ch], 1e-300);
           if (rel > worst) worst = rel, worst_at = i;

@@ -170,28 +170,9 @@ TEST(SharedLobes, FromAnotherFitsTilesIsTheFitFromScratch) {
   const SurfaceFitSummary copied =
       fit_samples_file(samples, share, {.out_dir = out("copied"), .progress = false, .tiles_from = out("plain")});
   EXPECT_EQ(copied.tiles_done_before, (96u + 63) / 64);
-  // The rows split at commas before the quoted message, without the "seconds" column.
-  auto without_seconds = [](const std::string& csv) {
-    std::vector<std::vector<std::string>> rows;
-    std::istringstream in(csv);
-    size_t seconds = 0;
-    for (std::string line; std::getline(in, line);) {
-      const size_t quote = std::min(line.size(), line.find('"'));
-      std::vector<std::string> f;
-      std::string cell;
-      std::istringstream l(line.substr(0, quote));
-      while (std::getline(l, cell, ',')) f.push_back(cell);
-      if (rows.empty()) seconds = size_t(std::find(f.begin(), f.end(), "seconds") - f.begin());
-      if (seconds < f.size()) f.erase(f.begin() + long(seconds));
-      f.push_back(line.substr(quote));
-      rows.push_back(f);
-    }
-    return rows;
-  };
-  const auto scratch = without_seconds(read_file(out("scratch") + "/texels.csv"));
-  ASSERT_EQ(scratch.size(), 97u);
-  EXPECT_EQ(std::count(scratch[0].begin(), scratch[0].end(), "seconds"), 0);
-  EXPECT_EQ(scratch, without_seconds(read_file(out("copied") + "/texels.csv")));
+  const std::string scratch = test::without_seconds(read_file(out("scratch") + "/texels.csv"));
+  EXPECT_EQ(std::count(scratch.begin(), scratch.end(), '\n'), 97);
+  EXPECT_EQ(scratch, test::without_seconds(read_file(out("copied") + "/texels.csv")));
   const SurfaceFit made = read_surface_fit(out("copied"));
   EXPECT_GT(made.info.value("sharing", nlohmann::json::object()).value("shared", 0), 0) << "nothing was shared";
   // The copied fit's wall time is counted: this run's and the source's.

@@ -926,17 +926,22 @@ double wall_of(const json& timings) {
 }
 
 // Checks what an existing fit.json in `out` allows (resume, or --force: its own files
-// removed) and returns the earlier runs' seconds a resume continues from.
-double prepare_fit_folder(const fs::path& out, const std::string& hex, const SurfaceFitOptions& o) {
+// removed) and says what a resume continues: the earlier runs' seconds, and whether the fit
+// is complete.
+struct FitFolder {
+  double earlier_runs_s = 0;  // the wall time of the runs a resume continues
+  bool exists = false, complete = false;  // fit.json of this fit, and whether it says complete
+};
+FitFolder prepare_fit_folder(const fs::path& out, const std::string& hex, const SurfaceFitOptions& o) {
   const fs::path manifest = out / "fit.json";
-  double earlier_runs_s = 0;
+  FitFolder f;
   if (fs::exists(manifest)) {
     json old = json::parse(std::ifstream(manifest), nullptr, false);
     const bool readable = !old.is_discarded();
     const int old_version = readable ? old.value("format_version", 0) : 0;
     bool same = readable && old_version == kFitFormatVersion && old.value("config_hash", "") == hex;
     if (same && o.resume && old.contains("timings_s"))
-      earlier_runs_s = wall_of(old["timings_s"]);
+      f.earlier_runs_s = wall_of(old["timings_s"]);
     if (!o.resume && !o.force)
       throw Error(manifest.string(), "already holds a fit; pass --resume to continue it or --force to replace it");
     if (!same && !o.force)
@@ -946,10 +951,15 @@ double prepare_fit_folder(const fs::path& out, const std::string& hex, const Sur
                                                " (this cider writes " + std::to_string(kFitFormatVersion) +
                                                "); use --force to replace it"
                                          : "holds a fit of other samples or settings; use --force to replace it");
-    if (!same || !o.resume) remove_owned_files(out, is_fit_file, "a fit");  // --force: start over
+    if (!same || !o.resume) {
+      remove_owned_files(out, is_fit_file, "a fit");  // --force: start over
+    } else {
+      f.exists = true;
+      f.complete = old.value("status", "") == "complete";
+    }
   }
   fs::create_directories(out / "tiles");
-  return earlier_runs_s;
+  return f;
 }
 
 // The tiles of a fit folder: tile t holds texels [t T, min((t + 1) T, texels)).
@@ -1153,20 +1163,14 @@ SurfaceFitSummary fit_shard(const std::vector<TexelData>& texels, const FitSetti
   SurfaceFitSummary sum;
   sum.texels = texels.size();
   sum.merged = false;
-  if (fs::exists(manifest)) {
-    json old = json::parse(std::ifstream(manifest), nullptr, false);
-    if (old.is_discarded() || old.value("format_version", 0) != kFitFormatVersion || old.value("config_hash", "") != hex)
-      throw Error(manifest.string(), "holds another fit (other samples, settings or format); a shard continues only "
-                                     "its own fit: remove it with a fit without --shard and --force");
-    if (old.value("status", "") == "complete") {
-      std::fprintf(stderr, "fit: shard %s: the fit is already complete\n", o.shard.to_string().c_str());
-      return sum;
-    }
-  } else {
-    fs::create_directories(out / "tiles");
-    write_file_atomic(manifest.string(), m.dump(2) + "\n");
+  SurfaceFitOptions as_resume = o;  // a shard continues its fit's folder, refusing any other fit's
+  as_resume.resume = true;
+  const FitFolder folder = prepare_fit_folder(out, hex, as_resume);
+  if (folder.complete) {
+    std::fprintf(stderr, "fit: shard %s: the fit is already complete\n", o.shard.to_string().c_str());
+    return sum;
   }
-  fs::create_directories(out / "tiles");
+  if (!folder.exists) write_file_atomic(manifest.string(), m.dump(2) + "\n");
   std::vector<size_t> mine;
   for (size_t t : tiles_to_fit(tiles, sum))
     if (o.shard.covers(t)) mine.push_back(t);
@@ -1200,7 +1204,7 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   auto write_manifest = [&] { write_file_atomic(manifest.string(), m.dump(2) + "\n"); };
   const TileLayout tiles(out, texels.size(), size_t(s.tile_texels));
   if (!o.shard.whole()) return fit_shard(texels, s, o, hex, m, tiles, t0);
-  const double earlier_runs_s = prepare_fit_folder(out, hex, o);
+  const double earlier_runs_s = prepare_fit_folder(out, hex, o).earlier_runs_s;
   write_manifest();
 
   const double tiles_from_s = o.tiles_from.empty() ? 0.0 : copy_tiles(o.tiles_from, s, file.content_hash, tiles);

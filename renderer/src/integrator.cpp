@@ -127,6 +127,9 @@ LampCone lamp_cone(const Lamp& lamp, const Vec3& p) {
   return c;
 }
 
+// A sphere lamp's uniform radiance, I / (pi r^2).
+double sphere_radiance(const Lamp& lamp) { return lamp.intensity / (kPi * lamp.radius * lamp.radius); }
+
 // A direction towards the lamp from p: for a point lamp the lamp itself (intensity / d^2),
 // for a sphere a uniform direction in the cone it subtends (radiance / pdf). False when p
 // is inside the lamp. `rng` may be null for a point lamp (it draws nothing).
@@ -151,7 +154,7 @@ bool lamp_sample(const Lamp& lamp, const Vec3& p, Stream* rng, Vec3& wi_world, d
   const double phi = 2.0 * kPi * u2;
   wi_world = Frame::from_normal(c.axis).to_world({sin_t * std::cos(phi), sin_t * std::sin(phi), cos_t});
   dist_limit = c.dist * cos_t - std::sqrt(std::max(0.0, lamp.radius * lamp.radius - c.dist * c.dist * sin_t * sin_t));
-  emitted_over_pdf = lamp.intensity / (kPi * lamp.radius * lamp.radius) / c.pdf;
+  emitted_over_pdf = sphere_radiance(lamp) / c.pdf;
   if (cone_pdf) *cone_pdf = c.pdf;
   return true;
 }
@@ -259,24 +262,19 @@ class PathWave {
     std::vector<const Vertex*> vertex;  // at this depth
     std::vector<Vec3> beta;
     std::vector<Rng> rng;               // the sampled directions' stream
-    std::vector<uint64_t> prefix;       // the (path, lamp) streams' prefix
-    std::vector<uint32_t> pixel;        // its pixel in the tile
     std::vector<uint32_t> carried;      // lamps whose estimate it still carries
     std::vector<uint32_t> carried_area;
     std::vector<uint8_t> ended;         // per lamp and path: its estimate has ended
     std::vector<uint32_t> active, next_active;
     std::vector<Vertex> vertices[2];    // secondary vertices, this depth's and the next's
-    // One depth's Lafortune vertices as a kernels::VertexBatch, and the kernels' buffers.
+    // One depth's Lafortune vertices as a kernels::VertexBatch, and the kernel's buffers.
     std::vector<uint32_t> batch_path;
-    std::vector<double> columns;
-    std::vector<uint64_t> batch_stream;
-    std::vector<uint8_t> batch_skip;
-    std::vector<double> out;
-    std::vector<uint32_t> lit, sel;
-    std::vector<float> azimuth, cos_azimuth;
-    // One depth's sampled rays.
+    kernels::VertexColumns columns;
+    kernels::SphereLampBuffers estimates;
+    // One depth's sampled rays: their paths, origins, directions, distances to the nearest
+    // surface (kernels::kNoHit if none) and to a lamp, BRDF pdfs, throughputs, hits.
     std::vector<uint32_t> ray_path;
-    std::vector<double> ray;  // columns: origin, direction, hit distance, lamp distance, BRDF pdf
+    std::vector<double> ox, oy, oz, dx, dy, dz, t_surface, t_lamp, pdf;
     std::vector<Vec3> ray_beta;
     std::vector<RTCRayHit> ray_hit;
   };
@@ -291,13 +289,12 @@ class PathWave {
            std::span<const uint64_t> prefix, std::span<const Lamp* const> lamps, std::span<const size_t> lamp_id,
            Vec3* accum, size_t stride, Scratch& w) {
     const size_t P = first.size(), L = lamps.size();
+    prefix_ = prefix;
     size_t n_area = 0;
     for (const Lamp* l : lamps) n_area += l->radius > 0;
     w.vertex.resize(P);
     w.beta.assign(P, Vec3(1.0));
     w.rng.clear();
-    w.prefix.assign(prefix.begin(), prefix.end());
-    w.pixel.assign(pixel.begin(), pixel.end());
     w.carried.assign(P, uint32_t(L));
     w.carried_area.assign(P, uint32_t(n_area));
     w.ended.assign(L * P, 0);
@@ -307,7 +304,7 @@ class PathWave {
       w.rng.emplace_back(hash_ids_extend(prefix[p], kPathStream));
       w.active.push_back(uint32_t(p));
     }
-    auto add = [&](size_t j, uint32_t p, const Vec3& value) { accum[lamp_id[j] * stride + w.pixel[p]] += value; };
+    auto add = [&](size_t j, uint32_t p, const Vec3& value) { accum[lamp_id[j] * stride + pixel[p]] += value; };
     int next_buffer = 0;
     for (int depth = 1; !w.active.empty(); ++depth) {
       estimate_lamps(depth, lamps, lamp_id, add, w);
@@ -325,6 +322,13 @@ class PathWave {
   static constexpr uint64_t kPathStream = uint64_t(1) << 32;
 
  private:
+  static constexpr size_t kChunk = 256;  // a multiple of kernels::kLanes
+
+  static kernels::SphereLamp sphere_lamp(const Lamp& lamp, size_t lamp_id, uint64_t draw) {
+    return {lamp.position.x, lamp.position.y, lamp.position.z, lamp.radius * lamp.radius, sphere_radiance(lamp),
+            splitmix64(uint64_t(lamp_id + 1)), draw};
+  }
+
   // Every active path's vertex towards every lamp it carries.
   template <class Add>
   void estimate_lamps(int depth, std::span<const Lamp* const> lamps, std::span<const size_t> lamp_id, Add&& add,
@@ -342,7 +346,7 @@ class PathWave {
       }
       for (size_t j = 0; j < lamps.size(); ++j) {
         if (w.ended[j * P + p]) continue;
-        SplitMixStream stream{hash_ids_extend(w.prefix[p], lamp_id[j] + 1), draw};
+        SplitMixStream stream{hash_ids_extend(prefix_[p], lamp_id[j] + 1), draw};
         add(j, p, w.beta[p] * shader_.direct(v, *lamps[j], &stream));
       }
     }
@@ -350,18 +354,8 @@ class PathWave {
     const kernels::VertexBatch whole = make_vertex_batch(w);
     // Chunks of the batch, each under every lamp in turn: their buffers stay in cache beside
     // the ray tracer's.
-    const size_t n = std::min(whole.count, kChunk);
-    w.out.resize(17 * n);
-    w.lit.resize(n);
-    w.sel.resize(n);
-    w.azimuth.resize(n);
-    w.cos_azimuth.resize(n);
-    double* o = w.out.data();
-    const kernels::SphereLampOut out{o,          o + n,      o + 2 * n,  o + 3 * n,  w.lit.data(),
-                                     o + 4 * n,  o + 5 * n,  o + 6 * n,  o + 7 * n,  o + 8 * n,
-                                     o + 9 * n,  o + 10 * n, o + 11 * n, o + 12 * n, o + 13 * n,
-                                     o + 14 * n, o + 15 * n, o + 16 * n, w.sel.data(),
-                                     w.azimuth.data(), w.cos_azimuth.data()};
+    w.estimates.resize(std::min(whole.count, kChunk));
+    const kernels::SphereLampOut out = w.estimates.out();
     const double eps = scene_.ray_epsilon();
     const size_t real = w.batch_path.size();
     bool any_ended = false;
@@ -373,7 +367,7 @@ class PathWave {
       const size_t m_real = c0 < real ? std::min(m, real - c0) : 0;
       // The skip column: the padding, and the paths whose estimate of the lamp has ended
       // (rare: where a sampled ray hit the lamp); rebuilt only when some estimate has ended.
-      uint8_t* skip = w.batch_skip.data() + c0;
+      uint8_t* skip = w.columns.skip() + c0;
       for (size_t i = 0; i < m; ++i) skip[i] = i >= m_real;
       for (size_t j = 0; j < lamps.size(); ++j) {
         const Lamp& lamp = *lamps[j];
@@ -385,10 +379,7 @@ class PathWave {
               add(j, path[i], w.beta[path[i]] * shader_.direct(*w.vertex[path[i]], lamp, static_cast<SplitMixStream*>(nullptr)));
           continue;
         }
-        const kernels::SphereLamp sl{lamp.position.x, lamp.position.y, lamp.position.z, lamp.radius * lamp.radius,
-                                     lamp.intensity / (kPi * lamp.radius * lamp.radius),
-                                     splitmix64(uint64_t(lamp_id[j] + 1)), draw};
-        const size_t n_lit = kernels::direct_sphere_lamp(batch, sl, out);
+        const size_t n_lit = kernels::direct_sphere_lamp(batch, sphere_lamp(lamp, lamp_id[j], draw), out);
         for (size_t t = 0; t < n_lit; ++t) {
           if (!(std::max({out.r[t], out.g[t], out.b[t]}) > 0)) continue;
           const uint32_t i = out.lit[t], p = path[i];
@@ -403,78 +394,29 @@ class PathWave {
     }
   }
 
-  static constexpr size_t kChunk = 256;  // a multiple of kernels::kLanes
-
-  // The batch's vertices as columns, padded to whole vectors (the padding is skipped).
+  // The batch's vertices as columns, padded to whole vectors with copies of the last (skipped).
   kernels::VertexBatch make_vertex_batch(Scratch& w) const {
     const size_t real = w.batch_path.size();
     const size_t n = (real + kernels::kLanes - 1) / kernels::kLanes * kernels::kLanes;
-    kernels::VertexBatch b;
-    b.count = n;
-    for (uint32_t p : w.batch_path) b.lobes = std::max(b.lobes, w.vertex[p]->brdf.lafortune.lobe_count);
-    constexpr int kFixed = 19, kPerLobe = 10;  // 6 set here, 4 by kernels::prepare_vertex_batch
-    const int columns = kFixed + kPerLobe * b.lobes;
-    w.columns.resize(size_t(columns) * n);
-    w.batch_stream.resize(n);
-    w.batch_skip.resize(n);
-    auto col = [&](int c) { return w.columns.data() + size_t(c) * n; };
+    int lobes = 0;
+    for (uint32_t p : w.batch_path) lobes = std::max(lobes, w.vertex[p]->brdf.lafortune.lobe_count);
+    w.columns.resize(n, lobes);
     for (size_t i = 0; i < n; ++i) {
       const uint32_t p = w.batch_path[std::min(i, real - 1)];
       const Vertex& v = *w.vertex[p];
-      const SurfacePoint& sp = v.sp;
-      const Lafortune& brdf = v.brdf.lafortune;
-      const Vec3 fixed[6] = {sp.p, sp.ng, sp.shading.t, sp.shading.b, sp.shading.n, brdf.rho_d / kPi};
-      for (int a = 0; a < 6; ++a)
-        for (int d = 0; d < 3; ++d) col(3 * a + d)[i] = fixed[a][d];
-      col(18)[i] = v.strategy.prob[0];
-      w.batch_stream[i] = w.prefix[p];
-      for (int k = 0; k < b.lobes; ++k) {
-        const bool has = k < brdf.lobe_count;
-        const Vec3 axis = has ? v.axes.s[k] : Vec3(0.0);
-        double* c = col(kFixed + kPerLobe * k);
-        c[i] = axis.x;
-        c[n + i] = axis.y;
-        c[2 * n + i] = axis.z;
-        c[3 * n + i] = has ? brdf.lobes[k].n : 1.0;
-        c[4 * n + i] = has ? v.axes.min_base[k] : 1.0;
-        c[5 * n + i] = has ? v.strategy.prob[1 + k] : 0.0;
-      }
+      w.columns.set(i, v.sp.p, v.sp.ng, v.sp.shading, v.brdf.lafortune, v.axes, v.strategy, prefix_[p]);
     }
-    b.px = col(0); b.py = col(1); b.pz = col(2);
-    b.ngx = col(3); b.ngy = col(4); b.ngz = col(5);
-    b.tx = col(6); b.ty = col(7); b.tz = col(8);
-    b.bx = col(9); b.by = col(10); b.bz = col(11);
-    b.nx = col(12); b.ny = col(13); b.nz = col(14);
-    b.rho_r = col(15); b.rho_g = col(16); b.rho_b = col(17);
-    b.prob_diffuse = col(18);
-    for (int k = 0; k < b.lobes; ++k) {
-      const int c = kFixed + kPerLobe * k;
-      b.sx[k] = col(c); b.sy[k] = col(c + 1); b.sz[k] = col(c + 2);
-      b.n[k] = col(c + 3); b.min_base[k] = col(c + 4); b.prob[k] = col(c + 5);
-    }
-    kernels::VertexBatchLobes prepared;
-    for (int k = 0; k < b.lobes; ++k) {
-      const int c = kFixed + kPerLobe * k;
-      b.inv_length[k] = prepared.inv_length[k] = col(c + 6);
-      b.min_ca[k] = prepared.min_ca[k] = col(c + 7);
-      b.n_log_length[k] = prepared.n_log_length[k] = col(c + 8);
-      b.peak[k] = prepared.peak[k] = col(c + 9);
-    }
-    b.stream = w.batch_stream.data();
-    b.skip = w.batch_skip.data();
-    b.peak_representable = kernels::prepare_vertex_batch(b, prepared);
-    return b;
+    return w.columns.batch();
   }
 
   // A BRDF-sampled ray from every active path's vertex; a path that cannot go on (no lamp
   // left for the ray to find at the last depth, a failed sample, a direction below the
   // geometric horizon) ends.
   void sample_rays(bool last, Scratch& w) {
+    for (auto* c : {&w.ox, &w.oy, &w.oz, &w.dx, &w.dy, &w.dz, &w.t_surface, &w.pdf}) c->clear();
     w.ray_path.clear();
     w.ray_beta.clear();
     w.ray_hit.clear();
-    std::vector<double>& r = w.ray;
-    r.clear();
     for (uint32_t p : w.active) {
       if (last && w.carried_area[p] == 0) continue;  // no emission left for a sampled ray to find
       const Vertex& v = *w.vertex[p];
@@ -491,9 +433,14 @@ class PathWave {
       w.ray_path.push_back(p);
       w.ray_beta.push_back(w.beta[p] * bs->f * (bs->wi.z / bs->pdf));
       w.ray_hit.push_back(rh);
-      const double values[9] = {org.x, org.y, org.z, wi_world.x, wi_world.y, wi_world.z,
-                                hit ? double(rh.ray.tfar) : kernels::kNoHit, 0.0, bs->pdf};
-      r.insert(r.end(), values, values + 9);
+      w.ox.push_back(org.x);
+      w.oy.push_back(org.y);
+      w.oz.push_back(org.z);
+      w.dx.push_back(wi_world.x);
+      w.dy.push_back(wi_world.y);
+      w.dz.push_back(wi_world.z);
+      w.t_surface.push_back(hit ? double(rh.ray.tfar) : kernels::kNoHit);
+      w.pdf.push_back(bs->pdf);
     }
   }
 
@@ -503,24 +450,18 @@ class PathWave {
   void hit_lamps(std::span<const Lamp* const> lamps, Add&& add, Scratch& w) {
     const size_t P = w.vertex.size(), n = w.ray_path.size();
     if (n == 0) return;
-    // Columns from the rows of w.ray.
-    w.out.resize(8 * n);
-    double* c = w.out.data();
-    for (size_t i = 0; i < n; ++i)
-      for (int q = 0; q < 7; ++q) c[q * n + i] = w.ray[9 * i + q];
-    double* t = c + 7 * n;
+    w.t_lamp.resize(n);
     for (size_t j = 0; j < lamps.size(); ++j) {
       const Lamp& lamp = *lamps[j];
       if (lamp.radius <= 0) continue;
-      const kernels::SphereLamp sl{lamp.position.x, lamp.position.y, lamp.position.z, lamp.radius * lamp.radius,
-                                   0.0, 0, 0};
-      kernels::sphere_lamp_hits(sl, n, c, c + n, c + 2 * n, c + 3 * n, c + 4 * n, c + 5 * n, t);
+      kernels::sphere_lamp_hits(sphere_lamp(lamp, 0, 0), n, w.ox.data(), w.oy.data(), w.oz.data(), w.dx.data(),
+                                w.dy.data(), w.dz.data(), w.t_lamp.data());
       for (size_t i = 0; i < n; ++i) {
         const uint32_t p = w.ray_path[i];
-        if (!(t[i] < c[6 * n + i]) || w.ended[j * P + p]) continue;  // misses the lamp, or a surface is nearer
+        if (!(w.t_lamp[i] < w.t_surface[i]) || w.ended[j * P + p]) continue;  // misses the lamp, or a surface is nearer
         const LampCone cone = lamp_cone(lamp, w.vertex[p]->sp.p);
-        const double mis = cone.valid ? power_heuristic(w.ray[9 * i + 8], cone.pdf) : 1.0;
-        add(j, p, w.ray_beta[i] * (lamp.intensity / (kPi * lamp.radius * lamp.radius) * mis));
+        const double mis = cone.valid ? power_heuristic(w.pdf[i], cone.pdf) : 1.0;
+        add(j, p, w.ray_beta[i] * (sphere_radiance(lamp) * mis));
         w.ended[j * P + p] = 1;
         --w.carried[p];
         --w.carried_area[p];
@@ -536,7 +477,7 @@ class PathWave {
     w.next_active.clear();
     for (size_t i = 0; i < w.ray_path.size(); ++i) {
       const uint32_t p = w.ray_path[i];
-      if (!(w.ray[9 * i + 6] < kernels::kNoHit) || w.carried[p] == 0) continue;
+      if (!(w.t_surface[i] < kernels::kNoHit) || w.carried[p] == 0) continue;
       Vec3 beta = w.ray_beta[i];
       if (depth >= rs_.rr_start_depth) {
         const double q = std::min(1.0, max_component(beta));
@@ -544,11 +485,10 @@ class PathWave {
         beta /= q;
       }
       w.beta[p] = beta;
-      const Vec3 dir{w.ray[9 * i + 3], w.ray[9 * i + 4], w.ray[9 * i + 5]};
       Vertex& v = store.emplace_back();
-      v.set_hit(scene_, w.ray_hit[i], dir);
+      v.set_hit(scene_, w.ray_hit[i], {w.dx[i], w.dy[i], w.dz[i]});
       v.shade(override_, true);
-      w.vertex[p] = &store.back();
+      w.vertex[p] = &v;
       w.next_active.push_back(p);
     }
     std::swap(w.active, w.next_active);
@@ -560,6 +500,7 @@ class PathWave {
   PathShader& shader_;
   Tracer& tracer_;
   RayCounts& rays_;
+  std::span<const uint64_t> prefix_;  // per path, run()'s
 };
 
 // Lays the hits out as a kernels::HitBatch (columns of `storage`).
@@ -620,11 +561,9 @@ kernels::HitBatch make_batch(std::span<const Vertex> hits, std::vector<double>& 
 struct TileScratch {
   std::vector<Vertex> hits, hits_base;  // the tile's primary hits, and their copies for several reflectances
   std::vector<int8_t> visible;  // per lamp and hit: shadow ray result shared by the reflectances (-1: not traced)
-  std::vector<int> hit_pixel;
   std::vector<uint64_t> hit_stream;  // the hit's random streams' prefix: hash_ids of seed, view, pixel, sample
   std::vector<uint32_t> hit_tile_pixel;  // the hit's pixel in the tile (its accumulator)
   std::vector<Vec3> accum;  // per lamp and tile pixel
-  bool accum_zero = true;
   std::vector<double> soa, lit;  // the hits as a kernels::HitBatch, and a kernel's output
   std::vector<uint32_t> lit_index;
   std::vector<Vec3> subsurface;  // per plastic hit, per lamp
@@ -669,7 +608,6 @@ struct TileRenderer {
     const Vec3 eye = cam.center();
     GroundTruth& gt = outs[0]->truth;
     scratch.hits_base.clear();
-    scratch.hit_pixel.clear();
     scratch.hit_tile_pixel.clear();
     scratch.hit_stream.clear();
     for (int y = r.y0; y < r.y1; ++y)
@@ -690,7 +628,6 @@ struct TileRenderer {
           ++rays.camera;
           if (!tracer.intersect(eye, dir, rh)) continue;
           scratch.hits_base.emplace_back().set_hit(scene, rh, dir);
-          scratch.hit_pixel.push_back(int(pixel));
           scratch.hit_tile_pixel.push_back(uint32_t(r.index(x, y)));
           scratch.hit_stream.push_back(prefix);
         }
@@ -711,11 +648,6 @@ struct TileRenderer {
           gt.prim_id[pixel] = float(sp.prim_id);
           gt.uv[2 * pixel] = float(sp.uv.x);
           gt.uv[2 * pixel + 1] = float(sp.uv.y);
-        } else {  // background
-          gt.z[pixel] = gt.distance[pixel] = gt.mask[pixel] = 0.f;
-          for (int c = 0; c < 3; ++c) gt.position[3 * pixel + c] = gt.normal[3 * pixel + c] = 0.f;
-          gt.surface_id[pixel] = gt.prim_id[pixel] = -1.f;
-          gt.uv[2 * pixel] = gt.uv[2 * pixel + 1] = 0.f;
         }
       }
     rays.camera_saved += rays.camera * (lamps.size() > 0 ? lamps.size() - 1 : 0);
@@ -724,10 +656,7 @@ struct TileRenderer {
   // The random stream of hit h for stream `k` (0x55: its subsurface walk; its path's streams
   // are PathWave's).
   uint64_t stream(const TileScratch& scratch, size_t h, uint64_t k) const {
-    return hash_ids_extend(stream_prefix(scratch, h), k);
-  }
-  uint64_t stream_prefix(const TileScratch& scratch, size_t h) const {
-    return scratch.hit_stream[h];
+    return hash_ids_extend(scratch.hit_stream[h], k);
   }
 
   // 2. Reflectance m at every primary hit under every lamp into outs[m]'s images. Direct
@@ -752,11 +681,8 @@ struct TileRenderer {
     if (fast_direct) batch = make_batch(hits, scratch.soa);
     // One accumulator per lamp and tile pixel: the paths add to every lamp's image at once.
     const size_t tile_pixels = size_t(r.x1 - r.x0) * size_t(r.y1 - r.y0);
-    // write_pixels zeroes what it reads, so the buffer is zero between tiles; a tile left
-    // unfinished (an exception) is cleared by the next.
     std::vector<Vec3>& accum = scratch.accum;
     accum.assign(tile_pixels * lamps.size(), Vec3(0.0));
-    scratch.accum_zero = false;
     std::vector<Vec3>& sss = scratch.subsurface;
     sss.clear();
     if (scene_has_plastic)  // only scenes with a plastic pay for this loop's test
@@ -781,7 +707,7 @@ struct TileRenderer {
         if (hits[h].plastic) continue;  // shaded by its walk above
         scratch.path_first.push_back(uint32_t(h));
         scratch.path_pixel.push_back(scratch.hit_tile_pixel[h]);
-        scratch.path_prefix.push_back(stream_prefix(scratch, h));
+        scratch.path_prefix.push_back(scratch.hit_stream[h]);
       }
       PathWave(scene, settings, override, shader, tracer, rays)
           .run(hits, scratch.path_first, scratch.path_pixel, scratch.path_prefix, scratch.path_lamps,
@@ -802,7 +728,6 @@ struct TileRenderer {
           if (hits[h].plastic) at(h) += sss[h * lamps.size() + l];
       write_pixels(r, lamp_accum, outs[m]->images[l]);
     }
-    scratch.accum_zero = true;
   }
 
   // Lamp l (a point lamp) at the kernel's hits, with one shadow ray per lit hit (shared by
@@ -839,8 +764,8 @@ struct TileRenderer {
     }
   }
 
-  // The tile's pixels of one image: the mean over the pixel's samples. Zeroes the accumulators.
-  void write_pixels(const TileRect& r, Vec3* accum, Image& img) const {
+  // The tile's pixels of one image: the mean over the pixel's samples.
+  void write_pixels(const TileRect& r, const Vec3* accum, Image& img) const {
     const int W = cam.K.width;
     for (int y = r.y0; y < r.y1; ++y)
       for (int x = r.x0; x < r.x1; ++x) {
@@ -925,16 +850,9 @@ void Integrator::render_views(const PinholeCamera& cam, std::span<const Lamp> la
   gt.width = W;
   gt.height = H;
   size_t np = size_t(W) * H;
-  // With truth layers on, every pixel is written by its tile (hit or background), like the images.
-  if (settings_.ground_truth) {
-    gt.z.resize(np); gt.distance.resize(np); gt.mask.resize(np);
-    gt.position.resize(3 * np); gt.normal.resize(3 * np); gt.uv.resize(2 * np);
-    gt.surface_id.resize(np); gt.prim_id.resize(np);
-  } else {
-    gt.z.assign(np, 0.f); gt.distance.assign(np, 0.f); gt.mask.assign(np, 0.f);
-    gt.position.assign(3 * np, 0.f); gt.normal.assign(3 * np, 0.f); gt.uv.assign(2 * np, 0.f);
-    gt.surface_id.assign(np, -1.f); gt.prim_id.assign(np, -1.f);
-  }
+  gt.z.assign(np, 0.f); gt.distance.assign(np, 0.f); gt.mask.assign(np, 0.f);
+  gt.position.assign(3 * np, 0.f); gt.normal.assign(3 * np, 0.f); gt.uv.assign(2 * np, 0.f);
+  gt.surface_id.assign(np, -1.f); gt.prim_id.assign(np, -1.f);
   if (log) log->tiles.assign(n_tiles, {});
 
   std::vector<RayCounts> tile_rays(n_tiles);

@@ -92,6 +92,33 @@ VertexBatch chunk(const VertexBatch& v, size_t first, size_t count) {
   return c;
 }
 
+VertexBatch VertexColumns::batch() {
+  VertexBatch b;
+  b.count = n_;
+  b.lobes = lobes_;
+  const double** fixed[kFixed] = {&b.px, &b.py, &b.pz, &b.ngx, &b.ngy, &b.ngz, &b.tx, &b.ty, &b.tz, &b.bx,
+                                  &b.by, &b.bz, &b.nx, &b.ny, &b.nz, &b.rho_r, &b.rho_g, &b.rho_b, &b.prob_diffuse};
+  for (int c = 0; c < kFixed; ++c) *fixed[c] = col(c);
+  VertexBatchLobes prepared;
+  for (int k = 0; k < lobes_; ++k) {
+    const int c = kFixed + kPerLobe * k;
+    b.sx[k] = col(c);
+    b.sy[k] = col(c + 1);
+    b.sz[k] = col(c + 2);
+    b.n[k] = col(c + 3);
+    b.min_base[k] = col(c + 4);
+    b.prob[k] = col(c + 5);
+    b.inv_length[k] = prepared.inv_length[k] = col(c + 6);
+    b.min_ca[k] = prepared.min_ca[k] = col(c + 7);
+    b.n_log_length[k] = prepared.n_log_length[k] = col(c + 8);
+    b.peak[k] = prepared.peak[k] = col(c + 9);
+  }
+  b.stream = stream_.data();
+  b.skip = skip_.data();
+  b.peak_representable = prepare_vertex_batch(b, prepared);
+  return b;
+}
+
 constexpr double kPeakLog = 50.0;  // |s|^n up to e^50: ca^n of a counted lobe stays single-precision normal
 
 bool prepare_vertex_batch(const VertexBatch& v, const VertexBatchLobes& out) {
@@ -117,7 +144,7 @@ bool prepare_vertex_batch(const VertexBatch& v, const VertexBatchLobes& out) {
 }
 
 size_t direct_sphere_lamp(const VertexBatch& v, const SphereLamp& L, const SphereLampOut& o) {
-  constexpr double kPi = 3.14159265358979323846;
+  constexpr double kPi = std::numbers::pi;
   const size_t m = v.count;
   const double lx = L.x, ly = L.y, lz = L.z, r2 = L.r2, radiance = L.radiance;
   const uint64_t stream_hash = L.stream_hash, draw = L.draw;
@@ -128,8 +155,8 @@ size_t direct_sphere_lamp(const VertexBatch& v, const SphereLamp& L, const Spher
 #pragma omp simd
   for (size_t i = 0; i < m; ++i) {
     const uint64_t key = splitmix64(v.stream[i] ^ stream_hash) + draw;
-    o.u1[i] = SplitMixStream::unit(splitmix64(key));
-    o.azimuth[i] = float(2.0 * kPi * SplitMixStream::unit(splitmix64(key + 1)));
+    o.u1[i] = unit_double(splitmix64(key));
+    o.azimuth[i] = float(2.0 * kPi * unit_double(splitmix64(key + 1)));
   }
 #pragma omp simd
   for (size_t i = 0; i < m; ++i) o.cos_azimuth[i] = std::cos(o.azimuth[i]);

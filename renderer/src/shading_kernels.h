@@ -4,6 +4,8 @@
 // neither produce nor test for NaN.
 #include <cstddef>
 #include <cstdint>
+#include <numbers>
+#include <vector>
 
 #include "cider/lafortune.h"
 #include "cider/rng.h"
@@ -64,6 +66,50 @@ struct VertexBatch {
 // Vertices [first, first + count) of a batch.
 VertexBatch chunk(const VertexBatch& v, size_t first, size_t count);
 
+// Storage of a VertexBatch: resize for n vertices (a multiple of kLanes) and up to `lobes`
+// lobes, set each vertex, then batch() (which runs prepare_vertex_batch).
+class VertexColumns {
+ public:
+  void resize(size_t n, int lobes) {
+    n_ = n;
+    lobes_ = lobes;
+    data_.resize(size_t(kFixed + kPerLobe * lobes) * n);
+    stream_.resize(n);
+    skip_.assign(n, 0);
+  }
+  // Vertex i: a Lafortune BRDF seen in direction wo (its LobeAxes and Strategy at wo).
+  void set(size_t i, const Vec3& p, const Vec3& ng, const Frame& f, const Lafortune& brdf,
+           const Lafortune::LobeAxes& axes, const Lafortune::Strategy& st, uint64_t stream) {
+    const Vec3 fixed[6] = {p, ng, f.t, f.b, f.n, brdf.rho_d / std::numbers::pi};
+    for (int a = 0; a < 6; ++a)
+      for (int d = 0; d < 3; ++d) col(3 * a + d)[i] = fixed[a][d];
+    col(18)[i] = st.prob[0];
+    stream_[i] = stream;
+    for (int k = 0; k < lobes_; ++k) {
+      const bool has = k < brdf.lobe_count;
+      const Vec3 s = has ? axes.s[k] : Vec3(0.0);
+      double* c = col(kFixed + kPerLobe * k);
+      c[i] = s.x;
+      c[n_ + i] = s.y;
+      c[2 * n_ + i] = s.z;
+      c[3 * n_ + i] = has ? brdf.lobes[k].n : 1.0;
+      c[4 * n_ + i] = has ? axes.min_base[k] : 1.0;
+      c[5 * n_ + i] = has ? st.prob[1 + k] : 0.0;
+    }
+  }
+  uint8_t* skip() { return skip_.data(); }  // per vertex; 1 where the lamp is not estimated
+  VertexBatch batch();
+
+ private:
+  static constexpr int kFixed = 19, kPerLobe = 10;  // per lobe 6 set by set(), 4 by prepare_vertex_batch
+  double* col(int c) { return data_.data() + size_t(c) * n_; }
+  size_t n_ = 0;
+  int lobes_ = 0;
+  std::vector<double> data_;
+  std::vector<uint64_t> stream_;
+  std::vector<uint8_t> skip_;
+};
+
 // What the lamps share (the columns VertexBatch::inv_length, min_ca, n_log_length, peak),
 // computed once per batch; returns peak_representable.
 struct VertexBatchLobes {
@@ -88,6 +134,31 @@ struct SphereLampOut {
   double *wx, *wy, *wz, *w, *inv_pdf_cone, *spec, *pdf_brdf, *ca, *u1, *base;  // scratch
   uint32_t* sel;                                                             // scratch
   float *azimuth, *cos_azimuth;                                              // scratch
+};
+
+// Storage of a SphereLampOut for up to n vertices.
+class SphereLampBuffers {
+ public:
+  void resize(size_t n) {
+    n_ = n;
+    d_.resize(17 * n);
+    lit_.resize(n);
+    sel_.resize(n);
+    azimuth_.resize(n);
+    cos_azimuth_.resize(n);
+  }
+  SphereLampOut out() {
+    double* o = d_.data();
+    auto c = [&](int k) { return o + size_t(k) * n_; };
+    return {c(0),  c(1),  c(2),  c(3),  lit_.data(), c(4),  c(5),  c(6),           c(7),           c(8),          c(9),
+            c(10), c(11), c(12), c(13), c(14),       c(15), c(16), sel_.data(), azimuth_.data(), cos_azimuth_.data()};
+  }
+
+ private:
+  size_t n_ = 0;
+  std::vector<double> d_;
+  std::vector<uint32_t> lit_, sel_;
+  std::vector<float> azimuth_, cos_azimuth_;
 };
 
 // Next-event estimates of every vertex of the batch towards one sphere lamp by uniform cone

@@ -39,6 +39,9 @@ inline uint64_t hash_bytes(std::string_view s, uint64_t h = 0) {
   return splitmix64(h ^ s.size());
 }
 
+// The top 53 of 64 random bits as a uniform double in [0, 1).
+inline double unit_double(uint64_t bits) { return static_cast<double>(bits >> 11) * 0x1.0p-53; }
+
 // PCG32 (O'Neill 2014): small state, good statistics, cheap to seed per pixel.
 // Satisfies UniformRandomBitGenerator so std distributions can use it.
 class Rng {
@@ -63,7 +66,7 @@ class Rng {
   // Uniform in [0, 1) with 53 random bits.
   double uniform() {
     uint64_t hi = next(), lo = next();
-    return static_cast<double>(((hi << 32) | lo) >> 11) * 0x1.0p-53;
+    return unit_double((hi << 32) | lo);
   }
   // Standard normal by Box-Muller from two uniforms (the first in (0, 1], so log is finite).
   double normal() {
@@ -79,9 +82,7 @@ class Rng {
 // streams can be drawn from in vectorised code (the renderer's next-event estimates do).
 struct SplitMixStream {
   uint64_t key = 0, count = 0;
-  static double unit(uint64_t bits) { return static_cast<double>(bits >> 11) * 0x1.0p-53; }
-  // Uniform in [0, 1) with 53 random bits.
-  double uniform() { return unit(splitmix64(key + count++)); }
+  double uniform() { return unit_double(splitmix64(key + count++)); }  // 53 random bits
 };
 
 }  // namespace cider
