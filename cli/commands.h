@@ -4,6 +4,7 @@
 // subcommand was given; main only parses and dispatches.
 #include <CLI/CLI.hpp>
 #include <functional>
+#include <string>
 #include <vector>
 
 namespace cider::cli {
@@ -17,6 +18,7 @@ struct Command {
 struct Globals {
   int threads = 0;  // 0: all cores
   int used_threads() const;
+  std::vector<std::string> args;  // the command line after the program name (Slurm job scripts)
 };
 
 Command add_render(CLI::App& app);
@@ -28,7 +30,7 @@ Command add_methods(CLI::App& app);
 Command add_samples_synth(CLI::App& samples);
 Command add_bench_fit(CLI::App& bench);
 Command add_eval(CLI::App& app);
-Command add_run(CLI::App& app);
-Command add_sweep(CLI::App& app);
+Command add_run(CLI::App& app, const Globals& g);
+Command add_sweep(CLI::App& app, const Globals& g);
 
 }  // namespace cider::cli

@@ -4,9 +4,11 @@
 #include <memory>
 #include <sstream>
 
+#include "cider/error.h"
 #include "cider/eval/evaluate.h"
 #include "cider/eval/pipeline.h"
 #include "cider/eval/report.h"
+#include "cider/eval/slurm.h"
 #include "cider/eval/sweep.h"
 #include "cider/fit/surface.h"
 #include "commands.h"
@@ -46,7 +48,7 @@ void print_eval(const nlohmann::json& r, const std::string& out_dir) {
 
 Command add_eval(CLI::App& app) {
   struct Args {
-    std::string capture, fit, filter = "bilinear";
+    std::string capture, fit, filter = "bilinear", shard;
     eval::EvalOptions o;
     bool quiet = false, no_ceiling = false, budget = false;
   };
@@ -61,10 +63,17 @@ Command add_eval(CLI::App& app) {
       ->check(CLI::IsMember({"bilinear", "nearest"}));
   c->add_flag("--budget", a->budget, "the error budget: fit the fit's settings to true-camera and perfect samples (in OUT/budget/) and score the five rungs (docs/evaluation.md)");
   c->add_flag("--no-truth-ceiling", a->no_ceiling, "skip the re-render with the true reflectance at the texels");
+  c->add_option("--shard", a->shard,
+                "I/N: score only view v with v mod N = I, beside the other shards' processes; an eval without --shard "
+                "then merges them (docs/pipeline.md)");
   c->add_flag("--quiet", a->quiet, "no progress line");
   return {c, [a] {
             eval::EvalOptions& o = a->o;
             o.progress = !a->quiet;
+            if (!a->shard.empty()) o.shard = Shard::parse(a->shard, "--shard");
+            if (!o.shard.whole() && a->budget)
+              throw Error("--shard", "cannot be combined with --budget here (every shard would fit the rungs); use "
+                                     "cider run --budget, whose fit stage shards the rungs' fits too");
             o.truth_ceiling = !a->no_ceiling;
             o.texel_filter = eval::parse_texel_filter(a->filter, "--texel-filter");
             eval::FitToEvaluate what{a->fit, o.out_dir, std::nullopt};
@@ -74,15 +83,71 @@ Command add_eval(CLI::App& app) {
               what.budget = eval::prepare_budget(a->capture, samples, a->fit,
                                                  (std::filesystem::path(o.out_dir) / "budget").string(), !a->quiet);
             }
-            print_eval(eval::evaluate_fits(a->capture, {what}, o).at(0), o.out_dir);
+            const auto results = eval::evaluate_fits(a->capture, {what}, o);
+            if (!o.shard.whole()) {
+              std::printf("eval: shard %s -> %s/shards/ (not merged)\n", o.shard.to_string().c_str(), o.out_dir.c_str());
+              return 0;
+            }
+            print_eval(results.at(0), o.out_dir);
             return 0;
           }};
 }
 
-Command add_run(CLI::App& app) {
+// --slurm and its options, of `cider run` and `cider sweep` (cider/eval/slurm.h).
+struct SlurmArgs {
+  eval::SlurmOptions o;
+  int shards = 0;
+  bool dry_run = false;
+  void add_to(CLI::App* c) {
+    c->add_option("--slurm", shards,
+                  "submit to Slurm as job arrays of N shards per long stage (render, fit, eval) with a merge job "
+                  "after each; scripts and logs in OUT/slurm/ (docs/pipeline.md)");
+    c->add_option("--slurm-cpus", o.cpus, "cores per Slurm task (and its --threads)")->capture_default_str();
+    c->add_option("--slurm-mem", o.mem_mb, "memory per Slurm task, MB (default: estimated from the rig, docs/pipeline.md)");
+    c->add_option("--slurm-time", o.time_limit, "time limit per Slurm task (sbatch --time)");
+    c->add_option("--slurm-partition", o.partition, "Slurm partition");
+    c->add_option("--slurm-sbatch-arg", o.sbatch_args, "another sbatch option for every job, e.g. --slurm-sbatch-arg=--account=lab");
+    c->add_flag("--slurm-wait", o.wait, "return only when every job has finished (sbatch --wait on the last)");
+    c->add_flag("--slurm-dry-run", dry_run, "print the job scripts and the submission; write and submit nothing");
+  }
+  // Writes and submits (or prints) the jobs; the exit status of the submission.
+  int run(const Globals& g, const std::string& out_dir, const std::string& until, const std::string& shard,
+          int estimated_mem_mb) {
+    if (until != "report" || !shard.empty())
+      throw Error("--slurm", "cannot be combined with --until or --shard: the jobs run every stage and shard");
+    o.shards = shards;
+    if (o.mem_mb == 0) o.mem_mb = estimated_mem_mb;
+    const eval::SlurmPlan plan = eval::plan_slurm(std::filesystem::read_symlink("/proc/self/exe").string(),
+                                                  eval::strip_slurm_args(g.args), out_dir,
+                                                  std::filesystem::current_path().string(), o);
+    if (dry_run) {
+      for (const eval::SlurmJob& j : plan.jobs) std::printf("==> %s/%s.sbatch <==\n%s\n", plan.dir.c_str(), j.name.c_str(), j.script.c_str());
+      std::printf("==> %s/submit.sh <==\n%s", plan.dir.c_str(), plan.submit.c_str());
+      return 0;
+    }
+    eval::write_slurm(plan);
+    std::printf("slurm: %zu jobs written to %s; submitting\n", plan.jobs.size(), plan.dir.c_str());
+    std::fflush(stdout);
+    const int status = eval::submit_slurm(plan);
+    if (status != 0) std::fprintf(stderr, "slurm: submission ended with status %d (logs: %s/logs/)\n", status, plan.dir.c_str());
+    return status;
+  }
+};
+
+// --until and --shard of `cider run` and `cider sweep` (docs/pipeline.md).
+static void add_stage_options(CLI::App* c, std::string& until, std::string& shard) {
+  c->add_option("--until", until, "run the stages up to this one: render, resample (with calibration), fit, eval or report")
+      ->capture_default_str()->check(CLI::IsMember({"render", "resample", "fit", "eval", "report"}));
+  c->add_option("--shard", shard,
+                "I/N: run only shard I of N of stage --until (render, fit or eval), beside the other shards' processes; "
+                "the stages before it must be finished, and a later run without --shard merges (docs/pipeline.md)");
+}
+
+Command add_run(CLI::App& app, const Globals& g) {
   struct Args {
     eval::PipelineOptions o;
-    std::string methods = "lm,jde,cider", de_objective;
+    SlurmArgs slurm;
+    std::string methods = "lm,jde,cider", de_objective, shard;
     bool quiet = false, no_plots = false, no_peak_bound = false;
     long long seed = 1;
   };
@@ -120,9 +185,12 @@ Command add_run(CLI::App& app) {
   c->add_flag("--budget", po.budget, "the error budget: also fit every method to true-camera and perfect samples and score the five rungs (docs/evaluation.md)");
   c->add_flag("--no-plots", a->no_plots, "skip the matplotlib plots");
   c->add_flag("--no-peak-bound", a->no_peak_bound, "fit without the lobe peak bound (docs/fitting.md)");
+  add_stage_options(c, po.until, a->shard);
+  a->slurm.add_to(c);
   c->add_flag("--quiet", a->quiet, "no progress lines");
-  return {c, [a] {
+  return {c, [a, &g] {
             eval::PipelineOptions& o = a->o;
+            if (!a->shard.empty()) o.shard = Shard::parse(a->shard, "--shard");
             o.progress = !a->quiet;
             o.plots = !a->no_plots;
             o.peak_bound = !a->no_peak_bound;
@@ -131,16 +199,28 @@ Command add_run(CLI::App& app) {
             std::stringstream ms(a->methods);
             for (std::string m; std::getline(ms, m, ',');)
               if (!m.empty()) o.methods.push_back(eval::MethodSpec::parse(m));
+            if (a->slurm.shards > 0) {
+              o.validate("run options");  // refused here, not in the first job
+              return a->slurm.run(g, o.out_dir, o.until, a->shard, eval::estimate_task_memory_mb(eval::pipeline_rig(o)));
+            }
             const auto r = eval::run_pipeline(o);
+            if (o.until != "report") {
+              std::printf("run: stages up to %s%s done -> %s\n", o.until.c_str(),
+                          o.shard.whole() ? "" : (" (shard " + o.shard.to_string() + ", not merged)").c_str(),
+                          o.out_dir.c_str());
+              return 0;
+            }
             std::printf("%s\nreport: %s\n", eval::summary_table(r.report).c_str(), r.report_md_path.c_str());
             return 0;
           }};
 }
 
-Command add_sweep(CLI::App& app) {
+Command add_sweep(CLI::App& app, const Globals& g) {
   struct Args {
     std::string config;
     eval::SweepOptions o;
+    SlurmArgs slurm;
+    std::string shard;
     bool quiet = false, no_plots = false;
   };
   auto a = std::make_shared<Args>();
@@ -148,11 +228,22 @@ Command add_sweep(CLI::App& app) {
   c->add_option("config", a->config, "sweep file (docs/pipeline.md)")->required()->check(CLI::ExistingFile);
   c->add_option("--out", a->o.out_dir, "output folder (sweep.csv, sweep.json, plots/, shared stages)")->required();
   c->add_flag("--no-plots", a->no_plots, "skip the matplotlib plots");
+  add_stage_options(c, a->o.until, a->shard);
+  a->slurm.add_to(c);
   c->add_flag("--quiet", a->quiet, "no progress lines");
-  return {c, [a] {
+  return {c, [a, &g] {
             a->o.progress = !a->quiet;
             a->o.plots = !a->no_plots;
+            if (a->slurm.shards > 0)
+              return a->slurm.run(g, a->o.out_dir, a->o.until, a->shard, eval::sweep_task_memory_mb(a->config));
+            if (!a->shard.empty()) a->o.shard = Shard::parse(a->shard, "--shard");
             const auto r = eval::run_sweep(a->config, a->o);
+            if (a->o.until != "report") {
+              std::printf("sweep: every point's stages up to %s%s done -> %s\n", a->o.until.c_str(),
+                          a->o.shard.whole() ? "" : (" (shard " + a->o.shard.to_string() + ", not merged)").c_str(),
+                          a->o.out_dir.c_str());
+              return 0;
+            }
             std::printf("sweep: %zu rows -> %s/sweep.csv, sweep.json\n", r["rows"].size(), a->o.out_dir.c_str());
             return 0;
           }};

@@ -21,10 +21,11 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("cider ") + CIDER_VERSION);
   Globals globals;
+  globals.args.assign(argv + 1, argv + argc);
   app.add_option("--threads", globals.threads, "worker threads (default: all cores); results do not depend on it");
 
   std::vector<Command> commands{add_render(app), add_calibrate(app), add_resample(app), add_fit(app),
-                                add_methods(app), add_eval(app),     add_run(app),      add_sweep(app)};
+                                add_methods(app), add_eval(app),     add_run(app, globals), add_sweep(app, globals)};
   CLI::App* samples = app.add_subcommand("samples", "samples-file tools");
   samples->require_subcommand(1);
   commands.push_back(add_samples_synth(*samples));

@@ -62,6 +62,7 @@ Command add_render(CLI::App& app) {
     std::string scene, rig = "scenes/rig_default.json";
     RigOverrides overrides;
     CaptureOptions capture;
+    std::string shard;
     bool quiet = false;
   };
   auto a = std::make_shared<Args>();
@@ -72,13 +73,20 @@ Command add_render(CLI::App& app) {
   c->add_flag("--resume", a->capture.resume, "continue an interrupted capture with the same scene and rig");
   c->add_flag("--force", a->capture.force, "replace a capture made with other settings");
   c->add_option("--views", a->capture.only_views, "render only these view indices (turntable * cameras + camera)");
+  c->add_option("--shard", a->shard,
+                "I/N: render only view v with v mod N = I, beside the other shards' processes; a render with --resume "
+                "and no --shard then merges them (docs/pipeline.md)");
   a->overrides.add_to(c, true);
   c->add_flag("--quiet", a->quiet, "no progress line");
   return {c, [a] {
             a->capture.progress = !a->quiet;
+            if (!a->shard.empty()) a->capture.shard = Shard::parse(a->shard, "--shard");
             const CaptureSummary s = render_capture(a->scene, a->overrides.load(a->rig), a->capture);
-            std::printf("render: %d views rendered (%d already done), %d images -> %s\n", s.views_rendered,
-                        s.views_skipped, s.images_written, a->capture.out_dir.c_str());
+            std::printf("render: %d views rendered (%d already done%s), %d images -> %s%s\n", s.views_rendered,
+                        s.views_skipped,
+                        s.views_from_shards ? (", " + std::to_string(s.views_from_shards) + " by shards").c_str() : "",
+                        s.images_written, a->capture.out_dir.c_str(),
+                        a->capture.shard.whole() ? "" : (" (shard " + a->capture.shard.to_string() + ", not merged)").c_str());
             std::printf("render: load %.2f s, render %.2f s, write %.2f s, total %.2f s; %.2f Mrays (%.2f Mrays/s)\n",
                         s.seconds_load, s.seconds_render, s.seconds_write, s.seconds_total, s.rays.total() * 1e-6,
                         s.seconds_render > 0 ? s.rays.total() * 1e-6 / s.seconds_render : 0.0);

@@ -21,9 +21,17 @@ CIDER_PACKAGES=(
   libceres-dev           # benchmark only: Ceres' TinySolver, the LM peer in `cider bench fit`
 )
 
-cider_install_deps() {
+# What the tests need besides: a single-node Slurm cluster (tests/test_slurm.sh, scripts/slurm-local).
+CIDER_TEST_PACKAGES=(
+  slurm-wlm munge
+)
+
+cider_install_deps() { cider_install_packages "${CIDER_PACKAGES[@]}"; }
+cider_install_test_deps() { cider_install_packages "${CIDER_TEST_PACKAGES[@]}"; }
+
+cider_install_packages() {
   local missing=()
-  for p in "${CIDER_PACKAGES[@]}"; do
+  for p in "$@"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
   done
   if [ ${#missing[@]} -gt 0 ]; then

@@ -55,3 +55,9 @@ add_test(NAME docs_commands COMMAND python3 ${PROJECT_SOURCE_DIR}/tests/docs_com
          WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
 # Its cost makes a parallel ctest start it first (it is the longest test).
 set_tests_properties(docs_commands PROPERTIES TIMEOUT 1200 COST 10000)
+
+# A single-node Slurm cluster started for the test: `cider run --slurm` and `cider sweep --slurm`
+# through the real sbatch, against the same run and sweep in one process (needs root).
+add_test(NAME Slurm.ShardedRunAndSweepEqualOneProcess COMMAND bash ${PROJECT_SOURCE_DIR}/tests/test_slurm.sh $<TARGET_FILE:cider>
+         WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+set_tests_properties(Slurm.ShardedRunAndSweepEqualOneProcess PROPERTIES TIMEOUT 900 COST 5000)

@@ -241,7 +241,10 @@ def main():
                                                          (r.stdout + r.stderr).strip()[-1500:]))
             continue
         sub = subcommand(tokens)
-        if sub in (["run"], ["sweep"]):
+        if "--slurm-dry-run" in tokens:  # prints the jobs, runs nothing
+            if "submit.sh" not in r.stdout or "#SBATCH --array=0-" not in r.stdout:
+                failures.append("%s: --slurm-dry-run printed no job arrays and submit.sh" % where)
+        elif sub in (["run"], ["sweep"]):
             out_dir = argv[argv.index("--out") + 1]
             made = os.path.join(out_dir, "report.md" if sub == ["run"] else "sweep.csv")
             if not os.path.exists(made):

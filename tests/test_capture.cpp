@@ -117,6 +117,59 @@ TEST(Capture, ResumesAfterInterruptionAndRefusesOtherSettings) {
   }
 }
 
+TEST(Capture, ShardedRenderMergedEqualsTheRenderInOneProcess) {
+  const Rig rig = tiny_rig();
+  const fs::path whole = test::temp_dir("render_whole"), sharded = test::temp_dir("render_sharded");
+  render_capture("scenes/figurine.gltf", rig, options(whole));
+  // Three shards finishing in the order 2, 0, 1; shard 0 is "killed" (an image lost) and resumes.
+  for (size_t i : {2, 0, 1}) {
+    CaptureOptions o = options(sharded);
+    o.shard = {i, 3};
+    const CaptureSummary s = render_capture("scenes/figurine.gltf", rig, o);
+    EXPECT_EQ(s.views_rendered, i == 0 ? 2 : 1);  // views 0, 3 | 1 | 2 of 4
+    EXPECT_FALSE(fs::exists(sharded / "manifest.json")) << "a shard must not write the manifest";
+  }
+  EXPECT_FALSE(fs::exists(sharded / "scene"));
+  fs::remove(sharded / capture_image_name({1, 1, 0, 2}));  // view 3, shard 0's
+  CaptureOptions again = options(sharded);
+  again.shard = {0, 3};
+  CaptureSummary s0 = render_capture("scenes/figurine.gltf", rig, again);
+  EXPECT_EQ(s0.views_rendered, 1);
+  EXPECT_EQ(s0.views_skipped, 1);
+  // Without --resume the shards are not merged silently; with it they are.
+  EXPECT_THROW(render_capture("scenes/figurine.gltf", rig, options(sharded)), Error);
+  CaptureOptions merge = options(sharded);
+  merge.resume = true;
+  const CaptureSummary m = render_capture("scenes/figurine.gltf", rig, merge);
+  EXPECT_EQ(m.views_rendered, 0);
+  EXPECT_EQ(m.views_from_shards, 4);
+
+  auto a = test::folder_contents(whole), b = test::folder_contents(sharded, {"shards"});
+  ASSERT_EQ(a.size(), b.size());
+  for (const auto& [name, bytes] : a) {
+    ASSERT_TRUE(b.count(name)) << name;
+    if (name == "manifest.json") {
+      json ma = json::parse(bytes), mb = json::parse(b[name]);
+      EXPECT_EQ(mb["timings_s"]["shards"].size(), 3u);
+      for (json* m : {&ma, &mb}) {  // the times
+        m->erase("timings_s");
+        (*m)["calibration"].erase("render_s");
+      }
+      EXPECT_TRUE(ma == mb) << json::diff(ma, mb).dump();  // files, rays, status: everything else
+    } else {
+      EXPECT_TRUE(bytes == b[name]) << name << " differs";
+    }
+  }
+  // A shard of another rig is refused; so is --force with a shard.
+  Rig other = rig;
+  other.render.seed = 99;
+  CaptureOptions o = options(sharded);
+  o.shard = {1, 3};
+  EXPECT_THROW(render_capture("scenes/figurine.gltf", other, o), Error);
+  o.force = true;
+  EXPECT_THROW(render_capture("scenes/figurine.gltf", rig, o), Error);
+}
+
 TEST(Capture, SensorNoiseIsPoissonGaussianAroundTheCleanImage) {
   fs::path clean = test::temp_dir("clean"), noisy = test::temp_dir("noisy");
   Rig rig = tiny_rig();

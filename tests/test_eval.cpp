@@ -243,6 +243,65 @@ TEST(Pipeline, EndToEndOnATinyInFamilyScene) {
   EXPECT_EQ(slurp(out / "fit-cider-fast" / "texels.csv"), texels_before);
 }
 
+// Every sharded stage of the pipeline (render views, fit tiles, eval views), merged, gives the
+// files of the run in one process; a shard whose earlier stages are unfinished is refused.
+TEST(Pipeline, ShardedStagesMergedEqualTheRunInOneProcess) {
+  auto options = [](const fs::path& out) {
+    PipelineOptions o = tiny_options(out.string());
+    o.methods = {MethodSpec::parse("lm")};
+    o.plots = false;
+    return o;
+  };
+  // Names of one length: the samples file records its capture's path.
+  const fs::path whole = tiny().dir / "run_whole", sharded = tiny().dir / "run_shard";
+  run_pipeline(options(whole));
+  auto run = [&](const std::string& until, Shard shard) {
+    PipelineOptions o = options(sharded);
+    o.until = until;
+    o.shard = shard;
+    return run_pipeline(o);
+  };
+  EXPECT_THROW(run("fit", {0, 2}), Error);  // nothing rendered yet
+  EXPECT_THROW(run("resample", {0, 2}), Error);  // not a sharded stage
+  for (size_t i : {1, 0}) run("render", {i, 2});
+  EXPECT_FALSE(fs::exists(sharded / "capture" / "manifest.json"));
+  EXPECT_THROW(run("fit", {0, 2}), Error);  // the render is not merged, nothing resampled
+  run("resample", {});
+  for (size_t i : {0, 1}) run("fit", {i, 2});
+  EXPECT_FALSE(fs::exists(sharded / "fit-lm" / "texels.csv"));
+  EXPECT_THROW(run("eval", {0, 3}), Error);  // the fit is not merged
+  run("fit", {});
+  for (size_t i : {2, 0, 1}) run("eval", {i, 3});
+  EXPECT_FALSE(fs::exists(sharded / "eval-lm" / "eval.json"));
+  const PipelineResult merged = run("report", {});
+  for (const StageRun& st : merged.stages) {
+    if (st.stage != "eval lm" && st.stage != "report") {
+      EXPECT_FALSE(st.ran) << st.stage << " was recorded already";
+    }
+  }
+
+  auto a = test::folder_contents(whole / "capture"), b = test::folder_contents(sharded / "capture", {"shards"});
+  ASSERT_EQ(a.size(), b.size());
+  for (const auto& [name, bytes] : a) {
+    if (name != "manifest.json") {
+      EXPECT_TRUE(bytes == b[name]) << name;
+    }
+  }
+  std::string samples = slurp(whole / "samples.bin"), samples_merged = slurp(sharded / "samples.bin");
+  for (size_t at; (at = samples.find("run_whole")) != std::string::npos;) samples.replace(at, 9, "run_shard");
+  ASSERT_EQ(samples.size(), samples_merged.size());
+  EXPECT_TRUE(samples.substr(0, samples.size() - 8) == samples_merged.substr(0, samples.size() - 8));  // but the checksum
+  EXPECT_EQ(test::without_seconds(slurp(whole / "fit-lm" / "texels.csv")),
+            test::without_seconds(slurp(sharded / "fit-lm" / "texels.csv")));
+  for (const char* f : {"texel_errors.csv", "views/train_captured.npy", "views/train_rendered.npy",
+                        "views/heldout_rendered.npy", "views/heldout_mask.npy"})
+    EXPECT_TRUE(slurp(whole / "eval-lm" / f) == slurp(sharded / "eval-lm" / f)) << f;
+  const json ea = json::parse(slurp(whole / "eval-lm" / "eval.json")), eb = json::parse(slurp(sharded / "eval-lm" / "eval.json"));
+  EXPECT_EQ(eb["timings_s"]["shards"].size(), 3u);
+  for (const char* k : {"psnr", "psnr_reachable", "pixels", "per_view", "comparisons", "truth"})
+    EXPECT_TRUE(ea[k] == eb[k]) << k << ": " << json::diff(ea[k], eb[k]).dump();
+}
+
 TEST(Eval, RefusesAFitOfOtherSamples) {
   const fs::path out = tiny().dir / "run";
   if (!fs::exists(out / "fit-cider-fast" / "fit.json")) run_pipeline(tiny_options(out.string()));  // own process under ctest

@@ -1,6 +1,8 @@
 // Recovery of known parameters from synthetic rig-like texels, surface fitting determinism,
 // the hard cases, and the samples file.
 #include <gtest/gtest.h>
+
+#include <thread>
 #include <nlohmann/json.hpp>
 #include <tbb/task_arena.h>
 
@@ -475,6 +477,34 @@ TEST(SamplesFile, ShardedFitMergedEqualsTheFitInOneProcess) {
   // A shard of a complete fit has nothing to do.
   EXPECT_EQ(fit_samples_file(path, fs, {.out_dir = sharded, .progress = false, .shard = {1, 3}}).fitted, 0u);
   std::filesystem::remove_all(dir);
+}
+
+// Shards started at the same moment (a job array) all find no fit.json: one creates it, none
+// fails, and the merge is the fit in one process.
+TEST(SamplesFile, ShardsStartedTogetherCreateOneFitJson) {
+  auto dir = test::temp_dir("shardstogether");
+  const SamplesFile f = synthetic_samples_file(4, 2, 1, 0.0, 1);
+  const std::string path = (dir / "s.bin").string();
+  write_samples(path, f);
+  FitSettings fs = preset("fast", Method::LM);
+  fs.tile_texels = 1;
+  for (int round = 0; round < 5; ++round) {
+    const std::string out = (dir / ("round" + std::to_string(round))).string();
+    std::vector<std::string> errors(4);
+    std::vector<std::thread> shards;
+    for (size_t i = 0; i < 4; ++i)
+      shards.emplace_back([&, i] {
+        try {
+          fit_samples_file(path, fs, {.out_dir = out, .progress = false, .shard = {i, 4}});
+        } catch (const std::exception& e) {
+          errors[i] = e.what();
+        }
+      });
+    for (std::thread& t : shards) t.join();
+    for (const std::string& e : errors) EXPECT_EQ(e, "");
+    EXPECT_TRUE(fit_samples_file(path, fs, {.out_dir = out, .resume = true, .progress = false}).merged);
+    EXPECT_EQ(read_surface_fit(out).texels.size(), f.texels.size());
+  }
 }
 
 TEST(SamplesFile, SurfaceFitWritesResumesAndRefusesOtherSettings) {

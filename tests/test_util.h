@@ -11,6 +11,7 @@
 
 #include <fstream>
 #include <gtest/gtest.h>
+#include <map>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <vector>
@@ -187,6 +188,22 @@ inline std::filesystem::path temp_dir(const std::string& name) {
   std::lock_guard<std::mutex> g(TempDirs::lock());
   TempDirs::list().push_back(p);
   return p;
+}
+
+// Every file under `dir` (relative path -> bytes), except those under the `skip` folders.
+inline std::map<std::string, std::string> folder_contents(const std::filesystem::path& dir,
+                                                          const std::vector<std::string>& skip = {}) {
+  std::map<std::string, std::string> files;
+  for (const auto& e : std::filesystem::recursive_directory_iterator(dir)) {
+    if (!e.is_regular_file()) continue;
+    const std::string rel = std::filesystem::relative(e.path(), dir).generic_string();
+    bool skipped = false;
+    for (const std::string& s : skip) skipped = skipped || rel.starts_with(s + "/");
+    if (skipped) continue;
+    std::ifstream in(e.path(), std::ios::binary);
+    files[rel] = std::string(std::istreambuf_iterator<char>(in), {});
+  }
+  return files;
 }
 
 // texels.csv (a fit's rows) without the per-texel seconds, the one field that differs between

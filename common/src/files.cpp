@@ -44,8 +44,9 @@ fs::path partial_path(const fs::path& p) {
   return p.parent_path() / (p.stem().string() + ".partial" + p.extension().string());
 }
 
-FileRecord write_file_atomic(const std::string& path, std::string_view bytes) {
-  const std::string tmp = partial_path(path).string();
+namespace {
+// Writes `bytes` to `tmp` and flushes it to disk; throws naming `path` (tmp removed).
+void write_flushed(const std::string& tmp, const std::string& path, std::string_view bytes) {
   auto fail = [&](const char* what, int err) {
     ::unlink(tmp.c_str());
     throw Error(path, std::string(what) + ": " + std::strerror(err) + (err == ENOSPC ? " (disk full)" : ""));
@@ -70,6 +71,12 @@ FileRecord write_file_atomic(const std::string& path, std::string_view bytes) {
     fail("flush to disk failed", err);
   }
   if (::close(fd) != 0) fail("close failed", errno);
+}
+}  // namespace
+
+FileRecord write_file_atomic(const std::string& path, std::string_view bytes) {
+  const std::string tmp = partial_path(path).string();
+  write_flushed(tmp, path, bytes);
   std::error_code ec;
   fs::rename(tmp, path, ec);
   if (ec) {
@@ -77,6 +84,17 @@ FileRecord write_file_atomic(const std::string& path, std::string_view bytes) {
     throw Error(path, "cannot move the finished file into place: " + ec.message());
   }
   return record_of(bytes);
+}
+
+bool create_file_atomic(const std::string& path, std::string_view bytes, const std::string& temp) {
+  if (fs::exists(path)) return false;
+  write_flushed(temp, path, bytes);
+  const int r = ::link(temp.c_str(), path.c_str());
+  const int err = errno;
+  ::unlink(temp.c_str());
+  if (r == 0) return true;
+  if (err == EEXIST) return false;
+  throw Error(path, std::string("cannot move the finished file into place: ") + std::strerror(err));
 }
 
 std::string file_problem(const std::string& path, const FileRecord& recorded) {

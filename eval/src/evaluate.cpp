@@ -8,6 +8,8 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
+#include <map>
 #include <numbers>
 
 #include "cider/capture.h"
@@ -118,7 +120,30 @@ struct Mask {
 struct Score {
   int render = -1, mask = -1;
   ImageError split[2], view, image;
+  ImageError view_split[2];  // the current view's part of split: added to it view by view
 };
+
+json to_json(const ImageError& e) { return json::array({e.sse, e.lin_sse, e.lin_ref, e.values}); }
+ImageError image_error_from(const json& j) {
+  ImageError e;
+  e.sse = j.at(0).get<double>();
+  e.lin_sse = j.at(1).get<double>();
+  e.lin_ref = j.at(2).get<double>();
+  e.values = j.at(3).get<uint64_t>();
+  return e;
+}
+
+// Reads a float32 .npy array written by write_npy (its data only; the shape is the caller's).
+std::vector<float> read_npy(const std::string& path, size_t count) {
+  const std::string bytes = read_file(path);
+  if (bytes.size() < 10 || bytes.compare(0, 6, "\x93NUMPY") != 0) throw Error(path, "is not a .npy file");
+  const size_t header = 10 + size_t(uint8_t(bytes[8])) + (size_t(uint8_t(bytes[9])) << 8);
+  if (bytes.size() != header + count * sizeof(float)) throw Error(path, "holds " + std::to_string(bytes.size()) +
+                                                                     " bytes, not the " + std::to_string(count) + " floats expected");
+  std::vector<float> v(count);
+  std::memcpy(v.data(), bytes.data() + header, count * sizeof(float));
+  return v;
+}
 
 // One fit (or the truth put into a fit's form) and its errors against the truth.
 struct FitEval {
@@ -441,15 +466,25 @@ class Evaluation {
     const Integrator integrator(*scene_, rs, maps);
     const bool show = o_.progress && isatty(fileno(stderr));
     const json& views = manifest_.at("views");
+    const bool sharded = !o_.shard.whole();
+    std::map<int, std::pair<json, std::string>> from_shards;  // a merge: view -> (record, its file)
+    if (!sharded) from_shards = shard_views();
     for (size_t vi = 0; vi < views.size(); ++vi) {
       const json& vj = views[vi];
       const int v = vj.at("view").get<int>();
+      if (!o_.shard.covers(size_t(v))) continue;
+      if (auto it = from_shards.find(v); it != from_shards.end()) {
+        add_view(it->second.first, it->second.second);
+        continue;
+      }
       const PinholeCamera cam = camera_from_view(vj, mpath_);
       auto t0 = std::chrono::steady_clock::now();
       integrator.render_views(cam, rig_->lamps(vj.at("turntable").get<int>()), uint64_t(v), views_out);
       render_s_ += seconds_since(t0);
       auto ts0 = std::chrono::steady_clock::now();
-      score_view(vj, cam);
+      json record = score_view(vj, cam);
+      add_view(record, "eval");
+      if (sharded) shard_views_.push_back(std::move(record));
       score_s_ += seconds_since(ts0);
       if (show) {
         std::fprintf(stderr, "\r[eval] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t_start_));
@@ -584,7 +619,7 @@ class Evaluation {
 
   // Each pixel centre's texel (-1 background, -2 object without a texel in reach) from the
   // view's truth layers; every mask's scored pixels of this view.
-  void mark_scored_pixels(const json& vj, const PinholeCamera& cam) {
+  void mark_scored_pixels(const json& vj, const PinholeCamera& cam, json& record) {
     const std::string truth_path = (fs::path(capture_dir_) / vj.at("truth").get<std::string>()).string();
     const ExrImage gt = read_exr(truth_path);
     const int W = cam.K.width, H = cam.K.height;
@@ -594,10 +629,11 @@ class Evaluation {
     const size_t nc = gt.channels.size(), np = size_t(W) * H;
     // (Every map holds the same texel sites, the samples file's, so any map's lookup serves.)
     std::vector<long> centre_texel(np, -1);
+    uint64_t object_pixels = 0;
     for (size_t p = 0; p < np; ++p) {
       const float* px = &gt.pixels[p * nc];
       if (!(px[cm] > 0.5f)) continue;
-      ++object_pixels_;
+      ++object_pixels;
       Vec3 pos(px[cpx], px[cpx + 1], px[cpx + 2]), n(px[cnx], px[cnx + 1], px[cnx + 2]);
       const long i = renders_[0].map->lookup_either_side(int(px[cs]), pos, n);
       centre_texel[p] = i >= 0 ? i : -2;
@@ -605,9 +641,12 @@ class Evaluation {
     // A pixel is scored when its centre's texel was fitted and so were the texels of its
     // object neighbours' centres: its jittered samples may fall on an adjacent texel, and
     // an unfitted texel renders black.
+    record["object_pixels"] = object_pixels;
+    record["scored_pixels"] = json::array();
     for (Mask& m : masks_) {
       auto fitted = [&](size_t p) { return centre_texel[p] >= 0 && m.valid[size_t(centre_texel[p])]; };
       m.scored.assign(np, 0);
+      uint64_t scored_pixels = 0;
       for (int y = 0; y < H; ++y)
         for (int x = 0; x < W; ++x) {
           const size_t p = size_t(y) * W + x;
@@ -621,8 +660,9 @@ class Evaluation {
               ok = centre_texel[q] == -1 || fitted(q);  // background, or a fitted texel
             }
           m.scored[p] = ok;
-          m.scored_pixels += ok;
+          scored_pixels += ok;
         }
+      record["scored_pixels"].push_back(scored_pixels);
     }
   }
 
@@ -660,11 +700,12 @@ class Evaluation {
             for (int q = 0; q < 3; ++q) l += tone_.tone(cap[3 * p + q]);
       }
       Comparison& cp = e.cmp[held];
-      if (l > cp.score) {
+      const int capture = v * rig_->lamps_per_view() + k;
+      if (l > cp.score || (l == cp.score && capture < cp.capture)) {  // a shard's may be in already (merge)
         const std::vector<float>& rendered = renders_[size_t(e.render)].view.images[size_t(k)].rgb;
         cp.score = l;
         cp.view = v;
-        cp.capture = v * rig_->lamps_per_view() + k;
+        cp.capture = capture;
         cp.image = capture_image_name(id);
         cp.psnr = scores_[size_t(e.score)].image.psnr_db();
         cp.captured.resize(3 * np);
@@ -678,19 +719,20 @@ class Evaluation {
     }
   }
 
-  // Scores every render of the view (already rendered) against each of its captures.
-  void score_view(const json& vj, const PinholeCamera& cam) {
+  // Scores every render of the view (already rendered) against each of its captures; returns
+  // the view's record (what add_view adds to the totals; a shard's record holds one per view).
+  json score_view(const json& vj, const PinholeCamera& cam) {
     const int v = vj.at("view").get<int>(), t = vj.at("turntable").get<int>(), c = vj.at("camera").get<int>();
     const int n_el = int(rig_->lamp_elevations.size()), per_view = rig_->lamps_per_view();
-    mark_scored_pixels(vj, cam);
+    json record = {{"view", v}};
+    mark_scored_pixels(vj, cam, record);
     const size_t np = size_t(cam.K.width) * cam.K.height;
-    for (Score& s : scores_) s.view = ImageError{};
+    for (Score& s : scores_) s.view = s.view_split[0] = s.view_split[1] = ImageError{};
     int held_images = 0;
     for (int k = 0; k < per_view; ++k) {
       const CaptureId id{t, c, k / n_el, k % n_el};
       const bool held = rig_->is_held_out(id);
       held_images += held;
-      ++split_images_[held];
       const std::vector<float> cap = read_capture(id, cam.K.width, cam.K.height);
       for (Score& s : scores_) {
         const std::vector<uint8_t>& scored = masks_[size_t(s.mask)].scored;
@@ -699,20 +741,40 @@ class Evaluation {
         for (size_t p = 0; p < np; ++p)
           if (scored[p])
             for (int q = 0; q < 3; ++q) err.add(rendered[3 * p + q], cap[3 * p + q], tone_);
-        s.split[held] += err;
+        s.view_split[held] += err;
         s.view += err;
         s.image = err;
       }
       keep_comparisons(v, k, id, held, cap);
     }
     const char* split = held_images == 0 ? "train" : held_images == per_view ? "heldout" : "mixed";
+    record["split_images"] = {per_view - held_images, held_images};
+    record["scores"] = json::array();
+    for (const Score& sc : scores_) record["scores"].push_back({to_json(sc.view_split[0]), to_json(sc.view_split[1])});
+    record["per_view"] = json::array();
     for (auto& fe : fits_) {
       FitEval& e = *fe;
-      e.per_view.push_back({{"view", v}, {"turntable", t}, {"camera", c}, {"split", split},
-                            {"psnr_db", num(scores_[size_t(e.score)].view.psnr_db())},
-                            {"psnr_truth_at_texels_db",
-                             e.ceiling_score >= 0 ? num(scores_[size_t(e.ceiling_score)].view.psnr_db()) : json(nullptr)}});
+      record["per_view"].push_back({{"view", v}, {"turntable", t}, {"camera", c}, {"split", split},
+                                    {"psnr_db", num(scores_[size_t(e.score)].view.psnr_db())},
+                                    {"psnr_truth_at_texels_db", e.ceiling_score >= 0
+                                                                    ? num(scores_[size_t(e.ceiling_score)].view.psnr_db())
+                                                                    : json(nullptr)}});
     }
+    return record;
+  }
+
+  // Adds a view's record to the totals: every view goes through here in view order, whether
+  // scored now or by a shard, so a merged evaluation sums exactly as one process does.
+  void add_view(const json& record, const std::string& source) {
+    if (record.at("scores").size() != scores_.size() || record.at("per_view").size() != fits_.size() ||
+        record.at("scored_pixels").size() != masks_.size())
+      throw Error(source, "view " + record.at("view").dump() + " holds scores of another evaluation");
+    object_pixels_ += record.at("object_pixels").get<uint64_t>();
+    for (size_t m = 0; m < masks_.size(); ++m) masks_[m].scored_pixels += record["scored_pixels"][m].get<uint64_t>();
+    for (int h = 0; h < 2; ++h) split_images_[h] += record["split_images"][h].get<int>();
+    for (size_t i = 0; i < scores_.size(); ++i)
+      for (int h = 0; h < 2; ++h) scores_[i].split[h] += image_error_from(record["scores"][i][h]);
+    for (size_t f = 0; f < fits_.size(); ++f) fits_[f]->per_view.push_back(record["per_view"][f]);
   }
 
   // The comparison images of fit e (views/*.npy), returned as eval.json's list.
@@ -736,6 +798,111 @@ class Evaluation {
 
   json write_result(FitEval& e) const;
 
+  // What the views of a shard were scored with: the capture, the options and every fit (the
+  // evaluated ones, their budget rungs'). A merge takes only records of the same evaluation.
+  std::string group_key() const {
+    uint64_t h = hash_bytes(manifest_.value("config_hash", ""));
+    h = hash_bytes(json{{"white_level", o_.white_level}, {"texel_filter", to_string(o_.texel_filter)},
+                        {"truth_ceiling", o_.truth_ceiling}, {"samples", samples_path_}, {"scores", scores_.size()},
+                        {"masks", masks_.size()}, {"renders", renders_.size()}}.dump(), h);
+    for (const auto* list : {&fits_, &extra_})
+      for (const auto& fe : *list)
+        h = hash_bytes(fe->fit_dir + "\n" + fe->out_dir + "\n" +
+                           (fe->fit.info.is_object() ? fe->fit.info.value("config_hash", "") : std::string("truth")), h);
+    return hex16(h);
+  }
+  fs::path shard_record_path(const Shard& sh) const {
+    return fs::path(fits_[0]->out_dir) / "shards" /
+           ("eval_" + std::to_string(sh.index) + "_of_" + std::to_string(sh.count) + ".json");
+  }
+  static std::string shard_npy(const FitEval& e, const std::string& record_stem, int split, const char* what) {
+    return (fs::path(e.out_dir) / "shards" / record_stem / (std::string(split ? "heldout" : "train") + "_" + what + ".npy"))
+        .string();
+  }
+
+ public:
+  // A shard's views (EvalOptions::shard): their records, and each fit's comparison images
+  // among them, for the merge. The npy files first, the record last: it names them.
+  void write_shard_record(double seconds) const {
+    const fs::path path = shard_record_path(o_.shard);
+    const std::string stem = path.stem().string();
+    fs::create_directories(path.parent_path());
+    json cmps = json::array();
+    for (const auto& fe : fits_) {
+      json pair = json::array();
+      for (int sp = 0; sp < 2; ++sp) {
+        const Comparison& cp = fe->cmp[sp];
+        if (cp.view < 0) {
+          pair.push_back(nullptr);
+          continue;
+        }
+        fs::create_directories(fs::path(shard_npy(*fe, stem, sp, "x")).parent_path());
+        const size_t W = size_t(rig_->intrinsics.width), H = size_t(rig_->intrinsics.height);
+        write_npy(shard_npy(*fe, stem, sp, "captured"), {H, W, 3}, cp.captured);
+        write_npy(shard_npy(*fe, stem, sp, "rendered"), {H, W, 3}, cp.rendered);
+        write_npy(shard_npy(*fe, stem, sp, "mask"), {H, W}, cp.mask);
+        pair.push_back({{"score", cp.score}, {"view", cp.view}, {"capture", cp.capture}, {"image", cp.image},
+                        {"psnr", num(cp.psnr)}});  // null: no scored pixel
+      }
+      cmps.push_back(pair);
+    }
+    const json record = {{"format", "cider-eval-shard"}, {"group", group_key()}, {"shard", o_.shard.to_string()},
+                         {"views", shard_views_}, {"comparisons", cmps}, {"seconds", seconds},
+                         {"render_s", render_s_}, {"score_s", score_s_}};
+    write_file_atomic(path.string(), record.dump() + "\n");
+  }
+
+ private:
+  // A merge: the views the shards of this evaluation scored (view -> record, its file); their
+  // comparison images join the running choice (the brightest capture, the first on a tie).
+  std::map<int, std::pair<json, std::string>> shard_views() {
+    std::map<int, std::pair<json, std::string>> views;
+    const fs::path dir = fs::path(fits_[0]->out_dir) / "shards";
+    if (!fs::is_directory(dir)) return views;
+    std::vector<fs::path> paths;
+    for (const auto& e : fs::directory_iterator(dir)) {
+      const std::string name = e.path().filename().string();
+      if (e.is_regular_file() && name.starts_with("eval_") && name.ends_with(".json") &&
+          name.find(".partial") == std::string::npos)
+        paths.push_back(e.path());
+    }
+    std::sort(paths.begin(), paths.end());
+    const std::string key = group_key();
+    for (const fs::path& p : paths) {
+      const json r = json::parse(read_file(p.string()), nullptr, false);
+      if (r.is_discarded() || !r.is_object() || r.value("format", "") != "cider-eval-shard")
+        throw Error(p.string(), "is not an eval shard record; delete it and evaluate that shard again");
+      if (r.value("group", "") != key) {
+        std::fprintf(stderr, "eval: %s is a shard of another evaluation (other fits or options): not used\n",
+                     p.string().c_str());
+        continue;
+      }
+      for (const json& vr : r.at("views")) views[vr.at("view").get<int>()] = {vr, p.string()};
+      const json& cmps = r.at("comparisons");
+      for (size_t f = 0; f < fits_.size() && f < cmps.size(); ++f)
+        for (int sp = 0; sp < 2; ++sp) {
+          const json& c = cmps[f][sp];
+          Comparison& cp = fits_[f]->cmp[sp];
+          if (c.is_null()) continue;
+          const double score = c.at("score").get<double>();
+          const int capture = c.at("capture").get<int>();
+          if (!(score > cp.score || (score == cp.score && capture < cp.capture))) continue;
+          const size_t np = size_t(rig_->intrinsics.width) * size_t(rig_->intrinsics.height);
+          cp.score = score;
+          cp.view = c.at("view").get<int>();
+          cp.capture = capture;
+          cp.image = c.at("image").get<std::string>();
+          cp.psnr = c.at("psnr").is_null() ? std::numeric_limits<double>::quiet_NaN() : c["psnr"].get<double>();
+          cp.captured = read_npy(shard_npy(*fits_[f], p.stem().string(), sp, "captured"), 3 * np);
+          cp.rendered = read_npy(shard_npy(*fits_[f], p.stem().string(), sp, "rendered"), 3 * np);
+          cp.mask = read_npy(shard_npy(*fits_[f], p.stem().string(), sp, "mask"), np);
+        }
+      shard_times_.push_back({{"shard", r.value("shard", "")}, {"seconds", r.value("seconds", 0.0)},
+                              {"views", r.at("views").size()}});
+    }
+    return views;
+  }
+
   const std::string capture_dir_;
   const EvalOptions& o_;
   const json manifest_;
@@ -758,6 +925,8 @@ class Evaluation {
   int split_images_[2] = {0, 0};
   uint64_t object_pixels_ = 0;
   double render_s_ = 0, score_s_ = 0;
+  std::vector<json> shard_views_;        // a shard: its views' records
+  json shard_times_ = json::array();     // a merge: the shards' own times
 };
 
 // Long because eval.json is written here as one literal, in the order docs/evaluation.md lists it.
@@ -877,6 +1046,7 @@ json Evaluation::write_result(FitEval& e) const {
         {"note", "every stage is shared by the fits evaluated together; render: all texel maps (fits, truth "
                  "at the texels, budget rungs) from one geometry pass per view (the same camera and shadow "
                  "rays)"}}}};
+  if (!shard_times_.empty()) out["timings_s"]["shards"] = shard_times_;
   if (!e.rungs.empty()) out["budget"] = budget_json(e, scores_, masks_);
   else if (!e.budget_note.empty()) out["budget"] = {{"availability", e.budget_note}};
   write_file_atomic((fs::path(e.out_dir) / "eval.json").string(), out.dump(2) + "\n");
@@ -896,6 +1066,10 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
   ev.plan(to_eval);
   ev.seconds_truth = seconds_since(t_truth);
   ev.render_and_score();
+  if (!o.shard.whole()) {  // its views only: a later evaluation without a shard merges
+    ev.write_shard_record(seconds_since(t_start));
+    return {};
+  }
   return ev.write_results();
 }
 

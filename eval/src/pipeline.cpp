@@ -150,8 +150,23 @@ ResampleOptions pipeline_resample_options(const PipelineOptions& o) {
   return ro;
 }
 
+namespace {
+// The pipeline's phases in order: what `until` names and a shard runs.
+enum class Phase { Render, Resample, Fit, Eval, Report };
+constexpr const char* kPhaseNames[] = {"render", "resample", "fit", "eval", "report"};
+
+Phase parse_phase(const std::string& text, const std::string& source) {
+  for (int i = 0; i < 5; ++i)
+    if (text == kPhaseNames[i]) return Phase(i);
+  throw Error(source, "until = \"" + text + "\": must be render, resample, fit, eval or report");
+}
+}  // namespace
+
 void PipelineOptions::validate(const std::string& source) const {
   if (methods.empty()) throw Error(source, "no methods to fit (--methods)");
+  const Phase last = parse_phase(until, source);
+  if (!shard.whole() && last != Phase::Render && last != Phase::Fit && last != Phase::Eval)
+    throw Error(source, "a shard (--shard " + shard.to_string() + ") runs stage render, fit or eval (--until), not " + until);
   if (!(white_level > 0 && std::isfinite(white_level)))
     throw Error(source, "white_level (--white-level) = " + fmt(white_level) + ": must be a finite number > 0");
   parse_texel_filter(texel_filter, source + ": texel_filter");
@@ -237,10 +252,22 @@ struct PipelineRun {
   std::vector<MethodRun> runs;
   std::vector<ReportEntry> entries;
 
+  const Phase until;
+  Phase phase = Phase::Render;  // of the stages running now
+
   explicit PipelineRun(const PipelineOptions& opt)
       : o(opt), out(opt.out_dir),
         state(opt.state_file.empty() ? fs::path(opt.out_dir) / "pipeline.json" : fs::path(opt.state_file)),
-        rig(pipeline_rig(opt)), ro(pipeline_resample_options(opt)) {}
+        rig(pipeline_rig(opt)), ro(pipeline_resample_options(opt)), until(parse_phase(opt.until, "--until")) {}
+
+  bool sharded() const { return !o.shard.whole(); }
+  // A shard's stages before its own must be finished: it never runs them (its siblings would too).
+  void require_finished(const std::string& name, const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs) {
+    if (sharded() && phase != until && !up_to_date(key, hash, outputs))
+      throw Error(o.out_dir, "stage \"" + name + "\" is not finished: the shards of stage " + o.until +
+                                 " start after a run with --until " + kPhaseNames[int(until) - 1] +
+                                 " (docs/pipeline.md)");
+  }
 
   // Whether the state file records `key` (the stage and its output path, so a shared state
   // file tells the stages of different sweep points apart and knows when one output serves
@@ -258,11 +285,17 @@ struct PipelineRun {
   uint64_t stage(const std::string& name, const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs,
                  const std::function<std::string()>& work) {
     StageRun run{name, false, state.seconds(key), ""};
+    require_finished(name, key, hash, outputs);
     if (!up_to_date(key, hash, outputs)) {
       const auto t0 = std::chrono::steady_clock::now();
       run.note = work();
       run.ran = true;
       run.seconds = seconds_since(t0);
+      if (sharded()) {  // its part only: the merge records the stage
+        run.stage += " (shard " + o.shard.to_string() + ")";
+        log(run);
+        return hash;
+      }
       state.record(key, hex16(hash), run.seconds, outputs);
     }
     log(run);
@@ -291,6 +324,8 @@ void PipelineRun::render_stage() {
     co.resume = true;
     co.force = true;  // a capture of other settings is replaced
     co.progress = o.progress;
+    co.shard = o.shard;
+    if (sharded()) co.force = false;  // a shard never deletes (its siblings' views)
     return std::to_string(render_capture(o.scene, rig, co).images_written) + " images";
   });
   res.captures = size_t(rig.capture_count());
@@ -406,6 +441,12 @@ uint64_t PipelineRun::fit_stage(const std::string& name, const std::string& fit_
   return stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
     fit::SurfaceFitOptions fo{
         .out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress, .tiles_from = tiles_from};
+    if (sharded()) {
+      // Shared lobes start from a finished per-texel fit: the merge fits them.
+      if (!tiles_from.empty()) return std::string("left to the merge (it starts from a finished fit)");
+      fo.force = false;  // a shard never deletes (its siblings' tiles)
+      fo.shard = o.shard;
+    }
     auto s = fit::fit_samples_file(from, settings, fo);
     if (!tiles_from.empty() && s.fitted == 0)
       return "per-texel fits from " + fs::path(tiles_from).filename().string() + ", then the sharing pass";
@@ -470,9 +511,14 @@ void PipelineRun::eval_stage() {
     eo.white_level = o.white_level;
     eo.texel_filter = parse_texel_filter(o.texel_filter, "--texel-filter");
     eo.progress = o.progress;
+    eo.shard = o.shard;  // a shard: its views only; the merge records the stage
     const auto t0 = std::chrono::steady_clock::now();
     evaluate_fits(capture, to_eval, eo);
     seconds = seconds_since(t0);
+    if (sharded()) {
+      log({"eval (shard " + o.shard.to_string() + ")", true, seconds, std::to_string(pending.size()) + " methods"});
+      return;
+    }
     for (const MethodRun* r : pending)
       state.record(r->eval_key, hex16(r->h_eval), seconds, {fs::path(r->eval_dir) / "eval.json"});
   }
@@ -521,11 +567,19 @@ PipelineResult run_pipeline(const PipelineOptions& o) {
   fs::create_directories(o.out_dir);
   PipelineRun run(o);
   run.render_stage();      // 1.
+  if (run.until == Phase::Render) return std::move(run.res);
+  run.phase = Phase::Resample;
   run.calibrate_stages();  // 2. the LDR sensor's response and HDR merge; the cameras' poses
   run.resample_stage();    // 3.
   run.budget_sample_stages();
+  if (run.until == Phase::Resample) return std::move(run.res);
+  run.phase = Phase::Fit;
   run.fit_stages();        // 4. per method (and per budget rung)
+  if (run.until == Phase::Fit) return std::move(run.res);
+  run.phase = Phase::Eval;
   run.eval_stage();        // 5.
+  if (run.until == Phase::Eval) return std::move(run.res);
+  run.phase = Phase::Report;
   run.report_stage();      // 6.
   return std::move(run.res);
 }

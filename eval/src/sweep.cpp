@@ -1,5 +1,7 @@
 #include "cider/eval/sweep.h"
 
+#include "cider/eval/slurm.h"
+
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -232,10 +234,24 @@ json sweep_row(json row, const json& method) {
 
 }  // namespace
 
+int sweep_task_memory_mb(const std::string& config_path) {
+  const SweepGrid g = read_sweep(config_path);
+  int mb = 0;
+  for (const auto& v : g.rigs) {
+    PipelineOptions p = g.base;
+    p.rig_patch = v.patch;
+    p.rig_variant = v.name;
+    mb = std::max(mb, estimate_task_memory_mb(pipeline_rig(p)));
+  }
+  return mb;
+}
+
 json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const SweepGrid g = read_sweep(config_path);
   PipelineOptions b = g.base;
   b.progress = o.progress;
+  b.until = o.until;
+  b.shard = o.shard;
   // A white diffuser facing the lamp at the arm radius (the tone convention at white level 1).
   const double white_radiance = tone_for(Rig::load(g.rig_path), 1.0).peak_radiance;
 
@@ -293,6 +309,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     p.state_file = state;
     std::fprintf(stderr, "[sweep] point %zu/%zu: %s\n", index + 1, total, point.c_str());
     const PipelineResult r = run_pipeline(p);
+    if (o.until != "report") continue;  // no report yet: the rows come with the run that merges
     const json axes = {{"point", point}, {"scene", scene_name}, {"rig", rig.name}, {"noise_gain", gain},
                        {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
                        {"normal_noise_deg", nn}, {"camera_error_deg", cdeg}, {"camera_error_mm", cmm}, {"cameras", cam},
@@ -304,6 +321,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
       rows.push_back(std::move(row));
     }
   }
+  if (o.until != "report") return {{"rows", rows}};
   json result = {{"format", "cider-sweep"}, {"format_version", 1}, {"config", g.cfg}, {"config_file", config_path},
                  {"rows", rows},
                  {"notes", {{"relative_noise_at_white", "1/sqrt(gain * L_white): shot noise of a white diffuser facing the lamp"},

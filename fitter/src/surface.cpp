@@ -1137,7 +1137,9 @@ json shard_records(const TileLayout& L) {
   std::vector<fs::path> paths;
   for (const auto& e : fs::directory_iterator(L.out / "tiles")) {
     const std::string name = e.path().filename().string();
-    if (name.starts_with("shard_") && name.ends_with(".json")) paths.push_back(e.path());
+    // (not the temporaries: shard_I_of_N.partial.json, shard_I_of_N.fit.partial.json)
+    if (name.starts_with("shard_") && name.ends_with(".json") && name.find(".partial") == std::string::npos)
+      paths.push_back(e.path());
   }
   std::sort(paths.begin(), paths.end());
   json out = json::array();
@@ -1150,7 +1152,7 @@ json shard_records(const TileLayout& L) {
 }
 
 // One shard's tiles (SurfaceFitOptions::shard): as a resume of the same fit, never touching
-// another shard's files; fit.json is written only where there is none (its content is the
+// another shard's files; fit.json is created only where there is none (its content is the
 // same for every shard), and a complete fit is left as it is.
 SurfaceFitSummary fit_shard(const std::vector<TexelData>& texels, const FitSettings& s, const SurfaceFitOptions& o,
                             const std::string& hex, const json& m, const TileLayout& tiles,
@@ -1170,7 +1172,12 @@ SurfaceFitSummary fit_shard(const std::vector<TexelData>& texels, const FitSetti
     std::fprintf(stderr, "fit: shard %s: the fit is already complete\n", o.shard.to_string().c_str());
     return sum;
   }
-  if (!folder.exists) write_file_atomic(manifest.string(), m.dump(2) + "\n");
+  // fit.json where there is none, created once however many shards start together (a
+  // sibling's, of other settings, is refused as any other fit's).
+  if (!folder.exists) {
+    const fs::path temp = partial_path(shard_record_path(out, o.shard).replace_extension(".fit.json"));
+    if (!create_file_atomic(manifest.string(), m.dump(2) + "\n", temp.string())) prepare_fit_folder(out, hex, as_resume);
+  }
   std::vector<size_t> mine;
   for (size_t t : tiles_to_fit(tiles, sum))
     if (o.shard.covers(t)) mine.push_back(t);

@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cstring>
 #include <numbers>
+#include <map>
 #include <regex>
 #include <cstdio>
 #include <ctime>
@@ -319,7 +320,8 @@ bool is_capture_file(const std::string& rel) {
   static const std::regex kNames(
       "manifest\\.json|(images|hdr)/t\\d+_c\\d+_a\\d+_l\\d+\\.exr|ldr/t\\d+_c\\d+_a\\d+_l\\d+_e\\d+\\.png|"
       "truth/view_\\d+\\.exr|scene/.+|calibration/scene/.+|calibration/(t\\d+_c\\d+|chart_c\\d+)(_e\\d+\\.png|\\.exr)|"
-      "calibration/hdr/(t\\d+_c\\d+|chart_c\\d+)\\.exr|calibration/(cameras_estimated|sensor_calibration)\\.json");
+      "calibration/hdr/(t\\d+_c\\d+|chart_c\\d+)\\.exr|calibration/(cameras_estimated|sensor_calibration)\\.json|"
+      "shards/render_\\d+_of_\\d+\\.json");
   // Temporaries of earlier versions were NAME.partial.
   const std::string name = rel.ends_with(".partial") ? rel.substr(0, rel.size() - 8) : rel;
   return std::regex_match(name, kNames);
@@ -343,21 +345,92 @@ std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
 
 namespace {
 
-// What an existing manifest in `out` allows (resume, or --force: its own files removed);
-// returns the finished files an earlier run of the same capture recorded.
-FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_hex, const CaptureOptions& opt) {
+// A render shard's record (CaptureOptions::shard): the files of its finished views, their
+// rays and times. Written after each view, so a killed shard resumes from it.
+fs::path shard_record_path(const fs::path& out, const Shard& sh) {
+  return out / "shards" / ("render_" + std::to_string(sh.index) + "_of_" + std::to_string(sh.count) + ".json");
+}
+
+// The render shard records in `out`/shards, in name order (parsed; malformed ones refused).
+std::vector<std::pair<fs::path, json>> shard_records(const fs::path& out) {
+  std::vector<fs::path> paths;
+  if (fs::is_directory(out / "shards"))
+    for (const auto& e : fs::directory_iterator(out / "shards")) {
+      const std::string name = e.path().filename().string();
+      if (name.starts_with("render_") && name.ends_with(".json") && name.find(".partial") == std::string::npos)
+        paths.push_back(e.path());
+    }
+  std::sort(paths.begin(), paths.end());
+  std::vector<std::pair<fs::path, json>> records;
+  for (const fs::path& p : paths) {
+    json r = json::parse(read_file(p.string()), nullptr, false);
+    if (r.is_discarded() || !r.is_object() || r.value("format", "") != "cider-render-shard" || !r.contains("files"))
+      throw Error(p.string(), "is not a render shard record; delete it and render that shard again");
+    records.push_back({p, std::move(r)});
+  }
+  return records;
+}
+
+json rays_json(const RayCounts& r) {
+  return {{"camera", r.camera}, {"shadow", r.shadow}, {"bounce", r.bounce}, {"ground_truth", r.ground_truth},
+          {"camera_saved_by_sharing", r.camera_saved}};
+}
+RayCounts rays_from_json(const json& j) {
+  RayCounts r;
+  r.camera = j.value("camera", uint64_t(0));
+  r.shadow = j.value("shadow", uint64_t(0));
+  r.bounce = j.value("bounce", uint64_t(0));
+  r.ground_truth = j.value("ground_truth", uint64_t(0));
+  r.camera_saved = j.value("camera_saved_by_sharing", uint64_t(0));
+  return r;
+}
+
+// What an existing manifest (or render shards' records) in `out` allows (resume, or --force:
+// its own files removed); returns the finished files an earlier run of the same capture, or
+// its shards, recorded. `shards` gets the shard records of this capture (a shard: its own).
+FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_hex, const CaptureOptions& opt,
+                                  std::vector<std::pair<fs::path, json>>& shards) {
   const fs::path manifest_path = out / "manifest.json";
+  const bool sharded = !opt.shard.whole();
+  if (sharded && opt.force)
+    throw Error("--shard", "cannot be combined with --force (it would delete the other shards' views); remove the "
+                           "capture with a render without --shard and --force, then start the shards");
   FileLedger ledger;
+  bool other = false;  // the folder holds another capture's files
   if (fs::exists(manifest_path)) {
     json old = load_manifest(out.string());
     bool same = old.value("config_hash", "") == hash_hex;
-    if (!opt.force && !opt.resume)
+    if (!opt.force && !opt.resume && !sharded)
       throw Error(manifest_path.string(), "already holds a capture; pass --resume to continue it or --force to replace it");
     if (!opt.force && !same)
       throw Error(manifest_path.string(), "holds a capture of a different scene or rig (config_hash " +
                                               old.value("config_hash", "?") + " vs " + hash_hex + "); use --force to replace it");
     if (same && old.contains("files")) ledger = FileLedger::from_json(old["files"], manifest_path.string());
-    if (opt.force && !same) remove_owned_files(out, is_capture_file, "a capture");
+    other = !same;
+  }
+  std::vector<std::pair<fs::path, json>> found = shard_records(out);
+  for (auto& [path, r] : found) {
+    const std::string h = r.value("config_hash", "");
+    if (h != hash_hex) {
+      if (!opt.force)
+        throw Error(path.string(), "is a shard of a different scene or rig (config_hash " + h + " vs " + hash_hex +
+                                       "); use --force to replace that capture");
+      other = true;
+      continue;
+    }
+    // A shard resumes only from its own record; a merge takes every shard's.
+    if (sharded && path != shard_record_path(out, opt.shard)) continue;
+    if (!sharded && !opt.resume && !opt.force)
+      throw Error(path.string(), "holds a render shard of this capture; pass --resume to merge the shards");
+    if (!r["files"].is_object()) throw Error(path.string(), "field \"files\" must be an object of file records");
+    for (const auto& [name, rec] : r["files"].items())
+      ledger.add(name, FileRecord::from_json(rec, path.string() + ": files." + name));
+    shards.push_back({path, r});
+  }
+  if (opt.force && other) {
+    remove_owned_files(out, is_capture_file, "a capture");
+    ledger = FileLedger();
+    shards.clear();
   }
   return ledger;
 }
@@ -544,35 +617,78 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
 
   const std::string hash_hex = capture_config_hash(scene_path, rig);
 
-  FileLedger ledger = prepare_capture_folder(out, hash_hex, opt);  // the finished files of an earlier run
+  std::vector<std::pair<fs::path, json>> shards;  // a merge: the shards' records
+  // The finished files of an earlier run (and of the shards)
+  FileLedger ledger = prepare_capture_folder(out, hash_hex, opt, shards);
+  const bool sharded = !opt.shard.whole();
   fs::create_directories(out / "images");
   fs::create_directories(out / "truth");
-  std::string scene_file = copy_scene(scene_path, out / "scene", "scene/", ledger);
-
-  json manifest = static_manifest(*scene, scene_path, scene_file, rig, hash_hex, warnings);
+  if (rig.ldr.enabled) fs::create_directories(out / "ldr");
   const int n_views = rig.view_count(), per_view = rig.lamps_per_view();
   const int n_cams = int(rig.camera_elevations.size());
-  if (rig.ldr.enabled) fs::create_directories(out / "ldr");
+  auto view_files = [&](int v) { return view_file_names(rig, v); };
+
+  // A shard writes only its views' files and its own record; everything shared (the scene's
+  // copy, the calibration session, the manifest) is the merge's.
+  json manifest, shard_record;
+  std::map<int, RayCounts> view_rays;  // the rays of the views shards rendered (also this one, earlier)
+  std::vector<int> todo;
+  for (int v : views_to_render(opt, n_views))
+    if (opt.shard.covers(size_t(v))) todo.push_back(v);
+  auto write_shard_record = [&](double seconds) {
+    json files = json::object(), mine = ledger.to_json();
+    for (int v : todo)
+      for (const std::string& n : view_files(v))
+        if (mine.contains(n)) files[n] = mine[n];
+    json rays = json::object();
+    for (int v : todo)
+      if (view_rays.count(v)) rays[std::to_string(v)] = rays_json(view_rays[v]);
+    shard_record["files"] = files;
+    shard_record["view_rays"] = rays;
+    shard_record["rays"] = rays_json(sum.rays);
+    shard_record["seconds"] = seconds;
+    write_json_atomic(shard_record_path(out, opt.shard).string(), shard_record);
+  };
   auto write_manifest = [&] {
     manifest["files"] = ledger.to_json();
     write_json_atomic(manifest_path.string(), manifest);
   };
-  write_manifest();
-
-  const std::vector<int> todo = views_to_render(opt, n_views);
+  if (sharded) {
+    fs::create_directories(out / "shards");
+    shard_record = {{"format", "cider-render-shard"}, {"config_hash", hash_hex}, {"shard", opt.shard.to_string()},
+                    {"views", todo}};
+  } else {
+    const std::string scene_file = copy_scene(scene_path, out / "scene", "scene/", ledger);
+    manifest = static_manifest(*scene, scene_path, scene_file, rig, hash_hex, warnings);
+    write_manifest();
+  }
+  // A merge counts the shards' finished views as theirs, and their rays and times as the capture's.
+  json shard_times = json::array();
+  double shards_s = 0;
+  for (const auto& [path, r] : shards) {
+    const json rays = r.value("view_rays", json::object());
+    for (const auto& [v, counts] : rays.items()) view_rays[std::stoi(v)] = rays_from_json(counts);
+    if (sharded) continue;
+    shard_times.push_back({{"shard", r.value("shard", "")}, {"seconds", r.value("seconds", 0.0)},
+                           {"views", r.value("views", json::array()).size()}});
+    shards_s += r.value("seconds", 0.0);
+  }
 
   Integrator integrator(*scene, rig.render);
   bool show = opt.progress && isatty(fileno(stderr));
   json per_view_times = json::array();
   int images_total = int(todo.size()) * per_view, images_done = 0;
   ViewResult res;  // reused across views
-  auto view_files = [&](int v) { return view_file_names(rig, v); };
   for (size_t vi = 0; vi < todo.size(); ++vi) {
     int v = todo[vi], t = v / n_cams, c = v % n_cams;
     const std::vector<std::string> names = view_files(v);
     const std::string problem = ledger.problem(out, names);
     if (problem.empty()) {
       ++sum.views_skipped;
+      if (view_rays.count(v)) {
+        sum.rays += view_rays[v];
+        if (!sharded) ++sum.views_from_shards;
+      }
       images_done += per_view;
       continue;
     }
@@ -600,17 +716,26 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     double render_s = seconds_since(t0);
     auto t1 = std::chrono::steady_clock::now();
     write_view(out, rig, v, res, ledger);
-    write_manifest();  // the view counts as finished once its records are on disk
+    sum.rays += res.rays;
+    view_rays[v] = res.rays;
+    // The view counts as finished once its records are on disk.
+    if (sharded) write_shard_record(seconds_since(t_start));
+    else write_manifest();
     double write_s = seconds_since(t1);
     sum.seconds_render += render_s;
     sum.seconds_write += write_s;
-    sum.rays += res.rays;
     ++sum.views_rendered;
     sum.images_written += per_view;
     images_done += per_view;
     per_view_times.push_back({{"view", v}, {"render_s", render_s}, {"write_s", write_s}});
   }
   if (show) std::fprintf(stderr, "\n");
+  if (sharded) {
+    sum.seconds_total = seconds_since(t_start);
+    write_shard_record(sum.seconds_total);
+    sum.manifest_path = shard_record_path(out, opt.shard).string();
+    return sum;
+  }
   if (rig.ldr.enabled) manifest["chart"] = render_chart(rig, out, ledger);
   if (opt.calibration && !rig.calibration_scene.empty()) {
     auto tc = std::chrono::steady_clock::now();
@@ -626,6 +751,10 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   sum.seconds_total = seconds_since(t_start);
   manifest["status"] = all_done ? "complete" : "incomplete";
   record_timings(manifest, sum, per_view_times);
+  if (!shards.empty()) {  // the shards' own wall times: the capture's cost, not the merge's elapsed time
+    manifest["timings_s"]["shards"] = shard_times;
+    manifest["timings_s"]["shards_s"] = shards_s;
+  }
   write_manifest();
   return sum;
 }

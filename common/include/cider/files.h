@@ -41,6 +41,11 @@ FileRecord record_of(std::string_view bytes);
 // temporary is removed then). Returns the finished file's record.
 FileRecord write_file_atomic(const std::string& path, std::string_view bytes);
 
+// Creates `path` with `bytes` unless it exists, atomically even against other processes doing
+// the same (written to `temp`, which must be a name no other process uses, then hard-linked
+// into place). Returns false, writing nothing, when `path` existed. Throws as write_file_atomic.
+bool create_file_atomic(const std::string& path, std::string_view bytes, const std::string& temp);
+
 // Why the file at `path` is not the one recorded ("" when it is): missing, another size,
 // or other content.
 std::string file_problem(const std::string& path, const FileRecord& recorded);

@@ -9,6 +9,7 @@
 
 #include "cider/rig.h"
 #include "cider/scene.h"
+#include "cider/shard.h"
 
 namespace cider {
 
@@ -19,6 +20,12 @@ struct CaptureOptions {
   bool progress = true; // progress line on stderr when it is a terminal
   std::vector<int> only_views;  // render only these view indices (empty = all)
   bool calibration = true;      // also render the calibration session (rig.calibration_target)
+  // One of N processes rendering the capture together: only the views v with v mod N = I,
+  // recorded in shards/render_I_of_N.json and not in the manifest (which the shards never
+  // write). A render with --resume and no shard then merges them: it takes the shards'
+  // verified views, renders what is missing and the calibration session, and writes the
+  // manifest, the same as one process would (docs/pipeline.md).
+  Shard shard;
 };
 
 struct CaptureSummary {
@@ -28,6 +35,7 @@ struct CaptureSummary {
   std::vector<std::string> warnings;  // preflight: setups that give a poor result (preflight.h)
   double seconds_load = 0, seconds_render = 0, seconds_write = 0, seconds_total = 0;
   RayCounts rays;
+  int views_from_shards = 0;  // a merge: the views the shards rendered
   std::string manifest_path;
 };
 

@@ -20,6 +20,7 @@
 #include "cider/eval/metrics.h"
 #include "cider/eval/texel_map.h"
 #include "cider/rig.h"
+#include "cider/shard.h"
 
 namespace cider::eval {
 
@@ -32,6 +33,11 @@ struct EvalOptions {
   // default, nearest texel as the option (docs/evaluation.md).
   TexelFilter texel_filter = TexelFilter::Bilinear;
   bool progress = true;
+  // One of N processes evaluating together: only the views v with v mod N = I, recorded in
+  // OUT/shards/eval_I_of_N.json (the first fit's OUT) with their comparison images; no eval.json.
+  // An evaluation without a shard then merges: it takes the records of the same fits and
+  // options, scores any view they lack, and writes what one process would (docs/pipeline.md).
+  Shard shard;
 };
 
 // Evaluates FIT (a `cider fit` folder) against CAPTURE; returns eval.json's content.

@@ -25,6 +25,7 @@
 #include "cider/fit/surface.h"
 #include "cider/resample.h"
 #include "cider/rig.h"
+#include "cider/shard.h"
 
 namespace cider::eval {
 
@@ -80,6 +81,13 @@ struct PipelineOptions {
   // Shared stages (cider sweep): where the capture and the samples live and which state
   // file records the stages. Empty: OUT/capture, OUT/samples.bin, OUT/pipeline.json.
   std::string capture_dir, samples_path, state_file;
+  // The last stage to run (the others wait for a later run): "render", "resample" (with the
+  // calibration and the budget's samples), "fit", "eval" or "report" (all).
+  std::string until = "report";
+  // One of N processes running stage `until` together (render: views; fit: tiles; eval: views):
+  // every stage before it must be finished (a run with the stage before as `until`), and the
+  // shard records nothing in the state file; a later run without a shard merges (docs/pipeline.md).
+  Shard shard;
 
   // Checks every option before any stage runs (an hour of rendering must not end in a
   // refused value): the rig with its overrides, the resampling and every method's fit

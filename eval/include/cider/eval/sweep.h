@@ -26,16 +26,27 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "cider/shard.h"
+
 namespace cider::eval {
 
 struct SweepOptions {
   std::string out_dir;
   bool plots = true;
   bool progress = true;
+  // Every grid point's stages up to this one only (PipelineOptions::until), and of it only
+  // this shard (PipelineOptions::shard); sweep.json and sweep.csv are written by a run to the
+  // report without a shard, which merges.
+  std::string until = "report";
+  Shard shard;
 };
 
 // Runs the sweep; returns sweep.json's content. Throws cider::Error naming the config file
 // and the field for an unknown key, a wrong type or an empty axis.
 nlohmann::json run_sweep(const std::string& config_path, const SweepOptions& o);
+
+// The memory a Slurm task of the sweep needs, MB: the largest estimate_task_memory_mb over the
+// sweep's rig variants (the config checked as run_sweep checks it).
+int sweep_task_memory_mb(const std::string& config_path);
 
 }  // namespace cider::eval
