@@ -1,5 +1,7 @@
 #include "cider/shard.h"
 
+#include <sys/resource.h>
+
 #include <charconv>
 
 #include "cider/error.h"
@@ -18,6 +20,12 @@ Shard Shard::parse(const std::string& text, const std::string& source) {
       s.count < 1 || s.index >= s.count)
     throw Error(source, "\"" + text + "\" is not a shard I/N with 0 <= I < N (e.g. 0/4 for the first of four)");
   return s;
+}
+
+double peak_memory_mb() {
+  rusage u{};
+  if (getrusage(RUSAGE_SELF, &u) != 0) return 0;
+  return double(u.ru_maxrss) / 1024;  // Linux: kilobytes
 }
 
 }  // namespace cider

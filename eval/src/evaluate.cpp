@@ -848,6 +848,7 @@ class Evaluation {
     }
     const json record = {{"format", "cider-eval-shard"}, {"group", group_key()}, {"shard", o_.shard.to_string()},
                          {"views", shard_views_}, {"comparisons", cmps}, {"seconds", seconds},
+                         {"peak_rss_mb", peak_memory_mb()},
                          {"render_s", render_s_}, {"score_s", score_s_}};
     write_file_atomic(path.string(), record.dump() + "\n");
   }
@@ -898,7 +899,7 @@ class Evaluation {
           cp.mask = read_npy(shard_npy(*fits_[f], p.stem().string(), sp, "mask"), np);
         }
       shard_times_.push_back({{"shard", r.value("shard", "")}, {"seconds", r.value("seconds", 0.0)},
-                              {"views", r.at("views").size()}});
+                              {"views", r.at("views").size()}, {"peak_rss_mb", r.value("peak_rss_mb", 0.0)}});
     }
     return views;
   }

@@ -142,6 +142,7 @@ ResampleOptions pipeline_resample_options(const PipelineOptions& o) {
   ResampleOptions ro;
   ro.cameras = o.cameras;
   ro.texels.atlas_resolution = o.atlas;
+  ro.texels.patch_texel_size = o.patch_texel_m;
   ro.normal_noise_deg = o.normal_noise_deg;
   ro.camera_error_deg = o.camera_error_deg;
   ro.camera_error_mm = o.camera_error_mm;
@@ -388,7 +389,7 @@ void PipelineRun::resample_stage() {
   h_res = stage("resample", "resample " + samples, hash_bytes(samples_format(ro), h_render ^ h_cal), {samples}, [&] {
     if (fs::path(samples).has_parent_path()) fs::create_directories(fs::path(samples).parent_path());
     ResampleSummary s = resample_capture(capture, samples, ro);
-    return std::to_string(s.texels) + " texels, " + std::to_string(s.samples) + " samples";
+    return std::to_string(s.texels) + " texels (" + s.texel_layout + "), " + std::to_string(s.samples) + " samples";
   });
 }
 

@@ -51,7 +51,7 @@ namespace {
 
 // One row per (point, method): the axes, then the report's numbers.
 const char* const kAxes[] = {"point", "scene", "rig", "noise_gain", "relative_noise_at_white", "normal_noise_deg",
-                             "camera_error_deg", "camera_error_mm", "cameras", "atlas", "samples_per_texel",
+                             "camera_error_deg", "camera_error_mm", "cameras", "atlas", "patch_texel_m", "samples_per_texel",
                              "max_generations", "seed", "method"};
 const char* const kMetrics[] = {"psnr_train_db", "psnr_heldout_db", "psnr_train_truth_at_texels_db",
                                 "psnr_train_reachable_db",
@@ -70,6 +70,7 @@ struct SweepGrid {
   std::vector<double> gains, normal_noise, camera_deg, camera_mm;
   std::vector<std::string> cameras;
   std::vector<int> atlases, max_samples;
+  std::vector<double> patch_sizes;
   std::vector<std::optional<int>> budgets;
   std::vector<uint64_t> seeds;
   std::vector<MethodSpec> methods;
@@ -123,12 +124,12 @@ SweepGrid read_sweep(const std::string& config_path) {
   const json base = cfg.value("base", json::object());
   const json grid = cfg.value("grid", json::object());
   static const std::set<std::string> kGridAxes = {"noise_gain", "normal_noise_deg", "camera_error_deg", "camera_error_mm",
-                                                   "cameras", "atlas", "methods", "max_generations", "seed",
-                                                   "samples_per_texel", "scene", "rig"};
+                                                   "cameras", "atlas", "patch_texel_m", "methods", "max_generations",
+                                                   "seed", "samples_per_texel", "scene", "rig"};
   for (const auto& [k, v] : grid.items())
     if (!kGridAxes.count(k)) throw Error(config_path, "grid: unknown axis \"" + k + "\"");
   for (const auto& [k, v] : base.items())
-    if (k != "atlas" && k != "cameras" && k != "preset" && k != "min_samples" && k != "max_generations" && k != "spp" &&
+    if (k != "atlas" && k != "patch_texel_m" && k != "cameras" && k != "preset" && k != "min_samples" && k != "max_generations" && k != "spp" &&
         k != "white_level" && k != "budget" && k != "texel_filter")
       throw Error(config_path, "base: unknown key \"" + k + "\"");
 
@@ -143,6 +144,11 @@ SweepGrid read_sweep(const std::string& config_path) {
   b.scene = g.scenes[0];
   b.rig = g.rig_path;
   b.atlas = base.value("atlas", 32);
+  try {
+    b.patch_texel_m = base.value("patch_texel_m", 0.0);
+  } catch (const json::exception&) {
+    throw Error(config_path, "base.patch_texel_m must be a number (m; 0: two pixel footprints)");
+  }
   b.cameras = base.value("cameras", std::string("true"));
   b.default_preset = base.value("preset", std::string("fast"));
   try {
@@ -168,6 +174,7 @@ SweepGrid read_sweep(const std::string& config_path) {
   g.camera_mm = axis<double>(grid, "camera_error_mm", 0.0, config_path);
   g.cameras = axis<std::string>(grid, "cameras", b.cameras, config_path);
   g.atlases = axis<int>(grid, "atlas", b.atlas, config_path);
+  g.patch_sizes = axis<double>(grid, "patch_texel_m", b.patch_texel_m, config_path);
   g.max_samples = axis<int>(grid, "samples_per_texel", 0, config_path);
   g.budgets = {b.max_generations};
   if (grid.contains("max_generations")) {
@@ -263,7 +270,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const std::vector<size_t> sizes = {g.gains.size(),   g.normal_noise.size(), g.camera_deg.size(),
                                      g.camera_mm.size(), g.cameras.size(),    g.atlases.size(),
                                      g.max_samples.size(), g.budgets.size(),  g.seeds.size(), g.scenes.size(),
-                                     g.rigs.size()};
+                                     g.rigs.size(),        g.patch_sizes.size()};
   size_t total = 1;
   for (size_t n : sizes) total *= n;
   std::vector<size_t> at(sizes.size(), 0);
@@ -281,6 +288,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     const std::string& scene = g.scenes[at[9]];
     const std::string scene_name = fs::path(scene).stem().string();
     const SweepGrid::RigVariant& rig = g.rigs[at[10]];
+    const double patch = g.patch_sizes[at[11]];
     PipelineOptions p = b;
     p.scene = scene;
     p.rig_patch = rig.patch;
@@ -291,6 +299,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     p.camera_error_mm = cmm;
     p.cameras = cam;
     p.atlas = atlas;
+    p.patch_texel_m = patch;
     p.max_samples = max_s;
     p.max_generations = budget;
     p.fit_seed = seed;
@@ -301,7 +310,8 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     const std::string samples_key =
         render_key + "_cam_" + cam + "_nn_" + tag(nn) +
         (cdeg > 0 || cmm > 0 ? "_camerr_" + tag(cdeg) + "deg_" + tag(cmm) + "mm" : std::string()) + "_atlas_" +
-        std::to_string(atlas) + (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
+        std::to_string(atlas) + (patch > 0 ? "_patch_" + tag(patch * 1e3) + "mm" : std::string()) +
+        (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
     const std::string point = samples_key + "_gen_" + std::to_string(budget_shown) + "_seed_" + std::to_string(seed);
     p.capture_dir = (out / "renders" / render_key / "capture").string();
     p.samples_path = (out / "samples" / samples_key / "samples.bin").string();
@@ -313,7 +323,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     const json axes = {{"point", point}, {"scene", scene_name}, {"rig", rig.name}, {"noise_gain", gain},
                        {"relative_noise_at_white", gain > 0 ? 1.0 / std::sqrt(gain * white_radiance) : 0.0},
                        {"normal_noise_deg", nn}, {"camera_error_deg", cdeg}, {"camera_error_mm", cmm}, {"cameras", cam},
-                       {"atlas", atlas}, {"samples_per_texel", max_s}, {"max_generations", budget_shown}, {"seed", seed}};
+                       {"atlas", atlas}, {"patch_texel_m", patch}, {"samples_per_texel", max_s}, {"max_generations", budget_shown}, {"seed", seed}};
     for (const json& m : r.report.at("methods")) {
       json row = sweep_row(axes, m);
       row["captures"] = r.captures;

@@ -1,6 +1,7 @@
 #include "cider/fit/surface.h"
 
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -1005,7 +1006,14 @@ std::vector<size_t> tiles_to_fit(const TileLayout& L, SurfaceFitSummary& sum) {
 void fit_tiles(const std::vector<TexelData>& texels, const std::vector<size_t>& todo, const TileLayout& L,
                const FitSettings& s, bool progress, SurfaceFitSummary& sum) {
   const auto t0 = std::chrono::steady_clock::now();
-  const bool show = progress && isatty(fileno(stderr));
+  const bool tty = isatty(fileno(stderr)), show = progress && tty;
+  // Into a file or a pipe (a batch job's log): a plain line at 1% (the first estimate) and
+  // every 10% of the tiles.
+  const bool lines = progress && !tty;
+  size_t next_line = std::max<size_t>(1, todo.size() / 100);
+  if (progress && !todo.empty())
+    std::fprintf(stderr, "fit: %zu of %zu tiles to fit (%zu texels each), %d threads\n", todo.size(), L.count,
+                 L.per_tile, tbb::this_task_arena::max_concurrency());
   std::mutex mu;
   size_t done = 0;
   std::atomic<uint64_t> evals{0};
@@ -1032,11 +1040,14 @@ void fit_tiles(const std::vector<TexelData>& texels, const std::vector<size_t>& 
     write_file_atomic(L.rows_path(tile).string(), seal_tile(tile, fits.size(), rows));
     std::lock_guard<std::mutex> lock(mu);
     ++done;
-    if (show) {
+    if (show || (lines && done >= next_line)) {
       double el = seconds_since(t0);
-      std::fprintf(stderr, "\r[fit] tile %zu/%zu  %.0f s elapsed, ~%.0f s left   ", done + sum.tiles_done_before, L.count,
-                   el, el / done * double(todo.size() - done));
+      std::fprintf(stderr, show ? "\r[fit] tile %zu/%zu  %.0f s elapsed, ~%.0f s left   " : "[fit] tile %zu/%zu  %.0f s elapsed, ~%.0f s left\n",
+                   done + sum.tiles_done_before, L.count, el, el / done * double(todo.size() - done));
       std::fflush(stderr);
+      size_t tenth = done * 10 / todo.size() + 1;  // the next tenth of the tiles above `done`
+      while (tenth * todo.size() / 10 <= done) ++tenth;
+      next_line = tenth * todo.size() / 10;
     }
   });
   if (show) std::fprintf(stderr, "\n");
@@ -1184,7 +1195,7 @@ SurfaceFitSummary fit_shard(const std::vector<TexelData>& texels, const FitSetti
   fit_tiles(texels, mine, tiles, s, o.progress, sum);
   sum.seconds = seconds_since(t0);
   const json record = {{"shard", o.shard.to_string()}, {"tiles_fitted", mine.size()}, {"texels_fitted", sum.fitted},
-                       {"evaluations", sum.evaluations}, {"seconds", sum.seconds}};
+                       {"evaluations", sum.evaluations}, {"seconds", sum.seconds}, {"peak_rss_mb", peak_memory_mb()}};
   write_file_atomic(shard_record_path(out, o.shard).string(), record.dump(2) + "\n");
   std::fprintf(stderr, "fit: shard %s: %zu tiles fitted in %.1f s; fit again without --shard (with --resume) to merge "
                        "once every shard has finished\n",

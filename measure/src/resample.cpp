@@ -8,6 +8,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <filesystem>
 #include <fstream>
 #include <numbers>
@@ -144,8 +145,8 @@ void ResampleOptions::validate(const std::string& source) const {
   };
   check(texels.atlas_resolution >= 1 && texels.atlas_resolution <= 65536, "atlas_resolution", "--atlas",
         texels.atlas_resolution, "must be in [1, 65536] texels per UV unit");
-  check(texels.patch_texel_size > 0 && texels.patch_texel_size < 1, "patch_texel_size_m", "--patch-texel",
-        texels.patch_texel_size, "must be in (0, 1) m");
+  check(texels.patch_texel_size >= 0 && texels.patch_texel_size < 1, "patch_texel_size_m", "--patch-texel",
+        texels.patch_texel_size, "must be in (0, 1) m, or 0 for two pixel footprints at the object");
   check(min_cos >= 0 && min_cos < 1, "min_cos", "--min-cos", min_cos, "must be in [0, 1) (a cosine; 1 keeps no sample)");
   check(saturation >= 0 && std::isfinite(saturation), "saturation", "--saturation", saturation, "must be a finite number >= 0");
   check(normal_noise_deg >= 0 && normal_noise_deg <= 90, "normal_noise_deg", "--normal-noise", normal_noise_deg,
@@ -489,6 +490,36 @@ fit::SamplesFile samples_file(const std::vector<Texel>& texels, const std::vecto
 }
 }  // namespace
 
+namespace {
+// Two pixel footprints at the object: its bounds' centre, seen from the nearest camera of the
+// capture (distance / fx), so that a texel covers about 2 x 2 pixels there.
+double footprint_patch_size(const Scene& scene, const json& manifest, const std::string& mpath) {
+  const Vec3 centre = 0.5 * (scene.bounds_min() + scene.bounds_max());
+  double m_per_pixel = std::numeric_limits<double>::infinity();
+  for (const json& v : manifest.at("views")) {
+    const PinholeCamera cam = camera_from_view(v, mpath);
+    m_per_pixel = std::min(m_per_pixel, glm::length(cam.center() - centre) / cam.K.fx);
+  }
+  if (!std::isfinite(m_per_pixel)) throw Error(mpath, "no views: no pixel footprint to size the texels by");
+  return std::min(0.5, 2 * m_per_pixel);
+}
+
+// How the surfaces are cut into texels, for the log and the samples header.
+std::string texel_layout(const Scene& scene, const TexelOptions& t) {
+  bool atlas = false, patches = false;
+  for (const Mesh& m : scene.meshes()) (m.uvs.empty() ? patches : atlas) = true;
+  std::string s;
+  if (atlas) s = "UV atlas " + std::to_string(t.atlas_resolution) + " x " + std::to_string(t.atlas_resolution);
+  if (patches) {
+    char b[160];
+    std::snprintf(b, sizeof b, "%sper-triangle patches of %.3g mm (surfaces without UVs: the atlas does not apply; at least one per triangle)",
+                  atlas ? "; " : "", t.patch_texel_size * 1e3);
+    s += b;
+  }
+  return s;
+}
+}  // namespace
+
 ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
   o.validate("resample options");
@@ -505,8 +536,13 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   std::map<int, PinholeCamera> estimated;
   if (o.cameras == "estimated") estimated = load_estimated_views(capture_dir);
   auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
-  std::vector<Texel> texels = make_texels(*scene, o.texels);
+  TexelOptions texel_options = o.texels;
+  if (texel_options.patch_texel_size == 0) texel_options.patch_texel_size = footprint_patch_size(*scene, manifest, mpath);
+  std::vector<Texel> texels = make_texels(*scene, texel_options);
   if (o.normal_noise_deg > 0) perturb_normals(texels, o);
+  ResampleSummary sum;
+  sum.texel_layout = texel_layout(*scene, texel_options);
+  if (o.progress) std::fprintf(stderr, "resample: %zu texels: %s\n", texels.size(), sum.texel_layout.c_str());
   const bool ldr = manifest.contains("ldr") && !o.true_radiance;
   const double saturation = saturation_level(manifest, o);
 
@@ -538,9 +574,10 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   }
   if (show) std::fprintf(stderr, "\n");
 
-  ResampleSummary sum;
   if (o.max_samples > 0) keep_max_samples(samples, texels, o);
-  const fit::SamplesFile f = samples_file(texels, samples, dropped, per_view, sum, capture_dir, manifest, o, saturation, ldr);
+  fit::SamplesFile f = samples_file(texels, samples, dropped, per_view, sum, capture_dir, manifest, o, saturation, ldr);
+  f.header["texels"]["patch_texel_size_m"] = texel_options.patch_texel_size;  // the size used (0 asks for the footprint's)
+  f.header["texels"]["layout"] = sum.texel_layout;
   fit::write_samples(samples_path, f);
   sum.seconds = seconds_since(t0);
   return sum;

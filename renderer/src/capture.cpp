@@ -223,11 +223,13 @@ json render_chart(const Rig& rig, const fs::path& out, FileLedger& ledger) {
 // sees are lit), at the rig's calibration_target.spp (64 by default: the corner error halves from 16;
 // docs/calibration.md) so that corners are clean, through the rig's sensor noise when it is
 // on. Returns the manifest section; skips images that exist (resume).
-json render_calibration(const Rig& rig, const fs::path& out, bool show, FileLedger& ledger) {
+json render_calibration(const Rig& rig, const fs::path& out, bool show, FileLedger& ledger, const Shard& shard = {}) {
   const std::string cube_path = rig.calibration_scene_path();
   std::unique_ptr<Scene> cube = Scene::load_gltf(cube_path);
   fs::create_directories(out / "calibration");
-  std::string copied = copy_scene(cube_path, out / "calibration" / "scene", "calibration/scene/", ledger);
+  // A shard renders its share of the images only; the cube's copy is the merge's.
+  std::string copied = shard.whole() ? copy_scene(cube_path, out / "calibration" / "scene", "calibration/scene/", ledger)
+                                     : fs::path(cube_path).filename().string();
   RenderSettings rs = rig.render;
   rs.spp = rig.calibration_spp;
   rs.max_depth = 1;
@@ -245,7 +247,7 @@ json render_calibration(const Rig& rig, const fs::path& out, bool show, FileLedg
         for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) brackets.push_back(bracket_name(name, int(e)));
       std::vector<std::string> names{name};
       for (const json& b : brackets) names.push_back(b.get<std::string>());
-      if (!ledger.problem(out, names).empty()) {
+      if (shard.covers(a * n_cams + c) && !ledger.problem(out, names).empty()) {
         ViewResult r = integ.render_view(cam, std::span<const Lamp>(&lamp, 1), 100000 + a * n_cams + c);
         Image& img = r.images[0];
         // The rig's sensor sees the calibration session too (its own noise streams), and an
@@ -640,6 +642,8 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     for (int v : todo)
       for (const std::string& n : view_files(v))
         if (mine.contains(n)) files[n] = mine[n];
+    for (const auto& [n, rec] : mine.items())  // its share of the calibration session
+      if (n.starts_with("calibration/") && !n.starts_with("calibration/scene/")) files[n] = rec;
     json rays = json::object();
     for (int v : todo)
       if (view_rays.count(v)) rays[std::to_string(v)] = rays_json(view_rays[v]);
@@ -647,6 +651,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     shard_record["view_rays"] = rays;
     shard_record["rays"] = rays_json(sum.rays);
     shard_record["seconds"] = seconds;
+    shard_record["peak_rss_mb"] = peak_memory_mb();
     write_json_atomic(shard_record_path(out, opt.shard).string(), shard_record);
   };
   auto write_manifest = [&] {
@@ -670,7 +675,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     for (const auto& [v, counts] : rays.items()) view_rays[std::stoi(v)] = rays_from_json(counts);
     if (sharded) continue;
     shard_times.push_back({{"shard", r.value("shard", "")}, {"seconds", r.value("seconds", 0.0)},
-                           {"views", r.value("views", json::array()).size()}});
+                           {"views", r.value("views", json::array()).size()}, {"peak_rss_mb", r.value("peak_rss_mb", 0.0)}});
     shards_s += r.value("seconds", 0.0);
   }
 
@@ -731,6 +736,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   }
   if (show) std::fprintf(stderr, "\n");
   if (sharded) {
+    if (opt.calibration && !rig.calibration_scene.empty()) render_calibration(rig, out, show, ledger, opt.shard);
     sum.seconds_total = seconds_since(t_start);
     write_shard_record(sum.seconds_total);
     sum.manifest_path = shard_record_path(out, opt.shard).string();

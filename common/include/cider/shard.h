@@ -15,4 +15,8 @@ struct Shard {
   static Shard parse(const std::string& text, const std::string& source);
 };
 
+// This process's peak resident memory so far, MB (getrusage): what a shard records, so that
+// a batch system's memory request can be set from a run (docs/pipeline.md).
+double peak_memory_mb();
+
 }  // namespace cider

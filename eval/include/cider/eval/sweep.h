@@ -10,7 +10,7 @@
 //
 // Config (JSON):
 //   { "name": "...", "scene": "scenes/figurine.gltf", "rig": "scenes/rig_default.json",
-//     "base": { pipeline settings: "atlas", "cameras", "preset", "min_samples",
+//     "base": { pipeline settings: "atlas", "patch_texel_m", "cameras", "preset", "min_samples",
 //               "max_generations", "spp", "white_level" },
 //     "grid": { "noise_gain": [0, 4000, 1000],      sensor gain e-/unit radiance, 0 = off
 //               "normal_noise_deg": [0, 2],
@@ -18,6 +18,7 @@
 //               "camera_error_mm": [0, 0.5],         every camera centre moved by exactly this
 //               "cameras": ["true", "estimated"],
 //               "atlas": [24, 48],                   texel density
+//               "patch_texel_m": [0.001, 0.002],     per-triangle texel size of meshes without UVs
 //               "samples_per_texel": [50, 200, 0],   at most this many samples per texel (0 = all)
 //               "methods": ["lm", "cider:fast"],     method[:preset][+normals]
 //               "max_generations": [100, 1000],      budget of the DE methods
