@@ -474,6 +474,8 @@ TEST(SamplesFile, ShardedFitMergedEqualsTheFitInOneProcess) {
   ASSERT_TRUE(read.info["timings_s"].contains("shards"));
   EXPECT_EQ(read.info["timings_s"]["shards"].size(), 3u);
   EXPECT_GT(read.info["timings_s"]["shards_s"].get<double>(), 0.0);
+  // The fit's cost counts the shards' time, not only the merge's.
+  EXPECT_GE(read.wall_seconds(), read.info["timings_s"]["shards_s"].get<double>());
   // A shard of a complete fit has nothing to do.
   EXPECT_EQ(fit_samples_file(path, fs, {.out_dir = sharded, .progress = false, .shard = {1, 3}}).fitted, 0u);
   std::filesystem::remove_all(dir);

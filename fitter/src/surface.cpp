@@ -1,6 +1,7 @@
 #include "cider/fit/surface.h"
 
 #include <tbb/parallel_for.h>
+#include <tbb/global_control.h>
 #include <tbb/task_arena.h>
 #include <unistd.h>
 
@@ -921,9 +922,11 @@ std::string unseal_tile(const fs::path& path, size_t tile, size_t rows, std::str
 namespace {
 
 // A fit's wall time from its fit.json timings_s: this run, the earlier runs a resume
-// continued, and the fit whose tiles it copied.
+// continued, the fit whose tiles it copied, and the shards it merged (their wall times
+// summed: the fit's cost, as if one process had fitted their tiles one after another).
 double wall_of(const json& timings) {
-  return timings.value("total", 0.0) + timings.value("earlier_runs", 0.0) + timings.value("tiles_from_s", 0.0);
+  return timings.value("total", 0.0) + timings.value("earlier_runs", 0.0) + timings.value("tiles_from_s", 0.0) +
+         timings.value("shards_s", 0.0);
 }
 
 // Checks what an existing fit.json in `out` allows (resume, or --force: its own files
@@ -941,8 +944,8 @@ FitFolder prepare_fit_folder(const fs::path& out, const std::string& hex, const 
     const bool readable = !old.is_discarded();
     const int old_version = readable ? old.value("format_version", 0) : 0;
     bool same = readable && old_version == kFitFormatVersion && old.value("config_hash", "") == hex;
-    if (same && o.resume && old.contains("timings_s"))
-      f.earlier_runs_s = wall_of(old["timings_s"]);
+    if (same && o.resume && old.contains("timings_s"))  // (the shards' time is counted by the merge, from their records)
+      f.earlier_runs_s = wall_of(old["timings_s"]) - old["timings_s"].value("shards_s", 0.0);
     if (!o.resume && !o.force)
       throw Error(manifest.string(), "already holds a fit; pass --resume to continue it or --force to replace it");
     if (!same && !o.force)
@@ -1013,7 +1016,9 @@ void fit_tiles(const std::vector<TexelData>& texels, const std::vector<size_t>& 
   size_t next_line = std::max<size_t>(1, todo.size() / 100);
   if (progress && !todo.empty())
     std::fprintf(stderr, "fit: %zu of %zu tiles to fit (%zu texels each), %d threads\n", todo.size(), L.count,
-                 L.per_tile, tbb::this_task_arena::max_concurrency());
+                 L.per_tile,
+                 int(std::min<size_t>(size_t(tbb::this_task_arena::max_concurrency()),
+                                      tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism))));
   std::mutex mu;
   size_t done = 0;
   std::atomic<uint64_t> evals{0};

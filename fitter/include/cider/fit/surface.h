@@ -250,7 +250,7 @@ struct SurfaceFit {
   ModelSpec model;
   std::vector<TexelFit> texels;  // in texel order
   // Wall time of the fit over every run that made it (a resumed fit adds its earlier runs,
-  // one made from another fit's tiles that fit's).
+  // one made from another fit's tiles that fit's, a merged one its shards' summed).
   double wall_seconds() const;
 };
 SurfaceFit read_surface_fit(const std::string& dir);
