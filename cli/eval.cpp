@@ -134,6 +134,12 @@ struct SlurmArgs {
   }
 };
 
+// What a run or sweep that stopped before its report says (--until, --shard).
+static void print_stages_done(const char* what, const std::string& until, const Shard& shard, const std::string& out) {
+  std::printf("%s: stages up to %s%s done -> %s\n", what, until.c_str(),
+              shard.whole() ? "" : (" (shard " + shard.to_string() + ", not merged)").c_str(), out.c_str());
+}
+
 // --until and --shard of `cider run` and `cider sweep` (docs/pipeline.md).
 static void add_stage_options(CLI::App* c, std::string& until, std::string& shard) {
   c->add_option("--until", until, "run the stages up to this one: render, resample (with calibration), fit, eval or report")
@@ -208,9 +214,7 @@ Command add_run(CLI::App& app, const Globals& g) {
             }
             const auto r = eval::run_pipeline(o);
             if (o.until != "report") {
-              std::printf("run: stages up to %s%s done -> %s\n", o.until.c_str(),
-                          o.shard.whole() ? "" : (" (shard " + o.shard.to_string() + ", not merged)").c_str(),
-                          o.out_dir.c_str());
+              print_stages_done("run", o.until, o.shard, o.out_dir);
               return 0;
             }
             std::printf("%s\nreport: %s\n", eval::summary_table(r.report).c_str(), r.report_md_path.c_str());
@@ -242,9 +246,7 @@ Command add_sweep(CLI::App& app, const Globals& g) {
             if (!a->shard.empty()) a->o.shard = Shard::parse(a->shard, "--shard");
             const auto r = eval::run_sweep(a->config, a->o);
             if (a->o.until != "report") {
-              std::printf("sweep: every point's stages up to %s%s done -> %s\n", a->o.until.c_str(),
-                          a->o.shard.whole() ? "" : (" (shard " + a->o.shard.to_string() + ", not merged)").c_str(),
-                          a->o.out_dir.c_str());
+              print_stages_done("sweep (every point)", a->o.until, a->o.shard, a->o.out_dir);
               return 0;
             }
             std::printf("sweep: %zu rows -> %s/sweep.csv, sweep.json\n", r["rows"].size(), a->o.out_dir.c_str());

@@ -59,6 +59,11 @@ struct Comparison {
   std::string image;
   std::vector<float> captured, rendered, mask;  // tone-mapped RGB, RGB, and the scored mask
   double psnr = 0;
+  // Whether a capture with this light is the better choice: brighter, or as bright and earlier,
+  // so that the choice does not depend on the order the candidates come in (a merge's shards).
+  bool beaten_by(double light, int other_capture) const {
+    return light > score || (light == score && other_capture < capture);
+  }
 };
 
 }  // namespace
@@ -701,7 +706,7 @@ class Evaluation {
       }
       Comparison& cp = e.cmp[held];
       const int capture = v * rig_->lamps_per_view() + k;
-      if (l > cp.score || (l == cp.score && capture < cp.capture)) {  // a shard's may be in already (merge)
+      if (cp.beaten_by(l, capture)) {  // (a merge: a shard's may be in already)
         const std::vector<float>& rendered = renders_[size_t(e.render)].view.images[size_t(k)].rgb;
         cp.score = l;
         cp.view = v;
@@ -811,13 +816,13 @@ class Evaluation {
                            (fe->fit.info.is_object() ? fe->fit.info.value("config_hash", "") : std::string("truth")), h);
     return hex16(h);
   }
-  fs::path shard_record_path(const Shard& sh) const {
-    return fs::path(fits_[0]->out_dir) / "shards" /
-           ("eval_" + std::to_string(sh.index) + "_of_" + std::to_string(sh.count) + ".json");
+  fs::path shard_record_path(const Shard& sh) const { return fs::path(fits_[0]->out_dir) / "shards" / sh.record_name("eval"); }
+  // A fit's comparison images of the shard whose record is shards/STEM.json: shards/STEM/.
+  static fs::path shard_npy_dir(const FitEval& e, const std::string& record_stem) {
+    return fs::path(e.out_dir) / "shards" / record_stem;
   }
   static std::string shard_npy(const FitEval& e, const std::string& record_stem, int split, const char* what) {
-    return (fs::path(e.out_dir) / "shards" / record_stem / (std::string(split ? "heldout" : "train") + "_" + what + ".npy"))
-        .string();
+    return (shard_npy_dir(e, record_stem) / (std::string(split ? "heldout" : "train") + "_" + what + ".npy")).string();
   }
 
  public:
@@ -836,7 +841,7 @@ class Evaluation {
           pair.push_back(nullptr);
           continue;
         }
-        fs::create_directories(fs::path(shard_npy(*fe, stem, sp, "x")).parent_path());
+        fs::create_directories(shard_npy_dir(*fe, stem));
         const size_t W = size_t(rig_->intrinsics.width), H = size_t(rig_->intrinsics.height);
         write_npy(shard_npy(*fe, stem, sp, "captured"), {H, W, 3}, cp.captured);
         write_npy(shard_npy(*fe, stem, sp, "rendered"), {H, W, 3}, cp.rendered);
@@ -858,18 +863,8 @@ class Evaluation {
   // comparison images join the running choice (the brightest capture, the first on a tie).
   std::map<int, std::pair<json, std::string>> shard_views() {
     std::map<int, std::pair<json, std::string>> views;
-    const fs::path dir = fs::path(fits_[0]->out_dir) / "shards";
-    if (!fs::is_directory(dir)) return views;
-    std::vector<fs::path> paths;
-    for (const auto& e : fs::directory_iterator(dir)) {
-      const std::string name = e.path().filename().string();
-      if (e.is_regular_file() && name.starts_with("eval_") && name.ends_with(".json") &&
-          name.find(".partial") == std::string::npos)
-        paths.push_back(e.path());
-    }
-    std::sort(paths.begin(), paths.end());
     const std::string key = group_key();
-    for (const fs::path& p : paths) {
+    for (const fs::path& p : shard_record_files(fs::path(fits_[0]->out_dir) / "shards", "eval")) {
       const json r = json::parse(read_file(p.string()), nullptr, false);
       if (r.is_discarded() || !r.is_object() || r.value("format", "") != "cider-eval-shard")
         throw Error(p.string(), "is not an eval shard record; delete it and evaluate that shard again");
@@ -887,7 +882,7 @@ class Evaluation {
           if (c.is_null()) continue;
           const double score = c.at("score").get<double>();
           const int capture = c.at("capture").get<int>();
-          if (!(score > cp.score || (score == cp.score && capture < cp.capture))) continue;
+          if (!cp.beaten_by(score, capture)) continue;
           const size_t np = size_t(rig_->intrinsics.width) * size_t(rig_->intrinsics.height);
           cp.score = score;
           cp.view = c.at("view").get<int>();

@@ -1144,22 +1144,12 @@ std::vector<std::string> fit_warnings(const std::vector<TexelData>& texels, cons
 }  // namespace
 
 namespace {
-fs::path shard_record_path(const fs::path& out, const Shard& sh) {
-  return out / "tiles" / ("shard_" + std::to_string(sh.index) + "_of_" + std::to_string(sh.count) + ".json");
-}
+fs::path shard_record_path(const fs::path& out, const Shard& sh) { return out / "tiles" / sh.record_name("shard"); }
 
 // The shard records a merge finds (tiles/shard_I_of_N.json), in name order.
 json shard_records(const TileLayout& L) {
-  std::vector<fs::path> paths;
-  for (const auto& e : fs::directory_iterator(L.out / "tiles")) {
-    const std::string name = e.path().filename().string();
-    // (not the temporaries: shard_I_of_N.partial.json, shard_I_of_N.fit.partial.json)
-    if (name.starts_with("shard_") && name.ends_with(".json") && name.find(".partial") == std::string::npos)
-      paths.push_back(e.path());
-  }
-  std::sort(paths.begin(), paths.end());
   json out = json::array();
-  for (const fs::path& p : paths) {
+  for (const fs::path& p : shard_record_files(L.out / "tiles", "shard")) {
     json r = json::parse(std::ifstream(p), nullptr, false);
     if (r.is_discarded() || !r.is_object()) throw Error(p.string(), "is not a shard record (JSON object); delete it and fit that shard again");
     out.push_back(r);

@@ -347,24 +347,15 @@ std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
 
 namespace {
 
-// A render shard's record (CaptureOptions::shard): the files of its finished views, their
-// rays and times. Written after each view, so a killed shard resumes from it.
-fs::path shard_record_path(const fs::path& out, const Shard& sh) {
-  return out / "shards" / ("render_" + std::to_string(sh.index) + "_of_" + std::to_string(sh.count) + ".json");
-}
+// A render shard's record (CaptureOptions::shard): the files of its finished views and
+// calibration images, the views' rays, its time. Written after each view, so a killed shard
+// resumes from it.
+fs::path shard_record_path(const fs::path& out, const Shard& sh) { return out / "shards" / sh.record_name("render"); }
 
 // The render shard records in `out`/shards, in name order (parsed; malformed ones refused).
 std::vector<std::pair<fs::path, json>> shard_records(const fs::path& out) {
-  std::vector<fs::path> paths;
-  if (fs::is_directory(out / "shards"))
-    for (const auto& e : fs::directory_iterator(out / "shards")) {
-      const std::string name = e.path().filename().string();
-      if (name.starts_with("render_") && name.ends_with(".json") && name.find(".partial") == std::string::npos)
-        paths.push_back(e.path());
-    }
-  std::sort(paths.begin(), paths.end());
   std::vector<std::pair<fs::path, json>> records;
-  for (const fs::path& p : paths) {
+  for (const fs::path& p : shard_record_files(out / "shards", "render")) {
     json r = json::parse(read_file(p.string()), nullptr, false);
     if (r.is_discarded() || !r.is_object() || r.value("format", "") != "cider-render-shard" || !r.contains("files"))
       throw Error(p.string(), "is not a render shard record; delete it and render that shard again");
@@ -595,8 +586,7 @@ void record_timings(json& manifest, const CaptureSummary& sum, const json& per_v
   json redone = json::array();
   for (const auto& [v, why] : sum.views_redone) redone.push_back({{"view", v}, {"why", why}});
   manifest["timings_s"]["views_rendered_again"] = redone;
-  manifest["rays"] = {{"camera", sum.rays.camera}, {"shadow", sum.rays.shadow}, {"bounce", sum.rays.bounce},
-                      {"ground_truth", sum.rays.ground_truth}, {"camera_saved_by_sharing", sum.rays.camera_saved}};
+  manifest["rays"] = rays_json(sum.rays);
 }
 }  // namespace
 
@@ -630,8 +620,8 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   const int n_cams = int(rig.camera_elevations.size());
   auto view_files = [&](int v) { return view_file_names(rig, v); };
 
-  // A shard writes only its views' files and its own record; everything shared (the scene's
-  // copy, the calibration session, the manifest) is the merge's.
+  // A shard writes only its views' files, its share of the calibration session and its own
+  // record; what every shard would write (the scene copies, the manifest) is the merge's.
   json manifest, shard_record;
   std::map<int, RayCounts> view_rays;  // the rays of the views shards rendered (also this one, earlier)
   std::vector<int> todo;
@@ -649,7 +639,6 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
       if (view_rays.count(v)) rays[std::to_string(v)] = rays_json(view_rays[v]);
     shard_record["files"] = files;
     shard_record["view_rays"] = rays;
-    shard_record["rays"] = rays_json(sum.rays);
     shard_record["seconds"] = seconds;
     shard_record["peak_rss_mb"] = peak_memory_mb();
     write_json_atomic(shard_record_path(out, opt.shard).string(), shard_record);
