@@ -174,7 +174,7 @@ Command add_run(CLI::App& app, const Globals& g) {
       ->check(CLI::IsMember({"true", "estimated"}));
   c->add_option("--atlas", po.atlas, "texels per UV unit along u and v")->capture_default_str();
   c->add_option("--patch-texel", po.patch_texel_m,
-                "texel size in m of the per-triangle patches of meshes without UVs (0: two pixel footprints at the object)")
+                "texel size in m of the surface patches of meshes without UVs (a texel per about M x M; 0: two pixel footprints at the object)")
       ->capture_default_str();
   c->add_option("--normal-noise", po.normal_noise_deg, "perturb the resampler's normals by this angular noise, degrees")->capture_default_str();
   c->add_option("--camera-error-deg", po.camera_error_deg, "turn every camera the resampler uses by exactly this angle, degrees")->capture_default_str();

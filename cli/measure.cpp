@@ -85,7 +85,7 @@ Command add_resample(CLI::App& app) {
   c->add_option("--out", a->out, "samples file to write (docs/samples-format.md)")->required();
   c->add_option("--cameras", o.cameras, "true (the manifest's) or estimated (from cider calibrate)")->capture_default_str();
   c->add_option("--atlas", o.texels.atlas_resolution, "texels per UV unit along u and v (meshes with UVs)")->capture_default_str();
-  c->add_option("--patch-texel", o.texels.patch_texel_size, "texel size in m of per-triangle patches (meshes without UVs; 0: two pixel footprints at the object)")->capture_default_str();
+  c->add_option("--patch-texel", o.texels.patch_texel_size, "texel size in m of the surface patches of meshes without UVs (a texel per about M x M; 0: two pixel footprints at the object)")->capture_default_str();
   c->add_option("--min-cos", o.min_cos, "drop samples with cos(theta_i) or cos(theta_r) below this")->capture_default_str();
   c->add_option("--saturation", o.saturation, "drop samples with a pixel value >= this (0: the rig's full well, if any)")->capture_default_str();
   c->add_option("--normal-noise", o.normal_noise_deg, "perturb the normals the resampler uses, degrees (study axis)")->capture_default_str();

@@ -208,7 +208,7 @@ def speed_error_plot(methods, out):
 
 
 def has_atlas(rows):
-    """Texels laid out on a UV atlas: a mesh without UVs (per-triangle patches, uv = 0) has
+    """Texels laid out on a UV atlas: a mesh without UVs (surface patches, uv = 0) has
     every texel in one cell, and a map of it would mean nothing."""
     cells = {(r["u"], r["v"]) for r in rows}
     if len(rows) > 1 and len(cells) == 1:

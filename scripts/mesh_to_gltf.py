@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """A Wavefront OBJ mesh as a cider scene (glTF 2.0 with the CIDER_lafortune glaze), e.g. the
-Stanford bunny for the per-triangle texel path (a mesh without UVs: docs/scene-format.md).
+Stanford bunny for the surface-patch texel path (a mesh without UVs: docs/scene-format.md).
 
     scripts/mesh_to_gltf.py MESH.obj OUT.gltf [--height 0.1] [--material scenes/figurine_smooth.gltf]
 

@@ -427,7 +427,7 @@ TEST(Reliability, PipelineRedoesAStageWhoseOutputWasDamaged) {
   EXPECT_EQ(third.out.find("runs again"), std::string::npos) << third.out;
 }
 
-// A mesh without UVs (per-triangle patches, every texel at uv 0): the report draws no atlas map
+// A mesh without UVs (surface patches, every texel at uv 0): the report draws no atlas map
 // (it would be one meaningless cell) and says why.
 TEST(Reliability, NoAtlasMapsForAMeshWithoutUvs) {
   const fs::path dir = test::temp_dir("no_uv");

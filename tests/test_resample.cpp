@@ -379,3 +379,105 @@ TEST(Resample, SigmaPredictsTheSampleError) {
   }
   EXPECT_GT(rms_error[3], 10 * rms_error[0]) << "the largest sigmas do not mark the largest errors";
 }
+
+namespace {
+
+// A flat square of side `size` at height y, cut into k x k cells of two triangles each,
+// facing +Y (or -Y when `down`).
+Mesh grid_plane(double size, int k, double y, bool down = false) {
+  Mesh m;
+  m.name = down ? "underside" : "topside";
+  for (int j = 0; j <= k; ++j)
+    for (int i = 0; i <= k; ++i) {
+      m.positions.push_back({float(size * (double(i) / k - 0.5)), float(y), float(size * (double(j) / k - 0.5))});
+      m.normals.push_back({0, down ? -1.f : 1.f, 0});
+    }
+  auto id = [&](int i, int j) { return uint32_t(j * (k + 1) + i); };
+  for (int j = 0; j < k; ++j)
+    for (int i = 0; i < k; ++i) {
+      const uint32_t a = id(i, j), b = id(i + 1, j), c = id(i + 1, j + 1), d = id(i, j + 1);
+      // counter-clockwise seen from +Y is (a, c, b); the flipped winding faces -Y
+      if (down)
+        m.indices.insert(m.indices.end(), {a, b, c, a, c, d});
+      else
+        m.indices.insert(m.indices.end(), {a, c, b, a, d, c});
+    }
+  return m;
+}
+
+std::vector<Texel> patch_texels(std::vector<Mesh> meshes, double h) {
+  std::vector<MaterialField> mats(meshes.size(), MaterialField::lambert(Vec3(0.5), "grey"));
+  for (size_t i = 0; i < meshes.size(); ++i) meshes[i].material = int(i);
+  auto scene = Scene::from_meshes(std::move(meshes), std::move(mats), "patches");
+  TexelOptions o;
+  o.patch_texel_size = h;
+  return make_texels(*scene, o);
+}
+
+}  // namespace
+
+// Triangles smaller than a patch share texels: on a finely meshed plane (triangles of
+// 0.08 mm^2, 1 mm patches) the texels come out one per about 1 mm^2 (the thinning radius's
+// packing), every triangle's centroid lies within the thinning distance of a texel, and no two
+// texels are closer than it.
+TEST(Resample, SmallTrianglesShareTexelsAboutOnePerPatch) {
+  const double size = 0.04, h = 1e-3;
+  const int k = 100;
+  const Mesh plane = grid_plane(size, k, 0.0);
+  const std::vector<Texel> texels = patch_texels({plane}, h);
+  const double per_patch = double(texels.size()) * h * h / (size * size);
+  EXPECT_GT(per_patch, 0.85) << texels.size() << " texels";
+  EXPECT_LT(per_patch, 1.18) << texels.size() << " texels";
+  double closest = 1;
+  for (size_t i = 0; i < texels.size(); ++i) {
+    EXPECT_NEAR(texels[i].ng.y, 1.0, 1e-6);
+    EXPECT_EQ(texels[i].id, i);
+    for (size_t j = i + 1; j < texels.size(); ++j) closest = std::min(closest, glm::length(texels[i].position - texels[j].position));
+  }
+  EXPECT_GE(closest, 0.87 * h);
+  double farthest = 0;
+  for (size_t t = 0; t < plane.triangle_count(); ++t) {
+    const Vec3 c = (Vec3(plane.positions[plane.indices[3 * t]]) + Vec3(plane.positions[plane.indices[3 * t + 1]]) +
+                    Vec3(plane.positions[plane.indices[3 * t + 2]])) / 3.0;
+    double near = 1;
+    for (const Texel& x : texels) near = std::min(near, glm::length(x.position - c));
+    farthest = std::max(farthest, near);
+  }
+  EXPECT_LT(farthest, 0.87 * h);
+  // Deterministic: the same mesh gives the same texels.
+  const std::vector<Texel> again = patch_texels({plane}, h);
+  ASSERT_EQ(again.size(), texels.size());
+  for (size_t i = 0; i < texels.size(); ++i) EXPECT_EQ(again[i].position, texels[i].position);
+}
+
+// The two sides of a thin shell (0.1 mm apart, facing away from each other) do not share
+// texels: each side keeps as many as it has alone, facing its own way.
+TEST(Resample, ThinShellSidesKeepTheirOwnTexels) {
+  const double size = 0.02, h = 1e-3;
+  const size_t alone = patch_texels({grid_plane(size, 50, 0.0)}, h).size();
+  const std::vector<Texel> both = patch_texels({grid_plane(size, 50, 0.0), grid_plane(size, 50, -1e-4, true)}, h);
+  size_t up = 0, down = 0;
+  for (const Texel& t : both) {
+    if (t.ng.y > 0.99) ++up;
+    else if (t.ng.y < -0.99) ++down;
+    else ADD_FAILURE() << "a texel facing neither side: ng.y = " << t.ng.y;
+  }
+  EXPECT_EQ(up, alone);
+  EXPECT_EQ(down, alone);
+  EXPECT_EQ(both.size(), 2 * alone);
+}
+
+// Triangles larger than a patch are cut into n x n sub-triangles, n = ceil(sqrt(area) / h),
+// one texel at each sub-triangle's centroid, inside its own triangle.
+TEST(Resample, LargeTrianglesAreCutIntoPatches) {
+  const double size = 0.01, h = 1e-3;  // two triangles of 50 mm^2: n = ceil(7.07) = 8
+  const std::vector<Texel> texels = patch_texels({grid_plane(size, 1, 0.0)}, h);
+  ASSERT_EQ(texels.size(), 2u * 8 * 8);
+  for (const Texel& t : texels) {
+    EXPECT_GT(t.bary_u, 0);
+    EXPECT_GT(t.bary_v, 0);
+    EXPECT_LT(t.bary_u + t.bary_v, 1);
+    EXPECT_LE(std::abs(t.position.x), size / 2);
+    EXPECT_LE(std::abs(t.position.z), size / 2);
+  }
+}

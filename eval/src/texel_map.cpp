@@ -97,7 +97,7 @@ TexelMap::TexelMap(const fit::SamplesFile& f, std::vector<TexelShading> shading,
   if (f.header.contains("texels") && f.header["texels"].is_object())
     atlas_ = f.header["texels"].value("atlas_resolution", 0);
   if (filter_ == TexelFilter::Bilinear && atlas_ > 0) {
-    // Atlas texels sit at uv ((i + 0.5) / R, (j + 0.5) / R); per-triangle patches do not.
+    // Atlas texels sit at uv ((i + 0.5) / R, (j + 0.5) / R); surface patches do not.
     for (size_t i = 0; i < f.texels.size(); ++i) {
       const double x = f.texels[i].uv[0] * atlas_ - 0.5, y = f.texels[i].uv[1] * atlas_ - 0.5;
       const long ix = std::lround(x), iy = std::lround(y);

@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <numbers>
+#include <unordered_map>
 
 #include "cider/calibrate.h"
 #include "cider/camera.h"
@@ -48,6 +49,83 @@ Texel texel_at(const Scene& s, int geom, int prim, double bu, double bv, uint64_
   t.mesh_normal = sp.mesh_frame.n;
   t.true_normal = sp.shading.n;
   return t;
+}
+
+// Surface patches of about h x h for a mesh without UVs. A triangle larger than h^2 is cut
+// into n x n sub-triangles (n = ceil(sqrt(A) / h)), a texel at each centroid. Smaller
+// triangles share texels: in triangle order, a small triangle's centroid becomes a texel
+// unless a texel facing the same way (normals within 60 deg: the two sides of a thin shell
+// stay apart) lies within kPatchThinning h of it. The thinning is maximal, so every small
+// triangle's centroid is within that distance of a texel, and the texels of a finely meshed
+// surface come out about h apart (one per h^2 of surface; tests/test_resample.cpp).
+constexpr double kPatchThinning = 0.87;
+
+void append_patch_texels(const Scene& scene, int geom, double h, std::vector<Texel>& out) {
+  const Mesh& m = scene.meshes()[size_t(geom)];
+  const size_t nt = m.triangle_count();
+  std::vector<int> cuts(nt);
+  std::vector<glm::dvec3> centroid(nt), normal(nt);
+  for (size_t t = 0; t < nt; ++t) {
+    glm::dvec3 a(m.positions[m.indices[3 * t]]), b(m.positions[m.indices[3 * t + 1]]), c(m.positions[m.indices[3 * t + 2]]);
+    const glm::dvec3 cr = glm::cross(b - a, c - a);
+    const double area = 0.5 * glm::length(cr);
+    cuts[t] = std::max(1, int(std::ceil(std::sqrt(area) / h)));
+    centroid[t] = (a + b + c) / 3.0;
+    normal[t] = area > 0 ? cr / (2 * area) : glm::dvec3(0.0);
+  }
+  // Texel sites by grid cell of size r, so a site within r of a point is in its 27 cells.
+  const double r = kPatchThinning * h;
+  struct Site {
+    glm::dvec3 p, n;
+  };
+  std::unordered_map<uint64_t, std::vector<Site>> sites;
+  auto key = [&](const glm::dvec3& p, long dx, long dy, long dz) {
+    return hash_ids({uint64_t(long(std::floor(p.x / r)) + dx), uint64_t(long(std::floor(p.y / r)) + dy),
+                     uint64_t(long(std::floor(p.z / r)) + dz)});
+  };
+  auto covered = [&](const glm::dvec3& p, const glm::dvec3& n) {
+    for (long dz = -1; dz <= 1; ++dz)
+      for (long dy = -1; dy <= 1; ++dy)
+        for (long dx = -1; dx <= 1; ++dx) {
+          auto it = sites.find(key(p, dx, dy, dz));
+          if (it == sites.end()) continue;
+          for (const Site& s : it->second)
+            if (glm::dot(s.n, n) > 0.5 && glm::length(s.p - p) < r) return true;
+        }
+    return false;
+  };
+  // The large triangles' texels are placed first, then the small triangles are thinned
+  // against them and each other.
+  std::vector<char> keep(nt, 0);
+  for (size_t t = 0; t < nt; ++t) {
+    if (cuts[t] == 1) continue;
+    keep[t] = 1;
+    const int n = cuts[t];
+    glm::dvec3 a(m.positions[m.indices[3 * t]]), b(m.positions[m.indices[3 * t + 1]]), c(m.positions[m.indices[3 * t + 2]]);
+    auto at = [&](double u, double v) {
+      const glm::dvec3 p = a + u * (b - a) + v * (c - a);  // Embree's barycentrics
+      sites[key(p, 0, 0, 0)].push_back({p, normal[t]});
+    };
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; i + j < n; ++j) {
+        at((i + 1.0 / 3) / n, (j + 1.0 / 3) / n);
+        if (i + j < n - 1) at((i + 2.0 / 3) / n, (j + 2.0 / 3) / n);
+      }
+  }
+  for (size_t t = 0; t < nt; ++t)
+    if (cuts[t] == 1 && !covered(centroid[t], normal[t])) {
+      keep[t] = 1;
+      sites[key(centroid[t], 0, 0, 0)].push_back({centroid[t], normal[t]});
+    }
+  for (size_t t = 0; t < nt; ++t) {
+    if (!keep[t]) continue;
+    const int n = cuts[t];
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; i + j < n; ++j) {
+        out.push_back(texel_at(scene, geom, int(t), (i + 1.0 / 3) / n, (j + 1.0 / 3) / n, out.size()));
+        if (i + j < n - 1) out.push_back(texel_at(scene, geom, int(t), (i + 2.0 / 3) / n, (j + 2.0 / 3) / n, out.size()));
+      }
+  }
 }
 
 // Bilinear interpolation at continuous OpenCV pixel coordinates (centres at integers).
@@ -210,17 +288,7 @@ std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o) {
       for (size_t k = 0; k < owner.size(); ++k)
         if (owner[k] >= 0) out.push_back(texel_at(scene, int(g), owner[k], bu[k], bv[k], out.size()));
     } else {
-      // Per-triangle patches: the centroids of an n x n subdivision of each triangle.
-      for (size_t t = 0; t < m.triangle_count(); ++t) {
-        glm::dvec3 a(m.positions[m.indices[3 * t]]), b(m.positions[m.indices[3 * t + 1]]), c(m.positions[m.indices[3 * t + 2]]);
-        double area = 0.5 * glm::length(glm::cross(b - a, c - a));
-        int n = std::max(1, int(std::ceil(std::sqrt(2 * area) / o.patch_texel_size)));
-        for (int i = 0; i < n; ++i)
-          for (int j = 0; i + j < n; ++j) {
-            out.push_back(texel_at(scene, int(g), int(t), (i + 1.0 / 3) / n, (j + 1.0 / 3) / n, out.size()));
-            if (i + j < n - 1) out.push_back(texel_at(scene, int(g), int(t), (i + 2.0 / 3) / n, (j + 2.0 / 3) / n, out.size()));
-          }
-      }
+      append_patch_texels(scene, int(g), o.patch_texel_size, out);
     }
   }
   return out;
@@ -512,7 +580,7 @@ std::string texel_layout(const Scene& scene, const TexelOptions& t) {
   if (atlas) s = "UV atlas " + std::to_string(t.atlas_resolution) + " x " + std::to_string(t.atlas_resolution);
   if (patches) {
     char b[160];
-    std::snprintf(b, sizeof b, "%sper-triangle patches of %.3g mm (surfaces without UVs: the atlas does not apply; at least one per triangle)",
+    std::snprintf(b, sizeof b, "%ssurface patches of %.3g mm (surfaces without UVs: the atlas does not apply)",
                   atlas ? "; " : "", t.patch_texel_size * 1e3);
     s += b;
   }

@@ -28,9 +28,10 @@ struct Texel {
 
 struct TexelOptions {
   int atlas_resolution = 128;     // texels per UV unit along u and v, for meshes with UVs
-  // m, per-triangle patches for meshes without UVs (each triangle gets at least one); 0: two
-  // pixel footprints at the object (its centre's distance to the nearest camera / fx), so a
-  // texel covers several pixels of the views that see it.
+  // m, the size of the surface patches of meshes without UVs: a texel per about h x h of
+  // surface (large triangles cut, small ones sharing a texel); 0: two pixel footprints at the
+  // object (its centre's distance to the nearest camera / fx), so a texel covers about 2 x 2
+  // pixels of the views that see it.
   double patch_texel_size = 0;
 };
 // Texels of every surface, in a spatially coherent order (surface, then UV rows / triangles).
@@ -68,7 +69,7 @@ struct ResampleOptions {
 
 struct ResampleSummary {
   size_t texels = 0, samples = 0, texels_below_min = 0;
-  std::string texel_layout;  // "UV atlas 48 x 48", "per-triangle patches of 1.18 mm", or both
+  std::string texel_layout;  // "UV atlas 48 x 48", "surface patches of 1.18 mm", or both
   std::vector<std::string> warnings;  // e.g. more than half the texels without a sample
   std::vector<size_t> histogram;  // samples per texel, bins of 25
   double seconds = 0;

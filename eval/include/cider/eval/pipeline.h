@@ -55,7 +55,7 @@ struct PipelineOptions {
   std::string default_preset = "paper-ceramic";
   std::string cameras = "estimated";  // true | estimated (from the calibration session)
   int atlas = 48;                     // texels per UV unit
-  double patch_texel_m = 0;           // per-triangle patch size of meshes without UVs (0: two pixel footprints)
+  double patch_texel_m = 0;           // surface patch size of meshes without UVs (0: two pixel footprints)
   int max_samples = 0;                // at most this many samples per texel (0 = all; ResampleOptions)
   double normal_noise_deg = 0;        // resampler normal error (study axis)
   double camera_error_deg = 0, camera_error_mm = 0;  // resampler camera pose error (study axis)

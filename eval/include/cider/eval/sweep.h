@@ -18,7 +18,7 @@
 //               "camera_error_mm": [0, 0.5],         every camera centre moved by exactly this
 //               "cameras": ["true", "estimated"],
 //               "atlas": [24, 48],                   texel density
-//               "patch_texel_m": [0.001, 0.002],     per-triangle texel size of meshes without UVs
+//               "patch_texel_m": [0.001, 0.002],     surface patch size of meshes without UVs
 //               "samples_per_texel": [50, 200, 0],   at most this many samples per texel (0 = all)
 //               "methods": ["lm", "cider:fast"],     method[:preset][+normals]
 //               "max_generations": [100, 1000],      budget of the DE methods

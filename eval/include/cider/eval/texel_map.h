@@ -4,14 +4,14 @@
 //
 // Lookup (TexelFilter): `nearest`, a surface point takes the reflectance of the nearest texel
 // (in 3D) of its own surface whose normal faces the same way (n . n_texel > 0.2): the texel's
-// cell on the surface, independent of UV seams and usable for per-triangle patches alike.
+// cell on the surface, independent of UV seams and usable for surface patches alike.
 // `bilinear` (atlas texels), the point blends the four texels around its uv on the atlas
 // grid with bilinear weights, over those that exist, are valid and lie near the point on the
 // surface (within 3 texel spacings, normal not perpendicular: no blending across charts): the BRDF values (rho_d
 // linearly, and every texel's lobes with C scaled by w^(1/n), which is w times the lobe: a
 // Lafortune BRDF with up to 8 lobes) and the texels' normal rotations as a normalised
 // quaternion sum; texels of another family (microfacet) do not blend into one BRDF of theirs
-// and are looked up nearest. Per-triangle patches (no atlas grid) blend the same way over the texels
+// and are looked up nearest. Surface patches (no atlas grid) blend the same way over the texels
 // within one texel spacing of the point, weighted (1 - d / spacing)^2; a point with no texel
 // in reach takes the nearest texel.
 // Frame: the point's own interpolated mesh frame (SurfacePoint::mesh_frame, without the
@@ -63,7 +63,7 @@ class TexelMap final : public ReflectanceOverride {
   // is not perpendicular to n, or more lobes than a BRDF holds).
   bool blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& n, Reflectance& brdf, glm::dmat3& rotation,
              bool& scene_frame) const;
-  // For texels without an atlas grid (per-triangle patches): the blend of the texels within one
+  // For texels without an atlas grid (surface patches): the blend of the texels within one
   // texel spacing of p, weighted (1 - d / spacing)^2 (at most four); false when none is in reach.
   bool patch_blend(int surface_id, const Vec3& p, const Vec3& n, Reflectance& brdf, glm::dmat3& rotation,
                    bool& scene_frame) const;
