@@ -8,12 +8,15 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <chrono>
 #include <random>
 #include <sstream>
 
 #include "cider/files.h"
+#include "cider/format.h"
+#include "cider/fit/samples_file.h"
 #include "cider/fit/surface.h"
 #include "cider/capture.h"
 #include "test_util.h"
@@ -203,6 +206,81 @@ FitReference fitted(const std::string& name) {
   Result f = cider("fit " + r.samples.string() + " --method lm --lobes 1 --tile 16 --quiet --out " + r.fit.string());
   EXPECT_EQ(f.code, 0) << f.out;
   return r;
+}
+
+// A folder another process writes is refused, naming it: a run or a merge (exclusive) keeps
+// every other writer out, shards (shared) run together but keep a run or a merge out; the
+// lock goes when its holder ends (a killed holder too: the Killed... tests resume through it).
+TEST(Reliability, FolderLockKeepsConcurrentWritersOut) {
+  FitReference ref = fitted("folder_lock");
+  const std::string fit = "fit " + ref.samples.string() + " --method lm --lobes 1 --tile 16 --quiet --out ";
+  const fs::path out = ref.dir / "fit2";
+  auto refused = [&](const Result& r) {
+    return r.code == 1 && r.out.find(out.string()) != std::string::npos &&
+           r.out.find("is in use by another cider process") != std::string::npos;
+  };
+  {
+    const FolderLock run(out, false, "test");
+    const Result whole = cider(fit + out.string());
+    EXPECT_TRUE(refused(whole)) << whole.out;
+    const Result shard = cider(fit + out.string() + " --shard 0/2");
+    EXPECT_TRUE(refused(shard)) << shard.out;
+    EXPECT_THROW(FolderLock(out, true, "test"), Error);
+  }
+  {
+    const FolderLock sibling(out, true, "test");  // another shard of the same fit
+    const Result shard = cider(fit + out.string() + " --shard 0/2");
+    EXPECT_EQ(shard.code, 0) << shard.out;
+    const Result merge = cider(fit + out.string() + " --resume");
+    EXPECT_TRUE(refused(merge)) << merge.out;
+  }
+  const Result merge = cider(fit + out.string() + " --resume");
+  EXPECT_EQ(merge.code, 0) << merge.out;
+  EXPECT_EQ(test::without_seconds(read_file((out / "texels.csv").string())),
+            test::without_seconds(read_file((ref.fit / "texels.csv").string())));
+  EXPECT_TRUE(fs::exists(out / FolderLock::kFileName));
+}
+
+// Files of a newer format are refused with both versions named (the file's, with the cider
+// that wrote it, and this cider's); every output records the cider that wrote it.
+TEST(Reliability, NewerFormatsAreRefusedNamingBothVersions) {
+  FitReference ref = fitted("newer_formats");
+  const std::string here = std::string("this cider (") + tool_version() + ")";
+  auto message = [](const std::function<void()>& read) {
+    try {
+      read();
+    } catch (const Error& e) {
+      return std::string(e.what());
+    }
+    return std::string("(no error)");
+  };
+  // A fit written by a future cider.
+  const fs::path fit_json = ref.fit / "fit.json";
+  json f = json::parse(read_file(fit_json.string()));
+  EXPECT_EQ(f["software"]["version"], tool_version());
+  f["format_version"] = 99;
+  f["software"]["version"] = "9.9.9";
+  std::ofstream(fit_json) << f.dump(2);
+  std::string m = message([&] { fit::read_surface_fit(ref.fit.string()); });
+  EXPECT_NE(m.find(fit_json.string()), std::string::npos) << m;
+  EXPECT_NE(m.find("cider-fit format_version 99, written by cider 9.9.9, is newer than " + here), std::string::npos) << m;
+  EXPECT_NE(m.find("read it with cider 9.9.9 or later"), std::string::npos) << m;
+  // A samples file of a future version (the version field right after the magic).
+  EXPECT_EQ(fit::read_samples(ref.samples.string()).header["software"]["version"], tool_version());
+  std::string bytes = read_file(ref.samples.string());
+  const uint32_t v = 99;
+  std::memcpy(bytes.data() + 8, &v, 4);
+  std::ofstream(ref.samples, std::ios::binary) << bytes;
+  m = message([&] { fit::read_samples(ref.samples.string()); });
+  EXPECT_NE(m.find("samples file format_version 99, written by cider " + std::string(tool_version()) + ", is newer than " + here),
+            std::string::npos) << m;
+  // A capture manifest of a future version.
+  const fs::path cap = ref.dir / "capture";
+  fs::create_directories(cap);
+  std::ofstream(cap / "manifest.json") << json{{"format", "cider-capture"}, {"format_version", 7},
+                                                  {"software", {{"name", "cider"}, {"version", "2.0"}}}}.dump();
+  m = message([&] { load_manifest(cap.string()); });
+  EXPECT_NE(m.find("cider-capture format_version 7, written by cider 2.0, is newer than " + here), std::string::npos) << m;
 }
 
 // A tile damaged from outside (truncated; one digit changed) is found by its seal and fitted

@@ -1,6 +1,7 @@
 #include "cider/files.h"
 
 #include <fcntl.h>
+#include <sys/file.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -175,6 +176,7 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
   std::vector<fs::path> mine, foreign;
   for (auto it = fs::recursive_directory_iterator(dir); it != fs::recursive_directory_iterator(); ++it) {
     const fs::path rel = fs::relative(it->path(), dir);
+    if (rel.filename() == FolderLock::kFileName) continue;  // a lock another process may hold
     if (!it->is_directory() || it->is_symlink()) (is_owned(rel) ? mine : foreign).push_back(rel);
   }
   if (!foreign.empty()) {
@@ -197,6 +199,31 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
   std::error_code ec;
   for (const fs::path& d : emptied)
     if (fs::is_empty(dir / d, ec)) fs::remove(dir / d, ec);
+}
+
+FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what) {
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  const fs::path path = dir / kFileName;
+  fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  if (fd_ < 0) throw Error(path.string(), std::string("cannot open the folder's lock: ") + std::strerror(errno));
+  int r;
+  do r = ::flock(fd_, (shared ? LOCK_SH : LOCK_EX) | LOCK_NB);
+  while (r != 0 && errno == EINTR);
+  if (r == 0) return;
+  const int err = errno;
+  ::close(fd_);
+  fd_ = -1;
+  if (err != EWOULDBLOCK)
+    throw Error(path.string(), std::string("cannot lock the folder: ") + std::strerror(err));
+  throw Error(dir.string(), "is in use by another cider process (" +
+                                std::string(shared ? "a run or a merge" : "a run, a merge or a shard") +
+                                " holds " + kFileName + "); " + what +
+                                " would write into it too: wait for that process to end, stop it, or choose another folder");
+}
+
+FolderLock::~FolderLock() {
+  if (fd_ >= 0) ::close(fd_);  // closing the descriptor releases the lock
 }
 
 }  // namespace cider

@@ -15,6 +15,7 @@
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/eval/budget.h"
 #include "cider/eval/texel_map.h"
 #include "cider/fit/model.h"
@@ -851,7 +852,7 @@ class Evaluation {
       }
       cmps.push_back(pair);
     }
-    const json record = {{"format", "cider-eval-shard"}, {"group", group_key()}, {"shard", o_.shard.to_string()},
+    const json record = {{"format", "cider-eval-shard"}, {"software", software_json()}, {"group", group_key()}, {"shard", o_.shard.to_string()},
                          {"views", shard_views_}, {"comparisons", cmps}, {"seconds", seconds},
                          {"peak_rss_mb", peak_memory_mb()},
                          {"render_s", render_s_}, {"score_s", score_s_}};
@@ -963,6 +964,7 @@ json Evaluation::write_result(FitEval& e) const {
   json out = {
       {"format", "cider-eval"},
       {"format_version", 1},
+      {"software", software_json()},
       {"capture", capture_dir_},
       {"capture_config_hash", manifest_.value("config_hash", "")},
       {"fit", e.fit_dir},
@@ -1055,6 +1057,9 @@ std::vector<json> evaluate_fits(const std::string& capture_dir, const std::vecto
                                 const EvalOptions& o) {
   const auto t_start = std::chrono::steady_clock::now();
   if (to_eval.empty()) throw Error("eval", "no fit to evaluate");
+  std::vector<std::unique_ptr<FolderLock>> locks;
+  for (const FitToEvaluate& f : to_eval)
+    if (!f.out_dir.empty()) locks.push_back(std::make_unique<FolderLock>(f.out_dir, !o.shard.whole(), "cider eval"));
   Evaluation ev(capture_dir, o);
   ev.load(to_eval);
   ev.seconds_load = seconds_since(t_start);

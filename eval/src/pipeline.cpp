@@ -14,6 +14,7 @@
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/eval/budget.h"
 #include "cider/eval/evaluate.h"
 #include "cider/eval/report.h"
@@ -35,8 +36,14 @@ class StateFile {
     if (f) state_ = json::parse(f, nullptr, false);
     if (f && !state_.is_object())  // every stage checks its own outputs again (resume), so nothing is lost
       std::fprintf(stderr, "%s: damaged (not JSON); every stage is checked again\n", path_.string().c_str());
+    // A newer cider's state is refused (its stages' records may mean something else here); one
+    // without a version is this format's first.
+    if (state_.is_object() && state_.contains("format_version"))
+      check_format(state_, path_.string(), "cider-pipeline", 1, 1);
     if (!state_.is_object() || !state_.contains("stages") || !state_["stages"].is_object())
       state_ = {{"format", "cider-pipeline"}, {"stages", json::object()}};
+    state_["format_version"] = 1;
+    state_["software"] = software_json();
   }
   // Done with this input hash, and its outputs still the files the stage finished (size and
   // content: an output damaged or edited since is made again, and the run says so).
@@ -565,7 +572,7 @@ void PipelineRun::report_stage() {
 PipelineResult run_pipeline(const PipelineOptions& o) {
   if (o.out_dir.empty()) throw Error("run", "no output folder");
   o.validate("run options");  // refused before any work
-  fs::create_directories(o.out_dir);
+  const FolderLock lock(o.out_dir, !o.shard.whole(), "cider run");
   PipelineRun run(o);
   run.render_stage();      // 1.
   if (run.until == Phase::Render) return std::move(run.res);

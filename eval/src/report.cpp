@@ -10,6 +10,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/fit/surface.h"
 #include "cider/fit/model.h"
 
@@ -181,6 +182,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
     if (!f) throw Error(path.string(), "missing: run cider eval first");
     json ev = json::parse(f, nullptr, false);
     if (ev.is_discarded() || ev.value("format", "") != "cider-eval") throw Error(path.string(), "not an eval.json");
+    check_format(ev, path.string(), "cider-eval", 1, 1);
     if (convention.is_null()) convention = ev["convention"];
     json m = ev.at("summary");
     m.erase("summary_note");
@@ -217,6 +219,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
   const std::string pairs = std::to_string(fit::brdf_error_directions().size());
   json report = {{"format", "cider-report"},
                  {"format_version", 1},
+                 {"software", software_json()},
                  {"convention", convention},
                  {"methods", methods},
                  {"stages", stages},

@@ -14,6 +14,7 @@
 #include "cider/error.h"
 #include "cider/eval/evaluate.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/eval/pipeline.h"
 #include "cider/eval/report.h"
 #include "cider/rig.h"
@@ -263,7 +264,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
   const double white_radiance = tone_for(Rig::load(g.rig_path), 1.0).peak_radiance;
 
   const fs::path out(o.out_dir);
-  fs::create_directories(out);
+  const FolderLock lock(out, !o.shard.whole(), "cider sweep");
   const std::string state = (out / "sweep-state.json").string();
   json rows = json::array();
   // The grid, walked as an odometer (the last axis fastest).
@@ -332,7 +333,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     }
   }
   if (o.until != "report") return {{"rows", rows}};
-  json result = {{"format", "cider-sweep"}, {"format_version", 1}, {"config", g.cfg}, {"config_file", config_path},
+  json result = {{"format", "cider-sweep"}, {"format_version", 1}, {"software", software_json()}, {"config", g.cfg}, {"config_file", config_path},
                  {"rows", rows},
                  {"notes", {{"relative_noise_at_white", "1/sqrt(gain * L_white): shot noise of a white diffuser facing the lamp"},
                             {"parallelism", "grid points run one after another; every stage is parallel inside (oneTBB)"}}}};

@@ -7,6 +7,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/rng.h"
 
 namespace cider::fit {
@@ -73,7 +74,9 @@ void SamplesFile::add(TexelRecord t, const std::vector<SampleRecord>& s) {
 }
 
 void write_samples(const std::string& path, const SamplesFile& f) {
-  std::string head = f.header.dump();
+  nlohmann::json header = f.header;
+  header["software"] = software_json();
+  std::string head = header.dump();
   std::string out;
   out.reserve(32 + head.size() + f.texels.size() * kTexelBytes + f.samples.size() * sample_bytes(kVersion) + 8);
   out.append(kMagic, 8);
@@ -127,8 +130,16 @@ SamplesFile read_samples(const std::string& path) {
   const char* p = buf.data() + 8;
   uint32_t version = get<uint32_t>(p), head_bytes = get<uint32_t>(p);
   uint64_t nt = get<uint64_t>(p), ns = get<uint64_t>(p);
-  if (version < 1 || version > kVersion)
-    throw Error(path, "unsupported samples file version " + std::to_string(version) + " (this cider reads 1 to 3)");
+  if (version < 1 || version > kVersion) {
+    // The header (right after the fixed fields in every version) names the cider that wrote it.
+    std::string writer;
+    if (32 + uint64_t(head_bytes) <= buf.size()) {
+      const auto h = nlohmann::json::parse(std::string(buf.data() + 32, head_bytes), nullptr, false);
+      const auto& sw = h.is_object() && h.contains("software") ? h["software"] : nlohmann::json();
+      if (sw.is_object() && sw.contains("version") && sw["version"].is_string()) writer = sw["version"].get<std::string>();
+    }
+    throw Error(path, format_version_problem("samples file", int(version), writer, 1, int(kVersion)));
+  }
   const uint64_t checksum_bytes = version >= 2 ? 8 : 0;
   const uint64_t kSampleBytes = sample_bytes(version);
   // Overflow-safe size check before trusting the counts.

@@ -22,6 +22,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/fit/grid_starts.h"
 #include "cider/fit/model_selection.h"
 #include "cider/fit/shared_lobes.h"
@@ -1212,7 +1213,8 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
 
   const std::string hex = fit_config_hash(s.to_json(), file.content_hash);
   const fs::path out(o.out_dir), manifest = out / "fit.json";
-  json m = {{"format", "cider-fit"}, {"format_version", kFitFormatVersion}, {"samples", samples_path}, {"config_hash", hex},
+  const FolderLock lock(out, !o.shard.whole(), "cider fit");
+  json m = {{"format", "cider-fit"}, {"format_version", kFitFormatVersion}, {"software", software_json()}, {"samples", samples_path}, {"config_hash", hex},
             {"settings", s.to_json()}, {"status", "running"}, {"texels", texels.size()}};
   auto write_manifest = [&] { write_file_atomic(manifest.string(), m.dump(2) + "\n"); };
   const TileLayout tiles(out, texels.size(), size_t(s.tile_texels));
@@ -1345,10 +1347,7 @@ SurfaceFit read_surface_fit(const std::string& dir) {
   out.info = json::parse(mf, nullptr, false);
   if (out.info.is_discarded() || out.info.value("format", "") != "cider-fit")
     throw Error(manifest.string(), "not a cider fit manifest");
-  if (out.info.value("format_version", 0) != kFitFormatVersion)
-    throw Error(manifest.string(), "format_version " + std::to_string(out.info.value("format_version", 0)) +
-                                       " is not this cider's (" + std::to_string(kFitFormatVersion) +
-                                       "): fit the samples again (cider fit --force)");
+  check_format(out.info, manifest.string(), "cider-fit", kFitFormatVersion, kFitFormatVersion);
   if (out.info.value("status", "") != "complete")
     throw Error(manifest.string(), "the fit is unfinished (status \"" + out.info.value("status", "?") +
                                        "\"): finish it with cider fit --resume");

@@ -13,6 +13,7 @@
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/image_io.h"
 #include "cider/rig.h"
 #include "cider/scene.h"
@@ -423,7 +424,7 @@ void write_estimates(CalibrationReport& report, const json& m) {
     report.seconds_refine += c.seconds_refine;
     report.seconds_pose += c.seconds_pose;
   }
-  json outj = {{"format", "cider-cameras"}, {"format_version", 1},
+  json outj = {{"format", "cider-cameras"}, {"format_version", 1}, {"software", software_json()},
                {"method", "findChessboardCornersSB (exhaustive) per face board; corners refined as intersections of grid "
                           "lines fitted to area-rule edge points (flat-fielded; outer ring against the margin "
                           "included); solvePnP on orientable boards; half-turn-symmetric boards oriented by that pose; "
@@ -472,6 +473,7 @@ std::map<int, PinholeCamera> load_estimated_views(const std::string& capture_dir
   if (!f) throw Error(path, "no estimated cameras: run cider calibrate first");
   json j = json::parse(f, nullptr, false);
   if (j.is_discarded() || !j.contains("views")) throw Error(path, "malformed estimated cameras file");
+  check_format(j, path, "cider-cameras", 1, 1);
   std::map<int, PinholeCamera> out;
   for (const json& v : j["views"]) out[v.value("view", -1)] = camera_from_view(v, path);
   return out;

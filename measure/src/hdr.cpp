@@ -11,6 +11,7 @@
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/image_io.h"
 
 #include <chrono>
@@ -405,7 +406,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
   out.seconds = seconds_since(t0);
   out.path = (dir / "calibration" / "sensor_calibration.json").string();
   fs::create_directories(dir / "calibration");
-  const json report = {{"format", "cider-sensor-calibration"},
+  const json report = {{"format", "cider-sensor-calibration"}, {"format_version", 1}, {"software", software_json()},
                        {"method", "Debevec-Malik response (channels pooled, 256 knots, lambda 100), hat-weighted merge, "
                                   "colour gains from the chart by least squares through the origin (measure/hdr.h)"},
                        {"cameras", cams_json},

@@ -16,6 +16,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/format.h"
 #include "cider/image_io.h"
 #include "cider/rng.h"
 #include "cider/ldr.h"
@@ -309,12 +310,7 @@ nlohmann::json load_manifest(const std::string& capture_dir) {
   } catch (const json::parse_error& e) {
     throw Error(path, std::string("malformed JSON: ") + e.what());
   }
-  if (!m.is_object() || m.value("format", "") != "cider-capture")
-    throw Error(path, "field \"format\" is not \"cider-capture\"");
-  const int version = m.value("format_version", 0);
-  if (version != 1 && version != kFormatVersion)
-    throw Error(path, "unsupported format_version " + std::to_string(version) + " (this cider reads 1 and " +
-                          std::to_string(kFormatVersion) + ")");
+  check_format(m, path, "cider-capture", 1, kFormatVersion);
   return m;
 }
 
@@ -437,7 +433,7 @@ json static_manifest(const Scene& scene, const std::string& scene_path, const st
   json manifest;
   manifest["format"] = "cider-capture";
   manifest["format_version"] = kFormatVersion;
-  manifest["software"] = {{"name", "cider"}, {"version", CIDER_VERSION}};
+  manifest["software"] = software_json();
   manifest["config_hash"] = hash_hex;
   manifest["status"] = "incomplete";
   manifest["warnings"] = warnings;  // preflight (docs/reliability.md)
@@ -596,6 +592,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   fs::path out(opt.out_dir);
   fs::path manifest_path = out / "manifest.json";
   sum.manifest_path = manifest_path.string();
+  const FolderLock lock(out, !opt.shard.whole(), "cider render");
 
   // A rig changed in code is checked as a rig file would be: the manifest must read back
   // (a held-out rule naming a camera the rig no longer has was written, then refused on load).
@@ -649,7 +646,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   };
   if (sharded) {
     fs::create_directories(out / "shards");
-    shard_record = {{"format", "cider-render-shard"}, {"config_hash", hash_hex}, {"shard", opt.shard.to_string()},
+    shard_record = {{"format", "cider-render-shard"}, {"software", software_json()}, {"config_hash", hash_hex}, {"shard", opt.shard.to_string()},
                     {"views", todo}};
   } else {
     const std::string scene_file = copy_scene(scene_path, out / "scene", "scene/", ledger);

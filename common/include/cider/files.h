@@ -86,9 +86,28 @@ std::filesystem::path partial_path(const std::filesystem::path& path);
 // `owned` says whether a path relative to `dir` is one of the stage's names (a temporary of
 // an owned name counts as owned). When `dir` holds anything else, nothing is deleted and
 // cider::Error lists what is there (the first ten). Folders emptied of the stage's files are
-// removed; other folders, and `dir` itself, stay.
+// removed; other folders, and `dir` itself, stay. Folder locks (FolderLock) are neither.
 void remove_owned_files(const std::filesystem::path& dir, const std::function<bool(const std::string&)>& owned,
                         const std::string& what);
+
+// Keeps other cider processes out of a folder while this one writes it: an advisory lock
+// (flock) on the empty file DIR/.cider-lock, exclusive for a process that owns the folder (a
+// run, a stage, a merge) and shared for a shard (the shards of one stage write disjoint files
+// and run together). The kernel drops the lock when the process ends, however it ends, so a
+// killed run never leaves its folder locked; the file stays (remove_owned_files keeps it).
+class FolderLock {
+ public:
+  static constexpr const char* kFileName = ".cider-lock";
+  // Creates `dir` if needed. Throws cider::Error naming the folder when another process holds
+  // the lock in a conflicting mode; `what` (e.g. "cider run") goes into the message.
+  FolderLock(const std::filesystem::path& dir, bool shared, const std::string& what);
+  ~FolderLock();
+  FolderLock(const FolderLock&) = delete;
+  FolderLock& operator=(const FolderLock&) = delete;
+
+ private:
+  int fd_ = -1;
+};
 
 // A 64-bit hash as the 16 hex digits the manifests record (config_hash).
 inline std::string hex16(uint64_t h) {
