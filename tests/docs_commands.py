@@ -175,6 +175,11 @@ class Work:
             out += ["--rig", self.rig]
         if sub == ["bench", "render"]:
             out += ["--repeats", "1"]
+        # The surface part's default runs include the paper presets (up to 2000 generations):
+        # their code is the fast presets' with larger budgets, so the reduced run takes those.
+        parts = tokens[tokens.index("--parts") + 1].split(",") if "--parts" in tokens else ["all"]
+        if sub == ["bench", "fit"] and "--runs" not in tokens and ("all" in parts or "surface" in parts):
+            out += ["--runs", "lm:paper-ceramic", "jde:fast", "cider:fast"]
         if sub == ["run"] or (sub == ["fit"] and "lm" not in tokens):
             out += ["--max-generations", "5"]
         if sub == ["fit"] and "--min-samples" not in tokens:
