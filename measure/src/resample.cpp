@@ -60,6 +60,16 @@ Texel texel_at(const Scene& s, int geom, int prim, double bu, double bv, uint64_
 // surface come out about h apart (one per h^2 of surface; tests/test_resample.cpp).
 constexpr double kPatchThinning = 0.87;
 
+// The barycentrics (Embree's u, v) of the centroids of an n x n cut of a triangle.
+template <class F>
+void for_each_cut_centroid(int n, F&& f) {
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; i + j < n; ++j) {
+      f((i + 1.0 / 3) / n, (j + 1.0 / 3) / n);
+      if (i + j < n - 1) f((i + 2.0 / 3) / n, (j + 2.0 / 3) / n);
+    }
+}
+
 void append_patch_texels(const Scene& scene, int geom, double h, std::vector<Texel>& out) {
   const Mesh& m = scene.meshes()[size_t(geom)];
   const size_t nt = m.triangle_count();
@@ -100,32 +110,20 @@ void append_patch_texels(const Scene& scene, int geom, double h, std::vector<Tex
   for (size_t t = 0; t < nt; ++t) {
     if (cuts[t] == 1) continue;
     keep[t] = 1;
-    const int n = cuts[t];
     glm::dvec3 a(m.positions[m.indices[3 * t]]), b(m.positions[m.indices[3 * t + 1]]), c(m.positions[m.indices[3 * t + 2]]);
-    auto at = [&](double u, double v) {
-      const glm::dvec3 p = a + u * (b - a) + v * (c - a);  // Embree's barycentrics
+    for_each_cut_centroid(cuts[t], [&](double u, double v) {
+      const glm::dvec3 p = a + u * (b - a) + v * (c - a);
       sites[key(p, 0, 0, 0)].push_back({p, normal[t]});
-    };
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; i + j < n; ++j) {
-        at((i + 1.0 / 3) / n, (j + 1.0 / 3) / n);
-        if (i + j < n - 1) at((i + 2.0 / 3) / n, (j + 2.0 / 3) / n);
-      }
+    });
   }
   for (size_t t = 0; t < nt; ++t)
     if (cuts[t] == 1 && !covered(centroid[t], normal[t])) {
       keep[t] = 1;
       sites[key(centroid[t], 0, 0, 0)].push_back({centroid[t], normal[t]});
     }
-  for (size_t t = 0; t < nt; ++t) {
-    if (!keep[t]) continue;
-    const int n = cuts[t];
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; i + j < n; ++j) {
-        out.push_back(texel_at(scene, geom, int(t), (i + 1.0 / 3) / n, (j + 1.0 / 3) / n, out.size()));
-        if (i + j < n - 1) out.push_back(texel_at(scene, geom, int(t), (i + 2.0 / 3) / n, (j + 2.0 / 3) / n, out.size()));
-      }
-  }
+  for (size_t t = 0; t < nt; ++t)
+    if (keep[t])
+      for_each_cut_centroid(cuts[t], [&](double u, double v) { out.push_back(texel_at(scene, geom, int(t), u, v, out.size())); });
 }
 
 // Bilinear interpolation at continuous OpenCV pixel coordinates (centres at integers).
