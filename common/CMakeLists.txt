@@ -1,8 +1,9 @@
 # What every stage shares: the error type, the counter-based RNG (header-only), the checked
 # file layer (files.cpp), shading frames, the Lafortune family (lafortune.cpp), the
 # microfacet family with its Trowbridge-Reitz distribution, and the tag that selects a family
-# (reflectance.cpp): one definition each for every stage.
-add_library(cider_common STATIC src/files.cpp src/format.cpp src/lafortune.cpp src/trowbridge_reitz.cpp src/microfacet.cpp src/reflectance.cpp
+# (reflectance.cpp), the folder lock and format versions (files.cpp, format.cpp), the
+# progress line (progress.cpp): one definition each for every stage.
+add_library(cider_common STATIC src/files.cpp src/format.cpp src/progress.cpp src/lafortune.cpp src/trowbridge_reitz.cpp src/microfacet.cpp src/reflectance.cpp
             src/shard.cpp)
 target_include_directories(cider_common PUBLIC include)
 target_link_libraries(cider_common PUBLIC glm::glm nlohmann_json::nlohmann_json)

@@ -3,6 +3,7 @@
 // ends in a clear error or in an output identical to an uninterrupted run.
 #include <sys/mount.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -16,6 +17,7 @@
 
 #include "cider/files.h"
 #include "cider/format.h"
+#include "cider/progress.h"
 #include "cider/fit/samples_file.h"
 #include "cider/fit/surface.h"
 #include "cider/capture.h"
@@ -281,6 +283,43 @@ TEST(Reliability, NewerFormatsAreRefusedNamingBothVersions) {
                                                   {"software", {{"name", "cider"}, {"version", "2.0"}}}}.dump();
   m = message([&] { load_manifest(cap.string()); });
   EXPECT_NE(m.find("cider-capture format_version 7, written by cider 2.0, is newer than " + here), std::string::npos) << m;
+}
+
+// The one progress helper: into a log, plain lines at 1%, at every tenth and at the end, each
+// with the count, percent, rate and time left; on a terminal one live line; off, nothing.
+TEST(Reliability, ProgressPrintsPlainLinesInALogAndOneLiveLine) {
+  auto run = [](bool enabled, bool live, size_t before) {
+    std::FILE* f = std::tmpfile();
+    {
+      Progress p("fit", "tile", 200, enabled, before, f, live);
+      for (int k = 1; k <= 200; ++k) p.update(k);
+    }
+    std::rewind(f);
+    std::string text;
+    for (int ch; (ch = std::fgetc(f)) != EOF;) text += char(ch);
+    std::fclose(f);
+    return text;
+  };
+  const std::string plain = run(true, false, 0);
+  std::vector<std::string> lines;
+  for (size_t a = 0, b; (b = plain.find('\n', a)) != std::string::npos; a = b + 1) lines.push_back(plain.substr(a, b - a));
+  ASSERT_EQ(lines.size(), 11u) << plain;  // 1%, 10%, ..., 90%, and the end
+  EXPECT_EQ(lines[0].rfind("[fit] tile 2/200    1%  ", 0), 0u) << lines[0];
+  EXPECT_EQ(lines[1].rfind("[fit] tile 20/200   10%  ", 0), 0u) << lines[1];
+  EXPECT_EQ(lines[9].rfind("[fit] tile 180/200   90%  ", 0), 0u) << lines[9];
+  EXPECT_EQ(lines[10].rfind("[fit] tile 200/200  100%  ", 0), 0u) << lines[10];
+  for (const std::string& l : lines) {
+    EXPECT_NE(l.find(" tiles/s  "), std::string::npos) << l;
+    EXPECT_NE(l.find(" s elapsed, ~"), std::string::npos) << l;
+    EXPECT_EQ(l.find('\r'), std::string::npos) << l;
+  }
+  // Tiles done by an earlier run count in the line (not in the rate).
+  EXPECT_NE(run(true, false, 50).find("[fit] tile 250/250  100%"), std::string::npos);
+  const std::string live = run(true, true, 0);
+  EXPECT_EQ(std::count(live.begin(), live.end(), '\r'), 200);
+  EXPECT_EQ(std::count(live.begin(), live.end(), '\n'), 1);
+  EXPECT_EQ(live.back(), '\n');
+  EXPECT_EQ(run(false, false, 0), "");
 }
 
 // A tile damaged from outside (truncated; one digit changed) is found by its seal and fitted

@@ -16,6 +16,7 @@
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/format.h"
+#include "cider/progress.h"
 #include "cider/eval/budget.h"
 #include "cider/eval/texel_map.h"
 #include "cider/fit/model.h"
@@ -470,8 +471,8 @@ class Evaluation {
       views_out.push_back(&r.view);
     }
     const Integrator integrator(*scene_, rs, maps);
-    const bool show = o_.progress && isatty(fileno(stderr));
     const json& views = manifest_.at("views");
+    Progress line("eval", "view", views.size(), o_.progress);
     const bool sharded = !o_.shard.whole();
     std::map<int, std::pair<json, std::string>> from_shards;  // a merge: view -> (record, its file)
     if (!sharded) from_shards = shard_views();
@@ -492,12 +493,9 @@ class Evaluation {
       add_view(record, "eval");
       if (sharded) shard_views_.push_back(std::move(record));
       score_s_ += seconds_since(ts0);
-      if (show) {
-        std::fprintf(stderr, "\r[eval] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t_start_));
-        std::fflush(stderr);
-      }
+      line.update(double(vi + 1));
     }
-    if (show) std::fprintf(stderr, "\n");
+    line.finish();
   }
 
   // eval.json of every fit, written into its folder with its comparison images and texel errors.

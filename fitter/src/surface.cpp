@@ -23,6 +23,7 @@
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/format.h"
+#include "cider/progress.h"
 #include "cider/fit/grid_starts.h"
 #include "cider/fit/model_selection.h"
 #include "cider/fit/shared_lobes.h"
@@ -1009,17 +1010,12 @@ std::vector<size_t> tiles_to_fit(const TileLayout& L, SurfaceFitSummary& sum) {
 // Fits the `todo` tiles in parallel, each written sealed as it finishes; counts into sum.
 void fit_tiles(const std::vector<TexelData>& texels, const std::vector<size_t>& todo, const TileLayout& L,
                const FitSettings& s, bool progress, SurfaceFitSummary& sum) {
-  const auto t0 = std::chrono::steady_clock::now();
-  const bool tty = isatty(fileno(stderr)), show = progress && tty;
-  // Into a file or a pipe (a batch job's log): a plain line at 1% (the first estimate) and
-  // every 10% of the tiles.
-  const bool lines = progress && !tty;
-  size_t next_line = std::max<size_t>(1, todo.size() / 100);
   if (progress && !todo.empty())
     std::fprintf(stderr, "fit: %zu of %zu tiles to fit (%zu texels each), %d threads\n", todo.size(), L.count,
                  L.per_tile,
                  int(std::min<size_t>(size_t(tbb::this_task_arena::max_concurrency()),
                                       tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism))));
+  Progress line("fit", "tile", todo.size(), progress, sum.tiles_done_before);
   std::mutex mu;
   size_t done = 0;
   std::atomic<uint64_t> evals{0};
@@ -1045,18 +1041,9 @@ void fit_tiles(const std::vector<TexelData>& texels, const std::vector<size_t>& 
     write_file_atomic(L.history_path(tile).string(), seal_tile(tile, fits.size(), history));
     write_file_atomic(L.rows_path(tile).string(), seal_tile(tile, fits.size(), rows));
     std::lock_guard<std::mutex> lock(mu);
-    ++done;
-    if (show || (lines && done >= next_line)) {
-      double el = seconds_since(t0);
-      std::fprintf(stderr, show ? "\r[fit] tile %zu/%zu  %.0f s elapsed, ~%.0f s left   " : "[fit] tile %zu/%zu  %.0f s elapsed, ~%.0f s left\n",
-                   done + sum.tiles_done_before, L.count, el, el / done * double(todo.size() - done));
-      std::fflush(stderr);
-      size_t tenth = done * 10 / todo.size() + 1;  // the next tenth of the tiles above `done`
-      while (tenth * todo.size() / 10 <= done) ++tenth;
-      next_line = tenth * todo.size() / 10;
-    }
+    line.update(double(++done));
   });
-  if (show) std::fprintf(stderr, "\n");
+  line.finish();
   sum.fitted = fitted;
   sum.too_few = too_few;
   sum.poor_fit = poor;

@@ -12,6 +12,7 @@
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/format.h"
+#include "cider/progress.h"
 #include "cider/image_io.h"
 
 #include <chrono>
@@ -290,7 +291,7 @@ Vec3 camera_gains(const json& chart, const json& views, const MergedImage& cm, i
 //    error against the true radiance (NaN when no image was merged now).
 template <class Rendered>
 double merge_camera(const fs::path& dir, const json& manifest, int c, const std::array<RecoveredResponse, 3>& rs,
-                    const LdrSensor& truth, Rendered&& rendered, bool show, HdrImages& hdr, SensorCalibration& out,
+                    const LdrSensor& truth, Rendered&& rendered, Progress& line, HdrImages& hdr, SensorCalibration& out,
                     SensorCalibration::Camera& cc) {
   const std::vector<double>& times = truth.exposures;
   const json& captures = manifest.at("captures");
@@ -325,10 +326,7 @@ double merge_camera(const fs::path& dir, const json& manifest, int c, const std:
     }
     hdr.write(target, m, bw, bh);
     ++out.merged;
-    if (show) {
-      std::fprintf(stderr, "\r[calibrate] camera %d: %d HDR images merged   ", c, out.merged);
-      std::fflush(stderr);
-    }
+    line.update(double(out.merged + out.kept));
   }
   // 4. This camera's calibration-session images, for the pose calibration (LDR captures
   //    record the checker cube as brackets too).
@@ -360,7 +358,10 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
   if (!manifest.contains("chart")) throw Error(mpath, "the capture has no colour-chart session");
   const LdrSensor truth = LdrSensor::from_json(manifest["ldr"], mpath);  // for the error report only
   const std::vector<double>& times = truth.exposures;
-  const bool show = progress && isatty(fileno(stderr));
+  size_t hdr_total = manifest.at("captures").size();
+  if (manifest.contains("calibration"))
+    for (const json& im : manifest["calibration"].at("images")) hdr_total += im.contains("brackets");
+  Progress line("calibrate", "HDR image", hdr_total, progress);
   fs::create_directories(dir / "hdr");
   if (manifest.contains("calibration")) fs::create_directories(dir / "calibration" / "hdr");
   HdrImages hdr(dir);
@@ -390,7 +391,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     const Vec3 g = truth.gains(c);
     cc.gain_ratio_error = std::max(std::abs((cc.gains.x / cc.gains.y) / (g.x / g.y) - 1),
                                    std::abs((cc.gains.z / cc.gains.y) / (g.z / g.y) - 1));
-    cc.radiance_median_error = merge_camera(dir, manifest, c, rs, truth, rendered, show, hdr, out, cc);
+    cc.radiance_median_error = merge_camera(dir, manifest, c, rs, truth, rendered, line, hdr, out, cc);
     cams_json.push_back({{"camera", c},
                          {"response_shape_error", {{"median", cc.response_median_error}, {"worst", cc.response_worst_error},
                                                    {"range", "codes whose true exposure x is in [0.01, 0.95]"}}},
@@ -401,7 +402,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
                          {"response_g", r.g}});
     out.cameras.push_back(cc);
   }
-  if (show) std::fprintf(stderr, "\n");
+  line.finish();
   hdr.report_merged_again();
   out.seconds = seconds_since(t0);
   out.path = (dir / "calibration" / "sensor_calibration.json").string();

@@ -20,6 +20,7 @@
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/image_io.h"
+#include "cider/progress.h"
 #include "cider/rng.h"
 
 namespace cider {
@@ -615,7 +616,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   std::vector<std::vector<fit::SampleRecord>> samples(texels.size());
   const json& views = manifest.at("views");
   const json& captures = manifest.at("captures");
-  bool show = o.progress && isatty(fileno(stderr));
+  Progress line("resample", "view", views.size(), o.progress);
   json per_view = json::array();
   Dropped dropped;
   for (size_t vi = 0; vi < views.size(); ++vi) {
@@ -633,12 +634,9 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
       view_samples += sample_capture(*scene, cap, img, image_path, saturation, seen, texels, o, samples, dropped);
     }
     per_view.push_back({{"view", v}, {"texels_seen", seen.size()}, {"samples", view_samples}});
-    if (show) {
-      std::fprintf(stderr, "\r[resample] view %zu/%zu  %.0f s elapsed   ", vi + 1, views.size(), seconds_since(t0));
-      std::fflush(stderr);
-    }
+    line.update(double(vi + 1));
   }
-  if (show) std::fprintf(stderr, "\n");
+  line.finish();
 
   if (o.max_samples > 0) keep_max_samples(samples, texels, o);
   fit::SamplesFile f = samples_file(texels, samples, dropped, per_view, sum, capture_dir, manifest, o, saturation, ldr);

@@ -17,6 +17,7 @@
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/format.h"
+#include "cider/progress.h"
 #include "cider/image_io.h"
 #include "cider/rng.h"
 #include "cider/ldr.h"
@@ -224,7 +225,7 @@ json render_chart(const Rig& rig, const fs::path& out, FileLedger& ledger) {
 // sees are lit), at the rig's calibration_target.spp (64 by default: the corner error halves from 16;
 // docs/calibration.md) so that corners are clean, through the rig's sensor noise when it is
 // on. Returns the manifest section; skips images that exist (resume).
-json render_calibration(const Rig& rig, const fs::path& out, bool show, FileLedger& ledger, const Shard& shard = {}) {
+json render_calibration(const Rig& rig, const fs::path& out, bool progress, FileLedger& ledger, const Shard& shard = {}) {
   const std::string cube_path = rig.calibration_scene_path();
   std::unique_ptr<Scene> cube = Scene::load_gltf(cube_path);
   fs::create_directories(out / "calibration");
@@ -237,6 +238,7 @@ json render_calibration(const Rig& rig, const fs::path& out, bool show, FileLedg
   Integrator integ(*cube, rs);
   json images = json::array();
   const int n_cams = int(rig.camera_elevations.size());
+  Progress line("render", "calibration image", rig.calibration_turntable_angles.size() * size_t(n_cams), progress);
   for (size_t a = 0; a < rig.calibration_turntable_angles.size(); ++a)
     for (int c = 0; c < n_cams; ++c) {
       double angle = rig.calibration_turntable_angles[a];
@@ -266,12 +268,9 @@ json render_calibration(const Rig& rig, const fs::path& out, bool show, FileLedg
                     {"lamp_intensity_W_per_sr", lamp.intensity}};
       if (rig.ldr.enabled) entry["brackets"] = brackets;
       images.push_back(entry);
-      if (show) {
-        std::fprintf(stderr, "\r[render] calibration %zu/%zu   ", images.size(), rig.calibration_turntable_angles.size() * n_cams);
-        std::fflush(stderr);
-      }
+      line.update(double(images.size()));
     }
-  if (show) std::fprintf(stderr, "\n");
+  line.finish();
   json session = {{"scene", "calibration/scene/" + copied},
                   {"turntable_angles_deg", json::array()},
                   {"images", images},
@@ -666,9 +665,8 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   }
 
   Integrator integrator(*scene, rig.render);
-  bool show = opt.progress && isatty(fileno(stderr));
+  Progress line("render", "view", todo.size(), opt.progress);
   json per_view_times = json::array();
-  int images_total = int(todo.size()) * per_view, images_done = 0;
   ViewResult res;  // reused across views
   for (size_t vi = 0; vi < todo.size(); ++vi) {
     int v = todo[vi], t = v / n_cams, c = v % n_cams;
@@ -680,7 +678,6 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
         sum.rays += view_rays[v];
         if (!sharded) ++sum.views_from_shards;
       }
-      images_done += per_view;
       continue;
     }
     // A view that was never started says nothing; one with a damaged or unrecorded file says
@@ -693,16 +690,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     }
     auto t0 = std::chrono::steady_clock::now();
     std::vector<Lamp> lamps = rig.lamps(t);
-    double elapsed_before = seconds_since(t_start);
-    auto progress = [&](int done, int total) {
-      if (!show) return;
-      double el = seconds_since(t_start);
-      double frac = (images_done + double(done) / total * per_view) / images_total;
-      double eta = frac > 0 ? (el - elapsed_before) / std::max(1e-9, frac - double(images_done) / images_total) * (1 - frac) : 0;
-      std::fprintf(stderr, "\r[render] view %d/%zu  %5.1f%%  %.0f s elapsed, ~%.0f s left   ", int(vi) + 1, todo.size(),
-                   100.0 * frac, el, eta);
-      std::fflush(stderr);
-    };
+    auto progress = [&](int done, int total) { line.update(double(vi) + double(done) / total); };
     integrator.render_view(rig.camera(t, c), lamps, uint64_t(v), res, nullptr, progress);
     double render_s = seconds_since(t0);
     auto t1 = std::chrono::steady_clock::now();
@@ -717,12 +705,11 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
     sum.seconds_write += write_s;
     ++sum.views_rendered;
     sum.images_written += per_view;
-    images_done += per_view;
     per_view_times.push_back({{"view", v}, {"render_s", render_s}, {"write_s", write_s}});
   }
-  if (show) std::fprintf(stderr, "\n");
+  line.finish();
   if (sharded) {
-    if (opt.calibration && !rig.calibration_scene.empty()) render_calibration(rig, out, show, ledger, opt.shard);
+    if (opt.calibration && !rig.calibration_scene.empty()) render_calibration(rig, out, opt.progress, ledger, opt.shard);
     sum.seconds_total = seconds_since(t_start);
     write_shard_record(sum.seconds_total);
     sum.manifest_path = shard_record_path(out, opt.shard).string();
@@ -731,7 +718,7 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
   if (rig.ldr.enabled) manifest["chart"] = render_chart(rig, out, ledger);
   if (opt.calibration && !rig.calibration_scene.empty()) {
     auto tc = std::chrono::steady_clock::now();
-    manifest["calibration"] = render_calibration(rig, out, show, ledger);
+    manifest["calibration"] = render_calibration(rig, out, opt.progress, ledger);
     for (double a : rig.calibration_turntable_angles)
       manifest["calibration"]["turntable_angles_deg"].push_back(a * 180 / std::numbers::pi);
     manifest["calibration"]["render_s"] = seconds_since(tc);
