@@ -426,6 +426,7 @@ TEST(Resample, SmallTrianglesShareTexelsAboutOnePerPatch) {
   const Mesh plane = grid_plane(size, k, 0.0);
   const std::vector<Texel> texels = patch_texels({plane}, h);
   const double per_patch = double(texels.size()) * h * h / (size * size);
+  std::printf("texels per patch area (h^2) on the fine plane: %.3f\n", per_patch);
   EXPECT_GT(per_patch, 0.85) << texels.size() << " texels";
   EXPECT_LT(per_patch, 1.18) << texels.size() << " texels";
   double closest = 1;
@@ -450,12 +451,18 @@ TEST(Resample, SmallTrianglesShareTexelsAboutOnePerPatch) {
   for (size_t i = 0; i < texels.size(); ++i) EXPECT_EQ(again[i].position, texels[i].position);
 }
 
-// The two sides of a thin shell (0.1 mm apart, facing away from each other) do not share
-// texels: each side keeps as many as it has alone, facing its own way.
+// The two sides of a thin shell (one mesh, its sides 0.1 mm apart and facing away from each
+// other) do not share texels: each side keeps as many as it has alone, facing its own way.
 TEST(Resample, ThinShellSidesKeepTheirOwnTexels) {
   const double size = 0.02, h = 1e-3;
   const size_t alone = patch_texels({grid_plane(size, 50, 0.0)}, h).size();
-  const std::vector<Texel> both = patch_texels({grid_plane(size, 50, 0.0), grid_plane(size, 50, -1e-4, true)}, h);
+  Mesh shell = grid_plane(size, 50, 0.0);
+  const Mesh under = grid_plane(size, 50, -1e-4, true);
+  const uint32_t offset = uint32_t(shell.positions.size());
+  shell.positions.insert(shell.positions.end(), under.positions.begin(), under.positions.end());
+  shell.normals.insert(shell.normals.end(), under.normals.begin(), under.normals.end());
+  for (uint32_t i : under.indices) shell.indices.push_back(i + offset);
+  const std::vector<Texel> both = patch_texels({shell}, h);
   size_t up = 0, down = 0;
   for (const Texel& t : both) {
     if (t.ng.y > 0.99) ++up;

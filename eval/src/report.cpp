@@ -181,7 +181,7 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
     std::ifstream f(path);
     if (!f) throw Error(path.string(), "missing: run cider eval first");
     json ev = json::parse(f, nullptr, false);
-    if (ev.is_discarded() || ev.value("format", "") != "cider-eval") throw Error(path.string(), "not an eval.json");
+    if (ev.is_discarded()) throw Error(path.string(), "not an eval.json (not JSON)");
     check_format(ev, path.string(), "cider-eval", 1, 1);
     if (convention.is_null()) convention = ev["convention"];
     json m = ev.at("summary");

@@ -1332,8 +1332,7 @@ SurfaceFit read_surface_fit(const std::string& dir) {
   std::ifstream mf(manifest);
   if (!mf) throw Error(manifest.string(), "no fit here (cannot open fit.json)");
   out.info = json::parse(mf, nullptr, false);
-  if (out.info.is_discarded() || out.info.value("format", "") != "cider-fit")
-    throw Error(manifest.string(), "not a cider fit manifest");
+  if (out.info.is_discarded()) throw Error(manifest.string(), "not a cider fit manifest (not JSON)");
   check_format(out.info, manifest.string(), "cider-fit", kFitFormatVersion, kFitFormatVersion);
   if (out.info.value("status", "") != "complete")
     throw Error(manifest.string(), "the fit is unfinished (status \"" + out.info.value("status", "?") +

@@ -472,8 +472,9 @@ std::map<int, PinholeCamera> load_estimated_views(const std::string& capture_dir
   std::ifstream f(path);
   if (!f) throw Error(path, "no estimated cameras: run cider calibrate first");
   json j = json::parse(f, nullptr, false);
-  if (j.is_discarded() || !j.contains("views")) throw Error(path, "malformed estimated cameras file");
+  if (j.is_discarded()) throw Error(path, "malformed estimated cameras file (not JSON)");
   check_format(j, path, "cider-cameras", 1, 1);
+  if (!j.contains("views")) throw Error(path, "malformed estimated cameras file (no views)");
   std::map<int, PinholeCamera> out;
   for (const json& v : j["views"]) out[v.value("view", -1)] = camera_from_view(v, path);
   return out;

@@ -76,8 +76,9 @@ void append_patch_texels(const Scene& scene, int geom, double h, std::vector<Tex
   const size_t nt = m.triangle_count();
   std::vector<int> cuts(nt);
   std::vector<glm::dvec3> centroid(nt), normal(nt);
+  auto corner = [&](size_t t, int k) { return glm::dvec3(m.positions[m.indices[3 * t + size_t(k)]]); };
   for (size_t t = 0; t < nt; ++t) {
-    glm::dvec3 a(m.positions[m.indices[3 * t]]), b(m.positions[m.indices[3 * t + 1]]), c(m.positions[m.indices[3 * t + 2]]);
+    const glm::dvec3 a = corner(t, 0), b = corner(t, 1), c = corner(t, 2);
     const glm::dvec3 cr = glm::cross(b - a, c - a);
     const double area = 0.5 * glm::length(cr);
     cuts[t] = std::max(1, int(std::ceil(std::sqrt(area) / h)));
@@ -111,7 +112,7 @@ void append_patch_texels(const Scene& scene, int geom, double h, std::vector<Tex
   for (size_t t = 0; t < nt; ++t) {
     if (cuts[t] == 1) continue;
     keep[t] = 1;
-    glm::dvec3 a(m.positions[m.indices[3 * t]]), b(m.positions[m.indices[3 * t + 1]]), c(m.positions[m.indices[3 * t + 2]]);
+    const glm::dvec3 a = corner(t, 0), b = corner(t, 1), c = corner(t, 2);
     for_each_cut_centroid(cuts[t], [&](double u, double v) {
       const glm::dvec3 p = a + u * (b - a) + v * (c - a);
       sites[key(p, 0, 0, 0)].push_back({p, normal[t]});
