@@ -32,6 +32,14 @@ find_package(benchmark REQUIRED)
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 
 add_compile_definitions(CIDER_VERSION="${PROJECT_VERSION}")
+include(GNUInstallDirs)
+
+# A stage library's public headers: include/ in the build tree, PREFIX/include when installed.
+function(cider_public_headers target)
+  target_include_directories(${target} PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+                                              $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+  install(DIRECTORY include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+endfunction()
 
 add_subdirectory(common)
 add_subdirectory(renderer)
@@ -40,6 +48,8 @@ add_subdirectory(measure)
 add_subdirectory(eval)
 add_subdirectory(scenes)
 add_subdirectory(cli)
+
+include(cmake/install.cmake)
 
 enable_testing()
 add_subdirectory(tests)

@@ -162,7 +162,7 @@ Command add_run(CLI::App& app, const Globals& g) {
   const auto presets = fit::preset_names();
   CLI::App* c = app.add_subcommand("run", "the whole pipeline: render, calibrate, resample, fit each method, evaluate, report");
   c->add_option("scene", po.scene, "object scene (glTF 2.0 with the CIDER_lafortune extension)")->required()->check(CLI::ExistingFile);
-  c->add_option("--rig", po.rig, "rig description (JSON)")->capture_default_str()->check(CLI::ExistingFile);
+  c->add_option("--rig", po.rig, "rig description (JSON; default: the bundled scenes/rig_default.json)")->check(CLI::ExistingFile);
   c->add_option("--out", po.out_dir, "output folder (every stage's files, report.md)")->required();
   c->add_option("--methods", a->methods, "comma list of method[:preset][+normals|+auto][@family], method " +
                                              fit::name_list(fit::method_names()) + ", family " + family_names() +

@@ -8,6 +8,7 @@
 #include <exception>
 #include <memory>
 
+#include "cider/data_files.h"
 #include "cider/error.h"
 #include "commands.h"
 
@@ -20,6 +21,18 @@ int main(int argc, char** argv) {
   CLI::App app{"cider: synthetic reflectance-measurement rig, recovery and scoring"};
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("cider ") + CIDER_VERSION);
+  app.add_flag_callback(
+      "--data-dir",
+      [] {
+        try {
+          std::printf("%s\n", cider::data_dir().c_str());
+        } catch (const std::exception& e) {
+          std::fprintf(stderr, "cider: error: %s\n", e.what());
+          throw CLI::RuntimeError(1);
+        }
+        throw CLI::Success();
+      },
+      "print the folder of the bundled scenes, rigs and sweeps ($CIDER_DATA_DIR overrides it) and exit");
   Globals globals;
   globals.args.assign(argv + 1, argv + argc);
   app.add_option("--threads", globals.threads, "worker threads (default: all cores); results do not depend on it");

@@ -6,6 +6,7 @@
 
 #include "cider/bench_render.h"
 #include "cider/capture.h"
+#include "cider/data_files.h"
 #include "cider/rig.h"
 #include "commands.h"
 
@@ -59,7 +60,7 @@ struct RigOverrides {
 
 Command add_render(CLI::App& app) {
   struct Args {
-    std::string scene, rig = "scenes/rig_default.json";
+    std::string scene, rig;  // rig: empty = the bundled default rig
     RigOverrides overrides;
     CaptureOptions capture;
     std::string shard;
@@ -68,7 +69,7 @@ Command add_render(CLI::App& app) {
   auto a = std::make_shared<Args>();
   CLI::App* c = app.add_subcommand("render", "render every capture of a rig into a capture folder");
   c->add_option("scene", a->scene, "object scene (glTF 2.0; materials with CIDER_lafortune, CIDER_microfacet or CIDER_plastic, docs/scene-format.md)")->required()->check(CLI::ExistingFile);
-  c->add_option("--rig", a->rig, "rig description (JSON)")->capture_default_str()->check(CLI::ExistingFile);
+  c->add_option("--rig", a->rig, "rig description (JSON; default: the bundled scenes/rig_default.json)")->check(CLI::ExistingFile);
   c->add_option("--out", a->capture.out_dir, "capture folder to write")->required();
   c->add_flag("--resume", a->capture.resume, "continue an interrupted capture with the same scene and rig");
   c->add_flag("--force", a->capture.force, "replace a capture made with other settings");
@@ -81,7 +82,7 @@ Command add_render(CLI::App& app) {
   return {c, [a] {
             a->capture.progress = !a->quiet;
             if (!a->shard.empty()) a->capture.shard = Shard::parse(a->shard, "--shard");
-            const CaptureSummary s = render_capture(a->scene, a->overrides.load(a->rig), a->capture);
+            const CaptureSummary s = render_capture(a->scene, a->overrides.load(rig_or_default(a->rig)), a->capture);
             std::printf("render: %d views rendered (%d already done%s), %d images -> %s%s\n", s.views_rendered,
                         s.views_skipped,
                         s.views_from_shards ? (", " + std::to_string(s.views_from_shards) + " by shards").c_str() : "",
@@ -96,15 +97,15 @@ Command add_render(CLI::App& app) {
 
 Command add_bench_render(CLI::App& bench, const Globals& g) {
   struct Args {
-    std::string scene = "scenes/figurine.gltf", rig = "scenes/rig_default.json";
+    std::string scene, rig;  // empty: the bundled figurine and default rig
     RigOverrides overrides;
     int views = 2, repeats = 3, unshared = 11;
     std::vector<std::string> against;
   };
   auto a = std::make_shared<Args>();
   CLI::App* c = bench.add_subcommand("render", "renderer rays/s against raw Embree casts of the same rays");
-  c->add_option("--scene", a->scene, "object scene")->capture_default_str()->check(CLI::ExistingFile);
-  c->add_option("--rig", a->rig, "rig description")->capture_default_str()->check(CLI::ExistingFile);
+  c->add_option("--scene", a->scene, "object scene (default: the bundled scenes/figurine.gltf)")->check(CLI::ExistingFile);
+  c->add_option("--rig", a->rig, "rig description (default: the bundled scenes/rig_default.json)")->check(CLI::ExistingFile);
   c->add_option("--views", a->views, "number of views to measure (the first N)")->capture_default_str();
   c->add_option("--repeats", a->repeats, "repetitions per phase (best time kept)")->capture_default_str();
   c->add_option("--unshared-lamps", a->unshared, "lamps rendered one image at a time for the sharing comparison")->capture_default_str();
@@ -112,7 +113,8 @@ Command add_bench_render(CLI::App& bench, const Globals& g) {
   c->add_option("--against", a->against, "also print the capture cost of these scenes next to --scene's (same views and settings)")
       ->check(CLI::ExistingFile);
   return {c, [a, &g] {
-            const Rig rig = a->overrides.load(a->rig);
+            if (a->scene.empty()) a->scene = bundled_file("scenes/figurine.gltf");
+            const Rig rig = a->overrides.load(rig_or_default(a->rig));
             std::vector<int> views;
             for (int v = 0; v < std::min(a->views, rig.view_count()); ++v) views.push_back(v);
             const RenderBenchResult r = bench_render(a->scene, rig, views, a->repeats, a->unshared);

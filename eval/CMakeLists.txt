@@ -1,7 +1,5 @@
 # The evaluation stage and everything users run end to end: re-rendering with fitted maps,
 # scores against the capture and the truth, reports, the whole pipeline and sweeps.
 add_library(cider_eval src/metrics.cpp src/texel_map.cpp src/budget.cpp src/evaluate.cpp src/report.cpp src/pipeline.cpp src/sweep.cpp src/slurm.cpp)
-target_include_directories(cider_eval PUBLIC include)
+cider_public_headers(cider_eval)
 target_link_libraries(cider_eval PUBLIC cider_renderer cider_fitter cider_measure)
-# The report's plots are drawn by eval/plots.py from the source tree.
-target_compile_definitions(cider_eval PRIVATE CIDER_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

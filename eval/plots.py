@@ -313,7 +313,7 @@ def view_figures(methods, base, outdir):
             loaded.append((m, c, cap, ren, diff))
     if not loaded:
         return []
-    vmax = max(0.05, max(np.nanpercentile(d, 99.5) for *_, d in loaded if np.isfinite(d).any()))
+    vmax = max([0.05] + [np.nanpercentile(d, 99.5) for *_, d in loaded if np.isfinite(d).any()])
     srgb = lambda x: np.clip(x, 0, 1) ** (1 / 2.2)  # display only; scores use linear values
     files = []
     for m, c, cap, ren, diff in loaded:

@@ -27,7 +27,7 @@ add_library(cider_fit_kernels_f32 OBJECT src/objective_f32.cpp src/fast_math.cpp
 target_include_directories(cider_fit_kernels_f32 PRIVATE include $<TARGET_PROPERTY:cider_common,INTERFACE_INCLUDE_DIRECTORIES>)
 target_compile_options(cider_fit_kernels_f32 PRIVATE -ffp-contract=fast)
 target_sources(cider_fitter PRIVATE $<TARGET_OBJECTS:cider_fit_kernels_f32>)
-target_include_directories(cider_fitter PUBLIC include)
+cider_public_headers(cider_fitter)
 target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)
 # The objective kernels alone use -ffast-math so exp/log vectorise (libmvec); see the header.
 target_compile_options(cider_fit_kernels PRIVATE -ffast-math -fopenmp-simd)

@@ -1,7 +1,7 @@
 # Measurement stages (paper, section 3.3): resampling captures onto the mesh (and, later,
 # calibration). They need the renderer's scene and Embree, and write the fitter's samples file.
 add_library(cider_measure src/resample.cpp src/calibrate.cpp src/grid_lines.cpp src/hdr.cpp)
-target_include_directories(cider_measure PUBLIC include)
+cider_public_headers(cider_measure)
 target_link_libraries(cider_measure PUBLIC cider_renderer cider_fitter)
 # OpenCV (core, imgproc, calib3d) for calibration. Debian's per-module -dev packages ship
 # no CMake or pkg-config file, so the libraries are found directly.

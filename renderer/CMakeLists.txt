@@ -20,7 +20,7 @@ add_library(cider_shading_kernels OBJECT src/shading_kernels.cpp)
 target_compile_options(cider_shading_kernels PRIVATE -ffast-math -fopenmp-simd)
 target_link_libraries(cider_shading_kernels PRIVATE cider_common)  # cider/lafortune.h
 target_sources(cider_renderer PRIVATE $<TARGET_OBJECTS:cider_shading_kernels>)
-target_include_directories(cider_renderer PUBLIC include)
+cider_public_headers(cider_renderer)
 target_link_libraries(cider_renderer
   PUBLIC cider_common embree glm::glm nlohmann_json::nlohmann_json TBB::tbb
   PRIVATE PkgConfig::OIIO PkgConfig::OPENEXR)

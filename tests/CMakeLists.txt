@@ -61,3 +61,7 @@ set_tests_properties(docs_commands PROPERTIES TIMEOUT 1200 COST 10000)
 add_test(NAME Slurm.ShardedRunAndSweepEqualOneProcess COMMAND bash ${PROJECT_SOURCE_DIR}/tests/test_slurm.sh $<TARGET_FILE:cider>
          WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
 set_tests_properties(Slurm.ShardedRunAndSweepEqualOneProcess PROPERTIES TIMEOUT 900 COST 5000)
+
+# The installed tree: tool, data, find_package(cider) from an outside project (tests/test_install.sh).
+add_test(NAME Install.ToolLibrariesAndDataWorkFromAnyDirectory COMMAND bash ${PROJECT_SOURCE_DIR}/tests/test_install.sh ${PROJECT_BINARY_DIR})
+set_tests_properties(Install.ToolLibrariesAndDataWorkFromAnyDirectory PROPERTIES TIMEOUT 600 COST 3000)

@@ -10,6 +10,7 @@
 #include <optional>
 
 #include "cider/calibrate.h"
+#include "cider/data_files.h"
 #include "cider/hdr.h"
 #include "cider/capture.h"
 #include "cider/error.h"
@@ -127,8 +128,9 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
 }
 
 Rig pipeline_rig(const PipelineOptions& o) {
-  Rig rig = Rig::load(o.rig);
-  if (!o.rig_patch.is_null()) rig = rig.with(o.rig_patch, o.rig + ": rig variant \"" + o.rig_variant + "\"");
+  const std::string path = rig_or_default(o.rig);
+  Rig rig = Rig::load(path);
+  if (!o.rig_patch.is_null()) rig = rig.with(o.rig_patch, path + ": rig variant \"" + o.rig_variant + "\"");
   if (o.spp) rig = rig.with({{"render", {{"spp", *o.spp}}}}, "--spp " + std::to_string(*o.spp));
   if (!(o.noise_gain >= 0 && std::isfinite(o.noise_gain)))
     throw Error("--noise-gain", "noise gain = " + fmt(o.noise_gain) + ": must be a finite number >= 0 (0 = off)");

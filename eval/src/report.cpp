@@ -8,6 +8,7 @@
 #include <memory>
 #include <sstream>
 
+#include "cider/data_files.h"
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/format.h"
@@ -144,7 +145,13 @@ static std::string sample_error_text(const json& s) {
 }
 
 std::vector<std::string> make_plots(const std::string& report_json) {
-  const std::string script = CIDER_SOURCE_DIR "/eval/plots.py";
+  std::string script;
+  try {
+    script = bundled_file("eval/plots.py");
+  } catch (const Error& e) {
+    std::fprintf(stderr, "[report] %s: no plots\n", e.what());
+    return {};
+  }
   if (!fs::exists(script)) {
     std::fprintf(stderr, "[report] %s not found: no plots\n", script.c_str());
     return {};

@@ -46,7 +46,7 @@ struct MethodSpec {
 };
 
 struct PipelineOptions {
-  std::string scene, rig = "scenes/rig_default.json", out_dir;
+  std::string scene, rig, out_dir;  // rig: empty = the bundled scenes/rig_default.json
   // A rig variant (cider sweep's rig axis): a JSON merge patch on the rig file, checked as the
   // file is; null: the file as it is. rig_variant names it in messages.
   nlohmann::json rig_patch;
