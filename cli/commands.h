@@ -19,6 +19,7 @@ struct Globals {
   int threads = 0;  // 0: all cores
   int used_threads() const;
   std::vector<std::string> args;  // the command line after the program name (Slurm job scripts)
+  std::string executable;         // the cider binary those scripts call
 };
 
 Command add_render(CLI::App& app);

@@ -116,8 +116,10 @@ struct SlurmArgs {
     if (until != "report" || !shard.empty())
       throw Error("--slurm", "cannot be combined with --until or --shard: the jobs run every stage and shard");
     o.shards = shards;
+    if (!std::filesystem::exists(g.executable))
+      throw Error("--slurm", "the job scripts would call " + g.executable + ", which does not exist");
     if (o.mem_mb == 0) o.mem_mb = estimated_mem_mb;
-    const eval::SlurmPlan plan = eval::plan_slurm(std::filesystem::read_symlink("/proc/self/exe").string(),
+    const eval::SlurmPlan plan = eval::plan_slurm(g.executable,
                                                   eval::strip_slurm_args(g.args), out_dir,
                                                   std::filesystem::current_path().string(), o);
     if (dry_run) {

@@ -24,4 +24,4 @@ install(FILES ${PROJECT_BINARY_DIR}/ciderConfig.cmake ${PROJECT_BINARY_DIR}/cide
 set(CIDER_DATA_DEST ${CMAKE_INSTALL_DATADIR}/cider)
 install(DIRECTORY ${PROJECT_SOURCE_DIR}/scenes/ DESTINATION ${CIDER_DATA_DEST}/scenes
         FILES_MATCHING PATTERN "*.gltf" PATTERN "*.bin" PATTERN "*.png" PATTERN "*.json")
-install(FILES ${PROJECT_SOURCE_DIR}/eval/plots.py DESTINATION ${CIDER_DATA_DEST}/eval)
+install(FILES ${PROJECT_SOURCE_DIR}/eval/plots.py ${PROJECT_SOURCE_DIR}/eval/report_html.py DESTINATION ${CIDER_DATA_DEST}/eval)

@@ -3,7 +3,7 @@
 # microfacet family with its Trowbridge-Reitz distribution, and the tag that selects a family
 # (reflectance.cpp), the folder lock and format versions (files.cpp, format.cpp), the
 # progress line (progress.cpp): one definition each for every stage.
-add_library(cider_common STATIC src/data_files.cpp src/files.cpp src/format.cpp src/progress.cpp src/lafortune.cpp src/trowbridge_reitz.cpp src/microfacet.cpp src/reflectance.cpp
+add_library(cider_common STATIC src/data_files.cpp src/isa.cpp src/files.cpp src/format.cpp src/progress.cpp src/lafortune.cpp src/trowbridge_reitz.cpp src/microfacet.cpp src/reflectance.cpp
             src/shard.cpp)
 cider_public_headers(cider_common)
 target_link_libraries(cider_common PUBLIC glm::glm nlohmann_json::nlohmann_json)

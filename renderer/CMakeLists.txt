@@ -12,14 +12,14 @@ add_library(cider_renderer
   src/capture.cpp
   src/preflight.cpp
   src/bench_render.cpp
+  src/vertex_batch.cpp
+  src/shading_dispatch.cpp
 )
-# The kernels file alone is built with -ffast-math so exp/log vectorise through libmvec;
-# it holds arithmetic only (no NaN tests), see shading_kernels.h. An object library, so a
-# test can check the generated code really calls the vector functions.
-add_library(cider_shading_kernels OBJECT src/shading_kernels.cpp)
-target_compile_options(cider_shading_kernels PRIVATE -ffast-math -fopenmp-simd)
-target_link_libraries(cider_shading_kernels PRIVATE cider_common)  # cider/lafortune.h
-target_sources(cider_renderer PRIVATE $<TARGET_OBJECTS:cider_shading_kernels>)
+# The shading kernels, once per kernel level (shading_dispatch.cpp picks one), with -ffast-math
+# so exp/log vectorise through libmvec; arithmetic only (no NaN tests), see shading_kernels.h.
+# Object libraries, so tests can check the generated code calls the vector functions.
+cider_kernel_objects(cider_renderer cider_shading_kernels SOURCES src/shading_kernels.cpp
+                     OPTIONS -ffast-math -fopenmp-simd LINK cider_common glm::glm)
 cider_public_headers(cider_renderer)
 target_link_libraries(cider_renderer
   PUBLIC cider_common embree glm::glm nlohmann_json::nlohmann_json TBB::tbb

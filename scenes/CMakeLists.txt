@@ -2,3 +2,6 @@
 # scenes_up_to_date proves that the checked-in files are exactly the generator's output.
 add_executable(cider_make_scenes make_scenes.cpp)
 target_link_libraries(cider_make_scenes PRIVATE nlohmann_json::nlohmann_json PkgConfig::OIIO)
+# No FMA contraction: the generated files must not depend on the build's instruction set
+# (a portable and a native build write the same bytes).
+target_compile_options(cider_make_scenes PRIVATE -ffp-contract=off)

@@ -19,11 +19,15 @@ CIDER_PACKAGES=(
   libopencv-core-dev libopencv-imgproc-dev libopencv-calib3d-dev   # calibration
   python3-matplotlib     # report plots (python3-numpy comes with it)
   libceres-dev           # benchmark only: Ceres' TinySolver, the LM peer in `cider bench fit`
+  pybind11-dev python3-dev python3-numpy   # the Python module (docs/python.md)
 )
 
-# What the tests need besides: a single-node Slurm cluster (tests/test_slurm.sh, scripts/slurm-local).
+# What the tests need besides: a single-node Slurm cluster (tests/test_slurm.sh, scripts/slurm-local),
+# pytest for the Python module, Chromium for the HTML report.
 CIDER_TEST_PACKAGES=(
   slurm-wlm munge
+  python3-pytest         # the Python module's tests (python/tests)
+  chromium               # the HTML report's browser test (tests/test_report_html.sh)
 )
 
 cider_install_deps() { cider_install_packages "${CIDER_PACKAGES[@]}"; }

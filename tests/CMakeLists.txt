@@ -28,16 +28,33 @@ cider_test(test_shared_lobes)
 cider_test(test_multistart)
 cider_test(test_resample)
 
-# The hot loops must stay vectorised: their objects must call libmvec's SIMD exp/log
-# (symbols _ZGV...), which GCC emits only for loops it vectorised.
-foreach(kernels cider_shading_kernels cider_fit_kernels)
-  add_test(NAME ${kernels}_vectorised
-           COMMAND sh -c "nm $<TARGET_OBJECTS:${kernels}> | grep -q '_ZGV.*_exp' && nm $<TARGET_OBJECTS:${kernels}> | grep -q '_ZGV.*_log'")
+# The hot loops must stay vectorised: their objects must call libmvec's SIMD exp/log (symbols
+# _ZGV...), which GCC emits only for loops it vectorised. At the x86-64 baseline (SSE2) GCC
+# leaves the shading kernels' masked loops scalar; the fit kernels vectorise at every level.
+foreach(level ${CIDER_KERNEL_LEVELS})
+  string(REGEX REPLACE "=.*" "" ns ${level})
+  set(vectorised cider_fit_kernels)
+  if(NOT ns STREQUAL "x86_64")
+    list(APPEND vectorised cider_shading_kernels)
+  endif()
+  foreach(kernels ${vectorised})
+    add_test(NAME ${kernels}_${ns}_vectorised
+             COMMAND sh -c "nm $<TARGET_OBJECTS:${kernels}_${ns}> | grep -q '_ZGV.*_exp' && nm $<TARGET_OBJECTS:${kernels}_${ns}> | grep -q '_ZGV.*_log'")
+  endforeach()
+  # The sphere-lamp kernel's azimuth: sin and cos in separate loops (GCC fuses one loop's pair
+  # into a sincos it cannot vectorise).
+  if(NOT ns STREQUAL "x86_64")
+  add_test(NAME cider_shading_kernels_${ns}_sincos_vectorised
+           COMMAND sh -c "nm $<TARGET_OBJECTS:cider_shading_kernels_${ns}> | grep -q '_ZGV.*_sinf' && nm $<TARGET_OBJECTS:cider_shading_kernels_${ns}> | grep -q '_ZGV.*_cosf'")
+  endif()
+  # A level's objects define only functions of their own namespace isa_<level>: an inline
+  # function from a header left out of line there (a weak symbol) could be the copy the linker
+  # keeps for every caller, and run AVX2 code on a CPU without it.
+  foreach(kernels cider_shading_kernels cider_fit_kernels cider_fit_kernels_f32)
+    add_test(NAME ${kernels}_${ns}_defines_only_its_level
+             COMMAND sh -c "nm -C --defined-only $<TARGET_OBJECTS:${kernels}_${ns}> | awk '$2 ~ /^[TWVuDRB]$/ && $0 !~ /isa_${ns}::/ && $3 != \"DW.ref.__gxx_personality_v0\" {print; bad=1} END {exit bad}'")
+  endforeach()
 endforeach()
-# The sphere-lamp kernel's azimuth: sin and cos in separate loops (GCC fuses one loop's pair
-# into a sincos it cannot vectorise).
-add_test(NAME cider_shading_kernels_sincos_vectorised
-         COMMAND sh -c "nm $<TARGET_OBJECTS:cider_shading_kernels> | grep -q '_ZGV.*_sinf' && nm $<TARGET_OBJECTS:cider_shading_kernels> | grep -q '_ZGV.*_cosf'")
 cider_test(test_calibrate)
 cider_test(test_eval cider_eval PkgConfig::OIIO)
 cider_test(test_budget cider_eval)
@@ -63,5 +80,16 @@ add_test(NAME Slurm.ShardedRunAndSweepEqualOneProcess COMMAND bash ${PROJECT_SOU
 set_tests_properties(Slurm.ShardedRunAndSweepEqualOneProcess PROPERTIES TIMEOUT 900 COST 5000)
 
 # The installed tree: tool, data, find_package(cider) from an outside project (tests/test_install.sh).
-add_test(NAME Install.ToolLibrariesAndDataWorkFromAnyDirectory COMMAND bash ${PROJECT_SOURCE_DIR}/tests/test_install.sh ${PROJECT_BINARY_DIR})
+add_test(NAME Install.ToolLibrariesAndDataWorkFromAnyDirectory COMMAND bash ${PROJECT_SOURCE_DIR}/tests/test_install.sh ${PROJECT_BINARY_DIR} ${CIDER_PYTHON})
 set_tests_properties(Install.ToolLibrariesAndDataWorkFromAnyDirectory PROPERTIES TIMEOUT 600 COST 3000)
+
+# The Python module (python/tests, pytest) on the built package in build/python.
+add_test(NAME Python.pytest COMMAND ${CIDER_PYTHON} -m pytest -q -p no:cacheprovider ${PROJECT_SOURCE_DIR}/python/tests)
+set_tests_properties(Python.pytest PROPERTIES TIMEOUT 600 COST 2000
+  ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;PYTHONDONTWRITEBYTECODE=1;CIDER_EXE=$<TARGET_FILE:cider>")
+
+# report.html in headless Chromium: every image loads, every control works (tests/test_report_html.sh).
+add_test(NAME ReportHtml.OpensInChromiumWithEveryImageAndControlWorking
+         COMMAND bash ${PROJECT_SOURCE_DIR}/tests/test_report_html.sh $<TARGET_FILE:cider> ${PROJECT_BINARY_DIR}
+         WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+set_tests_properties(ReportHtml.OpensInChromiumWithEveryImageAndControlWorking PROPERTIES TIMEOUT 600 COST 2000)

@@ -2,11 +2,14 @@
 # Install.ToolLibrariesAndDataWorkFromAnyDirectory: `cmake --install` into a fresh prefix, then,
 # from an empty directory and with the source tree out of reach (CIDER_DATA_DIR unset, the
 # installed binary outside the build tree): the tool finds its installed data (`--data-dir`,
-# the default rig, the plotting script), `cider run` on an installed scene completes, and a
-# CMake project outside the tree finds the package and links cider::fitter.
-# Usage: test_install.sh BUILD_DIR (the configured and built tree).
+# the default rig, the plotting script), `cider run` on an installed scene completes, a CMake
+# project outside the tree finds the package and links cider::fitter, and `import cider`
+# works from the prefix.
+# Usage: test_install.sh BUILD_DIR PYTHON (the configured and built tree, the interpreter the
+# module was built for).
 set -euo pipefail
 build=$(realpath "$1")
+python=${2:-python3}
 root=$(cd "$(dirname "$0")/.." && pwd)
 work=$(mktemp -d /tmp/cider_test_install_XXXXXX)
 passed=0
@@ -17,7 +20,7 @@ unset CIDER_DATA_DIR
 
 prefix=$work/prefix
 cmake --install "$build" --prefix "$prefix" > "$work/install.log"
-for f in bin/cider lib/libcider_fitter.a include/cider/fit/surface.h lib/cmake/cider/ciderConfig.cmake \
+for f in bin/cider lib/libcider_fitter.a lib/python3/dist-packages/cider/__init__.py include/cider/fit/surface.h lib/cmake/cider/ciderConfig.cmake \
          share/cider/scenes/figurine.gltf share/cider/scenes/rig_default.json share/cider/scenes/sweeps/noise.json \
          share/cider/eval/plots.py; do
   [ -f "$prefix/$f" ] || fail "cmake --install put no $f under the prefix"
@@ -32,20 +35,7 @@ cider=$prefix/bin/cider
 grep -q "1 views rendered" render.log || fail "render with the installed default rig: $(cat render.log)"
 
 # A small rig made from the installed one: 4 x 2 views of 64 x 48 pixels, 4 lamps, true cameras.
-python3 - "$prefix/share/cider/scenes/rig_default.json" rig.json <<'PY'
-import json, sys
-rig = json.load(open(sys.argv[1]))
-rig.pop("calibration_target", None)
-rig["turntable"]["angles_deg"] = [0, 90, 180, 270]
-rig["cameras"]["elevations_deg"] = [20, 50]
-rig["cameras"]["intrinsics"] = {"width": 64, "height": 48, "fx": 170, "fy": 170, "cx": 31.5, "cy": 23.5}
-rig["lamps"]["arm_angles_deg"] = [45]
-rig["lamps"]["elevations_deg"] = [10, 30, 50, 70]
-rig["lamps"]["intensity_W_per_sr"] = [0.36] * 4
-rig["held_out"] = [{"turntable": 1, "camera": 1}]
-rig["render"]["spp"] = 1
-json.dump(rig, open(sys.argv[2], "w"), indent=2)
-PY
+python3 "$root/tests/tiny_rig.py" "$prefix/share/cider/scenes/rig_default.json" rig.json
 "$cider" run "$prefix/share/cider/scenes/figurine.gltf" --rig rig.json --out run --methods lm --cameras true \
     --atlas 16 --min-samples 8 --quiet > run.log 2>&1 || fail "cider run from the install failed: $(tail -5 run.log)"
 [ -f run/report.md ] && [ -f run/eval-lm/eval.json ] || fail "cider run wrote no report.md / eval-lm/eval.json"
@@ -65,5 +55,18 @@ cmake --build "$work/downstream" >> "$work/downstream.log" 2>&1 || fail "downstr
 "$work/downstream/downstream" || fail "the downstream program did not recover its texel"
 grep -q "$prefix/lib/cmake/cider" "$work/downstream/CMakeCache.txt" || fail "downstream found a cider other than the prefix's"
 
+# The Python module installed with the rest: imported from the prefix (not the build tree), it
+# finds the installed data and runs a stage.
+export PYTHONPATH=$prefix/lib/python3/dist-packages PYTHONDONTWRITEBYTECODE=1
+"$python" -c "import cider" || fail "python3 -c 'import cider' failed with the module installed under the prefix"
+"$python" - "$prefix" <<'PY' || fail "the installed Python module does not work from the prefix"
+import os, sys, cider
+prefix = sys.argv[1]
+assert cider.__file__.startswith(prefix), cider.__file__
+assert cider.data_dir() == prefix + "/share/cider", cider.data_dir()
+cider.cli("samples", "synth", "--out", "synth.bin", "--grid", "2")
+assert len(cider.load_samples("synth.bin")) == 4
+PY
+
 passed=1
-echo "test_install: installed tool, data, package and downstream link all work from $prefix"
+echo "test_install: installed tool, data, package, Python module and downstream link all work from $prefix"

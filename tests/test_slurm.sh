@@ -20,20 +20,7 @@ trap finish EXIT
 export SLURM_CONF=$work/cluster/slurm.conf
 
 # A small rig: 4 x 2 views of 64 x 48 pixels, 4 lamps, true cameras (no calibration session).
-python3 - "$work/rig.json" <<'EOF'
-import json, sys
-rig = json.load(open("scenes/rig_default.json"))
-rig.pop("calibration_target", None)
-rig["turntable"]["angles_deg"] = [0, 90, 180, 270]
-rig["cameras"]["elevations_deg"] = [20, 50]
-rig["cameras"]["intrinsics"] = {"width": 64, "height": 48, "fx": 170, "fy": 170, "cx": 31.5, "cy": 23.5}
-rig["lamps"]["arm_angles_deg"] = [45]
-rig["lamps"]["elevations_deg"] = [10, 30, 50, 70]
-rig["lamps"]["intensity_W_per_sr"] = [0.36] * 4
-rig["held_out"] = [{"turntable": 1, "camera": 1}]
-rig["render"]["spp"] = 1
-json.dump(rig, open(sys.argv[1], "w"), indent=2)
-EOF
+python3 tests/tiny_rig.py scenes/rig_default.json "$work/rig.json"
 
 run_args=(run scenes/figurine.gltf --rig "$work/rig.json" --methods lm,cider:fast --max-generations 15 --cameras true
           --atlas 16 --min-samples 8 --no-plots --quiet)

@@ -144,10 +144,14 @@ static std::string sample_error_text(const json& s) {
   return o.str();
 }
 
-std::vector<std::string> make_plots(const std::string& report_json) {
+namespace {
+
+// Runs the bundled script eval/NAME on a report.json; its stdout lines (the files it made), or
+// nothing, with a message, when the script or python3-matplotlib is missing.
+std::vector<std::string> run_report_script(const std::string& name, const std::string& report_json) {
   std::string script;
   try {
-    script = bundled_file("eval/plots.py");
+    script = bundled_file("eval/" + name);
   } catch (const Error& e) {
     std::fprintf(stderr, "[report] %s: no plots\n", e.what());
     return {};
@@ -176,6 +180,10 @@ std::vector<std::string> make_plots(const std::string& report_json) {
   if (rc != 0) throw Error(script, "failed on " + report_json + " (exit status " + std::to_string(rc) + ")");
   return files;
 }
+
+}  // namespace
+
+std::vector<std::string> make_plots(const std::string& report_json) { return run_report_script("plots.py", report_json); }
 
 json write_report(const std::string& out_dir, const std::vector<ReportEntry>& entries, const json& stages, bool plots,
                   const json& warnings) {
@@ -287,8 +295,11 @@ json write_report(const std::string& out_dir, const std::vector<ReportEntry>& en
   if (!files.empty()) {
     md << "## Plots\n\n";
     for (const std::string& f : files) md << "![" << fs::path(f).stem().string() << "](" << f << ")\n\n";
+    md << "report.html holds this report with the compared views, to flip, slide and zoom (docs/evaluation.md).\n";
   }
   write_file_atomic((fs::path(out_dir) / "report.md").string(), md.str());
+  // The self-contained HTML version (eval/report_html.py), where the plots could be drawn.
+  if (!files.empty()) run_report_script("report_html.py", fs::absolute(rj).string());
   return report;
 }
 

@@ -14,6 +14,7 @@
 #include <random>
 
 #include "cider/files.h"
+#include "cider/isa.h"
 #include "cider/fit/fast_math.h"
 #include "cider/fit/samples_file.h"
 #include "cider/rng.h"
@@ -21,14 +22,13 @@
 #include "cider/fit/synthetic.h"
 #include "cider/opt/lm.h"
 #include "objective_kernels.h"
+#include "peak_flops.h"
 
 #if CIDER_HAVE_TINY_SOLVER
 #include <ceres/tiny_solver.h>
 #endif
 
 namespace cider::fit {
-double measure_peak_gflops(double seconds);
-double measure_peak_gflops_f32(double seconds);
 
 namespace {
 using Clock = std::chrono::steady_clock;
@@ -144,6 +144,32 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
       }
   os << "\n(fraction of FMA peak counts 47 FLOPs per lobe per sample + 12, exp and log as 20 each, against the "
         "peak of the kernel's precision; see docs/performance.md)\n";
+
+  // The same kernels at every level this build has and this CPU runs (cider/isa.h), side by side.
+  const Isa chosen = kernel_isa();
+  os << "\n## Kernel levels, one core (2 lobes, 256 samples, given normal)\n\n"
+        "The kernels above ran at " << to_string(chosen) << ".\n\n"
+        "| kernel level | double evaluations/s | float evaluations/s | double x lowest | float x lowest |\n|---|---|---|---|---|\n";
+  TexelData t = texel_with(256, truth);
+  ModelSpec m{.lobes = 2};
+  Objective obj(t, m);
+  std::vector<double> x(m.dim());
+  pack(m, truth, x.data());
+  double lowest[2] = {0, 0};
+  for (Isa isa : runnable_isas()) {
+    set_kernel_isa(isa);
+    double eps[2];
+    for (int single : {0, 1})
+      eps[single] = 1.0 / seconds_per_element(sec, 1, [&] {
+        x[3] += 1e-12;
+        sink = sink + (single ? obj.value_f32(x.data()) : obj.value(x.data()));
+      });
+    if (lowest[0] == 0) std::copy(eps, eps + 2, lowest);
+    std::snprintf(buf, sizeof buf, "| %s | %.0f | %.0f | %.2f | %.2f |\n", to_string(isa), eps[0], eps[1],
+                  eps[0] / lowest[0], eps[1] / lowest[1]);
+    os << buf;
+  }
+  set_kernel_isa(chosen);
 }
 
 // The probe: every residual-only evaluation (a trial point) with its time since the fit
@@ -565,7 +591,7 @@ void cider_cases(std::ostream& os, const FitBenchOptions& o) {
 }  // namespace
 
 void bench_fit(std::ostream& os, const FitBenchOptions& o) {
-  os << "# cider bench fit\n";
+  os << "# cider bench fit (kernels " << to_string(kernel_isa()) << ")\n";
   if (o.throughput) throughput(os, o);
   if (o.lm_peer) lm_peer(os, o);
   if (o.surface) surface(os, o);

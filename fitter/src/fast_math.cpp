@@ -2,7 +2,8 @@
 
 #include "simd_f32.h"
 
-namespace cider::fit {
+// Compiled once per instruction-set level (cider/isa.h); kernel_dispatch.cpp calls the CPU's.
+namespace cider::fit::CIDER_ISA_NAMESPACE {
 
 namespace {
 template <class F>
@@ -22,4 +23,4 @@ void map(size_t n, const float* in, float* out, F f) {
 void fast_log2(size_t n, const float* x, float* out) { map(n, x, out, [](simd::vf v) { return simd::log2(v); }); }
 void fast_exp2(size_t n, const float* y, float* out) { map(n, y, out, [](simd::vf v) { return simd::exp2(v); }); }
 
-}  // namespace cider::fit
+}  // namespace cider::fit::CIDER_ISA_NAMESPACE

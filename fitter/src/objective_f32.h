@@ -20,6 +20,7 @@ namespace cider::fit::kernels {
 
 // One texel's samples in float, padded to a multiple of 16 lanes (padding: mask 0, so it adds
 // nothing to any sum), 64-byte aligned.
+constexpr size_t kPadLanes = 16;  // simd::kLanes (simd_f32.h)
 class SamplesF32 {
  public:
   SamplesF32() = default;

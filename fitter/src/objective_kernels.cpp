@@ -3,7 +3,8 @@
 #include <cmath>
 #include <type_traits>
 
-namespace cider::fit::kernels {
+// Compiled once per instruction-set level (cider/isa.h); kernel_dispatch.cpp calls the CPU's.
+namespace cider::fit::kernels::CIDER_ISA_NAMESPACE {
 namespace {
 
 // The lobe and what its derivatives need: dc = n lobe / base (times p_q gives d lobe / d C_q)
@@ -230,4 +231,4 @@ void log_array(size_t n, const double* __restrict x, double* __restrict out) {
   for (size_t j = 0; j < n; ++j) out[j] = std::log(x[j]);
 }
 
-}  // namespace cider::fit::kernels
+}  // namespace cider::fit::kernels::CIDER_ISA_NAMESPACE

@@ -6,7 +6,8 @@
 
 #include "cider/files.h"
 
-namespace cider::fit {
+// Compiled once per instruction-set level (cider/isa.h), so the peak is the dispatched level's.
+namespace cider::fit::CIDER_ISA_NAMESPACE {
 
 namespace {
 template <class T>
@@ -46,4 +47,4 @@ double peak_gflops(double seconds) {
 double measure_peak_gflops(double seconds) { return peak_gflops<double>(seconds); }
 double measure_peak_gflops_f32(double seconds) { return peak_gflops<float>(seconds); }
 
-}  // namespace cider::fit
+}  // namespace cider::fit::CIDER_ISA_NAMESPACE

@@ -18,24 +18,24 @@ constexpr size_t kLanes = 16;
 typedef float vf __attribute__((vector_size(64)));
 typedef int32_t vi __attribute__((vector_size(64)));
 
-inline vf load(const float* p) {
+[[gnu::always_inline]] inline vf load(const float* p) {
   vf v;
   std::memcpy(&v, p, sizeof v);
   return v;
 }
-inline void store(float* p, vf v) { std::memcpy(p, &v, sizeof v); }
-inline vf splat(float x) { return vf{} + x; }
-inline vf select(vi mask, vf a, vf b) { return (vf)((mask & (vi)a) | (~mask & (vi)b)); }
-inline vf vmin(vf a, vf b) { return select(a < b, a, b); }
-inline vf vmax(vf a, vf b) { return select(a > b, a, b); }
-inline double hsum(vf v) {
+[[gnu::always_inline]] inline void store(float* p, vf v) { std::memcpy(p, &v, sizeof v); }
+[[gnu::always_inline]] inline vf splat(float x) { return vf{} + x; }
+[[gnu::always_inline]] inline vf select(vi mask, vf a, vf b) { return (vf)((mask & (vi)a) | (~mask & (vi)b)); }
+[[gnu::always_inline]] inline vf vmin(vf a, vf b) { return select(a < b, a, b); }
+[[gnu::always_inline]] inline vf vmax(vf a, vf b) { return select(a > b, a, b); }
+[[gnu::always_inline]] inline double hsum(vf v) {
   double s = 0;
   for (size_t i = 0; i < kLanes; ++i) s += double(v[i]);
   return s;
 }
 
 // log2 of positive normal floats (x <= 0, subnormals, inf and NaN: undefined).
-inline vf log2(vf x) {
+[[gnu::always_inline]] inline vf log2(vf x) {
   vi bits = (vi)x;
   vi e = ((bits >> 23) & 0xff) - 127;
   vf m = (vf)((bits & 0x007fffff) | 0x3f800000);  // mantissa in [1, 2)
@@ -56,7 +56,7 @@ inline vf log2(vf x) {
 }
 
 // 2^y for y in [-126, 126] (callers clamp).
-inline vf exp2(vf y) {
+[[gnu::always_inline]] inline vf exp2(vf y) {
   const float shifter = 0x1.8p23f;  // adding it rounds to an integer (|y| < 2^22)
   vf k = (y + shifter) - shifter;
   vf f = y - k;  // [-1/2, 1/2]

@@ -5,6 +5,7 @@
 
 #include "cider/files.h"
 #include "cider/integrator.h"
+#include "cider/isa.h"
 
 namespace cider {
 namespace {
@@ -60,7 +61,7 @@ void print_render_bench(std::ostream& os, const RenderBenchResult& r, const Rig&
   double shared_img_s = r.images / r.render_s;
   os << "# cider bench render: " << r.views << " views x " << rig.lamps_per_view() << " lamps, "
      << rig.intrinsics.width << "x" << rig.intrinsics.height << ", spp " << rig.render.spp << ", max_depth "
-     << rig.render.max_depth << ", threads " << threads << "\n";
+     << rig.render.max_depth << ", threads " << threads << ", kernels " << to_string(kernel_isa()) << "\n";
   os << "| measure | value |\n|---|---|\n";
   std::snprintf(buf, sizeof buf,
                 "| rays cast (camera + shadow + bounce + truth) | %llu |\n"

@@ -25,7 +25,8 @@ nlohmann::json write_report(const std::string& out_dir, const std::vector<Report
 std::string summary_table(const nlohmann::json& report);
 
 // Runs eval/plots.py on a report.json; returns the plot files it made (empty, with a message
-// on stderr, when python3 with matplotlib is missing).
+// on stderr, when python3 with matplotlib is missing). write_report then also writes
+// report.html (eval/report_html.py).
 std::vector<std::string> make_plots(const std::string& report_json);
 
 }  // namespace cider::eval

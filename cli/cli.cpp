@@ -1,0 +1,76 @@
+// The cider tool's command line (cider/cli.h): parse, dispatch to a subcommand (commands.h),
+// which calls its stage library; all the work lives in the libraries.
+#include "cider/cli.h"
+
+#include <tbb/global_control.h>
+#include <tbb/info.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <exception>
+#include <filesystem>
+#include <memory>
+
+#include "cider/data_files.h"
+#include "cider/error.h"
+#include "cider/isa.h"
+#include "commands.h"
+
+namespace cider::cli {
+int Globals::used_threads() const { return threads > 0 ? threads : tbb::info::default_concurrency(); }
+
+int run(const std::vector<std::string>& args, const RunContext& context) {
+  CLI::App app{"cider: synthetic reflectance-measurement rig, recovery and scoring"};
+  app.require_subcommand(1);
+  app.set_version_flag("--version", std::string("cider ") + CIDER_VERSION);
+  app.add_flag_callback(
+      "--data-dir",
+      [] {
+        try {
+          std::printf("%s\n", cider::data_dir().c_str());
+        } catch (const std::exception& e) {
+          std::fprintf(stderr, "cider: error: %s\n", e.what());
+          throw CLI::RuntimeError(1);
+        }
+        throw CLI::Success();
+      },
+      "print the folder of the bundled scenes, rigs and sweeps ($CIDER_DATA_DIR overrides it) and exit");
+  Globals globals;
+  globals.args = args;
+  globals.executable = context.executable.empty() ? std::filesystem::read_symlink("/proc/self/exe").string()
+                                                  : context.executable;
+  app.add_option("--threads", globals.threads, "worker threads (default: all cores); results do not depend on it");
+
+  std::vector<Command> commands{add_render(app), add_calibrate(app), add_resample(app), add_fit(app),
+                                add_methods(app), add_eval(app),     add_run(app, globals), add_sweep(app, globals)};
+  CLI::App* samples = app.add_subcommand("samples", "samples-file tools");
+  samples->require_subcommand(1);
+  commands.push_back(add_samples_synth(*samples));
+  CLI::App* bench = app.add_subcommand("bench", "benchmarks (print a table)");
+  bench->require_subcommand(1);
+  commands.push_back(add_bench_fit(*bench));
+  commands.push_back(add_bench_render(*bench, globals));
+
+  std::vector<std::string> reversed(args.rbegin(), args.rend());  // CLI11 takes them last first
+  try {
+    app.parse(reversed);
+  } catch (const CLI::ParseError& e) {
+    if (context.rethrow && e.get_exit_code() != 0) throw Error("command line", e.what());
+    return app.exit(e);
+  }
+  std::unique_ptr<tbb::global_control> limit;
+  if (globals.threads > 0)
+    limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, globals.threads);
+  try {
+    cider::kernel_isa();  // a bad $CIDER_ISA is an error before any work
+    for (const Command& c : commands)
+      if (c.app->parsed()) return c.run();
+  } catch (const std::exception& e) {  // cider::Error names the file and the problem
+    if (context.rethrow) throw;
+    std::fprintf(stderr, "cider: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
+
+}  // namespace cider::cli
