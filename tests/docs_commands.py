@@ -225,9 +225,13 @@ def main():
            "--atlas 32 --cameras estimated --budget"
     ordered = [("scripts/demo", 0, demo)] + sorted(
         commands, key=lambda c: 0 if " run " in c[2] else 1 if " sweep " in c[2] else 2)
+    seen = set()
     for path, line, raw in ordered:
         cmd = strip_comment(raw).replace("./build/cider", "build/cider")
         where = "%s:%d" % (path, line)
+        if cmd in seen:  # the same command in several documents runs once
+            continue
+        seen.add(cmd)
         if PLACEHOLDER.search(cmd):
             checked += 1
             problem = check_synopsis(cmd)
