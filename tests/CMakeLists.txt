@@ -28,6 +28,15 @@ cider_test(test_shared_lobes)
 cider_test(test_multistart)
 cider_test(test_resample)
 
+# The kernels' tests again at the x86-64 baseline level, which every CPU runs (the tests above
+# run at this CPU's best level; KernelLevels.* compares the levels with each other).
+if(NOT CIDER_NATIVE)
+  foreach(t test_fit_model test_path_kernels)
+    gtest_discover_tests(${t} WORKING_DIRECTORY ${PROJECT_SOURCE_DIR} DISCOVERY_TIMEOUT 60 TEST_PREFIX "x86-64."
+                         PROPERTIES ENVIRONMENT CIDER_ISA=x86-64)
+  endforeach()
+endif()
+
 # The hot loops must stay vectorised: their objects must call libmvec's SIMD exp/log (symbols
 # _ZGV...), which GCC emits only for loops it vectorised. At the x86-64 baseline (SSE2) GCC
 # leaves the shading kernels' masked loops scalar; the fit kernels vectorise at every level.

@@ -13,6 +13,7 @@
 #include "cider/fit/fast_math.h"
 #include "cider/fit/model.h"
 #include "cider/fit/synthetic.h"
+#include "cider/isa.h"
 
 using namespace cider;
 using namespace cider::fit;
@@ -321,4 +322,75 @@ TEST(FitModel, SinglePrecisionObjectiveMatchesDouble) {
   }
   std::printf("float objective: worst relative error %.3g (random points, n <= 300), %.3g (any n), %.3g (near the optimum)\n",
               worst_moderate, worst_any, worst_near);
+}
+
+// Every kernel level this build has and this CPU runs (cider/isa.h) computes the same
+// objective, residuals and Jacobian: the same code at other vector widths (lanes change the
+// summation order; libmvec's SSE and AVX2 exp/log differ by ulps; FMA contraction changes
+// rounding), so double agrees to 1e-10 relative and float within the float objective's own
+// error against double (SinglePrecisionObjectiveMatchesDouble: 1e-4 up to n = 300, else 3e-3).
+TEST(KernelLevels, EveryRunnableLevelComputesTheSameObjective) {
+  const std::vector<Isa> levels = runnable_isas();
+  const Isa chosen = kernel_isa();
+  std::string names;
+  for (Isa i : levels) names += std::string(names.empty() ? "" : ", ") + to_string(i);
+  RecordProperty("levels", names);
+  std::printf("kernel levels compared: %s\n", names.c_str());
+  std::mt19937_64 g(5);
+  const TexelData t = figurine_texel(ceramic_truth(0.4), 0.02);
+  for (int lobes : {1, 2})
+    for (bool normals : {false, true}) {
+      ModelSpec m{.lobes = lobes, .normals = normals};
+      Objective obj(t, m);
+      const size_t nr = 3 * t.size(), np = size_t(m.dim());
+      for (int trial = 0; trial < 20; ++trial) {
+        const auto x = random_point(m, Bounds{}, g);
+        double e64_0 = 0, e32_0 = 0;
+        std::vector<double> r0(nr), j0(nr * np);
+        for (size_t li = 0; li < levels.size(); ++li) {
+          set_kernel_isa(levels[li]);
+          std::vector<double> r(nr), jac(nr * np);
+          const double e64 = obj.value(x.data()), e32 = obj.value_f32(x.data());
+          obj.residuals(x.data(), r.data(), jac.data());
+          if (li == 0) {
+            e64_0 = e64, e32_0 = e32, r0 = r, j0 = jac;
+            continue;
+          }
+          EXPECT_NEAR(e64, e64_0, 1e-10 * e64_0) << to_string(levels[li]) << " lobes " << lobes << " normals " << normals;
+          double max_n = 0;
+          for (int k = 0; k < lobes; ++k) max_n = std::max(max_n, std::exp(x[m.lobe_offset(k) + 3]));
+          EXPECT_NEAR(e32, e32_0, (max_n <= 300 ? 1e-4 : 3e-3) * e32_0) << to_string(levels[li]) << " n " << max_n;
+          double rmax = 0, jmax = 0, rdiff = 0, jdiff = 0;
+          for (size_t k = 0; k < nr; ++k) rmax = std::max(rmax, std::abs(r0[k])), rdiff = std::max(rdiff, std::abs(r[k] - r0[k]));
+          for (size_t k = 0; k < nr * np; ++k)
+            jmax = std::max(jmax, std::abs(j0[k])), jdiff = std::max(jdiff, std::abs(jac[k] - j0[k]));
+          EXPECT_LE(rdiff, 1e-10 * rmax) << to_string(levels[li]);
+          EXPECT_LE(jdiff, 1e-10 * jmax) << to_string(levels[li]);
+        }
+      }
+    }
+  set_kernel_isa(chosen);
+  EXPECT_GE(levels.size(), 1u);
+}
+
+// A level that is not one, or that this build or CPU lacks, is an error naming it.
+TEST(KernelLevels, AnUnknownOrUnavailableLevelIsAClearError) {
+  try {
+    parse_isa("avx9", "CIDER_ISA=avx9");
+    ADD_FAILURE() << "no error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("CIDER_ISA=avx9: unknown instruction-set level"), std::string::npos) << e.what();
+  }
+  const Isa chosen = kernel_isa();
+  for (Isa i : {Isa::X86_64, Isa::X86_64_V3, Isa::X86_64_V4, Isa::Native}) {
+    bool runnable = false;
+    for (Isa r : runnable_isas()) runnable = runnable || r == i;
+    if (runnable) {
+      EXPECT_NO_THROW(set_kernel_isa(i));
+    } else {
+      EXPECT_THROW(set_kernel_isa(i), Error) << to_string(i);
+    }
+  }
+  set_kernel_isa(chosen);
+  EXPECT_EQ(kernel_isa(), chosen);
 }

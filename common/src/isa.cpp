@@ -11,11 +11,19 @@ namespace {
 constexpr int kUnset = -1;
 std::atomic<int> chosen{kUnset};
 
+void check_runnable(Isa isa, const std::string& source) {
+  bool built = false;
+  for (Isa i : built_isas()) built = built || i == isa;
+  if (!built) throw Error(source, "this build has no kernels for it (" + std::string(built_isas().size() == 1 ? "a native build" : "a portable build") + ")");
+  if (!cpu_supports(isa)) throw Error(source, "this CPU does not support it");
+}
+
 Isa best_or_env() {
   const char* env = std::getenv("CIDER_ISA");
   if (env && *env) {
-    const Isa isa = parse_isa(env, std::string("CIDER_ISA=") + env);
-    set_kernel_isa(isa);
+    const std::string source = std::string("CIDER_ISA=") + env;
+    const Isa isa = parse_isa(env, source);
+    check_runnable(isa, source);
     return isa;
   }
   return runnable_isas().back();
@@ -83,10 +91,7 @@ Isa kernel_isa() {
 }
 
 void set_kernel_isa(Isa isa) {
-  bool built = false;
-  for (Isa i : built_isas()) built = built || i == isa;
-  if (!built) throw Error("kernel level " + std::string(to_string(isa)), "this build has no kernels for it");
-  if (!cpu_supports(isa)) throw Error("kernel level " + std::string(to_string(isa)), "this CPU does not support it");
+  check_runnable(isa, "kernel level " + std::string(to_string(isa)));
   chosen.store(int(isa), std::memory_order_relaxed);
 }
 
