@@ -30,6 +30,11 @@ mkdir "$work/empty"
 cd "$work/empty"
 cider=$prefix/bin/cider
 [ "$("$cider" --data-dir)" = "$prefix/share/cider" ] || fail "cider --data-dir printed $("$cider" --data-dir), not $prefix/share/cider"
+# $CIDER_DATA_DIR overrides the lookup; a folder without the data is an error naming it.
+[ "$(CIDER_DATA_DIR="$prefix/share/cider/" "$cider" --data-dir)" = "$prefix/share/cider" ] || fail "CIDER_DATA_DIR was not used"
+if CIDER_DATA_DIR="$work/empty" "$cider" --data-dir > env.log 2>&1; then fail "CIDER_DATA_DIR without data was accepted"; fi
+grep -q "CIDER_DATA_DIR=$work/empty: not a cider data folder" env.log || fail "unclear error for a bad CIDER_DATA_DIR: $(cat env.log)"
+rm env.log
 # The default rig (no --rig) comes from the installed data: one view of the full rig.
 "$cider" render "$prefix/share/cider/scenes/figurine.gltf" --views 0 --out capture --quiet > render.log
 grep -q "1 views rendered" render.log || fail "render with the installed default rig: $(cat render.log)"

@@ -42,7 +42,9 @@ Found find_data_dir() {
   if (const char* env = std::getenv("CIDER_DATA_DIR"); env && *env) {
     if (!is_data_folder(env))
       throw Error(std::string("CIDER_DATA_DIR=") + env, "not a cider data folder (it has no scenes/rig_default.json)");
-    return {fs::absolute(env).lexically_normal(), "$CIDER_DATA_DIR"};
+    fs::path dir = fs::absolute(env).lexically_normal();
+    if (dir.filename().empty()) dir = dir.parent_path();  // no trailing separator
+    return {dir, "$CIDER_DATA_DIR"};
   }
   const fs::path binary = binary_holding_this_code();
   std::string tried;
