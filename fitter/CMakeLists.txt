@@ -25,10 +25,13 @@ add_library(cider_fitter
 # (libmvec), see objective_kernels.h.
 cider_kernel_objects(cider_fitter cider_fit_kernels SOURCES src/objective_kernels.cpp
                      OPTIONS -ffast-math -fopenmp-simd LINK cider_common)
-# The single-precision objective (simd_f32.h) and the peak-FLOP probe: FMAs contracted, IEEE
-# order kept (no -ffast-math). -Wno-psabi: the 64-byte vectors never cross a call (always_inline).
+# The single-precision objective (simd_f32.h), the peak-FLOP probe and LM's normal equations:
+# FMAs contracted, IEEE order kept (no -ffast-math). -Wno-psabi: the 64-byte vectors never cross
+# a call (always_inline); -Wno-maybe-uninitialized: GCC 12's false positive in Eigen's AVX-512
+# reductions (as lm.cpp).
 cider_kernel_objects(cider_fitter cider_fit_kernels_f32 SOURCES src/objective_f32.cpp src/fast_math.cpp src/peak_flops.cpp
-                     OPTIONS -ffp-contract=fast -Wno-psabi LINK cider_common)
+                     src/lm_kernels.cpp OPTIONS -ffp-contract=fast -Wno-psabi -Wno-maybe-uninitialized
+                     LINK cider_common Eigen3::Eigen)
 cider_public_headers(cider_fitter)
 target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)
 # Eigen 3.4's AVX-512 reductions trip GCC 12's -Wmaybe-uninitialized (a false positive inside Eigen).

@@ -1,11 +1,26 @@
 // The fitter's kernel entry points: each calls the kernels of kernel_isa()'s level
-// (objective_kernels.cpp, objective_f32.cpp, fast_math.cpp and peak_flops.cpp are compiled once
-// per level into the namespaces isa_<level>, cider/isa.h).
+// (objective_kernels.cpp, objective_f32.cpp, fast_math.cpp, peak_flops.cpp and lm_kernels.cpp
+// are compiled once per level into the namespaces isa_<level>, cider/isa.h).
 #include "cider/fit/fast_math.h"
 #include "cider/isa.h"
+#include "lm_kernels.h"
 #include "objective_f32.h"
 #include "objective_kernels.h"
 #include "peak_flops.h"
+
+namespace cider::opt {
+
+#define CIDER_DECLARE_LM_KERNELS(ns) \
+  namespace ns {                     \
+  decltype(opt::column_normal_equations) column_normal_equations; \
+  }
+CIDER_FOR_EACH_ISA_NAMESPACE(CIDER_DECLARE_LM_KERNELS)
+
+void column_normal_equations(size_t m, size_t d, const double* J, const double* r, double* H, double* g) {
+  CIDER_ISA_DISPATCH(column_normal_equations, m, d, J, r, H, g);
+}
+
+}  // namespace cider::opt
 
 namespace cider::fit {
 

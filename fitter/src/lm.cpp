@@ -8,6 +8,7 @@
 #include <unsupported/Eigen/LevenbergMarquardt>
 
 #include "cider/files.h"
+#include "lm_kernels.h"
 
 namespace cider::opt {
 namespace {
@@ -138,11 +139,7 @@ RunRecord levenberg_marquardt_eigen(const Residuals& f, int m, const BoxBounds& 
 }
 
 void normal_equations(const Eigen::MatrixXd& J, const Eigen::VectorXd& r, Eigen::MatrixXd& H, Eigen::VectorXd& g) {
-  const Eigen::Index D = J.cols();
-  for (Eigen::Index a = 0; a < D; ++a) {
-    g[a] = J.col(a).dot(r);
-    for (Eigen::Index b = 0; b <= a; ++b) H(a, b) = H(b, a) = J.col(a).dot(J.col(b));
-  }
+  column_normal_equations(size_t(J.rows()), size_t(J.cols()), J.data(), r.data(), H.data(), g.data());
 }
 
 // One function on purpose (as MINPACK's lmder and Ceres' TinySolver): the iteration's state
