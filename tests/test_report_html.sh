@@ -22,7 +22,7 @@ page=$work/run/report.html
 [ -f "$page" ] || fail "cider run wrote no report.html"
 if grep -Eq '(src|href)="(https?:)?//' "$page"; then fail "report.html names a network resource"; fi
 
-browser=(chromium --headless --no-sandbox --disable-gpu --hide-scrollbars --user-data-dir="$work/profile")
+browser=(chromium --headless --no-sandbox --disable-gpu --disable-dev-shm-usage --hide-scrollbars --user-data-dir="$work/profile")
 "${browser[@]}" --virtual-time-budget=20000 --dump-dom "file://$page#selftest" > "$work/dom.html" 2> "$work/chromium.log" ||
   fail "chromium failed: $(tail -5 "$work/chromium.log")"
 verdict=$(grep -o '<pre id="selftest">[^<]*' "$work/dom.html" | sed 's/<pre id="selftest">//' || true)
