@@ -26,12 +26,7 @@ int run(const std::vector<std::string>& args, const RunContext& context) {
   app.add_flag_callback(
       "--data-dir",
       [] {
-        try {
-          std::printf("%s\n", cider::data_dir().c_str());
-        } catch (const std::exception& e) {
-          std::fprintf(stderr, "cider: error: %s\n", e.what());
-          throw CLI::RuntimeError(1);
-        }
+        std::printf("%s\n", cider::data_dir().c_str());  // cider::Error when there is none
         throw CLI::Success();
       },
       "print the folder of the bundled scenes, rigs and sweeps ($CIDER_DATA_DIR overrides it) and exit");
@@ -52,16 +47,16 @@ int run(const std::vector<std::string>& args, const RunContext& context) {
   commands.push_back(add_bench_render(*bench, globals));
 
   std::vector<std::string> reversed(args.rbegin(), args.rend());  // CLI11 takes them last first
-  try {
-    app.parse(reversed);
-  } catch (const CLI::ParseError& e) {
-    if (context.rethrow && e.get_exit_code() != 0) throw Error("command line", e.what());
-    return app.exit(e);
-  }
   std::unique_ptr<tbb::global_control> limit;
-  if (globals.threads > 0)
-    limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, globals.threads);
-  try {
+  try {  // parsing too: an option's callback (--data-dir) may throw cider::Error
+    try {
+      app.parse(reversed);
+    } catch (const CLI::ParseError& e) {
+      if (context.rethrow && e.get_exit_code() != 0) throw Error("command line", e.what());
+      return app.exit(e);
+    }
+    if (globals.threads > 0)
+      limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, globals.threads);
     cider::kernel_isa();  // a bad $CIDER_ISA is an error before any work
     for (const Command& c : commands)
       if (c.app->parsed()) return c.run();

@@ -7,7 +7,6 @@ add_library(cider_common STATIC src/data_files.cpp src/isa.cpp src/files.cpp src
             src/shard.cpp)
 cider_public_headers(cider_common)
 target_link_libraries(cider_common PUBLIC glm::glm nlohmann_json::nlohmann_json)
-set_target_properties(cider_common PROPERTIES POSITION_INDEPENDENT_CODE ON)
 # Where the bundled data is looked for (common/include/cider/data_files.h).
 set_source_files_properties(src/data_files.cpp PROPERTIES COMPILE_DEFINITIONS
-  "CIDER_SOURCE_DIR=\"${PROJECT_SOURCE_DIR}\";CIDER_BUILD_DIR=\"${PROJECT_BINARY_DIR}\";CIDER_INSTALL_DATADIR=\"${CMAKE_INSTALL_FULL_DATADIR}/cider\"")
+  "CIDER_SOURCE_DIR=\"${PROJECT_SOURCE_DIR}\";CIDER_BUILD_DIR=\"${PROJECT_BINARY_DIR}\";CIDER_INSTALL_DATADIR=\"${CMAKE_INSTALL_FULL_DATADIR}/cider\";CIDER_INSTALL_BINDIR=\"${CMAKE_INSTALL_FULL_BINDIR}\"")

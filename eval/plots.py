@@ -294,9 +294,14 @@ def model_maps(methods, base, outdir):
     return files
 
 
-def view_figures(methods, base, outdir):
-    """Capture, re-render and difference for each method's comparison images; the
-    difference uses one colour scale across methods and splits so the figures compare."""
+def srgb(x):
+    """Display values (gamma 2.2); the scores use linear values."""
+    return np.clip(x, 0, 1) ** (1 / 2.2)
+
+
+def load_comparisons(methods, base):
+    """(method, comparison, capture, re-render, |difference| with NaN off the scored mask) for
+    each method's comparison images (eval's views/*.npy); report_html.py reads them too."""
     loaded = []
     for m in methods:
         ev = resolve(base, m["eval"])
@@ -311,10 +316,21 @@ def view_figures(methods, base, outdir):
                 continue
             diff = np.where(mask > 0, np.abs(cap - ren).mean(axis=2), np.nan)
             loaded.append((m, c, cap, ren, diff))
+    return loaded
+
+
+def difference_scale(diffs):
+    """The top of one colour scale for these difference maps: their 99.5th percentile, >= 0.05."""
+    return max([0.05] + [float(np.nanpercentile(d, 99.5)) for d in diffs if np.isfinite(d).any()])
+
+
+def view_figures(methods, base, outdir):
+    """Capture, re-render and difference for each method's comparison images; the
+    difference uses one colour scale across methods and splits so the figures compare."""
+    loaded = load_comparisons(methods, base)
     if not loaded:
         return []
-    vmax = max([0.05] + [np.nanpercentile(d, 99.5) for *_, d in loaded if np.isfinite(d).any()])
-    srgb = lambda x: np.clip(x, 0, 1) ** (1 / 2.2)  # display only; scores use linear values
+    vmax = difference_scale([d for *_, d in loaded])
     files = []
     for m, c, cap, ren, diff in loaded:
         fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))

@@ -17,9 +17,8 @@ import os
 import re
 import sys
 
-import matplotlib
-
-matplotlib.use("Agg")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import plots  # noqa: E402  (beside this script, installed with it; sets the Agg backend)
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -94,34 +93,22 @@ def markdown_to_html(md, base):
 
 def view_sets(report, base):
     """Per split: the capture and, per method, its re-render and error map (one colour scale
-    across the methods of a split), from each eval's views/*.npy."""
-    srgb = lambda x: np.clip(x, 0, 1) ** (1 / 2.2)  # display only; scores use linear values
+    across the methods of a split), from each eval's views/*.npy (plots.load_comparisons)."""
     magma = plt.get_cmap("magma")
     splits = {}
-    for m in report["methods"]:
-        ev = m["eval"] if os.path.isabs(m["eval"]) else os.path.join(base, m["eval"])
-        info = json.load(open(os.path.join(ev, "eval.json")))
-        for c in info.get("comparisons", []):
-            stem = os.path.join(ev, "views", c["split"])
-            try:
-                cap, ren = np.load(stem + "_captured.npy"), np.load(stem + "_rendered.npy")
-                mask = np.load(stem + "_mask.npy")
-            except OSError:
-                continue
-            s = splits.setdefault(c["split"], {"image": c["image"], "capture": cap, "methods": []})
-            diff = np.where(mask > 0, np.abs(cap - ren).mean(axis=2), np.nan)
-            s["methods"].append((m["name"], ren, diff, c.get("psnr_db")))
+    for m, c, cap, ren, diff in plots.load_comparisons(report["methods"], base):
+        s = splits.setdefault(c["split"], {"image": c["image"], "capture": cap, "methods": []})
+        s["methods"].append((m["name"], ren, diff, c.get("psnr_db")))
     out = []
     for split, s in splits.items():
-        finite = [d[np.isfinite(d)] for _, _, d, _ in s["methods"] if np.isfinite(d).any()]
-        vmax = max([0.05] + [float(np.percentile(f, 99.5)) for f in finite])
+        vmax = plots.difference_scale([d for _, _, d, _ in s["methods"]])
         methods = []
         for name, ren, diff, psnr in s["methods"]:
             err = magma(np.nan_to_num(diff / vmax, nan=0.0))[..., :3]
             err[~np.isfinite(diff)] = 0.3
-            methods.append({"name": name, "render": png_uri(srgb(ren)), "error": png_uri(err), "psnr": psnr})
-        out.append({"split": split, "image": s["image"], "capture": png_uri(srgb(s["capture"])), "methods": methods,
-                    "vmax": vmax, "shape": list(s["capture"].shape[:2])})
+            methods.append({"name": name, "render": png_uri(plots.srgb(ren)), "error": png_uri(err), "psnr": psnr})
+        out.append({"split": split, "image": s["image"], "capture": png_uri(plots.srgb(s["capture"])),
+                    "methods": methods, "vmax": vmax, "shape": list(s["capture"].shape[:2])})
     return out
 
 

@@ -12,7 +12,6 @@ find_package(pybind11 REQUIRED)
 # NO_EXTRAS: no link-time optimisation of the module (it only forwards to the static libraries).
 pybind11_add_module(_cider MODULE NO_EXTRAS src/module.cpp)
 target_link_libraries(_cider PRIVATE cider_cli cider_eval)
-target_compile_definitions(_cider PRIVATE CIDER_BUILD_DIR="${PROJECT_BINARY_DIR}")
 set(CIDER_PYTHON_PACKAGE ${PROJECT_BINARY_DIR}/python/cider)
 set_target_properties(_cider PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CIDER_PYTHON_PACKAGE})
 configure_file(cider/__init__.py ${CIDER_PYTHON_PACKAGE}/__init__.py COPYONLY)

@@ -3,6 +3,7 @@
 #include <dlfcn.h>
 
 #include <cstdlib>
+#include <vector>
 
 #include "cider/error.h"
 
@@ -33,45 +34,53 @@ bool is_within(const fs::path& file, const fs::path& folder) {
   return !rel.empty() && *rel.begin() != "..";
 }
 
-struct Found {
-  fs::path dir;
-  std::string origin;
-};
+// The prefixes an install of the binary at `binary` may sit under: PREFIX/bin/cider and
+// PREFIX/lib/python3/dist-packages/cider/_cider*.so put PREFIX 1 or 4 folders up.
+std::vector<fs::path> candidate_prefixes(const fs::path& binary) {
+  std::vector<fs::path> out;
+  fs::path up = binary.parent_path();
+  for (int level = 0; level < 4 && !binary.empty(); ++level, up = up.parent_path()) out.push_back(up.parent_path());
+  return out;
+}
 
-Found find_data_dir() {
+fs::path find_data_dir() {
   if (const char* env = std::getenv("CIDER_DATA_DIR"); env && *env) {
     if (!is_data_folder(env))
       throw Error(std::string("CIDER_DATA_DIR=") + env, "not a cider data folder (it has no scenes/rig_default.json)");
     fs::path dir = fs::absolute(env).lexically_normal();
     if (dir.filename().empty()) dir = dir.parent_path();  // no trailing separator
-    return {dir, "$CIDER_DATA_DIR"};
+    return dir;
   }
   const fs::path binary = binary_holding_this_code();
   std::string tried;
-  if (is_within(binary, CIDER_BUILD_DIR) && is_data_folder(CIDER_SOURCE_DIR)) return {CIDER_SOURCE_DIR, "source tree"};
-  // PREFIX/bin/cider and PREFIX/lib/python3/dist-packages/cider/_cider*.so: PREFIX is 1 or 4 up.
-  fs::path up = binary.parent_path();
-  for (int level = 0; level < 4 && !binary.empty(); ++level, up = up.parent_path()) {
-    const fs::path candidate = up.parent_path() / "share" / "cider";
-    if (is_data_folder(candidate)) return {candidate, "installed prefix of " + binary.string()};
+  if (is_within(binary, CIDER_BUILD_DIR) && is_data_folder(CIDER_SOURCE_DIR)) return CIDER_SOURCE_DIR;
+  for (const fs::path& prefix : candidate_prefixes(binary)) {
+    const fs::path candidate = prefix / "share" / "cider";
+    if (is_data_folder(candidate)) return candidate;
     tried += candidate.string() + ", ";
   }
-  if (is_data_folder(CIDER_INSTALL_DATADIR)) return {CIDER_INSTALL_DATADIR, "install prefix"};
+  if (is_data_folder(CIDER_INSTALL_DATADIR)) return CIDER_INSTALL_DATADIR;
   tried += std::string(CIDER_INSTALL_DATADIR) + ", " + CIDER_SOURCE_DIR;
   throw Error("cider data folder",
               "not found (tried " + tried + "): install cider (cmake --install) or set CIDER_DATA_DIR to the folder "
               "holding scenes/rig_default.json");
 }
 
-const Found& found() {
-  static const Found f = find_data_dir();  // thread-safe; a throw leaves it to the next call
-  return f;
-}
-
 }  // namespace
 
-const fs::path& data_dir() { return found().dir; }
-std::string data_dir_origin() { return found().origin; }
+const fs::path& data_dir() {
+  static const fs::path dir = find_data_dir();  // thread-safe; a throw leaves it to the next call
+  return dir;
+}
+
+std::string tool_executable() {
+  const fs::path binary = binary_holding_this_code();
+  if (is_within(binary, CIDER_BUILD_DIR)) return (fs::path(CIDER_BUILD_DIR) / "cider").string();
+  std::error_code ec;
+  for (const fs::path& prefix : candidate_prefixes(binary))
+    if (fs::is_regular_file(prefix / "bin" / "cider", ec)) return (prefix / "bin" / "cider").string();
+  return CIDER_INSTALL_BINDIR "/cider";
+}
 
 std::string bundled_file(const std::string& relative) {
   const fs::path p = data_dir() / relative;

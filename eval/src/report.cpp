@@ -146,26 +146,18 @@ static std::string sample_error_text(const json& s) {
 
 namespace {
 
-// Runs the bundled script eval/NAME on a report.json; its stdout lines (the files it made), or
-// nothing, with a message, when the script or python3-matplotlib is missing.
+// Runs the bundled script eval/NAME on a report.json with python3-matplotlib (make_plots checks
+// it is there); its stdout lines (the files it made), or nothing, with a message, when the
+// script is missing.
 std::vector<std::string> run_report_script(const std::string& name, const std::string& report_json) {
   std::string script;
   try {
     script = bundled_file("eval/" + name);
   } catch (const Error& e) {
-    std::fprintf(stderr, "[report] %s: no plots\n", e.what());
+    std::fprintf(stderr, "[report] %s: skipped\n", e.what());
     return {};
   }
-  if (!fs::exists(script)) {
-    std::fprintf(stderr, "[report] %s not found: no plots\n", script.c_str());
-    return {};
-  }
-  const std::string py = python();
-  if (std::system((py + " -c 'import matplotlib, numpy' >/dev/null 2>&1").c_str()) != 0) {
-    std::fprintf(stderr, "[report] python3-matplotlib is not installed: no plots (scripts/deps.sh installs it)\n");
-    return {};
-  }
-  const std::string cmd = py + " '" + script + "' '" + report_json + "'";
+  const std::string cmd = python() + " '" + script + "' '" + report_json + "'";
   std::unique_ptr<FILE, int (*)(FILE*)> pipe(popen(cmd.c_str(), "r"), pclose);
   if (!pipe) throw Error(script, "cannot run");
   std::vector<std::string> files;
@@ -183,7 +175,13 @@ std::vector<std::string> run_report_script(const std::string& name, const std::s
 
 }  // namespace
 
-std::vector<std::string> make_plots(const std::string& report_json) { return run_report_script("plots.py", report_json); }
+std::vector<std::string> make_plots(const std::string& report_json) {
+  if (std::system((python() + " -c 'import matplotlib, numpy' >/dev/null 2>&1").c_str()) != 0) {
+    std::fprintf(stderr, "[report] python3-matplotlib is not installed: no plots (scripts/deps.sh installs it)\n");
+    return {};
+  }
+  return run_report_script("plots.py", report_json);
+}
 
 json write_report(const std::string& out_dir, const std::vector<ReportEntry>& entries, const json& stages, bool plots,
                   const json& warnings) {

@@ -1,13 +1,11 @@
 // cider._cider: the C++ half of the Python module (python/cider/__init__.py is the rest,
 // docs/python.md). Files are read by the same readers the tool uses, into numpy arrays; stages
 // run through the tool's own command line (cider/cli.h), so they take exactly its options.
-#include <dlfcn.h>
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
 #include <cmath>
-#include <filesystem>
 #include <limits>
 #include <string>
 #include <vector>
@@ -23,22 +21,9 @@
 #include "cider/reflectance.h"
 
 namespace py = pybind11;
-namespace fs = std::filesystem;
 using namespace cider;
 
 namespace {
-
-// The cider binary that --slurm job scripts call: build/cider for a module in the build tree,
-// PREFIX/bin/cider for one installed under PREFIX/lib/python3/dist-packages/cider.
-std::string cider_executable() {
-  Dl_info info{};
-  if (dladdr(reinterpret_cast<void*>(&cider_executable), &info) == 0 || !info.dli_fname) return "cider";
-  const fs::path module = fs::weakly_canonical(info.dli_fname);
-  const fs::path build = fs::weakly_canonical(CIDER_BUILD_DIR);
-  const fs::path rel = module.lexically_relative(build);
-  if (!rel.empty() && *rel.begin() != "..") return (build / "cider").string();
-  return (module.parent_path() / ".." / ".." / ".." / ".." / "bin" / "cider").lexically_normal().string();
-}
 
 template <class T>
 py::array_t<T> array(std::vector<py::ssize_t> shape) {
@@ -241,11 +226,10 @@ PYBIND11_MODULE(_cider, m) {
   });
   m.def("version", [] { return std::string(tool_version()); });
   m.def("data_dir", [] { return data_dir().string(); });
-  m.def("executable", &cider_executable, "the cider binary --slurm job scripts call");
   m.def(
       "cli",
       [](const std::vector<std::string>& args) {
-        const cli::RunContext context{cider_executable(), true};
+        const cli::RunContext context{tool_executable(), true};
         py::gil_scoped_release unlocked;  // the stages run on TBB's threads, not Python's
         return cli::run(args, context);
       },

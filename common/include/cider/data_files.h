@@ -14,8 +14,10 @@ namespace cider {
 //   4. the install prefix's share/cider it was configured for.
 // Throws cider::Error naming what was tried when none holds the data. Found once per process.
 const std::filesystem::path& data_dir();
-// How data_dir() was found, for messages and `cider --data-dir` ("$CIDER_DATA_DIR", ...).
-std::string data_dir_origin();
+// The cider tool that belongs with the binary holding this code (what the Python module's
+// --slurm job scripts call): BUILD/cider in the build tree, else PREFIX/bin/cider for the
+// first of the prefixes data_dir() tries that has one, else the configured prefix's.
+std::string tool_executable();
 // data_dir() / relative, which must exist (else cider::Error naming it and the data folder).
 std::string bundled_file(const std::string& relative);
 // `rig`, or the bundled default rig (scenes/rig_default.json) when `rig` is empty.
