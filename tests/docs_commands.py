@@ -10,7 +10,7 @@ the indented code blocks of README.md and docs/*.md (with its continuation lines
 - the registry tables of docs/fitting.md are `cider methods`' output;
 - a concrete command: runs it, with the same options, on a reduced rig (two turntable angles,
   three lamps, 1 spp) and reduced sizes (atlas 8, DE budgets of 5 generations, sweeps cut to
-  two values per axis), in a temporary folder standing for the repository's out/ and /tmp,
+  two values per axis, two calibration angles, plots drawn by the demo's run only), in a temporary folder standing for the repository's out/ and /tmp,
   and checks that it exits 0 and that a run or sweep wrote its report.
 
 Usage: docs_commands.py CIDER_EXE   (from the repository root; the folder is removed on success)
@@ -100,6 +100,7 @@ class Work:
         rig["held_out"] = [{"turntable": 1, "camera": 1}]
         rig.setdefault("render", {})["spp"] = 1
         rig["calibration_target"]["spp"] = 16
+        rig["calibration_target"]["turntable_angles_deg"] = [0, 180]  # every camera still sees boards
         json.dump(rig, open(self.rig, "w"), indent=1)
         for f in ("calibration_cube.gltf", "calibration_cube.bin"):  # named relative to the rig
             shutil.copy(os.path.join(ROOT, "scenes", f), self.dir)
@@ -186,6 +187,10 @@ class Work:
             out += ["--min-samples", "5"]
         if sub == ["run"] and "--min-samples" not in tokens:
             out += ["--min-samples", "5"]
+        # Plots are drawn by the demo's run only (the report tests check them); elsewhere they
+        # were a third of a reduced run's time.
+        if sub in (["run"], ["sweep"]) and self.document != "demo" and "--no-plots" not in tokens:
+            out += ["--no-plots"]
         return out
 
 

@@ -3,7 +3,9 @@
 // resampling with the estimated cameras.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <fstream>
+#include <numbers>
 #include <nlohmann/json.hpp>
 
 #include "cider/calibrate.h"
@@ -78,25 +80,37 @@ TEST(Calibrate, NoiseFreeRendersGiveThePosesAndABadBoardIsRejected) {
 
 // With the rig's Poisson-Gaussian sensor noise on the calibration images (4000 e- per unit,
 // 3 e- read noise): corners 0.010-0.017 px against the truth, rotation 0.0012-0.0047 deg,
-// translation 0.006-0.020 mm, camera centre 0.013-0.038 mm (docs/calibration.md). Before
-// session 4 the calibration session was rendered without the sensor, so this test did not
-// see noise at all.
+// translation 0.006-0.020 mm, camera centre 0.013-0.038 mm (docs/calibration.md).
 TEST(Calibrate, DegradesGracefullyWithSensorNoise) {
-  std::string cap = capture("calib_noise", true);
-  std::string clean = capture("calib_noise_off", false);
+  const Rig rig = Rig::load("scenes/rig_default.json");
+  const std::string cap = capture("calib_noise", true);
   CalibrationReport r = calibrate_capture(cap);
   expect_within(r, {0.04, 0.04, 0.02, 0.06, 0.15});
-  // The noise reached the calibration images.
+  // The noise reached the calibration images: the image corners show black background, where
+  // only the read noise remains, clipped at 0 (a half-normal: mean sigma sqrt(2/pi), half of
+  // the values exactly 0). 4 x 16 x 16 x 3 values: the mean is known to ~5%.
   ExrImage noisy = read_exr((fs::path(cap) / "calibration" / "t00_c00.exr").string());
-  ExrImage quiet = read_exr((fs::path(clean) / "calibration" / "t00_c00.exr").string());
-  ASSERT_EQ(noisy.pixels.size(), quiet.pixels.size());
-  double diff = 0;
-  for (size_t i = 0; i < noisy.pixels.size(); ++i) diff += std::abs(noisy.pixels[i] - quiet.pixels[i]);
-  EXPECT_GT(diff / double(noisy.pixels.size()), 1e-4);
+  double sum = 0;
+  int zeros = 0, n = 0;
+  for (int cy : {0, noisy.height - 16})
+    for (int cx : {0, noisy.width - 16})
+      for (int y = cy; y < cy + 16; ++y)
+        for (int x = cx; x < cx + 16; ++x)
+          for (int ch = 0; ch < 3; ++ch, ++n) {
+            const float v = noisy.pixels[(size_t(y) * noisy.width + x) * noisy.channels.size() + ch];
+            sum += v;
+            zeros += v == 0.0f;
+          }
+  const double expected = rig.sensor.read_noise_e * std::sqrt(2 / std::numbers::pi) / 2 / rig.sensor.gain_e_per_unit;
+  EXPECT_NEAR(sum / n, expected, 0.2 * expected);
+  EXPECT_NEAR(double(zeros) / n, 0.5, 0.1);
 }
 
+// Only failure is checked: 16 spp (a quarter of the rig's) are enough for the other cameras.
 TEST(Calibrate, ACameraThatDoesNotSeeTheTargetFailsClearly) {
-  std::string cap = capture("calib_blind", false);
+  Rig rig = Rig::load("scenes/rig_default.json");
+  rig.calibration_spp = 16;
+  std::string cap = capture("calib_blind", rig);
   json m = load_manifest(cap);
   for (const json& im : m["calibration"]["images"])
     if (im["camera"] == 3) {

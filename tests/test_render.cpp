@@ -217,6 +217,62 @@ TEST(Radiometry, LambertSphereUnderPointLamp) {
   EXPECT_LT(max_rel, 5e-3);
 }
 
+// The shadow terminator of a smooth-shaded mesh: a 256 x 128 UV sphere lit from the side,
+// seen head-on at its terminator (zoomed: a facet spans ~15 pixels). The shading normal says
+// a point near the terminator is lit where its flat facet is already shadowed by the next
+// one; the shadow rays leave from the point lifted onto the smooth surface the vertex normals
+// describe (docs/decisions.md). Against the closed form with the sphere's true normal, by
+// pixel band of cos_i: each band up to 0.02 gets its light (mean within 1%; from the facet,
+// (0, 0.005] got 0.940 of it), and the lit part beyond is neither darkened nor brightened
+// (within 0.2%).
+TEST(Radiometry, SmoothShadedTerminatorGetsItsLight) {
+  const double rho = 0.6, R = 0.05;
+  auto scene = test::single_mesh_scene(test::sphere_mesh(Vec3(0.0), R, 128, 256), MaterialField::lambert(Vec3(rho), "l"));
+  // The lamp 45 deg above the equator's plane, so that the terminator crosses the facets
+  // obliquely and falls at every place within them.
+  const Vec3 to_lamp = glm::normalize(Vec3(1, 1, 0));
+  const Lamp lamp{0.5 * to_lamp, 1.0, 0.0};
+  // On the terminator n.(L - p) = 0, i.e. n.to_lamp = R / 0.5: look at it along its normal.
+  const Vec3 nt = 0.1 * to_lamp + std::sqrt(1 - 0.01) * Vec3(0, 0, 1);
+  const int W = 160, H = 48;
+  const PinholeCamera cam =
+      PinholeCamera::look_at({W, H, 4800, 4800, 40, (H - 1) / 2.0}, R * nt + 0.4 * nt, R * nt, {0, 1, 0});
+  ViewResult r = render(*scene, cam, lamp, {.spp = 64, .max_depth = 1, .seed = 1});
+  struct Band {
+    double lo, hi, rendered = 0, expected = 0;
+    int pixels = 0;
+  };
+  std::vector<Band> bands{{0.0, 0.005}, {0.005, 0.01}, {0.01, 0.02}, {0.0, 0.02}, {0.02, 0.05}, {0.05, 0.15}};
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      double cos_lo = 2, cos_hi = -2, expected;
+      auto radiance = [&](double px, double py, double& v) {
+        const Vec3 o = cam.center(), d = cam.ray_direction(px, py);
+        const double b = glm::dot(o, d), c = glm::dot(o, o) - R * R, disc = b * b - c;
+        if (disc < 0) return false;
+        const Vec3 p = o + (-b - std::sqrt(disc)) * d, l = lamp.position - p;
+        const double d2 = glm::dot(l, l), cos_i = glm::dot(p / R, l) / std::sqrt(d2);
+        cos_lo = std::min(cos_lo, cos_i);
+        cos_hi = std::max(cos_hi, cos_i);
+        v = rho / kPi * lamp.intensity * std::max(0.0, cos_i) / d2;
+        return true;
+      };
+      if (!box_average(x, y, radiance, expected)) continue;
+      for (Band& band : bands)
+        if (cos_lo > band.lo && cos_hi <= band.hi) {
+          band.rendered += r.images[0].rgb[3 * (y * W + x)];
+          band.expected += expected;
+          ++band.pixels;
+        }
+    }
+  for (const Band& band : bands) {
+    ASSERT_GT(band.pixels, 50) << "cos_i in (" << band.lo << ", " << band.hi << "]";
+    const double ratio = band.rendered / band.expected;
+    std::printf("cos_i in (%.3f, %.3f]: %d pixels, rendered / closed form %.4f\n", band.lo, band.hi, band.pixels, ratio);
+    EXPECT_NEAR(ratio, 1.0, band.hi <= 0.02 ? 0.01 : 0.002) << "cos_i in (" << band.lo << ", " << band.hi << "]";
+  }
+}
+
 // Inside a closed Lambertian sphere with a point lamp at its centre the radiosity is
 // uniform: L = rho/pi * I/R^2 * (1 + rho + ... + rho^(d-1)) with d bounces, and
 // rho/pi * I/R^2 / (1 - rho) without a bound (Russian roulette must stay unbiased).

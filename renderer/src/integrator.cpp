@@ -170,30 +170,36 @@ class PathShader {
   }
 
   // Next-event estimate at p towards `lamp`: f(wi, cone_pdf) is the BSDF (times any MIS
-  // weight) at the local direction wi of `frame` (z out, `ng_out` the outward geometric
-  // normal; cone_pdf the lamp sampling density, 0 for a point lamp). `rng` may be null for a
-  // point lamp (nothing is random then).
+  // weight) at the local direction wi of `frame` (z out; cone_pdf the lamp sampling density,
+  // 0 for a point lamp). The lamp counts above `horizon`; the shadow ray leaves from
+  // `shadow_origin`, pushed off along the geometric normal `ng_out` (SurfacePoint). `rng` may
+  // be null for a point lamp (nothing is random then).
   template <class Stream, class F>
-  Vec3 direct_at(const Vec3& p, const Frame& frame, const Vec3& ng_out, const Lamp& lamp, Stream* rng, F&& f) {
+  Vec3 direct_at(const Vec3& p, const Vec3& shadow_origin, const Frame& frame, const Vec3& ng_out, const Vec3& horizon,
+                 const Lamp& lamp, Stream* rng, F&& f) {
     Vec3 wi_world;
     double emitted_over_pdf, dist_limit, cone_pdf = 0;
     if (!lamp_sample(lamp, p, rng, wi_world, emitted_over_pdf, dist_limit, &cone_pdf)) return Vec3(0.0);
-    if (glm::dot(wi_world, ng_out) <= 0) return Vec3(0.0);
+    if (glm::dot(wi_world, horizon) <= 0) return Vec3(0.0);
     const Vec3 wi = frame.to_local(wi_world);
     if (!(wi.z > 0)) return Vec3(0.0);
     const Vec3 value = f(wi, cone_pdf);
     if (max_component(value) <= 0) return Vec3(0.0);
     ++rays_.shadow;
     const float tfar = float((dist_limit - scene_.ray_epsilon()) * (1.0 - 1e-6));
-    if (tracer_.occluded(p + ng_out * scene_.ray_epsilon(), wi_world, tfar)) return Vec3(0.0);
+    if (tracer_.occluded(shadow_origin + ng_out * scene_.ray_epsilon(), wi_world, tfar)) return Vec3(0.0);
     return value * (wi.z * emitted_over_pdf);
+  }
+  template <class Stream, class F>
+  Vec3 direct_at(const SurfacePoint& sp, const Lamp& lamp, Stream* rng, F&& f) {
+    return direct_at(sp.p, sp.shadow_origin, sp.shading, sp.ng, sp.horizon, lamp, rng, std::forward<F>(f));
   }
 
   // The lamp's direct contribution at v, MIS-weighted when the lamp has area (so that the
   // BRDF-sampled hits of the lamp add the complementary weight).
   template <class Stream = Rng>
   Vec3 direct(const Vertex& v, const Lamp& lamp, Stream* rng) {
-    return direct_at(v.sp.p, v.sp.shading, v.sp.ng, lamp, rng, [&](const Vec3& wi, double cone_pdf) {
+    return direct_at(v.sp, lamp, rng, [&](const Vec3& wi, double cone_pdf) {
       Vec3 f = v.f(wi);
       if (lamp.radius > 0) f *= power_heuristic(cone_pdf, v.pdf(wi));
       return f;
@@ -213,7 +219,7 @@ class PathShader {
     Rng rng(rng_key());
     const SurfacePoint& sp = v.sp;
     for (size_t l = 0; l < lamps.size(); ++l)
-      out[l] += direct_at(sp.p, sp.shading, sp.ng, lamps[l], &rng,
+      out[l] += direct_at(sp, lamps[l], &rng,
                           [&](const Vec3& wi, double) { return Vec3(gloss.eval(v.wo, wi)); });
     // The rest enters, diffusely.
     const double entering = 1.0 - fresnel_dielectric(v.wo.z, m.ior);
@@ -231,7 +237,8 @@ class PathShader {
     auto boundary = [&](const SurfacePoint& b, const Frame& outward, const Vec3& beta, double T) {
       if (!(T > 0)) return;
       for (size_t l = 0; l < lamps.size(); ++l)
-        out[l] += beta * direct_at(b.p, outward, -b.ng, lamps[l], &rng, [&](const Vec3&, double) { return Vec3(T / kPi); });
+        out[l] += beta * direct_at(b.p, b.p, outward, -b.ng, -b.ng, lamps[l], &rng,
+                                   [&](const Vec3&, double) { return Vec3(T / kPi); });
     };
     ++rays_.walks;
     WalkResult w = random_walk(m, sp.p - sp.ng * eps, dir, Vec3(entering), rng, hit, boundary, eps);
@@ -383,8 +390,8 @@ class PathWave {
         for (size_t t = 0; t < n_lit; ++t) {
           if (!(std::max({out.r[t], out.g[t], out.b[t]}) > 0)) continue;
           const uint32_t i = out.lit[t], p = path[i];
-          const Vec3 origin{batch.px[i] + batch.ngx[i] * eps, batch.py[i] + batch.ngy[i] * eps,
-                            batch.pz[i] + batch.ngz[i] * eps};
+          const SurfacePoint& sp = w.vertex[p]->sp;
+          const Vec3 origin = sp.shadow_origin + sp.ng * eps;
           ++rays_.shadow;
           const float tfar = float((out.dist[i] - eps) * (1.0 - 1e-6));
           if (tracer_.occluded(origin, {out.dx[i], out.dy[i], out.dz[i]}, tfar)) continue;
@@ -404,7 +411,7 @@ class PathWave {
     for (size_t i = 0; i < n; ++i) {
       const uint32_t p = w.batch_path[std::min(i, real - 1)];
       const Vertex& v = *w.vertex[p];
-      w.columns.set(i, v.sp.p, v.sp.ng, v.sp.shading, v.brdf.lafortune, v.axes, v.strategy, prefix_[p]);
+      w.columns.set(i, v.sp.p, v.sp.horizon, v.sp.shading, v.brdf.lafortune, v.axes, v.strategy, prefix_[p]);
     }
     return w.columns.batch();
   }
@@ -521,13 +528,13 @@ kernels::HitBatch make_batch(std::span<const Vertex> hits, std::vector<double>& 
     const Vertex& v = hits[i];
     const Frame& f = v.sp.shading;
     // The BRDF is zero when the viewer is below the shading horizon (shading and geometric
-    // normals disagree at silhouettes); a zero geometric normal makes the kernel skip the hit.
+    // normals disagree at silhouettes); a zero horizon makes the kernel skip the hit.
     // Plastic hits are shaded by the subsurface walk, microfacet hits by the path shader,
     // not by this kernel.
     const Lafortune& brdf = v.brdf.lafortune;
     const int lobes = v.lafortune() ? brdf.lobe_count : 0;
-    const Vec3 ng = v.wo.z > 0 && !v.plastic && v.lafortune() ? v.sp.ng : Vec3(0.0);
-    const Vec3 vals[6] = {v.sp.p, ng, f.t, f.b, f.n, brdf.rho_d / std::numbers::pi};
+    const Vec3 horizon = v.wo.z > 0 && !v.plastic && v.lafortune() ? v.sp.horizon : Vec3(0.0);
+    const Vec3 vals[6] = {v.sp.p, horizon, f.t, f.b, f.n, brdf.rho_d / std::numbers::pi};
     for (int a = 0; a < 6; ++a)
       for (int d = 0; d < 3; ++d) c[3 * a + d][i] = vals[a][d];
     for (int k = 0; k < lobes; ++k) {
@@ -754,7 +761,7 @@ struct TileRenderer {
         Vec3 dir{lit.dx[h], lit.dy[h], lit.dz[h]};
         ++rays.shadow;
         float tfar = float((lit.dist[h] - scene.ray_epsilon()) * (1.0 - 1e-6));
-        const bool blocked = tracer.occluded(sp.p + sp.ng * scene.ray_epsilon(), dir, tfar);
+        const bool blocked = tracer.occluded(sp.shadow_origin + sp.ng * scene.ray_epsilon(), dir, tfar);
         if (seen) *seen = blocked ? 0 : 1;
         if (blocked) continue;
       } else if (*seen == 0) {

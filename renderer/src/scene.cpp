@@ -452,8 +452,26 @@ SurfacePoint Scene::surface_point(unsigned geom_id, unsigned prim_id, float bu, 
     sp.uv = w * glm::dvec2(m.uvs[ia]) + u * glm::dvec2(m.uvs[ib]) + v * glm::dvec2(m.uvs[ic]);
   // Two-sided: both normals face the incoming ray.
   if (glm::dot(ng, ray_dir) > 0) ng = -ng;
-  if (glm::dot(ns, ng) < 0) ns = -ns;
+  const double side = glm::dot(ns, ng) < 0 ? -1.0 : 1.0;
+  ns *= side;
   sp.ng = ng;
+  sp.horizon = ns;
+  sp.shadow_origin = sp.p;
+  if (!m.normals.empty()) {
+    // Hanika's lift: P' = P - sum_i b_i min(0, (P - V_i).N_i) N_i, with each vertex's tangent
+    // plane correcting P only where P lies below it (a convex patch is lifted, a concave one
+    // left alone).
+    const glm::dvec3 pv[3] = {pa, pb, pc};
+    const double bary[3] = {w, u, v};
+    const uint32_t iv[3] = {ia, ib, ic};
+    for (int k = 0; k < 3; ++k) {
+      const glm::dvec3 nv(m.normals[iv[k]]);
+      const double nl = glm::length(nv);
+      if (!(nl > 0)) continue;
+      const glm::dvec3 nk = (side / nl) * nv;
+      sp.shadow_origin -= bary[k] * std::min(0.0, glm::dot(sp.p - pv[k], nk)) * nk;
+    }
+  }
   if (!m.tangents.empty()) {
     glm::dvec3 t = w * glm::dvec3(glm::vec3(m.tangents[ia])) + u * glm::dvec3(glm::vec3(m.tangents[ib])) +
                    v * glm::dvec3(glm::vec3(m.tangents[ic]));

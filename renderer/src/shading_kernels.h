@@ -22,7 +22,7 @@ struct HitBatch {
   size_t count = 0;
   int lobes = 0;  // max lobe count over the batch
   const double *px, *py, *pz;                // position (world)
-  const double *ngx, *ngy, *ngz;             // geometric normal (world, towards the viewer)
+  const double *ngx, *ngy, *ngz;             // the lamp's horizon (SurfacePoint::horizon, towards the viewer)
   const double *tx, *ty, *tz, *bx, *by, *bz, *nx, *ny, *nz;  // shading frame (world)
   const double *rho_r, *rho_g, *rho_b;       // rho_d / pi
   const double *sx[kMaxLobes], *sy[kMaxLobes], *sz[kMaxLobes], *n[kMaxLobes], *min_base[kMaxLobes];
@@ -50,7 +50,7 @@ size_t direct_point_lamp(const HitBatch& h, double lx, double ly, double lz, dou
 struct VertexBatch {
   size_t count = 0;
   int lobes = 0;
-  const double *px, *py, *pz, *ngx, *ngy, *ngz;               // position, outward geometric normal
+  const double *px, *py, *pz, *ngx, *ngy, *ngz;               // position, the lamp's horizon (SurfacePoint::horizon)
   const double *tx, *ty, *tz, *bx, *by, *bz, *nx, *ny, *nz;  // shading frame (world)
   const double *rho_r, *rho_g, *rho_b, *prob_diffuse;        // rho_d / pi, Strategy's diffuse probability
   const double *sx[kMaxLobes], *sy[kMaxLobes], *sz[kMaxLobes], *n[kMaxLobes], *min_base[kMaxLobes], *prob[kMaxLobes];

@@ -46,6 +46,13 @@ struct SurfacePoint {
   Frame shading;   // shading frame (interpolated normal and tangent, then the material's
                    // normal map if it has one), same side as ng
   Frame mesh_frame;  // the interpolated frame before the normal map: what a scanner measures
+  // A smooth-shaded triangle (vertex normals) stands for the smooth surface its normals
+  // describe: a lamp lights the point when above the facet or above that surface's tangent
+  // plane (`horizon`, the interpolated normal; = ng for a flat triangle), and shadow rays
+  // leave from the point lifted onto it (Hanika 2021, "Hacking the shadow terminator"), not
+  // from the facet, which shadows itself near the terminator (docs/decisions.md).
+  Vec3 horizon{0.0};
+  Vec3 shadow_origin{0.0};
   Vec2 uv{0, 0};
   int surface_id = -1;  // index into Scene::meshes
   int prim_id = -1;     // triangle within the mesh
