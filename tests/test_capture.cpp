@@ -113,7 +113,7 @@ TEST(Capture, ResumesAfterInterruptionAndRefusesOtherSettings) {
     render_capture("scenes/figurine.gltf", other, o);
     FAIL() << "expected an error";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("different scene or rig"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("different scene, rig or renderer model"), std::string::npos) << e.what();
   }
 }
 

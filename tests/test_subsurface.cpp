@@ -392,3 +392,192 @@ TEST(Subsurface, MalformedPlasticExtensionNamesTheField) {
   j["ior"] = "glass";
   expect_error(j, "ior");
 }
+
+// The refracting boundary (PlasticMedium::Boundary::refract).
+
+TEST(Dielectric, TransmissionSamplingMatchesItsPdfChiSquare) {
+  // sample_transmission's directions against transmission_pdf (chi-square over bins around
+  // the refracted direction, mirrored into the upper hemisphere the helper bins), from
+  // outside and from inside; each sample's f and pdf are eval's and transmission_pdf's.
+  for (double alpha : {0.05, 0.3}) {
+    const RoughDielectric d(1.5, alpha);
+    for (double theta_deg : {25.0, 70.0, 160.0}) {
+      const double th = theta_deg * test::kPi / 180;
+      const Vec3 wo(std::sin(th), 0, std::cos(th));
+      auto flip = [&](const Vec3& w) { return wo.z > 0 ? Vec3(w.x, w.y, -w.z) : w; };
+      const double eta = wo.z > 0 ? 1.5 : 1 / 1.5, sin_t = std::sin(th) / eta;
+      const Vec3 refracted(-sin_t, 0, std::sqrt(1 - sin_t * sin_t));  // mirrored: z > 0
+      const auto r = test::sampling_chi_square(
+          Frame::from_normal(refracted), [&](const Vec3& w) { return d.transmission_pdf(wo, flip(w)); },
+          [&](double, double u1, double u2) {
+            auto s = d.sample_transmission(wo, u1, u2);
+            if (s) {
+              EXPECT_NEAR(s->f, d.eval(wo, s->wi), 1e-9 * s->f);
+              EXPECT_NEAR(s->pdf, d.transmission_pdf(wo, s->wi), 1e-9 * s->pdf);
+            }
+            return s ? std::optional<Vec3>(flip(s->wi)) : std::nullopt;
+          },
+          200'000);
+      EXPECT_LT(r.unexpected, 20) << "samples where the density says there are none";
+      EXPECT_LT(r.chi2, r.critical) << "alpha " << alpha << " theta " << theta_deg << " dof " << r.dof;
+    }
+  }
+}
+
+namespace {
+// A slab of plastic, `thickness` thick below z = 0 and 0.4 m wide.
+std::unique_ptr<Scene> slab_scene(const PlasticMedium& m, double thickness) {
+  return test::single_mesh_scene(box_mesh({-0.2, -0.2, -thickness}, {0.2, 0.2, 0}), plastic_material(m));
+}
+
+// Light returned by the slab's subsurface part for a far point lamp at polar angle theta_l
+// and a far camera at theta_v (both at azimuth 0, so the gloss lobe, far from the mirror
+// direction, adds nothing measurable), as f = L / (E cos theta_l), averaged over a
+// 1 cm x 1 cm patch at the centre.
+double rendered_slab_brdf(const PlasticMedium& m, double theta_l_deg, double theta_v_deg, int spp, uint64_t seed) {
+  auto scene = slab_scene(m, 0.05);
+  const double tl = theta_l_deg * test::kPi / 180, tv = theta_v_deg * test::kPi / 180;
+  const Vec3 to_lamp(std::sin(tl), 0, std::cos(tl)), to_cam(std::sin(tv), 0, std::cos(tv));
+  const Lamp lamp{10.0 * to_lamp, 100.0, 0.0};  // E = 1 W/m^2 at the patch
+  const PinholeCamera cam =
+      PinholeCamera::look_at(Intrinsics{32, 32, 3200, 3200, 15.5, 15.5}, 1.0 * to_cam, {0, 0, 0}, {0, 1, 0});
+  RenderSettings rs;
+  rs.spp = spp;
+  rs.max_depth = 1;
+  rs.seed = seed;
+  const ViewResult v = Integrator(*scene, rs).render_view(cam, std::span<const Lamp>(&lamp, 1), 0);
+  double sum = 0;
+  for (int i = 0; i < 32 * 32; ++i) sum += v.images[0].rgb[3 * i];
+  return sum / (32 * 32) / std::cos(tl);
+}
+
+// The same by an independent 1-D Monte Carlo: a semi-infinite slab (depth in mean free
+// paths), isotropic scattering of albedo a, a smooth boundary of index eta (Snell, Fresnel,
+// total internal reflection back into the medium). Light enters refracted with 1 - F; each
+// collision's light reaches the surface straight along the camera's refracted direction
+// mu (e^(-z / mu) / mu: radiance from a layer), and leaves with 1 - F and the 1 / eta^2 of
+// radiance crossing into the lower index.
+double slab_brdf_1d(double albedo, double eta, double theta_l_deg, double theta_v_deg, int photons, uint64_t seed) {
+  auto fresnel = [&](double cos_o) {  // from outside at cos_o
+    const double sin_t = std::sqrt(1 - cos_o * cos_o) / eta, cos_t = std::sqrt(1 - sin_t * sin_t);
+    const double rs = (cos_o - eta * cos_t) / (cos_o + eta * cos_t), rp = (eta * cos_o - cos_t) / (eta * cos_o + cos_t);
+    return 0.5 * (rs * rs + rp * rp);
+  };
+  auto inside_cos = [&](double cos_o) { return std::sqrt(1 - (1 - cos_o * cos_o) / (eta * eta)); };
+  const double cl = std::cos(theta_l_deg * test::kPi / 180), cv = std::cos(theta_v_deg * test::kPi / 180);
+  const double mu_v = inside_cos(cv), exit = (1 - fresnel(cv)) / (eta * eta);
+  std::mt19937_64 g(seed);
+  std::uniform_real_distribution<double> U(0, 1);
+  double sum = 0;
+  for (int k = 0; k < photons; ++k) {
+    double z = 0, mu = inside_cos(cl), w = 1 - fresnel(cl);  // mu > 0: downwards
+    for (;;) {
+      z += -std::log(1 - U(g)) * mu;
+      if (z < 0) {  // at the surface, going up at -mu
+        const double c = -mu, sin_o2 = (1 - c * c) * eta * eta;
+        const double R = sin_o2 >= 1 ? 1.0 : fresnel(std::sqrt(1 - sin_o2));
+        if (U(g) >= R) break;  // leaves (counted by the collisions' estimates)
+        z = 0;  // reflected: a fresh flight from the surface (the exponential has no memory)
+        mu = -mu;
+        continue;
+      }
+      w *= albedo;
+      sum += w / (4 * test::kPi) * std::exp(-z / mu_v) / mu_v;
+      if (w < 1e-3) {
+        if (U(g) >= 0.1) break;
+        w /= 0.1;
+      }
+      mu = 1 - 2 * U(g);
+      if (mu == 0) mu = 1e-12;
+    }
+  }
+  return sum / photons * exit;
+}
+}  // namespace
+
+TEST(Subsurface, RefractingWalkLeavesWithAllTheEnergyAtAlbedoOne) {
+  // White furnace: a slab 2 mean free paths thick of albedo 1 behind a nearly smooth
+  // interface (alpha 0.01: the single-scattering microfacet model loses under 1e-3 there).
+  // Whatever enters leaves through one face or the other, after any number of internal
+  // reflections: the walks' exit throughput is the entering one. Rougher, the microfacet
+  // model's own loss shows (each internal reflection keeps G / G1 < 1, and some sampled
+  // microfacets reflect into the surface), compounded by total internal reflection: measured
+  // 0.94 at alpha 0.08 (the bundled plastic's) and 0.70 at 0.3 (docs/decisions.md); the walk
+  // must not make energy.
+  for (double alpha : {0.01, 0.08, 0.3}) {
+    PlasticMedium m;
+    m.albedo = Vec3(1.0);
+    m.mean_free_path = 1e-3;
+    m.roughness = alpha;
+    auto scene = slab_scene(m, 2e-3);
+    const RoughDielectric d = m.interface();
+    Rng rng(5);
+    const int n = 20000;
+    double entered = 0, left = 0, left2 = 0;
+    int lost = 0, top = 0;
+    for (int i = 0; i < n; ++i) {
+      const Vec3 wo = cosine_direction(Vec3(0, 0, 1), rng.uniform(), rng.uniform());
+      const double u1 = rng.uniform(), u2 = rng.uniform();
+      const auto s = d.sample_transmission(wo, u1, u2);
+      if (!s) continue;
+      const double w0 = s->weight();
+      auto hit = scene_hit(*scene);
+      WalkResult r = refracting_walk(
+          m, Vec3(0, 0, -scene->ray_epsilon()), s->wi, Vec3(w0), Vec3(0.0), Vec3(0, 0, 1), rng, hit,
+          [](const ScatterVertex&, const Vec3&) {},
+          [](const SurfacePoint&, const Frame&, const Vec3&, const Vec3&, const ScatterVertex*, double) {},
+          scene->ray_epsilon());
+      // Radiance mode: entering carries 1 / eta^2 (in w0), leaving eta^2 back.
+      const double out = r.end == WalkResult::End::Exited ? r.beta.x : 0.0;
+      lost += r.end == WalkResult::End::Lost;
+      top += r.end == WalkResult::End::Exited && r.point.z > -1e-6;
+      entered += w0 * 1.5 * 1.5;
+      left += out;
+      left2 += out * out;
+    }
+    const double kept = left / entered, se = std::sqrt(left2 / n - std::pow(left / n, 2)) / std::sqrt(double(n)) / (entered / n);
+    std::printf("alpha %.2f: exits / entries %.5f +- %.5f (%d of %d walks through the top)\n", alpha, kept, se, top, n);
+    EXPECT_EQ(lost, 0);
+    EXPECT_GT(top, n / 10);
+    EXPECT_LT(top, n * 9 / 10);
+    if (alpha < 0.05) {
+      EXPECT_NEAR(kept, 1.0, 1e-3 + 5 * se);
+    } else {
+      EXPECT_LT(kept, 1.0 + 5 * se);
+      EXPECT_GT(kept, alpha < 0.1 ? 0.9 : 0.6);
+    }
+  }
+}
+
+TEST(Subsurface, RefractingSlabMatchesAOneDimensionalMonteCarlo) {
+  // The rendered subsurface response of a thick slab (albedo 0.9, IOR 1.5, alpha 0.01 for a
+  // nearly smooth boundary) against slab_brdf_1d's smooth one: the camera's refracted entry,
+  // the walk, both lamp estimators and their weights. The diffuse boundary model is printed
+  // beside it (it is not this physics).
+  PlasticMedium m;
+  m.albedo = Vec3(0.9);
+  m.mean_free_path = 2e-3;
+  m.roughness = 0.01;
+  for (auto [tl, tv] : {std::pair{30.0, 50.0}, std::pair{60.0, 10.0}}) {
+    const double rendered = rendered_slab_brdf(m, tl, tv, 256, 1);
+    const double reference = slab_brdf_1d(0.9, 1.5, tl, tv, 2'000'000, 7);
+    PlasticMedium diffuse = m;
+    diffuse.boundary = PlasticMedium::Boundary::diffuse;
+    const double old = rendered_slab_brdf(diffuse, tl, tv, 64, 1);
+    std::printf("lamp %.0f deg, camera %.0f deg: rendered %.5f, 1-D Monte Carlo %.5f (ratio %.4f); diffuse "
+                "boundary %.5f (ratio %.4f)\n",
+                tl, tv, rendered, reference, rendered / reference, old, old / reference);
+    EXPECT_NEAR(rendered / reference, 1.0, 0.015) << tl << " " << tv;
+  }
+}
+
+TEST(Subsurface, RefractingSlabIsReciprocal) {
+  // f(l, v) = f(v, l): lamp and camera swapped (alpha 0.3, the slab).
+  PlasticMedium m;
+  m.albedo = Vec3(0.9);
+  m.mean_free_path = 2e-3;
+  m.roughness = 0.3;
+  const double a = rendered_slab_brdf(m, 20, 65, 256, 1), b = rendered_slab_brdf(m, 65, 20, 256, 2);
+  std::printf("f(20, 65) %.5f, f(65, 20) %.5f\n", a, b);
+  EXPECT_NEAR(a / b, 1.0, 0.015);
+}

@@ -324,6 +324,11 @@ bool is_capture_file(const std::string& rel) {
   return std::regex_match(name, kNames);
 }
 
+// What the renderer computes for a given scene and rig: raised when the light transport
+// changes (2: the refracting plastic boundary, the smooth-shaded terminator), so that a resume
+// never mixes images of two models.
+constexpr const char* kLightTransportModel = "cider light transport 2";
+
 std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
   // A scene's glTF and every file it references, by content.
   auto hash_scene = [](const std::string& path, uint64_t h) {
@@ -332,7 +337,7 @@ std::string capture_config_hash(const std::string& scene_path, const Rig& rig) {
     for (const std::string& uri : scene_uris(path)) h = hash_bytes(read_file((dir / uri).string()), h);
     return h;
   };
-  uint64_t h = hash_scene(scene_path, 0);
+  uint64_t h = hash_scene(scene_path, hash_bytes(kLightTransportModel, 0));
   // The calibration cube by content too (the rig names it by path only): a changed cube must
   // not keep the old calibration images on resume.
   if (!rig.calibration_scene.empty())
@@ -391,7 +396,7 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
     if (!opt.force && !opt.resume && !sharded)
       throw Error(manifest_path.string(), "already holds a capture; pass --resume to continue it or --force to replace it");
     if (!opt.force && !same)
-      throw Error(manifest_path.string(), "holds a capture of a different scene or rig (config_hash " +
+      throw Error(manifest_path.string(), "holds a capture of a different scene, rig or renderer model (config_hash " +
                                               old.value("config_hash", "?") + " vs " + hash_hex + "); use --force to replace it");
     if (same && old.contains("files")) ledger = FileLedger::from_json(old["files"], manifest_path.string());
     other = !same;
@@ -401,7 +406,7 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
     const std::string h = r.value("config_hash", "");
     if (h != hash_hex) {
       if (!opt.force)
-        throw Error(path.string(), "is a shard of a different scene or rig (config_hash " + h + " vs " + hash_hex +
+        throw Error(path.string(), "is a shard of a different scene, rig or renderer model (config_hash " + h + " vs " + hash_hex +
                                        "); use --force to replace that capture");
       other = true;
       continue;

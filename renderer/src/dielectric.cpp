@@ -127,4 +127,41 @@ std::optional<RoughDielectric::Sample> RoughDielectric::sample(const Vec3& wo, d
   return s;
 }
 
+double RoughDielectric::transmission_pdf(const Vec3& wo, const Vec3& wi) const {
+  if (smooth() || eta_ == 1 || !(wo.z * wi.z < 0)) return 0.0;
+  Vec3 wm;
+  double etap;
+  if (!half_vector(wo, wi, eta_, wm, etap)) return 0.0;
+  const double denom = sqr(glm::dot(wi, wm) + glm::dot(wo, wm) / etap);
+  return visible_pdf(wo, wm) * std::abs(glm::dot(wi, wm)) / denom;
+}
+
+std::optional<RoughDielectric::Sample> RoughDielectric::sample_transmission(const Vec3& wo, double u1,
+                                                                            double u2) const {
+  if (wo.z == 0) return std::nullopt;
+  Sample s;
+  double etap;
+  if (eta_ == 1) {
+    s.wi = -wo;
+    s.pdf = 1;
+    s.f = 1 / std::abs(s.wi.z);
+    return s;
+  }
+  if (smooth()) {
+    if (!refract(wo, Vec3(0, 0, 1), eta_, etap, s.wi)) return std::nullopt;
+    s.pdf = 1;
+    s.f = (1 - fresnel_dielectric(wo.z, eta_)) / std::abs(s.wi.z) / (etap * etap);
+    return s;
+  }
+  const Vec3 wm = sample_visible_normal(wo, u1, u2);
+  if (!refract(wo, wm, eta_, etap, s.wi) || wo.z * s.wi.z >= 0) return std::nullopt;
+  const double T = 1 - fresnel_dielectric(glm::dot(wo, wm), eta_);
+  const double denom = sqr(glm::dot(s.wi, wm) + glm::dot(wo, wm) / etap);
+  s.pdf = visible_pdf(wo, wm) * std::abs(glm::dot(s.wi, wm)) / denom;
+  s.f = T * D(wm) * G(wo, s.wi) * std::abs(glm::dot(s.wi, wm) * glm::dot(wo, wm) / (s.wi.z * wo.z * denom)) /
+        (etap * etap);
+  if (!(s.pdf > 0) || !std::isfinite(s.f)) return std::nullopt;
+  return s;
+}
+
 }  // namespace cider

@@ -207,25 +207,19 @@ class PathShader {
   }
 
   // The plastic at a primary hit, under every lamp at once (out[l]): the gloss lobe by
-  // next-event estimation, then one random walk through the interior whose boundary
-  // vertices estimate every lamp (subsurface.h). Area lamps are sampled by next-event
-  // estimation only (no MIS: the walk's exits never look for emitters).
+  // next-event estimation, then one random walk through the interior whose vertices
+  // estimate every lamp (subsurface.h). Area lamps reach the interior by next-event
+  // estimation at the boundary only (no MIS: the walk's exits never look for emitters).
   template <class Key>
   void subsurface(const Vertex& v, std::span<const Lamp> lamps, Key&& rng_key, Vec3* out) {
     const PlasticMedium& m = *v.plastic;
-    const RoughDielectric gloss = m.interface();
+    const RoughDielectric interface = m.interface();
     for (size_t l = 0; l < lamps.size(); ++l) out[l] = Vec3(0.0);
     if (!(v.wo.z > 0)) return;  // seen from below the shading horizon
     Rng rng(rng_key());
     const SurfacePoint& sp = v.sp;
     for (size_t l = 0; l < lamps.size(); ++l)
-      out[l] += direct_at(sp, lamps[l], &rng,
-                          [&](const Vec3& wi, double) { return Vec3(gloss.eval(v.wo, wi)); });
-    // The rest enters, diffusely.
-    const double entering = 1.0 - fresnel_dielectric(v.wo.z, m.ior);
-    const double u1 = rng.uniform(), u2 = rng.uniform();
-    const Vec3 dir = cosine_direction(-sp.shading.n, u1, u2);
-    if (glm::dot(dir, sp.ng) >= 0) return;
+      out[l] += direct_at(sp, lamps[l], &rng, [&](const Vec3& wi, double) { return Vec3(interface.eval(v.wo, wi)); });
     const double eps = scene_.ray_epsilon();
     auto hit = [&](const Vec3& org, const Vec3& d) -> std::optional<std::pair<SurfacePoint, double>> {
       RTCRayHit rh;
@@ -234,14 +228,96 @@ class PathShader {
       return std::make_pair(scene_.surface_point(rh.hit.geomID, rh.hit.primID, rh.hit.u, rh.hit.v, d),
                             double(rh.ray.tfar));
     };
-    auto boundary = [&](const SurfacePoint& b, const Frame& outward, const Vec3& beta, double T) {
-      if (!(T > 0)) return;
-      for (size_t l = 0; l < lamps.size(); ++l)
-        out[l] += beta * direct_at(b.p, b.p, outward, -b.ng, -b.ng, lamps[l], &rng,
-                                   [&](const Vec3&, double) { return Vec3(T / kPi); });
+    // A lamp seen from a boundary vertex b through the interface, from inside at wo_in:
+    // f cos E, unoccluded outside.
+    auto through = [&](const SurfacePoint& b, const Frame& outward, const Vec3& wo_in, const Lamp& lamp, Rng* r) {
+      return direct_at(b.p, b.p, outward, -b.ng, -b.ng, lamp, r,
+                       [&](const Vec3& wi, double) { return Vec3(interface.eval(wo_in, wi)); });
     };
+    WalkResult w;
     ++rays_.walks;
-    WalkResult w = random_walk(m, sp.p - sp.ng * eps, dir, Vec3(entering), rng, hit, boundary, eps);
+    if (m.boundary == PlasticMedium::Boundary::diffuse) {
+      const double entering = 1.0 - fresnel_dielectric(v.wo.z, m.ior);
+      const double u1 = rng.uniform(), u2 = rng.uniform();
+      const Vec3 dir = cosine_direction(-sp.shading.n, u1, u2);
+      if (glm::dot(dir, sp.ng) >= 0) return;
+      auto boundary = [&](const SurfacePoint& b, const Frame& outward, const Vec3& beta, double T) {
+        if (!(T > 0)) return;
+        for (size_t l = 0; l < lamps.size(); ++l)
+          out[l] += beta * direct_at(b.p, b.p, outward, -b.ng, -b.ng, lamps[l], &rng,
+                                     [&](const Vec3&, double) { return Vec3(T / kPi); });
+      };
+      w = random_walk(m, sp.p - sp.ng * eps, dir, Vec3(entering), rng, hit, boundary, eps);
+    } else {
+      const double u1 = rng.uniform(), u2 = rng.uniform();
+      const auto entry = interface.sample_transmission(v.wo, u1, u2);
+      if (!entry) return;
+      const Vec3 dir = sp.shading.to_world(entry->wi);
+      if (glm::dot(dir, sp.ng) >= 0) return;
+      const double sigma_t = 1.0 / m.mean_free_path;
+      // A path through scattering vertex sv, a flight along w of length dist to boundary
+      // vertex b, and the lamp: the boundary's estimator finds it with density pA (phase
+      // function x the flight's probability), the guided connection with pB; each returns
+      // its estimate weighted by the balance heuristic, which for both is beta c pA / (pA + pB).
+      auto density_a = [&](const ScatterVertex& sv, const Vec3& w, double dist) {
+        return hg_phase(glm::dot(sv.dir_in, w), m.anisotropy) * std::exp(-sigma_t * dist);
+      };
+      // The plane each lamp's guided connection from the last scattering vertex assumes:
+      // where the straight line to the lamp leaves the medium (traced once per vertex and
+      // lamp, when either estimator needs it; no random numbers), else the walk's last
+      // boundary vertex. It tracks a curved surface, on which the entry's plane would miss
+      // the lobe the boundary estimator then finds alone.
+      guides_.resize(lamps.size());
+      probed_.assign(lamps.size(), 0);
+      auto guide_for = [&](const ScatterVertex& sv, size_t l) -> const GuidedConnection& {
+        if (!probed_[l]) {
+          probed_[l] = 1;
+          guides_[l] = sv.guide;
+          if (const auto h = hit(sv.p, glm::normalize(lamps[l].position - sv.p)))
+            guides_[l] = {h->first.p, -h->first.shading.n, sv.guide.q};
+        }
+        return guides_[l];
+      };
+      auto scatter = [&](const ScatterVertex& sv, const Vec3& beta) {
+        std::fill(probed_.begin(), probed_.end(), 0);  // a new last scattering vertex
+        if (!(sv.guide.q > 0) || !(rng.uniform() < sv.guide.q)) return;
+        for (size_t l = 0; l < lamps.size(); ++l) {
+          const Lamp& lamp = lamps[l];
+          if (lamp.radius > 0) continue;
+          const GuidedConnection& guide = guide_for(sv, l);
+          const double g1 = rng.uniform(), g2 = rng.uniform();
+          const std::optional<Vec3> dw = guide.sample(interface, sv.p, lamp.position, g1, g2);
+          if (!dw) continue;
+          const double pb = guide.pdf(interface, sv.p, lamp.position, *dw);
+          if (!(pb > 0)) continue;
+          const auto h = hit(sv.p, *dw);
+          if (!h) continue;
+          const auto& [b, dist] = *h;
+          const Frame outward = Frame::from_normal_tangent(-b.shading.n, b.shading.t);
+          const Vec3 c = through(b, outward, outward.to_local(-*dw), lamp, nullptr);
+          if (max_component(c) <= 0) continue;
+          const double pa = density_a(sv, *dw, dist);
+          out[l] += beta * c * (pa / (pa + pb));
+        }
+      };
+      auto boundary = [&](const SurfacePoint& b, const Frame& outward, const Vec3& wo_in, const Vec3& beta,
+                          const ScatterVertex* from, double dist) {
+        const Vec3 flight = -outward.to_world(wo_in);
+        for (size_t l = 0; l < lamps.size(); ++l) {
+          const Vec3 c = through(b, outward, wo_in, lamps[l], &rng);
+          if (max_component(c) <= 0) continue;
+          double weight = 1;
+          if (from && lamps[l].radius <= 0) {
+            const double pa = density_a(*from, flight, dist);
+            const double pb = from->guide.q > 0 ? guide_for(*from, l).pdf(interface, from->p, lamps[l].position, flight) : 0.0;
+            weight = pa / (pa + pb);
+          }
+          out[l] += beta * c * weight;
+        }
+      };
+      w = refracting_walk(m, sp.p - sp.ng * eps, dir, Vec3(entry->weight()), sp.p, sp.shading.n, rng, hit, scatter,
+                          boundary, eps);
+    }
     if (w.end == WalkResult::End::Lost) ++rays_.walks_lost;
     if (w.end == WalkResult::End::Truncated) ++rays_.walks_truncated;
   }
@@ -252,6 +328,8 @@ class PathShader {
   const ReflectanceOverride* override_;
   Tracer& tracer_;
   RayCounts& rays_;
+  std::vector<GuidedConnection> guides_;  // subsurface(): per lamp, reused across walks
+  std::vector<uint8_t> probed_;
 };
 
 // A tile's paths (one per primary hit sample, serving every lamp at once), advanced one depth

@@ -34,9 +34,27 @@ Vec3 cosine_direction(const Vec3& axis, double u1, double u2) {
   return Frame::from_normal(axis).to_world({r * std::cos(phi), r * std::sin(phi), std::sqrt(std::max(0.0, 1 - u1))});
 }
 
+std::optional<Vec3> GuidedConnection::sample(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, double u1,
+                                             double u2) const {
+  const Frame f = Frame::from_normal(normal);
+  const Vec3 lo = f.to_local(glm::normalize(lamp - v));
+  if (!(lo.z > 0)) return std::nullopt;
+  const auto s = d.sample_transmission(lo, u1, u2);
+  if (!s) return std::nullopt;
+  return f.to_world(-s->wi);  // against the refracted light: from v towards the boundary
+}
+
+double GuidedConnection::pdf(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, const Vec3& w) const {
+  if (!(q > 0)) return 0.0;
+  const Frame f = Frame::from_normal(normal);
+  const Vec3 lo = f.to_local(glm::normalize(lamp - v));
+  if (!(lo.z > 0)) return 0.0;
+  return q * d.transmission_pdf(lo, f.to_local(-w));
+}
+
 PlasticMedium PlasticMedium::from_json(const json& j, const std::string& source) {
   if (!j.is_object()) throw Error(source, "expected a JSON object");
-  const std::set<std::string> keys = {"albedo", "mean_free_path_m", "anisotropy", "ior", "roughness"};
+  const std::set<std::string> keys = {"albedo", "mean_free_path_m", "anisotropy", "ior", "roughness", "boundary"};
   for (auto it = j.begin(); it != j.end(); ++it)
     if (!keys.count(it.key())) throw Error(source, "unknown field \"" + it.key() + "\"");
   PlasticMedium m;
@@ -63,6 +81,21 @@ PlasticMedium PlasticMedium::from_json(const json& j, const std::string& source)
   number("anisotropy", -1, 1, true, true, m.anisotropy);
   number("ior", 1, 4, false, false, m.ior);
   number("roughness", 0, 1, false, false, m.roughness);
+  if (j.contains("boundary")) {
+    const json& b = j["boundary"];
+    if (!b.is_string() || (b != "refract" && b != "diffuse"))
+      throw Error(source, "field \"boundary\" must be \"refract\" or \"diffuse\"");
+    m.boundary = b == "refract" ? Boundary::refract : Boundary::diffuse;
+  }
+  if (m.boundary == Boundary::refract && m.roughness < kMinRefractingRoughness)
+    throw Error(source, "field \"roughness\" = " + std::to_string(m.roughness) +
+                            " is below 0.001: the refracting boundary needs a rough interface (a smooth one "
+                            "cannot be reached from a point lamp); use \"boundary\": \"diffuse\" for a smooth one");
+  if (m.boundary == Boundary::refract && m.ior < 1.001)
+    throw Error(source, "field \"ior\" = " + std::to_string(m.ior) +
+                            " is below 1.001: the refracting boundary reaches the lamps through the interface's "
+                            "transmission lobe, which an index-matched interface does not have; use \"boundary\": "
+                            "\"diffuse\"");
   return m;
 }
 
@@ -71,7 +104,8 @@ json PlasticMedium::to_json() const {
           {"mean_free_path_m", mean_free_path},
           {"anisotropy", anisotropy},
           {"ior", ior},
-          {"roughness", roughness}};
+          {"roughness", roughness},
+          {"boundary", boundary == Boundary::refract ? "refract" : "diffuse"}};
 }
 
 }  // namespace cider

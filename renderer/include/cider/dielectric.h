@@ -58,6 +58,14 @@ class RoughDielectric {
   // microfacet (uc), and the microfacet from the visible normals (u1, u2).
   std::optional<Sample> sample(const Vec3& wo, double uc, double u1, double u2) const;
 
+  // Transmission alone (the plastic's entry, and its guided connections to the lamps): wi
+  // refracted through a visible normal, f = eval(wo, wi), pdf = transmission_pdf(wo, wi), the
+  // density of this sampling without the choice between reflection and transmission (so
+  // weight() = (1 - F) G / G1 / eta'^2). nullopt on total internal reflection or a sample on
+  // the wrong side; for a smooth interface the refraction about +z with the delta's weight.
+  std::optional<Sample> sample_transmission(const Vec3& wo, double u1, double u2) const;
+  double transmission_pdf(const Vec3& wo, const Vec3& wi) const;  // 0 unless wo.z wi.z < 0; 0 if smooth
+
  private:
   double eta_, alpha_;
   TrowbridgeReitz tr_;

@@ -1,24 +1,25 @@
 #pragma once
 // Subsurface-scattering plastic (glTF extension "CIDER_plastic", docs/scene-format.md): a
-// glossy dielectric interface (dielectric.h) around a homogeneous scattering interior that
-// fills the closed mesh. Light transport inside is a volumetric random walk, as Cycles'
-// random-walk SSS with Fresnel-weighted diffuse entry and exit, ended by Russian roulette
-// rather than a bounce cap (a cap of 256 loses ~4% of the energy at albedo 0.999):
-//   - gloss: the rough dielectric's reflection lobe (Fresnel, GGX), by next-event estimation;
-//   - entry: the rest, 1 - F(cos theta_o) (Fresnel at the macro normal), enters with a
-//     cosine-distributed direction (a diffusing boundary layer);
+// rough dielectric interface (dielectric.h) around a homogeneous scattering interior that
+// fills the closed mesh. Light transport inside is a volumetric random walk ended by Russian
+// roulette rather than a bounce cap (a cap of 256 loses ~4% of the energy at albedo 0.999):
+//   - gloss: the interface's reflection lobe (Fresnel, GGX), by next-event estimation;
 //   - free flights t ~ sigma_t exp(-sigma_t t), sigma_t = 1 / mean_free_path (grey); at each
 //     scattering the throughput is multiplied by the single-scattering albedo (per RGB
 //     channel: exact, since sigma_t is shared by the channels) and the direction drawn from
-//     the Henyey-Greenstein phase function;
-//   - where a flight reaches the boundary, the walk leaves with probability
-//     T = 1 - F_inside(theta) (total internal reflection beyond the critical angle) and
-//     otherwise reflects specularly; the light that leaves is spread as a Lambertian,
-//     so next-event estimation at that vertex weighs each lamp by T cos(theta_l) / pi. This
-//     is what lets point lamps light the interior with little noise (a next-event estimate
-//     through the exact rough transmission lobe gave fireflies at alpha = 0.08: docs/decisions.md).
-// Energy: with albedo 1 every walk leaves with its throughput, so a lit object returns
-// F + (1 - F) = 1 of the light (tested), up to the gloss lobe's microfacet loss.
+//     the Henyey-Greenstein phase function.
+// Two models of the boundary (PlasticMedium::Boundary, docs/decisions.md):
+//   - refract (default): the camera's light enters through the rough dielectric's
+//     transmission (GGX, pbrt-v4's conventions), a flight reaching the boundary samples the
+//     interface from inside (reflection, total internal reflection, or leaving), and a lamp
+//     lights the interior through the same transmission by two estimators, combined by
+//     multiple importance sampling (balance heuristic): next-event estimation at each
+//     boundary vertex (the walk's arrival direction, which rarely lies in a narrow lobe),
+//     and from each scattering vertex a connection guided through the lobe
+//     (GuidedConnection: a microfacet sampled for the lamp's direction, refracted, traced);
+//   - diffuse: Cycles-style, the light enters with a cosine-distributed direction weighted
+//     by 1 - F(theta_o) at the macro normal, and leaves as a Lambertian weighted by the
+//     Fresnel transmission from inside (total internal reflection is specular).
 // Why not a BSSRDF: a diffusion or photon-beam profile assumes a semi-infinite flat medium,
 // wrong on the thin and curved parts where translucency shows (docs/decisions.md).
 #include <algorithm>
@@ -39,7 +40,8 @@ struct PlasticMedium {
   double mean_free_path = 1e-3;  // m, 1 / sigma_t
   double anisotropy = 0.0;       // Henyey-Greenstein g, (-1, 1)
   double ior = 1.5;              // interior index of refraction (outside = 1)
-  double roughness = 0.1;        // GGX alpha of the interface, [0, 1]; 0 = smooth
+  double roughness = 0.1;        // GGX alpha of the interface, [0, 1]; 0 = smooth (diffuse boundary only)
+  enum class Boundary { refract, diffuse } boundary = Boundary::refract;
   int rr_start = 16;             // Russian roulette from this scattering event on
   int max_events = 1000000;      // safety stop (counted, never reached in practice)
 
@@ -53,6 +55,31 @@ struct PlasticMedium {
 // g > 0 scatters forward).
 double hg_phase(double cos_theta, double g);
 Vec3 sample_hg(const Vec3& forward, double g, double u1, double u2);
+
+// Roughness below which the refracting boundary is refused: a delta interface cannot be
+// reached from a point lamp by either estimator.
+constexpr double kMinRefractingRoughness = 1e-3;
+
+// The guided connection from a scattering vertex v to a point lamp through the interface:
+// the boundary near v is taken as the plane through `anchor` with outward normal `normal`
+// (the walk's last boundary vertex); a microfacet of that plane is sampled from the visible
+// normals of the lamp's direction, the lamp's direction refracted through it, and the ray
+// from v against that refracted light traced to the real boundary, where the real
+// interface is evaluated (so the plane only shapes the density). It is tried with
+// probability q = min(1, exp(-sigma_t depth)) below the plane, the most light that can
+// reach v through it: deep vertices rarely pay for a ray.
+struct GuidedConnection {
+  Vec3 anchor{0.0}, normal{0.0, 0.0, 1.0};
+  double q = 0;
+  static GuidedConnection at(const Vec3& v, const Vec3& anchor, const Vec3& normal, double sigma_t) {
+    const double depth = std::max(0.0, glm::dot(anchor - v, normal));
+    return {anchor, normal, std::min(1.0, std::exp(-sigma_t * depth))};
+  }
+  // The direction from v (world, towards the boundary) for the lamp at `lamp`, or nullopt.
+  std::optional<Vec3> sample(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, double u1, double u2) const;
+  // q times the solid-angle density of sample() at w.
+  double pdf(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, const Vec3& w) const;
+};
 
 // Probability that a flight reaching the boundary from inside at cos_theta (> 0, to the
 // outward normal) leaves: 1 - F (0 beyond the critical angle).
@@ -129,6 +156,97 @@ WalkResult random_walk(const PlasticMedium& m, Vec3 org, Vec3 dir, Vec3 beta, Rn
     if (glm::dot(reflected, sp.ng) <= 0) reflected = dir - 2.0 * glm::dot(dir, sp.ng) * sp.ng;
     org = sp.p + sp.ng * offset;
     dir = reflected;
+  }
+  r.end = WalkResult::End::Truncated;
+  return r;
+}
+
+// The last scattering vertex before a flight, for the boundary's MIS weight against the
+// guided connection: where it was, the direction the walk travelled into it, its
+// connection's plane and q.
+struct ScatterVertex {
+  Vec3 p{0.0}, dir_in{0.0};
+  GuidedConnection guide;
+};
+
+// The walk with the refracting boundary, from just inside it at `org` along `dir` with
+// throughput `beta`; `anchor`, `normal`: the entry point and its outward shading normal.
+// Callbacks (the integrator estimates the lamps in them):
+//   scatter(const ScatterVertex& v, const Vec3& beta)    at each scattering vertex (beta after
+//                                                          its albedo), before the next direction;
+//   boundary(sp, outward_frame, wo_inside, beta, const ScatterVertex* from, double dist)
+//                                                          at each boundary vertex, arriving from
+//                                                          `from` (null after the entry or an
+//                                                          internal reflection) over `dist`.
+// A flight that reaches the boundary samples the interface from inside: reflected (Fresnel,
+// total internal reflection) it goes on, transmitted it leaves. Deterministic given `rng`.
+template <class HitFn, class ScatterFn, class BoundaryFn>
+WalkResult refracting_walk(const PlasticMedium& m, Vec3 org, Vec3 dir, Vec3 beta, Vec3 anchor, Vec3 normal, Rng& rng,
+                           HitFn&& hit, ScatterFn&& scatter, BoundaryFn&& boundary, double offset) {
+  const double sigma_t = 1.0 / m.mean_free_path;
+  const RoughDielectric interface = m.interface();
+  const Vec3 beta0 = glm::max(beta, Vec3(1e-300));
+  WalkResult r;
+  ScatterVertex last;
+  bool from_scatter = false;
+  for (int events = 0; events < m.max_events; ++events) {
+    auto h = hit(org, dir);
+    if (!h) {
+      r.end = WalkResult::End::Lost;
+      return r;
+    }
+    const auto& [sp, dist] = *h;
+    const double t = -std::log(1.0 - rng.uniform()) / sigma_t;
+    if (t < dist - offset) {
+      last.dir_in = dir;
+      org += t * dir;
+      beta *= m.albedo;
+      ++r.scatterings;
+      if (r.scatterings >= m.rr_start) {
+        const Vec3 rel = beta / beta0;
+        const double q = std::min(1.0, std::max({rel.x, rel.y, rel.z}));
+        if (!(rng.uniform() < q)) {
+          r.end = WalkResult::End::Absorbed;
+          return r;
+        }
+        beta /= q;
+      }
+      last.p = org;
+      last.guide = GuidedConnection::at(org, anchor, normal, sigma_t);
+      scatter(static_cast<const ScatterVertex&>(last), static_cast<const Vec3&>(beta));
+      const double u1 = rng.uniform(), u2 = rng.uniform();
+      dir = sample_hg(dir, m.anisotropy, u1, u2);
+      from_scatter = true;
+      continue;
+    }
+    ++r.boundary_hits;
+    const Frame out = Frame::from_normal_tangent(-sp.shading.n, sp.shading.t);
+    const Vec3 wo = out.to_local(-dir);
+    boundary(sp, out, wo, static_cast<const Vec3&>(beta), from_scatter ? &last : nullptr, dist);
+    const double uc = rng.uniform(), u1 = rng.uniform(), u2 = rng.uniform();
+    const auto s = wo.z < 0 ? interface.sample(wo, uc, u1, u2) : std::nullopt;
+    if (!s) {  // lost between the microfacets (the single-scattering GGX model's energy loss)
+      r.end = WalkResult::End::Absorbed;
+      return r;
+    }
+    beta *= s->weight();
+    const Vec3 next = out.to_world(s->wi);
+    if (!s->reflected) {
+      r.end = WalkResult::End::Exited;
+      r.beta = beta;
+      r.point = sp.p;
+      r.normal = out.n;
+      return r;
+    }
+    if (glm::dot(next, sp.ng) <= 0) {  // reflected about a shading normal into the facet
+      r.end = WalkResult::End::Absorbed;
+      return r;
+    }
+    org = sp.p + sp.ng * offset;
+    dir = next;
+    anchor = sp.p;
+    normal = out.n;
+    from_scatter = false;
   }
   r.end = WalkResult::End::Truncated;
   return r;
