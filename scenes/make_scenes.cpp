@@ -1,4 +1,4 @@
-// Generates the bundled scenes (figurine.gltf, figurine_smooth.gltf, calibration_cube.gltf and their .bin files)
+// Generates the bundled scenes (figurine.gltf, figurine_smooth.gltf, plastic.gltf, calibration_cube.gltf, ... and their .bin files)
 // deterministically. The checked-in files are this program's output; the test
 // `scenes_up_to_date` regenerates them and compares bytes.
 //
@@ -329,11 +329,20 @@ int main(int argc, char** argv) {
                                                               {"mean_free_path_m", 5e-4},
                                                               {"anisotropy", 0.0},
                                                               {"ior", 1.5},
-                                                              {"roughness", 0.08}}}}}};
+                                                              {"roughness", 0.08},
+                                                              {"boundary", "refract"}}}}}};
   write_gltf(out / "plastic.gltf", {make_uv_surface(128, 96, mushroom_point)}, {"mushroom"}, {0}, json::array({plastic_material}),
              "Plastic figurine: a toy mushroom 9 cm tall with a thin cap rim, glossy interface over a "
              "subsurface-scattering interior (CIDER_plastic)",
              {{"extensionsUsed", {"CIDER_lafortune", "CIDER_plastic"}}});
+  // The same with the diffusing-layer boundary (cosine entry, Lambertian exit): the cheaper
+  // approximation, for comparison (docs/results.md).
+  plastic_material["extensions"]["CIDER_plastic"]["boundary"] = "diffuse";
+  write_gltf(out / "plastic_diffuse.gltf", {make_uv_surface(128, 96, mushroom_point)}, {"mushroom"}, {0},
+             json::array({plastic_material}),
+             "The plastic figurine of plastic.gltf with the diffusing-layer boundary approximation (CIDER_plastic "
+             "boundary \"diffuse\")",
+             {{"extensionsUsed", {"CIDER_lafortune", "CIDER_plastic"}}}, "plastic.bin");
 
   // Calibration cube: matte paper with a black checker inset on each face; each face has
   // its own board size so that faces (and their orientation) can be told apart.

@@ -112,7 +112,7 @@ TEST(SceneFiles, BundledScenesAreTheGeneratorsOutput) {
   fs::path dir = test::temp_dir("scenes");
   std::string cmd = std::string(CIDER_MAKE_SCENES) + " " + dir.string();
   ASSERT_EQ(std::system(cmd.c_str()), 0);
-  for (const char* f : {"figurine.gltf", "figurine_smooth.gltf", "figurine_microfacet.gltf", "figurine_flat.gltf", "figurine_flat.bin", "figurine.bin", "figurine_normal.png", "plastic.gltf", "plastic.bin", "calibration_cube.gltf", "calibration_cube.bin"})
+  for (const char* f : {"figurine.gltf", "figurine_smooth.gltf", "figurine_microfacet.gltf", "figurine_flat.gltf", "figurine_flat.bin", "figurine.bin", "figurine_normal.png", "plastic.gltf", "plastic_diffuse.gltf", "plastic.bin", "calibration_cube.gltf", "calibration_cube.bin"})
     EXPECT_EQ(slurp(dir / f), slurp(fs::path("scenes") / f)) << f << " differs: rerun cider_make_scenes scenes";
   fs::remove_all(dir);
 }

@@ -262,33 +262,33 @@ class PathShader {
       auto density_a = [&](const ScatterVertex& sv, const Vec3& w, double dist) {
         return hg_phase(glm::dot(sv.dir_in, w), m.anisotropy) * std::exp(-sigma_t * dist);
       };
-      // The plane each lamp's guided connection from the last scattering vertex assumes:
-      // where the straight line to the lamp leaves the medium (traced once per vertex and
-      // lamp, when either estimator needs it; no random numbers), else the walk's last
-      // boundary vertex. It tracks a curved surface, on which the entry's plane would miss
-      // the lobe the boundary estimator then finds alone.
-      guides_.resize(lamps.size());
-      probed_.assign(lamps.size(), 0);
-      auto guide_for = [&](const ScatterVertex& sv, size_t l) -> const GuidedConnection& {
-        if (!probed_[l]) {
-          probed_[l] = 1;
-          guides_[l] = sv.guide;
-          if (const auto h = hit(sv.p, glm::normalize(lamps[l].position - sv.p)))
-            guides_[l] = {h->first.p, -h->first.shading.n, sv.guide.q};
+      // The plane the guided connections from the last scattering vertex assume: where the
+      // line from it along the walk's last boundary normal meets the boundary (one ray per
+      // vertex, traced when either estimator needs it; no random numbers), else that last
+      // boundary vertex's plane. It follows a curved surface, on which the entry's plane
+      // misses the lobe the boundary estimator then finds alone (a ray per lamp towards it
+      // followed it better but cost twice as much for the same noise: docs/decisions.md).
+      bool probed = false;
+      GuidedConnection guide;
+      auto guide_for = [&](const ScatterVertex& sv) -> const GuidedConnection& {
+        if (!probed) {
+          probed = true;
+          guide = sv.guide;
+          if (const auto h = hit(sv.p, sv.guide.normal)) guide = {h->first.p, -h->first.shading.n, sv.guide.q};
         }
-        return guides_[l];
+        return guide;
       };
       auto scatter = [&](const ScatterVertex& sv, const Vec3& beta) {
-        std::fill(probed_.begin(), probed_.end(), 0);  // a new last scattering vertex
+        probed = false;  // a new last scattering vertex
         if (!(sv.guide.q > 0) || !(rng.uniform() < sv.guide.q)) return;
+        const GuidedConnection& plane = guide_for(sv);
         for (size_t l = 0; l < lamps.size(); ++l) {
           const Lamp& lamp = lamps[l];
           if (lamp.radius > 0) continue;
-          const GuidedConnection& guide = guide_for(sv, l);
           const double g1 = rng.uniform(), g2 = rng.uniform();
-          const std::optional<Vec3> dw = guide.sample(interface, sv.p, lamp.position, g1, g2);
+          const std::optional<Vec3> dw = plane.sample(interface, sv.p, lamp.position, g1, g2);
           if (!dw) continue;
-          const double pb = guide.pdf(interface, sv.p, lamp.position, *dw);
+          const double pb = plane.pdf(interface, sv.p, lamp.position, *dw);
           if (!(pb > 0)) continue;
           const auto h = hit(sv.p, *dw);
           if (!h) continue;
@@ -309,7 +309,7 @@ class PathShader {
           double weight = 1;
           if (from && lamps[l].radius <= 0) {
             const double pa = density_a(*from, flight, dist);
-            const double pb = from->guide.q > 0 ? guide_for(*from, l).pdf(interface, from->p, lamps[l].position, flight) : 0.0;
+            const double pb = from->guide.q > 0 ? guide_for(*from).pdf(interface, from->p, lamps[l].position, flight) : 0.0;
             weight = pa / (pa + pb);
           }
           out[l] += beta * c * weight;
@@ -328,8 +328,6 @@ class PathShader {
   const ReflectanceOverride* override_;
   Tracer& tracer_;
   RayCounts& rays_;
-  std::vector<GuidedConnection> guides_;  // subsurface(): per lamp, reused across walks
-  std::vector<uint8_t> probed_;
 };
 
 // A tile's paths (one per primary hit sample, serving every lamp at once), advanced one depth
