@@ -1,6 +1,7 @@
 #include "cider/bench_render.h"
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 
 #include "cider/files.h"
@@ -91,9 +92,14 @@ SceneCost scene_cost(const std::string& scene_path, const Rig& rig, const std::v
   auto scene = Scene::load_gltf(scene_path);
   Integrator integ(*scene, rig.render);
   const int n_cams = int(rig.camera_elevations.size());
+  RenderSettings reseeded = rig.render;
+  reseeded.seed += 1;
+  Integrator again(*scene, reseeded);
   SceneCost c;
   c.scene = scene_path;
-  ViewResult out;
+  ViewResult out, other;
+  double squared_difference = 0, sum = 0;
+  size_t values = 0;
   for (int v : views) {
     const PinholeCamera cam = rig.camera(v / n_cams, v % n_cams);
     const std::vector<Lamp> lamps = rig.lamps(v / n_cams);
@@ -103,7 +109,20 @@ SceneCost scene_cost(const std::string& scene_path, const Rig& rig, const std::v
     c.walks += out.rays.walks;
     c.walks_lost += out.rays.walks_lost;
     c.images += int(lamps.size());
+    again.render_view(cam, lamps, uint64_t(v), other);
+    for (size_t i = 0; i < out.images.size(); ++i) {
+      const std::vector<float>&a = out.images[i].rgb, &b = other.images[i].rgb;
+      for (size_t k = 0; k + 2 < a.size(); k += 3) {
+        if (a[k] + a[k + 1] + a[k + 2] + b[k] + b[k + 1] + b[k + 2] <= 0) continue;
+        for (size_t ch = k; ch < k + 3; ++ch) {
+          squared_difference += (double(a[ch]) - b[ch]) * (double(a[ch]) - b[ch]);
+          sum += 0.5 * (double(a[ch]) + b[ch]);
+          ++values;
+        }
+      }
+    }
   }
+  if (values > 0 && sum > 0) c.relative_noise = std::sqrt(squared_difference / 2 / double(values)) / (sum / double(values));
   return c;
 }
 
@@ -113,14 +132,18 @@ void print_scene_costs(std::ostream& os, const std::vector<SceneCost>& costs, co
   os << "# capture cost per scene: " << costs[0].images / std::max(1, rig.lamps_per_view()) << " views x "
      << rig.lamps_per_view() << " lamps, " << rig.intrinsics.width << "x" << rig.intrinsics.height << ", spp "
      << rig.render.spp << ", threads " << threads << "\n";
-  os << "| scene | rays per image | of which random-walk | walks (lost) | ms per image | time vs first |\n"
-        "|---|---|---|---|---|---|\n";
+  os << "| scene | rays per image | of which random-walk | walks (lost) | ms per image | time vs first | "
+        "relative noise per pixel | time x noise^2 vs first |\n"
+        "|---|---|---|---|---|---|---|---|\n";
   const double base = costs[0].seconds / costs[0].images;
+  const double base_cost = base * costs[0].relative_noise * costs[0].relative_noise;
   for (const SceneCost& c : costs) {
-    const double per = c.seconds / c.images;
-    std::snprintf(buf, sizeof buf, "| %s | %.0f | %.0f | %llu (%llu) | %.2f | %.2fx |\n", c.scene.c_str(),
+    const double per = c.seconds / c.images, cost = per * c.relative_noise * c.relative_noise;
+    char relative_cost[32] = "–";
+    if (base_cost > 0) std::snprintf(relative_cost, sizeof relative_cost, "%.2fx", cost / base_cost);
+    std::snprintf(buf, sizeof buf, "| %s | %.0f | %.0f | %llu (%llu) | %.2f | %.2fx | %.3f | %s |\n", c.scene.c_str(),
                   double(c.rays) / c.images, double(c.subsurface_rays) / c.images, (unsigned long long)c.walks,
-                  (unsigned long long)c.walks_lost, 1e3 * per, per / base);
+                  (unsigned long long)c.walks_lost, 1e3 * per, per / base, c.relative_noise, relative_cost);
     os << buf;
   }
 }

@@ -27,11 +27,15 @@ void print_render_bench(std::ostream& os, const RenderBenchResult& r, const Rig&
 
 // What one scene's capture costs at the rig's settings: the same views rendered (best of
 // `repeats`), for a side-by-side comparison of materials (e.g. plastic against ceramic).
+// Its Monte Carlo noise: the views rendered again with the next seed, the rms difference of
+// the two over the pixels either lit, / sqrt 2, relative to their mean (what one image at these
+// settings carries); time x noise^2 is the cost of a given noise level.
 struct SceneCost {
   std::string scene;
   int images = 0;
   double seconds = 0;
   uint64_t rays = 0, subsurface_rays = 0, walks = 0, walks_lost = 0;
+  double relative_noise = 0;
 };
 SceneCost scene_cost(const std::string& scene_path, const Rig& rig, const std::vector<int>& views, int repeats);
 // Rows relative to the first scene.
