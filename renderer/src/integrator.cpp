@@ -267,7 +267,7 @@ class PathShader {
       // vertex, traced when either estimator needs it; no random numbers), else that last
       // boundary vertex's plane. It follows a curved surface, on which the entry's plane
       // misses the lobe the boundary estimator then finds alone (a ray per lamp towards it
-      // followed it better but cost twice as much for the same noise: docs/decisions.md).
+      // followed it better but cost twice as much for the same noise: CHANGELOG.md).
       bool probed = false;
       GuidedConnection guide;
       auto guide_for = [&](const ScatterVertex& sv) -> const GuidedConnection& {

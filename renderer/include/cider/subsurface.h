@@ -62,7 +62,8 @@ constexpr double kMinRefractingRoughness = 1e-3;
 
 // The guided connection from a scattering vertex v to a point lamp through the interface:
 // the boundary near v is taken as the plane through `anchor` with outward normal `normal`
-// (the walk's last boundary vertex); a microfacet of that plane is sampled from the visible
+// (at() makes it the walk's last boundary vertex; the integrator moves it to the boundary
+// point above v); a microfacet of that plane is sampled from the visible
 // normals of the lamp's direction, the lamp's direction refracted through it, and the ray
 // from v against that refracted light traced to the real boundary, where the real
 // interface is evaluated (so the plane only shapes the density). It is tried with
@@ -96,6 +97,19 @@ struct WalkResult {
   int boundary_hits = 0;
 };
 
+// A scattering event: the throughput times the albedo, then, from the rr_start-th event on,
+// Russian roulette relative to the throughput the walk started with (a dim entry is not a
+// reason to stop; with albedo 1 the walk is never cut). False: absorbed.
+inline bool scatter_survives(const PlasticMedium& m, Vec3& beta, const Vec3& beta0, int scatterings, Rng& rng) {
+  beta *= m.albedo;
+  if (scatterings < m.rr_start) return true;
+  const Vec3 rel = beta / beta0;
+  const double q = std::min(1.0, std::max({rel.x, rel.y, rel.z}));
+  if (!(rng.uniform() < q)) return false;
+  beta /= q;
+  return true;
+}
+
 // The walk from just inside the boundary at `org`, travelling along `dir` with throughput
 // `beta`. `hit(org, dir)` returns the closest boundary hit as std::optional<{SurfacePoint,
 // distance}>; `boundary(sp, outward_frame, beta, T)` is called at every boundary vertex with
@@ -120,18 +134,9 @@ WalkResult random_walk(const PlasticMedium& m, Vec3 org, Vec3 dir, Vec3 beta, Rn
     // it: a ray from within float precision of the surface could miss it and escape.
     if (t < dist - offset) {
       org += t * dir;
-      beta *= m.albedo;
-      ++r.scatterings;
-      if (r.scatterings >= m.rr_start) {
-        // Relative to the throughput the walk started with: a dim entry is not a reason to
-        // stop (with albedo 1 the walk is never cut).
-        const Vec3 rel = beta / beta0;
-        const double q = std::min(1.0, std::max({rel.x, rel.y, rel.z}));
-        if (!(rng.uniform() < q)) {
-          r.end = WalkResult::End::Absorbed;
-          return r;
-        }
-        beta /= q;
+      if (!scatter_survives(m, beta, beta0, ++r.scatterings, rng)) {
+        r.end = WalkResult::End::Absorbed;
+        return r;
       }
       const double u1 = rng.uniform(), u2 = rng.uniform();
       dir = sample_hg(dir, m.anisotropy, u1, u2);
@@ -200,16 +205,9 @@ WalkResult refracting_walk(const PlasticMedium& m, Vec3 org, Vec3 dir, Vec3 beta
     if (t < dist - offset) {
       last.dir_in = dir;
       org += t * dir;
-      beta *= m.albedo;
-      ++r.scatterings;
-      if (r.scatterings >= m.rr_start) {
-        const Vec3 rel = beta / beta0;
-        const double q = std::min(1.0, std::max({rel.x, rel.y, rel.z}));
-        if (!(rng.uniform() < q)) {
-          r.end = WalkResult::End::Absorbed;
-          return r;
-        }
-        beta /= q;
+      if (!scatter_survives(m, beta, beta0, ++r.scatterings, rng)) {
+        r.end = WalkResult::End::Absorbed;
+        return r;
       }
       last.p = org;
       last.guide = GuidedConnection::at(org, anchor, normal, sigma_t);
