@@ -310,7 +310,7 @@ class PathShader {
           if (from && lamps[l].radius <= 0) {
             const double pa = density_a(*from, flight, dist);
             const double pb = from->guide.q > 0 ? guide_for(*from).pdf(interface, from->p, lamps[l].position, flight) : 0.0;
-            weight = pa / (pa + pb);
+            weight = pa + pb > 0 ? pa / (pa + pb) : 1.0;  // pa underflows only past ~700 free paths
           }
           out[l] += beta * c * weight;
         }
