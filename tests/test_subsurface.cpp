@@ -424,6 +424,35 @@ TEST(Dielectric, TransmissionSamplingMatchesItsPdfChiSquare) {
   }
 }
 
+TEST(Subsurface, GuidedConnectionSamplesItsDensity) {
+  // The guided connection's directions (from a vertex 1 mm below the plane z = 0 towards it,
+  // for a lamp up and to the side) against pdf(), which the boundary estimator's MIS weight
+  // uses: chi-square, and each sample's pdf is pdf() at its direction. q scales the density.
+  for (double alpha : {0.08, 0.3}) {
+    const RoughDielectric d(1.5, alpha);
+    const GuidedConnection g{Vec3(0.0), Vec3(0, 0, 1), 1.0};
+    const Vec3 v(0, 0, -1e-3), lamp(0.3, 0.1, 0.5);
+    Vec3 mean(0.0);
+    for (int i = 0; i < 64; ++i)
+      if (auto s = g.sample(d, v, lamp, (i + 0.5) / 64, 0.37)) mean += s->w;
+    const auto r = test::sampling_chi_square(
+        Frame::from_normal(glm::normalize(mean)), [&](const Vec3& w) { return g.pdf(d, v, lamp, w); },
+        [&](double, double u1, double u2) {
+          auto s = g.sample(d, v, lamp, u1, u2);
+          if (s) {
+            EXPECT_NEAR(s->pdf, g.pdf(d, v, lamp, s->w), 1e-7 * s->pdf);
+          }
+          return s ? std::optional<Vec3>(s->w) : std::nullopt;
+        },
+        200'000);
+    EXPECT_LT(r.unexpected, 20) << "samples where the density says there are none";
+    EXPECT_LT(r.chi2, r.critical) << "alpha " << alpha << " dof " << r.dof;
+    const GuidedConnection half{Vec3(0.0), Vec3(0, 0, 1), 0.5};
+    const Vec3 w = glm::normalize(mean);
+    EXPECT_NEAR(half.pdf(d, v, lamp, w), 0.5 * g.pdf(d, v, lamp, w), 1e-12 * g.pdf(d, v, lamp, w));
+  }
+}
+
 namespace {
 // A slab of plastic, `thickness` thick below z = 0 and 0.4 m wide.
 std::unique_ptr<Scene> slab_scene(const PlasticMedium& m, double thickness) {

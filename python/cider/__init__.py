@@ -127,7 +127,7 @@ def brdf(params, wi, wo):
     optional "normal_offset": (a, b), the fitted normal's tangent-plane offset (Fit.params)."""
     family = params.get("family", "lafortune")
     return _cider.eval_brdf(family, list(params["rho_d"]), [list(l) for l in params.get("lobes", [])],
-                            list(params.get("f0", [])), float(params.get("alpha", 1.0)),
+                            list(params.get("f0", [])), float(params.get("alpha", float("nan"))),
                             list(params.get("normal_offset", [])), np.asarray(wi, float), np.asarray(wo, float))
 
 

@@ -79,6 +79,9 @@ def test_bad_input_raises_cider_error_naming_the_problem(work):
         cider.brdf({"rho_d": (0.1, 0.1, 0.1)}, np.zeros((3, 2)), np.zeros((3, 2)))
     with pytest.raises(cider.Error, match="family"):
         cider.brdf({"family": "phong", "rho_d": (0.1, 0.1, 0.1)}, np.zeros((1, 3)), np.zeros((1, 3)))
+    with pytest.raises(cider.Error, match="alpha"):  # no default stands in for a missing roughness
+        cider.brdf({"family": "microfacet", "rho_d": (0.1, 0.1, 0.1), "f0": (0.04, 0.04, 0.04)},
+                   np.zeros((1, 3)), np.zeros((1, 3)))
     missing = os.path.join(work, "no_such_fit")
     with pytest.raises(cider.Error, match="no_such_fit"):
         cider.load_fit(missing)

@@ -286,17 +286,17 @@ class PathShader {
           const Lamp& lamp = lamps[l];
           if (lamp.radius > 0) continue;
           const double g1 = rng.uniform(), g2 = rng.uniform();
-          const std::optional<Vec3> dw = plane.sample(interface, sv.p, lamp.position, g1, g2);
-          if (!dw) continue;
-          const double pb = plane.pdf(interface, sv.p, lamp.position, *dw);
-          if (!(pb > 0)) continue;
-          const auto h = hit(sv.p, *dw);
+          const auto guided = plane.sample(interface, sv.p, lamp.position, g1, g2);
+          if (!guided || !(guided->pdf > 0)) continue;
+          const Vec3& dw = guided->w;
+          const double pb = guided->pdf;
+          const auto h = hit(sv.p, dw);
           if (!h) continue;
           const auto& [b, dist] = *h;
           const Frame outward = Frame::from_normal_tangent(-b.shading.n, b.shading.t);
-          const Vec3 c = through(b, outward, outward.to_local(-*dw), lamp, nullptr);
+          const Vec3 c = through(b, outward, outward.to_local(-dw), lamp, nullptr);
           if (max_component(c) <= 0) continue;
-          const double pa = density_a(sv, *dw, dist);
+          const double pa = density_a(sv, dw, dist);
           out[l] += beta * c * (pa / (pa + pb));
         }
       };
@@ -627,7 +627,7 @@ kernels::HitBatch make_batch(std::span<const Vertex> hits, std::vector<double>& 
     }
   }
   b.px = c[0]; b.py = c[1]; b.pz = c[2];
-  b.ngx = c[3]; b.ngy = c[4]; b.ngz = c[5];
+  b.hx = c[3]; b.hy = c[4]; b.hz = c[5];
   b.tx = c[6]; b.ty = c[7]; b.tz = c[8];
   b.bx = c[9]; b.by = c[10]; b.bz = c[11];
   b.nx = c[12]; b.ny = c[13]; b.nz = c[14];

@@ -345,11 +345,18 @@ std::unique_ptr<Scene> Scene::from_meshes(std::vector<Mesh> meshes, std::vector<
 
 void Scene::build(const std::string& source) {
   source_ = source;
-  for (const Mesh& m : meshes_) {
+  for (Mesh& m : meshes_) {
     if (m.material < 0 || m.material >= static_cast<int>(materials_.size()))
       throw Error(source, "mesh \"" + m.name + "\" has no valid material");
     if (!m.normals.empty() && m.normals.size() != m.positions.size())
       throw Error(source, "mesh \"" + m.name + "\": normal count differs from position count");
+    // Unit vertex normals (glTF's are already): surface_point's lift uses them as they are.
+    for (size_t i = 0; i < m.normals.size(); ++i) {
+      const double len = glm::length(glm::dvec3(m.normals[i]));
+      if (!(len > 0) || !std::isfinite(len))
+        throw Error(source, "mesh \"" + m.name + "\": normal " + std::to_string(i) + " has zero length or is not finite");
+      if (std::abs(len - 1) > 1e-6) m.normals[i] = glm::vec3(glm::dvec3(m.normals[i]) / len);
+    }
     for (const glm::vec3& p : m.positions)
       if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.z))
         throw Error(source, "mesh \"" + m.name + "\" has a NaN or Inf vertex position");
@@ -465,10 +472,7 @@ SurfacePoint Scene::surface_point(unsigned geom_id, unsigned prim_id, float bu, 
     const double bary[3] = {w, u, v};
     const uint32_t iv[3] = {ia, ib, ic};
     for (int k = 0; k < 3; ++k) {
-      const glm::dvec3 nv(m.normals[iv[k]]);
-      const double nl = glm::length(nv);
-      if (!(nl > 0)) continue;
-      const glm::dvec3 nk = (side / nl) * nv;
+      const glm::dvec3 nk = side * glm::dvec3(m.normals[iv[k]]);  // unit (Scene::build)
       sp.shadow_origin -= bary[k] * std::min(0.0, glm::dot(sp.p - pv[k], nk)) * nk;
     }
   }

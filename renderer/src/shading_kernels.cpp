@@ -56,7 +56,7 @@ size_t direct_point_lamp(const HitBatch& h, double lx, double ly, double lz, dou
     dx *= inv;
     dy *= inv;
     dz *= inv;
-    double cos_g = dx * h.ngx[i] + dy * h.ngy[i] + dz * h.ngz[i];
+    double cos_h = dx * h.hx[i] + dy * h.hy[i] + dz * h.hz[i];
     double wz = dx * h.nx[i] + dy * h.ny[i] + dz * h.nz[i];
     o.dx[i] = dx;
     o.dy[i] = dy;
@@ -65,7 +65,7 @@ size_t direct_point_lamp(const HitBatch& h, double lx, double ly, double lz, dou
     o.wx[i] = dx * h.tx[i] + dy * h.ty[i] + dz * h.tz[i];
     o.wy[i] = dx * h.bx[i] + dy * h.by[i] + dz * h.bz[i];
     o.wz[i] = wz;
-    o.w[i] = (cos_g > 0 && wz > 0) ? wz * intensity / d2 : 0.0;
+    o.w[i] = (cos_h > 0 && wz > 0) ? wz * intensity / d2 : 0.0;
   }
   // Pass 2: compact the lit hits (typically under half of them) so that the expensive
   // lobe powers are evaluated only where they count.
@@ -148,14 +148,14 @@ size_t direct_sphere_lamp(const VertexBatch& v, const SphereLamp& L, const Spher
     o.dx[i] = dx;
     o.dy[i] = dy;
     o.dz[i] = dz;
-    const double cos_g = dx * v.ngx[i] + dy * v.ngy[i] + dz * v.ngz[i];
+    const double cos_h = dx * v.hx[i] + dy * v.hy[i] + dz * v.hz[i];
     const double wz = dx * v.nx[i] + dy * v.ny[i] + dz * v.nz[i];
     o.wx[i] = dx * v.tx[i] + dy * v.ty[i] + dz * v.tz[i];
     o.wy[i] = dx * v.bx[i] + dy * v.by[i] + dz * v.bz[i];
     o.wz[i] = wz;
     const double inv_pdf_cone = 2.0 * kPi * one_minus_cos;  // the cone's solid angle
     o.inv_pdf_cone[i] = inv_pdf_cone;
-    o.w[i] = outside && cos_g > 0 && wz > 0 ? wz * radiance * inv_pdf_cone : 0.0;
+    o.w[i] = outside && cos_h > 0 && wz > 0 ? wz * radiance * inv_pdf_cone : 0.0;
     o.spec[i] = 0.0;
     o.pdf_brdf[i] = v.prob_diffuse[i] * std::max(0.0, wz) / kPi;
   }

@@ -22,7 +22,7 @@ struct HitBatch {
   size_t count = 0;
   int lobes = 0;  // max lobe count over the batch
   const double *px, *py, *pz;                // position (world)
-  const double *ngx, *ngy, *ngz;             // the lamp's horizon (SurfacePoint::horizon, towards the viewer)
+  const double *hx, *hy, *hz;                // the lamp's horizon (SurfacePoint::horizon, towards the viewer)
   const double *tx, *ty, *tz, *bx, *by, *bz, *nx, *ny, *nz;  // shading frame (world)
   const double *rho_r, *rho_g, *rho_b;       // rho_d / pi
   const double *sx[kMaxLobes], *sy[kMaxLobes], *sz[kMaxLobes], *n[kMaxLobes], *min_base[kMaxLobes];
@@ -50,7 +50,7 @@ size_t direct_point_lamp(const HitBatch& h, double lx, double ly, double lz, dou
 struct VertexBatch {
   size_t count = 0;
   int lobes = 0;
-  const double *px, *py, *pz, *ngx, *ngy, *ngz;               // position, the lamp's horizon (SurfacePoint::horizon)
+  const double *px, *py, *pz, *hx, *hy, *hz;               // position, the lamp's horizon (SurfacePoint::horizon)
   const double *tx, *ty, *tz, *bx, *by, *bz, *nx, *ny, *nz;  // shading frame (world)
   const double *rho_r, *rho_g, *rho_b, *prob_diffuse;        // rho_d / pi, Strategy's diffuse probability
   const double *sx[kMaxLobes], *sy[kMaxLobes], *sz[kMaxLobes], *n[kMaxLobes], *min_base[kMaxLobes], *prob[kMaxLobes];
@@ -78,9 +78,9 @@ class VertexColumns {
     skip_.assign(n, 0);
   }
   // Vertex i: a Lafortune BRDF seen in direction wo (its LobeAxes and Strategy at wo).
-  void set(size_t i, const Vec3& p, const Vec3& ng, const Frame& f, const Lafortune& brdf,
+  void set(size_t i, const Vec3& p, const Vec3& horizon, const Frame& f, const Lafortune& brdf,
            const Lafortune::LobeAxes& axes, const Lafortune::Strategy& st, uint64_t stream) {
-    const Vec3 fixed[6] = {p, ng, f.t, f.b, f.n, brdf.rho_d / std::numbers::pi};
+    const Vec3 fixed[6] = {p, horizon, f.t, f.b, f.n, brdf.rho_d / std::numbers::pi};
     for (int a = 0; a < 6; ++a)
       for (int d = 0; d < 3; ++d) col(3 * a + d)[i] = fixed[a][d];
     col(18)[i] = st.prob[0];

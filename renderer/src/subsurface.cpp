@@ -34,14 +34,15 @@ Vec3 cosine_direction(const Vec3& axis, double u1, double u2) {
   return Frame::from_normal(axis).to_world({r * std::cos(phi), r * std::sin(phi), std::sqrt(std::max(0.0, 1 - u1))});
 }
 
-std::optional<Vec3> GuidedConnection::sample(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, double u1,
-                                             double u2) const {
+std::optional<GuidedConnection::Sample> GuidedConnection::sample(const RoughDielectric& d, const Vec3& v,
+                                                                 const Vec3& lamp, double u1, double u2) const {
+  if (!(q > 0)) return std::nullopt;
   const Frame f = Frame::from_normal(normal);
   const Vec3 lo = f.to_local(glm::normalize(lamp - v));
   if (!(lo.z > 0)) return std::nullopt;
   const auto s = d.sample_transmission(lo, u1, u2);
   if (!s) return std::nullopt;
-  return f.to_world(-s->wi);  // against the refracted light: from v towards the boundary
+  return Sample{f.to_world(-s->wi), q * s->pdf};  // against the refracted light: from v towards the boundary
 }
 
 double GuidedConnection::pdf(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, const Vec3& w) const {

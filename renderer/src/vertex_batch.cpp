@@ -6,7 +6,7 @@ namespace cider::kernels {
 VertexBatch chunk(const VertexBatch& v, size_t first, size_t count) {
   VertexBatch c = v;
   c.count = count;
-  for (const double** col : {&c.px, &c.py, &c.pz, &c.ngx, &c.ngy, &c.ngz, &c.tx, &c.ty, &c.tz, &c.bx, &c.by, &c.bz,
+  for (const double** col : {&c.px, &c.py, &c.pz, &c.hx, &c.hy, &c.hz, &c.tx, &c.ty, &c.tz, &c.bx, &c.by, &c.bz,
                              &c.nx, &c.ny, &c.nz, &c.rho_r, &c.rho_g, &c.rho_b, &c.prob_diffuse})
     *col += first;
   for (int k = 0; k < v.lobes; ++k)
@@ -22,7 +22,7 @@ VertexBatch VertexColumns::batch() {
   VertexBatch b;
   b.count = n_;
   b.lobes = lobes_;
-  const double** fixed[kFixed] = {&b.px, &b.py, &b.pz, &b.ngx, &b.ngy, &b.ngz, &b.tx, &b.ty, &b.tz, &b.bx,
+  const double** fixed[kFixed] = {&b.px, &b.py, &b.pz, &b.hx, &b.hy, &b.hz, &b.tx, &b.ty, &b.tz, &b.bx,
                                   &b.by, &b.bz, &b.nx, &b.ny, &b.nz, &b.rho_r, &b.rho_g, &b.rho_b, &b.prob_diffuse};
   for (int c = 0; c < kFixed; ++c) *fixed[c] = col(c);
   VertexBatchLobes prepared;

@@ -45,7 +45,7 @@ struct PlasticMedium {
   int rr_start = 16;             // Russian roulette from this scattering event on
   int max_events = 1000000;      // safety stop (counted, never reached in practice)
 
-  RoughDielectric interface() const { return {ior, roughness}; }  // the gloss lobe
+  RoughDielectric interface() const { return {ior, roughness}; }  // the boundary
   static PlasticMedium from_json(const nlohmann::json& j, const std::string& source);
   nlohmann::json to_json() const;
 };
@@ -76,8 +76,13 @@ struct GuidedConnection {
     const double depth = std::max(0.0, glm::dot(anchor - v, normal));
     return {anchor, normal, std::min(1.0, std::exp(-sigma_t * depth))};
   }
-  // The direction from v (world, towards the boundary) for the lamp at `lamp`, or nullopt.
-  std::optional<Vec3> sample(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, double u1, double u2) const;
+  // The direction w from v (world, towards the boundary) for the lamp at `lamp` and pdf(w),
+  // or nullopt.
+  struct Sample {
+    Vec3 w;
+    double pdf;
+  };
+  std::optional<Sample> sample(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, double u1, double u2) const;
   // q times the solid-angle density of sample() at w.
   double pdf(const RoughDielectric& d, const Vec3& v, const Vec3& lamp, const Vec3& w) const;
 };
