@@ -21,6 +21,7 @@
 #include "cider/fit/surface.h"
 #include "cider/fit/synthetic.h"
 #include "cider/opt/lm.h"
+#include "objective_f32.h"
 #include "objective_kernels.h"
 #include "peak_flops.h"
 
@@ -78,7 +79,7 @@ double seconds_per_element(double seconds, size_t n, F&& f) {
 }
 
 // The objective's evaluations/s in double (libmvec exp/log) and in float (fast_log2 /
-// fast_exp2, 16 lanes), each against two bounds measured in the same run: the core's FMA peak,
+// fast_exp2, one register of lanes), each against two bounds measured in the same run: the core's FMA peak,
 // and the op-mix bound, the time the kernel's operations take at their measured throughput
 // (exp and log at their array rate, the rest at the FMA rate): per sample
 // K (exp + log + 7 FMA) + 12 FMA, + 22 FMA for the rotation into a fitted normal's frame.
@@ -136,8 +137,8 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
           const double gf = eps * n * flops_per_sample(K) * 1e-9;
           const double fma = single ? fma32 : fma64;
           const double bound = K * ((single ? log32 + exp32 : log64 + exp64) + 7 * fma) + 12 * fma + (normals ? 22 * fma : 0);
-          std::snprintf(buf, sizeof buf, "| %s | %d | %s | %zu | %.0f | %.2f | %.2f | %.3f | %.2f |\n",
-                        single ? "float (16 lanes)" : "double (libmvec)", K, normals ? "yes" : "no", n, eps,
+          const std::string kernel = single ? "float (" + std::to_string(kernels::float_lanes()) + " lanes)" : "double (libmvec)";
+          std::snprintf(buf, sizeof buf, "| %s | %d | %s | %zu | %.0f | %.2f | %.2f | %.3f | %.2f |\n", kernel.c_str(), K, normals ? "yes" : "no", n, eps,
                         1e9 / (eps * n), eps / eps_double, gf / (single ? peak32 : peak64), bound * eps * n);
           os << buf;
         }

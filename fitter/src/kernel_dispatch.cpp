@@ -41,6 +41,7 @@ namespace cider::fit {
   decltype(kernels::exp_array) exp_array;                                    \
   decltype(kernels::log_array) log_array;                                    \
   decltype(kernels::objective_f32) objective_f32;                            \
+  decltype(kernels::float_lanes) float_lanes;                                \
   }
 CIDER_FOR_EACH_ISA_NAMESPACE(CIDER_DECLARE_FIT_KERNELS)
 
@@ -85,6 +86,8 @@ double objective_f32(const SamplesF32& s, const Lobes& l, const double* frame, d
                      double rho_over_pi[3]) {
   CIDER_ISA_DISPATCH(objective_f32, s, l, frame, log_cap, project, rho_over_pi);
 }
+
+size_t float_lanes() { CIDER_ISA_DISPATCH(float_lanes); }
 
 }  // namespace kernels
 }  // namespace cider::fit

@@ -12,7 +12,7 @@
 // Compiled once per instruction-set level (cider/isa.h); kernel_dispatch.cpp calls the CPU's.
 namespace cider::fit::kernels::CIDER_ISA_NAMESPACE {
 using simd::kLanes;
-static_assert(kLanes == kPadLanes);
+static_assert(kPadLanes % kLanes == 0);
 using simd::vf;
 using simd::vi;
 
@@ -111,6 +111,8 @@ double dispatch_k(const SamplesF32& s, const Lobes& l, const double* frame, doub
 }
 
 }  // namespace
+
+size_t float_lanes() { return kLanes; }
 
 double objective_f32(const SamplesF32& s, const Lobes& l, const double* frame, double log_cap, bool project,
                      double rho_over_pi[3]) {

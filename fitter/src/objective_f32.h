@@ -1,9 +1,9 @@
 #pragma once
-// The objective in single precision, 16 lanes (simd_f32.h): what differential evolution's
+// The objective in single precision, one register of lanes (simd_f32.h: 16, 8 or 4): what differential evolution's
 // selection evaluates. The same model and clamps as the double kernels (objective_kernels.h);
 // powers as exp2(n log2 base) with n log2 base capped at log_cap / ln 2 and floored at -126
-// (2^-126 ~ 1e-38 stands for 0). Sums are taken per lane in float (<= 64 terms per lane for
-// 1024 samples) and across lanes in double.
+// (2^-126 ~ 1e-38 stands for 0). Sums are taken per lane in float (<= 64 / 128 / 256 terms per
+// lane for 1024 samples at 16 / 8 / 4 lanes) and across lanes in double.
 //
 // Error against the double objective (tested in FitModel.SinglePrecisionObjectiveMatchesDouble):
 // the lobe's relative error is about n ln2 times the log2's error, which is dominated by the
@@ -18,9 +18,9 @@
 
 namespace cider::fit::kernels {
 
-// One texel's samples in float, padded to a multiple of 16 lanes (padding: mask 0, so it adds
-// nothing to any sum), 64-byte aligned.
-constexpr size_t kPadLanes = 16;  // simd::kLanes (simd_f32.h)
+// One texel's samples in float, padded to a multiple of 16 lanes (every level's simd::kLanes
+// divides it; padding: mask 0, so it adds nothing to any sum), 64-byte aligned.
+constexpr size_t kPadLanes = 16;
 class SamplesF32 {
  public:
   SamplesF32() = default;
@@ -46,5 +46,8 @@ class SamplesF32 {
 // [0, 1/pi]) and written back; else it is read.
 double objective_f32(const SamplesF32& s, const Lobes& l, const double* frame, double log_cap, bool project,
                      double rho_over_pi[3]);
+
+// The lanes of the float kernels at the dispatched level (for the bench's labels).
+size_t float_lanes();
 
 }  // namespace cider::fit::kernels

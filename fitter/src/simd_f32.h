@@ -1,6 +1,7 @@
 #pragma once
-// 16-lane single-precision vectors (GCC vector extensions: one AVX-512 register, or two AVX2 /
-// four SSE registers on narrower targets) and the log2 / exp2 the float objective needs.
+// Single-precision vectors one register wide (GCC vector extensions: 16 lanes with AVX-512, 8
+// with AVX2, 4 with SSE2) and the log2 / exp2 the float objective needs. Wider-than-register
+// vectors would be split by GCC, but their comparisons scalarised (4-5x slower on AVX2).
 // Compile with -ffp-contract=fast (FMAs) and without -ffast-math (the rounding trick in exp2
 // needs IEEE order of operations).
 //
@@ -14,9 +15,15 @@
 
 namespace cider::fit::simd {
 
+#if defined(__AVX512F__)
 constexpr size_t kLanes = 16;
-typedef float vf __attribute__((vector_size(64)));
-typedef int32_t vi __attribute__((vector_size(64)));
+#elif defined(__AVX__)
+constexpr size_t kLanes = 8;
+#else
+constexpr size_t kLanes = 4;
+#endif
+typedef float vf __attribute__((vector_size(4 * kLanes)));
+typedef int32_t vi __attribute__((vector_size(4 * kLanes)));
 
 [[gnu::always_inline]] inline vf load(const float* p) {
   vf v;
