@@ -26,11 +26,12 @@ add_library(cider_fitter
 cider_kernel_objects(cider_fitter cider_fit_kernels SOURCES src/objective_kernels.cpp
                      OPTIONS -ffast-math -fopenmp-simd LINK cider_common)
 # The single-precision objective (simd_f32.h), the peak-FLOP probe and LM's normal equations:
-# FMAs contracted, IEEE order kept (no -ffast-math). -Wno-psabi: the 64-byte vectors never cross
-# a call (always_inline); -Wno-maybe-uninitialized: GCC 12's false positive in Eigen's AVX-512
-# reductions (as lm.cpp).
+# FMAs contracted, IEEE order kept (no -ffast-math); a vector operation GCC would split or
+# scalarise (vectors wider than the level's registers) is an error. -Wno-psabi: the vectors
+# never cross a call (always_inline); -Wno-maybe-uninitialized: GCC 12's false positive in
+# Eigen's AVX-512 reductions (as lm.cpp).
 cider_kernel_objects(cider_fitter cider_fit_kernels_f32 SOURCES src/objective_f32.cpp src/fast_math.cpp src/peak_flops.cpp
-                     src/lm_kernels.cpp OPTIONS -ffp-contract=fast -Wno-psabi -Wno-maybe-uninitialized
+                     src/lm_kernels.cpp OPTIONS -ffp-contract=fast -Werror=vector-operation-performance -Wno-psabi -Wno-maybe-uninitialized
                      LINK cider_common Eigen3::Eigen)
 cider_public_headers(cider_fitter)
 target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)

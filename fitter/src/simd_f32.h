@@ -17,7 +17,7 @@ namespace cider::fit::simd {
 
 #if defined(__AVX512F__)
 constexpr size_t kLanes = 16;
-#elif defined(__AVX__)
+#elif defined(__AVX2__)
 constexpr size_t kLanes = 8;
 #else
 constexpr size_t kLanes = 4;
