@@ -183,6 +183,26 @@ TEST(ModelSelection, CriterionComparesSummedHeldOutLoss) {
   EXPECT_FALSE(predicts_better({3, 1, 1}, {2, 2, 1}, 0.02));
 }
 
+// The normal's extra test: an improvement spread over the held-out samples passes, the same
+// total improvement carried by two samples does not (paired, one-sided, z standard errors).
+TEST(ModelSelection, ANormalMustImproveTheSamplesConsistently) {
+  std::vector<double> simple(100, 1.0), spread(100), carried(100, 1.0);
+  for (size_t j = 0; j < 100; ++j) spread[j] = 0.9 + 0.05 * double(j % 3 == 0 ? 1 : -1) * 0.5;
+  carried[10] = carried[60] = -4.0;  // the same summed loss as a uniform 0.9
+  double sum_spread = 0, sum_carried = 0;
+  for (size_t j = 0; j < 100; ++j) sum_spread += spread[j], sum_carried += carried[j];
+  ASSERT_LT(sum_carried, 0.98 * 100);  // both pass the summed criterion
+  ASSERT_LT(sum_spread, 0.98 * 100);
+  EXPECT_TRUE(predicts_better(carried, simple, 0.02));
+  EXPECT_TRUE(improves_consistently(spread, simple, 2.0));
+  // d = 5 on two samples, 0 elsewhere: mean 0.1, standard error 0.0704, 1.42 standard errors.
+  EXPECT_FALSE(improves_consistently(carried, simple, 2.0));
+  EXPECT_TRUE(improves_consistently(carried, simple, 1.4));
+  EXPECT_TRUE(improves_consistently(carried, simple, 0.0));  // 0: the test is off
+  EXPECT_FALSE(improves_consistently(simple, simple, 2.0));  // no improvement
+  EXPECT_FALSE(improves_consistently({1.0}, {1.0, 2.0}, 2.0));  // not the same samples
+}
+
 // A held-out loss is relative: the squared residual over the sample's level (plus the
 // folds' floor), so a highlight's samples do not outweigh the rest.
 TEST(ModelSelection, HeldOutLossesAreRelativeAndExactForTheTruth) {

@@ -2,6 +2,7 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numbers>
 
@@ -23,8 +24,9 @@ std::vector<GridStart> phong_grid_starts(const TexelData& t, const ModelSpec& m,
   for (size_t j = 0; j < N; ++j) {
     const double w2 = t.weight.empty() ? 1.0 : t.weight[j] * t.weight[j];
     const double mirror = -t.wix[j] * t.wox[j] - t.wiy[j] * t.woy[j] + t.wiz[j] * t.woz[j];
-    const double ln_m = mirror > 0 ? std::log(mirror) : 0;
-    for (size_t i = 0; i < K; ++i) g[i] = mirror > 0 ? std::exp(ns[i] * ln_m) : 0.0;
+    // The exponents double from one to the next, so each power is the square of the one before.
+    g[0] = mirror > 0 ? std::pow(mirror, ns[0]) : 0.0;
+    for (size_t i = 1; i < K; ++i) g[i] = g[i - 1] * g[i - 1];
     const double obs[3] = {t.r[j], t.g[j], t.b[j]};
     W += w2;
     for (int c = 0; c < 3; ++c) {
@@ -45,10 +47,13 @@ std::vector<GridStart> phong_grid_starts(const TexelData& t, const ModelSpec& m,
   std::vector<GridStart> out;
   // The error sum w^2 |I - f|^2 of unknowns x = (rho_d/pi per channel, a_1 .. a_L) for the
   // lobes `idx`: II - 2 x.b + x' A x, exact also after x is clamped.
-  auto score = [&](const std::vector<size_t>& idx) {
+  auto score = [&](const std::array<size_t, 2>& idx) {  // lobe l's exponent: ns[idx[l]], l < L
     const int D = 3 + L;
-    Eigen::MatrixXd A = Eigen::MatrixXd::Zero(D, D);
-    Eigen::VectorXd rhs = Eigen::VectorXd::Zero(D);
+    // Fixed 5 x 5 (no allocation per scored pair); with one lobe the fifth unknown is
+    // decoupled (identity row, zero right-hand side) and solves to 0.
+    Eigen::Matrix<double, 5, 5> A = Eigen::Matrix<double, 5, 5>::Zero();
+    Eigen::Matrix<double, 5, 1> rhs = Eigen::Matrix<double, 5, 1>::Zero();
+    if (L == 1) A(4, 4) = 1;
     for (int c = 0; c < 3; ++c) {
       A(c, c) = W;
       rhs(c) = I[c];
@@ -61,7 +66,7 @@ std::vector<GridStart> phong_grid_starts(const TexelData& t, const ModelSpec& m,
     // A lobe no sample sees (all g = 0) leaves its column zero: a tiny ridge keeps the solve
     // defined and its amplitude 0.
     for (int d = 0; d < D; ++d) A(d, d) += 1e-12 * (A(d, d) + 1e-300) + 1e-300;
-    Eigen::VectorXd x = A.ldlt().solve(rhs);
+    Eigen::Matrix<double, 5, 1> x = A.ldlt().solve(rhs);
     for (int c = 0; c < 3; ++c) x(c) = std::clamp(x(c), b.rho_lo / std::numbers::pi, b.rho_hi / std::numbers::pi);
     GridStart s;
     s.params.family = Family::Lafortune;
@@ -80,7 +85,7 @@ std::vector<GridStart> phong_grid_starts(const TexelData& t, const ModelSpec& m,
     return s;
   };
   if (L == 1) {
-    for (size_t i = 0; i < K; ++i) out.push_back(score({i}));
+    for (size_t i = 0; i < K; ++i) out.push_back(score({i, 0}));
   } else {
     for (size_t i = 0; i < K; ++i)
       for (size_t k = i + 1; k < K; ++k) out.push_back(score({i, k}));

@@ -105,4 +105,18 @@ bool predicts_better(const std::vector<double>& rich, const std::vector<double>&
   return sum_rich < (1 - margin) * sum_simple;
 }
 
+bool improves_consistently(const std::vector<double>& rich, const std::vector<double>& simple, double z) {
+  if (z <= 0) return true;
+  if (rich.size() != simple.size() || rich.size() < 2) return false;
+  double sum = 0, sum2 = 0;
+  for (size_t j = 0; j < rich.size(); ++j) {
+    const double d = simple[j] - rich[j];
+    sum += d;
+    sum2 += d * d;
+  }
+  const double n = double(rich.size()), mean = sum / n;
+  const double variance = std::max(0.0, (sum2 - n * mean * mean) / (n - 1));
+  return mean > z * std::sqrt(variance / n);
+}
+
 }  // namespace cider::fit

@@ -203,7 +203,7 @@ json FitSettings::to_json() const {
                      {"project_diffuse", model.project_diffuse}, {"peak_bound", model.peak_bound}}},
           {"selection",
            {{"enabled", select_model}, {"folds", selection_folds}, {"margin", selection_margin},
-            {"lm_iterations", selection_lm_iterations}}},
+            {"normal_z", selection_normal_z}, {"lm_iterations", selection_lm_iterations}}},
           {"sharing", {{"enabled", share_lobes}, {"neighbours", share_neighbours}}},
           {"bounds",
            {{"rho", {bounds.rho_lo, bounds.rho_hi}}, {"C", {bounds.c_lo, bounds.c_hi}}, {"n", {bounds.n_lo, bounds.n_hi}},
@@ -250,6 +250,7 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     s.select_model = get(sel, "enabled").get<bool>();
     s.selection_folds = get(sel, "folds").get<int>();
     s.selection_margin = get(sel, "margin").get<double>();
+    s.selection_normal_z = get(sel, "normal_z").get<double>();
     s.selection_lm_iterations = get(sel, "lm_iterations").get<int>();
     const json& sh = get(j, "sharing");
     s.share_lobes = get(sh, "enabled").get<bool>();
@@ -344,6 +345,7 @@ void FitSettings::validate(const std::string& source) const {
                               std::string(cider::to_string(model.family)) + " family");
     if (selection_folds < 2 || selection_folds > 20) throw Error(source, "selection folds must be in [2, 20]");
     if (!(selection_margin >= 0 && selection_margin < 1)) throw Error(source, "selection margin must be in [0, 1)");
+    if (!(selection_normal_z >= 0 && selection_normal_z <= 10)) throw Error(source, "selection normal_z must be in [0, 10]");
     if (selection_lm_iterations < 1) throw Error(source, "selection lm_iterations must be >= 1");
   }
 }
@@ -766,13 +768,16 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
       // Whether fit g (of model m, losses l) replaces the choice. A candidate that explains its
       // samples replaces a poor fit whatever the folds say: a highlight seen by a few samples
       // cannot be validated by folds that hold them out, but a fit that misses it is known to
-      // be wrong. A normal offset must also predict whole held-out views better than a choice
-      // without one: resampling error is structured per view, and folds of single samples let
-      // a tilt fitted to it pass as a surface property.
+      // be wrong. A normal offset must also improve the held-out samples consistently (not
+      // through a few of them: a tilt fitted to the resampling error where the footprint
+      // straddles a crease) and predict whole held-out views better than a choice without one:
+      // resampling error is structured per view, and folds of single samples let a tilt fitted
+      // to it pass as a surface property.
       auto wins = [&](const TexelFit& g, const ModelSpec& m, const std::vector<double>& l) {
         if (!have || (chosen.status == TexelStatus::PoorFit && g.status != TexelStatus::PoorFit)) return true;
         if (!predicts_better(l, chosen_losses, s.selection_margin)) return false;
         if (!m.normals || chosen.normals || views().test.empty()) return true;
+        if (!improves_consistently(l, chosen_losses, s.selection_normal_z)) return false;
         if (chosen_view_losses.empty())
           chosen_view_losses = losses_of(views(), full_model(chosen.lobes, chosen.normals), chosen.params);
         return predicts_better(losses_of(views(), m, g.params), chosen_view_losses, s.selection_margin);

@@ -42,4 +42,10 @@ std::vector<double> held_out_losses(const SampleFolds& folds, const ModelSpec& m
 // samples): its summed loss is below (1 - margin) times the simpler one's.
 bool predicts_better(const std::vector<double>& rich, const std::vector<double>& simple, double margin);
 
+// Whether `rich` improves on `simple` sample by sample (losses of the same samples): the mean
+// of the differences simple_j - rich_j is more than z standard errors (their standard
+// deviation / sqrt(count)) above 0. A paired one-sided test: an improvement carried by a few
+// samples while the rest get no better is not one. z = 0: always true.
+bool improves_consistently(const std::vector<double>& rich, const std::vector<double>& simple, double z);
+
 }  // namespace cider::fit

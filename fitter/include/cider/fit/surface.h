@@ -82,6 +82,9 @@ struct FitSettings {
   bool select_model = false;
   int selection_folds = 5;      // K of the K-fold cross-validation over a texel's samples
   double selection_margin = 0.02;  // a richer model's held-out loss must be this fraction lower
+  // A normal candidate's per-sample held-out improvement must also be this many standard errors
+  // above 0 (model_selection.h, improves_consistently; 0 = off).
+  double selection_normal_z = 2.0;
   int selection_lm_iterations = 200;  // LM iterations of each fold's refit (from the full-data fit)
   // Shared lobes after the per-texel fits (shared_lobes.h): a texel's unseen lobe takes the
   // mean shape of its share_neighbours nearest texels in rho_d that saw theirs.
