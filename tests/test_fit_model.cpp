@@ -268,7 +268,7 @@ TEST(FastMath, Exp2WithinItsBoundOverItsRange) {
 }
 
 // The float objective (DE's selection) against the double one at random points inside the
-// bounds, for every model form, texel sizes that are not multiples of the 16 lanes.
+// bounds, for every model form, texel sizes that are not multiples of the 16-float padding.
 TEST(FitModel, SinglePrecisionObjectiveMatchesDouble) {
   std::mt19937_64 g(11);
   double worst_moderate = 0, worst_any = 0, worst_near = 0;

@@ -115,7 +115,7 @@ class Objective {
 
   // E(x). For a projected model, `rho_out` (if given) receives the closed-form rho_d.
   double value(const double* x, double* rho_out = nullptr) const;
-  // E(x) in single precision (objective_f32.h: 16 lanes; relative error ~1e-4 near the
+  // E(x) in single precision (objective_f32.h: one register of lanes; relative error ~1e-4 near the
   // optimum, up to ~2e-3 where a lobe with n near 1e4 dominates): for differential
   // evolution's selection, not for reported values.
   double value_f32(const double* x, double* rho_out = nullptr) const;

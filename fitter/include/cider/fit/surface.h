@@ -46,7 +46,7 @@ const char* to_string(Method m);
 std::string name_list(const std::vector<std::string>& names);
 
 // The precision of the objective differential evolution's selection evaluates (the reported
-// objective, LM and the polish are always double): Float is objective_f32.h's 16-lane kernel.
+// objective, LM and the polish are always double): Float is objective_f32.h's kernel.
 enum class Precision { Float, Double };
 Precision parse_precision(const std::string& name, const std::string& source);
 const char* to_string(Precision p);
