@@ -175,6 +175,12 @@ size_t direct_sphere_lamp(const VertexBatch& v, const SphereLamp& L, const Spher
   // where it exceeds e^-5 its relative error is below 1e-6. In a batch where some |s|^n
   // exceeds e^50 (a fitted lobe with |C| > 1 may), ca^n of a counted lobe can underflow
   // single precision, and both are taken in double.
+  // The power loops run over the selected terms t, contiguous, gathering the vertex columns;
+  // each lobe's terms are then added at their vertices by a scalar loop (GCC vectorises
+  // gathers on AVX2, not scatters; and only with the selections written as products by 0 / 1
+  // and fmin / fmax). o.base and o.ca are lit-space (j); o.r and o.g carry a selected term's
+  // ca and base in, o.b and o.base its lobe and density term out, until pass 3 writes them.
+  double *term_ca = o.r, *term_base = o.g, *term_lobe = o.b, *term_pdf = o.base;
   for (int k = 0; k < v.lobes; ++k) {
     const double *sx = v.sx[k], *sy = v.sy[k], *sz = v.sz[k], *inv_length = v.inv_length[k];
     const double *min_ca = v.min_ca[k], *mb = v.min_base[k];
@@ -182,34 +188,43 @@ size_t direct_sphere_lamp(const VertexBatch& v, const SphereLamp& L, const Spher
     for (size_t j = 0; j < n_lit; ++j) {
       const uint32_t i = o.lit[j];
       const double base = sx[i] * o.wx[i] + sy[i] * o.wy[i] + sz[i] * o.wz[i];
-      o.base[i] = base;
-      o.ca[i] = base * inv_length[i];
+      o.base[j] = base;
+      o.ca[j] = base * inv_length[i];
     }
     size_t q = 0;
     for (size_t j = 0; j < n_lit; ++j) {
       const uint32_t i = o.lit[j];
       o.sel[q] = i;
-      q += (o.ca[i] > min_ca[i]) | (o.base[i] > mb[i]);
+      term_ca[q] = o.ca[j];
+      term_base[q] = o.base[j];
+      q += (o.ca[j] > min_ca[i]) | (o.base[j] > mb[i]);
     }
     const double *ne = v.n[k], *prob = v.prob[k], *peak = v.peak[k], *n_log_length = v.n_log_length[k];
+    const uint32_t* sel = o.sel;
     if (v.peak_representable) {
 #pragma omp simd
-      for (size_t j = 0; j < q; ++j) {
-        const uint32_t i = o.sel[j];
-        const float one_minus_ca = std::min(std::max(float(1.0 - o.ca[i]), 0.0f), 0.99999994f);
+      for (size_t t = 0; t < q; ++t) {
+        const uint32_t i = sel[t];
+        const double ca = term_ca[t], base = term_base[t];
+        const float one_minus_ca = std::fmin(std::fmax(float(1.0 - ca), 0.0f), 0.99999994f);
         const double power = double(std::exp(float(ne[i]) * std::log1p(-one_minus_ca)));
-        o.spec[i] += o.base[i] > mb[i] ? std::min(peak[i] * power, Lafortune::kCapValue) : 0.0;
-        o.pdf_brdf[i] += o.ca[i] > min_ca[i] ? prob[i] * (ne[i] + 1.0) / (2.0 * kPi) * power : 0.0;
+        term_lobe[t] = double(base > mb[i]) * std::fmin(peak[i] * power, Lafortune::kCapValue);
+        term_pdf[t] = double(ca > min_ca[i]) * prob[i] * (ne[i] + 1.0) / (2.0 * kPi) * power;
       }
     } else {
 #pragma omp simd
-      for (size_t j = 0; j < q; ++j) {
-        const uint32_t i = o.sel[j];
-        const double n_log_ca = ne[i] * std::log(std::max(o.ca[i], 1e-300));
-        const double lobe = std::exp(std::min(n_log_length[i] + n_log_ca, Lafortune::kLogCap));
-        o.spec[i] += o.base[i] > mb[i] ? lobe : 0.0;
-        o.pdf_brdf[i] += o.ca[i] > min_ca[i] ? prob[i] * (ne[i] + 1.0) / (2.0 * kPi) * std::exp(n_log_ca) : 0.0;
+      for (size_t t = 0; t < q; ++t) {
+        const uint32_t i = sel[t];
+        const double ca = term_ca[t], base = term_base[t];
+        const double n_log_ca = ne[i] * std::log(std::fmax(ca, 1e-300));
+        const double lobe = std::exp(std::fmin(n_log_length[i] + n_log_ca, Lafortune::kLogCap));
+        term_lobe[t] = double(base > mb[i]) * lobe;
+        term_pdf[t] = double(ca > min_ca[i]) * prob[i] * (ne[i] + 1.0) / (2.0 * kPi) * std::exp(n_log_ca);
       }
+    }
+    for (size_t t = 0; t < q; ++t) {
+      o.spec[sel[t]] += term_lobe[t];
+      o.pdf_brdf[sel[t]] += term_pdf[t];
     }
   }
   // Pass 3: f_r cos L_e / pdf, power-heuristic weighted: w / (1 + (pdf_brdf / pdf_cone)^2).
