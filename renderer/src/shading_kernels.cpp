@@ -20,17 +20,22 @@ void shade_lit(const HitBatch& h, size_t m, const PointLampOut& o) {
       const uint32_t i = o.lit[j];
       o.base[j] = sx[i] * o.wx[i] + sy[i] * o.wy[i] + sz[i] * o.wz[i];
     }
+    // The selected terms' base and exponent, contiguous (o.r, o.g and o.b are scratch until
+    // the last loop writes them): the power loop vectorises; a scalar loop adds the terms
+    // (GCC does not vectorise scatters on AVX2).
+    double *term_base = o.r, *term_n = o.g, *term_lobe = o.b;
     size_t q = 0;
     for (size_t j = 0; j < m; ++j) {
+      const uint32_t i = o.lit[j];
       o.sel[q] = uint32_t(j);
-      q += o.base[j] > mb[o.lit[j]];
+      term_base[q] = o.base[j];
+      term_n[q] = ne[i];
+      q += o.base[j] > mb[i];
     }
 #pragma omp simd
-    for (size_t t = 0; t < q; ++t) {
-      const uint32_t j = o.sel[t];
-      // Lafortune::lobe_power (base > min_base >= 0), vectorised.
-      o.spec[j] += std::exp(std::min(ne[o.lit[j]] * std::log(o.base[j]), Lafortune::kLogCap));
-    }
+    for (size_t t = 0; t < q; ++t)  // Lafortune::lobe_power (base > min_base >= 0), vectorised.
+      term_lobe[t] = std::exp(std::fmin(term_n[t] * std::log(term_base[t]), Lafortune::kLogCap));
+    for (size_t t = 0; t < q; ++t) o.spec[o.sel[t]] += term_lobe[t];
   }
 #pragma omp simd
   for (size_t j = 0; j < m; ++j) {
