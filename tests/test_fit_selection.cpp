@@ -187,13 +187,10 @@ TEST(ModelSelection, CriterionComparesSummedHeldOutLoss) {
 // total improvement carried by two samples does not (paired, one-sided, z standard errors).
 TEST(ModelSelection, ANormalMustImproveTheSamplesConsistently) {
   std::vector<double> simple(100, 1.0), spread(100), carried(100, 1.0);
-  for (size_t j = 0; j < 100; ++j) spread[j] = 0.9 + 0.05 * double(j % 3 == 0 ? 1 : -1) * 0.5;
+  for (size_t j = 0; j < 100; ++j) spread[j] = j % 3 == 0 ? 0.925 : 0.875;
   carried[10] = carried[60] = -4.0;  // the same summed loss as a uniform 0.9
-  double sum_spread = 0, sum_carried = 0;
-  for (size_t j = 0; j < 100; ++j) sum_spread += spread[j], sum_carried += carried[j];
-  ASSERT_LT(sum_carried, 0.98 * 100);  // both pass the summed criterion
-  ASSERT_LT(sum_spread, 0.98 * 100);
-  EXPECT_TRUE(predicts_better(carried, simple, 0.02));
+  ASSERT_TRUE(predicts_better(carried, simple, 0.02));  // both pass the summed criterion
+  ASSERT_TRUE(predicts_better(spread, simple, 0.02));
   EXPECT_TRUE(improves_consistently(spread, simple, 2.0));
   // d = 5 on two samples, 0 elsewhere: mean 0.1, standard error 0.0704, 1.42 standard errors.
   EXPECT_FALSE(improves_consistently(carried, simple, 2.0));
@@ -288,6 +285,9 @@ TEST(ModelSelection, MethodGrammarAndSettings) {
   s.model.family = Family::Microfacet;
   s.model.lobes = 1;
   EXPECT_THROW(s.validate("test"), Error);  // selection among Lafortune models only
+  FitSettings z = auto_settings(Method::JDE);
+  z.selection_normal_z = -1;
+  EXPECT_THROW(z.validate("test"), Error);
   EXPECT_THROW(fit_texel(TexelData{}, auto_settings(Method::LM), nullptr), Error);  // needs CaseBases
 }
 

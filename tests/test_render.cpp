@@ -85,6 +85,22 @@ RelativeError relative_error(const Image& img, Radiance&& radiance) {
 
 }  // namespace
 
+// A vertex normal of zero length (or NaN) has no direction to shade with: refused, naming the
+// mesh and the vertex.
+TEST(Scene, AZeroOrNonFiniteVertexNormalIsAClearError) {
+  for (const float bad : {0.0f, std::nanf("")}) {
+    Mesh m = test::plane_mesh(1.0);
+    m.normals[2] = {bad, bad, bad};
+    try {
+      test::single_mesh_scene(m, MaterialField::lambert(Vec3(0.5), "grey"));
+      ADD_FAILURE() << "accepted a normal of " << bad;
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("mesh \"plane\": normal 2 has zero length or is not finite"), std::string::npos)
+          << e.what();
+    }
+  }
+}
+
 // A Lambertian plane of albedo rho under a point lamp of intensity I has radiance
 // rho/pi * I cos(theta) / d^2 everywhere (no other light path exists).
 TEST(Radiometry, LambertPlaneUnderPointLamp) {

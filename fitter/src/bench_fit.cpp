@@ -116,6 +116,8 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
   os << buf;
   os << "| kernel | lobes | normal | samples | evaluations/s | ns/sample | x double | fraction of FMA peak | fraction of op-mix bound |\n"
         "|---|---|---|---|---|---|---|---|---|\n";
+  const std::string double_kernel = "double (libmvec)",
+                    float_kernel = "float (" + std::to_string(kernels::float_lanes()) + " lanes)";
   Params truth = ceramic_truth(0.5);
   for (bool normals : {false, true})
     for (int K : {1, 2})
@@ -137,8 +139,8 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
           const double gf = eps * n * flops_per_sample(K) * 1e-9;
           const double fma = single ? fma32 : fma64;
           const double bound = K * ((single ? log32 + exp32 : log64 + exp64) + 7 * fma) + 12 * fma + (normals ? 22 * fma : 0);
-          const std::string kernel = single ? "float (" + std::to_string(kernels::float_lanes()) + " lanes)" : "double (libmvec)";
-          std::snprintf(buf, sizeof buf, "| %s | %d | %s | %zu | %.0f | %.2f | %.2f | %.3f | %.2f |\n", kernel.c_str(), K, normals ? "yes" : "no", n, eps,
+          std::snprintf(buf, sizeof buf, "| %s | %d | %s | %zu | %.0f | %.2f | %.2f | %.3f | %.2f |\n",
+                        (single ? float_kernel : double_kernel).c_str(), K, normals ? "yes" : "no", n, eps,
                         1e9 / (eps * n), eps / eps_double, gf / (single ? peak32 : peak64), bound * eps * n);
           os << buf;
         }
