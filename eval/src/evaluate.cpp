@@ -12,6 +12,8 @@
 #include <map>
 #include <numbers>
 
+#include <tbb/parallel_for.h>
+
 #include "cider/capture.h"
 #include "cider/error.h"
 #include "cider/files.h"
@@ -732,24 +734,38 @@ class Evaluation {
     mark_scored_pixels(vj, cam, record);
     const size_t np = size_t(cam.K.width) * cam.K.height;
     for (Score& s : scores_) s.view = s.view_split[0] = s.view_split[1] = ImageError{};
-    int held_images = 0;
-    for (int k = 0; k < per_view; ++k) {
-      const CaptureId id{t, c, k / n_el, k % n_el};
-      const bool held = rig_->is_held_out(id);
-      held_images += held;
-      const std::vector<float> cap = read_capture(id, cam.K.width, cam.K.height);
-      for (Score& s : scores_) {
+    // The view's captures are read and scored image by image in parallel (each image's error
+    // summed in pixel order), then added up in image order: the same sums at any thread count.
+    const size_t n_scores = scores_.size();
+    std::vector<std::vector<float>> caps(static_cast<size_t>(per_view));
+    std::vector<ImageError> image_errors(size_t(per_view) * n_scores);
+    auto id_of = [&](int k) { return CaptureId{t, c, k / n_el, k % n_el}; };
+    tbb::parallel_for(0, per_view, [&](int k) {
+      caps[size_t(k)] = read_capture(id_of(k), cam.K.width, cam.K.height);
+      const std::vector<float>& cap = caps[size_t(k)];
+      for (size_t i = 0; i < n_scores; ++i) {
+        const Score& s = scores_[i];
         const std::vector<uint8_t>& scored = masks_[size_t(s.mask)].scored;
         const std::vector<float>& rendered = renders_[size_t(s.render)].view.images[size_t(k)].rgb;
-        ImageError err;
+        ImageError& err = image_errors[size_t(k) * n_scores + i];
         for (size_t p = 0; p < np; ++p)
           if (scored[p])
             for (int q = 0; q < 3; ++q) err.add(rendered[3 * p + q], cap[3 * p + q], tone_);
+      }
+    });
+    int held_images = 0;
+    for (int k = 0; k < per_view; ++k) {
+      const CaptureId id = id_of(k);
+      const bool held = rig_->is_held_out(id);
+      held_images += held;
+      for (size_t i = 0; i < n_scores; ++i) {
+        Score& s = scores_[i];
+        const ImageError& err = image_errors[size_t(k) * n_scores + i];
         s.view_split[held] += err;
         s.view += err;
         s.image = err;
       }
-      keep_comparisons(v, k, id, held, cap);
+      keep_comparisons(v, k, id, held, caps[size_t(k)]);
     }
     const char* split = held_images == 0 ? "train" : held_images == per_view ? "heldout" : "mixed";
     record["split_images"] = {per_view - held_images, held_images};
