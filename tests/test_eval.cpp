@@ -11,6 +11,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <tbb/global_control.h>
 
 #include "cider/error.h"
 #include "cider/eval/evaluate.h"
@@ -391,6 +392,24 @@ TEST(Eval, SeveralFitsInOnePassEqualOneAtATime) {
   }
   // The two fits fit different texels, so their scored pixels differ.
   EXPECT_NE(together[0]["pixels"]["scored"], together[1]["pixels"]["scored"]);
+}
+
+// A view's captures are read and scored in parallel: the scores must be the same sums at any
+// thread count.
+TEST(Eval, ScoresDoNotDependOnTheThreadCount) {
+  const fs::path out = tiny().dir / "run";
+  if (!fs::exists(out / "fit-cider-fast" / "fit.json")) run_pipeline(tiny_options(out.string()));  // own process under ctest
+  EvalOptions o;
+  o.samples = (out / "samples.bin").string();
+  o.progress = false;
+  json at[2];
+  for (const int threads : {1, 2}) {
+    tbb::global_control limit(tbb::global_control::max_allowed_parallelism, size_t(threads));
+    o.out_dir = (tiny().dir / ("threads-" + std::to_string(threads))).string();
+    at[threads - 1] = evaluate_fit((out / "capture").string(), (out / "fit-cider-fast").string(), o);
+  }
+  ASSERT_GT(at[0]["pixels"]["scored"].get<uint64_t>(), 0u);
+  for (const char* k : {"psnr", "per_view", "pixels", "truth", "summary", "comparisons"}) EXPECT_EQ(at[0][k], at[1][k]) << k;
 }
 
 // The tiny ball with fine normal detail in a glTF normal map: the resampler sees the mesh
