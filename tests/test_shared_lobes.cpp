@@ -118,6 +118,46 @@ TEST(SharedLobes, SharpBoundaryKeepsEachGlazesLobe) {
   EXPECT_LT(median(errors), 0.2);
 }
 
+// A receiver whose own lobe is broad and weak (a fit that explained a texel that saw neither
+// of the glaze's lobes with rho_d and a faint n = 1 lobe) sees that lobe by construction:
+// broad lobes reach half their peak everywhere. It still takes the glaze's lobes wherever its
+// samples do not reach them; before, it kept the faint lobe in the broad lobe's place.
+TEST(SharedLobes, AFaintBroadLobeIsReplacedWhereTheGlazesLobeIsUnseen) {
+  const SyntheticSurface s = surface(12, 8, [](double, double) { return 0.0; });
+  FitSettings share = preset("fast", Method::CIDER);
+  share.share_lobes = true;
+  std::vector<TexelFit> fits(s.texels.size());
+  std::vector<size_t> receivers;
+  for (size_t i = 0; i < s.texels.size(); ++i) {
+    TexelFit& f = fits[i];
+    f.id = s.texels[i].id;
+    f.samples = s.texels[i].size();
+    f.params = s.truth[i];
+    f.lobes = 2;
+    const std::vector<double> cov = lobe_coverage(s.truth[i], s.texels[i]);
+    if (cov[0] >= kShareCoverage && cov[1] >= kShareCoverage) {
+      f.status = TexelStatus::Ok;  // a donor: the truth, both lobes seen
+    } else if (cov[0] < kShareCoverage && cov[1] < kShareCoverage) {
+      f.status = TexelStatus::Ok;  // both of the glaze's lobes unseen: a faint broad lobe instead
+      f.lobes = f.params.lobe_count = 1;
+      f.params.lobes[0] = {-0.05, -0.05, 0.05, 1.0};
+      ASSERT_GE(lobe_coverage(f.params, s.texels[i])[0], kShareCoverage) << "the faint lobe is seen";
+      receivers.push_back(i);
+    } else {
+      f.status = TexelStatus::TooFewSamples;  // left out of the pass
+    }
+  }
+  ASSERT_GE(receivers.size(), 3u) << "the rig's directions should miss both lobes at some texels";
+  const ShareSummary sum = share_lobes(s.texels, fits, share);
+  EXPECT_EQ(sum.changed.size(), receivers.size());
+  for (size_t i : receivers) {
+    EXPECT_EQ(fits[i].lobes, 2) << "texel " << i;
+    // Both lobes are the donors' (the truth's) and rho_d is refitted: the BRDF is the truth's.
+    EXPECT_LT(brdf_error(fits[i].params, s.truth[i]).relative, 0.02) << "texel " << i << ": " << fits[i].run.message;
+  }
+  RecordProperty("receivers", int(receivers.size()));
+}
+
 TEST(SharedLobes, SettingsRoundTripAndAreChecked) {
   FitSettings s = preset("fast", Method::CIDER);
   s.share_lobes = true;

@@ -90,13 +90,16 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
       for (double& v : mean) v /= double(k);
       shared[size_t(q)] = {mean[0], mean[1], mean[2], std::exp(mean[3])};
     }
-    // The texel's own lobes keep their ranks (its broadest first); an unseen one takes the
-    // shared lobe of its rank, and a texel with fewer lobes than the model gains the sharper
-    // shared ones its samples do not see either. The rest is refitted by LM with those fixed.
+    // The texel's own lobes keep their ranks (its broadest first); one takes the shared lobe
+    // of its rank where it is unseen, or where the shared lobe is: samples that never reach
+    // the material's lobe could not have fitted it (a broad fitted lobe is seen by its
+    // samples whatever they missed). A texel with fewer lobes than the model gains the
+    // sharper shared ones its samples do not see either. The rest is refitted by LM with
+    // those fixed.
     Params start = own.params;
     std::vector<int> fixed;
     for (size_t q = 0; q < rank[i].size(); ++q)
-      if (coverage[i][q] < kShareCoverage) {
+      if (coverage[i][q] < kShareCoverage || coverage_of(shared[q], own.params, t) < kShareCoverage) {
         start.lobes[rank[i][q]] = shared[q];
         fixed.push_back(rank[i][q]);
       }
