@@ -96,15 +96,17 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
     // samples whatever they missed). A texel with fewer lobes than the model gains the
     // sharper shared ones its samples do not see either. The rest is refitted by LM with
     // those fixed.
+    std::vector<bool> shared_unseen(static_cast<size_t>(K));
+    for (size_t q = 0; q < shared.size(); ++q) shared_unseen[q] = coverage_of(shared[q], own.params, t) < kShareCoverage;
     Params start = own.params;
     std::vector<int> fixed;
     for (size_t q = 0; q < rank[i].size(); ++q)
-      if (coverage[i][q] < kShareCoverage || coverage_of(shared[q], own.params, t) < kShareCoverage) {
+      if (coverage[i][q] < kShareCoverage || shared_unseen[q]) {
         start.lobes[rank[i][q]] = shared[q];
         fixed.push_back(rank[i][q]);
       }
     for (int q = own.lobes; q < K; ++q)
-      if (coverage_of(shared[size_t(q)], own.params, t) < kShareCoverage) {
+      if (shared_unseen[size_t(q)]) {
         start.lobes[start.lobe_count] = shared[size_t(q)];
         fixed.push_back(start.lobe_count++);
       }
