@@ -512,6 +512,30 @@ TEST(Determinism, GeneralPathLampImagesDoNotDependOnTheOtherLamps) {
   EXPECT_GT(energy, 0.0);
 }
 
+// The ray log the render bench replays: every ray the renderer counted, grouped into the
+// Embree streams it cast (a stream per tile's camera rays, per lamp's shadow rays, per
+// depth's bounces), and the streamed replay answering each ray as one call per ray does.
+TEST(RayLog, ReplaysInStreamsAnswerAsOneCallPerRay) {
+  auto [scene, cam, lamps] = small_figurine_view(1, 6, 0.005);
+  RenderSettings rs{.spp = 4, .max_depth = 3, .seed = 3, .tile_size = 8};
+  Integrator integ(*scene, rs);
+  RayLog log;
+  const ViewResult v = integ.render_view(cam, lamps, 1, &log);
+  ASSERT_EQ(log.size(), v.rays.total());
+  size_t streams = 0;
+  for (const auto& tile : log.tiles) {
+    ASSERT_FALSE(tile.empty());
+    EXPECT_TRUE(tile.front().stream_start);
+    for (const RecordedRay& r : tile) streams += r.stream_start;
+  }
+  EXPECT_LT(streams * 20, log.size());  // streams, not single calls
+  const uint64_t one = replay_rays(*scene, log, ReplayCalls::one_per_ray);
+  const uint64_t streamed = replay_rays(*scene, log, ReplayCalls::renderer_streams);
+  EXPECT_EQ(one, streamed);
+  EXPECT_GT(one, v.rays.camera / 4);  // the figurine fills part of the frame; some shadow rays are blocked
+  EXPECT_LT(one, log.size());
+}
+
 namespace {
 // A reflectance that depends on the point (albedo from the position, a lobe, a tilted normal):
 // what the evaluation's texel maps do.

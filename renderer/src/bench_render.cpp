@@ -3,6 +3,8 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <stdexcept>
+#include <string>
 
 #include "cider/files.h"
 #include "cider/integrator.h"
@@ -36,7 +38,13 @@ RenderBenchResult bench_render(const std::string& scene_path, const Rig& rig, co
     ViewResult logged = integ.render_view(cam, lamps, uint64_t(v), &log);
     ViewResult reused;  // buffers reused across repeats, as in a capture
     out.render_s += best_time(repeats, [&] { integ.render_view(cam, lamps, uint64_t(v), reused); });
-    out.replay_s += best_time(repeats, [&] { replay_rays(*scene, log); });
+    uint64_t answered[2] = {};
+    out.replay_s += best_time(repeats, [&] { answered[0] = replay_rays(*scene, log, ReplayCalls::one_per_ray); });
+    out.replay_streams_s +=
+        best_time(repeats, [&] { answered[1] = replay_rays(*scene, log, ReplayCalls::renderer_streams); });
+    if (answered[0] != answered[1])  // both replays cast the same rays: a mismatch is an Embree misuse
+      throw std::runtime_error("bench render: the streamed replay answered " + std::to_string(answered[1]) +
+                               " rays as hits, the one-call-per-ray replay " + std::to_string(answered[0]));
     out.rays += log.size();
     out.camera_rays_saved += logged.rays.camera_saved;
     out.images += int(lamps.size());
@@ -67,11 +75,14 @@ void print_render_bench(std::ostream& os, const RenderBenchResult& r, const Rig&
   std::snprintf(buf, sizeof buf,
                 "| rays cast (camera + shadow + bounce + truth) | %llu |\n"
                 "| renderer: time, Mrays/s | %.3f s, %.2f |\n"
-                "| raw Embree replay of the same rays, same order: time, Mrays/s | %.3f s, %.2f |\n"
+                "| raw Embree replay of the same rays, same order, one call per ray: time, Mrays/s | %.3f s, %.2f |\n"
                 "| **ratio renderer / raw** | **%.3f** |\n"
+                "| raw Embree replay in the renderer's streams (rtcIntersect1M): time, Mrays/s | %.3f s, %.2f |\n"
+                "| ratio renderer / raw streams (the renderer's time in Embree) | %.3f |\n"
                 "| images per second (primary hits shared across lamps) | %.1f |\n",
                 (unsigned long long)r.rays, r.render_s, r.renderer_mrays(), r.replay_s, r.raw_mrays(),
-                r.renderer_mrays() / r.raw_mrays(), shared_img_s);
+                r.renderer_mrays() / r.raw_mrays(), r.replay_streams_s, r.raw_streams_mrays(),
+                r.renderer_mrays() / r.raw_streams_mrays(), shared_img_s);
   os << buf;
   if (r.unshared_images > 0) {
     double unshared_img_s = r.unshared_images / r.unshared_s;

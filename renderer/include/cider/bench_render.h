@@ -1,6 +1,7 @@
 #pragma once
 // `cider bench render`: the renderer's ray rate against raw Embree casts of the very same
-// rays in the same order (recorded, then replayed with no shading), measured in one run.
+// rays in the same order (recorded, then replayed with no shading: one call per ray, and in
+// the renderer's streams), measured in one run.
 #include <ostream>
 #include <string>
 #include <vector>
@@ -12,10 +13,12 @@ namespace cider {
 struct RenderBenchResult {
   int views = 0, images = 0;
   uint64_t rays = 0, camera_rays_saved = 0;
-  double render_s = 0, replay_s = 0, unshared_s = 0;
+  // The replays: one Embree call per ray, and the renderer's streams (rtcIntersect1M).
+  double render_s = 0, replay_s = 0, replay_streams_s = 0, unshared_s = 0;
   int unshared_images = 0;
   double renderer_mrays() const { return rays / render_s * 1e-6; }
   double raw_mrays() const { return rays / replay_s * 1e-6; }
+  double raw_streams_mrays() const { return rays / replay_streams_s * 1e-6; }
 };
 
 // Renders `views` (indices) of the rig with the scene, `repeats` times each, keeping the best

@@ -71,7 +71,8 @@ struct RayCounts {
 // Every ray the renderer casts, in the order it casts them, per tile (for benchmarks).
 struct RecordedRay {
   float org[3], dir[3], tnear, tfar;
-  bool occlusion;  // rtcOccluded1 rather than rtcIntersect1
+  bool occlusion;     // an occlusion query rather than a closest hit
+  bool stream_start;  // the first ray of one Embree call (the renderer casts streams, rtcIntersect1M)
 };
 struct RayLog {
   std::vector<std::vector<RecordedRay>> tiles;
@@ -136,8 +137,10 @@ class Integrator {
   std::unique_ptr<Scratch> scratch_;
 };
 
-// Replays a RayLog through Embree with no shading, tile-parallel like the renderer.
+// Replays a RayLog through Embree with no shading, tile-parallel like the renderer: one
+// call per ray (rtcIntersect1 / rtcOccluded1), or in the renderer's streams.
 // Returns how many of the rays hit (closest-hit) or were blocked (occlusion rays).
-uint64_t replay_rays(const Scene& scene, const RayLog& log);
+enum class ReplayCalls { one_per_ray, renderer_streams };
+uint64_t replay_rays(const Scene& scene, const RayLog& log, ReplayCalls calls);
 
 }  // namespace cider
