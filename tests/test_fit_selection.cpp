@@ -238,8 +238,8 @@ TEST(ModelSelection, HeldOutLossesAreRelativeAndExactForTheTruth) {
 }
 
 TEST(ModelSelection, PicksTheTrueOrder) {
-  // Measured on these 48 texels per noise level: 48 right for both methods at every level
-  // (and on 120 texels per level, also at 10% and 20% noise, >= 117).
+  // Measured on these 48 texels per noise level (CIDER_VERBOSE=1 prints it): 46 right for
+  // both methods at every level, the two misses tilted Lambertian texels given a lobe.
   for (const double noise : {0.005, kDefaultNoise, 0.05}) {
     const std::vector<Known> texels = known_texels(noise, 8, 5);
     ASSERT_EQ(texels.size(), 48u);
