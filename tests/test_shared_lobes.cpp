@@ -27,7 +27,7 @@ constexpr double kPi = std::numbers::pi;
 
 // An nx x ny grid (as synthetic_surface: normals sweep azimuth 0..360 deg and elevation
 // 10..70 deg), the glaze blend w(u, v) given, 1% noise.
-SyntheticSurface surface(int nx, int ny, const std::function<double(double, double)>& blend) {
+SyntheticSurface surface_of(int nx, int ny, const std::function<Params(double, double)>& truth_at) {
   SyntheticSurface s;
   for (int y = 0; y < ny; ++y)
     for (int x = 0; x < nx; ++x) {
@@ -37,12 +37,15 @@ SyntheticSurface surface(int nx, int ny, const std::function<double(double, doub
       std::array<double, 3> t = {n[2], 0, -n[0]};
       const double tl = std::hypot(t[0], t[2]);
       t = {t[0] / tl, 0, t[2] / tl};
-      const Params truth = ceramic_truth(blend(u, v));
+      const Params truth = truth_at(u, v);
       const uint64_t id = uint64_t(y) * uint64_t(nx) + uint64_t(x);
       s.texels.push_back(synthesize(truth, rig_like_directions({0.03 * n[0], 0.05 + 0.03 * n[1], 0.03 * n[2]}, n, t), 0.01, 7, id));
       s.truth.push_back(truth);
     }
   return s;
+}
+SyntheticSurface surface(int nx, int ny, const std::function<double(double, double)>& blend) {
+  return surface_of(nx, ny, [&](double u, double v) { return ceramic_truth(blend(u, v)); });
 }
 
 // The truth's sharp lobe (the second of ceramic_truth) reached less than a tenth of its peak.
@@ -116,6 +119,36 @@ TEST(SharedLobes, SharpBoundaryKeepsEachGlazesLobe) {
   RecordProperty("shared_texels", int(checked));
   RecordProperty("brdf_error_all_dirs_median", std::to_string(median(errors)));
   EXPECT_LT(median(errors), 0.2);
+}
+
+// Two glazes of one colour: rho_d cannot tell their texels apart, so donors near in rho_d
+// come from both sides. Each receiver must still get its own glaze's sharp lobe: the donors
+// whose lobes predict its own samples are its glaze's.
+TEST(SharedLobes, SameColourBoundaryKeepsEachGlazesLobe) {
+  // Celadon's lobes on the left, iron brown's (a broad lobe of n = 8, a sharp one of n = 150)
+  // on the right, all in celadon's colour.
+  const SyntheticSurface s = surface_of(12, 8, [](double u, double) {
+    Params p = ceramic_truth(u < 0.5 ? 0.0 : 1.0);
+    p.rho_d = ceramic_truth(0.0).rho_d;
+    return p;
+  });
+  FitSettings share = preset("fast", Method::CIDER);
+  share.share_lobes = true;
+  const std::vector<TexelFit> fits = fit_texels(s.texels, share);
+  size_t checked = 0, wrong = 0;
+  for (size_t i = 0; i < s.texels.size(); ++i) {
+    if (!sharp_unseen(s, i) || fits[i].run.message.find("shared") == std::string::npos) continue;
+    const Params& p = fits[i].params;
+    const double n_sharp = std::max(p.lobes[0].n, p.lobes[1].n), n_true = s.truth[i].lobes[1].n;
+    // The other glaze's lobe is a factor 2 off in n; its own within 30%.
+    const bool right = std::abs(std::log(n_sharp / n_true)) < std::log(1.3);
+    wrong += !right;
+    EXPECT_TRUE(right) << "texel " << i << " n " << n_sharp << " truth " << n_true << ": " << fits[i].run.message;
+    ++checked;
+  }
+  ASSERT_GE(checked, 6u);
+  RecordProperty("shared_texels", int(checked));
+  RecordProperty("wrong_glaze", int(wrong));
 }
 
 // A receiver whose own lobe is broad and weak (a fit that explained a texel that saw neither

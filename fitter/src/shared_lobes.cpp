@@ -66,7 +66,10 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
     const TexelFit& own = fits[i];
     TexelData t = texels[i];
     set_sample_weights(t, s.sample_weights, "share: texel " + std::to_string(t.id));
-    // The nearest donors in fitted rho_d (ties by texel order).
+    // The nearest donors in fitted rho_d (ties by texel order), then of those the k whose
+    // lobes best predict this texel's own samples (rho_d solved in closed form, the texel's
+    // normal kept): rho_d alone cannot tell two glazes of one colour apart, and the lobes a
+    // texel's samples do see (a broad lobe, a sharp lobe's flank) can.
     std::vector<std::pair<double, size_t>> near;
     near.reserve(donors.size());
     for (size_t d : donors) {
@@ -74,7 +77,26 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
       near.push_back({glm::dot(diff, diff), d});
     }
     const size_t k = std::min(near.size(), size_t(s.share_neighbours));
-    std::partial_sort(near.begin(), near.begin() + std::ptrdiff_t(k), near.end());
+    const size_t screened = std::min(near.size(), kShareCandidates * k);
+    std::partial_sort(near.begin(), near.begin() + std::ptrdiff_t(screened), near.end());
+    near.resize(screened);
+    {
+      ModelSpec m = s.model;
+      m.lobes = K;
+      m.normals = own.normals;
+      m.project_diffuse = true;
+      const Objective predict(t, m);
+      std::vector<double> x(size_t(m.dim()));
+      for (auto& [score, d] : near) {
+        Params p = own.params;
+        p.lobe_count = K;
+        for (int q = 0; q < K; ++q) p.lobes[q] = fits[d].params.lobes[q];
+        pack(m, p, x.data());
+        score = predict.value(x.data());
+        evals[r] += 1;
+      }
+      std::stable_sort(near.begin(), near.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+    }
     // The donors' mean lobe at each sharpness rank (C and ln n).
     std::vector<LafortuneLobe> shared(static_cast<size_t>(K));
     for (int q = 0; q < K; ++q) {
@@ -131,7 +153,7 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
     const Objective obj(t, full);
     const opt::RunRecord run = opt::levenberg_marquardt(
         [&](const double* p, double* res, double* jac) { obj.residuals(p, res, jac); }, 3 * int(t.size()), box, x, s.lm);
-    evals[r] = run.evaluations;
+    evals[r] += run.evaluations;
     TexelFit f = own;
     f.params = unpack(full, run.x.data());
     f.lobes = full.lobes;
@@ -143,7 +165,8 @@ ShareSummary share_lobes(const std::vector<TexelData>& texels, std::vector<Texel
     if (f.status == TexelStatus::PoorFit && own.status != TexelStatus::PoorFit) return;
     f.run.evaluations += run.evaluations;
     f.run.message = std::to_string(fixed.size()) + (fixed.size() == 1 ? " lobe" : " lobes") + " shared from the " +
-                    std::to_string(k) + " nearest texels in rho_d that saw theirs; " + own.run.message;
+                    std::to_string(k) + " of the " + std::to_string(screened) +
+                    " nearest texels in rho_d that saw theirs that best predict its samples; " + own.run.message;
     refits[r] = std::move(f);
   });
   for (size_t r = 0; r < receivers.size(); ++r) {

@@ -2,11 +2,13 @@
 // Shared lobes (docs/fitting.md, "Shared lobes"; the `+share` suffix): texels of one material
 // share lobe shapes even where only some of them saw a lobe. After the per-texel fits, a texel
 // whose samples missed a lobe (its fitted lobe's coverage below kShareCoverage) takes that
-// lobe's shape (C, n: the same sharpness rank) as the mean of its `neighbours` nearest donors
-// in fitted rho_d (texels whose every lobe was seen: the same material has the same colour),
-// and is refitted by LM with that lobe fixed; the refit is kept unless it makes the texel a
-// poor fit. Texels that saw their lobes are not changed, so real spatial variation stays; a
-// sharp material boundary stays sharp where the colours differ.
+// lobe's shape (C, n: the same sharpness rank) as the mean over `neighbours` donors (texels
+// whose every lobe was seen): of the kShareCandidates x `neighbours` nearest in fitted rho_d
+// (the same material has the same colour), those whose lobes best predict the texel's own
+// samples (two materials of one colour differ in the lobes the texel does see). It is then
+// refitted by LM with that lobe fixed; the refit is kept unless it makes the texel a poor fit.
+// Texels that saw their lobes are not changed, so real spatial variation stays; a sharp
+// material boundary stays sharp.
 #include <string>
 #include <vector>
 
@@ -16,6 +18,8 @@ namespace cider::fit {
 
 // A lobe counts as seen when some sample reached this fraction of its peak (lobe_coverage).
 inline constexpr double kShareCoverage = 0.5;
+// Donors screened by prediction per donor kept (the nearest in rho_d).
+inline constexpr size_t kShareCandidates = 4;
 
 struct ShareSummary {
   size_t donors = 0, receivers = 0;
