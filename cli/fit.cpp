@@ -36,9 +36,9 @@ struct FitOverrides {
                 "choose per texel 0 .. --lobes lobes and (with --normals) whether to estimate the normal, by "
                 "cross-validation over its samples (docs/fitting.md)");
     c->add_flag("--share-lobes", share_lobes,
-                "after the per-texel fits, give each texel's unseen lobe the shape its nearest texels in rho_d saw "
-                "(docs/fitting.md)");
-    c->add_option("--share-neighbours", share_neighbours, "texels a shared lobe is the mean of (default 8)");
+                "after the per-texel fits, give each texel's unseen lobe the shape seen by texels near in rho_d "
+                "whose lobes best predict its samples (docs/fitting.md)");
+    c->add_option("--share-neighbours", share_neighbours, "texels a shared lobe is the mean of, chosen among 4x as many nearest in rho_d (default 8)");
     c->add_option("--population", population, "override the jDE population");
     c->add_option("--max-generations", generations, "override the jDE generation limit");
     c->add_option("--stall", stall, "override the generations without improvement before stopping (0 = never)");

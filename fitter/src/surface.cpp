@@ -112,7 +112,7 @@ const std::vector<MethodSuffix>& method_suffixes() {
       {"+normals", "co-estimate each texel's normal (2 more parameters)"},
       {"+auto", "choose per texel 0 .. the preset's lobes and whether to estimate the normal, by cross-validation over "
                 "its samples"},
-      {"+share", "give a texel's unseen lobe the shape its nearest texels in rho_d saw, then refit the rest"},
+      {"+share", "give a texel's unseen lobe the shape seen by texels near in rho_d whose lobes predict its samples, then refit the rest"},
       {"@family", "fit that reflectance family (default lafortune)"},
   };
   return registered;

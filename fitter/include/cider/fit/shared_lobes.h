@@ -18,7 +18,8 @@ namespace cider::fit {
 
 // A lobe counts as seen when some sample reached this fraction of its peak (lobe_coverage).
 inline constexpr double kShareCoverage = 0.5;
-// Donors screened by prediction per donor kept (the nearest in rho_d).
+// Candidates per donor kept: the nearest in rho_d, screened by how well their lobes predict
+// the receiver's samples.
 inline constexpr size_t kShareCandidates = 4;
 
 struct ShareSummary {

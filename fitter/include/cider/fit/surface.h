@@ -87,7 +87,8 @@ struct FitSettings {
   double selection_normal_z = 2.0;
   int selection_lm_iterations = 200;  // LM iterations of each fold's refit (from the full-data fit)
   // Shared lobes after the per-texel fits (shared_lobes.h): a texel's unseen lobe takes the
-  // mean shape of its share_neighbours nearest texels in rho_d that saw theirs.
+  // mean shape of share_neighbours texels that saw theirs: of the nearest in rho_d, those
+  // whose lobes best predict its samples.
   bool share_lobes = false;
   int share_neighbours = 8;
   // Each sample's least-squares weight from its sigma (sample_weights.h; none: all equal).
