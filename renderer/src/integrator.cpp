@@ -1074,4 +1074,3 @@ uint64_t replay_rays(const Scene& scene, const RayLog& log, ReplayCalls calls) {
 }
 
 }  // namespace cider
-
