@@ -1,6 +1,6 @@
 # Measurement stages (paper, section 3.3): resampling captures onto the mesh (and, later,
 # calibration). They need the renderer's scene and Embree, and write the fitter's samples file.
-add_library(cider_measure src/resample.cpp src/calibrate.cpp src/grid_lines.cpp src/hdr.cpp)
+add_library(cider_measure src/resample.cpp src/creases.cpp src/calibrate.cpp src/grid_lines.cpp src/hdr.cpp)
 cider_public_headers(cider_measure)
 target_link_libraries(cider_measure PUBLIC cider_renderer cider_fitter)
 # OpenCV (core, imgproc, calib3d) for calibration. Debian's per-module -dev packages ship

@@ -2,6 +2,8 @@
 // the hard cases, and the samples file.
 #include <gtest/gtest.h>
 
+#include <tuple>
+
 #include <thread>
 #include <nlohmann/json.hpp>
 #include <tbb/task_arena.h>
@@ -353,6 +355,30 @@ TEST(SamplesFile, RoundTripAndBadInput) {
   ASSERT_EQ(g.texel(4).sigma.size(), s.texels[4].size());
   EXPECT_NEAR(g.texel(4).sigma[10], s.texels[4].sigma[10], 1e-6 * s.texels[4].sigma[10]);
   EXPECT_GT(s.texels[4].sigma[10], 0.0);
+  // Creases (the header's normal_jump_deg, one angle per texel) reach each texel's data; a
+  // list of another length, or a negative angle, is refused naming the file.
+  {
+    EXPECT_EQ(g.texel(2).normal_jump_deg, 0.0);  // none recorded
+    SamplesFile c = f;
+    c.header["normal_jump_deg"] = {0, 0, 12.5, 0, 0, 0};
+    write_samples((dir / "creases.bin").string(), c);
+    const SamplesFile r = read_samples((dir / "creases.bin").string());
+    EXPECT_EQ(r.texel(2).normal_jump_deg, 12.5);
+    EXPECT_EQ(r.texel(1).normal_jump_deg, 0.0);
+    for (const auto& [name, jumps, says] :
+         {std::tuple{"short", nlohmann::json{0, 1}, "normal_jump_deg must be an array of one value per texel (6)"},
+          std::tuple{"negative", nlohmann::json{0, 0, -1, 0, 0, 0}, "normal_jump_deg[2] is not a finite angle >= 0"}}) {
+      c.header["normal_jump_deg"] = jumps;
+      const std::string bad = (dir / (std::string(name) + ".bin")).string();
+      write_samples(bad, c);
+      try {
+        read_samples(bad);
+        FAIL() << name;
+      } catch (const Error& e) {
+        EXPECT_NE(std::string(e.what()).find(bad + ": header " + says), std::string::npos) << e.what();
+      }
+    }
+  }
   // A version 2 file (40-byte samples, no sigma) is still read, without sigmas.
   {
     const std::string v3 = read_file(path);

@@ -251,6 +251,29 @@ TEST(ModelSelection, PicksTheTrueOrder) {
   }
 }
 
+// A texel whose footprint holds a crease sees two normals: selection does not offer it the
+// normal. Tilted texels that selection gives a normal keep the mesh normal when their data
+// record a crease above kCreaseDeg, and still get it for a jump below.
+TEST(ModelSelection, NoNormalOfferedAtACrease) {
+  const std::vector<Known> texels = known_texels(kDefaultNoise, 2, 5);
+  const FitSettings s = auto_settings(Method::LM);
+  size_t tested = 0;
+  for (const Known& k : texels) {
+    if (!k.tilted) continue;
+    CaseBases free_bases(40), crease_bases(40), small_bases(40);
+    if (!fit_texel(k.texel, s, free_bases).normals) continue;  // not chosen even without a crease
+    TexelData at_crease = k.texel;
+    at_crease.normal_jump_deg = 2 * kCreaseDeg;
+    const TexelFit f = fit_texel(at_crease, s, crease_bases);
+    EXPECT_FALSE(f.normals);
+    EXPECT_NE(f.run.message.find("no normal offered: a crease of"), std::string::npos) << f.run.message;
+    at_crease.normal_jump_deg = 0.5 * kCreaseDeg;
+    EXPECT_TRUE(fit_texel(at_crease, s, small_bases).normals);
+    ++tested;
+  }
+  EXPECT_GE(tested, 3u);
+}
+
 // What needs little costs little: a Lambertian texel stops after the one-lobe rung (4
 // candidates), cheaper than the fixed two-lobe + normal fit; a two-lobe texel tries all 6.
 TEST(ModelSelection, CheapModelsFirst) {

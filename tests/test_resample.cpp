@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cmath>
+#include <numbers>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -10,6 +12,7 @@
 #include <nlohmann/json.hpp>
 
 #include "cider/capture.h"
+#include "cider/creases.h"
 #include "cider/error.h"
 #include "cider/image_io.h"
 #include "cider/resample.h"
@@ -415,6 +418,74 @@ std::vector<Texel> patch_texels(std::vector<Mesh> meshes, double h) {
 }
 
 }  // namespace
+
+namespace {
+// A roof over [-1, 1] cm in x and z: two planes meeting at the ridge x = 0, each tilted
+// 10 deg (their normals 20 deg apart), as two halves of k x k quads whose ridge vertices
+// are duplicated (same positions). Flat: no vertex normals (flat shading). Hard: each half's
+// vertices carry its face normal. Smooth: the ridge vertices carry the mean normal (up).
+enum class RoofShading { flat, hard, smooth };
+Mesh roof(RoofShading shading, int k) {
+  const double tilt = 10 * std::numbers::pi / 180, half = 0.01;
+  Mesh m;
+  m.name = "roof";
+  for (int side : {-1, 1}) {
+    const uint32_t base = uint32_t(m.positions.size());
+    const glm::vec3 face = glm::normalize(glm::vec3(float(side * std::tan(tilt)), 1.f, 0.f));
+    for (int j = 0; j <= k; ++j)
+      for (int i = 0; i <= k; ++i) {
+        // x from the ridge outwards on this side; y falls away from it.
+        const double x = side * half * double(i) / k, z = half * (2.0 * j / k - 1);
+        m.positions.push_back({float(x), float(-std::abs(x) * std::tan(tilt)), float(z)});
+        if (shading == RoofShading::hard) m.normals.push_back(face);
+        if (shading == RoofShading::smooth) m.normals.push_back(i == 0 ? glm::vec3(0, 1, 0) : face);
+      }
+    auto id = [&](int i, int j) { return base + uint32_t(j * (k + 1) + i); };
+    for (int j = 0; j < k; ++j)
+      for (int i = 0; i < k; ++i) {
+        const uint32_t a = id(i, j), b = id(i + 1, j), c = id(i + 1, j + 1), d = id(i, j + 1);
+        // counter-clockwise seen from above: on the -x side i runs towards -x, which mirrors it
+        if (side > 0) m.indices.insert(m.indices.end(), {a, c, b, a, d, c});
+        else m.indices.insert(m.indices.end(), {a, b, c, a, c, d});
+      }
+  }
+  return m;
+}
+}  // namespace
+
+// Creases (normal_jumps): on the flat-shaded and on the hard-edged roof every texel within
+// the radius of the ridge records the 20 deg between the two planes' normals, every other
+// texel 0; on the smooth-shaded roof no texel records a jump.
+TEST(Resample, CreasesAreWhereTheShadingNormalJumps) {
+  const double radius = 1.5e-3, h = 1e-3;
+  for (const RoofShading shading : {RoofShading::flat, RoofShading::hard, RoofShading::smooth}) {
+    std::vector<Mesh> meshes{roof(shading, 8)};
+    auto scene = Scene::from_meshes(std::move(meshes), {MaterialField::lambert(Vec3(0.5), "grey")}, "roof");
+    TexelOptions o;
+    o.patch_texel_size = h;
+    const std::vector<Texel> texels = make_texels(*scene, o);
+    const std::vector<double> jumps = normal_jumps(*scene, texels, radius);
+    ASSERT_EQ(jumps.size(), texels.size());
+    size_t near = 0, far = 0;
+    for (size_t i = 0; i < texels.size(); ++i) {
+      // The distance to the ridge line, in the plane of the texel's half.
+      const double d = std::abs(texels[i].position.x) / std::cos(10 * std::numbers::pi / 180);
+      if (shading == RoofShading::smooth) {
+        EXPECT_EQ(jumps[i], 0.0) << "texel " << i;
+      } else if (d < radius - 1e-6) {
+        EXPECT_NEAR(jumps[i], 20.0, 1e-3) << "texel " << i << " at " << d * 1e3 << " mm";
+        ++near;
+      } else if (d > radius + 1e-6) {
+        EXPECT_EQ(jumps[i], 0.0) << "texel " << i << " at " << d * 1e3 << " mm";
+        ++far;
+      }
+    }
+    if (shading != RoofShading::smooth) {
+      EXPECT_GE(near, 20u);
+      EXPECT_GE(far, 100u);
+    }
+  }
+}
 
 // Triangles smaller than a patch share texels: on a finely meshed plane (triangles of
 // 0.08 mm^2, 1 mm patches) the texels come out one per about 1 mm^2 (the thinning radius's

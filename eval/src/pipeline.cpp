@@ -218,6 +218,7 @@ BudgetFits prepare_budget(const std::string& capture_dir, const std::string& sam
     if (fs::exists(samples_true)) {
       const fit::SamplesFile old = fit::read_samples(samples_true);
       reuse = old.version == fit::kSamplesFormatVersion && old.header.value("resample_options", json()) == rt.to_json() &&
+              old.header.contains("normal_jump_radius_m") &&
               old.header.value("capture_config_hash", "") == sf.header.value("capture_config_hash", "");
     }
     if (!reuse) resample_capture(capture_dir, samples_true, rt);
@@ -386,9 +387,10 @@ void PipelineRun::calibrate_stages() {
 
 namespace {
 // What a resampling's samples file depends on besides its inputs: the options and the file
-// format (a file another format wrote is made again).
+// format (a file another format wrote is made again), and what its header records (the
+// creases near each texel, normal_jump_deg).
 std::string samples_format(const ResampleOptions& ro) {
-  return ro.to_json().dump() + " samples format " + std::to_string(fit::kSamplesFormatVersion);
+  return ro.to_json().dump() + " samples format " + std::to_string(fit::kSamplesFormatVersion) + ", creases";
 }
 }  // namespace
 

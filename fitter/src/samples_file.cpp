@@ -36,6 +36,7 @@ TexelData SamplesFile::texel(size_t i) const {
   const TexelRecord& t = texels.at(i);
   TexelData d;
   d.id = t.id;
+  if (header.contains("normal_jump_deg")) d.normal_jump_deg = header["normal_jump_deg"].at(i).get<double>();
   d.reserve(t.count);
   for (uint64_t k = t.first; k < t.first + t.count; ++k) {
     const SampleRecord& s = samples[k];
@@ -162,6 +163,14 @@ SamplesFile read_samples(const std::string& path) {
     throw Error(path, std::string("malformed JSON header: ") + e.what());
   }
   p += head_bytes;
+  if (f.header.contains("normal_jump_deg")) {
+    const nlohmann::json& jumps = f.header["normal_jump_deg"];
+    if (!jumps.is_array() || jumps.size() != nt)
+      throw Error(path, "header normal_jump_deg must be an array of one value per texel (" + std::to_string(nt) + ")");
+    for (size_t i = 0; i < jumps.size(); ++i)
+      if (!jumps[i].is_number() || !std::isfinite(jumps[i].get<double>()) || jumps[i].get<double>() < 0)
+        throw Error(path, "header normal_jump_deg[" + std::to_string(i) + "] is not a finite angle >= 0");
+  }
   f.texels.resize(nt);
   for (TexelRecord& t : f.texels) {
     t.id = get<uint64_t>(p);

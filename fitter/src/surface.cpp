@@ -743,7 +743,7 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
   for (int lobes = 0; lobes <= s.model.lobes; ++lobes) {
     bool improved = false;
     for (const bool normals : {false, true}) {
-      if (normals && !s.model.normals) continue;
+      if (normals && (!s.model.normals || t.normal_jump_deg > kCreaseDeg)) continue;
       const FitSettings c = candidate_settings(s, lobes, normals);
       const uint64_t before = evaluations;
       const ModelSpec full = full_model(lobes, normals);
@@ -816,7 +816,11 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
   chosen.run.message = "chose " + std::to_string(chosen.lobes) + (chosen.lobes == 1 ? " lobe" : " lobes") +
                        (chosen.normals ? " + normal" : "") + " of " + std::to_string(tried) + " candidates (" +
                        std::to_string(s.selection_folds) + "-fold CV; " + std::to_string(refined) + " searched by " +
-                       to_string(s.method) + " after LM); " + chosen.run.message;
+                       to_string(s.method) + " after LM" +
+                       (s.model.normals && t.normal_jump_deg > kCreaseDeg
+                            ? "; no normal offered: a crease of " + std::to_string(t.normal_jump_deg) + " deg near it"
+                            : std::string()) +
+                       "); " + chosen.run.message;
   chosen.run.seconds = seconds_since(t0);
   return chosen;
 }

@@ -6,6 +6,7 @@
 
 #include <glm/gtc/quaternion.hpp>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -17,6 +18,7 @@
 #include "cider/calibrate.h"
 #include "cider/camera.h"
 #include "cider/capture.h"
+#include "cider/creases.h"
 #include "cider/error.h"
 #include "cider/files.h"
 #include "cider/image_io.h"
@@ -641,6 +643,12 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
 
   if (o.max_samples > 0) keep_max_samples(samples, texels, o);
   fit::SamplesFile f = samples_file(texels, samples, dropped, per_view, sum, capture_dir, manifest, o, saturation, ldr);
+  // Creases within two pixel footprints of each texel (the bilinear block and its
+  // neighbours): written only where the mesh has one.
+  const double crease_radius = footprint_patch_size(*scene, manifest, mpath);
+  const std::vector<double> jumps = normal_jumps(*scene, texels, crease_radius);
+  f.header["normal_jump_radius_m"] = crease_radius;  // the creases were looked for
+  if (std::any_of(jumps.begin(), jumps.end(), [](double j) { return j > 0; })) f.header["normal_jump_deg"] = jumps;
   f.header["texels"]["patch_texel_size_m"] = texel_options.patch_texel_size;  // the size used (0 asks for the footprint's)
   f.header["texels"]["layout"] = sum.texel_layout;
   fit::write_samples(samples_path, f);

@@ -51,6 +51,11 @@ enum class Precision { Float, Double };
 Precision parse_precision(const std::string& name, const std::string& source);
 const char* to_string(Precision p);
 
+// Model selection does not offer a normal to a texel whose footprint holds a crease of more
+// than this (TexelData::normal_jump_deg): its samples see two normals, which no one normal
+// offset describes (a tilt fitted there absorbs the straddling footprint's error).
+inline constexpr double kCreaseDeg = 0.5;
+
 struct FitSettings {
   Method method = Method::CIDER;
   std::string preset = "paper-ceramic";

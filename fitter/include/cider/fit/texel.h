@@ -19,6 +19,10 @@ struct TexelData {
   // Per sample: the objective's factor on its residual, the square root of its least-squares
   // weight (sample_weights.h); empty = 1 for every sample.
   std::vector<double> weight;
+  // The largest jump (degrees) of the mesh's shading normal across an edge near the texel
+  // (the samples header's `normal_jump_deg`; 0: none, or not recorded). Where it exceeds
+  // kCreaseDeg model selection does not offer the normal (surface.h).
+  double normal_jump_deg = 0;
   size_t size() const { return wix.size(); }
   void reserve(size_t n);
   void add(const double wi[3], const double wo[3], const double rgb[3]);
