@@ -409,7 +409,10 @@ TEST(Eval, ScoresDoNotDependOnTheThreadCount) {
     at[threads - 1] = evaluate_fit((out / "capture").string(), (out / "fit-cider-fast").string(), o);
   }
   ASSERT_GT(at[0]["pixels"]["scored"].get<uint64_t>(), 0u);
-  for (const char* k : {"psnr", "per_view", "pixels", "truth", "summary", "comparisons"}) EXPECT_EQ(at[0][k], at[1][k]) << k;
+  for (const char* k : {"psnr", "per_view", "pixels", "truth", "summary", "comparisons"}) {
+    ASSERT_TRUE(at[0].contains(k) && at[1].contains(k)) << k;  // a missing field would compare null to null
+    EXPECT_EQ(at[0][k], at[1][k]) << k;
+  }
 }
 
 // The tiny ball with fine normal detail in a glTF normal map: the resampler sees the mesh

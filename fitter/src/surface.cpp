@@ -738,12 +738,14 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
   std::vector<double> chosen_losses, chosen_view_losses;  // the latter computed when needed
   std::vector<Params> earlier;
   bool have = false;
+  // Near a crease the samples see two normals: no normal candidate (kCreaseDeg).
+  const bool normal_offered = s.model.normals && !(t.normal_jump_deg > kCreaseDeg);
   uint64_t evaluations = 0, evaluations_before_chosen = 0;
   int tried = 0, refined = 0;
   for (int lobes = 0; lobes <= s.model.lobes; ++lobes) {
     bool improved = false;
     for (const bool normals : {false, true}) {
-      if (normals && (!s.model.normals || t.normal_jump_deg > kCreaseDeg)) continue;
+      if (normals && !normal_offered) continue;
       const FitSettings c = candidate_settings(s, lobes, normals);
       const uint64_t before = evaluations;
       const ModelSpec full = full_model(lobes, normals);
@@ -817,7 +819,7 @@ TexelFit fit_texel(const TexelData& t_in, const FitSettings& s, CaseBases& bases
                        (chosen.normals ? " + normal" : "") + " of " + std::to_string(tried) + " candidates (" +
                        std::to_string(s.selection_folds) + "-fold CV; " + std::to_string(refined) + " searched by " +
                        to_string(s.method) + " after LM" +
-                       (s.model.normals && t.normal_jump_deg > kCreaseDeg
+                       (s.model.normals && !normal_offered
                             ? "; no normal offered: a crease of " + std::to_string(t.normal_jump_deg) + " deg near it"
                             : std::string()) +
                        "); " + chosen.run.message;

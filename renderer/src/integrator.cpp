@@ -43,9 +43,7 @@ class Tracer {
 
   // Closest hit into `rh` (rh.ray.tfar is its distance); false on a miss.
   bool intersect(const Vec3& org, const Vec3& dir, RTCRayHit& rh) {
-    rh.ray = make_ray(org, dir, kInf);
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    rh = ray_hit(org, dir);
     if (log_) log_->push_back(record(rh.ray, false, true));
     rtcIntersect1(scene_.embree(), &ctx_, &rh);
     return rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
@@ -504,7 +502,8 @@ class PathWave {
         for (size_t s = 0; s < w.shadow.size(); ++s) {
           if (w.shadow[s].tfar < 0) continue;
           const size_t t = w.shadow_term[s];
-          add(j, path[out.lit[t]], w.beta[path[out.lit[t]]] * Vec3{out.r[t], out.g[t], out.b[t]});
+          const uint32_t p = path[out.lit[t]];
+          add(j, p, w.beta[p] * Vec3{out.r[t], out.g[t], out.b[t]});
         }
       }
     }
