@@ -384,3 +384,46 @@ TEST(ModelSelection, NoPoorChoiceWhereTwoLobesExplainTheSamples) {
   RecordProperty("fixed_two_lobe_poor_fits", int(fixed_poor));
   EXPECT_GE(compared, 5u) << fixed_poor << " texels skipped: the fixed two-lobe fit was poor";
 }
+
+// Choosing the model costs nothing in the fit of the model chosen: where the selection picks
+// two lobes, its fit is at least as good as the method's fixed two-lobe fit (same seed, no
+// case base). DE's search of a candidate is not seeded with the screen's fits: a start better
+// than its random population stays the best for generations, and the stall rule then ends
+// the search in that start's basin (a simpler fit's very sharp lobe kept where the texel
+// needs a broad and a sharp one). Texels of a broad and a sharp lobe (n = 8, 150 .. 1500)
+// on a spread of orientations, 2% noise.
+TEST(ModelSelection, TheChosenModelIsFittedAsWellAsByItsFixedFit) {
+  for (const Method method : {Method::CIDER, Method::JDE}) {
+    const FitSettings fixed = preset("fast", method);
+    FitSettings chooser = fixed;
+    chooser.select_model = true;
+    size_t compared = 0, worse = 0;
+    for (int i = 0; i < 48; ++i) {
+      const double az = 2 * kPi * (i % 12 + 0.5) / 12, el = (15 + 50 * (i / 12) / 4.0) * kPi / 180;
+      const std::array<double, 3> n = {std::sin(az) * std::cos(el), std::sin(el), std::cos(az) * std::cos(el)};
+      std::array<double, 3> t = {n[2], 0, -n[0]};
+      const double tl = std::hypot(t[0], t[2]);
+      t = {t[0] / tl, 0, t[2] / tl};
+      Params p;
+      p.rho_d = Vec3(0.35, 0.3, 0.2);
+      p.lobe_count = 2;
+      p.lobes[0] = phong_like(0.1, 8);
+      p.lobes[1] = phong_like(0.3, 150 * std::pow(10.0, (i % 5) / 4.0));
+      const TexelData texel =
+          synthesize(p, rig_like_directions({0.03 * n[0], 0.05 + 0.03 * n[1], 0.03 * n[2]}, n, t), kDefaultNoise, 3, uint64_t(i));
+      if (int(texel.size()) < fixed.min_samples) continue;
+      CaseBases bases(40);  // empty: the candidates' searches see no cases, as the fixed fit
+      const TexelFit chosen = fit_texel(texel, chooser, bases);
+      if (chosen.lobes != 2) continue;
+      const TexelFit two = fit_texel(texel, fixed, nullptr);
+      ++compared;
+      if (chosen.objective > two.objective * (1 + 1e-9)) {
+        ++worse;
+        ADD_FAILURE() << to_string(method) << " texel " << i << ": chose two lobes at objective " << chosen.objective
+                      << ", the fixed fit reaches " << two.objective << " (" << chosen.run.message << ")";
+      }
+    }
+    std::printf("%s: %zu texels chose two lobes, %zu fitted worse than the fixed fit\n", to_string(method), compared, worse);
+    EXPECT_GE(compared, 12u);
+  }
+}

@@ -407,7 +407,8 @@ struct TexelSearch {
   opt::CaseBase* base;
   const std::vector<double>& descriptor;
   // Points to start from besides the method's own (full layout): with model selection, the
-  // simpler candidates' fits embedded in this model.
+  // simpler candidates' fits embedded in this model. LM and multi-start LM start from them;
+  // jDE and CIDER do not (search_de).
   const std::vector<std::vector<double>>& starts;
 
   // The full objective's residuals r = I - f (3 per sample), for LM.
@@ -442,11 +443,9 @@ std::vector<double> search_de(const TexelSearch& c, opt::RunRecord& run) {
   std::vector<std::vector<double>> injected;
   if (c.base)
     for (const opt::Case* k : c.base->nearest(c.descriptor, size_t(s.case_inject))) injected.push_back(k->solution);
-  for (const std::vector<double>& start : c.starts) {  // in the search layout
-    std::vector<double> x(size_t(s.model.dim()));
-    pack(s.model, unpack(c.full, start.data()), x.data());
-    injected.push_back(std::move(x));
-  }
+  // c.starts are not injected: a start better than anything the random population holds
+  // stays the best for generations, so DE's stall rule ends the search in that start's basin
+  // (model selection keeps the better of the search and the LM screen instead).
   // A DE point in the full parameter vector (closed-form rho_d when projected); `e`, if
   // given, receives the point's objective (double).
   auto to_full = [&](const double* x, double* e = nullptr) {
