@@ -29,6 +29,16 @@ LafortuneLobe phong_like(double albedo, double n) {
   return {-c, -c, c, n};
 }
 
+// The rig's directions at a texel on the object's surface whose normal points at azimuth az
+// and elevation el (radians), its tangent horizontal.
+std::vector<std::array<double, 6>> rig_directions_facing(double az, double el) {
+  const std::array<double, 3> n = {std::sin(az) * std::cos(el), std::sin(el), std::cos(az) * std::cos(el)};
+  std::array<double, 3> t = {n[2], 0, -n[0]};
+  const double tl = std::hypot(t[0], t[2]);
+  t = {t[0] / tl, 0, t[2] / tl};
+  return rig_like_directions({0.03 * n[0], 0.05 + 0.03 * n[1], 0.03 * n[2]}, n, t);
+}
+
 struct Known {
   TexelData texel;
   int lobes;
@@ -58,11 +68,7 @@ std::vector<Known> known_texels(double noise, size_t per_kind, uint64_t seed) {
   for (int i = 0; i < 400 && out.size() < 6 * per_kind; ++i) {
     const double u = (i % 20 + 0.5) / 20, v = (i / 20 + 0.5) / 20;
     const double az = 2 * kPi * u, el = (10 + 60 * v) * kPi / 180;
-    const std::array<double, 3> n = {std::sin(az) * std::cos(el), std::sin(el), std::cos(az) * std::cos(el)};
-    std::array<double, 3> t = {n[2], 0, -n[0]};
-    const double tl = std::hypot(t[0], t[2]);
-    t = {t[0] / tl, 0, t[2] / tl};
-    const auto dirs = rig_like_directions({0.03 * n[0], 0.05 + 0.03 * n[1], 0.03 * n[2]}, n, t);
+    const auto dirs = rig_directions_facing(az, el);
     const int lobes = i % 3;
     const bool tilted = (i / 3) % 2;
     if (count[{lobes, tilted}] >= per_kind) continue;
@@ -350,16 +356,12 @@ TEST(ModelSelection, NoPoorChoiceWhereTwoLobesExplainTheSamples) {
   size_t compared = 0, fixed_poor = 0;
   for (int i = 0; i < 120 && compared < 12; ++i) {
     const double az = 2 * kPi * (i % 12 + 0.5) / 12, el = (15 + 50 * (i / 12) / 10.0) * kPi / 180;
-    const std::array<double, 3> n = {std::sin(az) * std::cos(el), std::sin(el), std::cos(az) * std::cos(el)};
-    std::array<double, 3> t = {n[2], 0, -n[0]};
-    const double tl = std::hypot(t[0], t[2]);
-    t = {t[0] / tl, 0, t[2] / tl};
     Params p;
     p.rho_d = Vec3(0.3, 0.25, 0.2);
     p.lobe_count = 2;
     p.lobes[0] = phong_like(0.08, 8);
     p.lobes[1] = phong_like(0.3, 1500);
-    const TexelData texel = synthesize(p, rig_like_directions({0.03 * n[0], 0.05 + 0.03 * n[1], 0.03 * n[2]}, n, t), 0, 1, uint64_t(i));
+    const TexelData texel = synthesize(p, rig_directions_facing(az, el), 0, 1, uint64_t(i));
     if (!well_observed(p, 0, texel)) continue;
     int sharp_seen = 0;  // samples at half the sharp lobe's peak: a few, not none
     Params sharp = p;
@@ -400,17 +402,12 @@ TEST(ModelSelection, TheChosenModelIsFittedAsWellAsByItsFixedFit) {
     size_t compared = 0, worse = 0;
     for (int i = 0; i < 48; ++i) {
       const double az = 2 * kPi * (i % 12 + 0.5) / 12, el = (15 + 50 * (i / 12) / 4.0) * kPi / 180;
-      const std::array<double, 3> n = {std::sin(az) * std::cos(el), std::sin(el), std::cos(az) * std::cos(el)};
-      std::array<double, 3> t = {n[2], 0, -n[0]};
-      const double tl = std::hypot(t[0], t[2]);
-      t = {t[0] / tl, 0, t[2] / tl};
       Params p;
       p.rho_d = Vec3(0.35, 0.3, 0.2);
       p.lobe_count = 2;
       p.lobes[0] = phong_like(0.1, 8);
       p.lobes[1] = phong_like(0.3, 150 * std::pow(10.0, (i % 5) / 4.0));
-      const TexelData texel =
-          synthesize(p, rig_like_directions({0.03 * n[0], 0.05 + 0.03 * n[1], 0.03 * n[2]}, n, t), kDefaultNoise, 3, uint64_t(i));
+      const TexelData texel = synthesize(p, rig_directions_facing(az, el), kDefaultNoise, 3, uint64_t(i));
       if (int(texel.size()) < fixed.min_samples) continue;
       CaseBases bases(40);  // empty: the candidates' searches see no cases, as the fixed fit
       const TexelFit chosen = fit_texel(texel, chooser, bases);
