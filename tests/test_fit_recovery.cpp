@@ -2,9 +2,8 @@
 // the hard cases, and the samples file.
 #include <gtest/gtest.h>
 
-#include <tuple>
-
 #include <thread>
+#include <tuple>
 #include <nlohmann/json.hpp>
 #include <tbb/task_arena.h>
 

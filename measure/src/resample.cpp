@@ -606,8 +606,11 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   std::map<int, PinholeCamera> estimated;
   if (o.cameras == "estimated") estimated = load_estimated_views(capture_dir);
   auto scene = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
+  // Two pixel footprints at the object: the patch texels' default size and the reach within
+  // which creases are looked for.
+  const double two_footprints = footprint_patch_size(*scene, manifest, mpath);
   TexelOptions texel_options = o.texels;
-  if (texel_options.patch_texel_size == 0) texel_options.patch_texel_size = footprint_patch_size(*scene, manifest, mpath);
+  if (texel_options.patch_texel_size == 0) texel_options.patch_texel_size = two_footprints;
   std::vector<Texel> texels = make_texels(*scene, texel_options);
   if (o.normal_noise_deg > 0) perturb_normals(texels, o);
   ResampleSummary sum;
@@ -645,9 +648,8 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   fit::SamplesFile f = samples_file(texels, samples, dropped, per_view, sum, capture_dir, manifest, o, saturation, ldr);
   // Creases within two pixel footprints of each texel (the bilinear block and its
   // neighbours): written only where the mesh has one.
-  const double crease_radius = footprint_patch_size(*scene, manifest, mpath);
-  const std::vector<double> jumps = normal_jumps(*scene, texels, crease_radius);
-  f.header["normal_jump_radius_m"] = crease_radius;  // the creases were looked for
+  const std::vector<double> jumps = normal_jumps(*scene, texels, two_footprints);
+  f.header["normal_jump_radius_m"] = two_footprints;  // the creases were looked for
   if (std::any_of(jumps.begin(), jumps.end(), [](double j) { return j > 0; })) f.header["normal_jump_deg"] = jumps;
   f.header["texels"]["patch_texel_size_m"] = texel_options.patch_texel_size;  // the size used (0 asks for the footprint's)
   f.header["texels"]["layout"] = sum.texel_layout;
