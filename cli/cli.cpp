@@ -37,7 +37,7 @@ int run(const std::vector<std::string>& args, const RunContext& context) {
   app.add_option("--threads", globals.threads, "worker threads (default: all cores); results do not depend on it");
 
   std::vector<Command> commands{add_render(app), add_calibrate(app), add_resample(app), add_fit(app),
-                                add_methods(app), add_eval(app),     add_run(app, globals), add_sweep(app, globals)};
+                                add_methods(app), add_refine(app), add_eval(app),     add_run(app, globals), add_sweep(app, globals)};
   CLI::App* samples = app.add_subcommand("samples", "samples-file tools");
   samples->require_subcommand(1);
   commands.push_back(add_samples_synth(*samples));

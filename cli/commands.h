@@ -31,6 +31,7 @@ Command add_methods(CLI::App& app);
 Command add_samples_synth(CLI::App& samples);
 Command add_bench_fit(CLI::App& bench);
 Command add_eval(CLI::App& app);
+Command add_refine(CLI::App& app);
 Command add_run(CLI::App& app, const Globals& g);
 Command add_sweep(CLI::App& app, const Globals& g);
 

@@ -7,6 +7,7 @@
 #include "cider/error.h"
 #include "cider/eval/evaluate.h"
 #include "cider/eval/pipeline.h"
+#include "cider/eval/refine.h"
 #include "cider/eval/report.h"
 #include "cider/eval/slurm.h"
 #include "cider/eval/sweep.h"
@@ -45,6 +46,53 @@ void print_eval(const nlohmann::json& r, const std::string& out_dir) {
 }
 
 }  // namespace
+
+Command add_refine(CLI::App& app) {
+  struct Args {
+    std::string capture, fit, out, samples;
+    fit::FitSettings::Refine r;
+    eval::RefineOptions o;
+    bool quiet = false, objective_only = false;
+  };
+  auto a = std::make_shared<Args>();
+  CLI::App* c = app.add_subcommand(
+      "refine", "refine a finished fit against what each pixel measures (image-space refinement, docs/fitting.md)");
+  c->add_option("capture", a->capture, "capture folder the samples were read from (cider render)")->required()
+      ->check(CLI::ExistingDirectory);
+  c->add_option("fit", a->fit, "the per-texel fit to refine (cider fit)")->required()->check(CLI::ExistingDirectory);
+  c->add_option("--out", a->out, "output folder: a fit folder (fit.json, texels.csv) for cider eval");
+  c->add_option("--samples", a->samples, "samples file the fit was made from (default: the one fit.json names)");
+  c->add_option("--iterations", a->r.iterations, "outer iterations")->capture_default_str();
+  c->add_option("--quadrature", a->r.quadrature, "points per pixel side of each pixel's box footprint")->capture_default_str();
+  c->add_option("--relaxation", a->r.relaxation, "step on the read residual, in (0, 2]")->capture_default_str();
+  c->add_option("--lm-iterations", a->r.lm_iterations, "LM iterations of each texel's refit per outer iteration")
+      ->capture_default_str();
+  c->add_flag("--force", a->o.force, "replace a fit already in --out");
+  c->add_flag("--objective-only", a->objective_only,
+              "print the refinement's objective of FIT (any fit of the samples, refined or not) and exit");
+  c->add_flag("--quiet", a->quiet, "no progress lines");
+  return {c, [a] {
+            const auto info = fit::read_surface_fit(a->fit).info;
+            const std::string samples = a->samples.empty() ? info.value("samples", "") : a->samples;
+            if (a->objective_only) {
+              std::printf("refine: objective of %s: %.9g\n", a->fit.c_str(),
+                          eval::refine_objective(a->capture, samples, a->fit, a->r.quadrature));
+              return 0;
+            }
+            if (a->out.empty()) throw Error("refine", "--out is required (the refined fit's folder)");
+            fit::FitSettings s =
+                fit::FitSettings::from_json(info.at("settings"), (std::filesystem::path(a->fit) / "fit.json").string());
+            if (s.refine.enabled) throw Error(a->fit, "is a refined fit already: refine the fit it was made from");
+            s.refine = a->r;
+            s.refine.enabled = true;
+            a->o.progress = !a->quiet;
+            const eval::RefineSummary r = eval::refine_fit(a->capture, samples, a->fit, a->out, s, a->o);
+            std::printf("refine: %zu texels, %zu samples, %zu pixels (%zu points): objective %.6g -> %.6g (%s) in %.1f s -> %s\n",
+                        r.texels, r.samples, r.pixels, r.points, r.objective.front(), r.objective.back(),
+                        r.stopped.c_str(), r.seconds, a->out.c_str());
+            return 0;
+          }};
+}
 
 Command add_eval(CLI::App& app) {
   struct Args {

@@ -67,6 +67,7 @@ endforeach()
 cider_test(test_calibrate)
 cider_test(test_eval cider_eval PkgConfig::OIIO)
 cider_test(test_budget cider_eval)
+cider_test(test_refine cider_eval PkgConfig::OIIO)
 # Faults through the real tool (full disk, damage, kills, --force): runs the cider binary.
 cider_test(test_reliability)
 target_compile_definitions(test_reliability PRIVATE CIDER_EXE="$<TARGET_FILE:cider>")

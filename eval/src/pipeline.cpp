@@ -18,6 +18,7 @@
 #include "cider/format.h"
 #include "cider/eval/budget.h"
 #include "cider/eval/evaluate.h"
+#include "cider/eval/refine.h"
 #include "cider/eval/report.h"
 #include "cider/resample.h"
 #include "cider/rig.h"
@@ -97,8 +98,16 @@ MethodSpec MethodSpec::parse(const std::string& text) {
   m.normals = c.normals;
   m.select = c.select;
   m.share = c.share;
+  m.refine = c.refine;
   m.family = c.family;
   return m;
+}
+
+MethodSpec MethodSpec::base() const {
+  if (!refine) return *this;
+  std::string text = name;
+  text.erase(text.find("+refine"), 7);
+  return parse(text);
 }
 
 std::string MethodSpec::folder() const {
@@ -113,6 +122,7 @@ fit::FitSettings method_settings(const MethodSpec& m, const PipelineOptions& o) 
   s.model.normals = m.normals;
   s.select_model = m.select;
   s.share_lobes = m.share;
+  s.refine.enabled = m.refine;
   if (m.family != Family::Lafortune) {
     s.model.family = m.family;
     s.model.lobes = 1;  // the microfacet family's one specular lobe
@@ -320,6 +330,9 @@ struct PipelineRun {
   // `tiles_from`: an earlier fit of the same samples whose settings differ only in sharing.
   uint64_t fit_stage(const std::string& name, const std::string& fit_dir, const std::string& from,
                      const fit::FitSettings& settings, uint64_t h_samples, const std::string& tiles_from = "");
+  // +refine: the refinement of the finished fit base_dir (of `from`) into fit_dir.
+  uint64_t refine_stage(const std::string& name, const std::string& fit_dir, const std::string& base_dir,
+                        const std::string& from, const fit::FitSettings& settings, uint64_t h_base);
   void fit_stages();
   void eval_stage();
   void report_stage();
@@ -467,6 +480,19 @@ uint64_t PipelineRun::fit_stage(const std::string& name, const std::string& fit_
   });
 }
 
+uint64_t PipelineRun::refine_stage(const std::string& name, const std::string& fit_dir, const std::string& base_dir,
+                                  const std::string& from, const fit::FitSettings& settings, uint64_t h_base) {
+  // The refinement reads the capture's geometry and lamps and the samples' cameras.
+  const uint64_t h =
+      hash_bytes(settings.to_json().dump() + " refine of " + base_dir + ", fit format " + std::to_string(fit::kFitFormatVersion),
+                 h_base ^ h_render ^ h_cal);
+  return stage(name, "fit " + fit_dir, h, {fs::path(fit_dir) / "texels.csv"}, [&] {
+    if (sharded()) return std::string("left to the merge (it starts from a finished fit)");
+    const RefineSummary r = refine_fit(capture, from, base_dir, fit_dir, settings, {.force = true, .progress = o.progress});
+    return "objective " + cider::fmt(r.objective.front()) + " -> " + cider::fmt(r.objective.back()) + " (" + r.stopped + ")";
+  });
+}
+
 void PipelineRun::fit_stages() {
   // 4. fit, per method (and per budget rung). A method with shared lobes starts from the
   // per-texel fits of an earlier method that differs from it only in sharing.
@@ -474,11 +500,16 @@ void PipelineRun::fit_stages() {
   for (const MethodSpec& m : o.methods) {
     const fit::FitSettings settings = method_settings(m, o);
     const std::string fit_dir = (out / ("fit-" + m.folder())).string(), eval_dir = (out / ("eval-" + m.folder())).string();
+    // A refined method's per-texel fit is its base method's (the same folder when both are listed).
+    const MethodSpec base_method = m.base();
+    const fit::FitSettings base_settings = fit::without_refine(settings);
+    const std::string base_dir = (out / ("fit-" + base_method.folder())).string();
     std::optional<MethodRun> base;  // a copy: runs grows below
-    if (settings.share_lobes)
+    if (base_settings.share_lobes)
       for (const auto& [other, i] : unshared)
-        if (fit::differ_only_in_sharing(other, settings)) base = runs[i];
-    const uint64_t h_fit = fit_stage("fit " + m.name, fit_dir, samples, settings, h_res, base ? base->fit_dir : "");
+        if (fit::differ_only_in_sharing(other, base_settings)) base = runs[i];
+    uint64_t h_fit = fit_stage("fit " + base_method.name, base_dir, samples, base_settings, h_res, base ? base->fit_dir : "");
+    if (m.refine) h_fit = refine_stage("refine " + m.name, fit_dir, base_dir, samples, settings, h_fit);
     runs.push_back({&m, fit_dir, eval_dir, "eval " + eval_dir, 0, std::nullopt});
     uint64_t h_budget = 0;
     if (o.budget && !budget_possible) runs.back().budget = BudgetFits{};  // eval.json says why there is none
@@ -486,19 +517,25 @@ void PipelineRun::fit_stages() {
       BudgetFits b;
       const fs::path bdir = out / "budget";
       if (budget_true_cameras) {
+        const std::string base_tc = (bdir / ("fit-" + base_method.folder() + "-true-cameras")).string();
         b.true_cameras_fit = (bdir / ("fit-" + m.folder() + "-true-cameras")).string();
         b.true_cameras_samples = samples_true;
-        h_budget = fit_stage("fit " + m.name + " (true cameras)", b.true_cameras_fit, samples_true, settings, h_res_true,
+        h_budget = fit_stage("fit " + base_method.name + " (true cameras)", base_tc, samples_true, base_settings, h_res_true,
                              base && base->budget ? base->budget->true_cameras_fit : "");
+        if (m.refine)
+          h_budget = refine_stage("refine " + m.name + " (true cameras)", b.true_cameras_fit, base_tc, samples_true,
+                                  settings, h_budget);
       }
-      b.perfect_fit = (bdir / ("fit-" + m.folder() + "-perfect-samples")).string();
+      // Perfect samples are point values at the texel centres, not reads of pixels: a refined
+      // method's perfect-samples rung is its base's fit to them (what refinement aims at).
+      b.perfect_fit = (bdir / ("fit-" + base_method.folder() + "-perfect-samples")).string();
       b.perfect_samples = samples_perfect;
-      h_budget = hash_bytes("budget", h_budget ^ fit_stage("fit " + m.name + " (perfect samples)", b.perfect_fit,
-                                                           samples_perfect, settings, h_perfect,
+      h_budget = hash_bytes("budget", h_budget ^ fit_stage("fit " + base_method.name + " (perfect samples)", b.perfect_fit,
+                                                           samples_perfect, base_settings, h_perfect,
                                                            base && base->budget ? base->budget->perfect_fit : ""));
       runs.back().budget = b;
     }
-    if (!settings.share_lobes) unshared.push_back({settings, runs.size() - 1});
+    if (!settings.share_lobes && !m.refine) unshared.push_back({settings, runs.size() - 1});
     runs.back().h_eval = hash_bytes(
         json{{"white_level", o.white_level}, {"truth_ceiling", true}, {"texel_filter", o.texel_filter},
              {"budget", o.budget}}.dump(),

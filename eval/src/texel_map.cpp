@@ -174,8 +174,8 @@ long TexelMap::lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) 
   return i >= 0 ? i : lookup(surface_id, p, -n);
 }
 
-bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& normal, Reflectance& brdf,
-                     glm::dmat3& rotation, bool& scene_frame) const {
+bool TexelMap::gather_atlas(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& normal, TexelWeights& out) const {
+  out = {};
   if (atlas_cell_.empty()) return false;
   // Neighbours in uv must be neighbours on the surface: an atlas packs charts side by side, and
   // a texel across a chart border (far in 3D) or on the other face of a thin shell stays out.
@@ -183,9 +183,6 @@ bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& 
   const double x = uv.x * atlas_ - 0.5, y = uv.y * atlas_ - 0.5;
   const long i0 = long(std::floor(x)), j0 = long(std::floor(y));
   const double fx = x - double(i0), fy = y - double(j0);
-  uint32_t idx[4];
-  double w[4];
-  int n = 0;
   for (int c = 0; c < 4; ++c) {
     const int dx = c & 1, dy = c >> 1;
     auto it = atlas_cell_.find(key(surface_id, i0 + dx, j0 + dy, 0));
@@ -195,23 +192,30 @@ bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& 
     if (glm::dot(d, d) > reach2 || std::abs(glm::dot(site.n, normal)) <= 0.2) continue;
     const double wc = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
     if (!(wc > 0)) continue;
-    idx[n] = it->second;
-    w[n++] = wc;
+    out.idx[out.n] = it->second;
+    out.w[out.n++] = wc;
   }
-  return mix(idx, w, n, brdf, rotation, scene_frame);
+  return out.n > 0;
 }
 
-bool TexelMap::patch_blend(int surface_id, const Vec3& p, const Vec3& normal, Reflectance& brdf, glm::dmat3& rotation,
-                           bool& scene_frame) const {
+bool TexelMap::blend(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& normal, Reflectance& brdf,
+                     glm::dmat3& rotation, bool& scene_frame) const {
+  TexelWeights t;
+  gather_atlas(surface_id, uv, p, normal, t);
+  return mix(t.idx, t.w, t.n, brdf, rotation, scene_frame);
+}
+
+bool TexelMap::gather_patch(int surface_id, const Vec3& p, const Vec3& normal, TexelWeights& out) const {
   // The patch's neighbours: every valid texel of the surface within one texel spacing h of the
   // point (normal not perpendicular), weighted (1 - d / h)^2, which is 1 at a texel's own site
   // with its neighbours at 0 there, and falls to 0 as a texel leaves reach (continuous); the
   // four largest weights are kept.
+  out = {};
   const double h = cell_;
   const long cx = long(std::floor(p.x / cell_)), cy = long(std::floor(p.y / cell_)), cz = long(std::floor(p.z / cell_));
-  uint32_t idx[4];
-  double w[4];
-  int n = 0;
+  uint32_t* idx = out.idx;
+  double* w = out.w;
+  int& n = out.n;
   for (long dz = -1; dz <= 1; ++dz)
     for (long dy = -1; dy <= 1; ++dy)
       for (long dx = -1; dx <= 1; ++dx) {
@@ -236,11 +240,17 @@ bool TexelMap::patch_blend(int surface_id, const Vec3& p, const Vec3& normal, Re
           }
         }
       }
-  return mix(idx, w, n, brdf, rotation, scene_frame);
+  return n > 0;
 }
 
-bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out, glm::dmat3& rotation,
-                    bool& scene_frame) const {
+bool TexelMap::patch_blend(int surface_id, const Vec3& p, const Vec3& normal, Reflectance& brdf, glm::dmat3& rotation,
+                           bool& scene_frame) const {
+  TexelWeights t;
+  gather_patch(surface_id, p, normal, t);
+  return mix(t.idx, t.w, t.n, brdf, rotation, scene_frame);
+}
+
+bool TexelMap::mixable(const uint32_t* idx, const double* w, int n) const {
   double total = 0;
   for (int k = 0; k < n; ++k) total += w[k];
   if (n == 0 || !(total > 0)) return false;
@@ -248,6 +258,13 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out
   for (int k = 0; k < n; ++k)
     if (shading_[idx[k]].scene_frame != first.scene_frame || shading_[idx[k]].brdf.family != Family::Lafortune)
       return false;  // only Lafortune BRDFs blend into one of their family
+  if (all_same(idx, n)) return true;
+  int lobes = 0;
+  for (int k = 0; k < n; ++k) lobes += shading_[idx[k]].brdf.lafortune.lobe_count;
+  return lobes <= Lafortune::kMaxLobes;
+}
+
+bool TexelMap::all_same(const uint32_t* idx, int n) const {
   // Texels that agree give exactly their own values (a constant material stays bit-exact).
   auto same = [&](const TexelShading& a, const TexelShading& b) {
     const Lafortune &la = a.brdf.lafortune, &lb = b.brdf.lafortune;
@@ -258,9 +275,39 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out
     }
     return true;
   };
-  bool all_same = true;
-  for (int k = 1; k < n && all_same; ++k) all_same = same(first, shading_[idx[k]]);
-  if (all_same) {
+  for (int k = 1; k < n; ++k)
+    if (!same(shading_[idx[0]], shading_[idx[k]])) return false;
+  return true;
+}
+
+TexelWeights TexelMap::weights(const SurfacePoint& sp) const {
+  // Every test sees the mesh frame only (never the scene's normal map): a fit's forward model
+  // (refine.h) uses these weights.
+  const Vec3& n = sp.mesh_frame.n;
+  TexelWeights t;
+  if (filter_ == TexelFilter::Bilinear) {
+    if (gather_atlas(sp.surface_id, sp.uv, sp.p, n, t) && mixable(t.idx, t.w, t.n)) return t;
+    if (!atlas_surfaces_.count(sp.surface_id) && gather_patch(sp.surface_id, sp.p, n, t) && mixable(t.idx, t.w, t.n))
+      return t;
+  }
+  t = {};
+  const long i = lookup_either_side(sp.surface_id, sp.p, n);
+  if (i >= 0 && shading_[size_t(i)].valid) {
+    t.n = 1;
+    t.idx[0] = uint32_t(i);
+    t.w[0] = 1;
+    t.nearest = true;
+  }
+  return t;
+}
+
+bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out, glm::dmat3& rotation,
+                    bool& scene_frame) const {
+  if (!mixable(idx, w, n)) return false;
+  double total = 0;
+  for (int k = 0; k < n; ++k) total += w[k];
+  const TexelShading& first = shading_[idx[0]];
+  if (all_same(idx, n)) {
     out = first.brdf;
     rotation = first.rotation;
     scene_frame = first.scene_frame;
@@ -270,12 +317,8 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out
   // lobes, each scaled by its weight as w max(0, C.x)^n = max(0, w^(1/n) C.x)^n: a Lafortune
   // BRDF again, whatever the lobes' order or count (blending parameters would pair unrelated
   // lobes of different texels).
-  int lobes = 0;
-  for (int k = 0; k < n; ++k) lobes += shading_[idx[k]].brdf.lafortune.lobe_count;
-  if (lobes > Lafortune::kMaxLobes) return false;
   out = Reflectance::of(Lafortune{});
   Lafortune& brdf = out.lafortune;
-  glm::dquat q(0, 0, 0, 0);
   for (int k = 0; k < n; ++k) {
     const TexelShading& t = shading_[idx[k]];
     const Lafortune& tb = t.brdf.lafortune;
@@ -286,39 +329,44 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out
       const double scale = std::exp(std::log(wk) / src.n);
       brdf.lobes[brdf.lobe_count++] = {scale * src.cx, scale * src.cy, scale * src.cz, src.n};
     }
-    const glm::dquat& qk = quat_[idx[k]];
-    q += (glm::dot(q, qk) < 0 ? -wk : wk) * qk;  // one hemisphere of the double cover
   }
-  rotation = glm::mat3_cast(glm::normalize(q));
+  rotation = blended_rotation(idx, w, n);
   scene_frame = first.scene_frame;
   return true;
 }
 
-void TexelMap::shade(const SurfacePoint& sp, Reflectance& brdf, Frame& shading) const {
-  if (filter_ == TexelFilter::Bilinear) {
-    glm::dmat3 rotation(1.0);
-    bool scene_frame = false;
-    if (blend(sp.surface_id, sp.uv, sp.p, sp.shading.n, brdf, rotation, scene_frame) ||
-        (!atlas_surfaces_.count(sp.surface_id) &&
-         patch_blend(sp.surface_id, sp.p, sp.shading.n, brdf, rotation, scene_frame))) {
-      if (scene_frame) return;
-      shading.t = rotation * sp.mesh_frame.t;
-      shading.b = rotation * sp.mesh_frame.b;
-      shading.n = rotation * sp.mesh_frame.n;
-      return;
-    }
+glm::dmat3 TexelMap::blended_rotation(const uint32_t* idx, const double* w, int n) const {
+  double total = 0;
+  for (int k = 0; k < n; ++k) total += w[k];
+  glm::dquat q(0, 0, 0, 0);
+  for (int k = 0; k < n; ++k) {
+    const double wk = w[k] / total;
+    const glm::dquat& qk = quat_[idx[k]];
+    q += (glm::dot(q, qk) < 0 ? -wk : wk) * qk;  // one hemisphere of the double cover
   }
-  const long i = lookup_either_side(sp.surface_id, sp.p, sp.shading.n);
-  if (i < 0 || !shading_[size_t(i)].valid) {
+  return glm::mat3_cast(glm::normalize(q));
+}
+
+void TexelMap::shade(const SurfacePoint& sp, Reflectance& brdf, Frame& shading) const {
+  const TexelWeights t = weights(sp);
+  glm::dmat3 rotation(1.0);
+  bool scene_frame = false;
+  if (t.n == 0) {
     brdf = Reflectance::of(Lafortune{});  // black: such pixels are not scored
     return;
   }
-  const TexelShading& t = shading_[size_t(i)];
-  brdf = t.brdf;
-  if (t.scene_frame) return;
-  shading.t = t.rotation * sp.mesh_frame.t;
-  shading.b = t.rotation * sp.mesh_frame.b;
-  shading.n = t.rotation * sp.mesh_frame.n;
+  if (t.nearest) {
+    const TexelShading& ts = shading_[t.idx[0]];
+    brdf = ts.brdf;
+    rotation = ts.rotation;
+    scene_frame = ts.scene_frame;
+  } else {
+    mix(t.idx, t.w, t.n, brdf, rotation, scene_frame);
+  }
+  if (scene_frame) return;
+  shading.t = rotation * sp.mesh_frame.t;
+  shading.b = rotation * sp.mesh_frame.b;
+  shading.n = rotation * sp.mesh_frame.n;
 }
 
 }  // namespace cider::eval

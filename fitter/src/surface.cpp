@@ -113,6 +113,8 @@ const std::vector<MethodSuffix>& method_suffixes() {
       {"+auto", "choose per texel 0 .. the preset's lobes and whether to estimate the normal, by cross-validation over "
                 "its samples"},
       {"+share", "give a texel's unseen lobe the shape seen by texels near in rho_d whose lobes predict its samples, then refit the rest"},
+      {"+refine", "then refine the texel maps against what each pixel measures: every sample compared with the model's "
+                  "read of its pixels, each pixel's footprint shaded as the evaluation shades it"},
       {"@family", "fit that reflectance family (default lafortune)"},
   };
   return registered;
@@ -131,6 +133,7 @@ MethodChoice parse_method_choice(const std::string& text, const std::string& sou
     s.resize(s.size() - suffix.size());
     return true;
   };
+  m.refine = take_suffix("+refine");
   m.share = take_suffix("+share");
   m.select = take_suffix("+auto");
   if (m.select && s.ends_with("+normals"))
@@ -141,7 +144,7 @@ MethodChoice parse_method_choice(const std::string& text, const std::string& sou
   try {
     m.method = parse_method(s.substr(0, colon));
   } catch (const Error&) {
-    throw Error(source, "\"" + text + "\": expected method[:preset][+normals|+auto][+share][@family] with method " +
+    throw Error(source, "\"" + text + "\": expected method[:preset][+normals|+auto][+share][+refine][@family] with method " +
                             name_list(method_names()));
   }
   if (!m.preset.empty()) {
@@ -189,6 +192,12 @@ FitSettings preset(const std::string& name, Method method) {
   return s;
 }
 
+FitSettings without_refine(const FitSettings& s) {
+  FitSettings b = s;
+  b.refine = {};
+  return b;
+}
+
 bool differ_only_in_sharing(const FitSettings& a, const FitSettings& b) {
   FitSettings x = a, y = b;
   x.share_lobes = y.share_lobes = false;
@@ -197,7 +206,7 @@ bool differ_only_in_sharing(const FitSettings& a, const FitSettings& b) {
 }
 
 json FitSettings::to_json() const {
-  return {{"method", to_string(method)},
+  json j = {{"method", to_string(method)},
           {"preset", preset},
           {"model", {{"family", cider::to_string(model.family)}, {"lobes", model.lobes}, {"normals", model.normals},
                      {"project_diffuse", model.project_diffuse}, {"peak_bound", model.peak_bound}}},
@@ -227,6 +236,11 @@ json FitSettings::to_json() const {
           {"min_samples", min_samples},
           {"tile_texels", tile_texels},
           {"seed", seed}};
+  // Written only when on, so that a fit without it keeps its settings (and config hash).
+  if (refine.enabled)
+    j["refine"] = {{"iterations", refine.iterations}, {"quadrature", refine.quadrature},
+                   {"relaxation", refine.relaxation}, {"lm_iterations", refine.lm_iterations}};
+  return j;
 }
 
 FitSettings FitSettings::from_json(const json& j, const std::string& source) {
@@ -302,6 +316,14 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
     s.min_samples = get(j, "min_samples").get<int>();
     s.tile_texels = get(j, "tile_texels").get<int>();
     s.seed = get(j, "seed").get<uint64_t>();
+    if (j.contains("refine")) {
+      const json& r = get(j, "refine");
+      s.refine.enabled = true;
+      s.refine.iterations = get(r, "iterations").get<int>();
+      s.refine.quadrature = get(r, "quadrature").get<int>();
+      s.refine.relaxation = get(r, "relaxation").get<double>();
+      s.refine.lm_iterations = get(r, "lm_iterations").get<int>();
+    }
   } catch (const json::exception& e) {
     throw Error(source, std::string("settings.") + field + ": " + e.what());
   } catch (const Error& e) {
@@ -333,6 +355,15 @@ void FitSettings::validate(const std::string& source) const {
   if (polish_every < 0 || polish_patience < 1) throw Error(source, "polish_every must be >= 0 and polish_patience >= 1");
   if (tile_texels < 1) throw Error(source, "tile_texels must be >= 1");
   sample_weights.validate(source);
+  if (refine.enabled) {
+    if (model.family != Family::Lafortune)
+      throw Error(source, "refine: the refinement blends Lafortune texels (as the evaluation does): not for the " +
+                              std::string(cider::to_string(model.family)) + " family");
+    if (refine.iterations < 1 || refine.iterations > 1000) throw Error(source, "refine.iterations must be in [1, 1000]");
+    if (refine.quadrature < 1 || refine.quadrature > 8) throw Error(source, "refine.quadrature must be in [1, 8]");
+    if (!(refine.relaxation > 0 && refine.relaxation <= 2)) throw Error(source, "refine.relaxation must be in (0, 2]");
+    if (refine.lm_iterations < 1) throw Error(source, "refine.lm_iterations must be >= 1");
+  }
   if (share_lobes) {
     if (model.family != Family::Lafortune)
       throw Error(source, "shared lobes are Lafortune lobes: not for the " + std::string(cider::to_string(model.family)) +
@@ -1200,6 +1231,9 @@ SurfaceFitSummary fit_shard(const std::vector<TexelData>& texels, const FitSetti
 SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSettings& s, const SurfaceFitOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
   s.validate("fit settings");
+  if (s.refine.enabled)
+    throw Error("fit settings", "refine needs the capture the samples were read from: cider refine or cider run's +refine "
+                                "refines a finished fit");
   SamplesFile file = read_samples(samples_path);
   std::vector<TexelData> texels(file.texels.size());
   if (s.sample_weights.mode == SampleWeighting::Sigma && !file.has_sigma())

@@ -590,6 +590,16 @@ std::string texel_layout(const Scene& scene, const TexelOptions& t) {
 }
 }  // namespace
 
+std::map<int, PinholeCamera> resampling_cameras(const std::string& capture_dir, const ResampleOptions& o) {
+  const json manifest = load_manifest(capture_dir);
+  const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
+  std::map<int, PinholeCamera> estimated, out;
+  if (o.cameras == "estimated") estimated = load_estimated_views(capture_dir);
+  for (const json& view : manifest.at("views"))
+    out[view.at("view").get<int>()] = resampling_camera(view, estimated, o, capture_dir, mpath);
+  return out;
+}
+
 ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
   o.validate("resample options");

@@ -3,6 +3,7 @@
 // into per-texel BRDF samples (wi, wo in the texel's tangent frame, RGB reflectance) and
 // written as a samples file (docs/samples-format.md) for the fitter.
 #include <nlohmann/json.hpp>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -81,6 +82,10 @@ struct ResampleSummary {
 // (seed, rig camera index): every view of one rig camera gets the same error in the lab
 // frame, as a miscalibrated camera on the arc would.
 PinholeCamera perturb_camera(const PinholeCamera& cam, int rig_camera, double deg, double mm, uint64_t seed);
+
+// The camera of each view (by view index) as a resampling with options `o` projects it: the
+// manifest's or the calibration's estimate, with the requested camera error.
+std::map<int, PinholeCamera> resampling_cameras(const std::string& capture_dir, const ResampleOptions& o);
 
 // Reads CAPTURE (manifest, images, scene copy), writes the samples file.
 ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o);

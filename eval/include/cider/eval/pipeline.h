@@ -40,8 +40,11 @@ struct MethodSpec {
   bool normals = false;
   bool select = false;  // +auto: model selection per texel (normals is then true)
   bool share = false;   // +share: shared lobes after the per-texel fits
+  bool refine = false;  // +refine: image-space refinement of the per-texel fits (refine.h)
   Family family = Family::Lafortune;
   static MethodSpec parse(const std::string& text);
+  // The method a +refine method refines (its name without +refine); *this otherwise.
+  MethodSpec base() const;
   std::string folder() const;  // "fit-" / "eval-" suffix
 };
 

@@ -14,12 +14,15 @@
 // and are looked up nearest. Surface patches (no atlas grid) blend the same way over the texels
 // within one texel spacing of the point, weighted (1 - d / spacing)^2; a point with no texel
 // in reach takes the nearest texel.
+// Facing tests (a texel's normal not perpendicular to the point's) use the point's mesh
+// normal, so the lookup sees only what a fit sees.
 // Frame: the point's own interpolated mesh frame (SurfacePoint::mesh_frame, without the
 // scene's normal map), turned by the texel's rotation (from the texel's mesh normal to the
 // normal the pipeline ended with: the resampler's, possibly perturbed, normal corrected by
 // the fitted normal offset). A map with no normal change therefore shades with the mesh's
 // smooth normals, not with faceted per-texel ones. The truth map keeps the scene's own
 // shading frame (normal map included).
+#include <cstdint>
 #include <glm/glm.hpp>
 #include <glm/gtc/quaternion.hpp>
 #include <string>
@@ -42,6 +45,16 @@ struct TexelShading {
   bool scene_frame = false;  // keep the scene's shading frame instead (the truth map)
 };
 
+// The texels that shade a point and their weights (not normalised), as TexelMap::shade
+// combines them: a blend of n <= 4 texels, or with `nearest` the one texel looked up
+// nearest; n = 0: no valid texel (black).
+struct TexelWeights {
+  int n = 0;
+  uint32_t idx[4] = {0, 0, 0, 0};
+  double w[4] = {0, 0, 0, 0};
+  bool nearest = false;
+};
+
 enum class TexelFilter { Nearest, Bilinear };
 TexelFilter parse_texel_filter(const std::string& name, const std::string& source);
 const char* to_string(TexelFilter f);
@@ -58,6 +71,13 @@ class TexelMap final : public ReflectanceOverride {
   // the ray; texels face out): the texel on the side of n, else on the other side.
   long lookup_either_side(int surface_id, const Vec3& p, const Vec3& n) const;
   void shade(const SurfacePoint& sp, Reflectance& brdf, Frame& shading) const override;
+  // The texels whose values shade sp and their weights: the bilinear (or patch) blend where it
+  // applies, else the nearest texel. Every facing test uses the point's mesh frame, never the
+  // scene's normal map.
+  TexelWeights weights(const SurfacePoint& sp) const;
+  // The rotation a blend of texels idx[0..n) with weights w applies to the mesh frame: the
+  // normalised weighted sum of their rotations' quaternions.
+  glm::dmat3 blended_rotation(const uint32_t* idx, const double* w, int n) const;
   // The bilinear blend at (surface, uv) of a point p with shading normal n; false where it does
   // not apply (no valid atlas texel among the four within 3 texel spacings of p whose normal
   // is not perpendicular to n, or more lobes than a BRDF holds).
@@ -76,6 +96,12 @@ class TexelMap final : public ReflectanceOverride {
     int surface;
   };
   uint64_t key(int surface, long ix, long iy, long iz) const;
+  bool gather_atlas(int surface_id, const Vec2& uv, const Vec3& p, const Vec3& normal, TexelWeights& out) const;
+  bool gather_patch(int surface_id, const Vec3& p, const Vec3& normal, TexelWeights& out) const;
+  // Whether texels idx[0..n) blend into one BRDF (Lafortune, one frame rule, <= kMaxLobes
+  // lobes unless all agree), and whether they all agree.
+  bool mixable(const uint32_t* idx, const double* w, int n) const;
+  bool all_same(const uint32_t* idx, int n) const;
   // The value blend of texels idx[0..n) with weights w (normalised here).
   bool mix(const uint32_t* idx, const double* w, int n, Reflectance& brdf, glm::dmat3& rotation, bool& scene_frame) const;
   std::vector<Site> sites_;

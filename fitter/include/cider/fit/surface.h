@@ -98,6 +98,18 @@ struct FitSettings {
   int share_neighbours = 8;
   // Each sample's least-squares weight from its sigma (sample_weights.h; none: all equal).
   SampleWeightSettings sample_weights;
+  // Image-space refinement after the per-texel fits (+refine, eval/refine.h): each sample
+  // compared with the model's own read of the pixels it was read from, each pixel its box
+  // footprint (quadrature x quadrature points) shaded by the texel maps as the evaluation
+  // shades them. The fitter alone cannot refine (it has no capture): fit_samples_file
+  // refuses it; cider run and cider refine do it.
+  struct Refine {
+    bool enabled = false;
+    int iterations = 8;       // outer iterations (each: model reads, corrected samples, per-texel LM)
+    int quadrature = 2;       // points per pixel side (2: 2 x 2 stratified points)
+    double relaxation = 1.5;  // step on the sample correction (1: plain fixed point)
+    int lm_iterations = 30;   // LM iterations of each texel's refit per outer iteration
+  } refine;
   int min_samples = 20;     // fewer: status too_few_samples, no fit
   int tile_texels = 64;
   uint64_t seed = 1;
@@ -119,12 +131,14 @@ struct FitSettings {
 //                  <= 1000 generations, stall 100, case base 40, inject 6, LM polish;
 //                  2 lobes for every method
 FitSettings preset(const std::string& name, Method method);
+// The settings of the per-texel fit a refinement starts from: s without refine.
+FitSettings without_refine(const FitSettings& s);
 // Whether a and b are the same settings but for sharing (share_lobes, share_neighbours): the
 // per-texel fits of one are the other's (sharing runs after them; SurfaceFitOptions::tiles_from).
 bool differ_only_in_sharing(const FitSettings& a, const FitSettings& b);
 std::vector<std::string> preset_names();
 
-// A method as the command lines and sweeps write it, method[:preset][+normals|+auto][+share][@family]
+// A method as the command lines and sweeps write it, method[:preset][+normals|+auto][+share][+refine][@family]
 // (e.g. "lm", "cider:fast", "cider+normals", "cider:fast+auto", "lm:fast@microfacet"); `preset`
 // is empty when not written, the family Lafortune. +auto: each texel's lobes (0 .. the
 // preset's) and normal chosen from its samples (FitSettings::select_model). An unknown method,
@@ -135,6 +149,7 @@ struct MethodChoice {
   bool normals = false;
   bool select = false;  // +auto (normals is then true: the normal is a candidate)
   bool share = false;   // +share: shared lobes after the per-texel fits (FitSettings::share_lobes)
+  bool refine = false;  // +refine: image-space refinement after them (FitSettings::refine)
   Family family = Family::Lafortune;
 };
 MethodChoice parse_method_choice(const std::string& text, const std::string& source);

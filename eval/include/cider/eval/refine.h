@@ -1,0 +1,63 @@
+#pragma once
+// Image-space refinement (`+refine`, `cider refine`): fit what each pixel measures.
+//
+// A sample is the resampler's bilinear read of the 2 x 2 pixels around the texel's projected
+// centre, divided by the lamp's irradiance at the centre (docs/samples-format.md). Each pixel
+// is the mean radiance over its one-pixel box, so once a texel is smaller than that
+// footprint a sample mixes its neighbours' normals and BRDFs, and a fit that reads it as a
+// point value at one texel (the per-texel fit) cannot undo the mix. The forward model here is
+// the read itself: the same bilinear weights over the same pixels, each pixel the mean over
+// q x q stratified points of its box (a quadrature, not the capture's own jittered sample
+// positions) of the radiance the fitted texel maps give there, shaded as `cider eval` shades
+// them (TexelMap: bilinear blend of the texels' BRDF values, their normals blended in the mesh
+// frame), under the capture's known point lamp. Geometry and occlusion of the camera rays come
+// from the mesh and the cameras the samples were read with (estimated or true); the truth
+// layers and the scene's normal map are never read. Held-out captures are not in the samples.
+//
+// The objective is sum over samples and channels of (measured - model read)^2 (unweighted,
+// reflectance units). It is minimised from the per-texel fit by a relaxed fixed point (a Van
+// Cittert iteration through the per-texel model): each iteration computes every sample's model
+// read R and point value P (the texel's own BRDF at its centre, what the per-texel fit
+// predicts), refits every texel by LM (its own model: lobes, normal) to the corrected targets
+// P + beta (measured - R), and keeps the new maps only if the objective fell; otherwise the
+// old maps stay and beta is halved. So the result's objective is never above the start's.
+// Every texel's refit is independent and every sum runs in a fixed order: the result does
+// not depend on the thread count.
+//
+// Not modelled: shadows inside a read's footprint (the resampler drops samples whose
+// footprint corners are shadowed), interreflection (the rig renders direct light), sensor
+// noise (it is in the measurement, not the model).
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cider/fit/surface.h"
+
+namespace cider::eval {
+
+struct RefineOptions {
+  bool force = false;    // replace a fit folder of other samples or settings
+  bool progress = true;  // one line per iteration on stderr
+};
+
+struct RefineSummary {
+  size_t texels = 0, samples = 0, pixels = 0, points = 0;  // refined texels, samples used, pixels and points modelled
+  std::vector<double> objective;  // after each iteration, [0] the per-texel fit's
+  std::vector<bool> accepted;     // per iteration (from 1): whether its maps were kept
+  double seconds = 0;
+  std::string stopped;  // why the iterations ended
+};
+
+// Refines the finished fit in base_fit_dir (of the samples file samples_path, read from
+// capture_dir) into out_dir, a fit folder (fit.json with `settings.refine` and the refinement's
+// record, texels.csv) that cider eval reads like any other. `settings` are the base fit's with
+// refine set; a base of other settings or other samples is an error naming it.
+RefineSummary refine_fit(const std::string& capture_dir, const std::string& samples_path, const std::string& base_fit_dir,
+                         const std::string& out_dir, const fit::FitSettings& settings, const RefineOptions& o);
+
+// The refinement's objective of a fit (its texels' parameters) on the samples: what
+// refine_fit minimises, for tests and studies.
+double refine_objective(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
+                        int quadrature);
+
+}  // namespace cider::eval

@@ -1,0 +1,544 @@
+#include "cider/eval/refine.h"
+
+#include <tbb/parallel_for.h>
+
+#include <glm/gtc/quaternion.hpp>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <map>
+#include <numbers>
+#include <unordered_map>
+
+#include "cider/capture.h"
+#include "cider/error.h"
+#include "cider/eval/evaluate.h"
+#include "cider/eval/texel_map.h"
+#include "cider/rig.h"
+#include "cider/files.h"
+#include "cider/fit/model.h"
+#include "cider/format.h"
+#include "cider/opt/lm.h"
+#include "cider/resample.h"
+#include "cider/scene.h"
+
+namespace cider::eval {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+// One quadrature point of a pixel's box: where its camera ray hits the mesh, the mesh frame
+// and horizon there, the direction to the camera, and the texels that shade it.
+struct Point {
+  float p[3], t[3], b[3], n[3], h[3], wo[3];
+  TexelWeights texels;  // n = 0: no hit, or no valid texel (black)
+};
+
+// One sample as the model reads it: its texel and capture, the 2 x 2 pixels and bilinear
+// weights of the resampler's read, the factor from radiance to reflectance, the measured
+// value, and its directions in the texel frame (the per-texel model's prediction).
+struct ReadSample {
+  uint32_t texel, capture;
+  uint32_t pixel[4];
+  float weight[4];
+  double scale;
+  double weight_radiance;  // 1 / scale: the residual in radiance, as the pixel measured it
+  double weight_fit;
+  double measured[3];
+  double wi[3], wo[3];
+};
+
+struct Lamp {
+  Vec3 position;
+  double intensity = 0;
+  bool held_out = false;
+};
+
+// The shading frame and view direction of every point under the current maps.
+struct PointFrame {
+  double t[3], b[3], n[3], wo[3];
+  bool lit_side = false;  // wo above the shading horizon (else black, as the renderer)
+};
+
+class Problem {
+ public:
+  Problem(const std::string& capture_dir, const std::string& samples_path, const fit::SurfaceFit& base, int quadrature,
+          bool progress)
+      : sf_(fit::read_samples(samples_path)), q_(quadrature) {
+    if (!sf_.header.contains("resample_options"))
+      throw Error(samples_path, "names no resample_options (not written by cider resample): the refinement needs the "
+                                "cameras and pixels the samples were read from");
+    const ResampleOptions ro = ResampleOptions::from_json(sf_.header["resample_options"], samples_path);
+    const json manifest = load_manifest(capture_dir);
+    const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
+    if (sf_.header.value("capture_config_hash", "") != manifest.value("config_hash", ""))
+      throw Error(samples_path, "was not read from the capture " + capture_dir + " (its capture_config_hash differs)");
+    if (base.texels.size() != sf_.texels.size())
+      throw Error(samples_path, "has " + std::to_string(sf_.texels.size()) + " texels but the fit " +
+                                    std::to_string(base.texels.size()));
+    tone_ = tone_for(Rig::from_json(manifest.at("rig"), mpath), 0.5);
+    scene_ = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
+    const std::map<int, PinholeCamera> cameras = resampling_cameras(capture_dir, ro);
+    std::map<uint32_t, int> capture_view;
+    for (const json& c : manifest.at("captures")) {
+      const uint32_t index = c.at("index").get<uint32_t>();
+      Lamp l;
+      const json& p = c.at("lamp_position_world_m");
+      l.position = {p.at(0).get<double>(), p.at(1).get<double>(), p.at(2).get<double>()};
+      l.intensity = c.at("lamp_intensity_W_per_sr").get<double>();
+      l.held_out = c.value("held_out", false);
+      if (lamps_.size() <= index) lamps_.resize(index + 1);
+      lamps_[index] = l;
+      capture_view[index] = c.at("view").get<int>();
+    }
+    valid_.resize(sf_.texels.size());
+    for (size_t i = 0; i < valid_.size(); ++i) valid_[i] = fit::has_fit(base.texels[i].status);
+    // The texel weights of every point depend on the texels' validity and the geometry only.
+    const TexelMap map(sf_, fitted_shading(sf_, base), TexelFilter::Bilinear);
+
+    // Each sample's read: its 2 x 2 pixels, found (and numbered) per view.
+    std::map<int, std::unordered_map<uint64_t, uint32_t>> pixel_ids;
+    struct PixelKey {
+      int view, x, y;
+    };
+    std::vector<PixelKey> pixels;
+    for (size_t i = 0; i < sf_.texels.size(); ++i) {
+      if (!valid_[i]) continue;
+      const fit::TexelRecord& r = sf_.texels[i];
+      const Vec3 pos(r.position[0], r.position[1], r.position[2]);
+      const Vec3 normal = glm::normalize(Vec3(r.normal[0], r.normal[1], r.normal[2]));
+      for (uint32_t k = 0; k < r.count; ++k) {
+        const fit::SampleRecord& s = sf_.samples[r.first + k];
+        if (s.capture >= lamps_.size() || !capture_view.count(s.capture))
+          throw Error(samples_path, "texel " + std::to_string(r.id) + ": a sample of capture " + std::to_string(s.capture) +
+                                        ", which the capture's manifest does not have");
+        const Lamp& lamp = lamps_[s.capture];
+        if (lamp.held_out) continue;  // held-out captures stay out of the fit
+        const int view = capture_view[s.capture];
+        const auto cam = cameras.find(view);
+        const auto px = cam->second.project(pos);
+        if (!px) continue;
+        ReadSample rs{};
+        rs.texel = uint32_t(i);
+        rs.capture = s.capture;
+        const int x0 = int(std::floor(px->x)), y0 = int(std::floor(px->y));
+        const double fx = px->x - x0, fy = px->y - y0;
+        auto& ids = pixel_ids[view];
+        for (int c = 0; c < 4; ++c) {
+          const int x = x0 + (c & 1), y = y0 + (c >> 1);
+          const uint64_t key = (uint64_t(uint32_t(y)) << 32) | uint32_t(x);
+          auto [it, added] = ids.emplace(key, uint32_t(pixels.size()));
+          if (added) pixels.push_back({view, x, y});
+          rs.pixel[c] = it->second;
+          rs.weight[c] = float(((c & 1) ? fx : 1 - fx) * ((c >> 1) ? fy : 1 - fy));
+        }
+        const Vec3 d = lamp.position - pos;
+        const double d2 = glm::dot(d, d);
+        const double cos_i = glm::dot(d / std::sqrt(d2), normal);
+        if (!(cos_i > 0)) continue;
+        rs.scale = d2 / (lamp.intensity * cos_i);
+        rs.weight_radiance = 1.0 / rs.scale;
+        {
+          double level = 0;
+          for (int c = 0; c < 3; ++c) level = std::max(level, double(s.rgb[c]) * rs.weight_radiance);
+          rs.weight_fit = level < tone_.peak_radiance ? rs.weight_radiance : 0.01 * rs.weight_radiance;
+        }
+        for (int c = 0; c < 3; ++c) {
+          rs.measured[c] = s.rgb[c];
+          rs.wi[c] = s.wi[c];
+          rs.wo[c] = s.wo[c];
+        }
+        samples_.push_back(rs);
+      }
+    }
+    if (samples_.empty()) throw Error(samples_path, "no sample of a fitted texel: nothing to refine");
+    // Each pixel's q x q points: camera rays through the stratified centres of its box.
+    const size_t per = size_t(q_) * size_t(q_);
+    points_.resize(pixels.size() * per);
+    tbb::parallel_for(size_t(0), pixels.size(), [&](size_t k) {
+      const PixelKey& px = pixels[k];
+      const PinholeCamera& cam = cameras.at(px.view);
+      const Vec3 eye = cam.center();
+      for (int j = 0; j < q_; ++j)
+        for (int i = 0; i < q_; ++i) {
+          Point& pt = points_[k * per + size_t(j * q_ + i)];
+          pt.texels = {};
+          const double u = px.x - 0.5 + (i + 0.5) / q_, v = px.y - 0.5 + (j + 0.5) / q_;
+          const auto sp = scene_->intersect(eye, cam.ray_direction(u, v));
+          if (!sp) continue;
+          pt.texels = map.weights(*sp);
+          const Vec3 wo = glm::normalize(eye - sp->p);
+          for (int c = 0; c < 3; ++c) {
+            pt.p[c] = float(sp->p[c]);
+            pt.t[c] = float(sp->mesh_frame.t[c]);
+            pt.b[c] = float(sp->mesh_frame.b[c]);
+            pt.n[c] = float(sp->mesh_frame.n[c]);
+            pt.h[c] = float(sp->horizon[c]);
+            pt.wo[c] = float(wo[c]);
+          }
+          // Normalised weights: the blend's values are the weighted mean of its texels'.
+          double total = 0;
+          for (int m = 0; m < pt.texels.n; ++m) total += pt.texels.w[m];
+          for (int m = 0; m < pt.texels.n; ++m) pt.texels.w[m] /= total;
+        }
+    });
+    pixel_count_ = pixels.size();
+    if (progress)
+      std::fprintf(stderr, "refine: %zu samples read from %zu pixels, %zu points (%d x %d per pixel)\n", samples_.size(),
+                   pixels.size(), points_.size(), q_, q_);
+  }
+
+  const fit::SamplesFile& samples_file() const { return sf_; }
+  const std::vector<ReadSample>& samples() const { return samples_; }
+  size_t pixels() const { return pixel_count_; }
+  size_t points() const { return points_.size(); }
+  bool valid(size_t texel) const { return valid_[texel]; }
+
+  // Every sample's model read (reflectance, 3 per sample) under the texels' parameters.
+  std::vector<double> reads(const std::vector<fit::Params>& params) const {
+    // The maps as the evaluation builds them: each texel's BRDF and its rotation from the mesh
+    // normal to its fitted normal (fitted_shading), blended per point (TexelMap).
+    fit::SurfaceFit fit;
+    fit.texels.resize(params.size());
+    for (size_t i = 0; i < params.size(); ++i) {
+      fit.texels[i].params = params[i];
+      fit.texels[i].status = valid_[i] ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
+    }
+    const TexelMap map(sf_, fitted_shading(sf_, fit), TexelFilter::Bilinear);
+    std::vector<PointFrame> frames(points_.size());
+    tbb::parallel_for(size_t(0), points_.size(), [&](size_t k) {
+      const Point& pt = points_[k];
+      PointFrame& f = frames[k];
+      if (pt.texels.n == 0) return;
+      const glm::dmat3 R = pt.texels.nearest || pt.texels.n == 1
+                               ? map.texels()[pt.texels.idx[0]].rotation
+                               : map.blended_rotation(pt.texels.idx, pt.texels.w, pt.texels.n);
+      const Vec3 t = R * Vec3(pt.t[0], pt.t[1], pt.t[2]), b = R * Vec3(pt.b[0], pt.b[1], pt.b[2]),
+                 n = R * Vec3(pt.n[0], pt.n[1], pt.n[2]), wo(pt.wo[0], pt.wo[1], pt.wo[2]);
+      for (int c = 0; c < 3; ++c) {
+        f.t[c] = t[c];
+        f.b[c] = b[c];
+        f.n[c] = n[c];
+      }
+      f.wo[0] = glm::dot(wo, t);
+      f.wo[1] = glm::dot(wo, b);
+      f.wo[2] = glm::dot(wo, n);
+      f.lit_side = f.wo[2] > 0;
+    });
+    std::vector<Lafortune> brdf(params.size());
+    for (size_t i = 0; i < params.size(); ++i) brdf[i] = params[i].reflectance().lafortune;
+    const size_t per = size_t(q_) * size_t(q_);
+    const double inv_per = 1.0 / double(per);
+    std::vector<double> out(3 * samples_.size());
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, samples_.size(), 256), [&](const tbb::blocked_range<size_t>& r) {
+      for (size_t s = r.begin(); s != r.end(); ++s) {
+        const ReadSample& rs = samples_[s];
+        const Lamp& lamp = lamps_[rs.capture];
+        double acc[3] = {0, 0, 0};
+        for (int c = 0; c < 4; ++c) {
+          if (!(rs.weight[c] > 0)) continue;
+          double px[3] = {0, 0, 0};
+          for (size_t k = rs.pixel[c] * per, end = k + per; k < end; ++k) {
+            const Point& pt = points_[k];
+            const PointFrame& f = frames[k];
+            if (pt.texels.n == 0 || !f.lit_side) continue;
+            const double dx = lamp.position.x - pt.p[0], dy = lamp.position.y - pt.p[1], dz = lamp.position.z - pt.p[2];
+            const double d2 = dx * dx + dy * dy + dz * dz, inv = 1.0 / std::sqrt(d2);
+            const double wx = dx * inv, wy = dy * inv, wz = dz * inv;
+            const double cos_h = wx * pt.h[0] + wy * pt.h[1] + wz * pt.h[2];
+            const double cz = wx * f.n[0] + wy * f.n[1] + wz * f.n[2];
+            if (!(cos_h > 0 && cz > 0)) continue;
+            const Vec3 wi(wx * f.t[0] + wy * f.t[1] + wz * f.t[2], wx * f.b[0] + wy * f.b[1] + wz * f.b[2], cz);
+            const Vec3 wo(f.wo[0], f.wo[1], f.wo[2]);
+            const double e = cz * lamp.intensity / d2;
+            for (int m = 0; m < pt.texels.n; ++m) {
+              const Vec3 v = brdf[pt.texels.idx[m]].eval(wi, wo);
+              const double w = pt.texels.w[m] * e;
+              px[0] += w * v.x;
+              px[1] += w * v.y;
+              px[2] += w * v.z;
+            }
+          }
+          for (int ch = 0; ch < 3; ++ch) acc[ch] += rs.weight[c] * px[ch] * inv_per;
+        }
+        for (int ch = 0; ch < 3; ++ch) out[3 * s + ch] = acc[ch] * rs.scale;
+      }
+    });
+    return out;
+  }
+
+  // The same in the evaluation's tone convention (clipped at its white): what PSNR sees.
+  double tone_objective(const std::vector<double>& reads) const {
+    double sum = 0;
+    for (size_t s = 0; s < samples_.size(); ++s)
+      for (int c = 0; c < 3; ++c) {
+        const double w = samples_[s].weight_radiance;
+        const double r = tone_.tone(samples_[s].measured[c] * w) - tone_.tone(reads[3 * s + c] * w);
+        sum += r * r;
+      }
+    return sum;
+  }
+  // Each texel's share of tone_objective: the sum over its own samples.
+  std::vector<double> texel_tone_objective(const std::vector<double>& reads, size_t texels) const {
+    std::vector<double> out(texels, 0.0);
+    for (size_t s = 0; s < samples_.size(); ++s)
+      for (int c = 0; c < 3; ++c) {
+        const double w = samples_[s].weight_radiance;
+        const double r = tone_.tone(samples_[s].measured[c] * w) - tone_.tone(reads[3 * s + c] * w);
+        out[samples_[s].texel] += r * r;
+      }
+    return out;
+  }
+  // sum over samples and channels of ((measured - read) / scale)^2, in radiance, summed in
+  // sample order.
+  double objective(const std::vector<double>& reads) const {
+    double sum = 0;
+    for (size_t s = 0; s < samples_.size(); ++s)
+      for (int c = 0; c < 3; ++c) {
+        const double r = (samples_[s].measured[c] - reads[3 * s + c]) * samples_[s].weight_radiance;
+        sum += r * r;
+      }
+    return sum;
+  }
+
+ private:
+  fit::SamplesFile sf_;
+  int q_;
+  ToneConvention tone_;
+  std::unique_ptr<Scene> scene_;
+  std::vector<Lamp> lamps_;
+  std::vector<bool> valid_;
+  std::vector<ReadSample> samples_;
+  std::vector<Point> points_;
+  size_t pixel_count_ = 0;
+};
+
+// The per-texel model a texel's refit uses: its own lobes and normal, the full layout.
+fit::ModelSpec texel_model(const fit::FitSettings& s, const fit::TexelFit& t) {
+  fit::ModelSpec m = s.model;
+  m.lobes = t.lobes;
+  m.normals = t.normals;
+  m.project_diffuse = false;
+  return m;
+}
+
+// Each texel refitted by LM from its current parameters to its samples' targets (3 per sample).
+std::vector<fit::Params> refit(const Problem& pb, const std::vector<fit::TexelFit>& fits, const std::vector<fit::Params>& cur,
+                               const std::vector<double>& targets, const fit::FitSettings& s,
+                               const std::vector<std::vector<uint32_t>>& by_texel) {
+  std::vector<fit::Params> out = cur;
+  opt::LmSettings lm = s.lm;
+  lm.max_iterations = s.refine.lm_iterations;
+  tbb::parallel_for(size_t(0), fits.size(), [&](size_t i) {
+    if (!pb.valid(i) || by_texel[i].empty()) return;
+    fit::TexelData td;
+    td.id = fits[i].id;
+    td.reserve(by_texel[i].size());
+    double mean_square = 0;
+    for (uint32_t k : by_texel[i]) {
+      const ReadSample& rs = pb.samples()[k];
+      td.add(rs.wi, rs.wo, &targets[3 * size_t(k)]);
+      td.weight.push_back(rs.weight_fit);
+      mean_square += rs.weight_fit * rs.weight_fit;
+    }
+    // The objective's weights, normalised to a mean square of 1 (the unweighted scale).
+    const double norm = 1.0 / std::sqrt(mean_square / double(td.size()));
+    for (double& w : td.weight) w *= norm;
+    const fit::ModelSpec m = texel_model(s, fits[i]);
+    fit::Objective obj(td, m);
+    opt::BoxBounds box;
+    s.bounds.lower_upper(m, box.lo, box.hi);
+    std::vector<double> x0(size_t(m.dim()));
+    fit::pack(m, cur[i], x0.data());
+    for (int d = 0; d < m.dim(); ++d) x0[size_t(d)] = std::clamp(x0[size_t(d)], box.lo[size_t(d)], box.hi[size_t(d)]);
+    const opt::RunRecord run = opt::levenberg_marquardt(
+        [&](const double* x, double* r, double* J) { obj.residuals(x, r, J); }, 3 * int(td.size()), box, x0, lm);
+    fit::Params p = fit::unpack(m, run.x.data());
+    p.lobe_count = m.lobes;
+    out[i] = p;
+  });
+  return out;
+}
+
+}  // namespace
+
+namespace {
+struct Refinement {
+  std::vector<fit::Params> params;
+  std::vector<double> reads;
+  RefineSummary summary;
+};
+
+Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const fit::FitSettings& s, bool progress) {
+  Refinement out;
+  RefineSummary& sum = out.summary;
+  const auto t0 = std::chrono::steady_clock::now();
+  std::vector<std::vector<uint32_t>> by_texel(base.texels.size());
+  for (size_t k = 0; k < pb.samples().size(); ++k) by_texel[pb.samples()[k].texel].push_back(uint32_t(k));
+  std::vector<fit::Params> cur(base.texels.size());
+  for (size_t i = 0; i < cur.size(); ++i) cur[i] = base.texels[i].params;
+  std::vector<double> reads = pb.reads(cur);
+  double J = pb.tone_objective(reads);
+  sum.objective.push_back(J);
+  if (progress) std::fprintf(stderr, "refine: start: objective %.6g (tone %.6g)\n", J, pb.tone_objective(reads));
+  double beta = s.refine.relaxation;
+  sum.stopped = "iterations";
+  for (int it = 1; it <= s.refine.iterations; ++it) {
+    // Targets for the per-texel model: its point value plus the relaxed read residual.
+    std::vector<double> targets(reads.size());
+    tbb::parallel_for(size_t(0), pb.samples().size(), [&](size_t k) {
+      const ReadSample& rs = pb.samples()[k];
+      const auto p = fit::predict_sample(cur[rs.texel], rs.wi, rs.wo);
+      for (int c = 0; c < 3; ++c) targets[3 * k + size_t(c)] = p[size_t(c)] + beta * (rs.measured[c] - reads[3 * k + size_t(c)]);
+    });
+    std::vector<fit::Params> next = refit(pb, base.texels, cur, targets, s, by_texel);
+    std::vector<double> next_reads = pb.reads(next);
+    {
+      // A texel whose own samples fit worse with every texel moved keeps its parameters (the
+      // texels move together, and a step that helps most can hurt a few).
+      const std::vector<double> before = pb.texel_tone_objective(reads, cur.size());
+      const std::vector<double> after = pb.texel_tone_objective(next_reads, cur.size());
+      size_t kept = 0;
+      for (size_t i = 0; i < cur.size(); ++i)
+        if (after[i] > before[i]) {
+          next[i] = cur[i];
+          ++kept;
+        }
+      if (kept > 0) next_reads = pb.reads(next);
+      if (progress) std::fprintf(stderr, "refine: %zu texels kept their parameters\n", kept);
+    }
+    const double Jn = pb.tone_objective(next_reads);
+    const bool accept = Jn < J;
+    sum.accepted.push_back(accept);
+    if (progress)
+      std::fprintf(stderr, "refine: iteration %d: objective %.6g (tone %.6g) (%s, relaxation %.3g), %.1f s\n", it, Jn, pb.tone_objective(next_reads),
+                   accept ? "kept" : "not kept", beta, seconds_since(t0));
+    if (accept) {
+      const double gain = (J - Jn) / J;
+      cur = std::move(next);
+      reads = std::move(next_reads);
+      J = Jn;
+      sum.objective.push_back(J);
+      if (gain < 1e-4) {
+        sum.stopped = "converged (objective fell by less than 1e-4 relative)";
+        break;
+      }
+    } else {
+      sum.objective.push_back(J);
+      beta *= 0.5;
+      if (beta < 0.05) {
+        sum.stopped = "no improvement at relaxation below 0.05";
+        break;
+      }
+    }
+  }
+  sum.texels = size_t(std::count_if(by_texel.begin(), by_texel.end(), [](const auto& v) { return !v.empty(); }));
+  sum.samples = pb.samples().size();
+  sum.pixels = pb.pixels();
+  sum.points = pb.points();
+  sum.seconds = seconds_since(t0);
+  out.params = std::move(cur);
+  out.reads = std::move(reads);
+  return out;
+}
+}  // namespace
+
+RefineSummary refine_fit(const std::string& capture_dir, const std::string& samples_path, const std::string& base_fit_dir,
+                         const std::string& out_dir, const fit::FitSettings& settings, const RefineOptions& o) {
+  const auto t0 = std::chrono::steady_clock::now();
+  settings.validate("refine settings");
+  if (!settings.refine.enabled) throw Error("refine settings", "refine is not enabled");
+  const fit::SurfaceFit base = fit::read_surface_fit(base_fit_dir);
+  const std::string base_json = (fs::path(base_fit_dir) / "fit.json").string();
+  if (base.info.at("settings") != fit::without_refine(settings).to_json())
+    throw Error(base_json, "was fitted with other settings than the refinement starts from (its settings must be the "
+                           "refinement's without refine)");
+  const fs::path out(out_dir);
+  if (fs::weakly_canonical(out) == fs::weakly_canonical(fs::path(base_fit_dir)))
+    throw Error(out_dir, "is the fit being refined: write the refinement to another folder");
+  const Problem pb(capture_dir, samples_path, base, settings.refine.quadrature, o.progress);
+  if (fit::fit_config_hash(base.info.at("settings"), pb.samples_file().content_hash) != base.info.value("config_hash", ""))
+    throw Error(base_json, "is not a fit of " + samples_path + " (its config_hash differs)");
+  Refinement r = run_refinement(pb, base, settings, o.progress);
+
+  // The refined fit: the base's rows with the new parameters, each texel's objective and RMS
+  // those of its samples against the model's reads.
+  std::vector<double> texel_sum(base.texels.size(), 0.0);
+  std::vector<size_t> texel_n(base.texels.size(), 0);
+  for (size_t k = 0; k < pb.samples().size(); ++k) {
+    const ReadSample& rs = pb.samples()[k];
+    for (int c = 0; c < 3; ++c) {
+      const double d = (rs.measured[c] - r.reads[3 * k + size_t(c)]) * rs.weight_radiance;
+      texel_sum[rs.texel] += d * d;
+    }
+    ++texel_n[rs.texel];
+  }
+  std::string csv = fit::csv_header(base.model) + "\n";
+  for (size_t i = 0; i < base.texels.size(); ++i) {
+    fit::TexelFit t = base.texels[i];
+    if (pb.valid(i) && texel_n[i] > 0) {
+      t.params = r.params[i];
+      t.objective = texel_sum[i];
+      t.rms = std::sqrt(texel_sum[i] / double(3 * texel_n[i]));  // radiance, W m^-2 sr^-1
+    }
+    csv += fit::csv_row(t, base.model) + "\n";
+  }
+  const FolderLock lock(out, false, "cider refine");
+  if (fs::exists(out / "fit.json")) {
+    if (!o.force) throw Error((out / "fit.json").string(), "already holds a fit; pass --force to replace it");
+    remove_owned_files(out, fit::is_fit_file, "a fit");
+  } else if (fs::exists(out) && !fs::is_empty(out)) {
+    remove_owned_files(out, fit::is_fit_file, "a fit");  // refuses, listing them, when it holds other files
+  }
+  fs::create_directories(out);
+  json m = base.info;
+  m["software"] = software_json();
+  m["settings"] = settings.to_json();
+  m["config_hash"] = fit::fit_config_hash(m["settings"], pb.samples_file().content_hash);
+  m["status"] = "running";
+  m.erase("files");
+  write_file_atomic((out / "fit.json").string(), m.dump(2) + "\n");
+  FileLedger files;
+  files.add("texels.csv", write_file_atomic((out / "texels.csv").string(), csv));
+  const std::string history = fs::exists(fs::path(base_fit_dir) / "history.csv")
+                                  ? read_file((fs::path(base_fit_dir) / "history.csv").string())
+                                  : std::string("texel_id,evaluations,best_objective\n");
+  files.add("history.csv", write_file_atomic((out / "history.csv").string(), history));
+  const RefineSummary& sum = r.summary;
+  json accepted = json::array();
+  for (bool a : sum.accepted) accepted.push_back(a);
+  m["refine"] = {{"from", base_fit_dir},
+                 {"objective", sum.objective},
+                 {"accepted", accepted},
+                 {"stopped", sum.stopped},
+                 {"texels", sum.texels},
+                 {"samples", sum.samples},
+                 {"pixels", sum.pixels},
+                 {"points", sum.points},
+                 {"seconds", sum.seconds},
+                 {"objective_definition", "sum over samples and channels of ((sample - model read of its pixels) x "
+                                          "the lamp's irradiance at the texel)^2: the read's residual in radiance, "
+                                          "(W m^-2 sr^-1)^2"}};
+  m["timings_s"] = {{"total", seconds_since(t0)}, {"tiles_from", base_fit_dir}, {"tiles_from_s", base.wall_seconds()}};
+  m["files"] = files.to_json();
+  m["status"] = "complete";
+  write_file_atomic((out / "fit.json").string(), m.dump(2) + "\n");
+  RefineSummary result = sum;
+  result.seconds = seconds_since(t0);
+  return result;
+}
+
+double refine_objective(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
+                        int quadrature) {
+  const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
+  const Problem pb(capture_dir, samples_path, f, quadrature, false);
+  std::vector<fit::Params> p(f.texels.size());
+  for (size_t i = 0; i < p.size(); ++i) p[i] = f.texels[i].params;
+  return pb.tone_objective(pb.reads(p));
+}
+
+}  // namespace cider::eval
