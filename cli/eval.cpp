@@ -67,6 +67,8 @@ Command add_refine(CLI::App& app) {
   c->add_option("--relaxation", a->r.relaxation, "step on the read residual, in (0, 2]")->capture_default_str();
   c->add_option("--lm-iterations", a->r.lm_iterations, "LM iterations of each texel's refit per outer iteration")
       ->capture_default_str();
+  c->add_option("--check-views", a->r.check_views,
+                "every K-th view's samples check the steps instead of being refitted to (0: none)")->capture_default_str();
   c->add_flag("--force", a->o.force, "replace a fit already in --out");
   c->add_flag("--objective-only", a->objective_only,
               "print the refinement's objective of FIT (any fit of the samples, refined or not) and exit");

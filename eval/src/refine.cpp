@@ -20,6 +20,7 @@
 #include "cider/rig.h"
 #include "cider/files.h"
 #include "cider/fit/model.h"
+#include "cider/fit/shared_lobes.h"
 #include "cider/format.h"
 #include "cider/opt/lm.h"
 #include "cider/resample.h"
@@ -48,6 +49,7 @@ struct ReadSample {
   double scale;
   double weight_radiance;  // 1 / scale: the residual in radiance, as the pixel measured it
   double weight_fit;
+  bool check = false;  // of a check view: not refitted to, it tells whether a step generalises
   double measured[3];
   double wi[3], wo[3];
 };
@@ -58,17 +60,11 @@ struct Lamp {
   bool held_out = false;
 };
 
-// The shading frame and view direction of every point under the current maps.
-struct PointFrame {
-  double t[3], b[3], n[3], wo[3];
-  bool lit_side = false;  // wo above the shading horizon (else black, as the renderer)
-};
-
 class Problem {
  public:
   Problem(const std::string& capture_dir, const std::string& samples_path, const fit::SurfaceFit& base, int quadrature,
-          bool progress)
-      : sf_(fit::read_samples(samples_path)), q_(quadrature) {
+          int check_every, bool progress)
+      : sf_(fit::read_samples(samples_path)), q_(quadrature), check_every_(check_every) {
     if (!sf_.header.contains("resample_options"))
       throw Error(samples_path, "names no resample_options (not written by cider resample): the refinement needs the "
                                 "cameras and pixels the samples were read from");
@@ -125,6 +121,7 @@ class Problem {
         ReadSample rs{};
         rs.texel = uint32_t(i);
         rs.capture = s.capture;
+        rs.check = check_every_ > 0 && view % check_every_ == check_every_ - 1;
         const int x0 = int(std::floor(px->x)), y0 = int(std::floor(px->y));
         const double fx = px->x - x0, fy = px->y - y0;
         auto& ids = pixel_ids[view];
@@ -209,28 +206,57 @@ class Problem {
       fit.texels[i].status = valid_[i] ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
     }
     const TexelMap map(sf_, fitted_shading(sf_, fit), TexelFilter::Bilinear);
-    std::vector<PointFrame> frames(points_.size());
+    std::vector<Lafortune> brdf(params.size());
+    for (size_t i = 0; i < params.size(); ++i) brdf[i] = params[i].reflectance().lafortune;
+    // Per point, what every lamp shares: the shading frame, rho_d / pi of the blend, and each
+    // blended lobe's axis s = C * wo (its value w max(0, s . wi)^n, as Lafortune::eval).
+    struct Shading {
+      double t[3], b[3], n[3];
+      double rho[3];
+      uint32_t first = 0;
+      uint8_t lobes = 0;
+      bool black = true;  // no texel, or the viewer below the shading horizon
+    };
+    struct Lobe {
+      double s[3], n, min_base, w;
+    };
+    std::vector<Shading> shading(points_.size());
+    std::vector<uint8_t> lobe_count(points_.size(), 0);
+    for (size_t k = 0; k < points_.size(); ++k)
+      for (int m = 0; m < points_[k].texels.n; ++m) lobe_count[k] += uint8_t(brdf[points_[k].texels.idx[m]].lobe_count);
+    std::vector<uint32_t> first(points_.size() + 1, 0);
+    for (size_t k = 0; k < points_.size(); ++k) first[k + 1] = first[k] + lobe_count[k];
+    std::vector<Lobe> lobes(first.back());
     tbb::parallel_for(size_t(0), points_.size(), [&](size_t k) {
       const Point& pt = points_[k];
-      PointFrame& f = frames[k];
+      Shading& sh = shading[k];
       if (pt.texels.n == 0) return;
       const glm::dmat3 R = pt.texels.nearest || pt.texels.n == 1
                                ? map.texels()[pt.texels.idx[0]].rotation
                                : map.blended_rotation(pt.texels.idx, pt.texels.w, pt.texels.n);
       const Vec3 t = R * Vec3(pt.t[0], pt.t[1], pt.t[2]), b = R * Vec3(pt.b[0], pt.b[1], pt.b[2]),
-                 n = R * Vec3(pt.n[0], pt.n[1], pt.n[2]), wo(pt.wo[0], pt.wo[1], pt.wo[2]);
+                 n = R * Vec3(pt.n[0], pt.n[1], pt.n[2]), wo_world(pt.wo[0], pt.wo[1], pt.wo[2]);
+      const Vec3 wo(glm::dot(wo_world, t), glm::dot(wo_world, b), glm::dot(wo_world, n));
+      if (!(wo.z > 0)) return;  // seen from below the shading horizon: black, as the renderer
+      sh.black = false;
       for (int c = 0; c < 3; ++c) {
-        f.t[c] = t[c];
-        f.b[c] = b[c];
-        f.n[c] = n[c];
+        sh.t[c] = t[c];
+        sh.b[c] = b[c];
+        sh.n[c] = n[c];
+        sh.rho[c] = 0;
       }
-      f.wo[0] = glm::dot(wo, t);
-      f.wo[1] = glm::dot(wo, b);
-      f.wo[2] = glm::dot(wo, n);
-      f.lit_side = f.wo[2] > 0;
+      sh.first = first[k];
+      sh.lobes = lobe_count[k];
+      uint32_t at = first[k];
+      for (int m = 0; m < pt.texels.n; ++m) {
+        const Lafortune& f = brdf[pt.texels.idx[m]];
+        const double w = pt.texels.w[m];
+        for (int c = 0; c < 3; ++c) sh.rho[c] += w * f.rho_d[c] * (1.0 / std::numbers::pi);
+        const Lafortune::LobeAxes ax = f.axes(wo);
+        for (int l = 0; l < f.lobe_count; ++l)
+          lobes[at++] = {{ax.s[l].x, ax.s[l].y, ax.s[l].z}, f.lobes[l].n, ax.min_base[l], w};
+      }
     });
-    std::vector<Lafortune> brdf(params.size());
-    for (size_t i = 0; i < params.size(); ++i) brdf[i] = params[i].reflectance().lafortune;
     const size_t per = size_t(q_) * size_t(q_);
     const double inv_per = 1.0 / double(per);
     std::vector<double> out(3 * samples_.size());
@@ -244,24 +270,23 @@ class Problem {
           double px[3] = {0, 0, 0};
           for (size_t k = rs.pixel[c] * per, end = k + per; k < end; ++k) {
             const Point& pt = points_[k];
-            const PointFrame& f = frames[k];
-            if (pt.texels.n == 0 || !f.lit_side) continue;
+            const Shading& sh = shading[k];
+            if (sh.black) continue;
             const double dx = lamp.position.x - pt.p[0], dy = lamp.position.y - pt.p[1], dz = lamp.position.z - pt.p[2];
             const double d2 = dx * dx + dy * dy + dz * dz, inv = 1.0 / std::sqrt(d2);
             const double wx = dx * inv, wy = dy * inv, wz = dz * inv;
             const double cos_h = wx * pt.h[0] + wy * pt.h[1] + wz * pt.h[2];
-            const double cz = wx * f.n[0] + wy * f.n[1] + wz * f.n[2];
+            const double cz = wx * sh.n[0] + wy * sh.n[1] + wz * sh.n[2];
             if (!(cos_h > 0 && cz > 0)) continue;
-            const Vec3 wi(wx * f.t[0] + wy * f.t[1] + wz * f.t[2], wx * f.b[0] + wy * f.b[1] + wz * f.b[2], cz);
-            const Vec3 wo(f.wo[0], f.wo[1], f.wo[2]);
-            const double e = cz * lamp.intensity / d2;
-            for (int m = 0; m < pt.texels.n; ++m) {
-              const Vec3 v = brdf[pt.texels.idx[m]].eval(wi, wo);
-              const double w = pt.texels.w[m] * e;
-              px[0] += w * v.x;
-              px[1] += w * v.y;
-              px[2] += w * v.z;
+            const double cx = wx * sh.t[0] + wy * sh.t[1] + wz * sh.t[2], cy = wx * sh.b[0] + wy * sh.b[1] + wz * sh.b[2];
+            double spec = 0;
+            for (uint32_t l = sh.first, le = sh.first + sh.lobes; l < le; ++l) {
+              const Lobe& lb = lobes[l];
+              const double base = lb.s[0] * cx + lb.s[1] * cy + lb.s[2] * cz;
+              if (base > lb.min_base) spec += lb.w * Lafortune::lobe_power(base, lb.n);
             }
+            const double e = cz * lamp.intensity / d2;
+            for (int ch = 0; ch < 3; ++ch) px[ch] += (sh.rho[ch] + spec) * e;
           }
           for (int ch = 0; ch < 3; ++ch) acc[ch] += rs.weight[c] * px[ch] * inv_per;
         }
@@ -282,11 +307,25 @@ class Problem {
       }
     return sum;
   }
+  // The check views' part of tone_objective.
+  double check_objective(const std::vector<double>& reads) const {
+    double sum = 0;
+    for (size_t s = 0; s < samples_.size(); ++s)
+      for (int c = 0; c < 3; ++c) {
+        if (!samples_[s].check) continue;
+        const double w = samples_[s].weight_radiance;
+        const double r = tone_.tone(samples_[s].measured[c] * w) - tone_.tone(reads[3 * s + c] * w);
+        sum += r * r;
+      }
+    return sum;
+  }
   // Each texel's share of tone_objective: the sum over its own samples.
-  std::vector<double> texel_tone_objective(const std::vector<double>& reads, size_t texels) const {
+  // which: 0 every sample, 1 the fit samples, 2 the check samples.
+  std::vector<double> texel_tone_objective(const std::vector<double>& reads, size_t texels, int which = 0) const {
     std::vector<double> out(texels, 0.0);
     for (size_t s = 0; s < samples_.size(); ++s)
       for (int c = 0; c < 3; ++c) {
+        if ((which == 1 && samples_[s].check) || (which == 2 && !samples_[s].check)) continue;
         const double w = samples_[s].weight_radiance;
         const double r = tone_.tone(samples_[s].measured[c] * w) - tone_.tone(reads[3 * s + c] * w);
         out[samples_[s].texel] += r * r;
@@ -308,6 +347,7 @@ class Problem {
  private:
   fit::SamplesFile sf_;
   int q_;
+  int check_every_ = 0;
   ToneConvention tone_;
   std::unique_ptr<Scene> scene_;
   std::vector<Lamp> lamps_;
@@ -341,6 +381,7 @@ std::vector<fit::Params> refit(const Problem& pb, const std::vector<fit::TexelFi
     double mean_square = 0;
     for (uint32_t k : by_texel[i]) {
       const ReadSample& rs = pb.samples()[k];
+      if (rs.check) continue;
       td.add(rs.wi, rs.wo, &targets[3 * size_t(k)]);
       td.weight.push_back(rs.weight_fit);
       mean_square += rs.weight_fit * rs.weight_fit;
@@ -355,6 +396,13 @@ std::vector<fit::Params> refit(const Problem& pb, const std::vector<fit::TexelFi
     std::vector<double> x0(size_t(m.dim()));
     fit::pack(m, cur[i], x0.data());
     for (int d = 0; d < m.dim(); ++d) x0[size_t(d)] = std::clamp(x0[size_t(d)], box.lo[size_t(d)], box.hi[size_t(d)]);
+    // A lobe the texel's samples do not see (below half its peak at every sample, as sharing
+    // counts it) is held: the reads say nothing about it, and it is what the per-texel step
+    // (or sharing) made of it.
+    const std::vector<double> coverage = fit::lobe_coverage(cur[i], td);
+    for (int l = 0; l < m.lobes; ++l)
+      if (coverage[size_t(l)] < fit::kShareCoverage)
+        for (int d = m.lobe_offset(l); d < m.lobe_offset(l) + 4; ++d) box.lo[size_t(d)] = box.hi[size_t(d)] = x0[size_t(d)];
     const opt::RunRecord run = opt::levenberg_marquardt(
         [&](const double* x, double* r, double* J) { obj.residuals(x, r, J); }, 3 * int(td.size()), box, x0, lm);
     fit::Params p = fit::unpack(m, run.x.data());
@@ -384,7 +432,7 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
   std::vector<double> reads = pb.reads(cur);
   double J = pb.tone_objective(reads);
   sum.objective.push_back(J);
-  if (progress) std::fprintf(stderr, "refine: start: objective %.6g (tone %.6g)\n", J, pb.tone_objective(reads));
+  if (progress) std::fprintf(stderr, "refine: start: objective %.6g, check views %.6g\n", J, pb.check_objective(reads));
   double beta = s.refine.relaxation;
   sum.stopped = "iterations";
   for (int it = 1; it <= s.refine.iterations; ++it) {
@@ -397,26 +445,28 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
     });
     std::vector<fit::Params> next = refit(pb, base.texels, cur, targets, s, by_texel);
     std::vector<double> next_reads = pb.reads(next);
+    size_t kept = 0;
     {
-      // A texel whose own samples fit worse with every texel moved keeps its parameters (the
-      // texels move together, and a step that helps most can hurt a few).
+      // A texel whose own samples (or its check samples) fit worse with every texel moved keeps
+      // its parameters: the texels move together, and a step that helps most can hurt a few.
       const std::vector<double> before = pb.texel_tone_objective(reads, cur.size());
       const std::vector<double> after = pb.texel_tone_objective(next_reads, cur.size());
-      size_t kept = 0;
+      const std::vector<double> before_c = pb.texel_tone_objective(reads, cur.size(), 2);
+      const std::vector<double> after_c = pb.texel_tone_objective(next_reads, cur.size(), 2);
       for (size_t i = 0; i < cur.size(); ++i)
-        if (after[i] > before[i]) {
+        if (after[i] > before[i] || after_c[i] > before_c[i]) {
           next[i] = cur[i];
           ++kept;
         }
-      if (kept > 0) next_reads = pb.reads(next);
-      if (progress) std::fprintf(stderr, "refine: %zu texels kept their parameters\n", kept);
+      if (kept > 0) next_reads = pb.reads(next);  // (the same reads when no texel kept its own)
     }
     const double Jn = pb.tone_objective(next_reads);
-    const bool accept = Jn < J;
+    const double Cn = pb.check_objective(next_reads), C = pb.check_objective(reads);
+    const bool accept = Jn < J && Cn <= C;
     sum.accepted.push_back(accept);
     if (progress)
-      std::fprintf(stderr, "refine: iteration %d: objective %.6g (tone %.6g) (%s, relaxation %.3g), %.1f s\n", it, Jn, pb.tone_objective(next_reads),
-                   accept ? "kept" : "not kept", beta, seconds_since(t0));
+      std::fprintf(stderr, "refine: iteration %d: objective %.6g, check views %.6g (%s; %zu texels kept theirs), %.1f s\n",
+                   it, Jn, Cn, accept ? "kept" : "not kept", kept, seconds_since(t0));
     if (accept) {
       const double gain = (J - Jn) / J;
       cur = std::move(next);
@@ -460,7 +510,7 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
   const fs::path out(out_dir);
   if (fs::weakly_canonical(out) == fs::weakly_canonical(fs::path(base_fit_dir)))
     throw Error(out_dir, "is the fit being refined: write the refinement to another folder");
-  const Problem pb(capture_dir, samples_path, base, settings.refine.quadrature, o.progress);
+  const Problem pb(capture_dir, samples_path, base, settings.refine.quadrature, settings.refine.check_views, o.progress);
   if (fit::fit_config_hash(base.info.at("settings"), pb.samples_file().content_hash) != base.info.value("config_hash", ""))
     throw Error(base_json, "is not a fit of " + samples_path + " (its config_hash differs)");
   Refinement r = run_refinement(pb, base, settings, o.progress);
@@ -520,9 +570,10 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
                  {"pixels", sum.pixels},
                  {"points", sum.points},
                  {"seconds", sum.seconds},
-                 {"objective_definition", "sum over samples and channels of ((sample - model read of its pixels) x "
-                                          "the lamp's irradiance at the texel)^2: the read's residual in radiance, "
-                                          "(W m^-2 sr^-1)^2"}};
+                 {"objective_definition",
+                  "sum over samples and channels of (tone(sample) - tone(model read of its pixels))^2, the "
+                  "values in radiance (reflectance x the lamp's irradiance at the texel), tone the evaluation's "
+                  "convention at white level 0.5 (docs/evaluation.md)"}};
   m["timings_s"] = {{"total", seconds_since(t0)}, {"tiles_from", base_fit_dir}, {"tiles_from_s", base.wall_seconds()}};
   m["files"] = files.to_json();
   m["status"] = "complete";
@@ -535,10 +586,30 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
 double refine_objective(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
                         int quadrature) {
   const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
-  const Problem pb(capture_dir, samples_path, f, quadrature, false);
+  const Problem pb(capture_dir, samples_path, f, quadrature, 0, false);
   std::vector<fit::Params> p(f.texels.size());
   for (size_t i = 0; i < p.size(); ++i) p[i] = f.texels[i].params;
   return pb.tone_objective(pb.reads(p));
+}
+
+std::vector<SampleRead> sample_reads(const std::string& capture_dir, const std::string& samples_path,
+                                     const std::string& fit_dir, int quadrature) {
+  const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
+  const Problem pb(capture_dir, samples_path, f, quadrature, 0, false);
+  std::vector<fit::Params> p(f.texels.size());
+  for (size_t i = 0; i < p.size(); ++i) p[i] = f.texels[i].params;
+  const std::vector<double> reads = pb.reads(p);
+  std::vector<SampleRead> out(pb.samples().size());
+  for (size_t k = 0; k < out.size(); ++k) {
+    const ReadSample& rs = pb.samples()[k];
+    out[k].texel = rs.texel;
+    out[k].capture = rs.capture;
+    for (int c = 0; c < 3; ++c) {
+      out[k].measured[c] = rs.measured[c];
+      out[k].model[c] = reads[3 * k + size_t(c)];
+    }
+  }
+  return out;
 }
 
 }  // namespace cider::eval

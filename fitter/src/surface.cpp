@@ -239,7 +239,8 @@ json FitSettings::to_json() const {
   // Written only when on, so that a fit without it keeps its settings (and config hash).
   if (refine.enabled)
     j["refine"] = {{"iterations", refine.iterations}, {"quadrature", refine.quadrature},
-                   {"relaxation", refine.relaxation}, {"lm_iterations", refine.lm_iterations}};
+                   {"relaxation", refine.relaxation}, {"lm_iterations", refine.lm_iterations},
+                   {"check_views", refine.check_views}};
   return j;
 }
 
@@ -323,6 +324,7 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
       s.refine.quadrature = get(r, "quadrature").get<int>();
       s.refine.relaxation = get(r, "relaxation").get<double>();
       s.refine.lm_iterations = get(r, "lm_iterations").get<int>();
+      s.refine.check_views = get(r, "check_views").get<int>();
     }
   } catch (const json::exception& e) {
     throw Error(source, std::string("settings.") + field + ": " + e.what());
@@ -363,6 +365,8 @@ void FitSettings::validate(const std::string& source) const {
     if (refine.quadrature < 1 || refine.quadrature > 8) throw Error(source, "refine.quadrature must be in [1, 8]");
     if (!(refine.relaxation > 0 && refine.relaxation <= 2)) throw Error(source, "refine.relaxation must be in (0, 2]");
     if (refine.lm_iterations < 1) throw Error(source, "refine.lm_iterations must be >= 1");
+    if (refine.check_views < 0 || refine.check_views == 1)
+      throw Error(source, "refine.check_views must be 0 (none) or >= 2 (every check_views-th view checks)");
   }
   if (share_lobes) {
     if (model.family != Family::Lafortune)
