@@ -14,6 +14,7 @@
 #include <unordered_map>
 
 #include "cider/capture.h"
+#include "cider/image_io.h"
 #include "cider/error.h"
 #include "cider/eval/evaluate.h"
 #include "cider/eval/texel_map.h"
@@ -45,6 +46,7 @@ struct Point {
 struct ReadSample {
   uint32_t texel, capture;
   uint32_t pixel[4];
+  uint32_t meas[4];  // the (capture, pixel) measurements of those pixels
   float weight[4];
   double scale;
   double weight_radiance;  // 1 / scale: the residual in radiance, as the pixel measured it
@@ -52,6 +54,18 @@ struct ReadSample {
   bool check = false;  // of a check view: not refitted to, it tells whether a step generalises
   double measured[3];
   double wi[3], wo[3];
+};
+
+// A (capture, pixel) that samples read: measured from the capture's image, modelled once.
+struct Measurement {
+  uint32_t capture, pixel;
+  bool check;
+};
+
+// The model under the current maps: every measured pixel (radiance, 3 each) and every
+// sample's read of them (reflectance, 3 each).
+struct Model {
+  std::vector<double> pixels, reads;
 };
 
 struct Lamp {
@@ -80,8 +94,10 @@ class Problem {
     scene_ = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
     const std::map<int, PinholeCamera> cameras = resampling_cameras(capture_dir, ro);
     std::map<uint32_t, int> capture_view;
+    std::map<uint32_t, size_t> capture_position;  // index -> position in the manifest's captures
     for (const json& c : manifest.at("captures")) {
       const uint32_t index = c.at("index").get<uint32_t>();
+      capture_position[index] = capture_position.size();
       Lamp l;
       const json& p = c.at("lamp_position_world_m");
       l.position = {p.at(0).get<double>(), p.at(1).get<double>(), p.at(2).get<double>()};
@@ -153,6 +169,45 @@ class Problem {
       }
     }
     if (samples_.empty()) throw Error(samples_path, "no sample of a fitted texel: nothing to refine");
+    // The (capture, pixel) pairs the samples read, each measured once from its image.
+    std::unordered_map<uint64_t, uint32_t> meas_ids;
+    for (ReadSample& rs : samples_)
+      for (int c = 0; c < 4; ++c) {
+        const uint64_t key = (uint64_t(rs.capture) << 32) | rs.pixel[c];
+        auto [it, added] = meas_ids.emplace(key, uint32_t(meas_.size()));
+        if (added) meas_.push_back({rs.capture, rs.pixel[c], rs.check});
+        rs.meas[c] = it->second;
+      }
+    std::map<uint32_t, std::vector<uint32_t>> by_capture;
+    for (uint32_t u = 0; u < meas_.size(); ++u) by_capture[meas_[u].capture].push_back(u);
+    std::vector<std::pair<uint32_t, const std::vector<uint32_t>*>> jobs;
+    for (const auto& [c, us] : by_capture) jobs.push_back({c, &us});
+    const bool ldr = manifest.contains("ldr") && !ro.true_radiance;
+    measured_.assign(3 * meas_.size(), 0.0);
+    tbb::parallel_for(size_t(0), jobs.size(), [&](size_t j) {
+      const json& cap = manifest["captures"][capture_position.at(jobs[j].first)];
+      const std::string name = cap.at("image").get<std::string>();
+      const std::string path = (fs::path(capture_dir) / (ldr ? hdr_image_name(name) : name)).string();
+      const ExrImage img = read_exr(path);
+      const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
+      if (ch[0] < 0 || ch[1] < 0 || ch[2] < 0) throw Error(path, "has no R, G, B channels");
+      const PinholeCamera& cam = cameras.at(capture_view.at(jobs[j].first));
+      if (img.width != cam.K.width || img.height != cam.K.height)
+        throw Error(path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) + " but its camera is " +
+                              std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
+      const int nc = int(img.channels.size());
+      for (uint32_t u : *jobs[j].second) {
+        const PixelKey& px = pixels[meas_[u].pixel];
+        if (px.x < 0 || px.y < 0 || px.x >= img.width || px.y >= img.height)
+          throw Error(path, "has no pixel (" + std::to_string(px.x) + ", " + std::to_string(px.y) + ") that a sample reads");
+        const float* v = &img.pixels[(size_t(px.y) * size_t(img.width) + size_t(px.x)) * size_t(nc)];
+        for (int c = 0; c < 3; ++c) {
+          if (!std::isfinite(v[ch[c]]))
+            throw Error(path, "NaN or Inf at pixel (" + std::to_string(px.x) + ", " + std::to_string(px.y) + ")");
+          measured_[3 * size_t(u) + size_t(c)] = v[ch[c]];
+        }
+      }
+    });
     // Each pixel's q x q points: camera rays through the stratified centres of its box.
     const size_t per = size_t(q_) * size_t(q_);
     points_.resize(pixels.size() * per);
@@ -196,7 +251,7 @@ class Problem {
   bool valid(size_t texel) const { return valid_[texel]; }
 
   // Every sample's model read (reflectance, 3 per sample) under the texels' parameters.
-  std::vector<double> reads(const std::vector<fit::Params>& params) const {
+  Model reads(const std::vector<fit::Params>& params) const {
     // The maps as the evaluation builds them: each texel's BRDF and its rotation from the mesh
     // normal to its fitted normal (fitted_shading), blended per point (TexelMap).
     fit::SurfaceFit fit;
@@ -257,91 +312,84 @@ class Problem {
           lobes[at++] = {{ax.s[l].x, ax.s[l].y, ax.s[l].z}, f.lobes[l].n, ax.min_base[l], w};
       }
     });
+    // Every measured (capture, pixel): the mean radiance over its box's points.
     const size_t per = size_t(q_) * size_t(q_);
     const double inv_per = 1.0 / double(per);
-    std::vector<double> out(3 * samples_.size());
-    tbb::parallel_for(tbb::blocked_range<size_t>(0, samples_.size(), 256), [&](const tbb::blocked_range<size_t>& r) {
-      for (size_t s = r.begin(); s != r.end(); ++s) {
-        const ReadSample& rs = samples_[s];
-        const Lamp& lamp = lamps_[rs.capture];
-        double acc[3] = {0, 0, 0};
-        for (int c = 0; c < 4; ++c) {
-          if (!(rs.weight[c] > 0)) continue;
-          double px[3] = {0, 0, 0};
-          for (size_t k = rs.pixel[c] * per, end = k + per; k < end; ++k) {
-            const Point& pt = points_[k];
-            const Shading& sh = shading[k];
-            if (sh.black) continue;
-            const double dx = lamp.position.x - pt.p[0], dy = lamp.position.y - pt.p[1], dz = lamp.position.z - pt.p[2];
-            const double d2 = dx * dx + dy * dy + dz * dz, inv = 1.0 / std::sqrt(d2);
-            const double wx = dx * inv, wy = dy * inv, wz = dz * inv;
-            const double cos_h = wx * pt.h[0] + wy * pt.h[1] + wz * pt.h[2];
-            const double cz = wx * sh.n[0] + wy * sh.n[1] + wz * sh.n[2];
-            if (!(cos_h > 0 && cz > 0)) continue;
-            const double cx = wx * sh.t[0] + wy * sh.t[1] + wz * sh.t[2], cy = wx * sh.b[0] + wy * sh.b[1] + wz * sh.b[2];
-            double spec = 0;
-            for (uint32_t l = sh.first, le = sh.first + sh.lobes; l < le; ++l) {
-              const Lobe& lb = lobes[l];
-              const double base = lb.s[0] * cx + lb.s[1] * cy + lb.s[2] * cz;
-              if (base > lb.min_base) spec += lb.w * Lafortune::lobe_power(base, lb.n);
-            }
-            const double e = cz * lamp.intensity / d2;
-            for (int ch = 0; ch < 3; ++ch) px[ch] += (sh.rho[ch] + spec) * e;
+    Model out;
+    out.pixels.assign(3 * meas_.size(), 0.0);
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, meas_.size(), 256), [&](const tbb::blocked_range<size_t>& r) {
+      for (size_t u = r.begin(); u != r.end(); ++u) {
+        const Lamp& lamp = lamps_[meas_[u].capture];
+        double px[3] = {0, 0, 0};
+        for (size_t k = size_t(meas_[u].pixel) * per, end = k + per; k < end; ++k) {
+          const Point& pt = points_[k];
+          const Shading& sh = shading[k];
+          if (sh.black) continue;
+          const double dx = lamp.position.x - pt.p[0], dy = lamp.position.y - pt.p[1], dz = lamp.position.z - pt.p[2];
+          const double d2 = dx * dx + dy * dy + dz * dz, inv = 1.0 / std::sqrt(d2);
+          const double wx = dx * inv, wy = dy * inv, wz = dz * inv;
+          const double cos_h = wx * pt.h[0] + wy * pt.h[1] + wz * pt.h[2];
+          const double cz = wx * sh.n[0] + wy * sh.n[1] + wz * sh.n[2];
+          if (!(cos_h > 0 && cz > 0)) continue;
+          const double cx = wx * sh.t[0] + wy * sh.t[1] + wz * sh.t[2], cy = wx * sh.b[0] + wy * sh.b[1] + wz * sh.b[2];
+          double spec = 0;
+          for (uint32_t l = sh.first, le = sh.first + sh.lobes; l < le; ++l) {
+            const Lobe& lb = lobes[l];
+            const double base = lb.s[0] * cx + lb.s[1] * cy + lb.s[2] * cz;
+            if (base > lb.min_base) spec += lb.w * Lafortune::lobe_power(base, lb.n);
           }
-          for (int ch = 0; ch < 3; ++ch) acc[ch] += rs.weight[c] * px[ch] * inv_per;
+          const double e = cz * lamp.intensity / d2;
+          for (int ch = 0; ch < 3; ++ch) px[ch] += (sh.rho[ch] + spec) * e;
         }
-        for (int ch = 0; ch < 3; ++ch) out[3 * s + ch] = acc[ch] * rs.scale;
+        for (int ch = 0; ch < 3; ++ch) out.pixels[3 * u + size_t(ch)] = px[ch] * inv_per;
+      }
+    });
+    // Every sample's read of them, in reflectance.
+    out.reads.assign(3 * samples_.size(), 0.0);
+    tbb::parallel_for(size_t(0), samples_.size(), [&](size_t s) {
+      const ReadSample& rs = samples_[s];
+      for (int ch = 0; ch < 3; ++ch) {
+        double v = 0;
+        for (int c = 0; c < 4; ++c) v += rs.weight[c] * out.pixels[3 * size_t(rs.meas[c]) + size_t(ch)];
+        out.reads[3 * s + size_t(ch)] = v * rs.scale;
       }
     });
     return out;
   }
 
-  // The same in the evaluation's tone convention (clipped at its white): what PSNR sees.
-  double tone_objective(const std::vector<double>& reads) const {
+  // sum over the measured (capture, pixel) pairs (which: 0 all, 2 those of check views) and
+  // channels of (tone(measured) - tone(model))^2, the evaluation's tone convention (clipped at
+  // its white): what PSNR sees, in a fixed order.
+  double tone_objective(const Model& m, int which = 0) const {
     double sum = 0;
-    for (size_t s = 0; s < samples_.size(); ++s)
+    for (size_t u = 0; u < meas_.size(); ++u) {
+      if (which == 2 && !meas_[u].check) continue;
       for (int c = 0; c < 3; ++c) {
-        const double w = samples_[s].weight_radiance;
-        const double r = tone_.tone(samples_[s].measured[c] * w) - tone_.tone(reads[3 * s + c] * w);
+        const double r = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(m.pixels[3 * u + size_t(c)]);
         sum += r * r;
       }
+    }
     return sum;
   }
-  // The check views' part of tone_objective.
-  double check_objective(const std::vector<double>& reads) const {
-    double sum = 0;
-    for (size_t s = 0; s < samples_.size(); ++s)
+  double check_objective(const Model& m) const { return tone_objective(m, 2); }
+  // Each texel's part: the pixels its own samples read (which: 0 all, 2 of check views).
+  std::vector<double> texel_tone_objective(const Model& m, size_t texels, int which = 0) const {
+    std::vector<double> per_meas(meas_.size());
+    for (size_t u = 0; u < meas_.size(); ++u) {
+      double sum = 0;
       for (int c = 0; c < 3; ++c) {
-        if (!samples_[s].check) continue;
-        const double w = samples_[s].weight_radiance;
-        const double r = tone_.tone(samples_[s].measured[c] * w) - tone_.tone(reads[3 * s + c] * w);
+        const double r = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(m.pixels[3 * u + size_t(c)]);
         sum += r * r;
       }
-    return sum;
-  }
-  // Each texel's share of tone_objective: the sum over its own samples.
-  // which: 0 every sample, 1 the fit samples, 2 the check samples.
-  std::vector<double> texel_tone_objective(const std::vector<double>& reads, size_t texels, int which = 0) const {
+      per_meas[u] = sum;
+    }
     std::vector<double> out(texels, 0.0);
-    for (size_t s = 0; s < samples_.size(); ++s)
-      for (int c = 0; c < 3; ++c) {
-        if ((which == 1 && samples_[s].check) || (which == 2 && !samples_[s].check)) continue;
-        const double w = samples_[s].weight_radiance;
-        const double r = tone_.tone(samples_[s].measured[c] * w) - tone_.tone(reads[3 * s + c] * w);
-        out[samples_[s].texel] += r * r;
-      }
+    for (const ReadSample& rs : samples_) {
+      if (which == 2 && !rs.check) continue;
+      for (int c = 0; c < 4; ++c)
+        if (rs.weight[c] > 0) out[rs.texel] += per_meas[rs.meas[c]];
+    }
     return out;
-  }
-  // sum over samples and channels of ((measured - read) / scale)^2, in radiance, summed in
-  // sample order.
-  double objective(const std::vector<double>& reads) const {
-    double sum = 0;
-    for (size_t s = 0; s < samples_.size(); ++s)
-      for (int c = 0; c < 3; ++c) {
-        const double r = (samples_[s].measured[c] - reads[3 * s + c]) * samples_[s].weight_radiance;
-        sum += r * r;
-      }
-    return sum;
   }
 
  private:
@@ -353,6 +401,8 @@ class Problem {
   std::vector<Lamp> lamps_;
   std::vector<bool> valid_;
   std::vector<ReadSample> samples_;
+  std::vector<Measurement> meas_;
+  std::vector<double> measured_;  // radiance, 3 per measurement
   std::vector<Point> points_;
   size_t pixel_count_ = 0;
 };
@@ -417,7 +467,7 @@ std::vector<fit::Params> refit(const Problem& pb, const std::vector<fit::TexelFi
 namespace {
 struct Refinement {
   std::vector<fit::Params> params;
-  std::vector<double> reads;
+  Model model;
   RefineSummary summary;
 };
 
@@ -429,39 +479,39 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
   for (size_t k = 0; k < pb.samples().size(); ++k) by_texel[pb.samples()[k].texel].push_back(uint32_t(k));
   std::vector<fit::Params> cur(base.texels.size());
   for (size_t i = 0; i < cur.size(); ++i) cur[i] = base.texels[i].params;
-  std::vector<double> reads = pb.reads(cur);
-  double J = pb.tone_objective(reads);
+  Model model = pb.reads(cur);
+  double J = pb.tone_objective(model);
   sum.objective.push_back(J);
-  if (progress) std::fprintf(stderr, "refine: start: objective %.6g, check views %.6g\n", J, pb.check_objective(reads));
+  if (progress) std::fprintf(stderr, "refine: start: objective %.6g, check views %.6g\n", J, pb.check_objective(model));
   double beta = s.refine.relaxation;
   sum.stopped = "iterations";
   for (int it = 1; it <= s.refine.iterations; ++it) {
     // Targets for the per-texel model: its point value plus the relaxed read residual.
-    std::vector<double> targets(reads.size());
+    std::vector<double> targets(model.reads.size());
     tbb::parallel_for(size_t(0), pb.samples().size(), [&](size_t k) {
       const ReadSample& rs = pb.samples()[k];
       const auto p = fit::predict_sample(cur[rs.texel], rs.wi, rs.wo);
-      for (int c = 0; c < 3; ++c) targets[3 * k + size_t(c)] = p[size_t(c)] + beta * (rs.measured[c] - reads[3 * k + size_t(c)]);
+      for (int c = 0; c < 3; ++c) targets[3 * k + size_t(c)] = p[size_t(c)] + beta * (rs.measured[c] - model.reads[3 * k + size_t(c)]);
     });
     std::vector<fit::Params> next = refit(pb, base.texels, cur, targets, s, by_texel);
-    std::vector<double> next_reads = pb.reads(next);
+    Model next_model = pb.reads(next);
     size_t kept = 0;
     {
       // A texel whose own samples (or its check samples) fit worse with every texel moved keeps
       // its parameters: the texels move together, and a step that helps most can hurt a few.
-      const std::vector<double> before = pb.texel_tone_objective(reads, cur.size());
-      const std::vector<double> after = pb.texel_tone_objective(next_reads, cur.size());
-      const std::vector<double> before_c = pb.texel_tone_objective(reads, cur.size(), 2);
-      const std::vector<double> after_c = pb.texel_tone_objective(next_reads, cur.size(), 2);
+      const std::vector<double> before = pb.texel_tone_objective(model, cur.size());
+      const std::vector<double> after = pb.texel_tone_objective(next_model, cur.size());
+      const std::vector<double> before_c = pb.texel_tone_objective(model, cur.size(), 2);
+      const std::vector<double> after_c = pb.texel_tone_objective(next_model, cur.size(), 2);
       for (size_t i = 0; i < cur.size(); ++i)
         if (after[i] > before[i] || after_c[i] > before_c[i]) {
           next[i] = cur[i];
           ++kept;
         }
-      if (kept > 0) next_reads = pb.reads(next);  // (the same reads when no texel kept its own)
+      if (kept > 0) next_model = pb.reads(next);  // (the same model when no texel kept its own)
     }
-    const double Jn = pb.tone_objective(next_reads);
-    const double Cn = pb.check_objective(next_reads), C = pb.check_objective(reads);
+    const double Jn = pb.tone_objective(next_model);
+    const double Cn = pb.check_objective(next_model), C = pb.check_objective(model);
     const bool accept = Jn < J && Cn <= C;
     sum.accepted.push_back(accept);
     if (progress)
@@ -470,7 +520,7 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
     if (accept) {
       const double gain = (J - Jn) / J;
       cur = std::move(next);
-      reads = std::move(next_reads);
+      model = std::move(next_model);
       J = Jn;
       sum.objective.push_back(J);
       if (gain < 1e-4) {
@@ -492,7 +542,7 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
   sum.points = pb.points();
   sum.seconds = seconds_since(t0);
   out.params = std::move(cur);
-  out.reads = std::move(reads);
+  out.model = std::move(model);
   return out;
 }
 }  // namespace
@@ -522,7 +572,7 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
   for (size_t k = 0; k < pb.samples().size(); ++k) {
     const ReadSample& rs = pb.samples()[k];
     for (int c = 0; c < 3; ++c) {
-      const double d = (rs.measured[c] - r.reads[3 * k + size_t(c)]) * rs.weight_radiance;
+      const double d = (rs.measured[c] - r.model.reads[3 * k + size_t(c)]) * rs.weight_radiance;
       texel_sum[rs.texel] += d * d;
     }
     ++texel_n[rs.texel];
@@ -571,9 +621,9 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
                  {"points", sum.points},
                  {"seconds", sum.seconds},
                  {"objective_definition",
-                  "sum over samples and channels of (tone(sample) - tone(model read of its pixels))^2, the "
-                  "values in radiance (reflectance x the lamp's irradiance at the texel), tone the evaluation's "
-                  "convention at white level 0.5 (docs/evaluation.md)"}};
+                  "sum over the (capture, pixel) pairs the samples read and channels of (tone(pixel) - "
+                  "tone(model pixel))^2, radiance, tone the evaluation's convention at white level 0.5 "
+                  "(docs/evaluation.md)"}};
   m["timings_s"] = {{"total", seconds_since(t0)}, {"tiles_from", base_fit_dir}, {"tiles_from_s", base.wall_seconds()}};
   m["files"] = files.to_json();
   m["status"] = "complete";
@@ -598,7 +648,7 @@ std::vector<SampleRead> sample_reads(const std::string& capture_dir, const std::
   const Problem pb(capture_dir, samples_path, f, quadrature, 0, false);
   std::vector<fit::Params> p(f.texels.size());
   for (size_t i = 0; i < p.size(); ++i) p[i] = f.texels[i].params;
-  const std::vector<double> reads = pb.reads(p);
+  const std::vector<double> reads = pb.reads(p).reads;
   std::vector<SampleRead> out(pb.samples().size());
   for (size_t k = 0; k < out.size(); ++k) {
     const ReadSample& rs = pb.samples()[k];

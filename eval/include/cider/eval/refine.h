@@ -14,20 +14,20 @@
 // from the mesh and the cameras the samples were read with (estimated or true); the truth
 // layers and the scene's normal map are never read. Held-out captures are not in the samples.
 //
-// The objective is what the score sees: the sum over samples and channels of
-// (tone(measured) - tone(model read))^2, both in radiance (the sample times the lamp's
-// irradiance at the texel), tone the evaluation's convention at white level 0.5 (clipped at
-// its peak: docs/evaluation.md). It is lowered from the per-texel fit by a relaxed fixed point
-// (a Van Cittert iteration through the per-texel model): each iteration computes every
-// sample's model read R and point value P (the texel's own BRDF at its centre, what the
-// per-texel fit predicts), refits every texel by LM (its own model: lobes, normal; a lobe its
-// samples do not see held) to the targets P + beta (measured - R), weighted by the irradiance
-// (radiance residuals) and by 0.01 where the measurement is above the tone's peak, without
-// the samples of every check_views-th view. A texel whose own samples or check samples fit
-// worse after the step keeps its parameters; the iteration is kept only if the objective fell
-// and the check views' part did not rise, otherwise beta is halved. So the result's objective
-// is never above the start's. Every texel's refit is independent and every sum runs in a
-// fixed order: the result does not depend on the thread count.
+// The objective is what the score sees, over the pixels the samples read: the sum over those
+// (capture, pixel) pairs and channels of (tone(measured) - tone(model))^2, both radiance, tone
+// the evaluation's convention at white level 0.5 (clipped at its peak: docs/evaluation.md).
+// It is lowered from the per-texel fit by a relaxed fixed point (a Van Cittert iteration
+// through the per-texel model): each iteration computes every sample's model read R and
+// point value P (the texel's own BRDF at its centre, what the per-texel fit predicts), refits
+// every texel by LM (its own model: lobes, normal; a lobe its samples do not see held) to the
+// targets P + beta (measured - R), weighted by the irradiance (radiance residuals) and by 0.01
+// where the measurement is above the tone's peak, without the samples of every
+// check_views-th view. A texel whose pixels, or whose check views' pixels, fit worse after the
+// step keeps its parameters; the iteration is kept only if the objective fell and the check
+// views' part did not rise, otherwise beta is halved. So the result's objective is never above
+// the start's. Every texel's refit is independent and every sum runs in a fixed order: the
+// result does not depend on the thread count.
 //
 // Not modelled: shadows inside a read's footprint (the resampler drops samples whose
 // footprint corners are shadowed), interreflection (the rig renders direct light), sensor

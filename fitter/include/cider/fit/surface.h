@@ -105,9 +105,9 @@ struct FitSettings {
   // refuses it; cider run and cider refine do it.
   struct Refine {
     bool enabled = false;
-    int iterations = 3;       // outer iterations (each: model reads, corrected targets, per-texel LM)
+    int iterations = 6;       // outer iterations (each: model reads, corrected targets, per-texel LM)
     int quadrature = 2;       // points per pixel side (2: 2 x 2 stratified points)
-    double relaxation = 1.0;  // step on the read residual (1: plain fixed point)
+    double relaxation = 0.5;  // step on the read residual (1: the plain fixed point)
     int lm_iterations = 30;   // LM iterations of each texel's refit per outer iteration
     // Views v with v mod check_views = check_views - 1 are check views: their samples are not
     // refitted to, and a step is kept only where it also fits them better (0: none).
