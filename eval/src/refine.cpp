@@ -178,6 +178,8 @@ class Problem {
         if (added) meas_.push_back({rs.capture, rs.pixel[c], rs.check});
         rs.meas[c] = it->second;
       }
+    all_meas_.resize(meas_.size());
+    for (uint32_t u = 0; u < meas_.size(); ++u) all_meas_[u] = u;
     std::map<uint32_t, std::vector<uint32_t>> by_capture;
     for (uint32_t u = 0; u < meas_.size(); ++u) by_capture[meas_[u].capture].push_back(u);
     std::vector<std::pair<uint32_t, const std::vector<uint32_t>*>> jobs;
@@ -239,19 +241,97 @@ class Problem {
         }
     });
     pixel_count_ = pixels.size();
+    all_pixels_.resize(pixel_count_);
+    for (uint32_t k = 0; k < pixel_count_; ++k) all_pixels_[k] = k;
+    // Each point's blended lobes: a fit's lobe counts do not change in the refinement.
+    lobe_first_.assign(points_.size() + 1, 0);
+    for (size_t k = 0; k < points_.size(); ++k) {
+      uint32_t lobes = 0;
+      for (int m = 0; m < points_[k].texels.n; ++m) lobes += uint32_t(base.texels[points_[k].texels.idx[m]].lobes);
+      lobe_first_[k + 1] = lobe_first_[k] + lobes;
+    }
+    // Which texels shade each pixel, which measurements each texel changes, and a colouring in
+    // which no two texels of one colour shade the same pixel (greedy, in texel order): texels
+    // of one colour change disjoint measurements, so each one's step is judged exactly.
+    std::vector<std::vector<uint32_t>> pixel_texels(pixels.size());
+    texel_pixels_.assign(sf_.texels.size(), {});
+    auto& texel_pixels = texel_pixels_;
+    for (size_t k = 0; k < pixels.size(); ++k) {
+      auto& ts = pixel_texels[k];
+      for (size_t j = k * per; j < (k + 1) * per; ++j)
+        for (int m = 0; m < points_[j].texels.n; ++m) ts.push_back(points_[j].texels.idx[m]);
+      std::sort(ts.begin(), ts.end());
+      ts.erase(std::unique(ts.begin(), ts.end()), ts.end());
+      for (uint32_t t : ts) texel_pixels[t].push_back(uint32_t(k));
+    }
+    std::vector<std::vector<uint32_t>> pixel_meas(pixels.size());
+    for (uint32_t u = 0; u < meas_.size(); ++u) pixel_meas[meas_[u].pixel].push_back(u);
+    texel_meas_.resize(sf_.texels.size());
+    colour_.assign(sf_.texels.size(), -1);
+    for (size_t t = 0; t < sf_.texels.size(); ++t) {
+      for (uint32_t p : texel_pixels[t]) texel_meas_[t].insert(texel_meas_[t].end(), pixel_meas[p].begin(), pixel_meas[p].end());
+      if (!valid_[t]) continue;
+      std::vector<char> used(size_t(colours_) + 1, 0);
+      for (uint32_t p : texel_pixels[t])
+        for (uint32_t o : pixel_texels[p])
+          if (colour_[o] >= 0) used[size_t(colour_[o])] = 1;
+      int c = 0;
+      while (used[size_t(c)]) ++c;
+      colour_[t] = c;
+      colours_ = std::max(colours_, c + 1);
+    }
     if (progress)
       std::fprintf(stderr, "refine: %zu samples read from %zu pixels, %zu points (%d x %d per pixel)\n", samples_.size(),
                    pixels.size(), points_.size(), q_, q_);
   }
 
   const fit::SamplesFile& samples_file() const { return sf_; }
+  int colours() const { return colours_; }
+  int colour(size_t texel) const { return colour_[texel]; }
+  const std::vector<uint32_t>& texel_meas(size_t texel) const { return texel_meas_[texel]; }
+  // The tone error of measurement u under model pixels (3 channels), and whether it is a check view's.
+  double meas_error(const double* model_rgb, size_t u) const {
+    double sum = 0;
+    for (int c = 0; c < 3; ++c) {
+      const double r = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(model_rgb[c]);
+      sum += r * r;
+    }
+    return sum;
+  }
+  bool meas_check(size_t u) const { return meas_[u].check; }
   const std::vector<ReadSample>& samples() const { return samples_; }
   size_t pixels() const { return pixel_count_; }
   size_t points() const { return points_.size(); }
   bool valid(size_t texel) const { return valid_[texel]; }
 
   // Every sample's model read (reflectance, 3 per sample) under the texels' parameters.
-  Model reads(const std::vector<fit::Params>& params) const {
+  // Per point, what every lamp shares under the texels' parameters: the shading frame,
+  // rho_d / pi of the blend, and each blended lobe's axis s = C * wo (its value
+  // w max(0, s . wi)^n, as Lafortune::eval).
+  struct PointShading {
+    double t[3], b[3], n[3];
+    double rho[3];
+    uint32_t first = 0;
+    uint8_t lobes = 0;
+    bool black = true;  // no texel, or the viewer below the shading horizon
+  };
+  struct ShadedLobe {
+    double s[3], n, min_base, w;
+  };
+  struct Shaded {
+    std::vector<PointShading> points;
+    std::vector<ShadedLobe> lobes;
+  };
+  // The shading of every point under the texels' parameters.
+  Shaded shade(const std::vector<fit::Params>& params) const {
+    Shaded sd;
+    sd.points.resize(points_.size());
+    sd.lobes.resize(lobe_first_.back());
+    shade_pixels(params, all_pixels_, sd);
+    return sd;
+  }
+  // The same for the points of some pixels only, in place (the others are left as they are).
+  void shade_pixels(const std::vector<fit::Params>& params, const std::vector<uint32_t>& pixel_ids, Shaded& sd) const {
     // The maps as the evaluation builds them: each texel's BRDF and its rotation from the mesh
     // normal to its fitted normal (fitted_shading), blended per point (TexelMap).
     fit::SurfaceFit fit;
@@ -261,69 +341,57 @@ class Problem {
       fit.texels[i].status = valid_[i] ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
     }
     const TexelMap map(sf_, fitted_shading(sf_, fit), TexelFilter::Bilinear);
-    std::vector<Lafortune> brdf(params.size());
-    for (size_t i = 0; i < params.size(); ++i) brdf[i] = params[i].reflectance().lafortune;
-    // Per point, what every lamp shares: the shading frame, rho_d / pi of the blend, and each
-    // blended lobe's axis s = C * wo (its value w max(0, s . wi)^n, as Lafortune::eval).
-    struct Shading {
-      double t[3], b[3], n[3];
-      double rho[3];
-      uint32_t first = 0;
-      uint8_t lobes = 0;
-      bool black = true;  // no texel, or the viewer below the shading horizon
-    };
-    struct Lobe {
-      double s[3], n, min_base, w;
-    };
-    std::vector<Shading> shading(points_.size());
-    std::vector<uint8_t> lobe_count(points_.size(), 0);
-    for (size_t k = 0; k < points_.size(); ++k)
-      for (int m = 0; m < points_[k].texels.n; ++m) lobe_count[k] += uint8_t(brdf[points_[k].texels.idx[m]].lobe_count);
-    std::vector<uint32_t> first(points_.size() + 1, 0);
-    for (size_t k = 0; k < points_.size(); ++k) first[k + 1] = first[k] + lobe_count[k];
-    std::vector<Lobe> lobes(first.back());
-    tbb::parallel_for(size_t(0), points_.size(), [&](size_t k) {
-      const Point& pt = points_[k];
-      Shading& sh = shading[k];
-      if (pt.texels.n == 0) return;
-      const glm::dmat3 R = pt.texels.nearest || pt.texels.n == 1
-                               ? map.texels()[pt.texels.idx[0]].rotation
-                               : map.blended_rotation(pt.texels.idx, pt.texels.w, pt.texels.n);
-      const Vec3 t = R * Vec3(pt.t[0], pt.t[1], pt.t[2]), b = R * Vec3(pt.b[0], pt.b[1], pt.b[2]),
-                 n = R * Vec3(pt.n[0], pt.n[1], pt.n[2]), wo_world(pt.wo[0], pt.wo[1], pt.wo[2]);
-      const Vec3 wo(glm::dot(wo_world, t), glm::dot(wo_world, b), glm::dot(wo_world, n));
-      if (!(wo.z > 0)) return;  // seen from below the shading horizon: black, as the renderer
-      sh.black = false;
-      for (int c = 0; c < 3; ++c) {
-        sh.t[c] = t[c];
-        sh.b[c] = b[c];
-        sh.n[c] = n[c];
-        sh.rho[c] = 0;
-      }
-      sh.first = first[k];
-      sh.lobes = lobe_count[k];
-      uint32_t at = first[k];
-      for (int m = 0; m < pt.texels.n; ++m) {
-        const Lafortune& f = brdf[pt.texels.idx[m]];
-        const double w = pt.texels.w[m];
-        for (int c = 0; c < 3; ++c) sh.rho[c] += w * f.rho_d[c] * (1.0 / std::numbers::pi);
-        const Lafortune::LobeAxes ax = f.axes(wo);
-        for (int l = 0; l < f.lobe_count; ++l)
-          lobes[at++] = {{ax.s[l].x, ax.s[l].y, ax.s[l].z}, f.lobes[l].n, ax.min_base[l], w};
+    const size_t per = size_t(q_) * size_t(q_);
+    tbb::parallel_for(size_t(0), pixel_ids.size(), [&](size_t j) {
+      for (size_t k = size_t(pixel_ids[j]) * per, end = k + per; k < end; ++k) {
+        const Point& pt = points_[k];
+        PointShading& sh = sd.points[k];
+        sh = PointShading{};
+        if (pt.texels.n == 0) continue;
+        const glm::dmat3 R = pt.texels.nearest || pt.texels.n == 1
+                                 ? map.texels()[pt.texels.idx[0]].rotation
+                                 : map.blended_rotation(pt.texels.idx, pt.texels.w, pt.texels.n);
+        const Vec3 t = R * Vec3(pt.t[0], pt.t[1], pt.t[2]), b = R * Vec3(pt.b[0], pt.b[1], pt.b[2]),
+                   n = R * Vec3(pt.n[0], pt.n[1], pt.n[2]), wo_world(pt.wo[0], pt.wo[1], pt.wo[2]);
+        const Vec3 wo(glm::dot(wo_world, t), glm::dot(wo_world, b), glm::dot(wo_world, n));
+        if (!(wo.z > 0)) continue;  // seen from below the shading horizon: black, as the renderer
+        sh.black = false;
+        for (int c = 0; c < 3; ++c) {
+          sh.t[c] = t[c];
+          sh.b[c] = b[c];
+          sh.n[c] = n[c];
+          sh.rho[c] = 0;
+        }
+        sh.first = lobe_first_[k];
+        sh.lobes = uint8_t(lobe_first_[k + 1] - lobe_first_[k]);
+        uint32_t at = sh.first;
+        for (int m = 0; m < pt.texels.n; ++m) {
+          const Lafortune f = params[pt.texels.idx[m]].reflectance().lafortune;
+          const double w = pt.texels.w[m];
+          for (int c = 0; c < 3; ++c) sh.rho[c] += w * f.rho_d[c] * (1.0 / std::numbers::pi);
+          const Lafortune::LobeAxes ax = f.axes(wo);
+          for (int l = 0; l < f.lobe_count && at < lobe_first_[k + 1]; ++l)
+            sd.lobes[at++] = {{ax.s[l].x, ax.s[l].y, ax.s[l].z}, f.lobes[l].n, ax.min_base[l], w};
+        }
       }
     });
-    // Every measured (capture, pixel): the mean radiance over its box's points.
+  }
+  const std::vector<uint32_t>& texel_pixels(size_t texel) const { return texel_pixels_[texel]; }
+
+  // The model's radiance of measurements us (3 each) into pixels.
+  // compact: the j-th measurement's values at pixels[3 j] instead of pixels[3 us[j]].
+  void model_pixels(const Shaded& sd, const std::vector<uint32_t>& us, std::vector<double>& pixels,
+                    bool compact = false) const {
     const size_t per = size_t(q_) * size_t(q_);
     const double inv_per = 1.0 / double(per);
-    Model out;
-    out.pixels.assign(3 * meas_.size(), 0.0);
-    tbb::parallel_for(tbb::blocked_range<size_t>(0, meas_.size(), 256), [&](const tbb::blocked_range<size_t>& r) {
-      for (size_t u = r.begin(); u != r.end(); ++u) {
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, us.size(), 256), [&](const tbb::blocked_range<size_t>& r) {
+      for (size_t j = r.begin(); j != r.end(); ++j) {
+        const size_t u = us[j];
         const Lamp& lamp = lamps_[meas_[u].capture];
         double px[3] = {0, 0, 0};
         for (size_t k = size_t(meas_[u].pixel) * per, end = k + per; k < end; ++k) {
           const Point& pt = points_[k];
-          const Shading& sh = shading[k];
+          const PointShading& sh = sd.points[k];
           if (sh.black) continue;
           const double dx = lamp.position.x - pt.p[0], dy = lamp.position.y - pt.p[1], dz = lamp.position.z - pt.p[2];
           const double d2 = dx * dx + dy * dy + dz * dz, inv = 1.0 / std::sqrt(d2);
@@ -334,26 +402,37 @@ class Problem {
           const double cx = wx * sh.t[0] + wy * sh.t[1] + wz * sh.t[2], cy = wx * sh.b[0] + wy * sh.b[1] + wz * sh.b[2];
           double spec = 0;
           for (uint32_t l = sh.first, le = sh.first + sh.lobes; l < le; ++l) {
-            const Lobe& lb = lobes[l];
+            const ShadedLobe& lb = sd.lobes[l];
             const double base = lb.s[0] * cx + lb.s[1] * cy + lb.s[2] * cz;
             if (base > lb.min_base) spec += lb.w * Lafortune::lobe_power(base, lb.n);
           }
           const double e = cz * lamp.intensity / d2;
           for (int ch = 0; ch < 3; ++ch) px[ch] += (sh.rho[ch] + spec) * e;
         }
-        for (int ch = 0; ch < 3; ++ch) out.pixels[3 * u + size_t(ch)] = px[ch] * inv_per;
+        for (int ch = 0; ch < 3; ++ch) pixels[3 * (compact ? j : u) + size_t(ch)] = px[ch] * inv_per;
       }
     });
-    // Every sample's read of them, in reflectance.
-    out.reads.assign(3 * samples_.size(), 0.0);
+  }
+
+  // Every sample's read of the model's pixels, in reflectance.
+  void model_reads(Model& m) const {
+    m.reads.assign(3 * samples_.size(), 0.0);
     tbb::parallel_for(size_t(0), samples_.size(), [&](size_t s) {
       const ReadSample& rs = samples_[s];
       for (int ch = 0; ch < 3; ++ch) {
         double v = 0;
-        for (int c = 0; c < 4; ++c) v += rs.weight[c] * out.pixels[3 * size_t(rs.meas[c]) + size_t(ch)];
-        out.reads[3 * s + size_t(ch)] = v * rs.scale;
+        for (int c = 0; c < 4; ++c) v += rs.weight[c] * m.pixels[3 * size_t(rs.meas[c]) + size_t(ch)];
+        m.reads[3 * s + size_t(ch)] = v * rs.scale;
       }
     });
+  }
+
+  Model reads(const std::vector<fit::Params>& params) const {
+    const Shaded sd = shade(params);
+    Model out;
+    out.pixels.assign(3 * meas_.size(), 0.0);
+    model_pixels(sd, all_meas_, out.pixels);
+    model_reads(out);
     return out;
   }
 
@@ -402,6 +481,13 @@ class Problem {
   std::vector<bool> valid_;
   std::vector<ReadSample> samples_;
   std::vector<Measurement> meas_;
+  std::vector<uint32_t> all_meas_;  // 0 .. meas_.size()
+  std::vector<std::vector<uint32_t>> texel_meas_;  // per texel: the measurements its parameters change
+  std::vector<int> colour_;  // per texel (-1: not fitted)
+  std::vector<std::vector<uint32_t>> texel_pixels_;  // per texel: the pixels whose points it shades
+  std::vector<uint32_t> all_pixels_;  // 0 .. pixel_count_
+  std::vector<uint32_t> lobe_first_;  // per point: its first blended lobe (lobe counts are fixed)
+  int colours_ = 0;
   std::vector<double> measured_;  // radiance, 3 per measurement
   std::vector<Point> points_;
   size_t pixel_count_ = 0;
@@ -417,13 +503,14 @@ fit::ModelSpec texel_model(const fit::FitSettings& s, const fit::TexelFit& t) {
 }
 
 // Each texel refitted by LM from its current parameters to its samples' targets (3 per sample).
-std::vector<fit::Params> refit(const Problem& pb, const std::vector<fit::TexelFit>& fits, const std::vector<fit::Params>& cur,
-                               const std::vector<double>& targets, const fit::FitSettings& s,
-                               const std::vector<std::vector<uint32_t>>& by_texel) {
-  std::vector<fit::Params> out = cur;
+void refit_texels(const Problem& pb, const std::vector<fit::TexelFit>& fits, const std::vector<fit::Params>& cur,
+                  const std::vector<double>& targets, const fit::FitSettings& s,
+                  const std::vector<std::vector<uint32_t>>& by_texel, const std::vector<uint32_t>& which,
+                  std::vector<fit::Params>& out) {
   opt::LmSettings lm = s.lm;
   lm.max_iterations = s.refine.lm_iterations;
-  tbb::parallel_for(size_t(0), fits.size(), [&](size_t i) {
+  tbb::parallel_for(size_t(0), which.size(), [&](size_t j) {
+    const size_t i = which[j];
     if (!pb.valid(i) || by_texel[i].empty()) return;
     fit::TexelData td;
     td.id = fits[i].id;
@@ -459,7 +546,6 @@ std::vector<fit::Params> refit(const Problem& pb, const std::vector<fit::TexelFi
     p.lobe_count = m.lobes;
     out[i] = p;
   });
-  return out;
 }
 
 }  // namespace
@@ -483,57 +569,83 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
   double J = pb.tone_objective(model);
   sum.objective.push_back(J);
   if (progress) std::fprintf(stderr, "refine: start: objective %.6g, check views %.6g\n", J, pb.check_objective(model));
-  double beta = s.refine.relaxation;
+  const double beta = s.refine.relaxation;
   sum.stopped = "iterations";
+  Problem::Shaded scratch = pb.shade(cur);
+  std::vector<double> targets(model.reads.size(), 0.0);  // a colour's texels' samples' entries are set before use
+  std::vector<std::vector<uint32_t>> of_colour(size_t(pb.colours()));
+  for (size_t i = 0; i < cur.size(); ++i)
+    if (pb.colour(i) >= 0 && !by_texel[i].empty()) of_colour[size_t(pb.colour(i))].push_back(uint32_t(i));
+  if (progress) std::fprintf(stderr, "refine: %d colours (texels of one colour shade no pixel in common)\n", pb.colours());
   for (int it = 1; it <= s.refine.iterations; ++it) {
-    // Targets for the per-texel model: its point value plus the relaxed read residual.
-    std::vector<double> targets(model.reads.size());
-    tbb::parallel_for(size_t(0), pb.samples().size(), [&](size_t k) {
-      const ReadSample& rs = pb.samples()[k];
-      const auto p = fit::predict_sample(cur[rs.texel], rs.wi, rs.wo);
-      for (int c = 0; c < 3; ++c) targets[3 * k + size_t(c)] = p[size_t(c)] + beta * (rs.measured[c] - model.reads[3 * k + size_t(c)]);
-    });
-    std::vector<fit::Params> next = refit(pb, base.texels, cur, targets, s, by_texel);
-    Model next_model = pb.reads(next);
-    size_t kept = 0;
-    {
-      // A texel whose own samples (or its check samples) fit worse with every texel moved keeps
-      // its parameters: the texels move together, and a step that helps most can hurt a few.
-      const std::vector<double> before = pb.texel_tone_objective(model, cur.size());
-      const std::vector<double> after = pb.texel_tone_objective(next_model, cur.size());
-      const std::vector<double> before_c = pb.texel_tone_objective(model, cur.size(), 2);
-      const std::vector<double> after_c = pb.texel_tone_objective(next_model, cur.size(), 2);
-      for (size_t i = 0; i < cur.size(); ++i)
-        if (after[i] > before[i] || after_c[i] > before_c[i]) {
-          next[i] = cur[i];
-          ++kept;
+    // One sweep over the colours: a colour's texels are refitted together to the targets their
+    // point value plus the relaxed read residual under the current maps; each keeps its step
+    // only if the measurements it changes (its own alone, in its colour) fit better, and
+    // their check views' part no worse.
+    size_t moved = 0;
+    double C = pb.check_objective(model);
+    for (const std::vector<uint32_t>& texels : of_colour) {
+      tbb::parallel_for(size_t(0), texels.size(), [&](size_t j) {
+        for (uint32_t k : by_texel[texels[j]]) {
+          const ReadSample& rs = pb.samples()[k];
+          const auto p = fit::predict_sample(cur[rs.texel], rs.wi, rs.wo);
+          for (int c = 0; c < 3; ++c)
+            targets[3 * k + size_t(c)] = p[size_t(c)] + beta * (rs.measured[c] - model.reads[3 * k + size_t(c)]);
         }
-      if (kept > 0) next_model = pb.reads(next);  // (the same model when no texel kept its own)
+      });
+      std::vector<fit::Params> trial = cur;
+      refit_texels(pb, base.texels, cur, targets, s, by_texel, texels, trial);
+      // The measurements this colour changes, under the trial maps.
+      std::vector<uint32_t> us;
+      for (uint32_t t : texels) us.insert(us.end(), pb.texel_meas(t).begin(), pb.texel_meas(t).end());
+      std::vector<uint32_t> px;
+      for (uint32_t t : texels) px.insert(px.end(), pb.texel_pixels(t).begin(), pb.texel_pixels(t).end());
+      std::sort(px.begin(), px.end());
+      px.erase(std::unique(px.begin(), px.end()), px.end());
+      pb.shade_pixels(trial, px, scratch);
+      // The trial's pixels of those measurements, texel by texel in `us` order.
+      std::vector<size_t> at(texels.size() + 1, 0);
+      for (size_t j = 0; j < texels.size(); ++j) at[j + 1] = at[j] + pb.texel_meas(texels[j]).size();
+      std::vector<double> trial_pixels(3 * us.size());
+      pb.model_pixels(scratch, us, trial_pixels, /*compact=*/true);
+      std::vector<char> keep(texels.size(), 0);
+      tbb::parallel_for(size_t(0), texels.size(), [&](size_t j) {
+        double before = 0, after = 0, before_c = 0, after_c = 0;
+        for (size_t i = at[j]; i < at[j + 1]; ++i) {
+          const uint32_t u = us[i];
+          const double e0 = pb.meas_error(model.pixels.data() + 3 * size_t(u), u),
+                       e1 = pb.meas_error(trial_pixels.data() + 3 * i, u);
+          before += e0;
+          after += e1;
+          if (pb.meas_check(u)) {
+            before_c += e0;
+            after_c += e1;
+          }
+        }
+        keep[j] = after < before && after_c <= before_c;
+      });
+      for (size_t j = 0; j < texels.size(); ++j) {
+        if (!keep[j]) continue;
+        const uint32_t t = texels[j];
+        cur[t] = trial[t];
+        for (size_t i = at[j]; i < at[j + 1]; ++i)
+          for (int c = 0; c < 3; ++c) model.pixels[3 * size_t(us[i]) + size_t(c)] = trial_pixels[3 * i + size_t(c)];
+        ++moved;
+      }
+      pb.model_reads(model);
     }
-    const double Jn = pb.tone_objective(next_model);
-    const double Cn = pb.check_objective(next_model), C = pb.check_objective(model);
-    const bool accept = Jn < J && Cn <= C;
-    sum.accepted.push_back(accept);
+    const double Jn = pb.tone_objective(model);
+    const double Cn = pb.check_objective(model);
+    sum.accepted.push_back(moved > 0);
+    sum.objective.push_back(Jn);
     if (progress)
-      std::fprintf(stderr, "refine: iteration %d: objective %.6g, check views %.6g (%s; %zu texels kept theirs), %.1f s\n",
-                   it, Jn, Cn, accept ? "kept" : "not kept", kept, seconds_since(t0));
-    if (accept) {
-      const double gain = (J - Jn) / J;
-      cur = std::move(next);
-      model = std::move(next_model);
-      J = Jn;
-      sum.objective.push_back(J);
-      if (gain < 1e-4) {
-        sum.stopped = "converged (objective fell by less than 1e-4 relative)";
-        break;
-      }
-    } else {
-      sum.objective.push_back(J);
-      beta *= 0.5;
-      if (beta < 0.05) {
-        sum.stopped = "no improvement at relaxation below 0.05";
-        break;
-      }
+      std::fprintf(stderr, "refine: sweep %d: objective %.6g, check views %.6g -> %.6g, %zu texels moved, %.1f s\n", it, Jn, C,
+                   Cn, moved, seconds_since(t0));
+    const double gain = (J - Jn) / J;
+    J = Jn;
+    if (gain < 1e-4) {
+      sum.stopped = "converged (objective fell by less than 1e-4 relative in a sweep)";
+      break;
     }
   }
   sum.texels = size_t(std::count_if(by_texel.begin(), by_texel.end(), [](const auto& v) { return !v.empty(); }));
