@@ -17,17 +17,18 @@
 // The objective is what the score sees, over the pixels the samples read: the sum over those
 // (capture, pixel) pairs and channels of (tone(measured) - tone(model))^2, both radiance, tone
 // the evaluation's convention at white level 0.5 (clipped at its peak: docs/evaluation.md).
-// It is lowered from the per-texel fit by a relaxed fixed point (a Van Cittert iteration
-// through the per-texel model): each iteration computes every sample's model read R and
-// point value P (the texel's own BRDF at its centre, what the per-texel fit predicts), refits
-// every texel by LM (its own model: lobes, normal; a lobe its samples do not see held) to the
-// targets P + beta (measured - R), weighted by the irradiance (radiance residuals) and by 0.01
-// where the measurement is above the tone's peak, without the samples of every
-// check_views-th view. A texel whose pixels, or whose check views' pixels, fit worse after the
-// step keeps its parameters; the iteration is kept only if the objective fell and the check
-// views' part did not rise, otherwise beta is halved. So the result's objective is never above
-// the start's. Every texel's refit is independent and every sum runs in a fixed order: the
-// result does not depend on the thread count.
+// It is lowered from the per-texel fit by a relaxed fixed point through the per-texel model
+// (a Van Cittert iteration), swept Gauss-Seidel over a colouring of the texels in which no
+// two texels of one colour shade a pixel in common: for each colour, every texel of it is
+// refitted by LM (its own model: lobes, normal; a lobe its samples do not see held) to the
+// targets P + beta (measured - R), P its point value (what the per-texel fit predicts), R the
+// model's read under the current maps, weighted by the irradiance (radiance residuals) and
+// by 0.01 where the measurement is above the tone's peak, without the samples of every
+// check_views-th view; it keeps the step only if the measurements it changes (its alone in
+// its colour) fit better and their check views' part no worse. So every kept step lowers the
+// objective, and the result's is never above the start's. Texels of a colour are refitted in
+// parallel and every sum runs in a fixed order: the result does not depend on the thread
+// count.
 //
 // Not modelled: shadows inside a read's footprint (the resampler drops samples whose
 // footprint corners are shadowed), interreflection (the rig renders direct light), sensor
