@@ -216,9 +216,10 @@ Command add_run(CLI::App& app, const Globals& g) {
   c->add_option("scene", po.scene, "object scene (glTF 2.0 with the CIDER_lafortune extension)")->required()->check(CLI::ExistingFile);
   c->add_option("--rig", po.rig, "rig description (JSON; default: the bundled scenes/rig_default.json)")->check(CLI::ExistingFile);
   c->add_option("--out", po.out_dir, "output folder (every stage's files, report.md)")->required();
-  c->add_option("--methods", a->methods, "comma list of method[:preset][+normals|+auto][@family], method " +
+  c->add_option("--methods", a->methods, "comma list of method[:preset][+normals|+auto][+share][+refine][@family], method " +
                                              fit::name_list(fit::method_names()) + ", family " + family_names() +
-                                             " (default lafortune), e.g. lm,jde,cider,cider+normals,lm@microfacet")
+                                             " (default lafortune), e.g. lm,jde,cider,cider+normals,lm@microfacet, "
+                                             "mslm:fast+normals+share+refine (cider methods lists the suffixes)")
       ->capture_default_str();
   c->add_option("--preset", po.default_preset, "preset of methods that name none (" + fit::name_list(presets) + ")")
       ->capture_default_str()->check(CLI::IsMember(presets));

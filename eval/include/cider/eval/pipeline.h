@@ -29,7 +29,7 @@
 
 namespace cider::eval {
 
-// A method of the comparison, written method[:preset][+normals|+auto][@family], e.g. "lm",
+// A method of the comparison, written method[:preset][+normals|+auto][+share][+refine][@family], e.g. "lm",
 // "jde", "cider:fast", "cider+normals", "cider:fast+auto", "lm:fast@microfacet". The lobe count
 // is the preset's (paper presets: LM 1 lobe, jDE and CIDER 2; the microfacet family has one
 // specular lobe); +auto chooses per texel up to it, and whether to estimate the normal.
