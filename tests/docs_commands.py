@@ -60,7 +60,7 @@ def subcommand(tokens):
     words = [t for t in tokens[1:] if not t.startswith("-")]
     sub = []
     for w in words[:2]:
-        if w in ("render", "calibrate", "resample", "samples", "synth", "fit", "eval", "run", "sweep", "bench"):
+        if w in ("render", "calibrate", "resample", "samples", "synth", "fit", "refine", "eval", "run", "sweep", "bench"):
             sub.append(w)
         else:
             break
