@@ -50,7 +50,7 @@ struct ReadSample {
   float weight[4];
   double scale;
   double weight_radiance;  // 1 / scale: the residual in radiance, as the pixel measured it
-  double weight_fit;
+  double weight_fit;        // the refit's: weight_radiance, 0.01 of it where the sample is above the tone's peak
   bool check = false;  // of a check view: not refitted to, it tells whether a step generalises
   double measured[3];
   double wi[3], wo[3];
@@ -451,26 +451,6 @@ class Problem {
     return sum;
   }
   double check_objective(const Model& m) const { return tone_objective(m, 2); }
-  // Each texel's part: the pixels its own samples read (which: 0 all, 2 of check views).
-  std::vector<double> texel_tone_objective(const Model& m, size_t texels, int which = 0) const {
-    std::vector<double> per_meas(meas_.size());
-    for (size_t u = 0; u < meas_.size(); ++u) {
-      double sum = 0;
-      for (int c = 0; c < 3; ++c) {
-        const double r = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(m.pixels[3 * u + size_t(c)]);
-        sum += r * r;
-      }
-      per_meas[u] = sum;
-    }
-    std::vector<double> out(texels, 0.0);
-    for (const ReadSample& rs : samples_) {
-      if (which == 2 && !rs.check) continue;
-      for (int c = 0; c < 4; ++c)
-        if (rs.weight[c] > 0) out[rs.texel] += per_meas[rs.meas[c]];
-    }
-    return out;
-  }
-
  private:
   fit::SamplesFile sf_;
   int q_;
