@@ -188,15 +188,9 @@ class Problem {
     measured_.assign(3 * meas_.size(), 0.0);
     tbb::parallel_for(size_t(0), jobs.size(), [&](size_t j) {
       const json& cap = manifest["captures"][capture_position.at(jobs[j].first)];
-      const std::string name = cap.at("image").get<std::string>();
-      const std::string path = (fs::path(capture_dir) / (ldr ? hdr_image_name(name) : name)).string();
-      const ExrImage img = read_exr(path);
+      std::string path;
+      const ExrImage img = read_measured_image(capture_dir, cap, ldr, cameras.at(capture_view.at(jobs[j].first)), path);
       const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
-      if (ch[0] < 0 || ch[1] < 0 || ch[2] < 0) throw Error(path, "has no R, G, B channels");
-      const PinholeCamera& cam = cameras.at(capture_view.at(jobs[j].first));
-      if (img.width != cam.K.width || img.height != cam.K.height)
-        throw Error(path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) + " but its camera is " +
-                              std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
       const int nc = int(img.channels.size());
       for (uint32_t u : *jobs[j].second) {
         const PixelKey& px = pixels[meas_[u].pixel];
@@ -341,6 +335,8 @@ class Problem {
       fit.texels[i].status = valid_[i] ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
     }
     const TexelMap map(sf_, fitted_shading(sf_, fit), TexelFilter::Bilinear);
+    std::vector<Lafortune> brdf(params.size());
+    for (size_t i = 0; i < params.size(); ++i) brdf[i] = params[i].reflectance().lafortune;
     const size_t per = size_t(q_) * size_t(q_);
     tbb::parallel_for(size_t(0), pixel_ids.size(), [&](size_t j) {
       for (size_t k = size_t(pixel_ids[j]) * per, end = k + per; k < end; ++k) {
@@ -366,7 +362,7 @@ class Problem {
         sh.lobes = uint8_t(lobe_first_[k + 1] - lobe_first_[k]);
         uint32_t at = sh.first;
         for (int m = 0; m < pt.texels.n; ++m) {
-          const Lafortune f = params[pt.texels.idx[m]].reflectance().lafortune;
+          const Lafortune& f = brdf[pt.texels.idx[m]];
           const double w = pt.texels.w[m];
           for (int c = 0; c < 3; ++c) sh.rho[c] += w * f.rho_d[c] * (1.0 / std::numbers::pi);
           const Lafortune::LobeAxes ax = f.axes(wo);
@@ -531,6 +527,13 @@ void refit_texels(const Problem& pb, const std::vector<fit::TexelFit>& fits, con
 }  // namespace
 
 namespace {
+// Each texel's fitted parameters.
+std::vector<fit::Params> params_of(const fit::SurfaceFit& f) {
+  std::vector<fit::Params> p(f.texels.size());
+  for (size_t i = 0; i < p.size(); ++i) p[i] = f.texels[i].params;
+  return p;
+}
+
 struct Refinement {
   std::vector<fit::Params> params;
   Model model;
@@ -543,8 +546,7 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
   const auto t0 = std::chrono::steady_clock::now();
   std::vector<std::vector<uint32_t>> by_texel(base.texels.size());
   for (size_t k = 0; k < pb.samples().size(); ++k) by_texel[pb.samples()[k].texel].push_back(uint32_t(k));
-  std::vector<fit::Params> cur(base.texels.size());
-  for (size_t i = 0; i < cur.size(); ++i) cur[i] = base.texels[i].params;
+  std::vector<fit::Params> cur = params_of(base);
   Model model = pb.reads(cur);
   double J = pb.tone_objective(model);
   sum.objective.push_back(J);
@@ -725,22 +727,19 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
   return result;
 }
 
+
 double refine_objective(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
                         int quadrature) {
   const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
   const Problem pb(capture_dir, samples_path, f, quadrature, 0, false);
-  std::vector<fit::Params> p(f.texels.size());
-  for (size_t i = 0; i < p.size(); ++i) p[i] = f.texels[i].params;
-  return pb.tone_objective(pb.reads(p));
+  return pb.tone_objective(pb.reads(params_of(f)));
 }
 
 std::vector<SampleRead> sample_reads(const std::string& capture_dir, const std::string& samples_path,
                                      const std::string& fit_dir, int quadrature) {
   const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
   const Problem pb(capture_dir, samples_path, f, quadrature, 0, false);
-  std::vector<fit::Params> p(f.texels.size());
-  for (size_t i = 0; i < p.size(); ++i) p[i] = f.texels[i].params;
-  const std::vector<double> reads = pb.reads(p).reads;
+  const std::vector<double> reads = pb.reads(params_of(f)).reads;
   std::vector<SampleRead> out(pb.samples().size());
   for (size_t k = 0; k < out.size(); ++k) {
     const ReadSample& rs = pb.samples()[k];

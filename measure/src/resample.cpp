@@ -467,22 +467,6 @@ PinholeCamera resampling_camera(const json& view, const std::map<int, PinholeCam
   return cam;
 }
 
-// A capture's measured image: with the LDR sensor the calibration stage's merge, not the true
-// radiance in images/. Checked against the camera's size; its path into image_path.
-ExrImage read_measured_image(const std::string& capture_dir, const json& cap, bool ldr, const PinholeCamera& cam,
-                             std::string& image_path) {
-  const std::string image_name = cap.at("image").get<std::string>();
-  image_path = (fs::path(capture_dir) / (ldr ? hdr_image_name(image_name) : image_name)).string();
-  if (ldr && !fs::exists(image_path))
-    throw Error(image_path, "missing: the capture has LDR brackets; run cider calibrate first (it merges them into hdr/)");
-  ExrImage img = read_exr(image_path);
-  if (img.width != cam.K.width || img.height != cam.K.height)
-    throw Error(image_path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) +
-                                " but the manifest's camera is " + std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
-  if (img.channel("R") < 0 || img.channel("G") < 0 || img.channel("B") < 0) throw Error(image_path, "has no R, G, B channels");
-  return img;
-}
-
 // The samples file of the texels and their samples, its header and the summary's counts,
 // histogram, warnings and stats (with what was dropped and each view's counts).
 fit::SamplesFile samples_file(const std::vector<Texel>& texels, const std::vector<std::vector<fit::SampleRecord>>& samples,
@@ -589,6 +573,20 @@ std::string texel_layout(const Scene& scene, const TexelOptions& t) {
   return s;
 }
 }  // namespace
+
+ExrImage read_measured_image(const std::string& capture_dir, const json& cap, bool ldr, const PinholeCamera& cam,
+                             std::string& image_path) {
+  const std::string image_name = cap.at("image").get<std::string>();
+  image_path = (fs::path(capture_dir) / (ldr ? hdr_image_name(image_name) : image_name)).string();
+  if (ldr && !fs::exists(image_path))
+    throw Error(image_path, "missing: the capture has LDR brackets; run cider calibrate first (it merges them into hdr/)");
+  ExrImage img = read_exr(image_path);
+  if (img.width != cam.K.width || img.height != cam.K.height)
+    throw Error(image_path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) +
+                                " but the manifest's camera is " + std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
+  if (img.channel("R") < 0 || img.channel("G") < 0 || img.channel("B") < 0) throw Error(image_path, "has no R, G, B channels");
+  return img;
+}
 
 std::map<int, PinholeCamera> resampling_cameras(const std::string& capture_dir, const ResampleOptions& o) {
   const json manifest = load_manifest(capture_dir);

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "cider/camera.h"
+#include "cider/image_io.h"
 #include "cider/fit/samples_file.h"
 #include "cider/scene.h"
 
@@ -86,6 +87,12 @@ PinholeCamera perturb_camera(const PinholeCamera& cam, int rig_camera, double de
 // The camera of each view (by view index) as a resampling with options `o` projects it: the
 // manifest's or the calibration's estimate, with the requested camera error.
 std::map<int, PinholeCamera> resampling_cameras(const std::string& capture_dir, const ResampleOptions& o);
+
+// A capture's measured image (`cap`, its manifest entry): with the LDR sensor (`ldr`) the
+// calibration stage's merge in hdr/, else the radiance in images/. Checked against the
+// camera's size and for R, G, B; its path into image_path. Throws cider::Error naming the file.
+ExrImage read_measured_image(const std::string& capture_dir, const nlohmann::json& cap, bool ldr, const PinholeCamera& cam,
+                             std::string& image_path);
 
 // Reads CAPTURE (manifest, images, scene copy), writes the samples file.
 ResampleSummary resample_capture(const std::string& capture_dir, const std::string& samples_path, const ResampleOptions& o);
