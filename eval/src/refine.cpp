@@ -410,16 +410,18 @@ class Problem {
     });
   }
 
-  // Every sample's read of the model's pixels, in reflectance.
+  // Sample s's read of the model's pixels in channel ch, in reflectance.
+  double read(const std::vector<double>& pixels, size_t s, int ch) const {
+    const ReadSample& rs = samples_[s];
+    double v = 0;
+    for (int c = 0; c < 4; ++c) v += rs.weight[c] * pixels[3 * size_t(rs.meas[c]) + size_t(ch)];
+    return v * rs.scale;
+  }
+  // Every sample's read.
   void model_reads(Model& m) const {
     m.reads.assign(3 * samples_.size(), 0.0);
     tbb::parallel_for(size_t(0), samples_.size(), [&](size_t s) {
-      const ReadSample& rs = samples_[s];
-      for (int ch = 0; ch < 3; ++ch) {
-        double v = 0;
-        for (int c = 0; c < 4; ++c) v += rs.weight[c] * m.pixels[3 * size_t(rs.meas[c]) + size_t(ch)];
-        m.reads[3 * s + size_t(ch)] = v * rs.scale;
-      }
+      for (int ch = 0; ch < 3; ++ch) m.reads[3 * s + size_t(ch)] = read(m.pixels, s, ch);
     });
   }
 
@@ -572,7 +574,7 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
           const ReadSample& rs = pb.samples()[k];
           const auto p = fit::predict_sample(cur[rs.texel], rs.wi, rs.wo);
           for (int c = 0; c < 3; ++c)
-            targets[3 * k + size_t(c)] = p[size_t(c)] + beta * (rs.measured[c] - model.reads[3 * k + size_t(c)]);
+            targets[3 * k + size_t(c)] = p[size_t(c)] + beta * (rs.measured[c] - pb.read(model.pixels, k, c));
         }
       });
       std::vector<fit::Params> trial = cur;
@@ -614,7 +616,6 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
           for (int c = 0; c < 3; ++c) model.pixels[3 * size_t(us[i]) + size_t(c)] = trial_pixels[3 * i + size_t(c)];
         ++moved;
       }
-      pb.model_reads(model);
     }
     const double Jn = pb.tone_objective(model);
     const double Cn = pb.check_objective(model);
@@ -630,6 +631,7 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
       break;
     }
   }
+  pb.model_reads(model);  // the reads of the final maps (the sweeps used the pixels directly)
   sum.texels = size_t(std::count_if(by_texel.begin(), by_texel.end(), [](const auto& v) { return !v.empty(); }));
   sum.samples = pb.samples().size();
   sum.pixels = pb.pixels();
