@@ -62,10 +62,14 @@ Command add_refine(CLI::App& app) {
   c->add_option("fit", a->fit, "the per-texel fit to refine (cider fit)")->required()->check(CLI::ExistingDirectory);
   c->add_option("--out", a->out, "output folder: a fit folder (fit.json, texels.csv) for cider eval");
   c->add_option("--samples", a->samples, "samples file the fit was made from (default: the one fit.json names)");
-  c->add_option("--iterations", a->r.iterations, "outer iterations")->capture_default_str();
-  c->add_option("--quadrature", a->r.quadrature, "points per pixel side of each pixel's box footprint")->capture_default_str();
+  c->add_option("--iterations", a->r.iterations, "relaxed sweeps (the fixed point through the per-texel model)")->capture_default_str();
+  c->add_option("--pixel-sweeps", a->r.pixel_sweeps, "sweeps after them of each texel's LM on its block of the pixel objective")
+      ->capture_default_str();
+  c->add_option("--pixel-lm-iterations", a->r.pixel_lm_iterations, "LM iterations of each texel's block per pixel sweep")
+      ->capture_default_str();
+  c->add_option("--quadrature", a->r.quadrature, "0: each pixel the mean over the capture's own camera rays (as the renderer cast them); q > 0: q x q points over its box")->capture_default_str();
   c->add_option("--relaxation", a->r.relaxation, "step on the read residual, in (0, 2]")->capture_default_str();
-  c->add_option("--lm-iterations", a->r.lm_iterations, "LM iterations of each texel's refit per outer iteration")
+  c->add_option("--lm-iterations", a->r.lm_iterations, "LM iterations of each texel's refit per relaxed sweep")
       ->capture_default_str();
   c->add_option("--check-views", a->r.check_views,
                 "every K-th view's samples check the steps instead of being refitted to (0: none)")->capture_default_str();

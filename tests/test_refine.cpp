@@ -185,6 +185,30 @@ TEST(Refine, NeverRaisesItsObjective) {
   EXPECT_LT(refined, 0.8 * base);  // measured: 0.67
 }
 
+// The pixel sweeps' Jacobian: its analytic BRDF columns (diffuse and lobe parameters through
+// the fitter's derivatives, the shading frames held) against central differences of the same
+// block residuals, on texels whose lobe is free.
+TEST(Refine, PixelBlockJacobianMatchesFiniteDifferences) {
+  const fs::path& out = stripes_run();
+  const fit::SurfaceFit base = fit::read_surface_fit((out / "fit-lm+normals").string());
+  fit::FitSettings s = fit::FitSettings::from_json(base.info.at("settings"), "fit.json");
+  s.refine.enabled = true;
+  const auto checks = check_block_jacobians((out / "capture").string(), (out / "samples.bin").string(),
+                                            (out / "fit-lm+normals").string(), s, 40);
+  ASSERT_EQ(checks.size(), 40u);
+  int with_lobe = 0;
+  double worst = 0;
+  for (const auto& c : checks) {
+    ASSERT_GT(c.max_entry, 0) << "texel " << c.texel;
+    EXPECT_LT(c.max_error, 1e-5 * c.max_entry) << "texel " << c.texel;
+    worst = std::max(worst, c.max_error / c.max_entry);
+    with_lobe += c.free_columns > 3;
+  }
+  std::fprintf(stderr, "block Jacobians of 40 texels (%d with a free lobe): worst |analytic - numeric| %.2e of the largest entry\n",
+               with_lobe, worst);
+  EXPECT_GE(with_lobe, 10);  // measured: 16 of the 40
+}
+
 // One thread or two: the same refined texels.csv, byte for byte.
 TEST(Refine, ResultsDoNotDependOnTheThreadCount) {
   const fs::path& out = stripes_run();
@@ -243,18 +267,24 @@ TEST(Refine, MethodSuffix) {
   EXPECT_THROW(fit::fit_samples_file("unused.bin", s, {.out_dir = (stripes().dir / "unused").string()}), Error);
 }
 
-// The refinement's forward model is the renderer's: each sample's modelled read (8 x 8 points
-// per pixel) equals the bilinear read of the view re-rendered with the same texel maps
-// (TexelMap, bilinear) at 64 samples per pixel (8 x 8 jittered strata), within the two
-// quadratures' difference. Measured: RMS difference 0.57% of the reads' RMS (median 0.04%,
-// the tail at the plane's edges), mean -0.15%; with the default 2 x 2 points 1.95% (median
-// 0.27%): the box footprint's quadrature error, the same order as the capture's own 4 jittered
-// samples' deviation from the box integral.
-TEST(Refine, ModelReadsAreTheRenderersReads) {
+// The refinement's forward model is the renderer's. With a quadrature (8 x 8 points per
+// pixel) each sample's modelled read equals the bilinear read of the view re-rendered with the
+// same texel maps (TexelMap, bilinear) at 64 samples per pixel (8 x 8 jittered strata) within
+// the two quadratures' difference: measured RMS difference 0.57% of the reads' RMS (median
+// 0.04%, the tail at the plane's edges), mean -0.15%; 2 x 2 points give 1.95% (median 0.27%),
+// the order of the capture's own 4 jittered samples' deviation from the box integral. With
+// quadrature 0 (the capture's own camera rays) it is the renderer's pixel itself.
+// The model's reads of view 0 against the renderer's re-render of the same maps (spp camera
+// samples a pixel from seed): relative RMS and mean difference over the reads' values.
+struct ReadAgreement {
+  double rel_rms = 0, rel_mean = 0;
+  size_t n = 0;
+};
+ReadAgreement reads_against_render(int quadrature, int spp, uint64_t seed) {
   const fs::path& out = stripes_run();
   const std::string capture = (out / "capture").string(), samples = (out / "samples.bin").string(),
                     fit_dir = (out / "fit-lm+normals").string();
-  const std::vector<SampleRead> reads = sample_reads(capture, samples, fit_dir, 8);
+  const std::vector<SampleRead> reads = sample_reads(capture, samples, fit_dir, quadrature);
   const json manifest = load_manifest(capture);
   const Rig rig = Rig::from_json(manifest.at("rig"), "manifest");
   const auto scene = Scene::load_gltf((out / "capture" / manifest["scene"]["file"].get<std::string>()).string());
@@ -262,14 +292,14 @@ TEST(Refine, ModelReadsAreTheRenderersReads) {
   const fit::SurfaceFit fit = fit::read_surface_fit(fit_dir);
   const TexelMap map(sf, fitted_shading(sf, fit), TexelFilter::Bilinear);
   RenderSettings rs = rig.render;
-  rs.spp = 64;
-  rs.seed = 99;
+  rs.spp = spp;
+  rs.seed = seed;
   rs.ground_truth = false;
   const Integrator integrator(*scene, rs, &map);
   const json& view = manifest["views"][0];
   const PinholeCamera cam = camera_from_view(view, "manifest");
   const std::vector<Lamp> lamps = rig.lamps(view["turntable"].get<int>());
-  const ViewResult rendered = integrator.render_view(cam, lamps, 0);
+  const ViewResult rendered = integrator.render_view(cam, lamps, uint64_t(view["view"].get<int>()));
   double diff2 = 0, ref2 = 0, diff = 0, ref = 0;
   size_t n = 0;
   for (const SampleRead& r : reads) {
@@ -280,11 +310,13 @@ TEST(Refine, ModelReadsAreTheRenderersReads) {
     size_t li = lamps.size();
     for (size_t l = 0; l < lamps.size(); ++l)
       if (glm::length(lamps[l].position - lp) < 1e-9) li = l;
-    ASSERT_LT(li, lamps.size());
+    EXPECT_LT(li, lamps.size());
+    if (li == lamps.size()) continue;
     const fit::TexelRecord& t = sf.texels[r.texel];
     const Vec3 pos(t.position[0], t.position[1], t.position[2]), nrm(t.normal[0], t.normal[1], t.normal[2]);
     const auto px = cam.project(pos);
-    ASSERT_TRUE(px);
+    EXPECT_TRUE(px);
+    if (!px) continue;
     const Vec3 d = lp - pos;
     const double scale = glm::dot(d, d) / (lamps[li].intensity * glm::dot(glm::normalize(d), glm::normalize(nrm)));
     const int x0 = int(std::floor(px->x)), y0 = int(std::floor(px->y));
@@ -304,10 +336,30 @@ TEST(Refine, ModelReadsAreTheRenderersReads) {
       ++n;
     }
   }
-  ASSERT_GT(n, 1000u);
-  const double rel_rms = std::sqrt(diff2 / ref2), rel_mean = diff / ref;
-  std::fprintf(stderr, "model reads against the re-render's (64 spp), %zu values: RMS difference %.4f, mean %.5f\n", n,
-               rel_rms, rel_mean);
-  EXPECT_LT(rel_rms, 0.01);
-  EXPECT_LT(std::abs(rel_mean), 0.003);
+  return {std::sqrt(diff2 / ref2), diff / ref, n};
+}
+
+TEST(Refine, ModelReadsAreTheRenderersReads) {
+  // A quadrature of the pixel box against a re-render with many samples a pixel.
+  const ReadAgreement q8 = reads_against_render(8, 64, 99);
+  std::fprintf(stderr, "model reads (8 x 8 points) against the re-render's (64 spp), %zu values: RMS difference %.4f, mean %.5f\n",
+               q8.n, q8.rel_rms, q8.rel_mean);
+  ASSERT_GT(q8.n, 1000u);
+  EXPECT_LT(q8.rel_rms, 0.01);
+  EXPECT_LT(std::abs(q8.rel_mean), 0.003);
+}
+
+TEST(Refine, CaptureRaysReproduceTheRenderersPixels) {
+  // Quadrature 0 casts the capture's own camera rays: the model's pixel is the renderer's
+  // pixel of the same maps at the capture's spp and seed, up to float storage of the points.
+  const json manifest = load_manifest((stripes_run() / "capture").string());
+  const Rig rig = Rig::from_json(manifest.at("rig"), "manifest");
+  const ReadAgreement own = reads_against_render(0, rig.render.spp, rig.render.seed);
+  std::fprintf(stderr, "model reads (the capture's rays) against the re-render's (%d spp, seed %llu), %zu values: RMS %.2e, mean %.2e\n",
+               rig.render.spp, (unsigned long long)rig.render.seed, own.n, own.rel_rms, own.rel_mean);
+  ASSERT_GT(own.n, 1000u);
+  EXPECT_LT(own.rel_rms, 1e-4);
+  // Another seed's rays are another estimate of the box: they differ by the sampling error.
+  const ReadAgreement other = reads_against_render(0, rig.render.spp, rig.render.seed + 1);
+  EXPECT_GT(other.rel_rms, 100 * own.rel_rms);
 }

@@ -25,6 +25,7 @@
 #include "cider/format.h"
 #include "cider/opt/lm.h"
 #include "cider/resample.h"
+#include "cider/rng.h"
 #include "cider/scene.h"
 
 namespace cider::eval {
@@ -90,7 +91,12 @@ class Problem {
     if (base.texels.size() != sf_.texels.size())
       throw Error(samples_path, "has " + std::to_string(sf_.texels.size()) + " texels but the fit " +
                                     std::to_string(base.texels.size()));
-    tone_ = tone_for(Rig::from_json(manifest.at("rig"), mpath), 0.5);
+    const Rig rig = Rig::from_json(manifest.at("rig"), mpath);
+    tone_ = tone_for(rig, 0.5);
+    // Quadrature 0: each pixel is the mean over the capture's own camera rays, as the renderer
+    // cast them (their sub-pixel positions follow from the render seed, the view and the pixel).
+    per_ = q_ > 0 ? size_t(q_) * size_t(q_) : size_t(rig.render.spp);
+    render_seed_ = rig.render.seed;
     scene_ = Scene::load_gltf((fs::path(capture_dir) / manifest.at("scene").at("file").get<std::string>()).string());
     const std::map<int, PinholeCamera> cameras = resampling_cameras(capture_dir, ro);
     std::map<uint32_t, int> capture_view;
@@ -205,17 +211,33 @@ class Problem {
       }
     });
     // Each pixel's q x q points: camera rays through the stratified centres of its box.
-    const size_t per = size_t(q_) * size_t(q_);
+    const size_t per = per_;
+    const int spp = int(per_), strata = int(std::lround(std::sqrt(double(spp))));
     points_.resize(pixels.size() * per);
     tbb::parallel_for(size_t(0), pixels.size(), [&](size_t k) {
       const PixelKey& px = pixels[k];
       const PinholeCamera& cam = cameras.at(px.view);
       const Vec3 eye = cam.center();
-      for (int j = 0; j < q_; ++j)
-        for (int i = 0; i < q_; ++i) {
-          Point& pt = points_[k * per + size_t(j * q_ + i)];
+      const uint64_t pixel_prefix =
+          hash_ids({render_seed_, uint64_t(px.view), uint64_t(px.y) * uint64_t(cam.K.width) + uint64_t(px.x)});
+      for (int s = 0; s < spp; ++s) {
+          Point& pt = points_[k * per + size_t(s)];
           pt.texels = {};
-          const double u = px.x - 0.5 + (i + 0.5) / q_, v = px.y - 0.5 + (j + 0.5) / q_;
+          double jx, jy;
+          if (q_ > 0) {
+            jx = ((s % q_) + 0.5) / q_;
+            jy = ((s / q_) + 0.5) / q_;
+          } else {
+            // The renderer's camera sample s of this pixel (renderer/src/integrator.cpp).
+            Rng rng(hash_ids_extend(hash_ids_extend(pixel_prefix, uint64_t(s)), 0));
+            jx = rng.uniform();
+            jy = rng.uniform();
+            if (strata * strata == spp) {
+              jx = ((s % strata) + jx) / strata;
+              jy = ((s / strata) + jy) / strata;
+            }
+          }
+          const double u = px.x - 0.5 + jx, v = px.y - 0.5 + jy;
           const auto sp = scene_->intersect(eye, cam.ray_direction(u, v));
           if (!sp) continue;
           pt.texels = map.weights(*sp);
@@ -258,8 +280,10 @@ class Problem {
       ts.erase(std::unique(ts.begin(), ts.end()), ts.end());
       for (uint32_t t : ts) texel_pixels[t].push_back(uint32_t(k));
     }
-    std::vector<std::vector<uint32_t>> pixel_meas(pixels.size());
+    pixel_meas_.assign(pixels.size(), {});
+    auto& pixel_meas = pixel_meas_;
     for (uint32_t u = 0; u < meas_.size(); ++u) pixel_meas[meas_[u].pixel].push_back(u);
+    mesh_ = mesh_normals(sf_);
     texel_meas_.resize(sf_.texels.size());
     colour_.assign(sf_.texels.size(), -1);
     for (size_t t = 0; t < sf_.texels.size(); ++t) {
@@ -275,8 +299,10 @@ class Problem {
       colours_ = std::max(colours_, c + 1);
     }
     if (progress)
-      std::fprintf(stderr, "refine: %zu samples read from %zu pixels, %zu points (%d x %d per pixel)\n", samples_.size(),
-                   pixels.size(), points_.size(), q_, q_);
+      std::fprintf(stderr, "refine: %zu samples read from %zu pixels, %zu points (%s)\n", samples_.size(), pixels.size(),
+                   points_.size(),
+                   q_ > 0 ? (std::to_string(q_) + " x " + std::to_string(q_) + " per pixel").c_str()
+                          : (std::to_string(per_) + " per pixel: the capture's camera rays").c_str());
   }
 
   const fit::SamplesFile& samples_file() const { return sf_; }
@@ -304,6 +330,7 @@ class Problem {
   // w max(0, s . wi)^n, as Lafortune::eval).
   struct PointShading {
     double t[3], b[3], n[3];
+    double wo[3];  // the direction to the camera in the shading frame
     double rho[3];
     uint32_t first = 0;
     uint8_t lobes = 0;
@@ -337,7 +364,7 @@ class Problem {
     const TexelMap map(sf_, fitted_shading(sf_, fit), TexelFilter::Bilinear);
     std::vector<Lafortune> brdf(params.size());
     for (size_t i = 0; i < params.size(); ++i) brdf[i] = params[i].reflectance().lafortune;
-    const size_t per = size_t(q_) * size_t(q_);
+    const size_t per = per_;
     tbb::parallel_for(size_t(0), pixel_ids.size(), [&](size_t j) {
       for (size_t k = size_t(pixel_ids[j]) * per, end = k + per; k < end; ++k) {
         const Point& pt = points_[k];
@@ -374,37 +401,185 @@ class Problem {
   }
   const std::vector<uint32_t>& texel_pixels(size_t texel) const { return texel_pixels_[texel]; }
 
+  // Adds point pt's radiance under lamp, shaded by sh (its lobes at `lobes`), to px.
+  // Returns the irradiance factor E (0 where the lamp does not light the point) and, when wi
+  // is given, the lamp's direction in the shading frame.
+  static double add_radiance(const Point& pt, const PointShading& sh, const ShadedLobe* lobes, const Lamp& lamp, double* px,
+                             double* wi = nullptr) {
+    if (sh.black) return 0;
+    const double dx = lamp.position.x - pt.p[0], dy = lamp.position.y - pt.p[1], dz = lamp.position.z - pt.p[2];
+    const double d2 = dx * dx + dy * dy + dz * dz, inv = 1.0 / std::sqrt(d2);
+    const double wx = dx * inv, wy = dy * inv, wz = dz * inv;
+    const double cos_h = wx * pt.h[0] + wy * pt.h[1] + wz * pt.h[2];
+    const double cz = wx * sh.n[0] + wy * sh.n[1] + wz * sh.n[2];
+    if (!(cos_h > 0 && cz > 0)) return 0;
+    const double cx = wx * sh.t[0] + wy * sh.t[1] + wz * sh.t[2], cy = wx * sh.b[0] + wy * sh.b[1] + wz * sh.b[2];
+    if (wi) {
+      wi[0] = cx;
+      wi[1] = cy;
+      wi[2] = cz;
+    }
+    double spec = 0;
+    for (int l = 0; l < sh.lobes; ++l) {
+      const ShadedLobe& lb = lobes[l];
+      const double base = lb.s[0] * cx + lb.s[1] * cy + lb.s[2] * cz;
+      if (base > lb.min_base) spec += lb.w * Lafortune::lobe_power(base, lb.n);
+    }
+    const double e = cz * lamp.intensity / d2;
+    for (int ch = 0; ch < 3; ++ch) px[ch] += (sh.rho[ch] + spec) * e;
+    return e;
+  }
+
+  // Texel t's rotation of the mesh frame under parameters p, as fitted_shading and TexelMap make it.
+  glm::dquat texel_quat(size_t t, const fit::Params& p) const {
+    return glm::quat_cast(normal_rotation(mesh_[t], fitted_normal(sf_.texels[t], p)));
+  }
+  // Point pt's shading when its texels have BRDFs brdf[] and rotations quat[] (indexed by
+  // texel), texel t's replaced by (f, q): lobes into `lobes` (kLocalLobes at most).
+  static constexpr int kLocalLobes = 4 * Lafortune::kMaxLobes;
+  PointShading shade_point(const Point& pt, const std::vector<Lafortune>& brdf, const std::vector<glm::dquat>& quat,
+                           uint32_t t, const Lafortune& f, const glm::dquat& qt, ShadedLobe* lobes) const {
+    PointShading sh{};
+    sh.black = true;
+    if (pt.texels.n == 0) return sh;
+    glm::dquat q(0, 0, 0, 0);
+    if (pt.texels.nearest || pt.texels.n == 1) {
+      q = pt.texels.idx[0] == t ? qt : quat[pt.texels.idx[0]];
+    } else {
+      double total = 0;
+      for (int m = 0; m < pt.texels.n; ++m) total += pt.texels.w[m];
+      for (int m = 0; m < pt.texels.n; ++m) {
+        const double wk = pt.texels.w[m] / total;
+        const glm::dquat& qk = pt.texels.idx[m] == t ? qt : quat[pt.texels.idx[m]];
+        q += (glm::dot(q, qk) < 0 ? -wk : wk) * qk;
+      }
+    }
+    const glm::dmat3 R = glm::mat3_cast(glm::normalize(q));
+    const Vec3 tt = R * Vec3(pt.t[0], pt.t[1], pt.t[2]), b = R * Vec3(pt.b[0], pt.b[1], pt.b[2]),
+               n = R * Vec3(pt.n[0], pt.n[1], pt.n[2]), wo_world(pt.wo[0], pt.wo[1], pt.wo[2]);
+    const Vec3 wo(glm::dot(wo_world, tt), glm::dot(wo_world, b), glm::dot(wo_world, n));
+    if (!(wo.z > 0)) return sh;
+    sh.black = false;
+    for (int c = 0; c < 3; ++c) {
+      sh.t[c] = tt[c];
+      sh.b[c] = b[c];
+      sh.n[c] = n[c];
+      sh.wo[c] = wo[c];
+      sh.rho[c] = 0;
+    }
+    int at = 0;
+    for (int m = 0; m < pt.texels.n; ++m) {
+      const Lafortune& fm = pt.texels.idx[m] == t ? f : brdf[pt.texels.idx[m]];
+      const double w = pt.texels.w[m];
+      for (int c = 0; c < 3; ++c) sh.rho[c] += w * fm.rho_d[c] * (1.0 / std::numbers::pi);
+      const Lafortune::LobeAxes ax = fm.axes(wo);
+      for (int l = 0; l < fm.lobe_count && at < kLocalLobes; ++l)
+        lobes[at++] = {{ax.s[l].x, ax.s[l].y, ax.s[l].z}, fm.lobes[l].n, ax.min_base[l], w};
+    }
+    sh.lobes = uint8_t(at);
+    return sh;
+  }
+
+  // Texel t's block of the objective with every other texel held: for each of its training
+  // measurements, the part of the pixel its points do not touch (fixed) and the points it does.
+  struct Block {
+    std::vector<uint32_t> meas;    // training measurements t changes
+    std::vector<double> fixed;     // 3 each: radiance sum of the points t does not shade
+    std::vector<uint32_t> first;   // per measurement: its first entry in `points`
+    std::vector<uint32_t> points;  // per measurement: indices into `shaded` of the points t shades
+    std::vector<uint32_t> shaded;  // the points t shades
+    std::vector<double> weight;    // per shaded point: t's weight in its blend
+  };
+  // A (measurement, point) pair of a block where the lamp lights the point: what the BRDF
+  // part of the Jacobian needs (d pixel / d f_t = factor, f_t at wi, wo in the shading frame).
+  struct BlockPair {
+    uint32_t meas;  // index into Block::meas
+    double wi[3], wo[3], factor;
+  };
+  Block block(uint32_t t, const Shaded& sd) const {
+    Block bk;
+    const size_t per = per_;
+    for (uint32_t k : texel_pixels_[t]) {
+      std::vector<uint32_t> mine, others;
+      for (size_t j = size_t(k) * per; j < size_t(k + 1) * per; ++j) {
+        bool has = false;
+        for (int m = 0; m < points_[j].texels.n; ++m) has = has || points_[j].texels.idx[m] == t;
+        if (has) {
+          mine.push_back(uint32_t(bk.shaded.size()));
+          bk.shaded.push_back(uint32_t(j));
+          double w = 0;
+          for (int m = 0; m < points_[j].texels.n; ++m)
+            if (points_[j].texels.idx[m] == t) w += points_[j].texels.w[m];
+          bk.weight.push_back(points_[j].texels.nearest ? 1.0 : w);
+        } else {
+          others.push_back(uint32_t(j));
+        }
+      }
+      for (uint32_t u : pixel_meas_[k]) {
+        if (meas_[u].check) continue;
+        double px[3] = {0, 0, 0};
+        for (uint32_t j : others)
+          add_radiance(points_[j], sd.points[j], sd.lobes.data() + sd.points[j].first, lamps_[meas_[u].capture], px);
+        bk.meas.push_back(u);
+        bk.fixed.insert(bk.fixed.end(), px, px + 3);
+        bk.first.push_back(uint32_t(bk.points.size()));
+        bk.points.insert(bk.points.end(), mine.begin(), mine.end());
+      }
+    }
+    bk.first.push_back(uint32_t(bk.points.size()));
+    return bk;
+  }
+  // The block's tone residuals (3 per measurement) with texel t's BRDF f and rotation qt.
+  // With pairs and tone_slope: every lit (measurement, point) pair, and per residual
+  // d tone / d pixel radiance (0 where the tone clips).
+  void block_residuals(const Block& bk, uint32_t t, const std::vector<Lafortune>& brdf, const std::vector<glm::dquat>& quat,
+                       const Lafortune& f, const glm::dquat& qt, double* r, std::vector<BlockPair>* pairs = nullptr,
+                       double* tone_slope = nullptr) const {
+    if (pairs) pairs->clear();
+    const double inv_per = 1.0 / double(per_);
+    thread_local std::vector<PointShading> sh;
+    thread_local std::vector<ShadedLobe> lobes;
+    sh.resize(bk.shaded.size());
+    lobes.resize(bk.shaded.size() * kLocalLobes);
+    for (size_t a = 0; a < bk.shaded.size(); ++a)
+      sh[a] = shade_point(points_[bk.shaded[a]], brdf, quat, t, f, qt, lobes.data() + a * kLocalLobes);
+    for (size_t i = 0; i < bk.meas.size(); ++i) {
+      const uint32_t u = bk.meas[i];
+      double px[3] = {bk.fixed[3 * i], bk.fixed[3 * i + 1], bk.fixed[3 * i + 2]};
+      for (uint32_t a = bk.first[i]; a < bk.first[i + 1]; ++a) {
+        const uint32_t k = bk.points[a];
+        BlockPair bp;
+        const double e = add_radiance(points_[bk.shaded[k]], sh[k], lobes.data() + size_t(k) * kLocalLobes,
+                                      lamps_[meas_[u].capture], px, bp.wi);
+        if (pairs && e > 0) {
+          bp.meas = uint32_t(i);
+          for (int c = 0; c < 3; ++c) bp.wo[c] = sh[k].wo[c];
+          bp.factor = e * bk.weight[k] * inv_per;
+          pairs->push_back(bp);
+        }
+      }
+      for (int c = 0; c < 3; ++c) {
+        const double v = px[c] * inv_per;
+        r[3 * i + size_t(c)] = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(v);
+        if (tone_slope)
+          tone_slope[3 * i + size_t(c)] = v > 0 && v < tone_.peak_radiance ? 1.0 / tone_.peak_radiance : 0.0;
+      }
+    }
+  }
+
   // The model's radiance of measurements us (3 each) into pixels.
   // compact: the j-th measurement's values at pixels[3 j] instead of pixels[3 us[j]].
   void model_pixels(const Shaded& sd, const std::vector<uint32_t>& us, std::vector<double>& pixels,
                     bool compact = false) const {
-    const size_t per = size_t(q_) * size_t(q_);
+    const size_t per = per_;
     const double inv_per = 1.0 / double(per);
     tbb::parallel_for(tbb::blocked_range<size_t>(0, us.size(), 256), [&](const tbb::blocked_range<size_t>& r) {
       for (size_t j = r.begin(); j != r.end(); ++j) {
         const size_t u = us[j];
         const Lamp& lamp = lamps_[meas_[u].capture];
         double px[3] = {0, 0, 0};
-        for (size_t k = size_t(meas_[u].pixel) * per, end = k + per; k < end; ++k) {
-          const Point& pt = points_[k];
-          const PointShading& sh = sd.points[k];
-          if (sh.black) continue;
-          const double dx = lamp.position.x - pt.p[0], dy = lamp.position.y - pt.p[1], dz = lamp.position.z - pt.p[2];
-          const double d2 = dx * dx + dy * dy + dz * dz, inv = 1.0 / std::sqrt(d2);
-          const double wx = dx * inv, wy = dy * inv, wz = dz * inv;
-          const double cos_h = wx * pt.h[0] + wy * pt.h[1] + wz * pt.h[2];
-          const double cz = wx * sh.n[0] + wy * sh.n[1] + wz * sh.n[2];
-          if (!(cos_h > 0 && cz > 0)) continue;
-          const double cx = wx * sh.t[0] + wy * sh.t[1] + wz * sh.t[2], cy = wx * sh.b[0] + wy * sh.b[1] + wz * sh.b[2];
-          double spec = 0;
-          for (uint32_t l = sh.first, le = sh.first + sh.lobes; l < le; ++l) {
-            const ShadedLobe& lb = sd.lobes[l];
-            const double base = lb.s[0] * cx + lb.s[1] * cy + lb.s[2] * cz;
-            if (base > lb.min_base) spec += lb.w * Lafortune::lobe_power(base, lb.n);
-          }
-          const double e = cz * lamp.intensity / d2;
-          for (int ch = 0; ch < 3; ++ch) px[ch] += (sh.rho[ch] + spec) * e;
-        }
+        for (size_t k = size_t(meas_[u].pixel) * per, end = k + per; k < end; ++k)
+          add_radiance(points_[k], sd.points[k], sd.lobes.data() + sd.points[k].first, lamp, px);
         for (int ch = 0; ch < 3; ++ch) pixels[3 * (compact ? j : u) + size_t(ch)] = px[ch] * inv_per;
       }
     });
@@ -451,7 +626,9 @@ class Problem {
   double check_objective(const Model& m) const { return tone_objective(m, 2); }
  private:
   fit::SamplesFile sf_;
-  int q_;
+  int q_;               // points per pixel side, 0: the capture's own camera rays
+  size_t per_ = 0;      // points per pixel
+  uint64_t render_seed_ = 0;
   int check_every_ = 0;
   ToneConvention tone_;
   std::unique_ptr<Scene> scene_;
@@ -463,6 +640,8 @@ class Problem {
   std::vector<std::vector<uint32_t>> texel_meas_;  // per texel: the measurements its parameters change
   std::vector<int> colour_;  // per texel (-1: not fitted)
   std::vector<std::vector<uint32_t>> texel_pixels_;  // per texel: the pixels whose points it shades
+  std::vector<std::vector<uint32_t>> pixel_meas_;    // per pixel: its measurements (one per capture)
+  std::vector<Vec3> mesh_;                           // per texel: its mesh normal
   std::vector<uint32_t> all_pixels_;  // 0 .. pixel_count_
   std::vector<uint32_t> lobe_first_;  // per point: its first blended lobe (lobe counts are fixed)
   int colours_ = 0;
@@ -526,6 +705,134 @@ void refit_texels(const Problem& pb, const std::vector<fit::TexelFit>& fits, con
   });
 }
 
+// Every valid texel's BRDF and rotation under params: what the blocks hold fixed.
+struct HeldMaps {
+  std::vector<Lafortune> brdf;
+  std::vector<glm::dquat> quat;
+  HeldMaps(const Problem& pb, const std::vector<fit::Params>& params)
+      : brdf(params.size()), quat(params.size(), glm::dquat(1, 0, 0, 0)) {
+    tbb::parallel_for(size_t(0), params.size(), [&](size_t i) {
+      if (!pb.valid(i)) return;
+      brdf[i] = params[i].reflectance().lafortune;
+      quat[i] = pb.texel_quat(i, params[i]);
+    });
+  }
+};
+
+// Texel t's least-squares problem on its block of the pixel objective: the tone residuals of
+// its training measurements with every other texel held (at `held`, sd their shading), over
+// its own model's parameters (a lobe its samples do not see held, as in the relaxed step).
+// The Jacobian's BRDF columns are analytic (the fitter's derivatives of f_t at each lit
+// point's directions, the shading frames held); the normal's two by forward differences
+// (they turn the blended frames).
+struct PixelBlock {
+  const Problem& pb;
+  const HeldMaps& held;
+  uint32_t t;
+  Problem::Block bk;
+  fit::ModelSpec m, brdf_model;
+  opt::BoxBounds box;
+  std::vector<double> x0;
+  size_t rows = 0;
+
+  PixelBlock(const Problem& pb_, const HeldMaps& held_, uint32_t texel, const fit::TexelFit& fit, const fit::Params& cur,
+             const Problem::Shaded& sd, const fit::FitSettings& s, const std::vector<uint32_t>& samples)
+      : pb(pb_), held(held_), t(texel), bk(pb_.block(texel, sd)), m(texel_model(s, fit)) {
+    rows = 3 * bk.meas.size();
+    brdf_model = m;
+    brdf_model.normals = false;
+    s.bounds.lower_upper(m, box.lo, box.hi);
+    x0.resize(size_t(m.dim()));
+    fit::pack(m, cur, x0.data());
+    for (int d = 0; d < m.dim(); ++d) x0[size_t(d)] = std::clamp(x0[size_t(d)], box.lo[size_t(d)], box.hi[size_t(d)]);
+    fit::TexelData td;  // its training samples: which lobes they see
+    for (uint32_t k : samples) {
+      const ReadSample& rs = pb.samples()[k];
+      if (!rs.check) td.add(rs.wi, rs.wo, rs.measured);
+    }
+    const std::vector<double> coverage = fit::lobe_coverage(cur, td);
+    for (int l = 0; l < m.lobes; ++l)
+      if (td.size() == 0 || coverage[size_t(l)] < fit::kShareCoverage)
+        for (int d = m.lobe_offset(l); d < m.lobe_offset(l) + 4; ++d) box.lo[size_t(d)] = box.hi[size_t(d)] = x0[size_t(d)];
+  }
+  bool held_dim(int d) const { return box.lo[size_t(d)] == box.hi[size_t(d)]; }
+  fit::Params params(const double* x) const {
+    fit::Params p = fit::unpack(m, x);
+    p.lobe_count = m.lobes;
+    return p;
+  }
+  void residuals(const double* x, double* r, std::vector<Problem::BlockPair>* pairs = nullptr, double* slope = nullptr) const {
+    const fit::Params p = params(x);
+    pb.block_residuals(bk, t, held.brdf, held.quat, p.reflectance().lafortune, pb.texel_quat(t, p), r, pairs, slope);
+  }
+  // r and, when J is given, d r / d x (column-major rows x dim; held columns 0).
+  void jacobian(const double* x, double* r, double* J) const {
+    if (!J) {
+      residuals(x, r);
+      return;
+    }
+    thread_local std::vector<Problem::BlockPair> pairs;
+    thread_local std::vector<double> slope, fr, fj, xd, rd;
+    slope.resize(rows);
+    residuals(x, r, &pairs, slope.data());
+    std::fill(J, J + rows * size_t(m.dim()), 0.0);
+    const int dim_brdf = brdf_model.dim();
+    if (!pairs.empty()) {
+      fit::TexelData at;
+      at.reserve(pairs.size());
+      const double zero[3] = {0, 0, 0};
+      for (const Problem::BlockPair& bp : pairs) at.add(bp.wi, bp.wo, zero);
+      const fit::Objective obj(at, brdf_model);
+      const size_t np = 3 * pairs.size();
+      fr.resize(np);
+      fj.resize(np * size_t(dim_brdf));
+      obj.residuals(x, fr.data(), fj.data());  // -f_t and -d f_t / d x at the pairs
+      for (int d = 0; d < dim_brdf; ++d) {
+        if (held_dim(d)) continue;
+        double* col = J + size_t(d) * rows;
+        const double* dj = fj.data() + size_t(d) * np;
+        for (size_t q = 0; q < pairs.size(); ++q)
+          for (int c = 0; c < 3; ++c) {
+            const size_t row = 3 * size_t(pairs[q].meas) + size_t(c);
+            col[row] += slope[row] * pairs[q].factor * dj[3 * q + size_t(c)];
+          }
+      }
+    }
+    xd.resize(size_t(m.dim()));
+    rd.resize(rows);
+    for (int d = dim_brdf; d < m.dim(); ++d) {
+      if (held_dim(d)) continue;
+      double* col = J + size_t(d) * rows;
+      std::copy(x, x + m.dim(), xd.begin());
+      double h = 1e-6 * std::max(1.0, std::abs(x[d]));
+      if (xd[size_t(d)] + h > box.hi[size_t(d)]) h = -h;
+      xd[size_t(d)] += h;
+      residuals(xd.data(), rd.data());
+      for (size_t i = 0; i < rows; ++i) col[i] = (rd[i] - r[i]) / h;
+    }
+  }
+};
+
+// Each texel of `which` refitted by LM on its block of the pixel objective (every other
+// texel held at cur, sd their shading under cur).
+void refit_texels_on_pixels(const Problem& pb, const std::vector<fit::TexelFit>& fits, const std::vector<fit::Params>& cur,
+                            const Problem::Shaded& sd, const fit::FitSettings& s,
+                            const std::vector<std::vector<uint32_t>>& by_texel, const std::vector<uint32_t>& which,
+                            std::vector<fit::Params>& out) {
+  opt::LmSettings lm = s.lm;
+  lm.max_iterations = s.refine.pixel_lm_iterations;
+  const HeldMaps held(pb, cur);
+  tbb::parallel_for(size_t(0), which.size(), [&](size_t j) {
+    const uint32_t t = which[j];
+    if (!pb.valid(t) || by_texel[t].empty()) return;
+    const PixelBlock block(pb, held, t, fits[t], cur[t], sd, s, by_texel[t]);
+    if (block.rows == 0) return;
+    const opt::RunRecord run = opt::levenberg_marquardt(
+        [&](const double* x, double* r, double* J) { block.jacobian(x, r, J); }, int(block.rows), block.box, block.x0, lm);
+    out[t] = block.params(run.x.data());
+  });
+}
+
 }  // namespace
 
 namespace {
@@ -561,15 +868,19 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
   for (size_t i = 0; i < cur.size(); ++i)
     if (pb.colour(i) >= 0 && !by_texel[i].empty()) of_colour[size_t(pb.colour(i))].push_back(uint32_t(i));
   if (progress) std::fprintf(stderr, "refine: %d colours (texels of one colour shade no pixel in common)\n", pb.colours());
-  for (int it = 1; it <= s.refine.iterations; ++it) {
-    // One sweep over the colours: a colour's texels are refitted together to the targets their
-    // point value plus the relaxed read residual under the current maps; each keeps its step
-    // only if the measurements it changes (its own alone, in its colour) fit better, and
-    // their check views' part no worse.
+  const int sweeps = s.refine.iterations + s.refine.pixel_sweeps;
+  for (int it = 1; it <= sweeps; ++it) {
+    // One sweep over the colours: a colour's texels are refitted together (relaxed sweeps: to
+    // the targets their point value plus the relaxed read residual under the current maps;
+    // pixel sweeps: to their blocks of the pixel objective); each keeps its step only if the
+    // measurements it changes (its own alone, in its colour) fit better, and their check
+    // views' part no worse.
+    const bool on_pixels = it > s.refine.iterations;
     size_t moved = 0;
     double C = pb.check_objective(model);
     for (const std::vector<uint32_t>& texels : of_colour) {
-      tbb::parallel_for(size_t(0), texels.size(), [&](size_t j) {
+      if (!on_pixels)
+        tbb::parallel_for(size_t(0), texels.size(), [&](size_t j) {
         for (uint32_t k : by_texel[texels[j]]) {
           const ReadSample& rs = pb.samples()[k];
           const auto p = fit::predict_sample(cur[rs.texel], rs.wi, rs.wo);
@@ -578,14 +889,19 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
         }
       });
       std::vector<fit::Params> trial = cur;
-      refit_texels(pb, base.texels, cur, targets, s, by_texel, texels, trial);
-      // The measurements this colour changes, under the trial maps.
-      std::vector<uint32_t> us;
-      for (uint32_t t : texels) us.insert(us.end(), pb.texel_meas(t).begin(), pb.texel_meas(t).end());
       std::vector<uint32_t> px;
       for (uint32_t t : texels) px.insert(px.end(), pb.texel_pixels(t).begin(), pb.texel_pixels(t).end());
       std::sort(px.begin(), px.end());
       px.erase(std::unique(px.begin(), px.end()), px.end());
+      if (on_pixels) {
+        pb.shade_pixels(cur, px, scratch);
+        refit_texels_on_pixels(pb, base.texels, cur, scratch, s, by_texel, texels, trial);
+      } else {
+        refit_texels(pb, base.texels, cur, targets, s, by_texel, texels, trial);
+      }
+      // The measurements this colour changes, under the trial maps.
+      std::vector<uint32_t> us;
+      for (uint32_t t : texels) us.insert(us.end(), pb.texel_meas(t).begin(), pb.texel_meas(t).end());
       pb.shade_pixels(trial, px, scratch);
       // The trial's pixels of those measurements, texel by texel in `us` order.
       std::vector<size_t> at(texels.size() + 1, 0);
@@ -622,11 +938,16 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
     sum.accepted.push_back(moved > 0);
     sum.objective.push_back(Jn);
     if (progress)
-      std::fprintf(stderr, "refine: sweep %d: objective %.6g, check views %.6g -> %.6g, %zu texels moved, %.1f s\n", it, Jn, C,
-                   Cn, moved, seconds_since(t0));
+      std::fprintf(stderr, "refine: sweep %d (%s): objective %.6g, check views %.6g -> %.6g, %zu texels moved, %.1f s\n", it,
+                   on_pixels ? "pixels" : "relaxed", Jn, C, Cn, moved, seconds_since(t0));
     const double gain = (J - Jn) / J;
     J = Jn;
     if (gain < 1e-4) {
+      // Converged: the relaxed sweeps hand over to the pixel sweeps, which end the refinement.
+      if (!on_pixels && s.refine.pixel_sweeps > 0) {
+        it = s.refine.iterations;
+        continue;
+      }
       sum.stopped = "converged (objective fell by less than 1e-4 relative in a sweep)";
       break;
     }
@@ -751,6 +1072,46 @@ std::vector<SampleRead> sample_reads(const std::string& capture_dir, const std::
       out[k].measured[c] = rs.measured[c];
       out[k].model[c] = reads[3 * k + size_t(c)];
     }
+  }
+  return out;
+}
+
+std::vector<BlockJacobianCheck> check_block_jacobians(const std::string& capture_dir, const std::string& samples_path,
+                                                      const std::string& fit_dir, const fit::FitSettings& settings,
+                                                      size_t texels) {
+  const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
+  const Problem pb(capture_dir, samples_path, f, settings.refine.quadrature, settings.refine.check_views, false);
+  const std::vector<fit::Params> params = params_of(f);
+  const Problem::Shaded sd = pb.shade(params);
+  const HeldMaps held(pb, params);
+  std::vector<std::vector<uint32_t>> by_texel(f.texels.size());
+  for (size_t k = 0; k < pb.samples().size(); ++k) by_texel[pb.samples()[k].texel].push_back(uint32_t(k));
+  std::vector<BlockJacobianCheck> out;
+  for (uint32_t t = 0; t < f.texels.size() && out.size() < texels; ++t) {
+    if (!pb.valid(t) || by_texel[t].empty()) continue;
+    const PixelBlock block(pb, held, t, f.texels[t], params[t], sd, settings, by_texel[t]);
+    if (block.rows == 0) continue;
+    const int dim = block.m.dim(), dim_brdf = block.brdf_model.dim();
+    std::vector<double> r(block.rows), J(block.rows * size_t(dim)), rp(block.rows), rm(block.rows), x(block.x0);
+    block.jacobian(x.data(), r.data(), J.data());
+    BlockJacobianCheck c;
+    c.texel = t;
+    for (int d = 0; d < dim_brdf; ++d) {
+      if (block.held_dim(d)) continue;
+      ++c.free_columns;
+      const double h = 1e-6 * std::max(1.0, std::abs(x[size_t(d)]));
+      std::vector<double> xp = x, xm = x;
+      xp[size_t(d)] = std::min(x[size_t(d)] + h, block.box.hi[size_t(d)]);
+      xm[size_t(d)] = std::max(x[size_t(d)] - h, block.box.lo[size_t(d)]);
+      block.residuals(xp.data(), rp.data());
+      block.residuals(xm.data(), rm.data());
+      for (size_t i = 0; i < block.rows; ++i) {
+        const double numeric = (rp[i] - rm[i]) / (xp[size_t(d)] - xm[size_t(d)]);
+        c.max_error = std::max(c.max_error, std::abs(J[size_t(d) * block.rows + i] - numeric));
+        c.max_entry = std::max(c.max_entry, std::abs(numeric));
+      }
+    }
+    out.push_back(c);
   }
   return out;
 }

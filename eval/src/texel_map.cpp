@@ -45,6 +45,10 @@ Vec3 fitted_normal(const fit::TexelRecord& r, const fit::Params& p) {
   return glm::normalize(texel_frame(r).to_world({n[0], n[1], n[2]}));
 }
 
+glm::dmat3 normal_rotation(const Vec3& mesh_normal, const Vec3& normal) {
+  return glm::mat3_cast(glm::rotation(mesh_normal, normal));
+}
+
 std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::SurfaceFit& fit) {
   if (fit.texels.size() != f.texels.size())
     throw Error("fit", "holds " + std::to_string(fit.texels.size()) + " texels but the samples file " +
@@ -58,7 +62,7 @@ std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::S
     out[i].brdf = t.params.reflectance();  // the BRDF part of the fitted parameters
     Vec3 used = fitted_normal(f.texels[i], t.params);
     // The minimal rotation from the mesh normal to the used one (identity when they agree).
-    out[i].rotation = glm::mat3_cast(glm::rotation(mesh[i], used));
+    out[i].rotation = normal_rotation(mesh[i], used);
   }
   return out;
 }

@@ -240,6 +240,7 @@ json FitSettings::to_json() const {
   if (refine.enabled)
     j["refine"] = {{"iterations", refine.iterations}, {"quadrature", refine.quadrature},
                    {"relaxation", refine.relaxation}, {"lm_iterations", refine.lm_iterations},
+                   {"pixel_sweeps", refine.pixel_sweeps}, {"pixel_lm_iterations", refine.pixel_lm_iterations},
                    {"check_views", refine.check_views}};
   return j;
 }
@@ -324,6 +325,8 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
       s.refine.quadrature = get(r, "quadrature").get<int>();
       s.refine.relaxation = get(r, "relaxation").get<double>();
       s.refine.lm_iterations = get(r, "lm_iterations").get<int>();
+      s.refine.pixel_sweeps = get(r, "pixel_sweeps").get<int>();
+      s.refine.pixel_lm_iterations = get(r, "pixel_lm_iterations").get<int>();
       s.refine.check_views = get(r, "check_views").get<int>();
     }
   } catch (const json::exception& e) {
@@ -361,8 +364,12 @@ void FitSettings::validate(const std::string& source) const {
     if (model.family != Family::Lafortune)
       throw Error(source, "refine: the refinement blends Lafortune texels (as the evaluation does): not for the " +
                               std::string(cider::to_string(model.family)) + " family");
-    if (refine.iterations < 1 || refine.iterations > 1000) throw Error(source, "refine.iterations must be in [1, 1000]");
-    if (refine.quadrature < 1 || refine.quadrature > 8) throw Error(source, "refine.quadrature must be in [1, 8]");
+    if (refine.iterations < 0 || refine.iterations > 1000) throw Error(source, "refine.iterations must be in [0, 1000]");
+    if (refine.pixel_sweeps < 0 || refine.pixel_sweeps > 1000) throw Error(source, "refine.pixel_sweeps must be in [0, 1000]");
+    if (refine.iterations + refine.pixel_sweeps < 1)
+      throw Error(source, "refine: iterations + pixel_sweeps must be at least 1 (a refinement of no sweep)");
+    if (refine.pixel_lm_iterations < 1) throw Error(source, "refine.pixel_lm_iterations must be >= 1");
+    if (refine.quadrature < 0 || refine.quadrature > 8) throw Error(source, "refine.quadrature must be in [0, 8] (0: the capture's own camera rays)");
     if (!(refine.relaxation > 0 && refine.relaxation <= 2)) throw Error(source, "refine.relaxation must be in (0, 2]");
     if (refine.lm_iterations < 1) throw Error(source, "refine.lm_iterations must be >= 1");
     if (refine.check_views < 0 || refine.check_views == 1)

@@ -7,8 +7,9 @@
 // footprint a sample mixes its neighbours' normals and BRDFs, and a fit that reads it as a
 // point value at one texel (the per-texel fit) cannot undo the mix. The forward model here is
 // the read itself: the same bilinear weights over the same pixels, each pixel the mean over
-// q x q stratified points of its box (a quadrature, not the capture's own jittered sample
-// positions) of the radiance the fitted texel maps give there, shaded as `cider eval` shades
+// the capture's own camera rays (the renderer's spp jittered positions, which follow from the
+// render seed, the view and the pixel: the pixel as the capture made it; or, with quadrature
+// q > 0, q x q stratified points of its box) of the radiance the fitted texel maps give there, shaded as `cider eval` shades
 // them (TexelMap: bilinear blend of the texels' BRDF values, their normals blended in the mesh
 // frame), under the capture's known point lamp. Geometry and occlusion of the camera rays come
 // from the mesh and the cameras the samples were read with (estimated or true); the truth
@@ -75,5 +76,18 @@ struct SampleRead {
 };
 std::vector<SampleRead> sample_reads(const std::string& capture_dir, const std::string& samples_path,
                                      const std::string& fit_dir, int quadrature);
+
+// The pixel sweeps' analytic Jacobian (BRDF columns) of the first `texels` fitted texels'
+// blocks under the fit in fit_dir, against central differences of the same residuals: per
+// texel, its free BRDF columns, the largest |analytic - numeric| entry and the largest
+// |numeric| entry (for tests).
+struct BlockJacobianCheck {
+  uint32_t texel = 0;
+  int free_columns = 0;
+  double max_error = 0, max_entry = 0;
+};
+std::vector<BlockJacobianCheck> check_block_jacobians(const std::string& capture_dir, const std::string& samples_path,
+                                                      const std::string& fit_dir, const fit::FitSettings& settings,
+                                                      size_t texels);
 
 }  // namespace cider::eval

@@ -126,6 +126,9 @@ Frame texel_frame(const fit::TexelRecord& r);
 // The normal the pipeline ended with: the record's normal turned by the fitted offset.
 Vec3 fitted_normal(const fit::TexelRecord& r, const fit::Params& p);
 
+// The minimal rotation from a texel's mesh normal to the normal it shades with (identity when
+// they agree): what each texel's shading applies to the mesh frame.
+glm::dmat3 normal_rotation(const Vec3& mesh_normal, const Vec3& normal);
 // Shading from a finished fit (valid where the texel was fitted).
 std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::SurfaceFit& fit);
 // The scene's true material at each texel's uv (no rotation), valid where `valid[i]`: the
