@@ -156,21 +156,57 @@ TEST(Reliability, RenderForceDeletesOnlyItsOwnFiles) {
   Reference ref = rendered("force_capture");
   std::ofstream(ref.capture / "notes.txt") << "my notes";
   fs::copy_file(ref.capture / "images/t00_c00_a00_l00.exr", ref.capture / "images/mine.exr");
+  // Beside the scene's copies (which the manifest lists) a user's file is the user's.
+  ASSERT_TRUE(fs::is_directory(ref.capture / "scene"));
+  std::ofstream(ref.capture / "scene/my_model.blend") << "a user's model";
+  const bool calibration_scene = fs::is_directory(ref.capture / "calibration/scene");
+  if (calibration_scene) std::ofstream(ref.capture / "calibration/scene/mine.txt") << "a user's note";
   const auto before = files_of(ref.capture);
   const std::string args = "render scenes/figurine.gltf --quiet --force --spp 2 --rig " + ref.rig.string() + " --out " +
                            ref.capture.string();
   Result refused = cider(args);
   EXPECT_EQ(refused.code, 1) << refused.out;
-  EXPECT_NE(refused.out.find("images/mine.exr, notes.txt"), std::string::npos) << refused.out;
+  EXPECT_NE(refused.out.find("images/mine.exr, notes.txt, scene/my_model.blend"), std::string::npos) << refused.out;
+  if (calibration_scene) {
+    EXPECT_NE(refused.out.find("calibration/scene/mine.txt"), std::string::npos) << refused.out;
+  }
   EXPECT_NE(refused.out.find("nothing was deleted"), std::string::npos) << refused.out;
   EXPECT_TRUE(files_of(ref.capture) == before);
   fs::remove(ref.capture / "notes.txt");
   fs::remove(ref.capture / "images/mine.exr");
+  fs::remove(ref.capture / "scene/my_model.blend");
+  if (calibration_scene) fs::remove(ref.capture / "calibration/scene/mine.txt");
   fs::create_directories(ref.capture / "my_empty_folder");  // holds no file: not in the way, and kept
   Result replaced = cider(args);
   ASSERT_EQ(replaced.code, 0) << replaced.out;
   EXPECT_EQ(load_manifest(ref.capture.string())["rig"]["render"]["spp"], 2);
   EXPECT_TRUE(fs::is_directory(ref.capture / "my_empty_folder"));
+}
+
+// Two writers of one single-file output at once: each writes a temporary of its own and moves
+// a whole file into place, so both succeed and whichever lands last, the file is whole: the
+// bytes one writer alone writes, and no temporary is left behind.
+TEST(Reliability, TwoWritersOfOneFileLeaveAWholeFile) {
+  const fs::path dir = test::temp_dir("two_writers");
+  const fs::path alone = dir / "alone.smp", shared = dir / "shared.smp";
+  const Result single = cider("samples synth --grid 48 --out " + alone.string());
+  ASSERT_EQ(single.code, 0) << single.out;
+  const std::string writer = std::string(CIDER_EXE) + " --threads 1 samples synth --grid 48 --out " + shared.string();
+  for (int round = 0; round < 3; ++round) {
+    const std::string cmd = "(" + writer + " >/dev/null 2>&1; echo first=$?) & (" + writer +
+                            " >/dev/null 2>&1; echo second=$?) & wait";
+    std::string out;
+    FILE* p = ::popen(cmd.c_str(), "r");
+    ASSERT_TRUE(p);
+    char buf[256];
+    for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) out.append(buf, n);
+    ::pclose(p);
+    EXPECT_NE(out.find("first=0"), std::string::npos) << out;
+    EXPECT_NE(out.find("second=0"), std::string::npos) << out;
+    EXPECT_TRUE(read_file(shared.string()) == read_file(alone.string())) << "round " << round;
+    for (const auto& e : fs::directory_iterator(dir))
+      EXPECT_EQ(e.path().filename().string().find(".partial"), std::string::npos) << e.path() << " (a temporary left behind)";
+  }
 }
 
 // kill -9 at seeded random moments of a render, then --resume: identical to an uninterrupted run.

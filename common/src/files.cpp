@@ -5,9 +5,12 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cerrno>
 #include <cstring>
 #include <fstream>
+#include <random>
+#include <regex>
 #include <sstream>
 
 #include "cider/rng.h"
@@ -42,7 +45,23 @@ FileRecord FileRecord::from_json(const nlohmann::json& j, const std::string& sou
 FileRecord record_of(std::string_view bytes) { return {bytes.size(), hash_bytes(bytes)}; }
 
 fs::path partial_path(const fs::path& p) {
-  return p.parent_path() / (p.stem().string() + ".partial" + p.extension().string());
+  // Unique per process (a random token) and per call: two writers of one file never share a
+  // temporary, so each moves a whole file of its own into place.
+  static const std::string token = [] {
+    std::random_device rd;
+    return hex16((uint64_t(rd()) << 32) ^ uint64_t(rd()) ^ (uint64_t(::getpid()) << 16));
+  }();
+  static std::atomic<uint64_t> counter{0};
+  return p.parent_path() /
+         (p.stem().string() + ".partial-" + token + "-" + std::to_string(++counter) + p.extension().string());
+}
+
+std::optional<fs::path> partial_of(const fs::path& rel) {
+  static const std::regex kTemp("(.+)\\.partial(-[0-9a-f]{16}-[0-9]+)?");
+  std::smatch m;
+  const std::string stem = rel.stem().string();
+  if (!std::regex_match(stem, m, kTemp)) return std::nullopt;
+  return rel.parent_path() / (m[1].str() + rel.extension().string());
 }
 
 namespace {
@@ -167,11 +186,9 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
   if (!fs::exists(dir)) return;
   auto is_owned = [&](const fs::path& rel) {
     if (owned(rel.generic_string())) return true;
-    // A temporary of an owned name: X.partial.ext -> X.ext.
-    const std::string stem = rel.stem().string();
-    if (stem.size() > 8 && stem.ends_with(".partial"))
-      return owned((rel.parent_path() / (stem.substr(0, stem.size() - 8) + rel.extension().string())).generic_string());
-    return false;
+    // A temporary of an owned name: X.partial-TOKEN-N.ext (or X.partial.ext) -> X.ext.
+    const std::optional<fs::path> of = partial_of(rel);
+    return of && owned(of->generic_string());
   };
   std::vector<fs::path> mine, foreign;
   for (auto it = fs::recursive_directory_iterator(dir); it != fs::recursive_directory_iterator(); ++it) {

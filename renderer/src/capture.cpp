@@ -7,6 +7,7 @@
 #include <cstring>
 #include <numbers>
 #include <map>
+#include <set>
 #include <regex>
 #include <cstdio>
 #include <ctime>
@@ -390,8 +391,13 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
                            "capture with a render without --shard and --force, then start the shards");
   FileLedger ledger;
   bool other = false;  // the folder holds another capture's files
+  // The files the capture it replaces recorded: the scene copies are its own only if listed
+  // (a user's file beside them, e.g. scene/model.blend, is not).
+  std::set<std::string> listed;
   if (fs::exists(manifest_path)) {
     json old = load_manifest(out.string());
+    if (old.contains("files") && old["files"].is_object())
+      for (const auto& [name, rec] : old["files"].items()) listed.insert(name);
     bool same = old.value("config_hash", "") == hash_hex;
     if (!opt.force && !opt.resume && !sharded)
       throw Error(manifest_path.string(), "already holds a capture; pass --resume to continue it or --force to replace it");
@@ -403,6 +409,8 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
   }
   std::vector<std::pair<fs::path, json>> found = shard_records(out);
   for (auto& [path, r] : found) {
+    if (r.contains("files") && r["files"].is_object())
+      for (const auto& [name, rec] : r["files"].items()) listed.insert(name);
     const std::string h = r.value("config_hash", "");
     if (h != hash_hex) {
       if (!opt.force)
@@ -421,7 +429,13 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
     shards.push_back({path, r});
   }
   if (opt.force && other) {
-    remove_owned_files(out, is_capture_file, "a capture");
+    remove_owned_files(
+        out,
+        [&](const std::string& rel) {
+          if (rel.starts_with("scene/") || rel.starts_with("calibration/scene/")) return listed.count(rel) > 0;
+          return is_capture_file(rel);
+        },
+        "a capture");
     ledger = FileLedger();
     shards.clear();
   }

@@ -14,6 +14,7 @@
 #include <map>
 #include <mutex>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -78,9 +79,12 @@ class FileLedger {
   std::map<std::string, FileRecord> records_;
 };
 
-// The temporary write_file_atomic uses for `path` (also for the images, whose writers pick
-// the format by extension: X.exr -> X.partial.exr).
+// A fresh temporary name for `path`, unique to this process and call, that write_file_atomic
+// and the image writers use (the extension kept, since image writers pick the format by it:
+// X.exr -> X.partial-TOKEN-N.exr).
 std::filesystem::path partial_path(const std::filesystem::path& path);
+// The file a temporary name is of (X.partial-TOKEN-N.ext or X.partial.ext -> X.ext), or none.
+std::optional<std::filesystem::path> partial_of(const std::filesystem::path& path);
 
 // A stage that starts over (--force, or its inputs changed) deletes only the files it wrote:
 // `owned` says whether a path relative to `dir` is one of the stage's names (a temporary of
