@@ -41,8 +41,9 @@ int print_pose_calibration(const CalibrationReport& r) {
                 c.boards_rejected, c.points, c.reprojection_rms_px, c.corner_error_true_px, c.rotation_error_deg,
                 c.translation_error_mm, c.center_error_mm);
   }
-  std::printf("calibrate: %s in %.2f s (thread time: detector %.2f s, grid lines %.2f s, poses %.2f s)\n",
-              r.path.c_str(), r.seconds, r.seconds_detect, r.seconds_refine, r.seconds_pose);
+  std::printf("calibrate: %s%s in %.2f s (thread time: detector %.2f s, grid lines %.2f s, poses %.2f s)\n",
+              r.kept_earlier ? "not written, kept: " : "", r.path.c_str(), r.seconds, r.seconds_detect, r.seconds_refine,
+              r.seconds_pose);
   return failed;
 }
 
@@ -63,9 +64,11 @@ Command add_calibrate(CLI::App& app) {
               print_sensor_calibration(calibrate_sensor(a->capture));
               if (!manifest.contains("calibration")) return 0;  // no checker-cube session: poses not estimated
             }
-            const int failed = print_pose_calibration(calibrate_capture(a->capture, a->min_points));
+            const CalibrationReport r = calibrate_capture(a->capture, a->min_points);
+            const int failed = print_pose_calibration(r);
             if (failed) {
-              std::fprintf(stderr, "cider: error: %d camera(s) could not be calibrated (see above)\n", failed);
+              std::fprintf(stderr, "cider: error: %d camera(s) could not be calibrated (see above)%s\n", failed,
+                           r.kept_earlier ? "; the earlier estimates, of every camera, are kept and these not written" : "");
               return 1;
             }
             return 0;

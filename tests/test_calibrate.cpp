@@ -11,6 +11,7 @@
 #include "cider/calibrate.h"
 #include "cider/capture.h"
 #include "cider/error.h"
+#include "cider/files.h"
 #include "cider/hdr.h"
 #include "cider/image_io.h"
 #include "cider/resample.h"
@@ -166,6 +167,32 @@ TEST(Calibrate, AnLdrRigCalibratesFromItsBrackets) {
   EXPECT_LT(rel / double(n), 0.05);
   CalibrationReport r = calibrate_capture(cap);
   expect_within(r, {0.03, 0.03, 0.02, 0.05, 0.15});
+}
+
+// A failing calibration (here: more corners asked for than the images show) never replaces
+// estimates in which every camera was calibrated; over estimates with a failed camera it writes.
+TEST(Calibrate, AFailedRunKeepsGoodEarlierEstimates) {
+  Rig rig = Rig::load("scenes/rig_default.json");
+  rig.camera_elevations = {35.0 * M_PI / 180};
+  rig.calibration_turntable_angles = {0.0};
+  rig.held_out.clear();
+  const std::string cap = capture("calib_keep", rig);
+  const std::string path = (fs::path(cap) / "calibration" / "cameras_estimated.json").string();
+  const CalibrationReport good = calibrate_capture(cap);
+  ASSERT_TRUE(good.cameras.at(0).ok) << good.cameras.at(0).problem;
+  const std::string before = read_file(path);
+  const CalibrationReport failed = calibrate_capture(cap, 1000000);
+  EXPECT_FALSE(failed.cameras.at(0).ok);
+  EXPECT_TRUE(failed.kept_earlier);
+  EXPECT_TRUE(read_file(path) == before);
+  // Earlier estimates that are themselves a failure are replaced.
+  nlohmann::json j = nlohmann::json::parse(before);
+  j["cameras"][0]["ok"] = false;
+  write_file_atomic(path, j.dump(2));
+  const CalibrationReport again = calibrate_capture(cap, 1000000);
+  EXPECT_FALSE(again.kept_earlier);
+  EXPECT_FALSE(nlohmann::json::parse(read_file(path))["cameras"][0]["ok"].get<bool>());
+  EXPECT_NE(nlohmann::json::parse(read_file(path))["cameras"][0]["problem"].get<std::string>(), "");
 }
 
 // Bad calibration images are clear errors naming the image: missing, NaN pixels.

@@ -463,6 +463,19 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
   });
   report.seconds = seconds_since(t0);
   report.path = (fs::path(capture_dir) / "calibration" / "cameras_estimated.json").string();
+  const bool failed = std::any_of(report.cameras.begin(), report.cameras.end(), [](const auto& c) { return !c.ok; });
+  if (failed && fs::exists(report.path)) {
+    // Earlier estimates in which every camera was calibrated stay (a damaged file does not).
+    const json earlier = json::parse(read_file(report.path), nullptr, false);
+    bool good = !earlier.is_discarded() && earlier.is_object() && earlier.contains("cameras") &&
+                earlier["cameras"].is_array() && earlier["cameras"].size() == report.cameras.size();
+    if (good)
+      for (const json& c : earlier["cameras"]) good = good && c.is_object() && c.value("ok", false);
+    if (good) {
+      report.kept_earlier = true;
+      return report;
+    }
+  }
   write_estimates(report, m);
   return report;
 }

@@ -43,6 +43,9 @@ struct CalibrationReport {
   // grid-line refinement (flat field, edge points, lines, outer ring), consensus and poses.
   double seconds_detect = 0, seconds_refine = 0, seconds_pose = 0;
   std::string path;  // cameras_estimated.json
+  // A camera failed and `path` held earlier estimates of every camera: those are kept (a
+  // failed calibration never replaces a good one) and this run's are not written.
+  bool kept_earlier = false;
 };
 
 // `min_points`: a camera whose images show fewer corners fails with a message.
