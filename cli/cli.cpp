@@ -17,6 +17,22 @@
 #include "commands.h"
 
 namespace cider::cli {
+
+const CLI::Validator& seed_check() {
+  static const CLI::Validator check(
+      [](std::string& v) -> std::string {
+        size_t used = 0;
+        try {
+          if (!v.empty() && v[0] != '-') (void)std::stoull(v, &used);
+        } catch (const std::exception&) {
+          used = 0;
+        }
+        if (v.empty() || used != v.size()) return "must be a whole number >= 0, got " + v;
+        return "";
+      },
+      "INT >= 0");
+  return check;
+}
 int Globals::used_threads() const { return threads > 0 ? threads : tbb::info::default_concurrency(); }
 
 int run(const std::vector<std::string>& args, const RunContext& context) {
@@ -34,7 +50,21 @@ int run(const std::vector<std::string>& args, const RunContext& context) {
   globals.args = args;
   globals.executable = context.executable.empty() ? std::filesystem::read_symlink("/proc/self/exe").string()
                                                   : context.executable;
-  app.add_option("--threads", globals.threads, "worker threads (default: all cores); results do not depend on it");
+  app.add_option("--threads", globals.threads, "worker threads (default: all cores); results do not depend on it")
+      ->check(CLI::Validator(
+          [](std::string& v) -> std::string {
+            long long n = 0;
+            size_t used = 0;
+            try {
+              n = std::stoll(v, &used);
+            } catch (const std::exception&) {
+              used = 0;
+            }
+            if (used != v.size() || n < 1 || n > 4096)
+              return "must be a whole number in [1, 4096], got " + v + " (omit it for all cores)";
+            return "";
+          },
+          "INT in [1, 4096]"));
 
   std::vector<Command> commands{add_render(app), add_calibrate(app), add_resample(app), add_fit(app),
                                 add_methods(app), add_refine(app), add_eval(app),     add_run(app, globals), add_sweep(app, globals)};
@@ -54,6 +84,13 @@ int run(const std::vector<std::string>& args, const RunContext& context) {
     } catch (const CLI::ParseError& e) {
       if (context.rethrow && e.get_exit_code() != 0) throw Error("command line", e.what());
       return app.exit(e);
+    }
+    // An empty --out would write into the working directory: refused before anything is made.
+    for (const Command& c : commands) {
+      if (!c.app->parsed()) continue;
+      const CLI::Option* out = c.app->get_option_no_throw("--out");
+      if (out && out->count() > 0 && out->as<std::string>().empty())
+        throw Error("--out", "is empty: name the output folder or file");
     }
     if (globals.threads > 0)
       limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, globals.threads);

@@ -22,6 +22,9 @@ struct Globals {
   std::string executable;         // the cider binary those scripts call
 };
 
+// A seed: an integer >= 0 (a negative one would wrap to a huge unsigned seed).
+const CLI::Validator& seed_check();
+
 Command add_render(CLI::App& app);
 Command add_bench_render(CLI::App& bench, const Globals& g);
 Command add_calibrate(CLI::App& app);

@@ -244,7 +244,7 @@ Command add_run(CLI::App& app, const Globals& g) {
       ->check(CLI::IsMember({"float", "double"}));
   c->add_option("--min-samples", po.min_samples, "texels with fewer samples are not fitted (default 20)");
   c->add_option("--max-generations", po.max_generations, "override the DE presets' generation limit");
-  c->add_option("--seed", a->seed, "fit seed")->capture_default_str();
+  c->add_option("--seed", a->seed, "fit seed")->capture_default_str()->check(seed_check());
   c->add_option("--white-level", po.white_level, "PSNR tone convention (docs/evaluation.md)")->capture_default_str();
   c->add_option("--texel-filter", po.texel_filter, "re-render texel lookup: bilinear (between atlas texel centres) or nearest")->capture_default_str()
       ->check(CLI::IsMember({"bilinear", "nearest"}));

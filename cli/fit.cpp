@@ -57,7 +57,7 @@ struct FitOverrides {
                   "the part of each sample's uncertainty its sigma cannot see, relative to its level (default 0.1)");
     c->add_option("--min-samples", min_samples, "texels with fewer samples are not fitted (default 20)");
     c->add_option("--tile", tile, "texels per tile (one CIDER case base per tile; default 64)");
-    c->add_option("--seed", seed, "seed of every random choice (default 1)")->check(CLI::NonNegativeNumber);
+    c->add_option("--seed", seed, "seed of every random choice (default 1)")->check(seed_check());
   }
 
   // The preset's settings with each given option replacing its field, checked as a fit.json's are.
@@ -182,7 +182,7 @@ Command add_samples_synth(CLI::App& samples) {
   c->add_option("--grid", a->grid, "grid x grid texels")->capture_default_str()->check(CLI::Range(1, 4096));
   c->add_option("--lobes", a->lobes, "lobes of the ground truth")->capture_default_str()->check(CLI::Range(1, 2));
   c->add_option("--noise", a->noise, "relative Gaussian noise on each observation")->capture_default_str();
-  c->add_option("--seed", a->seed, "noise seed")->capture_default_str();
+  c->add_option("--seed", a->seed, "noise seed")->capture_default_str()->check(seed_check());
   return {c, [a] {
             const auto f = fit::synthetic_samples_file(a->grid, a->grid, a->lobes, a->noise, uint64_t(a->seed));
             fit::write_samples(a->out, f);

@@ -94,7 +94,8 @@ Command add_resample(CLI::App& app) {
   c->add_option("--normal-noise", o.normal_noise_deg, "perturb the normals the resampler uses, degrees (study axis)")->capture_default_str();
   c->add_option("--camera-error-deg", o.camera_error_deg, "turn every camera by exactly this angle, degrees (calibration-error study axis)")->capture_default_str();
   c->add_option("--camera-error-mm", o.camera_error_mm, "move every camera centre by exactly this distance, mm (calibration-error study axis)")->capture_default_str();
-  c->add_option("--seed", o.seed, "seed of the normal noise and the camera error directions")->capture_default_str();
+  c->add_option("--seed", o.seed, "seed of the normal noise and the camera error directions")->capture_default_str()
+      ->check(seed_check());
   c->add_flag("--include-held-out", o.include_held_out, "also sample the held-out captures");
   c->add_option("--max-samples", o.max_samples, "keep at most this many samples per texel (a deterministic subset; 0 = all)")->capture_default_str();
   c->add_flag("--true-radiance", o.true_radiance, "with LDR brackets: resample the true radiance (images/) instead of the calibrated hdr/");

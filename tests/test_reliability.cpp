@@ -489,7 +489,24 @@ TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
       {"run scenes/figurine.gltf --noise-gain -1" + rig + o, "noise gain = -1: must be a finite number >= 0"},
       {"run scenes/figurine.gltf --ldr 10" + rig + o, "--ldr: expected 8 or 12 bits, got 10"},
       {"run scenes/figurine.gltf --white-level 0" + rig + o, "white_level (--white-level) = 0"},
+      {"samples synth --out \"\"", "--out: is empty"},
+      {"fit " + samples + " --out \"\"", "--out: is empty"},
   };
+  // Values the command line's own checks refuse (CLI11's validation error, exit 105).
+  const std::vector<std::pair<std::string, std::string>> validated = {
+      {"--threads 0 run scenes/figurine.gltf" + rig + o, "--threads: must be a whole number in [1, 4096], got 0"},
+      {"--threads -2 fit " + samples + o, "--threads: must be a whole number in [1, 4096], got -2"},
+      {"run scenes/figurine.gltf --seed -1" + rig + o, "--seed: must be a whole number >= 0, got -1"},
+      {"fit " + samples + " --seed -1" + o, "--seed: must be a whole number >= 0, got -1"},
+      {"samples synth --seed -1 --out " + (out / "s.bin").string(), "--seed: must be a whole number >= 0, got -1"},
+      {"resample " + cap + " --seed -1 --out " + (out / "s.bin").string(), "--seed: must be a whole number >= 0, got -1"},
+  };
+  for (const auto& [args, message] : validated) {
+    Result r = cider(args);
+    EXPECT_EQ(r.code, 105) << args << "\n" << r.out;
+    EXPECT_NE(r.out.find(message), std::string::npos) << args << "\n" << r.out;
+    EXPECT_FALSE(fs::exists(out)) << args << " wrote " << out;
+  }
   for (const auto& [args, message] : cases) {
     Result r = cider(args);
     EXPECT_EQ(r.code, 1) << args << "\n" << r.out;
