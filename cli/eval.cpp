@@ -152,10 +152,25 @@ struct SlurmArgs {
   eval::SlurmOptions o;
   int shards = 0;
   bool dry_run = false;
+  CLI::App* app = nullptr;
   void add_to(CLI::App* c) {
+    app = c;
     c->add_option("--slurm", shards,
                   "submit to Slurm as job arrays of N shards per long stage (render, fit, eval) with a merge job "
-                  "after each; scripts and logs in OUT/slurm/ (docs/pipeline.md)");
+                  "after each; scripts and logs in OUT/slurm/ (docs/pipeline.md)")
+        ->check(CLI::Validator(
+            [](std::string& v) -> std::string {
+              size_t used = 0;
+              long long n = 0;
+              try {
+                n = std::stoll(v, &used);
+              } catch (const std::exception&) {
+                used = 0;
+              }
+              if (used != v.size() || n < 1 || n > 100000) return "must be a whole number of shards in [1, 100000], got " + v;
+              return "";
+            },
+            "INT in [1, 100000]"));
     c->add_option("--slurm-cpus", o.cpus, "cores per Slurm task (and its --threads)")->capture_default_str();
     c->add_option("--slurm-mem", o.mem_mb, "memory per Slurm task, MB (default: estimated from the rig, docs/pipeline.md)");
     c->add_option("--slurm-time", o.time_limit, "time limit per Slurm task (sbatch --time)");
@@ -163,6 +178,14 @@ struct SlurmArgs {
     c->add_option("--slurm-sbatch-arg", o.sbatch_args, "another sbatch option for every job, e.g. --slurm-sbatch-arg=--account=lab");
     c->add_flag("--slurm-wait", o.wait, "return only when every job has finished (sbatch --wait on the last)");
     c->add_flag("--slurm-dry-run", dry_run, "print the job scripts and the submission; write and submit nothing");
+  }
+  // Throws when a --slurm-* option was given without --slurm (it would run locally instead).
+  void check_given() const {
+    if (shards > 0) return;
+    for (const char* name : {"--slurm-cpus", "--slurm-mem", "--slurm-time", "--slurm-partition", "--slurm-sbatch-arg",
+                             "--slurm-wait", "--slurm-dry-run"})
+      if (app->count(name) > 0)
+        throw Error(name, "needs --slurm N (the shard count of the jobs); without it nothing would go to Slurm");
   }
   // Writes and submits (or prints) the jobs; the exit status of the submission.
   int run(const Globals& g, const std::string& out_dir, const std::string& until, const std::string& shard,
@@ -265,6 +288,7 @@ Command add_run(CLI::App& app, const Globals& g) {
             std::stringstream ms(a->methods);
             for (std::string m; std::getline(ms, m, ',');)
               if (!m.empty()) o.methods.push_back(eval::MethodSpec::parse(m));
+            a->slurm.check_given();
             if (a->slurm.shards > 0) {
               o.validate("run options");  // refused here, not in the first job
               return a->slurm.run(g, o.out_dir, o.until, a->shard, eval::estimate_task_memory_mb(eval::pipeline_rig(o)));
@@ -298,6 +322,7 @@ Command add_sweep(CLI::App& app, const Globals& g) {
   return {c, [a, &g] {
             a->o.progress = !a->quiet;
             a->o.plots = !a->no_plots;
+            a->slurm.check_given();
             if (a->slurm.shards > 0)
               return a->slurm.run(g, a->o.out_dir, a->o.until, a->shard, eval::sweep_task_memory_mb(a->config));
             if (!a->shard.empty()) a->o.shard = Shard::parse(a->shard, "--shard");

@@ -491,6 +491,7 @@ TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
       {"run scenes/figurine.gltf --white-level 0" + rig + o, "white_level (--white-level) = 0"},
       {"samples synth --out \"\"", "--out: is empty"},
       {"fit " + samples + " --out \"\"", "--out: is empty"},
+      {"run scenes/figurine.gltf --slurm-dry-run" + rig + o, "--slurm-dry-run: needs --slurm N"},
   };
   // Values the command line's own checks refuse (CLI11's validation error, exit 105).
   const std::vector<std::pair<std::string, std::string>> validated = {
@@ -500,6 +501,7 @@ TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
       {"fit " + samples + " --seed -1" + o, "--seed: must be a whole number >= 0, got -1"},
       {"samples synth --seed -1 --out " + (out / "s.bin").string(), "--seed: must be a whole number >= 0, got -1"},
       {"resample " + cap + " --seed -1 --out " + (out / "s.bin").string(), "--seed: must be a whole number >= 0, got -1"},
+      {"run scenes/figurine.gltf --slurm 0 --slurm-dry-run" + rig + o, "--slurm: must be a whole number of shards in [1, 100000], got 0"},
   };
   for (const auto& [args, message] : validated) {
     Result r = cider(args);
