@@ -189,6 +189,24 @@ TEST(FitRecovery, SurfaceFitIsIdenticalForOneAndTwoThreads) {
   }
 }
 
+// All-black samples (a texel in shadow, a black material) are fitted exactly by rho_d = 0 and
+// no lobe: not a poor fit, whatever the residual's round-off.
+TEST(FitHardCases, AllBlackSamplesAreNotAPoorFit) {
+  auto dirs = rig_like_directions({0.02, 0.06, 0.02}, {0.5, 0.4, 0.77}, {0.84, 0, -0.54});
+  TexelData black = synthesize(ceramic_truth(0.5), dirs);
+  for (size_t j = 0; j < black.size(); ++j) black.r[j] = black.g[j] = black.b[j] = 0;
+  // LM with the normal ends at an RMS of 2e-108 (measured), which the ratio test alone called poor.
+  for (Method m : {Method::LM, Method::MultiStartLM, Method::JDE, Method::CIDER})
+    for (bool normals : {false, true}) {
+      FitSettings s = preset("fast", m);
+      s.model.normals = normals;
+      const TexelFit f = fit_texel(black, s, nullptr);
+      EXPECT_NE(f.status, TexelStatus::PoorFit) << to_string(m) << (normals ? "+normals" : "") << ": rms " << f.rms;
+      EXPECT_LT(f.rms, 1e-12) << to_string(m);
+      for (int c = 0; c < 3; ++c) EXPECT_LT(f.params.rho_d[c], 1e-9) << to_string(m);
+    }
+}
+
 TEST(FitHardCases, FewZeroAndSingleSamples) {
   FitSettings s = preset("fast", Method::CIDER);
   TexelData empty;

@@ -426,7 +426,9 @@ TexelStatus judge_fit(const Params& p, const TexelData& t, double rms, int param
   if (m < parameters) return TexelStatus::Underdetermined;
   double data_ss = 0;
   for (size_t j = 0; j < t.size(); ++j) data_ss += t.r[j] * t.r[j] + t.g[j] * t.g[j] + t.b[j] * t.b[j];
-  if (rms > kPoorFitRatio * std::sqrt(data_ss / double(m))) return TexelStatus::PoorFit;
+  // A residual at round-off (1e-12 1/sr, far below any sensor's noise) is a fit, even of an
+  // all-black texel whose own RMS is 0.
+  if (rms > kPoorFitRatio * std::sqrt(data_ss / double(m)) && rms > 1e-12) return TexelStatus::PoorFit;
   const std::vector<double> seen = lobe_coverage(p, t);
   const double diffuse = std::max({p.rho_d[0], p.rho_d[1], p.rho_d[2]}) / std::numbers::pi;
   for (int k = 0; k < p.lobe_count; ++k) {
