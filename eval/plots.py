@@ -404,7 +404,7 @@ def sweep_plots(sweep, outdir):
                         ("max_generations", "DE generation budget")):
         if len({r.get(axis, 0) for r in rows}) < 2:  # older sweep.json files lack some axes
             continue
-        fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+        fig, ax = plt.subplots(1, 3, figsize=(15, 4))
         for m in methods:
             pts = {}
             for r in rows:
@@ -413,30 +413,46 @@ def sweep_plots(sweep, outdir):
             xs = sorted(pts)
             err = [np.median([q["brdf_relative_rmse_observed"] or np.nan for q in pts[x]]) for x in xs]
             ps = [np.median([q["psnr_heldout_db"] or np.nan for q in pts[x]]) for x in xs]
+            wall = [np.median([q.get("fit_wall_s") or np.nan for q in pts[x]]) for x in xs]
             ax[0].plot(xs, err, "o-", label=m)
             ax[1].plot(xs, ps, "o-", label=m)
+            ax[2].plot(xs, wall, "o-", label=m)
         ax[0].set_yscale("log")
         ax[0].set_xlabel(label)
         ax[0].set_ylabel("median relative BRDF error (observed dirs)")
         ax[1].set_xlabel(label)
         ax[1].set_ylabel("PSNR held-out (dB)")
+        ax[2].set_yscale("log")
+        ax[2].set_xlabel(label)
+        ax[2].set_ylabel("fit wall time (s, refinement included)")
         for a in ax:
             a.grid(True, alpha=0.3)
             a.legend(fontsize=8)
         fig.suptitle(f"{sweep['config'].get('name', 'sweep')}: error against {label}", fontsize=10)
         made.append(save(fig, os.path.join(outdir, f"sweep_{axis}.png")))
     made += rig_variant_plots(sweep, rows, methods, outdir)
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    ax = axes[0]
     for m in methods:
         pts = [r for r in rows if r["method"] == m and r["seconds_per_texel"]]
         ax.scatter([r["seconds_per_texel"] * 1e3 for r in pts], [r["brdf_relative_rmse_observed"] for r in pts], label=m)
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("median time per texel (ms, one thread)")
+    ax.set_xlabel("median per-texel fit time (ms, one thread)")
     ax.set_ylabel("median relative BRDF error (observed dirs)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("Error against time, every grid point")
+    ax = axes[1]
+    for m in methods:
+        pts = [r for r in rows if r["method"] == m and r.get("fit_wall_s") and r.get("texels_fitted")]
+        ax.scatter([1e3 * r["fit_wall_s"] / r["texels_fitted"] for r in pts], [r["psnr_heldout_db"] for r in pts], label=m)
+    ax.set_xscale("log")
+    ax.set_xlabel("fit wall time per fitted texel (ms, refinement included)")
+    ax.set_ylabel("PSNR held-out (dB)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("PSNR against wall time, every grid point")
     made.append(save(fig, os.path.join(outdir, "sweep_time.png")))
     return made
 
