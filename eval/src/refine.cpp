@@ -353,50 +353,27 @@ class Problem {
   }
   // The same for the points of some pixels only, in place (the others are left as they are).
   void shade_pixels(const std::vector<fit::Params>& params, const std::vector<uint32_t>& pixel_ids, Shaded& sd) const {
-    // The maps as the evaluation builds them: each texel's BRDF and its rotation from the mesh
-    // normal to its fitted normal (fitted_shading), blended per point (TexelMap).
-    fit::SurfaceFit fit;
-    fit.texels.resize(params.size());
-    for (size_t i = 0; i < params.size(); ++i) {
-      fit.texels[i].params = params[i];
-      fit.texels[i].status = valid_[i] ? fit::TexelStatus::Ok : fit::TexelStatus::TooFewSamples;
-    }
-    const TexelMap map(sf_, fitted_shading(sf_, fit), TexelFilter::Bilinear);
-    std::vector<Lafortune> brdf(params.size());
-    for (size_t i = 0; i < params.size(); ++i) brdf[i] = params[i].reflectance().lafortune;
+    std::vector<Lafortune> brdf;
+    std::vector<glm::dquat> quat;
+    maps(params, brdf, quat);
     const size_t per = per_;
     tbb::parallel_for(size_t(0), pixel_ids.size(), [&](size_t j) {
       for (size_t k = size_t(pixel_ids[j]) * per, end = k + per; k < end; ++k) {
-        const Point& pt = points_[k];
-        PointShading& sh = sd.points[k];
-        sh = PointShading{};
-        if (pt.texels.n == 0) continue;
-        const glm::dmat3 R = pt.texels.nearest || pt.texels.n == 1
-                                 ? map.texels()[pt.texels.idx[0]].rotation
-                                 : map.blended_rotation(pt.texels.idx, pt.texels.w, pt.texels.n);
-        const Vec3 t = R * Vec3(pt.t[0], pt.t[1], pt.t[2]), b = R * Vec3(pt.b[0], pt.b[1], pt.b[2]),
-                   n = R * Vec3(pt.n[0], pt.n[1], pt.n[2]), wo_world(pt.wo[0], pt.wo[1], pt.wo[2]);
-        const Vec3 wo(glm::dot(wo_world, t), glm::dot(wo_world, b), glm::dot(wo_world, n));
-        if (!(wo.z > 0)) continue;  // seen from below the shading horizon: black, as the renderer
-        sh.black = false;
-        for (int c = 0; c < 3; ++c) {
-          sh.t[c] = t[c];
-          sh.b[c] = b[c];
-          sh.n[c] = n[c];
-          sh.rho[c] = 0;
-        }
-        sh.first = lobe_first_[k];
-        sh.lobes = uint8_t(lobe_first_[k + 1] - lobe_first_[k]);
-        uint32_t at = sh.first;
-        for (int m = 0; m < pt.texels.n; ++m) {
-          const Lafortune& f = brdf[pt.texels.idx[m]];
-          const double w = pt.texels.w[m];
-          for (int c = 0; c < 3; ++c) sh.rho[c] += w * f.rho_d[c] * (1.0 / std::numbers::pi);
-          const Lafortune::LobeAxes ax = f.axes(wo);
-          for (int l = 0; l < f.lobe_count && at < lobe_first_[k + 1]; ++l)
-            sd.lobes[at++] = {{ax.s[l].x, ax.s[l].y, ax.s[l].z}, f.lobes[l].n, ax.min_base[l], w};
-        }
+        sd.points[k] = shade_point(points_[k], brdf, quat, kNoTexel, Lafortune{}, glm::dquat(1, 0, 0, 0),
+                                   sd.lobes.data() + lobe_first_[k], int(lobe_first_[k + 1] - lobe_first_[k]));
+        sd.points[k].first = lobe_first_[k];
       }
+    });
+  }
+  // The maps as the evaluation builds them (fitted_shading): each valid texel's BRDF and the
+  // rotation from its mesh normal to its fitted normal, as a quaternion (TexelMap blends those).
+  void maps(const std::vector<fit::Params>& params, std::vector<Lafortune>& brdf, std::vector<glm::dquat>& quat) const {
+    brdf.assign(params.size(), Lafortune{});
+    quat.assign(params.size(), glm::dquat(1, 0, 0, 0));
+    tbb::parallel_for(size_t(0), params.size(), [&](size_t i) {
+      if (!valid_[i]) return;
+      brdf[i] = params[i].reflectance().lafortune;
+      quat[i] = texel_quat(i, params[i]);
     });
   }
   const std::vector<uint32_t>& texel_pixels(size_t texel) const { return texel_pixels_[texel]; }
@@ -436,9 +413,12 @@ class Problem {
   }
   // Point pt's shading when its texels have BRDFs brdf[] and rotations quat[] (indexed by
   // texel), texel t's replaced by (f, q): lobes into `lobes` (kLocalLobes at most).
+  // At most `cap` lobes. t = kNoTexel: every texel as brdf[] and quat[] hold it.
   static constexpr int kLocalLobes = 4 * Lafortune::kMaxLobes;
+  static constexpr uint32_t kNoTexel = UINT32_MAX;
   PointShading shade_point(const Point& pt, const std::vector<Lafortune>& brdf, const std::vector<glm::dquat>& quat,
-                           uint32_t t, const Lafortune& f, const glm::dquat& qt, ShadedLobe* lobes) const {
+                           uint32_t t, const Lafortune& f, const glm::dquat& qt, ShadedLobe* lobes,
+                           int cap = kLocalLobes) const {
     PointShading sh{};
     sh.black = true;
     if (pt.texels.n == 0) return sh;
@@ -473,7 +453,7 @@ class Problem {
       const double w = pt.texels.w[m];
       for (int c = 0; c < 3; ++c) sh.rho[c] += w * fm.rho_d[c] * (1.0 / std::numbers::pi);
       const Lafortune::LobeAxes ax = fm.axes(wo);
-      for (int l = 0; l < fm.lobe_count && at < kLocalLobes; ++l)
+      for (int l = 0; l < fm.lobe_count && at < cap; ++l)
         lobes[at++] = {{ax.s[l].x, ax.s[l].y, ax.s[l].z}, fm.lobes[l].n, ax.min_base[l], w};
     }
     sh.lobes = uint8_t(at);
@@ -709,14 +689,7 @@ void refit_texels(const Problem& pb, const std::vector<fit::TexelFit>& fits, con
 struct HeldMaps {
   std::vector<Lafortune> brdf;
   std::vector<glm::dquat> quat;
-  HeldMaps(const Problem& pb, const std::vector<fit::Params>& params)
-      : brdf(params.size()), quat(params.size(), glm::dquat(1, 0, 0, 0)) {
-    tbb::parallel_for(size_t(0), params.size(), [&](size_t i) {
-      if (!pb.valid(i)) return;
-      brdf[i] = params[i].reflectance().lafortune;
-      quat[i] = pb.texel_quat(i, params[i]);
-    });
-  }
+  HeldMaps(const Problem& pb, const std::vector<fit::Params>& params) { pb.maps(params, brdf, quat); }
 };
 
 // Texel t's least-squares problem on its block of the pixel objective: the tone residuals of

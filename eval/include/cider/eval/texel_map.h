@@ -75,9 +75,6 @@ class TexelMap final : public ReflectanceOverride {
   // applies, else the nearest texel. Every facing test uses the point's mesh frame, never the
   // scene's normal map.
   TexelWeights weights(const SurfacePoint& sp) const;
-  // The rotation a blend of texels idx[0..n) with weights w applies to the mesh frame: the
-  // normalised weighted sum of their rotations' quaternions.
-  glm::dmat3 blended_rotation(const uint32_t* idx, const double* w, int n) const;
   // The bilinear blend at (surface, uv) of a point p with shading normal n; false where it does
   // not apply (no valid atlas texel among the four within 3 texel spacings of p whose normal
   // is not perpendicular to n, or more lobes than a BRDF holds).
@@ -102,6 +99,9 @@ class TexelMap final : public ReflectanceOverride {
   // lobes unless all agree), and whether they all agree.
   bool mixable(const uint32_t* idx, const double* w, int n) const;
   bool all_same(const uint32_t* idx, int n) const;
+  // The rotation a blend of texels idx[0..n) with weights w applies to the mesh frame: the
+  // normalised weighted sum of their rotations' quaternions.
+  glm::dmat3 blended_rotation(const uint32_t* idx, const double* w, int n) const;
   // The value blend of texels idx[0..n) with weights w (normalised here).
   bool mix(const uint32_t* idx, const double* w, int n, Reflectance& brdf, glm::dmat3& rotation, bool& scene_frame) const;
   std::vector<Site> sites_;
