@@ -270,6 +270,42 @@ TEST(Preflight, DirectionalAlbedoMatchesClosedForms) {
 
 // Setups that cannot give a result are refused before anything is written; ones that give a
 // poor result are named (and recorded in the manifest).
+// Lamps or cameras inside the object, and a rig with no training capture, are named.
+TEST(Preflight, NamesLampsAndCamerasInsideTheObjectAndNoTrainingView) {
+  const MaterialField grey = MaterialField::lambert({0.5, 0.5, 0.5}, "grey");
+  bool outward = true;  // the ball's triangles wound outward (glTF's rule) or inward: both work
+  auto check = [&](const Rig& rig, double radius) {
+    const Vec3 c(0, rig.center_height, 0);
+    const Mesh ball = outward ? test::uv_sphere_mesh(c, radius, 24, 48) : test::sphere_mesh(c, radius, 24, 48);
+    return preflight(*Scene::from_meshes({ball}, {grey}, "test"), rig, "test.gltf");
+  };
+  auto has = [](const std::vector<std::string>& w, const std::string& what) {
+    for (const std::string& s : w)
+      if (s.find(what) != std::string::npos) return true;
+    return false;
+  };
+  Rig rig = tiny_rig();
+  for (bool out : {true, false}) {
+    outward = out;
+    auto w = check(rig, 0.02);
+    EXPECT_FALSE(has(w, "inside the object")) << (w.empty() ? "" : w[0]);
+    EXPECT_FALSE(has(w, "held out"));
+    // A ball larger than the lamp arc (its lamps inside, the cameras outside).
+    Rig lamps_in = rig;
+    lamps_in.lamp_arc_radius = 0.5 * rig.camera_radius;
+    w = check(lamps_in, 0.75 * rig.camera_radius);
+    EXPECT_TRUE(has(w, "lamp position(s) are inside the object (turntable 0 lamp 0")) << ::testing::PrintToString(w);
+    EXPECT_FALSE(has(w, "camera(s) are inside"));
+    // The cameras inside too.
+    w = check(lamps_in, 1.5 * rig.camera_radius);
+    EXPECT_TRUE(has(w, "camera(s) are inside the object (view 0")) << ::testing::PrintToString(w);
+  }
+  // Every capture held out: a rule with no key matches them all.
+  Rig all_held = rig;
+  all_held.held_out = {HeldOutRule{}};
+  EXPECT_TRUE(has(check(all_held, 0.02), "every capture is held out"));
+}
+
 TEST(Preflight, RefusesWhatCannotWorkAndNamesWhatWorksPoorly) {
   const Rig rig = tiny_rig();
   auto check = [&](std::vector<Mesh> meshes, MaterialField mat) {

@@ -17,6 +17,28 @@ std::string percent(double f) {
   return b;
 }
 
+// Whether p is inside the object: rays in 14 directions (the axes and the cube's diagonals)
+// all but one meet the surface, and all but one of those meet it from the same side of the
+// triangles' winding (inside a closed mesh every ray leaves through it, through the faces'
+// backs if they are wound outward, their fronts if inward; from outside, at most about half
+// the rays meet a convex object).
+bool inside_object(const Scene& scene, const Vec3& p) {
+  int hits = 0, back = 0;
+  for (int k = 0; k < 14; ++k) {
+    Vec3 d(0.0);
+    if (k < 6) d[k / 2] = (k % 2) ? -1 : 1;
+    else d = glm::normalize(Vec3((k & 1) ? 1 : -1, (k & 2) ? 1 : -1, (k & 4) ? 1 : -1));
+    const auto hit = scene.intersect(p, d);
+    if (!hit) continue;
+    ++hits;
+    const Mesh& m = scene.meshes()[size_t(hit->surface_id)];
+    const size_t t = size_t(hit->prim_id);
+    const Vec3 a(m.positions[m.indices[3 * t]]), b(m.positions[m.indices[3 * t + 1]]), c(m.positions[m.indices[3 * t + 2]]);
+    if (glm::dot(glm::cross(b - a, c - a), d) > 0) ++back;
+  }
+  return hits >= 13 && std::max(back, hits - back) >= hits - 1;
+}
+
 }  // namespace
 
 AlbedoPeak max_directional_albedo(const Lafortune& brdf, int samples) {
@@ -110,6 +132,40 @@ std::vector<std::string> preflight(const Scene& scene, const Rig& rig, const std
     warnings.push_back("in " + std::to_string(cut) + " of " + std::to_string(rig.view_count()) +
                        " views the object runs past the frame (worst: view " + std::to_string(worst_view) + ", " +
                        percent(worst_outside) + " of its surface outside the image); those parts get no samples there");
+
+  // Lamps and cameras inside the object: their captures are black.
+  {
+    std::string lamps_inside, cams_inside;
+    int n_lamps = 0, n_cams_inside = 0;
+    const int turntables = int(rig.turntable_angles.size());
+    for (int t = 0; t < turntables; ++t) {
+      const std::vector<Lamp> lamps = rig.lamps(t);
+      for (size_t l = 0; l < lamps.size(); ++l)
+        if (inside_object(scene, lamps[l].position) && ++n_lamps <= 5)
+          lamps_inside += (lamps_inside.empty() ? "" : ", ") + std::string("turntable ") + std::to_string(t) + " lamp " +
+                          std::to_string(l);
+      for (int c = 0; c < n_cams; ++c)
+        if (inside_object(scene, rig.camera(t, c).center()) && ++n_cams_inside <= 5)
+          cams_inside += (cams_inside.empty() ? "" : ", ") + std::string("view ") + std::to_string(t * n_cams + c);
+    }
+    if (n_lamps)
+      warnings.push_back(std::to_string(n_lamps) + " lamp position(s) are inside the object (" + lamps_inside +
+                         (n_lamps > 5 ? ", ..." : "") + "): their captures are black");
+    if (n_cams_inside)
+      warnings.push_back(std::to_string(n_cams_inside) + " camera(s) are inside the object (" + cams_inside +
+                         (n_cams_inside > 5 ? ", ..." : "") + "): their views see its inside");
+  }
+  // Training views: a rig whose every capture is held out leaves nothing to fit.
+  {
+    bool training = false;
+    for (int t = 0; t < int(rig.turntable_angles.size()) && !training; ++t)
+      for (int c = 0; c < n_cams && !training; ++c)
+        for (int a = 0; a < int(rig.arm_angles.size()) && !training; ++a)
+          for (int l = 0; l < int(rig.lamp_elevations.size()) && !training; ++l)
+            training = !rig.is_held_out({t, c, a, l});
+    if (!training && rig.capture_count() > 0)
+      warnings.push_back("every capture is held out (the rig's held_out rules): no training view is left to fit");
+  }
 
   // Energy: a BRDF that reflects more than it receives in some direction.
   for (const MaterialField& f : scene.materials()) {

@@ -16,7 +16,10 @@ namespace cider {
 //   - views that see nothing of the object, and views in which the object runs past the
 //     frame (parts of its surface project outside the image: they get no samples there);
 //   - a material that reflects more energy than it receives (directional albedo above 1 in
-//     some direction, estimated by importance sampling the BRDF).
+//     some direction, estimated by importance sampling the BRDF);
+//   - lamps or cameras inside the object (nearly every ray from them leaves through a
+//     triangle's back), naming the turntable and lamp or the view;
+//   - a rig whose every capture is held out (no training view).
 // Geometry is checked by projecting ~20,000 points spread over the surface (occlusion ignored).
 std::vector<std::string> preflight(const Scene& scene, const Rig& rig, const std::string& scene_path);
 
