@@ -73,8 +73,10 @@ std::string summary_table(const json& report) {
   if (std::isfinite(ceil_train))
     o << "| *truth at points (no per-texel fit reaches it)* | " << cell(json(ceil_train), "%.2f") << " | "
       << cell(json(ceil_held), "%.2f") << " | 0 | 0 | 0 | 0 | 0 | | | |\n";
-  const char* reach_name[2] = {"*truth at texels, mesh normals (reachable without normals)*",
-                               "*truth at texels, true normals (reachable with normals)*"};
+  // A ceiling for per-texel fits (the texel centres' truth through the maps); maps refined
+  // against the pixels (+refine) can exceed it (docs/fitting.md, "Resolution").
+  const char* reach_name[2] = {"*truth at texels, mesh normals (reachable by per-texel fits without normals)*",
+                               "*truth at texels, true normals (reachable by per-texel fits with normals)*"};
   for (int c = 0; c < 2; ++c)
     if (std::isfinite(reach[c][0]))
       o << "| " << reach_name[c] << " | " << cell(json(reach[c][0]), "%.2f") << " | " << cell(json(reach[c][1]), "%.2f")
