@@ -18,19 +18,26 @@
 
 namespace cider::cli {
 
-const CLI::Validator& seed_check() {
-  static const CLI::Validator check(
-      [](std::string& v) -> std::string {
+CLI::Validator whole_number(uint64_t lo, uint64_t hi, const std::string& hint) {
+  const std::string range = hi == UINT64_MAX ? ">= " + std::to_string(lo)
+                                             : "in [" + std::to_string(lo) + ", " + std::to_string(hi) + "]";
+  return CLI::Validator(
+      [=](std::string& v) -> std::string {
         size_t used = 0;
+        uint64_t n = 0;
         try {
-          if (!v.empty() && v[0] != '-') (void)std::stoull(v, &used);
+          if (!v.empty() && v[0] != '-') n = std::stoull(v, &used);
         } catch (const std::exception&) {
           used = 0;
         }
-        if (v.empty() || used != v.size()) return "must be a whole number >= 0, got " + v;
+        if (v.empty() || used != v.size() || n < lo || n > hi) return "must be a whole number " + range + ", got " + v + hint;
         return "";
       },
-      "INT >= 0");
+      "INT " + range);
+}
+
+const CLI::Validator& seed_check() {
+  static const CLI::Validator check = whole_number(0, UINT64_MAX, "");
   return check;
 }
 int Globals::used_threads() const { return threads > 0 ? threads : tbb::info::default_concurrency(); }
@@ -51,20 +58,7 @@ int run(const std::vector<std::string>& args, const RunContext& context) {
   globals.executable = context.executable.empty() ? std::filesystem::read_symlink("/proc/self/exe").string()
                                                   : context.executable;
   app.add_option("--threads", globals.threads, "worker threads (default: all cores); results do not depend on it")
-      ->check(CLI::Validator(
-          [](std::string& v) -> std::string {
-            long long n = 0;
-            size_t used = 0;
-            try {
-              n = std::stoll(v, &used);
-            } catch (const std::exception&) {
-              used = 0;
-            }
-            if (used != v.size() || n < 1 || n > 4096)
-              return "must be a whole number in [1, 4096], got " + v + " (omit it for all cores)";
-            return "";
-          },
-          "INT in [1, 4096]"));
+      ->check(whole_number(1, 4096, " (omit it for all cores)"));
 
   std::vector<Command> commands{add_render(app), add_calibrate(app), add_resample(app), add_fit(app),
                                 add_methods(app), add_refine(app), add_eval(app),     add_run(app, globals), add_sweep(app, globals)};

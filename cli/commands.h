@@ -22,7 +22,9 @@ struct Globals {
   std::string executable;         // the cider binary those scripts call
 };
 
-// A seed: an integer >= 0 (a negative one would wrap to a huge unsigned seed).
+// A whole number in [lo, hi] (hi = UINT64_MAX: >= lo); the refusal names the value and adds hint.
+CLI::Validator whole_number(uint64_t lo, uint64_t hi, const std::string& hint);
+// A seed: a whole number >= 0 (a negative one would wrap to a huge unsigned seed).
 const CLI::Validator& seed_check();
 
 Command add_render(CLI::App& app);

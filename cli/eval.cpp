@@ -158,19 +158,7 @@ struct SlurmArgs {
     c->add_option("--slurm", shards,
                   "submit to Slurm as job arrays of N shards per long stage (render, fit, eval) with a merge job "
                   "after each; scripts and logs in OUT/slurm/ (docs/pipeline.md)")
-        ->check(CLI::Validator(
-            [](std::string& v) -> std::string {
-              size_t used = 0;
-              long long n = 0;
-              try {
-                n = std::stoll(v, &used);
-              } catch (const std::exception&) {
-                used = 0;
-              }
-              if (used != v.size() || n < 1 || n > 100000) return "must be a whole number of shards in [1, 100000], got " + v;
-              return "";
-            },
-            "INT in [1, 100000]"));
+        ->check(whole_number(1, 100000, ""));
     c->add_option("--slurm-cpus", o.cpus, "cores per Slurm task (and its --threads)")->capture_default_str();
     c->add_option("--slurm-mem", o.mem_mb, "memory per Slurm task, MB (default: estimated from the rig, docs/pipeline.md)");
     c->add_option("--slurm-time", o.time_limit, "time limit per Slurm task (sbatch --time)");

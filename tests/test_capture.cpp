@@ -268,8 +268,6 @@ TEST(Preflight, DirectionalAlbedoMatchesClosedForms) {
   EXPECT_EQ(a.theta_deg, 0);
 }
 
-// Setups that cannot give a result are refused before anything is written; ones that give a
-// poor result are named (and recorded in the manifest).
 // Lamps or cameras inside the object, and a rig with no training capture, are named.
 TEST(Preflight, NamesLampsAndCamerasInsideTheObjectAndNoTrainingView) {
   const MaterialField grey = MaterialField::lambert({0.5, 0.5, 0.5}, "grey");
@@ -306,6 +304,8 @@ TEST(Preflight, NamesLampsAndCamerasInsideTheObjectAndNoTrainingView) {
   EXPECT_TRUE(has(check(all_held, 0.02), "every capture is held out"));
 }
 
+// Setups that cannot give a result are refused before anything is written; ones that give a
+// poor result are named (and recorded in the manifest).
 TEST(Preflight, RefusesWhatCannotWorkAndNamesWhatWorksPoorly) {
   const Rig rig = tiny_rig();
   auto check = [&](std::vector<Mesh> meshes, MaterialField mat) {

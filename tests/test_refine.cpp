@@ -146,10 +146,10 @@ TexelErrors stripe_errors(const fs::path& fit_dir, const fit::SamplesFile& sf) {
 
 // The point-sample fit reads each sample as the value at its texel: the stripes' normals
 // average towards the mesh's and their BRDFs mix. Fitting the reads of the pixels (+refine,
-// its defaults) recovers part of them. Measured (this build): median normal error 7.0 -> 4.6
-// deg, median rho_d error 0.068 -> 0.043. Asserted: the point fit keeps over a third of the
+// its defaults) recovers part of them. Measured (this build): median normal error 7.0 -> 3.8
+// deg, median rho_d error 0.068 -> 0.042. Asserted: the point fit keeps over a third of the
 // 15 deg tilt as error and a rho_d error above 0.05 (a sixth of the two stripes'
-// difference); the refinement's normal error and rho_d error are each below 0.75 of the point
+// difference); the refinement's normal error and rho_d error are each below 0.7 of the point
 // fit's.
 // The BRDF's smoothstep between the stripes is sharper than the maps' bilinear blend, so the
 // pixels' best fit is not the texel centres' truth: pushed further, the refinement overshoots
@@ -163,8 +163,8 @@ TEST(Refine, RecoversStripesNarrowerThanTheReadKernel) {
   std::fprintf(stderr, "stripes: median normal error %.2f -> %.2f deg, rho_d error %.4f -> %.4f\n", pn, rn, pr, rr);
   EXPECT_GT(pn, kTiltDeg / 3);  // not recovered by the point-sample fit
   EXPECT_GT(pr, 0.05);
-  EXPECT_LT(rn, 0.75 * pn);
-  EXPECT_LT(rr, 0.75 * pr);
+  EXPECT_LT(rn, 0.7 * pn);
+  EXPECT_LT(rr, 0.7 * pr);
 }
 
 // The refinement keeps an iteration only when the objective fell: its record never rises,
@@ -182,7 +182,7 @@ TEST(Refine, NeverRaisesItsObjective) {
   EXPECT_DOUBLE_EQ(base, history.front());
   EXPECT_DOUBLE_EQ(refined, history.back());
   std::fprintf(stderr, "objective %.6g -> %.6g\n", base, refined);
-  EXPECT_LT(refined, 0.8 * base);  // measured: 0.67
+  EXPECT_LT(refined, 0.6 * base);  // measured: 0.44
 }
 
 // The pixel sweeps' Jacobian: its analytic BRDF columns (diffuse and lobe parameters through
@@ -267,13 +267,6 @@ TEST(Refine, MethodSuffix) {
   EXPECT_THROW(fit::fit_samples_file("unused.bin", s, {.out_dir = (stripes().dir / "unused").string()}), Error);
 }
 
-// The refinement's forward model is the renderer's. With a quadrature (8 x 8 points per
-// pixel) each sample's modelled read equals the bilinear read of the view re-rendered with the
-// same texel maps (TexelMap, bilinear) at 64 samples per pixel (8 x 8 jittered strata) within
-// the two quadratures' difference: measured RMS difference 0.57% of the reads' RMS (median
-// 0.04%, the tail at the plane's edges), mean -0.15%; 2 x 2 points give 1.95% (median 0.27%),
-// the order of the capture's own 4 jittered samples' deviation from the box integral. With
-// quadrature 0 (the capture's own camera rays) it is the renderer's pixel itself.
 // The model's reads of view 0 against the renderer's re-render of the same maps (spp camera
 // samples a pixel from seed): relative RMS and mean difference over the reads' values.
 struct ReadAgreement {
@@ -339,8 +332,13 @@ ReadAgreement reads_against_render(int quadrature, int spp, uint64_t seed) {
   return {std::sqrt(diff2 / ref2), diff / ref, n};
 }
 
+// The refinement's forward model is the renderer's. With a quadrature (8 x 8 points per
+// pixel) each sample's modelled read equals the bilinear read of the view re-rendered with the
+// same texel maps (TexelMap, bilinear) at 64 samples per pixel (8 x 8 jittered strata) within
+// the two quadratures' difference: measured RMS difference 0.57% of the reads' RMS (median
+// 0.04%, the tail at the plane's edges), mean -0.15%; 2 x 2 points give 1.95% (median 0.27%),
+// the order of the capture's own 4 jittered samples' deviation from the box integral.
 TEST(Refine, ModelReadsAreTheRenderersReads) {
-  // A quadrature of the pixel box against a re-render with many samples a pixel.
   const ReadAgreement q8 = reads_against_render(8, 64, 99);
   std::fprintf(stderr, "model reads (8 x 8 points) against the re-render's (64 spp), %zu values: RMS difference %.4f, mean %.5f\n",
                q8.n, q8.rel_rms, q8.rel_mean);

@@ -501,7 +501,7 @@ TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
       {"fit " + samples + " --seed -1" + o, "--seed: must be a whole number >= 0, got -1"},
       {"samples synth --seed -1 --out " + (out / "s.bin").string(), "--seed: must be a whole number >= 0, got -1"},
       {"resample " + cap + " --seed -1 --out " + (out / "s.bin").string(), "--seed: must be a whole number >= 0, got -1"},
-      {"run scenes/figurine.gltf --slurm 0 --slurm-dry-run" + rig + o, "--slurm: must be a whole number of shards in [1, 100000], got 0"},
+      {"run scenes/figurine.gltf --slurm 0 --slurm-dry-run" + rig + o, "--slurm: must be a whole number in [1, 100000], got 0"},
   };
   for (const auto& [args, message] : validated) {
     Result r = cider(args);

@@ -210,7 +210,8 @@ class Problem {
         }
       }
     });
-    // Each pixel's q x q points: camera rays through the stratified centres of its box.
+    // Each pixel's points: the capture's own camera rays (quadrature 0), or rays through the
+    // centres of a q x q grid over its box.
     const size_t per = per_;
     const int spp = int(per_), strata = int(std::lround(std::sqrt(double(spp))));
     points_.resize(pixels.size() * per);

@@ -314,10 +314,11 @@ nlohmann::json load_manifest(const std::string& capture_dir) {
   return m;
 }
 
-bool is_capture_file(const std::string& rel) {
+bool is_capture_file(const std::string& rel, const std::set<std::string>& listed) {
+  if (listed.count(rel)) return true;
   static const std::regex kNames(
       "manifest\\.json|(images|hdr)/t\\d+_c\\d+_a\\d+_l\\d+\\.exr|ldr/t\\d+_c\\d+_a\\d+_l\\d+_e\\d+\\.png|"
-      "truth/view_\\d+\\.exr|scene/.+|calibration/scene/.+|calibration/(t\\d+_c\\d+|chart_c\\d+)(_e\\d+\\.png|\\.exr)|"
+      "truth/view_\\d+\\.exr|calibration/(t\\d+_c\\d+|chart_c\\d+)(_e\\d+\\.png|\\.exr)|"
       "calibration/hdr/(t\\d+_c\\d+|chart_c\\d+)\\.exr|calibration/(cameras_estimated|sensor_calibration)\\.json|"
       "shards/render_\\d+_of_\\d+\\.json");
   // Temporaries of earlier versions were NAME.partial.
@@ -391,8 +392,7 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
                            "capture with a render without --shard and --force, then start the shards");
   FileLedger ledger;
   bool other = false;  // the folder holds another capture's files
-  // The files the capture it replaces recorded: the scene copies are its own only if listed
-  // (a user's file beside them, e.g. scene/model.blend, is not).
+  // The files the capture it replaces recorded (the scene copies are known by these alone).
   std::set<std::string> listed;
   if (fs::exists(manifest_path)) {
     json old = load_manifest(out.string());
@@ -429,13 +429,7 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
     shards.push_back({path, r});
   }
   if (opt.force && other) {
-    remove_owned_files(
-        out,
-        [&](const std::string& rel) {
-          if (rel.starts_with("scene/") || rel.starts_with("calibration/scene/")) return listed.count(rel) > 0;
-          return is_capture_file(rel);
-        },
-        "a capture");
+    remove_owned_files(out, [&](const std::string& rel) { return is_capture_file(rel, listed); }, "a capture");
     ledger = FileLedger();
     shards.clear();
   }

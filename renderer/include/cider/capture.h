@@ -4,6 +4,7 @@
 // atomically and recorded (size, hash) in the manifest, so an interrupted run resumes where it
 // stopped, and a resumed run checks the records and renders a damaged view again.
 #include <nlohmann/json.hpp>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -66,8 +67,10 @@ CaptureSummary render_capture(const std::string& scene_path, const Rig& rig, con
 std::string capture_config_hash(const std::string& scene_path, const Rig& rig);
 
 // Whether a path relative to a capture folder is one of the names cider writes there (render,
-// calibrate): the only files `render --force` deletes.
-bool is_capture_file(const std::string& relative_path);
+// calibrate), or one the ledger of the capture being replaced lists (`listed`: the copies in
+// scene/ and calibration/scene/ keep the scene's own names, so only the ledger knows them):
+// the only files `render --force` deletes.
+bool is_capture_file(const std::string& relative_path, const std::set<std::string>& listed);
 
 // Reads and checks a manifest (format, version); throws cider::Error naming the file.
 nlohmann::json load_manifest(const std::string& capture_dir);

@@ -18,18 +18,22 @@
 // The objective is what the score sees, over the pixels the samples read: the sum over those
 // (capture, pixel) pairs and channels of (tone(measured) - tone(model))^2, both radiance, tone
 // the evaluation's convention at white level 0.5 (clipped at its peak: docs/evaluation.md).
-// It is lowered from the per-texel fit by a relaxed fixed point through the per-texel model
-// (a Van Cittert iteration), swept Gauss-Seidel over a colouring of the texels in which no
-// two texels of one colour shade a pixel in common: for each colour, every texel of it is
-// refitted by LM (its own model: lobes, normal; a lobe its samples do not see held) to the
-// targets P + beta (measured - R), P its point value (what the per-texel fit predicts), R the
-// model's read under the current maps, weighted by the irradiance (radiance residuals) and
-// by 0.01 where the measurement is above the tone's peak, without the samples of every
-// check_views-th view; it keeps the step only if the measurements it changes (its alone in
-// its colour) fit better and their check views' part no worse. So every kept step lowers the
-// objective, and the result's is never above the start's. Texels of a colour are refitted in
-// parallel and every sum runs in a fixed order: the result does not depend on the thread
-// count.
+// It is lowered from the per-texel fit by sweeps over a colouring of the texels in which no
+// two texels of one colour shade a pixel in common. For each colour, every texel of it is
+// refitted by LM (its own model: lobes, normal; a lobe its samples do not see held), without
+// the samples of every check_views-th view:
+//   - relaxed sweeps (`iterations`): a fixed point through the per-texel model (a Van Cittert
+//     iteration), to the targets P + beta (measured - R), P its point value (what the
+//     per-texel fit predicts), R the model's read under the current maps, weighted by the
+//     irradiance (radiance residuals) and by 0.01 where the measurement is above the tone's
+//     peak;
+//   - then pixel sweeps (`pixel_sweeps`): on its own block of the objective (the tone
+//     residuals of the training measurements it changes, every other texel held), the BRDF's
+//     Jacobian columns analytic, the normal's by forward differences.
+// A texel keeps its step only if the measurements it changes (its alone in its colour) fit
+// better and their check views' part no worse. So every kept step lowers the objective, and
+// the result's is never above the start's. Texels of a colour are refitted in parallel and
+// every sum runs in a fixed order: the result does not depend on the thread count.
 //
 // Not modelled: shadows inside a read's footprint (the resampler drops samples whose
 // footprint corners are shadowed), interreflection (the rig renders direct light), sensor
