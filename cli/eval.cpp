@@ -67,7 +67,9 @@ Command add_refine(CLI::App& app) {
       ->capture_default_str();
   c->add_option("--pixel-lm-iterations", a->r.pixel_lm_iterations, "LM iterations of each texel's block per pixel sweep")
       ->capture_default_str();
-  c->add_option("--quadrature", a->r.quadrature, "0: each pixel the mean over the capture's own camera rays (as the renderer cast them); q > 0: q x q points over its box")->capture_default_str();
+  c->add_option("--joint-iterations", a->r.joint_iterations,
+                "LM iterations after the sweeps over every texel at once on the pixel objective")->capture_default_str();
+  c->add_option("--quadrature", a->r.quadrature, "each pixel the mean over Q x Q points of its box; 0: over the capture's own camera rays (an oracle: it reads the render seed)")->capture_default_str();
   c->add_option("--relaxation", a->r.relaxation, "step on the read residual, in (0, 2]")->capture_default_str();
   c->add_option("--lm-iterations", a->r.lm_iterations, "LM iterations of each texel's refit per relaxed sweep")
       ->capture_default_str();
@@ -81,8 +83,9 @@ Command add_refine(CLI::App& app) {
             const auto info = fit::read_surface_fit(a->fit).info;
             const std::string samples = a->samples.empty() ? info.value("samples", "") : a->samples;
             if (a->objective_only) {
-              std::printf("refine: objective of %s: %.9g\n", a->fit.c_str(),
-                          eval::refine_objective(a->capture, samples, a->fit, a->r.quadrature));
+              const eval::RefineObjective ob =
+                  eval::refine_objective(a->capture, samples, a->fit, a->r.quadrature, a->r.check_views);
+              std::printf("refine: objective of %s: %.9g (check views %.9g)\n", a->fit.c_str(), ob.total, ob.check);
               return 0;
             }
             if (a->out.empty()) throw Error("refine", "--out is required (the refined fit's folder)");

@@ -146,8 +146,8 @@ TexelErrors stripe_errors(const fs::path& fit_dir, const fit::SamplesFile& sf) {
 
 // The point-sample fit reads each sample as the value at its texel: the stripes' normals
 // average towards the mesh's and their BRDFs mix. Fitting the reads of the pixels (+refine,
-// its defaults) recovers part of them. Measured (this build): median normal error 7.0 -> 3.8
-// deg, median rho_d error 0.068 -> 0.042. Asserted: the point fit keeps over a third of the
+// its defaults) recovers part of them. Measured (this build): median normal error 7.0 -> 3.6
+// deg, median rho_d error 0.068 -> 0.036. Asserted: the point fit keeps over a third of the
 // 15 deg tilt as error and a rho_d error above 0.05 (a sixth of the two stripes'
 // difference); the refinement's normal error and rho_d error are each below 0.7 of the point
 // fit's.
@@ -177,12 +177,12 @@ TEST(Refine, NeverRaisesItsObjective) {
   for (size_t i = 1; i < history.size(); ++i) EXPECT_LE(history[i], history[i - 1]) << "iteration " << i;
   const std::string capture = (out / "capture").string(), samples = (out / "samples.bin").string();
   const int q = info["settings"]["refine"]["quadrature"].get<int>();
-  const double base = refine_objective(capture, samples, (out / "fit-lm+normals").string(), q);
-  const double refined = refine_objective(capture, samples, (out / "fit-lm+normals+refine").string(), q);
+  const double base = refine_objective(capture, samples, (out / "fit-lm+normals").string(), q).total;
+  const double refined = refine_objective(capture, samples, (out / "fit-lm+normals+refine").string(), q).total;
   EXPECT_DOUBLE_EQ(base, history.front());
   EXPECT_DOUBLE_EQ(refined, history.back());
   std::fprintf(stderr, "objective %.6g -> %.6g\n", base, refined);
-  EXPECT_LT(refined, 0.6 * base);  // measured: 0.44
+  EXPECT_LT(refined, 0.6 * base);  // measured: 0.46
 }
 
 // The pixel sweeps' Jacobian: its analytic BRDF columns (diffuse and lobe parameters through
@@ -207,6 +207,25 @@ TEST(Refine, PixelBlockJacobianMatchesFiniteDifferences) {
   std::fprintf(stderr, "block Jacobians of 40 texels (%d with a free lobe): worst |analytic - numeric| %.2e of the largest entry\n",
                with_lobe, worst);
   EXPECT_GE(with_lobe, 10);  // measured: 16 of the 40
+}
+
+// The joint step's J, every texel's block joined into one operator (columns stored per
+// texel in compressed layouts): J v for a random v against central differences of the whole
+// model's training residuals along v, which couple neighbouring texels through the pixels they
+// share; and J^T as J's adjoint.
+TEST(Refine, JointJacobianMatchesDirectionalDifferences) {
+  const fs::path& out = stripes_run();
+  const fit::SurfaceFit base = fit::read_surface_fit((out / "fit-lm+normals").string());
+  fit::FitSettings s = fit::FitSettings::from_json(base.info.at("settings"), "fit.json");
+  s.refine.enabled = true;
+  const JointJacobianCheck c = check_joint_jacobian((out / "capture").string(), (out / "samples.bin").string(),
+                                                    (out / "fit-lm+normals").string(), s);
+  std::fprintf(stderr, "joint Jacobian: %zu unknowns, %zu rows: |J v - central difference| %.2e relative, adjoint %.2e\n",
+               c.unknowns, c.rows, c.relative_error, c.adjoint_error);
+  ASSERT_GT(c.unknowns, 1000u);
+  ASSERT_GT(c.rows, 10000u);
+  EXPECT_LT(c.relative_error, 1e-4);  // float storage and the normal columns' forward differences
+  EXPECT_LT(c.adjoint_error, 1e-10);
 }
 
 // One thread or two: the same refined texels.csv, byte for byte.

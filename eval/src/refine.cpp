@@ -2,6 +2,7 @@
 
 #include <tbb/parallel_for.h>
 
+#include <Eigen/Dense>
 #include <glm/gtc/quaternion.hpp>
 
 #include <algorithm>
@@ -320,6 +321,13 @@ class Problem {
     return sum;
   }
   bool meas_check(size_t u) const { return meas_[u].check; }
+  // Bit c set where the tone's slope at model radiance rgb[c] is not 0 (below the clip).
+  uint8_t live_channels(const double* rgb) const {
+    uint8_t bits = 0;
+    for (int c = 0; c < 3; ++c)
+      if (rgb[c] > 0 && rgb[c] < tone_.peak_radiance) bits = uint8_t(bits | 1 << c);
+    return bits;
+  }
   const std::vector<ReadSample>& samples() const { return samples_; }
   size_t pixels() const { return pixel_count_; }
   size_t points() const { return points_.size(); }
@@ -605,6 +613,24 @@ class Problem {
     return sum;
   }
   double check_objective(const Model& m) const { return tone_objective(m, 2); }
+  // The training measurements' tone residuals under m (3 each; 0 for the check views'), what
+  // the joint step fits.
+  void training_residuals(const Model& m, std::vector<double>& r) const {
+    r.assign(3 * meas_.size(), 0.0);
+    for (size_t u = 0; u < meas_.size(); ++u) {
+      if (meas_[u].check) continue;
+      for (int c = 0; c < 3; ++c)
+        r[3 * u + size_t(c)] = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(m.pixels[3 * u + size_t(c)]);
+    }
+  }
+  // The model's pixels (no reads) under params.
+  Model model_of(const std::vector<fit::Params>& params) const {
+    const Shaded sd = shade(params);
+    Model out;
+    out.pixels.assign(3 * meas_.size(), 0.0);
+    model_pixels(sd, all_meas_, out.pixels);
+    return out;
+  }
  private:
   fit::SamplesFile sf_;
   int q_;               // points per pixel side, 0: the capture's own camera rays
@@ -807,6 +833,254 @@ void refit_texels_on_pixels(const Problem& pb, const std::vector<fit::TexelFit>&
   });
 }
 
+
+// The joint step: Levenberg-Marquardt over every texel's parameters at once on the pixel
+// objective (training measurements). Each texel's block Jacobian (PixelBlock: exactly
+// d r / d x_t, every other texel held) is one column block of the whole problem's J, so J is
+// stored as those blocks (float) and never assembled; the damped normal equations
+// (J^T J + lambda diag(J^T J)) dx = -J^T r are solved by conjugate gradients, preconditioned
+// by the blocks' own J_t^T J_t (block Jacobi). J v scatters each texel's block into its
+// measurements' rows colour by colour (texels of one colour share no measurement), so every
+// product is in a fixed order whatever the thread count.
+struct JointSystem {
+  // How one column of a texel's block is stored (it is 3 rows per measurement): every row;
+  // one value per measurement in one channel's rows, the others 0 (a diffuse albedo's); one
+  // value per measurement in each channel the tone does not clip there (a grey lobe's); none.
+  enum class Layout : uint8_t { full, red, green, blue, grey, zero };
+  struct TexelColumns {
+    uint32_t texel = 0;
+    size_t first = 0;  // its first entry in the packed step
+    int dim = 0;
+    fit::ModelSpec m;
+    std::vector<double> x0, lo, hi;
+    std::vector<uint32_t> meas;  // the block's training measurements
+    std::vector<Layout> layout;  // per column
+    std::vector<size_t> offset;  // per column: its first value
+    std::vector<float> values;
+    Eigen::MatrixXd JtJ;  // dim x dim
+  };
+  std::vector<TexelColumns> cols;
+  std::vector<std::vector<size_t>> of_colour;  // per colour: indices into cols
+  std::vector<uint8_t> live;                   // per measurement: bit c set where the tone's slope in channel c is not 0
+  size_t unknowns = 0, entries = 0;
+
+  JointSystem(const Problem& pb, const std::vector<fit::TexelFit>& fits, const std::vector<fit::Params>& cur,
+              const Problem::Shaded& sd, const Model& model, const fit::FitSettings& s,
+              const std::vector<std::vector<uint32_t>>& by_texel) {
+    const HeldMaps held(pb, cur);
+    live.resize(model.pixels.size() / 3);
+    for (size_t u = 0; u < live.size(); ++u) live[u] = pb.live_channels(model.pixels.data() + 3 * u);
+    std::vector<uint32_t> texels;
+    for (uint32_t t = 0; t < cur.size(); ++t)
+      if (pb.valid(t) && !by_texel[t].empty() && pb.colour(t) >= 0) texels.push_back(t);
+    cols.resize(texels.size());
+    tbb::parallel_for(size_t(0), texels.size(), [&](size_t j) {
+      const uint32_t t = texels[j];
+      const PixelBlock block(pb, held, t, fits[t], cur[t], sd, s, by_texel[t]);
+      TexelColumns& c = cols[j];
+      c.texel = t;
+      c.m = block.m;
+      c.dim = block.m.dim();
+      c.x0 = block.x0;
+      c.lo = block.box.lo;
+      c.hi = block.box.hi;
+      c.meas = block.bk.meas;
+      c.layout.assign(size_t(c.dim), Layout::zero);
+      c.offset.assign(size_t(c.dim), 0);
+      c.JtJ = Eigen::MatrixXd::Zero(c.dim, c.dim);
+      if (block.rows == 0) return;
+      thread_local std::vector<double> r, J;
+      thread_local std::vector<float> Jf;
+      r.resize(block.rows);
+      J.resize(block.rows * size_t(c.dim));
+      block.jacobian(c.x0.data(), r.data(), J.data());
+      Jf.assign(J.begin(), J.end());
+      const Eigen::Map<const Eigen::MatrixXf> M(Jf.data(), Eigen::Index(block.rows), c.dim);
+      c.JtJ = (M.transpose() * M).cast<double>();
+      const size_t n = c.meas.size();
+      for (int d = 0; d < c.dim; ++d) {
+        const float* col = Jf.data() + size_t(d) * block.rows;
+        bool zero = true, only[3] = {true, true, true}, grey = true;
+        for (size_t i = 0; i < n; ++i) {
+          const uint8_t lv = live[c.meas[i]];
+          float shared = 0;
+          bool have = false;
+          for (int ch = 0; ch < 3; ++ch) {
+            const float v = col[3 * i + size_t(ch)];
+            if (v != 0) {
+              zero = false;
+              for (int o = 0; o < 3; ++o) only[o] = only[o] && o == ch;
+            }
+            if (!(lv >> ch & 1)) {
+              grey = grey && v == 0;
+            } else if (!have) {
+              shared = v;
+              have = true;
+            } else {
+              grey = grey && v == shared;
+            }
+          }
+        }
+        c.offset[size_t(d)] = c.values.size();
+        if (zero) continue;
+        if (only[0] || only[1] || only[2]) {
+          const int ch = only[0] ? 0 : only[1] ? 1 : 2;
+          c.layout[size_t(d)] = Layout(int(Layout::red) + ch);
+          for (size_t i = 0; i < n; ++i) c.values.push_back(col[3 * i + size_t(ch)]);
+        } else if (grey) {
+          c.layout[size_t(d)] = Layout::grey;
+          for (size_t i = 0; i < n; ++i) {
+            float v = 0;
+            for (int ch = 0; ch < 3; ++ch)
+              if (live[c.meas[i]] >> ch & 1) v = col[3 * i + size_t(ch)];
+            c.values.push_back(v);
+          }
+        } else {
+          c.layout[size_t(d)] = Layout::full;
+          c.values.insert(c.values.end(), col, col + block.rows);
+        }
+      }
+      c.values.shrink_to_fit();
+    });
+    for (TexelColumns& c : cols) {
+      c.first = unknowns;
+      unknowns += size_t(c.dim);
+      entries += c.values.size();
+    }
+    of_colour.assign(size_t(pb.colours()), {});
+    for (size_t j = 0; j < cols.size(); ++j) of_colour[size_t(pb.colour(cols[j].texel))].push_back(j);
+  }
+  // y (3 per measurement) = J v.
+  void apply(const std::vector<double>& v, std::vector<double>& y) const {
+    std::fill(y.begin(), y.end(), 0.0);
+    for (const std::vector<size_t>& colour : of_colour)
+      tbb::parallel_for(size_t(0), colour.size(), [&](size_t k) {
+        const TexelColumns& c = cols[colour[k]];
+        for (int d = 0; d < c.dim; ++d) {
+          const double vd = v[c.first + size_t(d)];
+          const Layout l = c.layout[size_t(d)];
+          if (vd == 0 || l == Layout::zero) continue;
+          const float* val = c.values.data() + c.offset[size_t(d)];
+          for (size_t i = 0; i < c.meas.size(); ++i) {
+            double* yu = y.data() + 3 * size_t(c.meas[i]);
+            if (l == Layout::full) {
+              for (int ch = 0; ch < 3; ++ch) yu[ch] += double(val[3 * i + size_t(ch)]) * vd;
+            } else if (l == Layout::grey) {
+              const double e = double(val[i]) * vd;
+              for (int ch = 0; ch < 3; ++ch)
+                if (live[c.meas[i]] >> ch & 1) yu[ch] += e;
+            } else {
+              yu[int(l) - int(Layout::red)] += double(val[i]) * vd;
+            }
+          }
+        }
+      });
+  }
+  // g = J^T y.
+  void apply_transpose(const std::vector<double>& y, std::vector<double>& g) const {
+    tbb::parallel_for(size_t(0), cols.size(), [&](size_t j) {
+      const TexelColumns& c = cols[j];
+      for (int d = 0; d < c.dim; ++d) {
+        const Layout l = c.layout[size_t(d)];
+        const float* val = c.values.data() + c.offset[size_t(d)];
+        double sum = 0;
+        for (size_t i = 0; l != Layout::zero && i < c.meas.size(); ++i) {
+          const double* yu = y.data() + 3 * size_t(c.meas[i]);
+          if (l == Layout::full) {
+            for (int ch = 0; ch < 3; ++ch) sum += double(val[3 * i + size_t(ch)]) * yu[ch];
+          } else if (l == Layout::grey) {
+            double e = 0;
+            for (int ch = 0; ch < 3; ++ch)
+              if (live[c.meas[i]] >> ch & 1) e += yu[ch];
+            sum += double(val[i]) * e;
+          } else {
+            sum += double(val[i]) * yu[int(l) - int(Layout::red)];
+          }
+        }
+        g[c.first + size_t(d)] = sum;
+      }
+    });
+  }
+  // The damped Gauss-Newton step for residuals r (3 per measurement, 0 where not fitted):
+  // conjugate gradients on (J^T J + lambda D) dx = -J^T r, D = diag(J^T J), until the
+  // residual norm falls below tolerance x |J^T r| or after max_iterations. Returns the
+  // iterations used.
+  int solve(const std::vector<double>& r, double lambda, int max_iterations, double tolerance, std::vector<double>& dx) const {
+    std::vector<double> g(unknowns), diag(unknowns);
+    apply_transpose(r, g);
+    double dmax = 0;
+    for (const TexelColumns& c : cols)
+      for (int d = 0; d < c.dim; ++d) dmax = std::max(dmax, c.JtJ(d, d));
+    // Block-Jacobi preconditioner: each texel's damped J_t^T J_t, factored once.
+    std::vector<Eigen::LDLT<Eigen::MatrixXd>> pre(cols.size());
+    tbb::parallel_for(size_t(0), cols.size(), [&](size_t j) {
+      const TexelColumns& c = cols[j];
+      Eigen::MatrixXd A = c.JtJ;
+      for (int d = 0; d < c.dim; ++d) {
+        const double dd = std::max(c.JtJ(d, d), 1e-12 * dmax);
+        diag[c.first + size_t(d)] = c.JtJ(d, d) > 0 ? lambda * dd : 0.0;
+        A(d, d) = c.JtJ(d, d) > 0 ? A(d, d) + lambda * dd : 1.0;  // a held dim: its row and column are 0
+      }
+      pre[j].compute(A);
+    });
+    auto precondition = [&](const std::vector<double>& in, std::vector<double>& out) {
+      tbb::parallel_for(size_t(0), cols.size(), [&](size_t j) {
+        const TexelColumns& c = cols[j];
+        Eigen::VectorXd b(c.dim);
+        for (int d = 0; d < c.dim; ++d) b[d] = c.JtJ(d, d) > 0 ? in[c.first + size_t(d)] : 0.0;
+        const Eigen::VectorXd z = pre[j].solve(b);
+        for (int d = 0; d < c.dim; ++d) out[c.first + size_t(d)] = c.JtJ(d, d) > 0 ? z[d] : 0.0;
+      });
+    };
+    std::vector<double> y(r.size());
+    auto normal = [&](const std::vector<double>& v, std::vector<double>& out) {
+      apply(v, y);
+      apply_transpose(y, out);
+      for (size_t i = 0; i < unknowns; ++i) out[i] += diag[i] * v[i];
+    };
+    auto dot = [](const std::vector<double>& a, const std::vector<double>& b) {
+      double s = 0;
+      for (size_t i = 0; i < a.size(); ++i) s += a[i] * b[i];
+      return s;
+    };
+    dx.assign(unknowns, 0.0);
+    std::vector<double> res(unknowns), z(unknowns), p(unknowns), Ap(unknowns);
+    for (size_t i = 0; i < unknowns; ++i) res[i] = -g[i];
+    const double stop = tolerance * std::sqrt(dot(res, res));
+    precondition(res, z);
+    p = z;
+    double rz = dot(res, z);
+    int it = 0;
+    while (it < max_iterations && std::sqrt(dot(res, res)) > stop && rz > 0) {
+      normal(p, Ap);
+      const double pAp = dot(p, Ap);
+      if (!(pAp > 0)) break;
+      const double alpha = rz / pAp;
+      for (size_t i = 0; i < unknowns; ++i) {
+        dx[i] += alpha * p[i];
+        res[i] -= alpha * Ap[i];
+      }
+      precondition(res, z);
+      const double rz_next = dot(res, z);
+      for (size_t i = 0; i < unknowns; ++i) p[i] = z[i] + (rz_next / rz) * p[i];
+      rz = rz_next;
+      ++it;
+    }
+    return it;
+  }
+  // The parameters x0 + dx, each texel's clamped to its box.
+  void step(const std::vector<double>& dx, std::vector<fit::Params>& params) const {
+    tbb::parallel_for(size_t(0), cols.size(), [&](size_t j) {
+      const TexelColumns& c = cols[j];
+      std::vector<double> x(c.x0);
+      for (int d = 0; d < c.dim; ++d) x[size_t(d)] = std::clamp(x[size_t(d)] + dx[c.first + size_t(d)], c.lo[size_t(d)], c.hi[size_t(d)]);
+      fit::Params p = fit::unpack(c.m, x.data());
+      p.lobe_count = c.m.lobes;
+      params[c.texel] = p;
+    });
+  }
+};
+
 }  // namespace
 
 namespace {
@@ -926,6 +1200,83 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
       break;
     }
   }
+  // The joint steps: LM over every texel at once (JointSystem), a step kept only where the
+  // whole objective falls; lambda rises on a rejected step and falls on a kept one.
+  double lambda = 1;
+  for (int it = 1; it <= s.refine.joint_iterations; ++it) {
+    const auto ti = std::chrono::steady_clock::now();
+    const Problem::Shaded sd = pb.shade(cur);
+    const JointSystem js(pb, base.texels, cur, sd, model, s, by_texel);
+    std::vector<double> r;
+    pb.training_residuals(model, r);
+    bool kept = false;
+    int cg = 0, tries = 0;
+    double Jn = J, C = pb.check_objective(model);
+    while (!kept && tries < 4) {
+      ++tries;
+      std::vector<double> dx;
+      cg = js.solve(r, lambda, 60, 1e-2, dx);
+      std::vector<fit::Params> step = cur;
+      js.step(dx, step);
+      // Each texel keeps its part of the step only where the measurements it changes fit
+      // better and their check views' part no worse under the step (the sweeps' rule, judged
+      // here with its neighbours moved too); twice, the second under the first's survivors.
+      std::vector<fit::Params> trial = step;
+      Model mt = pb.model_of(trial);
+      for (int round = 0; round < 2; ++round) {
+        std::vector<char> keep(js.cols.size(), 0);
+        tbb::parallel_for(size_t(0), js.cols.size(), [&](size_t j) {
+          double before = 0, after = 0, before_c = 0, after_c = 0;
+          for (uint32_t u : pb.texel_meas(js.cols[j].texel)) {
+            const double e0 = pb.meas_error(model.pixels.data() + 3 * size_t(u), u),
+                         e1 = pb.meas_error(mt.pixels.data() + 3 * size_t(u), u);
+            before += e0;
+            after += e1;
+            if (pb.meas_check(u)) {
+              before_c += e0;
+              after_c += e1;
+            }
+          }
+          keep[j] = after < before && after_c <= before_c;
+        });
+        trial = cur;
+        for (size_t j = 0; j < js.cols.size(); ++j)
+          if (keep[j]) trial[js.cols[j].texel] = step[js.cols[j].texel];
+        mt = pb.model_of(trial);
+        step = trial;
+      }
+      const double Jt = pb.tone_objective(mt), Ct = pb.check_objective(mt);
+      if (Jt < J && Ct <= C) {
+        C = Ct;
+        kept = true;
+        Jn = Jt;
+        cur = std::move(trial);
+        model = std::move(mt);
+        lambda = std::max(lambda / 3, 1e-6);
+      } else {
+        lambda *= 8;
+      }
+    }
+    sum.accepted.push_back(kept);
+    sum.objective.push_back(Jn);
+    if (progress)
+      std::fprintf(stderr,
+                   "refine: joint %d: objective %.6g, check views %.6g, %zu unknowns, %.3g M Jacobian entries, %d CG "
+                   "iterations, %d tries, lambda %.2g, %.1f s (%.1f s in all)\n",
+                   it, Jn, pb.check_objective(model), js.unknowns, 1e-6 * double(js.entries), cg, tries, lambda,
+                   seconds_since(ti), seconds_since(t0));
+    const double gain = (J - Jn) / J;
+    J = Jn;
+    if (!kept) {
+      sum.stopped = "joint step rejected (no damping of it lowered the objective)";
+      break;
+    }
+    sum.stopped = "iterations";
+    if (gain < 1e-4) {
+      sum.stopped = "converged (objective fell by less than 1e-4 relative in a joint step)";
+      break;
+    }
+  }
   pb.model_reads(model);  // the reads of the final maps (the sweeps used the pixels directly)
   sum.texels = size_t(std::count_if(by_texel.begin(), by_texel.end(), [](const auto& v) { return !v.empty(); }));
   sum.samples = pb.samples().size();
@@ -1025,11 +1376,12 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
 }
 
 
-double refine_objective(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
-                        int quadrature) {
+RefineObjective refine_objective(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
+                                 int quadrature, int check_views) {
   const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
-  const Problem pb(capture_dir, samples_path, f, quadrature, 0, false);
-  return pb.tone_objective(pb.reads(params_of(f)));
+  const Problem pb(capture_dir, samples_path, f, quadrature, check_views, false);
+  const Model m = pb.model_of(params_of(f));
+  return {pb.tone_objective(m), pb.check_objective(m)};
 }
 
 std::vector<SampleRead> sample_reads(const std::string& capture_dir, const std::string& samples_path,
@@ -1087,6 +1439,57 @@ std::vector<BlockJacobianCheck> check_block_jacobians(const std::string& capture
     }
     out.push_back(c);
   }
+  return out;
+}
+
+JointJacobianCheck check_joint_jacobian(const std::string& capture_dir, const std::string& samples_path,
+                                        const std::string& fit_dir, const fit::FitSettings& settings) {
+  const fit::SurfaceFit f = fit::read_surface_fit(fit_dir);
+  const Problem pb(capture_dir, samples_path, f, settings.refine.quadrature, settings.refine.check_views, false);
+  const std::vector<fit::Params> params = params_of(f);
+  std::vector<std::vector<uint32_t>> by_texel(f.texels.size());
+  for (size_t k = 0; k < pb.samples().size(); ++k) by_texel[pb.samples()[k].texel].push_back(uint32_t(k));
+  const Model model = pb.model_of(params);
+  const JointSystem js(pb, f.texels, params, pb.shade(params), model, settings, by_texel);
+  // A direction of unit-scale steps in the free dims that stay inside the box either way.
+  const double h = 1e-6;
+  Rng rng(7);
+  std::vector<double> v(js.unknowns, 0.0);
+  for (const auto& c : js.cols)
+    for (int d = 0; d < c.dim; ++d) {
+      const double scale = std::max(1.0, std::abs(c.x0[size_t(d)])), step = (2 * rng.uniform() - 1) * scale;
+      const bool inside = c.x0[size_t(d)] - 2 * h * scale > c.lo[size_t(d)] && c.x0[size_t(d)] + 2 * h * scale < c.hi[size_t(d)];
+      if (c.JtJ(d, d) > 0 && inside) v[c.first + size_t(d)] = step;
+    }
+  std::vector<double> Jv(model.pixels.size()), rp, rm, hv(v.size());
+  js.apply(v, Jv);
+  std::vector<fit::Params> plus = params, minus = params;
+  for (size_t i = 0; i < v.size(); ++i) hv[i] = h * v[i];
+  js.step(hv, plus);
+  for (double& x : hv) x = -x;
+  js.step(hv, minus);
+  pb.training_residuals(pb.model_of(plus), rp);
+  pb.training_residuals(pb.model_of(minus), rm);
+  JointJacobianCheck out;
+  out.unknowns = js.unknowns;
+  double diff = 0, norm = 0;
+  for (size_t i = 0; i < rp.size(); ++i) {
+    if (rp[i] == 0 && rm[i] == 0 && Jv[i] == 0) continue;
+    const double numeric = (rp[i] - rm[i]) / (2 * h);
+    diff += (Jv[i] - numeric) * (Jv[i] - numeric);
+    norm += numeric * numeric;
+    ++out.rows;
+  }
+  out.relative_error = std::sqrt(diff / norm);
+  // The transpose: <y, J v> against <J^T y, v>, y random on the rows J fills.
+  std::vector<double> y(Jv.size(), 0.0), Jty(v.size());
+  for (size_t i = 0; i < y.size(); ++i)
+    if (Jv[i] != 0) y[i] = 2 * rng.uniform() - 1;
+  js.apply_transpose(y, Jty);
+  double a = 0, b = 0;
+  for (size_t i = 0; i < y.size(); ++i) a += y[i] * Jv[i];
+  for (size_t i = 0; i < v.size(); ++i) b += Jty[i] * v[i];
+  out.adjoint_error = std::abs(a - b) / std::max(std::abs(a), std::abs(b));
   return out;
 }
 

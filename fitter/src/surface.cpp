@@ -241,7 +241,7 @@ json FitSettings::to_json() const {
     j["refine"] = {{"iterations", refine.iterations}, {"quadrature", refine.quadrature},
                    {"relaxation", refine.relaxation}, {"lm_iterations", refine.lm_iterations},
                    {"pixel_sweeps", refine.pixel_sweeps}, {"pixel_lm_iterations", refine.pixel_lm_iterations},
-                   {"check_views", refine.check_views}};
+                   {"joint_iterations", refine.joint_iterations}, {"check_views", refine.check_views}};
   return j;
 }
 
@@ -327,6 +327,7 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
       s.refine.lm_iterations = get(r, "lm_iterations").get<int>();
       s.refine.pixel_sweeps = get(r, "pixel_sweeps").get<int>();
       s.refine.pixel_lm_iterations = get(r, "pixel_lm_iterations").get<int>();
+      s.refine.joint_iterations = get(r, "joint_iterations").get<int>();
       s.refine.check_views = get(r, "check_views").get<int>();
     }
   } catch (const json::exception& e) {
@@ -366,10 +367,12 @@ void FitSettings::validate(const std::string& source) const {
                               std::string(cider::to_string(model.family)) + " family");
     if (refine.iterations < 0 || refine.iterations > 1000) throw Error(source, "refine.iterations must be in [0, 1000]");
     if (refine.pixel_sweeps < 0 || refine.pixel_sweeps > 1000) throw Error(source, "refine.pixel_sweeps must be in [0, 1000]");
-    if (refine.iterations + refine.pixel_sweeps < 1)
-      throw Error(source, "refine: iterations + pixel_sweeps must be at least 1 (a refinement of no sweep)");
+    if (refine.joint_iterations < 0 || refine.joint_iterations > 1000)
+      throw Error(source, "refine.joint_iterations must be in [0, 1000]");
+    if (refine.iterations + refine.pixel_sweeps + refine.joint_iterations < 1)
+      throw Error(source, "refine: iterations + pixel_sweeps + joint_iterations must be at least 1 (a refinement of no step)");
     if (refine.pixel_lm_iterations < 1) throw Error(source, "refine.pixel_lm_iterations must be >= 1");
-    if (refine.quadrature < 0 || refine.quadrature > 8) throw Error(source, "refine.quadrature must be in [0, 8] (0: the capture's own camera rays)");
+    if (refine.quadrature < 0 || refine.quadrature > 8) throw Error(source, "refine.quadrature must be in [0, 8] (0: the capture's own camera rays, an oracle)");
     if (!(refine.relaxation > 0 && refine.relaxation <= 2)) throw Error(source, "refine.relaxation must be in (0, 2]");
     if (refine.lm_iterations < 1) throw Error(source, "refine.lm_iterations must be >= 1");
     if (refine.check_views < 0 || refine.check_views == 1)

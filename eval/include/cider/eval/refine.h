@@ -7,11 +7,12 @@
 // footprint a sample mixes its neighbours' normals and BRDFs, and a fit that reads it as a
 // point value at one texel (the per-texel fit) cannot undo the mix. The forward model here is
 // the read itself: the same bilinear weights over the same pixels, each pixel the mean over
-// the capture's own camera rays (the renderer's spp jittered positions, which follow from the
-// render seed, the view and the pixel: the pixel as the capture made it; or, with quadrature
-// q > 0, q x q stratified points of its box) of the radiance the fitted texel maps give there, shaded as `cider eval` shades
-// them (TexelMap: bilinear blend of the texels' BRDF values, their normals blended in the mesh
-// frame), under the capture's known point lamp. Geometry and occlusion of the camera rays come
+// q x q points of its one-pixel box (the grid's centres: `quadrature`, default 2) of the
+// radiance the fitted texel maps give there, shaded as `cider eval` shades them (TexelMap:
+// bilinear blend of the texels' BRDF values, their normals blended in the mesh frame), under
+// the capture's known point lamp. Quadrature 0 casts the capture's own camera rays instead (the
+// renderer's jittered positions, from the render seed): an oracle for studies, since no real
+// camera reports them. Geometry and occlusion of the camera rays come
 // from the mesh and the cameras the samples were read with (estimated or true); the truth
 // layers and the scene's normal map are never read. Held-out captures are not in the samples.
 //
@@ -31,9 +32,15 @@
 //     residuals of the training measurements it changes, every other texel held), the BRDF's
 //     Jacobian columns analytic, the normal's by forward differences.
 // A texel keeps its step only if the measurements it changes (its alone in its colour) fit
-// better and their check views' part no worse. So every kept step lowers the objective, and
-// the result's is never above the start's. Texels of a colour are refitted in parallel and
-// every sum runs in a fixed order: the result does not depend on the thread count.
+// better and their check views' part no worse.
+// Then joint steps (`joint_iterations`): Levenberg-Marquardt over every texel at once on the
+// training measurements, the texels' block Jacobians (as the pixel sweeps make them) its
+// columns, the damped normal equations solved by conjugate gradients preconditioned by the
+// blocks; each texel keeps its part of the step by the same rule (judged with its neighbours
+// moved), and the step is taken only if the whole objective falls and its check views' part
+// does not rise. So every kept step lowers the objective, and the result's is never above the
+// start's. Texels are refitted in parallel and every sum runs in a fixed order: the result
+// does not depend on the thread count.
 //
 // Not modelled: shadows inside a read's footprint (the resampler drops samples whose
 // footprint corners are shadowed), interreflection (the rig renders direct light), sensor
@@ -67,9 +74,13 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
                          const std::string& out_dir, const fit::FitSettings& settings, const RefineOptions& o);
 
 // The refinement's objective of a fit (its texels' parameters) on the samples: what
-// refine_fit lowers, for tests and studies.
-double refine_objective(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
-                        int quadrature);
+// refine_fit lowers, and the part of it on the check views (every check_views-th view; 0:
+// none), for tests and studies.
+struct RefineObjective {
+  double total = 0, check = 0;
+};
+RefineObjective refine_objective(const std::string& capture_dir, const std::string& samples_path, const std::string& fit_dir,
+                                 int quadrature, int check_views = 0);
 
 // Every sample's read as the refinement models it under the fit in fit_dir (the samples of
 // fitted texels and training captures): its texel index and capture, the measured value and
@@ -93,5 +104,16 @@ struct BlockJacobianCheck {
 std::vector<BlockJacobianCheck> check_block_jacobians(const std::string& capture_dir, const std::string& samples_path,
                                                       const std::string& fit_dir, const fit::FitSettings& settings,
                                                       size_t texels);
+
+// The joint step's Jacobian (every texel's block joined) under the fit in fit_dir: J v for a
+// random direction v against central differences of the whole model's training residuals
+// along v (relative RMS difference over the rows), and J's transpose against it
+// (|<y, J v> - <J^T y, v>| relative, y random), for tests.
+struct JointJacobianCheck {
+  size_t unknowns = 0, rows = 0;
+  double relative_error = 0, adjoint_error = 0;
+};
+JointJacobianCheck check_joint_jacobian(const std::string& capture_dir, const std::string& samples_path,
+                                        const std::string& fit_dir, const fit::FitSettings& settings);
 
 }  // namespace cider::eval

@@ -100,19 +100,24 @@ struct FitSettings {
   SampleWeightSettings sample_weights;
   // Image-space refinement after the per-texel fits (+refine, eval/refine.h): each sample
   // compared with the model's own read of the pixels it was read from, each pixel the mean over
-  // the capture's own camera rays (or a quadrature x quadrature grid over its box) shaded by
-  // the texel maps as the evaluation shades them. The fitter alone cannot refine (it has no capture): fit_samples_file
+  // a quadrature x quadrature grid over its box shaded by the texel maps as the evaluation
+  // shades them. The fitter alone cannot refine (it has no capture): fit_samples_file
   // refuses it; cider run and cider refine do it.
   struct Refine {
     bool enabled = false;
     int iterations = 6;       // relaxed sweeps (each: model reads, corrected targets, per-texel LM)
-    int quadrature = 0;       // 0: the capture's camera rays (its spp, from its seed); q > 0: q x q points over the box
+    // q x q points over each pixel's box; 0: the capture's own camera rays (an oracle for
+    // studies: it needs the render seed, which no real camera gives).
+    int quadrature = 2;
     double relaxation = 0.5;  // step on the read residual (1: the plain fixed point)
     int lm_iterations = 30;   // LM iterations of each texel's refit per relaxed sweep
     // Sweeps after the relaxed ones in which each texel is refitted by LM on its block of the
     // pixel objective itself (its measurements' tone residuals, the other texels held).
-    int pixel_sweeps = 1;
+    int pixel_sweeps = 0;
     int pixel_lm_iterations = 5;  // LM iterations of each texel's block per pixel sweep
+    // Then Levenberg-Marquardt iterations over every texel at once on the pixel objective
+    // (the blocks' Jacobians joined, the step by preconditioned conjugate gradients).
+    int joint_iterations = 2;
     // Views v with v mod check_views = check_views - 1 are check views: their samples are not
     // refitted to, and a step is kept only where it also fits them better (0: none).
     int check_views = 5;
