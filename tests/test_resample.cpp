@@ -559,3 +559,23 @@ TEST(Resample, LargeTrianglesAreCutIntoPatches) {
     EXPECT_LE(std::abs(t.position.z), size / 2);
   }
 }
+
+// `--atlas auto`: metres per UV unit over the texel width, rounded up. A 4 cm plane mapped onto
+// half the UV square (0.5 x 0.5) is 8 cm per UV unit: 1 mm texels need 80 per unit, 0.3 mm
+// ceil(266.7) = 267. A sphere whose UVs are (phi / 2 pi, theta / pi) covers the UV square but
+// for half of each pole's row (its pole triangles): sqrt(4 pi / (1 - 1 / n_theta)) r per unit,
+// up to its tessellation's area. No UVs: the atlas is not used (1).
+TEST(Resample, AutoAtlasMakesTexelsTheGivenWidth) {
+  Mesh plane = test::plane_mesh(0.04);
+  plane.uvs = {{0, 0}, {0.5f, 0}, {0.5f, 0.5f}, {0, 0.5f}};
+  const auto grey = MaterialField::lambert(Vec3(0.5), "grey");
+  const auto flat = test::single_mesh_scene(plane, grey);
+  EXPECT_EQ(auto_atlas_resolution(*flat, 1e-3), 80);
+  EXPECT_EQ(auto_atlas_resolution(*flat, 3e-4), 267);
+  const double r = 0.03;
+  const auto ball = test::single_mesh_scene(test::uv_sphere_mesh(Vec3(0), r, 64, 128), grey);
+  const double expected = std::sqrt(4 * test::kPi / (1 - 1.0 / 64)) * r / 1e-3;  // 107.2, rounded up
+  EXPECT_NEAR(auto_atlas_resolution(*ball, 1e-3), expected, 1.0);
+  plane.uvs.clear();
+  EXPECT_EQ(auto_atlas_resolution(*test::single_mesh_scene(plane, grey), 1e-3), 1);
+}

@@ -311,7 +311,7 @@ json run_sweep(const std::string& config_path, const SweepOptions& o) {
     const std::string samples_key =
         render_key + "_cam_" + cam + "_nn_" + tag(nn) +
         (cdeg > 0 || cmm > 0 ? "_camerr_" + tag(cdeg) + "deg_" + tag(cmm) + "mm" : std::string()) + "_atlas_" +
-        std::to_string(atlas) + (patch > 0 ? "_patch_" + tag(patch * 1e3) + "mm" : std::string()) +
+        (atlas == 0 ? std::string("auto") : std::to_string(atlas)) + (patch > 0 ? "_patch_" + tag(patch * 1e3) + "mm" : std::string()) +
         (max_s > 0 ? "_max_" + std::to_string(max_s) : std::string());
     const std::string point = samples_key + "_gen_" + std::to_string(budget_shown) + "_seed_" + std::to_string(seed);
     p.capture_dir = (out / "renders" / render_key / "capture").string();

@@ -113,8 +113,8 @@ const std::vector<MethodSuffix>& method_suffixes() {
       {"+auto", "choose per texel 0 .. the preset's lobes and whether to estimate the normal, by cross-validation over "
                 "its samples"},
       {"+share", "give a texel's unseen lobe the shape seen by texels near in rho_d whose lobes predict its samples, then refit the rest"},
-      {"+refine", "then refine the texel maps against the pixels the samples read, each pixel the capture's own camera "
-                  "rays shaded as the evaluation shades the maps (image-space refinement)"},
+      {"+refine", "then refine the texel maps against the pixels the samples read, each pixel a quadrature of its box "
+                  "shaded as the evaluation shades the maps (image-space refinement)"},
       {"@family", "fit that reflectance family (default lafortune)"},
   };
   return registered;

@@ -223,8 +223,8 @@ void ResampleOptions::validate(const std::string& source) const {
   auto check = [&](bool ok, const char* field, const char* option, double v, const char* rule) {
     if (!ok) throw Error(source, std::string(field) + " (" + option + ") = " + fmt(v) + ": " + rule);
   };
-  check(texels.atlas_resolution >= 1 && texels.atlas_resolution <= 65536, "atlas_resolution", "--atlas",
-        texels.atlas_resolution, "must be in [1, 65536] texels per UV unit");
+  check(texels.atlas_resolution >= 0 && texels.atlas_resolution <= 65536, "atlas_resolution", "--atlas",
+        texels.atlas_resolution, "must be in [1, 65536] texels per UV unit, or 0 (auto) for two pixel footprints a texel");
   check(texels.patch_texel_size >= 0 && texels.patch_texel_size < 1, "patch_texel_size_m", "--patch-texel",
         texels.patch_texel_size, "must be in (0, 1) m, or 0 for two pixel footprints at the object");
   check(min_cos >= 0 && min_cos < 1, "min_cos", "--min-cos", min_cos, "must be in [0, 1) (a cosine; 1 keeps no sample)");
@@ -558,6 +558,24 @@ double footprint_patch_size(const Scene& scene, const json& manifest, const std:
   return std::min(0.5, 2 * m_per_pixel);
 }
 
+}  // namespace
+
+int auto_atlas_resolution(const Scene& scene, double texel_m) {
+  double world = 0, uv = 0;
+  for (const Mesh& m : scene.meshes()) {
+    if (m.uvs.empty()) continue;
+    for (size_t t = 0; t < m.triangle_count(); ++t) {
+      const uint32_t a = m.indices[3 * t], b = m.indices[3 * t + 1], c = m.indices[3 * t + 2];
+      world += 0.5 * glm::length(glm::cross(glm::dvec3(m.positions[b] - m.positions[a]), glm::dvec3(m.positions[c] - m.positions[a])));
+      const glm::dvec2 e1 = m.uvs[b] - m.uvs[a], e2 = m.uvs[c] - m.uvs[a];
+      uv += 0.5 * std::abs(e1.x * e2.y - e1.y * e2.x);
+    }
+  }
+  if (!(uv > 0) || !(texel_m > 0)) return 1;  // no UV-mapped surface: the atlas is not used
+  return int(std::clamp(std::ceil(std::sqrt(world / uv) / texel_m), 1.0, 65536.0));
+}
+
+namespace {
 // How the surfaces are cut into texels, for the log and the samples header.
 std::string texel_layout(const Scene& scene, const TexelOptions& t) {
   bool atlas = false, patches = false;
@@ -619,6 +637,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   const double two_footprints = footprint_patch_size(*scene, manifest, mpath);
   TexelOptions texel_options = o.texels;
   if (texel_options.patch_texel_size == 0) texel_options.patch_texel_size = two_footprints;
+  if (texel_options.atlas_resolution == 0) texel_options.atlas_resolution = auto_atlas_resolution(*scene, two_footprints);
   std::vector<Texel> texels = make_texels(*scene, texel_options);
   if (o.normal_noise_deg > 0) perturb_normals(texels, o);
   ResampleSummary sum;
@@ -659,7 +678,9 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   const std::vector<double> jumps = normal_jumps(*scene, texels, two_footprints);
   f.header["normal_jump_radius_m"] = two_footprints;  // the creases were looked for
   if (std::any_of(jumps.begin(), jumps.end(), [](double j) { return j > 0; })) f.header["normal_jump_deg"] = jumps;
-  f.header["texels"]["patch_texel_size_m"] = texel_options.patch_texel_size;  // the size used (0 asks for the footprint's)
+  // The sizes used (0 asks for the footprint's).
+  f.header["texels"]["patch_texel_size_m"] = texel_options.patch_texel_size;
+  f.header["texels"]["atlas_resolution"] = texel_options.atlas_resolution;
   f.header["texels"]["layout"] = sum.texel_layout;
   fit::write_samples(samples_path, f);
   sum.seconds = seconds_since(t0);

@@ -29,13 +29,19 @@ struct Texel {
 };
 
 struct TexelOptions {
-  int atlas_resolution = 128;     // texels per UV unit along u and v, for meshes with UVs
+  // Texels per UV unit along u and v, for meshes with UVs; 0 (`--atlas auto`): a texel about two
+  // pixel footprints wide (auto_atlas_resolution).
+  int atlas_resolution = 128;
   // m, the size of the surface patches of meshes without UVs: a texel per about h x h of
   // surface (large triangles cut, small ones sharing a texel); 0: two pixel footprints at the
   // object (its centre's distance to the nearest camera / fx), so a texel covers about 2 x 2
   // pixels of the views that see it.
   double patch_texel_size = 0;
 };
+// The atlas resolution at which a texel of the UV-mapped meshes is about texel_m wide: their
+// world area over their UV area gives metres per UV unit (area-weighted over the triangles),
+// divided by texel_m and rounded up. 1 when no mesh has UVs.
+int auto_atlas_resolution(const Scene& scene, double texel_m);
 // Texels of every surface, in a spatially coherent order (surface, then UV rows / triangles).
 std::vector<Texel> make_texels(const Scene& scene, const TexelOptions& o);
 
