@@ -579,3 +579,27 @@ TEST(Resample, AutoAtlasMakesTexelsTheGivenWidth) {
   plane.uvs.clear();
   EXPECT_EQ(auto_atlas_resolution(*test::single_mesh_scene(plane, grey), 1e-3), 1);
 }
+
+// `--atlas auto` through the resampler: the atlas of texels two pixel footprints wide at the
+// nearest camera (its distance to the scene's bounding-box centre over fx), recorded in the
+// samples header (which the evaluation's texel maps read) while resample_options keeps the
+// request (0).
+TEST(Resample, AutoAtlasIsRecordedInTheSamplesHeader) {
+  const Fixture& fx = fixture();
+  const std::string out = (fx.dir / "samples_auto.bin").string();
+  ResampleOptions o;
+  o.progress = false;
+  o.texels.atlas_resolution = 0;
+  resample_capture(fx.capture, out, o);
+  const fit::SamplesFile f = fit::read_samples(out);
+  const auto scene = Scene::load_gltf(fx.scene);
+  const Vec3 centre = 0.5 * (scene->bounds_min() + scene->bounds_max());
+  double m_per_pixel = 1e9;
+  for (const auto& [view, cam] : resampling_cameras(fx.capture, o))
+    m_per_pixel = std::min(m_per_pixel, glm::length(cam.center() - centre) / cam.K.fx);
+  const int expected = auto_atlas_resolution(*scene, 2 * m_per_pixel);
+  std::printf("auto atlas: %d (texel %.3g mm)\n", expected, 2e3 * m_per_pixel);
+  EXPECT_GT(expected, 8);
+  EXPECT_EQ(f.header["texels"]["atlas_resolution"].get<int>(), expected);
+  EXPECT_EQ(f.header["resample_options"]["atlas_resolution"].get<int>(), 0);
+}

@@ -16,6 +16,7 @@
 
 #include "cider/capture.h"
 #include "cider/image_io.h"
+#include "cider/integrator.h"
 #include "cider/error.h"
 #include "cider/eval/evaluate.h"
 #include "cider/eval/texel_map.h"
@@ -214,7 +215,7 @@ class Problem {
     // Each pixel's points: the capture's own camera rays (quadrature 0), or rays through the
     // centres of a q x q grid over its box.
     const size_t per = per_;
-    const int spp = int(per_), strata = int(std::lround(std::sqrt(double(spp))));
+    const int spp = int(per_);
     points_.resize(pixels.size() * per);
     tbb::parallel_for(size_t(0), pixels.size(), [&](size_t k) {
       const PixelKey& px = pixels[k];
@@ -230,14 +231,9 @@ class Problem {
             jx = ((s % q_) + 0.5) / q_;
             jy = ((s / q_) + 0.5) / q_;
           } else {
-            // The renderer's camera sample s of this pixel (renderer/src/integrator.cpp).
-            Rng rng(hash_ids_extend(hash_ids_extend(pixel_prefix, uint64_t(s)), 0));
-            jx = rng.uniform();
-            jy = rng.uniform();
-            if (strata * strata == spp) {
-              jx = ((s % strata) + jx) / strata;
-              jy = ((s / strata) + jy) / strata;
-            }
+            const CameraSample cs = camera_sample(pixel_prefix, s, spp);  // the renderer's
+            jx = cs.jx;
+            jy = cs.jy;
           }
           const double u = px.x - 0.5 + jx, v = px.y - 0.5 + jy;
           const auto sp = scene_->intersect(eye, cam.ray_direction(u, v));
@@ -666,6 +662,28 @@ fit::ModelSpec texel_model(const fit::FitSettings& s, const fit::TexelFit& t) {
   return m;
 }
 
+// A texel's LM start: its model's box, its parameters packed and clamped into it, and a lobe
+// its training samples td do not see (below half its peak at every sample, as sharing counts
+// it) held: the reads say nothing about it, and it is what the per-texel step (or sharing)
+// made of it.
+struct TexelStart {
+  fit::ModelSpec m;
+  opt::BoxBounds box;
+  std::vector<double> x0;
+};
+TexelStart texel_start(const fit::FitSettings& s, const fit::TexelFit& fit, const fit::Params& cur, const fit::TexelData& td) {
+  TexelStart st{texel_model(s, fit), {}, {}};
+  s.bounds.lower_upper(st.m, st.box.lo, st.box.hi);
+  st.x0.resize(size_t(st.m.dim()));
+  fit::pack(st.m, cur, st.x0.data());
+  for (int d = 0; d < st.m.dim(); ++d) st.x0[size_t(d)] = std::clamp(st.x0[size_t(d)], st.box.lo[size_t(d)], st.box.hi[size_t(d)]);
+  const std::vector<double> coverage = fit::lobe_coverage(cur, td);
+  for (int l = 0; l < st.m.lobes; ++l)
+    if (td.size() == 0 || coverage[size_t(l)] < fit::kShareCoverage)
+      for (int d = st.m.lobe_offset(l); d < st.m.lobe_offset(l) + 4; ++d) st.box.lo[size_t(d)] = st.box.hi[size_t(d)] = st.x0[size_t(d)];
+  return st;
+}
+
 // Each texel refitted by LM from its current parameters to its samples' targets (3 per sample).
 void refit_texels(const Problem& pb, const std::vector<fit::TexelFit>& fits, const std::vector<fit::Params>& cur,
                   const std::vector<double>& targets, const fit::FitSettings& s,
@@ -690,24 +708,12 @@ void refit_texels(const Problem& pb, const std::vector<fit::TexelFit>& fits, con
     // The objective's weights, normalised to a mean square of 1 (the unweighted scale).
     const double norm = 1.0 / std::sqrt(mean_square / double(td.size()));
     for (double& w : td.weight) w *= norm;
-    const fit::ModelSpec m = texel_model(s, fits[i]);
-    fit::Objective obj(td, m);
-    opt::BoxBounds box;
-    s.bounds.lower_upper(m, box.lo, box.hi);
-    std::vector<double> x0(size_t(m.dim()));
-    fit::pack(m, cur[i], x0.data());
-    for (int d = 0; d < m.dim(); ++d) x0[size_t(d)] = std::clamp(x0[size_t(d)], box.lo[size_t(d)], box.hi[size_t(d)]);
-    // A lobe the texel's samples do not see (below half its peak at every sample, as sharing
-    // counts it) is held: the reads say nothing about it, and it is what the per-texel step
-    // (or sharing) made of it.
-    const std::vector<double> coverage = fit::lobe_coverage(cur[i], td);
-    for (int l = 0; l < m.lobes; ++l)
-      if (coverage[size_t(l)] < fit::kShareCoverage)
-        for (int d = m.lobe_offset(l); d < m.lobe_offset(l) + 4; ++d) box.lo[size_t(d)] = box.hi[size_t(d)] = x0[size_t(d)];
+    const TexelStart st = texel_start(s, fits[i], cur[i], td);
+    fit::Objective obj(td, st.m);
     const opt::RunRecord run = opt::levenberg_marquardt(
-        [&](const double* x, double* r, double* J) { obj.residuals(x, r, J); }, 3 * int(td.size()), box, x0, lm);
-    fit::Params p = fit::unpack(m, run.x.data());
-    p.lobe_count = m.lobes;
+        [&](const double* x, double* r, double* J) { obj.residuals(x, r, J); }, 3 * int(td.size()), st.box, st.x0, lm);
+    fit::Params p = fit::unpack(st.m, run.x.data());
+    p.lobe_count = st.m.lobes;
     out[i] = p;
   });
 }
@@ -737,23 +743,19 @@ struct PixelBlock {
 
   PixelBlock(const Problem& pb_, const HeldMaps& held_, uint32_t texel, const fit::TexelFit& fit, const fit::Params& cur,
              const Problem::Shaded& sd, const fit::FitSettings& s, const std::vector<uint32_t>& samples)
-      : pb(pb_), held(held_), t(texel), bk(pb_.block(texel, sd)), m(texel_model(s, fit)) {
+      : pb(pb_), held(held_), t(texel), bk(pb_.block(texel, sd)) {
     rows = 3 * bk.meas.size();
-    brdf_model = m;
-    brdf_model.normals = false;
-    s.bounds.lower_upper(m, box.lo, box.hi);
-    x0.resize(size_t(m.dim()));
-    fit::pack(m, cur, x0.data());
-    for (int d = 0; d < m.dim(); ++d) x0[size_t(d)] = std::clamp(x0[size_t(d)], box.lo[size_t(d)], box.hi[size_t(d)]);
     fit::TexelData td;  // its training samples: which lobes they see
     for (uint32_t k : samples) {
       const ReadSample& rs = pb.samples()[k];
       if (!rs.check) td.add(rs.wi, rs.wo, rs.measured);
     }
-    const std::vector<double> coverage = fit::lobe_coverage(cur, td);
-    for (int l = 0; l < m.lobes; ++l)
-      if (td.size() == 0 || coverage[size_t(l)] < fit::kShareCoverage)
-        for (int d = m.lobe_offset(l); d < m.lobe_offset(l) + 4; ++d) box.lo[size_t(d)] = box.hi[size_t(d)] = x0[size_t(d)];
+    TexelStart st = texel_start(s, fit, cur, td);
+    m = st.m;
+    box = std::move(st.box);
+    x0 = std::move(st.x0);
+    brdf_model = m;
+    brdf_model.normals = false;
   }
   bool held_dim(int d) const { return box.lo[size_t(d)] == box.hi[size_t(d)]; }
   fit::Params params(const double* x) const {

@@ -224,7 +224,7 @@ void ResampleOptions::validate(const std::string& source) const {
     if (!ok) throw Error(source, std::string(field) + " (" + option + ") = " + fmt(v) + ": " + rule);
   };
   check(texels.atlas_resolution >= 0 && texels.atlas_resolution <= 65536, "atlas_resolution", "--atlas",
-        texels.atlas_resolution, "must be in [1, 65536] texels per UV unit, or 0 (auto) for two pixel footprints a texel");
+        texels.atlas_resolution, "must be in [1, 65536] texels per UV unit, or 0 (auto: two pixel footprints a texel)");
   check(texels.patch_texel_size >= 0 && texels.patch_texel_size < 1, "patch_texel_size_m", "--patch-texel",
         texels.patch_texel_size, "must be in (0, 1) m, or 0 for two pixel footprints at the object");
   check(min_cos >= 0 && min_cos < 1, "min_cos", "--min-cos", min_cos, "must be in [0, 1) (a cosine; 1 keeps no sample)");

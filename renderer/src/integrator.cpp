@@ -18,6 +18,20 @@
 #include "shading_kernels.h"
 
 namespace cider {
+
+CameraSample camera_sample(uint64_t pixel_prefix, int s, int spp) {
+  const int strata = static_cast<int>(std::lround(std::sqrt(double(spp))));
+  CameraSample cs;
+  cs.prefix = hash_ids_extend(pixel_prefix, uint64_t(s));
+  Rng rng(hash_ids_extend(cs.prefix, 0));  // the camera sample's stream, k = 0
+  cs.jx = rng.uniform();
+  cs.jy = rng.uniform();
+  if (strata * strata == spp) {
+    cs.jx = ((s % strata) + cs.jx) / strata;
+    cs.jy = ((s / strata) + cs.jy) / strata;
+  }
+  return cs;
+}
 namespace {
 
 constexpr double kPi = std::numbers::pi;
@@ -724,8 +738,6 @@ struct TileRenderer {
   //    from the pixel-centre rays.
   void primary_hits(const TileRect& r, TileScratch& scratch, Tracer& tracer, RayCounts& rays) const {
     const int W = cam.K.width, spp = settings.spp;
-    const int strata = static_cast<int>(std::lround(std::sqrt(double(spp))));
-    const bool stratified = strata * strata == spp;
     const Vec3 eye = cam.center();
     GroundTruth& gt = outs[0]->truth;
     scratch.hits_base.clear();
@@ -746,19 +758,12 @@ struct TileRenderer {
         uint64_t pixel = uint64_t(y) * W + x;
         const uint64_t pixel_prefix = hash_ids({settings.seed, view_key, pixel});
         for (int s = 0; s < spp; ++s) {
-          // hash_ids({seed, view_key, pixel, s}), and the camera sample's stream k = 0 of it.
-          const uint64_t prefix = hash_ids_extend(pixel_prefix, uint64_t(s));
-          Rng rng(hash_ids_extend(prefix, 0));
-          double jx = rng.uniform(), jy = rng.uniform();
-          if (stratified) {
-            jx = ((s % strata) + jx) / strata;
-            jy = ((s / strata) + jy) / strata;
-          }
-          const Vec3 dir = cam.ray_direction(x - 0.5 + jx, y - 0.5 + jy);
+          const CameraSample cs = camera_sample(pixel_prefix, s, spp);
+          const Vec3 dir = cam.ray_direction(x - 0.5 + cs.jx, y - 0.5 + cs.jy);
           camera_rays.push_back(Tracer::ray_hit(eye, dir));
           camera_dir.push_back(dir);
           camera_pixel.push_back(uint32_t(r.index(x, y)));
-          camera_prefix.push_back(prefix);
+          camera_prefix.push_back(cs.prefix);
         }
         if (settings.ground_truth) truth_rays.push_back(Tracer::ray_hit(eye, cam.ray_direction(x, y)));
       }

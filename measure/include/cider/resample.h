@@ -29,8 +29,9 @@ struct Texel {
 };
 
 struct TexelOptions {
-  // Texels per UV unit along u and v, for meshes with UVs; 0 (`--atlas auto`): a texel about two
-  // pixel footprints wide (auto_atlas_resolution).
+  // Texels per UV unit along u and v, for meshes with UVs; 0 (`--atlas auto`): a texel two
+  // pixel footprints wide, 2 d / fx (d: the object's centre's distance to the nearest camera),
+  // by auto_atlas_resolution.
   int atlas_resolution = 128;
   // m, the size of the surface patches of meshes without UVs: a texel per about h x h of
   // surface (large triangles cut, small ones sharing a texel); 0: two pixel footprints at the

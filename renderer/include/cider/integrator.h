@@ -31,6 +31,15 @@ struct RenderSettings {
   bool ground_truth = true;  // also trace the pixel-centre rays of the truth layers
 };
 
+// Camera sample s of a pixel whose prefix is hash_ids({seed, view key, y * width + x}): its
+// offset (jx, jy) in [0, 1)^2 inside the pixel's box (jittered, stratified when spp is a
+// square) and its path prefix hash_ids({seed, view key, pixel, s}), whose stream 0 drew it.
+struct CameraSample {
+  double jx = 0, jy = 0;
+  uint64_t prefix = 0;
+};
+CameraSample camera_sample(uint64_t pixel_prefix, int s, int spp);
+
 struct Lamp {
   Vec3 position{0.0};
   double intensity = 1.0;  // radiant intensity, W/sr (isotropic)
