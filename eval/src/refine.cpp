@@ -836,6 +836,25 @@ void refit_texels_on_pixels(const Problem& pb, const std::vector<fit::TexelFit>&
 }
 
 
+// The keep rule: the measurements us[0 .. n) that a texel's step changes fit better under the
+// trial (after(i, us[i]): the trial's pixel, 3 values) than under `before`, and their check
+// views' part no worse.
+template <class After>
+bool fits_better(const Problem& pb, const Model& before, const uint32_t* us, size_t n, After&& after) {
+  double e_before = 0, e_after = 0, check_before = 0, check_after = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const uint32_t u = us[i];
+    const double e0 = pb.meas_error(before.pixels.data() + 3 * size_t(u), u), e1 = pb.meas_error(after(i, u), u);
+    e_before += e0;
+    e_after += e1;
+    if (pb.meas_check(u)) {
+      check_before += e0;
+      check_after += e1;
+    }
+  }
+  return e_after < e_before && check_after <= check_before;
+}
+
 // The joint step: Levenberg-Marquardt over every texel's parameters at once on the pixel
 // objective (training measurements). Each texel's block Jacobian (PixelBlock: exactly
 // d r / d x_t, every other texel held) is one column block of the whole problem's J, so J is
@@ -1160,19 +1179,8 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
       pb.model_pixels(scratch, us, trial_pixels, /*compact=*/true);
       std::vector<char> keep(texels.size(), 0);
       tbb::parallel_for(size_t(0), texels.size(), [&](size_t j) {
-        double before = 0, after = 0, before_c = 0, after_c = 0;
-        for (size_t i = at[j]; i < at[j + 1]; ++i) {
-          const uint32_t u = us[i];
-          const double e0 = pb.meas_error(model.pixels.data() + 3 * size_t(u), u),
-                       e1 = pb.meas_error(trial_pixels.data() + 3 * i, u);
-          before += e0;
-          after += e1;
-          if (pb.meas_check(u)) {
-            before_c += e0;
-            after_c += e1;
-          }
-        }
-        keep[j] = after < before && after_c <= before_c;
+        keep[j] = fits_better(pb, model, us.data() + at[j], at[j + 1] - at[j],
+                              [&](size_t i, uint32_t) { return trial_pixels.data() + 3 * (at[j] + i); });
       });
       for (size_t j = 0; j < texels.size(); ++j) {
         if (!keep[j]) continue;
@@ -1228,18 +1236,9 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
       for (int round = 0; round < 2; ++round) {
         std::vector<char> keep(js.cols.size(), 0);
         tbb::parallel_for(size_t(0), js.cols.size(), [&](size_t j) {
-          double before = 0, after = 0, before_c = 0, after_c = 0;
-          for (uint32_t u : pb.texel_meas(js.cols[j].texel)) {
-            const double e0 = pb.meas_error(model.pixels.data() + 3 * size_t(u), u),
-                         e1 = pb.meas_error(mt.pixels.data() + 3 * size_t(u), u);
-            before += e0;
-            after += e1;
-            if (pb.meas_check(u)) {
-              before_c += e0;
-              after_c += e1;
-            }
-          }
-          keep[j] = after < before && after_c <= before_c;
+          const std::vector<uint32_t>& us = pb.texel_meas(js.cols[j].texel);
+          keep[j] = fits_better(pb, model, us.data(), us.size(),
+                                [&](size_t, uint32_t u) { return mt.pixels.data() + 3 * size_t(u); });
         });
         trial = cur;
         for (size_t j = 0; j < js.cols.size(); ++j)
