@@ -244,7 +244,7 @@ Command add_run(CLI::App& app, const Globals& g) {
       ->capture_default_str()->check(CLI::IsMember(presets));
   c->add_option("--cameras", po.cameras, "resample with the true cameras or the calibrated ones")->capture_default_str()
       ->check(CLI::IsMember({"true", "estimated"}));
-  c->add_option("--atlas", po.atlas, "texels per UV unit along u and v; auto (or 0): a texel two pixel footprints wide")
+  c->add_option("--atlas", po.atlas, "texels per UV unit along u and v; auto (or 0): a texel two pixel footprints wide (not yet validated: docs/fitting.md, Resolution)")
       ->transform(CLI::Transformer(std::map<std::string, std::string>{{"auto", "0"}}))
       ->capture_default_str();
   c->add_option("--patch-texel", po.patch_texel_m,

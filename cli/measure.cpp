@@ -89,7 +89,7 @@ Command add_resample(CLI::App& app) {
   c->add_option("--out", a->out, "samples file to write (docs/samples-format.md)")->required();
   c->add_option("--cameras", o.cameras, "true (the manifest's) or estimated (from cider calibrate)")->capture_default_str();
   c->add_option("--atlas", o.texels.atlas_resolution,
-                "texels per UV unit along u and v (meshes with UVs); auto (or 0): a texel two pixel footprints wide")
+                "texels per UV unit along u and v (meshes with UVs); auto (or 0): a texel two pixel footprints wide (not yet validated: docs/fitting.md, Resolution)")
       ->transform(CLI::Transformer(std::map<std::string, std::string>{{"auto", "0"}}))
       ->capture_default_str();
   c->add_option("--patch-texel", o.texels.patch_texel_size, "texel size in m of the surface patches of meshes without UVs (a texel per about M x M; 0: two pixel footprints at the object)")->capture_default_str();
