@@ -408,7 +408,8 @@ def sweep_plots(sweep, outdir):
         for m in methods:
             pts = {}
             for r in rows:
-                if r["method"] == m:
+                # atlas 0 is --atlas auto: its resolution is the scene's, not a point on this axis
+                if r["method"] == m and not (axis == "atlas" and r.get(axis) == 0):
                     pts.setdefault(r.get(axis, 0), []).append(r)
             xs = sorted(pts)
             err = [np.median([q["brdf_relative_rmse_observed"] or np.nan for q in pts[x]]) for x in xs]
@@ -432,27 +433,25 @@ def sweep_plots(sweep, outdir):
         made.append(save(fig, os.path.join(outdir, f"sweep_{axis}.png")))
     made += rig_variant_plots(sweep, rows, methods, outdir)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    ax = axes[0]
-    for m in methods:
-        pts = [r for r in rows if r["method"] == m and r["seconds_per_texel"]]
-        ax.scatter([r["seconds_per_texel"] * 1e3 for r in pts], [r["brdf_relative_rmse_observed"] for r in pts], label=m)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("median per-texel fit time (ms, one thread)")
-    ax.set_ylabel("median relative BRDF error (observed dirs)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("Error against time, every grid point")
-    ax = axes[1]
-    for m in methods:
-        pts = [r for r in rows if r["method"] == m and r.get("fit_wall_s") and r.get("texels_fitted")]
-        ax.scatter([1e3 * r["fit_wall_s"] / r["texels_fitted"] for r in pts], [r["psnr_heldout_db"] for r in pts], label=m)
-    ax.set_xscale("log")
-    ax.set_xlabel("fit wall time per fitted texel (ms, refinement included)")
-    ax.set_ylabel("PSNR held-out (dB)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("PSNR against wall time, every grid point")
+    panels = (
+        (lambda r: r["seconds_per_texel"], lambda r: r["seconds_per_texel"] * 1e3, "brdf_relative_rmse_observed",
+         "median per-texel fit time (ms, one thread)", "median relative BRDF error (observed dirs)", True,
+         "Error against time, every grid point"),
+        (lambda r: r.get("fit_wall_s") and r.get("texels_fitted"), lambda r: 1e3 * r["fit_wall_s"] / r["texels_fitted"],
+         "psnr_heldout_db", "fit wall time per fitted texel (ms, refinement included)", "PSNR held-out (dB)", False,
+         "PSNR against wall time, every grid point"))
+    for ax, (has, x, y, xlabel, ylabel, log_y, title) in zip(axes, panels):
+        for m in methods:
+            pts = [r for r in rows if r["method"] == m and has(r)]
+            ax.scatter([x(r) for r in pts], [r[y] for r in pts], label=m)
+        ax.set_xscale("log")
+        if log_y:
+            ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title(title)
     made.append(save(fig, os.path.join(outdir, "sweep_time.png")))
     return made
 

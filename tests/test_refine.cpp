@@ -142,6 +142,13 @@ TexelErrors stripe_errors(const fs::path& fit_dir, const fit::SamplesFile& sf) {
   return e;
 }
 
+// The settings of the per-texel fit in fit_dir with the refinement on (its defaults).
+fit::FitSettings refine_settings(const fs::path& fit_dir) {
+  fit::FitSettings s = fit::FitSettings::from_json(fit::read_surface_fit(fit_dir.string()).info.at("settings"), "fit.json");
+  s.refine.enabled = true;
+  return s;
+}
+
 }  // namespace
 
 // The point-sample fit reads each sample as the value at its texel: the stripes' normals
@@ -190,9 +197,7 @@ TEST(Refine, NeverRaisesItsObjective) {
 // block residuals, on texels whose lobe is free.
 TEST(Refine, PixelBlockJacobianMatchesFiniteDifferences) {
   const fs::path& out = stripes_run();
-  const fit::SurfaceFit base = fit::read_surface_fit((out / "fit-lm+normals").string());
-  fit::FitSettings s = fit::FitSettings::from_json(base.info.at("settings"), "fit.json");
-  s.refine.enabled = true;
+  const fit::FitSettings s = refine_settings(out / "fit-lm+normals");
   const auto checks = check_block_jacobians((out / "capture").string(), (out / "samples.bin").string(),
                                             (out / "fit-lm+normals").string(), s, 40);
   ASSERT_EQ(checks.size(), 40u);
@@ -215,9 +220,7 @@ TEST(Refine, PixelBlockJacobianMatchesFiniteDifferences) {
 // share; and J^T as J's adjoint.
 TEST(Refine, JointJacobianMatchesDirectionalDifferences) {
   const fs::path& out = stripes_run();
-  const fit::SurfaceFit base = fit::read_surface_fit((out / "fit-lm+normals").string());
-  fit::FitSettings s = fit::FitSettings::from_json(base.info.at("settings"), "fit.json");
-  s.refine.enabled = true;
+  const fit::FitSettings s = refine_settings(out / "fit-lm+normals");
   const JointJacobianCheck c = check_joint_jacobian((out / "capture").string(), (out / "samples.bin").string(),
                                                     (out / "fit-lm+normals").string(), s);
   std::fprintf(stderr, "joint Jacobian: %zu unknowns, %zu rows: |J v - central difference| %.2e relative, adjoint %.2e\n",
@@ -231,9 +234,7 @@ TEST(Refine, JointJacobianMatchesDirectionalDifferences) {
 // One thread or two: the same refined texels.csv, byte for byte.
 TEST(Refine, ResultsDoNotDependOnTheThreadCount) {
   const fs::path& out = stripes_run();
-  const fit::SurfaceFit base = fit::read_surface_fit((out / "fit-lm+normals").string());
-  fit::FitSettings s = fit::FitSettings::from_json(base.info.at("settings"), "fit.json");
-  s.refine.enabled = true;
+  const fit::FitSettings s = refine_settings(out / "fit-lm+normals");
   const fs::path one = stripes().dir / "refine_1_thread";
   {
     tbb::global_control limit(tbb::global_control::max_allowed_parallelism, 1);

@@ -311,11 +311,13 @@ class Problem {
   double meas_error(const double* model_rgb, size_t u) const {
     double sum = 0;
     for (int c = 0; c < 3; ++c) {
-      const double r = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(model_rgb[c]);
+      const double r = tone_residual(u, c, model_rgb[c]);
       sum += r * r;
     }
     return sum;
   }
+  // Measurement u's residual in channel c against model radiance v: tone(measured) - tone(v).
+  double tone_residual(size_t u, int c, double v) const { return tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(v); }
   bool meas_check(size_t u) const { return meas_[u].check; }
   // Bit c set where the tone's slope at model radiance rgb[c] is not 0 (below the clip).
   uint8_t live_channels(const double* rgb) const {
@@ -427,19 +429,9 @@ class Problem {
     PointShading sh{};
     sh.black = true;
     if (pt.texels.n == 0) return sh;
-    glm::dquat q(0, 0, 0, 0);
-    if (pt.texels.nearest || pt.texels.n == 1) {
-      q = pt.texels.idx[0] == t ? qt : quat[pt.texels.idx[0]];
-    } else {
-      double total = 0;
-      for (int m = 0; m < pt.texels.n; ++m) total += pt.texels.w[m];
-      for (int m = 0; m < pt.texels.n; ++m) {
-        const double wk = pt.texels.w[m] / total;
-        const glm::dquat& qk = pt.texels.idx[m] == t ? qt : quat[pt.texels.idx[m]];
-        q += (glm::dot(q, qk) < 0 ? -wk : wk) * qk;
-      }
-    }
-    const glm::dmat3 R = glm::mat3_cast(glm::normalize(q));
+    auto quat_of = [&](int m) -> const glm::dquat& { return pt.texels.idx[m] == t ? qt : quat[pt.texels.idx[m]]; };
+    const glm::dmat3 R = pt.texels.nearest || pt.texels.n == 1 ? glm::mat3_cast(glm::normalize(quat_of(0)))
+                                                               : blend_rotations(pt.texels.w, pt.texels.n, quat_of);
     const Vec3 tt = R * Vec3(pt.t[0], pt.t[1], pt.t[2]), b = R * Vec3(pt.b[0], pt.b[1], pt.b[2]),
                n = R * Vec3(pt.n[0], pt.n[1], pt.n[2]), wo_world(pt.wo[0], pt.wo[1], pt.wo[2]);
     const Vec3 wo(glm::dot(wo_world, tt), glm::dot(wo_world, b), glm::dot(wo_world, n));
@@ -545,7 +537,7 @@ class Problem {
       }
       for (int c = 0; c < 3; ++c) {
         const double v = px[c] * inv_per;
-        r[3 * i + size_t(c)] = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(v);
+        r[3 * i + size_t(c)] = tone_residual(u, c, v);
         if (tone_slope)
           tone_slope[3 * i + size_t(c)] = v > 0 && v < tone_.peak_radiance ? 1.0 / tone_.peak_radiance : 0.0;
       }
@@ -602,7 +594,7 @@ class Problem {
     for (size_t u = 0; u < meas_.size(); ++u) {
       if (which == 2 && !meas_[u].check) continue;
       for (int c = 0; c < 3; ++c) {
-        const double r = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(m.pixels[3 * u + size_t(c)]);
+        const double r = tone_residual(u, c, m.pixels[3 * u + size_t(c)]);
         sum += r * r;
       }
     }
@@ -616,7 +608,7 @@ class Problem {
     for (size_t u = 0; u < meas_.size(); ++u) {
       if (meas_[u].check) continue;
       for (int c = 0; c < 3; ++c)
-        r[3 * u + size_t(c)] = tone_.tone(measured_[3 * u + size_t(c)]) - tone_.tone(m.pixels[3 * u + size_t(c)]);
+        r[3 * u + size_t(c)] = tone_residual(u, c, m.pixels[3 * u + size_t(c)]);
     }
   }
   // The model's pixels (no reads) under params.
@@ -1210,8 +1202,9 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
       break;
     }
   }
-  // The joint steps: LM over every texel at once (JointSystem), a step kept only where the
-  // whole objective falls; lambda rises on a rejected step and falls on a kept one.
+  // The joint steps: LM over every texel at once (JointSystem), a step taken only where the
+  // whole objective falls and its check views' part does not rise; lambda rises on a refused
+  // step and falls on a taken one.
   double lambda = 1;
   for (int it = 1; it <= s.refine.joint_iterations; ++it) {
     const auto ti = std::chrono::steady_clock::now();
@@ -1244,7 +1237,7 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
         for (size_t j = 0; j < js.cols.size(); ++j)
           if (keep[j]) trial[js.cols[j].texel] = step[js.cols[j].texel];
         mt = pb.model_of(trial);
-        step = trial;
+        if (round == 0) step = trial;
       }
       const double Jt = pb.tone_objective(mt), Ct = pb.check_objective(mt);
       if (Jt < J && Ct <= C) {
@@ -1269,7 +1262,7 @@ Refinement run_refinement(const Problem& pb, const fit::SurfaceFit& base, const 
     const double gain = (J - Jn) / J;
     J = Jn;
     if (!kept) {
-      sum.stopped = "joint step rejected (no damping of it lowered the objective)";
+      sum.stopped = "joint step refused (no damping of it lowered the objective without raising the check views' part)";
       break;
     }
     sum.stopped = "iterations";

@@ -340,15 +340,7 @@ bool TexelMap::mix(const uint32_t* idx, const double* w, int n, Reflectance& out
 }
 
 glm::dmat3 TexelMap::blended_rotation(const uint32_t* idx, const double* w, int n) const {
-  double total = 0;
-  for (int k = 0; k < n; ++k) total += w[k];
-  glm::dquat q(0, 0, 0, 0);
-  for (int k = 0; k < n; ++k) {
-    const double wk = w[k] / total;
-    const glm::dquat& qk = quat_[idx[k]];
-    q += (glm::dot(q, qk) < 0 ? -wk : wk) * qk;  // one hemisphere of the double cover
-  }
-  return glm::mat3_cast(glm::normalize(q));
+  return blend_rotations(w, n, [&](int k) -> const glm::dquat& { return quat_[idx[k]]; });
 }
 
 void TexelMap::shade(const SurfacePoint& sp, Reflectance& brdf, Frame& shading) const {

@@ -129,6 +129,21 @@ Vec3 fitted_normal(const fit::TexelRecord& r, const fit::Params& p);
 // The minimal rotation from a texel's mesh normal to the normal it shades with (identity when
 // they agree): what each texel's shading applies to the mesh frame.
 glm::dmat3 normal_rotation(const Vec3& mesh_normal, const Vec3& normal);
+// The rotation a blend of n rotations applies (quat(k): the k-th as a unit quaternion, w[k] its
+// weight): the normalised weighted sum, each quaternion taken on the sum's hemisphere of the
+// double cover. TexelMap blends its texels' rotations so; the refinement with one replaced.
+template <class QuatOf>
+glm::dmat3 blend_rotations(const double* w, int n, QuatOf&& quat) {
+  double total = 0;
+  for (int k = 0; k < n; ++k) total += w[k];
+  glm::dquat q(0, 0, 0, 0);
+  for (int k = 0; k < n; ++k) {
+    const double wk = w[k] / total;
+    const glm::dquat& qk = quat(k);
+    q += (glm::dot(q, qk) < 0 ? -wk : wk) * qk;
+  }
+  return glm::mat3_cast(glm::normalize(q));
+}
 // Shading from a finished fit (valid where the texel was fitted).
 std::vector<TexelShading> fitted_shading(const fit::SamplesFile& f, const fit::SurfaceFit& fit);
 // The scene's true material at each texel's uv (no rotation), valid where `valid[i]`: the
