@@ -45,6 +45,9 @@ int Globals::used_threads() const { return threads > 0 ? threads : tbb::info::de
 int run(const std::vector<std::string>& args, const RunContext& context) {
   CLI::App app{"cider: synthetic reflectance-measurement rig, recovery and scoring"};
   app.require_subcommand(1);
+  // Options of cider itself (--threads) are also taken after the command's name: subcommands
+  // inherit this and pass what they do not know to their parent.
+  app.fallthrough();
   app.set_version_flag("--version", std::string("cider ") + CIDER_VERSION);
   app.add_flag_callback(
       "--data-dir",

@@ -118,7 +118,7 @@ TEST(Calibrate, ACameraThatDoesNotSeeTheTargetFailsClearly) {
       std::string p = (fs::path(cap) / im["image"].get<std::string>()).string();
       ExrImage img = read_exr(p);
       std::fill(img.pixels.begin(), img.pixels.end(), 0.0f);  // the target is not in view
-      write_exr(p, img.width, img.height, img.channels, img.pixels);
+      test::record_capture_file(cap, im["image"].get<std::string>(), write_exr(p, img.width, img.height, img.channels, img.pixels));
     }
   CalibrationReport r = calibrate_capture(cap);
   EXPECT_FALSE(r.cameras[3].ok);
@@ -214,7 +214,7 @@ TEST(Calibrate, MissingOrNaNCalibrationImageIsAClearError) {
     }
   };
   img.pixels[(size_t(7) * img.width + 11) * img.channels.size()] = std::nanf("");
-  write_exr(image.string(), img.width, img.height, img.channels, img.pixels);
+  test::record_capture_file(cap, "calibration/t00_c00.exr", write_exr(image.string(), img.width, img.height, img.channels, img.pixels));
   expect_error("NaN or Inf at pixel (11, 7)");
   fs::remove(image);
   expect_error("t00_c00.exr");

@@ -344,6 +344,15 @@ TEST(Preflight, RefusesWhatCannotWorkAndNamesWhatWorksPoorly) {
   w = check({test::plane_mesh(0.30, rig.center_height)}, grey);
   ASSERT_EQ(w.size(), 1u);
   EXPECT_NE(w[0].find("in 4 of 4 views the object runs past the frame"), std::string::npos) << w[0];
+  // A focal length near 0 (a field of view near 180 deg): the object is a point in every view,
+  // at the image centre, a corner of 4 pixels.
+  Rig wide = rig;
+  wide.intrinsics.fx = wide.intrinsics.fy = 0.01;
+  w = preflight(*Scene::from_meshes({test::plane_mesh(0.04, rig.center_height)}, {grey}, "test"), wide, "test.gltf");
+  ASSERT_EQ(w.size(), 1u);
+  EXPECT_NE(w[0].find("in 4 of 4 views the object covers fewer than 25 pixels (worst: view 0, 4 pixels; fx 0.01"),
+            std::string::npos)
+      << w[0];
   // A lobe reflecting 1.5 of what it receives at normal incidence.
   MaterialField bright = grey;
   bright.name = "bright";

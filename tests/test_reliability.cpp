@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <limits>
 #include <map>
 #include <chrono>
 #include <random>
@@ -401,6 +402,20 @@ TEST(Reliability, FitOnAFullDiskLeavesNoDamagedTileAndResumes) {
   }
   EXPECT_GT(tiles, 0u) << "some tiles finish before the disk is full";
   EXPECT_LT(tiles, 4u);
+  // The disk has no room left for fit.json's "failed" (it stays "running"): a reader says the
+  // fit stopped, since no process holds the folder.
+  const json stopped = json::parse(read_file((out / "fit.json").string()));
+  if (stopped.value("status", "") == "failed") {
+    EXPECT_NE(stopped.value("error", "").find("disk full"), std::string::npos) << stopped.dump(2);
+  } else {
+    EXPECT_EQ(stopped.value("status", ""), "running");
+    try {
+      fit::read_surface_fit(out.string());
+      ADD_FAILURE() << "an unfinished fit was read";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("the fit stopped before it finished"), std::string::npos) << e.what();
+    }
+  }
   const fs::path moved = ref.dir / "moved";
   fs::copy(out, moved, fs::copy_options::recursive);
   ASSERT_EQ(::umount(mnt.c_str()), 0);
@@ -657,6 +672,171 @@ TEST(Reliability, SweepKilledAtRandomPointsResumesIdentically) {
     EXPECT_TRUE(without_times(read_file((out / "sweep.csv").string())) == expect) << "sweep.csv differs, kill " << k;
   }
   EXPECT_GE(kills, 2) << "the kills must land inside the run";
+}
+
+
+// A capture edited after rendering never reaches a fit or a score: every reader (resample, eval)
+// checks each image against the manifest's record as it reads it, and the manifest against the
+// rig it records; each edit is refused naming the file and the field.
+TEST(Reliability, EditedCapturesAreRefusedByEveryReader) {
+  Reference ref = rendered("edited_capture");
+  const fs::path samples = ref.dir / "s.bin", fit = ref.dir / "fit", copy = ref.dir / "edited";
+  Result res = cider("resample " + ref.capture.string() + " --atlas 8 --quiet --out " + samples.string());
+  ASSERT_EQ(res.code, 0) << res.out;
+  Result fitted = cider("fit " + samples.string() + " --method lm --lobes 1 --min-samples 3 --quiet --out " + fit.string());
+  ASSERT_EQ(fitted.code, 0) << fitted.out;
+  const json manifest = load_manifest(ref.capture.string());
+  const std::string image0 = manifest["captures"][0]["image"], image1 = manifest["captures"][1]["image"];
+  auto edit_manifest = [](const fs::path& cap, const std::function<void(json&)>& change) {
+    json m = json::parse(read_file((cap / "manifest.json").string()));
+    change(m);
+    std::ofstream(cap / "manifest.json") << m.dump(2);
+  };
+  struct Edit {
+    std::string what;
+    std::function<void(const fs::path&)> apply;
+    std::string message;
+    bool resample_reads = true;  // the resampler reads no truth layer
+  };
+  const std::vector<Edit> edits = {
+      {"a flipped bit in an image", [&](const fs::path& c) { flip_byte(c / image0, fs::file_size(c / image0) / 2); },
+       image0 + ": content differs from its record in"},
+      {"two images swapped",
+       [&](const fs::path& c) {
+         fs::rename(c / image0, c / "swap.exr");
+         fs::rename(c / image1, c / image0);
+         fs::rename(c / "swap.exr", c / image1);
+       },
+       "the file was changed or damaged after it was written"},
+      {"a damaged truth layer", [&](const fs::path& c) { flip_byte(c / "truth/view_000.exr", 2000); },
+       "truth/view_000.exr: content differs from its record in", false},
+      {"a lamp moved", [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["captures"][3]["lamp_position_world_m"][0] = 0.5; }); },
+       "captures[3].lamp_position_world_m[0] = 0.5 where its rig gives"},
+      {"a capture deleted", [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["captures"].erase(2); }); },
+       "captures holds " + std::to_string(manifest["captures"].size() - 1) + " entries where its rig gives " +
+           std::to_string(manifest["captures"].size())},
+      {"an image path leaving the folder",
+       [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["captures"][1]["image"] = "../elsewhere.exr"; }); },
+       "captures[1].image = \"../elsewhere.exr\" where its rig gives"},
+      {"a negative lamp intensity",
+       [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["captures"][0]["lamp_intensity_W_per_sr"] = -1; }); },
+       "captures[0].lamp_intensity_W_per_sr = -1 where its rig gives"},
+      {"a camera moved",
+       [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["views"][0]["t_world_to_camera"][2] = 1.5; }); },
+       "views[0].t_world_to_camera[2] = 1.5 where its rig gives"},
+      {"a rig field out of range", [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["rig"]["render"]["spp"] = 0; }); },
+       "field \"render.spp\" = 0 is outside"},
+      {"a file record outside the folder",
+       [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["files"]["../x.exr"] = m["files"][m["captures"][0]["image"].get<std::string>()]; }); },
+       "files: \"../x.exr\" is not a path inside the capture folder"},
+      {"an image's record removed",
+       [&](const fs::path& c) { edit_manifest(c, [&](json& m) { m["files"].erase(image1); }); },
+       "is complete but does not record " + image1},
+  };
+  for (const Edit& e : edits) {
+    fs::remove_all(copy);
+    fs::copy(ref.capture, copy, fs::copy_options::recursive);
+    e.apply(copy);
+    if (e.resample_reads) {
+      Result r = cider("resample " + copy.string() + " --atlas 8 --quiet --out " + (ref.dir / "edited.bin").string());
+      EXPECT_EQ(r.code, 1) << e.what << "\n" << r.out;
+      EXPECT_NE(r.out.find(e.message), std::string::npos) << e.what << "\n" << r.out;
+      EXPECT_FALSE(fs::exists(ref.dir / "edited.bin")) << e.what;
+    }
+    Result ev = cider("eval " + copy.string() + " " + fit.string() + " --samples " + samples.string() + " --quiet --out " +
+                      (ref.dir / "eval").string());
+    EXPECT_EQ(ev.code, 1) << e.what << "\n" << ev.out;
+    EXPECT_NE(ev.out.find(e.message), std::string::npos) << e.what << "\n" << ev.out;
+  }
+  // The same capture unedited is read as before.
+  fs::remove_all(copy);
+  Result ok = cider("eval " + ref.capture.string() + " " + fit.string() + " --samples " + samples.string() + " --quiet --out " +
+                    (ref.dir / "eval").string());
+  EXPECT_EQ(ok.code, 0) << ok.out;
+}
+
+// `cider run` sees an image edited after its render: the view is rendered again (the capture is
+// deterministic, so the results are the first run's), and a third run does nothing.
+TEST(Reliability, RunRendersAgainAViewEditedAfterItsRender) {
+  const fs::path dir = test::temp_dir("run_edited_image");
+  const fs::path rig = tiny_rig(dir), out = dir / "run";
+  const std::string run = "run scenes/figurine.gltf --rig " + rig.string() + " --out " + out.string() +
+                          " --methods lm --cameras true --atlas 8 --min-samples 5 --no-plots --quiet";
+  ASSERT_EQ(cider(run).code, 0);
+  json first = json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"];
+  const std::string image = load_manifest((out / "capture").string())["captures"][4]["image"];
+  const std::string original = read_file((out / "capture" / image).string());
+  flip_byte(out / "capture" / image, original.size() / 2);
+  Result again = cider(run);
+  ASSERT_EQ(again.code, 0) << again.out;
+  EXPECT_NE(again.out.find(image + ": content differs from what was written"), std::string::npos) << again.out;
+  EXPECT_TRUE(read_file((out / "capture" / image).string()) == original) << "the view is rendered as it was";
+  json second = json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"];
+  for (json* s : {&first, &second}) s->erase("fit_wall_s"), s->erase("seconds_per_texel");
+  EXPECT_EQ(second, first);
+  Result third = cider(run);
+  EXPECT_EQ(third.out.find("runs again"), std::string::npos) << third.out;
+  EXPECT_NE(third.out.find("render                 up to date"), std::string::npos) << third.out;
+}
+
+// The stages' keys name outputs relative to the run's folder and inputs by absolute path: the
+// same run started from another working directory, or its folder moved, is up to date.
+TEST(Reliability, RunIsRecognisedFromAnotherDirectoryAndAfterAMove) {
+  const fs::path dir = test::temp_dir("run_cwd");
+  const fs::path rig = tiny_rig(dir);
+  fs::create_directories(dir / "a");
+  const std::string scene = fs::absolute("scenes/figurine.gltf").string();
+  const std::string opts = " --rig " + rig.string() + " --methods lm --cameras true --atlas 8 --min-samples 5 --no-plots --quiet";
+  auto run_in = [&](const fs::path& cwd, const std::string& out) {
+    return cider("run " + scene + " --out " + out + opts, "cd " + cwd.string() + " &&");
+  };
+  ASSERT_EQ(run_in(dir / "a", "run").code, 0);
+  Result from_dir = run_in(dir, "a/run");
+  EXPECT_EQ(from_dir.code, 0) << from_dir.out;
+  EXPECT_EQ(from_dir.out.find(" s\n"), std::string::npos) << "a stage ran again:\n" << from_dir.out;
+  Result absolute = run_in("/", (dir / "a" / "run").string());
+  EXPECT_EQ(absolute.out.find(" s\n"), std::string::npos) << "a stage ran again:\n" << absolute.out;
+  fs::rename(dir / "a" / "run", dir / "moved");
+  Result moved = run_in(dir, "moved");
+  EXPECT_EQ(moved.code, 0) << moved.out;
+  EXPECT_EQ(moved.out.find(" s\n"), std::string::npos) << "a stage ran again after the move:\n" << moved.out;
+}
+
+// Samples files' texel records are checked as strictly as their samples: each defect is
+// refused by the fit, naming the file and the texel.
+TEST(Reliability, SamplesFileTexelRecordsAreChecked) {
+  const fs::path dir = test::temp_dir("texel_records");
+  const fs::path good = dir / "good.smp";
+  ASSERT_EQ(cider("samples synth --grid 4 --lobes 1 --out " + good.string()).code, 0);
+  const fit::SamplesFile base = fit::read_samples(good.string());
+  ASSERT_GE(base.texels.size(), 3u);
+  const uint64_t id1 = base.texels[1].id;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const std::vector<std::pair<std::function<void(fit::SamplesFile&)>, std::string>> defects = {
+      {[&](fit::SamplesFile& f) { f.texels[1].normal[2] = nan; }, "texel " + std::to_string(id1) + ": normal is not a unit vector"},
+      {[&](fit::SamplesFile& f) { for (float& v : f.texels[1].normal) v = 0; }, "texel " + std::to_string(id1) + ": normal is not a unit vector (length 0"},
+      {[&](fit::SamplesFile& f) { f.texels[1].uv[0] = nan; }, "texel " + std::to_string(id1) + ": uv holds NaN or Inf"},
+      {[&](fit::SamplesFile& f) { f.texels[1].position[1] = nan; }, "texel " + std::to_string(id1) + ": position holds NaN or Inf"},
+      {[&](fit::SamplesFile& f) { f.texels[1].tangent[0] = 0, f.texels[1].tangent[2] = 1; },
+       "texel " + std::to_string(id1) + ": tangent is not perpendicular to the normal"},
+      {[&](fit::SamplesFile& f) { f.texels[2].id = f.texels[1].id; }, "texel " + std::to_string(id1) + " has two records"},
+      {[&](fit::SamplesFile& f) { f.texels[2].first = f.texels[1].first; },
+       "texels " + std::to_string(id1) + " and " + std::to_string(base.texels[2].id) + " share samples"},
+      {[&](fit::SamplesFile& f) {
+         for (uint64_t k = f.texels[1].first; k < f.texels[1].first + f.texels[1].count; ++k) f.samples[k].wi[2] = -f.samples[k].wi[2];
+       },
+       "texel " + std::to_string(id1) + " sample 0: wi.z = -"},
+  };
+  for (size_t i = 0; i < defects.size(); ++i) {
+    fit::SamplesFile f = base;
+    defects[i].first(f);
+    const fs::path bad = dir / ("bad" + std::to_string(i) + ".smp");
+    fit::write_samples(bad.string(), f);
+    Result r = cider("fit " + bad.string() + " --method lm --lobes 1 --quiet --out " + (dir / "fit").string());
+    EXPECT_EQ(r.code, 1) << i << ": " << r.out;
+    EXPECT_NE(r.out.find(bad.string() + ": " + defects[i].second), std::string::npos) << i << ": " << r.out;
+    EXPECT_FALSE(fs::exists(dir / "fit")) << i << ": a refused fit left its folder";
+  }
 }
 
 }  // namespace

@@ -278,13 +278,13 @@ TEST(Resample, BadCapturesGiveClearErrors) {
     std::string p = (nan / capture_image_name({0, 1, 1, 2})).string();
     ExrImage img = read_exr(p);
     for (float& v : img.pixels) v = std::nanf("");
-    write_exr(p, img.width, img.height, img.channels, img.pixels);
+    test::record_capture_file(nan, capture_image_name({0, 1, 1, 2}), write_exr(p, img.width, img.height, img.channels, img.pixels));
     expect_error(nan, "NaN");
   }
   fs::path size = broken("size");
   {
     std::string p = (size / capture_image_name({0, 0, 0, 0})).string();
-    write_exr(p, 10, 10, {"R", "G", "B"}, std::vector<float>(300, 0.f));
+    test::record_capture_file(size, capture_image_name({0, 0, 0, 0}), write_exr(p, 10, 10, {"R", "G", "B"}, std::vector<float>(300, 0.f)));
     expect_error(size, "manifest's camera");
   }
   fs::path incomplete = broken("incomplete");

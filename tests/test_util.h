@@ -16,11 +16,22 @@
 #include <nlohmann/json.hpp>
 #include <vector>
 
+#include "cider/files.h"
 #include "cider/scene.h"
 
 namespace cider::test {
 
 inline constexpr double kPi = std::numbers::pi;
+
+// Records a file a test wrote into a capture after its render (`record`: what the writer
+// returned) in the manifest, as the render records its own: the readers then check the
+// file's contents, not its record.
+inline void record_capture_file(const std::filesystem::path& capture, const std::string& relative, const FileRecord& record) {
+  const std::filesystem::path mp = capture / "manifest.json";
+  nlohmann::json m = nlohmann::json::parse(read_file(mp.string()));
+  m["files"][relative] = record.to_json();
+  std::ofstream(mp) << m.dump(2);
+}
 
 // Square in the plane y = height, side `size`, normal +Y, one material.
 inline Mesh plane_mesh(double size, double height = 0.0) {

@@ -8,6 +8,7 @@
 #include <atomic>
 #include <cerrno>
 #include <cstring>
+#include <exception>
 #include <fstream>
 #include <random>
 #include <regex>
@@ -218,8 +219,15 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
     if (fs::is_empty(dir / d, ec)) fs::remove(dir / d, ec);
 }
 
-FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what) {
+FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what)
+    : exceptions_(std::uncaught_exceptions()) {
   std::error_code ec;
+  // The folders this lock creates, outermost first: a stage refused before it wrote anything
+  // removes them again (the destructor), so a refusal leaves nothing behind.
+  for (fs::path p = fs::absolute(dir, ec).lexically_normal(); !p.empty() && !fs::exists(p, ec); p = p.parent_path()) {
+    created_.insert(created_.begin(), p);
+    if (p == p.parent_path()) break;
+  }
   fs::create_directories(dir, ec);
   const fs::path path = dir / kFileName;
   fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
@@ -239,8 +247,32 @@ FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what
                                 " would write into it too: wait for that process to end, stop it, or choose another folder");
 }
 
+bool FolderLock::held(const fs::path& dir) {
+  const int fd = ::open((dir / kFileName).c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return false;
+  int r;
+  do r = ::flock(fd, LOCK_SH | LOCK_NB);
+  while (r != 0 && errno == EINTR);
+  const bool busy = r != 0 && errno == EWOULDBLOCK;
+  ::close(fd);
+  return busy;
+}
+
 FolderLock::~FolderLock() {
-  if (fd_ >= 0) ::close(fd_);  // closing the descriptor releases the lock
+  if (fd_ < 0) return;
+  // Unwinding a refusal out of a folder this lock made, that holds nothing but the lock: the
+  // folders go (innermost first) with the lock file, before the lock is released.
+  if (std::uncaught_exceptions() > exceptions_ && !created_.empty()) {
+    std::error_code ec;
+    const fs::path dir = created_.back();
+    bool only_lock = true;
+    for (const auto& e : fs::directory_iterator(dir, ec)) only_lock = only_lock && e.path().filename() == kFileName;
+    if (!ec && only_lock) {
+      fs::remove(dir / kFileName, ec);
+      for (auto it = created_.rbegin(); it != created_.rend() && fs::is_empty(*it, ec); ++it) fs::remove(*it, ec);
+    }
+  }
+  ::close(fd_);  // closing the descriptor releases the lock
 }
 
 }  // namespace cider

@@ -420,7 +420,7 @@ class Evaluation {
  public:
   Evaluation(const std::string& capture_dir, const EvalOptions& o)
       : capture_dir_(capture_dir), o_(o), manifest_(load_manifest(capture_dir)),
-        mpath_((fs::path(capture_dir) / "manifest.json").string()) {
+        mpath_((fs::path(capture_dir) / "manifest.json").string()), files_(capture_dir, manifest_) {
     if (manifest_.value("status", "") != "complete")
       throw Error(mpath_, "the capture is incomplete: finish it with cider render --resume");
     rig_ = std::make_unique<Rig>(Rig::from_json(manifest_.at("rig"), mpath_));
@@ -626,8 +626,8 @@ class Evaluation {
   // Each pixel centre's texel (-1 background, -2 object without a texel in reach) from the
   // view's truth layers; every mask's scored pixels of this view.
   void mark_scored_pixels(const json& vj, const PinholeCamera& cam, json& record) {
-    const std::string truth_path = (fs::path(capture_dir_) / vj.at("truth").get<std::string>()).string();
-    const ExrImage gt = read_exr(truth_path);
+    const std::string truth_path = files_.path(vj.at("truth").get<std::string>());
+    const ExrImage gt = files_.exr(vj.at("truth").get<std::string>());
     const int W = cam.K.width, H = cam.K.height;
     if (gt.width != W || gt.height != H) throw Error(truth_path, "size does not match the view's camera");
     const int cm = gt.channel("mask"), cs = gt.channel("surface_id"), cpx = gt.channel("P.X"), cnx = gt.channel("N.X");
@@ -674,8 +674,8 @@ class Evaluation {
 
   // One capture image of the view, checked and read as RGB.
   std::vector<float> read_capture(const CaptureId& id, int W, int H) const {
-    const std::string path = (fs::path(capture_dir_) / capture_image_name(id)).string();
-    const ExrImage img = read_exr(path);
+    const std::string path = files_.path(capture_image_name(id));
+    const ExrImage img = files_.exr(capture_image_name(id));
     if (img.width != W || img.height != H) throw Error(path, "size does not match the view's camera");
     const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
     if (ch[0] < 0 || ch[1] < 0 || ch[2] < 0) throw Error(path, "lacks R, G or B");
@@ -918,6 +918,7 @@ class Evaluation {
   const EvalOptions& o_;
   const json manifest_;
   const std::string mpath_;
+  const CaptureFiles files_;  // every image read is checked against its record
   std::unique_ptr<Rig> rig_;
   std::unique_ptr<Scene> scene_;
   ToneConvention tone_;

@@ -47,6 +47,17 @@ class StateFile {
     state_["format_version"] = 1;
     state_["software"] = software_json();
   }
+  // How the state names a path in its keys and records: relative to the state file's folder
+  // when inside it, else absolute (normalised), so that a run started from another working
+  // directory, or its folder moved to another mount point, is still recognised.
+  std::string name(const fs::path& p) const {
+    std::error_code ec;
+    const fs::path a = fs::weakly_canonical(fs::absolute(p, ec), ec);
+    const fs::path base = fs::weakly_canonical(fs::absolute(path_.parent_path().empty() ? fs::path(".") : path_.parent_path(), ec), ec);
+    const fs::path rel = a.lexically_relative(base);
+    if (!rel.empty() && *rel.begin() != "..") return rel.generic_string();
+    return a.generic_string();
+  }
   // Done with this input hash, and its outputs still the files the stage finished (size and
   // content: an output damaged or edited since is made again, and the run says so).
   bool done(const std::string& stage, const std::string& hash, const std::vector<fs::path>& outputs) const {
@@ -55,8 +66,8 @@ class StateFile {
     for (const fs::path& output : outputs) {
       if (!fs::exists(output)) return false;
       const json& recorded = s[stage].value("outputs", json::object());
-      if (!recorded.contains(output.string())) continue;  // a folder, or recorded by an older cider
-      const std::string problem = file_problem(output.string(), FileRecord::from_json(recorded[output.string()], path_.string()));
+      if (!recorded.contains(name(output))) continue;  // a folder, or recorded by an older cider
+      const std::string problem = file_problem(output.string(), FileRecord::from_json(recorded[name(output)], path_.string()));
       if (!problem.empty()) {
         std::fprintf(stderr, "[run] %s: %s since the stage finished; it runs again\n", output.string().c_str(), problem.c_str());
         return false;
@@ -67,7 +78,7 @@ class StateFile {
   void record(const std::string& stage, const std::string& hash, double seconds, const std::vector<fs::path>& outputs) {
     json entry = {{"hash", hash}, {"status", "done"}, {"seconds", seconds}, {"outputs", json::object()}};
     for (const fs::path& output : outputs)
-      if (fs::is_regular_file(output)) entry["outputs"][output.string()] = record_of(read_file(output.string())).to_json();
+      if (fs::is_regular_file(output)) entry["outputs"][name(output)] = record_of(read_file(output.string())).to_json();
     state_["stages"][stage] = entry;
     write_file_atomic(path_.string(), state_.dump(2) + "\n");
   }
@@ -303,11 +314,19 @@ struct PipelineRun {
   }
   // Runs `work` unless up to date; `work` returns a note for the report. Returns what the stage
   // made (StateFile::made), the hash its downstream stages build on.
+  // `damaged`, when given, says what is wrong with outputs the state file does not record one
+  // by one (a capture's images: the manifest records them); "" when nothing is.
   uint64_t stage(const std::string& name, const std::string& key, uint64_t hash, const std::vector<fs::path>& outputs,
-                 const std::function<std::string()>& work) {
+                 const std::function<std::string()>& work, const std::function<std::string()>& damaged = {}) {
     StageRun run{name, false, state.seconds(key), ""};
     require_finished(name, key, hash, outputs);
-    if (!up_to_date(key, hash, outputs)) {
+    bool current = up_to_date(key, hash, outputs);
+    if (current && damaged)
+      if (const std::string problem = damaged(); !problem.empty()) {
+        std::fprintf(stderr, "[run] %s since the stage finished; it runs again\n", problem.c_str());
+        current = false;
+      }
+    if (!current) {
       const auto t0 = std::chrono::steady_clock::now();
       run.note = work();
       run.ran = true;
@@ -341,7 +360,7 @@ struct PipelineRun {
 void PipelineRun::render_stage() {
   // 1. render
   capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
-  h_render = stage("render", "render " + capture, hash_bytes(capture_config_hash(o.scene, rig)),
+  h_render = stage("render", "render " + state.name(capture), hash_bytes(capture_config_hash(o.scene, rig)),
                    {fs::path(capture) / "manifest.json"}, [&] {
     CaptureOptions co;
     co.out_dir = capture;
@@ -351,16 +370,16 @@ void PipelineRun::render_stage() {
     co.shard = o.shard;
     if (sharded()) co.force = false;  // a shard never deletes (its siblings' views)
     return std::to_string(render_capture(o.scene, rig, co).images_written) + " images";
-  });
+  }, [&] { return sharded() ? std::string() : capture_problem(capture); });
   res.captures = size_t(rig.capture_count());
-  res.render_seconds = state.seconds("render " + capture);
+  res.render_seconds = state.seconds("render " + state.name(capture));
 }
 
 void PipelineRun::calibrate_stages() {
   // 2. the LDR sensor's calibration: response, colour gains, merged HDR images (of the
   //    object captures and of the calibration session, which the poses then come from)
   if (rig.ldr.enabled) {
-    h_sensor = stage("calibrate sensor", "calibrate sensor " + capture, hash_bytes("calibrate sensor", h_render),
+    h_sensor = stage("calibrate sensor", "calibrate sensor " + state.name(capture), hash_bytes("calibrate sensor", h_render),
           {fs::path(capture) / "calibration" / "sensor_calibration.json"}, [&] {
             SensorCalibration s = calibrate_sensor(capture, o.progress);
             double resp = 0, gain = 0, rad = -1;
@@ -380,7 +399,7 @@ void PipelineRun::calibrate_stages() {
   constexpr int kMinCorners = 40;
   h_cal = hash_bytes("true cameras");
   if (o.cameras == "estimated") {
-    h_cal = stage("calibrate", "calibrate " + capture,
+    h_cal = stage("calibrate", "calibrate " + state.name(capture),
                   hash_bytes("calibrate " + std::to_string(kMinCorners), rig.ldr.enabled ? h_sensor : h_render),
                   {fs::path(capture) / "calibration" / "cameras_estimated.json"}, [&] {
       CalibrationReport r = calibrate_capture(capture, kMinCorners);
@@ -410,7 +429,7 @@ std::string samples_format(const ResampleOptions& ro) {
 void PipelineRun::resample_stage() {
   // 3. resample
   samples = o.samples_path.empty() ? (out / "samples.bin").string() : o.samples_path;
-  h_res = stage("resample", "resample " + samples, hash_bytes(samples_format(ro), h_render ^ h_cal), {samples}, [&] {
+  h_res = stage("resample", "resample " + state.name(samples), hash_bytes(samples_format(ro), h_render ^ h_cal), {samples}, [&] {
     if (fs::path(samples).has_parent_path()) fs::create_directories(fs::path(samples).parent_path());
     ResampleSummary s = resample_capture(capture, samples, ro);
     return std::to_string(s.texels) + " texels (" + s.texel_layout + "), " + std::to_string(s.samples) + " samples";
@@ -443,14 +462,14 @@ void PipelineRun::budget_sample_stages() {
       samples_true = beside("true-cameras");
       const uint64_t h_cal_true =
           rig.ldr.enabled ? hash_bytes("sensor calibrated", hash_bytes("true cameras", h_sensor)) : hash_bytes("true cameras");
-      h_res_true = stage("resample (true cameras)", "resample " + samples_true,
+      h_res_true = stage("resample (true cameras)", "resample " + state.name(samples_true),
                          hash_bytes(samples_format(rt), h_render ^ h_cal_true), {samples_true}, [&] {
         ResampleSummary s = resample_capture(capture, samples_true, rt);
         return std::to_string(s.samples) + " samples";
       });
     }
     samples_perfect = beside("perfect");
-    h_perfect = stage("perfect samples", "perfect samples " + samples_perfect, hash_bytes("perfect samples", h_res_true),
+    h_perfect = stage("perfect samples", "perfect samples " + state.name(samples_perfect), hash_bytes("perfect samples", h_res_true),
                       {samples_perfect}, [&] {
       write_perfect_samples(capture, samples_true, samples_perfect);
       return std::string("exact values at the texel centres, directions of ") + fs::path(samples_true).filename().string();
@@ -463,7 +482,7 @@ uint64_t PipelineRun::fit_stage(const std::string& name, const std::string& fit_
   // The fit folder's format is part of its input: a folder another format wrote is fitted again.
   const uint64_t h_fit =
       hash_bytes(settings.to_json().dump() + " fit format " + std::to_string(fit::kFitFormatVersion), h_samples);
-  return stage(name, "fit " + fit_dir, h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
+  return stage(name, "fit " + state.name(fit_dir), h_fit, {fs::path(fit_dir) / "texels.csv"}, [&] {
     fit::SurfaceFitOptions fo{
         .out_dir = fit_dir, .resume = true, .force = true, .progress = o.progress, .tiles_from = tiles_from};
     if (sharded()) {
@@ -484,9 +503,9 @@ uint64_t PipelineRun::refine_stage(const std::string& name, const std::string& f
                                   const std::string& from, const fit::FitSettings& settings, uint64_t h_base) {
   // The refinement reads the capture's geometry and lamps and the samples' cameras.
   const uint64_t h =
-      hash_bytes(settings.to_json().dump() + " refine of " + base_dir + ", fit format " + std::to_string(fit::kFitFormatVersion),
+      hash_bytes(settings.to_json().dump() + " refine of " + state.name(base_dir) + ", fit format " + std::to_string(fit::kFitFormatVersion),
                  h_base ^ h_render ^ h_cal);
-  return stage(name, "fit " + fit_dir, h, {fs::path(fit_dir) / "texels.csv"}, [&] {
+  return stage(name, "fit " + state.name(fit_dir), h, {fs::path(fit_dir) / "texels.csv"}, [&] {
     if (sharded()) return std::string("left to the merge (it starts from a finished fit)");
     const RefineSummary r = refine_fit(capture, from, base_dir, fit_dir, settings, {.force = true, .progress = o.progress});
     return "objective " + cider::fmt(r.objective.front()) + " -> " + cider::fmt(r.objective.back()) + " (" + r.stopped + ")";
@@ -510,7 +529,7 @@ void PipelineRun::fit_stages() {
         if (fit::differ_only_in_sharing(other, base_settings)) base = runs[i];
     uint64_t h_fit = fit_stage("fit " + base_method.name, base_dir, samples, base_settings, h_res, base ? base->fit_dir : "");
     if (m.refine) h_fit = refine_stage("refine " + m.name, fit_dir, base_dir, samples, settings, h_fit);
-    runs.push_back({&m, fit_dir, eval_dir, "eval " + eval_dir, 0, std::nullopt});
+    runs.push_back({&m, fit_dir, eval_dir, "eval " + state.name(eval_dir), 0, std::nullopt});
     uint64_t h_budget = 0;
     if (o.budget && !budget_possible) runs.back().budget = BudgetFits{};  // eval.json says why there is none
     if (budget_possible) {
@@ -589,7 +608,7 @@ void PipelineRun::report_stage() {
   res.report_md_path = (out / "report.md").string();
   const uint64_t h_rep = hash_bytes(o.plots ? "plots" : "no plots", h_evals);
   bool wrote = false;
-  stage("report", "report " + o.out_dir, h_rep, {out / "report.json", out / "report.md"}, [&] {
+  stage("report", "report " + state.name(o.out_dir), h_rep, {out / "report.json", out / "report.md"}, [&] {
     json stages = json::array();
     for (const StageRun& s : res.stages)
       stages.push_back({{"stage", s.stage}, {"ran", s.ran}, {"seconds", s.seconds}, {"note", s.note}});

@@ -194,10 +194,11 @@ class Problem {
     for (const auto& [c, us] : by_capture) jobs.push_back({c, &us});
     const bool ldr = manifest.contains("ldr") && !ro.true_radiance;
     measured_.assign(3 * meas_.size(), 0.0);
+    const CaptureFiles files(capture_dir, manifest);
     tbb::parallel_for(size_t(0), jobs.size(), [&](size_t j) {
       const json& cap = manifest["captures"][capture_position.at(jobs[j].first)];
       std::string path;
-      const ExrImage img = read_measured_image(capture_dir, cap, ldr, cameras.at(capture_view.at(jobs[j].first)), path);
+      const ExrImage img = read_measured_image(files, cap, ldr, cameras.at(capture_view.at(jobs[j].first)), path);
       const int ch[3] = {img.channel("R"), img.channel("G"), img.channel("B")};
       const int nc = int(img.channels.size());
       for (uint32_t u : *jobs[j].second) {

@@ -1,5 +1,6 @@
 #include "cider/fit/samples_file.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -29,6 +30,47 @@ T get(const char*& p) {
   std::memcpy(&v, p, sizeof(T));
   p += sizeof(T);
   return v;
+}
+
+// A texel record as the fitter and the evaluation use it: a finite uv and position, a unit
+// normal and a unit tangent perpendicular to it (its frame).
+void check_texel_record(const TexelRecord& t, const std::string& path) {
+  auto bad = [&](const std::string& why) { return Error(path, "texel " + std::to_string(t.id) + ": " + why); };
+  for (float v : t.uv)
+    if (!std::isfinite(v)) throw bad("uv holds NaN or Inf");
+  for (float v : t.position)
+    if (!std::isfinite(v)) throw bad("position holds NaN or Inf");
+  double nn = 0, tt = 0, nt = 0;
+  for (int c = 0; c < 3; ++c) {
+    nn += double(t.normal[c]) * t.normal[c];
+    tt += double(t.tangent[c]) * t.tangent[c];
+    nt += double(t.normal[c]) * t.tangent[c];
+  }
+  if (!(std::abs(std::sqrt(nn) - 1) <= 1e-3)) throw bad("normal is not a unit vector (length " + std::to_string(std::sqrt(nn)) + ")");
+  if (!(std::abs(std::sqrt(tt) - 1) <= 1e-3)) throw bad("tangent is not a unit vector (length " + std::to_string(std::sqrt(tt)) + ")");
+  if (!(std::abs(nt) <= 1e-3)) throw bad("tangent is not perpendicular to the normal (cosine " + std::to_string(nt) + ")");
+}
+
+// Each texel once, and each sample in at most one texel's range.
+void check_texel_layout(const std::vector<TexelRecord>& texels, const std::string& path) {
+  std::vector<std::pair<uint64_t, size_t>> ids, ranges;
+  for (size_t i = 0; i < texels.size(); ++i) {
+    ids.push_back({texels[i].id, i});
+    if (texels[i].count) ranges.push_back({texels[i].first, i});
+  }
+  std::sort(ids.begin(), ids.end());
+  for (size_t k = 1; k < ids.size(); ++k)
+    if (ids[k].first == ids[k - 1].first)
+      throw Error(path, "texel " + std::to_string(ids[k].first) + " has two records (entries " + std::to_string(ids[k - 1].second) +
+                            " and " + std::to_string(ids[k].second) + ")");
+  std::sort(ranges.begin(), ranges.end());
+  for (size_t k = 1; k < ranges.size(); ++k) {
+    const TexelRecord& a = texels[ranges[k - 1].second];
+    const TexelRecord& b = texels[ranges[k].second];
+    if (b.first < a.first + a.count)
+      throw Error(path, "texels " + std::to_string(a.id) + " and " + std::to_string(b.id) + " share samples (" +
+                            std::to_string(b.first) + " lies in both ranges)");
+  }
 }
 }  // namespace
 
@@ -183,7 +225,9 @@ SamplesFile read_samples(const std::string& path) {
     for (float& v : t.tangent) v = get<float>(p);
     if (t.first + t.count > ns || t.first + t.count < t.first)
       throw Error(path, "texel " + std::to_string(t.id) + " refers to samples beyond the end of the file");
+    check_texel_record(t, path);
   }
+  check_texel_layout(f.texels, path);
   f.samples.resize(ns);
   for (SampleRecord& s : f.samples) {
     for (float& v : s.wi) v = get<float>(p);
@@ -206,6 +250,12 @@ SamplesFile read_samples(const std::string& path) {
       double lo = std::sqrt(double(s.wo[0]) * s.wo[0] + double(s.wo[1]) * s.wo[1] + double(s.wo[2]) * s.wo[2]);
       if (std::abs(li - 1) > 1e-3 || std::abs(lo - 1) > 1e-3)
         throw Error(path, "texel " + std::to_string(t.id) + " sample " + std::to_string(k - t.first) + ": direction is not a unit vector");
+      // Directions are in the texel's frame: z < 0 is below its surface, where no light reaches
+      // it or leaves it (the resampler keeps z >= min_cos >= 0).
+      if (s.wi[2] < 0 || s.wo[2] < 0)
+        throw Error(path, "texel " + std::to_string(t.id) + " sample " + std::to_string(k - t.first) + ": " +
+                              (s.wi[2] < 0 ? "wi" : "wo") + ".z = " + std::to_string(s.wi[2] < 0 ? s.wi[2] : s.wo[2]) +
+                              " lies below the texel's horizon");
     }
   return f;
 }

@@ -1268,6 +1268,9 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   if (!o.shard.whole()) return fit_shard(texels, s, o, hex, m, tiles, t0);
   const double earlier_runs_s = prepare_fit_folder(out, hex, o).earlier_runs_s;
   write_manifest();
+  // A fit stopped by an error (a full disk, a damaged tile) says so in fit.json: status
+  // "failed" and why, where the disk lets that small write through (else it stays "running").
+  try {
 
   const double tiles_from_s = o.tiles_from.empty() ? 0.0 : copy_tiles(o.tiles_from, s, file.content_hash, tiles);
   SurfaceFitSummary sum;
@@ -1330,6 +1333,15 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
                    {"evaluations", sum.evaluations}};
   write_manifest();
   return sum;
+  } catch (const std::exception& e) {
+    m["status"] = "failed";
+    m["error"] = e.what();
+    try {
+      write_manifest();
+    } catch (const std::exception&) {
+    }
+    throw;
+  }
 }
 
 double SurfaceFit::wall_seconds() const { return info.contains("timings_s") ? wall_of(info["timings_s"]) : 0.0; }
@@ -1394,9 +1406,16 @@ SurfaceFit read_surface_fit(const std::string& dir) {
   out.info = json::parse(mf, nullptr, false);
   if (out.info.is_discarded()) throw Error(manifest.string(), "not a cider fit manifest (not JSON)");
   check_format(out.info, manifest.string(), "cider-fit", kFitFormatVersion, kFitFormatVersion);
+  // "running" with the folder's lock free: the process was killed, or stopped by an error it
+  // could not record (a full disk).
+  if (out.info.value("status", "") == "running" && !FolderLock::held(dir))
+    throw Error(manifest.string(), "the fit stopped before it finished (fit.json says \"running\" but no process holds "
+                                   "the folder: it was killed, or stopped by an error it could not record, such as a "
+                                   "full disk): finish it with cider fit --resume");
   if (out.info.value("status", "") != "complete")
-    throw Error(manifest.string(), "the fit is unfinished (status \"" + out.info.value("status", "?") +
-                                       "\"): finish it with cider fit --resume");
+    throw Error(manifest.string(), "the fit is unfinished (status \"" + out.info.value("status", "?") + "\"" +
+                                       (out.info.contains("error") ? ": " + out.info.value("error", "") : std::string()) +
+                                       "): finish it with cider fit --resume");
   try {
     const json& m = out.info.at("settings").at("model");
     out.model.family = parse_family(m.at("family").get<std::string>(), manifest.string() + ": settings.model.family");

@@ -198,7 +198,7 @@ struct Observation {
 namespace {
 
 // Every board the camera's calibration images show, with its corners refined (times into cc).
-std::vector<Observation> detect_boards(const json& cal, int cam, const std::string& capture_dir, const Intrinsics& K,
+std::vector<Observation> detect_boards(const json& cal, int cam, const CaptureFiles& files, const Intrinsics& K,
                                        const std::vector<Board>& boards, CameraCalibration& cc) {
   std::vector<Observation> obs;
   for (const json& im : cal.at("images")) {
@@ -206,13 +206,13 @@ std::vector<Observation> detect_boards(const json& cal, int cam, const std::stri
     // An LDR camera recorded brackets: the poses come from their merge (calibration/hdr/,
     // written by the sensor calibration), not from the true radiance in `image`.
     const bool ldr = im.contains("brackets");
-    const std::string path =
-        (fs::path(capture_dir) / (ldr ? calibration_hdr_name(im.at("image").get<std::string>())
-                                      : im.at("image").get<std::string>())).string();
+    const std::string relative =
+        ldr ? calibration_hdr_name(im.at("image").get<std::string>()) : im.at("image").get<std::string>();
+    const std::string path = files.path(relative);
     if (ldr && !fs::exists(path))
       throw Error(path, "missing: this LDR capture's calibration images must be merged first (the sensor "
                         "calibration; cider calibrate runs it)");
-    ExrImage img = read_exr(path);
+    ExrImage img = files.exr(relative);
     if (img.width != K.width || img.height != K.height) throw Error(path, "size does not match the rig's intrinsics");
     const cv::Mat gray = to_gray(img, path), g = to_gray8(gray);
     double angle = im.at("turntable_angle_deg").get<double>() * std::numbers::pi / 180;
@@ -450,13 +450,14 @@ CalibrationReport calibrate_capture(const std::string& capture_dir, int min_poin
   const Intrinsics& K = rig.intrinsics;
   cv::Matx33d Kcv(K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1);
   const int n_cams = int(rig.camera_elevations.size());
+  const CaptureFiles files(capture_dir, m);
 
   CalibrationReport report;
   report.cameras.resize(n_cams);
   tbb::parallel_for(0, n_cams, [&](int cam) {
     CameraCalibration& cc = report.cameras[cam];
     cc.camera = cam;
-    std::vector<Observation> obs = detect_boards(cal, cam, capture_dir, K, boards, cc);
+    std::vector<Observation> obs = detect_boards(cal, cam, files, K, boards, cc);
     PoseFit fit;
     // The truth: the rig's camera with the turntable at 0 (world = lab frame).
     if (fit_pose(obs, boards, Kcv, min_points, cam, cc, fit)) score_pose(fit, rig.camera_at(0.0, cam), Kcv, cc);

@@ -172,13 +172,13 @@ namespace fs = std::filesystem;
 
 Vec3 vec3(const json& j) { return {j.at(0).get<double>(), j.at(1).get<double>(), j.at(2).get<double>()}; }
 
-std::vector<std::vector<uint16_t>> read_brackets(const fs::path& dir, const json& names, int& w, int& h) {
+std::vector<std::vector<uint16_t>> read_brackets(const CaptureFiles& files, const json& names, int& w, int& h) {
   std::vector<std::vector<uint16_t>> b;
   for (const json& n : names) {
     int bw, bh;
-    b.push_back(read_png_codes((dir / n.get<std::string>()).string(), bw, bh));
+    b.push_back(files.png_codes(n.get<std::string>(), bw, bh));
     if (b.size() > 1 && (bw != w || bh != h))
-      throw Error((dir / n.get<std::string>()).string(), "bracket size differs from the other exposures");
+      throw Error(files.path(n.get<std::string>()), "bracket size differs from the other exposures");
     w = bw;
     h = bh;
   }
@@ -230,7 +230,7 @@ class HdrImages {
 
 // 1. Camera c's response, from its chart brackets and the object captures of its first view.
 template <class Rendered>
-RecoveredResponse camera_response(const fs::path& dir, const json& captures, const std::vector<std::vector<uint16_t>>& chart_br,
+RecoveredResponse camera_response(const CaptureFiles& files, const json& captures, const std::vector<std::vector<uint16_t>>& chart_br,
                                   int c, const LdrSensor& truth, Rendered&& rendered, const std::string& mpath) {
   std::vector<std::vector<uint16_t>> samples(truth.exposures.size());
   auto take = [&](const std::vector<std::vector<uint16_t>>& br, size_t stride) {
@@ -248,7 +248,7 @@ RecoveredResponse camera_response(const fs::path& dir, const json& captures, con
     if (!rendered(cap)) continue;
     if (object_images++ % 4 != 0) continue;  // every fourth lamp of the view
     int ow = 0, oh = 0;
-    take(read_brackets(dir, cap.at("brackets"), ow, oh), 13);
+    take(read_brackets(files, cap.at("brackets"), ow, oh), 13);
   }
   if (samples[0].size() < 200)
     throw Error(mpath, "camera " + std::to_string(c) + ": too few exposed pixels (" + std::to_string(samples[0].size()) +
@@ -290,13 +290,13 @@ Vec3 camera_gains(const json& chart, const json& views, const MergedImage& cm, i
 //    calibration-session images into calibration/hdr/). Returns the merge's median relative
 //    error against the true radiance (NaN when no image was merged now).
 template <class Rendered>
-double merge_camera(const fs::path& dir, const json& manifest, int c, const std::array<RecoveredResponse, 3>& rs,
+double merge_camera(const CaptureFiles& files, const json& manifest, int c, const std::array<RecoveredResponse, 3>& rs,
                     const LdrSensor& truth, Rendered&& rendered, Progress& line, HdrImages& hdr, SensorCalibration& out,
                     SensorCalibration::Camera& cc) {
   const std::vector<double>& times = truth.exposures;
   const json& captures = manifest.at("captures");
   auto merge_to_radiance = [&](const json& brackets, int& bw, int& bh) {
-    const auto br = read_brackets(dir, brackets, bw, bh);
+    const auto br = read_brackets(files, brackets, bw, bh);
     MergedImage m = merge_brackets(br, times, rs, bw, bh);
     for (size_t i = 0; i < m.rgb.size(); ++i) m.rgb[i] = float(m.rgb[i] / cc.gains[int(i % 3)]);
     return m;
@@ -315,7 +315,7 @@ double merge_camera(const fs::path& dir, const json& manifest, int c, const std:
     cc.saturated += m.saturated;
     // The error against the true radiance, on pixels well inside the bracket.
     if (rel.size() < 200000) {
-      const ExrImage t = read_exr((dir / image).string());
+      const ExrImage t = files.exr(image);
       const Vec3 tg = truth.gains(c);
       for (size_t i = 0; i < m.rgb.size(); i += 5) {
         const double L = t.pixels[i];
@@ -365,6 +365,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
   fs::create_directories(dir / "hdr");
   if (manifest.contains("calibration")) fs::create_directories(dir / "calibration" / "hdr");
   HdrImages hdr(dir);
+  const CaptureFiles files(capture_dir, manifest);
   SensorCalibration out;
   const json& views = manifest.at("views");
   const json& captures = manifest.at("captures");
@@ -379,8 +380,8 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     SensorCalibration::Camera cc;
     cc.camera = c;
     int w = 0, h = 0;
-    const auto chart_br = read_brackets(dir, chart.at("brackets"), w, h);
-    const RecoveredResponse r = camera_response(dir, captures, chart_br, c, truth, rendered, mpath);
+    const auto chart_br = read_brackets(files, chart.at("brackets"), w, h);
+    const RecoveredResponse r = camera_response(files, captures, chart_br, c, truth, rendered, mpath);
     const std::array<RecoveredResponse, 3> rs{r, r, r};
     {  // The recovered shape against the true curve.
       const std::vector<double> err = response_shape_errors(r, truth.response);
@@ -391,7 +392,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
     const Vec3 g = truth.gains(c);
     cc.gain_ratio_error = std::max(std::abs((cc.gains.x / cc.gains.y) / (g.x / g.y) - 1),
                                    std::abs((cc.gains.z / cc.gains.y) / (g.z / g.y) - 1));
-    cc.radiance_median_error = merge_camera(dir, manifest, c, rs, truth, rendered, line, hdr, out, cc);
+    cc.radiance_median_error = merge_camera(files, manifest, c, rs, truth, rendered, line, hdr, out, cc);
     cams_json.push_back({{"camera", c},
                          {"response_shape_error", {{"median", cc.response_median_error}, {"worst", cc.response_worst_error},
                                                    {"range", "codes whose true exposure x is in [0.01, 0.95]"}}},

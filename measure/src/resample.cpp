@@ -592,13 +592,12 @@ std::string texel_layout(const Scene& scene, const TexelOptions& t) {
 }
 }  // namespace
 
-ExrImage read_measured_image(const std::string& capture_dir, const json& cap, bool ldr, const PinholeCamera& cam,
+ExrImage read_measured_image(const CaptureFiles& files, const json& cap, bool ldr, const PinholeCamera& cam,
                              std::string& image_path) {
   const std::string image_name = cap.at("image").get<std::string>();
-  image_path = (fs::path(capture_dir) / (ldr ? hdr_image_name(image_name) : image_name)).string();
-  if (ldr && !fs::exists(image_path))
-    throw Error(image_path, "missing: the capture has LDR brackets; run cider calibrate first (it merges them into hdr/)");
-  ExrImage img = read_exr(image_path);
+  const std::string relative = ldr ? hdr_image_name(image_name) : image_name;
+  image_path = files.path(relative);
+  ExrImage img = files.exr(relative);
   if (img.width != cam.K.width || img.height != cam.K.height)
     throw Error(image_path, "is " + std::to_string(img.width) + "x" + std::to_string(img.height) +
                                 " but the manifest's camera is " + std::to_string(cam.K.width) + "x" + std::to_string(cam.K.height));
@@ -649,6 +648,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
   std::vector<std::vector<fit::SampleRecord>> samples(texels.size());
   const json& views = manifest.at("views");
   const json& captures = manifest.at("captures");
+  const CaptureFiles files(capture_dir, manifest);
   Progress line("resample", "view", views.size(), o.progress);
   json per_view = json::array();
   Dropped dropped;
@@ -663,7 +663,7 @@ ResampleSummary resample_capture(const std::string& capture_dir, const std::stri
       if (cap.at("view").get<int>() != v) continue;
       if (cap.value("held_out", false) && !o.include_held_out) continue;
       std::string image_path;
-      const ExrImage img = read_measured_image(capture_dir, cap, ldr, cam, image_path);
+      const ExrImage img = read_measured_image(files, cap, ldr, cam, image_path);
       view_samples += sample_capture(*scene, cap, img, image_path, saturation, seen, texels, o, samples, dropped);
     }
     per_view.push_back({{"view", v}, {"texels_seen", seen.size()}, {"samples", view_samples}});

@@ -301,7 +301,10 @@ PinholeCamera camera_from_view(const json& v, const std::string& source) {
   return c;
 }
 
-nlohmann::json load_manifest(const std::string& capture_dir) {
+namespace {
+json rig_entries(const Rig& rig);
+
+json read_manifest_json(const std::string& capture_dir) {
   std::string path = (fs::path(capture_dir) / "manifest.json").string();
   if (!fs::exists(path)) throw Error(path, "no manifest: not a capture folder");
   json m;
@@ -312,6 +315,147 @@ nlohmann::json load_manifest(const std::string& capture_dir) {
   }
   check_format(m, path, "cider-capture", 1, kFormatVersion);
   return m;
+}
+
+// Where `found` differs from what the rig gives (`expected`), as "path = found where its rig
+// gives expected"; "" when it does not. Numbers agree to 1e-9 relative (degrees in the rig's
+// JSON become radians and back); keys the rig does not give are not compared.
+std::string difference(const json& found, const json& expected, const std::string& path) {
+  auto shown = [](const json& j) {
+    std::string t = j.dump();
+    return t.size() > 80 ? t.substr(0, 77) + "..." : t;
+  };
+  if (expected.is_number()) {
+    if (found.is_number()) {
+      const double a = found.get<double>(), b = expected.get<double>();
+      if (std::abs(a - b) <= 1e-9 * std::max(1.0, std::abs(b))) return "";
+    }
+  } else if (expected.is_object()) {
+    if (found.is_object()) {
+      for (const auto& [k, v] : expected.items()) {
+        if (!found.contains(k)) return path + "." + k + " is missing (its rig gives " + shown(v) + ")";
+        if (std::string d = difference(found[k], v, path + "." + k); !d.empty()) return d;
+      }
+      return "";
+    }
+  } else if (expected.is_array()) {
+    if (found.is_array() && found.size() == expected.size()) {
+      for (size_t i = 0; i < expected.size(); ++i)
+        if (std::string d = difference(found[i], expected[i], path + "[" + std::to_string(i) + "]"); !d.empty()) return d;
+      return "";
+    }
+    if (found.is_array())
+      return path + " holds " + std::to_string(found.size()) + " entries where its rig gives " + std::to_string(expected.size());
+  } else if (found == expected) {
+    return "";
+  }
+  return path + " = " + shown(found) + " where its rig gives " + shown(expected);
+}
+
+// A path a manifest names inside its capture folder: relative, without "..".
+bool inside_folder(const std::string& rel) {
+  const fs::path p(rel);
+  if (rel.empty() || p.is_absolute()) return false;
+  for (const fs::path& part : p)
+    if (part == "..") return false;
+  return true;
+}
+}  // namespace
+
+void check_manifest(const json& m, const std::string& mpath) {
+  auto field = [&](const char* key, json::value_t type, const char* what) -> const json& {
+    if (!m.contains(key)) throw Error(mpath, std::string("lacks the field \"") + key + "\"");
+    if (m[key].type() != type) throw Error(mpath, std::string("field \"") + key + "\" must be " + what);
+    return m[key];
+  };
+  const std::string status = field("status", json::value_t::string, "a string").get<std::string>();
+  if (status != "complete" && status != "incomplete")
+    throw Error(mpath, "field \"status\" = \"" + status + "\": must be \"complete\" or \"incomplete\"");
+  field("config_hash", json::value_t::string, "a string");
+  const json& files = field("files", json::value_t::object, "an object of file records");
+  const FileLedger ledger = FileLedger::from_json(files, mpath);
+  for (const auto& [name, rec] : files.items())
+    if (!inside_folder(name)) throw Error(mpath, "files: \"" + name + "\" is not a path inside the capture folder");
+  const json& scene = field("scene", json::value_t::object, "an object");
+  if (!scene.contains("file") || !scene["file"].is_string() || !inside_folder(scene["file"].get<std::string>()))
+    throw Error(mpath, "scene.file must name the scene copy inside the capture folder");
+  const Rig rig = Rig::from_json(field("rig", json::value_t::object, "an object"), mpath + ": rig");
+  const json expected = rig_entries(rig);
+  for (const char* key : {"views", "lamps", "captures"}) {
+    field(key, json::value_t::array, "an array");
+    if (std::string d = difference(m[key], expected[key], key); !d.empty())
+      throw Error(mpath, d + ": the manifest was edited after rendering (render the capture again, or restore the file)");
+  }
+  if (status == "complete") {
+    std::vector<std::string> names;
+    for (const json& c : m["captures"]) names.push_back(c["image"].get<std::string>());
+    for (const json& v : m["views"]) names.push_back(v["truth"].get<std::string>());
+    for (const std::string& n : names)
+      if (!ledger.has(n)) throw Error(mpath, "is complete but does not record " + n + " in \"files\"");
+  }
+}
+
+nlohmann::json load_manifest(const std::string& capture_dir) {
+  json m = read_manifest_json(capture_dir);
+  check_manifest(m, (fs::path(capture_dir) / "manifest.json").string());
+  return m;
+}
+
+std::string capture_problem(const std::string& capture_dir) {
+  try {
+    const json m = load_manifest(capture_dir);
+    std::vector<std::string> names;
+    for (const auto& [name, rec] : m["files"].items()) names.push_back(name);
+    const std::string p = FileLedger::from_json(m["files"], "manifest.json").problem(capture_dir, names);
+    return p.empty() ? p : (fs::path(capture_dir) / p).string();
+  } catch (const Error& e) {
+    return e.what();
+  }
+}
+
+CaptureFiles::CaptureFiles(const std::string& capture_dir, const json& manifest) : dir_(capture_dir) {
+  const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
+  for (const auto& [name, rec] : manifest.at("files").items()) capture_[name] = FileRecord::from_json(rec, mpath + ": files." + name);
+  const fs::path sensor = fs::path(capture_dir) / "calibration" / "sensor_calibration.json";
+  if (fs::exists(sensor)) {
+    json j;
+    try {
+      j = json::parse(read_file(sensor.string()));
+    } catch (const json::parse_error& e) {
+      throw Error(sensor.string(), std::string("malformed JSON: ") + e.what());
+    }
+    if (!j.is_object() || !j.contains("files") || !j["files"].is_object())
+      throw Error(sensor.string(), "lacks \"files\", the records of the merged HDR images");
+    for (const auto& [name, rec] : j["files"].items()) merged_[name] = FileRecord::from_json(rec, sensor.string() + ": files." + name);
+  }
+}
+
+std::string CaptureFiles::path(const std::string& relative) const { return (fs::path(dir_) / relative).string(); }
+
+const FileRecord& CaptureFiles::record(const std::string& relative, std::string& record_file) const {
+  record_file = (fs::path(dir_) / "manifest.json").string();
+  if (auto it = capture_.find(relative); it != capture_.end()) return it->second;
+  const bool merged = relative.starts_with("hdr/") || relative.starts_with("calibration/hdr/");
+  if (merged) {
+    record_file = (fs::path(dir_) / "calibration" / "sensor_calibration.json").string();
+    if (auto it = merged_.find(relative); it != merged_.end()) return it->second;
+    if (!fs::exists(record_file))
+      throw Error(path(relative), "the capture has LDR brackets; run cider calibrate first (it merges them into hdr/)");
+  }
+  throw Error(path(relative), "is not recorded in " + record_file + ": not a file this capture wrote" +
+                                  (merged ? " (run cider calibrate again to merge it)" : ""));
+}
+
+ExrImage CaptureFiles::exr(const std::string& relative) const {
+  std::string record_file;
+  const FileRecord& r = record(relative, record_file);
+  return read_exr(path(relative), r, record_file);
+}
+
+std::vector<uint16_t> CaptureFiles::png_codes(const std::string& relative, int& width, int& height) const {
+  std::string record_file;
+  const FileRecord& r = record(relative, record_file);
+  return read_png_codes(path(relative), r, record_file, width, height);
 }
 
 bool is_capture_file(const std::string& rel, const std::set<std::string>& listed) {
@@ -395,7 +539,7 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
   // The files the capture it replaces recorded (the scene copies are known by these alone).
   std::set<std::string> listed;
   if (fs::exists(manifest_path)) {
-    json old = load_manifest(out.string());
+    json old = read_manifest_json(out.string());
     if (old.contains("files") && old["files"].is_object())
       for (const auto& [name, rec] : old["files"].items()) listed.insert(name);
     bool same = old.value("config_hash", "") == hash_hex;
@@ -436,6 +580,44 @@ FileLedger prepare_capture_folder(const fs::path& out, const std::string& hash_h
   return ledger;
 }
 
+// The manifest's views, lamps and captures: all of them follow from the rig.
+json rig_entries(const Rig& rig) {
+  json views = json::array(), captures = json::array(), lamps_json = json::array();
+  const int n_views = rig.view_count();
+  int n_cams = int(rig.camera_elevations.size());
+  for (int t = 0; t < int(rig.turntable_angles.size()); ++t)
+    for (int a = 0; a < int(rig.arm_angles.size()); ++a)
+      for (int l = 0; l < int(rig.lamp_elevations.size()); ++l) {
+        Lamp lp = rig.lamp(t, a, l);
+        lamps_json.push_back({{"turntable", t}, {"arm", a}, {"lamp", l}, {"position_world_m", vec3_json(lp.position)},
+                              {"intensity_W_per_sr", lp.intensity}, {"radius_m", lp.radius}});
+      }
+  for (int v = 0; v < n_views; ++v) {
+    int t = v / n_cams, c = v % n_cams;
+    PinholeCamera cam = rig.camera(t, c);
+    const Intrinsics& K = cam.K;
+    views.push_back({{"view", v}, {"turntable", t}, {"camera", c},
+                     {"turntable_angle_deg", rig.turntable_angles[t] * 180.0 / std::numbers::pi},
+                     {"intrinsics", {{"width", K.width}, {"height", K.height}, {"fx", K.fx}, {"fy", K.fy}, {"cx", K.cx}, {"cy", K.cy}}},
+                     {"R_world_to_camera", mat3_json(cam.R)}, {"t_world_to_camera", vec3_json(cam.t)},
+                     {"camera_center_world_m", vec3_json(cam.center())}, {"truth", view_truth_name(v)}});
+    for (int a = 0; a < int(rig.arm_angles.size()); ++a)
+      for (int l = 0; l < int(rig.lamp_elevations.size()); ++l) {
+        CaptureId id{t, c, a, l};
+        Lamp lp = rig.lamp(t, a, l);
+        captures.push_back({{"index", captures.size()}, {"view", v}, {"turntable", t}, {"camera", c}, {"arm", a}, {"lamp", l},
+                            {"image", capture_image_name(id)}, {"held_out", rig.is_held_out(id)},
+                            {"lamp_position_world_m", vec3_json(lp.position)}, {"lamp_intensity_W_per_sr", lp.intensity}});
+        if (rig.ldr.enabled) {
+          json br = json::array();
+          for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) br.push_back(bracket_name(capture_image_name(id), int(e)));
+          captures.back()["brackets"] = br;
+        }
+      }
+  }
+  return {{"views", views}, {"lamps", lamps_json}, {"captures", captures}};
+}
+
 // The manifest's parts that do not change while the capture renders: format, scene, rig,
 // image formats, and every view, lamp and capture.
 json static_manifest(const Scene& scene, const std::string& scene_path, const std::string& scene_file, const Rig& rig,
@@ -473,42 +655,7 @@ json static_manifest(const Scene& scene, const std::string& scene_path, const st
   manifest["truth_format"] = {{"container", std::string("OpenEXR float, ") + to_string(rig.exr_compression) + " compression"},
                               {"channels", {"Z", "distance", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "mask", "surface_id", "prim_id", "uv.U", "uv.V"}}};
 
-  json views = json::array(), captures = json::array(), lamps_json = json::array();
-  const int n_views = rig.view_count();
-  int n_cams = int(rig.camera_elevations.size());
-  for (int t = 0; t < int(rig.turntable_angles.size()); ++t)
-    for (int a = 0; a < int(rig.arm_angles.size()); ++a)
-      for (int l = 0; l < int(rig.lamp_elevations.size()); ++l) {
-        Lamp lp = rig.lamp(t, a, l);
-        lamps_json.push_back({{"turntable", t}, {"arm", a}, {"lamp", l}, {"position_world_m", vec3_json(lp.position)},
-                              {"intensity_W_per_sr", lp.intensity}, {"radius_m", lp.radius}});
-      }
-  for (int v = 0; v < n_views; ++v) {
-    int t = v / n_cams, c = v % n_cams;
-    PinholeCamera cam = rig.camera(t, c);
-    const Intrinsics& K = cam.K;
-    views.push_back({{"view", v}, {"turntable", t}, {"camera", c},
-                     {"turntable_angle_deg", rig.turntable_angles[t] * 180.0 / std::numbers::pi},
-                     {"intrinsics", {{"width", K.width}, {"height", K.height}, {"fx", K.fx}, {"fy", K.fy}, {"cx", K.cx}, {"cy", K.cy}}},
-                     {"R_world_to_camera", mat3_json(cam.R)}, {"t_world_to_camera", vec3_json(cam.t)},
-                     {"camera_center_world_m", vec3_json(cam.center())}, {"truth", view_truth_name(v)}});
-    for (int a = 0; a < int(rig.arm_angles.size()); ++a)
-      for (int l = 0; l < int(rig.lamp_elevations.size()); ++l) {
-        CaptureId id{t, c, a, l};
-        Lamp lp = rig.lamp(t, a, l);
-        captures.push_back({{"index", captures.size()}, {"view", v}, {"turntable", t}, {"camera", c}, {"arm", a}, {"lamp", l},
-                            {"image", capture_image_name(id)}, {"held_out", rig.is_held_out(id)},
-                            {"lamp_position_world_m", vec3_json(lp.position)}, {"lamp_intensity_W_per_sr", lp.intensity}});
-        if (rig.ldr.enabled) {
-          json br = json::array();
-          for (size_t e = 0; e < rig.ldr.exposures.size(); ++e) br.push_back(bracket_name(capture_image_name(id), int(e)));
-          captures.back()["brackets"] = br;
-        }
-      }
-  }
-  manifest["views"] = views;
-  manifest["lamps"] = lamps_json;
-  manifest["captures"] = captures;
+  manifest.update(rig_entries(rig));
   if (rig.ldr.enabled) {
     manifest["ldr"] = rig.ldr.to_json();
     manifest["ldr"]["note"] = "images/ hold the true linear radiance; ldr/ what the cameras recorded (PNG codes, "

@@ -103,9 +103,10 @@ void write_exr_oiio(const std::string& path, int width, int height, const std::v
   move_into_place(tmp, path);
 }
 
-ExrImage read_exr(const std::string& path) {
-  if (!std::filesystem::exists(path)) throw Error(path, "image file not found");
-  auto in = OIIO::ImageInput::open(path);
+namespace {
+// Decodes an EXR from `proxy` (the file itself when null).
+ExrImage decode_exr(const std::string& path, OIIO::Filesystem::IOProxy* proxy) {
+  auto in = OIIO::ImageInput::open(path, nullptr, proxy);
   if (!in) throw Error(path, "cannot read image: " + OIIO::geterror());
   const OIIO::ImageSpec& spec = in->spec();
   ExrImage img;
@@ -117,6 +118,34 @@ ExrImage read_exr(const std::string& path) {
     throw Error(path, "cannot read pixels (truncated or corrupt file?): " + in->geterror());
   in->close();
   return img;
+}
+}  // namespace
+
+ExrImage read_exr(const std::string& path) {
+  if (!std::filesystem::exists(path)) throw Error(path, "image file not found");
+  return decode_exr(path, nullptr);
+}
+
+namespace {
+// The bytes of a recorded file, hashed as they are read; refused unless they are the recorded ones.
+std::string recorded_bytes(const std::string& path, const FileRecord& recorded, const std::string& record_file) {
+  if (!std::filesystem::exists(path)) throw Error(path, "image file not found (" + record_file + " lists it)");
+  std::string bytes = read_file(path);
+  const FileRecord found = record_of(bytes);
+  if (found != recorded)
+    throw Error(path, (found.bytes != recorded.bytes
+                           ? std::to_string(found.bytes) + " bytes where " + record_file + " records " + std::to_string(recorded.bytes)
+                           : "content differs from its record in " + record_file) +
+                          ": the file was changed or damaged after it was written (cider render --resume renders its "
+                          "view again)");
+  return bytes;
+}
+}  // namespace
+
+ExrImage read_exr(const std::string& path, const FileRecord& recorded, const std::string& record_file) {
+  const std::string bytes = recorded_bytes(path, recorded, record_file);
+  OIIO::Filesystem::IOMemReader memory(bytes.data(), bytes.size());
+  return decode_exr(path, &memory);
 }
 
 FileRecord write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits) {
@@ -140,9 +169,9 @@ FileRecord write_png_codes(const std::string& path, int width, int height, const
   return write_file_atomic(path, std::string_view(reinterpret_cast<const char*>(encoded.data()), encoded.size()));
 }
 
-std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height) {
-  if (!std::filesystem::exists(path)) throw Error(path, "image file not found");
-  auto in = OIIO::ImageInput::open(path);
+namespace {
+std::vector<uint16_t> decode_png_codes(const std::string& path, OIIO::Filesystem::IOProxy* proxy, int& width, int& height) {
+  auto in = OIIO::ImageInput::open(path, nullptr, proxy);
   if (!in) throw Error(path, "cannot read image: " + OIIO::geterror());
   const OIIO::ImageSpec& spec = in->spec();
   if (spec.nchannels != 3) throw Error(path, "expected an RGB image, found " + std::to_string(spec.nchannels) + " channels");
@@ -161,6 +190,19 @@ std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& h
   if (!ok) throw Error(path, "cannot read pixels (truncated or corrupt file?): " + in->geterror());
   in->close();
   return codes;
+}
+}  // namespace
+
+std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height) {
+  if (!std::filesystem::exists(path)) throw Error(path, "image file not found");
+  return decode_png_codes(path, nullptr, width, height);
+}
+
+std::vector<uint16_t> read_png_codes(const std::string& path, const FileRecord& recorded, const std::string& record_file,
+                                     int& width, int& height) {
+  const std::string bytes = recorded_bytes(path, recorded, record_file);
+  OIIO::Filesystem::IOMemReader memory(bytes.data(), bytes.size());
+  return decode_png_codes(path, &memory, width, height);
 }
 
 }  // namespace cider

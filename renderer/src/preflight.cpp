@@ -1,5 +1,7 @@
 #include "cider/preflight.h"
 
+#include <unordered_set>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -99,16 +101,27 @@ std::vector<std::string> preflight(const Scene& scene, const Rig& rig, const std
       }
     }
   const int n_cams = int(rig.camera_elevations.size());
-  int blind = 0, cut = 0, worst_view = -1;
+  // A view in which the object covers fewer pixels than this (a 5 x 5 block) cannot be
+  // resampled into texels: a tiny focal length, or a far or tiny object.
+  constexpr size_t kFewPixels = 25;
+  int blind = 0, cut = 0, worst_view = -1, tiny = 0, tiny_view = -1;
+  size_t tiny_pixels = 0;
   double worst_outside = 0;
   std::string blind_list;
   for (int v = 0; v < rig.view_count(); ++v) {
     const PinholeCamera cam = rig.camera(v / n_cams, v % n_cams);
     size_t inside = 0, outside = 0;
+    std::unordered_set<int64_t> covered;  // the pixels the object's points fall in
     for (const Vec3& p : points) {
       auto px = cam.project(p);
       const bool in = px && px->x >= -0.5 && px->x < cam.K.width - 0.5 && px->y >= -0.5 && px->y < cam.K.height - 0.5;
       ++(in ? inside : outside);
+      if (in && covered.size() < kFewPixels)
+        covered.insert(int64_t(std::lround(px->y)) * cam.K.width + int64_t(std::lround(px->x)));
+    }
+    if (inside > 0 && covered.size() < kFewPixels) {
+      ++tiny;
+      if (tiny_view < 0 || covered.size() < tiny_pixels) tiny_view = v, tiny_pixels = covered.size();
     }
     if (inside == 0) {
       ++blind;
@@ -128,6 +141,12 @@ std::vector<std::string> preflight(const Scene& scene, const Rig& rig, const std
   if (blind)
     warnings.push_back(std::to_string(blind) + " of " + std::to_string(rig.view_count()) +
                        " views see nothing of the object (views " + blind_list + (blind > 5 ? ", ..." : "") + ")");
+  if (tiny)
+    warnings.push_back("in " + std::to_string(tiny) + " of " + std::to_string(rig.view_count()) +
+                       " views the object covers fewer than " + std::to_string(kFewPixels) + " pixels (worst: view " +
+                       std::to_string(tiny_view) + ", " + std::to_string(tiny_pixels) + " pixels; fx " +
+                       cider::fmt(rig.intrinsics.fx) + ", fy " + cider::fmt(rig.intrinsics.fy) +
+                       " px): too few to resample; check the focal length and the object's size");
   if (cut)
     warnings.push_back("in " + std::to_string(cut) + " of " + std::to_string(rig.view_count()) +
                        " views the object runs past the frame (worst: view " + std::to_string(worst_view) + ", " +

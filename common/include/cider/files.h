@@ -103,14 +103,20 @@ class FolderLock {
  public:
   static constexpr const char* kFileName = ".cider-lock";
   // Creates `dir` if needed. Throws cider::Error naming the folder when another process holds
-  // the lock in a conflicting mode; `what` (e.g. "cider run") goes into the message.
+  // the lock in a conflicting mode; `what` (e.g. "cider run") goes into the message. When the
+  // holder is left by an exception (a refusal) and `dir` was made here and holds only the lock,
+  // the folders made here are removed again: a refused command leaves nothing behind.
   FolderLock(const std::filesystem::path& dir, bool shared, const std::string& what);
   ~FolderLock();
+  // Whether a cider process holds `dir`'s lock now (a stage that says it runs, and does).
+  static bool held(const std::filesystem::path& dir);
   FolderLock(const FolderLock&) = delete;
   FolderLock& operator=(const FolderLock&) = delete;
 
  private:
   int fd_ = -1;
+  int exceptions_ = 0;                       // std::uncaught_exceptions() when taken
+  std::vector<std::filesystem::path> created_;  // the folders the lock made, outermost first
 };
 
 // A 64-bit hash as the 16 hex digits the manifests record (config_hash).

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "cider/camera.h"
+#include "cider/capture.h"
 #include "cider/image_io.h"
 #include "cider/fit/samples_file.h"
 #include "cider/scene.h"
@@ -97,8 +98,9 @@ std::map<int, PinholeCamera> resampling_cameras(const std::string& capture_dir, 
 
 // A capture's measured image (`cap`, its manifest entry): with the LDR sensor (`ldr`) the
 // calibration stage's merge in hdr/, else the radiance in images/. Checked against the
-// camera's size and for R, G, B; its path into image_path. Throws cider::Error naming the file.
-ExrImage read_measured_image(const std::string& capture_dir, const nlohmann::json& cap, bool ldr, const PinholeCamera& cam,
+// camera's size and for R, G, B, and against its record (CaptureFiles); its path into
+// image_path. Throws cider::Error naming the file.
+ExrImage read_measured_image(const CaptureFiles& files, const nlohmann::json& cap, bool ldr, const PinholeCamera& cam,
                              std::string& image_path);
 
 // Reads CAPTURE (manifest, images, scene copy), writes the samples file.

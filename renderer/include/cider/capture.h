@@ -4,10 +4,12 @@
 // atomically and recorded (size, hash) in the manifest, so an interrupted run resumes where it
 // stopped, and a resumed run checks the records and renders a damaged view again.
 #include <nlohmann/json.hpp>
+#include <map>
 #include <set>
 #include <string>
 #include <vector>
 
+#include "cider/image_io.h"
 #include "cider/rig.h"
 #include "cider/scene.h"
 #include "cider/shard.h"
@@ -72,8 +74,38 @@ std::string capture_config_hash(const std::string& scene_path, const Rig& rig);
 // the only files `render --force` deletes.
 bool is_capture_file(const std::string& relative_path, const std::set<std::string>& listed);
 
-// Reads and checks a manifest (format, version); throws cider::Error naming the file.
+// Reads and checks a manifest: format and version, and every field as strictly as a rig
+// file (check_manifest). Throws cider::Error naming the file and the field.
 nlohmann::json load_manifest(const std::string& capture_dir);
+
+// What load_manifest checks beyond the format: the rig as Rig::from_json reads a rig file,
+// the views, lamps and captures exactly what that rig gives (an entry edited, moved, added or
+// deleted after rendering is named with both values), the scene copy and every file record
+// inside the folder, and a complete capture's every image and truth layer recorded.
+void check_manifest(const nlohmann::json& manifest, const std::string& manifest_path);
+
+// Why the capture in `capture_dir` is not as it was rendered ("" when it is): its manifest
+// refused by load_manifest, or the first recorded file that is missing or differs from its
+// record (every file is read and hashed: about 0.1 s per 100 MB).
+std::string capture_problem(const std::string& capture_dir);
+
+// The files a finished capture recorded (manifest.json's `files`, and for an LDR capture
+// calibration/sensor_calibration.json's merged HDR images), through which the stages read its
+// images: each is hashed as it is read and refused, naming it, unless it is the recorded file
+// (an image edited, swapped or damaged after it was written never reaches a fit).
+class CaptureFiles {
+ public:
+  CaptureFiles(const std::string& capture_dir, const nlohmann::json& manifest);
+  // `relative`: a path as the manifest names it (images/..., truth/..., hdr/...).
+  ExrImage exr(const std::string& relative) const;
+  std::vector<uint16_t> png_codes(const std::string& relative, int& width, int& height) const;
+  std::string path(const std::string& relative) const;
+
+ private:
+  const FileRecord& record(const std::string& relative, std::string& record_file) const;
+  std::string dir_;
+  std::map<std::string, FileRecord> capture_, merged_;
+};
 
 // The camera of a manifest view entry (`intrinsics`, `R_world_to_camera`, `t_world_to_camera`);
 // `source` names the file for errors.

@@ -35,11 +35,17 @@ void write_exr_oiio(const std::string& path, int width, int height, const std::v
                     const std::vector<float>& pixels);
 // Throws cider::Error naming the file when it is missing, unreadable or truncated.
 ExrImage read_exr(const std::string& path);
+// The same for a file a stage recorded: refused, naming the file and `record_file` (where the
+// record is kept), unless its size and hash are the recorded ones (docs/reliability.md).
+ExrImage read_exr(const std::string& path, const FileRecord& recorded, const std::string& record_file);
 
 // Integer codes (the LDR sensor's brackets): an 8-bit (bits <= 8) or 16-bit RGB PNG,
 // written atomically. Throws cider::Error naming the file.
 FileRecord write_png_codes(const std::string& path, int width, int height, const std::vector<uint16_t>& codes, int bits);
 // Reads codes back (as written: 8-bit or 16-bit RGB). Throws naming the file.
 std::vector<uint16_t> read_png_codes(const std::string& path, int& width, int& height);
+// The same for a recorded file (as read_exr with a record).
+std::vector<uint16_t> read_png_codes(const std::string& path, const FileRecord& recorded, const std::string& record_file,
+                                     int& width, int& height);
 
 }  // namespace cider
