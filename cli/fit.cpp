@@ -1,9 +1,11 @@
 // cider fit, cider samples synth, cider bench fit.
 #include <cstdio>
+#include <filesystem>
 #include <iostream>
 #include <memory>
 #include <optional>
 
+#include "cider/files.h"
 #include "cider/fit/bench_fit.h"
 #include "cider/fit/surface.h"
 #include "cider/fit/synthetic_file.h"
@@ -185,6 +187,9 @@ Command add_samples_synth(CLI::App& samples) {
   c->add_option("--seed", a->seed, "noise seed")->capture_default_str()->check(seed_check());
   return {c, [a] {
             const auto f = fit::synthetic_samples_file(a->grid, a->grid, a->lobes, a->noise, uint64_t(a->seed));
+            const std::filesystem::path out(a->out);
+            const FolderLock lock(out.parent_path().empty() ? "." : out.parent_path(), false, "cider samples synth",
+                                  out.filename().string());
             fit::write_samples(a->out, f);
             std::printf("samples: %zu texels, %zu samples -> %s (truth in the header)\n", f.texels.size(),
                         f.samples.size(), a->out.c_str());

@@ -187,26 +187,77 @@ TEST(Reliability, RenderForceDeletesOnlyItsOwnFiles) {
 // Two writers of one single-file output at once: each writes a temporary of its own and moves
 // a whole file into place, so both succeed and whichever lands last, the file is whole: the
 // bytes one writer alone writes, and no temporary is left behind.
+// Two writers of every single-file output at once (samples synth --out, resample --out,
+// calibrate's cameras_estimated.json): each either writes a whole file or is refused naming the
+// file (the file's or the capture's lock); the file is byte-identical to one writer's alone; no
+// temporary and no file lock is left.
 TEST(Reliability, TwoWritersOfOneFileLeaveAWholeFile) {
   const fs::path dir = test::temp_dir("two_writers");
-  const fs::path alone = dir / "alone.smp", shared = dir / "shared.smp";
-  const Result single = cider("samples synth --grid 48 --out " + alone.string());
-  ASSERT_EQ(single.code, 0) << single.out;
-  const std::string writer = std::string(CIDER_EXE) + " --threads 1 samples synth --grid 48 --out " + shared.string();
-  for (int round = 0; round < 3; ++round) {
-    const std::string cmd = "(" + writer + " >/dev/null 2>&1; echo first=$?) & (" + writer +
-                            " >/dev/null 2>&1; echo second=$?) & wait";
-    std::string out;
-    FILE* p = ::popen(cmd.c_str(), "r");
-    ASSERT_TRUE(p);
-    char buf[256];
-    for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) out.append(buf, n);
-    ::pclose(p);
-    EXPECT_NE(out.find("first=0"), std::string::npos) << out;
-    EXPECT_NE(out.find("second=0"), std::string::npos) << out;
-    EXPECT_TRUE(read_file(shared.string()) == read_file(alone.string())) << "round " << round;
-    for (const auto& e : fs::directory_iterator(dir))
-      EXPECT_EQ(e.path().filename().string().find(".partial"), std::string::npos) << e.path() << " (a temporary left behind)";
+  json rig = test::default_rig_json();
+  rig["turntable"]["angles_deg"] = {0};
+  rig["cameras"]["elevations_deg"] = {35};
+  rig["lamps"]["arm_angles_deg"] = {45};
+  rig["lamps"]["elevations_deg"] = {40};
+  rig["held_out"] = json::array();
+  rig["render"]["spp"] = 1;
+  rig["calibration_target"]["turntable_angles_deg"] = {0};
+  rig["calibration_target"]["scene"] = fs::absolute("scenes/calibration_cube.gltf").string();
+  std::ofstream(dir / "rig.json") << rig.dump(2);
+  const fs::path cap = dir / "capture";
+  const Result rendered = cider("render scenes/figurine.gltf --quiet --rig " + (dir / "rig.json").string() + " --out " + cap.string());
+  ASSERT_EQ(rendered.code, 0) << rendered.out;
+  struct Output {
+    std::string command;  // writes `file`
+    fs::path file;
+  };
+  const std::vector<Output> outputs = {
+      {"samples synth --grid 48 --out " + (dir / "synth.smp").string(), dir / "synth.smp"},
+      {"resample " + cap.string() + " --atlas 16 --quiet --force --out " + (dir / "r.bin").string(), dir / "r.bin"},
+      {"calibrate " + cap.string(), cap / "calibration" / "cameras_estimated.json"},
+  };
+  for (const Output& o : outputs) {
+    const Result single = cider(o.command);
+    ASSERT_EQ(single.code, 0) << single.out;
+    auto comparable = [&](const std::string& bytes) {  // a calibration's timings differ run to run
+      if (o.file.extension() != ".json") return bytes;
+      json j = json::parse(bytes);
+      j.erase("seconds");
+      j.erase("software");
+      j.erase("thread_seconds");
+      for (json& c : j["cameras"]) c.erase("seconds");
+      return j.dump();
+    };
+    const std::string alone = comparable(read_file(o.file.string()));
+    const std::string writer = std::string(CIDER_EXE) + " --threads 1 " + o.command;
+    int refused = 0;
+    for (int round = 0; round < 3; ++round) {
+      const std::string cmd = "(" + writer + " >" + (dir / "first.log").string() + " 2>&1; echo first=$?) & (" + writer + " >" +
+                              (dir / "second.log").string() + " 2>&1; echo second=$?) & wait";
+      std::string out;
+      FILE* p = ::popen(cmd.c_str(), "r");
+      ASSERT_TRUE(p);
+      char buf[256];
+      for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) out.append(buf, n);
+      ::pclose(p);
+      const std::string logs[2] = {read_file((dir / "first.log").string()), read_file((dir / "second.log").string())};
+      for (int w = 0; w < 2; ++w) {
+        const bool ok = out.find(std::string(w ? "second" : "first") + "=0") != std::string::npos;
+        if (!ok) {
+          ++refused;
+          EXPECT_TRUE(logs[w].find("is being written by another cider process") != std::string::npos ||
+                      logs[w].find("is in use by another cider process") != std::string::npos)
+              << o.command << "\n" << logs[w];
+        }
+      }
+      EXPECT_NE(out.find("=0"), std::string::npos) << o.command << ": one writer at least finishes\n" << out;
+      EXPECT_TRUE(comparable(read_file(o.file.string())) == alone) << o.command << ", round " << round;
+      for (const auto& e : fs::recursive_directory_iterator(dir)) {
+        const std::string name = e.path().filename().string();
+        EXPECT_EQ(name.find(".partial"), std::string::npos) << e.path() << " (a temporary left behind)";
+        EXPECT_FALSE(name.ends_with(".cider-lock") && name != FolderLock::kFileName) << e.path() << " (a file lock left behind)";
+      }
+    }
+    std::printf("%s: %d of 6 writers refused by the lock\n", o.command.c_str(), refused);
   }
 }
 

@@ -2,6 +2,7 @@
 
 #include <fcntl.h>
 #include <sys/file.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -194,7 +195,7 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
   std::vector<fs::path> mine, foreign;
   for (auto it = fs::recursive_directory_iterator(dir); it != fs::recursive_directory_iterator(); ++it) {
     const fs::path rel = fs::relative(it->path(), dir);
-    if (rel.filename() == FolderLock::kFileName) continue;  // a lock another process may hold
+    if (rel.filename().string().ends_with(FolderLock::kFileName)) continue;  // a lock another process may hold
     if (!it->is_directory() || it->is_symlink()) (is_owned(rel) ? mine : foreign).push_back(rel);
   }
   if (!foreign.empty()) {
@@ -219,7 +220,7 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
     if (fs::is_empty(dir / d, ec)) fs::remove(dir / d, ec);
 }
 
-FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what)
+FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what, const std::string& file)
     : exceptions_(std::uncaught_exceptions()) {
   std::error_code ec;
   // The folders this lock creates, outermost first: a stage refused before it wrote anything
@@ -229,18 +230,35 @@ FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what
     if (p == p.parent_path()) break;
   }
   fs::create_directories(dir, ec);
-  const fs::path path = dir / kFileName;
-  fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-  if (fd_ < 0) throw Error(path.string(), std::string("cannot open the folder's lock: ") + std::strerror(errno));
-  int r;
-  do r = ::flock(fd_, (shared ? LOCK_SH : LOCK_EX) | LOCK_NB);
-  while (r != 0 && errno == EINTR);
-  if (r == 0) return;
-  const int err = errno;
+  lock_name_ = file.empty() ? std::string(kFileName) : "." + file + kFileName;
+  const fs::path path = dir / lock_name_;
+  path_ = path;
+  file_ = !file.empty();
+  int r, err = 0;
+  for (;;) {
+    fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (fd_ < 0) throw Error(path.string(), std::string("cannot open the folder's lock: ") + std::strerror(errno));
+    do r = ::flock(fd_, (shared ? LOCK_SH : LOCK_EX) | LOCK_NB);
+    while (r != 0 && errno == EINTR);
+    if (r != 0) {
+      err = errno;
+      break;
+    }
+    // A file's lock is removed by its holder when it ends: locked after that, the name may
+    // already be another lock's, so it counts only if it is still the file under that name.
+    struct stat held {}, named {};
+    if (!file_ || (::fstat(fd_, &held) == 0 && ::stat(path.c_str(), &named) == 0 && held.st_ino == named.st_ino &&
+                   held.st_dev == named.st_dev))
+      return;
+    ::close(fd_);
+  }
   ::close(fd_);
   fd_ = -1;
   if (err != EWOULDBLOCK)
     throw Error(path.string(), std::string("cannot lock the folder: ") + std::strerror(err));
+  if (!file.empty())
+    throw Error((dir / file).string(), "is being written by another cider process (it holds " + lock_name_ + "); " + what +
+                                           " would write it too: wait for that process to end, stop it, or choose another file");
   throw Error(dir.string(), "is in use by another cider process (" +
                                 std::string(shared ? "a run or a merge" : "a run, a merge or a shard") +
                                 " holds " + kFileName + "); " + what +
@@ -266,12 +284,13 @@ FolderLock::~FolderLock() {
     std::error_code ec;
     const fs::path dir = created_.back();
     bool only_lock = true;
-    for (const auto& e : fs::directory_iterator(dir, ec)) only_lock = only_lock && e.path().filename() == kFileName;
+    for (const auto& e : fs::directory_iterator(dir, ec)) only_lock = only_lock && e.path().filename() == lock_name_;
     if (!ec && only_lock) {
-      fs::remove(dir / kFileName, ec);
+      fs::remove(dir / lock_name_, ec);
       for (auto it = created_.rbegin(); it != created_.rend() && fs::is_empty(*it, ec); ++it) fs::remove(*it, ec);
     }
   }
+  if (file_) ::unlink(path_.c_str());  // a file's lock leaves nothing beside it
   ::close(fd_);  // closing the descriptor releases the lock
 }
 

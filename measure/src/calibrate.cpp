@@ -441,6 +441,8 @@ void write_estimates(CalibrationReport& report, const json& m) {
 CalibrationReport calibrate_capture(const std::string& capture_dir, int min_points) {
   auto t0 = std::chrono::steady_clock::now();
   json m = load_manifest(capture_dir);
+  // It writes into the capture: no render, and no other calibration, at the same time.
+  const FolderLock lock(capture_dir, false, "cider calibrate");
   std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
   if (!m.contains("calibration")) throw Error(mpath, "has no calibration session (render it with a rig that has calibration_target)");
   const json& cal = m["calibration"];

@@ -354,6 +354,7 @@ SensorCalibration calibrate_sensor(const std::string& capture_dir, bool progress
   const fs::path dir(capture_dir);
   const json manifest = load_manifest(capture_dir);
   const std::string mpath = (dir / "manifest.json").string();
+  const FolderLock lock(capture_dir, false, "cider calibrate");  // it writes hdr/ into the capture
   if (!manifest.contains("ldr")) throw Error(mpath, "the capture has no LDR brackets (rig key \"ldr\" off)");
   if (!manifest.contains("chart")) throw Error(mpath, "the capture has no colour-chart session");
   const LdrSensor truth = LdrSensor::from_json(manifest["ldr"], mpath);  // for the error report only

@@ -106,7 +106,12 @@ class FolderLock {
   // the lock in a conflicting mode; `what` (e.g. "cider run") goes into the message. When the
   // holder is left by an exception (a refusal) and `dir` was made here and holds only the lock,
   // the folders made here are removed again: a refused command leaves nothing behind.
-  FolderLock(const std::filesystem::path& dir, bool shared, const std::string& what);
+  //
+  // With `file` (a name in `dir`), the lock is that one output file's, for files no folder lock
+  // covers (a samples file a command writes where the user says): DIR/.FILE.cider-lock,
+  // exclusive, taken before the command looks at what is there and held until the file is in
+  // place, so that a second writer is refused naming the file; removed when released.
+  FolderLock(const std::filesystem::path& dir, bool shared, const std::string& what, const std::string& file = "");
   ~FolderLock();
   // Whether a cider process holds `dir`'s lock now (a stage that says it runs, and does).
   static bool held(const std::filesystem::path& dir);
@@ -115,6 +120,9 @@ class FolderLock {
 
  private:
   int fd_ = -1;
+  bool file_ = false;  // one file's lock (removed when released), not a folder's
+  std::string lock_name_;
+  std::filesystem::path path_;
   int exceptions_ = 0;                       // std::uncaught_exceptions() when taken
   std::vector<std::filesystem::path> created_;  // the folders the lock made, outermost first
 };
