@@ -182,6 +182,25 @@ TEST(Reliability, RenderForceDeletesOnlyItsOwnFiles) {
   ASSERT_EQ(replaced.code, 0) << replaced.out;
   EXPECT_EQ(load_manifest(ref.capture.string())["rig"]["render"]["spp"], 2);
   EXPECT_TRUE(fs::is_directory(ref.capture / "my_empty_folder"));
+  // A user's file in any folder a capture may have, one at a time, some named like cider's,
+  // under a --force that replaces the capture (another spp).
+  const auto replaced_files = files_of(ref.capture);
+  const std::string other = "render scenes/figurine.gltf --quiet --force --spp 3 --rig " + ref.rig.string() + " --out " +
+                            ref.capture.string();
+  for (const std::string user : {"mine.txt", "images/t00_c00_a00_l00.exr.bak", "images/t00_c00_a00_l00_mine.exr", "truth/notes.md",
+                                 "scene/mine.bin", "ldr/mine.png", "hdr/t00_c00_a00_l00.tif", "calibration/mine.exr",
+                                 "calibration/scene/mine.gltf", "calibration/hdr/mine.exr", "shards/render_0_of_2.json.txt"}) {
+    fs::create_directories((ref.capture / user).parent_path());
+    std::ofstream(ref.capture / user) << "a user's file";
+    Result r = cider(other);
+    EXPECT_EQ(r.code, 1) << user << "\n" << r.out;
+    EXPECT_NE(r.out.find("(" + user + "); nothing was deleted"), std::string::npos) << user << "\n" << r.out;
+    auto now = files_of(ref.capture);
+    EXPECT_EQ(now.count(user), 1u) << user;
+    now.erase(user);
+    EXPECT_TRUE(now == replaced_files) << user << ": a file was deleted";
+    fs::remove(ref.capture / user);
+  }
 }
 
 // Two writers of one single-file output at once: each writes a temporary of its own and moves
@@ -498,6 +517,14 @@ TEST(Reliability, FitForceDeletesOnlyItsOwnFiles) {
   EXPECT_NE(refused.out.find("(tiles/readme.md); nothing was deleted"), std::string::npos) << refused.out;
   EXPECT_TRUE(fs::exists(ref.fit / "tiles/tile_000003.csv"));
   fs::remove(ref.fit / "tiles" / "readme.md");
+  for (const std::string user : {"notes.txt", "texels.csv.bak", "tiles/tile_000003.csv.orig", "tiles/shard_notes.json"}) {
+    std::ofstream(ref.fit / user) << "a user's file";
+    Result r = cider(args);
+    EXPECT_EQ(r.code, 1) << user << "\n" << r.out;
+    EXPECT_NE(r.out.find("(" + user + "); nothing was deleted"), std::string::npos) << user << "\n" << r.out;
+    EXPECT_TRUE(fs::exists(ref.fit / "tiles/tile_000003.csv")) << user;
+    fs::remove(ref.fit / user);
+  }
   Result replaced = cider(args);
   ASSERT_EQ(replaced.code, 0) << replaced.out;
   EXPECT_FALSE(fs::exists(ref.fit / "tiles/tile_000003.csv")) << "the old tiling's tiles are gone";

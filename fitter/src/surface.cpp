@@ -18,6 +18,7 @@
 #include <map>
 #include <mutex>
 #include <numbers>
+#include <regex>
 #include <sstream>
 
 #include "cider/error.h"
@@ -935,16 +936,9 @@ std::string fit_config_hash(const nlohmann::json& settings, uint64_t samples_has
 }
 
 bool is_fit_file(const std::string& rel) {
-  if (rel == "fit.json" || rel == "texels.csv" || rel == "history.csv") return true;
-  if (rel.starts_with("tiles/shard_") && rel.ends_with(".json")) return true;  // tiles/shard_I_of_N.json
-  // tiles/tile_NNNNNN.csv, .history
-  if (!rel.starts_with("tiles/tile_")) return false;
-  const size_t dot = rel.find('.', 11);
-  if (dot == std::string::npos || dot == 11) return false;
-  for (size_t i = 11; i < dot; ++i)
-    if (rel[i] < '0' || rel[i] > '9') return false;
-  const std::string ext = rel.substr(dot);
-  return ext == ".csv" || ext == ".history";
+  // fit.json, texels.csv, history.csv, tiles/tile_NNNNNN.csv and .history, tiles/shard_I_of_N.json
+  static const std::regex kNames("fit\\.json|texels\\.csv|history\\.csv|tiles/tile_\\d+\\.(csv|history)|tiles/shard_\\d+_of_\\d+\\.json");
+  return std::regex_match(rel, kNames);
 }
 
 namespace {
