@@ -561,7 +561,14 @@ TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
   const fs::path out = ref.dir / "never_written";
   const std::string rig = " --rig " + ref.rig.string(), o = " --quiet --out " + out.string();
   const std::string cap = ref.capture.string(), samples = fit.samples.string();
+  // A rig whose cameras look past the object: the render's preflight refuses it after the
+  // output folder's lock was taken, and the refusal leaves no folder.
+  json away = test::tiny_rig_json(64, 48);
+  away.erase("calibration_target");
+  away["cameras"]["intrinsics"]["cx"] = 5000;
+  std::ofstream(ref.dir / "away.json") << away.dump(2);
   const std::vector<std::pair<std::string, std::string>> cases = {
+      {"render scenes/figurine.gltf --rig " + (ref.dir / "away.json").string() + o, "no camera of the rig sees any part of the object"},
       {"render scenes/figurine.gltf --spp 0" + rig + o, "--spp 0: field \"render.spp\" = 0 is outside [1, 65536]"},
       {"render scenes/figurine.gltf --max-depth 0" + rig + o, "field \"render.max_depth\" = 0 is outside [1, 1024]"},
       {"render scenes/figurine.gltf --lamp-radius -1" + rig + o, "field \"lamps.lamp_radius_m\" = -1 is outside [0, 1]"},
@@ -590,6 +597,7 @@ TEST(Reliability, CommandLineValuesAreCheckedLikeFileFields) {
   const std::vector<std::pair<std::string, std::string>> validated = {
       {"--threads 0 run scenes/figurine.gltf" + rig + o, "--threads: must be a whole number in [1, 4096], got 0"},
       {"--threads -2 fit " + samples + o, "--threads: must be a whole number in [1, 4096], got -2"},
+      {"fit " + samples + o + " --threads 0", "--threads: must be a whole number in [1, 4096], got 0"},
       {"run scenes/figurine.gltf --seed -1" + rig + o, "--seed: must be a whole number >= 0, got -1"},
       {"fit " + samples + " --seed -1" + o, "--seed: must be a whole number >= 0, got -1"},
       {"samples synth --seed -1 --out " + (out / "s.bin").string(), "--seed: must be a whole number >= 0, got -1"},
@@ -914,6 +922,27 @@ TEST(Reliability, SamplesFileTexelRecordsAreChecked) {
     EXPECT_EQ(r.code, 1) << i << ": " << r.out;
     EXPECT_NE(r.out.find(bad.string() + ": " + defects[i].second), std::string::npos) << i << ": " << r.out;
     EXPECT_FALSE(fs::exists(dir / "fit")) << i << ": a refused fit left its folder";
+  }
+}
+
+// A black surface (every sample 0) fits to a black BRDF and is labelled ok, not poor_fit (the
+// residual is 0 against samples whose RMS is 0).
+TEST(Reliability, AllZeroSamplesFitAsBlackAndOk) {
+  const fs::path dir = test::temp_dir("zero_samples");
+  ASSERT_EQ(cider("samples synth --grid 4 --lobes 1 --out " + (dir / "s.smp").string()).code, 0);
+  fit::SamplesFile f = fit::read_samples((dir / "s.smp").string());
+  for (fit::SampleRecord& r : f.samples) r.rgb[0] = r.rgb[1] = r.rgb[2] = 0;
+  fit::write_samples((dir / "zero.smp").string(), f);
+  for (const std::string method : {"lm", "mslm"}) {
+    const fs::path out = dir / ("fit-" + method);
+    Result r = cider("fit " + (dir / "zero.smp").string() + " --method " + method + " --quiet --out " + out.string());
+    ASSERT_EQ(r.code, 0) << r.out;
+    const json info = json::parse(read_file((out / "fit.json").string()));
+    EXPECT_EQ(info["this_run"]["poor_fit"], 0) << method << ": " << info["this_run"].dump();
+    EXPECT_EQ(info["this_run"]["texels_fitted"], f.texels.size()) << method;
+    const fit::SurfaceFit sf = fit::read_surface_fit(out.string());
+    for (const fit::TexelFit& t : sf.texels)
+      for (int c = 0; c < 3; ++c) EXPECT_LT(t.params.rho_d[c], 1e-6) << method << " texel " << t.id;
   }
 }
 
