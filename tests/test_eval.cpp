@@ -222,7 +222,7 @@ TEST(Pipeline, EndToEndOnATinyInFamilyScene) {
   // resumes: only the missing tiles are fitted, and the result is the same, byte for byte.
   const std::string texels_before = slurp(out / "fit-cider-fast" / "texels.csv");
   json state = json::parse(std::ifstream(out / "pipeline.json"));
-  const std::string fit_key = "fit " + (out / "fit-cider-fast").string();
+  const std::string fit_key = "fit fit-cider-fast";  // keys name outputs relative to the run folder
   ASSERT_TRUE(state["stages"].contains(fit_key));
   state["stages"].erase(fit_key);
   std::ofstream(out / "pipeline.json") << state.dump(2);

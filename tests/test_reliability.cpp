@@ -278,6 +278,22 @@ TEST(Reliability, TwoWritersOfOneFileLeaveAWholeFile) {
     }
     std::printf("%s: %d of 6 writers refused by the lock\n", o.command.c_str(), refused);
   }
+  // Without --force a samples file is written once: of two resamples started together on a
+  // missing file, exactly one writes it (the lock covers the check that it is missing).
+  const fs::path once = dir / "once.bin";
+  const std::string writer = std::string(CIDER_EXE) + " --threads 1 resample " + cap.string() + " --atlas 16 --quiet --out " + once.string();
+  for (int round = 0; round < 3; ++round) {
+    fs::remove(once);
+    const std::string cmd = "(" + writer + " >/dev/null 2>&1; echo first=$?) & (" + writer + " >/dev/null 2>&1; echo second=$?) & wait";
+    std::string out;
+    FILE* p = ::popen(cmd.c_str(), "r");
+    ASSERT_TRUE(p);
+    char buf[256];
+    for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) out.append(buf, n);
+    ::pclose(p);
+    const int wrote = int(out.find("first=0") != std::string::npos) + int(out.find("second=0") != std::string::npos);
+    EXPECT_EQ(wrote, 1) << "round " << round << ": " << out;
+  }
 }
 
 // kill -9 at seeded random moments of a render, then --resume: identical to an uninterrupted run.
@@ -863,6 +879,19 @@ TEST(Reliability, RunRendersAgainAViewEditedAfterItsRender) {
   Result third = cider(run);
   EXPECT_EQ(third.out.find("runs again"), std::string::npos) << third.out;
   EXPECT_NE(third.out.find("render                 up to date"), std::string::npos) << third.out;
+  // A lamp moved in the manifest: the render runs again and writes the manifest from the rig.
+  const std::string manifest = read_file((out / "capture" / "manifest.json").string());
+  json m = json::parse(manifest);
+  m["captures"][2]["lamp_position_world_m"][1] = 0.75;
+  std::ofstream(out / "capture" / "manifest.json") << m.dump(2);
+  Result fourth = cider(run);
+  ASSERT_EQ(fourth.code, 0) << fourth.out;
+  EXPECT_NE(fourth.out.find("manifest.json: " + std::to_string(m.dump(2).size()) + " bytes where"), std::string::npos) << fourth.out;
+  EXPECT_EQ(load_manifest((out / "capture").string())["captures"][2]["lamp_position_world_m"],
+            json::parse(manifest)["captures"][2]["lamp_position_world_m"]);
+  json fourth_summary = json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"];
+  fourth_summary.erase("fit_wall_s"), fourth_summary.erase("seconds_per_texel");
+  EXPECT_EQ(fourth_summary, first);
 }
 
 // The stages' keys name outputs relative to the run's folder and inputs by absolute path: the
