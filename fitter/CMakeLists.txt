@@ -30,8 +30,13 @@ cider_kernel_objects(cider_fitter cider_fit_kernels SOURCES src/objective_kernel
 # scalarise (vectors wider than the level's registers) is an error. -Wno-psabi: the vectors
 # never cross a call (always_inline); -Wno-maybe-uninitialized: GCC 12's false positive in
 # Eigen's AVX-512 reductions (as lm.cpp).
-cider_kernel_objects(cider_fitter cider_fit_kernels_f32 SOURCES src/objective_f32.cpp src/fast_math.cpp src/peak_flops.cpp
-                     src/lm_kernels.cpp OPTIONS -ffp-contract=fast -Werror=vector-operation-performance -Wno-psabi -Wno-maybe-uninitialized
+cider_kernel_objects(cider_fitter cider_fit_kernels_peak SOURCES src/peak_flops.cpp
+                     OPTIONS -ffp-contract=fast -Werror=vector-operation-performance -Wno-psabi LINK cider_common)
+# The float objective, its log2 / exp2 and LM's normal equations without contraction (their
+# fused operations written out, simd_f32.h): every level computes the same operations in the
+# same order, so their results are bit-identical across levels.
+cider_kernel_objects(cider_fitter cider_fit_kernels_f32 SOURCES src/objective_f32.cpp src/fast_math.cpp src/lm_kernels.cpp
+                     OPTIONS -ffp-contract=off -Werror=vector-operation-performance -Wno-psabi -Wno-maybe-uninitialized
                      LINK cider_common Eigen3::Eigen)
 cider_public_headers(cider_fitter)
 target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)

@@ -325,10 +325,10 @@ TEST(FitModel, SinglePrecisionObjectiveMatchesDouble) {
 }
 
 // Every kernel level this build has and this CPU runs (cider/isa.h) computes the same
-// objective, residuals and Jacobian: the same code at other vector widths (lanes change the
-// summation order; libmvec's SSE and AVX2 exp/log differ by ulps; FMA contraction changes
-// rounding), so double agrees to 1e-10 relative and float within the float objective's own
-// error against double (SinglePrecisionObjectiveMatchesDouble: 1e-4 up to n = 300, else 3e-3).
+// objective, residuals and Jacobian. The float objective is bit-identical (a fixed 16-lane
+// summation order and explicit fused operations on every level, objective_f32.cpp); the double
+// kernels agree to 1e-10 relative (libmvec's SSE and AVX2 exp/log differ by ulps, and
+// -ffast-math reorders their sums).
 TEST(KernelLevels, EveryRunnableLevelComputesTheSameObjective) {
   const std::vector<Isa> levels = runnable_isas();
   const Isa chosen = kernel_isa();
@@ -358,9 +358,9 @@ TEST(KernelLevels, EveryRunnableLevelComputesTheSameObjective) {
             continue;
           }
           EXPECT_NEAR(e64, e64_0, 1e-10 * e64_0) << to_string(levels[li]) << " lobes " << lobes << " normals " << normals;
-          double max_n = 0;
-          for (int k = 0; k < lobes; ++k) max_n = std::max(max_n, std::exp(x[m.lobe_offset(k) + 3]));
-          EXPECT_NEAR(e32, e32_0, (max_n <= 300 ? 1e-4 : 3e-3) * e32_0) << to_string(levels[li]) << " n " << max_n;
+          // Bit for bit: the float objective's sums and fused operations are the same on every level.
+          EXPECT_EQ(std::bit_cast<uint64_t>(e32), std::bit_cast<uint64_t>(e32_0))
+              << to_string(levels[li]) << " lobes " << lobes << " normals " << normals << ": " << e32 << " vs " << e32_0;
           double rmax = 0, jmax = 0, rdiff = 0, jdiff = 0;
           for (size_t k = 0; k < nr; ++k) rmax = std::max(rmax, std::abs(r0[k])), rdiff = std::max(rdiff, std::abs(r[k] - r0[k]));
           for (size_t k = 0; k < nr * np; ++k)

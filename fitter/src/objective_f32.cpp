@@ -26,7 +26,7 @@ template <int K>
 inline vf lobe_sum(const LobesF32& l, vf px, vf py, vf pz, vf cap2) {
   vf s = simd::splat(0.0f);
   for (int k = 0; k < K; ++k) {
-    vf base = l.cx[k] * px + l.cy[k] * py + l.cz[k] * pz;
+    vf base = simd::fma(l.cx[k], px, simd::fma(l.cy[k], py, l.cz[k] * pz));
     vi positive = base > 0.0f;
     vf safe = simd::select(positive, base, simd::splat(1.0f));
     vf y = simd::vmax(simd::vmin(l.n[k] * simd::log2(safe), cap2), simd::splat(-126.0f));
@@ -34,6 +34,25 @@ inline vf lobe_sum(const LobesF32& l, vf px, vf py, vf pz, vf cap2) {
   }
   return s;
 }
+
+// The same sums on every level: samples are taken kBlock at a time (kRegs registers of the
+// level's lanes), each of the kBlock virtual lanes accumulates the same samples in the same
+// order, and the lanes are added in lane order. With contraction off and the fused operations
+// written out (simd::fma), every level computes the same float operations: the objective is
+// bit-identical across levels.
+constexpr size_t kBlock = kPadLanes;
+constexpr size_t kRegs = kBlock / kLanes;
+static_assert(kBlock % kLanes == 0);
+
+struct Sums {
+  vf v[kRegs] = {};
+  double total() const {  // virtual lane r * kLanes + i, in order
+    double t = 0;
+    for (size_t r = 0; r < kRegs; ++r)
+      for (size_t i = 0; i < kLanes; ++i) t += double(v[r][i]);
+    return t;
+  }
+};
 
 // Pass 1: spec and weight per sample into the scratch arrays, with the projection's sums.
 // Pass 2 (after rho is known): the squared error.
@@ -53,54 +72,58 @@ double objective_k(const SamplesF32& s, const Lobes& lobes, const double* frame,
   float* spec = s.scratch(SamplesF32::Spec);
   float* weight = s.scratch(SamplesF32::Weight);
   const float *R = s[SamplesF32::R], *G = s[SamplesF32::G], *B = s[SamplesF32::B], *M = s[SamplesF32::Mask];
-  vf sr{}, sg{}, sb{}, ww{};
+  Sums sr, sg, sb, ww;
   const size_t n = s.padded();
-  for (size_t j = 0; j < n; j += kLanes) {
-    vf sp, w;
-    if constexpr (Rotated) {
-      vf i0 = simd::load(s[SamplesF32::Wix] + j), i1 = simd::load(s[SamplesF32::Wiy] + j),
-         i2 = simd::load(s[SamplesF32::Wiz] + j);
-      vf o0 = simd::load(s[SamplesF32::Wox] + j), o1 = simd::load(s[SamplesF32::Woy] + j),
-         o2 = simd::load(s[SamplesF32::Woz] + j);
-      vf ix = f[0] * i0 + f[1] * i1 + f[2] * i2, iy = f[3] * i0 + f[4] * i1 + f[5] * i2,
-         iz = f[6] * i0 + f[7] * i1 + f[8] * i2;
-      vf ox = f[0] * o0 + f[1] * o1 + f[2] * o2, oy = f[3] * o0 + f[4] * o1 + f[5] * o2,
-         oz = f[6] * o0 + f[7] * o1 + f[8] * o2;
-      vi above = (iz > 0.0f) & (oz > 0.0f);
-      sp = (vf)(above & (vi)lobe_sum<K>(l, ix * ox, iy * oy, iz * oz, cap2));
-      // Zero below the new horizon and in the padding (InvWiz 0 there).
-      w = (vf)(above & (vi)(iz * simd::load(s[SamplesF32::InvWiz] + j)));
-    } else {
-      sp = lobe_sum<K>(l, simd::load(s[SamplesF32::Px] + j), simd::load(s[SamplesF32::Py] + j),
-                       simd::load(s[SamplesF32::Pz] + j), cap2);
-      w = simd::load(M + j);
+  for (size_t block = 0; block < n; block += kBlock)
+    for (size_t q = 0; q < kRegs; ++q) {
+      const size_t j = block + q * kLanes;
+      vf sp, w;
+      if constexpr (Rotated) {
+        vf i0 = simd::load(s[SamplesF32::Wix] + j), i1 = simd::load(s[SamplesF32::Wiy] + j),
+           i2 = simd::load(s[SamplesF32::Wiz] + j);
+        vf o0 = simd::load(s[SamplesF32::Wox] + j), o1 = simd::load(s[SamplesF32::Woy] + j),
+           o2 = simd::load(s[SamplesF32::Woz] + j);
+        auto row = [&](int r, vf a, vf b, vf c) { return simd::fma(f[3 * r], a, simd::fma(f[3 * r + 1], b, f[3 * r + 2] * c)); };
+        vf ix = row(0, i0, i1, i2), iy = row(1, i0, i1, i2), iz = row(2, i0, i1, i2);
+        vf ox = row(0, o0, o1, o2), oy = row(1, o0, o1, o2), oz = row(2, o0, o1, o2);
+        vi above = (iz > 0.0f) & (oz > 0.0f);
+        sp = (vf)(above & (vi)lobe_sum<K>(l, ix * ox, iy * oy, iz * oz, cap2));
+        // Zero below the new horizon and in the padding (InvWiz 0 there).
+        w = (vf)(above & (vi)(iz * simd::load(s[SamplesF32::InvWiz] + j)));
+      } else {
+        sp = lobe_sum<K>(l, simd::load(s[SamplesF32::Px] + j), simd::load(s[SamplesF32::Py] + j),
+                         simd::load(s[SamplesF32::Pz] + j), cap2);
+        w = simd::load(M + j);
+      }
+      if constexpr (Project) {
+        simd::store(spec + j, sp);
+        simd::store(weight + j, w);
+        vf ws = w * sp;
+        sr.v[q] = simd::fma(w, simd::load(R + j) - ws, sr.v[q]);
+        sg.v[q] = simd::fma(w, simd::load(G + j) - ws, sg.v[q]);
+        sb.v[q] = simd::fma(w, simd::load(B + j) - ws, sb.v[q]);
+        ww.v[q] = simd::fma(w, w, ww.v[q]);
+      } else {
+        vf a = simd::fma(-w, float(rho[0]) + sp, simd::load(R + j)), c = simd::fma(-w, float(rho[1]) + sp, simd::load(G + j)),
+           d = simd::fma(-w, float(rho[2]) + sp, simd::load(B + j));
+        sr.v[q] += simd::fma(a, a, simd::fma(c, c, d * d));
+      }
     }
-    if constexpr (Project) {
-      simd::store(spec + j, sp);
-      simd::store(weight + j, w);
-      vf ws = w * sp;
-      sr += w * (simd::load(R + j) - ws);
-      sg += w * (simd::load(G + j) - ws);
-      sb += w * (simd::load(B + j) - ws);
-      ww += w * w;
-    } else {
-      vf a = simd::load(R + j) - w * (float(rho[0]) + sp), c = simd::load(G + j) - w * (float(rho[1]) + sp),
-         d = simd::load(B + j) - w * (float(rho[2]) + sp);
-      sr += a * a + c * c + d * d;
-    }
-  }
-  if constexpr (!Project) return simd::hsum(sr);
-  const double sww = simd::hsum(ww), inv = sww > 0 ? 1.0 / sww : 0.0;
-  const double sums[3] = {simd::hsum(sr), simd::hsum(sg), simd::hsum(sb)};
+  if constexpr (!Project) return sr.total();
+  const double sww = ww.total(), inv = sww > 0 ? 1.0 / sww : 0.0;
+  const double sums[3] = {sr.total(), sg.total(), sb.total()};
   for (int c = 0; c < 3; ++c) rho[c] = std::clamp(sums[c] * inv, 0.0, std::numbers::inv_pi);
   const vf r0 = simd::splat(float(rho[0])), r1 = simd::splat(float(rho[1])), r2 = simd::splat(float(rho[2]));
-  vf e{};
-  for (size_t j = 0; j < n; j += kLanes) {
-    vf sp = simd::load(spec + j), w = simd::load(weight + j);
-    vf a = simd::load(R + j) - w * (r0 + sp), c = simd::load(G + j) - w * (r1 + sp), d = simd::load(B + j) - w * (r2 + sp);
-    e += a * a + c * c + d * d;
-  }
-  return simd::hsum(e);
+  Sums e;
+  for (size_t block = 0; block < n; block += kBlock)
+    for (size_t q = 0; q < kRegs; ++q) {
+      const size_t j = block + q * kLanes;
+      vf sp = simd::load(spec + j), w = simd::load(weight + j);
+      vf a = simd::fma(-w, r0 + sp, simd::load(R + j)), c = simd::fma(-w, r1 + sp, simd::load(G + j)),
+         d = simd::fma(-w, r2 + sp, simd::load(B + j));
+      e.v[q] += simd::fma(a, a, simd::fma(c, c, d * d));
+    }
+  return e.total();
 }
 
 template <int K>
