@@ -21,10 +21,11 @@ add_library(cider_fitter
   src/kernel_dispatch.cpp
 )
 # The vectorised objective kernels, once per kernel level (kernel_dispatch.cpp picks one); object
-# libraries, so tests can inspect the generated code. -ffast-math so exp/log vectorise
-# (libmvec), see objective_kernels.h.
+# libraries, so tests can inspect the generated code. Explicit vectors, SLEEF's deterministic
+# exp / log, no contraction: the same doubles on every level (objective_kernels.h).
+pkg_check_modules(SLEEF REQUIRED IMPORTED_TARGET sleef)
 cider_kernel_objects(cider_fitter cider_fit_kernels SOURCES src/objective_kernels.cpp
-                     OPTIONS -ffast-math -fopenmp-simd LINK cider_common)
+                     OPTIONS -ffp-contract=off -Wno-psabi LINK cider_common PkgConfig::SLEEF)
 # The single-precision objective (simd_f32.h), the peak-FLOP probe and LM's normal equations:
 # FMAs contracted, IEEE order kept (no -ffast-math); a vector operation GCC would split or
 # scalarise (vectors wider than the level's registers) is an error. -Wno-psabi: the vectors
@@ -39,7 +40,7 @@ cider_kernel_objects(cider_fitter cider_fit_kernels_f32 SOURCES src/objective_f3
                      OPTIONS -ffp-contract=off -Werror=vector-operation-performance -Wno-psabi -Wno-maybe-uninitialized
                      LINK cider_common Eigen3::Eigen)
 cider_public_headers(cider_fitter)
-target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb)
+target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb PRIVATE PkgConfig::SLEEF)
 # Eigen 3.4's AVX-512 reductions trip GCC 12's -Wmaybe-uninitialized (a false positive inside Eigen).
 set_source_files_properties(src/lm.cpp PROPERTIES COMPILE_OPTIONS "-Wno-maybe-uninitialized")
 # Ceres' header-only TinySolver is the LM peer in `cider bench fit` (benchmark-only dependency).

@@ -11,6 +11,7 @@ CIDER_PACKAGES=(
   libglm-dev
   libtinygltf-dev        # glTF 2.0 loader
   libeigen3-dev
+  libsleef-dev           # the fit kernels' exp / log: SLEEF's deterministic functions (same results on every ISA level)
   libgtest-dev
   libtbb-dev             # oneTBB parallelism
   nlohmann-json3-dev

@@ -37,19 +37,27 @@ if(NOT CIDER_NATIVE)
   endforeach()
 endif()
 
-# The hot loops must stay vectorised: their objects must call libmvec's SIMD exp/log (symbols
-# _ZGV...), which GCC emits only for loops it vectorised. At the x86-64 baseline (SSE2) GCC
-# leaves the shading kernels' masked loops scalar; the fit kernels vectorise at every level.
+# The hot loops must stay vectorised. The shading kernels' objects must call libmvec's SIMD
+# exp/log (symbols _ZGV...), which GCC emits only for loops it vectorised (at the x86-64
+# baseline GCC leaves their masked loops scalar). The fit kernels call SLEEF's deterministic
+# vector exp/log of their level's width (the same results on every level).
 foreach(level ${CIDER_KERNEL_LEVELS})
   string(REGEX REPLACE "=.*" "" ns ${level})
-  set(vectorised cider_fit_kernels)
-  if(NOT ns STREQUAL "x86_64")
-    list(APPEND vectorised cider_shading_kernels)
+  if(ns STREQUAL "x86_64")
+    set(sleef_width "d2_u10sse2")
+  elseif(ns STREQUAL "x86_64_v3")
+    set(sleef_width "d4_u10avx$")
+  else()
+    set(sleef_width "d8_u10avx512fnofma")
   endif()
-  foreach(kernels ${vectorised})
-    add_test(NAME ${kernels}_${ns}_vectorised
-             COMMAND sh -c "nm $<TARGET_OBJECTS:${kernels}_${ns}> | grep -q '_ZGV.*_exp' && nm $<TARGET_OBJECTS:${kernels}_${ns}> | grep -q '_ZGV.*_log'")
-  endforeach()
+  if(NOT ns STREQUAL "native")
+    add_test(NAME cider_fit_kernels_${ns}_vectorised
+             COMMAND sh -c "nm $<TARGET_OBJECTS:cider_fit_kernels_${ns}> | grep -q 'Sleef_cinz_exp${sleef_width}' && nm $<TARGET_OBJECTS:cider_fit_kernels_${ns}> | grep -q 'Sleef_cinz_log${sleef_width}'")
+  endif()
+  if(NOT ns STREQUAL "x86_64")
+    add_test(NAME cider_shading_kernels_${ns}_vectorised
+             COMMAND sh -c "nm $<TARGET_OBJECTS:cider_shading_kernels_${ns}> | grep -q '_ZGV.*_exp' && nm $<TARGET_OBJECTS:cider_shading_kernels_${ns}> | grep -q '_ZGV.*_log'")
+  endif()
   # The sphere-lamp kernel's azimuth: sin and cos in separate loops (GCC fuses one loop's pair
   # into a sincos it cannot vectorise).
   if(NOT ns STREQUAL "x86_64")
@@ -59,7 +67,7 @@ foreach(level ${CIDER_KERNEL_LEVELS})
   # A level's objects define only functions of their own namespace isa_<level>: an inline
   # function from a header left out of line there (a weak symbol) could be the copy the linker
   # keeps for every caller, and run AVX2 code on a CPU without it.
-  foreach(kernels cider_shading_kernels cider_fit_kernels cider_fit_kernels_f32)
+  foreach(kernels cider_shading_kernels cider_fit_kernels cider_fit_kernels_f32 cider_fit_kernels_peak)
     add_test(NAME ${kernels}_${ns}_defines_only_its_level
              COMMAND sh -c "nm -C --defined-only $<TARGET_OBJECTS:${kernels}_${ns}> | awk '$2 ~ /^[TWVuDRB]$/ && $0 !~ /isa_${ns}::/ && $3 != \"DW.ref.__gxx_personality_v0\" {print; bad=1} END {exit bad}'")
   endforeach()

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <bit>
+#include <cstring>
 #include <cmath>
 #include <cstdio>
 #include <limits>
@@ -325,10 +326,10 @@ TEST(FitModel, SinglePrecisionObjectiveMatchesDouble) {
 }
 
 // Every kernel level this build has and this CPU runs (cider/isa.h) computes the same
-// objective, residuals and Jacobian. The float objective is bit-identical (a fixed 16-lane
-// summation order and explicit fused operations on every level, objective_f32.cpp); the double
-// kernels agree to 1e-10 relative (libmvec's SSE and AVX2 exp/log differ by ulps, and
-// -ffast-math reorders their sums).
+// objective, residuals and Jacobian, bit for bit: the float objective with a fixed 16-lane
+// summation order and its fused operations written out (objective_f32.cpp), the double kernels
+// with SLEEF's deterministic exp / log, no contraction and a fixed 8-way summation order
+// (objective_kernels.cpp).
 TEST(KernelLevels, EveryRunnableLevelComputesTheSameObjective) {
   const std::vector<Isa> levels = runnable_isas();
   const Isa chosen = kernel_isa();
@@ -357,16 +358,13 @@ TEST(KernelLevels, EveryRunnableLevelComputesTheSameObjective) {
             e64_0 = e64, e32_0 = e32, r0 = r, j0 = jac;
             continue;
           }
-          EXPECT_NEAR(e64, e64_0, 1e-10 * e64_0) << to_string(levels[li]) << " lobes " << lobes << " normals " << normals;
+          EXPECT_EQ(std::bit_cast<uint64_t>(e64), std::bit_cast<uint64_t>(e64_0))
+              << to_string(levels[li]) << " lobes " << lobes << " normals " << normals << ": " << e64 << " vs " << e64_0;
           // Bit for bit: the float objective's sums and fused operations are the same on every level.
           EXPECT_EQ(std::bit_cast<uint64_t>(e32), std::bit_cast<uint64_t>(e32_0))
               << to_string(levels[li]) << " lobes " << lobes << " normals " << normals << ": " << e32 << " vs " << e32_0;
-          double rmax = 0, jmax = 0, rdiff = 0, jdiff = 0;
-          for (size_t k = 0; k < nr; ++k) rmax = std::max(rmax, std::abs(r0[k])), rdiff = std::max(rdiff, std::abs(r[k] - r0[k]));
-          for (size_t k = 0; k < nr * np; ++k)
-            jmax = std::max(jmax, std::abs(j0[k])), jdiff = std::max(jdiff, std::abs(jac[k] - j0[k]));
-          EXPECT_LE(rdiff, 1e-10 * rmax) << to_string(levels[li]);
-          EXPECT_LE(jdiff, 1e-10 * jmax) << to_string(levels[li]);
+          EXPECT_EQ(std::memcmp(r.data(), r0.data(), nr * sizeof(double)), 0) << to_string(levels[li]) << ": residuals differ";
+          EXPECT_EQ(std::memcmp(jac.data(), j0.data(), nr * np * sizeof(double)), 0) << to_string(levels[li]) << ": Jacobians differ";
         }
       }
     }

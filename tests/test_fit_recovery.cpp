@@ -15,6 +15,7 @@
 
 #include "cider/error.h"
 #include "cider/files.h"
+#include "cider/isa.h"
 #include "cider/rng.h"
 #include "cider/fit/samples_file.h"
 #include "cider/fit/surface.h"
@@ -684,4 +685,37 @@ TEST(FitRecovery, MemeticStopKeepsTheObjectiveWithFewerEvaluations) {
   EXPECT_LE(worse, 1) << "of " << s.texels.size();
   EXPECT_LT(double(e_memetic), 0.6 * double(e_plain)) << e_memetic << " vs " << e_plain;
   RecordProperty("evaluations_memetic_over_plain", std::to_string(double(e_memetic) / double(e_plain)));
+}
+
+// The same numbers on every kernel level the CPU runs (cider/isa.h): each method's texels.csv
+// (the seconds column aside) is byte-identical at x86-64, x86-64-v3 and x86-64-v4 — the float
+// objective DE and mslm's screening use, the double residuals and Jacobian LM uses, and LM's
+// normal equations compute the same bits on every level (KernelLevels.* checks the kernels).
+TEST(KernelLevels, EveryMethodFitsTheSameTexelsOnEveryLevel) {
+  const std::vector<Isa> levels = runnable_isas();
+  if (levels.size() < 2) GTEST_SKIP() << "one kernel level only: nothing to compare";
+  const Isa chosen = kernel_isa();
+  const auto dir = test::temp_dir("fit_levels");
+  const std::string path = (dir / "s.bin").string();
+  write_samples(path, synthetic_samples_file(3, 2, 2, 0.02, 7));
+  auto slurp = [](const std::filesystem::path& p) {
+    std::ifstream in(p);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  for (const std::string method : {"lm", "mslm", "jde", "cider"}) {
+    FitSettings fs = preset("fast", parse_method(method));
+    fs.model.normals = method == "mslm";
+    std::string first;
+    for (size_t li = 0; li < levels.size(); ++li) {
+      set_kernel_isa(levels[li]);
+      const auto out = dir / (method + "-" + to_string(levels[li]));
+      fit_samples_file(path, fs, {.out_dir = out.string(), .progress = false});
+      const std::string csv = test::without_seconds(slurp(out / "texels.csv"));
+      if (li == 0)
+        first = csv;
+      else
+        EXPECT_TRUE(csv == first) << method << " at " << to_string(levels[li]) << " differs from " << to_string(levels[0]);
+    }
+  }
+  set_kernel_isa(chosen);
 }

@@ -78,7 +78,7 @@ double seconds_per_element(double seconds, size_t n, F&& f) {
   return el / (double(calls) * double(n));
 }
 
-// The objective's evaluations/s in double (libmvec exp/log) and in float (fast_log2 /
+// The objective's evaluations/s in double (SLEEF's deterministic exp/log) and in float (fast_log2 /
 // fast_exp2, one register of lanes), each against two bounds measured in the same run: the core's FMA peak,
 // and the op-mix bound, the time the kernel's operations take at their measured throughput
 // (exp and log at their array rate, the rest at the FMA rate): per sample
@@ -110,13 +110,13 @@ void throughput(std::ostream& os, const FitBenchOptions& o) {
         "| operation | double | float |\n|---|---|---|\n";
   std::snprintf(buf, sizeof buf, "| FMA (peak %.1f / %.1f GFLOP/s) | %.4f | %.4f |\n", peak64, peak32, fma64 * 1e9, fma32 * 1e9);
   os << buf;
-  std::snprintf(buf, sizeof buf, "| log (libmvec) / log2 (fast_log2) | %.3f | %.3f |\n", log64 * 1e9, log32 * 1e9);
+  std::snprintf(buf, sizeof buf, "| log (SLEEF) / log2 (fast_log2) | %.3f | %.3f |\n", log64 * 1e9, log32 * 1e9);
   os << buf;
-  std::snprintf(buf, sizeof buf, "| exp (libmvec) / exp2 (fast_exp2) | %.3f | %.3f |\n\n", exp64 * 1e9, exp32 * 1e9);
+  std::snprintf(buf, sizeof buf, "| exp (SLEEF) / exp2 (fast_exp2) | %.3f | %.3f |\n\n", exp64 * 1e9, exp32 * 1e9);
   os << buf;
   os << "| kernel | lobes | normal | samples | evaluations/s | ns/sample | x double | fraction of FMA peak | fraction of op-mix bound |\n"
         "|---|---|---|---|---|---|---|---|---|\n";
-  const std::string double_kernel = "double (libmvec)",
+  const std::string double_kernel = "double (SLEEF)",
                     float_kernel = "float (" + std::to_string(kernels::float_lanes()) + " lanes)";
   Params truth = ceramic_truth(0.5);
   for (bool normals : {false, true})

@@ -1,5 +1,7 @@
 #pragma once
-// Vectorised objective kernels, built with -ffast-math (exp/log through libmvec, <= 4 ulp).
+// Vectorised objective kernels: explicit vectors of the level's width, SLEEF's deterministic
+// exp / log (within 1 ulp), no contraction and sums in a fixed order, so every kernel level
+// computes the same doubles (objective_kernels.cpp, simd_f64.h).
 // Arithmetic only on validated data: no NaN tests in here.
 #include <cstddef>
 
@@ -50,7 +52,7 @@ double squared_error(size_t n, const double* r, const double* g, const double* b
 double diffuse_projection(size_t n, const double* r, const double* g, const double* b, const double* spec,
                           const double* valid, double* rho_over_pi);
 
-// exp and log over arrays through the same libmvec calls as the kernels (the bench's roofline).
+// exp and log over arrays through the same SLEEF calls as the kernels (the bench's roofline).
 void exp_array(size_t n, const double* x, double* out);
 void log_array(size_t n, const double* x, double* out);
 
