@@ -206,6 +206,23 @@ TEST(Reliability, RenderForceDeletesOnlyItsOwnFiles) {
 // Two writers of one single-file output at once: each writes a temporary of its own and moves
 // a whole file into place, so both succeed and whichever lands last, the file is whole: the
 // bytes one writer alone writes, and no temporary is left behind.
+// Runs `command` twice at once, each writing its output into logs[0] / logs[1]; says which
+// exited 0.
+struct Together {
+  bool ok[2];
+};
+Together run_twice_at_once(const std::string& command, const fs::path logs[2]) {
+  const std::string cmd = "(" + command + " >" + logs[0].string() + " 2>&1; echo first=$?) & (" + command + " >" +
+                          logs[1].string() + " 2>&1; echo second=$?) & wait";
+  std::string out;
+  if (FILE* p = ::popen(cmd.c_str(), "r")) {
+    char buf[256];
+    for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) out.append(buf, n);
+    ::pclose(p);
+  }
+  return {{out.find("first=0") != std::string::npos, out.find("second=0") != std::string::npos}};
+}
+
 // Two writers of every single-file output at once (samples synth --out, resample --out,
 // calibrate's cameras_estimated.json): each either writes a whole file or is refused naming the
 // file (the file's or the capture's lock); the file is byte-identical to one writer's alone; no
@@ -249,26 +266,18 @@ TEST(Reliability, TwoWritersOfOneFileLeaveAWholeFile) {
     const std::string alone = comparable(read_file(o.file.string()));
     const std::string writer = std::string(CIDER_EXE) + " --threads 1 " + o.command;
     int refused = 0;
+    const fs::path logs[2] = {dir / "first.log", dir / "second.log"};
     for (int round = 0; round < 3; ++round) {
-      const std::string cmd = "(" + writer + " >" + (dir / "first.log").string() + " 2>&1; echo first=$?) & (" + writer + " >" +
-                              (dir / "second.log").string() + " 2>&1; echo second=$?) & wait";
-      std::string out;
-      FILE* p = ::popen(cmd.c_str(), "r");
-      ASSERT_TRUE(p);
-      char buf[256];
-      for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) out.append(buf, n);
-      ::pclose(p);
-      const std::string logs[2] = {read_file((dir / "first.log").string()), read_file((dir / "second.log").string())};
-      for (int w = 0; w < 2; ++w) {
-        const bool ok = out.find(std::string(w ? "second" : "first") + "=0") != std::string::npos;
-        if (!ok) {
+      const Together t = run_twice_at_once(writer, logs);
+      for (int w = 0; w < 2; ++w)
+        if (!t.ok[w]) {
           ++refused;
-          EXPECT_TRUE(logs[w].find("is being written by another cider process") != std::string::npos ||
-                      logs[w].find("is in use by another cider process") != std::string::npos)
-              << o.command << "\n" << logs[w];
+          const std::string log = read_file(logs[w].string());
+          EXPECT_TRUE(log.find("is being written by another cider process") != std::string::npos ||
+                      log.find("is in use by another cider process") != std::string::npos)
+              << o.command << "\n" << log;
         }
-      }
-      EXPECT_NE(out.find("=0"), std::string::npos) << o.command << ": one writer at least finishes\n" << out;
+      EXPECT_TRUE(t.ok[0] || t.ok[1]) << o.command << ": one writer at least finishes";
       EXPECT_TRUE(comparable(read_file(o.file.string())) == alone) << o.command << ", round " << round;
       for (const auto& e : fs::recursive_directory_iterator(dir)) {
         const std::string name = e.path().filename().string();
@@ -284,15 +293,10 @@ TEST(Reliability, TwoWritersOfOneFileLeaveAWholeFile) {
   const std::string writer = std::string(CIDER_EXE) + " --threads 1 resample " + cap.string() + " --atlas 16 --quiet --out " + once.string();
   for (int round = 0; round < 3; ++round) {
     fs::remove(once);
-    const std::string cmd = "(" + writer + " >/dev/null 2>&1; echo first=$?) & (" + writer + " >/dev/null 2>&1; echo second=$?) & wait";
-    std::string out;
-    FILE* p = ::popen(cmd.c_str(), "r");
-    ASSERT_TRUE(p);
-    char buf[256];
-    for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) out.append(buf, n);
-    ::pclose(p);
-    const int wrote = int(out.find("first=0") != std::string::npos) + int(out.find("second=0") != std::string::npos);
-    EXPECT_EQ(wrote, 1) << "round " << round << ": " << out;
+    const fs::path logs[2] = {dir / "first.log", dir / "second.log"};
+    const Together t = run_twice_at_once(writer, logs);
+    const int wrote = int(t.ok[0]) + int(t.ok[1]);
+    EXPECT_EQ(wrote, 1) << "round " << round;
   }
 }
 
