@@ -2,13 +2,16 @@
 // rendered radiance, resuming after an interruption, refusing to mix settings, noise.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 
 #include "cider/capture.h"
 #include "cider/preflight.h"
 #include "cider/error.h"
 #include "cider/image_io.h"
+#include "cider/isa.h"
 #include "test_util.h"
 
 using namespace cider;
@@ -364,4 +367,67 @@ TEST(Preflight, RefusesWhatCannotWorkAndNamesWhatWorksPoorly) {
   EXPECT_NE(w[0].find("material \"bright\" (base) reflects more energy than it receives: directional albedo 1.5"),
             std::string::npos)
       << w[0];
+}
+
+namespace {
+// How two captures' images differ: channels that differ, of how many, and the worst relative difference.
+struct Spread {
+  size_t differing = 0, channels = 0;
+  double worst = 0;
+};
+Spread image_spread(const fs::path& a_dir, const fs::path& b_dir) {
+  Spread s;
+  for (const auto& [file, bytes] : test::folder_contents(a_dir)) {
+    if (!file.starts_with("images/")) continue;
+    const ExrImage a = read_exr((a_dir / file).string()), b = read_exr((b_dir / file).string());
+    if (a.pixels.size() != b.pixels.size()) return {1, 1, INFINITY};
+    for (size_t i = 0; i < a.pixels.size(); ++i) {
+      const double d = std::abs(double(a.pixels[i]) - b.pixels[i]), m = std::max(std::abs(a.pixels[i]), std::abs(b.pixels[i]));
+      s.differing += d > 0;
+      ++s.channels;
+      if (m > 0) s.worst = std::max(s.worst, d / m);
+    }
+  }
+  return s;
+}
+}  // namespace
+
+// Images on every kernel level the CPU runs ($CIDER_ISA) and on Embree's lowest and default
+// paths ($CIDER_EMBREE_CONFIG, passed to its device). The direct path (point lamps) is
+// bit-identical across cider's levels with Embree pinned; Embree's SSE4.2 path against its
+// default (AVX-512 here) moves 14 % of the channels by at most 7.5e-4 relative (its hits
+// differ in their last bits; bound 1e-3). The general path (area lamps, a bounce) differs
+// across cider's levels in 0.2-0.3 % of the channels by at most 1.2e-7 relative, one float
+// ulp (its shading kernels use libmvec, whose SSE and AVX variants differ by ulps; bound
+// 1e-6). Measured spreads are printed.
+TEST(Capture, ImagesOnEveryKernelLevelAndEmbreePath) {
+  const Isa chosen = kernel_isa();
+  for (bool general : {false, true}) {
+    Rig rig = tiny_rig();
+    if (general) rig = rig.with({{"lamps", {{"lamp_radius_m", 0.005}}}, {"render", {{"max_depth", 2}}}}, "test");
+    const char* path = general ? "general" : "direct";
+    std::map<std::string, fs::path> first;  // by Embree configuration
+    for (const char* embree : {"isa=sse4.2", ""})
+      for (Isa level : runnable_isas()) {
+        set_kernel_isa(level);
+        ::setenv("CIDER_EMBREE_CONFIG", embree, 1);
+        const fs::path dir = test::temp_dir(std::string("paths_") + path + "_" + to_string(level) + (*embree ? "_sse" : ""));
+        render_capture("scenes/figurine.gltf", rig, options(dir));
+        if (!first.count(embree)) {
+          first[embree] = dir;
+          continue;
+        }
+        const Spread s = image_spread(first[embree], dir);
+        std::printf("%s path, Embree \"%s\": %s against %s: %zu of %zu channels differ, worst relative %.3g\n", path, embree,
+                    to_string(level), to_string(runnable_isas()[0]), s.differing, s.channels, s.worst);
+        if (!general) EXPECT_EQ(s.differing, 0u) << path << " path at " << to_string(level);
+        EXPECT_LT(s.worst, 1e-6) << path << " path at " << to_string(level);
+      }
+    const Spread e = image_spread(first[""], first["isa=sse4.2"]);
+    std::printf("%s path: Embree SSE4.2 against its default: %zu of %zu channels differ, worst relative %.3g\n", path,
+                e.differing, e.channels, e.worst);
+    EXPECT_LT(e.worst, 1e-3) << path;
+  }
+  ::unsetenv("CIDER_EMBREE_CONFIG");
+  set_kernel_isa(chosen);
 }

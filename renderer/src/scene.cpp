@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <glm/gtc/matrix_transform.hpp>
@@ -361,8 +362,13 @@ void Scene::build(const std::string& source) {
       if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.z))
         throw Error(source, "mesh \"" + m.name + "\" has a NaN or Inf vertex position");
   }
-  device_ = rtcNewDevice(nullptr);
-  if (!device_) throw Error(source, "cannot create an Embree device");
+  // $CIDER_EMBREE_CONFIG goes to Embree's device (e.g. "isa=sse4.2"): it pins Embree's own CPU
+  // dispatch, as $CIDER_ISA pins cider's kernels, to compare code paths on one machine.
+  const char* embree_config = std::getenv("CIDER_EMBREE_CONFIG");
+  device_ = rtcNewDevice(embree_config && *embree_config ? embree_config : nullptr);
+  if (!device_)
+    throw Error(embree_config && *embree_config ? std::string("CIDER_EMBREE_CONFIG=") + embree_config : source,
+                "cannot create an Embree device" + std::string(embree_config && *embree_config ? " with this configuration" : ""));
   rtcSetDeviceErrorFunction(device_, embree_error, nullptr);
   scene_ = rtcNewScene(device_);
   rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_MEDIUM);
