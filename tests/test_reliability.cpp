@@ -783,7 +783,8 @@ TEST(Reliability, SweepKilledAtRandomPointsResumesIdentically) {
 
 // A capture edited after rendering never reaches a fit or a score: every reader (resample, eval)
 // checks each image against the manifest's record as it reads it, and the manifest against the
-// rig it records; each edit is refused naming the file and the field.
+// rig it records; each edit is refused naming the file and the field, and the refused stage
+// leaves the good earlier result under its output (a samples file, an evaluation) as it was.
 TEST(Reliability, EditedCapturesAreRefusedByEveryReader) {
   Reference ref = rendered("edited_capture");
   const fs::path samples = ref.dir / "s.bin", fit = ref.dir / "fit", copy = ref.dir / "edited";
@@ -839,26 +840,30 @@ TEST(Reliability, EditedCapturesAreRefusedByEveryReader) {
        [&](const fs::path& c) { edit_manifest(c, [&](json& m) { m["files"].erase(image1); }); },
        "is complete but does not record " + image1},
   };
+  // A good earlier result under each output: a failing stage must leave it as it was.
+  const fs::path earlier_samples = ref.dir / "edited.bin", earlier_eval = ref.dir / "eval";
+  fs::copy_file(samples, earlier_samples);
+  Result good_eval = cider("eval " + ref.capture.string() + " " + fit.string() + " --samples " + samples.string() +
+                           " --quiet --out " + earlier_eval.string());
+  ASSERT_EQ(good_eval.code, 0) << good_eval.out;
+  const auto eval_before = files_of(earlier_eval);
   for (const Edit& e : edits) {
     fs::remove_all(copy);
     fs::copy(ref.capture, copy, fs::copy_options::recursive);
     e.apply(copy);
     if (e.resample_reads) {
-      Result r = cider("resample " + copy.string() + " --atlas 8 --quiet --out " + (ref.dir / "edited.bin").string());
+      Result r = cider("resample " + copy.string() + " --atlas 8 --quiet --force --out " + earlier_samples.string());
       EXPECT_EQ(r.code, 1) << e.what << "\n" << r.out;
       EXPECT_NE(r.out.find(e.message), std::string::npos) << e.what << "\n" << r.out;
-      EXPECT_FALSE(fs::exists(ref.dir / "edited.bin")) << e.what;
+      EXPECT_TRUE(read_file(earlier_samples.string()) == read_file(samples.string())) << e.what << ": the earlier samples file changed";
     }
     Result ev = cider("eval " + copy.string() + " " + fit.string() + " --samples " + samples.string() + " --quiet --out " +
-                      (ref.dir / "eval").string());
+                      earlier_eval.string());
     EXPECT_EQ(ev.code, 1) << e.what << "\n" << ev.out;
     EXPECT_NE(ev.out.find(e.message), std::string::npos) << e.what << "\n" << ev.out;
+    EXPECT_TRUE(files_of(earlier_eval) == eval_before) << e.what << ": the earlier evaluation changed";
   }
-  // The same capture unedited is read as before.
   fs::remove_all(copy);
-  Result ok = cider("eval " + ref.capture.string() + " " + fit.string() + " --samples " + samples.string() + " --quiet --out " +
-                    (ref.dir / "eval").string());
-  EXPECT_EQ(ok.code, 0) << ok.out;
 }
 
 // `cider run` sees an image edited after its render: the view is rendered again (the capture is
