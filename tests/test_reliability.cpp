@@ -206,6 +206,33 @@ TEST(Reliability, RenderForceDeletesOnlyItsOwnFiles) {
 // Two writers of one single-file output at once: each writes a temporary of its own and moves
 // a whole file into place, so both succeed and whichever lands last, the file is whole: the
 // bytes one writer alone writes, and no temporary is left behind.
+// A capture with a calibration session and one camera at one turntable angle (the default
+// rig's cameras and cube, one lamp), rendered into dir/capture; empty when the render failed.
+fs::path calibration_capture(const fs::path& dir) {
+  json rig = test::default_rig_json();
+  rig["turntable"]["angles_deg"] = {0};
+  rig["cameras"]["elevations_deg"] = {35};
+  rig["lamps"]["arm_angles_deg"] = {45};
+  rig["lamps"]["elevations_deg"] = {40};
+  rig["held_out"] = json::array();
+  rig["render"]["spp"] = 1;
+  rig["calibration_target"]["turntable_angles_deg"] = {0};
+  rig["calibration_target"]["scene"] = fs::absolute("scenes/calibration_cube.gltf").string();
+  std::ofstream(dir / "rig.json") << rig.dump(2);
+  const fs::path cap = dir / "capture";
+  const Result rendered = cider("render scenes/figurine.gltf --quiet --rig " + (dir / "rig.json").string() + " --out " + cap.string());
+  EXPECT_EQ(rendered.code, 0) << rendered.out;
+  return rendered.code == 0 ? cap : fs::path();
+}
+
+// A calibration's numbers without its timings.
+json calibration_figures(const fs::path& cap) {
+  json j = json::parse(read_file((cap / "calibration" / "cameras_estimated.json").string()));
+  for (const char* k : {"seconds", "software", "thread_seconds"}) j.erase(k);
+  for (json& c : j["cameras"]) c.erase("seconds");
+  return j;
+}
+
 // Runs `command` twice at once, each writing its output into logs[0] / logs[1]; says which
 // exited 0.
 struct Together {
@@ -229,19 +256,8 @@ Together run_twice_at_once(const std::string& command, const fs::path logs[2]) {
 // temporary and no file lock is left.
 TEST(Reliability, TwoWritersOfOneFileLeaveAWholeFile) {
   const fs::path dir = test::temp_dir("two_writers");
-  json rig = test::default_rig_json();
-  rig["turntable"]["angles_deg"] = {0};
-  rig["cameras"]["elevations_deg"] = {35};
-  rig["lamps"]["arm_angles_deg"] = {45};
-  rig["lamps"]["elevations_deg"] = {40};
-  rig["held_out"] = json::array();
-  rig["render"]["spp"] = 1;
-  rig["calibration_target"]["turntable_angles_deg"] = {0};
-  rig["calibration_target"]["scene"] = fs::absolute("scenes/calibration_cube.gltf").string();
-  std::ofstream(dir / "rig.json") << rig.dump(2);
-  const fs::path cap = dir / "capture";
-  const Result rendered = cider("render scenes/figurine.gltf --quiet --rig " + (dir / "rig.json").string() + " --out " + cap.string());
-  ASSERT_EQ(rendered.code, 0) << rendered.out;
+  const fs::path cap = calibration_capture(dir);
+  ASSERT_FALSE(cap.empty());
   struct Output {
     std::string command;  // writes `file`
     fs::path file;
@@ -255,13 +271,7 @@ TEST(Reliability, TwoWritersOfOneFileLeaveAWholeFile) {
     const Result single = cider(o.command);
     ASSERT_EQ(single.code, 0) << single.out;
     auto comparable = [&](const std::string& bytes) {  // a calibration's timings differ run to run
-      if (o.file.extension() != ".json") return bytes;
-      json j = json::parse(bytes);
-      j.erase("seconds");
-      j.erase("software");
-      j.erase("thread_seconds");
-      for (json& c : j["cameras"]) c.erase("seconds");
-      return j.dump();
+      return o.file.extension() != ".json" ? bytes : calibration_figures(cap).dump();
     };
     const std::string alone = comparable(read_file(o.file.string()));
     const std::string writer = std::string(CIDER_EXE) + " --threads 1 " + o.command;
@@ -982,6 +992,21 @@ TEST(Reliability, AllZeroSamplesFitAsBlackAndOk) {
     for (const fit::TexelFit& t : sf.texels)
       for (int c = 0; c < 3; ++c) EXPECT_LT(t.params.rho_d[c], 1e-6) << method << " texel " << t.id;
   }
+}
+
+// The same poses on every code path of OpenCV's own CPU dispatch: a calibration with OpenCV
+// held to its SSE2 baseline (OPENCV_CPU_DISABLE) equals one on its default path (AVX-512 here),
+// every number but the times.
+TEST(Reliability, CalibrationIsTheSameOnEveryOpenCvPath) {
+  const fs::path dir = test::temp_dir("opencv_paths");
+  const fs::path cap = calibration_capture(dir);
+  ASSERT_FALSE(cap.empty());
+  ASSERT_EQ(cider("calibrate " + cap.string()).code, 0);
+  const json best = calibration_figures(cap);
+  Result low = cider("calibrate " + cap.string(), "OPENCV_CPU_DISABLE=AVX512-SKX,AVX512-COMMON,AVX512F,AVX2,FMA3,AVX,FP16,SSE4.2,SSE4.1,POPCNT,SSSE3,SSE3");
+  ASSERT_EQ(low.code, 0) << low.out;
+  EXPECT_EQ(low.out.find("unknown CPU feature"), std::string::npos) << low.out;  // OpenCV names a feature it does not know
+  EXPECT_EQ(calibration_figures(cap), best);
 }
 
 }  // namespace
