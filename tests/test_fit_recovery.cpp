@@ -504,8 +504,14 @@ TEST(SamplesFile, ShardedFitMergedEqualsTheFitInOneProcess) {
   EXPECT_THROW(fit_samples_file(path, fs, {.out_dir = sharded, .force = true, .progress = false, .shard = {0, 3}}),
                Error);
   size_t fitted = 0;
+  // Each shard at another kernel level, as on a cluster's mixed nodes (the fits are the same
+  // bits on every level): the merge still equals the one-process fit at the default level.
+  const std::vector<Isa> levels = runnable_isas();
+  const Isa chosen = kernel_isa();
   for (size_t i : {2, 0, 1}) {
+    set_kernel_isa(levels[i % levels.size()]);
     const SurfaceFitSummary r = fit_samples_file(path, fs, {.out_dir = sharded, .progress = false, .shard = {i, 3}});
+    set_kernel_isa(chosen);
     EXPECT_FALSE(r.merged);
     fitted += r.fitted;
     EXPECT_FALSE(std::filesystem::exists(dir / "sharded" / "texels.csv")) << "a shard does not merge";
