@@ -5,7 +5,8 @@ A documented command must not break unnoticed. This collects each `build/cider .
 the indented code blocks of README.md and docs/*.md (with its continuation lines) and:
 
 - a synopsis (placeholders such as SCENE.gltf, optional [--flags], a|b choices): checks that
-  the subcommand exists and names only options its --help lists;
+  the subcommand exists, names only options its --help lists, and that a choice list names
+  exactly the values --help allows where --help lists them ({a,b});
 - every --help text: the docs/ files it names exist;
 - the registry tables of docs/fitting.md are `cider methods`' output;
 - a concrete command: runs it, with the same options, on a reduced rig (two turntable angles,
@@ -83,7 +84,17 @@ def check_synopsis(cmd):
     if code != 0:
         return "subcommand %r has no --help (exit %d)" % (" ".join(sub), code)
     missing = [t for t in set(tokens) if t not in ("--help", "--threads") and t not in text]
-    return "options not in --help: " + ", ".join(sorted(missing)) if missing else ""
+    if missing:
+        return "options not in --help: " + ", ".join(sorted(missing))
+    # A choice list (--method a|b|c) names exactly the values --help allows ({a,b,c}).
+    for option, choices in re.findall(r"(--[A-Za-z][\w-]*)\s+([\w.-]+(?:\|[\w.-]+)+)", cmd):
+        line = next((l for l in text.splitlines() if re.search(r"(^|[\s,])" + re.escape(option) + r"\b", l)), "")
+        allowed = re.search(r"\{([^}]*)\}", line)
+        if allowed and "->" not in allowed.group(1):  # a mapping ({auto->0}) is not a closed list
+            listed, valid = set(choices.split("|")), set(allowed.group(1).split(","))
+            if listed != valid:
+                return "%s lists %s; --help allows %s" % (option, choices, "|".join(sorted(valid)))
+    return ""
 
 
 class Work:
