@@ -1,6 +1,5 @@
 // cider fit, cider samples synth, cider bench fit.
 #include <cstdio>
-#include <filesystem>
 #include <iostream>
 #include <memory>
 #include <optional>
@@ -187,9 +186,7 @@ Command add_samples_synth(CLI::App& samples) {
   c->add_option("--seed", a->seed, "noise seed")->capture_default_str()->check(seed_check());
   return {c, [a] {
             const auto f = fit::synthetic_samples_file(a->grid, a->grid, a->lobes, a->noise, uint64_t(a->seed));
-            const std::filesystem::path out(a->out);
-            const FolderLock lock(out.parent_path().empty() ? "." : out.parent_path(), false, "cider samples synth",
-                                  out.filename().string());
+            const FolderLock lock = FolderLock::for_file(a->out, "cider samples synth");
             fit::write_samples(a->out, f);
             std::printf("samples: %zu texels, %zu samples -> %s (truth in the header)\n", f.texels.size(),
                         f.samples.size(), a->out.c_str());

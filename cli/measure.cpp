@@ -108,9 +108,7 @@ Command add_resample(CLI::App& app) {
   return {c, [a] {
             a->o.progress = !a->quiet;
             a->o.validate("cider resample");
-            const std::filesystem::path out(a->out);
-            const FolderLock lock(out.parent_path().empty() ? "." : out.parent_path(), false, "cider resample",
-                                  out.filename().string());
+            const FolderLock lock = FolderLock::for_file(a->out, "cider resample");
             if (std::filesystem::exists(a->out) && !a->force) throw Error(a->out, "exists; pass --force to replace it");
             const auto s = resample_capture(a->capture, a->out, a->o);
             std::printf("resample: %zu texels, %zu samples (%zu texels with fewer than 20) -> %s in %.2f s\n", s.texels,

@@ -26,19 +26,16 @@ add_library(cider_fitter
 pkg_check_modules(SLEEF REQUIRED IMPORTED_TARGET sleef)
 cider_kernel_objects(cider_fitter cider_fit_kernels SOURCES src/objective_kernels.cpp
                      OPTIONS -ffp-contract=off -Wno-psabi LINK cider_common PkgConfig::SLEEF)
-# The single-precision objective (simd_f32.h), the peak-FLOP probe and LM's normal equations:
-# FMAs contracted, IEEE order kept (no -ffast-math); a vector operation GCC would split or
-# scalarise (vectors wider than the level's registers) is an error. -Wno-psabi: the vectors
-# never cross a call (always_inline); -Wno-maybe-uninitialized: GCC 12's false positive in
-# Eigen's AVX-512 reductions (as lm.cpp).
+# The peak-FLOP probe: FMAs contracted (it measures them). A vector operation GCC would split
+# or scalarise (vectors wider than the level's registers) is an error here and below;
+# -Wno-psabi: the vectors never cross a call (always_inline).
 cider_kernel_objects(cider_fitter cider_fit_kernels_peak SOURCES src/peak_flops.cpp
                      OPTIONS -ffp-contract=fast -Werror=vector-operation-performance -Wno-psabi LINK cider_common)
 # The float objective, its log2 / exp2 and LM's normal equations without contraction (their
-# fused operations written out, simd_f32.h): every level computes the same operations in the
-# same order, so their results are bit-identical across levels.
+# fused operations written out, simd_f32.h), IEEE order kept (no -ffast-math): every level
+# computes the same operations in the same order, so their results are bit-identical.
 cider_kernel_objects(cider_fitter cider_fit_kernels_f32 SOURCES src/objective_f32.cpp src/fast_math.cpp src/lm_kernels.cpp
-                     OPTIONS -ffp-contract=off -Werror=vector-operation-performance -Wno-psabi -Wno-maybe-uninitialized
-                     LINK cider_common Eigen3::Eigen)
+                     OPTIONS -ffp-contract=off -Werror=vector-operation-performance -Wno-psabi LINK cider_common)
 cider_public_headers(cider_fitter)
 target_link_libraries(cider_fitter PUBLIC cider_common Eigen3::Eigen nlohmann_json::nlohmann_json TBB::tbb PRIVATE PkgConfig::SLEEF)
 # Eigen 3.4's AVX-512 reductions trip GCC 12's -Wmaybe-uninitialized (a false positive inside Eigen).

@@ -420,7 +420,9 @@ TEST(Capture, ImagesOnEveryKernelLevelAndEmbreePath) {
         const Spread s = image_spread(first[embree], dir);
         std::printf("%s path, Embree \"%s\": %s against %s: %zu of %zu channels differ, worst relative %.3g\n", path, embree,
                     to_string(level), to_string(runnable_isas()[0]), s.differing, s.channels, s.worst);
-        if (!general) EXPECT_EQ(s.differing, 0u) << path << " path at " << to_string(level);
+        if (!general) {
+          EXPECT_EQ(s.differing, 0u) << path << " path at " << to_string(level);
+        }
         EXPECT_LT(s.worst, 1e-6) << path << " path at " << to_string(level);
       }
     const Spread e = image_spread(first[""], first["isa=sse4.2"]);

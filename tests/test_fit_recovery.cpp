@@ -63,9 +63,9 @@ std::vector<Case> observed_texels(int lobes, size_t want) {
 // Without a polish, so DE's own result is checked: selection by the float objective (the
 // default) recovers the truth as the double one does, in most seeds. Without a polish DE ends
 // in a local minimum for some seeds, so the claim is a rate: seeds with all three texels
-// within 1e-3, measured over seeds 1-8 (the same on every kernel level): jDE 6 float / 8
-// double, CIDER 5 / 6; over 1-16: jDE 12 / 15, CIDER 12 / 13. Required: half the seeds for
-// every pair (the single seed this test used to check is one of the float failures).
+// within 1e-3, over seeds 1-8 (the test prints them; the same on every kernel level): jDE 6
+// float / 8 double, CIDER 5 / 6. Required: half the seeds for every pair (seed 1, the one this
+// test used to check alone, is one of the float failures).
 TEST(FitRecovery, JdeAndCiderRecoverTwoLobesNoiseFree) {
   auto cases = observed_texels(2, 3);
   ASSERT_EQ(cases.size(), 3u);

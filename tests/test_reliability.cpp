@@ -671,6 +671,12 @@ TEST(Reliability, SensorCalibrationRemergesADamagedHdrImage) {
       << again.out;
   EXPECT_TRUE(read_file((cap / image).string()) == original);
   EXPECT_NE(again.out.find("1 HDR images merged"), std::string::npos) << again.out;
+  // The calibration's own record damaged (not JSON): it merges every image again, the same.
+  std::ofstream(cap / "calibration" / "sensor_calibration.json") << "{ not json";
+  Result third = cider("calibrate " + cap.string());
+  ASSERT_EQ(third.code, 0) << third.out;
+  EXPECT_NE(third.out.find("that did not match their record"), std::string::npos) << third.out;
+  EXPECT_TRUE(read_file((cap / image).string()) == original);
 }
 
 // A setup that works poorly runs, and says so where the user reads the result: a 60 cm
@@ -704,14 +710,27 @@ TEST(Reliability, PoorSetupsAreNamedInTheManifestAndTheReport) {
   EXPECT_NE(md.find("texels have fewer than min_samples (5) samples and are not fitted"), std::string::npos) << md;
 }
 
+// `cider run` of the figurine on the tiny rig with LM, the command the pipeline tests repeat.
+std::string tiny_run(const fs::path& rig, const fs::path& out) {
+  return "run scenes/figurine.gltf --rig " + rig.string() + " --out " + out.string() +
+         " --methods lm --cameras true --atlas 8 --min-samples 5 --no-plots --quiet";
+}
+
+// An evaluation's scores without its times.
+json scores(const fs::path& eval_json) {
+  json s = json::parse(read_file(eval_json.string()))["summary"];
+  s.erase("fit_wall_s");
+  s.erase("seconds_per_texel");
+  return s;
+}
+
 // A finished stage's output damaged or edited afterwards (a digit of eval.json, the samples
 // file truncated): the next `cider run` finds it against pipeline.json's record, says so and
 // makes it again; the results equal the first run's.
 TEST(Reliability, PipelineRedoesAStageWhoseOutputWasDamaged) {
   const fs::path dir = test::temp_dir("damaged_stage");
   const fs::path rig = tiny_rig(dir), out = dir / "run";
-  const std::string run = "run scenes/figurine.gltf --rig " + rig.string() + " --out " + out.string() +
-                          " --methods lm --cameras true --atlas 8 --min-samples 5 --no-plots --quiet";
+  const std::string run = tiny_run(rig, out);
   ASSERT_EQ(cider(run).code, 0);
   const json first = json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"];
   std::string ev = read_file((out / "eval-lm" / "eval.json").string());
@@ -817,7 +836,7 @@ TEST(Reliability, EditedCapturesAreRefusedByEveryReader) {
   };
   const std::vector<Edit> edits = {
       {"a flipped bit in an image", [&](const fs::path& c) { flip_byte(c / image0, fs::file_size(c / image0) / 2); },
-       image0 + ": content differs from its record in"},
+       image0 + ": content differs from what was written (damaged) (its record: "},
       {"two images swapped",
        [&](const fs::path& c) {
          fs::rename(c / image0, c / "swap.exr");
@@ -826,7 +845,7 @@ TEST(Reliability, EditedCapturesAreRefusedByEveryReader) {
        },
        "the file was changed or damaged after it was written"},
       {"a damaged truth layer", [&](const fs::path& c) { flip_byte(c / "truth/view_000.exr", 2000); },
-       "truth/view_000.exr: content differs from its record in", false},
+       "truth/view_000.exr: content differs from what was written (damaged) (its record: ", false},
       {"a lamp moved", [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["captures"][3]["lamp_position_world_m"][0] = 0.5; }); },
        "captures[3].lamp_position_world_m[0] = 0.5 where its rig gives"},
       {"a capture deleted", [&](const fs::path& c) { edit_manifest(c, [](json& m) { m["captures"].erase(2); }); },
@@ -881,10 +900,9 @@ TEST(Reliability, EditedCapturesAreRefusedByEveryReader) {
 TEST(Reliability, RunRendersAgainAViewEditedAfterItsRender) {
   const fs::path dir = test::temp_dir("run_edited_image");
   const fs::path rig = tiny_rig(dir), out = dir / "run";
-  const std::string run = "run scenes/figurine.gltf --rig " + rig.string() + " --out " + out.string() +
-                          " --methods lm --cameras true --atlas 8 --min-samples 5 --no-plots --quiet";
+  const std::string run = tiny_run(rig, out);
   ASSERT_EQ(cider(run).code, 0);
-  json first = json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"];
+  const json first = scores(out / "eval-lm" / "eval.json");
   const std::string image = load_manifest((out / "capture").string())["captures"][4]["image"];
   const std::string original = read_file((out / "capture" / image).string());
   flip_byte(out / "capture" / image, original.size() / 2);
@@ -892,9 +910,7 @@ TEST(Reliability, RunRendersAgainAViewEditedAfterItsRender) {
   ASSERT_EQ(again.code, 0) << again.out;
   EXPECT_NE(again.out.find(image + ": content differs from what was written"), std::string::npos) << again.out;
   EXPECT_TRUE(read_file((out / "capture" / image).string()) == original) << "the view is rendered as it was";
-  json second = json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"];
-  for (json* s : {&first, &second}) s->erase("fit_wall_s"), s->erase("seconds_per_texel");
-  EXPECT_EQ(second, first);
+  EXPECT_EQ(scores(out / "eval-lm" / "eval.json"), first);
   Result third = cider(run);
   EXPECT_EQ(third.out.find("runs again"), std::string::npos) << third.out;
   EXPECT_NE(third.out.find("render                 up to date"), std::string::npos) << third.out;
@@ -908,9 +924,7 @@ TEST(Reliability, RunRendersAgainAViewEditedAfterItsRender) {
   EXPECT_NE(fourth.out.find("manifest.json: " + std::to_string(m.dump(2).size()) + " bytes where"), std::string::npos) << fourth.out;
   EXPECT_EQ(load_manifest((out / "capture").string())["captures"][2]["lamp_position_world_m"],
             json::parse(manifest)["captures"][2]["lamp_position_world_m"]);
-  json fourth_summary = json::parse(read_file((out / "eval-lm" / "eval.json").string()))["summary"];
-  fourth_summary.erase("fit_wall_s"), fourth_summary.erase("seconds_per_texel");
-  EXPECT_EQ(fourth_summary, first);
+  EXPECT_EQ(scores(out / "eval-lm" / "eval.json"), first);
 }
 
 // The stages' keys name outputs relative to the run's folder and inputs by absolute path: the

@@ -119,20 +119,24 @@ bool create_file_atomic(const std::string& path, std::string_view bytes, const s
   throw Error(path, std::string("cannot move the finished file into place: ") + std::strerror(err));
 }
 
+std::string bytes_problem(std::string_view bytes, const FileRecord& recorded) {
+  if (bytes.size() != recorded.bytes)
+    return std::to_string(bytes.size()) + " bytes where " + std::to_string(recorded.bytes) + " were written";
+  if (hash_bytes(bytes) != recorded.hash) return "content differs from what was written (damaged)";
+  return "";
+}
+
 std::string file_problem(const std::string& path, const FileRecord& recorded) {
   std::error_code ec;
   const uintmax_t size = fs::file_size(path, ec);
   if (ec) return "missing";
-  if (size != recorded.bytes)
+  if (size != recorded.bytes)  // without reading it
     return std::to_string(size) + " bytes where " + std::to_string(recorded.bytes) + " were written";
-  std::string bytes;
   try {
-    bytes = read_file(path);
+    return bytes_problem(read_file(path), recorded);
   } catch (const Error&) {
     return "unreadable";
   }
-  if (hash_bytes(bytes) != recorded.hash) return "content differs from what was written (damaged)";
-  return "";
 }
 
 FileLedger FileLedger::from_json(const nlohmann::json& files, const std::string& source) {
@@ -166,6 +170,12 @@ void FileLedger::erase(const std::string& name) {
 bool FileLedger::has(const std::string& name) const {
   std::lock_guard<std::mutex> g(mutex_);
   return records_.count(name) != 0;
+}
+
+std::optional<FileRecord> FileLedger::find(const std::string& name) const {
+  std::lock_guard<std::mutex> g(mutex_);
+  auto it = records_.find(name);
+  return it == records_.end() ? std::nullopt : std::optional<FileRecord>(it->second);
 }
 
 std::string FileLedger::problem(const fs::path& dir, const std::vector<std::string>& names) const {
@@ -220,6 +230,16 @@ void remove_owned_files(const fs::path& dir, const std::function<bool(const std:
     if (fs::is_empty(dir / d, ec)) fs::remove(dir / d, ec);
 }
 
+namespace {
+// flock without blocking, retried on EINTR: 0, or the errno (EWOULDBLOCK: another holder).
+int try_flock(int fd, int mode) {
+  int r;
+  do r = ::flock(fd, mode | LOCK_NB);
+  while (r != 0 && errno == EINTR);
+  return r == 0 ? 0 : errno;
+}
+}  // namespace
+
 FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what, const std::string& file)
     : exceptions_(std::uncaught_exceptions()) {
   std::error_code ec;
@@ -234,16 +254,11 @@ FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what
   const fs::path path = dir / lock_name_;
   path_ = path;
   file_ = !file.empty();
-  int r, err = 0;
+  int err = 0;
   for (;;) {
     fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-    if (fd_ < 0) throw Error(path.string(), std::string("cannot open the folder's lock: ") + std::strerror(errno));
-    do r = ::flock(fd_, (shared ? LOCK_SH : LOCK_EX) | LOCK_NB);
-    while (r != 0 && errno == EINTR);
-    if (r != 0) {
-      err = errno;
-      break;
-    }
+    if (fd_ < 0) throw Error(path.string(), std::string("cannot open the lock: ") + std::strerror(errno));
+    if ((err = try_flock(fd_, shared ? LOCK_SH : LOCK_EX)) != 0) break;
     // A file's lock is removed by its holder when it ends: locked after that, the name may
     // already be another lock's, so it counts only if it is still the file under that name.
     struct stat held {}, named {};
@@ -255,7 +270,7 @@ FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what
   ::close(fd_);
   fd_ = -1;
   if (err != EWOULDBLOCK)
-    throw Error(path.string(), std::string("cannot lock the folder: ") + std::strerror(err));
+    throw Error(path.string(), std::string("cannot take the lock: ") + std::strerror(err));
   if (!file.empty())
     throw Error((dir / file).string(), "is being written by another cider process (it holds " + lock_name_ + "); " + what +
                                            " would write it too: wait for that process to end, stop it, or choose another file");
@@ -265,13 +280,14 @@ FolderLock::FolderLock(const fs::path& dir, bool shared, const std::string& what
                                 " would write into it too: wait for that process to end, stop it, or choose another folder");
 }
 
+FolderLock FolderLock::for_file(const fs::path& file, const std::string& what) {
+  return FolderLock(file.has_parent_path() ? file.parent_path() : fs::path("."), false, what, file.filename().string());
+}
+
 bool FolderLock::held(const fs::path& dir) {
   const int fd = ::open((dir / kFileName).c_str(), O_RDONLY | O_CLOEXEC);
   if (fd < 0) return false;
-  int r;
-  do r = ::flock(fd, LOCK_SH | LOCK_NB);
-  while (r != 0 && errno == EINTR);
-  const bool busy = r != 0 && errno == EWOULDBLOCK;
+  const bool busy = try_flock(fd, LOCK_SH) == EWOULDBLOCK;
   ::close(fd);
   return busy;
 }

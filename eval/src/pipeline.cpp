@@ -6,6 +6,8 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <map>
+#include <mutex>
 #include <functional>
 #include <optional>
 
@@ -34,6 +36,8 @@ namespace {
 class StateFile {
  public:
   explicit StateFile(fs::path p) : path_(std::move(p)) {
+    std::error_code ec;
+    base_ = fs::weakly_canonical(fs::absolute(path_.parent_path().empty() ? fs::path(".") : path_.parent_path(), ec), ec);
     std::ifstream f(path_);
     if (f) state_ = json::parse(f, nullptr, false);
     if (f && !state_.is_object())  // every stage checks its own outputs again (resume), so nothing is lost
@@ -53,8 +57,7 @@ class StateFile {
   std::string name(const fs::path& p) const {
     std::error_code ec;
     const fs::path a = fs::weakly_canonical(fs::absolute(p, ec), ec);
-    const fs::path base = fs::weakly_canonical(fs::absolute(path_.parent_path().empty() ? fs::path(".") : path_.parent_path(), ec), ec);
-    const fs::path rel = a.lexically_relative(base);
+    const fs::path rel = a.lexically_relative(base_);
     if (!rel.empty() && *rel.begin() != "..") return rel.generic_string();
     return a.generic_string();
   }
@@ -66,8 +69,9 @@ class StateFile {
     for (const fs::path& output : outputs) {
       if (!fs::exists(output)) return false;
       const json& recorded = s[stage].value("outputs", json::object());
-      if (!recorded.contains(name(output))) continue;  // a folder, or recorded by an older cider
-      const std::string problem = file_problem(output.string(), FileRecord::from_json(recorded[name(output)], path_.string()));
+      const std::string key = name(output);
+      if (!recorded.contains(key)) continue;  // a folder, or recorded by an older cider
+      const std::string problem = file_problem(output.string(), FileRecord::from_json(recorded[key], path_.string()));
       if (!problem.empty()) {
         std::fprintf(stderr, "[run] %s: %s since the stage finished; it runs again\n", output.string().c_str(), problem.c_str());
         return false;
@@ -95,6 +99,7 @@ class StateFile {
 
  private:
   fs::path path_;
+  fs::path base_;  // the state file's folder, absolute: what name() is relative to
   json state_;
 };
 
@@ -357,6 +362,28 @@ struct PipelineRun {
   void report_stage();
 };
 
+namespace {
+// capture_problem, once per capture and process while its manifest is unchanged: a sweep's
+// points share captures and run in one process, and each would read the whole capture again.
+std::string capture_problem_once(const std::string& capture) {
+  static std::mutex mutex;
+  static std::map<std::string, FileRecord> verified;  // capture folder -> its manifest when it passed
+  std::error_code ec;
+  const std::string key = fs::weakly_canonical(fs::absolute(capture, ec), ec).string();
+  const fs::path manifest = fs::path(capture) / "manifest.json";
+  if (!fs::exists(manifest)) return capture_problem(capture);
+  const FileRecord now = record_of(read_file(manifest.string()));
+  {
+    std::lock_guard<std::mutex> g(mutex);
+    if (auto it = verified.find(key); it != verified.end() && it->second == now) return "";
+  }
+  const std::string problem = capture_problem(capture);
+  std::lock_guard<std::mutex> g(mutex);
+  if (problem.empty()) verified[key] = now;
+  return problem;
+}
+}  // namespace
+
 void PipelineRun::render_stage() {
   // 1. render
   capture = o.capture_dir.empty() ? (out / "capture").string() : o.capture_dir;
@@ -370,7 +397,7 @@ void PipelineRun::render_stage() {
     co.shard = o.shard;
     if (sharded()) co.force = false;  // a shard never deletes (its siblings' views)
     return std::to_string(render_capture(o.scene, rig, co).images_written) + " images";
-  }, [&] { return sharded() ? std::string() : capture_problem(capture); });
+  }, [&] { return sharded() ? std::string() : capture_problem_once(capture); });
   res.captures = size_t(rig.capture_count());
   res.render_seconds = state.seconds("render " + state.name(capture));
 }

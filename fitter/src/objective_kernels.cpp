@@ -16,8 +16,8 @@ using simd64::vl;
 using simd64::splat;
 using simd64::select;
 
-// Samples kLanes at a time: body(j, count), count < kLanes only in the last block. Loads of a
-// short block fill the missing lanes (`fill`: a value that keeps the arithmetic finite) and
+// Samples kLanes at a time: body(block), block.count < kLanes only in the last one. Loads of
+// a short block fill the missing lanes (`fill`: a value that keeps the arithmetic finite) and
 // stores write only `count` lanes.
 template <bool Full>
 struct Block {

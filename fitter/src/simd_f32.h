@@ -52,11 +52,6 @@ typedef int32_t vi __attribute__((vector_size(4 * kLanes)));
 #endif
 }
 [[gnu::always_inline]] inline vf fma(vf a, vf b, float c) { return fma(a, b, splat(c)); }
-[[gnu::always_inline]] inline double hsum(vf v) {
-  double s = 0;
-  for (size_t i = 0; i < kLanes; ++i) s += double(v[i]);
-  return s;
-}
 
 // log2 of positive normal floats (x <= 0, subnormals, inf and NaN: undefined).
 [[gnu::always_inline]] inline vf log2(vf x) {

@@ -41,23 +41,16 @@ typedef int64_t vl __attribute__((vector_size(8 * kLanes)));
 [[gnu::always_inline]] inline vd select(vl mask, vd a, vd b) { return (vd)((mask & (vl)a) | (~mask & (vl)b)); }
 [[gnu::always_inline]] inline vd vmin(vd a, vd b) { return select(a < b, a, b); }
 
-[[gnu::always_inline]] inline vd exp(vd x) {
+// SLEEF's deterministic function f of this level's width: Sleef_cinz_<f>d<lanes>_u10<ext>.
 #if defined(__AVX512F__)
-  return (vd)Sleef_cinz_expd8_u10avx512fnofma((__m512d)x);
+#define CIDER_SLEEF(f, x) (vd) Sleef_cinz_##f##d8_u10avx512fnofma((__m512d)(x))
 #elif defined(__AVX2__)
-  return (vd)Sleef_cinz_expd4_u10avx((__m256d)x);
+#define CIDER_SLEEF(f, x) (vd) Sleef_cinz_##f##d4_u10avx((__m256d)(x))
 #else
-  return (vd)Sleef_cinz_expd2_u10sse2((__m128d)x);
+#define CIDER_SLEEF(f, x) (vd) Sleef_cinz_##f##d2_u10sse2((__m128d)(x))
 #endif
-}
-[[gnu::always_inline]] inline vd log(vd x) {
-#if defined(__AVX512F__)
-  return (vd)Sleef_cinz_logd8_u10avx512fnofma((__m512d)x);
-#elif defined(__AVX2__)
-  return (vd)Sleef_cinz_logd4_u10avx((__m256d)x);
-#else
-  return (vd)Sleef_cinz_logd2_u10sse2((__m128d)x);
-#endif
-}
+[[gnu::always_inline]] inline vd exp(vd x) { return CIDER_SLEEF(exp, x); }
+[[gnu::always_inline]] inline vd log(vd x) { return CIDER_SLEEF(log, x); }
+#undef CIDER_SLEEF
 
 }  // namespace cider::fit::simd64

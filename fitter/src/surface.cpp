@@ -1265,68 +1265,67 @@ SurfaceFitSummary fit_samples_file(const std::string& samples_path, const FitSet
   // A fit stopped by an error (a full disk, a damaged tile) says so in fit.json: status
   // "failed" and why, where the disk lets that small write through (else it stays "running").
   try {
-
-  const double tiles_from_s = o.tiles_from.empty() ? 0.0 : copy_tiles(o.tiles_from, s, file.content_hash, tiles);
-  SurfaceFitSummary sum;
-  sum.texels = texels.size();
-  fit_tiles(texels, tiles_to_fit(tiles, sum), tiles, s, o.progress, sum);
-  const json shards = shard_records(tiles);
-  // Merge in texel order.
-  std::string csv = csv_header(s.model) + "\n", history = "texel_id,evaluations,best_objective\n";
-  for (size_t t = 0; t < tiles.count; ++t) {
-    std::string problem;
-    csv += unseal_tile(tiles.rows_path(t), t, tiles.rows(t), problem);
-    history += unseal_tile(tiles.history_path(t), t, tiles.rows(t), problem);
-    if (!problem.empty())  // damaged while this run was merging: nothing to trust, say so
-      throw Error(tiles.rows_path(t).string(), problem + "; run the fit again with --resume");
-  }
-  if (s.share_lobes) {  // after every tile: the pass needs all texels' fits (deterministic, so not resumed)
-    std::istringstream in(csv);
-    std::vector<std::string> rows;
-    std::vector<TexelFit> fits;
-    for (std::string line; std::getline(in, line);) rows.push_back(line);
-    for (size_t i = 1; i < rows.size(); ++i) fits.push_back(parse_csv_row(rows[i], s.model, (out / "tiles").string()));
-    const ShareSummary share = share_lobes(texels, fits, s);
-    for (size_t i : share.changed) rows[i + 1] = csv_row(fits[i], s.model);
-    csv.clear();
-    for (const std::string& r : rows) csv += r + "\n";
-    sum.evaluations += share.evaluations;
-    m["sharing"] = {{"donors", share.donors}, {"receivers", share.receivers}, {"shared", share.changed.size()},
-                    {"evaluations", share.evaluations}};
-    std::fprintf(stderr, "fit: shared lobes: %zu of %zu texels with an unseen lobe took one from %zu texels that saw theirs\n",
-                 share.changed.size(), share.receivers, share.donors);
-  }
-  FileLedger files;
-  files.add("texels.csv", write_file_atomic((out / "texels.csv").string(), csv));
-  files.add("history.csv", write_file_atomic((out / "history.csv").string(), history));
-  m["files"] = files.to_json();
-  sum.seconds = seconds_since(t0);
-  const RowCounts counts = count_rows(csv);
-  sum.warnings = fit_warnings(texels, counts, s);
-  for (const std::string& w : sum.warnings) std::fprintf(stderr, "fit: warning: %s\n", w.c_str());
-  m["warnings"] = sum.warnings;
-  m["terminations"] = counts.termination;
-  m["models"] = counts.models;
-  m["status"] = "complete";
-  m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
-  if (!shards.empty()) {  // the shards' own wall times: the fit's cost, not its elapsed time
-    m["timings_s"]["shards"] = shards;
-    double shards_s = 0;
-    for (const json& r : shards) shards_s += r.value("seconds", 0.0);
-    m["timings_s"]["shards_s"] = shards_s;
-  }
-  if (tiles_from_s > 0) {
-    m["timings_s"]["tiles_from"] = o.tiles_from;  // the per-texel fits, and their wall time
-    m["timings_s"]["tiles_from_s"] = tiles_from_s;
-  }
-  json redone = json::array();
-  for (const auto& [t, why] : sum.tiles_redone) redone.push_back({{"tile", t}, {"why", why}});
-  m["tiles_fitted_again"] = redone;
-  m["this_run"] = {{"texels_fitted", sum.fitted}, {"too_few_samples", sum.too_few}, {"poor_fit", sum.poor_fit},
-                   {"underdetermined", sum.underdetermined}, {"lobe_unobserved", sum.lobe_unobserved},
-                   {"evaluations", sum.evaluations}};
-  write_manifest();
-  return sum;
+    const double tiles_from_s = o.tiles_from.empty() ? 0.0 : copy_tiles(o.tiles_from, s, file.content_hash, tiles);
+    SurfaceFitSummary sum;
+    sum.texels = texels.size();
+    fit_tiles(texels, tiles_to_fit(tiles, sum), tiles, s, o.progress, sum);
+    const json shards = shard_records(tiles);
+    // Merge in texel order.
+    std::string csv = csv_header(s.model) + "\n", history = "texel_id,evaluations,best_objective\n";
+    for (size_t t = 0; t < tiles.count; ++t) {
+      std::string problem;
+      csv += unseal_tile(tiles.rows_path(t), t, tiles.rows(t), problem);
+      history += unseal_tile(tiles.history_path(t), t, tiles.rows(t), problem);
+      if (!problem.empty())  // damaged while this run was merging: nothing to trust, say so
+        throw Error(tiles.rows_path(t).string(), problem + "; run the fit again with --resume");
+    }
+    if (s.share_lobes) {  // after every tile: the pass needs all texels' fits (deterministic, so not resumed)
+      std::istringstream in(csv);
+      std::vector<std::string> rows;
+      std::vector<TexelFit> fits;
+      for (std::string line; std::getline(in, line);) rows.push_back(line);
+      for (size_t i = 1; i < rows.size(); ++i) fits.push_back(parse_csv_row(rows[i], s.model, (out / "tiles").string()));
+      const ShareSummary share = share_lobes(texels, fits, s);
+      for (size_t i : share.changed) rows[i + 1] = csv_row(fits[i], s.model);
+      csv.clear();
+      for (const std::string& r : rows) csv += r + "\n";
+      sum.evaluations += share.evaluations;
+      m["sharing"] = {{"donors", share.donors}, {"receivers", share.receivers}, {"shared", share.changed.size()},
+                      {"evaluations", share.evaluations}};
+      std::fprintf(stderr, "fit: shared lobes: %zu of %zu texels with an unseen lobe took one from %zu texels that saw theirs\n",
+                   share.changed.size(), share.receivers, share.donors);
+    }
+    FileLedger files;
+    files.add("texels.csv", write_file_atomic((out / "texels.csv").string(), csv));
+    files.add("history.csv", write_file_atomic((out / "history.csv").string(), history));
+    m["files"] = files.to_json();
+    sum.seconds = seconds_since(t0);
+    const RowCounts counts = count_rows(csv);
+    sum.warnings = fit_warnings(texels, counts, s);
+    for (const std::string& w : sum.warnings) std::fprintf(stderr, "fit: warning: %s\n", w.c_str());
+    m["warnings"] = sum.warnings;
+    m["terminations"] = counts.termination;
+    m["models"] = counts.models;
+    m["status"] = "complete";
+    m["timings_s"] = {{"total", sum.seconds}, {"earlier_runs", earlier_runs_s}, {"tiles_done_before", sum.tiles_done_before}};
+    if (!shards.empty()) {  // the shards' own wall times: the fit's cost, not its elapsed time
+      m["timings_s"]["shards"] = shards;
+      double shards_s = 0;
+      for (const json& r : shards) shards_s += r.value("seconds", 0.0);
+      m["timings_s"]["shards_s"] = shards_s;
+    }
+    if (tiles_from_s > 0) {
+      m["timings_s"]["tiles_from"] = o.tiles_from;  // the per-texel fits, and their wall time
+      m["timings_s"]["tiles_from_s"] = tiles_from_s;
+    }
+    json redone = json::array();
+    for (const auto& [t, why] : sum.tiles_redone) redone.push_back({{"tile", t}, {"why", why}});
+    m["tiles_fitted_again"] = redone;
+    m["this_run"] = {{"texels_fitted", sum.fitted}, {"too_few_samples", sum.too_few}, {"poor_fit", sum.poor_fit},
+                     {"underdetermined", sum.underdetermined}, {"lobe_unobserved", sum.lobe_unobserved},
+                     {"evaluations", sum.evaluations}};
+    write_manifest();
+    return sum;
   } catch (const std::exception& e) {
     m["status"] = "failed";
     m["error"] = e.what();

@@ -413,34 +413,31 @@ std::string capture_problem(const std::string& capture_dir) {
   }
 }
 
-CaptureFiles::CaptureFiles(const std::string& capture_dir, const json& manifest) : dir_(capture_dir) {
-  const std::string mpath = (fs::path(capture_dir) / "manifest.json").string();
-  for (const auto& [name, rec] : manifest.at("files").items()) capture_[name] = FileRecord::from_json(rec, mpath + ": files." + name);
-  const fs::path sensor = fs::path(capture_dir) / "calibration" / "sensor_calibration.json";
-  if (fs::exists(sensor)) {
-    json j;
-    try {
-      j = json::parse(read_file(sensor.string()));
-    } catch (const json::parse_error& e) {
-      throw Error(sensor.string(), std::string("malformed JSON: ") + e.what());
-    }
-    if (!j.is_object() || !j.contains("files") || !j["files"].is_object())
-      throw Error(sensor.string(), "lacks \"files\", the records of the merged HDR images");
-    for (const auto& [name, rec] : j["files"].items()) merged_[name] = FileRecord::from_json(rec, sensor.string() + ": files." + name);
-  }
-}
+CaptureFiles::CaptureFiles(const std::string& capture_dir, const json& manifest)
+    : dir_(capture_dir), capture_(FileLedger::from_json(manifest.at("files"), (fs::path(capture_dir) / "manifest.json").string())) {}
 
 std::string CaptureFiles::path(const std::string& relative) const { return (fs::path(dir_) / relative).string(); }
 
-const FileRecord& CaptureFiles::record(const std::string& relative, std::string& record_file) const {
+FileRecord CaptureFiles::record(const std::string& relative, std::string& record_file) const {
   record_file = (fs::path(dir_) / "manifest.json").string();
-  if (auto it = capture_.find(relative); it != capture_.end()) return it->second;
+  if (auto r = capture_.find(relative)) return *r;
   const bool merged = relative.starts_with("hdr/") || relative.starts_with("calibration/hdr/");
   if (merged) {
     record_file = (fs::path(dir_) / "calibration" / "sensor_calibration.json").string();
-    if (auto it = merged_.find(relative); it != merged_.end()) return it->second;
     if (!fs::exists(record_file))
       throw Error(path(relative), "the capture has LDR brackets; run cider calibrate first (it merges them into hdr/)");
+    std::call_once(merged_read_, [&] {
+      json j;
+      try {
+        j = json::parse(read_file(record_file));
+      } catch (const json::parse_error& e) {
+        throw Error(record_file, std::string("malformed JSON: ") + e.what() + " (cider calibrate merges the images again)");
+      }
+      if (!j.is_object() || !j.contains("files"))
+        throw Error(record_file, "lacks \"files\", the records of the merged HDR images (cider calibrate merges them again)");
+      merged_ = FileLedger::from_json(j["files"], record_file);
+    });
+    if (auto r = merged_.find(relative)) return *r;
   }
   throw Error(path(relative), "is not recorded in " + record_file + ": not a file this capture wrote" +
                                   (merged ? " (run cider calibrate again to merge it)" : ""));
@@ -448,13 +445,13 @@ const FileRecord& CaptureFiles::record(const std::string& relative, std::string&
 
 ExrImage CaptureFiles::exr(const std::string& relative) const {
   std::string record_file;
-  const FileRecord& r = record(relative, record_file);
+  const FileRecord r = record(relative, record_file);
   return read_exr(path(relative), r, record_file);
 }
 
 std::vector<uint16_t> CaptureFiles::png_codes(const std::string& relative, int& width, int& height) const {
   std::string record_file;
-  const FileRecord& r = record(relative, record_file);
+  const FileRecord r = record(relative, record_file);
   return read_png_codes(path(relative), r, record_file, width, height);
 }
 

@@ -131,13 +131,9 @@ namespace {
 std::string recorded_bytes(const std::string& path, const FileRecord& recorded, const std::string& record_file) {
   if (!std::filesystem::exists(path)) throw Error(path, "image file not found (" + record_file + " lists it)");
   std::string bytes = read_file(path);
-  const FileRecord found = record_of(bytes);
-  if (found != recorded)
-    throw Error(path, (found.bytes != recorded.bytes
-                           ? std::to_string(found.bytes) + " bytes where " + record_file + " records " + std::to_string(recorded.bytes)
-                           : "content differs from its record in " + record_file) +
-                          ": the file was changed or damaged after it was written (cider render --resume renders its "
-                          "view again)");
+  if (const std::string problem = bytes_problem(bytes, recorded); !problem.empty())
+    throw Error(path, problem + " (its record: " + record_file + "): the file was changed or damaged after it was written "
+                                "(cider render --resume renders its view again)");
   return bytes;
 }
 }  // namespace

@@ -364,11 +364,12 @@ void Scene::build(const std::string& source) {
   }
   // $CIDER_EMBREE_CONFIG goes to Embree's device (e.g. "isa=sse4.2"): it pins Embree's own CPU
   // dispatch, as $CIDER_ISA pins cider's kernels, to compare code paths on one machine.
-  const char* embree_config = std::getenv("CIDER_EMBREE_CONFIG");
-  device_ = rtcNewDevice(embree_config && *embree_config ? embree_config : nullptr);
+  const char* env = std::getenv("CIDER_EMBREE_CONFIG");
+  const std::string config = env ? env : "";
+  device_ = rtcNewDevice(config.empty() ? nullptr : config.c_str());
   if (!device_)
-    throw Error(embree_config && *embree_config ? std::string("CIDER_EMBREE_CONFIG=") + embree_config : source,
-                "cannot create an Embree device" + std::string(embree_config && *embree_config ? " with this configuration" : ""));
+    throw Error(config.empty() ? source : "CIDER_EMBREE_CONFIG=" + config,
+                config.empty() ? "cannot create an Embree device" : "cannot create an Embree device with this configuration");
   rtcSetDeviceErrorFunction(device_, embree_error, nullptr);
   scene_ = rtcNewScene(device_);
   rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_MEDIUM);

@@ -50,6 +50,8 @@ bool create_file_atomic(const std::string& path, std::string_view bytes, const s
 // Why the file at `path` is not the one recorded ("" when it is): missing, another size,
 // or other content.
 std::string file_problem(const std::string& path, const FileRecord& recorded);
+// The same for bytes already read (a reader that hashes a file as it reads it).
+std::string bytes_problem(std::string_view bytes, const FileRecord& recorded);
 
 // The records of a stage's finished files by name relative to its folder, kept in the
 // stage's manifest ("files"). Thread-safe: the writers of a view or a tile add in parallel.
@@ -69,6 +71,7 @@ class FileLedger {
   void add(const std::string& name, const FileRecord& record);
   void erase(const std::string& name);
   bool has(const std::string& name) const;
+  std::optional<FileRecord> find(const std::string& name) const;
   // "" when every name is recorded and on disk as recorded, else what is wrong with the first
   // one that is not ("images/x.exr: missing", "... 100 bytes where 120 were written").
   std::string problem(const std::filesystem::path& dir, const std::vector<std::string>& names) const;
@@ -113,6 +116,8 @@ class FolderLock {
   // place, so that a second writer is refused naming the file; removed when released.
   FolderLock(const std::filesystem::path& dir, bool shared, const std::string& what, const std::string& file = "");
   ~FolderLock();
+  // The lock of the single file `file` (the constructor's `file` case, in its folder).
+  static FolderLock for_file(const std::filesystem::path& file, const std::string& what);
   // Whether a cider process holds `dir`'s lock now (a stage that says it runs, and does).
   static bool held(const std::filesystem::path& dir);
   FolderLock(const FolderLock&) = delete;

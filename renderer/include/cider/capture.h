@@ -4,7 +4,7 @@
 // atomically and recorded (size, hash) in the manifest, so an interrupted run resumes where it
 // stopped, and a resumed run checks the records and renders a damaged view again.
 #include <nlohmann/json.hpp>
-#include <map>
+#include <mutex>
 #include <set>
 #include <string>
 #include <vector>
@@ -95,6 +95,8 @@ std::string capture_problem(const std::string& capture_dir);
 // (an image edited, swapped or damaged after it was written never reaches a fit).
 class CaptureFiles {
  public:
+  // The merged images' records are read when the first hdr/ image is (a sensor calibration
+  // that merges them again reads only the manifest's).
   CaptureFiles(const std::string& capture_dir, const nlohmann::json& manifest);
   // `relative`: a path as the manifest names it (images/..., truth/..., hdr/...).
   ExrImage exr(const std::string& relative) const;
@@ -102,9 +104,11 @@ class CaptureFiles {
   std::string path(const std::string& relative) const;
 
  private:
-  const FileRecord& record(const std::string& relative, std::string& record_file) const;
+  FileRecord record(const std::string& relative, std::string& record_file) const;
   std::string dir_;
-  std::map<std::string, FileRecord> capture_, merged_;
+  FileLedger capture_;
+  mutable FileLedger merged_;
+  mutable std::once_flag merged_read_;
 };
 
 // The camera of a manifest view entry (`intrinsics`, `R_world_to_camera`, `t_world_to_camera`);
