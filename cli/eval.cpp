@@ -77,6 +77,9 @@ Command add_refine(CLI::App& app) {
   c->add_option("--check-views", a->r.check_views,
                 "every K-th view's samples check the steps instead of being refitted to (0: none)")->capture_default_str();
   c->add_flag("--force", a->o.force, "replace a fit already in --out");
+  c->add_option("--start-from", a->o.start_from,
+                "a study: start from another fit of the same texels (e.g. the budget's perfect-samples fit) instead of FIT's parameters")
+      ->check(CLI::ExistingDirectory);
   c->add_flag("--objective-only", a->objective_only,
               "print the refinement's objective of FIT (any fit of the samples, refined or not) and exit");
   c->add_flag("--quiet", a->quiet, "no progress lines");

@@ -192,6 +192,59 @@ TEST(Refine, NeverRaisesItsObjective) {
   EXPECT_LT(refined, 0.6 * base);  // measured: 0.46
 }
 
+// A study's start (RefineOptions::start_from, cider refine --start-from): the refinement of
+// the per-texel fit started from the refined fit's parameters begins at that fit's objective
+// exactly, never rises above it, records the start's config_hash in its settings (so the
+// evaluation's check of the config_hash holds and the result is told apart from a plain
+// refinement), and a start of other texels is refused naming it.
+TEST(Refine, StartsFromAnotherFitOfTheSameTexels) {
+  const fs::path& out = stripes_run();
+  const fs::path dir = test::temp_dir("refine_start");
+  const std::string capture = (out / "capture").string(), samples = (out / "samples.bin").string();
+  const fs::path base = out / "fit-lm+normals", refined = out / "fit-lm+normals+refine";
+  fit::FitSettings s = refine_settings(base);
+  s.refine.iterations = 1;
+  s.refine.joint_iterations = 0;
+  RefineOptions o;
+  o.progress = false;
+  o.start_from = refined.string();
+  const RefineSummary r = refine_fit(capture, samples, base.string(), (dir / "fit").string(), s, o);
+  const int q = s.refine.quadrature;
+  EXPECT_DOUBLE_EQ(r.objective.front(), refine_objective(capture, samples, refined.string(), q).total);
+  EXPECT_LE(r.objective.back(), r.objective.front());
+  EXPECT_LT(r.objective.front(), 0.7 * refine_objective(capture, samples, base.string(), q).total);
+  const json info = json::parse(slurp(dir / "fit" / "fit.json"));
+  const json refined_info = json::parse(slurp(refined / "fit.json"));
+  EXPECT_EQ(info["settings"]["refine"]["start_from"], refined_info["config_hash"]);
+  EXPECT_GT(info["refine"]["start_from"]["texels"].get<size_t>(), 200u);
+  const fit::SamplesFile sf = fit::read_samples(samples);
+  EXPECT_EQ(info["config_hash"].get<std::string>(), fit::fit_config_hash(info["settings"], sf.content_hash));
+  s.refine.start_from.clear();
+  EXPECT_NE(info["config_hash"].get<std::string>(), fit::fit_config_hash(s.to_json(), sf.content_hash));
+  // A start of other texels: a fit whose rows are another surface's.
+  fs::copy(base, dir / "other", fs::copy_options::recursive);
+  {
+    std::vector<std::string> rows;
+    std::ifstream in(dir / "other" / "texels.csv");
+    for (std::string line; std::getline(in, line);) rows.push_back(line);
+    std::ofstream csv(dir / "other" / "texels.csv", std::ios::trunc);
+    for (size_t i = 0; i + 1 < rows.size(); ++i) csv << rows[i] << "\n";  // one texel fewer
+    json fj = json::parse(slurp(dir / "other" / "fit.json"));
+    fj.erase("files");
+    fj["texels"] = fj["texels"].get<size_t>() - 1;
+    std::ofstream(dir / "other" / "fit.json") << fj.dump(2);
+  }
+  o.start_from = (dir / "other").string();
+  try {
+    refine_fit(capture, samples, base.string(), (dir / "fit2").string(), s, o);
+    ADD_FAILURE() << "a start of other texels was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("other"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("same texels"), std::string::npos) << e.what();
+  }
+  fs::remove_all(dir);
+}
+
 // The pixel sweeps' Jacobian: its analytic BRDF columns (diffuse and lobe parameters through
 // the fitter's derivatives, the shading frames held) against central differences of the same
 // block residuals, on texels whose lobe is free.
@@ -239,18 +292,18 @@ TEST(Refine, ResultsDoNotDependOnTheThreadCount) {
   {
     tbb::global_control limit(tbb::global_control::max_allowed_parallelism, 1);
     refine_fit((out / "capture").string(), (out / "samples.bin").string(), (out / "fit-lm+normals").string(),
-               one.string(), s, {.force = false, .progress = false});
+               one.string(), s, {.force = false, .progress = false, .start_from = {}});
   }
   EXPECT_TRUE(slurp(one / "texels.csv") == slurp(out / "fit-lm+normals+refine" / "texels.csv"));
   // A second refinement into a finished folder needs --force; a base of other settings is refused.
   EXPECT_THROW(refine_fit((out / "capture").string(), (out / "samples.bin").string(),
-                          (out / "fit-lm+normals").string(), one.string(), s, {.force = false, .progress = false}),
+                          (out / "fit-lm+normals").string(), one.string(), s, {.force = false, .progress = false, .start_from = {}}),
                Error);
   fit::FitSettings other = s;
   other.lm.max_iterations += 1;
   EXPECT_THROW(refine_fit((out / "capture").string(), (out / "samples.bin").string(),
                           (out / "fit-lm+normals").string(), (stripes().dir / "refine_other").string(), other,
-                          {.force = false, .progress = false}),
+                          {.force = false, .progress = false, .start_from = {}}),
                Error);
 }
 

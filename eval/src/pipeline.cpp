@@ -534,7 +534,7 @@ uint64_t PipelineRun::refine_stage(const std::string& name, const std::string& f
                  h_base ^ h_render ^ h_cal);
   return stage(name, "fit " + state.name(fit_dir), h, {fs::path(fit_dir) / "texels.csv"}, [&] {
     if (sharded()) return std::string("left to the merge (it starts from a finished fit)");
-    const RefineSummary r = refine_fit(capture, from, base_dir, fit_dir, settings, {.force = true, .progress = o.progress});
+    const RefineSummary r = refine_fit(capture, from, base_dir, fit_dir, settings, {.force = true, .progress = o.progress, .start_from = {}});
     return "objective " + cider::fmt(r.objective.front()) + " -> " + cider::fmt(r.objective.back()) + " (" + r.stopped + ")";
   });
 }

@@ -1300,7 +1300,33 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
   const Problem pb(capture_dir, samples_path, base, settings.refine.quadrature, settings.refine.check_views, o.progress);
   if (fit::fit_config_hash(base.info.at("settings"), pb.samples_file().content_hash) != base.info.value("config_hash", ""))
     throw Error(base_json, "is not a fit of " + samples_path + " (its config_hash differs)");
-  Refinement r = run_refinement(pb, base, settings, o.progress);
+  // A study's start: another fit's parameters on the same texels, where the models agree.
+  fit::FitSettings written = settings;
+  fit::SurfaceFit start = base;
+  size_t started = 0;
+  if (!o.start_from.empty()) {
+    const fit::SurfaceFit other = fit::read_surface_fit(o.start_from);
+    if (other.texels.size() != base.texels.size())
+      throw Error(o.start_from, "has " + std::to_string(other.texels.size()) + " texels but the fit being refined " +
+                                    std::to_string(base.texels.size()) + ": a start must be a fit of the same texels");
+    for (size_t i = 0; i < base.texels.size(); ++i) {
+      const fit::TexelFit &a = base.texels[i], &b = other.texels[i];
+      if (a.id != b.id)
+        throw Error(o.start_from, "row " + std::to_string(i + 1) + " is texel " + std::to_string(b.id) + " but the fit being refined has " +
+                                      std::to_string(a.id) + " there: a start must be a fit of the same texels");
+      if (pb.valid(i) && fit::has_fit(b.status) && a.lobes == b.lobes && a.normals == b.normals) {
+        start.texels[i].params = b.params;
+        ++started;
+      }
+    }
+    if (started == 0) throw Error(o.start_from, "has no fitted texel of the refined fit's model to start from");
+    written.refine.start_from = other.info.value("config_hash", "");
+    if (o.progress) std::fprintf(stderr, "refine: %zu texels start from %s\n", started, o.start_from.c_str());
+  } else if (!settings.refine.start_from.empty()) {
+    throw Error("refine settings", "name a start fit (refine.start_from " + settings.refine.start_from +
+                                       ") but no folder was given to start from");
+  }
+  Refinement r = run_refinement(pb, start, settings, o.progress);
 
   // The refined fit: the base's rows with the new parameters, each texel's objective and RMS
   // those of its samples against the model's reads.
@@ -1334,7 +1360,7 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
   fs::create_directories(out);
   json m = base.info;
   m["software"] = software_json();
-  m["settings"] = settings.to_json();
+  m["settings"] = written.to_json();
   m["config_hash"] = fit::fit_config_hash(m["settings"], pb.samples_file().content_hash);
   m["status"] = "running";
   m.erase("files");
@@ -1349,6 +1375,7 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
   json accepted = json::array();
   for (bool a : sum.accepted) accepted.push_back(a);
   m["refine"] = {{"from", base_fit_dir},
+                 {"start_from", o.start_from.empty() ? json(nullptr) : json{{"fit", o.start_from}, {"texels", started}}},
                  {"objective", sum.objective},
                  {"accepted", accepted},
                  {"stopped", sum.stopped},

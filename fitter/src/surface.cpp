@@ -243,6 +243,7 @@ json FitSettings::to_json() const {
                    {"relaxation", refine.relaxation}, {"lm_iterations", refine.lm_iterations},
                    {"pixel_sweeps", refine.pixel_sweeps}, {"pixel_lm_iterations", refine.pixel_lm_iterations},
                    {"joint_iterations", refine.joint_iterations}, {"check_views", refine.check_views}};
+  if (refine.enabled && !refine.start_from.empty()) j["refine"]["start_from"] = refine.start_from;
   return j;
 }
 
@@ -330,6 +331,10 @@ FitSettings FitSettings::from_json(const json& j, const std::string& source) {
       s.refine.pixel_lm_iterations = get(r, "pixel_lm_iterations").get<int>();
       s.refine.joint_iterations = get(r, "joint_iterations").get<int>();
       s.refine.check_views = get(r, "check_views").get<int>();
+      if (r.contains("start_from")) {
+        if (!r["start_from"].is_string()) throw Error(source, "refine.start_from must be a string (a fit's config_hash)");
+        s.refine.start_from = r["start_from"].get<std::string>();
+      }
     }
   } catch (const json::exception& e) {
     throw Error(source, std::string("settings.") + field + ": " + e.what());

@@ -56,6 +56,10 @@ namespace cider::eval {
 struct RefineOptions {
   bool force = false;    // replace a fit folder of other samples or settings
   bool progress = true;  // one line per iteration on stderr
+  // A study option: a fit folder of the same texels (e.g. the budget's perfect-samples fit)
+  // whose parameters start the refinement where its texel has the same model; its config_hash
+  // goes into settings.refine.start_from, so the result is told apart from a plain refinement.
+  std::string start_from;
 };
 
 struct RefineSummary {

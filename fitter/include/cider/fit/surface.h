@@ -121,6 +121,10 @@ struct FitSettings {
     // Views v with v mod check_views = check_views - 1 are check views: their samples are not
     // refitted to, and a step is kept only where it also fits them better (0: none).
     int check_views = 5;
+    // A study option (cider refine --start-from): the config_hash of the fit of the same
+    // texels whose parameters start the refinement instead of the refined fit's own (e.g. the
+    // budget's perfect-samples fit: what the start costs). Empty: the refined fit's own.
+    std::string start_from;
   } refine;
   int min_samples = 20;     // fewer: status too_few_samples, no fit
   int tile_texels = 64;
