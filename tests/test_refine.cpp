@@ -216,11 +216,22 @@ TEST(Refine, StartsFromAnotherFitOfTheSameTexels) {
   const json info = json::parse(slurp(dir / "fit" / "fit.json"));
   const json refined_info = json::parse(slurp(refined / "fit.json"));
   EXPECT_EQ(info["settings"]["refine"]["start_from"], refined_info["config_hash"]);
+  EXPECT_EQ(fit::FitSettings::from_json(info["settings"], "fit.json").refine.start_from,
+            refined_info["config_hash"].get<std::string>());
   EXPECT_GT(info["refine"]["start_from"]["texels"].get<size_t>(), 200u);
   const fit::SamplesFile sf = fit::read_samples(samples);
   EXPECT_EQ(info["config_hash"].get<std::string>(), fit::fit_config_hash(info["settings"], sf.content_hash));
   s.refine.start_from.clear();
   EXPECT_NE(info["config_hash"].get<std::string>(), fit::fit_config_hash(s.to_json(), sf.content_hash));
+  // Settings that name another start than the folder given are refused.
+  fit::FitSettings named = s;
+  named.refine.start_from = "0123456789abcdef";
+  try {
+    refine_fit(capture, samples, base.string(), (dir / "fit3").string(), named, o);
+    ADD_FAILURE() << "settings naming another start were accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("settings name the start 0123456789abcdef"), std::string::npos) << e.what();
+  }
   // A start of other texels: a fit whose rows are another surface's.
   fs::copy(base, dir / "other", fs::copy_options::recursive);
   {

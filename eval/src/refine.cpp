@@ -1321,6 +1321,9 @@ RefineSummary refine_fit(const std::string& capture_dir, const std::string& samp
     }
     if (started == 0) throw Error(o.start_from, "has no fitted texel of the refined fit's model to start from");
     written.refine.start_from = other.info.value("config_hash", "");
+    if (!settings.refine.start_from.empty() && settings.refine.start_from != written.refine.start_from)
+      throw Error(o.start_from, "is the fit " + written.refine.start_from + " but the settings name the start " +
+                                    settings.refine.start_from);
     if (o.progress) std::fprintf(stderr, "refine: %zu texels start from %s\n", started, o.start_from.c_str());
   } else if (!settings.refine.start_from.empty()) {
     throw Error("refine settings", "name a start fit (refine.start_from " + settings.refine.start_from +
